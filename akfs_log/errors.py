@@ -1,0 +1,31 @@
+"""Typed exceptions of akfs-log.
+
+Library code raises these with messages a user can act on; only the CLI turns them into exit
+codes (:class:`InputError` and :class:`ConfigError` -> 2, :class:`ProcessingError` -> 1).
+"""
+
+from __future__ import annotations
+
+
+class AkfsError(Exception):
+    """Base class of every error akfs-log raises on purpose."""
+
+    exit_code = 1
+
+
+class ConfigError(AkfsError, ValueError):
+    """A parameter or option has a value that cannot work (bad usage)."""
+
+    exit_code = 2
+
+
+class InputError(AkfsError, ValueError):
+    """The input data is missing, malformed or inconsistent (bad input)."""
+
+    exit_code = 2
+
+
+class ProcessingError(AkfsError, RuntimeError):
+    """Valid input could not be processed (a failure of the run, not of the user)."""
+
+    exit_code = 1

@@ -1,0 +1,164 @@
+"""The common frame model: every source yields :class:`Frame` objects, every selector reads them.
+
+Conventions (the spine of the project, see docs/ARCHITECTURE.md):
+
+* ``rgb``: H x W x 3 ``uint8`` in RGB order.
+* ``depth``: H x W ``float32`` metres; 0 or NaN means "no measurement".
+* ``pose``: 4 x 4 ``float64`` camera-to-world transform of the camera *optical* frame
+  (x right, y down, z forward).
+* ``timestamp_ns``: integer nanoseconds; ``index``: 0-based position in the stream.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from .errors import InputError
+
+MAX_IMAGE_SIDE = 16384
+
+
+@dataclass(frozen=True)
+class CameraModel:
+    """Pinhole intrinsics of an image of ``width`` x ``height`` pixels.
+
+    ``distortion`` holds OpenCV-ordered coefficients (k1, k2, p1, p2, k3) of the raw images, or
+    ``None`` when the images are already rectified. The selector assumes rectified images.
+    """
+
+    width: int
+    height: int
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    distortion: tuple[float, ...] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("width", "height"):
+            value = getattr(self, name)
+            if int(value) != value or not 0 < value <= MAX_IMAGE_SIDE:
+                raise InputError(
+                    f"camera {name} must be an integer in 1..{MAX_IMAGE_SIDE}, got {value!r}"
+                )
+            object.__setattr__(self, name, int(value))
+        for name in ("fx", "fy", "cx", "cy"):
+            value = float(getattr(self, name))
+            if not np.isfinite(value):
+                raise InputError(f"camera {name} must be finite, got {value!r}")
+            object.__setattr__(self, name, value)
+        if self.fx <= 0 or self.fy <= 0:
+            raise InputError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        if self.distortion is not None:
+            coeffs = tuple(float(c) for c in self.distortion)
+            if not all(np.isfinite(coeffs)):
+                raise InputError(f"distortion coefficients must be finite, got {coeffs}")
+            object.__setattr__(self, "distortion", coeffs)
+
+    @property
+    def K(self) -> np.ndarray:  # noqa: N802 - the conventional name of the matrix
+        """The 3 x 3 intrinsic matrix."""
+        return np.array(
+            [[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]], dtype=np.float64
+        )
+
+    def scaled(self, scale: float) -> CameraModel:
+        """The model of the same camera after resizing its images by ``scale``.
+
+        Pixel centres map as ``u' = (u + 0.5) * scale - 0.5``, the convention of ``cv2.resize``.
+        """
+        width = max(1, round(self.width * scale))
+        height = max(1, round(self.height * scale))
+        sx, sy = width / self.width, height / self.height
+        return CameraModel(
+            width,
+            height,
+            self.fx * sx,
+            self.fy * sy,
+            (self.cx + 0.5) * sx - 0.5,
+            (self.cy + 0.5) * sy - 0.5,
+            self.distortion,
+        )
+
+
+@dataclass(frozen=True)
+class SourceRef:
+    """Which input messages a frame came from (topics and log times in ns), for the writers."""
+
+    rgb_topic: str | None = None
+    rgb_log_time: int | None = None
+    depth_topic: str | None = None
+    depth_log_time: int | None = None
+    extra: dict[str, Any] = field(default_factory=dict)
+
+
+def _check_pose(pose: Any) -> np.ndarray:
+    pose = np.asarray(pose, dtype=np.float64)
+    if pose.shape != (4, 4):
+        raise InputError(f"pose must be a 4x4 matrix, got shape {pose.shape}")
+    if not np.all(np.isfinite(pose)):
+        raise InputError("pose contains NaN or infinite values")
+    if not np.allclose(pose[3], (0.0, 0.0, 0.0, 1.0), atol=1e-9):
+        raise InputError(f"pose is not a rigid transform: last row is {pose[3].tolist()}")
+    rotation = pose[:3, :3]
+    if not np.allclose(rotation.T @ rotation, np.eye(3), atol=1e-5) or np.linalg.det(rotation) < 0:
+        raise InputError("pose rotation is not orthonormal with determinant +1")
+    return pose
+
+
+@dataclass(frozen=True, eq=False)
+class Frame:
+    """One RGB-D frame with its pose and camera model (validated at construction)."""
+
+    index: int
+    timestamp_ns: int
+    rgb: np.ndarray
+    depth: np.ndarray
+    pose: np.ndarray
+    camera: CameraModel
+    source: SourceRef | None = None
+
+    def __post_init__(self) -> None:
+        if int(self.index) != self.index or self.index < 0:
+            raise InputError(f"frame index must be a non-negative integer, got {self.index!r}")
+        object.__setattr__(self, "index", int(self.index))
+        object.__setattr__(self, "timestamp_ns", int(self.timestamp_ns))
+        if not isinstance(self.camera, CameraModel):
+            raise InputError(f"frame {self.index}: camera must be a CameraModel")
+        expected = (self.camera.height, self.camera.width)
+        rgb = self.rgb
+        if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+            raise InputError(
+                f"frame {self.index}: rgb must be an HxWx3 uint8 array, got "
+                f"{getattr(rgb, 'shape', None)} {getattr(rgb, 'dtype', type(rgb).__name__)}"
+            )
+        if rgb.shape[:2] != expected:
+            raise InputError(
+                f"frame {self.index}: rgb is {rgb.shape[1]}x{rgb.shape[0]} but the camera model is "
+                f"{self.camera.width}x{self.camera.height}"
+            )
+        depth = self.depth
+        if not isinstance(depth, np.ndarray) or depth.ndim != 2:
+            raise InputError(
+                f"frame {self.index}: depth must be an HxW array, got {getattr(depth, 'shape', None)}"
+            )
+        if depth.dtype != np.float32:
+            if depth.dtype.kind != "f":
+                raise InputError(
+                    f"frame {self.index}: depth must be float32 metres, got {depth.dtype}; convert "
+                    "integer depth with its depth scale first"
+                )
+            depth = depth.astype(np.float32)
+            object.__setattr__(self, "depth", depth)
+        if depth.shape != expected:
+            raise InputError(
+                f"frame {self.index}: depth is {depth.shape[1]}x{depth.shape[0]} but rgb is "
+                f"{expected[1]}x{expected[0]}; depth must be registered to the colour camera"
+            )
+        try:
+            object.__setattr__(self, "pose", _check_pose(self.pose))
+        except InputError as exc:
+            raise InputError(f"frame {self.index}: {exc}") from None

@@ -1,0 +1,1 @@
+"""Format converters: each module turns one input format into the common Frame stream."""
