@@ -1,0 +1,167 @@
+"""Photometric (L1) and SSIM errors over the valid mask (the paper's Eq. 1-3).
+
+* Grayscale ``0.299 R + 0.587 G + 0.114 B`` scaled to [0, 1].
+* ``e_photo``: mean ``|I_t - I^_k|`` over ``M`` (over the whole image when ``M`` is empty).
+* ``e_ssim``: pixels outside ``M`` of the warped image take the current image's values; SSIM map
+  with a Gaussian window (sigma 1.5, truncated at 3.5 sigma: 11 taps), reflect borders
+  (``d c b a | a b c d``), ``C1 = 0.01**2``, ``C2 = 0.03**2``; ``e_ssim = 1 - mean(map over M)``.
+"""
+
+from __future__ import annotations
+
+import os
+
+import cv2
+import numpy as np
+from numba import njit, prange
+
+GRAY_WEIGHTS = (0.299, 0.587, 0.114)
+SSIM_SIGMA = 1.5
+SSIM_TRUNCATE = 3.5
+SSIM_RADIUS = int(SSIM_TRUNCATE * SSIM_SIGMA + 0.5)  # 5 -> 11 taps, as scipy.ndimage
+SSIM_C1 = 0.01**2
+SSIM_C2 = 0.03**2
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _gray_into(rgb, out):
+    h, w, _ = rgb.shape
+    for v in prange(h):
+        for u in range(w):
+            out[v, u] = (
+                np.float32(0.299) * rgb[v, u, 0]
+                + np.float32(0.587) * rgb[v, u, 1]
+                + np.float32(0.114) * rgb[v, u, 2]
+            ) * np.float32(1.0 / 255.0)
+
+
+def to_gray(rgb: np.ndarray) -> np.ndarray:
+    """Grayscale intensity in [0, 1] (float32) of an HxWx3 uint8 RGB image."""
+    out = np.empty(rgb.shape[:2], np.float32)
+    _gray_into(np.ascontiguousarray(rgb), out)
+    return out
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _fill_and_products(cur, warped, mask, filled, xx, yy, xy):
+    h, w = cur.shape
+    for v in prange(h):
+        for u in range(w):
+            x = cur[v, u]
+            y = warped[v, u] if mask[v, u] else x
+            filled[v, u] = y
+            xx[v, u] = x * x
+            yy[v, u] = y * y
+            xy[v, u] = x * y
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _masked_errors(cur, filled, mask, mu_x, mu_y, e_xx, e_yy, e_xy, c1, c2, ssim_map):
+    """Returns (sum |x - y| over M, sum SSIM over M, |M|); fills ``ssim_map`` when it is 2-D."""
+    h, w = cur.shape
+    want_map = ssim_map.shape[0] == h
+    l1 = 0.0
+    s_sum = 0.0
+    n = 0
+    for v in prange(h):
+        for u in range(w):
+            mx = np.float64(mu_x[v, u])
+            my = np.float64(mu_y[v, u])
+            vx = e_xx[v, u] - mx * mx
+            vy = e_yy[v, u] - my * my
+            cxy = e_xy[v, u] - mx * my
+            s = ((2.0 * mx * my + c1) * (2.0 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
+            if want_map:
+                ssim_map[v, u] = s
+            if mask[v, u]:
+                l1 += abs(np.float64(cur[v, u]) - np.float64(filled[v, u]))
+                s_sum += s
+                n += 1
+    return l1, s_sum, n
+
+
+@njit(cache=True, nogil=True)
+def _sum_abs_diff(a, b):
+    h, w = a.shape
+    total = 0.0
+    for v in range(h):
+        for u in range(w):
+            total += abs(np.float64(a[v, u]) - np.float64(b[v, u]))
+    return total
+
+
+def _blur(src: np.ndarray, dst: np.ndarray) -> None:
+    ksize = 2 * SSIM_RADIUS + 1
+    cv2.GaussianBlur(src, (ksize, ksize), SSIM_SIGMA, dst=dst, sigmaY=SSIM_SIGMA,
+                     borderType=cv2.BORDER_REFLECT)
+
+
+def _blur_all(pairs: list[tuple[np.ndarray, np.ndarray]]) -> None:
+    """The five SSIM blurs; OpenCV does not parallelise a small separable filter, so a helper
+    thread takes half of them (cv2 releases the GIL)."""
+    if _pool is None:
+        for src, dst in pairs:
+            _blur(src, dst)
+        return
+    half = len(pairs) // 2
+    job = _pool.submit(lambda: [_blur(src, dst) for src, dst in pairs[:half]])
+    for src, dst in pairs[half:]:
+        _blur(src, dst)
+    job.result()
+
+
+def _make_pool():
+    if (os.cpu_count() or 1) < 2:
+        return None
+    from concurrent.futures import ThreadPoolExecutor
+
+    return ThreadPoolExecutor(1, thread_name_prefix="akfs-blur")
+
+
+_pool = _make_pool()
+
+
+class ErrorComputer:
+    """Computes ``(e_photo, e_ssim)`` of a current image against a warped keyframe.
+
+    Owns its scratch buffers (one set per image size) so repeated calls allocate nothing.
+    """
+
+    def __init__(self) -> None:
+        self._shape: tuple[int, int] | None = None
+        self._no_map = np.zeros((0, 0), np.float32)
+
+    def _buffers(self, shape: tuple[int, int]) -> None:
+        if self._shape != shape:
+            names = ("filled", "xx", "yy", "xy", "mu_x", "mu_y", "e_xx", "e_yy", "e_xy")
+            for name in names:
+                setattr(self, name, np.empty(shape, np.float32))
+            self._shape = shape
+
+    def errors(
+        self,
+        cur: np.ndarray,
+        warped: np.ndarray,
+        mask: np.ndarray,
+        ssim_map: np.ndarray | None = None,
+    ) -> tuple[float, float]:
+        """``(e_photo, e_ssim)``; writes the full SSIM map into ``ssim_map`` when given."""
+        self._buffers(cur.shape)
+        _fill_and_products(cur, warped, mask, self.filled, self.xx, self.yy, self.xy)
+        _blur_all([(cur, self.mu_x), (self.filled, self.mu_y), (self.xx, self.e_xx),
+                   (self.yy, self.e_yy), (self.xy, self.e_xy)])
+        out_map = self._no_map if ssim_map is None else ssim_map
+        l1, s_sum, n = _masked_errors(
+            cur, self.filled, mask, self.mu_x, self.mu_y, self.e_xx, self.e_yy, self.e_xy,
+            SSIM_C1, SSIM_C2, out_map,
+        )
+        if n > 0:
+            return l1 / n, 1.0 - s_sum / n
+        # Empty mask: the paper's means are taken over the whole image instead. The warped image is
+        # 0 everywhere, and the filled image equals the current one, so SSIM is 1 everywhere.
+        if ssim_map is None:
+            out_map = np.empty(cur.shape, np.float32)
+            _masked_errors(cur, self.filled, np.ones_like(mask), self.mu_x, self.mu_y, self.e_xx,
+                           self.e_yy, self.e_xy, SSIM_C1, SSIM_C2, out_map)
+        photo = _sum_abs_diff(cur, warped) / cur.size
+        return photo, 1.0 - float(np.mean(out_map, dtype=np.float64))
