@@ -1,0 +1,240 @@
+"""Numba ray caster of the synthetic scenes: a textured room, oriented boxes, spheres and vertical
+capsules, Lambertian shading under one directional light.
+
+Rays are cast through pixel centres with the direction ``R @ K^-1 [u, v, 1]`` (not normalised), so
+the hit parameter ``t`` of a ray *is* the camera-frame depth ``z``.
+
+Primitive tables (float64 rows; ``obj`` is 0 for static geometry, > 0 for a dynamic object):
+
+* boxes    ``[cx, cy, cz, r00 .. r22 (world-from-box, row-major), hx, hy, hz, tex, tex_size, obj]``
+* spheres  ``[cx, cy, cz, radius, tex, tex_size, obj]``
+* capsules ``[x, y, z_bottom, z_top, radius, tex, tex_size, obj]`` (vertical axis, world z up)
+* room     ``[xmin, ymin, zmin, xmax, ymax, zmax]`` and ``room_tex`` ``[tex, tex_size] x 6 faces``
+  (faces -x, +x, -y, +y, -z, +z).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from numba import njit
+
+BOX_COLS = 18
+SPHERE_COLS = 7
+CAPSULE_COLS = 8
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _sample(textures, tex, s, t, tex_size):
+    """Bilinear, wrapping texture lookup; ``s, t`` in metres, one tile = ``tex_size`` metres."""
+    n = textures.shape[1]
+    fs = s / tex_size * n - 0.5
+    ft = t / tex_size * n - 0.5
+    i0 = math.floor(fs)
+    j0 = math.floor(ft)
+    a = fs - i0
+    b = ft - j0
+    i0 = i0 % n
+    j0 = j0 % n
+    i1 = (i0 + 1) % n
+    j1 = (j0 + 1) % n
+    w00 = (1 - a) * (1 - b)
+    w01 = a * (1 - b)
+    w10 = (1 - a) * b
+    w11 = a * b
+    t00, t01 = textures[tex, j0, i0], textures[tex, j0, i1]
+    t10, t11 = textures[tex, j1, i0], textures[tex, j1, i1]
+    return (w00 * t00[0] + w01 * t01[0] + w10 * t10[0] + w11 * t11[0],
+            w00 * t00[1] + w01 * t01[1] + w10 * t10[1] + w11 * t11[1],
+            w00 * t00[2] + w01 * t01[2] + w10 * t10[2] + w11 * t11[2])
+
+
+@njit(cache=True, nogil=True)
+def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, capsules,
+           textures, light, ambient, gain, rgb_out, depth_out, obj_out):
+    """Render one view into ``rgb_out`` (HxWx3 float32, 0..255 before gain clipping),
+    ``depth_out`` (HxW float32, camera z) and ``obj_out`` (HxW int32 object ids)."""
+    ox, oy, oz = o[0], o[1], o[2]
+    for v in range(height):
+        for u in range(width):
+            xc = (u - cx) / fx
+            yc = (v - cy) / fy
+            dx = R[0, 0] * xc + R[0, 1] * yc + R[0, 2]
+            dy = R[1, 0] * xc + R[1, 1] * yc + R[1, 2]
+            dz = R[2, 0] * xc + R[2, 1] * yc + R[2, 2]
+            # --- the room: where the ray leaves the box it starts in
+            best = np.inf
+            face = -1
+            for axis in range(3):
+                d = dx if axis == 0 else (dy if axis == 1 else dz)
+                oo = ox if axis == 0 else (oy if axis == 1 else oz)
+                if d > 1e-12:
+                    tt = (room[axis + 3] - oo) / d
+                    f = 2 * axis + 1
+                elif d < -1e-12:
+                    tt = (room[axis] - oo) / d
+                    f = 2 * axis
+                else:
+                    continue
+                if tt < best:
+                    best = tt
+                    face = f
+            kind = 0  # 0 room, 1 box, 2 sphere, 3 capsule
+            which = face
+            # --- oriented boxes (slab test in the box frame)
+            for i in range(boxes.shape[0]):
+                b = boxes[i]
+                px, py, pz = ox - b[0], oy - b[1], oz - b[2]
+                tnear = -np.inf
+                tfar = np.inf
+                near_axis = 0
+                hit = True
+                for axis in range(3):
+                    r0 = b[3 + axis]
+                    r1 = b[6 + axis]
+                    r2 = b[9 + axis]  # column `axis` of world-from-box = box axis in world
+                    lo = r0 * px + r1 * py + r2 * pz
+                    ld = r0 * dx + r1 * dy + r2 * dz
+                    half = b[12 + axis]
+                    if abs(ld) < 1e-12:
+                        if lo < -half or lo > half:
+                            hit = False
+                            break
+                        continue
+                    t1 = (-half - lo) / ld
+                    t2 = (half - lo) / ld
+                    if t1 > t2:
+                        t1, t2 = t2, t1
+                    if t1 > tnear:
+                        tnear = t1
+                        near_axis = axis
+                    if t2 < tfar:
+                        tfar = t2
+                if hit and tnear <= tfar and tnear > 1e-6 and tnear < best:
+                    best = tnear
+                    kind = 1
+                    which = i * 3 + near_axis
+            # --- spheres
+            for i in range(spheres.shape[0]):
+                s = spheres[i]
+                px, py, pz = ox - s[0], oy - s[1], oz - s[2]
+                a = dx * dx + dy * dy + dz * dz
+                bb = 2.0 * (dx * px + dy * py + dz * pz)
+                c = px * px + py * py + pz * pz - s[3] * s[3]
+                disc = bb * bb - 4 * a * c
+                if disc >= 0:
+                    tt = (-bb - math.sqrt(disc)) / (2 * a)
+                    if tt > 1e-6 and tt < best:
+                        best = tt
+                        kind = 2
+                        which = i
+            # --- vertical capsules: a cylinder with hemispherical caps
+            for i in range(capsules.shape[0]):
+                cap = capsules[i]
+                rad = cap[4]
+                z_lo = cap[2] + rad
+                z_hi = cap[3] - rad
+                px, py = ox - cap[0], oy - cap[1]
+                a = dx * dx + dy * dy
+                if a > 1e-12:
+                    bb = 2.0 * (dx * px + dy * py)
+                    c = px * px + py * py - rad * rad
+                    disc = bb * bb - 4 * a * c
+                    if disc >= 0:
+                        tt = (-bb - math.sqrt(disc)) / (2 * a)
+                        zz = oz + tt * dz
+                        if tt > 1e-6 and tt < best and zz >= z_lo and zz <= z_hi:
+                            best = tt
+                            kind = 3
+                            which = i
+                for zc in (z_lo, z_hi):
+                    pz = oz - zc
+                    a3 = dx * dx + dy * dy + dz * dz
+                    bb = 2.0 * (dx * px + dy * py + dz * pz)
+                    c = px * px + py * py + pz * pz - rad * rad
+                    disc = bb * bb - 4 * a3 * c
+                    if disc >= 0:
+                        tt = (-bb - math.sqrt(disc)) / (2 * a3)
+                        zz = oz + tt * dz
+                        ok = zz <= z_lo if zc == z_lo else zz >= z_hi
+                        if ok and tt > 1e-6 and tt < best:
+                            best = tt
+                            kind = 3
+                            which = i
+            # --- shade the nearest hit
+            hx, hy, hz = ox + best * dx, oy + best * dy, oz + best * dz
+            obj = 0
+            if kind == 0:
+                axis = which // 2
+                sign = 1.0 if which % 2 == 0 else -1.0  # inward normal
+                nx = sign if axis == 0 else 0.0
+                ny = sign if axis == 1 else 0.0
+                nz = sign if axis == 2 else 0.0
+                if axis == 0:
+                    s_, t_ = hy, hz
+                elif axis == 1:
+                    s_, t_ = hx, hz
+                else:
+                    s_, t_ = hx, hy
+                tex = int(room_tex[which, 0])
+                size = room_tex[which, 1]
+            elif kind == 1:
+                i = which // 3
+                axis = which % 3
+                b = boxes[i]
+                px, py, pz = hx - b[0], hy - b[1], hz - b[2]
+                l0 = b[3] * px + b[6] * py + b[9] * pz
+                l1 = b[4] * px + b[7] * py + b[10] * pz
+                l2 = b[5] * px + b[8] * py + b[11] * pz
+                loc = (l0, l1, l2)
+                sign = 1.0 if loc[axis] > 0 else -1.0
+                nx = sign * b[3 + axis]
+                ny = sign * b[6 + axis]
+                nz = sign * b[9 + axis]
+                if axis == 0:
+                    s_, t_ = l1, l2
+                elif axis == 1:
+                    s_, t_ = l0, l2
+                else:
+                    s_, t_ = l0, l1
+                tex = int(b[15])
+                size = b[16]
+                obj = int(b[17])
+            elif kind == 2:
+                s = spheres[which]
+                px, py, pz = (hx - s[0]) / s[3], (hy - s[1]) / s[3], (hz - s[2]) / s[3]
+                nx, ny, nz = px, py, pz
+                s_ = math.atan2(py, px) * s[3]
+                t_ = math.asin(min(1.0, max(-1.0, pz))) * s[3]
+                tex = int(s[4])
+                size = s[5]
+                obj = int(s[6])
+            else:
+                cap = capsules[which]
+                rad = cap[4]
+                px, py = hx - cap[0], hy - cap[1]
+                z_lo = cap[2] + rad
+                z_hi = cap[3] - rad
+                pz = 0.0
+                if hz < z_lo:
+                    pz = hz - z_lo
+                elif hz > z_hi:
+                    pz = hz - z_hi
+                nrm = math.sqrt(px * px + py * py + pz * pz) + 1e-12
+                nx, ny, nz = px / nrm, py / nrm, pz / nrm
+                s_ = math.atan2(py, px) * rad
+                t_ = hz
+                tex = int(cap[5])
+                size = cap[6]
+                obj = int(cap[7])
+            albedo = _sample(textures, tex, s_, t_, size)
+            lam = nx * light[0] + ny * light[1] + nz * light[2]
+            if lam < 0:
+                lam = 0.0
+            shade = (ambient + (1.0 - ambient) * lam) * gain
+            rgb_out[v, u, 0] = albedo[0] * shade
+            rgb_out[v, u, 1] = albedo[1] * shade
+            rgb_out[v, u, 2] = albedo[2] * shade
+            depth_out[v, u] = best
+            obj_out[v, u] = obj
