@@ -1,0 +1,92 @@
+"""The fast path against the slow float64 oracle (tests/oracle.py)."""
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+import oracle
+from akfs_log import AdaptiveSelector, SelectorConfig
+from akfs_log.synthetic import render_frames
+from helpers import make_frame, pose_from, textured_rgb
+
+TOL = 1e-5
+
+
+def assert_matches_oracle(frames, **params):
+    expected = oracle.select(frames, **params)
+    result = AdaptiveSelector(SelectorConfig(**params)).run(frames)
+    assert [d.is_keyframe for d in result.decisions] == [e["keyframe"] for e in expected]
+    for got, exp in zip(result.decisions, expected):
+        assert got.reason == exp["reason"]
+        assert got.reference_keyframe_index == exp["reference"]
+        assert got.error == pytest.approx(exp["error"], abs=TOL)
+        assert got.photo_error == pytest.approx(exp["photo"], abs=TOL)
+        assert got.ssim_error == pytest.approx(exp["ssim"], abs=TOL)
+        assert got.mask_ratio == pytest.approx(exp["mask_ratio"], abs=1e-9)
+        if not math.isnan(exp["threshold"]):
+            assert got.threshold == pytest.approx(exp["threshold"], abs=TOL)
+    return result
+
+
+@pytest.mark.parametrize("scene", ["walking", "elevator", "fast-rotation", "slow-pan"])
+def test_rendered_sequences_match_oracle(scene):
+    frames = [r.frame for r in render_frames(scene, frames=45, size=(160, 120), seed=3)]
+    result = assert_matches_oracle(frames)
+    assert result.keyframes >= 1
+
+
+def test_rendered_sequence_matches_oracle_in_paper_mode():
+    frames = [r.frame for r in render_frames("walking", frames=40, size=(128, 96), seed=1)]
+    assert_matches_oracle(frames, decay_mode="paper", theta0=0.03)
+
+
+@st.composite
+def sequences(draw):
+    h = draw(st.integers(12, 28))
+    w = draw(st.integers(12, 36))
+    n = draw(st.integers(2, 12))
+    seed = draw(st.integers(0, 2**31 - 1))
+    rng = np.random.default_rng(seed)
+    frames = []
+    pose = np.eye(4)
+    for i in range(n):
+        rgb = textured_rgb(h, w, seed + i if draw(st.booleans()) else seed)
+        depth = rng.uniform(0.5, 4.0, (h, w))
+        depth[rng.random((h, w)) < 0.1] = 0.0
+        depth[rng.random((h, w)) < 0.05] = np.nan
+        step = pose_from(rng.normal(0, draw(st.sampled_from([0.0, 0.02, 0.2, 1.5])), 3),
+                         rng.normal(0, draw(st.sampled_from([0.0, 0.05, 0.5])), 3))
+        pose = pose @ step
+        frames.append(make_frame(i, rgb, depth, pose))
+    params = dict(
+        theta0=draw(st.sampled_from([0.0, 0.02, 0.05, 0.2])),
+        window=draw(st.integers(1, 6)),
+        k=draw(st.sampled_from([0.0, 1.5, 3.0])),
+        decay=draw(st.sampled_from([0.5, 0.95, 1.0])),
+        decay_mode=draw(st.sampled_from(["refractory", "paper"])),
+        alpha=draw(st.sampled_from([0.7, 1.0, 0.0])),
+        beta=draw(st.sampled_from([0.3, 1.0])),
+    )
+    return frames, params
+
+
+@settings(max_examples=60, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(sequences())
+def test_random_sequences_match_oracle(case):
+    frames, params = case
+    assert_matches_oracle(frames, **params)
+
+
+def test_oracle_warp_agrees_on_nan_and_out_of_range_depth():
+    h, w = 10, 12
+    rgb = textured_rgb(h, w)
+    depth = np.full((h, w), 2.0)
+    depth[0, :] = np.nan
+    depth[1, :] = 1e5  # beyond MAX_DEPTH
+    depth[2, :] = 5e-4  # below MIN_DEPTH
+    frames = [make_frame(0, rgb, depth, np.eye(4)), make_frame(1, rgb, depth, np.eye(4))]
+    result = assert_matches_oracle(frames)
+    assert result.decisions[1].mask_ratio == pytest.approx((h - 3) / h)

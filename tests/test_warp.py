@@ -1,0 +1,74 @@
+"""Analytic checks of the forward warp (Algorithm 1)."""
+
+import numpy as np
+import pytest
+
+from akfs_log import CameraModel
+from akfs_log.warp import warp_image
+from helpers import pose_from, textured_rgb
+
+H, W = 48, 64
+CAM = CameraModel(W, H, 50.0, 50.0, (W - 1) / 2, (H - 1) / 2)
+
+
+def gray_image(seed=0):
+    return textured_rgb(H, W, seed)[..., 0].astype(np.float32) / 255.0
+
+
+def test_identity_pose_reproduces_image_with_full_mask():
+    img = gray_image()
+    depth = np.random.default_rng(1).uniform(0.5, 5.0, (H, W)).astype(np.float32)
+    warped, mask = warp_image(img, depth, CAM, np.eye(4), CAM, np.eye(4))
+    assert mask.all()
+    np.testing.assert_array_equal(warped, img)
+
+
+@pytest.mark.parametrize("tx, z", [(0.2, 2.0), (-0.12, 1.5), (0.5, 5.0)])
+def test_lateral_translation_shifts_by_fx_tx_over_z(tx, z):
+    img = gray_image()
+    depth = np.full((H, W), z, np.float32)
+    shift = CAM.fx * tx / z  # pixels; the current camera moved +tx, so content moves left
+    assert shift == pytest.approx(round(shift))
+    s = int(round(shift))
+    warped, mask = warp_image(img, depth, CAM, np.eye(4), CAM, pose_from(translation=(tx, 0, 0)))
+    if s > 0:
+        np.testing.assert_array_equal(warped[:, : W - s], img[:, s:])
+        assert mask[:, : W - s].all() and not mask[:, W - s :].any()
+    else:
+        np.testing.assert_array_equal(warped[:, -s:], img[:, : W + s])
+        assert mask[:, -s:].all() and not mask[:, : -s].any()
+
+
+def test_pure_rotation_needs_no_depth():
+    img = gray_image(2)
+    pose = pose_from(rotvec=(0.02, -0.15, 0.05))
+    # any depth gives the same targets; a constant one also keeps the z-buffer's order among
+    # sources that collide on one target pixel (z' scales with z)
+    near = np.full((H, W), 0.7, np.float32)
+    far = np.full((H, W), 30.0, np.float32)
+    w1, m1 = warp_image(img, near, CAM, np.eye(4), CAM, pose)
+    w2, m2 = warp_image(img, far, CAM, np.eye(4), CAM, pose)
+    assert m1.mean() > 0.5
+    np.testing.assert_array_equal(m1, m2)
+    np.testing.assert_array_equal(w1, w2)
+
+
+def test_points_behind_the_camera_are_masked():
+    img = gray_image()
+    depth = np.full((H, W), 1.0, np.float32)
+    # the current camera stands 2 m in front of the keyframe camera, looking the same way:
+    # every keyframe point (z = 1) is behind it
+    warped, mask = warp_image(img, depth, CAM, np.eye(4), CAM, pose_from(translation=(0, 0, 2.0)))
+    assert not mask.any()
+    assert not warped.any()
+
+
+def test_zbuffer_keeps_the_nearest_surface():
+    img = np.zeros((H, W), np.float32)
+    depth = np.full((H, W), 4.0, np.float32)
+    img[:, 20:30] = 1.0  # a near strip at 1 m in front of a far wall
+    depth[:, 20:30] = 1.0
+    # moving right makes the near strip slide left over the far wall behind it
+    warped, mask = warp_image(img, depth, CAM, np.eye(4), CAM, pose_from(translation=(0.1, 0, 0)))
+    shift_near = int(round(CAM.fx * 0.1 / 1.0))  # 5 px
+    np.testing.assert_array_equal(warped[:, 20 - shift_near : 30 - shift_near], 1.0)
