@@ -28,17 +28,18 @@ CAPSULE_COLS = 8
 @njit(cache=True, nogil=True, inline="always")
 def _sample(textures, tex, s, t, tex_size):
     """Bilinear, wrapping texture lookup; ``s, t`` in metres, one tile = ``tex_size`` metres."""
-    n = textures.shape[1]
+    n = textures.shape[1]  # a power of two: wrapping is a bit mask
+    m = n - 1
     fs = s / tex_size * n - 0.5
     ft = t / tex_size * n - 0.5
-    i0 = math.floor(fs)
-    j0 = math.floor(ft)
-    a = fs - i0
-    b = ft - j0
-    i0 = i0 % n
-    j0 = j0 % n
-    i1 = (i0 + 1) % n
-    j1 = (j0 + 1) % n
+    fi = math.floor(fs)
+    fj = math.floor(ft)
+    a = fs - fi
+    b = ft - fj
+    i0 = np.int64(fi) & m
+    j0 = np.int64(fj) & m
+    i1 = (i0 + 1) & m
+    j1 = (j0 + 1) & m
     w00 = (1 - a) * (1 - b)
     w01 = a * (1 - b)
     w10 = (1 - a) * b
@@ -50,19 +51,38 @@ def _sample(textures, tex, s, t, tex_size):
             w00 * t00[2] + w01 * t01[2] + w10 * t10[2] + w11 * t11[2])
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, fastmath=True)
 def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, capsules,
            textures, light, ambient, gain, rgb_out, depth_out, obj_out):
     """Render one view into ``rgb_out`` (HxWx3 float32, 0..255 before gain clipping),
     ``depth_out`` (HxW float32, camera z) and ``obj_out`` (HxW int32 object ids)."""
     ox, oy, oz = o[0], o[1], o[2]
+    # per-frame constants: the ray origin is the same for every pixel
+    nb = boxes.shape[0]
+    box_lo = np.empty((nb, 3))
+    box_c = np.empty(nb)  # |o - c|^2 - r_bound^2 of each box's bounding sphere
+    for i in range(nb):
+        b = boxes[i]
+        px, py, pz = ox - b[0], oy - b[1], oz - b[2]
+        for axis in range(3):
+            box_lo[i, axis] = b[3 + axis] * px + b[6 + axis] * py + b[9 + axis] * pz
+        box_c[i] = px * px + py * py + pz * pz - (b[12] ** 2 + b[13] ** 2 + b[14] ** 2)
+    ns = spheres.shape[0]
+    sph_p = np.empty((ns, 3))
+    sph_c = np.empty(ns)
+    for i in range(ns):
+        s = spheres[i]
+        sph_p[i, 0], sph_p[i, 1], sph_p[i, 2] = ox - s[0], oy - s[1], oz - s[2]
+        sph_c[i] = sph_p[i, 0] ** 2 + sph_p[i, 1] ** 2 + sph_p[i, 2] ** 2 - s[3] * s[3]
+    xcs = (np.arange(width) - cx) / fx
     for v in range(height):
+        yc = (v - cy) / fy
         for u in range(width):
-            xc = (u - cx) / fx
-            yc = (v - cy) / fy
+            xc = xcs[u]
             dx = R[0, 0] * xc + R[0, 1] * yc + R[0, 2]
             dy = R[1, 0] * xc + R[1, 1] * yc + R[1, 2]
             dz = R[2, 0] * xc + R[2, 1] * yc + R[2, 2]
+            dd = dx * dx + dy * dy + dz * dz
             # --- the room: where the ray leaves the box it starts in
             best = np.inf
             face = -1
@@ -82,28 +102,29 @@ def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, 
                     face = f
             kind = 0  # 0 room, 1 box, 2 sphere, 3 capsule
             which = face
-            # --- oriented boxes (slab test in the box frame)
-            for i in range(boxes.shape[0]):
+            # --- oriented boxes (bounding-sphere reject, then the slab test in the box frame)
+            for i in range(nb):
                 b = boxes[i]
                 px, py, pz = ox - b[0], oy - b[1], oz - b[2]
+                bb = dx * px + dy * py + dz * pz
+                if bb * bb - dd * box_c[i] < 0 or (bb > 0 and box_c[i] > 0):
+                    continue
                 tnear = -np.inf
                 tfar = np.inf
                 near_axis = 0
                 hit = True
                 for axis in range(3):
-                    r0 = b[3 + axis]
-                    r1 = b[6 + axis]
-                    r2 = b[9 + axis]  # column `axis` of world-from-box = box axis in world
-                    lo = r0 * px + r1 * py + r2 * pz
-                    ld = r0 * dx + r1 * dy + r2 * dz
+                    lo = box_lo[i, axis]
+                    ld = b[3 + axis] * dx + b[6 + axis] * dy + b[9 + axis] * dz
                     half = b[12 + axis]
                     if abs(ld) < 1e-12:
                         if lo < -half or lo > half:
                             hit = False
                             break
                         continue
-                    t1 = (-half - lo) / ld
-                    t2 = (half - lo) / ld
+                    inv = 1.0 / ld
+                    t1 = (-half - lo) * inv
+                    t2 = (half - lo) * inv
                     if t1 > t2:
                         t1, t2 = t2, t1
                     if t1 > tnear:
@@ -116,15 +137,11 @@ def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, 
                     kind = 1
                     which = i * 3 + near_axis
             # --- spheres
-            for i in range(spheres.shape[0]):
-                s = spheres[i]
-                px, py, pz = ox - s[0], oy - s[1], oz - s[2]
-                a = dx * dx + dy * dy + dz * dz
-                bb = 2.0 * (dx * px + dy * py + dz * pz)
-                c = px * px + py * py + pz * pz - s[3] * s[3]
-                disc = bb * bb - 4 * a * c
+            for i in range(ns):
+                bb = 2.0 * (dx * sph_p[i, 0] + dy * sph_p[i, 1] + dz * sph_p[i, 2])
+                disc = bb * bb - 4 * dd * sph_c[i]
                 if disc >= 0:
-                    tt = (-bb - math.sqrt(disc)) / (2 * a)
+                    tt = (-bb - math.sqrt(disc)) / (2 * dd)
                     if tt > 1e-6 and tt < best:
                         best = tt
                         kind = 2

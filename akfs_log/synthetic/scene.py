@@ -18,6 +18,7 @@ DEPTH_MAX = 7.0
 DEPTH_FACTOR = 5000.0  # TUM: depth PNG value / 5000 = metres
 DISCONTINUITY = 0.03  # relative depth jump to a 4-neighbour that invalidates a pixel
 IMAGE_NOISE = 2.0  # std of additive image noise, in 8-bit grey levels
+NOISE_BANK = 1 << 22  # standard normals drawn once per renderer
 
 
 def kinect_sigma(z: np.ndarray | float) -> np.ndarray | float:
@@ -136,6 +137,9 @@ class Renderer:
         self.noise = noise
         self.motion_blur = motion_blur
         self.rng = np.random.default_rng(seed)
+        # Gaussian noise is drawn once into a bank and read at a random offset per image: drawing
+        # 1.2 M normals per 640x480 frame would cost more than rendering it.
+        self._noise_bank = self.rng.standard_normal(NOISE_BANK, dtype=np.float32) if noise else None
         self._textures = texture_atlas()
         self._room, self._room_tex = scene.room_table()
         self._light = np.array(scene.light, dtype=np.float64)
@@ -150,6 +154,8 @@ class Renderer:
         pose = np.linalg.inv(self.scene.world_from_room) @ pose_world
         boxes, spheres, capsules = self.scene.geometry_at(t).tables()
         cam = self.camera
+        boxes = boxes[self._in_view(pose, boxes[:, :3], np.linalg.norm(boxes[:, 12:15], axis=1))]
+        spheres = spheres[self._in_view(pose, spheres[:, :3], spheres[:, 3])]
         raycast.render(
             np.ascontiguousarray(pose[:3, :3]), np.ascontiguousarray(pose[:3, 3]), cam.fx, cam.fy,
             cam.cx, cam.cy, cam.width, cam.height, self._room, self._room_tex, boxes, spheres,
@@ -157,6 +163,21 @@ class Renderer:
             self._rgb, self._depth, self._obj,
         )
         return self._rgb.copy(), self._depth.copy(), self._obj.copy()
+
+    def _in_view(self, pose: np.ndarray, centers: np.ndarray, radii: np.ndarray) -> np.ndarray:
+        """Which bounding spheres touch the view frustum (culling is exact: a culled primitive
+        cannot cover any pixel)."""
+        cam = self.camera
+        local = (centers - pose[:3, 3]) @ pose[:3, :3]  # camera coordinates
+        x, y, z = local[:, 0], local[:, 1], local[:, 2]
+        keep = z > -radii
+        # side planes through the optical centre, with outward unit normals
+        for a, b, sign in (((cam.width - 0.5 - cam.cx) / cam.fx, 0, 1), ((-0.5 - cam.cx) / cam.fx, 0, -1),
+                           ((cam.height - 0.5 - cam.cy) / cam.fy, 1, 1), ((-0.5 - cam.cy) / cam.fy, 1, -1)):
+            coord = x if b == 0 else y
+            # plane: coord = a * z; outside when sign * (coord - a z) / sqrt(1 + a^2) > r
+            keep &= sign * (coord - a * z) / np.sqrt(1 + a * a) <= radii
+        return keep
 
     def __iter__(self) -> Iterator[RenderedFrame]:
         scene = self.scene
@@ -176,24 +197,35 @@ class Renderer:
             acc += self.render_view(self.scene.pose_at(ts), ts)[0]
         return (acc / steps).astype(np.float32)
 
+    def _normals(self, shape: tuple[int, ...]) -> np.ndarray:
+        """Standard normals of ``shape`` read from the bank at a random offset (wrapping)."""
+        n = int(np.prod(shape))
+        bank = self._noise_bank
+        start = int(self.rng.integers(bank.size))
+        if start + n <= bank.size:
+            return bank[start:start + n].reshape(shape)
+        return np.concatenate([bank[start:], bank[: n - (bank.size - start)]]).reshape(shape)
+
     def _finish(self, index: int, t: float, pose: np.ndarray, rgb: np.ndarray, depth: np.ndarray,
                 obj: np.ndarray) -> RenderedFrame:
         rng = self.rng
         clean = depth
         if self.noise:
-            rgb = rgb + rng.standard_normal(rgb.shape, dtype=np.float32) * np.float32(IMAGE_NOISE)
+            rgb = rgb + self._normals(rgb.shape) * np.float32(IMAGE_NOISE)
             sigma = kinect_sigma(clean).astype(np.float32)
-            noisy = clean + sigma * rng.standard_normal(clean.shape, dtype=np.float32)
+            noisy = clean + sigma * self._normals(clean.shape)
         else:
             noisy = clean.copy()
         rgb8 = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
-        invalid = ~((clean > DEPTH_MIN) & (clean < DEPTH_MAX)) | _discontinuities(clean)
+        in_range = (clean > DEPTH_MIN) & (clean < DEPTH_MAX) & (noisy > DEPTH_MIN) & (noisy < DEPTH_MAX)
+        invalid = ~in_range | _discontinuities(clean)
         depth16 = np.clip(np.rint(noisy * DEPTH_FACTOR), 0, 65535).astype(np.uint16)
         depth16[invalid] = 0
         depth_m = depth16.astype(np.float32) / np.float32(DEPTH_FACTOR)
         stamp = self.scene.start_time + t
-        depth_time = stamp + float(rng.uniform(-0.008, 0.008))
-        frame = Frame(index, round(stamp * 1e9), rgb8, depth_m, pose, self.camera)
+        depth_time = round((stamp + float(rng.uniform(-0.008, 0.008))) * 1e6) / 1e6
+        # stamps are whole microseconds, as the TUM text files write them
+        frame = Frame(index, round(stamp * 1e6) * 1000, rgb8, depth_m, pose, self.camera)
         return RenderedFrame(frame, depth16, obj > 0, self.scene.phase_at(t), clean, depth_time)
 
 

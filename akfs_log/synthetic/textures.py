@@ -1,6 +1,6 @@
 """Textures for the synthetic scenes: real photographs bundled in the scikit-image wheel.
 
-Only images that ship inside the wheel are used (no downloads). Each becomes a 256x256 RGB tile,
+Only images that ship inside the wheel are used (no downloads). Each becomes a 128x128 RGB tile,
 lightly low-passed so that a tile seen from ~1 m is not aliased.
 """
 
@@ -12,7 +12,7 @@ import cv2
 import numpy as np
 from skimage import data
 
-TEXTURE_SIZE = 256
+TEXTURE_SIZE = 128
 
 # name -> (loader, RGB tint for grayscale photographs)
 _SOURCES = {
