@@ -1,0 +1,42 @@
+"""The interface every converter implements: an iterable of Frames that knows a little more."""
+
+from __future__ import annotations
+
+from collections import Counter
+from collections.abc import Iterator
+
+from akfs_log.frames import CameraModel, Frame
+
+
+class FrameSource:
+    """Iterate to get :class:`Frame` s in time order; streaming, memory does not grow with length.
+
+    ``len()`` is the number of frames that will be yielded when the format tells it up front
+    (``None`` from :meth:`length` otherwise); ``cameras`` the camera model(s); ``skipped`` counts
+    frames left out, by reason; :meth:`describe` what ``inspect`` prints.
+    """
+
+    format_name = "unknown"
+
+    def __iter__(self) -> Iterator[Frame]:
+        raise NotImplementedError
+
+    def length(self) -> int | None:
+        return None
+
+    def __len__(self) -> int:
+        n = self.length()
+        if n is None:
+            raise TypeError(f"{self.format_name} source does not know its length up front")
+        return n
+
+    @property
+    def cameras(self) -> list[CameraModel]:
+        raise NotImplementedError
+
+    @property
+    def skipped(self) -> Counter:
+        return Counter()
+
+    def describe(self) -> dict:
+        return {"format": self.format_name}

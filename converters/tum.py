@@ -1,0 +1,267 @@
+"""TUM RGB-D (and Bonn RGB-D Dynamic) dataset folders.
+
+Layout: ``rgb/``, ``depth/``, ``rgb.txt``, ``depth.txt``, ``groundtruth.txt`` (``#`` comment
+lines), optional ``associations.txt``. Depth PNGs are 16-bit, value / depth_scale = metres
+(5000 for TUM and Bonn), 0 = no data. RGB and depth are associated by nearest timestamp within
+``max_time_diff`` (TUM's associate.py: 0.02 s), each stamp used at most once. The pose at each rgb
+stamp is interpolated from the ground truth (linear translation, SLERP rotation); frames outside
+its time span or in a gap longer than ``max_gap`` get no pose and are skipped and counted.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+from collections import Counter
+from collections.abc import Iterator
+from decimal import Decimal, InvalidOperation
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation, Slerp
+
+from akfs_log.errors import InputError
+from akfs_log.frames import CameraModel, Frame, SourceRef
+
+from .base import FrameSource
+
+log = logging.getLogger(__name__)
+
+# name fragment -> (fx, fy, cx, cy, distortion k1 k2 p1 p2 k3), from the datasets' documentation
+PRESETS = {
+    "freiburg1": (517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)),
+    "freiburg2": (520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)),
+    "freiburg3": (535.4, 539.2, 320.1, 247.6, None),
+    "rgbd_bonn": (542.822841, 542.576870, 315.593520, 237.756098,
+                  (0.039903, -0.099343, -0.000730, -0.000144, 0.0)),
+}
+ROS_DEFAULT = (525.0, 525.0, 319.5, 239.5, None)
+DEPTH_SCALE = 5000.0
+MAX_GAP = 0.1  # s: a longer hole in the ground truth is not interpolated across
+
+
+def parse_stamp(text: str) -> int:
+    """A decimal seconds stamp as integer nanoseconds, without float rounding."""
+    try:
+        return int((Decimal(text) * 1_000_000_000).to_integral_value())
+    except InvalidOperation:
+        raise ValueError(f"not a timestamp: {text!r}") from None
+
+
+def read_list(path: Path, columns: int) -> list[tuple[int, int, list[str]]]:
+    """Rows ``(line number, stamp ns, fields after the stamp)`` of a TUM text file."""
+    try:
+        text = path.read_text(encoding="utf-8", errors="strict")
+    except FileNotFoundError:
+        raise InputError(f"{path}: file not found") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise InputError(f"{path}: cannot read: {exc}") from None
+    rows = []
+    for number, line in enumerate(text.splitlines(), start=1):
+        line = line.strip()
+        if not line or line.startswith("#"):
+            continue
+        fields = line.replace(",", " ").split()
+        if len(fields) < columns:
+            raise InputError(f"{path}:{number}: expected {columns} fields, got {len(fields)}")
+        try:
+            stamp = parse_stamp(fields[0])
+        except ValueError as exc:
+            raise InputError(f"{path}:{number}: {exc}") from None
+        rows.append((number, stamp, fields[1:]))
+    return rows
+
+
+def associate(a: list[int], b: list[int], max_diff_ns: int) -> list[tuple[int, int]]:
+    """Index pairs ``(i, j)`` matching stamps of ``a`` and ``b`` within ``max_diff_ns``: the
+    closest pairs first, each stamp used at most once (as TUM's associate.py); sorted by ``i``."""
+    b_arr = np.asarray(b, dtype=np.int64)
+    order = np.argsort(b_arr, kind="stable")
+    sorted_b = b_arr[order]
+    candidates = []
+    for i, t in enumerate(a):
+        lo = np.searchsorted(sorted_b, t - max_diff_ns, side="left")
+        hi = np.searchsorted(sorted_b, t + max_diff_ns, side="right")
+        for k in range(lo, hi):
+            candidates.append((abs(int(sorted_b[k]) - t), i, int(order[k])))
+    candidates.sort()
+    used_a, used_b, pairs = set(), set(), []
+    for _, i, j in candidates:
+        if i not in used_a and j not in used_b:
+            used_a.add(i)
+            used_b.add(j)
+            pairs.append((i, j))
+    return sorted(pairs)
+
+
+class PoseInterpolator:
+    """Camera-to-world pose at any stamp from TUM ground-truth rows (ns stamps)."""
+
+    def __init__(self, stamps_ns: np.ndarray, poses7: np.ndarray, max_gap: float = MAX_GAP,
+                 name: str = "groundtruth.txt") -> None:
+        if len(stamps_ns) < 2:
+            raise InputError(f"{name}: needs at least two poses to interpolate")
+        if np.any(np.diff(stamps_ns) <= 0):
+            bad = int(np.argmax(np.diff(stamps_ns) <= 0)) + 1
+            raise InputError(f"{name}: timestamps are not strictly increasing at pose {bad + 1}")
+        quats = poses7[:, 3:7]
+        norms = np.linalg.norm(quats, axis=1)
+        if not np.all(np.isfinite(poses7)):
+            raise InputError(f"{name}: pose {int(np.argmax(~np.isfinite(poses7).all(1))) + 1} "
+                             "has NaN or infinite values")
+        if np.any(np.abs(norms - 1.0) > 1e-2):
+            bad = int(np.argmax(np.abs(norms - 1.0) > 1e-2))
+            raise InputError(f"{name}: quaternion of pose {bad + 1} has norm {norms[bad]:.4f}, "
+                             "far from 1")
+        self.t = (stamps_ns - stamps_ns[0]).astype(np.float64) / 1e9
+        self.t0 = int(stamps_ns[0])
+        self.xyz = poses7[:, :3]
+        self.slerp = Slerp(self.t, Rotation.from_quat(quats / norms[:, None]))
+        self.max_gap = max_gap
+
+    def __call__(self, stamp_ns: int) -> tuple[np.ndarray | None, str | None]:
+        """``(pose, None)`` or ``(None, reason)`` when the stamp cannot be interpolated."""
+        t = (stamp_ns - self.t0) / 1e9
+        if t < self.t[0] or t > self.t[-1]:
+            return None, "outside ground truth"
+        k = int(np.searchsorted(self.t, t, side="right"))
+        k = min(max(k, 1), len(self.t) - 1)
+        if self.t[k] - self.t[k - 1] > self.max_gap:
+            return None, "ground-truth gap"
+        a = (t - self.t[k - 1]) / (self.t[k] - self.t[k - 1])
+        pose = np.eye(4)
+        pose[:3, :3] = self.slerp([t]).as_matrix()[0]
+        pose[:3, 3] = (1 - a) * self.xyz[k - 1] + a * self.xyz[k]
+        return pose, None
+
+
+def _safe_path(root: Path, relative: str, where: str) -> Path:
+    rel = Path(relative)
+    if rel.is_absolute() or ".." in rel.parts:
+        raise InputError(f"{where}: path {relative!r} leaves the dataset folder; only paths "
+                         "inside it are allowed")
+    return root / rel
+
+
+class TumSource(FrameSource):
+    """Frames of a TUM/Bonn-layout folder."""
+
+    format_name = "tum"
+
+    def __init__(self, path: str | Path, intrinsics: tuple[float, float, float, float] | None = None,
+                 depth_scale: float | None = None, max_time_diff: float = 0.02,
+                 max_gap: float = MAX_GAP) -> None:
+        self.root = Path(path)
+        if not (self.root / "rgb.txt").is_file():
+            raise InputError(f"{self.root}: not a TUM folder (no rgb.txt)")
+        self.max_time_diff = max_time_diff
+        self._camera_source, fx, fy, cx, cy, dist, scale = self._intrinsics(intrinsics)
+        self.depth_scale = float(depth_scale or scale)
+        self._fxy = (fx, fy, cx, cy, dist)
+        self._pairs = self._associate()
+        gt_rows = read_list(self.root / "groundtruth.txt", 8)
+        stamps = np.array([s for _, s, _ in gt_rows], dtype=np.int64)
+        try:
+            values = np.array([[float(v) for v in f[:7]] for _, _, f in gt_rows], dtype=np.float64)
+        except ValueError:
+            raise InputError(f"{self.root / 'groundtruth.txt'}: a pose value is not a number") from None
+        self._poses = PoseInterpolator(stamps, values.reshape(-1, 7), max_gap,
+                                       str(self.root / "groundtruth.txt"))
+        self._skipped: Counter = Counter()
+        self._camera: CameraModel | None = None
+
+    def _intrinsics(self, override):
+        camera_json = self.root / "camera.json"
+        name = self.root.resolve().name
+        if override is not None:
+            fx, fy, cx, cy = override
+            return "--intrinsics", fx, fy, cx, cy, None, DEPTH_SCALE
+        if camera_json.is_file():
+            try:
+                c = json.loads(camera_json.read_text())
+                return ("camera.json", float(c["fx"]), float(c["fy"]), float(c["cx"]),
+                        float(c["cy"]), c.get("distortion"), float(c.get("depth_scale", DEPTH_SCALE)))
+            except (ValueError, KeyError, TypeError) as exc:
+                raise InputError(f"{camera_json}: not a valid camera file ({exc})") from None
+        for key, (fx, fy, cx, cy, dist) in PRESETS.items():
+            if key in name:
+                return f"preset {key}", fx, fy, cx, cy, dist, DEPTH_SCALE
+        log.warning("%s: unknown dataset, using the ROS default intrinsics 525, 525, 319.5, "
+                    "239.5; pass --intrinsics fx,fy,cx,cy if they are wrong", name)
+        return "ROS default", *ROS_DEFAULT, DEPTH_SCALE
+
+    def _associate(self) -> list[tuple[int, str, int, str]]:
+        assoc = self.root / "associations.txt"
+        if assoc.is_file():
+            rows = read_list(assoc, 4)
+            pairs = []
+            for number, stamp, fields in rows:
+                try:
+                    depth_stamp = parse_stamp(fields[1])
+                except ValueError as exc:
+                    raise InputError(f"{assoc}:{number}: {exc}") from None
+                pairs.append((stamp, fields[0], depth_stamp, fields[2]))
+            return pairs
+        rgb = read_list(self.root / "rgb.txt", 2)
+        depth = read_list(self.root / "depth.txt", 2)
+        for name, rows in (("rgb.txt", rgb), ("depth.txt", depth)):
+            stamps = [s for _, s, _ in rows]
+            for k in range(1, len(stamps)):
+                if stamps[k] <= stamps[k - 1]:
+                    raise InputError(f"{self.root / name}:{rows[k][0]}: timestamp is not after "
+                                     "the previous one (duplicate or out of order)")
+        pairs = associate([s for _, s, _ in rgb], [s for _, s, _ in depth],
+                          round(self.max_time_diff * 1e9))
+        self._unmatched = len(rgb) - len(pairs)
+        return [(rgb[i][1], rgb[i][2][0], depth[j][1], depth[j][2][0]) for i, j in pairs]
+
+    def length(self) -> int | None:
+        return len(self._pairs)  # an upper bound before poses are checked; exact without gaps
+
+    @property
+    def cameras(self) -> list[CameraModel]:
+        return [self._camera] if self._camera is not None else []
+
+    @property
+    def skipped(self) -> Counter:
+        return self._skipped
+
+    def describe(self) -> dict:
+        return {"format": "tum", "path": str(self.root), "pairs": len(self._pairs),
+                "intrinsics_source": self._camera_source, "depth_scale": self.depth_scale,
+                "pose_source": "groundtruth.txt (linear + SLERP)"}
+
+    def _read(self, relative: str, flags: int, where: str) -> np.ndarray:
+        path = _safe_path(self.root, relative, where)
+        if not path.is_file():
+            raise InputError(f"{where}: image {relative} not found")
+        image = cv2.imread(str(path), flags)
+        if image is None:
+            raise InputError(f"{where}: {relative} is not a readable PNG/JPEG (truncated or corrupt)")
+        return image
+
+    def __iter__(self) -> Iterator[Frame]:
+        self._skipped = Counter()
+        index = 0
+        for rgb_ns, rgb_rel, depth_ns, depth_rel in self._pairs:
+            pose, reason = self._poses(rgb_ns)
+            if pose is None:
+                self._skipped[reason] += 1
+                continue
+            bgr = self._read(rgb_rel, cv2.IMREAD_COLOR, str(self.root / "rgb.txt"))
+            raw = self._read(depth_rel, cv2.IMREAD_UNCHANGED, str(self.root / "depth.txt"))
+            if raw.ndim != 2 or raw.dtype != np.uint16:
+                raise InputError(f"{self.root / depth_rel}: depth must be a 16-bit single-channel "
+                                 f"PNG, got {raw.dtype} with shape {raw.shape}")
+            if self._camera is None:
+                fx, fy, cx, cy, dist = self._fxy
+                h, w = raw.shape
+                self._camera = CameraModel(w, h, fx, fy, cx, cy,
+                                           tuple(dist) if dist is not None else None)
+            depth = raw.astype(np.float32) / np.float32(self.depth_scale)
+            source = SourceRef(rgb_topic=rgb_rel, rgb_log_time=rgb_ns, depth_topic=depth_rel,
+                               depth_log_time=depth_ns)
+            yield Frame(index, rgb_ns, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth, pose,
+                        self._camera, source)
+            index += 1
