@@ -9,6 +9,7 @@ import functools
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 
 import click
 from rich.console import Console
@@ -16,11 +17,11 @@ from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, T
 from rich.table import Table
 
 from . import __version__
-from .errors import AkfsError
+from .errors import AkfsError, ConfigError
 from .selector import AdaptiveSelector, SelectionResult, SelectorConfig
 
 console = Console(stderr=True)
-out = Console()
+stdout = Console()
 
 _DEFAULTS = SelectorConfig()
 
@@ -92,7 +93,7 @@ def print_summary(result: SelectionResult, seconds: float, title: str) -> None:
     indices = result.keyframe_indices
     shown = ", ".join(map(str, indices[:30])) + (" …" if len(indices) > 30 else "")
     table.add_row("keyframe indices", shown)
-    out.print(table)
+    stdout.print(table)
 
 
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
@@ -101,30 +102,97 @@ def main() -> None:
     """Compress and explain RGB-D robot logs by adaptive keyframe selection."""
 
 
-@main.command()
-@selector_options
-@click.option("--frames", type=click.IntRange(2, 10000), default=120, show_default=True,
-              help="Number of synthetic frames to render.")
-@click.option("--scene", default="walking", show_default=True, help="Synthetic scene to render.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
-@handle_errors
-def demo(frames: int, scene: str, quiet: bool, **kwargs) -> None:
-    """Run the adaptive selector on a synthetic RGB-D sequence and print the selection."""
-    from .synthetic import render_frames
+def _size(value: str) -> tuple[int, int]:
+    try:
+        w, h = (int(v) for v in value.lower().split("x"))
+    except ValueError:
+        raise click.BadParameter(f"expected WIDTHxHEIGHT such as 640x480, got {value!r}") from None
+    if not (8 <= w <= 4096 and 8 <= h <= 4096):
+        raise click.BadParameter(f"each side must be within 8..4096, got {value!r}")
+    return w, h
 
-    config = config_from(kwargs)
-    selector = AdaptiveSelector(config)
-    rendered = render_frames(scene, frames=frames, size=(320, 240), seed=0)
+
+def _run_selector(selector: AdaptiveSelector, frames, total: int | None, label: str,
+                  quiet: bool) -> tuple[SelectionResult, float]:
     selector.reset()
     decisions = []
+    keyframes = 0
     start = time.perf_counter()
     with progress_bar(quiet) as progress:
-        task = progress.add_task(f"demo: {scene}", total=frames, rate="", keyframes=0)
-        for i, item in enumerate(rendered, start=1):
-            decision = selector.update(item.frame)
+        task = progress.add_task(label, total=total, rate="", keyframes=0)
+        for i, frame in enumerate(frames, start=1):
+            decision = selector.update(frame)
             decisions.append(decision)
+            keyframes += decision.is_keyframe
             rate = f"{i / (time.perf_counter() - start):.1f} fr/s"
-            progress.update(task, advance=1, rate=rate,
-                            keyframes=sum(d.is_keyframe for d in decisions))
-    print_summary(SelectionResult(decisions), time.perf_counter() - start,
-                  f"akfs-log demo: synthetic scene '{scene}' (rendered on the fly)")
+            progress.update(task, advance=1, rate=rate, keyframes=keyframes)
+    return SelectionResult(decisions), time.perf_counter() - start
+
+
+@main.command()
+@selector_options
+@click.option("--sample", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="TUM-layout folder to run on (default: the shipped sample).")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@handle_errors
+def demo(sample: Path | None, quiet: bool, **kwargs) -> None:
+    """Run the adaptive selector on the shipped sample sequence and print the selection."""
+    from .converters.tum import TumSource
+    from .samples import sample_path
+
+    config = config_from(kwargs)
+    folder = sample or sample_path()
+    source = TumSource(folder)
+    result, seconds = _run_selector(AdaptiveSelector(config), source, source.length(),
+                                    f"demo: {folder.name}", quiet)
+    print_summary(result, seconds, f"akfs-log demo on {folder}")
+
+
+@main.command()
+@click.argument("out", type=click.Path(path_type=Path))
+@click.option("--scene", default="walking", show_default=True,
+              help="static, slow-pan, fast-rotation, walking, lights, elevator or tum-fr1-xyz.")
+@click.option("--frames", type=click.IntRange(1, 100000), default=None,
+              help="Number of frames (default: the scene's own length).")
+@click.option("--size", "size", default="640x480", show_default=True, help="Image size WxH.")
+@click.option("--seed", type=int, default=0, show_default=True, help="Noise seed.")
+@click.option("--no-noise", is_flag=True, help="Render without image and depth noise.")
+@click.option("--motion-blur", is_flag=True, help="Blur proportional to image motion.")
+@click.option("--trajectory-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
+              help="Folder of the freiburg1_xyz trajectories (tum-fr1-xyz scene); default "
+                   "../shared/data/trajectories of the source tree.")
+@click.option("--force", is_flag=True, help="Replace OUT if it exists.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@handle_errors
+def synth(out: Path, scene: str, frames: int | None, size: str, seed: int, no_noise: bool,
+          motion_blur: bool, trajectory_dir: Path | None, force: bool, quiet: bool) -> None:
+    """Render a synthetic RGB-D scene with ground truth into a TUM-layout folder OUT."""
+    from .synthetic import Renderer, build_scene, kinect_camera
+    from .synthetic.writer import write_tum_folder
+
+    try:
+        width, height = _size(size)
+    except click.BadParameter as exc:
+        raise ConfigError(f"--size: {exc.message}") from None
+    options = {"trajectory_dir": trajectory_dir} if scene == "tum-fr1-xyz" else {}
+    if trajectory_dir is not None and scene != "tum-fr1-xyz":
+        raise ConfigError("--trajectory-dir only applies to --scene tum-fr1-xyz")
+    built = build_scene(scene, frames, **options)
+    renderer = Renderer(built, kinect_camera(width, height), seed=seed, noise=not no_noise,
+                        motion_blur=motion_blur)
+    total = len(built.times)
+    start = time.perf_counter()
+    with progress_bar(quiet) as progress:
+        task = progress.add_task(f"synth: {scene}", total=total, rate="", keyframes="-")
+        done = 0
+
+        def tick(_item) -> None:
+            nonlocal done
+            done += 1
+            progress.update(task, advance=1,
+                            rate=f"{done / (time.perf_counter() - start):.1f} fr/s")
+
+        write_tum_folder(renderer, out, seed, force=force, progress=tick)
+    seconds = time.perf_counter() - start
+    message = f"wrote {out}: {total} frames of '{scene}' at {width}x{height} in {seconds:.1f} s"
+    stdout.print(message, highlight=False)

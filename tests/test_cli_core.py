@@ -15,9 +15,10 @@ def test_help_lists_the_commands():
 
 
 def test_demo_prints_a_selection_summary():
-    result = CliRunner().invoke(main, ["demo", "--frames", "30", "--quiet"])
+    result = CliRunner().invoke(main, ["demo", "--quiet"])
     assert result.exit_code == 0, result.output
     assert "keyframes" in result.output and "KFCR" in result.output
+    assert "walking_160x120" in result.output  # the shipped sample
 
 
 def test_bad_option_value_exits_2_without_traceback():
