@@ -21,9 +21,10 @@ def test_demo_prints_a_selection_summary():
     assert "walking_160x120" in result.output  # the shipped sample
 
 
-def test_bad_option_value_exits_2_without_traceback():
+def test_bad_option_value_exits_2_without_traceback(tmp_path):
+    # outside the source tree, so `-m akfs_log` runs the installed package
     result = subprocess.run([sys.executable, "-m", "akfs_log", "demo", "--theta0", "-1"],
-                            capture_output=True, text=True)
+                            capture_output=True, text=True, cwd=tmp_path)
     assert result.returncode == 2
     assert "theta0" in result.stderr
     assert "Traceback" not in result.stderr + result.stdout

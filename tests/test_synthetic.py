@@ -100,9 +100,10 @@ def test_existing_output_needs_force_and_bad_size_is_a_usage_error(tmp_path):
 
 @pytest.mark.parametrize("scene, k, t", [("slow-pan", 0, 20), ("walking", 10, 16),
                                          ("tum-fr1-xyz", 0, 25)])
-def test_warping_with_true_depth_and_poses_reproduces_the_frame(scene, k, t):
+def test_warping_with_true_depth_and_poses_reproduces_the_frame(scene, k, t, shared_data):
+    options = {"trajectory_dir": shared_data / "trajectories"} if scene == "tum-fr1-xyz" else {}
     # 320x240: below that, nearest-pixel resampling of the textures alone costs ~0.03
-    frames = list(render_frames(scene, frames=t + 1, size=(320, 240), noise=False))
+    frames = list(render_frames(scene, frames=t + 1, size=(320, 240), noise=False, **options))
     a, b = frames[k], frames[t]
     args = (a.frame.depth, a.frame.camera, a.frame.pose, b.frame.camera, b.frame.pose)
     warped, mask = warp_image(to_gray(a.frame.rgb), *args)
@@ -139,7 +140,8 @@ def test_depth_noise_follows_the_kinect_axial_model(distance):
 
 def test_rendered_poses_follow_the_real_tum_trajectory(shared_data):
     traj = shared_data / "trajectories"
-    rendered = list(render_frames("tum-fr1-xyz", frames=40, size=(32, 24), noise=False))
+    rendered = list(render_frames("tum-fr1-xyz", frames=40, size=(32, 24), noise=False,
+                                  trajectory_dir=traj))
     gt = np.loadtxt(traj / "freiburg1_xyz-groundtruth.txt")
     stamps = np.loadtxt(traj / "freiburg1_xyz-rgbdslam.txt")[:, 0]
     stamps = stamps[(stamps >= gt[0, 0]) & (stamps <= gt[-1, 0])][:40]

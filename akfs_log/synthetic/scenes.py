@@ -240,7 +240,14 @@ def scene_trajectory(frames: int, trajectory: Path, stamps: Path | None = None,
 
 
 def _shared_trajectories() -> Path:
-    return Path(__file__).resolve().parents[2].parent / "shared" / "data" / "trajectories"
+    """``../shared/data/trajectories`` of a source checkout: beside the source tree of an
+    editable install, else relative to the working directory (the repository root)."""
+    candidates = [Path(__file__).resolve().parents[2].parent, Path.cwd().resolve().parent]
+    for base in candidates:
+        folder = base / "shared" / "data" / "trajectories"
+        if folder.is_dir():
+            return folder
+    return candidates[-1] / "shared" / "data" / "trajectories"
 
 
 def scene_tum_fr1_xyz(frames: int, trajectory_dir: Path | None = None) -> Scene:
