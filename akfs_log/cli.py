@@ -114,19 +114,21 @@ def _size(value: str) -> tuple[int, int]:
 
 def _run_selector(selector: AdaptiveSelector, frames, total: int | None, label: str,
                   quiet: bool) -> tuple[SelectionResult, float]:
-    selector.reset()
-    decisions = []
-    keyframes = 0
+    """``selector.run`` under a progress bar; returns the result and the wall time."""
     start = time.perf_counter()
+    done = keyframes = 0
     with progress_bar(quiet) as progress:
         task = progress.add_task(label, total=total, rate="", keyframes=0)
-        for i, frame in enumerate(frames, start=1):
-            decision = selector.update(frame)
-            decisions.append(decision)
+
+        def tick(decision) -> None:
+            nonlocal done, keyframes
+            done += 1
             keyframes += decision.is_keyframe
-            rate = f"{i / (time.perf_counter() - start):.1f} fr/s"
+            rate = f"{done / (time.perf_counter() - start):.1f} fr/s"
             progress.update(task, advance=1, rate=rate, keyframes=keyframes)
-    return SelectionResult(decisions), time.perf_counter() - start
+
+        result = selector.run(frames, progress=tick)
+    return result, time.perf_counter() - start
 
 
 @main.command()

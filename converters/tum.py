@@ -49,10 +49,11 @@ def parse_stamp(text: str) -> int:
         raise ValueError(f"not a timestamp: {text!r}") from None
 
 
-def read_list(path: Path, columns: int) -> list[tuple[int, int, list[str]]]:
-    """Rows ``(line number, stamp ns, fields after the stamp)`` of a TUM text file."""
+def iter_rows(path: Path, columns: int) -> list[tuple[int, list[str]]]:
+    """``(line number, fields)`` of the data lines of a TUM text file (``#`` comments, blank
+    lines, extra spaces, commas and CRLF tolerated); each row has at least ``columns`` fields."""
     try:
-        text = path.read_text(encoding="utf-8", errors="strict")
+        text = Path(path).read_text(encoding="utf-8", errors="strict")
     except FileNotFoundError:
         raise InputError(f"{path}: file not found") from None
     except (OSError, UnicodeDecodeError) as exc:
@@ -65,6 +66,14 @@ def read_list(path: Path, columns: int) -> list[tuple[int, int, list[str]]]:
         fields = line.replace(",", " ").split()
         if len(fields) < columns:
             raise InputError(f"{path}:{number}: expected {columns} fields, got {len(fields)}")
+        rows.append((number, fields))
+    return rows
+
+
+def read_list(path: Path, columns: int) -> list[tuple[int, int, list[str]]]:
+    """Rows ``(line number, stamp ns, fields after the stamp)`` of a TUM text file."""
+    rows = []
+    for number, fields in iter_rows(path, columns):
         try:
             stamp = parse_stamp(fields[0])
         except ValueError as exc:
@@ -193,6 +202,7 @@ class TumSource(FrameSource):
 
     def _associate(self) -> list[tuple[int, str, int, str]]:
         assoc = self.root / "associations.txt"
+        self._unmatched_rgb = 0
         if assoc.is_file():
             rows = read_list(assoc, 4)
             pairs = []
@@ -213,7 +223,7 @@ class TumSource(FrameSource):
                                      "the previous one (duplicate or out of order)")
         pairs = associate([s for _, s, _ in rgb], [s for _, s, _ in depth],
                           round(self.max_time_diff * 1e9))
-        self._unmatched = len(rgb) - len(pairs)
+        self._unmatched_rgb = len(rgb) - len(pairs)
         return [(rgb[i][1], rgb[i][2][0], depth[j][1], depth[j][2][0]) for i, j in pairs]
 
     def length(self) -> int | None:
@@ -229,6 +239,7 @@ class TumSource(FrameSource):
 
     def describe(self) -> dict:
         return {"format": "tum", "path": str(self.root), "pairs": len(self._pairs),
+                "unmatched_rgb": self._unmatched_rgb,
                 "intrinsics_source": self._camera_source, "depth_scale": self.depth_scale,
                 "pose_source": "groundtruth.txt (linear + SLERP)"}
 

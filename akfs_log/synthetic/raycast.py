@@ -51,6 +51,16 @@ def _sample(textures, tex, s, t, tex_size):
             w00 * t00[2] + w01 * t01[2] + w10 * t10[2] + w11 * t11[2])
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _plane_coords(axis, a, b, c):
+    """The two coordinates of ``(a, b, c)`` that lie in the face whose normal is ``axis``."""
+    if axis == 0:
+        return b, c
+    if axis == 1:
+        return a, c
+    return a, b
+
+
 @njit(cache=True, nogil=True, fastmath=True)
 def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, capsules,
            textures, light, ambient, gain, rgb_out, depth_out, obj_out):
@@ -188,12 +198,7 @@ def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, 
                 nx = sign if axis == 0 else 0.0
                 ny = sign if axis == 1 else 0.0
                 nz = sign if axis == 2 else 0.0
-                if axis == 0:
-                    s_, t_ = hy, hz
-                elif axis == 1:
-                    s_, t_ = hx, hz
-                else:
-                    s_, t_ = hx, hy
+                s_, t_ = _plane_coords(axis, hx, hy, hz)
                 tex = int(room_tex[which, 0])
                 size = room_tex[which, 1]
             elif kind == 1:
@@ -209,12 +214,7 @@ def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, 
                 nx = sign * b[3 + axis]
                 ny = sign * b[6 + axis]
                 nz = sign * b[9 + axis]
-                if axis == 0:
-                    s_, t_ = l1, l2
-                elif axis == 1:
-                    s_, t_ = l0, l2
-                else:
-                    s_, t_ = l0, l1
+                s_, t_ = _plane_coords(axis, l0, l1, l2)
                 tex = int(b[15])
                 size = b[16]
                 obj = int(b[17])

@@ -165,26 +165,17 @@ def scene_elevator(frames: int) -> Scene:
 
 def read_tum_trajectory(path: Path) -> np.ndarray:
     """Rows ``[t, tx, ty, tz, qx, qy, qz, qw]`` of a TUM trajectory file, sorted by time."""
-    rows = []
-    try:
-        text = Path(path).read_text()
-    except OSError as exc:
-        raise InputError(f"cannot read trajectory {path}: {exc.strerror}") from None
-    for number, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        parts = line.split()
+    from ..converters.tum import iter_rows
+
+    values = []
+    for number, fields in iter_rows(path, 8):
         try:
-            values = [float(p) for p in parts[:8]]
+            values.append([float(f) for f in fields[:8]])
         except ValueError:
-            raise InputError(f"{path}:{number}: not a TUM pose line: {line[:60]!r}") from None
-        if len(values) != 8:
-            raise InputError(f"{path}:{number}: expected 8 values, got {len(parts)}")
-        rows.append(values)
-    if len(rows) < 2:
+            raise InputError(f"{path}:{number}: not a TUM pose line: {' '.join(fields)[:60]!r}") from None
+    if len(values) < 2:
         raise InputError(f"{path}: needs at least two poses")
-    arr = np.array(rows)
+    arr = np.array(values)
     return arr[np.argsort(arr[:, 0], kind="stable")]
 
 

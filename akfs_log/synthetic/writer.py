@@ -32,10 +32,11 @@ def _stamp(seconds: float) -> str:
     return f"{micros // 1_000_000}.{micros % 1_000_000:06d}"
 
 
-def _pose_line(t: float, pose: np.ndarray) -> str:
-    q = Rotation.from_matrix(pose[:3, :3]).as_quat()  # x, y, z, w
-    x, y, z = pose[:3, 3]
-    return f"{t:.4f} {x:.6f} {y:.6f} {z:.6f} {q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {q[3]:.6f}"
+def _pose_line(t: float, xyz, quat) -> str:
+    """One groundtruth.txt line: ``t tx ty tz qx qy qz qw`` (unit quaternion, x y z w)."""
+    x, y, z = xyz
+    q = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
+    return f"{t:.4f} {x:.6f} {y:.6f} {z:.6f} {q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {q[3]:.6f}\n"
 
 
 def _write_png(path: Path, image: np.ndarray) -> None:
@@ -89,13 +90,12 @@ def _write(renderer: Renderer, root: Path, seed: int,
     gt_lines = ["# ground truth trajectory\n", header, "# timestamp tx ty tz qx qy qz qw\n"]
     if scene.ground_truth is not None:  # a real trajectory: publish its own samples
         for row in scene.ground_truth:
-            q = row[4:8] / np.linalg.norm(row[4:8])
-            gt_lines.append(f"{row[0]:.4f} {row[1]:.6f} {row[2]:.6f} {row[3]:.6f} "
-                            f"{q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {q[3]:.6f}\n")
+            gt_lines.append(_pose_line(row[0], row[1:4], row[4:8]))
     else:
         t = np.arange(first - 0.05 + GT_CLOCK_OFFSET, last + 0.05, 1.0 / GT_RATE)
         for ts in t:
-            gt_lines.append(_pose_line(ts, scene.pose_at(ts - scene.start_time)) + "\n")
+            pose = scene.pose_at(ts - scene.start_time)
+            gt_lines.append(_pose_line(ts, pose[:3, 3], Rotation.from_matrix(pose[:3, :3]).as_quat()))
     (root / "rgb.txt").write_text("".join(rgb_lines))
     (root / "depth.txt").write_text("".join(depth_lines))
     (root / "groundtruth.txt").write_text("".join(gt_lines))
