@@ -181,3 +181,48 @@ def test_tum_reader_gets_back_what_synth_wrote(tmp_path):
         assert got.timestamp_ns == want.frame.timestamp_ns
         np.testing.assert_allclose(got.pose, want.frame.pose, atol=1e-5)
         assert got.camera == want.frame.camera
+
+
+def test_box_culling_rectangles_hold_every_pixel_of_the_box():
+    """The ray caster skips a box outside its projected rectangle; no pixel of it may be lost."""
+    from akfs_log.synthetic import raycast
+    from akfs_log.synthetic.scene import box_row
+    from akfs_log.synthetic.textures import texture_atlas
+
+    rng = np.random.default_rng(5)
+    cam = kinect_camera(96, 72)
+    room = np.array([-6.0, -6.0, -1.0, 6.0, 6.0, 5.0])
+    room_tex = np.tile([0.0, 1.0], (6, 1))
+    empty = np.zeros((0, 7)), np.zeros((0, 8))
+    rgb = np.empty((72, 96, 3), np.float32)
+    depth = np.empty((72, 96), np.float32)
+    obj = np.empty((72, 96), np.int32)
+    checked = 0
+    for _ in range(60):
+        pose = look_pose(rng.uniform(-1, 1, 3) + (0, 0, 1.5), rng.uniform(-np.pi, np.pi),
+                         rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3))
+        rot = Rotation.from_rotvec(rng.normal(0, 1, 3)).as_matrix()
+        box = box_row(rng.uniform(-2.5, 2.5, 3) + (0, 0, 1.5), rng.uniform(0.05, 2.0, 3), "brick",
+                      obj=1, rotation=rot)[None]
+        raycast.render(pose[:3, :3].copy(), pose[:3, 3].copy(), cam.fx, cam.fy, cam.cx, cam.cy,
+                       96, 72, room, room_tex, box, *empty, texture_atlas(), np.array([0, 0, 1.0]),
+                       0.5, 1.0, rgb, depth, obj)
+        u0, u1, v0, v1 = raycast._box_rects(box, pose[:3, :3].copy(), pose[:3, 3].copy(), cam.fx,
+                                            cam.fy, cam.cx, cam.cy, 96, 72)[0]
+        # every ray that meets the box, by a plain NumPy slab test (no culling)
+        v, u = np.mgrid[0:72, 0:96]
+        rays = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u, float)], -1)
+        d = rays @ pose[:3, :3].T @ rot  # direction in box coordinates
+        lo = (pose[:3, 3] - box[0, :3]) @ rot
+        half = box[0, 12:15]
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = (-half - lo) / d, (half - lo) / d
+        near = np.nanmax(np.minimum(t1, t2), axis=-1)
+        far = np.nanmin(np.maximum(t1, t2), axis=-1)
+        hits = (near <= far) & (far > 1e-6)
+        assert (obj == 1).sum() <= hits.sum()
+        vs, us = np.nonzero(hits)
+        if len(us):
+            checked += 1
+            assert us.min() >= u0 and us.max() <= u1 and vs.min() >= v0 and vs.max() <= v1
+    assert checked >= 15

@@ -61,6 +61,55 @@ def _plane_coords(axis, a, b, c):
     return a, b
 
 
+NEAR = 1e-3
+
+
+@njit(cache=True, nogil=True)
+def _box_rects(boxes, R, o, fx, fy, cx, cy, width, height):
+    """Pixel rectangle ``[u0, u1, v0, v1]`` that holds each box's projection, widened by one
+    pixel: the bounds of the projections of its corners in front of the camera and of the points
+    where its edges cross the near plane (the hull of the part of a convex box in front of the
+    camera); boxes wholly behind get an empty rectangle."""
+    rects = np.empty((boxes.shape[0], 4), np.int64)
+    cam = np.empty((8, 3))
+    for i in range(boxes.shape[0]):
+        b = boxes[i]
+        for corner in range(8):
+            lx = b[12] * (1.0 if corner & 1 else -1.0)
+            ly = b[13] * (1.0 if corner & 2 else -1.0)
+            lz = b[14] * (1.0 if corner & 4 else -1.0)
+            wx = b[0] + b[3] * lx + b[4] * ly + b[5] * lz - o[0]
+            wy = b[1] + b[6] * lx + b[7] * ly + b[8] * lz - o[1]
+            wz = b[2] + b[9] * lx + b[10] * ly + b[11] * lz - o[2]
+            for k in range(3):  # camera = R^T (world - o)
+                cam[corner, k] = R[0, k] * wx + R[1, k] * wy + R[2, k] * wz
+        u0, u1, v0, v1 = np.inf, -np.inf, np.inf, -np.inf
+        for corner in range(8):
+            x, y, z = cam[corner, 0], cam[corner, 1], cam[corner, 2]
+            if z > NEAR:
+                u, v = fx * x / z + cx, fy * y / z + cy
+                u0, u1, v0, v1 = min(u0, u), max(u1, u), min(v0, v), max(v1, v)
+            for bit in (1, 2, 4):  # each edge once, from its lower corner
+                other = corner | bit
+                if other == corner:
+                    continue
+                za, zb = z, cam[other, 2]
+                if (za > NEAR) != (zb > NEAR):
+                    a = (NEAR - za) / (zb - za)
+                    xe = x + a * (cam[other, 0] - x)
+                    ye = y + a * (cam[other, 1] - y)
+                    u, v = fx * xe / NEAR + cx, fy * ye / NEAR + cy
+                    u0, u1, v0, v1 = min(u0, u), max(u1, u), min(v0, v), max(v1, v)
+        if u0 > u1:  # nothing in front of the camera
+            rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3] = 1, 0, 1, 0
+            continue
+        rects[i, 0] = int(math.floor(max(u0, -2.0))) - 1
+        rects[i, 1] = int(math.ceil(min(u1, width + 1.0))) + 1
+        rects[i, 2] = int(math.floor(max(v0, -2.0))) - 1
+        rects[i, 3] = int(math.ceil(min(v1, height + 1.0))) + 1
+    return rects
+
+
 @njit(cache=True, nogil=True, fastmath=True)
 def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, capsules,
            textures, light, ambient, gain, rgb_out, depth_out, obj_out):
@@ -77,6 +126,7 @@ def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, 
         for axis in range(3):
             box_lo[i, axis] = b[3 + axis] * px + b[6 + axis] * py + b[9 + axis] * pz
         box_c[i] = px * px + py * py + pz * pz - (b[12] ** 2 + b[13] ** 2 + b[14] ** 2)
+    box_rect = _box_rects(boxes, R, o, fx, fy, cx, cy, width, height)
     ns = spheres.shape[0]
     sph_p = np.empty((ns, 3))
     sph_c = np.empty(ns)
@@ -114,6 +164,8 @@ def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, 
             which = face
             # --- oriented boxes (bounding-sphere reject, then the slab test in the box frame)
             for i in range(nb):
+                if u < box_rect[i, 0] or u > box_rect[i, 1] or v < box_rect[i, 2] or v > box_rect[i, 3]:
+                    continue
                 b = boxes[i]
                 px, py, pz = ox - b[0], oy - b[1], oz - b[2]
                 bb = dx * px + dy * py + dz * pz
