@@ -153,7 +153,8 @@ def demo(sample: Path | None, quiet: bool, **kwargs) -> None:
 @main.command()
 @click.argument("out", type=click.Path(path_type=Path))
 @click.option("--scene", default="walking", show_default=True,
-              help="static, slow-pan, fast-rotation, walking, lights, elevator or tum-fr1-xyz.")
+              help="static, slow-pan, fast-rotation, walking, lights, elevator, corridor, "
+                   "tum-fr1-xyz, or trajectory (with --trajectory).")
 @click.option("--frames", type=click.IntRange(1, 100000), default=None,
               help="Number of frames (default: the scene's own length).")
 @click.option("--size", "size", default="640x480", show_default=True, help="Image size WxH.")
@@ -163,11 +164,16 @@ def demo(sample: Path | None, quiet: bool, **kwargs) -> None:
 @click.option("--trajectory-dir", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="Folder of the freiburg1_xyz trajectories (tum-fr1-xyz scene); default "
                    "../shared/data/trajectories of the source tree.")
+@click.option("--trajectory", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="TUM trajectory file to render along (--scene trajectory).")
+@click.option("--stamps", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="TUM file whose stamps are the frame times (--scene trajectory; default 30 Hz).")
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
 def synth(out: Path, scene: str, frames: int | None, size: str, seed: int, no_noise: bool,
-          motion_blur: bool, trajectory_dir: Path | None, force: bool, quiet: bool) -> None:
+          motion_blur: bool, trajectory_dir: Path | None, trajectory: Path | None,
+          stamps: Path | None, force: bool, quiet: bool) -> None:
     """Render a synthetic RGB-D scene with ground truth into a TUM-layout folder OUT."""
     from .synthetic import Renderer, build_scene, kinect_camera
     from .synthetic.writer import write_tum_folder
@@ -176,9 +182,15 @@ def synth(out: Path, scene: str, frames: int | None, size: str, seed: int, no_no
         width, height = _size(size)
     except click.BadParameter as exc:
         raise ConfigError(f"--size: {exc.message}") from None
-    options = {"trajectory_dir": trajectory_dir} if scene == "tum-fr1-xyz" else {}
+    options: dict = {}
+    if scene == "tum-fr1-xyz":
+        options = {"trajectory_dir": trajectory_dir}
+    elif scene == "trajectory":
+        options = {"trajectory": trajectory, "stamps": stamps}
     if trajectory_dir is not None and scene != "tum-fr1-xyz":
         raise ConfigError("--trajectory-dir only applies to --scene tum-fr1-xyz")
+    if (trajectory is not None or stamps is not None) and scene != "trajectory":
+        raise ConfigError("--trajectory and --stamps only apply to --scene trajectory")
     built = build_scene(scene, frames, **options)
     renderer = Renderer(built, kinect_camera(width, height), seed=seed, noise=not no_noise,
                         motion_blur=motion_blur)

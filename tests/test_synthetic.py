@@ -226,3 +226,29 @@ def test_box_culling_rectangles_hold_every_pixel_of_the_box():
             checked += 1
             assert us.min() >= u0 and us.max() <= u1 and vs.min() >= v0 and vs.max() <= v1
     assert checked >= 15
+
+
+def test_any_tum_trajectory_file_and_the_corridor_walk(tmp_path, shared_data):
+    traj = shared_data / "trajectories" / "freiburg1_xyz-groundtruth.txt"
+    out = synth(tmp_path / "t", "--scene", "trajectory", "--trajectory", str(traj), "--frames",
+                "5", "--size", "32x24")
+    rgb = parse_list(out / "rgb.txt")
+    gt = np.loadtxt(traj)
+    assert float(rgb[0][0]) == pytest.approx(gt[0, 0], abs=1e-6)  # 30 Hz from the first pose
+    assert np.diff([float(r[0]) for r in rgb]) == pytest.approx(1 / 30, abs=1e-6)
+    result = CliRunner().invoke(main, ["synth", str(tmp_path / "u"), "--scene", "trajectory"])
+    assert result.exit_code == 2 and "--trajectory FILE" in result.output
+    corridor = [r.frame for r in render_frames("corridor", frames=31, size=(32, 24), noise=False)]
+    walked = corridor[-1].pose[:3, 3] - corridor[0].pose[:3, 3]
+    assert walked[1] == pytest.approx(1.2, abs=0.05)  # 1 s at 1.2 m/s along the corridor
+
+
+def test_motion_blur_smooths_fast_motion_only():
+    def sharpness(scene, blur):
+        frame = list(render_frames(scene, frames=3, size=(160, 120), noise=False,
+                                   motion_blur=blur))[2].frame
+        gray = to_gray(frame.rgb)
+        return np.abs(np.diff(gray, axis=1)).mean()
+
+    assert sharpness("fast-rotation", True) < 0.8 * sharpness("fast-rotation", False)
+    assert sharpness("static", True) == pytest.approx(sharpness("static", False), rel=1e-3)

@@ -163,6 +163,34 @@ def scene_elevator(frames: int) -> Scene:
                               f"{t_drive:.1f} s, 0.9 m/s"})
 
 
+CORRIDOR = (-1.2, -2.0, 0.0, 1.2, 30.0, 2.6)
+CORRIDOR_TEXTURES = (("brick", 1.0), ("chelsea", 1.3), ("camera", 1.5), ("astronaut", 1.5),
+                     ("gravel", 0.8), ("coffee", 1.5))
+
+
+def _corridor_geometry(t: float) -> Geometry:
+    g = Geometry()
+    for k in range(6):  # doorframes, pillars and crates along the walls, every 4 m
+        y = 2.0 + 4.0 * k
+        side = -1.0 if k % 2 else 1.0
+        g.boxes.append(box_row((side * 1.05, y, 1.1), (0.15, 0.2, 1.1), "rocket", 0.8))
+        g.boxes.append(box_row((-side * 0.85, y + 1.5, 0.3), (0.3, 0.3, 0.3), "grass", 0.6))
+    return g
+
+
+def scene_corridor(frames: int) -> Scene:
+    """Walking along a corridor at 1.2 m/s with a slight head bob and sway."""
+
+    def pose_at(t: float) -> np.ndarray:
+        bob = 0.03 * math.sin(2 * math.pi * 1.8 * t)
+        return look_pose((0.1 * math.sin(0.9 * t), -1.5 + 1.2 * t, 1.5 + bob),
+                         math.radians(90 + 3 * math.sin(0.9 * t)), math.radians(-4))
+
+    return Scene("corridor", CORRIDOR, CORRIDOR_TEXTURES, _times(frames), pose_at,
+                 _corridor_geometry, phase_at=lambda t: "slow",
+                 description={"camera": "walks along a 2.4 m wide corridor at 1.2 m/s"})
+
+
 def read_tum_trajectory(path: Path) -> np.ndarray:
     """Rows ``[t, tx, ty, tz, qx, qy, qz, qw]`` of a TUM trajectory file, sorted by time."""
     from ..converters.tum import iter_rows
@@ -194,7 +222,7 @@ def trajectory_interpolator(traj: np.ndarray) -> Callable[[float], np.ndarray]:
     return pose_at
 
 
-def scene_trajectory(frames: int, trajectory: Path, stamps: Path | None = None,
+def scene_trajectory(frames: int, trajectory: Path | None = None, stamps: Path | None = None,
                      name: str = "trajectory") -> Scene:
     """The room seen along a real camera trajectory (TUM format, camera-to-world, optical frame).
 
@@ -202,6 +230,9 @@ def scene_trajectory(frames: int, trajectory: Path, stamps: Path | None = None,
     stamps are the real depth-frame times) inside the ground truth's span, else 30 Hz. The room is
     placed so that the first camera stands 2.5 m in front of the +y wall, upright, looking into it.
     """
+    if trajectory is None:
+        raise ConfigError("the trajectory scene needs --trajectory FILE (a TUM trajectory: "
+                          "'timestamp tx ty tz qx qy qz qw', camera-to-world, optical frame)")
     gt = read_tum_trajectory(trajectory)
     if stamps is not None:
         t_abs = read_tum_trajectory(stamps)[:, 0]
@@ -258,7 +289,9 @@ SCENES: dict[str, tuple[Callable[..., Scene], int]] = {
     "walking": (scene_walking, 180),
     "lights": (scene_lights, 120),
     "elevator": (scene_elevator, 240),
+    "corridor": (scene_corridor, 240),
     "tum-fr1-xyz": (scene_tum_fr1_xyz, 300),
+    "trajectory": (scene_trajectory, 300),  # needs trajectory=FILE, optional stamps=FILE
 }
 
 
