@@ -54,6 +54,66 @@ def selector_options(command: Callable) -> Callable:
     return command
 
 
+def _floats(n: int, flag: str):
+    def parse(ctx, param, value):
+        if value is None:
+            return None
+        try:
+            values = tuple(float(v) for v in value.split(","))
+        except ValueError:
+            raise click.BadParameter(f"expected {n} comma-separated numbers") from None
+        if len(values) != n:
+            raise click.BadParameter(f"expected {n} comma-separated numbers, got {len(values)}")
+        return values
+
+    return parse
+
+
+def source_options(command: Callable) -> Callable:
+    """Options of the converters, shared by every command that reads an input log."""
+    options = [
+        click.option("--rgb-topic", default=None, help="Colour image topic (ROS/MCAP)."),
+        click.option("--depth-topic", default=None, help="Depth image topic (ROS/MCAP)."),
+        click.option("--camera-info-topic", default=None,
+                     help="CameraInfo/CameraCalibration topic (ROS/MCAP)."),
+        click.option("--pose-topic", default=None,
+                     help="Pose/odometry topic to use instead of TF (ROS/MCAP)."),
+        click.option("--world-frame", default=None, help="TF world frame (default: the root)."),
+        click.option("--camera-frame", default=None,
+                     help="TF camera frame (default: the image header's frame_id)."),
+        click.option("--max-time-diff", type=float, default=None,
+                     help="Max rgb/depth stamp difference in seconds [default: 0.02]."),
+        click.option("--intrinsics", default=None, callback=_floats(4, "--intrinsics"),
+                     help="fx,fy,cx,cy overriding the log's or the dataset's intrinsics."),
+        click.option("--depth-scale", type=float, default=None,
+                     help="Units per metre of 16-bit depth (TUM/Bonn 5000, ROS 16UC1 1000)."),
+        click.option("--undistort/--no-undistort", default=None,
+                     help="Undistort TUM/Bonn images with the published coefficients."),
+        click.option("--bonn-correction/--no-bonn-correction", default=None,
+                     help="Apply the Bonn marker-to-camera pose correction (default: for "
+                          "rgbd_bonn_* folders)."),
+        click.option("--allow-truncated", is_flag=True,
+                     help="Use what is readable of a damaged MCAP instead of failing."),
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
+SOURCE_OPTION_NAMES = ("rgb_topic", "depth_topic", "camera_info_topic", "pose_topic",
+                       "world_frame", "camera_frame", "max_time_diff", "intrinsics",
+                       "depth_scale", "undistort", "bonn_correction")
+
+
+def open_input(path: Path, kwargs: dict):
+    """Pops the source options out of a command's kwargs and opens the input."""
+    from .converters import open_source
+
+    options = {name: kwargs.pop(name) for name in SOURCE_OPTION_NAMES}
+    allow_truncated = kwargs.pop("allow_truncated")
+    return open_source(path, allow_truncated=allow_truncated, **options)
+
+
 def config_from(kwargs: dict) -> SelectorConfig:
     """Pops the selector options out of a command's kwargs."""
     return SelectorConfig(**{name: kwargs.pop(name) for name in SelectorConfig.field_names()})
@@ -210,3 +270,64 @@ def synth(out: Path, scene: str, frames: int | None, size: str, seed: int, no_no
     seconds = time.perf_counter() - start
     message = f"wrote {out}: {total} frames of '{scene}' at {width}x{height} in {seconds:.1f} s"
     stdout.print(message, highlight=False)
+
+
+@main.command()
+@click.argument("input_path", metavar="INPUT", type=click.Path(path_type=Path))
+@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
+@source_options
+@click.option("--compression", type=click.Choice(["zstd", "lz4", "none"]), default="zstd",
+              show_default=True, help="MCAP chunk compression.")
+@click.option("--force", is_flag=True, help="Replace OUT if it exists.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@handle_errors
+def convert(input_path: Path, out: Path, compression: str, force: bool, quiet: bool,
+            **kwargs) -> None:
+    """Convert INPUT (TUM/Bonn folder, MCAP, ROS 1 bag, rosbag2) to an MCAP frame stream with
+    Foxglove schemas (opens in Foxglove and Rerun)."""
+    from .atomic import atomic_file, check_output
+    from .mcap_frames import write_frames
+
+    check_output(out, [input_path], force)
+    source = open_input(input_path, kwargs)
+    start = time.perf_counter()
+    with progress_bar(quiet) as progress, atomic_file(out) as tmp:
+        task = progress.add_task(f"convert: {input_path.name}", total=source.length(), rate="",
+                                 keyframes="-")
+        n = write_frames(source, tmp, compression, progress=lambda f: progress.advance(task),
+                         metadata={"input": str(input_path), "format": source.format_name})
+    skipped = ", ".join(f"{k}: {v}" for k, v in source.skipped.items()) or "none"
+    stdout.print(f"wrote {out}: {n} frames in {time.perf_counter() - start:.1f} s "
+                 f"(skipped: {skipped})", highlight=False)
+
+
+@main.command()
+@click.argument("input_path", metavar="INPUT", type=click.Path(path_type=Path))
+@source_options
+@click.option("--json", "as_json", is_flag=True, help="Print JSON for scripts.")
+@handle_errors
+def inspect(input_path: Path, as_json: bool, **kwargs) -> None:
+    """Show what akfs-log reads from INPUT: format, topics and roles, camera, poses, skips."""
+    import json
+
+    source = open_input(input_path, kwargs)
+    info = source.describe()
+    frames, skipped = source.preview()
+    info["frames"] = frames
+    info["skipped"] = dict(skipped)
+    if as_json:
+        click.echo(json.dumps(info, indent=2, default=str))
+        return
+    table = Table(title=f"akfs-log inspect {input_path}", show_header=False)
+    for key, value in info.items():
+        if key == "topics":
+            continue
+        table.add_row(key, str(value))
+    stdout.print(table)
+    if "topics" in info:
+        topics = Table(title="topics")
+        for col in ("topic", "schema", "count", "rate_hz"):
+            topics.add_column(col)
+        for t in info["topics"]:
+            topics.add_row(t["topic"], t["schema"], str(t["count"]), str(t["rate_hz"] or "-"))
+        stdout.print(topics)

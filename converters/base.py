@@ -40,3 +40,8 @@ class FrameSource:
 
     def describe(self) -> dict:
         return {"format": self.format_name}
+
+    def preview(self) -> tuple[int, Counter]:
+        """``(frames that would be yielded, frames that would be skipped by reason)`` without
+        decoding images (what ``inspect`` reports)."""
+        raise NotImplementedError

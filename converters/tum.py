@@ -40,6 +40,30 @@ ROS_DEFAULT = (525.0, 525.0, 319.5, 239.5, None)
 DEPTH_SCALE = 5000.0
 MAX_GAP = 0.1  # s: a longer hole in the ground truth is not interpolated across
 
+# Bonn RGB-D Dynamic: the ground truth is the pose of the mocap marker body; the camera pose is
+# T_ros^-1 @ T_gt @ T_ros @ T_m (from the dataset's documentation)
+BONN_T_ROS = np.array([[-1.0, 0, 0, 0], [0, 0, 1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
+BONN_T_M_PUBLISHED = np.array([[1.0157, 0.1828, -0.2389, 0.0113], [0.0009, -0.8431, -0.6413, -0.0098],
+                               [-0.3009, 0.6147, -0.8085, 0.0111], [0, 0, 0, 1]])
+
+
+def bonn_marker_to_sensor() -> np.ndarray:
+    """The published marker-to-sensor calibration with its 3x3 block projected onto SO(3) (SVD):
+    as published it is not exactly orthonormal (its rows have norms 1.06, 1.06, 1.06)."""
+    u, _, vt = np.linalg.svd(BONN_T_M_PUBLISHED[:3, :3])
+    rot = u @ vt
+    if np.linalg.det(rot) < 0:
+        u[:, -1] *= -1
+        rot = u @ vt
+    out = BONN_T_M_PUBLISHED.copy()
+    out[:3, :3] = rot
+    return out
+
+
+def bonn_camera_pose(marker_pose: np.ndarray, t_m: np.ndarray | None = None) -> np.ndarray:
+    t_m = bonn_marker_to_sensor() if t_m is None else t_m
+    return np.linalg.inv(BONN_T_ROS) @ marker_pose @ BONN_T_ROS @ t_m
+
 
 def parse_stamp(text: str) -> int:
     """A decimal seconds stamp as integer nanoseconds, without float rounding."""
@@ -160,11 +184,16 @@ class TumSource(FrameSource):
 
     def __init__(self, path: str | Path, intrinsics: tuple[float, float, float, float] | None = None,
                  depth_scale: float | None = None, max_time_diff: float = 0.02,
-                 max_gap: float = MAX_GAP) -> None:
+                 max_gap: float = MAX_GAP, undistort: bool = False,
+                 bonn_correction: bool | None = None) -> None:
         self.root = Path(path)
-        if not (self.root / "rgb.txt").is_file():
+        if not ((self.root / "rgb.txt").is_file() or (self.root / "associations.txt").is_file()):
             raise InputError(f"{self.root}: not a TUM folder (no rgb.txt)")
         self.max_time_diff = max_time_diff
+        self.undistort = undistort
+        self.bonn = ("rgbd_bonn" in self.root.resolve().name) if bonn_correction is None else bonn_correction
+        self._bonn_t_m = bonn_marker_to_sensor() if self.bonn else None
+        self._maps = None
         self._camera_source, fx, fy, cx, cy, dist, scale = self._intrinsics(intrinsics)
         self.depth_scale = float(depth_scale or scale)
         self._fxy = (fx, fy, cx, cy, dist)
@@ -238,19 +267,57 @@ class TumSource(FrameSource):
         return self._skipped
 
     def describe(self) -> dict:
+        fx, fy, cx, cy, dist = self._fxy
         return {"format": "tum", "path": str(self.root), "pairs": len(self._pairs),
-                "unmatched_rgb": self._unmatched_rgb,
+                "unmatched_rgb": self._unmatched_rgb, "intrinsics": [fx, fy, cx, cy],
+                "distortion": list(dist) if dist else None, "undistort": self.undistort,
                 "intrinsics_source": self._camera_source, "depth_scale": self.depth_scale,
-                "pose_source": "groundtruth.txt (linear + SLERP)"}
+                "pose_source": "groundtruth.txt (linear translation + SLERP)"
+                + (" with the Bonn marker-to-camera correction" if self.bonn else "")}
 
-    def _read(self, relative: str, flags: int, where: str) -> np.ndarray:
+    def _bytes(self, relative: str, where: str) -> bytes:
         path = _safe_path(self.root, relative, where)
-        if not path.is_file():
-            raise InputError(f"{where}: image {relative} not found")
-        image = cv2.imread(str(path), flags)
+        try:
+            return path.read_bytes()
+        except FileNotFoundError:
+            raise InputError(f"{where}: image {relative} not found") from None
+        except OSError as exc:
+            raise InputError(f"{where}: cannot read {relative}: {exc.strerror}") from None
+
+    def _decode(self, data: bytes, relative: str, flags: int, where: str) -> np.ndarray:
+        image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
         if image is None:
             raise InputError(f"{where}: {relative} is not a readable PNG/JPEG (truncated or corrupt)")
         return image
+
+    def _read(self, relative: str, flags: int, where: str) -> np.ndarray:
+        return self._decode(self._bytes(relative, where), relative, flags, where)
+
+    def _make_camera(self, shape: tuple[int, int]) -> CameraModel:
+        fx, fy, cx, cy, dist = self._fxy
+        h, w = shape
+        if self.undistort:
+            if dist is None:
+                raise InputError(f"{self.root}: --undistort needs distortion coefficients, and "
+                                 f"{self._camera_source} has none")
+            K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
+            self._maps = cv2.initUndistortRectifyMap(K, np.array(dist), None, K, (w, h),
+                                                     cv2.CV_32FC1)
+            return CameraModel(w, h, fx, fy, cx, cy, None)
+        return CameraModel(w, h, fx, fy, cx, cy, tuple(dist) if dist is not None else None)
+
+    def preview(self) -> tuple[int, Counter]:
+        skipped = Counter()
+        if self._unmatched_rgb:
+            skipped["rgb without depth"] = self._unmatched_rgb
+        n = 0
+        for rgb_ns, *_ in self._pairs:
+            _, reason = self._poses(rgb_ns)
+            if reason:
+                skipped[reason] += 1
+            else:
+                n += 1
+        return n, skipped
 
     def __iter__(self) -> Iterator[Frame]:
         self._skipped = Counter()
@@ -260,19 +327,29 @@ class TumSource(FrameSource):
             if pose is None:
                 self._skipped[reason] += 1
                 continue
-            bgr = self._read(rgb_rel, cv2.IMREAD_COLOR, str(self.root / "rgb.txt"))
+            if self.bonn:
+                pose = bonn_camera_pose(pose, self._bonn_t_m)
+            rgb_bytes = self._bytes(rgb_rel, str(self.root / "rgb.txt"))
+            bgr = self._decode(rgb_bytes, rgb_rel, cv2.IMREAD_COLOR, str(self.root / "rgb.txt"))
             raw = self._read(depth_rel, cv2.IMREAD_UNCHANGED, str(self.root / "depth.txt"))
             if raw.ndim != 2 or raw.dtype != np.uint16:
                 raise InputError(f"{self.root / depth_rel}: depth must be a 16-bit single-channel "
                                  f"PNG, got {raw.dtype} with shape {raw.shape}")
+            if raw.shape != bgr.shape[:2]:
+                raise InputError(f"{self.root / depth_rel}: depth is {raw.shape[1]}x{raw.shape[0]} "
+                                 f"but {rgb_rel} is {bgr.shape[1]}x{bgr.shape[0]}")
             if self._camera is None:
-                fx, fy, cx, cy, dist = self._fxy
-                h, w = raw.shape
-                self._camera = CameraModel(w, h, fx, fy, cx, cy,
-                                           tuple(dist) if dist is not None else None)
+                self._camera = self._make_camera(raw.shape)
+            if self._maps is not None:
+                bgr = cv2.remap(bgr, *self._maps, cv2.INTER_LINEAR)
+                raw = cv2.remap(raw, *self._maps, cv2.INTER_NEAREST)
+                rgb_bytes = None  # the original bytes no longer describe the image
             depth = raw.astype(np.float32) / np.float32(self.depth_scale)
+            fmt = "jpeg" if rgb_rel.lower().endswith((".jpg", ".jpeg")) else "png"
+            extra = {"rgb_bytes": rgb_bytes, "rgb_format": fmt if rgb_bytes else None,
+                     "depth_units": raw, "depth_scale": self.depth_scale}
             source = SourceRef(rgb_topic=rgb_rel, rgb_log_time=rgb_ns, depth_topic=depth_rel,
-                               depth_log_time=depth_ns)
+                               depth_log_time=depth_ns, extra=extra)
             yield Frame(index, rgb_ns, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth, pose,
                         self._camera, source)
             index += 1

@@ -1,0 +1,127 @@
+"""MCAP logs: ROS 2 (cdr) and Foxglove protobuf channels, decoded by the mcap libraries."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from pathlib import Path
+
+from mcap.exceptions import McapError
+from mcap.reader import make_reader
+from mcap.stream_reader import StreamReader
+from mcap.records import Channel, Message, Schema
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+from akfs_log.errors import InputError
+
+from .messages import normalize_schema
+from .roslike import LogReader, RosLikeSource, RosOptions, TopicInfo
+
+
+class McapLog(LogReader):
+    format_name = "mcap"
+
+    def __init__(self, path: Path, allow_truncated: bool = False) -> None:
+        self.path = Path(path)
+        self.allow_truncated = allow_truncated
+        self.truncated: str | None = None
+        self._decoders = [Ros2DecoderFactory(), ProtobufDecoderFactory()]
+        with open(self.path, "rb") as f:
+            try:
+                summary = make_reader(f).get_summary()
+            except (McapError, ValueError, EOFError) as exc:
+                raise InputError(f"{self.path}: not a readable MCAP file ({exc})") from None
+        self._summary = summary
+        if summary is None or summary.statistics is None:
+            self._scan()  # no summary (truncated or written without one): one streaming pass
+
+    def _scan(self) -> None:
+        """Collects channels, schemas and counts by streaming the records up to any damage."""
+        self._schemas: dict[int, Schema] = {}
+        self._channels: dict[int, Channel] = {}
+        self._counts: dict[int, list[int]] = {}
+        read = 0
+        try:
+            with open(self.path, "rb") as f:
+                for record in StreamReader(f, skip_magic=False).records:
+                    if isinstance(record, Schema):
+                        self._schemas[record.id] = record
+                    elif isinstance(record, Channel):
+                        self._channels[record.id] = record
+                    elif isinstance(record, Message):
+                        read += 1
+                        c = self._counts.setdefault(record.channel_id, [0, record.log_time, record.log_time])
+                        c[0] += 1
+                        c[1] = min(c[1], record.log_time)
+                        c[2] = max(c[2], record.log_time)
+        except (McapError, ValueError, EOFError, AssertionError) as exc:
+            self.truncated = (f"{self.path}: the file is damaged or truncated ({exc}); {read} "
+                              "messages were read before the damage, the rest are lost")
+            if not self.allow_truncated:
+                raise InputError(self.truncated + "; pass --allow-truncated to use them") from None
+
+    def topics(self) -> list[TopicInfo]:
+        out = []
+        if self._summary is not None and self._summary.statistics is not None:
+            s = self._summary
+            counts = s.statistics.channel_message_counts
+            for cid, ch in s.channels.items():
+                schema = s.schemas.get(ch.schema_id)
+                out.append(TopicInfo(ch.topic, normalize_schema(schema.name if schema else ""),
+                                     counts.get(cid, 0), s.statistics.message_start_time,
+                                     s.statistics.message_end_time, tuple(ch.metadata.items())))
+            return out
+        for cid, ch in self._channels.items():
+            schema = self._schemas.get(ch.schema_id)
+            n, start, end = self._counts.get(cid, [0, None, None])
+            out.append(TopicInfo(ch.topic, normalize_schema(schema.name if schema else ""), n,
+                                 start, end, tuple(ch.metadata.items())))
+        return out
+
+    def messages(self, topics: list[str]) -> Iterator[tuple[str, str, int, object]]:
+        if not topics:
+            return
+        with open(self.path, "rb") as f:
+            if self._summary is not None:
+                reader = make_reader(f, decoder_factories=self._decoders)
+                it = reader.iter_decoded_messages(topics=topics, log_time_order=True)
+            else:
+                it = self._stream_decoded(f, set(topics))
+            try:
+                for schema, channel, message, decoded in it:
+                    yield channel.topic, normalize_schema(schema.name), message.log_time, decoded
+            except (McapError, ValueError, EOFError, AssertionError):
+                if not self.allow_truncated:
+                    raise InputError(self.truncated or f"{self.path}: the file is damaged") from None
+
+    def _stream_decoded(self, f, topics: set[str]):
+        """Decoded messages of a file without a summary, in file order (up to any damage)."""
+        decoders: dict[int, object] = {}
+        for record in StreamReader(f, skip_magic=False).records:
+            if isinstance(record, Message):
+                channel = self._channels.get(record.channel_id)
+                if channel is None or channel.topic not in topics:
+                    continue
+                schema = self._schemas.get(channel.schema_id)
+                decoder = decoders.get(channel.id)
+                if decoder is None:
+                    for factory in self._decoders:
+                        decoder = factory.decoder_for(channel.message_encoding, schema)
+                        if decoder is not None:
+                            break
+                    if decoder is None:
+                        raise InputError(f"{self.path}: no decoder for {channel.topic} "
+                                         f"({channel.message_encoding}, {schema.name if schema else '?'})")
+                    decoders[channel.id] = decoder
+                yield schema, channel, record, decoder(record.data)
+
+
+class McapSource(RosLikeSource):
+    def __init__(self, path: str | Path, allow_truncated: bool = False, **options) -> None:
+        self.log = McapLog(Path(path), allow_truncated)
+        super().__init__(self.log, RosOptions(**options))
+
+    def describe(self) -> dict:
+        out = super().describe()
+        out["truncated"] = self.log.truncated
+        return out

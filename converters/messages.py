@@ -1,0 +1,237 @@
+"""One view of the messages every ROS-like log carries, whatever wrote it.
+
+ROS 1 and ROS 2 messages (decoded by rosbags or mcap-ros2-support) and Foxglove protobuf messages
+(decoded by mcap-protobuf-support) are mapped to the small records below by schema name, so the
+readers share topic detection, image decoding, TF and pairing.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from akfs_log.errors import InputError
+from akfs_log.frames import MAX_IMAGE_SIDE
+
+IMAGE_SCHEMAS = {"sensor_msgs/msg/Image", "foxglove.RawImage"}
+COMPRESSED_SCHEMAS = {"sensor_msgs/msg/CompressedImage", "foxglove.CompressedImage"}
+CALIBRATION_SCHEMAS = {"sensor_msgs/msg/CameraInfo", "foxglove.CameraCalibration"}
+TF_SCHEMAS = {"tf2_msgs/msg/TFMessage", "foxglove.FrameTransform", "foxglove.FrameTransforms"}
+POSE_SCHEMAS = {"geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped",
+                "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry",
+                "foxglove.PoseInFrame", "foxglove.PosesInFrame"}
+COLOR_ENCODINGS = {"rgb8", "bgr8", "rgba8", "bgra8", "mono8"}
+DEPTH_ENCODINGS = {"16uc1", "32fc1", "mono16"}
+
+
+def normalize_schema(name: str) -> str:
+    """ROS 1 and ROS 2 spell types differently (``sensor_msgs/Image`` vs ``sensor_msgs/msg/Image``)."""
+    if "/" in name and "/msg/" not in name:
+        package, _, typ = name.partition("/")
+        return f"{package}/msg/{typ}"
+    return name
+
+
+def stamp_ns(stamp) -> int:
+    """ns of a ROS ``Time`` (sec/nanosec, ROS 1 secs/nsecs) or a protobuf ``Timestamp``."""
+    if hasattr(stamp, "nanosec"):
+        return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+    if hasattr(stamp, "nsecs"):
+        return int(stamp.secs) * 1_000_000_000 + int(stamp.nsecs)
+    return int(stamp.seconds) * 1_000_000_000 + int(stamp.nanos)
+
+
+def _bytes(data) -> bytes:
+    return data.tobytes() if isinstance(data, np.ndarray) else bytes(data)
+
+
+@dataclass(frozen=True)
+class ImageMsg:
+    stamp_ns: int
+    frame_id: str
+    encoding: str  # raw: ROS encoding, lower case; compressed: "jpeg" / "png"
+    compressed: bool
+    width: int
+    height: int
+    step: int
+    big_endian: bool
+    data: bytes
+
+
+@dataclass(frozen=True)
+class CalibrationMsg:
+    stamp_ns: int
+    frame_id: str
+    width: int
+    height: int
+    K: tuple[float, ...]
+    D: tuple[float, ...]
+    distortion_model: str
+
+
+@dataclass(frozen=True)
+class TransformMsg:
+    stamp_ns: int
+    parent: str
+    child: str
+    translation: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]  # x, y, z, w
+
+
+@dataclass(frozen=True)
+class PoseMsg:
+    stamp_ns: int
+    frame_id: str  # the frame the pose is expressed in (world-like)
+    child_frame_id: str | None  # the body whose pose it is, when the message says
+    translation: tuple[float, float, float]
+    rotation: tuple[float, float, float, float]
+
+
+def _header(msg) -> tuple[int, str]:
+    return stamp_ns(msg.header.stamp), msg.header.frame_id
+
+
+def _xyz(v) -> tuple[float, float, float]:
+    return float(v.x), float(v.y), float(v.z)
+
+
+def _xyzw(q) -> tuple[float, float, float, float]:
+    return float(q.x), float(q.y), float(q.z), float(q.w)
+
+
+def as_image(schema: str, msg) -> ImageMsg:
+    if schema == "sensor_msgs/msg/Image":
+        stamp, frame = _header(msg)
+        return ImageMsg(stamp, frame, msg.encoding.lower(), False, int(msg.width), int(msg.height),
+                        int(msg.step), bool(msg.is_bigendian), _bytes(msg.data))
+    if schema == "foxglove.RawImage":
+        return ImageMsg(stamp_ns(msg.timestamp), msg.frame_id, msg.encoding.lower(), False,
+                        int(msg.width), int(msg.height), int(msg.step), False, _bytes(msg.data))
+    if schema == "sensor_msgs/msg/CompressedImage":
+        stamp, frame = _header(msg)
+        return ImageMsg(stamp, frame, msg.format.lower(), True, 0, 0, 0, False, _bytes(msg.data))
+    if schema == "foxglove.CompressedImage":
+        return ImageMsg(stamp_ns(msg.timestamp), msg.frame_id, msg.format.lower(), True, 0, 0, 0,
+                        False, _bytes(msg.data))
+    raise InputError(f"not an image schema: {schema}")
+
+
+def as_calibration(schema: str, msg) -> CalibrationMsg:
+    if schema == "sensor_msgs/msg/CameraInfo":
+        stamp, frame = _header(msg)
+        k = getattr(msg, "k", None)
+        k = k if k is not None else msg.K
+        d = getattr(msg, "d", None)
+        d = d if d is not None else msg.D
+        return CalibrationMsg(stamp, frame, int(msg.width), int(msg.height),
+                              tuple(float(v) for v in k), tuple(float(v) for v in d),
+                              msg.distortion_model)
+    return CalibrationMsg(stamp_ns(msg.timestamp), msg.frame_id, int(msg.width), int(msg.height),
+                          tuple(float(v) for v in msg.K), tuple(float(v) for v in msg.D),
+                          msg.distortion_model)
+
+
+def as_transforms(schema: str, msg) -> list[TransformMsg]:
+    if schema == "tf2_msgs/msg/TFMessage":
+        return [TransformMsg(stamp_ns(t.header.stamp), t.header.frame_id, t.child_frame_id,
+                             _xyz(t.transform.translation), _xyzw(t.transform.rotation))
+                for t in msg.transforms]
+    items = msg.transforms if schema == "foxglove.FrameTransforms" else [msg]
+    return [TransformMsg(stamp_ns(t.timestamp), t.parent_frame_id, t.child_frame_id,
+                         _xyz(t.translation), _xyzw(t.rotation)) for t in items]
+
+
+def as_pose(schema: str, msg) -> PoseMsg:
+    if schema == "geometry_msgs/msg/PoseStamped":
+        stamp, frame = _header(msg)
+        return PoseMsg(stamp, frame, None, _xyz(msg.pose.position), _xyzw(msg.pose.orientation))
+    if schema == "geometry_msgs/msg/PoseWithCovarianceStamped":
+        stamp, frame = _header(msg)
+        p = msg.pose.pose
+        return PoseMsg(stamp, frame, None, _xyz(p.position), _xyzw(p.orientation))
+    if schema == "nav_msgs/msg/Odometry":
+        stamp, frame = _header(msg)
+        p = msg.pose.pose
+        return PoseMsg(stamp, frame, msg.child_frame_id, _xyz(p.position), _xyzw(p.orientation))
+    if schema == "geometry_msgs/msg/TransformStamped":
+        stamp, frame = _header(msg)
+        t = msg.transform
+        return PoseMsg(stamp, frame, msg.child_frame_id, _xyz(t.translation), _xyzw(t.rotation))
+    if schema == "foxglove.PoseInFrame":
+        return PoseMsg(stamp_ns(msg.timestamp), msg.frame_id, None, _xyz(msg.pose.position),
+                       _xyzw(msg.pose.orientation))
+    if schema == "foxglove.PosesInFrame":
+        if not msg.poses:
+            raise InputError("foxglove.PosesInFrame message without poses")
+        p = msg.poses[0]
+        return PoseMsg(stamp_ns(msg.timestamp), msg.frame_id, None, _xyz(p.position),
+                       _xyzw(p.orientation))
+    raise InputError(f"not a pose schema: {schema}")
+
+
+def decode_color(img: ImageMsg, where: str) -> np.ndarray:
+    """HxWx3 uint8 RGB of a colour image message."""
+    if img.compressed:
+        array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)
+        if array is None:
+            raise InputError(f"{where}: compressed image ({img.encoding}) cannot be decoded")
+        return cv2.cvtColor(array, cv2.COLOR_BGR2RGB)
+    channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}.get(img.encoding)
+    if channels is None:
+        raise InputError(f"{where}: unknown colour encoding {img.encoding!r}; supported: "
+                         f"{', '.join(sorted(COLOR_ENCODINGS))}")
+    array = _raw_array(img, np.uint8, channels, where)
+    if img.encoding == "rgb8":
+        return array
+    code = {"bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB,
+            "mono8": cv2.COLOR_GRAY2RGB}[img.encoding]
+    return cv2.cvtColor(array, code)
+
+
+def decode_depth(img: ImageMsg, where: str, depth_scale: float | None = None) -> np.ndarray:
+    """HxW float32 metres of a depth image message (16UC1/mono16: mm unless ``depth_scale``
+    says how many units make a metre; 32FC1: metres)."""
+    if img.compressed:
+        array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
+        if array is None or array.ndim != 2 or array.dtype != np.uint16:
+            raise InputError(f"{where}: compressed depth must be a 16-bit single-channel PNG")
+        return array.astype(np.float32) / np.float32(depth_scale or 1000.0)
+    if img.encoding in ("16uc1", "mono16"):
+        raw = _raw_array(img, np.dtype(">u2" if img.big_endian else "<u2"), 1, where)
+        return raw.astype(np.float32) / np.float32(depth_scale or 1000.0)
+    if img.encoding == "32fc1":
+        raw = _raw_array(img, np.dtype(">f4" if img.big_endian else "<f4"), 1, where)
+        depth = raw.astype(np.float32)
+        depth[~np.isfinite(depth)] = 0.0
+        return depth
+    raise InputError(f"{where}: unknown depth encoding {img.encoding!r}; supported: 16UC1, "
+                     "32FC1, mono16")
+
+
+def raw_depth_units(img: ImageMsg, where: str) -> np.ndarray | None:
+    """The raw uint16 values of a 16-bit depth image (for lossless re-writing), else None."""
+    if img.compressed:
+        array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
+        return array if array is not None and array.dtype == np.uint16 else None
+    if img.encoding in ("16uc1", "mono16"):
+        return _raw_array(img, np.dtype(">u2" if img.big_endian else "<u2"), 1, where).astype(np.uint16)
+    return None
+
+
+def _raw_array(img: ImageMsg, dtype, channels: int, where: str) -> np.ndarray:
+    dtype = np.dtype(dtype)
+    if not (0 < img.width <= MAX_IMAGE_SIDE and 0 < img.height <= MAX_IMAGE_SIDE):
+        raise InputError(f"{where}: absurd image size {img.width}x{img.height} "
+                         f"(at most {MAX_IMAGE_SIDE} per side)")
+    row = img.width * channels * dtype.itemsize
+    step = img.step or row
+    if step < row:
+        raise InputError(f"{where}: step {step} is smaller than a row of {row} bytes")
+    if len(img.data) != img.height * step:
+        raise InputError(f"{where}: image data is {len(img.data)} bytes, expected height*step = "
+                         f"{img.height}*{step} = {img.height * step}")
+    rows = np.frombuffer(img.data, np.uint8).reshape(img.height, step)[:, :row]
+    array = np.ascontiguousarray(rows).view(dtype).reshape(img.height, img.width, channels)
+    return array[..., 0] if channels == 1 else array

@@ -1,0 +1,373 @@
+"""The logic every ROS-like log shares (MCAP with ROS 2 or Foxglove schemas, ROS 1 bags, rosbag2):
+topic roles, TF or pose-topic poses, rgb/depth pairing by header stamp. A format module only
+supplies a :class:`LogReader`: the topics with their schemas and counts, and decoded messages."""
+
+from __future__ import annotations
+
+import logging
+from collections import Counter, deque
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+
+from akfs_log.errors import ConfigError, InputError
+from akfs_log.frames import CameraModel, Frame, SourceRef
+
+from . import messages as m
+from .base import FrameSource
+from .tf import TfBuffer
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    topic: str
+    schema: str  # normalised: sensor_msgs/msg/Image, foxglove.RawImage, ...
+    count: int | None
+    start_ns: int | None = None
+    end_ns: int | None = None
+    metadata: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def rate(self) -> float | None:
+        if self.count and self.count > 1 and self.start_ns is not None and self.end_ns:
+            span = (self.end_ns - self.start_ns) / 1e9
+            return (self.count - 1) / span if span > 0 else None
+        return None
+
+
+class LogReader:
+    """What a format module provides."""
+
+    path: Path
+    format_name: str
+
+    def topics(self) -> list[TopicInfo]:
+        raise NotImplementedError
+
+    def messages(self, topics: list[str]) -> Iterator[tuple[str, str, int, object]]:
+        """``(topic, schema, log_time_ns, decoded message)`` in log-time order."""
+        raise NotImplementedError
+
+    def first(self, topic: str) -> object | None:
+        for _, _, _, msg in self.messages([topic]):
+            return msg
+        return None
+
+
+@dataclass(frozen=True)
+class RosOptions:
+    rgb_topic: str | None = None
+    depth_topic: str | None = None
+    camera_info_topic: str | None = None
+    pose_topic: str | None = None
+    world_frame: str | None = None
+    camera_frame: str | None = None
+    max_time_diff: float = 0.02
+    depth_scale: float | None = None  # units per metre of 16-bit depth (default: mm, REP 118)
+    intrinsics: tuple[float, float, float, float] | None = None
+
+
+def _table(candidates: list[tuple[TopicInfo, str]]) -> str:
+    return "; ".join(f"{t.topic} [{t.schema}, {enc or '?'}, {t.count} msgs]" for t, enc in candidates)
+
+
+class RosLikeSource(FrameSource):
+    """Frames of a ROS-like log; see the module docstring."""
+
+    def __init__(self, reader: LogReader, options: RosOptions) -> None:
+        self.reader = reader
+        self.options = options
+        self.format_name = reader.format_name
+        self._topics = {t.topic: t for t in reader.topics()}
+        self._skipped: Counter = Counter()
+        self._roles()
+        self._load_poses_and_calibration()
+
+    # --- topic roles -------------------------------------------------------------------------
+    def _image_candidates(self) -> list[tuple[TopicInfo, str, m.ImageMsg | None]]:
+        out = []
+        for info in self._topics.values():
+            if info.schema in m.IMAGE_SCHEMAS | m.COMPRESSED_SCHEMAS:
+                msg = self.reader.first(info.topic)
+                img = m.as_image(info.schema, msg) if msg is not None else None
+                out.append((info, img.encoding if img else "", img))
+        return out
+
+    def _roles(self) -> None:
+        o = self.options
+        for flag, topic in (("--rgb-topic", o.rgb_topic), ("--depth-topic", o.depth_topic),
+                            ("--camera-info-topic", o.camera_info_topic),
+                            ("--pose-topic", o.pose_topic)):
+            if topic is not None and topic not in self._topics:
+                raise InputError(f"{self.reader.path}: {flag} {topic} is not in the log; topics: "
+                                 f"{', '.join(sorted(self._topics))}")
+        images = self._image_candidates()
+        if not images:
+            listed = ", ".join(f"{t.topic} [{t.schema}]" for t in self._topics.values())
+            raise InputError(f"{self.reader.path}: no image topics (sensor_msgs Image/"
+                             f"CompressedImage or foxglove RawImage/CompressedImage); it has: {listed}")
+
+        def is_depth(info: TopicInfo, enc: str) -> bool:
+            return enc in m.DEPTH_ENCODINGS or "depth" in info.topic.lower()
+
+        depth = [(i, e) for i, e, _ in images if is_depth(i, e)]
+        color = [(i, e) for i, e, _ in images if not is_depth(i, e)
+                 and (e in m.COLOR_ENCODINGS or e in ("jpeg", "jpg", "png"))]
+        self.rgb = self._pick("rgb", "--rgb-topic", o.rgb_topic, color, [(i, e) for i, e, _ in images])
+        self.depth = self._pick("depth", "--depth-topic", o.depth_topic, depth,
+                                [(i, e) for i, e, _ in images])
+        first_rgb = next(img for i, _, img in images if i.topic == self.rgb.topic)
+        self.camera_frame = (o.camera_frame or (first_rgb.frame_id if first_rgb else "")).lstrip("/")
+        cals = [(t, "") for t in self._topics.values() if t.schema in m.CALIBRATION_SCHEMAS]
+        if o.camera_info_topic:
+            self.calibration = self._topics[o.camera_info_topic]
+        elif o.intrinsics is not None:
+            self.calibration = None
+        elif len(cals) == 1:
+            self.calibration = cals[0][0]
+        elif cals:
+            prefix = self.rgb.topic.rsplit("/", 1)[0]
+            near = [c for c in cals if c[0].topic.rsplit("/", 1)[0] == prefix]
+            if len(near) != 1:
+                raise InputError(f"{self.reader.path}: several camera-info topics: {_table(cals)}; "
+                                 "pass --camera-info-topic")
+            self.calibration = near[0][0]
+        else:
+            raise InputError(f"{self.reader.path}: no CameraInfo/CameraCalibration topic; pass "
+                             "--intrinsics fx,fy,cx,cy")
+
+    def _pick(self, role, flag, forced, candidates, all_images) -> TopicInfo:
+        if forced:
+            return self._topics[forced]
+        if len(candidates) == 1:
+            return candidates[0][0]
+        what = "several" if candidates else "no"
+        shown = candidates or all_images
+        raise InputError(f"{self.reader.path}: {what} {role} image topics found: {_table(shown)}; "
+                         f"pass {flag}")
+
+    # --- poses and calibration (pass 1) ------------------------------------------------------
+    def _load_poses_and_calibration(self) -> None:
+        o = self.options
+        tf_topics = [t.topic for t in self._topics.values() if t.schema in m.TF_SCHEMAS]
+        pose_topics = [t for t in self._topics.values() if t.schema in m.POSE_SCHEMAS]
+        wanted = list(tf_topics)
+        if o.pose_topic:
+            wanted.append(o.pose_topic)
+        if self.calibration is not None:
+            wanted.append(self.calibration.topic)
+        self.tf = TfBuffer()
+        poses: list[m.PoseMsg] = []
+        self._calibration_msg: m.CalibrationMsg | None = None
+        for topic, schema, log_time, msg in self.reader.messages(wanted):
+            where = f"{self.reader.path} {topic} at log time {log_time}"
+            if schema in m.TF_SCHEMAS and topic != o.pose_topic:
+                static = topic.endswith("tf_static")
+                for t in m.as_transforms(schema, msg):
+                    if o.pose_topic and not static:
+                        continue  # the pose topic replaces the dynamic TF
+                    self.tf.add(t.parent, t.child, t.stamp_ns, t.translation, t.rotation,
+                                static=static, where=where)
+            elif topic == o.pose_topic:
+                try:
+                    poses.append(m.as_pose(schema, msg))
+                except InputError as exc:
+                    raise InputError(f"{where}: {exc}") from None
+            elif self._calibration_msg is None and self.calibration and topic == self.calibration.topic:
+                self._calibration_msg = m.as_calibration(schema, msg)
+        if o.pose_topic:
+            self._pose_source_from_topic(poses)
+        elif self.camera_frame and self.camera_frame in self.tf.frames:
+            self.world_frame = (o.world_frame or self.tf.root_of(self.camera_frame)).lstrip("/")
+            self.tf.chain(self.world_frame, self.camera_frame)  # raises when not connected
+            self.pose_source = f"TF {' -> '.join(self.tf.chain(self.world_frame, self.camera_frame))}"
+        elif len(pose_topics) == 1:
+            self.options = RosOptions(**{**o.__dict__, "pose_topic": pose_topics[0].topic})
+            self._load_poses_and_calibration()
+            return
+        else:
+            hint = (f"pose topics: {', '.join(t.topic for t in pose_topics)}; pass --pose-topic"
+                    if pose_topics else "no pose topic either")
+            raise InputError(f"{self.reader.path}: the camera frame {self.camera_frame!r} is not in "
+                             f"the TF tree ({hint}); pass --camera-frame or --pose-topic")
+        if not self.camera_frame.endswith("optical_frame"):
+            log.warning("camera frame %r is not an optical frame (REP 103: z forward, x right, "
+                        "y down); poses are taken as given", self.camera_frame)
+        self.camera = self._camera_model()
+
+    def _pose_source_from_topic(self, poses: list[m.PoseMsg]) -> None:
+        o = self.options
+        if not poses:
+            raise InputError(f"{self.reader.path}: pose topic {o.pose_topic} has no messages")
+        world = poses[0].frame_id.lstrip("/") or "world"
+        body = (poses[0].child_frame_id or self.camera_frame or "camera").lstrip("/")
+        for p in poses:
+            self.tf.add(world, body, p.stamp_ns, p.translation, p.rotation,
+                        where=f"{self.reader.path} {o.pose_topic}")
+        self.world_frame = (o.world_frame or world).lstrip("/")
+        if body != self.camera_frame and self.camera_frame:
+            try:
+                self.tf.chain(body, self.camera_frame)
+            except InputError:
+                raise InputError(
+                    f"{self.reader.path}: {o.pose_topic} gives the pose of {body!r}, and no static "
+                    f"TF connects it to the camera frame {self.camera_frame!r}") from None
+            self.pose_source = (f"{o.pose_topic} ({world} -> {body}) + static TF "
+                                f"{' -> '.join(self.tf.chain(body, self.camera_frame))}")
+        else:
+            self.camera_frame = body
+            self.pose_source = f"{o.pose_topic} ({world} -> {body})"
+
+    def _camera_model(self) -> CameraModel:
+        o = self.options
+        if o.intrinsics is not None:
+            self.intrinsics_source = "--intrinsics"
+            return None  # type: ignore[return-value]  # the size comes with the first image
+        c = self._calibration_msg
+        if c is None:
+            raise InputError(f"{self.reader.path}: camera-info topic {self.calibration.topic} "
+                             "has no messages")
+        self.intrinsics_source = self.calibration.topic
+        dist = tuple(c.D[:5]) if any(abs(v) > 0 for v in c.D) else None
+        return CameraModel(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5], dist)
+
+    # --- the frame stream (pass 2) -----------------------------------------------------------
+    def length(self) -> int | None:
+        return min(self.rgb.count or 0, self.depth.count or 0) or None
+
+    @property
+    def cameras(self) -> list[CameraModel]:
+        return [self.camera] if self.camera is not None else []
+
+    @property
+    def skipped(self) -> Counter:
+        return self._skipped
+
+    def _depth_scale(self) -> float | None:
+        if self.options.depth_scale:
+            return self.options.depth_scale
+        meta = dict(self.depth.metadata)
+        return float(meta["depth_scale"]) if "depth_scale" in meta else None
+
+    def pairs(self) -> Iterator[tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]]:
+        """``((rgb log time, rgb), (depth log time, depth))`` pairs by header stamp: nearest within
+        ``max_time_diff``, each message used once. Bounded memory: a pending message is decided
+        as soon as no later message can match it better."""
+        max_diff = round(self.options.max_time_diff * 1e9)
+        rgb_pending: deque = deque()
+        depth_pending: deque = deque()
+        last_depth = last_rgb = None
+        topics = [self.rgb.topic, self.depth.topic]
+        for topic, schema, log_time, msg in self.reader.messages(topics):
+            img = m.as_image(schema, msg)
+            if topic == self.rgb.topic:
+                if last_rgb is not None and img.stamp_ns <= last_rgb:
+                    self._skipped["rgb stamp not increasing"] += 1
+                    continue
+                last_rgb = img.stamp_ns
+                rgb_pending.append((log_time, img))
+            else:
+                if last_depth is not None and img.stamp_ns <= last_depth:
+                    self._skipped["depth stamp not increasing"] += 1
+                    continue
+                last_depth = img.stamp_ns
+                depth_pending.append((log_time, img))
+            yield from self._match(rgb_pending, depth_pending, max_diff, last_depth, final=False)
+        yield from self._match(rgb_pending, depth_pending, max_diff, last_depth, final=True)
+
+    def _match(self, rgb_pending, depth_pending, max_diff, last_depth, final):
+        while rgb_pending:
+            _, rgb = rgb_pending[0]
+            if not final and (last_depth is None or last_depth <= rgb.stamp_ns + max_diff):
+                return  # a better depth may still come
+            while depth_pending and depth_pending[0][1].stamp_ns < rgb.stamp_ns - max_diff:
+                depth_pending.popleft()
+                self._skipped["depth without rgb"] += 1
+            best = None
+            for k, (_, d) in enumerate(depth_pending):
+                diff = abs(d.stamp_ns - rgb.stamp_ns)
+                if diff <= max_diff and (best is None or diff < best[0]):
+                    best = (diff, k)
+                if d.stamp_ns > rgb.stamp_ns + max_diff:
+                    break
+            rgb_item = rgb_pending.popleft()
+            if best is None:
+                self._skipped["rgb without depth"] += 1
+                continue
+            depth_item = depth_pending[best[1]]
+            del depth_pending[best[1]]
+            yield rgb_item, depth_item
+
+    def preview(self) -> tuple[int, Counter]:
+        self._skipped = Counter()
+        n = 0
+        for (_, rgb), _ in self.pairs():
+            if self.tf.lookup(self.world_frame, self.camera_frame, rgb.stamp_ns) is None:
+                self._skipped["no pose at image stamp"] += 1
+            else:
+                n += 1
+        return n, Counter(self._skipped)
+
+    def __iter__(self) -> Iterator[Frame]:
+        self._skipped = Counter()
+        index = 0
+        scale = self._depth_scale()
+        for (rgb_log, rgb), (depth_log, depth) in self.pairs():
+            pose = self.tf.lookup(self.world_frame, self.camera_frame, rgb.stamp_ns)
+            if pose is None:
+                self._skipped["no pose at image stamp"] += 1
+                continue
+            where_rgb = f"{self.reader.path} {self.rgb.topic} at log time {rgb_log}"
+            where_depth = f"{self.reader.path} {self.depth.topic} at log time {depth_log}"
+            color = m.decode_color(rgb, where_rgb)
+            metres = m.decode_depth(depth, where_depth, scale)
+            if metres.shape != color.shape[:2]:
+                raise InputError(
+                    f"{where_depth}: depth is {metres.shape[1]}x{metres.shape[0]} but colour is "
+                    f"{color.shape[1]}x{color.shape[0]}; depth must be registered to the colour "
+                    "camera: use the aligned-depth topic (e.g. .../aligned_depth_to_color/image_raw) "
+                    "with --depth-topic")
+            camera = self.camera
+            if camera is None:  # --intrinsics
+                fx, fy, cx, cy = self.options.intrinsics
+                camera = self.camera = CameraModel(color.shape[1], color.shape[0], fx, fy, cx, cy)
+            if (camera.height, camera.width) != color.shape[:2]:
+                raise InputError(f"{where_rgb}: image is {color.shape[1]}x{color.shape[0]} but the "
+                                 f"calibration says {camera.width}x{camera.height}")
+            extra = {"rgb_format": rgb.encoding if rgb.compressed else None,
+                     "rgb_bytes": rgb.data if rgb.compressed else None,
+                     "depth_units": m.raw_depth_units(depth, where_depth),
+                     "depth_scale": scale or (1000.0 if depth.encoding != "32fc1" else None),
+                     "rgb_stamp_ns": rgb.stamp_ns, "depth_stamp_ns": depth.stamp_ns}
+            source = SourceRef(self.rgb.topic, rgb_log, self.depth.topic, depth_log, extra)
+            yield Frame(index, rgb.stamp_ns, color, metres, pose, camera, source)
+            index += 1
+
+    def describe(self) -> dict:
+        topics = [{"topic": t.topic, "schema": t.schema, "count": t.count,
+                   "rate_hz": round(t.rate, 2) if t.rate else None} for t in self._topics.values()]
+        starts = [t.start_ns for t in self._topics.values() if t.start_ns is not None]
+        ends = [t.end_ns for t in self._topics.values() if t.end_ns is not None]
+        cam = self.camera
+        return {
+            "format": self.format_name, "path": str(self.reader.path), "topics": topics,
+            "roles": {"rgb": self.rgb.topic, "depth": self.depth.topic,
+                      "camera_info": self.calibration.topic if self.calibration else None,
+                      "pose": self.options.pose_topic or "TF"},
+            "resolution": [cam.width, cam.height] if cam else None,
+            "intrinsics": [cam.fx, cam.fy, cam.cx, cam.cy] if cam else None,
+            "intrinsics_source": self.intrinsics_source, "pose_source": self.pose_source,
+            "world_frame": self.world_frame, "camera_frame": self.camera_frame,
+            "time_range_ns": [min(starts), max(ends)] if starts and ends else None,
+        }
+
+
+def check_options(options: dict, allowed: set[str], kind: str) -> dict:
+    """The options that apply to a source kind; a set option that does not apply is an error."""
+    bad = [k for k, v in options.items() if v is not None and k not in allowed]
+    if bad:
+        flags = ", ".join("--" + k.replace("_", "-") for k in sorted(bad))
+        raise ConfigError(f"{flags} does not apply to {kind} input")
+    return {k: v for k, v in options.items() if k in allowed and v is not None}

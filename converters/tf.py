@@ -1,0 +1,172 @@
+"""A TF buffer: transforms between named frames over time, as ROS's tf2 defines them.
+
+Each edge ``parent -> child`` holds either one static transform (``/tf_static``, valid at all
+times) or a time series (``/tf``), interpolated at lookup time (linear translation, SLERP
+rotation) and never extrapolated beyond ``max_extrapolation``. A lookup chains edges through the
+tree from the target frame up to the source frame's common ancestor. Transforms are
+``T_parent_child``: they map child-frame coordinates into the parent frame.
+"""
+
+from __future__ import annotations
+
+import bisect
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from akfs_log.errors import InputError
+
+
+def matrix(translation, quaternion_xyzw) -> np.ndarray:
+    """4x4 transform from a translation and a unit quaternion (x, y, z, w)."""
+    q = np.asarray(quaternion_xyzw, dtype=np.float64)
+    t = np.asarray(translation, dtype=np.float64)
+    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(t))):
+        raise ValueError("NaN or infinite transform")
+    norm = np.linalg.norm(q)
+    if abs(norm - 1.0) > 1e-2:
+        raise ValueError(f"quaternion norm {norm:.4f} is far from 1")
+    out = np.eye(4)
+    out[:3, :3] = Rotation.from_quat(q / norm).as_matrix()
+    out[:3, 3] = t
+    return out
+
+
+@dataclass
+class _Edge:
+    parent: str
+    static: bool = False
+    stamps: list[int] = field(default_factory=list)
+    translations: list[np.ndarray] = field(default_factory=list)
+    quaternions: list[np.ndarray] = field(default_factory=list)
+
+    def add(self, stamp: int, translation, quaternion) -> None:
+        if self.stamps and stamp <= self.stamps[-1]:
+            if stamp == self.stamps[-1]:
+                self.translations[-1], self.quaternions[-1] = translation, quaternion
+                return
+            k = bisect.bisect_left(self.stamps, stamp)
+            if k < len(self.stamps) and self.stamps[k] == stamp:
+                self.translations[k], self.quaternions[k] = translation, quaternion
+                return
+            self.stamps.insert(k, stamp)
+            self.translations.insert(k, translation)
+            self.quaternions.insert(k, quaternion)
+            return
+        self.stamps.append(stamp)
+        self.translations.append(translation)
+        self.quaternions.append(quaternion)
+
+    def at(self, stamp: int, max_gap: int, max_extrapolation: int) -> np.ndarray | None:
+        if self.static:
+            return matrix(self.translations[-1], self.quaternions[-1])
+        stamps = self.stamps
+        k = bisect.bisect_left(stamps, stamp)
+        if k < len(stamps) and stamps[k] == stamp:
+            return matrix(self.translations[k], self.quaternions[k])
+        if k == 0 or k == len(stamps):
+            nearest = 0 if k == 0 else len(stamps) - 1
+            if abs(stamps[nearest] - stamp) <= max_extrapolation:
+                return matrix(self.translations[nearest], self.quaternions[nearest])
+            return None
+        t0, t1 = stamps[k - 1], stamps[k]
+        if t1 - t0 > max_gap:
+            return None
+        a = (stamp - t0) / (t1 - t0)
+        q0, q1 = np.asarray(self.quaternions[k - 1]), np.asarray(self.quaternions[k])
+        if np.dot(q0, q1) < 0:
+            q1 = -q1
+        rots = Rotation.from_quat(np.stack([q0, q1]))
+        angle = (rots[0].inv() * rots[1]).as_rotvec()
+        rot = rots[0] * Rotation.from_rotvec(a * angle)
+        out = np.eye(4)
+        out[:3, :3] = rot.as_matrix()
+        out[:3, 3] = (1 - a) * np.asarray(self.translations[k - 1]) + a * np.asarray(self.translations[k])
+        return out
+
+
+class TfBuffer:
+    """Holds every transform of a log and answers ``lookup(target, source, stamp)``."""
+
+    def __init__(self, max_gap: float = 1.0, max_extrapolation: float = 0.05) -> None:
+        self._edges: dict[str, _Edge] = {}  # child -> edge to its parent
+        self.max_gap = round(max_gap * 1e9)
+        self.max_extrapolation = round(max_extrapolation * 1e9)
+
+    def add(self, parent: str, child: str, stamp_ns: int, translation, quaternion,
+            static: bool = False, where: str = "") -> None:
+        parent, child = parent.lstrip("/"), child.lstrip("/")
+        try:
+            matrix(translation, quaternion)  # validates
+        except ValueError as exc:
+            raise InputError(f"{where}: transform {parent} -> {child}: {exc}") from None
+        edge = self._edges.get(child)
+        if edge is None or edge.parent != parent:
+            edge = self._edges[child] = _Edge(parent, static)
+        if static:
+            edge.static = True
+            edge.stamps, edge.translations, edge.quaternions = [stamp_ns], [translation], [quaternion]
+        else:
+            edge.add(stamp_ns, np.asarray(translation, float), np.asarray(quaternion, float))
+
+    @property
+    def frames(self) -> set[str]:
+        return set(self._edges) | {e.parent for e in self._edges.values()}
+
+    def __bool__(self) -> bool:
+        return bool(self._edges)
+
+    def parent(self, frame: str) -> str | None:
+        edge = self._edges.get(frame.lstrip("/"))
+        return edge.parent if edge else None
+
+    def path_to_root(self, frame: str) -> list[str]:
+        frame = frame.lstrip("/")
+        path = [frame]
+        while (parent := self.parent(path[-1])) is not None:
+            if parent in path:
+                raise InputError(f"TF tree has a loop through {parent!r}")
+            path.append(parent)
+        return path
+
+    def root_of(self, frame: str) -> str:
+        return self.path_to_root(frame)[-1]
+
+    def chain(self, target: str, source: str) -> list[str]:
+        """Frames from ``target`` down to ``source`` (inclusive), or an InputError."""
+        up_source = self.path_to_root(source)
+        up_target = self.path_to_root(target)
+        common = next((f for f in up_source if f in up_target), None)
+        if common is None:
+            raise InputError(f"TF has no connection between {target!r} and {source!r} "
+                             f"(roots {up_target[-1]!r} and {up_source[-1]!r})")
+        return up_target[: up_target.index(common) + 1] + list(reversed(up_source[: up_source.index(common)]))
+
+    def lookup(self, target: str, source: str, stamp_ns: int) -> np.ndarray | None:
+        """``T_target_source`` at ``stamp_ns`` (maps source coordinates into target), or None
+        when a time-varying edge on the way has no data near that stamp."""
+        target, source = target.lstrip("/"), source.lstrip("/")
+        up_source = self.path_to_root(source)
+        up_target = self.path_to_root(target)
+        common = next((f for f in up_source if f in up_target), None)
+        if common is None:
+            raise InputError(f"TF has no connection between {target!r} and {source!r}")
+        T_common_source = np.eye(4)
+        for frame in up_source[: up_source.index(common)]:
+            T = self._edges[frame].at(stamp_ns, self.max_gap, self.max_extrapolation)
+            if T is None:
+                return None
+            T_common_source = T @ T_common_source
+        T_common_target = np.eye(4)
+        for frame in up_target[: up_target.index(common)]:
+            T = self._edges[frame].at(stamp_ns, self.max_gap, self.max_extrapolation)
+            if T is None:
+                return None
+            T_common_target = T @ T_common_target
+        return np.linalg.inv(T_common_target) @ T_common_source
+
+    def is_static_chain(self, target: str, source: str) -> bool:
+        chain = self.chain(target, source)
+        return all(self._edges[f].static for f in chain if f in self._edges and
+                   self._edges[f].parent in chain)
