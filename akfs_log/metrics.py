@@ -43,16 +43,24 @@ def to_gray(rgb: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _fill_and_products(cur, warped, mask, filled, xx, yy, xy):
+def _fill_and_products(cur, warped, mask, filled, xc, yc, xx, yy, xy):
+    """``filled`` = warped on M, current elsewhere; the blur inputs are centred on 0.5
+    (``xc = x - 0.5``): the SSIM statistics are shift-invariant, and float32 second moments of
+    values in [-0.5, 0.5] lose less to cancellation (``E[x^2] - mu^2``) than of values in [0, 1]."""
     h, w = cur.shape
+    half = np.float32(0.5)
     for v in prange(h):
         for u in range(w):
             x = cur[v, u]
             y = warped[v, u] if mask[v, u] else x
             filled[v, u] = y
-            xx[v, u] = x * x
-            yy[v, u] = y * y
-            xy[v, u] = x * y
+            a = x - half
+            b = y - half
+            xc[v, u] = a
+            yc[v, u] = b
+            xx[v, u] = a * a
+            yy[v, u] = b * b
+            xy[v, u] = a * b
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -65,11 +73,13 @@ def _masked_errors(cur, filled, mask, mu_x, mu_y, e_xx, e_yy, e_xy, c1, c2, ssim
     n = 0
     for v in prange(h):
         for u in range(w):
-            mx = np.float64(mu_x[v, u])
-            my = np.float64(mu_y[v, u])
-            vx = e_xx[v, u] - mx * mx
-            vy = e_yy[v, u] - my * my
-            cxy = e_xy[v, u] - mx * my
+            cx = np.float64(mu_x[v, u])  # means of the centred images
+            cy = np.float64(mu_y[v, u])
+            vx = e_xx[v, u] - cx * cx
+            vy = e_yy[v, u] - cy * cy
+            cxy = e_xy[v, u] - cx * cy
+            mx = cx + 0.5
+            my = cy + 0.5
             s = ((2.0 * mx * my + c1) * (2.0 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
             if want_map:
                 ssim_map[v, u] = s
@@ -133,7 +143,7 @@ class ErrorComputer:
 
     def _buffers(self, shape: tuple[int, int]) -> None:
         if self._shape != shape:
-            names = ("filled", "xx", "yy", "xy", "mu_x", "mu_y", "e_xx", "e_yy", "e_xy")
+            names = ("filled", "xc", "yc", "xx", "yy", "xy", "mu_x", "mu_y", "e_xx", "e_yy", "e_xy")
             for name in names:
                 setattr(self, name, np.empty(shape, np.float32))
             self._shape = shape
@@ -147,8 +157,9 @@ class ErrorComputer:
     ) -> tuple[float, float]:
         """``(e_photo, e_ssim)``; writes the full SSIM map into ``ssim_map`` when given."""
         self._buffers(cur.shape)
-        _fill_and_products(cur, warped, mask, self.filled, self.xx, self.yy, self.xy)
-        _blur_all([(cur, self.mu_x), (self.filled, self.mu_y), (self.xx, self.e_xx),
+        _fill_and_products(cur, warped, mask, self.filled, self.xc, self.yc, self.xx, self.yy,
+                           self.xy)
+        _blur_all([(self.xc, self.mu_x), (self.yc, self.mu_y), (self.xx, self.e_xx),
                    (self.yy, self.e_yy), (self.xy, self.e_xy)])
         out_map = self._no_map if ssim_map is None else ssim_map
         l1, s_sum, n = _masked_errors(

@@ -164,12 +164,8 @@ class RosLikeSource(FrameSource):
         for topic, schema, log_time, msg in self.reader.messages(wanted):
             where = f"{self.reader.path} {topic} at log time {log_time}"
             if schema in m.TF_SCHEMAS and topic != o.pose_topic:
-                static = topic.endswith("tf_static")
-                for t in m.as_transforms(schema, msg):
-                    if o.pose_topic and not static:
-                        continue  # the pose topic replaces the dynamic TF
-                    self.tf.add(t.parent, t.child, t.stamp_ns, t.translation, t.rotation,
-                                static=static, where=where)
+                # with a pose topic, only the static TF is used (the pose replaces the dynamic TF)
+                add_transforms(self.tf, topic, schema, msg, where, static_only=bool(o.pose_topic))
             elif topic == o.pose_topic:
                 try:
                     poses.append(m.as_pose(schema, msg))
@@ -262,16 +258,15 @@ class RosLikeSource(FrameSource):
         topics = [self.rgb.topic, self.depth.topic]
         for topic, schema, log_time, msg in self.reader.messages(topics):
             img = m.as_image(schema, msg)
+            previous = last_rgb if topic == self.rgb.topic else last_depth
+            if previous is not None and img.stamp_ns <= previous:
+                kind = "duplicate" if img.stamp_ns == previous else "earlier"
+                raise InputError(f"{self.reader.path} {topic} at log time {log_time}: header stamp "
+                                 f"{img.stamp_ns} is {kind} than the previous image's ({previous})")
             if topic == self.rgb.topic:
-                if last_rgb is not None and img.stamp_ns <= last_rgb:
-                    self._skipped["rgb stamp not increasing"] += 1
-                    continue
                 last_rgb = img.stamp_ns
                 rgb_pending.append((log_time, img))
             else:
-                if last_depth is not None and img.stamp_ns <= last_depth:
-                    self._skipped["depth stamp not increasing"] += 1
-                    continue
                 last_depth = img.stamp_ns
                 depth_pending.append((log_time, img))
             yield from self._match(rgb_pending, depth_pending, max_diff, last_depth, final=False)
@@ -362,6 +357,25 @@ class RosLikeSource(FrameSource):
             "world_frame": self.world_frame, "camera_frame": self.camera_frame,
             "time_range_ns": [min(starts), max(ends)] if starts and ends else None,
         }
+
+
+def add_transforms(tf: TfBuffer, topic: str, schema: str, msg, where: str,
+                   static_only: bool = False) -> None:
+    """Adds a TF message's transforms (``/tf_static`` topics are static)."""
+    static = topic.endswith("tf_static")
+    if static_only and not static:
+        return
+    for t in m.as_transforms(schema, msg):
+        tf.add(t.parent, t.child, t.stamp_ns, t.translation, t.rotation, static=static, where=where)
+
+
+def read_tf(reader: LogReader, **buffer_options) -> TfBuffer:
+    """The whole TF of a log (every TF-schema topic)."""
+    tf = TfBuffer(**buffer_options)
+    topics = [t.topic for t in reader.topics() if t.schema in m.TF_SCHEMAS]
+    for topic, schema, log_time, msg in reader.messages(topics):
+        add_transforms(tf, topic, schema, msg, f"{reader.path} {topic} at log time {log_time}")
+    return tf
 
 
 def check_options(options: dict, allowed: set[str], kind: str) -> dict:

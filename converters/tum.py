@@ -198,12 +198,22 @@ class TumSource(FrameSource):
         self.depth_scale = float(depth_scale or scale)
         self._fxy = (fx, fy, cx, cy, dist)
         self._pairs = self._associate()
-        gt_rows = read_list(self.root / "groundtruth.txt", 8)
+        gt_path = self.root / "groundtruth.txt"
+        gt_rows = read_list(gt_path, 8)
         stamps = np.array([s for _, s, _ in gt_rows], dtype=np.int64)
-        try:
-            values = np.array([[float(v) for v in f[:7]] for _, _, f in gt_rows], dtype=np.float64)
-        except ValueError:
-            raise InputError(f"{self.root / 'groundtruth.txt'}: a pose value is not a number") from None
+        values = []
+        for number, _, fields in gt_rows:
+            try:
+                row = [float(v) for v in fields[:7]]
+            except ValueError:
+                raise InputError(f"{gt_path}:{number}: a pose value is not a number") from None
+            if not all(np.isfinite(row)):
+                raise InputError(f"{gt_path}:{number}: pose has NaN or infinite values")
+            norm = float(np.linalg.norm(row[3:7]))
+            if abs(norm - 1.0) > 1e-2:
+                raise InputError(f"{gt_path}:{number}: quaternion norm {norm:.4f} is far from 1")
+            values.append(row)
+        values = np.array(values, dtype=np.float64)
         self._poses = PoseInterpolator(stamps, values.reshape(-1, 7), max_gap,
                                        str(self.root / "groundtruth.txt"))
         self._skipped: Counter = Counter()
