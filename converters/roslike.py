@@ -173,16 +173,20 @@ class RosLikeSource(FrameSource):
                     raise InputError(f"{where}: {exc}") from None
             elif self._calibration_msg is None and self.calibration and topic == self.calibration.topic:
                 self._calibration_msg = m.as_calibration(schema, msg)
+        in_tf = bool(self.camera_frame) and self.camera_frame in self.tf.frames
+        moving_tf = in_tf and not self.tf.is_static_chain(self.tf.root_of(self.camera_frame),
+                                                          self.camera_frame)
         if o.pose_topic:
             self._pose_source_from_topic(poses)
-        elif self.camera_frame and self.camera_frame in self.tf.frames:
-            self.world_frame = (o.world_frame or self.tf.root_of(self.camera_frame)).lstrip("/")
-            self.tf.chain(self.world_frame, self.camera_frame)  # raises when not connected
-            self.pose_source = f"TF {' -> '.join(self.tf.chain(self.world_frame, self.camera_frame))}"
-        elif len(pose_topics) == 1:
+        elif len(pose_topics) == 1 and not moving_tf:
+            # the camera hangs off a static TF tree only: the one pose topic moves it
             self.options = RosOptions(**{**o.__dict__, "pose_topic": pose_topics[0].topic})
             self._load_poses_and_calibration()
             return
+        elif in_tf:
+            self.world_frame = (o.world_frame or self.tf.root_of(self.camera_frame)).lstrip("/")
+            self.tf.chain(self.world_frame, self.camera_frame)  # raises when not connected
+            self.pose_source = f"TF {' -> '.join(self.tf.chain(self.world_frame, self.camera_frame))}"
         else:
             hint = (f"pose topics: {', '.join(t.topic for t in pose_topics)}; pass --pose-topic"
                     if pose_topics else "no pose topic either")

@@ -167,6 +167,7 @@ class TfBuffer:
         return np.linalg.inv(T_common_target) @ T_common_source
 
     def is_static_chain(self, target: str, source: str) -> bool:
+        """Whether every edge between the two frames is static."""
         chain = self.chain(target, source)
-        return all(self._edges[f].static for f in chain if f in self._edges and
-                   self._edges[f].parent in chain)
+        return all(self._edges[f].static for f in chain
+                   if f in self._edges and self._edges[f].parent in chain)
