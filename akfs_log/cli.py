@@ -6,6 +6,7 @@ Exit codes: 0 success, 1 processing failure, 2 bad usage or bad input.
 from __future__ import annotations
 
 import functools
+import logging
 import sys
 import time
 from collections.abc import Callable
@@ -15,6 +16,7 @@ import click
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 from rich.table import Table
+from rich.text import Text
 
 from . import __version__
 from .errors import AkfsError, ConfigError
@@ -127,7 +129,9 @@ def handle_errors(command: Callable) -> Callable:
         try:
             return command(*args, **kwargs)
         except AkfsError as exc:
-            console.print(f"[bold red]error:[/] {exc}", highlight=False)
+            # one line, never wrapped, and the message is text, not rich markup ([...] is common)
+            console.print(Text.assemble(("error: ", "bold red"), str(exc)), soft_wrap=True,
+                          highlight=False)
             sys.exit(exc.exit_code)
         except KeyboardInterrupt:
             console.print("[yellow]interrupted[/]")
@@ -156,10 +160,21 @@ def print_summary(result: SelectionResult, seconds: float, title: str) -> None:
     stdout.print(table)
 
 
+class _WarningLine(logging.Handler):
+    """Library warnings as one yellow ``warning:`` line on stderr."""
+
+    def emit(self, record: logging.LogRecord) -> None:
+        console.print(Text.assemble(("warning: ", "yellow"), record.getMessage()), soft_wrap=True,
+                      highlight=False)
+
+
 @click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="akfs-log")
 def main() -> None:
     """Compress and explain RGB-D robot logs by adaptive keyframe selection."""
+    root = logging.getLogger("akfs_log")
+    if not any(isinstance(h, _WarningLine) for h in root.handlers):
+        root.addHandler(_WarningLine(logging.WARNING))
 
 
 def _size(value: str) -> tuple[int, int]:
@@ -278,11 +293,13 @@ def synth(out: Path, scene: str, frames: int | None, size: str, seed: int, no_no
 @source_options
 @click.option("--compression", type=click.Choice(["zstd", "lz4", "none"]), default="zstd",
               show_default=True, help="MCAP chunk compression.")
+@click.option("--chunk-size", type=click.IntRange(1024, 1 << 30), default=4 << 20,
+              show_default=True, help="MCAP chunk size in bytes.")
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
-def convert(input_path: Path, out: Path, compression: str, force: bool, quiet: bool,
-            **kwargs) -> None:
+def convert(input_path: Path, out: Path, compression: str, chunk_size: int, force: bool,
+            quiet: bool, **kwargs) -> None:
     """Convert INPUT (TUM/Bonn folder, MCAP, ROS 1 bag, rosbag2) to an MCAP frame stream with
     Foxglove schemas (opens in Foxglove and Rerun)."""
     from .atomic import atomic_file, check_output
@@ -294,7 +311,8 @@ def convert(input_path: Path, out: Path, compression: str, force: bool, quiet: b
     with progress_bar(quiet) as progress, atomic_file(out) as tmp:
         task = progress.add_task(f"convert: {input_path.name}", total=source.length(), rate="",
                                  keyframes="-")
-        n = write_frames(source, tmp, compression, progress=lambda f: progress.advance(task),
+        n = write_frames(source, tmp, compression, chunk_size,
+                         progress=lambda f: progress.advance(task),
                          metadata={"input": str(input_path), "format": source.format_name})
     skipped = ", ".join(f"{k}: {v}" for k, v in source.skipped.items()) or "none"
     stdout.print(f"wrote {out}: {n} frames in {time.perf_counter() - start:.1f} s "

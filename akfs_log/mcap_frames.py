@@ -139,12 +139,12 @@ class FrameMcapWriter:
         self.writer.finish()
 
 
-def write_frames(frames, out: Path, compression: str = "zstd", progress=None,
-                 metadata: dict[str, str] | None = None) -> int:
+def write_frames(frames, out: Path, compression: str = "zstd", chunk_size: int = 4 << 20,
+                 progress=None, metadata: dict[str, str] | None = None) -> int:
     """Writes ``frames`` to ``out`` (a path the caller made atomic); returns the frame count."""
     n = 0
     with open(out, "wb") as stream:
-        writer = FrameMcapWriter(stream, compression)
+        writer = FrameMcapWriter(stream, compression, chunk_size)
         for frame in frames:
             writer.write(frame)
             n += 1

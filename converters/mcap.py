@@ -27,10 +27,13 @@ class McapLog(LogReader):
         self.truncated: str | None = None
         self._decoders = [Ros2DecoderFactory(), ProtobufDecoderFactory()]
         with open(self.path, "rb") as f:
+            if f.read(8) != b"\x89MCAP0\r\n":
+                raise InputError(f"{self.path}: not an MCAP file (bad magic)")
+            f.seek(0)
             try:
                 summary = make_reader(f).get_summary()
-            except (McapError, ValueError, EOFError) as exc:
-                raise InputError(f"{self.path}: not a readable MCAP file ({exc})") from None
+            except (McapError, ValueError, EOFError, AssertionError):
+                summary = None  # a damaged end: the records are scanned instead
         self._summary = summary
         if summary is None or summary.statistics is None:
             self._scan()  # no summary (truncated or written without one): one streaming pass

@@ -1,0 +1,188 @@
+"""Every bad input of the converters issue: one line naming the file and the line number or the
+topic and log time, exit code 2, no traceback."""
+
+import shutil
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from rosbags.rosbag2 import StoragePlugin
+from rosbags.rosbag2 import Writer as Ros2Writer
+from rosbags.typesys import Stores
+
+import roswriters as rw
+from akfs_log.cli import main
+from akfs_log.synthetic import render_frames
+
+
+def fails(*args, expect: list[str]):
+    result = CliRunner().invoke(main, [*args])
+    text = result.output.strip()
+    assert result.exit_code == 2, text
+    assert "Traceback" not in text
+    assert len(text.splitlines()) == 1 and text.startswith("error: "), text
+    for piece in expect:
+        assert piece in text, text
+    return text
+
+
+@pytest.fixture(scope="module")
+def tum(tmp_path_factory):
+    root = tmp_path_factory.mktemp("bad") / "seq"
+    result = CliRunner().invoke(main, ["synth", str(root), "--frames", "5", "--size", "32x24",
+                                       "--quiet"])
+    assert result.exit_code == 0
+    return root
+
+
+@pytest.fixture
+def copy(tmp_path, tum):
+    def make():
+        dst = tmp_path / "seq"
+        shutil.copytree(tum, dst)
+        return dst
+    return make
+
+
+def edit_line(path, k, text):
+    lines = path.read_text().splitlines()
+    lines[k] = text
+    path.write_text("\n".join(lines) + "\n")
+
+
+def test_missing_file_named_in_rgb_txt(copy, tmp_path):
+    root = copy()
+    stamp = (root / "rgb.txt").read_text().splitlines()[4].split()[0]
+    (root / "rgb" / f"{stamp}.png").unlink()
+    fails("convert", str(root), str(tmp_path / "o.mcap"), "--quiet",
+          expect=["rgb.txt", f"rgb/{stamp}.png not found"])
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_truncated_png(copy, tmp_path):
+    root = copy()
+    png = sorted((root / "depth").glob("*.png"))[2]
+    png.write_bytes(png.read_bytes()[:60])
+    fails("convert", str(root), str(tmp_path / "o.mcap"), "--quiet",
+          expect=["depth.txt", png.name, "truncated or corrupt"])
+
+
+def test_truncated_mcap_is_refused_then_read_up_to_the_damage(tum, tmp_path):
+    full = tmp_path / "full.mcap"
+    assert CliRunner().invoke(main, ["convert", str(tum), str(full), "--quiet",
+                                     "--chunk-size", "4096"]).exit_code == 0
+    cut = tmp_path / "cut.mcap"
+    cut.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.7)])
+    fails("inspect", str(cut), expect=["cut.mcap", "truncated", "messages were read", "--allow-truncated"])
+    result = CliRunner().invoke(main, ["inspect", str(cut), "--allow-truncated", "--json"])
+    assert result.exit_code == 0, result.output
+    import json
+
+    info = json.loads(result.output)
+    assert 0 < info["frames"] < 5 and "messages were read" in info["truncated"]
+
+
+def ros_log(tmp_path, mutate):
+    """A rosbag2 (mcap) whose image messages pass through ``mutate(topic, msg, msgs)``."""
+    frames = [r.frame for r in render_frames("static", frames=3, size=(32, 24))]
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    path = tmp_path / "bad"
+    with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {}
+        for i, (topic, msgtype, log_time, msg) in enumerate(rw.robot_messages(frames, msgs)):
+            msg = mutate(topic, msg, msgs, i) if msgtype == "sensor_msgs/msg/Image" else msg
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=msgs.ts)
+            writer.write(conns[topic], log_time, msgs.serialize(msg))
+    return path
+
+
+def test_unknown_encoding(tmp_path):
+    def yuv(topic, msg, msgs, i):
+        if "color" in topic:
+            msg.encoding = "yuv422"
+        return msg
+
+    path = ros_log(tmp_path, yuv)
+    fails("inspect", str(path), expect=["no rgb image topics", "yuv422", "--rgb-topic"])
+    fails("convert", str(path), str(tmp_path / "o.mcap"), "--rgb-topic", "/camera/color/image_raw",
+          "--quiet", expect=["/camera/color/image_raw at log time", "unknown colour encoding 'yuv422'"])
+
+
+def test_data_length_differs_from_height_times_step(tmp_path):
+    def short(topic, msg, msgs, i):
+        if "color" in topic:
+            msg.data = msg.data[:-7]
+        return msg
+
+    fails("convert", str(ros_log(tmp_path, short)), str(tmp_path / "o.mcap"), "--quiet",
+          expect=["/camera/color/image_raw at log time", "expected height*step"])
+
+
+def test_absurd_dimensions(tmp_path):
+    def huge(topic, msg, msgs, i):
+        if "depth" in topic:
+            return msgs.image(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
+                              msg.header.frame_id, np.zeros((1, 20000), np.uint16), "16UC1")
+        return msg
+
+    fails("convert", str(ros_log(tmp_path, huge)), str(tmp_path / "o.mcap"), "--quiet",
+          expect=["aligned_depth_to_color/image_raw at log time", "absurd image size 20000x1"])
+
+
+def test_duplicate_timestamps_in_tum_lists(copy, tmp_path):
+    root = copy()
+    lines = (root / "rgb.txt").read_text().splitlines()
+    edit_line(root / "rgb.txt", 5, lines[4])
+    fails("inspect", str(root), expect=["rgb.txt:6", "duplicate or out of order"])
+
+
+def test_duplicate_header_stamps_in_a_ros_log(tmp_path):
+    def repeat(topic, msg, msgs, i):
+        if "color" in topic:
+            msg.header.stamp.sec, msg.header.stamp.nanosec = 1_700_000_000, 0
+        return msg
+
+    fails("convert", str(ros_log(tmp_path, repeat)), str(tmp_path / "o.mcap"), "--quiet",
+          expect=["/camera/color/image_raw at log time", "duplicate"])
+
+
+def test_nan_pose(copy):
+    root = copy()
+    edit_line(root / "groundtruth.txt", 10, "1700000000.0500 nan 0 0 0 0 0 1")
+    fails("inspect", str(root), expect=["groundtruth.txt:11", "NaN"])
+
+
+def test_quaternion_far_from_unit_norm(copy):
+    root = copy()
+    edit_line(root / "groundtruth.txt", 10, "1700000000.0500 0 0 0 0 0 0 1.5")
+    fails("inspect", str(root), expect=["groundtruth.txt:11", "quaternion norm 1.5000"])
+
+
+def test_nan_transform_in_tf(tmp_path):
+    frames = [r.frame for r in render_frames("static", frames=3, size=(32, 24))]
+    frames[1] = type(frames[1])(1, frames[1].timestamp_ns, frames[1].rgb, frames[1].depth,
+                                frames[1].pose, frames[1].camera)
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    path = tmp_path / "nan"
+    with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        conns = {}
+        for topic, msgtype, log_time, msg in rw.robot_messages(frames, msgs):
+            if topic == "/tf" and log_time == frames[1].timestamp_ns:
+                msg.transforms[0].transform.translation.x = float("nan")
+            if topic not in conns:
+                conns[topic] = writer.add_connection(topic, msgtype, typestore=msgs.ts)
+            writer.write(conns[topic], log_time, msgs.serialize(msg))
+    fails("inspect", str(path), expect=[f"/tf at log time {frames[1].timestamp_ns}",
+                                        "map -> base_link", "NaN"])
+
+
+def test_log_without_image_topics(shared_data):
+    fails("inspect", str(shared_data / "ros" / "nav2_turtlebot.mcap"),
+          expect=["nav2_turtlebot.mcap", "no image topics", "/odom"])
+
+
+def test_unknown_input_and_options_that_do_not_apply(tmp_path, tum):
+    (tmp_path / "x.txt").write_text("hello")
+    fails("inspect", str(tmp_path / "x.txt"), expect=["unknown input format"])
+    fails("inspect", str(tum), "--rgb-topic", "/a", expect=["--rgb-topic does not apply to TUM"])
