@@ -11,98 +11,53 @@ beside ``out_dir`` and renamed into place, so an interrupted run leaves nothing 
 from __future__ import annotations
 
 import json
-import shutil
-import tempfile
 from collections.abc import Callable
 from pathlib import Path
 
-import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from ..errors import ConfigError, ProcessingError
+from ..atomic import atomic_dir
+from ..tum_out import TumWriter, pose_line, pose_line_of, stamp_text, write_png
 from .scene import DEPTH_FACTOR, DEPTH_MAX, DEPTH_MIN, IMAGE_NOISE, RenderedFrame, Renderer
 
 GT_RATE = 100.0
 GT_CLOCK_OFFSET = 0.0037  # s: the mocap clock does not tick in step with the camera
 
 
-def _stamp(seconds: float) -> str:
-    micros = round(seconds * 1e6)
-    return f"{micros // 1_000_000}.{micros % 1_000_000:06d}"
-
-
-def _pose_line(t: float, xyz, quat) -> str:
-    """One groundtruth.txt line: ``t tx ty tz qx qy qz qw`` (unit quaternion, x y z w)."""
-    x, y, z = xyz
-    q = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
-    return f"{t:.4f} {x:.6f} {y:.6f} {z:.6f} {q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {q[3]:.6f}\n"
-
-
-def _write_png(path: Path, image: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), image):
-        raise ProcessingError(f"could not write {path}")
-
-
 def write_tum_folder(renderer: Renderer, out_dir: Path, seed: int, force: bool = False,
                      progress: Callable[[RenderedFrame], None] | None = None) -> Path:
-    out_dir = Path(out_dir)
-    if out_dir.exists() and not force:
-        raise ConfigError(f"{out_dir} already exists; pass --force to replace it")
-    out_dir.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out_dir.name}.", dir=out_dir.parent))
-    try:
+    with atomic_dir(out_dir, force) as tmp:
         _write(renderer, tmp, seed, progress)
-        if out_dir.exists():
-            shutil.rmtree(out_dir)
-        tmp.rename(out_dir)
-    except BaseException:
-        shutil.rmtree(tmp, ignore_errors=True)
-        raise
-    return out_dir
+    return Path(out_dir)
 
 
 def _write(renderer: Renderer, root: Path, seed: int,
            progress: Callable[[RenderedFrame], None] | None) -> None:
     scene, cam = renderer.scene, renderer.camera
-    for sub in ("rgb", "depth", "truth/masks"):
-        (root / sub).mkdir(parents=True)
-    header = "# file: 'akfs-log synth {}'\n".format(scene.name)
-    rgb_lines = ["# color images\n", header, "# timestamp filename\n"]
-    depth_lines = ["# depth maps\n", header, "# timestamp filename\n"]
+    tum = TumWriter(root, f"akfs-log synth {scene.name}")
+    (root / "truth" / "masks").mkdir(parents=True)
     labels = ["index,rgb_timestamp,depth_timestamp,phase,dynamic_fraction\n"]
     first = last = None
     for item in renderer:
         f = item.frame
-        rgb_t = _stamp(f.timestamp_ns / 1e9)
-        depth_t = _stamp(item.depth_time)
-        _write_png(root / "rgb" / f"{rgb_t}.png", cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR))
-        _write_png(root / "depth" / f"{depth_t}.png", item.depth_png)
-        _write_png(root / "truth" / "masks" / f"{f.index:06d}.png",
-                   item.dynamic_mask.astype(np.uint8) * 255)
-        rgb_lines.append(f"{rgb_t} rgb/{rgb_t}.png\n")
-        depth_lines.append(f"{depth_t} depth/{depth_t}.png\n")
+        rgb_t = stamp_text(f.timestamp_ns / 1e9)
+        depth_t = stamp_text(item.depth_time)
+        tum.add(rgb_t, f.rgb, depth_t, item.depth_png)
+        write_png(root / "truth" / "masks" / f"{f.index:06d}.png",
+                  item.dynamic_mask.astype(np.uint8) * 255)
         labels.append(f"{f.index},{rgb_t},{depth_t},{item.phase},{item.dynamic_mask.mean():.6f}\n")
         first = f.timestamp_ns / 1e9 if first is None else first
         last = f.timestamp_ns / 1e9
         if progress is not None:
             progress(item)
-    gt_lines = ["# ground truth trajectory\n", header, "# timestamp tx ty tz qx qy qz qw\n"]
     if scene.ground_truth is not None:  # a real trajectory: publish its own samples
         for row in scene.ground_truth:
-            gt_lines.append(_pose_line(row[0], row[1:4], row[4:8]))
+            tum.add_pose(pose_line(row[0], row[1:4], row[4:8]))
     else:
-        t = np.arange(first - 0.05 + GT_CLOCK_OFFSET, last + 0.05, 1.0 / GT_RATE)
-        for ts in t:
-            pose = scene.pose_at(ts - scene.start_time)
-            gt_lines.append(_pose_line(ts, pose[:3, 3], Rotation.from_matrix(pose[:3, :3]).as_quat()))
-    (root / "rgb.txt").write_text("".join(rgb_lines))
-    (root / "depth.txt").write_text("".join(depth_lines))
-    (root / "groundtruth.txt").write_text("".join(gt_lines))
+        for ts in np.arange(first - 0.05 + GT_CLOCK_OFFSET, last + 0.05, 1.0 / GT_RATE):
+            tum.add_pose(pose_line_of(ts, scene.pose_at(ts - scene.start_time)))
+    tum.finish(cam, DEPTH_FACTOR)
     (root / "truth" / "labels.csv").write_text("".join(labels))
-    camera = {"width": cam.width, "height": cam.height, "fx": cam.fx, "fy": cam.fy, "cx": cam.cx,
-              "cy": cam.cy, "distortion": None, "depth_scale": DEPTH_FACTOR}
-    (root / "camera.json").write_text(json.dumps(camera, indent=2) + "\n")
     description = {
         "scene": scene.name, "seed": seed, "frames": len(scene.times),
         "size": [cam.width, cam.height], "fps": round(1 / np.median(np.diff(scene.times)), 3)

@@ -1,0 +1,76 @@
+"""Writes TUM RGB-D benchmark folders: ``rgb/``, ``depth/``, ``rgb.txt``, ``depth.txt``,
+``groundtruth.txt`` (three ``#`` comment lines each) and ``camera.json``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import cv2
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from .errors import ProcessingError
+from .frames import CameraModel
+
+DEPTH_FACTOR = 5000.0
+
+
+def stamp_text(seconds: float) -> str:
+    """Seconds with exactly six decimals, from whole microseconds (as the TUM lists write them)."""
+    micros = round(seconds * 1e6)
+    return f"{micros // 1_000_000}.{micros % 1_000_000:06d}"
+
+
+def pose_line(t: float, xyz, quat) -> str:
+    """One groundtruth.txt line: ``t tx ty tz qx qy qz qw`` (unit quaternion, x y z w)."""
+    x, y, z = xyz
+    q = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
+    return f"{t:.4f} {x:.6f} {y:.6f} {z:.6f} {q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {q[3]:.6f}\n"
+
+
+def pose_line_of(t: float, pose: np.ndarray) -> str:
+    return pose_line(t, pose[:3, 3], Rotation.from_matrix(pose[:3, :3]).as_quat())
+
+
+def write_png(path: Path, image: np.ndarray) -> None:
+    if not cv2.imwrite(str(path), image):
+        raise ProcessingError(f"could not write {path}")
+
+
+class TumWriter:
+    """Collects images into ``root`` and the lists in memory; :meth:`finish` writes the lists."""
+
+    def __init__(self, root: Path, origin: str) -> None:
+        self.root = Path(root)
+        (self.root / "rgb").mkdir(parents=True, exist_ok=True)
+        (self.root / "depth").mkdir(parents=True, exist_ok=True)
+        header = f"# file: '{origin}'\n"
+        self.rgb_lines = ["# color images\n", header, "# timestamp filename\n"]
+        self.depth_lines = ["# depth maps\n", header, "# timestamp filename\n"]
+        self.gt_lines = ["# ground truth trajectory\n", header, "# timestamp tx ty tz qx qy qz qw\n"]
+
+    def add(self, rgb_stamp: str, rgb: np.ndarray | bytes, depth_stamp: str,
+            depth16: np.ndarray) -> None:
+        """``rgb``: HxWx3 RGB uint8, or the bytes of a PNG to store as they are."""
+        path = self.root / "rgb" / f"{rgb_stamp}.png"
+        if isinstance(rgb, bytes):
+            path.write_bytes(rgb)
+        else:
+            write_png(path, cv2.cvtColor(rgb, cv2.COLOR_RGB2BGR))
+        write_png(self.root / "depth" / f"{depth_stamp}.png", depth16)
+        self.rgb_lines.append(f"{rgb_stamp} rgb/{rgb_stamp}.png\n")
+        self.depth_lines.append(f"{depth_stamp} depth/{depth_stamp}.png\n")
+
+    def add_pose(self, line: str) -> None:
+        self.gt_lines.append(line)
+
+    def finish(self, camera: CameraModel, depth_scale: float = DEPTH_FACTOR) -> None:
+        (self.root / "rgb.txt").write_text("".join(self.rgb_lines))
+        (self.root / "depth.txt").write_text("".join(self.depth_lines))
+        (self.root / "groundtruth.txt").write_text("".join(self.gt_lines))
+        info = {"width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy,
+                "cx": camera.cx, "cy": camera.cy,
+                "distortion": list(camera.distortion) if camera.distortion else None,
+                "depth_scale": depth_scale}
+        (self.root / "camera.json").write_text(json.dumps(info, indent=2) + "\n")
