@@ -20,7 +20,7 @@ from rich.text import Text
 
 from . import __version__
 from .errors import AkfsError, ConfigError
-from .selector import AdaptiveSelector, SelectionResult, SelectorConfig
+from .selector import AdaptiveSelector, SelectorConfig
 
 console = Console(stderr=True)
 stdout = Console()
@@ -148,18 +148,6 @@ def progress_bar(quiet: bool = False) -> Progress:
     )
 
 
-def print_summary(result: SelectionResult, seconds: float, title: str) -> None:
-    table = Table(title=title, show_header=False)
-    table.add_row("frames", str(result.frames))
-    table.add_row("keyframes", str(result.keyframes))
-    table.add_row("KFCR", f"{result.kfcr:.1f} %")
-    table.add_row("wall time", f"{seconds:.2f} s ({result.frames / max(seconds, 1e-9):.1f} frames/s)")
-    indices = result.keyframe_indices
-    shown = ", ".join(map(str, indices[:30])) + (" …" if len(indices) > 30 else "")
-    table.add_row("keyframe indices", shown)
-    stdout.print(table)
-
-
 class _WarningLine(logging.Handler):
     """Library warnings as one yellow ``warning:`` line on stderr."""
 
@@ -187,42 +175,28 @@ def _size(value: str) -> tuple[int, int]:
     return w, h
 
 
-def _run_selector(selector: AdaptiveSelector, frames, total: int | None, label: str,
-                  quiet: bool) -> tuple[SelectionResult, float]:
-    """``selector.run`` under a progress bar; returns the result and the wall time."""
-    start = time.perf_counter()
-    done = keyframes = 0
-    with progress_bar(quiet) as progress:
-        task = progress.add_task(label, total=total, rate="", keyframes=0)
-
-        def tick(decision) -> None:
-            nonlocal done, keyframes
-            done += 1
-            keyframes += decision.is_keyframe
-            rate = f"{done / (time.perf_counter() - start):.1f} fr/s"
-            progress.update(task, advance=1, rate=rate, keyframes=keyframes)
-
-        result = selector.run(frames, progress=tick)
-    return result, time.perf_counter() - start
-
-
 @main.command()
 @selector_options
 @click.option("--sample", type=click.Path(file_okay=False, path_type=Path), default=None,
               help="TUM-layout folder to run on (default: the shipped sample).")
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path),
+              default=Path("demo-out"), show_default=True, help="Where the results go.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
-def demo(sample: Path | None, quiet: bool, **kwargs) -> None:
-    """Run the adaptive selector on the shipped sample sequence and print the selection."""
-    from .converters.tum import TumSource
+def demo(sample: Path | None, out_dir: Path, quiet: bool, **kwargs) -> None:
+    """Process the shipped sample sequence into OUT_DIR and say what to open next."""
     from .samples import sample_path
 
-    config = config_from(kwargs)
     folder = sample or sample_path()
-    source = TumSource(folder)
-    result, seconds = _run_selector(AdaptiveSelector(config), source, source.length(),
-                                    f"demo: {folder.name}", quiet)
-    print_summary(result, seconds, f"akfs-log demo on {folder}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    out, summary_json = out_dir / f"{folder.name}.annotated.mcap", out_dir / "summary.json"
+    empty = {name: None for name in SOURCE_OPTION_NAMES} | {"allow_truncated": False}
+    summary = run_process(folder, out, {**kwargs, **empty}, False, "zstd", 4 << 20, True, quiet,
+                          summary_json)
+    print_process_summary(summary)
+    stdout.print(f"next: open {out} in Foxglove, or `rerun mcap convert {out} -o demo.rrd`; "
+                 f"export the keyframes with `akfs-log export {out} keyframes/`; summary in "
+                 f"{summary_json}", highlight=False)
 
 
 @main.command()
@@ -349,3 +323,99 @@ def inspect(input_path: Path, as_json: bool, **kwargs) -> None:
         for t in info["topics"]:
             topics.add_row(t["topic"], t["schema"], str(t["count"]), str(t["rate_hz"] or "-"))
         stdout.print(topics)
+
+
+def _bytes(n: int) -> str:
+    for unit in ("B", "KB", "MB", "GB"):
+        if n < 1024 or unit == "GB":
+            return f"{n:.0f} {unit}" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return str(n)
+
+
+def print_process_summary(summary) -> None:
+    table = Table(title=f"akfs-log process {summary.input}", show_header=False)
+    table.add_row("output", summary.output)
+    table.add_row("frames", str(summary.frames))
+    table.add_row("keyframes", str(summary.keyframes))
+    table.add_row("KFCR", f"{summary.kfcr:.1f} %")
+    skipped = ", ".join(f"{k}: {v}" for k, v in summary.skipped.items()) or "none"
+    table.add_row("skipped", skipped)
+    table.add_row("wall time", f"{summary.wall_seconds:.2f} s ({summary.frames_per_second:.1f} frames/s)")
+    table.add_row("sizes", f"input {_bytes(summary.input_bytes)} -> output {_bytes(summary.output_bytes)}"
+                  + (" (keyframes only)" if summary.keyframes_only else ""))
+    stdout.print(table)
+
+
+def run_process(input_path: Path, out: Path, kwargs: dict, keyframes_only: bool,
+                compression: str, chunk_size: int, force: bool, quiet: bool,
+                summary_path: Path | None):
+    from .atomic import check_output
+    from .pipeline import process
+
+    config = config_from(kwargs)
+    check_output(out, [input_path], force)
+    source = open_input(input_path, kwargs)
+    with progress_bar(quiet) as progress:
+        task = progress.add_task(f"process: {input_path.name}", total=source.length(), rate="",
+                                 keyframes=0)
+        start = time.perf_counter()
+        done = keyframes = 0
+
+        def tick(decision) -> None:
+            nonlocal done, keyframes
+            done += 1
+            keyframes += decision.is_keyframe
+            progress.update(task, advance=1, keyframes=keyframes,
+                            rate=f"{done / (time.perf_counter() - start):.1f} fr/s")
+
+        summary = process(input_path, out, source, AdaptiveSelector(config), keyframes_only,
+                          compression, chunk_size, force, tick)
+    if summary_path is not None:
+        import json
+
+        summary_path.write_text(json.dumps(summary.as_dict(), indent=2) + "\n")
+    return summary
+
+
+@main.command()
+@click.argument("input_path", metavar="INPUT", type=click.Path(path_type=Path))
+@click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
+@selector_options
+@source_options
+@click.option("--keyframes-only", is_flag=True,
+              help="Drop the colour, depth and camera-info messages of non-keyframes.")
+@click.option("--compression", type=click.Choice(["zstd", "lz4", "none"]), default="zstd",
+              show_default=True, help="MCAP chunk compression.")
+@click.option("--chunk-size", type=click.IntRange(1024, 1 << 30), default=4 << 20,
+              show_default=True, help="MCAP chunk size in bytes.")
+@click.option("--summary", "summary_path", type=click.Path(dir_okay=False, path_type=Path),
+              default=None, help="Also write the summary as JSON (with keyframe indices).")
+@click.option("--force", is_flag=True, help="Replace OUT if it exists.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@handle_errors
+def process(input_path: Path, out: Path, keyframes_only: bool, compression: str, chunk_size: int,
+            summary_path: Path | None, force: bool, quiet: bool, **kwargs) -> None:
+    """Select keyframes in INPUT and write OUT.mcap: everything INPUT had, plus /akfs/* channels
+    with every decision (see docs/OUTPUT.md)."""
+    summary = run_process(input_path, out, kwargs, keyframes_only, compression, chunk_size,
+                          force, quiet, summary_path)
+    print_process_summary(summary)
+
+
+@main.command()
+@click.argument("annotated", type=click.Path(dir_okay=False, path_type=Path))
+@click.argument("out_dir", type=click.Path(file_okay=False, path_type=Path))
+@click.option("--force", is_flag=True, help="Replace OUT_DIR if it exists.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@handle_errors
+def export(annotated: Path, out_dir: Path, force: bool, quiet: bool) -> None:
+    """Write the keyframes of an annotated MCAP as a TUM-layout folder (rgb/, depth/, lists,
+    groundtruth.txt, camera.json): the input reconstruction networks take."""
+    from .export import export_keyframes
+
+    with progress_bar(quiet) as progress:
+        task = progress.add_task(f"export: {annotated.name}", total=None, rate="", keyframes=0)
+        n = export_keyframes(annotated, out_dir, force,
+                             progress=lambda: progress.update(task, advance=1))
+    stdout.print(f"wrote {out_dir}: {n} keyframes", highlight=False)

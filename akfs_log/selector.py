@@ -193,13 +193,24 @@ class AdaptiveSelector(Selector):
 
     def reset(self) -> None:
         self._keyframe: _Prepared | None = None
+        self._first_mask: np.ndarray | None = None
         self._threshold.reset()
+
+    @property
+    def mask(self) -> np.ndarray:
+        """The valid mask M of the last update (all valid for the first frame); a view that the
+        next update overwrites."""
+        if self._first_mask is not None:
+            return self._first_mask
+        return self._warper.mask
 
     def update(self, frame: Frame) -> Decision:
         cur = _prepare(frame, self.config.scale)
         key = self._keyframe
+        self._first_mask = None
         if key is None:
             self._keyframe = cur
+            self._first_mask = np.ones(cur.gray.shape, np.bool_)
             debug = None
             if self.keep_debug:
                 full = np.ones(cur.gray.shape, np.bool_)

@@ -17,6 +17,19 @@ class FrameSource:
     """
 
     format_name = "unknown"
+    world_frame = "world"
+
+    def _reset_skips(self) -> None:
+        self._skipped = Counter()
+        self.skipped_frames: list[tuple[str | None, int, int, str]] = []
+
+    def _skip(self, reason: str, rgb_topic: str | None = None, rgb_log_time: int | None = None,
+              stamp_ns: int | None = None) -> None:
+        """Counts a frame that cannot be yielded; one with a colour message is also listed as
+        ``(rgb topic, rgb log time, stamp, reason)`` so that writers can still annotate it."""
+        self._skipped[reason] += 1
+        if rgb_log_time is not None:
+            self.skipped_frames.append((rgb_topic, rgb_log_time, stamp_ns, reason))
 
     def __iter__(self) -> Iterator[Frame]:
         raise NotImplementedError
@@ -36,7 +49,7 @@ class FrameSource:
 
     @property
     def skipped(self) -> Counter:
-        return Counter()
+        return getattr(self, "_skipped", Counter())
 
     def describe(self) -> dict:
         return {"format": self.format_name}

@@ -80,8 +80,9 @@ class RosLikeSource(FrameSource):
         self.reader = reader
         self.options = options
         self.format_name = reader.format_name
-        self._topics = {t.topic: t for t in reader.topics()}
-        self._skipped: Counter = Counter()
+        # earlier annotations of akfs-log (a re-processed file) are not inputs
+        self._topics = {t.topic: t for t in reader.topics() if not t.topic.startswith("/akfs/")}
+        self._reset_skips()
         self._roles()
         self._load_poses_and_calibration()
 
@@ -241,10 +242,6 @@ class RosLikeSource(FrameSource):
     def cameras(self) -> list[CameraModel]:
         return [self.camera] if self.camera is not None else []
 
-    @property
-    def skipped(self) -> Counter:
-        return self._skipped
-
     def _depth_scale(self) -> float | None:
         if self.options.depth_scale:
             return self.options.depth_scale
@@ -283,7 +280,7 @@ class RosLikeSource(FrameSource):
                 return  # a better depth may still come
             while depth_pending and depth_pending[0][1].stamp_ns < rgb.stamp_ns - max_diff:
                 depth_pending.popleft()
-                self._skipped["depth without rgb"] += 1
+                self._skip("depth without rgb")
             best = None
             for k, (_, d) in enumerate(depth_pending):
                 diff = abs(d.stamp_ns - rgb.stamp_ns)
@@ -293,30 +290,30 @@ class RosLikeSource(FrameSource):
                     break
             rgb_item = rgb_pending.popleft()
             if best is None:
-                self._skipped["rgb without depth"] += 1
+                self._skip("rgb without depth", self.rgb.topic, rgb_item[0], rgb.stamp_ns)
                 continue
             depth_item = depth_pending[best[1]]
             del depth_pending[best[1]]
             yield rgb_item, depth_item
 
     def preview(self) -> tuple[int, Counter]:
-        self._skipped = Counter()
+        self._reset_skips()
         n = 0
         for (_, rgb), _ in self.pairs():
             if self.tf.lookup(self.world_frame, self.camera_frame, rgb.stamp_ns) is None:
-                self._skipped["no pose at image stamp"] += 1
+                self._skip("no pose at image stamp")
             else:
                 n += 1
         return n, Counter(self._skipped)
 
     def __iter__(self) -> Iterator[Frame]:
-        self._skipped = Counter()
+        self._reset_skips()
         index = 0
         scale = self._depth_scale()
         for (rgb_log, rgb), (depth_log, depth) in self.pairs():
             pose = self.tf.lookup(self.world_frame, self.camera_frame, rgb.stamp_ns)
             if pose is None:
-                self._skipped["no pose at image stamp"] += 1
+                self._skip("no pose at image stamp", self.rgb.topic, rgb_log, rgb.stamp_ns)
                 continue
             where_rgb = f"{self.reader.path} {self.rgb.topic} at log time {rgb_log}"
             where_depth = f"{self.reader.path} {self.depth.topic} at log time {depth_log}"

@@ -216,7 +216,7 @@ class TumSource(FrameSource):
         values = np.array(values, dtype=np.float64)
         self._poses = PoseInterpolator(stamps, values.reshape(-1, 7), max_gap,
                                        str(self.root / "groundtruth.txt"))
-        self._skipped: Counter = Counter()
+        self._reset_skips()
         self._camera: CameraModel | None = None
 
     def _intrinsics(self, override):
@@ -272,10 +272,6 @@ class TumSource(FrameSource):
     def cameras(self) -> list[CameraModel]:
         return [self._camera] if self._camera is not None else []
 
-    @property
-    def skipped(self) -> Counter:
-        return self._skipped
-
     def describe(self) -> dict:
         fx, fy, cx, cy, dist = self._fxy
         return {"format": "tum", "path": str(self.root), "pairs": len(self._pairs),
@@ -330,12 +326,12 @@ class TumSource(FrameSource):
         return n, skipped
 
     def __iter__(self) -> Iterator[Frame]:
-        self._skipped = Counter()
+        self._reset_skips()
         index = 0
         for rgb_ns, rgb_rel, depth_ns, depth_rel in self._pairs:
             pose, reason = self._poses(rgb_ns)
             if pose is None:
-                self._skipped[reason] += 1
+                self._skip(reason, rgb_rel, rgb_ns, rgb_ns)
                 continue
             if self.bonn:
                 pose = bonn_camera_pose(pose, self._bonn_t_m)

@@ -1,0 +1,65 @@
+"""``export``: the keyframes of an annotated MCAP as a TUM-layout folder."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from . import annotations as A
+from .atomic import atomic_dir
+from .errors import InputError
+from .tum_out import DEPTH_FACTOR, TumWriter, pose_line_of, stamp_text
+
+
+def keyframe_log_times(path: Path) -> set[int]:
+    """Colour-message log times of the frames that ``/akfs/keyframe`` marks as keyframes."""
+    times = set()
+    seen = False
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, _, _, flag in reader.iter_decoded_messages(topics=[A.KEYFRAME_TOPIC]):
+            seen = True
+            if flag.is_keyframe:
+                times.add(flag.rgb_log_time)
+    if not seen:
+        raise InputError(f"{path}: no {A.KEYFRAME_TOPIC} channel; run `akfs-log process` first")
+    return times
+
+
+def export_keyframes(annotated: Path, out_dir: Path, force: bool = False,
+                     progress: Callable[[], None] | None = None) -> int:
+    from .converters import open_source
+
+    annotated = Path(annotated)
+    wanted = keyframe_log_times(annotated)
+    source = open_source(annotated)
+    n = 0
+    with atomic_dir(out_dir, force) as tmp:
+        tum = TumWriter(tmp, f"akfs-log export {annotated.name}")
+        camera = None
+        for frame in source:
+            if frame.source.rgb_log_time not in wanted:
+                continue
+            extra = frame.source.extra
+            rgb = extra.get("rgb_bytes") if extra.get("rgb_format") == "png" else None
+            depth16 = np.clip(np.rint(np.nan_to_num(frame.depth) * DEPTH_FACTOR), 0, 65535)
+            depth_stamp = extra.get("depth_stamp_ns") or frame.source.depth_log_time
+            rgb_t = stamp_text(frame.timestamp_ns / 1e9)
+            tum.add(rgb_t, rgb if rgb else frame.rgb, stamp_text(depth_stamp / 1e9),
+                    depth16.astype(np.uint16))
+            tum.add_pose(pose_line_of(frame.timestamp_ns / 1e9, frame.pose))
+            camera = frame.camera
+            n += 1
+            if progress is not None:
+                progress()
+        if camera is None:
+            raise InputError(f"{annotated}: none of its keyframes could be read back")
+        tum.finish(camera, DEPTH_FACTOR)
+    return n
+
+
+__all__ = ["export_keyframes", "keyframe_log_times"]

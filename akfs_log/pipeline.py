@@ -1,0 +1,300 @@
+"""``process``: run a selector over an input's frame stream and write the annotated MCAP.
+
+Two passes, so memory stays bounded however long the log is:
+
+1. Selection: the frame stream goes through the selector; each decision (a few numbers), the
+   frame's input message log times and its mask PNG (spooled to a temporary file) are kept.
+   A non-MCAP input is written as the ``convert`` channels into a temporary MCAP meanwhile.
+2. Copy: every schema, channel, message (bytes unchanged), metadata record and attachment of the
+   MCAP is written again in log-time order, the annotation messages merged in at their frames'
+   colour log times. Earlier ``/akfs/*`` channels and ``akfs`` metadata are dropped (re-processing
+   replaces them); ``keyframes_only`` drops the colour, depth and camera-info messages of every
+   frame that is not a keyframe.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import tempfile
+import time
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import cv2
+import numpy as np
+from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+from mcap.reader import make_reader
+from mcap.writer import Writer
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+from scipy.spatial.transform import Rotation
+
+from . import __version__
+from . import annotations as A
+from .atomic import atomic_file, check_output
+from .errors import ProcessingError
+from .mcap_frames import COMPRESSION, FrameMcapWriter, ProtobufChannels, timestamp
+from .selector import AdaptiveSelector, Decision, Selector, SelectorConfig
+
+NO_INDEX = -1
+
+
+@dataclass
+class _Record:
+    """What pass 2 needs of one frame (or one skipped colour message)."""
+
+    frame_index: int
+    stamp_ns: int
+    rgb_topic: str | None
+    rgb_log: int
+    depth_topic: str | None
+    depth_log: int | None
+    decision: Decision | None  # None: skipped before selection
+    reason: str
+    pose: np.ndarray | None = None  # keyframes only
+    mask_at: tuple[int, int] | None = None  # (offset, length) in the mask spool
+
+
+@dataclass
+class ProcessSummary:
+    input: str
+    output: str
+    strategy: str
+    frames: int
+    keyframes: int
+    kfcr: float
+    skipped: dict[str, int]
+    wall_seconds: float
+    frames_per_second: float
+    input_bytes: int
+    output_bytes: int
+    keyframes_only: bool
+    keyframe_indices: list[int] = field(default_factory=list)
+    keyframe_timestamps_ns: list[int] = field(default_factory=list)
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+
+def _size(path: Path) -> int:
+    path = Path(path)
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
+
+
+def _mask_png(mask: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", mask.astype(np.uint8) * 255, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    if not ok:
+        raise ProcessingError("mask PNG encoding failed")
+    return buf.tobytes()
+
+
+def _select(source, selector: Selector, spool, converted: FrameMcapWriter | None,
+            progress: Callable[[Decision], None] | None) -> list[_Record]:
+    records = []
+    selector.reset()
+    for frame in source:
+        decision = selector.update(frame)
+        if converted is not None:
+            converted.write(frame)
+        png = _mask_png(selector.mask)
+        offset = spool.tell()
+        spool.write(png)
+        src = frame.source
+        rgb_log = src.rgb_log_time if src.rgb_log_time is not None else frame.timestamp_ns
+        depth_log = src.depth_log_time
+        if converted is not None:  # the temporary MCAP's log times (see mcap_frames)
+            src_topics = ("/camera/rgb", "/camera/depth")
+        else:
+            src_topics = (src.rgb_topic, src.depth_topic)
+        records.append(_Record(frame.index, frame.timestamp_ns, src_topics[0], rgb_log,
+                               src_topics[1], depth_log, decision, decision.reason,
+                               frame.pose.copy() if decision.is_keyframe else None,
+                               (offset, len(png))))
+        if progress is not None:
+            progress(decision)
+    for topic, log_time, stamp, reason in source.skipped_frames:
+        if converted is not None:
+            topic = "/camera/rgb"
+        records.append(_Record(NO_INDEX, stamp if stamp is not None else log_time, topic,
+                               log_time, None, None, None, f"skipped: {reason}"))
+    records.sort(key=lambda r: r.rgb_log)
+    return records
+
+
+def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):
+    """(topic, protobuf message) pairs of one record."""
+    d = record.decision
+    ref = NO_INDEX if d is None or d.reference_keyframe_index is None else d.reference_keyframe_index
+    yield A.KEYFRAME_TOPIC, A.KeyframeFlag(
+        frame_index=record.frame_index, timestamp=record.stamp_ns,
+        is_keyframe=bool(d and d.is_keyframe), reference_keyframe_index=ref, reason=record.reason,
+        rgb_log_time=record.rgb_log, depth_log_time=record.depth_log or 0)
+    if d is None:
+        return
+    yield A.ERROR_TOPIC, A.FrameError(frame_index=d.frame_index, timestamp=d.timestamp_ns,
+                                      error=d.error, photo_error=d.photo_error,
+                                      ssim_error=d.ssim_error, mask_ratio=d.mask_ratio)
+    yield A.THRESHOLD_TOPIC, A.Threshold(
+        frame_index=d.frame_index, timestamp=d.timestamp_ns, threshold=d.threshold,
+        adaptive_threshold=d.adaptive_threshold, window_mean=d.window_mean,
+        window_std=d.window_std, refractory=d.refractory)
+    offset, length = record.mask_at
+    spool.seek(offset)
+    yield A.MASK_TOPIC, CompressedImage(timestamp=timestamp(d.timestamp_ns), frame_id=camera_frame,
+                                        data=spool.read(length), format="png")
+    if d.is_keyframe:
+        pose = PoseInFrame(timestamp=timestamp(d.timestamp_ns), frame_id=world_frame)
+        q = Rotation.from_matrix(record.pose[:3, :3]).as_quat()
+        p = pose.pose
+        p.position.x, p.position.y, p.position.z = (float(v) for v in record.pose[:3, 3])
+        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(v) for v in q)
+        yield A.POSE_TOPIC, pose
+
+
+class _CalibrationStamps:
+    """Header stamps of camera-info messages, decoded only for ``keyframes_only``."""
+
+    def __init__(self) -> None:
+        self._factories = [Ros2DecoderFactory(), ProtobufDecoderFactory()]
+        self._decoders: dict[int, Callable] = {}
+
+    def stamp(self, schema, channel, data: bytes) -> int:
+        from .converters import messages as m
+
+        decoder = self._decoders.get(channel.id)
+        if decoder is None:
+            for factory in self._factories:
+                decoder = factory.decoder_for(channel.message_encoding, schema)
+                if decoder is not None:
+                    break
+            self._decoders[channel.id] = decoder
+        return m.as_calibration(m.normalize_schema(schema.name), decoder(data)).stamp_ns
+
+
+def _copy(mcap_path: Path, out: Path, records: list[_Record], spool, metadata: dict[str, str],
+          keyframes_only: bool, image_topics: set[str], calibration_topic: str | None,
+          camera_frame: str, world_frame: str, compression: str, chunk_size: int) -> None:
+    keep = set()  # (topic, log time) of the image messages of keyframes
+    drop_stamps = set()
+    keep_stamps = set()
+    for r in records:
+        if r.decision is not None and r.decision.is_keyframe:
+            keep.add((r.rgb_topic, r.rgb_log))
+            keep.add((r.depth_topic, r.depth_log))
+            keep_stamps.add(r.stamp_ns)
+        else:
+            drop_stamps.add(r.stamp_ns)
+    calibration = _CalibrationStamps()
+    with open(mcap_path, "rb") as f_in, open(out, "wb") as f_out:
+        reader = make_reader(f_in)
+        writer = Writer(f_out, chunk_size=chunk_size, compression=COMPRESSION[compression])
+        header = reader.get_header()
+        writer.start(profile=header.profile, library=f"akfs-log {__version__}")
+        schema_ids: dict[int, int] = {}
+        channel_ids: dict[int, int] = {}
+        annotations = ProtobufChannels(writer)
+        pending = iter(records)
+        nxt = next(pending, None)
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            if channel.topic.startswith(A.TOPIC_PREFIX):
+                continue
+            while nxt is not None and nxt.rgb_log <= message.log_time:
+                for topic, msg in _annotations(nxt, spool, camera_frame, world_frame):
+                    annotations.write(topic, msg, nxt.rgb_log)
+                nxt = next(pending, None)
+            if keyframes_only:
+                if channel.topic in image_topics and (channel.topic, message.log_time) not in keep:
+                    continue
+                if channel.topic == calibration_topic:
+                    stamp = calibration.stamp(schema, channel, message.data)
+                    if stamp in drop_stamps and stamp not in keep_stamps:
+                        continue
+            if channel.id not in channel_ids:
+                sid = 0
+                if schema is not None:
+                    if schema.id not in schema_ids:
+                        schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding,
+                                                                       schema.data)
+                    sid = schema_ids[schema.id]
+                channel_ids[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, sid, dict(channel.metadata))
+            writer.add_message(channel_ids[channel.id], message.log_time, message.data,
+                               message.publish_time, message.sequence)
+        while nxt is not None:
+            for topic, msg in _annotations(nxt, spool, camera_frame, world_frame):
+                annotations.write(topic, msg, nxt.rgb_log)
+            nxt = next(pending, None)
+        for record in reader.iter_metadata():
+            if record.name != A.METADATA_NAME:
+                writer.add_metadata(record.name, dict(record.metadata))
+        for att in reader.iter_attachments():
+            writer.add_attachment(att.create_time, att.log_time, att.name, att.media_type, att.data)
+        writer.add_metadata(A.METADATA_NAME, metadata)
+        writer.finish()
+
+
+def process(input_path: Path, out: Path, source, selector: Selector | None = None,
+            keyframes_only: bool = False, compression: str = "zstd", chunk_size: int = 4 << 20,
+            force: bool = False, progress: Callable[[Decision], None] | None = None,
+            after_write: Callable[[Path], None] | None = None) -> ProcessSummary:
+    """Runs ``selector`` over ``source`` (opened from ``input_path``) and writes ``out``."""
+    input_path, out = Path(input_path), Path(out)
+    check_output(out, [input_path], force)
+    selector = selector or AdaptiveSelector(SelectorConfig())
+    start = time.perf_counter()
+    is_mcap = source.format_name == "mcap"
+    with tempfile.TemporaryFile() as spool, atomic_file(out) as tmp_out:
+        converted_path = None
+        try:
+            if is_mcap:
+                records = _select(source, selector, spool, None, progress)
+                mcap_path = input_path
+                image_topics = {source.rgb.topic, source.depth.topic}
+                calibration_topic = source.calibration.topic if source.calibration else None
+                camera_frame, world_frame = source.camera_frame, source.world_frame
+            else:
+                fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".convert.mcap",
+                                            dir=out.parent)
+                converted_path = Path(name)
+                with os.fdopen(fd, "wb") as stream:
+                    converted = FrameMcapWriter(stream, "none", chunk_size)
+                    records = _select(source, selector, spool, converted, progress)
+                    converted.finish({"input": str(input_path), "format": source.format_name})
+                mcap_path = converted_path
+                image_topics = {"/camera/rgb", "/camera/depth"}
+                calibration_topic = "/camera/calibration"
+                from .mcap_frames import CAMERA_FRAME, WORLD_FRAME
+
+                camera_frame, world_frame = CAMERA_FRAME, WORLD_FRAME
+            decisions = [r.decision for r in records if r.decision is not None]
+            keyframes = [d for d in decisions if d.is_keyframe]
+            skipped = dict(source.skipped)
+            kfcr = 100.0 * (1 - len(keyframes) / len(decisions)) if decisions else 0.0
+            config = getattr(selector, "config", None)
+            metadata = {
+                "tool": "akfs-log", "version": __version__, "input": input_path.name,
+                "input_format": source.format_name, "strategy": selector.name,
+                "frames": str(len(decisions)), "keyframes": str(len(keyframes)),
+                "skipped": str(sum(skipped.values())), "skipped_by_reason": json.dumps(skipped),
+                "kfcr": f"{kfcr:.4f}", "keyframes_only": str(keyframes_only).lower(),
+            }
+            if config is not None:
+                metadata.update({f"param.{k}": str(v) for k, v in config.as_dict().items()})
+            _copy(mcap_path, tmp_out, records, spool, metadata, keyframes_only, image_topics,
+                  calibration_topic, camera_frame, world_frame, compression, chunk_size)
+            if after_write is not None:
+                after_write(tmp_out)
+        finally:
+            if converted_path is not None:
+                converted_path.unlink(missing_ok=True)
+    seconds = time.perf_counter() - start
+    return ProcessSummary(
+        str(input_path), str(out), selector.name, len(decisions), len(keyframes), kfcr, skipped,
+        seconds, len(decisions) / seconds if seconds > 0 else 0.0, _size(input_path),
+        _size(out), keyframes_only, [d.frame_index for d in keyframes],
+        [d.timestamp_ns for d in keyframes])
