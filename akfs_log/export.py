@@ -51,7 +51,7 @@ def export_keyframes(annotated: Path, out_dir: Path, force: bool = False,
             rgb_t = stamp_text(frame.timestamp_ns / 1e9)
             tum.add(rgb_t, rgb if rgb else frame.rgb, stamp_text(depth_stamp / 1e9),
                     depth16.astype(np.uint16))
-            tum.add_pose(pose_line_of(frame.timestamp_ns / 1e9, frame.pose))
+            tum.add_pose(pose_line_of(rgb_t, frame.pose))  # at the image's own stamp
             camera = frame.camera
             n += 1
             if progress is not None:

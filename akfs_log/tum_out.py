@@ -22,14 +22,16 @@ def stamp_text(seconds: float) -> str:
     return f"{micros // 1_000_000}.{micros % 1_000_000:06d}"
 
 
-def pose_line(t: float, xyz, quat) -> str:
-    """One groundtruth.txt line: ``t tx ty tz qx qy qz qw`` (unit quaternion, x y z w)."""
+def pose_line(t: float | str, xyz, quat) -> str:
+    """One groundtruth.txt line: ``t tx ty tz qx qy qz qw`` (unit quaternion, x y z w); a float
+    ``t`` is written with four decimals like the benchmark's own files."""
     x, y, z = xyz
     q = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
-    return f"{t:.4f} {x:.6f} {y:.6f} {z:.6f} {q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {q[3]:.6f}\n"
+    t = t if isinstance(t, str) else f"{t:.4f}"
+    return f"{t} {x:.6f} {y:.6f} {z:.6f} {q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {q[3]:.6f}\n"
 
 
-def pose_line_of(t: float, pose: np.ndarray) -> str:
+def pose_line_of(t: float | str, pose: np.ndarray) -> str:
     return pose_line(t, pose[:3, 3], Rotation.from_matrix(pose[:3, :3]).as_quat())
 
 

@@ -147,6 +147,7 @@ class PoseInterpolator:
             bad = int(np.argmax(np.abs(norms - 1.0) > 1e-2))
             raise InputError(f"{name}: quaternion of pose {bad + 1} has norm {norms[bad]:.4f}, "
                              "far from 1")
+        self._ns = np.asarray(stamps_ns, dtype=np.int64)
         self.t = (stamps_ns - stamps_ns[0]).astype(np.float64) / 1e9
         self.t0 = int(stamps_ns[0])
         self.xyz = poses7[:, :3]
@@ -159,6 +160,11 @@ class PoseInterpolator:
         if t < self.t[0] or t > self.t[-1]:
             return None, "outside ground truth"
         k = int(np.searchsorted(self.t, t, side="right"))
+        if k > 0 and self._ns[k - 1] == stamp_ns:  # a sample at this very stamp: no gap rule
+            pose = np.eye(4)
+            pose[:3, :3] = self.slerp([self.t[k - 1]]).as_matrix()[0]
+            pose[:3, 3] = self.xyz[k - 1]
+            return pose, None
         k = min(max(k, 1), len(self.t) - 1)
         if self.t[k] - self.t[k - 1] > self.max_gap:
             return None, "ground-truth gap"

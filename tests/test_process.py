@@ -1,0 +1,247 @@
+"""process / export / demo: the output contract, read back with third-party readers."""
+
+import hashlib
+import json
+import shutil
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+import roswriters as rw
+from akfs_log import AdaptiveSelector, ConfigError, SelectorConfig
+from akfs_log.cli import main
+from akfs_log.converters import open_source
+from akfs_log.pipeline import process
+from akfs_log.synthetic import render_frames
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return [r.frame for r in render_frames("walking", frames=40, size=(64, 48), seed=4)]
+
+
+@pytest.fixture(scope="module")
+def ros2_mcap(tmp_path_factory, frames):
+    return next(rw.write_rosbag2(tmp_path_factory.mktemp("ros2") / "bag", frames).glob("*.mcap"))
+
+
+@pytest.fixture(scope="module")
+def foxglove_mcap(tmp_path_factory, frames):
+    return rw.write_foxglove_mcap(tmp_path_factory.mktemp("fox") / "fox.mcap", frames)
+
+
+@pytest.fixture(scope="module")
+def tum_folder(tmp_path_factory):
+    root = tmp_path_factory.mktemp("tum") / "seq"
+    assert CliRunner().invoke(main, ["synth", str(root), "--scene", "walking", "--frames", "40",
+                                     "--size", "64x48", "--seed", "4", "--quiet"]).exit_code == 0
+    return root
+
+
+def run(*args):
+    result = CliRunner().invoke(main, [str(a) for a in args])
+    return result
+
+
+def messages(path):
+    """topic -> list of (log time, sha256) of every message, read with the mcap library."""
+    out = defaultdict(list)
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            out[channel.topic].append((message.log_time, hashlib.sha256(message.data).hexdigest()))
+    return out
+
+
+def annotations(path):
+    """topic -> decoded /akfs/* messages, with mcap-protobuf-support's decoder."""
+    out = defaultdict(list)
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        topics = ["/akfs/keyframe", "/akfs/error", "/akfs/threshold", "/akfs/mask",
+                  "/akfs/keyframe_pose"]
+        for _, channel, message, decoded in reader.iter_decoded_messages(topics=topics):
+            out[channel.topic].append((message.log_time, decoded))
+    return out
+
+
+def metadata(path):
+    with open(path, "rb") as f:
+        return {m.name: dict(m.metadata) for m in make_reader(f).iter_metadata()}
+
+
+@pytest.mark.parametrize("which", ["ros2_mcap", "foxglove_mcap"])
+def test_mcap_input_is_kept_whole_and_annotated_with_the_decisions(request, tmp_path, which):
+    inp = request.getfixturevalue(which)
+    out = tmp_path / "out.mcap"
+    result = run("process", inp, out, "--quiet", "--summary", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    before, after = messages(inp), messages(out)
+    for topic, items in before.items():
+        assert after[topic] == items  # same messages, bytes unchanged, in log-time order
+    expected = AdaptiveSelector().run(open_source(inp)).decisions
+    got = annotations(out)
+    flags = [m for _, m in got["/akfs/keyframe"]]
+    assert [f.is_keyframe for f in flags] == [d.is_keyframe for d in expected]
+    assert [f.frame_index for f in flags] == [d.frame_index for d in expected]
+    assert [f.reason for f in flags] == [d.reason for d in expected]
+    rgb_topic = open_source(inp).rgb.topic
+    assert [t for t, _ in got["/akfs/keyframe"]] == [t for t, _ in before[rgb_topic]]
+    assert [f.rgb_log_time for f in flags] == [t for t, _ in before[rgb_topic]]
+    errors = [m for _, m in got["/akfs/error"]]
+    np.testing.assert_allclose([e.error for e in errors], [d.error for d in expected])
+    np.testing.assert_allclose([e.mask_ratio for e in errors], [d.mask_ratio for d in expected])
+    thresholds = [m for _, m in got["/akfs/threshold"]]
+    np.testing.assert_allclose([t.threshold for t in thresholds], [d.threshold for d in expected])
+    assert len(got["/akfs/mask"]) == len(expected)
+    assert len(got["/akfs/keyframe_pose"]) == sum(d.is_keyframe for d in expected)
+    meta = metadata(out)["akfs"]
+    assert meta["frames"] == str(len(expected)) and meta["param.theta0"] == "0.05"
+    assert float(meta["kfcr"]) == pytest.approx(
+        100 * (1 - sum(d.is_keyframe for d in expected) / len(expected)), abs=1e-3)
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["keyframe_indices"] == [d.frame_index for d in expected if d.is_keyframe]
+    assert len(summary["keyframe_timestamps_ns"]) == len(summary["keyframe_indices"])
+
+
+def test_keyframes_only_drops_exactly_the_non_keyframe_image_messages(tmp_path, ros2_mcap):
+    full, small = tmp_path / "full.mcap", tmp_path / "small.mcap"
+    assert run("process", ros2_mcap, full, "--quiet").exit_code == 0
+    assert run("process", ros2_mcap, small, "--quiet", "--keyframes-only").exit_code == 0
+    a, b = messages(full), messages(small)
+    flags = [m for _, m in annotations(full)["/akfs/keyframe"]]
+    keep_rgb = {f.rgb_log_time for f in flags if f.is_keyframe}
+    keep_depth = {f.depth_log_time for f in flags if f.is_keyframe}
+    assert b["/camera/color/image_raw"] == [m for m in a["/camera/color/image_raw"] if m[0] in keep_rgb]
+    depth = "/camera/aligned_depth_to_color/image_raw"
+    assert b[depth] == [m for m in a[depth] if m[0] in keep_depth]
+    assert len(b["/camera/color/camera_info"]) == len(keep_rgb)
+    for topic in ("/tf", "/tf_static", "/akfs/keyframe", "/akfs/error"):
+        assert b[topic] == a[topic]
+    assert small.stat().st_size < full.stat().st_size
+
+
+def test_reprocessing_replaces_the_annotations(tmp_path, ros2_mcap):
+    once, twice = tmp_path / "once.mcap", tmp_path / "twice.mcap"
+    assert run("process", ros2_mcap, once, "--quiet").exit_code == 0
+    assert run("process", once, twice, "--quiet").exit_code == 0
+    assert messages(once) == messages(twice)
+    with open(twice, "rb") as f:
+        summary = make_reader(f).get_summary()
+    topics = [c.topic for c in summary.channels.values()]
+    assert len(topics) == len(set(topics))
+    assert list(metadata(twice)).count("akfs") == 1
+
+
+def test_tum_input_gets_the_convert_channels_and_skipped_frames_are_flagged(tmp_path, tum_folder):
+    seq = tmp_path / "seq"
+    shutil.copytree(tum_folder, seq)
+    gt = (seq / "groundtruth.txt").read_text().splitlines()
+    rgb = [line.split()[0] for line in (seq / "rgb.txt").read_text().splitlines()[3:]]
+    # a ground-truth hole of > 0.1 s around frames 10..14
+    lo, hi = float(rgb[10]) - 0.01, float(rgb[14]) + 0.01
+    kept = gt[:3] + [line for line in gt[3:] if not lo < float(line.split()[0]) < hi]
+    (seq / "groundtruth.txt").write_text("\n".join(kept) + "\n")
+    out = tmp_path / "out.mcap"
+    assert run("process", seq, out, "--quiet").exit_code == 0
+    msgs = messages(out)
+    assert {"/camera/rgb", "/camera/depth", "/camera/calibration", "/tf"} <= set(msgs)
+    flags = [m for _, m in annotations(out)["/akfs/keyframe"]]
+    skipped = [f for f in flags if f.reason.startswith("skipped")]
+    assert len(skipped) == 5 and all(not f.is_keyframe and f.frame_index == -1 for f in skipped)
+    assert len(msgs["/camera/rgb"]) == 35
+    assert json.loads(metadata(out)["akfs"]["skipped_by_reason"]) == {"ground-truth gap": 5}
+
+
+@pytest.fixture(scope="module")
+def rerun_exe(tmp_path_factory):
+    exe = Path(sys.executable).parent / "rerun"
+    env = {"XDG_CONFIG_HOME": str(tmp_path_factory.mktemp("cfg")),
+           "XDG_DATA_HOME": str(tmp_path_factory.mktemp("data")), "PATH": "/usr/bin:/bin"}
+    subprocess.run([exe, "analytics", "disable"], env=env, check=True, capture_output=True)
+    return exe, env
+
+
+@pytest.mark.parametrize("which", ["ros2_mcap", "foxglove_mcap", "tum_folder"])
+def test_rerun_converts_every_output(request, tmp_path, rerun_exe, which):
+    out = tmp_path / "out.mcap"
+    assert run("process", request.getfixturevalue(which), out, "--quiet").exit_code == 0
+    exe, env = rerun_exe
+    result = subprocess.run([exe, "mcap", "convert", out, "-o", tmp_path / "x.rrd"], env=env,
+                            capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+    assert "/akfs/keyframe" in result.stderr and "/akfs/mask" in result.stderr
+
+
+def test_an_error_mid_write_leaves_no_output_and_an_old_one_untouched(tmp_path, ros2_mcap):
+    out = tmp_path / "out.mcap"
+
+    def boom(_):
+        raise RuntimeError("simulated failure after writing")
+
+    with pytest.raises(RuntimeError):
+        process(ros2_mcap, out, open_source(ros2_mcap), after_write=boom)
+    assert not out.exists() and not list(tmp_path.iterdir())
+    out.write_bytes(b"old")
+    with pytest.raises(RuntimeError):
+        process(ros2_mcap, out, open_source(ros2_mcap), force=True, after_write=boom)
+    assert out.read_bytes() == b"old" and list(tmp_path.iterdir()) == [out]
+
+
+def test_existing_output_needs_force_and_output_cannot_be_the_input(tmp_path, ros2_mcap):
+    out = tmp_path / "out.mcap"
+    out.write_bytes(b"old")
+    result = run("process", ros2_mcap, out, "--quiet")
+    assert result.exit_code == 2 and "--force" in result.output
+    assert out.read_bytes() == b"old"
+    assert run("process", ros2_mcap, out, "--quiet", "--force").exit_code == 0
+    result = run("process", out, out, "--quiet", "--force")
+    assert result.exit_code == 2 and "is the input" in result.output
+    with pytest.raises(ConfigError):
+        process(out, out, None, force=True)
+
+
+def test_export_round_trip(tmp_path, tum_folder):
+    out = tmp_path / "out.mcap"
+    assert run("process", tum_folder, out, "--quiet").exit_code == 0
+    result = run("export", out, tmp_path / "kf", "--quiet")
+    assert result.exit_code == 0, result.output
+    flags = [m for _, m in annotations(out)["/akfs/keyframe"] if m.is_keyframe]
+    exported = list(open_source(tmp_path / "kf"))
+    originals = {f.timestamp_ns: f for f in open_source(tum_folder)}
+    assert [f.timestamp_ns for f in exported] == [f.timestamp for f in flags]
+    for f in exported:
+        o = originals[f.timestamp_ns]
+        np.testing.assert_array_equal(f.rgb, o.rgb)
+        np.testing.assert_allclose(f.depth, o.depth, atol=0.5 / 5000)
+        np.testing.assert_allclose(f.pose, o.pose, atol=1e-6)
+        assert f.camera == o.camera
+    # the exported folder processes again: every frame of it differs from its predecessor
+    again = tmp_path / "again.mcap"
+    assert run("process", tmp_path / "kf", again, "--quiet").exit_code == 0
+    assert len(annotations(again)["/akfs/keyframe"]) == len(exported)
+
+
+def test_demo_writes_demo_out(tmp_path):
+    result = run("demo", "--quiet", "--out-dir", tmp_path / "demo-out")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "demo-out" / "summary.json").read_text())
+    assert summary["frames"] == 120 and summary["keyframes"] >= 2
+    assert (tmp_path / "demo-out" / "walking_160x120.annotated.mcap").exists()
+    assert "akfs-log export" in result.output
+
+
+def test_selector_options_reach_the_selector(tmp_path, ros2_mcap):
+    out = tmp_path / "out.mcap"
+    assert run("process", ros2_mcap, out, "--quiet", "--theta0", "0.5").exit_code == 0
+    flags = [m for _, m in annotations(out)["/akfs/keyframe"]]
+    assert sum(f.is_keyframe for f in flags) == 1  # nothing beats 0.5
+    assert metadata(out)["akfs"]["param.theta0"] == "0.5"
+    expected = AdaptiveSelector(SelectorConfig(theta0=0.5)).run(open_source(ros2_mcap))
+    assert [f.is_keyframe for f in flags] == [d.is_keyframe for d in expected.decisions]
