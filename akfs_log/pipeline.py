@@ -93,30 +93,76 @@ def _mask_png(mask: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
+def prefetch(iterable, depth: int = 3):
+    """Iterates ``iterable`` in a helper thread, ``depth`` items ahead: reading and decoding the
+    next frames (zstd, PNG: they release the GIL) overlaps with selecting the current one."""
+    import queue
+    import threading
+
+    items: queue.Queue = queue.Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def work() -> None:
+        try:
+            for item in iterable:
+                while not stop.is_set():
+                    try:
+                        items.put((item, None), timeout=0.1)
+                        break
+                    except queue.Full:
+                        continue
+                if stop.is_set():
+                    return
+            items.put((done, None))
+        except BaseException as exc:  # handed to the consumer, raised there
+            items.put((done, exc))
+
+    thread = threading.Thread(target=work, name="akfs-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item, exc = items.get()
+            if exc is not None:
+                raise exc
+            if item is done:
+                return
+            yield item
+    finally:
+        stop.set()
+        thread.join()
+
+
 def _select(source, selector: Selector, spool, converted: FrameMcapWriter | None,
             progress: Callable[[Decision], None] | None) -> list[_Record]:
-    records = []
+    """Pass 1. Frames are read and decoded ahead in one helper thread and mask PNGs encoded in
+    another, so that both overlap with the selector."""
+    from collections import deque
+    from concurrent.futures import ThreadPoolExecutor
+
+    records: list[_Record] = []
+    pending: deque = deque()  # (record, future of its mask PNG), oldest first
+
+    def spool_done(wait: bool) -> None:
+        while pending and (wait or pending[0][1].done()):
+            record, future = pending.popleft()
+            png = future.result()
+            record.mask_at = (spool.tell(), len(png))
+            spool.write(png)
+
     selector.reset()
-    for frame in source:
-        decision = selector.update(frame)
-        if converted is not None:
-            converted.write(frame)
-        png = _mask_png(selector.mask)
-        offset = spool.tell()
-        spool.write(png)
-        src = frame.source
-        rgb_log = src.rgb_log_time if src.rgb_log_time is not None else frame.timestamp_ns
-        depth_log = src.depth_log_time
-        if converted is not None:  # the temporary MCAP's log times (see mcap_frames)
-            src_topics = ("/camera/rgb", "/camera/depth")
-        else:
-            src_topics = (src.rgb_topic, src.depth_topic)
-        records.append(_Record(frame.index, frame.timestamp_ns, src_topics[0], rgb_log,
-                               src_topics[1], depth_log, decision, decision.reason,
-                               frame.pose.copy() if decision.is_keyframe else None,
-                               (offset, len(png))))
-        if progress is not None:
-            progress(decision)
+    with ThreadPoolExecutor(1, thread_name_prefix="akfs-mask") as encoder:
+        for frame in prefetch(source):
+            decision = selector.update(frame)
+            if converted is not None:
+                converted.write(frame)
+            record = _frame_record(frame, decision, converted is not None)
+            records.append(record)
+            pending.append((record, encoder.submit(_mask_png, selector.mask.copy())))
+            spool_done(wait=len(pending) > 8)
+            if progress is not None:
+                progress(decision)
+        spool_done(wait=True)
     for topic, log_time, stamp, reason in source.skipped_frames:
         if converted is not None:
             topic = "/camera/rgb"
@@ -124,6 +170,18 @@ def _select(source, selector: Selector, spool, converted: FrameMcapWriter | None
                                log_time, None, None, None, f"skipped: {reason}"))
     records.sort(key=lambda r: r.rgb_log)
     return records
+
+
+def _frame_record(frame, decision: Decision, converted: bool) -> _Record:
+    src = frame.source
+    rgb_log = src.rgb_log_time if src.rgb_log_time is not None else frame.timestamp_ns
+    if converted:  # the temporary MCAP's topics (see mcap_frames)
+        topics = ("/camera/rgb", "/camera/depth")
+    else:
+        topics = (src.rgb_topic, src.depth_topic)
+    return _Record(frame.index, frame.timestamp_ns, topics[0], rgb_log, topics[1],
+                   src.depth_log_time, decision, decision.reason,
+                   frame.pose.copy() if decision.is_keyframe else None)
 
 
 def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):

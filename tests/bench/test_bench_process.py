@@ -1,0 +1,11 @@
+"""``pytest -m bench -s tests/bench/test_bench_process.py``: see bench_process.py."""
+
+import pytest
+
+pytestmark = pytest.mark.bench
+
+
+def test_process_speed_and_memory():
+    from bench_process import main
+
+    main()
