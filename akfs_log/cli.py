@@ -190,7 +190,9 @@ def demo(sample: Path | None, out_dir: Path, quiet: bool, **kwargs) -> None:
     folder = sample or sample_path()
     out_dir.mkdir(parents=True, exist_ok=True)
     out, summary_json = out_dir / f"{folder.name}.annotated.mcap", out_dir / "summary.json"
-    empty = {name: None for name in SOURCE_OPTION_NAMES} | {"allow_truncated": False}
+    empty = {name: None for name in SOURCE_OPTION_NAMES} | {
+        "allow_truncated": False, "rrd": None, "spawn": False, "connect": None, "rrd_scale": 0.5,
+        "rrd_points": False}
     summary = run_process(folder, out, {**kwargs, **empty}, False, "zstd", 4 << 20, True, quiet,
                           summary_json)
     print_process_summary(summary)
@@ -347,6 +349,35 @@ def print_process_summary(summary) -> None:
     stdout.print(table)
 
 
+def recording_options(command: Callable) -> Callable:
+    """Rerun recording options; without --rrd/--spawn/--connect nothing of Rerun is imported."""
+    options = [
+        click.option("--rrd", type=click.Path(dir_okay=False, path_type=Path), default=None,
+                     help="Save a Rerun recording of every decision to this .rrd file."),
+        click.option("--spawn", is_flag=True, help="Open a Rerun viewer and stream to it."),
+        click.option("--connect", is_flag=False, flag_value="default", default=None,
+                     metavar="[URL]", help="Stream to a running Rerun viewer (default address, "
+                     "or rerun+http://HOST:PORT/proxy)."),
+        click.option("--rrd-scale", type=float, default=0.5, show_default=True,
+                     help="Image scale in the recording."),
+        click.option("--rrd-points", is_flag=True,
+                     help="Also log a downsampled point cloud of each keyframe."),
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
+def make_recorder(kwargs: dict, name: str):
+    rrd, spawn, connect = kwargs.pop("rrd"), kwargs.pop("spawn"), kwargs.pop("connect")
+    scale, points = kwargs.pop("rrd_scale"), kwargs.pop("rrd_points")
+    if not (rrd or spawn or connect):
+        return None
+    from .recorder import Recorder  # Rerun is imported only here
+
+    return Recorder(rrd, spawn, connect, scale, points, name=name)
+
+
 def run_process(input_path: Path, out: Path, kwargs: dict, keyframes_only: bool,
                 compression: str, chunk_size: int, force: bool, quiet: bool,
                 summary_path: Path | None):
@@ -355,6 +386,7 @@ def run_process(input_path: Path, out: Path, kwargs: dict, keyframes_only: bool,
 
     config = config_from(kwargs)
     check_output(out, [input_path], force)
+    recorder = make_recorder(kwargs, f"akfs-log process {input_path.name}")
     source = open_input(input_path, kwargs)
     with progress_bar(quiet) as progress:
         task = progress.add_task(f"process: {input_path.name}", total=source.length(), rate="",
@@ -369,8 +401,14 @@ def run_process(input_path: Path, out: Path, kwargs: dict, keyframes_only: bool,
             progress.update(task, advance=1, keyframes=keyframes,
                             rate=f"{done / (time.perf_counter() - start):.1f} fr/s")
 
-        summary = process(input_path, out, source, AdaptiveSelector(config), keyframes_only,
-                          compression, chunk_size, force, tick)
+        selector = AdaptiveSelector(config, keep_debug=recorder is not None)
+        try:
+            summary = process(input_path, out, source, selector, keyframes_only, compression,
+                              chunk_size, force, tick,
+                              observe=recorder.log if recorder is not None else None)
+        finally:
+            if recorder is not None:
+                recorder.close()
     if summary_path is not None:
         import json
 
@@ -391,6 +429,7 @@ def run_process(input_path: Path, out: Path, kwargs: dict, keyframes_only: bool,
               show_default=True, help="MCAP chunk size in bytes.")
 @click.option("--summary", "summary_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Also write the summary as JSON (with keyframe indices).")
+@recording_options
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 @handle_errors
@@ -419,3 +458,50 @@ def export(annotated: Path, out_dir: Path, force: bool, quiet: bool) -> None:
         n = export_keyframes(annotated, out_dir, force,
                              progress=lambda: progress.update(task, advance=1))
     stdout.print(f"wrote {out_dir}: {n} keyframes", highlight=False)
+
+
+@main.command()
+@click.argument("input_path", metavar="INPUT", type=click.Path(path_type=Path))
+@selector_options
+@source_options
+@recording_options
+@click.option("--from", "start", type=float, default=None,
+              help="Start, in seconds from the first frame.")
+@click.option("--to", "end", type=float, default=None, help="End, in seconds from the first frame.")
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@handle_errors
+def view(input_path: Path, start: float | None, end: float | None, quiet: bool, **kwargs) -> None:
+    """Recompute the selection on INPUT and open (--spawn, the default) or save (--rrd) a Rerun
+    recording of it, without writing an MCAP."""
+    if not (kwargs["rrd"] or kwargs["spawn"] or kwargs["connect"]):
+        kwargs["spawn"] = True
+    config = config_from(kwargs)
+    where = kwargs["rrd"] or "the viewer"
+    recorder = make_recorder(kwargs, f"akfs-log view {input_path.name}")
+    source = open_input(input_path, kwargs)
+    selector = AdaptiveSelector(config, keep_debug=True)
+    selector.reset()
+    first = None
+    n = keyframes = 0
+    try:
+        with progress_bar(quiet) as progress:
+            task = progress.add_task(f"view: {input_path.name}", total=source.length(), rate="",
+                                     keyframes=0)
+            t0 = time.perf_counter()
+            for frame in source:
+                first = frame.timestamp_ns if first is None else first
+                t = (frame.timestamp_ns - first) / 1e9
+                if end is not None and t > end:
+                    break
+                if start is not None and t < start:
+                    progress.advance(task)
+                    continue
+                decision = selector.update(frame)
+                recorder.log(frame, decision, frame.source.rgb_log_time if frame.source else None)
+                n += 1
+                keyframes += decision.is_keyframe
+                progress.update(task, advance=1, keyframes=keyframes,
+                                rate=f"{n / (time.perf_counter() - t0):.1f} fr/s")
+    finally:
+        recorder.close()
+    stdout.print(f"recorded {n} frames, {keyframes} keyframes to {where}", highlight=False)

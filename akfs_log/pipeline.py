@@ -134,7 +134,8 @@ def prefetch(iterable, depth: int = 3):
 
 
 def _select(source, selector: Selector, spool, converted: FrameMcapWriter | None,
-            progress: Callable[[Decision], None] | None) -> list[_Record]:
+            progress: Callable[[Decision], None] | None,
+            observe: Callable | None = None) -> list[_Record]:
     """Pass 1. Frames are read and decoded ahead in one helper thread and mask PNGs encoded in
     another, so that both overlap with the selector."""
     from collections import deque
@@ -158,6 +159,8 @@ def _select(source, selector: Selector, spool, converted: FrameMcapWriter | None
                 converted.write(frame)
             record = _frame_record(frame, decision, converted is not None)
             records.append(record)
+            if observe is not None:
+                observe(frame, decision, record.rgb_log)
             pending.append((record, encoder.submit(_mask_png, selector.mask.copy())))
             spool_done(wait=len(pending) > 8)
             if progress is not None:
@@ -299,8 +302,10 @@ def _copy(mcap_path: Path, out: Path, records: list[_Record], spool, metadata: d
 def process(input_path: Path, out: Path, source, selector: Selector | None = None,
             keyframes_only: bool = False, compression: str = "zstd", chunk_size: int = 4 << 20,
             force: bool = False, progress: Callable[[Decision], None] | None = None,
-            after_write: Callable[[Path], None] | None = None) -> ProcessSummary:
-    """Runs ``selector`` over ``source`` (opened from ``input_path``) and writes ``out``."""
+            after_write: Callable[[Path], None] | None = None,
+            observe: Callable | None = None) -> ProcessSummary:
+    """Runs ``selector`` over ``source`` (opened from ``input_path``) and writes ``out``.
+    ``observe(frame, decision, rgb_log_time)`` sees every frame (the Rerun recorder)."""
     input_path, out = Path(input_path), Path(out)
     check_output(out, [input_path], force)
     selector = selector or AdaptiveSelector(SelectorConfig())
@@ -310,7 +315,7 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
         converted_path = None
         try:
             if is_mcap:
-                records = _select(source, selector, spool, None, progress)
+                records = _select(source, selector, spool, None, progress, observe)
                 mcap_path = input_path
                 image_topics = {source.rgb.topic, source.depth.topic}
                 calibration_topic = source.calibration.topic if source.calibration else None
@@ -321,7 +326,7 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
                 converted_path = Path(name)
                 with os.fdopen(fd, "wb") as stream:
                     converted = FrameMcapWriter(stream, "none", chunk_size)
-                    records = _select(source, selector, spool, converted, progress)
+                    records = _select(source, selector, spool, converted, progress, observe)
                     converted.finish({"input": str(input_path), "format": source.format_name})
                 mcap_path = converted_path
                 image_topics = {"/camera/rgb", "/camera/depth"}

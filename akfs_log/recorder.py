@@ -1,0 +1,161 @@
+"""The Rerun recording: see why every frame was, or was not, selected (docs/RERUN.md).
+
+Imported only when a recording is asked for (``--rrd``, ``--spawn``, ``--connect``, ``view``),
+so that selection without it costs nothing.
+
+Entity paths (timelines ``frame`` = frame index and ``log_time`` = the colour message's log time):
+``world/camera`` (Transform3D + Pinhole), ``world/camera/rgb`` (JPEG), ``world/camera/depth``
+(16-bit PNG depth, mm), ``debug/warped``, ``debug/residual``, ``debug/ssim`` (JPEG),
+``debug/mask`` (PNG), ``metrics/*`` (Scalars), ``events/keyframes`` (TextLog),
+``world/trajectory`` (LineStrips3D), ``world/keyframes/<index>`` (Transform3D + Pinhole frustum,
+with ``points`` when asked for).
+"""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+import rerun as rr
+import rerun.blueprint as rrb
+
+from .errors import ConfigError
+from .frames import Frame
+from .selector import Decision
+
+METRICS = ("error", "photo_error", "ssim_error", "threshold", "adaptive_threshold", "window_mean",
+           "mask_ratio")
+JPEG_QUALITY = 80
+
+
+def _jpeg(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+    return buf.tobytes()
+
+
+def _png(image: np.ndarray) -> bytes:
+    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    return buf.tobytes()
+
+
+def _to8(gray: np.ndarray) -> np.ndarray:
+    return np.clip(gray * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+def blueprint() -> rrb.Blueprint:
+    return rrb.Blueprint(
+        rrb.Horizontal(
+            rrb.Spatial3DView(name="3D", origin="world"),
+            rrb.Vertical(
+                rrb.Grid(
+                    rrb.Spatial2DView(name="rgb", origin="world/camera/rgb"),
+                    rrb.Spatial2DView(name="warped keyframe", origin="debug/warped"),
+                    rrb.Spatial2DView(name="residual |I_t - I^_k|", origin="debug/residual"),
+                    rrb.Spatial2DView(name="valid mask M", origin="debug/mask"),
+                ),
+                rrb.TimeSeriesView(name="error vs threshold", origin="metrics",
+                                   contents=["metrics/error", "metrics/threshold",
+                                             "metrics/keyframe"]),
+                row_shares=[3, 2],
+            ),
+            column_shares=[2, 3],
+        ),
+        collapse_panels=True,
+    )
+
+
+class Recorder:
+    """Logs frames and decisions to a Rerun recording stream."""
+
+    def __init__(self, rrd: str | None = None, spawn: bool = False, connect: str | None = None,
+                 scale: float = 0.5, points: bool = False, name: str = "akfs-log") -> None:
+        if not (rrd or spawn or connect):
+            raise ConfigError("a recording needs --rrd PATH, --spawn or --connect")
+        if not 0 < scale <= 1:
+            raise ConfigError(f"--rrd-scale must be in (0, 1], got {scale}")
+        self.rec = rr.RecordingStream(name)
+        sinks = []
+        if rrd:
+            sinks.append(rr.FileSink(str(rrd)))
+        if connect:
+            sinks.append(rr.GrpcSink(connect) if connect != "default" else rr.GrpcSink())
+        if spawn:
+            rr.spawn(connect=False, recording=self.rec)
+            sinks.append(rr.GrpcSink())
+        self.rec.set_sinks(*sinks)
+        self.rec.send_blueprint(blueprint())
+        self.scale = scale
+        self.points = points
+        self._trajectory: list[np.ndarray] = []
+        self.rec.log("metrics/keyframe", rr.SeriesPoints(markers="diamond", marker_sizes=6,
+                                                         names="keyframe"), static=True)
+        self.rec.log("metrics/error", rr.SeriesLines(names="error e_t"), static=True)
+        self.rec.log("metrics/threshold", rr.SeriesLines(names="threshold θ"), static=True)
+        self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
+
+    def _small(self, image: np.ndarray, nearest: bool = False) -> np.ndarray:
+        if self.scale == 1.0:
+            return image
+        h, w = image.shape[:2]
+        size = (max(1, round(w * self.scale)), max(1, round(h * self.scale)))
+        return cv2.resize(image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
+
+    def log(self, frame: Frame, decision: Decision, log_time_ns: int | None = None) -> None:
+        rec = self.rec
+        rec.set_time("frame", sequence=frame.index)
+        rec.set_time("log_time", timestamp=np.datetime64(log_time_ns or frame.timestamp_ns, "ns"))
+        cam = frame.camera.scaled(self.scale)
+        pose = frame.pose
+        rec.log("world/camera", rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]),
+                rr.Pinhole(image_from_camera=cam.K, resolution=[cam.width, cam.height],
+                           image_plane_distance=0.3))
+        rec.log("world/camera/rgb", rr.EncodedImage(
+            contents=_jpeg(cv2.cvtColor(self._small(frame.rgb), cv2.COLOR_RGB2BGR)),
+            media_type="image/jpeg"))
+        depth_mm = np.clip(np.rint(np.nan_to_num(self._small(frame.depth, nearest=True)) * 1000),
+                           0, 65535).astype(np.uint16)
+        rec.log("world/camera/depth", rr.EncodedDepthImage(blob=_png(depth_mm),
+                                                            media_type="image/png", meter=1000.0))
+        debug = decision.debug
+        if debug is not None:
+            rec.log("debug/warped", rr.EncodedImage(contents=_jpeg(_to8(self._small(debug.warped))),
+                                                    media_type="image/jpeg"))
+            peak = max(float(debug.residual.max()), 1e-6)
+            residual = cv2.applyColorMap(_to8(self._small(debug.residual) / peak), cv2.COLORMAP_INFERNO)
+            rec.log("debug/residual", rr.EncodedImage(contents=_jpeg(residual), media_type="image/jpeg"))
+            ssim = cv2.applyColorMap(_to8(self._small(debug.ssim)), cv2.COLORMAP_VIRIDIS)
+            rec.log("debug/ssim", rr.EncodedImage(contents=_jpeg(ssim), media_type="image/jpeg"))
+            mask = self._small(debug.mask.astype(np.uint8) * 255, nearest=True)
+            rec.log("debug/mask", rr.EncodedImage(contents=_png(mask), media_type="image/png"))
+        for name in METRICS:
+            value = getattr(decision, name)
+            if np.isfinite(value):
+                rec.log(f"metrics/{name}", rr.Scalars(value))
+        self._trajectory.append(pose[:3, 3].copy())
+        if decision.is_keyframe:
+            rec.log("metrics/keyframe", rr.Scalars(decision.error))
+            rec.log("events/keyframes", rr.TextLog(
+                f"keyframe {decision.frame_index}: {decision.reason}, error {decision.error:.4f}, "
+                f"threshold {decision.threshold:.4f}, mask {decision.mask_ratio:.2f}",
+                level=rr.TextLogLevel.INFO))
+            path = f"world/keyframes/{decision.frame_index}"
+            rec.log(path, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]),
+                    rr.Pinhole(image_from_camera=cam.K, resolution=[cam.width, cam.height],
+                               image_plane_distance=0.15), static=True)
+            if self.points:
+                self._points(path, frame)
+
+    def _points(self, path: str, frame: Frame, step: int = 8) -> None:
+        c = frame.camera
+        v, u = np.mgrid[0:c.height:step, 0:c.width:step]
+        z = frame.depth[v, u]
+        ok = np.isfinite(z) & (z > 0)
+        xyz = np.stack([(u[ok] - c.cx) * z[ok] / c.fx, (v[ok] - c.cy) * z[ok] / c.fy, z[ok]], -1)
+        self.rec.log(f"{path}/points", rr.Points3D(xyz, colors=frame.rgb[v, u][ok], radii=0.005),
+                     static=True)
+
+    def close(self) -> None:
+        if self._trajectory:
+            self.rec.log("world/trajectory", rr.LineStrips3D([np.array(self._trajectory)],
+                                                             radii=0.005), static=True)
+        self.rec.flush()
+        self.rec.disconnect()

@@ -1,0 +1,128 @@
+"""The Rerun recording, read back with Rerun's own Python API (rerun.chunk.RrdReader)."""
+
+import subprocess
+import sys
+from collections import defaultdict
+from pathlib import Path
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+from akfs_log.cli import main
+from akfs_log.converters import open_source
+
+ENTITIES = ["/world/camera", "/world/camera/rgb", "/world/camera/depth", "/debug/warped",
+            "/debug/residual", "/debug/ssim", "/debug/mask", "/events/keyframes",
+            "/world/trajectory", "/metrics/error", "/metrics/photo_error", "/metrics/ssim_error",
+            "/metrics/threshold", "/metrics/adaptive_threshold", "/metrics/window_mean",
+            "/metrics/mask_ratio"]
+
+
+def read_rrd(path):
+    """entity -> column name -> list of (frame or None, value), from every chunk."""
+    import rerun.chunk as rc
+
+    out = defaultdict(lambda: defaultdict(list))
+    for chunk in rc.RrdReader(str(path)).store().stream().to_chunks():
+        batch = chunk.to_record_batch()
+        names = batch.schema.names
+        frames = batch.column("frame").to_pylist() if "frame" in names else [None] * batch.num_rows
+        for name in names:
+            if name in ("frame", "log_time") or name.startswith("rerun."):
+                continue
+            for f, value in zip(frames, batch.column(name).to_pylist()):
+                out[str(chunk.entity_path)][name].append((f, value))
+    return out
+
+
+def series(entity_columns, column="Scalars:scalars"):
+    return sorted((f, v[0]) for f, v in entity_columns[column] if v is not None)
+
+
+@pytest.fixture(scope="module")
+def seq(tmp_path_factory):
+    root = tmp_path_factory.mktemp("rr") / "walk"
+    assert CliRunner().invoke(main, ["synth", str(root), "--frames", "40", "--size", "64x48",
+                                     "--quiet"]).exit_code == 0
+    return root
+
+
+@pytest.fixture(scope="module")
+def processed(tmp_path_factory, seq):
+    tmp = tmp_path_factory.mktemp("out")
+    result = CliRunner().invoke(main, ["process", str(seq), str(tmp / "out.mcap"), "--quiet",
+                                       "--rrd", str(tmp / "run.rrd"), "--rrd-points"])
+    assert result.exit_code == 0, result.output
+    return tmp / "out.mcap", tmp / "run.rrd"
+
+
+def mcap_decisions(path):
+    out = defaultdict(list)
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        for _, ch, _, msg in reader.iter_decoded_messages(topics=["/akfs/keyframe", "/akfs/error",
+                                                                  "/akfs/threshold"]):
+            out[ch.topic].append(msg)
+    return out
+
+
+def test_process_recording_has_every_entity_and_matches_the_mcap(processed, seq):
+    out, rrd = processed
+    data = read_rrd(rrd)
+    for entity in ENTITIES:
+        assert entity in data, entity
+    decisions = mcap_decisions(out)
+    errors = decisions["/akfs/error"]
+    n = len(errors)
+    got = series(data["/metrics/error"])
+    assert [f for f, _ in got] == list(range(n))  # one value per frame
+    np.testing.assert_allclose([v for _, v in got], [e.error for e in errors], rtol=1e-6)
+    np.testing.assert_allclose([v for _, v in series(data["/metrics/mask_ratio"])],
+                               [e.mask_ratio for e in errors], rtol=1e-6)
+    thresholds = [t.threshold for t in decisions["/akfs/threshold"]]
+    got_t = series(data["/metrics/threshold"])
+    assert [f for f, _ in got_t] == list(range(1, n))  # none for the first frame (nothing compared)
+    np.testing.assert_allclose([v for _, v in got_t], thresholds[1:], rtol=1e-6)
+    keyframes = [k.frame_index for k in decisions["/akfs/keyframe"] if k.is_keyframe]
+    events = data["/events/keyframes"]["TextLog:text"]
+    assert len(events) == len(keyframes)
+    assert sorted(f for f, _ in events) == keyframes
+    assert {f"/world/keyframes/{k}" for k in keyframes} <= set(data)
+    assert all(f"/world/keyframes/{k}/points" in data for k in keyframes)
+    poses = {f.index: f.pose for f in open_source(seq)}
+    translations = data["/world/camera"]["Transform3D:translation"]
+    assert len(translations) == n
+    for frame, value in translations:
+        np.testing.assert_allclose(np.ravel(value), poses[frame][:3, 3], atol=1e-5)
+    rotations = data["/world/camera"]["Transform3D:mat3x3"]
+    for frame, value in rotations:  # column-major 3x3
+        np.testing.assert_allclose(np.ravel(value).reshape(3, 3).T, poses[frame][:3, :3], atol=1e-5)
+
+
+def test_rerun_verifies_the_recording(processed):
+    _, rrd = processed
+    exe = Path(sys.executable).parent / "rerun"
+    result = subprocess.run([exe, "rrd", "verify", rrd], capture_output=True, text=True, timeout=120)
+    assert result.returncode == 0, result.stderr
+
+
+def test_view_records_the_chosen_time_range(tmp_path, seq):
+    rrd = tmp_path / "view.rrd"
+    result = CliRunner().invoke(main, ["view", str(seq), "--rrd", str(rrd), "--quiet",
+                                       "--from", "0.5", "--to", "1.0"])
+    assert result.exit_code == 0, result.output
+    frames = [f for f, _ in series(read_rrd(rrd)["/metrics/error"])]
+    assert frames == list(range(15, 31))  # 30 frames/s: t = 0.5 .. 1.0 s
+    assert "recorded 16 frames" in result.output
+
+
+def test_no_rerun_work_without_the_flags(tmp_path, seq):
+    code = ("import sys; from akfs_log.cli import main; "
+            f"main(['process', {str(seq)!r}, {str(tmp_path / 'o.mcap')!r}, '--quiet'], "
+            "standalone_mode=False); print('rerun' in sys.modules)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
+                            cwd=tmp_path, check=True)
+    assert result.stdout.strip().splitlines()[-1] == "False"
