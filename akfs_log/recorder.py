@@ -5,7 +5,7 @@ so that selection without it costs nothing.
 
 Entity paths (timelines ``frame`` = frame index and ``log_time`` = the colour message's log time):
 ``world/camera`` (Transform3D + Pinhole), ``world/camera/rgb`` (JPEG), ``world/camera/depth``
-(16-bit PNG depth, mm), ``debug/warped``, ``debug/residual``, ``debug/ssim`` (JPEG),
+(16-bit PNG depth, cm), ``debug/warped``, ``debug/residual``, ``debug/ssim`` (JPEG),
 ``debug/mask`` (PNG), ``metrics/*`` (Scalars), ``events/keyframes`` (TextLog),
 ``world/trajectory`` (LineStrips3D), ``world/keyframes/<index>`` (Transform3D + Pinhole frustum,
 with ``points`` when asked for).
@@ -20,15 +20,21 @@ import rerun.blueprint as rrb
 
 from .errors import ConfigError
 from .frames import Frame
-from .selector import Decision
+from .selector import Decision, dissimilarity, residual_map
 
 METRICS = ("error", "photo_error", "ssim_error", "threshold", "adaptive_threshold", "window_mean",
            "mask_ratio")
-JPEG_QUALITY = 80
+# Sizes and qualities chosen to keep a 640x480 frame under 40 KB at --rrd-scale 0.5 (measured by
+# tests/bench/bench_rerun.py): noisy depth compresses worst, so it is the smallest.
+RGB_QUALITY = 65
+WARPED_QUALITY = 55
+MAP_QUALITY = 60
+MAP_FACTOR = 0.5  # residual, SSIM and mask at half the recording's image scale
+DEPTH_FACTOR = 0.25  # depth (cm) at a quarter of it
 
 
-def _jpeg(image: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, JPEG_QUALITY])
+def _jpeg(image: np.ndarray, quality: int = MAP_QUALITY) -> bytes:
+    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
     return buf.tobytes()
 
 
@@ -92,11 +98,12 @@ class Recorder:
         self.rec.log("metrics/threshold", rr.SeriesLines(names="threshold θ"), static=True)
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
-    def _small(self, image: np.ndarray, nearest: bool = False) -> np.ndarray:
-        if self.scale == 1.0:
+    def _small(self, image: np.ndarray, nearest: bool = False, factor: float = 1.0) -> np.ndarray:
+        scale = self.scale * factor
+        if scale == 1.0:
             return image
         h, w = image.shape[:2]
-        size = (max(1, round(w * self.scale)), max(1, round(h * self.scale)))
+        size = (max(1, round(w * scale)), max(1, round(h * scale)))
         return cv2.resize(image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
 
     def log(self, frame: Frame, decision: Decision, log_time_ns: int | None = None) -> None:
@@ -109,23 +116,32 @@ class Recorder:
                 rr.Pinhole(image_from_camera=cam.K, resolution=[cam.width, cam.height],
                            image_plane_distance=0.3))
         rec.log("world/camera/rgb", rr.EncodedImage(
-            contents=_jpeg(cv2.cvtColor(self._small(frame.rgb), cv2.COLOR_RGB2BGR)),
+            contents=_jpeg(cv2.cvtColor(self._small(frame.rgb), cv2.COLOR_RGB2BGR), RGB_QUALITY),
             media_type="image/jpeg"))
-        depth_mm = np.clip(np.rint(np.nan_to_num(self._small(frame.depth, nearest=True)) * 1000),
-                           0, 65535).astype(np.uint16)
-        rec.log("world/camera/depth", rr.EncodedDepthImage(blob=_png(depth_mm),
-                                                            media_type="image/png", meter=1000.0))
+        # centimetres: sensor noise in mm does not compress, and the viewer needs no more
+        small_depth = self._small(frame.depth, nearest=True, factor=DEPTH_FACTOR)
+        depth_cm = np.clip(np.rint(np.nan_to_num(small_depth) * 100), 0, 65535).astype(np.uint16)
+        rec.log("world/camera/depth", rr.EncodedDepthImage(blob=_png(depth_cm),
+                                                            media_type="image/png", meter=100.0))
         debug = decision.debug
-        if debug is not None:
-            rec.log("debug/warped", rr.EncodedImage(contents=_jpeg(_to8(self._small(debug.warped))),
-                                                    media_type="image/jpeg"))
-            peak = max(float(debug.residual.max()), 1e-6)
-            residual = cv2.applyColorMap(_to8(self._small(debug.residual) / peak), cv2.COLORMAP_INFERNO)
-            rec.log("debug/residual", rr.EncodedImage(contents=_jpeg(residual), media_type="image/jpeg"))
-            ssim = cv2.applyColorMap(_to8(self._small(debug.ssim)), cv2.COLORMAP_VIRIDIS)
-            rec.log("debug/ssim", rr.EncodedImage(contents=_jpeg(ssim), media_type="image/jpeg"))
-            mask = self._small(debug.mask.astype(np.uint8) * 255, nearest=True)
-            rec.log("debug/mask", rr.EncodedImage(contents=_png(mask), media_type="image/png"))
+        if debug is not None:  # downscaled first, then mapped: a quarter of the pixels
+            warped_jpeg = _jpeg(_to8(self._small(debug.warped)), WARPED_QUALITY)
+            rec.log("debug/warped", rr.EncodedImage(contents=warped_jpeg, media_type="image/jpeg"))
+            # the diagnostic maps at half the image scale: smooth, and a quarter of the bytes
+            current = self._small(debug.current, factor=MAP_FACTOR)
+            warped = self._small(debug.warped, factor=MAP_FACTOR)
+            mask = self._small(debug.mask.astype(np.uint8), nearest=True, factor=MAP_FACTOR) > 0
+            residual = residual_map(current, warped, mask)
+            residual = residual / max(float(residual.max()), 1e-6)
+            rec.log("debug/residual", rr.EncodedImage(
+                contents=_jpeg(cv2.applyColorMap(_to8(residual), cv2.COLORMAP_INFERNO)),
+                media_type="image/jpeg"))
+            ssim = dissimilarity(self._small(debug.ssim_map, factor=MAP_FACTOR))
+            rec.log("debug/ssim", rr.EncodedImage(
+                contents=_jpeg(cv2.applyColorMap(_to8(ssim), cv2.COLORMAP_VIRIDIS)),
+                media_type="image/jpeg"))
+            rec.log("debug/mask", rr.EncodedImage(contents=_png(mask.astype(np.uint8) * 255),
+                                                  media_type="image/png"))
         for name in METRICS:
             value = getattr(decision, name)
             if np.isfinite(value):

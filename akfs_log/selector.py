@@ -71,9 +71,26 @@ class DebugImages:
 
     current: np.ndarray  # gray I_t, float32 in [0, 1]
     warped: np.ndarray  # warped keyframe I^_k, 0 where invalid
-    residual: np.ndarray  # |I_t - I^_k| on M, 0 elsewhere
-    ssim: np.ndarray  # SSIM dissimilarity map (1 - SSIM) / 2 in [0, 1]
+    ssim_map: np.ndarray  # SSIM map (1 = identical)
     mask: np.ndarray  # valid mask M (bool)
+
+    @property
+    def residual(self) -> np.ndarray:
+        """|I_t - I^_k| on M, 0 elsewhere."""
+        return residual_map(self.current, self.warped, self.mask)
+
+    @property
+    def ssim(self) -> np.ndarray:
+        """SSIM dissimilarity (1 - SSIM) / 2, in [0, 1]."""
+        return dissimilarity(self.ssim_map)
+
+
+def residual_map(current: np.ndarray, warped: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    return np.where(mask, np.abs(current - warped), 0.0).astype(np.float32)
+
+
+def dissimilarity(ssim_map: np.ndarray) -> np.ndarray:
+    return np.clip((1.0 - ssim_map) / 2.0, 0.0, 1.0).astype(np.float32)
 
 
 @dataclass(frozen=True)
@@ -214,8 +231,7 @@ class AdaptiveSelector(Selector):
             debug = None
             if self.keep_debug:
                 full = np.ones(cur.gray.shape, np.bool_)
-                zeros = np.zeros_like(cur.gray)
-                debug = DebugImages(cur.gray, cur.gray, zeros, zeros, full)
+                debug = DebugImages(cur.gray, cur.gray, np.ones_like(cur.gray), full)
             nan = math.nan
             return Decision(frame.index, frame.timestamp_ns, True, None, 0.0, 0.0, 0.0,
                             nan, nan, nan, nan, 0.0, 1.0, REASON_FIRST, debug)
@@ -237,11 +253,8 @@ class AdaptiveSelector(Selector):
                          count / cur.gray.size, reason, debug)
 
     def _debug(self, cur: _Prepared, ssim_map: np.ndarray) -> DebugImages:
-        mask = self._warper.mask.copy()
-        warped = self._warper.warped.copy()
-        residual = np.where(mask, np.abs(cur.gray - warped), 0.0).astype(np.float32)
-        dssim = np.clip((1.0 - ssim_map) / 2.0, 0.0, 1.0)
-        return DebugImages(cur.gray, warped, residual, dssim, mask)
+        return DebugImages(cur.gray, self._warper.warped.copy(), ssim_map,
+                           self._warper.mask.copy())
 
 
 def _decision(frame: Frame, selected: bool, reference: int, error: float, photo: float,

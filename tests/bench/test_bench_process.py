@@ -9,3 +9,9 @@ def test_process_speed_and_memory():
     from bench_process import main
 
     main()
+
+
+def test_rerun_recording_cost_and_size():
+    from bench_rerun import main
+
+    main()
