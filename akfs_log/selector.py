@@ -196,17 +196,19 @@ class AdaptiveSelector(Selector):
     """
 
     name = "adaptive"
+    use_poses = True  # False: compare with the keyframe as it is (plain frame differencing)
 
     def __init__(self, config: SelectorConfig | None = None, keep_debug: bool = False) -> None:
         self.config = config or SelectorConfig()
         self.keep_debug = keep_debug
         self._warper = Warper()
         self._errors = ErrorComputer()
-        self._threshold = MomentumThreshold(
-            self.config.theta0, self.config.theta_init, self.config.window, self.config.k,
-            self.config.decay, self.config.decay_mode,
-        )
+        self._threshold = self._make_threshold()
         self.reset()
+
+    def _make_threshold(self):
+        c = self.config
+        return MomentumThreshold(c.theta0, c.theta_init, c.window, c.k, c.decay, c.decay_mode)
 
     def reset(self) -> None:
         self._keyframe: _Prepared | None = None
@@ -227,6 +229,7 @@ class AdaptiveSelector(Selector):
         self._first_mask = None
         if key is None:
             self._keyframe = cur
+            self._keyframe_time = frame.timestamp_ns
             self._first_mask = np.ones(cur.gray.shape, np.bool_)
             debug = None
             if self.keep_debug:
@@ -236,21 +239,25 @@ class AdaptiveSelector(Selector):
             return Decision(frame.index, frame.timestamp_ns, True, None, 0.0, 0.0, 0.0,
                             nan, nan, nan, nan, 0.0, 1.0, REASON_FIRST, debug)
 
-        count = self._warper.warp(key.gray, key.depth, key.camera, key.pose, cur.camera, cur.pose)
+        view_pose = cur.pose if self.use_poses else key.pose  # no-warp ablation: identity
+        count = self._warper.warp(key.gray, key.depth, key.camera, key.pose, cur.camera, view_pose)
         ssim_map = np.empty(cur.gray.shape, np.float32) if self.keep_debug else None
         photo, ssim = self._errors.errors(cur.gray, self._warper.warped, self._warper.mask, ssim_map)
         error = self.config.alpha * photo + self.config.beta * ssim
-        no_overlap = count == 0
-        selected, state = self._threshold.step(error, force=no_overlap)
-        if no_overlap:
-            reason = REASON_NO_OVERLAP
-        else:
-            reason = REASON_ERROR if selected else REASON_BELOW
+        mask_ratio = count / cur.gray.size
+        forced = REASON_NO_OVERLAP if count == 0 else self._forced(frame, mask_ratio)
+        selected, state = self._threshold.step(error, force=forced is not None)
+        reason = forced or (REASON_ERROR if selected else REASON_BELOW)
         debug = self._debug(cur, ssim_map) if self.keep_debug else None
         if selected:
             self._keyframe = cur
-        return _decision(frame, selected, key.index, error, photo, ssim, state,
-                         count / cur.gray.size, reason, debug)
+            self._keyframe_time = frame.timestamp_ns
+        return _decision(frame, selected, key.index, error, photo, ssim, state, mask_ratio,
+                         reason, debug)
+
+    def _forced(self, frame: Frame, mask_ratio: float) -> str | None:
+        """A reason to select the frame whatever its error (subclasses add guards)."""
+        return None
 
     def _debug(self, cur: _Prepared, ssim_map: np.ndarray) -> DebugImages:
         return DebugImages(cur.gray, self._warper.warped.copy(), ssim_map,
