@@ -505,3 +505,82 @@ def view(input_path: Path, start: float | None, end: float | None, quiet: bool, 
     finally:
         recorder.close()
     stdout.print(f"recorded {n} frames, {keyframes} keyframes to {where}", highlight=False)
+
+
+DEFAULT_EVAL_STRATEGIES = "adaptive,adaptive+,uniform,interval,pose,overlap"
+
+
+@main.command(name="eval")
+@click.argument("inputs", nargs=-1, type=click.Path(path_type=Path))
+@click.option("--suite", type=click.Choice(["synthetic"]), default=None,
+              help="Render the named synthetic scenes and evaluate on them.")
+@click.option("--strategies", default=DEFAULT_EVAL_STRATEGIES, show_default=True,
+              help="Comma-separated strategies (adaptive, adaptive+, uniform, interval, pose, "
+                   "overlap, photo-only, ssim-only, no-warp, fixed-threshold).")
+@click.option("--target-kfcr", type=click.FloatRange(0, 100, max_open=True), default=None,
+              help="Calibrate every strategy to drop this percentage of frames.")
+@click.option("--keyframes", type=click.IntRange(1), default=None,
+              help="Calibrate every strategy to keep this many keyframes.")
+@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+              required=True, help="Folder for results.csv, results.json and plots.")
+@click.option("--report", type=click.Path(dir_okay=False, path_type=Path), default=None,
+              help="Markdown report path (default OUT/RESULTS.md).")
+@click.option("--suite-frames", type=click.IntRange(10), default=150, show_default=True,
+              help="Frames per synthetic scene (at most its default length).")
+@click.option("--voxel", type=float, default=0.01, show_default=True,
+              help="Voxel size (m) of the 3D metrics.")
+@selector_options
+@source_options
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@handle_errors
+def eval_command(inputs, suite, strategies, target_kfcr, keyframes, out_dir, report,
+                 suite_frames, voxel, quiet, **kwargs) -> None:
+    """Compare selection strategies at equal keyframe budgets on INPUT logs or the synthetic
+    suite: prediction of dropped frames, 3D accuracy/completeness/Chamfer, dynamic coverage."""
+    from .evaluation import Sequence3D, evaluate_all, suite_sequences
+    from .report import markdown, plot, write_tables
+    from .strategies import STRATEGIES
+
+    if not inputs and not suite:
+        raise ConfigError("give INPUT logs or --suite synthetic")
+    if target_kfcr is not None and keyframes is not None:
+        raise ConfigError("--target-kfcr and --keyframes are alternatives; give one")
+    names = [n.strip() for n in strategies.split(",") if n.strip()]
+    unknown = [n for n in names if n not in STRATEGIES]
+    if unknown:
+        raise ConfigError(f"unknown strategies {', '.join(unknown)}; choose from "
+                          f"{', '.join(STRATEGIES)}")
+    config = config_from(kwargs)
+
+    def sequences():
+        for path in inputs:
+            frames = list(open_input(path, dict(kwargs)))
+            yield Sequence3D(path.name, frames, None, voxel)
+        if suite:
+            yield from suite_sequences(suite_frames, voxel=voxel)
+
+    start = time.perf_counter()
+    with progress_bar(quiet) as progress:
+        task = progress.add_task("eval", total=None, rate="", keyframes="-")
+        rows, traces = evaluate_all(sequences(), names, target_kfcr, keyframes, config,
+                                    progress=lambda seq, name: progress.update(
+                                        task, advance=1, description=f"eval {seq}: {name}"))
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_tables(rows, out_dir)
+    plots = plot(rows, traces, out_dir)
+    report = report or out_dir / "RESULTS.md"
+    budget = (f"KFCR {target_kfcr:g} %" if target_kfcr is not None else
+              f"{keyframes} keyframes" if keyframes is not None else "each strategy's defaults")
+    command = "akfs-log " + " ".join(sys.argv[1:]) if sys.argv[1:] else "akfs-log eval"
+    report.parent.mkdir(parents=True, exist_ok=True)
+    report.write_text(markdown(rows, plots, report, command, budget))
+    table = Table(title=f"akfs-log eval ({budget})")
+    shown = ("sequence", "strategy", "keyframes", "kfcr", "dropped_psnr", "uncovered", "chamfer",
+             "coverage", "dynamic_coverage", "ms_per_frame")
+    for col in shown:
+        table.add_column(col)
+    for r in rows:
+        table.add_row(*[f"{r[c]:.4g}" if isinstance(r[c], float) else str(r[c]) for c in shown])
+    stdout.print(table)
+    stdout.print(f"wrote {out_dir}/results.csv, results.json, {len(plots)} plots and {report} "
+                 f"in {time.perf_counter() - start:.0f} s", highlight=False)

@@ -3,7 +3,7 @@
 | name | rule | main parameter (budget matching) |
 | --- | --- | --- |
 | ``adaptive`` | the paper (the core, exactly) | ``theta0`` |
-| ``adaptive+`` | the paper plus guards: a keyframe when the co-visible fraction drops below ``min_overlap``, or ``max_gap_frames`` / ``max_gap_s`` have passed | ``theta0`` |
+| ``adaptive+`` | the paper plus guards: a keyframe when the co-visible fraction (of the keyframe's pixels with depth) drops below ``min_overlap``, or ``max_gap_frames`` / ``max_gap_s`` have passed | ``theta0`` |
 | ``uniform`` | every n-th frame | ``n`` |
 | ``interval`` | every ``dt`` seconds of log time | ``dt`` |
 | ``pose`` | translation > ``tau_t`` m or rotation > ``tau_r`` deg since the last keyframe | ``scale`` (of both) |
@@ -123,9 +123,19 @@ class OverlapSelector(_Simple):
             self._dummy = np.zeros(key.depth.shape, np.float32)  # only the mask is needed
         count = self._warper.warp(self._dummy, np.ascontiguousarray(key.depth), key.camera,
                                   key.pose, frame.camera, frame.pose)
-        ratio = count / (frame.camera.width * frame.camera.height)
+        # co-visible fraction of the keyframe's measured pixels
+        ratio = count / (frame.camera.width * frame.camera.height) / covisible_base(key.depth)
         reason = REASON_NO_OVERLAP if count == 0 else f"overlap {ratio:.2f} < {self.tau}"
         return ratio < self.tau, reason, ratio, ratio
+
+
+def covisible_base(depth: np.ndarray) -> float:
+    """The fraction of pixels with a usable depth (the warp's valid range), at least one pixel."""
+    from .warp import MAX_DEPTH, MIN_DEPTH
+
+    with np.errstate(invalid="ignore"):
+        valid = np.count_nonzero((depth > MIN_DEPTH) & (depth < MAX_DEPTH))
+    return max(valid, 1) / depth.size
 
 
 class NoWarpSelector(AdaptiveSelector):
@@ -171,6 +181,15 @@ class AdaptivePlusSelector(AdaptiveSelector):
     def reset(self) -> None:
         super().reset()
         self._since = 0
+        self._measured: tuple[int, float] | None = None
+
+    def _measured_fraction(self) -> float:
+        """Fraction of the keyframe's pixels with depth: the most of it any view can cover."""
+        key = self._keyframe
+        if self._measured is None or self._measured[0] != key.index:
+            valid = covisible_base(key.depth)
+            self._measured = (key.index, valid)
+        return self._measured[1]
 
     def update(self, frame: Frame) -> Decision:
         decision = super().update(frame)
@@ -178,8 +197,9 @@ class AdaptivePlusSelector(AdaptiveSelector):
         return decision
 
     def _forced(self, frame: Frame, mask_ratio: float) -> str | None:
-        if mask_ratio < self.min_overlap:
-            return f"low-overlap ({mask_ratio:.2f} < {self.min_overlap})"
+        overlap = mask_ratio / self._measured_fraction()
+        if overlap < self.min_overlap:
+            return f"low-overlap ({overlap:.2f} < {self.min_overlap})"
         if self.max_gap_frames is not None and self._since + 1 >= self.max_gap_frames:
             return f"max-gap ({self.max_gap_frames} frames)"
         if self.max_gap_s is not None:

@@ -1,0 +1,319 @@
+"""Evaluation of selection strategies at equal keyframe budgets (docs/EVALUATION.md).
+
+Metrics per sequence and strategy:
+
+* ``kfcr`` = 100 (1 - keyframes / frames).
+* Dropped-frame prediction: every non-keyframe is predicted by warping its nearest preceding and
+  following keyframes into it (depth and poses of the log), combined by z-buffer; ``dropped_l1``
+  (mean |I - I^| on gray [0, 1]) and ``dropped_psnr`` (dB, peak 1) over the covered pixels,
+  ``uncovered`` the fraction no keyframe explains. Means over dropped frames; ``*_worst5`` the
+  worst 5 % (95th percentile of L1 and uncovered, 5th of PSNR).
+* 3D: every 2nd pixel of every frame back-projected into the world, voxel-downsampled
+  (``voxel`` m, 1 cm): ``accuracy`` (mean distance keyframe cloud -> all-frames cloud),
+  ``completeness`` (all -> keyframes), ``chamfer`` (their mean), ``normal_consistency`` (mean
+  |n . n'| to the nearest neighbour, both directions, normals from the depth maps),
+  ``coverage`` (fraction of the all-frames voxels the keyframes observe). scipy's cKDTree.
+* ``dynamic_coverage`` (synthetic scenes): the fraction of frames showing a dynamic object for
+  which a keyframe within +-0.2 s also shows one.
+* ``ms_per_frame``: selector time per frame.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .errors import ConfigError
+from .frames import Frame
+from .metrics import to_gray
+from .selector import SelectionResult, SelectorConfig
+from .strategies import MAIN_PARAMETER, make_selector
+from .warp import Warper
+
+COLUMNS = ("sequence", "strategy", "frames", "keyframes", "kfcr", "dropped_l1", "dropped_psnr",
+           "uncovered", "accuracy", "completeness", "chamfer", "normal_consistency", "coverage",
+           "dynamic_coverage", "ms_per_frame")
+
+
+# --- budget matching --------------------------------------------------------------------------
+
+
+@dataclass
+class Calibrated:
+    strategy: str
+    params: dict
+    result: SelectionResult
+    seconds: float
+    runs: int
+
+
+def _run(name: str, frames: Sequence[Frame], config: SelectorConfig, params: dict):
+    selector = make_selector(name, config, **dict(params))
+    start = time.perf_counter()
+    result = selector.run(frames)
+    return result, time.perf_counter() - start
+
+
+def calibrate(name: str, frames: Sequence[Frame], target: int | None,
+              config: SelectorConfig | None = None, max_runs: int = 16) -> Calibrated:
+    """The strategy's main parameter set by bisection so that it keeps ``target`` keyframes
+    (within 1 % of the frame count, or the closest reached); ``target=None`` runs the defaults."""
+    config = config or SelectorConfig()
+    if name not in MAIN_PARAMETER:
+        raise ConfigError(f"unknown strategy {name!r}")
+    if target is None:
+        result, seconds = _run(name, frames, config, {})
+        return Calibrated(name, {}, result, seconds, 1)
+    param, increasing, (lo, hi) = MAIN_PARAMETER[name]
+    n = len(frames)
+    tol = max(1, int(0.01 * n))
+    if name == "uniform":  # keyframes = ceil(n / step): solve it
+        step = max(1, min(n, round(n / max(target, 1))))
+        candidates = {s for s in (step - 1, step, step + 1) if s >= 1}
+        best = min(((abs(math.ceil(n / s) - target), s) for s in candidates))[1]
+        result, seconds = _run(name, frames, config, {"n": best})
+        return Calibrated(name, {"n": best}, result, seconds, 1)
+    best = None
+    runs = 0
+    log_scale = lo > 0
+    a, b = (math.log(lo), math.log(hi)) if log_scale else (lo, hi)
+    while runs < max_runs:
+        mid = (a + b) / 2
+        value = math.exp(mid) if log_scale else mid
+        result, seconds = _run(name, frames, config, {param: value})
+        runs += 1
+        gap = result.keyframes - target
+        if best is None or abs(gap) < abs(best[0]):
+            best = (gap, value, result, seconds)
+        if abs(gap) <= tol:
+            break
+        too_many = gap > 0
+        # more keyframes than wanted: move the parameter the way that gives fewer
+        if too_many != increasing:
+            a = mid
+        else:
+            b = mid
+    gap, value, result, seconds = best
+    return Calibrated(name, {param: value}, result, seconds, runs)
+
+
+# --- metrics ------------------------------------------------------------------------------------
+
+
+def prediction_errors(frames: Sequence[Frame], keyframes: Sequence[int],
+                      grays: Sequence[np.ndarray] | None = None) -> dict:
+    """Dropped-frame prediction from the nearest keyframes on each side (see module doc)."""
+    grays = grays or [to_gray(f.rgb) for f in frames]
+    positions = {f.index: i for i, f in enumerate(frames)}
+    kf = sorted(positions[k] for k in keyframes)
+    kf_set = set(kf)
+    a, b = Warper(), Warper()
+    l1s, psnrs, uncovered = [], [], []
+    for i, frame in enumerate(frames):
+        if i in kf_set:
+            continue
+        before = [k for k in kf if k < i]
+        after = [k for k in kf if k > i]
+        sources = ([before[-1]] if before else []) + ([after[0]] if after else [])
+        warped = np.zeros(grays[i].shape, np.float32)
+        zbuf = np.full(grays[i].shape, np.inf)
+        covered = np.zeros(grays[i].shape, bool)
+        for warper, k in zip((a, b), sources):
+            key = frames[k]
+            warper.warp(grays[k], np.ascontiguousarray(key.depth), key.camera, key.pose,
+                        frame.camera, frame.pose)
+            nearer = warper.mask & (warper.zbuf < zbuf)
+            warped[nearer] = warper.warped[nearer]
+            zbuf[nearer] = warper.zbuf[nearer]
+            covered |= warper.mask
+        uncovered.append(1.0 - covered.mean())
+        if covered.any():
+            diff = grays[i][covered] - warped[covered]
+            l1s.append(float(np.abs(diff).mean()))
+            mse = float(np.mean(diff.astype(np.float64) ** 2))
+            psnrs.append(10 * math.log10(1.0 / max(mse, 1e-12)))
+    if not uncovered:  # every frame kept
+        return {"dropped_l1": 0.0, "dropped_psnr": math.inf, "uncovered": 0.0,
+                "dropped_l1_worst5": 0.0, "dropped_psnr_worst5": math.inf,
+                "uncovered_worst5": 0.0}
+    nan = math.nan
+    return {
+        "dropped_l1": float(np.mean(l1s)) if l1s else nan,
+        "dropped_psnr": float(np.mean(psnrs)) if psnrs else nan,
+        "uncovered": float(np.mean(uncovered)),
+        "dropped_l1_worst5": float(np.percentile(l1s, 95)) if l1s else nan,
+        "dropped_psnr_worst5": float(np.percentile(psnrs, 5)) if psnrs else nan,
+        "uncovered_worst5": float(np.percentile(uncovered, 95)),
+    }
+
+
+@dataclass
+class Cloud:
+    """A voxel-downsampled world point cloud with normals and its voxel keys."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    keys: np.ndarray
+    tree: cKDTree | None = field(default=None, repr=False)
+
+    def kdtree(self) -> cKDTree:
+        if self.tree is None:
+            self.tree = cKDTree(self.points)
+        return self.tree
+
+
+def frame_points(frame: Frame, stride: int = 2) -> tuple[np.ndarray, np.ndarray]:
+    """World points and unit normals (from the depth map) of every ``stride``-th valid pixel."""
+    c = frame.camera
+    z = np.nan_to_num(frame.depth[::stride, ::stride]).astype(np.float64)
+    v, u = np.mgrid[0:c.height:stride, 0:c.width:stride]
+    cam = np.stack([(u - c.cx) * z / c.fx, (v - c.cy) * z / c.fy, z], -1)
+    du = np.zeros_like(cam)
+    dv = np.zeros_like(cam)
+    du[:, :-1] = cam[:, 1:] - cam[:, :-1]
+    dv[:-1] = cam[1:] - cam[:-1]
+    normals = np.cross(du, dv)
+    norm = np.linalg.norm(normals, axis=-1)
+    valid = (z > 0) & (norm > 0)
+    valid[:, -1] = valid[-1, :] = False
+    valid[:, :-1] &= z[:, 1:] > 0
+    valid[:-1] &= z[1:] > 0
+    pts = cam[valid] @ frame.pose[:3, :3].T + frame.pose[:3, 3]
+    nrm = (normals[valid] / norm[valid][:, None]) @ frame.pose[:3, :3].T
+    return pts, nrm
+
+
+def build_cloud(parts: list[tuple[np.ndarray, np.ndarray]], voxel: float) -> Cloud:
+    if not parts:
+        return Cloud(np.zeros((0, 3)), np.zeros((0, 3)), np.zeros(0, np.int64))
+    pts = np.concatenate([p for p, _ in parts])
+    nrm = np.concatenate([n for _, n in parts])
+    cells = np.floor(pts / voxel).astype(np.int64)
+    cells -= cells.min(axis=0)
+    span = cells.max(axis=0) + 1
+    keys = (cells[:, 0] * span[1] + cells[:, 1]) * span[2] + cells[:, 2]
+    return _dedup(pts, nrm, keys)
+
+
+def _dedup(pts, nrm, keys) -> Cloud:
+    keys_u, first = np.unique(keys, return_index=True)
+    return Cloud(pts[first], nrm[first], keys_u)
+
+
+def cloud_metrics(all_cloud: Cloud, parts_all: list, keyframe_positions: Sequence[int],
+                  voxel: float) -> dict:
+    """3D metrics of the keyframes' cloud against ``all_cloud`` (same voxel grid)."""
+    # keyframe voxels share the all-frames grid: their keys are a subset of the all-frames keys
+    pts = np.concatenate([parts_all[k][0] for k in keyframe_positions])
+    nrm = np.concatenate([parts_all[k][1] for k in keyframe_positions])
+    origin = np.floor(np.concatenate([p for p, _ in parts_all]).min(axis=0) / voxel).astype(np.int64)
+    cells = np.floor(pts / voxel).astype(np.int64) - origin
+    all_cells = np.floor(all_cloud.points / voxel).astype(np.int64) - origin
+    span = np.maximum(cells.max(axis=0), all_cells.max(axis=0)) + 1
+    key = lambda c: (c[:, 0] * span[1] + c[:, 1]) * span[2] + c[:, 2]  # noqa: E731
+    kf_cloud = _dedup(pts, nrm, key(cells))
+    all_keys = key(all_cells)
+    d_acc, i_acc = all_cloud.kdtree().query(kf_cloud.points)
+    d_comp, i_comp = kf_cloud.kdtree().query(all_cloud.points)
+    nc_a = np.abs(np.sum(kf_cloud.normals * all_cloud.normals[i_acc], axis=1)).mean()
+    nc_b = np.abs(np.sum(all_cloud.normals * kf_cloud.normals[i_comp], axis=1)).mean()
+    accuracy, completeness = float(d_acc.mean()), float(d_comp.mean())
+    return {"accuracy": accuracy, "completeness": completeness,
+            "chamfer": (accuracy + completeness) / 2, "normal_consistency": float((nc_a + nc_b) / 2),
+            "coverage": float(np.isin(all_keys, kf_cloud.keys).mean())}
+
+
+def dynamic_coverage(frames: Sequence[Frame], keyframes: Sequence[int],
+                     dynamic: Sequence[bool] | None, window_s: float = 0.2) -> float:
+    if dynamic is None:
+        return math.nan
+    stamps = np.array([f.timestamp_ns for f in frames]) / 1e9
+    positions = {f.index: i for i, f in enumerate(frames)}
+    kf_dynamic = [stamps[positions[k]] for k in keyframes if dynamic[positions[k]]]
+    shown = [i for i, d in enumerate(dynamic) if d]
+    if not shown:
+        return math.nan
+    kf_dynamic = np.array(kf_dynamic)
+    covered = sum(1 for i in shown if kf_dynamic.size and np.min(np.abs(kf_dynamic - stamps[i])) <= window_s)
+    return covered / len(shown)
+
+
+class Sequence3D:
+    """Per-sequence data shared by every strategy's evaluation (computed once)."""
+
+    def __init__(self, name: str, frames: Sequence[Frame], dynamic: Sequence[bool] | None = None,
+                 voxel: float = 0.01) -> None:
+        self.name = name
+        self.frames = list(frames)
+        self.dynamic = dynamic
+        self.voxel = voxel
+        self.grays = [to_gray(f.rgb) for f in self.frames]
+        self.parts = [frame_points(f) for f in self.frames]
+        self.cloud = build_cloud(self.parts, voxel)
+
+    def evaluate(self, calibrated: Calibrated) -> dict:
+        result = calibrated.result
+        keyframes = result.keyframe_indices
+        positions = {f.index: i for i, f in enumerate(self.frames)}
+        row = {"sequence": self.name, "strategy": calibrated.strategy, "frames": result.frames,
+               "keyframes": result.keyframes, "kfcr": result.kfcr}
+        row.update(prediction_errors(self.frames, keyframes, self.grays))
+        row.update(cloud_metrics(self.cloud, self.parts, [positions[k] for k in keyframes],
+                                 self.voxel))
+        row["dynamic_coverage"] = dynamic_coverage(self.frames, keyframes, self.dynamic)
+        row["ms_per_frame"] = 1000 * calibrated.seconds / max(result.frames, 1)
+        row["params"] = calibrated.params
+        return row
+
+
+# --- running an evaluation -----------------------------------------------------------------------
+
+SUITE_SIZE = (256, 192)
+SUITE_FRAMES = 150
+
+
+def suite_sequences(frames: int = SUITE_FRAMES, size: tuple[int, int] = SUITE_SIZE,
+                    voxel: float = 0.01, scenes: Sequence[str] | None = None):
+    """The named synthetic scenes, rendered (seed 0) and prepared for evaluation."""
+    from .synthetic import SCENES, render_frames
+
+    for name in scenes or [s for s in SCENES if s != "trajectory"]:
+        try:
+            rendered = list(render_frames(name, frames=min(frames, SCENES[name][1]), size=size))
+        except Exception as exc:  # e.g. tum-fr1-xyz without its trajectory files
+            from .errors import InputError
+
+            if isinstance(exc, InputError):
+                continue
+            raise
+        yield Sequence3D(name, [r.frame for r in rendered], [bool(r.dynamic_mask.any())
+                                                             for r in rendered], voxel)
+
+
+def evaluate_all(sequences, strategies: Sequence[str], target_kfcr: float | None = None,
+                 keyframes: int | None = None, config: SelectorConfig | None = None,
+                 progress=None) -> tuple[list[dict], dict]:
+    """Rows of metrics (one per sequence and strategy) and the per-sequence adaptive traces."""
+    rows, traces = [], {}
+    for seq in sequences:
+        n = len(seq.frames)
+        if keyframes is not None:
+            target = keyframes
+        elif target_kfcr is not None:
+            target = max(1, round(n * (1 - target_kfcr / 100)))
+        else:
+            target = None
+        for name in strategies:
+            calibrated = calibrate(name, seq.frames, target, config)
+            rows.append(seq.evaluate(calibrated))
+            if name == "adaptive":
+                traces[seq.name] = [(d.frame_index, d.error, d.threshold, d.is_keyframe)
+                                    for d in calibrated.result.decisions]
+            if progress is not None:
+                progress(seq.name, name)
+    return rows, traces

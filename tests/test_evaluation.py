@@ -1,0 +1,175 @@
+"""Evaluation metrics on hand-made cases, budget matching, ablations, and eval end to end."""
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from click.testing import CliRunner
+
+from akfs_log import AdaptiveSelector, CameraModel, Frame, SelectorConfig
+from akfs_log.cli import main
+from akfs_log.evaluation import (Sequence3D, build_cloud, calibrate, cloud_metrics,
+                                 dynamic_coverage, frame_points, prediction_errors)
+from akfs_log.strategies import STRATEGIES, make_selector
+from akfs_log.synthetic import render_frames
+
+
+@pytest.fixture(scope="module")
+def walking():
+    rendered = list(render_frames("walking", frames=60, size=(96, 72), seed=1))
+    return [r.frame for r in rendered], [bool(r.dynamic_mask.any()) for r in rendered]
+
+
+def plane_frame(index, z=2.0, back=0.0, size=(40, 30)):
+    """A camera looking at a flat wall ``z`` m ahead, standing ``back`` m further back."""
+    w, h = size
+    cam = CameraModel(w, h, 30.0, 30.0, (w - 1) / 2, (h - 1) / 2)
+    pose = np.eye(4)
+    pose[2, 3] = -back
+    return Frame(index, index * 10**8, np.full((h, w, 3), 100, np.uint8),
+                 np.full((h, w), z, np.float32), pose, cam)
+
+
+def test_identical_clouds_are_at_distance_zero_and_a_plane_is_normal_consistent():
+    frames = [plane_frame(0), plane_frame(1)]
+    parts = [frame_points(f) for f in frames]
+    cloud = build_cloud(parts, 0.01)
+    m = cloud_metrics(cloud, parts, [0, 1], 0.01)
+    assert m["accuracy"] == 0 and m["completeness"] == 0 and m["chamfer"] == 0
+    assert m["normal_consistency"] == pytest.approx(1.0)
+    assert m["coverage"] == 1.0
+
+
+def test_a_cloud_shifted_by_d_is_at_distance_d():
+    d = 0.05
+    # the same grid of points moved d along the wall's normal
+    base, shifted = frame_points(plane_frame(0)), frame_points(plane_frame(1, back=d))
+    tree_ref = build_cloud([base], 1e-4)
+    from scipy.spatial import cKDTree
+
+    dist, _ = cKDTree(tree_ref.points).query(shifted[0])
+    assert dist.mean() == pytest.approx(d, rel=1e-6)
+    # through the metric: the all-frames cloud holds both planes, the keyframes only the near one
+    parts = [base, shifted]
+    m = cloud_metrics(build_cloud(parts, 1e-4), parts, [0], 1e-4)
+    assert m["accuracy"] == pytest.approx(0.0, abs=1e-12)
+    assert m["completeness"] == pytest.approx(d / 2, rel=1e-3)  # half the points are d away
+    assert m["coverage"] == pytest.approx(0.5, abs=0.01)
+
+
+def test_keeping_every_frame_predicts_perfectly(walking):
+    frames, dynamic = walking
+    everything = [f.index for f in frames]
+    m = prediction_errors(frames, everything)
+    assert m["dropped_l1"] == 0 and m["uncovered"] == 0
+    seq = Sequence3D("w", frames, dynamic)
+    row = seq.evaluate(calibrate("uniform", frames, len(frames)))
+    assert row["keyframes"] == len(frames) and row["coverage"] == 1.0 and row["chamfer"] == 0
+    assert row["dynamic_coverage"] == 1.0
+
+
+def test_prediction_of_a_static_view_from_itself_is_exact():
+    frames = [plane_frame(i) for i in range(4)]
+    m = prediction_errors(frames, [0])
+    assert m["dropped_l1"] == pytest.approx(0.0, abs=1e-7) and m["uncovered"] == 0
+    assert math.isinf(m["dropped_psnr"]) or m["dropped_psnr"] > 100
+
+
+def test_dynamic_coverage_counts_frames_with_a_dynamic_keyframe_nearby():
+    frames = [plane_frame(i) for i in range(10)]  # 0.1 s apart
+    dynamic = [False, False, True, True, True, True, False, False, True, False]
+    assert dynamic_coverage(frames, [0, 3], dynamic) == pytest.approx(4 / 5)  # 2..5 near 3; 8 not
+    assert math.isnan(dynamic_coverage(frames, [0], None))
+
+
+@pytest.mark.parametrize("scene", ["walking", "elevator"])
+@pytest.mark.parametrize("strategy", STRATEGIES)
+def test_budget_matching_lands_within_tolerance(scene, strategy):
+    frames = [r.frame for r in render_frames(scene, frames=80, size=(64, 48), seed=2)]
+    target = 8
+    calibrated = calibrate(strategy, frames, target)
+    tolerance = max(1, int(0.01 * len(frames)))
+    gap = abs(calibrated.result.keyframes - target)
+    if strategy in ("uniform", "interval", "pose", "fixed-threshold"):
+        assert gap <= tolerance, calibrated.params
+    elif strategy == "overlap":  # keyframe choices cascade: the count is not monotone in tau
+        grid = [make_selector("overlap", tau=t).run(frames).keyframes
+                for t in np.linspace(0.5, 1.0, 51)]
+        assert gap <= max(min(abs(k - target) for k in grid), tolerance) + 1, calibrated.params
+    else:
+        # the paper's threshold rides along with the error, so theta0 cannot reach every budget:
+        # the calibration must then find (about) the closest any theta0 on a fine grid reaches
+        grid = [make_selector(strategy, theta0=t).run(frames).keyframes
+                for t in np.linspace(0.0, 0.3, 31)]
+        best = min(abs(k - target) for k in grid)
+        assert gap <= max(best, tolerance) + 1, (calibrated.params, grid)
+
+
+@pytest.mark.parametrize("name, config", [("photo-only", dict(alpha=1.0, beta=0.0)),
+                                          ("ssim-only", dict(alpha=0.0, beta=1.0))])
+def test_ablations_equal_the_core_with_their_weights(walking, name, config):
+    frames, _ = walking
+    got = make_selector(name).run(frames).decisions
+    want = AdaptiveSelector(SelectorConfig(**config)).run(frames).decisions
+    assert [d.is_keyframe for d in got] == [d.is_keyframe for d in want]
+    assert [d.error for d in got] == [d.error for d in want]
+
+
+def test_no_warp_equals_the_core_on_frames_whose_poses_are_all_the_same(walking):
+    frames, _ = walking
+    still = [dataclasses.replace(f, pose=frames[0].pose) for f in frames]
+    got = make_selector("no-warp").run(frames).decisions
+    want = AdaptiveSelector().run(still).decisions
+    assert [d.is_keyframe for d in got] == [d.is_keyframe for d in want]
+    np.testing.assert_allclose([d.error for d in got], [d.error for d in want], atol=1e-12)
+
+
+def test_fixed_threshold_selects_exactly_where_the_error_exceeds_theta0(walking):
+    frames, _ = walking
+    decisions = make_selector("fixed-threshold", theta0=0.08).run(frames).decisions
+    assert all(d.threshold == 0.08 for d in decisions[1:])
+    assert all(d.is_keyframe == (d.error > 0.08) for d in decisions[1:])
+
+
+def test_adaptive_plus_guards():
+    frames = [r.frame for r in render_frames("fast-rotation", frames=90, size=(64, 48))]
+    plain = make_selector("adaptive").run(frames)
+    plus = make_selector("adaptive+", min_overlap=0.5).run(frames)
+    from akfs_log.strategies import covisible_base
+
+    for d in plus.decisions[1:]:
+        overlap = d.mask_ratio / covisible_base(frames[d.reference_keyframe_index].depth)
+        assert overlap >= 0.5 or d.is_keyframe
+    assert any(d.reason.startswith("low-overlap") for d in plus.decisions)
+    assert plus.keyframes >= plain.keyframes
+    gaps = make_selector("adaptive+", min_overlap=0.0, max_gap_frames=10).run(frames)
+    kf = gaps.keyframe_indices
+    assert max(b - a for a, b in zip(kf, kf[1:])) <= 10
+
+
+def test_eval_end_to_end_on_two_short_scenes(tmp_path):
+    inputs = []
+    for scene in ("walking", "slow-pan"):
+        folder = tmp_path / scene
+        assert CliRunner().invoke(main, ["synth", str(folder), "--scene", scene, "--frames", "30",
+                                         "--size", "64x48", "--quiet"]).exit_code == 0
+        inputs.append(str(folder))
+    out = tmp_path / "results"
+    result = CliRunner().invoke(main, ["eval", *inputs, "--strategies", "adaptive,uniform,overlap",
+                                       "--target-kfcr", "80", "--out", str(out), "--quiet"])
+    assert result.exit_code == 0, result.output
+    import csv
+    import json
+
+    rows = list(csv.DictReader(open(out / "results.csv")))
+    assert len(rows) == 6
+    assert list(rows[0]) == ["sequence", "strategy", "frames", "keyframes", "kfcr", "dropped_l1",
+                             "dropped_psnr", "uncovered", "accuracy", "completeness", "chamfer",
+                             "normal_consistency", "coverage", "dynamic_coverage", "ms_per_frame"]
+    assert {r["strategy"] for r in rows} == {"adaptive", "uniform", "overlap"}
+    assert len(json.loads((out / "results.json").read_text())) == 6
+    for png in ("kfcr.png", "chamfer.png", "trace_walking.png", "trace_slow-pan.png"):
+        assert (out / png).stat().st_size > 1000
+    report = (out / "RESULTS.md").read_text()
+    assert "## walking" in report and "kfcr.png" in report
