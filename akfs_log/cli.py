@@ -20,7 +20,7 @@ from rich.text import Text
 
 from . import __version__
 from .errors import AkfsError, ConfigError
-from .selector import AdaptiveSelector, SelectorConfig
+from .selector import SelectorConfig
 
 console = Console(stderr=True)
 stdout = Console()
@@ -192,7 +192,8 @@ def demo(sample: Path | None, out_dir: Path, quiet: bool, **kwargs) -> None:
     out, summary_json = out_dir / f"{folder.name}.annotated.mcap", out_dir / "summary.json"
     empty = {name: None for name in SOURCE_OPTION_NAMES} | {
         "allow_truncated": False, "rrd": None, "spawn": False, "connect": None, "rrd_scale": 0.5,
-        "rrd_points": False}
+        "rrd_points": False, "strategy": "adaptive", "min_overlap": None, "max_gap_frames": None,
+        "max_gap_s": None, "target_kfcr": None}
     summary = run_process(folder, out, {**kwargs, **empty}, False, "zstd", 4 << 20, True, quiet,
                           summary_json)
     print_process_summary(summary)
@@ -349,6 +350,61 @@ def print_process_summary(summary) -> None:
     stdout.print(table)
 
 
+def strategy_options(command: Callable) -> Callable:
+    """--strategy and the guards of adaptive+ (see docs/EVALUATION.md)."""
+    from .strategies import STRATEGIES
+
+    options = [
+        click.option("--strategy", type=click.Choice(STRATEGIES), default="adaptive",
+                     show_default=True, help="Selection strategy (adaptive = the paper)."),
+        click.option("--min-overlap", type=float, default=None,
+                     help="adaptive+: force a keyframe below this co-visible fraction [0.5]."),
+        click.option("--max-gap-frames", type=click.IntRange(1), default=None,
+                     help="adaptive+: force a keyframe after this many frames."),
+        click.option("--max-gap-s", type=float, default=None,
+                     help="adaptive+: force a keyframe after this many seconds [3]."),
+        click.option("--target-kfcr", type=click.FloatRange(0, 100, max_open=True), default=None,
+                     help="Calibrate the strategy's main parameter to drop this percentage of "
+                          "frames (reads the whole input into memory first)."),
+    ]
+    for option in reversed(options):
+        command = option(command)
+    return command
+
+
+def make_strategy(kwargs: dict, config: SelectorConfig, keep_debug: bool, open_frames):
+    """The selector a command asked for; with --target-kfcr, calibrated on ``open_frames()``."""
+    from .strategies import make_selector
+
+    name = kwargs.pop("strategy")
+    guards = {k: kwargs.pop(k) for k in ("min_overlap", "max_gap_frames", "max_gap_s")}
+    target_kfcr = kwargs.pop("target_kfcr")
+    params = {k: v for k, v in guards.items() if v is not None}
+    if params and name != "adaptive+":
+        raise ConfigError(f"--{next(iter(params)).replace('_', '-')} applies to --strategy "
+                          "adaptive+ only")
+    if name == "adaptive+":
+        params = {"min_overlap": 0.5, "max_gap_s": 3.0, **params}
+    if target_kfcr is not None:
+        from .evaluation import calibrate
+
+        frames = list(open_frames())
+        target = max(1, round(len(frames) * (1 - target_kfcr / 100)))
+        calibrated = calibrate(name, frames, target, config)
+        got = calibrated.result.keyframes
+        if abs(got - target) > max(1, int(0.01 * len(frames))):
+            from .strategies import MAIN_PARAMETER
+
+            logging.getLogger("akfs_log").warning(
+                "--target-kfcr %g: %s reaches %d keyframes at best, not %d: its main parameter "
+                "(%s) cannot get closer on this input", target_kfcr, name, got, target,
+                MAIN_PARAMETER[name][0])
+        del frames
+        calibrated_params = dict(calibrated.params)
+        params.update(calibrated_params)
+    return make_selector(name, config, keep_debug, **params), params
+
+
 def recording_options(command: Callable) -> Callable:
     """Rerun recording options; without --rrd/--spawn/--connect nothing of Rerun is imported."""
     options = [
@@ -387,6 +443,9 @@ def run_process(input_path: Path, out: Path, kwargs: dict, keyframes_only: bool,
     config = config_from(kwargs)
     check_output(out, [input_path], force)
     recorder = make_recorder(kwargs, f"akfs-log process {input_path.name}")
+    source_kwargs = {k: kwargs[k] for k in (*SOURCE_OPTION_NAMES, "allow_truncated")}
+    selector, params = make_strategy(kwargs, config, recorder is not None,
+                                     lambda: open_input(input_path, dict(source_kwargs)))
     source = open_input(input_path, kwargs)
     with progress_bar(quiet) as progress:
         task = progress.add_task(f"process: {input_path.name}", total=source.length(), rate="",
@@ -401,11 +460,11 @@ def run_process(input_path: Path, out: Path, kwargs: dict, keyframes_only: bool,
             progress.update(task, advance=1, keyframes=keyframes,
                             rate=f"{done / (time.perf_counter() - start):.1f} fr/s")
 
-        selector = AdaptiveSelector(config, keep_debug=recorder is not None)
         try:
             summary = process(input_path, out, source, selector, keyframes_only, compression,
                               chunk_size, force, tick,
-                              observe=recorder.log if recorder is not None else None)
+                              observe=recorder.log if recorder is not None else None,
+                              strategy_params=params)
         finally:
             if recorder is not None:
                 recorder.close()
@@ -429,6 +488,7 @@ def run_process(input_path: Path, out: Path, kwargs: dict, keyframes_only: bool,
               show_default=True, help="MCAP chunk size in bytes.")
 @click.option("--summary", "summary_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Also write the summary as JSON (with keyframe indices).")
+@strategy_options
 @recording_options
 @click.option("--force", is_flag=True, help="Replace OUT if it exists.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
@@ -464,6 +524,7 @@ def export(annotated: Path, out_dir: Path, force: bool, quiet: bool) -> None:
 @click.argument("input_path", metavar="INPUT", type=click.Path(path_type=Path))
 @selector_options
 @source_options
+@strategy_options
 @recording_options
 @click.option("--from", "start", type=float, default=None,
               help="Start, in seconds from the first frame.")
@@ -478,8 +539,10 @@ def view(input_path: Path, start: float | None, end: float | None, quiet: bool, 
     config = config_from(kwargs)
     where = kwargs["rrd"] or "the viewer"
     recorder = make_recorder(kwargs, f"akfs-log view {input_path.name}")
+    source_kwargs = {k: kwargs[k] for k in (*SOURCE_OPTION_NAMES, "allow_truncated")}
+    selector, _ = make_strategy(kwargs, config, True,
+                                lambda: open_input(input_path, dict(source_kwargs)))
     source = open_input(input_path, kwargs)
-    selector = AdaptiveSelector(config, keep_debug=True)
     selector.reset()
     first = None
     n = keyframes = 0

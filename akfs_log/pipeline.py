@@ -161,7 +161,9 @@ def _select(source, selector: Selector, spool, converted: FrameMcapWriter | None
             records.append(record)
             if observe is not None:
                 observe(frame, decision, record.rgb_log)
-            pending.append((record, encoder.submit(_mask_png, selector.mask.copy())))
+            mask = selector.mask
+            if mask is not None:  # strategies that do not warp have no mask to annotate
+                pending.append((record, encoder.submit(_mask_png, mask.copy())))
             spool_done(wait=len(pending) > 8)
             if progress is not None:
                 progress(decision)
@@ -204,10 +206,12 @@ def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):
         frame_index=d.frame_index, timestamp=d.timestamp_ns, threshold=d.threshold,
         adaptive_threshold=d.adaptive_threshold, window_mean=d.window_mean,
         window_std=d.window_std, refractory=d.refractory)
-    offset, length = record.mask_at
-    spool.seek(offset)
-    yield A.MASK_TOPIC, CompressedImage(timestamp=timestamp(d.timestamp_ns), frame_id=camera_frame,
-                                        data=spool.read(length), format="png")
+    if record.mask_at is not None:
+        offset, length = record.mask_at
+        spool.seek(offset)
+        yield A.MASK_TOPIC, CompressedImage(timestamp=timestamp(d.timestamp_ns),
+                                            frame_id=camera_frame, data=spool.read(length),
+                                            format="png")
     if d.is_keyframe:
         pose = PoseInFrame(timestamp=timestamp(d.timestamp_ns), frame_id=world_frame)
         q = Rotation.from_matrix(record.pose[:3, :3]).as_quat()
@@ -303,7 +307,8 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
             keyframes_only: bool = False, compression: str = "zstd", chunk_size: int = 4 << 20,
             force: bool = False, progress: Callable[[Decision], None] | None = None,
             after_write: Callable[[Path], None] | None = None,
-            observe: Callable | None = None) -> ProcessSummary:
+            observe: Callable | None = None,
+            strategy_params: dict | None = None) -> ProcessSummary:
     """Runs ``selector`` over ``source`` (opened from ``input_path``) and writes ``out``.
     ``observe(frame, decision, rgb_log_time)`` sees every frame (the Rerun recorder)."""
     input_path, out = Path(input_path), Path(out)
@@ -348,6 +353,8 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
             }
             if config is not None:
                 metadata.update({f"param.{k}": str(v) for k, v in config.as_dict().items()})
+            for k, v in (strategy_params or {}).items():
+                metadata[f"param.{k}"] = str(v)
             _copy(mcap_path, tmp_out, records, spool, metadata, keyframes_only, image_topics,
                   calibration_topic, camera_frame, world_frame, compression, chunk_size)
             if after_write is not None:

@@ -148,6 +148,11 @@ class Selector:
 
     name = "selector"
 
+    @property
+    def mask(self) -> np.ndarray | None:
+        """The valid mask M of the last update, for strategies that warp (else None)."""
+        return None
+
     def reset(self) -> None:
         raise NotImplementedError
 

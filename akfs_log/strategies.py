@@ -117,6 +117,10 @@ class OverlapSelector(_Simple):
         self._dummy = None
         self.reset()
 
+    @property
+    def mask(self):
+        return None if self._t <= 1 else self._warper.mask
+
     def _rule(self, frame):
         key = self._key
         if self._dummy is None or self._dummy.shape != key.depth.shape:

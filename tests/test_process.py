@@ -245,3 +245,27 @@ def test_selector_options_reach_the_selector(tmp_path, ros2_mcap):
     assert metadata(out)["akfs"]["param.theta0"] == "0.5"
     expected = AdaptiveSelector(SelectorConfig(theta0=0.5)).run(open_source(ros2_mcap))
     assert [f.is_keyframe for f in flags] == [d.is_keyframe for d in expected.decisions]
+
+
+@pytest.mark.parametrize("strategy", ["uniform", "overlap", "adaptive+"])
+def test_process_with_other_strategies_and_a_target_kfcr(tmp_path, tum_folder, strategy):
+    out = tmp_path / "out.mcap"
+    result = run("process", tum_folder, out, "--quiet", "--strategy", strategy,
+                 "--target-kfcr", "75", "--summary", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["strategy"] == strategy
+    meta = metadata(out)["akfs"]
+    assert meta["strategy"] == strategy
+    flags = [m for _, m in annotations(out)["/akfs/keyframe"]]
+    assert sum(f.is_keyframe for f in flags) == summary["keyframes"]
+    if strategy == "uniform":
+        assert summary["keyframes"] == 10  # 25 % of 40 frames
+        assert meta["param.n"] == "4"
+    has_masks = len(annotations(out)["/akfs/mask"]) > 0
+    assert has_masks == (strategy != "uniform")  # only strategies that warp have a mask
+
+
+def test_guard_options_need_adaptive_plus(tmp_path, tum_folder):
+    result = run("process", tum_folder, tmp_path / "o.mcap", "--quiet", "--min-overlap", "0.3")
+    assert result.exit_code == 2 and "adaptive+" in result.output
