@@ -192,7 +192,7 @@ def demo(sample: Path | None, out_dir: Path, quiet: bool, **kwargs) -> None:
     out, summary_json = out_dir / f"{folder.name}.annotated.mcap", out_dir / "summary.json"
     empty = {name: None for name in SOURCE_OPTION_NAMES} | {
         "allow_truncated": False, "rrd": None, "spawn": False, "connect": None, "rrd_scale": 0.5,
-        "rrd_points": False, "strategy": "adaptive", "min_overlap": None, "max_gap_frames": None,
+        "rrd_points": False, "strategy": DEFAULT_STRATEGY, "min_overlap": None, "max_gap_frames": None,
         "max_gap_s": None, "target_kfcr": None}
     summary = run_process(folder, out, {**kwargs, **empty}, False, "zstd", 4 << 20, True, quiet,
                           summary_json)
@@ -350,13 +350,18 @@ def print_process_summary(summary) -> None:
     stdout.print(table)
 
 
+DEFAULT_STRATEGY = "adaptive+"  # never worse than the paper's rule on the suite (EVALUATION.md)
+
+
 def strategy_options(command: Callable) -> Callable:
     """--strategy and the guards of adaptive+ (see docs/EVALUATION.md)."""
     from .strategies import STRATEGIES
 
     options = [
-        click.option("--strategy", type=click.Choice(STRATEGIES), default="adaptive",
-                     show_default=True, help="Selection strategy (adaptive = the paper)."),
+        click.option("--strategy", type=click.Choice(STRATEGIES), default=DEFAULT_STRATEGY,
+                     show_default=True, help="Selection strategy: adaptive+ = the paper's rule "
+                     "with overlap and gap guards (docs/EVALUATION.md); adaptive = the paper "
+                     "exactly."),
         click.option("--min-overlap", type=float, default=None,
                      help="adaptive+: force a keyframe below this co-visible fraction [0.5]."),
         click.option("--max-gap-frames", type=click.IntRange(1), default=None,

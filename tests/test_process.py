@@ -19,6 +19,7 @@ from akfs_log import AdaptiveSelector, ConfigError, SelectorConfig
 from akfs_log.cli import main
 from akfs_log.converters import open_source
 from akfs_log.pipeline import process
+from akfs_log.strategies import make_selector
 from akfs_log.synthetic import render_frames
 
 
@@ -43,6 +44,11 @@ def tum_folder(tmp_path_factory):
     assert CliRunner().invoke(main, ["synth", str(root), "--scene", "walking", "--frames", "40",
                                      "--size", "64x48", "--seed", "4", "--quiet"]).exit_code == 0
     return root
+
+
+def default_selector():
+    """What process uses without --strategy: adaptive+ with its default guards."""
+    return make_selector("adaptive+", min_overlap=0.5, max_gap_s=3.0)
 
 
 def run(*args):
@@ -85,7 +91,7 @@ def test_mcap_input_is_kept_whole_and_annotated_with_the_decisions(request, tmp_
     before, after = messages(inp), messages(out)
     for topic, items in before.items():
         assert after[topic] == items  # same messages, bytes unchanged, in log-time order
-    expected = AdaptiveSelector().run(open_source(inp)).decisions
+    expected = default_selector().run(open_source(inp)).decisions
     got = annotations(out)
     flags = [m for _, m in got["/akfs/keyframe"]]
     assert [f.is_keyframe for f in flags] == [d.is_keyframe for d in expected]
@@ -239,10 +245,12 @@ def test_demo_writes_demo_out(tmp_path):
 
 def test_selector_options_reach_the_selector(tmp_path, ros2_mcap):
     out = tmp_path / "out.mcap"
-    assert run("process", ros2_mcap, out, "--quiet", "--theta0", "0.5").exit_code == 0
+    assert run("process", ros2_mcap, out, "--quiet", "--theta0", "0.5",
+               "--strategy", "adaptive").exit_code == 0
     flags = [m for _, m in annotations(out)["/akfs/keyframe"]]
     assert sum(f.is_keyframe for f in flags) == 1  # nothing beats 0.5
     assert metadata(out)["akfs"]["param.theta0"] == "0.5"
+    assert metadata(out)["akfs"]["strategy"] == "adaptive"
     expected = AdaptiveSelector(SelectorConfig(theta0=0.5)).run(open_source(ros2_mcap))
     assert [f.is_keyframe for f in flags] == [d.is_keyframe for d in expected.decisions]
 
@@ -267,5 +275,8 @@ def test_process_with_other_strategies_and_a_target_kfcr(tmp_path, tum_folder, s
 
 
 def test_guard_options_need_adaptive_plus(tmp_path, tum_folder):
-    result = run("process", tum_folder, tmp_path / "o.mcap", "--quiet", "--min-overlap", "0.3")
+    result = run("process", tum_folder, tmp_path / "o.mcap", "--quiet", "--min-overlap", "0.3",
+                 "--strategy", "adaptive")
     assert result.exit_code == 2 and "adaptive+" in result.output
+    assert run("process", tum_folder, tmp_path / "o.mcap", "--quiet",
+               "--min-overlap", "0.3").exit_code == 0  # adaptive+ is the default
