@@ -652,3 +652,85 @@ def eval_command(inputs, suite, strategies, target_kfcr, keyframes, out_dir, rep
     stdout.print(table)
     stdout.print(f"wrote {out_dir}/results.csv, results.json, {len(plots)} plots and {report} "
                  f"in {time.perf_counter() - start:.0f} s", highlight=False)
+
+
+@main.command()
+@click.argument("inputs", nargs=-1, required=True)
+@click.option("--out-dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+              help="Where the outputs (mirroring the input names) and manifest.jsonl go.")
+@click.option("--keyframes-only", is_flag=True,
+              help="Drop the colour, depth and camera-info messages of non-keyframes.")
+@click.option("--engine", type=click.Choice(["local", "ray"]), default="local", show_default=True,
+              help="local: a process pool; ray: one Ray task per log (pip install 'akfs-log[ray]').")
+@click.option("--workers", type=click.IntRange(1), default=None,
+              help="Parallel logs (default: the CPU count; for a new local Ray, its CPUs).")
+@click.option("--ray-address", default=None,
+              help="Join this Ray cluster (auto, ray://HOST:10001, HOST:6379); default: start a "
+                   "local Ray.")
+@click.option("--resume", is_flag=True,
+              help="Skip logs whose output is complete and whose input is unchanged.")
+@click.option("--compression", type=click.Choice(["zstd", "lz4", "none"]), default="zstd",
+              show_default=True, help="MCAP chunk compression.")
+@click.option("--chunk-size", type=click.IntRange(1024, 1 << 30), default=4 << 20,
+              show_default=True, help="MCAP chunk size in bytes.")
+@selector_options
+@source_options
+@strategy_options
+@click.option("--quiet", is_flag=True, help="No progress bar.")
+@handle_errors
+def batch(inputs, out_dir: Path, keyframes_only: bool, engine: str, workers: int | None,
+          ray_address: str | None, resume: bool, compression: str, chunk_size: int, quiet: bool,
+          **kwargs) -> None:
+    """Process many logs (files, folders, glob patterns), each exactly as `process` would.
+    One bad log does not stop the others; the exit code is 1 if any failed."""
+    from .batch import Job, find_logs, output_paths, run_batch
+    from .strategies import make_selector
+
+    config = config_from(kwargs)
+    name = kwargs.pop("strategy")
+    params = {k: kwargs.pop(k) for k in ("min_overlap", "max_gap_frames", "max_gap_s")}
+    params = {k: v for k, v in params.items() if v is not None}
+    if params and name != "adaptive+":
+        raise ConfigError(f"--{next(iter(params)).replace('_', '-')} applies to --strategy "
+                          "adaptive+ only")
+    if name == "adaptive+":
+        params = {"min_overlap": 0.5, "max_gap_s": 3.0, **params}
+    make_selector(name, config, **params)  # bad parameters fail now, not in every worker
+    target_kfcr = kwargs.pop("target_kfcr")
+    source_options = {k: kwargs.pop(k) for k in SOURCE_OPTION_NAMES}
+    source_options = {k: v for k, v in source_options.items() if v is not None}
+    source_options["allow_truncated"] = kwargs.pop("allow_truncated")
+    logs = find_logs(inputs)
+    outs = output_paths(logs, out_dir)
+    jobs = [Job(str(log), str(out), source_options, name, params, config.as_dict(),
+                keyframes_only, compression, chunk_size, target_kfcr)
+            for log, out in zip(logs, outs)]
+    start = time.perf_counter()
+    frames = 0
+    with progress_bar(quiet) as progress:
+        task = progress.add_task(f"batch ({engine})", total=len(jobs), rate="", keyframes="-")
+
+        def report(line: dict) -> None:
+            nonlocal frames
+            if line["status"] == "ok":
+                frames += line.get("frames") or 0
+            rate = f"{frames / (time.perf_counter() - start):.1f} fr/s"
+            progress.update(task, advance=1, rate=rate)
+            status = line["status"]
+            detail = (f"{line['frames']} frames, {line['keyframes']} keyframes, "
+                      f"{line['seconds']:.1f} s" if status != "failed" else line["error"])
+            style = {"ok": "green", "skipped": "cyan", "failed": "red"}[status]
+            console.print(Text.assemble((f"{status:>7} ", style), f"{line['input']}: {detail}"),
+                          soft_wrap=True, highlight=False)
+
+        results = run_batch(jobs, out_dir, engine, workers, ray_address, resume, report)
+    failed = [r for r in results if r["status"] == "failed"]
+    seconds = time.perf_counter() - start
+    stdout.print(f"{len(results) - len(failed)} of {len(results)} logs done in {seconds:.1f} s "
+                 f"({len(results) / max(seconds, 1e-9):.2f} logs/s, {frames / max(seconds, 1e-9):.1f} "
+                 f"frames/s); manifest: {out_dir / 'manifest.jsonl'}", highlight=False)
+    if failed:
+        for r in failed:
+            console.print(Text.assemble(("failed: ", "bold red"), f"{r['input']}: {r['error']}"),
+                          soft_wrap=True, highlight=False)
+        sys.exit(1)

@@ -65,13 +65,19 @@ def _fill_and_products(cur, warped, mask, filled, xc, yc, xx, yy, xy):
 
 @njit(cache=True, nogil=True, parallel=True)
 def _masked_errors(cur, filled, mask, mu_x, mu_y, e_xx, e_yy, e_xy, c1, c2, ssim_map):
-    """Returns (sum |x - y| over M, sum SSIM over M, |M|); fills ``ssim_map`` when it is 2-D."""
+    """Returns (sum |x - y| over M, sum SSIM over M, |M|); fills ``ssim_map`` when it is 2-D.
+
+    Each row is summed by one thread and the rows are added in order afterwards, so the result
+    does not depend on the number of threads (a batch worker gets fewer than ``process``)."""
     h, w = cur.shape
     want_map = ssim_map.shape[0] == h
-    l1 = 0.0
-    s_sum = 0.0
-    n = 0
+    l1_rows = np.zeros(h)
+    s_rows = np.zeros(h)
+    n_rows = np.zeros(h, np.int64)
     for v in prange(h):
+        l1 = 0.0
+        s_sum = 0.0
+        n = 0
         for u in range(w):
             cx = np.float64(mu_x[v, u])  # means of the centred images
             cy = np.float64(mu_y[v, u])
@@ -87,6 +93,16 @@ def _masked_errors(cur, filled, mask, mu_x, mu_y, e_xx, e_yy, e_xy, c1, c2, ssim
                 l1 += abs(np.float64(cur[v, u]) - np.float64(filled[v, u]))
                 s_sum += s
                 n += 1
+        l1_rows[v] = l1
+        s_rows[v] = s_sum
+        n_rows[v] = n
+    l1 = 0.0
+    s_sum = 0.0
+    n = 0
+    for v in range(h):
+        l1 += l1_rows[v]
+        s_sum += s_rows[v]
+        n += n_rows[v]
     return l1, s_sum, n
 
 

@@ -15,3 +15,9 @@ def test_rerun_recording_cost_and_size():
     from bench_rerun import main
 
     main()
+
+
+def test_batch_throughput():
+    from bench_batch import main
+
+    main()

@@ -1,0 +1,253 @@
+"""``batch``: process many logs, each exactly as ``process`` would, locally or on Ray.
+
+Every log is one task that runs :func:`process_one` (the ``process`` code path). Results are
+appended to ``DIR/manifest.jsonl`` as they arrive, one JSON line per log: ``input``, ``output``,
+``status`` (ok / failed / skipped), ``frames``, ``keyframes``, ``kfcr``, ``input_bytes``,
+``output_bytes``, ``seconds``, ``error``, plus ``input_mtime`` for ``--resume``.
+"""
+
+from __future__ import annotations
+
+import glob
+import json
+import os
+import time
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from .errors import ConfigError, InputError
+
+LOG_SUFFIXES = (".mcap", ".bag")
+
+
+@dataclass(frozen=True)
+class Job:
+    input: str
+    output: str
+    source_options: dict = field(default_factory=dict)
+    strategy: str = "adaptive+"
+    strategy_params: dict = field(default_factory=dict)
+    config: dict = field(default_factory=dict)
+    keyframes_only: bool = False
+    compression: str = "zstd"
+    chunk_size: int = 4 << 20
+    target_kfcr: float | None = None
+
+
+def _is_log_folder(path: Path) -> bool:
+    return (path / "rgb.txt").is_file() or (path / "associations.txt").is_file() or (
+        path / "metadata.yaml").is_file()
+
+
+def find_logs(inputs: Iterable[str]) -> list[Path]:
+    """Files, folders (a log folder, or a folder searched for logs) and glob patterns."""
+    found: list[Path] = []
+    for item in inputs:
+        matches = sorted(glob.glob(item, recursive=True)) if glob.has_magic(item) else [item]
+        if not matches:
+            raise InputError(f"{item}: matches nothing")
+        for match in matches:
+            path = Path(match)
+            if not path.exists():
+                raise InputError(f"{path}: no such file or folder")
+            if path.is_file() or _is_log_folder(path):
+                found.append(path)
+                continue
+            for root, dirs, files in os.walk(path):
+                here = Path(root)
+                log_dirs = sorted(d for d in dirs if _is_log_folder(here / d))
+                found += [here / d for d in log_dirs]
+                dirs[:] = sorted(d for d in dirs if d not in log_dirs)
+                found += [here / f for f in sorted(files) if f.endswith(LOG_SUFFIXES)]
+    # absolute, not resolved: a symlinked log keeps its own name
+    unique = list(dict.fromkeys(Path(os.path.abspath(p)) for p in found))
+    if not unique:
+        raise InputError("no logs found in the inputs (.mcap, .bag, TUM or rosbag2 folders)")
+    return unique
+
+
+def output_paths(logs: list[Path], out_dir: Path) -> list[Path]:
+    """Outputs mirror the inputs' names (relative to their common folder) under ``out_dir``."""
+    parents = [p.parent for p in logs]
+    common = Path(os.path.commonpath([str(p) for p in parents]))
+    outs = []
+    for log in logs:
+        rel = log.relative_to(common)
+        out = (out_dir / rel).with_suffix(".mcap") if log.is_file() else out_dir / (str(rel) + ".mcap")
+        if Path(os.path.abspath(out)) in set(logs) or out.resolve() in {p.resolve() for p in logs}:
+            raise ConfigError(f"{out} would overwrite an input; choose another --out-dir")
+        outs.append(out)
+    if len(set(outs)) != len(outs):
+        raise ConfigError("two inputs map to the same output name; give them distinct names")
+    return outs
+
+
+def input_signature(path: Path) -> tuple[int, float]:
+    """(bytes, newest mtime) of a log file or folder."""
+    path = Path(path)
+    if path.is_file():
+        st = path.stat()
+        return st.st_size, st.st_mtime
+    files = [p for p in path.rglob("*") if p.is_file()]
+    return sum(p.stat().st_size for p in files), max((p.stat().st_mtime for p in files), default=0.0)
+
+
+def is_complete_mcap(path: Path) -> bool:
+    from mcap.reader import make_reader
+
+    try:
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        return summary is not None and summary.statistics is not None
+    except Exception:  # any damage means: not complete
+        return False
+
+
+def process_one(job: Job) -> dict:
+    """One log through the ``process`` code path; never raises for a bad log (it is reported)."""
+    from .converters import open_source
+    from .pipeline import process
+    from .selector import SelectorConfig
+    from .strategies import make_selector
+
+    start = time.perf_counter()
+    size, mtime = input_signature(Path(job.input))
+    line = {"input": job.input, "output": job.output, "input_bytes": size, "input_mtime": mtime}
+    try:
+        Path(job.output).parent.mkdir(parents=True, exist_ok=True)
+        config = SelectorConfig(**job.config)
+        params = dict(job.strategy_params)
+        if job.target_kfcr is not None:
+            from .evaluation import calibrate
+
+            frames = list(open_source(job.input, **job.source_options))
+            target = max(1, round(len(frames) * (1 - job.target_kfcr / 100)))
+            params.update(calibrate(job.strategy, frames, target, config).params)
+            del frames
+        source = open_source(job.input, **job.source_options)
+        selector = make_selector(job.strategy, config, **params)
+        summary = process(Path(job.input), Path(job.output), source, selector, job.keyframes_only,
+                          job.compression, job.chunk_size, force=True, strategy_params=params)
+        line.update(status="ok", frames=summary.frames, keyframes=summary.keyframes,
+                    kfcr=round(summary.kfcr, 4), output_bytes=summary.output_bytes, error=None)
+    except Exception as exc:  # noqa: BLE001 - one bad log must not stop the batch; it is reported
+        line.update(status="failed", frames=0, keyframes=0, kfcr=None, output_bytes=0,
+                    error=f"{type(exc).__name__}: {exc}")
+    line["seconds"] = round(time.perf_counter() - start, 3)
+    return line
+
+
+def read_manifest(path: Path) -> dict[str, dict]:
+    """The last line per input of a manifest (later lines win)."""
+    lines: dict[str, dict] = {}
+    if path.is_file():
+        for raw in path.read_text().splitlines():
+            try:
+                item = json.loads(raw)
+            except json.JSONDecodeError:
+                continue  # a line cut by an interruption
+            lines[item.get("input")] = item
+    return lines
+
+
+def resumable(job: Job, previous: dict | None) -> bool:
+    if not previous or previous.get("status") not in ("ok", "skipped"):
+        return False
+    size, mtime = input_signature(Path(job.input))
+    return (previous.get("input_bytes") == size and previous.get("input_mtime") == mtime
+            and is_complete_mcap(Path(job.output)))
+
+
+def _worker_init(threads: int) -> None:
+    """Each local worker gets its share of the cores for numba's parallel loops."""
+    import numba
+
+    numba.set_num_threads(max(1, threads))
+
+
+def run_local(jobs: list[Job], workers: int) -> Iterable[dict]:
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+    import multiprocessing
+
+    threads = max(1, (os.cpu_count() or 1) // max(workers, 1))
+    context = multiprocessing.get_context("spawn")  # no forked numba/OpenMP state
+    with ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init,
+                             initargs=(threads,)) as pool:
+        futures = [pool.submit(process_one, job) for job in jobs]
+        try:
+            for future in as_completed(futures):
+                yield future.result()
+        except BaseException:
+            for f in futures:
+                f.cancel()
+            pool.shutdown(wait=False, cancel_futures=True)
+            raise
+
+
+def run_ray(jobs: list[Job], workers: int | None, address: str | None) -> Iterable[dict]:
+    os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
+    try:
+        import ray
+    except ImportError:
+        raise ConfigError("--engine ray needs the ray extra: pip install 'akfs-log[ray]'") from None
+    started = False
+    if not ray.is_initialized():
+        if address:
+            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+        else:
+            ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
+                     log_to_driver=False)
+        started = True
+    remote = ray.remote(num_cpus=1)(process_one)
+    pending = [remote.remote(job) for job in jobs]
+    try:
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            yield ray.get(done[0])
+    except BaseException:
+        for ref in pending:
+            ray.cancel(ref, force=True)
+        raise
+    finally:
+        if started:
+            ray.shutdown()
+
+
+def run_batch(jobs: list[Job], out_dir: Path, engine: str = "local", workers: int | None = None,
+              ray_address: str | None = None, resume: bool = False,
+              on_result: Callable[[dict], None] | None = None) -> list[dict]:
+    out_dir.mkdir(parents=True, exist_ok=True)
+    manifest = out_dir / "manifest.jsonl"
+    previous = read_manifest(manifest) if resume else {}
+    results, todo = [], []
+    for job in jobs:
+        if resume and resumable(job, previous.get(job.input)):
+            line = dict(previous[job.input], status="skipped")
+            results.append(line)
+            _append(manifest, line)
+            if on_result:
+                on_result(line)
+        else:
+            todo.append(job)
+    workers = workers or os.cpu_count() or 1
+    if todo:
+        stream = run_ray(todo, workers, ray_address) if engine == "ray" else run_local(todo, workers)
+        for line in stream:
+            results.append(line)
+            _append(manifest, line)
+            if on_result:
+                on_result(line)
+    return results
+
+
+def _append(manifest: Path, line: dict) -> None:
+    """Appends one line; a line an interruption cut short is closed first, so it stays alone."""
+    with open(manifest, "a+b") as f:
+        if f.tell() > 0:
+            f.seek(-1, os.SEEK_END)
+            if f.read(1) != b"\n":
+                f.write(b"\n")
+        f.write((json.dumps(line) + "\n").encode())
+        f.flush()
+        os.fsync(f.fileno())

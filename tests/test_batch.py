@@ -1,0 +1,126 @@
+"""batch: local and Ray engines give what sequential process runs give; failures and resume."""
+
+import json
+from pathlib import Path
+
+import pytest
+from click.testing import CliRunner
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+import roswriters as rw
+from akfs_log.cli import main
+from akfs_log.synthetic import render_frames
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    """Four small logs of two kinds: two TUM folders and two ROS 2 MCAP files (rosbags)."""
+    root = tmp_path_factory.mktemp("fleet") / "logs"
+    root.mkdir()
+    for i, scene in enumerate(("walking", "elevator")):
+        assert run("synth", root / f"tum{i}", "--scene", scene, "--frames", "25", "--size",
+                   "64x48", "--seed", i, "--quiet").exit_code == 0
+    for i in range(2):
+        frames = [r.frame for r in render_frames("fast-rotation", frames=25, size=(64, 48),
+                                                 seed=10 + i)]
+        bag = rw.write_rosbag2(root / f"bag{i}", frames)
+        next(bag.glob("*.mcap")).rename(root / f"ros{i}.mcap")
+        for p in bag.iterdir():
+            p.unlink()
+        bag.rmdir()
+    return root
+
+
+def annotations(path):
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        return [(ch.topic, m.log_time, msg.SerializeToString())
+                for _, ch, m, msg in reader.iter_decoded_messages(
+                    topics=["/akfs/keyframe", "/akfs/error", "/akfs/threshold", "/akfs/mask"])]
+
+
+def manifest(out):
+    lines = []
+    for raw in (out / "manifest.jsonl").read_text().splitlines():
+        try:
+            lines.append(json.loads(raw))
+        except json.JSONDecodeError:
+            assert raw.startswith('{"input": "cut')  # only the line the test cut itself
+    return lines
+
+
+@pytest.fixture(scope="module")
+def sequential(logs, tmp_path_factory):
+    out = tmp_path_factory.mktemp("seq")
+    names = {}
+    for log in sorted(logs.iterdir()):
+        target = out / (log.stem + ".mcap")
+        assert run("process", log, target, "--quiet").exit_code == 0
+        names[log.stem] = annotations(target)
+    return names
+
+
+@pytest.mark.parametrize("engine", ["local", "ray"])
+def test_engines_match_sequential_process_runs(tmp_path, logs, sequential, engine):
+    out = tmp_path / "out"
+    result = run("batch", logs, "--out-dir", out, "--engine", engine, "--workers", 2, "--quiet")
+    assert result.exit_code == 0, result.output
+    lines = manifest(out)
+    assert len(lines) == 4 and all(line["status"] == "ok" for line in lines)
+    for name, expected in sequential.items():
+        assert annotations(out / f"{name}.mcap") == expected
+    assert all(Path(line["output"]).parent == out for line in lines)
+
+
+def test_a_corrupt_log_is_reported_and_the_others_succeed(tmp_path, logs):
+    pile = tmp_path / "pile"
+    pile.mkdir()
+    for log in logs.iterdir():
+        (pile / log.name).symlink_to(log, target_is_directory=log.is_dir())
+    (pile / "corrupt.mcap").write_bytes(b"\x89MCAP0\r\n" + b"\x00" * 100)
+    out = tmp_path / "out"
+    result = run("batch", pile, "--out-dir", out, "--workers", 2, "--quiet")
+    assert result.exit_code == 1
+    lines = {Path(line["input"]).name: line for line in manifest(out)}
+    assert lines["corrupt.mcap"]["status"] == "failed" and lines["corrupt.mcap"]["error"]
+    assert sum(line["status"] == "ok" for line in lines.values()) == 4
+    assert "failed: " in result.output and "corrupt.mcap" in result.output
+    assert not (out / "corrupt.mcap").exists()
+
+
+def test_resume_processes_only_what_is_missing(tmp_path, logs):
+    out = tmp_path / "out"
+    assert run("batch", logs, "--out-dir", out, "--workers", 2, "--quiet").exit_code == 0
+    lines = manifest(out)
+    # simulate an interruption after two logs: their lines and outputs remain, the rest do not
+    kept, lost = lines[:2], lines[2:]
+    (out / "manifest.jsonl").write_text("".join(json.dumps(line) + "\n" for line in kept)
+                                        + '{"input": "cut mid-li')
+    for line in lost:
+        Path(line["output"]).unlink()
+    before = {line["output"]: Path(line["output"]).stat().st_mtime_ns for line in kept}
+    result = run("batch", logs, "--out-dir", out, "--workers", 2, "--quiet", "--resume")
+    assert result.exit_code == 0, result.output
+    status = {line["input"]: line["status"] for line in manifest(out)[2:]}
+    assert sorted(status.values()) == ["ok", "ok", "skipped", "skipped"]
+    assert {line["input"] for line in lost} == {k for k, v in status.items() if v == "ok"}
+    for output, mtime in before.items():
+        assert Path(output).stat().st_mtime_ns == mtime  # not rewritten
+    # an input that changed is processed again
+    changed = Path(kept[0]["input"])
+    target = next(changed.rglob("*.txt")) if changed.is_dir() else changed
+    target.touch()
+    result = run("batch", logs, "--out-dir", out, "--workers", 1, "--quiet", "--resume")
+    assert result.exit_code == 0
+    last = manifest(out)[-4:]
+    assert [line["status"] for line in last].count("ok") == 1
+
+
+def test_outputs_never_overwrite_inputs(tmp_path, logs):
+    result = run("batch", logs / "ros0.mcap", "--out-dir", logs, "--quiet")
+    assert result.exit_code == 2 and "overwrite an input" in result.output
