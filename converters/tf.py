@@ -133,37 +133,39 @@ class TfBuffer:
     def root_of(self, frame: str) -> str:
         return self.path_to_root(frame)[-1]
 
-    def chain(self, target: str, source: str) -> list[str]:
-        """Frames from ``target`` down to ``source`` (inclusive), or an InputError."""
+    def _up_to_common(self, target: str, source: str) -> tuple[list[str], list[str]]:
+        """The frames from each end up to (not including) their nearest common ancestor."""
         up_source = self.path_to_root(source)
         up_target = self.path_to_root(target)
         common = next((f for f in up_source if f in up_target), None)
         if common is None:
             raise InputError(f"TF has no connection between {target!r} and {source!r} "
                              f"(roots {up_target[-1]!r} and {up_source[-1]!r})")
-        return up_target[: up_target.index(common) + 1] + list(reversed(up_source[: up_source.index(common)]))
+        return up_target[: up_target.index(common)], up_source[: up_source.index(common)] + [common]
+
+    def chain(self, target: str, source: str) -> list[str]:
+        """Frames from ``target`` down to ``source`` (inclusive), or an InputError."""
+        up_target, up_source = self._up_to_common(target.lstrip("/"), source.lstrip("/"))
+        return up_target + list(reversed(up_source))
+
+    def _to_ancestor(self, frames: list[str], stamp_ns: int) -> np.ndarray | None:
+        """``T_ancestor_frame`` for the first frame of ``frames`` (each the child of the next)."""
+        T = np.eye(4)
+        for frame in frames:
+            edge = self._edges[frame].at(stamp_ns, self.max_gap, self.max_extrapolation)
+            if edge is None:
+                return None
+            T = edge @ T
+        return T
 
     def lookup(self, target: str, source: str, stamp_ns: int) -> np.ndarray | None:
         """``T_target_source`` at ``stamp_ns`` (maps source coordinates into target), or None
         when a time-varying edge on the way has no data near that stamp."""
-        target, source = target.lstrip("/"), source.lstrip("/")
-        up_source = self.path_to_root(source)
-        up_target = self.path_to_root(target)
-        common = next((f for f in up_source if f in up_target), None)
-        if common is None:
-            raise InputError(f"TF has no connection between {target!r} and {source!r}")
-        T_common_source = np.eye(4)
-        for frame in up_source[: up_source.index(common)]:
-            T = self._edges[frame].at(stamp_ns, self.max_gap, self.max_extrapolation)
-            if T is None:
-                return None
-            T_common_source = T @ T_common_source
-        T_common_target = np.eye(4)
-        for frame in up_target[: up_target.index(common)]:
-            T = self._edges[frame].at(stamp_ns, self.max_gap, self.max_extrapolation)
-            if T is None:
-                return None
-            T_common_target = T @ T_common_target
+        up_target, up_source = self._up_to_common(target.lstrip("/"), source.lstrip("/"))
+        T_common_source = self._to_ancestor(up_source[:-1], stamp_ns)
+        T_common_target = self._to_ancestor(up_target, stamp_ns)
+        if T_common_source is None or T_common_target is None:
+            return None
         return np.linalg.inv(T_common_target) @ T_common_source
 
     def is_static_chain(self, target: str, source: str) -> bool:

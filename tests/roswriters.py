@@ -117,26 +117,27 @@ def robot_messages(frames, msgs: _Msgs, depth_encoding="16UC1", rgb_encoding="rg
     return sorted(out, key=lambda item: item[2])
 
 
+def write_all(writer, msgs: _Msgs, items) -> None:
+    """Writes ``(topic, msgtype, log_time, message)`` items with a rosbags writer."""
+    conns = {}
+    for topic, msgtype, log_time, msg in items:
+        if topic not in conns:
+            conns[topic] = writer.add_connection(topic, msgtype, typestore=msgs.ts)
+        writer.write(conns[topic], log_time, msg if isinstance(msg, bytes) else msgs.serialize(msg))
+
+
 def write_rosbag2(path: Path, frames, storage: str = "mcap", **kw) -> Path:
     msgs = _Msgs(Stores.ROS2_HUMBLE)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     with Ros2Writer(path, version=9, storage_plugin=plugin) as writer:
-        conns = {}
-        for topic, msgtype, log_time, msg in robot_messages(frames, msgs, **kw):
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=msgs.ts)
-            writer.write(conns[topic], log_time, msgs.serialize(msg))
+        write_all(writer, msgs, robot_messages(frames, msgs, **kw))
     return path
 
 
 def write_rosbag1(path: Path, frames, **kw) -> Path:
     msgs = _Msgs(Stores.ROS1_NOETIC)
     with Ros1Writer(path) as writer:
-        conns = {}
-        for topic, msgtype, log_time, msg in robot_messages(frames, msgs, **kw):
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=msgs.ts)
-            writer.write(conns[topic], log_time, msgs.serialize(msg))
+        write_all(writer, msgs, robot_messages(frames, msgs, **kw))
     return path
 
 

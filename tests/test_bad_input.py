@@ -87,13 +87,11 @@ def ros_log(tmp_path, mutate):
     frames = [r.frame for r in render_frames("static", frames=3, size=(32, 24))]
     msgs = rw._Msgs(Stores.ROS2_HUMBLE)
     path = tmp_path / "bad"
+    items = [(topic, msgtype, log_time,
+              mutate(topic, msg, msgs, i) if msgtype == "sensor_msgs/msg/Image" else msg)
+             for i, (topic, msgtype, log_time, msg) in enumerate(rw.robot_messages(frames, msgs))]
     with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = {}
-        for i, (topic, msgtype, log_time, msg) in enumerate(rw.robot_messages(frames, msgs)):
-            msg = mutate(topic, msg, msgs, i) if msgtype == "sensor_msgs/msg/Image" else msg
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=msgs.ts)
-            writer.write(conns[topic], log_time, msgs.serialize(msg))
+        rw.write_all(writer, msgs, items)
     return path
 
 
@@ -161,18 +159,14 @@ def test_quaternion_far_from_unit_norm(copy):
 
 def test_nan_transform_in_tf(tmp_path):
     frames = [r.frame for r in render_frames("static", frames=3, size=(32, 24))]
-    frames[1] = type(frames[1])(1, frames[1].timestamp_ns, frames[1].rgb, frames[1].depth,
-                                frames[1].pose, frames[1].camera)
     msgs = rw._Msgs(Stores.ROS2_HUMBLE)
     path = tmp_path / "nan"
+    items = rw.robot_messages(frames, msgs)
+    for topic, _, log_time, msg in items:
+        if topic == "/tf" and log_time == frames[1].timestamp_ns:
+            msg.transforms[0].transform.translation.x = float("nan")
     with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = {}
-        for topic, msgtype, log_time, msg in rw.robot_messages(frames, msgs):
-            if topic == "/tf" and log_time == frames[1].timestamp_ns:
-                msg.transforms[0].transform.translation.x = float("nan")
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=msgs.ts)
-            writer.write(conns[topic], log_time, msgs.serialize(msg))
+        rw.write_all(writer, msgs, items)
     fails("inspect", str(path), expect=[f"/tf at log time {frames[1].timestamp_ns}",
                                         "map -> base_link", "NaN"])
 

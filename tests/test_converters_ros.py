@@ -94,11 +94,7 @@ def test_pose_topic_of_a_body_is_composed_with_static_tf(tmp_path, frames):
         items.append(("/odom", "nav_msgs/msg/Odometry", f.timestamp_ns, odom))
     items.sort(key=lambda m: m[2])
     with Ros2Writer(tmp_path / "odom", version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = {}
-        for topic, msgtype, log_time, msg in items:
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=msgs.ts)
-            writer.write(conns[topic], log_time, msgs.serialize(msg))
+        rw.write_all(writer, msgs, items)
     source = open_source(tmp_path / "odom", pose_topic="/odom")
     assert "static TF base_link -> camera_link -> camera_color_optical_frame" in source.pose_source
     assert_same_frames(list(source), frames, 0.5e-3)
@@ -226,18 +222,14 @@ def test_realistic_robot_log_real_tf_with_rendered_camera(tmp_path, shared_data)
     # the new log: raw CDR bytes of the real TF, plus images and camera info, by rosbags
     msgs = rw._Msgs(Stores.ROS2_HUMBLE)
     camera_items = [m for m in rw.robot_messages(frames, msgs) if not m[0].startswith("/tf")]
-    items = [(m[0], m[1], m[2], msgs.serialize(m[3])) for m in camera_items]
+    items = list(camera_items)
     with open(src, "rb") as f:
         for _, channel, message in make_reader(f).iter_messages(topics=["/tf", "/tf_static"]):
             items.append((channel.topic, "tf2_msgs/msg/TFMessage", message.log_time, message.data))
     items.sort(key=lambda m: m[2])
     path = tmp_path / "robot"
     with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        conns = {}
-        for topic, msgtype, log_time, data in items:
-            if topic not in conns:
-                conns[topic] = writer.add_connection(topic, msgtype, typestore=msgs.ts)
-            writer.write(conns[topic], log_time, data)
+        rw.write_all(writer, msgs, items)  # the real TF as raw CDR bytes, the rest as messages
     source = open_source(path, camera_frame=camera)
     assert source.describe()["world_frame"] == "map"
     got = list(source)
