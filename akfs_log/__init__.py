@@ -8,6 +8,14 @@ import os
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 from importlib.metadata import PackageNotFoundError, version
+from pathlib import Path as _Path
+
+# Imported from a source checkout rather than an installed copy (e.g. by a Ray worker whose
+# working directory is the repository): the subpackages that setuptools maps from the top
+# level (converters/, samples/; see [tool.setuptools.package-dir]) are found there too.
+_root = _Path(__file__).resolve().parent.parent
+if (_root / "converters" / "__init__.py").is_file() and not (_Path(__file__).parent / "converters").exists():
+    __path__.append(str(_root))  # noqa: F821 - the package's own search path
 
 from .errors import AkfsError, ConfigError, InputError, ProcessingError
 from .frames import CameraModel, Frame, SourceRef

@@ -1,6 +1,7 @@
 """The CLI surface of the core and the installed package's layout."""
 
 import subprocess
+from pathlib import Path
 import sys
 
 from click.testing import CliRunner
@@ -37,3 +38,15 @@ def test_converters_is_a_subpackage_and_no_top_level_module_is_installed(tmp_pat
     result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
                             text=True, check=True)
     assert result.stdout.split() == ["True", "akfs_log.converters"]
+
+
+def test_the_source_tree_imports_like_the_installed_package(tmp_path):
+    """A Ray worker started in the repository imports akfs_log from the source tree, where
+    converters/ and samples/ sit beside akfs_log/ rather than inside it."""
+    root = Path(__file__).resolve().parents[1]
+    code = (f"import sys; sys.path.insert(0, {str(root)!r}); import akfs_log, akfs_log.converters, "
+            "akfs_log.samples; print(akfs_log.converters.open_source.__module__, "
+            "akfs_log.samples.sample_path().name)")
+    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
+                            text=True, check=True)
+    assert result.stdout.split() == ["akfs_log.converters", "walking_160x120"]
