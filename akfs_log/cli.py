@@ -377,19 +377,25 @@ def strategy_options(command: Callable) -> Callable:
     return command
 
 
-def make_strategy(kwargs: dict, config: SelectorConfig, keep_debug: bool, open_frames):
-    """The selector a command asked for; with --target-kfcr, calibrated on ``open_frames()``."""
-    from .strategies import make_selector
-
+def strategy_params(kwargs: dict) -> tuple[str, dict]:
+    """Pops --strategy and the adaptive+ guards; returns the name and its parameters."""
     name = kwargs.pop("strategy")
     guards = {k: kwargs.pop(k) for k in ("min_overlap", "max_gap_frames", "max_gap_s")}
-    target_kfcr = kwargs.pop("target_kfcr")
     params = {k: v for k, v in guards.items() if v is not None}
     if params and name != "adaptive+":
         raise ConfigError(f"--{next(iter(params)).replace('_', '-')} applies to --strategy "
                           "adaptive+ only")
     if name == "adaptive+":
         params = {"min_overlap": 0.5, "max_gap_s": 3.0, **params}
+    return name, params
+
+
+def make_strategy(kwargs: dict, config: SelectorConfig, keep_debug: bool, open_frames):
+    """The selector a command asked for; with --target-kfcr, calibrated on ``open_frames()``."""
+    from .strategies import make_selector
+
+    name, params = strategy_params(kwargs)
+    target_kfcr = kwargs.pop("target_kfcr")
     if target_kfcr is not None:
         from .evaluation import calibrate
 
@@ -687,14 +693,7 @@ def batch(inputs, out_dir: Path, keyframes_only: bool, engine: str, workers: int
     from .strategies import make_selector
 
     config = config_from(kwargs)
-    name = kwargs.pop("strategy")
-    params = {k: kwargs.pop(k) for k in ("min_overlap", "max_gap_frames", "max_gap_s")}
-    params = {k: v for k, v in params.items() if v is not None}
-    if params and name != "adaptive+":
-        raise ConfigError(f"--{next(iter(params)).replace('_', '-')} applies to --strategy "
-                          "adaptive+ only")
-    if name == "adaptive+":
-        params = {"min_overlap": 0.5, "max_gap_s": 3.0, **params}
+    name, params = strategy_params(kwargs)
     make_selector(name, config, **params)  # bad parameters fail now, not in every worker
     target_kfcr = kwargs.pop("target_kfcr")
     source_options = {k: kwargs.pop(k) for k in SOURCE_OPTION_NAMES}
