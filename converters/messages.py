@@ -193,31 +193,28 @@ def decode_color(img: ImageMsg, where: str) -> np.ndarray:
 def decode_depth(img: ImageMsg, where: str, depth_scale: float | None = None) -> np.ndarray:
     """HxW float32 metres of a depth image message (16UC1/mono16: mm unless ``depth_scale``
     says how many units make a metre; 32FC1: metres)."""
+    return decode_depth_units(img, where, depth_scale)[0]
+
+
+def decode_depth_units(img: ImageMsg, where: str,
+                       depth_scale: float | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+    """``(metres, units)``: :func:`decode_depth`'s metres and, for 16-bit depth, the raw uint16
+    values (for lossless re-writing; None for 32FC1), from one decode."""
     if img.compressed:
         array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
         if array is None or array.ndim != 2 or array.dtype != np.uint16:
             raise InputError(f"{where}: compressed depth must be a 16-bit single-channel PNG")
-        return array.astype(np.float32) / np.float32(depth_scale or 1000.0)
+        return array.astype(np.float32) / np.float32(depth_scale or 1000.0), array
     if img.encoding in ("16uc1", "mono16"):
         raw = _raw_array(img, np.dtype(">u2" if img.big_endian else "<u2"), 1, where)
-        return raw.astype(np.float32) / np.float32(depth_scale or 1000.0)
+        return raw.astype(np.float32) / np.float32(depth_scale or 1000.0), raw.astype(np.uint16)
     if img.encoding == "32fc1":
         raw = _raw_array(img, np.dtype(">f4" if img.big_endian else "<f4"), 1, where)
         depth = raw.astype(np.float32)
         depth[~np.isfinite(depth)] = 0.0
-        return depth
+        return depth, None
     raise InputError(f"{where}: unknown depth encoding {img.encoding!r}; supported: 16UC1, "
                      "32FC1, mono16")
-
-
-def raw_depth_units(img: ImageMsg, where: str) -> np.ndarray | None:
-    """The raw uint16 values of a 16-bit depth image (for lossless re-writing), else None."""
-    if img.compressed:
-        array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
-        return array if array is not None and array.dtype == np.uint16 else None
-    if img.encoding in ("16uc1", "mono16"):
-        return _raw_array(img, np.dtype(">u2" if img.big_endian else "<u2"), 1, where).astype(np.uint16)
-    return None
 
 
 def _raw_array(img: ImageMsg, dtype, channels: int, where: str) -> np.ndarray:

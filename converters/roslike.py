@@ -318,7 +318,7 @@ class RosLikeSource(FrameSource):
             where_rgb = f"{self.reader.path} {self.rgb.topic} at log time {rgb_log}"
             where_depth = f"{self.reader.path} {self.depth.topic} at log time {depth_log}"
             color = m.decode_color(rgb, where_rgb)
-            metres = m.decode_depth(depth, where_depth, scale)
+            metres, units = m.decode_depth_units(depth, where_depth, scale)
             if metres.shape != color.shape[:2]:
                 raise InputError(
                     f"{where_depth}: depth is {metres.shape[1]}x{metres.shape[0]} but colour is "
@@ -334,7 +334,7 @@ class RosLikeSource(FrameSource):
                                  f"calibration says {camera.width}x{camera.height}")
             extra = {"rgb_format": rgb.encoding if rgb.compressed else None,
                      "rgb_bytes": rgb.data if rgb.compressed else None,
-                     "depth_units": m.raw_depth_units(depth, where_depth),
+                     "depth_units": units,
                      "depth_scale": scale or (1000.0 if depth.encoding != "32fc1" else None),
                      "rgb_stamp_ns": rgb.stamp_ns, "depth_stamp_ns": depth.stamp_ns}
             source = SourceRef(self.rgb.topic, rgb_log, self.depth.topic, depth_log, extra)
