@@ -494,9 +494,10 @@ def run_process(input_path: Path, out: Path, kwargs: dict, keyframes_only: bool,
 @click.option("--keyframes-only", is_flag=True,
               help="Drop the colour, depth and camera-info messages of non-keyframes.")
 @click.option("--compression", type=click.Choice(["zstd", "lz4", "none"]), default="zstd",
-              show_default=True, help="MCAP chunk compression.")
+              show_default=True, help="MCAP chunk compression. Input chunks already compressed "
+              "so are copied as they are (fast); others are re-compressed.")
 @click.option("--chunk-size", type=click.IntRange(1024, 1 << 30), default=4 << 20,
-              show_default=True, help="MCAP chunk size in bytes.")
+              show_default=True, help="MCAP chunk size in bytes (of re-written chunks).")
 @click.option("--summary", "summary_path", type=click.Path(dir_okay=False, path_type=Path),
               default=None, help="Also write the summary as JSON (with keyframe indices).")
 @strategy_options

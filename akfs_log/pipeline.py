@@ -6,10 +6,12 @@ Two passes, so memory stays bounded however long the log is:
    frame's input message log times and its mask PNG (spooled to a temporary file) are kept.
    A non-MCAP input is written as the ``convert`` channels into a temporary MCAP meanwhile.
 2. Copy: every schema, channel, message (bytes unchanged), metadata record and attachment of the
-   MCAP is written again in log-time order, the annotation messages merged in at their frames'
-   colour log times. Earlier ``/akfs/*`` channels and ``akfs`` metadata are dropped (re-processing
-   replaces them); ``keyframes_only`` drops the colour, depth and camera-info messages of every
-   frame that is not a keyframe.
+   MCAP is written again, with the annotation messages at their frames' colour log times. When
+   no message is to be dropped and the chunks are already compressed as asked, the input's chunks
+   are copied as they are (:func:`_copy_chunks`, ~20x cheaper than re-compressing images);
+   otherwise message by message in log-time order (:func:`_copy`). Earlier ``/akfs/*`` channels
+   and ``akfs`` metadata are dropped (re-processing replaces them); ``keyframes_only`` drops the
+   colour, depth and camera-info messages of every frame that is not a keyframe.
 """
 
 from __future__ import annotations
@@ -309,6 +311,85 @@ def _copy(mcap_path: Path, out: Path, records: list[_Record], spool, metadata: d
         writer.finish()
 
 
+_MCAP_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}
+
+
+def _copyable(summary, compression: str, keyframes_only: bool) -> bool:
+    """Whether the copy can take the input's chunks unchanged: nothing is dropped from them, they
+    are already compressed as asked, indexed, and the summary lists their channels."""
+    if keyframes_only or summary is None or not summary.chunk_indexes:
+        return False
+    if any(c.topic.startswith(A.TOPIC_PREFIX) for c in summary.channels.values()):
+        return False  # an earlier run's annotations are inside the chunks: they must go
+    wanted = _MCAP_COMPRESSION[compression]
+    return all(i.compression == wanted and (i.message_index_offsets or i.uncompressed_size == 0)
+               for i in summary.chunk_indexes)
+
+
+def _copy_chunks(mcap_path: Path, out: Path, records: list[_Record], spool,
+                 metadata: dict[str, str], camera_frame: str, world_frame: str,
+                 compression: str) -> None:
+    """The copy pass when :func:`_copyable`: every input chunk and its message indexes are written
+    unchanged, each followed by a chunk of the annotations of the frames it holds (colour log
+    time up to the chunk's end). A message outside any chunk joins the next annotation chunk."""
+    from mcap.records import Attachment, Chunk, DataEnd, Message, MessageIndex, Metadata
+    from mcap.stream_reader import StreamReader
+
+    from .mcap_copy import ChunkCopyWriter
+
+    with open(mcap_path, "rb") as f_in, open(out, "wb") as f_out:
+        reader = make_reader(f_in)
+        header, summary = reader.get_header(), reader.get_summary()
+        writer = ChunkCopyWriter(f_out, _MCAP_COMPRESSION[compression])
+        writer.start(header.profile, f"akfs-log {__version__}", summary.schemas.values(),
+                     summary.channels.values())
+        annotations = ProtobufChannels(writer)
+        pending = iter(records)
+        nxt = next(pending, None)
+
+        def annotate_until(log_time: int | None) -> None:
+            nonlocal nxt
+            while nxt is not None and (log_time is None or nxt.rgb_log <= log_time):
+                for topic, msg in _annotations(nxt, spool, camera_frame, world_frame):
+                    annotations.write(topic, msg, nxt.rgb_log)
+                nxt = next(pending, None)
+            writer.flush_chunk()
+
+        chunk, indexes = None, []
+
+        def copy_pending() -> None:
+            nonlocal chunk, indexes
+            if chunk is not None:
+                writer.copy_chunk(chunk, indexes)
+                annotate_until(chunk.message_end_time)
+            chunk, indexes = None, []
+
+        f_in.seek(0)
+        for record in StreamReader(f_in, emit_chunks=True).records:
+            if isinstance(record, MessageIndex):
+                indexes.append(record)
+                continue
+            copy_pending()
+            if isinstance(record, Chunk):
+                chunk = record
+            elif isinstance(record, Message):
+                writer.add_message(record.channel_id, record.log_time, record.data,
+                                   record.publish_time, record.sequence)
+            elif isinstance(record, Metadata):
+                if record.name != A.METADATA_NAME:
+                    writer.add_metadata(record.name, record.metadata)
+            elif isinstance(record, Attachment):
+                writer.add_attachment(record.create_time, record.log_time, record.name,
+                                      record.media_type, record.data)
+            elif isinstance(record, DataEnd):
+                break
+            # Header, schemas and channels were written by start(); indexes are rebuilt.
+        copy_pending()
+        annotate_until(None)
+        writer.add_metadata(A.METADATA_NAME, metadata)
+        writer.finish()
+
+
 def process(input_path: Path, out: Path, source, selector: Selector | None = None,
             keyframes_only: bool = False, compression: str = "zstd", chunk_size: int = 4 << 20,
             force: bool = False, progress: Callable[[Decision], None] | None = None,
@@ -361,8 +442,15 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
                 metadata.update({f"param.{k}": str(v) for k, v in config.as_dict().items()})
             for k, v in (strategy_params or {}).items():
                 metadata[f"param.{k}"] = str(v)
-            _copy(mcap_path, tmp_out, records, spool, metadata, keyframes_only, image_topics,
-                  calibration_topic, camera_frame, world_frame, compression, chunk_size)
+            with open(mcap_path, "rb") as stream:
+                copyable = _copyable(make_reader(stream).get_summary(), compression,
+                                     keyframes_only)
+            if copyable:
+                _copy_chunks(mcap_path, tmp_out, records, spool, metadata, camera_frame,
+                             world_frame, compression)
+            else:
+                _copy(mcap_path, tmp_out, records, spool, metadata, keyframes_only, image_topics,
+                      calibration_topic, camera_frame, world_frame, compression, chunk_size)
             if after_write is not None:
                 after_write(tmp_out)
         finally:
