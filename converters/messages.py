@@ -174,10 +174,10 @@ def as_pose(schema: str, msg) -> PoseMsg:
 def decode_color(img: ImageMsg, where: str) -> np.ndarray:
     """HxWx3 uint8 RGB of a colour image message."""
     if img.compressed:
-        array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR)
+        array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR_RGB)
         if array is None:
             raise InputError(f"{where}: compressed image ({img.encoding}) cannot be decoded")
-        return cv2.cvtColor(array, cv2.COLOR_BGR2RGB)
+        return array
     channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}.get(img.encoding)
     if channels is None:
         raise InputError(f"{where}: unknown colour encoding {img.encoding!r}; supported: "
