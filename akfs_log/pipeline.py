@@ -25,6 +25,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import cv2
+import numba
 import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
@@ -160,22 +161,29 @@ def _select(source, selector: Selector, spool, converted: FrameMcapWriter | None
             spool.write(png)
 
     selector.reset()
-    with ThreadPoolExecutor(1, thread_name_prefix="akfs-mask") as encoder:
-        for frame in prefetch(source):
-            decision = selector.update(frame)
-            if converted is not None:
-                converted.write(frame)
-            record = _frame_record(frame, decision, converted is not None)
-            records.append(record)
-            if observe is not None:
-                observe(frame, decision, record.rgb_log)
-            mask = selector.mask
-            if mask is not None:  # strategies that do not warp have no mask to annotate
-                pending.append((record, encoder.submit(_mask_png, mask.copy())))
-            spool_done(wait=len(pending) > 8)
-            if progress is not None:
-                progress(decision)
-        spool_done(wait=True)
+    # One core decodes ahead; the selector's parallel loops get the others. On 2 cores a serial
+    # selector beside the decode thread is ~5 % faster than both fighting over the two.
+    threads = numba.get_num_threads()
+    numba.set_num_threads(max(1, threads - 1))  # this thread's setting only
+    try:
+        with ThreadPoolExecutor(1, thread_name_prefix="akfs-mask") as encoder:
+            for frame in prefetch(source):
+                decision = selector.update(frame)
+                if converted is not None:
+                    converted.write(frame)
+                record = _frame_record(frame, decision, converted is not None)
+                records.append(record)
+                if observe is not None:
+                    observe(frame, decision, record.rgb_log)
+                mask = selector.mask
+                if mask is not None:  # strategies that do not warp have no mask to annotate
+                    pending.append((record, encoder.submit(_mask_png, mask.copy())))
+                spool_done(wait=len(pending) > 8)
+                if progress is not None:
+                    progress(decision)
+            spool_done(wait=True)
+    finally:
+        numba.set_num_threads(threads)
     for topic, log_time, stamp, reason in source.skipped_frames:
         if converted is not None:
             topic = "/camera/rgb"
