@@ -55,7 +55,9 @@ if mode == "decode":
             m.decode_depth(img, "", 5000.0)
 else:
     from akfs_log.pipeline import process
-    n = process(log, out, source, force=True).frames
+    from akfs_log.selector import AdaptiveSelector, SelectorConfig
+    scale = 0.5 if mode == "process-half" else 1.0
+    n = process(log, out, source, AdaptiveSelector(SelectorConfig(scale=scale)), force=True).frames
 seconds = time.perf_counter() - start
 hwm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM"))
 print(json.dumps({"frames": n, "seconds": seconds, "peak_rss_mb": hwm / 1024}))
@@ -87,6 +89,12 @@ def main(frames: int = 1000, long: int = 3000) -> dict:
                   f"({proc['seconds']:.1f} s), decode-only {decode['frames'] / decode['seconds']:.1f} "
                   f"frames/s ({decode['seconds']:.1f} s), ratio {proc['seconds'] / decode['seconds']:.2f}x, "
                   f"peak RSS process {proc['peak_rss_mb']:.0f} MB", flush=True)
+            if n == frames:  # the documented trade-off: the method on half-size frames
+                half = child("process-half", log, tmp / "out.mcap")
+                figures[n]["process_half"] = half
+                print(f"{n} frames, --scale 0.5: process {half['frames'] / half['seconds']:.1f} "
+                      f"frames/s ({half['seconds']:.1f} s), ratio "
+                      f"{half['seconds'] / decode['seconds']:.2f}x", flush=True)
             log.unlink()
     a, b = figures[frames]["process"]["peak_rss_mb"], figures[long]["process"]["peak_rss_mb"]
     print(f"peak RSS {long} vs {frames} frames: {b:.0f} MB vs {a:.0f} MB ({100 * (b / a - 1):+.1f} %)")
