@@ -1,0 +1,96 @@
+"""ChunkCopyWriter on a file written by mcap's own Writer: copied chunks, new messages (also of
+the input's channels, as a message outside any chunk would be), metadata and attachments, all
+read back with mcap's reader and checked record by record."""
+
+import io
+
+import pytest
+from mcap.reader import make_reader
+from mcap.records import Chunk, MessageIndex
+from mcap.stream_reader import StreamReader
+from mcap.writer import CompressionType, Writer
+
+from akfs_log.mcap_copy import ChunkCopyWriter
+from mcapcheck import check_indexes, chunks
+
+
+@pytest.fixture
+def source(tmp_path):
+    """Three chunks of two channels, a metadata record and an attachment, zstd."""
+    path = tmp_path / "in.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f, chunk_size=2000, compression=CompressionType.ZSTD)
+        writer.start(profile="test", library="mcap")
+        schema = writer.register_schema("raw", "jsonschema", b"{}")
+        a = writer.register_channel("/a", "json", schema, {"k": "v"})
+        b = writer.register_channel("/b", "json", schema)
+        for i in range(60):
+            writer.add_message(a if i % 2 else b, 1000 + 10 * i, b'{"i": %d}' % i * 8, 1000 + i)
+        writer.add_metadata("info", {"robot": "r1"})
+        writer.add_attachment(5, 6, "calib.yaml", "text/yaml", b"fx: 1")
+        writer.finish()
+    return path
+
+
+def messages(path):
+    with open(path, "rb") as f:
+        return sorted((c.topic, m.log_time, m.publish_time, m.sequence, m.data)
+                      for _, c, m in make_reader(f).iter_messages())
+
+
+def test_copied_chunks_and_new_messages_read_back_whole(source, tmp_path):
+    out = tmp_path / "out.mcap"
+    with open(source, "rb") as f:
+        reader = make_reader(f)
+        header, summary = reader.get_header(), reader.get_summary()
+        f.seek(0)
+        records = list(StreamReader(f, emit_chunks=True).records)
+    input_channel = next(c.id for c in summary.channels.values() if c.topic == "/a")
+    with open(out, "wb") as f:
+        writer = ChunkCopyWriter(f, "zstd")
+        writer.start(header.profile, "akfs-log test", summary.schemas.values(),
+                     summary.channels.values())
+        schema = writer.register_schema("note", "jsonschema", b"{}")
+        notes = writer.register_channel("/note", "json", schema)
+        chunk, indexes = None, []
+        for record in records + [None]:
+            if isinstance(record, MessageIndex):
+                indexes.append(record)
+                continue
+            if chunk is not None:
+                writer.copy_chunk(chunk, indexes)
+                writer.add_message(notes, chunk.message_end_time, b"{}", chunk.message_end_time)
+                writer.flush_chunk()
+                chunk, indexes = None, []
+            if isinstance(record, Chunk):
+                chunk = record
+        writer.add_message(input_channel, 5, b"early", 5, 7)  # a channel of the input
+        writer.add_metadata("info", {"robot": "r1"})
+        writer.add_attachment(5, 6, "calib.yaml", "text/yaml", b"fx: 1")
+        writer.finish()
+
+    check_indexes(out)
+    got = messages(out)
+    assert [m for m in got if m[0] != "/note" and m[4] != b"early"] == messages(source)
+    assert ("/a", 5, 5, 7, b"early") in got
+    assert sum(m[0] == "/note" for m in got) == len(chunks(source)) == 3
+    kept = {c.data for c in chunks(out)}
+    assert all(c.data in kept for c in chunks(source))
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        assert reader.get_header().profile == "test"
+        assert {c.topic: dict(c.metadata) for c in reader.get_summary().channels.values()} == {
+            "/a": {"k": "v"}, "/b": {}, "/note": {}}
+        assert [(m.name, dict(m.metadata)) for m in reader.iter_metadata()] == [
+            ("info", {"robot": "r1"})]
+        assert [(a.name, a.data, a.log_time) for a in reader.iter_attachments()] == [
+            ("calib.yaml", b"fx: 1", 6)]
+
+
+def test_unknown_channels_are_refused():
+    writer = ChunkCopyWriter(io.BytesIO(), "")
+    writer.start("", "test")
+    with pytest.raises(ValueError, match="unknown channel 3"):
+        writer.add_message(3, 0, b"", 0)
+    with pytest.raises(ValueError, match="unknown channel 4"):
+        writer.copy_chunk(Chunk("", b"", 0, 0, 0, 0), [MessageIndex(4, [])])
