@@ -331,6 +331,7 @@ def _copyable(summary, compression: str, keyframes_only: bool) -> bool:
         return False  # an earlier run's annotations are inside the chunks: they must go
     wanted = _MCAP_COMPRESSION[compression]
     return all(i.compression == wanted and (i.message_index_offsets or i.uncompressed_size == 0)
+               and set(i.message_index_offsets) <= set(summary.channels)
                for i in summary.chunk_indexes)
 
 

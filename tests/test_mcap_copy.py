@@ -94,3 +94,30 @@ def test_unknown_channels_are_refused():
         writer.add_message(3, 0, b"", 0)
     with pytest.raises(ValueError, match="unknown channel 4"):
         writer.copy_chunk(Chunk("", b"", 0, 0, 0, 0), [MessageIndex(4, [])])
+
+
+def summary_of(tmp_path, **options):
+    path = tmp_path / "opts.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f, **options)
+        writer.start()
+        channel = writer.register_channel("/a", "json", writer.register_schema("s", "jsonschema", b"{}"))
+        writer.add_message(channel, 1, b"{}", 1)
+        writer.finish()
+    with open(path, "rb") as f:
+        return make_reader(f).get_summary()
+
+
+def test_chunks_are_copied_only_when_the_input_allows_it(tmp_path):
+    from mcap.writer import IndexType
+
+    from akfs_log.pipeline import _copyable
+
+    default = summary_of(tmp_path)
+    assert _copyable(default, "zstd", keyframes_only=False)
+    assert not _copyable(default, "lz4", keyframes_only=False)
+    assert not _copyable(default, "zstd", keyframes_only=True)
+    assert _copyable(summary_of(tmp_path, compression=CompressionType.LZ4), "lz4", False)
+    assert not _copyable(summary_of(tmp_path, use_chunking=False), "zstd", False)
+    assert not _copyable(summary_of(tmp_path, repeat_channels=False), "zstd", False)
+    assert not _copyable(summary_of(tmp_path, index_types=IndexType.CHUNK), "zstd", False)
