@@ -257,6 +257,26 @@ class _CalibrationStamps:
         return m.as_calibration(m.normalize_schema(schema.name), decoder(data)).stamp_ns
 
 
+class _Annotator:
+    """Writes the annotation messages of ``records`` (sorted by colour log time) in order, as
+    far as the copy has got."""
+
+    def __init__(self, writer, records: list[_Record], spool, camera_frame: str,
+                 world_frame: str) -> None:
+        self._channels = ProtobufChannels(writer)
+        self._records = iter(records)
+        self._next = next(self._records, None)
+        self._spool, self._frames = spool, (camera_frame, world_frame)
+
+    def until(self, log_time: int | None) -> None:
+        """Every record not yet written whose colour log time is <= ``log_time`` (None: all)."""
+        while self._next is not None and (log_time is None or self._next.rgb_log <= log_time):
+            record = self._next
+            for topic, msg in _annotations(record, self._spool, *self._frames):
+                self._channels.write(topic, msg, record.rgb_log)
+            self._next = next(self._records, None)
+
+
 def _copy(mcap_path: Path, out: Path, records: list[_Record], spool, metadata: dict[str, str],
           keyframes_only: bool, image_topics: set[str], calibration_topic: str | None,
           camera_frame: str, world_frame: str, compression: str, chunk_size: int) -> None:
@@ -278,16 +298,11 @@ def _copy(mcap_path: Path, out: Path, records: list[_Record], spool, metadata: d
         writer.start(profile=header.profile, library=f"akfs-log {__version__}")
         schema_ids: dict[int, int] = {}
         channel_ids: dict[int, int] = {}
-        annotations = ProtobufChannels(writer)
-        pending = iter(records)
-        nxt = next(pending, None)
+        annotator = _Annotator(writer, records, spool, camera_frame, world_frame)
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             if channel.topic.startswith(A.TOPIC_PREFIX):
                 continue
-            while nxt is not None and nxt.rgb_log <= message.log_time:
-                for topic, msg in _annotations(nxt, spool, camera_frame, world_frame):
-                    annotations.write(topic, msg, nxt.rgb_log)
-                nxt = next(pending, None)
+            annotator.until(message.log_time)
             if keyframes_only:
                 if channel.topic in image_topics and (channel.topic, message.log_time) not in keep:
                     continue
@@ -306,10 +321,7 @@ def _copy(mcap_path: Path, out: Path, records: list[_Record], spool, metadata: d
                     channel.topic, channel.message_encoding, sid, dict(channel.metadata))
             writer.add_message(channel_ids[channel.id], message.log_time, message.data,
                                message.publish_time, message.sequence)
-        while nxt is not None:
-            for topic, msg in _annotations(nxt, spool, camera_frame, world_frame):
-                annotations.write(topic, msg, nxt.rgb_log)
-            nxt = next(pending, None)
+        annotator.until(None)
         for record in reader.iter_metadata():
             if record.name != A.METADATA_NAME:
                 writer.add_metadata(record.name, dict(record.metadata))
@@ -335,7 +347,7 @@ def _copyable(summary, compression: str, keyframes_only: bool) -> bool:
                for i in summary.chunk_indexes)
 
 
-def _copy_chunks(mcap_path: Path, out: Path, records: list[_Record], spool,
+def _copy_chunks(mcap_path: Path, out: Path, summary, records: list[_Record], spool,
                  metadata: dict[str, str], camera_frame: str, world_frame: str,
                  compression: str) -> None:
     """The copy pass when :func:`_copyable`: every input chunk and its message indexes are written
@@ -347,30 +359,18 @@ def _copy_chunks(mcap_path: Path, out: Path, records: list[_Record], spool,
     from .mcap_copy import ChunkCopyWriter
 
     with open(mcap_path, "rb") as f_in, open(out, "wb") as f_out:
-        reader = make_reader(f_in)
-        header, summary = reader.get_header(), reader.get_summary()
         writer = ChunkCopyWriter(f_out, _MCAP_COMPRESSION[compression])
-        writer.start(header.profile, f"akfs-log {__version__}", summary.schemas.values(),
-                     summary.channels.values())
-        annotations = ProtobufChannels(writer)
-        pending = iter(records)
-        nxt = next(pending, None)
-
-        def annotate_until(log_time: int | None) -> None:
-            nonlocal nxt
-            while nxt is not None and (log_time is None or nxt.rgb_log <= log_time):
-                for topic, msg in _annotations(nxt, spool, camera_frame, world_frame):
-                    annotations.write(topic, msg, nxt.rgb_log)
-                nxt = next(pending, None)
-            writer.flush_chunk()
-
+        writer.start(make_reader(f_in).get_header().profile, f"akfs-log {__version__}",
+                     summary.schemas.values(), summary.channels.values())
+        annotator = _Annotator(writer, records, spool, camera_frame, world_frame)
         chunk, indexes = None, []
 
         def copy_pending() -> None:
             nonlocal chunk, indexes
             if chunk is not None:
                 writer.copy_chunk(chunk, indexes)
-                annotate_until(chunk.message_end_time)
+                annotator.until(chunk.message_end_time)
+                writer.flush_chunk()
             chunk, indexes = None, []
 
         f_in.seek(0)
@@ -394,7 +394,7 @@ def _copy_chunks(mcap_path: Path, out: Path, records: list[_Record], spool,
                 break
             # Header, schemas and channels were written by start(); indexes are rebuilt.
         copy_pending()
-        annotate_until(None)
+        annotator.until(None)
         writer.add_metadata(A.METADATA_NAME, metadata)
         writer.finish()
 
@@ -452,10 +452,9 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
             for k, v in (strategy_params or {}).items():
                 metadata[f"param.{k}"] = str(v)
             with open(mcap_path, "rb") as stream:
-                copyable = _copyable(make_reader(stream).get_summary(), compression,
-                                     keyframes_only)
-            if copyable:
-                _copy_chunks(mcap_path, tmp_out, records, spool, metadata, camera_frame,
+                summary = make_reader(stream).get_summary()
+            if _copyable(summary, compression, keyframes_only):
+                _copy_chunks(mcap_path, tmp_out, summary, records, spool, metadata, camera_frame,
                              world_frame, compression)
             else:
                 _copy(mcap_path, tmp_out, records, spool, metadata, keyframes_only, image_topics,
