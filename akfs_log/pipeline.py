@@ -4,7 +4,8 @@ Two passes, so memory stays bounded however long the log is:
 
 1. Selection: the frame stream goes through the selector; each decision (a few numbers), the
    frame's input message log times and its mask PNG (spooled to a temporary file) are kept.
-   A non-MCAP input is written as the ``convert`` channels into a temporary MCAP meanwhile.
+   A non-MCAP input is written as the ``convert`` channels into a temporary MCAP meanwhile,
+   compressed as the output will be, so that pass 2 can copy its chunks as they are.
 2. Copy: every schema, channel, message (bytes unchanged), metadata record and attachment of the
    MCAP is written again, with the annotation messages at their frames' colour log times. When
    no message is to be dropped and the chunks are already compressed as asked, the input's chunks
@@ -426,7 +427,7 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
                                             dir=out.parent)
                 converted_path = Path(name)
                 with os.fdopen(fd, "wb") as stream:
-                    converted = FrameMcapWriter(stream, "none", chunk_size)
+                    converted = FrameMcapWriter(stream, compression, chunk_size)
                     records = _select(source, selector, spool, converted, progress, observe)
                     converted.finish({"input": str(input_path), "format": source.format_name})
                 mcap_path = converted_path
