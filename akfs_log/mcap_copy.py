@@ -39,10 +39,8 @@ from mcap.records import (
     Statistics,
     SummaryOffset,
 )
-from mcap.stream_reader import MAGIC_SIZE
 
-MAGIC = b"\x89MCAP0\r\n"
-assert len(MAGIC) == MAGIC_SIZE
+MAGIC = b"\x89MCAP0\r\n"  # the MCAP format's leading and trailing magic bytes
 
 
 def compress(data: bytes, compression: str) -> bytes:
