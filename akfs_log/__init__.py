@@ -19,7 +19,7 @@ if (_root / "converters" / "__init__.py").is_file() and not (_Path(__file__).par
 
 from .errors import AkfsError, ConfigError, InputError, ProcessingError
 from .frames import CameraModel, Frame, SourceRef
-from .selector import (
+from .selection.selector import (
     AdaptiveSelector,
     Decision,
     DebugImages,

@@ -20,7 +20,7 @@ from rich.text import Text
 
 from . import __version__
 from .errors import AkfsError, ConfigError
-from .selector import SelectorConfig
+from .selection.selector import SelectorConfig
 
 console = Console(stderr=True)
 stdout = Console()
@@ -279,8 +279,8 @@ def convert(input_path: Path, out: Path, compression: str, chunk_size: int, forc
             quiet: bool, **kwargs) -> None:
     """Convert INPUT (TUM/Bonn folder, MCAP, ROS 1 bag, rosbag2) to an MCAP frame stream with
     Foxglove schemas (opens in Foxglove and Rerun)."""
-    from .atomic import atomic_file, check_output
-    from .mcap_frames import write_frames
+    from .sinks.atomic import atomic_file, check_output
+    from .sinks.mcap_frames import write_frames
 
     check_output(out, [input_path], force)
     source = open_input(input_path, kwargs)
@@ -355,7 +355,7 @@ DEFAULT_STRATEGY = "adaptive+"  # never worse than the paper's rule on the suite
 
 def strategy_options(command: Callable) -> Callable:
     """--strategy and the guards of adaptive+ (see docs/EVALUATION.md)."""
-    from .strategies import STRATEGIES
+    from .selection.strategies import STRATEGIES
 
     options = [
         click.option("--strategy", type=click.Choice(STRATEGIES), default=DEFAULT_STRATEGY,
@@ -392,19 +392,19 @@ def strategy_params(kwargs: dict) -> tuple[str, dict]:
 
 def make_strategy(kwargs: dict, config: SelectorConfig, keep_debug: bool, open_frames):
     """The selector a command asked for; with --target-kfcr, calibrated on ``open_frames()``."""
-    from .strategies import make_selector
+    from .selection.strategies import make_selector
 
     name, params = strategy_params(kwargs)
     target_kfcr = kwargs.pop("target_kfcr")
     if target_kfcr is not None:
-        from .evaluation import calibrate
+        from .evaluation.metrics import calibrate
 
         frames = list(open_frames())
         target = max(1, round(len(frames) * (1 - target_kfcr / 100)))
         calibrated = calibrate(name, frames, target, config)
         got = calibrated.result.keyframes
         if abs(got - target) > max(1, int(0.01 * len(frames))):
-            from .strategies import MAIN_PARAMETER
+            from .selection.strategies import MAIN_PARAMETER
 
             logging.getLogger("akfs_log").warning(
                 "--target-kfcr %g: %s reaches %d keyframes at best, not %d: its main parameter "
@@ -440,7 +440,7 @@ def make_recorder(kwargs: dict, name: str):
     scale, points = kwargs.pop("rrd_scale"), kwargs.pop("rrd_points")
     if not (rrd or spawn or connect):
         return None
-    from .recorder import Recorder  # Rerun is imported only here
+    from .sinks.rerun import Recorder  # Rerun is imported only here
 
     return Recorder(rrd, spawn, connect, scale, points, name=name)
 
@@ -448,8 +448,8 @@ def make_recorder(kwargs: dict, name: str):
 def run_process(input_path: Path, out: Path, kwargs: dict, keyframes_only: bool,
                 compression: str, chunk_size: int, force: bool, quiet: bool,
                 summary_path: Path | None):
-    from .atomic import check_output
-    from .pipeline import process
+    from .sinks.atomic import check_output
+    from .app.process import process
 
     config = config_from(kwargs)
     check_output(out, [input_path], force)
@@ -523,7 +523,7 @@ def process(input_path: Path, out: Path, keyframes_only: bool, compression: str,
 def export(annotated: Path, out_dir: Path, force: bool, quiet: bool) -> None:
     """Write the keyframes of an annotated MCAP as a TUM-layout folder (rgb/, depth/, lists,
     groundtruth.txt, camera.json): the input reconstruction networks take."""
-    from .export import export_keyframes
+    from .app.export import export_keyframes
 
     with progress_bar(quiet) as progress:
         task = progress.add_task(f"export: {annotated.name}", total=None, rate="", keyframes=0)
@@ -612,9 +612,9 @@ def eval_command(inputs, suite, strategies, target_kfcr, keyframes, out_dir, rep
                  suite_frames, voxel, quiet, **kwargs) -> None:
     """Compare selection strategies at equal keyframe budgets on INPUT logs or the synthetic
     suite: prediction of dropped frames, 3D accuracy/completeness/Chamfer, dynamic coverage."""
-    from .evaluation import Sequence3D, evaluate_all, suite_sequences
-    from .report import markdown, plot, write_tables
-    from .strategies import STRATEGIES
+    from .evaluation.metrics import Sequence3D, evaluate_all, suite_sequences
+    from .evaluation.report import markdown, plot, write_tables
+    from .selection.strategies import STRATEGIES
 
     if not inputs and not suite:
         raise ConfigError("give INPUT logs or --suite synthetic")
@@ -690,8 +690,8 @@ def batch(inputs, out_dir: Path, keyframes_only: bool, engine: str, workers: int
           **kwargs) -> None:
     """Process many logs (files, folders, glob patterns), each exactly as `process` would.
     One bad log does not stop the others; the exit code is 1 if any failed."""
-    from .batch import Job, find_logs, output_paths, run_batch
-    from .strategies import make_selector
+    from .app.batch import Job, find_logs, output_paths, run_batch
+    from .selection.strategies import make_selector
 
     config = config_from(kwargs)
     name, params = strategy_params(kwargs)

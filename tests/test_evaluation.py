@@ -9,9 +9,9 @@ from click.testing import CliRunner
 
 from akfs_log import AdaptiveSelector, CameraModel, Frame, SelectorConfig
 from akfs_log.cli import main
-from akfs_log.evaluation import (Sequence3D, build_cloud, calibrate, cloud_metrics,
+from akfs_log.evaluation.metrics import (Sequence3D, build_cloud, calibrate, cloud_metrics,
                                  dynamic_coverage, frame_points, prediction_errors)
-from akfs_log.strategies import STRATEGIES, make_selector
+from akfs_log.selection.strategies import STRATEGIES, make_selector
 from akfs_log.synthetic import render_frames
 
 
@@ -136,7 +136,7 @@ def test_adaptive_plus_guards():
     frames = [r.frame for r in render_frames("fast-rotation", frames=90, size=(64, 48))]
     plain = make_selector("adaptive").run(frames)
     plus = make_selector("adaptive+", min_overlap=0.5).run(frames)
-    from akfs_log.strategies import covisible_base
+    from akfs_log.selection.strategies import covisible_base
 
     for d in plus.decisions[1:]:
         overlap = d.mask_ratio / covisible_base(frames[d.reference_keyframe_index].depth)

@@ -10,7 +10,7 @@ from mcap.records import Chunk, MessageIndex
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
 
-from akfs_log.mcap_copy import ChunkCopyWriter
+from akfs_log.sinks.mcap_copy import ChunkCopyWriter
 from mcapcheck import check_indexes, chunks
 
 
@@ -111,7 +111,7 @@ def summary_of(tmp_path, **options):
 def test_chunks_are_copied_only_when_the_input_allows_it(tmp_path):
     from mcap.writer import IndexType
 
-    from akfs_log.pipeline import _copyable
+    from akfs_log.app.process import _copyable
 
     default = summary_of(tmp_path)
     assert _copyable(default, "zstd", keyframes_only=False)

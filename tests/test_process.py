@@ -19,8 +19,8 @@ from mcapcheck import check_indexes, chunks
 from akfs_log import AdaptiveSelector, ConfigError, SelectorConfig
 from akfs_log.cli import main
 from akfs_log.converters import open_source
-from akfs_log.pipeline import process
-from akfs_log.strategies import make_selector
+from akfs_log.app.process import process
+from akfs_log.selection.strategies import make_selector
 from akfs_log.synthetic import render_frames
 
 

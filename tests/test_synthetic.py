@@ -14,11 +14,11 @@ from scipy.spatial.transform import Rotation, Slerp
 from akfs_log import AdaptiveSelector
 from akfs_log.cli import main
 from akfs_log.converters.tum import TumSource
-from akfs_log.metrics import to_gray
+from akfs_log.selection.metrics import to_gray
 from akfs_log.synthetic import Renderer, Scene, kinect_camera, kinect_sigma, render_frames
 from akfs_log.synthetic.scene import Geometry, look_pose
 from akfs_log.synthetic.scenes import ROOM_TEXTURES
-from akfs_log.warp import warp_image
+from akfs_log.selection.warp import warp_image
 
 
 def synth(out, *args):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from akfs_log import AdaptiveSelector, SelectorConfig
-from akfs_log.threshold import MomentumThreshold
+from akfs_log.selection.threshold import MomentumThreshold
 from helpers import make_frame, pose_from, textured_rgb
 
 

@@ -4,7 +4,7 @@ import numpy as np
 import pytest
 
 from akfs_log import CameraModel
-from akfs_log.warp import warp_image
+from akfs_log.selection.warp import warp_image
 from helpers import pose_from, textured_rgb
 
 H, W = 48, 64

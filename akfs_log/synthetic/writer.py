@@ -16,8 +16,8 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_dir
-from ..tum_out import TumWriter, pose_line, pose_line_of, stamp_text, write_png
+from ..sinks.atomic import atomic_dir
+from ..sinks.tum_out import TumWriter, pose_line, pose_line_of, stamp_text, write_png
 from .scene import DEPTH_FACTOR, DEPTH_MAX, DEPTH_MIN, IMAGE_NOISE, RenderedFrame, Renderer
 
 GT_RATE = 100.0

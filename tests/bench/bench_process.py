@@ -21,7 +21,7 @@ def make_log(path: Path, frames: int, base: int = 1000) -> None:
     """Renders ``base`` frames of 'walking' once and repeats them (shifted in time) to ``frames``."""
     import dataclasses
 
-    from akfs_log.mcap_frames import FrameMcapWriter
+    from akfs_log.sinks.mcap_frames import FrameMcapWriter
     from akfs_log.synthetic import render_frames
 
     rendered = [r.frame for r in render_frames("walking", frames=min(base, frames),
@@ -54,8 +54,8 @@ if mode == "decode":
         else:
             m.decode_depth(img, "", 5000.0)
 else:
-    from akfs_log.pipeline import process
-    from akfs_log.selector import AdaptiveSelector, SelectorConfig
+    from akfs_log.app.process import process
+    from akfs_log.selection.selector import AdaptiveSelector, SelectorConfig
     scale = 0.5 if mode == "process-half" else 1.0
     n = process(log, out, source, AdaptiveSelector(SelectorConfig(scale=scale)), force=True).frames
 seconds = time.perf_counter() - start

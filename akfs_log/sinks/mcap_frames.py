@@ -25,9 +25,9 @@ from mcap.writer import CompressionType, Writer
 from mcap_protobuf.writer import register_schema
 from scipy.spatial.transform import Rotation
 
-from . import __version__
-from .errors import ProcessingError
-from .frames import Frame
+from .. import __version__
+from ..errors import ProcessingError
+from ..frames import Frame
 
 WORLD_FRAME = "world"
 CAMERA_FRAME = "camera_optical_frame"

@@ -13,8 +13,8 @@ from dataclasses import asdict, dataclass, field, fields
 import cv2
 import numpy as np
 
-from .errors import ConfigError
-from .frames import CameraModel, Frame
+from ..errors import ConfigError
+from ..frames import CameraModel, Frame
 from .metrics import ErrorComputer, to_gray
 from .threshold import DECAY_MODES, MomentumThreshold, ThresholdState
 from .warp import Warper

@@ -9,10 +9,10 @@ import numpy as np
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-from . import annotations as A
-from .atomic import atomic_dir
-from .errors import InputError
-from .tum_out import DEPTH_FACTOR, TumWriter, pose_line_of, stamp_text
+from ..sinks import annotations as A
+from ..sinks.atomic import atomic_dir
+from ..errors import InputError
+from ..sinks.tum_out import DEPTH_FACTOR, TumWriter, pose_line_of, stamp_text
 
 
 def keyframe_log_times(path: Path) -> set[int]:
@@ -32,7 +32,7 @@ def keyframe_log_times(path: Path) -> set[int]:
 
 def export_keyframes(annotated: Path, out_dir: Path, force: bool = False,
                      progress: Callable[[], None] | None = None) -> int:
-    from .converters import open_source
+    from ..converters import open_source
 
     annotated = Path(annotated)
     wanted = keyframe_log_times(annotated)

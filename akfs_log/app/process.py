@@ -36,12 +36,12 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from scipy.spatial.transform import Rotation
 
-from . import __version__
-from . import annotations as A
-from .atomic import atomic_file, check_output
-from .errors import ProcessingError
-from .mcap_frames import COMPRESSION, FrameMcapWriter, ProtobufChannels, timestamp
-from .selector import AdaptiveSelector, Decision, Selector, SelectorConfig
+from .. import __version__
+from ..sinks import annotations as A
+from ..sinks.atomic import atomic_file, check_output
+from ..errors import ProcessingError
+from ..sinks.mcap_frames import COMPRESSION, FrameMcapWriter, ProtobufChannels, timestamp
+from ..selection.selector import AdaptiveSelector, Decision, Selector, SelectorConfig
 
 NO_INDEX = -1
 
@@ -246,7 +246,7 @@ class _CalibrationStamps:
         self._decoders: dict[int, Callable] = {}
 
     def stamp(self, schema, channel, data: bytes) -> int:
-        from .converters import messages as m
+        from ..converters import messages as m
 
         decoder = self._decoders.get(channel.id)
         if decoder is None:
@@ -357,7 +357,7 @@ def _copy_chunks(mcap_path: Path, out: Path, summary, records: list[_Record], sp
     from mcap.records import Attachment, Chunk, DataEnd, Message, MessageIndex, Metadata
     from mcap.stream_reader import StreamReader
 
-    from .mcap_copy import ChunkCopyWriter
+    from ..sinks.mcap_copy import ChunkCopyWriter
 
     with open(mcap_path, "rb") as f_in, open(out, "wb") as f_out:
         writer = ChunkCopyWriter(f_out, _MCAP_COMPRESSION[compression])
@@ -433,7 +433,7 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
                 mcap_path = converted_path
                 image_topics = {"/camera/rgb", "/camera/depth"}
                 calibration_topic = "/camera/calibration"
-                from .mcap_frames import CAMERA_FRAME, WORLD_FRAME
+                from ..sinks.mcap_frames import CAMERA_FRAME, WORLD_FRAME
 
                 camera_frame, world_frame = CAMERA_FRAME, WORLD_FRAME
             decisions = [r.decision for r in records if r.decision is not None]

@@ -13,7 +13,7 @@ from __future__ import annotations
 import numpy as np
 from numba import njit, prange
 
-from .frames import CameraModel
+from ..frames import CameraModel
 
 MIN_DEPTH = 1e-3
 MAX_DEPTH = 1e4

@@ -28,12 +28,12 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .errors import ConfigError
-from .frames import Frame
-from .metrics import to_gray
-from .selector import SelectionResult, SelectorConfig
-from .strategies import MAIN_PARAMETER, make_selector
-from .warp import Warper
+from ..errors import ConfigError
+from ..frames import Frame
+from ..selection.metrics import to_gray
+from ..selection.selector import SelectionResult, SelectorConfig
+from ..selection.strategies import MAIN_PARAMETER, make_selector
+from ..selection.warp import Warper
 
 COLUMNS = ("sequence", "strategy", "frames", "keyframes", "kfcr", "dropped_l1", "dropped_psnr",
            "uncovered", "accuracy", "completeness", "chamfer", "normal_consistency", "coverage",
@@ -280,13 +280,13 @@ SUITE_FRAMES = 150
 def suite_sequences(frames: int = SUITE_FRAMES, size: tuple[int, int] = SUITE_SIZE,
                     voxel: float = 0.01, scenes: Sequence[str] | None = None):
     """The named synthetic scenes, rendered (seed 0) and prepared for evaluation."""
-    from .synthetic import SCENES, render_frames
+    from ..synthetic import SCENES, render_frames
 
     for name in scenes or [s for s in SCENES if s != "trajectory"]:
         try:
             rendered = list(render_frames(name, frames=min(frames, SCENES[name][1]), size=size))
         except Exception as exc:  # e.g. tum-fr1-xyz without its trajectory files
-            from .errors import InputError
+            from ..errors import InputError
 
             if isinstance(exc, InputError):
                 continue

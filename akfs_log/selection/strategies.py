@@ -19,8 +19,8 @@ import dataclasses
 import math
 import numpy as np
 
-from .errors import ConfigError
-from .frames import Frame
+from ..errors import ConfigError
+from ..frames import Frame
 from .selector import (REASON_BELOW, REASON_FIRST, REASON_NO_OVERLAP, AdaptiveSelector, Decision,
                        Selector, SelectorConfig)
 from .threshold import ThresholdState

@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from .errors import ConfigError, InputError
+from ..errors import ConfigError, InputError
 
 LOG_SUFFIXES = (".mcap", ".bag")
 
@@ -106,10 +106,10 @@ def is_complete_mcap(path: Path) -> bool:
 
 def process_one(job: Job) -> dict:
     """One log through the ``process`` code path; never raises for a bad log (it is reported)."""
-    from .converters import open_source
-    from .pipeline import process
-    from .selector import SelectorConfig
-    from .strategies import make_selector
+    from ..converters import open_source
+    from .process import process
+    from ..selection.selector import SelectorConfig
+    from ..selection.strategies import make_selector
 
     start = time.perf_counter()
     size, mtime = input_signature(Path(job.input))
@@ -119,7 +119,7 @@ def process_one(job: Job) -> dict:
         config = SelectorConfig(**job.config)
         params = dict(job.strategy_params)
         if job.target_kfcr is not None:
-            from .evaluation import calibrate
+            from ..evaluation.metrics import calibrate
 
             frames = list(open_source(job.input, **job.source_options))
             target = max(1, round(len(frames) * (1 - job.target_kfcr / 100)))

@@ -18,9 +18,9 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from .errors import ConfigError
-from .frames import Frame
-from .selector import Decision, dissimilarity, residual_map
+from ..errors import ConfigError
+from ..frames import Frame
+from ..selection.selector import Decision, dissimilarity, residual_map
 
 METRICS = ("error", "photo_error", "ssim_error", "threshold", "adaptive_threshold", "window_mean",
            "mask_ratio")

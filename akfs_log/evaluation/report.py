@@ -10,7 +10,7 @@ import os
 from collections import defaultdict
 from pathlib import Path
 
-from .evaluation import COLUMNS
+from .metrics import COLUMNS
 
 # metric -> True when higher is better
 BETTER_HIGH = {"dropped_l1": False, "dropped_psnr": True, "uncovered": False, "accuracy": False,

@@ -10,8 +10,8 @@ import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation
 
-from .errors import ProcessingError
-from .frames import CameraModel
+from ..errors import ProcessingError
+from ..frames import CameraModel
 
 DEPTH_FACTOR = 5000.0
 
