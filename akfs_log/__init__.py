@@ -1,51 +1,55 @@
-"""akfs-log: compress and explain RGB-D robot logs by adaptive keyframe selection."""
+"""akfs-log: compress and explain RGB-D robot logs by adaptive keyframe selection.
 
-import os
+The names below are imported on first use, so ``import akfs_log`` (and ``akfs-log --help``)
+loads neither numba nor OpenCV.
+"""
 
-# numba's OpenMP workers busy-wait after each parallel loop by default, which starves the thread
-# that runs the SSIM blurs next to them. Passive waiting is faster here (see docs/PERFORMANCE.md);
-# a value the user set is kept.
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+from __future__ import annotations
 
+import importlib
 from importlib.metadata import PackageNotFoundError, version
 from pathlib import Path as _Path
+from typing import Any
 
-# Imported from a source checkout rather than an installed copy (e.g. by a Ray worker whose
-# working directory is the repository): the subpackages that setuptools maps from the top
-# level (converters/, samples/; see [tool.setuptools.package-dir]) are found there too.
+# Imported from a source checkout rather than an installed copy (a Ray worker whose working
+# directory is the repository, ``python -m akfs_log`` there): the subpackages that setuptools
+# maps from the top level (converters/, samples/; see [tool.setuptools.package-dir]) are found
+# beside this folder. See docs/ARCHITECTURE.md, "Packaging".
 _root = _Path(__file__).resolve().parent.parent
-if (_root / "converters" / "__init__.py").is_file() and not (_Path(__file__).parent / "converters").exists():
-    __path__.append(str(_root))  # noqa: F821 - the package's own search path
-
-from .errors import AkfsError, ConfigError, InputError, ProcessingError
-from .frames import CameraModel, Frame, SourceRef
-from .selection.selector import (
-    AdaptiveSelector,
-    Decision,
-    DebugImages,
-    SelectionResult,
-    Selector,
-    SelectorConfig,
-)
+if (_root / "converters" / "__init__.py").is_file() and not (
+    _Path(__file__).parent / "converters"
+).exists():
+    __path__.append(str(_root))
 
 try:
     __version__ = version("akfs-log")
 except PackageNotFoundError:  # running from a source tree that is not installed
     __version__ = "0.0.0+unknown"
 
-__all__ = [
-    "AdaptiveSelector",
-    "AkfsError",
-    "CameraModel",
-    "ConfigError",
-    "DebugImages",
-    "Decision",
-    "Frame",
-    "InputError",
-    "ProcessingError",
-    "SelectionResult",
-    "Selector",
-    "SelectorConfig",
-    "SourceRef",
-    "__version__",
-]
+_LAZY = {
+    "AkfsError": "errors",
+    "ConfigError": "errors",
+    "InputError": "errors",
+    "ProcessingError": "errors",
+    "CameraModel": "frames",
+    "Frame": "frames",
+    "SourceRef": "frames",
+    "AdaptiveSelector": "selection.selector",
+    "Decision": "selection.base",
+    "DebugImages": "selection.base",
+    "Reason": "selection.base",
+    "SelectionResult": "selection.base",
+    "Selector": "selection.base",
+    "SelectorConfig": "selection.base",
+    "StrategySpec": "selection.registry",
+    "make_selector": "selection.registry",
+}
+
+
+def __getattr__(name: str) -> Any:
+    if name in _LAZY:
+        return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
+    raise AttributeError(f"module {__name__!r} has no attribute {name!r}")
+
+
+__all__ = [*_LAZY, "__version__"]

@@ -11,7 +11,7 @@ Conventions (the spine of the project, see docs/ARCHITECTURE.md):
 
 from __future__ import annotations
 
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -84,15 +84,52 @@ class CameraModel:
         )
 
 
-@dataclass(frozen=True)
-class SourceRef:
-    """Which input messages a frame came from (topics and log times in ns), for the writers."""
+@dataclass(frozen=True, eq=False)
+class EncodedImage:
+    """An image as the input stored it (written again unchanged where it can be)."""
 
-    rgb_topic: str | None = None
+    data: bytes
+    encoding: str  # "png" or "jpeg"
+
+
+@dataclass(frozen=True, eq=False)
+class SourceRef:
+    """Where a frame came from in its input, for the writers (log times in ns).
+
+    A log gives ``rgb_topic``/``depth_topic`` and the messages' log times; a dataset folder gives
+    ``rgb_file``/``depth_file`` (relative to it) and the image stamps as log times.
+    """
+
     rgb_log_time: int | None = None
-    depth_topic: str | None = None
     depth_log_time: int | None = None
-    extra: dict[str, Any] = field(default_factory=dict)
+    rgb_topic: str | None = None
+    depth_topic: str | None = None
+    rgb_file: str | None = None
+    depth_file: str | None = None
+    depth_stamp_ns: int | None = None  # the depth image's own stamp, when it differs
+    rgb_encoded: EncodedImage | None = None  # the colour image's original bytes
+    depth_units: np.ndarray | None = None  # the depth as stored (16-bit units)
+    depth_scale: float | None = None  # units per metre of ``depth_units``
+
+
+QUATERNION_TOLERANCE = 1e-2  # how far from 1 a quaternion's norm may be before it is refused
+
+
+def unit_quaternions(quaternions: Any) -> np.ndarray:
+    """``(x, y, z, w)`` quaternions (one, or N x 4) divided by their norms; a ValueError names
+    the first that is not finite or whose norm is further than 1 % from 1."""
+    q = np.asarray(quaternions, dtype=np.float64)
+    # one quaternion: np.linalg.norm's dot-product path (bit for bit what a single norm gives)
+    norms = np.linalg.norm(q, axis=1) if q.ndim == 2 else np.array([np.linalg.norm(q)])
+    rows = q.reshape(-1, 4)
+    bad = ~np.isfinite(rows).all(axis=1) | ~(np.abs(norms - 1.0) <= QUATERNION_TOLERANCE)
+    if bad.any():
+        i = int(np.argmax(bad))
+        where = f"quaternion {i + 1}: " if q.ndim > 1 else ""
+        if not np.isfinite(rows[i]).all():
+            raise ValueError(f"{where}NaN or infinite quaternion")
+        raise ValueError(f"{where}quaternion norm {norms[i]:.4f} is far from 1")
+    return q / (norms[:, None] if q.ndim == 2 else norms[0])
 
 
 def _check_pose(pose: Any) -> np.ndarray:
@@ -130,7 +167,12 @@ class Frame:
             raise InputError(f"frame {self.index}: camera must be a CameraModel")
         expected = (self.camera.height, self.camera.width)
         rgb = self.rgb
-        if not isinstance(rgb, np.ndarray) or rgb.dtype != np.uint8 or rgb.ndim != 3 or rgb.shape[2] != 3:
+        if (
+            not isinstance(rgb, np.ndarray)
+            or rgb.dtype != np.uint8
+            or rgb.ndim != 3
+            or rgb.shape[2] != 3
+        ):
             raise InputError(
                 f"frame {self.index}: rgb must be an HxWx3 uint8 array, got "
                 f"{getattr(rgb, 'shape', None)} {getattr(rgb, 'dtype', type(rgb).__name__)}"

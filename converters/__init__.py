@@ -1,71 +1,170 @@
 """Format converters: each module turns one input format into the common Frame stream.
 
-:func:`open_source` picks the converter from what the path is.
+:data:`FORMATS` is the registry of input formats (how each is recognised, which options it
+takes, how it is opened); :func:`open_source` picks the format from what the path is.
 """
 
 from __future__ import annotations
 
+import dataclasses
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass
 from pathlib import Path
+from types import MappingProxyType
+from typing import Any
 
 from akfs_log.errors import InputError
 
 from .base import FrameSource
+from .options import SourceOptions
 
-TUM_OPTIONS = {"intrinsics", "depth_scale", "max_time_diff", "undistort", "bonn_correction"}
-ROS_OPTIONS = {"rgb_topic", "depth_topic", "camera_info_topic", "pose_topic", "world_frame",
-               "camera_frame", "max_time_diff", "depth_scale", "intrinsics"}
+MCAP_MAGIC = b"\x89MCAP0\r\n"
+ROSBAG1_MAGIC = b"#ROSBAG V2.0"
+
+
+def _head(path: Path) -> bytes:
+    with open(path, "rb") as f:
+        return f.read(13)
+
+
+def _open_tum(path: Path, options: SourceOptions) -> FrameSource:
+    from .tum import TumSource
+
+    return TumSource(path, options)
+
+
+def _open_mcap(path: Path, options: SourceOptions) -> FrameSource:
+    from .mcap import McapSource
+
+    return McapSource(path, options)
+
+
+def _open_rosbag(path: Path, options: SourceOptions) -> FrameSource:
+    from .rosbag import RosbagSource
+
+    return RosbagSource(path, options)
+
+
+_ROS = frozenset(
+    {
+        "rgb_topic",
+        "depth_topic",
+        "camera_info_topic",
+        "pose_topic",
+        "world_frame",
+        "camera_frame",
+        "max_time_diff",
+        "depth_scale",
+        "intrinsics",
+    }
+)
+
+
+@dataclass(frozen=True)
+class InputFormat:
+    """One entry of the registry."""
+
+    name: str
+    description: str  # as messages name it
+    folder: bool  # a folder (True) or a file
+    markers: tuple[str, ...]  # folder: files that mark it; file: name suffixes
+    magic: bytes  # file: the first bytes ("" for a folder)
+    options: frozenset[str]  # the SourceOptions fields it takes
+    open: Callable[[Path, SourceOptions], FrameSource]
+
+    def detect(self, path: Path, by_content: bool = True) -> bool:
+        """Whether ``path`` is of this format (a file: by suffix, or by its first bytes)."""
+        if self.folder:
+            return path.is_dir() and any((path / m).is_file() for m in self.markers)
+        if not path.is_file():
+            return False
+        return path.suffix in self.markers or (by_content and _head(path).startswith(self.magic))
+
+
+FORMATS: Mapping[str, InputFormat] = MappingProxyType(
+    {
+        f.name: f
+        for f in (
+            InputFormat(
+                "tum",
+                "TUM folder",
+                True,
+                ("rgb.txt", "associations.txt"),
+                b"",
+                frozenset(
+                    {"intrinsics", "depth_scale", "max_time_diff", "undistort", "bonn_correction"}
+                ),
+                _open_tum,
+            ),
+            InputFormat("rosbag2", "rosbag2", True, ("metadata.yaml",), b"", _ROS, _open_rosbag),
+            InputFormat(
+                "mcap",
+                "mcap",
+                False,
+                (".mcap",),
+                MCAP_MAGIC,
+                _ROS | {"allow_truncated"},
+                _open_mcap,
+            ),
+            InputFormat("rosbag1", "rosbag1", False, (".bag",), ROSBAG1_MAGIC, _ROS, _open_rosbag),
+        )
+    }
+)
+LOG_SUFFIXES = tuple(s for f in FORMATS.values() if not f.folder for s in f.markers)
+
+
+def is_log_folder(path: Path) -> bool:
+    return any(f.detect(path) for f in FORMATS.values() if f.folder)
 
 
 def detect_format(path: Path) -> str:
+    """The registry name of the format of ``path``; an InputError says why none fits."""
+    path = Path(path)
     if path.is_dir():
-        if (path / "rgb.txt").is_file() or (path / "associations.txt").is_file():
-            return "tum"
-        if (path / "metadata.yaml").is_file():
-            return "rosbag2"
-        raise InputError(f"{path}: a folder, but neither a TUM dataset (rgb.txt) nor a rosbag2 "
-                         "bag (metadata.yaml)")
+        found = next((f.name for f in FORMATS.values() if f.folder and f.detect(path)), None)
+        if found is None:
+            raise InputError(
+                f"{path}: a folder, but neither a TUM dataset (rgb.txt) nor a rosbag2 "
+                "bag (metadata.yaml)"
+            )
+        return found
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
-    if path.suffix == ".mcap":
-        return "mcap"
-    if path.suffix == ".bag":
-        return "rosbag1"
-    with open(path, "rb") as f:
-        head = f.read(13)
-    if head.startswith(b"\x89MCAP0\r\n"):
-        return "mcap"
-    if head.startswith(b"#ROSBAG V2.0"):
-        return "rosbag1"
-    raise InputError(f"{path}: unknown input format (expected a TUM folder, .mcap, .bag or a "
-                     "rosbag2 folder)")
+    files = [f for f in FORMATS.values() if not f.folder]
+    by_suffix = next((f.name for f in files if path.suffix in f.markers), None)
+    if by_suffix is not None:
+        return by_suffix
+    head = _head(path)
+    by_magic = next((f.name for f in files if head.startswith(f.magic)), None)
+    if by_magic is None:
+        raise InputError(
+            f"{path}: unknown input format (expected a TUM folder, .mcap, .bag or a rosbag2 folder)"
+        )
+    return by_magic
 
 
-def open_source(path: str | Path, allow_truncated: bool = False, **options) -> FrameSource:
+def open_source(
+    path: str | Path, options: SourceOptions | None = None, **fields: Any
+) -> FrameSource:
     """The :class:`FrameSource` for ``path`` (TUM/Bonn folder, MCAP, ROS 1 bag, rosbag2 folder).
 
-    ``options`` are the converter options (``None`` = not given); one that does not apply to the
-    detected format is a :class:`~akfs_log.errors.ConfigError`.
+    ``options`` (or its fields as keywords) are the converter options; one that does not apply to
+    the detected format is a :class:`~akfs_log.errors.ConfigError`.
     """
-    from .roslike import check_options
-
+    options = dataclasses.replace(options or SourceOptions(), **fields)
     path = Path(path)
-    kind = detect_format(path)
-    if kind == "tum":
-        from .tum import TumSource
-
-        if allow_truncated:
-            check_options({"allow_truncated": True}, set(), "TUM folder")
-        return TumSource(path, **check_options(options, TUM_OPTIONS, "TUM folder"))
-    ros = check_options(options, ROS_OPTIONS, kind)
-    if kind == "mcap":
-        from .mcap import McapSource
-
-        return McapSource(path, allow_truncated=allow_truncated, **ros)
-    from .rosbag import RosbagSource
-
-    if allow_truncated:
-        check_options({"allow_truncated": True}, set(), kind)
-    return RosbagSource(path, **ros)
+    fmt = FORMATS[detect_format(path)]
+    options.check(fmt.options, fmt.description)
+    return fmt.open(path, options)
 
 
-__all__ = ["FrameSource", "detect_format", "open_source"]
+__all__ = [
+    "FORMATS",
+    "LOG_SUFFIXES",
+    "FrameSource",
+    "InputFormat",
+    "SourceOptions",
+    "detect_format",
+    "is_log_folder",
+    "open_source",
+]

@@ -23,8 +23,13 @@ class FrameSource:
         self._skipped = Counter()
         self.skipped_frames: list[tuple[str | None, int, int, str]] = []
 
-    def _skip(self, reason: str, rgb_topic: str | None = None, rgb_log_time: int | None = None,
-              stamp_ns: int | None = None) -> None:
+    def _skip(
+        self,
+        reason: str,
+        rgb_topic: str | None = None,
+        rgb_log_time: int | None = None,
+        stamp_ns: int | None = None,
+    ) -> None:
         """Counts a frame that cannot be yielded; one with a colour message is also listed as
         ``(rgb topic, rgb log time, stamp, reason)`` so that writers can still annotate it."""
         self._skipped[reason] += 1

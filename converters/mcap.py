@@ -7,15 +7,16 @@ from pathlib import Path
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
-from mcap.stream_reader import StreamReader
 from mcap.records import Channel, Message, Schema
+from mcap.stream_reader import StreamReader
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from akfs_log.errors import InputError
 
 from .messages import normalize_schema
-from .roslike import LogReader, RosLikeSource, RosOptions, TopicInfo
+from .options import SourceOptions
+from .roslike import LogReader, RosLikeSource, TopicInfo
 
 
 class McapLog(LogReader):
@@ -53,15 +54,19 @@ class McapLog(LogReader):
                         self._channels[record.id] = record
                     elif isinstance(record, Message):
                         read += 1
-                        c = self._counts.setdefault(record.channel_id, [0, record.log_time, record.log_time])
+                        c = self._counts.setdefault(
+                            record.channel_id, [0, record.log_time, record.log_time]
+                        )
                         c[0] += 1
                         c[1] = min(c[1], record.log_time)
                         c[2] = max(c[2], record.log_time)
         except (McapError, ValueError, EOFError, AssertionError) as exc:
-            self.truncated = (f"{self.path}: the file is damaged or truncated ({exc}); {read} "
-                              "messages were read before the damage, the rest are lost")
+            self.truncated = (
+                f"{self.path}: the file is damaged or truncated ({exc}); {read} "
+                "messages were read before the damage, the rest are lost"
+            )
             if not self.allow_truncated:
-                raise InputError(self.truncated + "; pass --allow-truncated to use them") from None
+                raise InputError(self.truncated + "; pass `allow_truncated` to use them") from None
 
     def topics(self) -> list[TopicInfo]:
         out = []
@@ -70,15 +75,30 @@ class McapLog(LogReader):
             counts = s.statistics.channel_message_counts
             for cid, ch in s.channels.items():
                 schema = s.schemas.get(ch.schema_id)
-                out.append(TopicInfo(ch.topic, normalize_schema(schema.name if schema else ""),
-                                     counts.get(cid, 0), s.statistics.message_start_time,
-                                     s.statistics.message_end_time, tuple(ch.metadata.items())))
+                out.append(
+                    TopicInfo(
+                        ch.topic,
+                        normalize_schema(schema.name if schema else ""),
+                        counts.get(cid, 0),
+                        s.statistics.message_start_time,
+                        s.statistics.message_end_time,
+                        tuple(ch.metadata.items()),
+                    )
+                )
             return out
         for cid, ch in self._channels.items():
             schema = self._schemas.get(ch.schema_id)
             n, start, end = self._counts.get(cid, [0, None, None])
-            out.append(TopicInfo(ch.topic, normalize_schema(schema.name if schema else ""), n,
-                                 start, end, tuple(ch.metadata.items())))
+            out.append(
+                TopicInfo(
+                    ch.topic,
+                    normalize_schema(schema.name if schema else ""),
+                    n,
+                    start,
+                    end,
+                    tuple(ch.metadata.items()),
+                )
+            )
         return out
 
     def messages(self, topics: list[str]) -> Iterator[tuple[str, str, int, object]]:
@@ -95,7 +115,9 @@ class McapLog(LogReader):
                     yield channel.topic, normalize_schema(schema.name), message.log_time, decoded
             except (McapError, ValueError, EOFError, AssertionError):
                 if not self.allow_truncated:
-                    raise InputError(self.truncated or f"{self.path}: the file is damaged") from None
+                    raise InputError(
+                        self.truncated or f"{self.path}: the file is damaged"
+                    ) from None
 
     def _stream_decoded(self, f, topics: set[str]):
         """Decoded messages of a file without a summary, in file order (up to any damage)."""
@@ -113,16 +135,19 @@ class McapLog(LogReader):
                         if decoder is not None:
                             break
                     if decoder is None:
-                        raise InputError(f"{self.path}: no decoder for {channel.topic} "
-                                         f"({channel.message_encoding}, {schema.name if schema else '?'})")
+                        raise InputError(
+                            f"{self.path}: no decoder for {channel.topic} "
+                            f"({channel.message_encoding}, {schema.name if schema else '?'})"
+                        )
                     decoders[channel.id] = decoder
                 yield schema, channel, record, decoder(record.data)
 
 
 class McapSource(RosLikeSource):
-    def __init__(self, path: str | Path, allow_truncated: bool = False, **options) -> None:
-        self.log = McapLog(Path(path), allow_truncated)
-        super().__init__(self.log, RosOptions(**options))
+    def __init__(self, path: str | Path, options: SourceOptions | None = None) -> None:
+        options = options or SourceOptions()
+        self.log = McapLog(Path(path), options.allow_truncated)
+        super().__init__(self.log, options)
 
     def describe(self) -> dict:
         out = super().describe()

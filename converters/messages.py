@@ -19,9 +19,14 @@ IMAGE_SCHEMAS = {"sensor_msgs/msg/Image", "foxglove.RawImage"}
 COMPRESSED_SCHEMAS = {"sensor_msgs/msg/CompressedImage", "foxglove.CompressedImage"}
 CALIBRATION_SCHEMAS = {"sensor_msgs/msg/CameraInfo", "foxglove.CameraCalibration"}
 TF_SCHEMAS = {"tf2_msgs/msg/TFMessage", "foxglove.FrameTransform", "foxglove.FrameTransforms"}
-POSE_SCHEMAS = {"geometry_msgs/msg/PoseStamped", "geometry_msgs/msg/TransformStamped",
-                "geometry_msgs/msg/PoseWithCovarianceStamped", "nav_msgs/msg/Odometry",
-                "foxglove.PoseInFrame", "foxglove.PosesInFrame"}
+POSE_SCHEMAS = {
+    "geometry_msgs/msg/PoseStamped",
+    "geometry_msgs/msg/TransformStamped",
+    "geometry_msgs/msg/PoseWithCovarianceStamped",
+    "nav_msgs/msg/Odometry",
+    "foxglove.PoseInFrame",
+    "foxglove.PosesInFrame",
+}
 COLOR_ENCODINGS = {"rgb8", "bgr8", "rgba8", "bgra8", "mono8"}
 DEPTH_ENCODINGS = {"16uc1", "32fc1", "mono16"}
 
@@ -104,17 +109,44 @@ def _xyzw(q) -> tuple[float, float, float, float]:
 def as_image(schema: str, msg) -> ImageMsg:
     if schema == "sensor_msgs/msg/Image":
         stamp, frame = _header(msg)
-        return ImageMsg(stamp, frame, msg.encoding.lower(), False, int(msg.width), int(msg.height),
-                        int(msg.step), bool(msg.is_bigendian), _bytes(msg.data))
+        return ImageMsg(
+            stamp,
+            frame,
+            msg.encoding.lower(),
+            False,
+            int(msg.width),
+            int(msg.height),
+            int(msg.step),
+            bool(msg.is_bigendian),
+            _bytes(msg.data),
+        )
     if schema == "foxglove.RawImage":
-        return ImageMsg(stamp_ns(msg.timestamp), msg.frame_id, msg.encoding.lower(), False,
-                        int(msg.width), int(msg.height), int(msg.step), False, _bytes(msg.data))
+        return ImageMsg(
+            stamp_ns(msg.timestamp),
+            msg.frame_id,
+            msg.encoding.lower(),
+            False,
+            int(msg.width),
+            int(msg.height),
+            int(msg.step),
+            False,
+            _bytes(msg.data),
+        )
     if schema == "sensor_msgs/msg/CompressedImage":
         stamp, frame = _header(msg)
         return ImageMsg(stamp, frame, msg.format.lower(), True, 0, 0, 0, False, _bytes(msg.data))
     if schema == "foxglove.CompressedImage":
-        return ImageMsg(stamp_ns(msg.timestamp), msg.frame_id, msg.format.lower(), True, 0, 0, 0,
-                        False, _bytes(msg.data))
+        return ImageMsg(
+            stamp_ns(msg.timestamp),
+            msg.frame_id,
+            msg.format.lower(),
+            True,
+            0,
+            0,
+            0,
+            False,
+            _bytes(msg.data),
+        )
     raise InputError(f"not an image schema: {schema}")
 
 
@@ -125,22 +157,49 @@ def as_calibration(schema: str, msg) -> CalibrationMsg:
         k = k if k is not None else msg.K
         d = getattr(msg, "d", None)
         d = d if d is not None else msg.D
-        return CalibrationMsg(stamp, frame, int(msg.width), int(msg.height),
-                              tuple(float(v) for v in k), tuple(float(v) for v in d),
-                              msg.distortion_model)
-    return CalibrationMsg(stamp_ns(msg.timestamp), msg.frame_id, int(msg.width), int(msg.height),
-                          tuple(float(v) for v in msg.K), tuple(float(v) for v in msg.D),
-                          msg.distortion_model)
+        return CalibrationMsg(
+            stamp,
+            frame,
+            int(msg.width),
+            int(msg.height),
+            tuple(float(v) for v in k),
+            tuple(float(v) for v in d),
+            msg.distortion_model,
+        )
+    return CalibrationMsg(
+        stamp_ns(msg.timestamp),
+        msg.frame_id,
+        int(msg.width),
+        int(msg.height),
+        tuple(float(v) for v in msg.K),
+        tuple(float(v) for v in msg.D),
+        msg.distortion_model,
+    )
 
 
 def as_transforms(schema: str, msg) -> list[TransformMsg]:
     if schema == "tf2_msgs/msg/TFMessage":
-        return [TransformMsg(stamp_ns(t.header.stamp), t.header.frame_id, t.child_frame_id,
-                             _xyz(t.transform.translation), _xyzw(t.transform.rotation))
-                for t in msg.transforms]
+        return [
+            TransformMsg(
+                stamp_ns(t.header.stamp),
+                t.header.frame_id,
+                t.child_frame_id,
+                _xyz(t.transform.translation),
+                _xyzw(t.transform.rotation),
+            )
+            for t in msg.transforms
+        ]
     items = msg.transforms if schema == "foxglove.FrameTransforms" else [msg]
-    return [TransformMsg(stamp_ns(t.timestamp), t.parent_frame_id, t.child_frame_id,
-                         _xyz(t.translation), _xyzw(t.rotation)) for t in items]
+    return [
+        TransformMsg(
+            stamp_ns(t.timestamp),
+            t.parent_frame_id,
+            t.child_frame_id,
+            _xyz(t.translation),
+            _xyzw(t.rotation),
+        )
+        for t in items
+    ]
 
 
 def as_pose(schema: str, msg) -> PoseMsg:
@@ -160,14 +219,20 @@ def as_pose(schema: str, msg) -> PoseMsg:
         t = msg.transform
         return PoseMsg(stamp, frame, msg.child_frame_id, _xyz(t.translation), _xyzw(t.rotation))
     if schema == "foxglove.PoseInFrame":
-        return PoseMsg(stamp_ns(msg.timestamp), msg.frame_id, None, _xyz(msg.pose.position),
-                       _xyzw(msg.pose.orientation))
+        return PoseMsg(
+            stamp_ns(msg.timestamp),
+            msg.frame_id,
+            None,
+            _xyz(msg.pose.position),
+            _xyzw(msg.pose.orientation),
+        )
     if schema == "foxglove.PosesInFrame":
         if not msg.poses:
             raise InputError("foxglove.PosesInFrame message without poses")
         p = msg.poses[0]
-        return PoseMsg(stamp_ns(msg.timestamp), msg.frame_id, None, _xyz(p.position),
-                       _xyzw(p.orientation))
+        return PoseMsg(
+            stamp_ns(msg.timestamp), msg.frame_id, None, _xyz(p.position), _xyzw(p.orientation)
+        )
     raise InputError(f"not a pose schema: {schema}")
 
 
@@ -180,13 +245,19 @@ def decode_color(img: ImageMsg, where: str) -> np.ndarray:
         return array
     channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}.get(img.encoding)
     if channels is None:
-        raise InputError(f"{where}: unknown colour encoding {img.encoding!r}; supported: "
-                         f"{', '.join(sorted(COLOR_ENCODINGS))}")
+        raise InputError(
+            f"{where}: unknown colour encoding {img.encoding!r}; supported: "
+            f"{', '.join(sorted(COLOR_ENCODINGS))}"
+        )
     array = _raw_array(img, np.uint8, channels, where)
     if img.encoding == "rgb8":
         return array
-    code = {"bgr8": cv2.COLOR_BGR2RGB, "rgba8": cv2.COLOR_RGBA2RGB, "bgra8": cv2.COLOR_BGRA2RGB,
-            "mono8": cv2.COLOR_GRAY2RGB}[img.encoding]
+    code = {
+        "bgr8": cv2.COLOR_BGR2RGB,
+        "rgba8": cv2.COLOR_RGBA2RGB,
+        "bgra8": cv2.COLOR_BGRA2RGB,
+        "mono8": cv2.COLOR_GRAY2RGB,
+    }[img.encoding]
     return cv2.cvtColor(array, code)
 
 
@@ -196,8 +267,9 @@ def decode_depth(img: ImageMsg, where: str, depth_scale: float | None = None) ->
     return decode_depth_units(img, where, depth_scale)[0]
 
 
-def decode_depth_units(img: ImageMsg, where: str,
-                       depth_scale: float | None = None) -> tuple[np.ndarray, np.ndarray | None]:
+def decode_depth_units(
+    img: ImageMsg, where: str, depth_scale: float | None = None
+) -> tuple[np.ndarray, np.ndarray | None]:
     """``(metres, units)``: :func:`decode_depth`'s metres and, for 16-bit depth, the raw uint16
     values (for lossless re-writing; None for 32FC1), from one decode."""
     if img.compressed:
@@ -213,22 +285,27 @@ def decode_depth_units(img: ImageMsg, where: str,
         depth = raw.astype(np.float32)
         depth[~np.isfinite(depth)] = 0.0
         return depth, None
-    raise InputError(f"{where}: unknown depth encoding {img.encoding!r}; supported: 16UC1, "
-                     "32FC1, mono16")
+    raise InputError(
+        f"{where}: unknown depth encoding {img.encoding!r}; supported: 16UC1, 32FC1, mono16"
+    )
 
 
 def _raw_array(img: ImageMsg, dtype, channels: int, where: str) -> np.ndarray:
     dtype = np.dtype(dtype)
     if not (0 < img.width <= MAX_IMAGE_SIDE and 0 < img.height <= MAX_IMAGE_SIDE):
-        raise InputError(f"{where}: absurd image size {img.width}x{img.height} "
-                         f"(at most {MAX_IMAGE_SIDE} per side)")
+        raise InputError(
+            f"{where}: absurd image size {img.width}x{img.height} "
+            f"(at most {MAX_IMAGE_SIDE} per side)"
+        )
     row = img.width * channels * dtype.itemsize
     step = img.step or row
     if step < row:
         raise InputError(f"{where}: step {step} is smaller than a row of {row} bytes")
     if len(img.data) != img.height * step:
-        raise InputError(f"{where}: image data is {len(img.data)} bytes, expected height*step = "
-                         f"{img.height}*{step} = {img.height * step}")
+        raise InputError(
+            f"{where}: image data is {len(img.data)} bytes, expected height*step = "
+            f"{img.height}*{step} = {img.height * step}"
+        )
     rows = np.frombuffer(img.data, np.uint8).reshape(img.height, step)[:, :row]
     array = np.ascontiguousarray(rows).view(dtype).reshape(img.height, img.width, channels)
     return array[..., 0] if channels == 1 else array

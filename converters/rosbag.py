@@ -11,7 +11,8 @@ from rosbags.typesys import Stores, get_typestore
 from akfs_log.errors import InputError
 
 from .messages import normalize_schema
-from .roslike import LogReader, RosLikeSource, RosOptions, TopicInfo
+from .options import SourceOptions
+from .roslike import LogReader, RosLikeSource, TopicInfo
 
 
 class RosbagLog(LogReader):
@@ -27,8 +28,15 @@ class RosbagLog(LogReader):
                     by_topic.setdefault(c.topic, []).append(c)
                 for topic, conns in by_topic.items():
                     count = sum(c.msgcount for c in conns)
-                    self._topics.append(TopicInfo(topic, normalize_schema(conns[0].msgtype), count,
-                                                  reader.start_time, reader.end_time))
+                    self._topics.append(
+                        TopicInfo(
+                            topic,
+                            normalize_schema(conns[0].msgtype),
+                            count,
+                            reader.start_time,
+                            reader.end_time,
+                        )
+                    )
         except AnyReaderError as exc:
             raise InputError(f"{self.path}: not a readable ROS bag ({exc})") from None
 
@@ -47,11 +55,13 @@ class RosbagLog(LogReader):
                 try:
                     msg = reader.deserialize(raw, conn.msgtype)
                 except Exception as exc:  # rosbags raises several types for bad payloads
-                    raise InputError(f"{self.path} {conn.topic} at log time {log_time}: cannot "
-                                     f"decode {conn.msgtype} ({exc})") from None
+                    raise InputError(
+                        f"{self.path} {conn.topic} at log time {log_time}: cannot "
+                        f"decode {conn.msgtype} ({exc})"
+                    ) from None
                 yield conn.topic, normalize_schema(conn.msgtype), log_time, msg
 
 
 class RosbagSource(RosLikeSource):
-    def __init__(self, path: str | Path, **options) -> None:
-        super().__init__(RosbagLog(Path(path)), RosOptions(**options))
+    def __init__(self, path: str | Path, options: SourceOptions | None = None) -> None:
+        super().__init__(RosbagLog(Path(path)), options or SourceOptions())

@@ -4,17 +4,19 @@ supplies a :class:`LogReader`: the topics with their schemas and counts, and dec
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections import Counter, deque
 from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from akfs_log.errors import ConfigError, InputError
-from akfs_log.frames import CameraModel, Frame, SourceRef
+from akfs_log.errors import InputError
+from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef
 
 from . import messages as m
 from .base import FrameSource
+from .options import SourceOptions
 from .tf import TfBuffer
 
 log = logging.getLogger(__name__)
@@ -56,27 +58,16 @@ class LogReader:
         return None
 
 
-@dataclass(frozen=True)
-class RosOptions:
-    rgb_topic: str | None = None
-    depth_topic: str | None = None
-    camera_info_topic: str | None = None
-    pose_topic: str | None = None
-    world_frame: str | None = None
-    camera_frame: str | None = None
-    max_time_diff: float = 0.02
-    depth_scale: float | None = None  # units per metre of 16-bit depth (default: mm, REP 118)
-    intrinsics: tuple[float, float, float, float] | None = None
-
-
 def _table(candidates: list[tuple[TopicInfo, str]]) -> str:
-    return "; ".join(f"{t.topic} [{t.schema}, {enc or '?'}, {t.count} msgs]" for t, enc in candidates)
+    return "; ".join(
+        f"{t.topic} [{t.schema}, {enc or '?'}, {t.count} msgs]" for t, enc in candidates
+    )
 
 
 class RosLikeSource(FrameSource):
     """Frames of a ROS-like log; see the module docstring."""
 
-    def __init__(self, reader: LogReader, options: RosOptions) -> None:
+    def __init__(self, reader: LogReader, options: SourceOptions) -> None:
         self.reader = reader
         self.options = options
         self.format_name = reader.format_name
@@ -98,29 +89,44 @@ class RosLikeSource(FrameSource):
 
     def _roles(self) -> None:
         o = self.options
-        for flag, topic in (("--rgb-topic", o.rgb_topic), ("--depth-topic", o.depth_topic),
-                            ("--camera-info-topic", o.camera_info_topic),
-                            ("--pose-topic", o.pose_topic)):
+        for flag, topic in (
+            ("`rgb_topic`", o.rgb_topic),
+            ("`depth_topic`", o.depth_topic),
+            ("`camera_info_topic`", o.camera_info_topic),
+            ("`pose_topic`", o.pose_topic),
+        ):
             if topic is not None and topic not in self._topics:
-                raise InputError(f"{self.reader.path}: {flag} {topic} is not in the log; topics: "
-                                 f"{', '.join(sorted(self._topics))}")
+                raise InputError(
+                    f"{self.reader.path}: {flag} {topic} is not in the log; topics: "
+                    f"{', '.join(sorted(self._topics))}"
+                )
         images = self._image_candidates()
         if not images:
             listed = ", ".join(f"{t.topic} [{t.schema}]" for t in self._topics.values())
-            raise InputError(f"{self.reader.path}: no image topics (sensor_msgs Image/"
-                             f"CompressedImage or foxglove RawImage/CompressedImage); it has: {listed}")
+            raise InputError(
+                f"{self.reader.path}: no image topics (sensor_msgs Image/"
+                f"CompressedImage or foxglove RawImage/CompressedImage); it has: {listed}"
+            )
 
         def is_depth(info: TopicInfo, enc: str) -> bool:
             return enc in m.DEPTH_ENCODINGS or "depth" in info.topic.lower()
 
         depth = [(i, e) for i, e, _ in images if is_depth(i, e)]
-        color = [(i, e) for i, e, _ in images if not is_depth(i, e)
-                 and (e in m.COLOR_ENCODINGS or e in ("jpeg", "jpg", "png"))]
-        self.rgb = self._pick("rgb", "--rgb-topic", o.rgb_topic, color, [(i, e) for i, e, _ in images])
-        self.depth = self._pick("depth", "--depth-topic", o.depth_topic, depth,
-                                [(i, e) for i, e, _ in images])
+        color = [
+            (i, e)
+            for i, e, _ in images
+            if not is_depth(i, e) and (e in m.COLOR_ENCODINGS or e in ("jpeg", "jpg", "png"))
+        ]
+        self.rgb = self._pick(
+            "rgb", "`rgb_topic`", o.rgb_topic, color, [(i, e) for i, e, _ in images]
+        )
+        self.depth = self._pick(
+            "depth", "`depth_topic`", o.depth_topic, depth, [(i, e) for i, e, _ in images]
+        )
         first_rgb = next(img for i, _, img in images if i.topic == self.rgb.topic)
-        self.camera_frame = (o.camera_frame or (first_rgb.frame_id if first_rgb else "")).lstrip("/")
+        self.camera_frame = (o.camera_frame or (first_rgb.frame_id if first_rgb else "")).lstrip(
+            "/"
+        )
         cals = [(t, "") for t in self._topics.values() if t.schema in m.CALIBRATION_SCHEMAS]
         if o.camera_info_topic:
             self.calibration = self._topics[o.camera_info_topic]
@@ -132,12 +138,16 @@ class RosLikeSource(FrameSource):
             prefix = self.rgb.topic.rsplit("/", 1)[0]
             near = [c for c in cals if c[0].topic.rsplit("/", 1)[0] == prefix]
             if len(near) != 1:
-                raise InputError(f"{self.reader.path}: several camera-info topics: {_table(cals)}; "
-                                 "pass --camera-info-topic")
+                raise InputError(
+                    f"{self.reader.path}: several camera-info topics: {_table(cals)}; "
+                    "pass `camera_info_topic`"
+                )
             self.calibration = near[0][0]
         else:
-            raise InputError(f"{self.reader.path}: no CameraInfo/CameraCalibration topic; pass "
-                             "--intrinsics fx,fy,cx,cy")
+            raise InputError(
+                f"{self.reader.path}: no CameraInfo/CameraCalibration topic; pass "
+                "`intrinsics` fx,fy,cx,cy"
+            )
 
     def _pick(self, role, flag, forced, candidates, all_images) -> TopicInfo:
         if forced:
@@ -146,8 +156,9 @@ class RosLikeSource(FrameSource):
             return candidates[0][0]
         what = "several" if candidates else "no"
         shown = candidates or all_images
-        raise InputError(f"{self.reader.path}: {what} {role} image topics found: {_table(shown)}; "
-                         f"pass {flag}")
+        raise InputError(
+            f"{self.reader.path}: {what} {role} image topics found: {_table(shown)}; pass {flag}"
+        )
 
     # --- poses and calibration (pass 1) ------------------------------------------------------
     def _load_poses_and_calibration(self) -> None:
@@ -172,30 +183,45 @@ class RosLikeSource(FrameSource):
                     poses.append(m.as_pose(schema, msg))
                 except InputError as exc:
                     raise InputError(f"{where}: {exc}") from None
-            elif self._calibration_msg is None and self.calibration and topic == self.calibration.topic:
+            elif (
+                self._calibration_msg is None
+                and self.calibration
+                and topic == self.calibration.topic
+            ):
                 self._calibration_msg = m.as_calibration(schema, msg)
         in_tf = bool(self.camera_frame) and self.camera_frame in self.tf.frames
-        moving_tf = in_tf and not self.tf.is_static_chain(self.tf.root_of(self.camera_frame),
-                                                          self.camera_frame)
+        moving_tf = in_tf and not self.tf.is_static_chain(
+            self.tf.root_of(self.camera_frame), self.camera_frame
+        )
         if o.pose_topic:
             self._pose_source_from_topic(poses)
         elif len(pose_topics) == 1 and not moving_tf:
             # the camera hangs off a static TF tree only: the one pose topic moves it
-            self.options = RosOptions(**{**o.__dict__, "pose_topic": pose_topics[0].topic})
+            self.options = dataclasses.replace(o, pose_topic=pose_topics[0].topic)
             self._load_poses_and_calibration()
             return
         elif in_tf:
             self.world_frame = (o.world_frame or self.tf.root_of(self.camera_frame)).lstrip("/")
             self.tf.chain(self.world_frame, self.camera_frame)  # raises when not connected
-            self.pose_source = f"TF {' -> '.join(self.tf.chain(self.world_frame, self.camera_frame))}"
+            self.pose_source = (
+                f"TF {' -> '.join(self.tf.chain(self.world_frame, self.camera_frame))}"
+            )
         else:
-            hint = (f"pose topics: {', '.join(t.topic for t in pose_topics)}; pass --pose-topic"
-                    if pose_topics else "no pose topic either")
-            raise InputError(f"{self.reader.path}: the camera frame {self.camera_frame!r} is not in "
-                             f"the TF tree ({hint}); pass --camera-frame or --pose-topic")
+            hint = (
+                f"pose topics: {', '.join(t.topic for t in pose_topics)}; pass `pose_topic`"
+                if pose_topics
+                else "no pose topic either"
+            )
+            raise InputError(
+                f"{self.reader.path}: the camera frame {self.camera_frame!r} is not in "
+                f"the TF tree ({hint}); pass `camera_frame` or `pose_topic`"
+            )
         if not self.camera_frame.endswith("optical_frame"):
-            log.warning("camera frame %r is not an optical frame (REP 103: z forward, x right, "
-                        "y down); poses are taken as given", self.camera_frame)
+            log.warning(
+                "camera frame %r is not an optical frame (REP 103: z forward, x right, "
+                "y down); poses are taken as given",
+                self.camera_frame,
+            )
         self.camera = self._camera_model()
 
     def _pose_source_from_topic(self, poses: list[m.PoseMsg]) -> None:
@@ -205,8 +231,14 @@ class RosLikeSource(FrameSource):
         world = poses[0].frame_id.lstrip("/") or "world"
         body = (poses[0].child_frame_id or self.camera_frame or "camera").lstrip("/")
         for p in poses:
-            self.tf.add(world, body, p.stamp_ns, p.translation, p.rotation,
-                        where=f"{self.reader.path} {o.pose_topic}")
+            self.tf.add(
+                world,
+                body,
+                p.stamp_ns,
+                p.translation,
+                p.rotation,
+                where=f"{self.reader.path} {o.pose_topic}",
+            )
         self.world_frame = (o.world_frame or world).lstrip("/")
         if body != self.camera_frame and self.camera_frame:
             try:
@@ -214,9 +246,12 @@ class RosLikeSource(FrameSource):
             except InputError:
                 raise InputError(
                     f"{self.reader.path}: {o.pose_topic} gives the pose of {body!r}, and no static "
-                    f"TF connects it to the camera frame {self.camera_frame!r}") from None
-            self.pose_source = (f"{o.pose_topic} ({world} -> {body}) + static TF "
-                                f"{' -> '.join(self.tf.chain(body, self.camera_frame))}")
+                    f"TF connects it to the camera frame {self.camera_frame!r}"
+                ) from None
+            self.pose_source = (
+                f"{o.pose_topic} ({world} -> {body}) + static TF "
+                f"{' -> '.join(self.tf.chain(body, self.camera_frame))}"
+            )
         else:
             self.camera_frame = body
             self.pose_source = f"{o.pose_topic} ({world} -> {body})"
@@ -224,12 +259,13 @@ class RosLikeSource(FrameSource):
     def _camera_model(self) -> CameraModel:
         o = self.options
         if o.intrinsics is not None:
-            self.intrinsics_source = "--intrinsics"
+            self.intrinsics_source = "the intrinsics option"
             return None  # type: ignore[return-value]  # the size comes with the first image
         c = self._calibration_msg
         if c is None:
-            raise InputError(f"{self.reader.path}: camera-info topic {self.calibration.topic} "
-                             "has no messages")
+            raise InputError(
+                f"{self.reader.path}: camera-info topic {self.calibration.topic} has no messages"
+            )
         self.intrinsics_source = self.calibration.topic
         dist = tuple(c.D[:5]) if any(abs(v) > 0 for v in c.D) else None
         return CameraModel(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5], dist)
@@ -262,8 +298,10 @@ class RosLikeSource(FrameSource):
             previous = last_rgb if topic == self.rgb.topic else last_depth
             if previous is not None and img.stamp_ns <= previous:
                 kind = "duplicate" if img.stamp_ns == previous else "earlier"
-                raise InputError(f"{self.reader.path} {topic} at log time {log_time}: header stamp "
-                                 f"{img.stamp_ns} is {kind} than the previous image's ({previous})")
+                raise InputError(
+                    f"{self.reader.path} {topic} at log time {log_time}: header stamp "
+                    f"{img.stamp_ns} is {kind} than the previous image's ({previous})"
+                )
             if topic == self.rgb.topic:
                 last_rgb = img.stamp_ns
                 rgb_pending.append((log_time, img))
@@ -324,44 +362,66 @@ class RosLikeSource(FrameSource):
                     f"{where_depth}: depth is {metres.shape[1]}x{metres.shape[0]} but colour is "
                     f"{color.shape[1]}x{color.shape[0]}; depth must be registered to the colour "
                     "camera: use the aligned-depth topic (e.g. .../aligned_depth_to_color/image_raw) "
-                    "with --depth-topic")
+                    "with `depth_topic`"
+                )
             camera = self.camera
-            if camera is None:  # --intrinsics
+            if camera is None:  # the intrinsics option
                 fx, fy, cx, cy = self.options.intrinsics
                 camera = self.camera = CameraModel(color.shape[1], color.shape[0], fx, fy, cx, cy)
             if (camera.height, camera.width) != color.shape[:2]:
-                raise InputError(f"{where_rgb}: image is {color.shape[1]}x{color.shape[0]} but the "
-                                 f"calibration says {camera.width}x{camera.height}")
-            extra = {"rgb_format": rgb.encoding if rgb.compressed else None,
-                     "rgb_bytes": rgb.data if rgb.compressed else None,
-                     "depth_units": units,
-                     "depth_scale": scale or (1000.0 if depth.encoding != "32fc1" else None),
-                     "rgb_stamp_ns": rgb.stamp_ns, "depth_stamp_ns": depth.stamp_ns}
-            source = SourceRef(self.rgb.topic, rgb_log, self.depth.topic, depth_log, extra)
+                raise InputError(
+                    f"{where_rgb}: image is {color.shape[1]}x{color.shape[0]} but the "
+                    f"calibration says {camera.width}x{camera.height}"
+                )
+            source = SourceRef(
+                rgb_log,
+                depth_log,
+                self.rgb.topic,
+                self.depth.topic,
+                depth_stamp_ns=depth.stamp_ns,
+                rgb_encoded=EncodedImage(rgb.data, rgb.encoding) if rgb.compressed else None,
+                depth_units=units,
+                depth_scale=scale or (1000.0 if depth.encoding != "32fc1" else None),
+            )
             yield Frame(index, rgb.stamp_ns, color, metres, pose, camera, source)
             index += 1
 
     def describe(self) -> dict:
-        topics = [{"topic": t.topic, "schema": t.schema, "count": t.count,
-                   "rate_hz": round(t.rate, 2) if t.rate else None} for t in self._topics.values()]
+        topics = [
+            {
+                "topic": t.topic,
+                "schema": t.schema,
+                "count": t.count,
+                "rate_hz": round(t.rate, 2) if t.rate else None,
+            }
+            for t in self._topics.values()
+        ]
         starts = [t.start_ns for t in self._topics.values() if t.start_ns is not None]
         ends = [t.end_ns for t in self._topics.values() if t.end_ns is not None]
         cam = self.camera
         return {
-            "format": self.format_name, "path": str(self.reader.path), "topics": topics,
-            "roles": {"rgb": self.rgb.topic, "depth": self.depth.topic,
-                      "camera_info": self.calibration.topic if self.calibration else None,
-                      "pose": self.options.pose_topic or "TF"},
+            "format": self.format_name,
+            "path": str(self.reader.path),
+            "topics": topics,
+            "roles": {
+                "rgb": self.rgb.topic,
+                "depth": self.depth.topic,
+                "camera_info": self.calibration.topic if self.calibration else None,
+                "pose": self.options.pose_topic or "TF",
+            },
             "resolution": [cam.width, cam.height] if cam else None,
             "intrinsics": [cam.fx, cam.fy, cam.cx, cam.cy] if cam else None,
-            "intrinsics_source": self.intrinsics_source, "pose_source": self.pose_source,
-            "world_frame": self.world_frame, "camera_frame": self.camera_frame,
+            "intrinsics_source": self.intrinsics_source,
+            "pose_source": self.pose_source,
+            "world_frame": self.world_frame,
+            "camera_frame": self.camera_frame,
             "time_range_ns": [min(starts), max(ends)] if starts and ends else None,
         }
 
 
-def add_transforms(tf: TfBuffer, topic: str, schema: str, msg, where: str,
-                   static_only: bool = False) -> None:
+def add_transforms(
+    tf: TfBuffer, topic: str, schema: str, msg, where: str, static_only: bool = False
+) -> None:
     """Adds a TF message's transforms (``/tf_static`` topics are static)."""
     static = topic.endswith("tf_static")
     if static_only and not static:
@@ -377,12 +437,3 @@ def read_tf(reader: LogReader, **buffer_options) -> TfBuffer:
     for topic, schema, log_time, msg in reader.messages(topics):
         add_transforms(tf, topic, schema, msg, f"{reader.path} {topic} at log time {log_time}")
     return tf
-
-
-def check_options(options: dict, allowed: set[str], kind: str) -> dict:
-    """The options that apply to a source kind; a set option that does not apply is an error."""
-    bad = [k for k, v in options.items() if v is not None and k not in allowed]
-    if bad:
-        flags = ", ".join("--" + k.replace("_", "-") for k in sorted(bad))
-        raise ConfigError(f"{flags} does not apply to {kind} input")
-    return {k: v for k, v in options.items() if k in allowed and v is not None}

@@ -13,22 +13,19 @@ import bisect
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation
+from scipy.spatial.transform import Rotation, Slerp
 
 from akfs_log.errors import InputError
+from akfs_log.frames import unit_quaternions
 
 
 def matrix(translation, quaternion_xyzw) -> np.ndarray:
     """4x4 transform from a translation and a unit quaternion (x, y, z, w)."""
-    q = np.asarray(quaternion_xyzw, dtype=np.float64)
     t = np.asarray(translation, dtype=np.float64)
-    if not (np.all(np.isfinite(q)) and np.all(np.isfinite(t))):
+    if not (np.all(np.isfinite(quaternion_xyzw)) and np.all(np.isfinite(t))):
         raise ValueError("NaN or infinite transform")
-    norm = np.linalg.norm(q)
-    if abs(norm - 1.0) > 1e-2:
-        raise ValueError(f"quaternion norm {norm:.4f} is far from 1")
     out = np.eye(4)
-    out[:3, :3] = Rotation.from_quat(q / norm).as_matrix()
+    out[:3, :3] = Rotation.from_quat(unit_quaternions(quaternion_xyzw)).as_matrix()
     out[:3, 3] = t
     return out
 
@@ -74,15 +71,12 @@ class _Edge:
         if t1 - t0 > max_gap:
             return None
         a = (stamp - t0) / (t1 - t0)
-        q0, q1 = np.asarray(self.quaternions[k - 1]), np.asarray(self.quaternions[k])
-        if np.dot(q0, q1) < 0:
-            q1 = -q1
-        rots = Rotation.from_quat(np.stack([q0, q1]))
-        angle = (rots[0].inv() * rots[1]).as_rotvec()
-        rot = rots[0] * Rotation.from_rotvec(a * angle)
+        rots = Rotation.from_quat(np.stack([self.quaternions[k - 1], self.quaternions[k]]))
         out = np.eye(4)
-        out[:3, :3] = rot.as_matrix()
-        out[:3, 3] = (1 - a) * np.asarray(self.translations[k - 1]) + a * np.asarray(self.translations[k])
+        out[:3, :3] = Slerp([0.0, 1.0], rots)(a).as_matrix()
+        out[:3, 3] = (1 - a) * np.asarray(self.translations[k - 1]) + a * np.asarray(
+            self.translations[k]
+        )
         return out
 
 
@@ -94,8 +88,16 @@ class TfBuffer:
         self.max_gap = round(max_gap * 1e9)
         self.max_extrapolation = round(max_extrapolation * 1e9)
 
-    def add(self, parent: str, child: str, stamp_ns: int, translation, quaternion,
-            static: bool = False, where: str = "") -> None:
+    def add(
+        self,
+        parent: str,
+        child: str,
+        stamp_ns: int,
+        translation,
+        quaternion,
+        static: bool = False,
+        where: str = "",
+    ) -> None:
         parent, child = parent.lstrip("/"), child.lstrip("/")
         try:
             matrix(translation, quaternion)  # validates
@@ -106,16 +108,17 @@ class TfBuffer:
             edge = self._edges[child] = _Edge(parent, static)
         if static:
             edge.static = True
-            edge.stamps, edge.translations, edge.quaternions = [stamp_ns], [translation], [quaternion]
+            edge.stamps, edge.translations, edge.quaternions = (
+                [stamp_ns],
+                [translation],
+                [quaternion],
+            )
         else:
             edge.add(stamp_ns, np.asarray(translation, float), np.asarray(quaternion, float))
 
     @property
     def frames(self) -> set[str]:
         return set(self._edges) | {e.parent for e in self._edges.values()}
-
-    def __bool__(self) -> bool:
-        return bool(self._edges)
 
     def parent(self, frame: str) -> str | None:
         edge = self._edges.get(frame.lstrip("/"))
@@ -139,8 +142,10 @@ class TfBuffer:
         up_target = self.path_to_root(target)
         common = next((f for f in up_source if f in up_target), None)
         if common is None:
-            raise InputError(f"TF has no connection between {target!r} and {source!r} "
-                             f"(roots {up_target[-1]!r} and {up_source[-1]!r})")
+            raise InputError(
+                f"TF has no connection between {target!r} and {source!r} "
+                f"(roots {up_target[-1]!r} and {up_source[-1]!r})"
+            )
         return up_target[: up_target.index(common)], up_source[: up_source.index(common)] + [common]
 
     def chain(self, target: str, source: str) -> list[str]:
@@ -171,5 +176,8 @@ class TfBuffer:
     def is_static_chain(self, target: str, source: str) -> bool:
         """Whether every edge between the two frames is static."""
         chain = self.chain(target, source)
-        return all(self._edges[f].static for f in chain
-                   if f in self._edges and self._edges[f].parent in chain)
+        return all(
+            self._edges[f].static
+            for f in chain
+            if f in self._edges and self._edges[f].parent in chain
+        )

@@ -22,9 +22,10 @@ import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
 from akfs_log.errors import InputError
-from akfs_log.frames import CameraModel, Frame, SourceRef
+from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_quaternions
 
 from .base import FrameSource
+from .options import SourceOptions
 
 log = logging.getLogger(__name__)
 
@@ -33,8 +34,13 @@ PRESETS = {
     "freiburg1": (517.3, 516.5, 318.6, 255.3, (0.2624, -0.9531, -0.0054, 0.0026, 1.1633)),
     "freiburg2": (520.9, 521.0, 325.1, 249.7, (0.2312, -0.7849, -0.0033, -0.0001, 0.9172)),
     "freiburg3": (535.4, 539.2, 320.1, 247.6, None),
-    "rgbd_bonn": (542.822841, 542.576870, 315.593520, 237.756098,
-                  (0.039903, -0.099343, -0.000730, -0.000144, 0.0)),
+    "rgbd_bonn": (
+        542.822841,
+        542.576870,
+        315.593520,
+        237.756098,
+        (0.039903, -0.099343, -0.000730, -0.000144, 0.0),
+    ),
 }
 ROS_DEFAULT = (525.0, 525.0, 319.5, 239.5, None)
 DEPTH_SCALE = 5000.0
@@ -43,8 +49,14 @@ MAX_GAP = 0.1  # s: a longer hole in the ground truth is not interpolated across
 # Bonn RGB-D Dynamic: the ground truth is the pose of the mocap marker body; the camera pose is
 # T_ros^-1 @ T_gt @ T_ros @ T_m (from the dataset's documentation)
 BONN_T_ROS = np.array([[-1.0, 0, 0, 0], [0, 0, 1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
-BONN_T_M_PUBLISHED = np.array([[1.0157, 0.1828, -0.2389, 0.0113], [0.0009, -0.8431, -0.6413, -0.0098],
-                               [-0.3009, 0.6147, -0.8085, 0.0111], [0, 0, 0, 1]])
+BONN_T_M_PUBLISHED = np.array(
+    [
+        [1.0157, 0.1828, -0.2389, 0.0113],
+        [0.0009, -0.8431, -0.6413, -0.0098],
+        [-0.3009, 0.6147, -0.8085, 0.0111],
+        [0, 0, 0, 1],
+    ]
+)
 
 
 def bonn_marker_to_sensor() -> np.ndarray:
@@ -131,27 +143,32 @@ def associate(a: list[int], b: list[int], max_diff_ns: int) -> list[tuple[int, i
 class PoseInterpolator:
     """Camera-to-world pose at any stamp from TUM ground-truth rows (ns stamps)."""
 
-    def __init__(self, stamps_ns: np.ndarray, poses7: np.ndarray, max_gap: float = MAX_GAP,
-                 name: str = "groundtruth.txt") -> None:
+    def __init__(
+        self,
+        stamps_ns: np.ndarray,
+        poses7: np.ndarray,
+        max_gap: float = MAX_GAP,
+        name: str = "groundtruth.txt",
+    ) -> None:
         if len(stamps_ns) < 2:
             raise InputError(f"{name}: needs at least two poses to interpolate")
         if np.any(np.diff(stamps_ns) <= 0):
             bad = int(np.argmax(np.diff(stamps_ns) <= 0)) + 1
             raise InputError(f"{name}: timestamps are not strictly increasing at pose {bad + 1}")
-        quats = poses7[:, 3:7]
-        norms = np.linalg.norm(quats, axis=1)
         if not np.all(np.isfinite(poses7)):
-            raise InputError(f"{name}: pose {int(np.argmax(~np.isfinite(poses7).all(1))) + 1} "
-                             "has NaN or infinite values")
-        if np.any(np.abs(norms - 1.0) > 1e-2):
-            bad = int(np.argmax(np.abs(norms - 1.0) > 1e-2))
-            raise InputError(f"{name}: quaternion of pose {bad + 1} has norm {norms[bad]:.4f}, "
-                             "far from 1")
+            raise InputError(
+                f"{name}: pose {int(np.argmax(~np.isfinite(poses7).all(1))) + 1} "
+                "has NaN or infinite values"
+            )
+        try:
+            quats = unit_quaternions(poses7[:, 3:7])
+        except ValueError as exc:
+            raise InputError(f"{name}: {exc}") from None
         self._ns = np.asarray(stamps_ns, dtype=np.int64)
         self.t = (stamps_ns - stamps_ns[0]).astype(np.float64) / 1e9
         self.t0 = int(stamps_ns[0])
         self.xyz = poses7[:, :3]
-        self.slerp = Slerp(self.t, Rotation.from_quat(quats / norms[:, None]))
+        self.slerp = Slerp(self.t, Rotation.from_quat(quats))
         self.max_gap = max_gap
 
     def __call__(self, stamp_ns: int) -> tuple[np.ndarray | None, str | None]:
@@ -178,8 +195,10 @@ class PoseInterpolator:
 def _safe_path(root: Path, relative: str, where: str) -> Path:
     rel = Path(relative)
     if rel.is_absolute() or ".." in rel.parts:
-        raise InputError(f"{where}: path {relative!r} leaves the dataset folder; only paths "
-                         "inside it are allowed")
+        raise InputError(
+            f"{where}: path {relative!r} leaves the dataset folder; only paths "
+            "inside it are allowed"
+        )
     return root / rel
 
 
@@ -188,20 +207,19 @@ class TumSource(FrameSource):
 
     format_name = "tum"
 
-    def __init__(self, path: str | Path, intrinsics: tuple[float, float, float, float] | None = None,
-                 depth_scale: float | None = None, max_time_diff: float = 0.02,
-                 max_gap: float = MAX_GAP, undistort: bool = False,
-                 bonn_correction: bool | None = None) -> None:
+    def __init__(self, path: str | Path, options: SourceOptions | None = None) -> None:
+        o = options or SourceOptions()
         self.root = Path(path)
         if not ((self.root / "rgb.txt").is_file() or (self.root / "associations.txt").is_file()):
             raise InputError(f"{self.root}: not a TUM folder (no rgb.txt)")
-        self.max_time_diff = max_time_diff
-        self.undistort = undistort
-        self.bonn = ("rgbd_bonn" in self.root.resolve().name) if bonn_correction is None else bonn_correction
+        self.max_time_diff = o.max_time_diff
+        self.undistort = o.undistort
+        bonn = o.bonn_correction
+        self.bonn = ("rgbd_bonn" in self.root.resolve().name) if bonn is None else bonn
         self._bonn_t_m = bonn_marker_to_sensor() if self.bonn else None
         self._maps = None
-        self._camera_source, fx, fy, cx, cy, dist, scale = self._intrinsics(intrinsics)
-        self.depth_scale = float(depth_scale or scale)
+        self._camera_source, fx, fy, cx, cy, dist, scale = self._intrinsics(o.intrinsics)
+        self.depth_scale = float(o.depth_scale or scale)
         self._fxy = (fx, fy, cx, cy, dist)
         self._pairs = self._associate()
         gt_path = self.root / "groundtruth.txt"
@@ -215,13 +233,15 @@ class TumSource(FrameSource):
                 raise InputError(f"{gt_path}:{number}: a pose value is not a number") from None
             if not all(np.isfinite(row)):
                 raise InputError(f"{gt_path}:{number}: pose has NaN or infinite values")
-            norm = float(np.linalg.norm(row[3:7]))
-            if abs(norm - 1.0) > 1e-2:
-                raise InputError(f"{gt_path}:{number}: quaternion norm {norm:.4f} is far from 1")
+            try:
+                unit_quaternions(row[3:7])
+            except ValueError as exc:
+                raise InputError(f"{gt_path}:{number}: {exc}") from None
             values.append(row)
         values = np.array(values, dtype=np.float64)
-        self._poses = PoseInterpolator(stamps, values.reshape(-1, 7), max_gap,
-                                       str(self.root / "groundtruth.txt"))
+        self._poses = PoseInterpolator(
+            stamps, values.reshape(-1, 7), MAX_GAP, str(self.root / "groundtruth.txt")
+        )
         self._reset_skips()
         self._camera: CameraModel | None = None
 
@@ -230,19 +250,29 @@ class TumSource(FrameSource):
         name = self.root.resolve().name
         if override is not None:
             fx, fy, cx, cy = override
-            return "--intrinsics", fx, fy, cx, cy, None, DEPTH_SCALE
+            return "the intrinsics option", fx, fy, cx, cy, None, DEPTH_SCALE
         if camera_json.is_file():
             try:
                 c = json.loads(camera_json.read_text())
-                return ("camera.json", float(c["fx"]), float(c["fy"]), float(c["cx"]),
-                        float(c["cy"]), c.get("distortion"), float(c.get("depth_scale", DEPTH_SCALE)))
+                return (
+                    "camera.json",
+                    float(c["fx"]),
+                    float(c["fy"]),
+                    float(c["cx"]),
+                    float(c["cy"]),
+                    c.get("distortion"),
+                    float(c.get("depth_scale", DEPTH_SCALE)),
+                )
             except (ValueError, KeyError, TypeError) as exc:
                 raise InputError(f"{camera_json}: not a valid camera file ({exc})") from None
         for key, (fx, fy, cx, cy, dist) in PRESETS.items():
             if key in name:
                 return f"preset {key}", fx, fy, cx, cy, dist, DEPTH_SCALE
-        log.warning("%s: unknown dataset, using the ROS default intrinsics 525, 525, 319.5, "
-                    "239.5; pass --intrinsics fx,fy,cx,cy if they are wrong", name)
+        log.warning(
+            "%s: unknown dataset, using the ROS default intrinsics 525, 525, 319.5, "
+            "239.5; pass --intrinsics fx,fy,cx,cy if they are wrong",
+            name,
+        )
         return "ROS default", *ROS_DEFAULT, DEPTH_SCALE
 
     def _associate(self) -> list[tuple[int, str, int, str]]:
@@ -264,10 +294,13 @@ class TumSource(FrameSource):
             stamps = [s for _, s, _ in rows]
             for k in range(1, len(stamps)):
                 if stamps[k] <= stamps[k - 1]:
-                    raise InputError(f"{self.root / name}:{rows[k][0]}: timestamp is not after "
-                                     "the previous one (duplicate or out of order)")
-        pairs = associate([s for _, s, _ in rgb], [s for _, s, _ in depth],
-                          round(self.max_time_diff * 1e9))
+                    raise InputError(
+                        f"{self.root / name}:{rows[k][0]}: timestamp is not after "
+                        "the previous one (duplicate or out of order)"
+                    )
+        pairs = associate(
+            [s for _, s, _ in rgb], [s for _, s, _ in depth], round(self.max_time_diff * 1e9)
+        )
         self._unmatched_rgb = len(rgb) - len(pairs)
         return [(rgb[i][1], rgb[i][2][0], depth[j][1], depth[j][2][0]) for i, j in pairs]
 
@@ -280,12 +313,19 @@ class TumSource(FrameSource):
 
     def describe(self) -> dict:
         fx, fy, cx, cy, dist = self._fxy
-        return {"format": "tum", "path": str(self.root), "pairs": len(self._pairs),
-                "unmatched_rgb": self._unmatched_rgb, "intrinsics": [fx, fy, cx, cy],
-                "distortion": list(dist) if dist else None, "undistort": self.undistort,
-                "intrinsics_source": self._camera_source, "depth_scale": self.depth_scale,
-                "pose_source": "groundtruth.txt (linear translation + SLERP)"
-                + (" with the Bonn marker-to-camera correction" if self.bonn else "")}
+        return {
+            "format": "tum",
+            "path": str(self.root),
+            "pairs": len(self._pairs),
+            "unmatched_rgb": self._unmatched_rgb,
+            "intrinsics": [fx, fy, cx, cy],
+            "distortion": list(dist) if dist else None,
+            "undistort": self.undistort,
+            "intrinsics_source": self._camera_source,
+            "depth_scale": self.depth_scale,
+            "pose_source": "groundtruth.txt (linear translation + SLERP)"
+            + (" with the Bonn marker-to-camera correction" if self.bonn else ""),
+        }
 
     def _bytes(self, relative: str, where: str) -> bytes:
         path = _safe_path(self.root, relative, where)
@@ -299,7 +339,9 @@ class TumSource(FrameSource):
     def _decode(self, data: bytes, relative: str, flags: int, where: str) -> np.ndarray:
         image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
         if image is None:
-            raise InputError(f"{where}: {relative} is not a readable PNG/JPEG (truncated or corrupt)")
+            raise InputError(
+                f"{where}: {relative} is not a readable PNG/JPEG (truncated or corrupt)"
+            )
         return image
 
     def _read(self, relative: str, flags: int, where: str) -> np.ndarray:
@@ -310,11 +352,14 @@ class TumSource(FrameSource):
         h, w = shape
         if self.undistort:
             if dist is None:
-                raise InputError(f"{self.root}: --undistort needs distortion coefficients, and "
-                                 f"{self._camera_source} has none")
+                raise InputError(
+                    f"{self.root}: `undistort` needs distortion coefficients, and "
+                    f"{self._camera_source} has none"
+                )
             K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
-            self._maps = cv2.initUndistortRectifyMap(K, np.array(dist), None, K, (w, h),
-                                                     cv2.CV_32FC1)
+            self._maps = cv2.initUndistortRectifyMap(
+                K, np.array(dist), None, K, (w, h), cv2.CV_32FC1
+            )
             return CameraModel(w, h, fx, fy, cx, cy, None)
         return CameraModel(w, h, fx, fy, cx, cy, tuple(dist) if dist is not None else None)
 
@@ -345,11 +390,15 @@ class TumSource(FrameSource):
             bgr = self._decode(rgb_bytes, rgb_rel, cv2.IMREAD_COLOR, str(self.root / "rgb.txt"))
             raw = self._read(depth_rel, cv2.IMREAD_UNCHANGED, str(self.root / "depth.txt"))
             if raw.ndim != 2 or raw.dtype != np.uint16:
-                raise InputError(f"{self.root / depth_rel}: depth must be a 16-bit single-channel "
-                                 f"PNG, got {raw.dtype} with shape {raw.shape}")
+                raise InputError(
+                    f"{self.root / depth_rel}: depth must be a 16-bit single-channel "
+                    f"PNG, got {raw.dtype} with shape {raw.shape}"
+                )
             if raw.shape != bgr.shape[:2]:
-                raise InputError(f"{self.root / depth_rel}: depth is {raw.shape[1]}x{raw.shape[0]} "
-                                 f"but {rgb_rel} is {bgr.shape[1]}x{bgr.shape[0]}")
+                raise InputError(
+                    f"{self.root / depth_rel}: depth is {raw.shape[1]}x{raw.shape[0]} "
+                    f"but {rgb_rel} is {bgr.shape[1]}x{bgr.shape[0]}"
+                )
             if self._camera is None:
                 self._camera = self._make_camera(raw.shape)
             if self._maps is not None:
@@ -358,10 +407,22 @@ class TumSource(FrameSource):
                 rgb_bytes = None  # the original bytes no longer describe the image
             depth = raw.astype(np.float32) / np.float32(self.depth_scale)
             fmt = "jpeg" if rgb_rel.lower().endswith((".jpg", ".jpeg")) else "png"
-            extra = {"rgb_bytes": rgb_bytes, "rgb_format": fmt if rgb_bytes else None,
-                     "depth_units": raw, "depth_scale": self.depth_scale}
-            source = SourceRef(rgb_topic=rgb_rel, rgb_log_time=rgb_ns, depth_topic=depth_rel,
-                               depth_log_time=depth_ns, extra=extra)
-            yield Frame(index, rgb_ns, cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB), depth, pose,
-                        self._camera, source)
+            source = SourceRef(
+                rgb_log_time=rgb_ns,
+                depth_log_time=depth_ns,
+                rgb_file=rgb_rel,
+                depth_file=depth_rel,
+                rgb_encoded=EncodedImage(rgb_bytes, fmt) if rgb_bytes else None,
+                depth_units=raw,
+                depth_scale=self.depth_scale,
+            )
+            yield Frame(
+                index,
+                rgb_ns,
+                cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
+                depth,
+                pose,
+                self._camera,
+                source,
+            )
             index += 1

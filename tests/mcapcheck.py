@@ -34,10 +34,14 @@ def check_indexes(path):
             assert opcode == Opcode.CHUNK and 9 + length == index.chunk_length
             chunk = Chunk.read(ReadDataStream(f))
             assert (chunk.message_start_time, chunk.message_end_time) == (
-                index.message_start_time, index.message_end_time)
+                index.message_start_time,
+                index.message_end_time,
+            )
             data = chunk.data
             if chunk.compression == "zstd":
-                data = zstandard.ZstdDecompressor().decompress(data, max_output_size=chunk.uncompressed_size)
+                data = zstandard.ZstdDecompressor().decompress(
+                    data, max_output_size=chunk.uncompressed_size
+                )
             elif chunk.compression == "lz4":
                 data = lz4.frame.decompress(data)
             assert chunk.uncompressed_crc in (0, zlib.crc32(data))  # 0: the writer gave none

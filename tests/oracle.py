@@ -66,8 +66,17 @@ def errors(cur, warped, mask):
     return photo, ssim
 
 
-def select(frames, alpha=0.7, beta=0.3, window=5, k=1.5, decay=0.95, decay_mode="refractory",
-           theta0=0.05, theta_init=0.15):
+def select(
+    frames,
+    alpha=0.7,
+    beta=0.3,
+    window=5,
+    k=1.5,
+    decay=0.95,
+    decay_mode="refractory",
+    theta0=0.05,
+    theta_init=0.15,
+):
     """Returns a list of dicts (one per frame) with the oracle's decision and figures."""
     out = []
     key = None
@@ -77,13 +86,24 @@ def select(frames, alpha=0.7, beta=0.3, window=5, k=1.5, decay=0.95, decay_mode=
         g = gray(frame.rgb)
         if t == 1:
             key = (frame, g)
-            out.append(dict(index=frame.index, keyframe=True, reference=None, error=0.0,
-                            photo=0.0, ssim=0.0, threshold=np.nan, mask_ratio=1.0,
-                            reason="first"))
+            out.append(
+                dict(
+                    index=frame.index,
+                    keyframe=True,
+                    reference=None,
+                    error=0.0,
+                    photo=0.0,
+                    ssim=0.0,
+                    threshold=np.nan,
+                    mask_ratio=1.0,
+                    reason="first",
+                )
+            )
             continue
         kf, kg = key
-        warped, mask = warp(kg, kf.depth, K_of(kf.camera), kf.pose, K_of(frame.camera),
-                            frame.pose, g.shape)
+        warped, mask = warp(
+            kg, kf.depth, K_of(kf.camera), kf.pose, K_of(frame.camera), frame.pose, g.shape
+        )
         photo, ssim = errors(g, warped, mask)
         e = alpha * photo + beta * ssim
         history.append(e)
@@ -100,10 +120,22 @@ def select(frames, alpha=0.7, beta=0.3, window=5, k=1.5, decay=0.95, decay_mode=
             if selected:
                 r = theta / decay
             r = decay * r
-        reason = "no-overlap" if no_overlap else ("error>threshold" if selected else "below-threshold")
-        out.append(dict(index=frame.index, keyframe=bool(selected), reference=kf.index, error=e,
-                        photo=photo, ssim=ssim, threshold=theta, mask_ratio=mask.mean(),
-                        reason=reason))
+        reason = (
+            "no-overlap" if no_overlap else ("error>threshold" if selected else "below-threshold")
+        )
+        out.append(
+            dict(
+                index=frame.index,
+                keyframe=bool(selected),
+                reference=kf.index,
+                error=e,
+                photo=photo,
+                ssim=ssim,
+                threshold=theta,
+                mask_ratio=mask.mean(),
+                reason=reason,
+            )
+        )
         if selected:
             key = (frame, g)
     return out

@@ -32,8 +32,11 @@ class _Msgs:
         self.ts = get_typestore(store)
         self.ros1 = store == Stores.ROS1_NOETIC
         if "tf2_msgs/msg/TFMessage" not in self.ts.types:  # not in rosbags' noetic store
-            self.ts.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms",
-                                                "tf2_msgs/msg/TFMessage"))
+            self.ts.register(
+                get_types_from_msg(
+                    "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
+                )
+            )
         t = self.ts.types
         self.Time, self.Header = t["builtin_interfaces/msg/Time"], t["std_msgs/msg/Header"]
         self.Image, self.Info = t["sensor_msgs/msg/Image"], t["sensor_msgs/msg/CameraInfo"]
@@ -52,8 +55,15 @@ class _Msgs:
     def image(self, ns, frame, array, encoding):
         h, w = array.shape[:2]
         data = np.ascontiguousarray(array).view(np.uint8).reshape(-1)
-        return self.Image(header=self.header(ns, frame), height=h, width=w, encoding=encoding,
-                          is_bigendian=0, step=data.size // h, data=data)
+        return self.Image(
+            header=self.header(ns, frame),
+            height=h,
+            width=w,
+            encoding=encoding,
+            is_bigendian=0,
+            step=data.size // h,
+            data=data,
+        )
 
     def compressed(self, ns, frame, bgr, fmt="png"):
         ok, buf = cv2.imencode("." + fmt, bgr)
@@ -63,8 +73,15 @@ class _Msgs:
         k = np.array([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1], float)
         p = np.array([cam.fx, 0, cam.cx, 0, 0, cam.fy, cam.cy, 0, 0, 0, 1, 0], float)
         roi = self.ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-        fields = dict(header=self.header(ns, frame), height=cam.height, width=cam.width,
-                      distortion_model="plumb_bob", binning_x=0, binning_y=0, roi=roi)
+        fields = dict(
+            header=self.header(ns, frame),
+            height=cam.height,
+            width=cam.width,
+            distortion_model="plumb_bob",
+            binning_x=0,
+            binning_y=0,
+            roi=roi,
+        )
         names = ("D", "K", "R", "P") if self.ros1 else ("d", "k", "r", "p")
         values = (np.zeros(5), k, np.eye(3).ravel(), p)
         return self.Info(**fields, **dict(zip(names, values)))
@@ -73,24 +90,37 @@ class _Msgs:
         transforms = []
         for ns, parent, child, T in items:
             q = quat(T)
-            tr = self.Tr(translation=self.V3(x=T[0, 3], y=T[1, 3], z=T[2, 3]),
-                         rotation=self.Q(x=q[0], y=q[1], z=q[2], w=q[3]))
-            transforms.append(self.TS(header=self.header(ns, parent), child_frame_id=child,
-                                      transform=tr))
+            tr = self.Tr(
+                translation=self.V3(x=T[0, 3], y=T[1, 3], z=T[2, 3]),
+                rotation=self.Q(x=q[0], y=q[1], z=q[2], w=q[3]),
+            )
+            transforms.append(
+                self.TS(header=self.header(ns, parent), child_frame_id=child, transform=tr)
+            )
         return self.TF(transforms=transforms)
 
     def serialize(self, msg):
-        return (self.ts.serialize_ros1 if self.ros1 else self.ts.serialize_cdr)(msg, msg.__msgtype__)
+        return (self.ts.serialize_ros1 if self.ros1 else self.ts.serialize_cdr)(
+            msg, msg.__msgtype__
+        )
 
 
-def robot_messages(frames, msgs: _Msgs, depth_encoding="16UC1", rgb_encoding="rgb8",
-                   compressed=False, depth_offset_ns=3_000_000):
+def robot_messages(
+    frames,
+    msgs: _Msgs,
+    depth_encoding="16UC1",
+    rgb_encoding="rgb8",
+    compressed=False,
+    depth_offset_ns=3_000_000,
+):
     """(topic, msgtype, log_time, message) of a camera on a robot: colour, aligned depth, camera
     info, /tf (map -> base_link at every image and between) and /tf_static."""
     out = []
     t0 = frames[0].timestamp_ns
-    static = [(t0, "base_link", "camera_link", T_BASE_LINK),
-              (t0, "camera_link", CAMERA, T_LINK_OPTICAL)]
+    static = [
+        (t0, "base_link", "camera_link", T_BASE_LINK),
+        (t0, "camera_link", CAMERA, T_LINK_OPTICAL),
+    ]
     out.append(("/tf_static", "tf2_msgs/msg/TFMessage", t0 - 1000, msgs.tf(static)))
     chain = T_BASE_LINK @ T_LINK_OPTICAL
     for f in frames:
@@ -98,22 +128,41 @@ def robot_messages(frames, msgs: _Msgs, depth_encoding="16UC1", rgb_encoding="rg
         base = f.pose @ np.linalg.inv(chain)
         out.append(("/tf", "tf2_msgs/msg/TFMessage", ns, msgs.tf([(ns, "map", "base_link", base)])))
         if compressed:
-            out.append(("/camera/color/image_raw/compressed", "sensor_msgs/msg/CompressedImage",
-                        ns + 500, msgs.compressed(ns, CAMERA, cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR))))
+            out.append(
+                (
+                    "/camera/color/image_raw/compressed",
+                    "sensor_msgs/msg/CompressedImage",
+                    ns + 500,
+                    msgs.compressed(ns, CAMERA, cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR)),
+                )
+            )
         else:
             rgb = f.rgb if rgb_encoding == "rgb8" else cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR)
-            out.append(("/camera/color/image_raw", "sensor_msgs/msg/Image", ns + 500,
-                        msgs.image(ns, CAMERA, rgb, rgb_encoding)))
+            out.append(
+                (
+                    "/camera/color/image_raw",
+                    "sensor_msgs/msg/Image",
+                    ns + 500,
+                    msgs.image(ns, CAMERA, rgb, rgb_encoding),
+                )
+            )
         dns = ns + depth_offset_ns
         if depth_encoding == "16UC1":
             mm = np.rint(f.depth * 1000).astype(np.uint16)
             depth = msgs.image(dns, CAMERA, mm, "16UC1")
         else:
             depth = msgs.image(dns, CAMERA, f.depth.astype(np.float32), "32FC1")
-        out.append(("/camera/aligned_depth_to_color/image_raw", "sensor_msgs/msg/Image", dns + 500,
-                    depth))
-        out.append(("/camera/color/camera_info", "sensor_msgs/msg/CameraInfo", ns + 600,
-                    msgs.info(ns, CAMERA, f.camera)))
+        out.append(
+            ("/camera/aligned_depth_to_color/image_raw", "sensor_msgs/msg/Image", dns + 500, depth)
+        )
+        out.append(
+            (
+                "/camera/color/camera_info",
+                "sensor_msgs/msg/CameraInfo",
+                ns + 600,
+                msgs.info(ns, CAMERA, f.camera),
+            )
+        )
     return sorted(out, key=lambda item: item[2])
 
 
@@ -158,20 +207,48 @@ def write_foxglove_mcap(path: Path, frames) -> Path:
         for fr in frames:
             ns = fr.timestamp_ns
             q = quat(fr.pose)
-            tf = FrameTransform(timestamp=ts(ns), parent_frame_id="world", child_frame_id="cam_optical_frame")
+            tf = FrameTransform(
+                timestamp=ts(ns), parent_frame_id="world", child_frame_id="cam_optical_frame"
+            )
             tf.translation.x, tf.translation.y, tf.translation.z = fr.pose[:3, 3]
             tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = q
             writer.write_message("/tf", tf, ns, ns)
             ok, buf = cv2.imencode(".png", cv2.cvtColor(fr.rgb, cv2.COLOR_RGB2BGR))
-            writer.write_message("/cam/color", CompressedImage(timestamp=ts(ns), frame_id="cam_optical_frame",
-                                                               data=buf.tobytes(), format="png"), ns, ns)
+            writer.write_message(
+                "/cam/color",
+                CompressedImage(
+                    timestamp=ts(ns), frame_id="cam_optical_frame", data=buf.tobytes(), format="png"
+                ),
+                ns,
+                ns,
+            )
             h, w = fr.depth.shape
-            writer.write_message("/cam/depth", RawImage(
-                timestamp=ts(ns + 2_000_000), frame_id="cam_optical_frame", width=w, height=h,
-                encoding="32FC1", step=4 * w, data=fr.depth.astype("<f4").tobytes()), ns + 2_000_000, ns)
+            writer.write_message(
+                "/cam/depth",
+                RawImage(
+                    timestamp=ts(ns + 2_000_000),
+                    frame_id="cam_optical_frame",
+                    width=w,
+                    height=h,
+                    encoding="32FC1",
+                    step=4 * w,
+                    data=fr.depth.astype("<f4").tobytes(),
+                ),
+                ns + 2_000_000,
+                ns,
+            )
             c = fr.camera
-            writer.write_message("/cam/calibration", CameraCalibration(
-                timestamp=ts(ns), frame_id="cam_optical_frame", width=c.width, height=c.height,
-                K=[c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1]), ns, ns)
+            writer.write_message(
+                "/cam/calibration",
+                CameraCalibration(
+                    timestamp=ts(ns),
+                    frame_id="cam_optical_frame",
+                    width=c.width,
+                    height=c.height,
+                    K=[c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1],
+                ),
+                ns,
+                ns,
+            )
         writer.finish()
     return path

@@ -5,12 +5,12 @@ import shutil
 
 import numpy as np
 import pytest
+import roswriters as rw
 from click.testing import CliRunner
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores
 
-import roswriters as rw
 from akfs_log.cli import main
 from akfs_log.synthetic import render_frames
 
@@ -29,8 +29,9 @@ def fails(*args, expect: list[str]):
 @pytest.fixture(scope="module")
 def tum(tmp_path_factory):
     root = tmp_path_factory.mktemp("bad") / "seq"
-    result = CliRunner().invoke(main, ["synth", str(root), "--frames", "5", "--size", "32x24",
-                                       "--quiet"])
+    result = CliRunner().invoke(
+        main, ["synth", str(root), "--frames", "5", "--size", "32x24", "--quiet"]
+    )
     assert result.exit_code == 0
     return root
 
@@ -41,6 +42,7 @@ def copy(tmp_path, tum):
         dst = tmp_path / "seq"
         shutil.copytree(tum, dst)
         return dst
+
     return make
 
 
@@ -54,8 +56,13 @@ def test_missing_file_named_in_rgb_txt(copy, tmp_path):
     root = copy()
     stamp = (root / "rgb.txt").read_text().splitlines()[4].split()[0]
     (root / "rgb" / f"{stamp}.png").unlink()
-    fails("convert", str(root), str(tmp_path / "o.mcap"), "--quiet",
-          expect=["rgb.txt", f"rgb/{stamp}.png not found"])
+    fails(
+        "convert",
+        str(root),
+        str(tmp_path / "o.mcap"),
+        "--quiet",
+        expect=["rgb.txt", f"rgb/{stamp}.png not found"],
+    )
     assert not (tmp_path / "o.mcap").exists()
 
 
@@ -63,17 +70,30 @@ def test_truncated_png(copy, tmp_path):
     root = copy()
     png = sorted((root / "depth").glob("*.png"))[2]
     png.write_bytes(png.read_bytes()[:60])
-    fails("convert", str(root), str(tmp_path / "o.mcap"), "--quiet",
-          expect=["depth.txt", png.name, "truncated or corrupt"])
+    fails(
+        "convert",
+        str(root),
+        str(tmp_path / "o.mcap"),
+        "--quiet",
+        expect=["depth.txt", png.name, "truncated or corrupt"],
+    )
 
 
 def test_truncated_mcap_is_refused_then_read_up_to_the_damage(tum, tmp_path):
     full = tmp_path / "full.mcap"
-    assert CliRunner().invoke(main, ["convert", str(tum), str(full), "--quiet",
-                                     "--chunk-size", "4096"]).exit_code == 0
+    assert (
+        CliRunner()
+        .invoke(main, ["convert", str(tum), str(full), "--quiet", "--chunk-size", "4096"])
+        .exit_code
+        == 0
+    )
     cut = tmp_path / "cut.mcap"
     cut.write_bytes(full.read_bytes()[: int(full.stat().st_size * 0.7)])
-    fails("inspect", str(cut), expect=["cut.mcap", "truncated", "messages were read", "--allow-truncated"])
+    fails(
+        "inspect",
+        str(cut),
+        expect=["cut.mcap", "truncated", "messages were read", "--allow-truncated"],
+    )
     result = CliRunner().invoke(main, ["inspect", str(cut), "--allow-truncated", "--json"])
     assert result.exit_code == 0, result.output
     import json
@@ -87,9 +107,15 @@ def ros_log(tmp_path, mutate):
     frames = [r.frame for r in render_frames("static", frames=3, size=(32, 24))]
     msgs = rw._Msgs(Stores.ROS2_HUMBLE)
     path = tmp_path / "bad"
-    items = [(topic, msgtype, log_time,
-              mutate(topic, msg, msgs, i) if msgtype == "sensor_msgs/msg/Image" else msg)
-             for i, (topic, msgtype, log_time, msg) in enumerate(rw.robot_messages(frames, msgs))]
+    items = [
+        (
+            topic,
+            msgtype,
+            log_time,
+            mutate(topic, msg, msgs, i) if msgtype == "sensor_msgs/msg/Image" else msg,
+        )
+        for i, (topic, msgtype, log_time, msg) in enumerate(rw.robot_messages(frames, msgs))
+    ]
     with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         rw.write_all(writer, msgs, items)
     return path
@@ -103,8 +129,15 @@ def test_unknown_encoding(tmp_path):
 
     path = ros_log(tmp_path, yuv)
     fails("inspect", str(path), expect=["no rgb image topics", "yuv422", "--rgb-topic"])
-    fails("convert", str(path), str(tmp_path / "o.mcap"), "--rgb-topic", "/camera/color/image_raw",
-          "--quiet", expect=["/camera/color/image_raw at log time", "unknown colour encoding 'yuv422'"])
+    fails(
+        "convert",
+        str(path),
+        str(tmp_path / "o.mcap"),
+        "--rgb-topic",
+        "/camera/color/image_raw",
+        "--quiet",
+        expect=["/camera/color/image_raw at log time", "unknown colour encoding 'yuv422'"],
+    )
 
 
 def test_data_length_differs_from_height_times_step(tmp_path):
@@ -113,19 +146,33 @@ def test_data_length_differs_from_height_times_step(tmp_path):
             msg.data = msg.data[:-7]
         return msg
 
-    fails("convert", str(ros_log(tmp_path, short)), str(tmp_path / "o.mcap"), "--quiet",
-          expect=["/camera/color/image_raw at log time", "expected height*step"])
+    fails(
+        "convert",
+        str(ros_log(tmp_path, short)),
+        str(tmp_path / "o.mcap"),
+        "--quiet",
+        expect=["/camera/color/image_raw at log time", "expected height*step"],
+    )
 
 
 def test_absurd_dimensions(tmp_path):
     def huge(topic, msg, msgs, i):
         if "depth" in topic:
-            return msgs.image(msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
-                              msg.header.frame_id, np.zeros((1, 20000), np.uint16), "16UC1")
+            return msgs.image(
+                msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec,
+                msg.header.frame_id,
+                np.zeros((1, 20000), np.uint16),
+                "16UC1",
+            )
         return msg
 
-    fails("convert", str(ros_log(tmp_path, huge)), str(tmp_path / "o.mcap"), "--quiet",
-          expect=["aligned_depth_to_color/image_raw at log time", "absurd image size 20000x1"])
+    fails(
+        "convert",
+        str(ros_log(tmp_path, huge)),
+        str(tmp_path / "o.mcap"),
+        "--quiet",
+        expect=["aligned_depth_to_color/image_raw at log time", "absurd image size 20000x1"],
+    )
 
 
 def test_duplicate_timestamps_in_tum_lists(copy, tmp_path):
@@ -141,8 +188,13 @@ def test_duplicate_header_stamps_in_a_ros_log(tmp_path):
             msg.header.stamp.sec, msg.header.stamp.nanosec = 1_700_000_000, 0
         return msg
 
-    fails("convert", str(ros_log(tmp_path, repeat)), str(tmp_path / "o.mcap"), "--quiet",
-          expect=["/camera/color/image_raw at log time", "duplicate"])
+    fails(
+        "convert",
+        str(ros_log(tmp_path, repeat)),
+        str(tmp_path / "o.mcap"),
+        "--quiet",
+        expect=["/camera/color/image_raw at log time", "duplicate"],
+    )
 
 
 def test_nan_pose(copy):
@@ -167,13 +219,19 @@ def test_nan_transform_in_tf(tmp_path):
             msg.transforms[0].transform.translation.x = float("nan")
     with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
         rw.write_all(writer, msgs, items)
-    fails("inspect", str(path), expect=[f"/tf at log time {frames[1].timestamp_ns}",
-                                        "map -> base_link", "NaN"])
+    fails(
+        "inspect",
+        str(path),
+        expect=[f"/tf at log time {frames[1].timestamp_ns}", "map -> base_link", "NaN"],
+    )
 
 
 def test_log_without_image_topics(shared_data):
-    fails("inspect", str(shared_data / "ros" / "nav2_turtlebot.mcap"),
-          expect=["nav2_turtlebot.mcap", "no image topics", "/odom"])
+    fails(
+        "inspect",
+        str(shared_data / "ros" / "nav2_turtlebot.mcap"),
+        expect=["nav2_turtlebot.mcap", "no image topics", "/odom"],
+    )
 
 
 def test_unknown_input_and_options_that_do_not_apply(tmp_path, tum):

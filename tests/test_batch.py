@@ -4,11 +4,11 @@ import json
 from pathlib import Path
 
 import pytest
+import roswriters as rw
 from click.testing import CliRunner
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
-import roswriters as rw
 from akfs_log.cli import main
 from akfs_log.synthetic import render_frames
 
@@ -23,11 +23,26 @@ def logs(tmp_path_factory):
     root = tmp_path_factory.mktemp("fleet") / "logs"
     root.mkdir()
     for i, scene in enumerate(("walking", "elevator")):
-        assert run("synth", root / f"tum{i}", "--scene", scene, "--frames", "25", "--size",
-                   "64x48", "--seed", i, "--quiet").exit_code == 0
+        assert (
+            run(
+                "synth",
+                root / f"tum{i}",
+                "--scene",
+                scene,
+                "--frames",
+                "25",
+                "--size",
+                "64x48",
+                "--seed",
+                i,
+                "--quiet",
+            ).exit_code
+            == 0
+        )
     for i in range(2):
-        frames = [r.frame for r in render_frames("fast-rotation", frames=25, size=(64, 48),
-                                                 seed=10 + i)]
+        frames = [
+            r.frame for r in render_frames("fast-rotation", frames=25, size=(64, 48), seed=10 + i)
+        ]
         bag = rw.write_rosbag2(root / f"bag{i}", frames)
         next(bag.glob("*.mcap")).rename(root / f"ros{i}.mcap")
         for p in bag.iterdir():
@@ -39,9 +54,12 @@ def logs(tmp_path_factory):
 def annotations(path):
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        return [(ch.topic, m.log_time, msg.SerializeToString())
-                for _, ch, m, msg in reader.iter_decoded_messages(
-                    topics=["/akfs/keyframe", "/akfs/error", "/akfs/threshold", "/akfs/mask"])]
+        return [
+            (ch.topic, m.log_time, msg.SerializeToString())
+            for _, ch, m, msg in reader.iter_decoded_messages(
+                topics=["/akfs/keyframe", "/akfs/error", "/akfs/threshold", "/akfs/mask"]
+            )
+        ]
 
 
 def manifest(out):
@@ -99,8 +117,9 @@ def test_resume_processes_only_what_is_missing(tmp_path, logs):
     lines = manifest(out)
     # simulate an interruption after two logs: their lines and outputs remain, the rest do not
     kept, lost = lines[:2], lines[2:]
-    (out / "manifest.jsonl").write_text("".join(json.dumps(line) + "\n" for line in kept)
-                                        + '{"input": "cut mid-li')
+    (out / "manifest.jsonl").write_text(
+        "".join(json.dumps(line) + "\n" for line in kept) + '{"input": "cut mid-li'
+    )
     for line in lost:
         Path(line["output"]).unlink()
     before = {line["output"]: Path(line["output"]).stat().st_mtime_ns for line in kept}

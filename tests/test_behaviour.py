@@ -80,8 +80,14 @@ CAM = CameraModel(8, 6, 5.0, 5.0, 3.5, 2.5)
     ],
 )
 def test_frame_validation_errors_are_clear(change, message):
-    args = dict(index=0, timestamp_ns=0, rgb=np.zeros((6, 8, 3), np.uint8),
-                depth=np.ones((6, 8), np.float32), pose=np.eye(4), camera=CAM)
+    args = dict(
+        index=0,
+        timestamp_ns=0,
+        rgb=np.zeros((6, 8, 3), np.uint8),
+        depth=np.ones((6, 8), np.float32),
+        pose=np.eye(4),
+        camera=CAM,
+    )
     args.update(change)
     with pytest.raises(InputError, match=message):
         Frame(**args)

@@ -1,8 +1,8 @@
 """The CLI surface of the core and the installed package's layout."""
 
 import subprocess
-from pathlib import Path
 import sys
+from pathlib import Path
 
 from click.testing import CliRunner
 
@@ -24,8 +24,12 @@ def test_demo_prints_a_selection_summary():
 
 def test_bad_option_value_exits_2_without_traceback(tmp_path):
     # outside the source tree, so `-m akfs_log` runs the installed package
-    result = subprocess.run([sys.executable, "-m", "akfs_log", "demo", "--theta0", "-1"],
-                            capture_output=True, text=True, cwd=tmp_path)
+    result = subprocess.run(
+        [sys.executable, "-m", "akfs_log", "demo", "--theta0", "-1"],
+        capture_output=True,
+        text=True,
+        cwd=tmp_path,
+    )
     assert result.returncode == 2
     assert "theta0" in result.stderr
     assert "Traceback" not in result.stderr + result.stdout
@@ -33,10 +37,13 @@ def test_bad_option_value_exits_2_without_traceback(tmp_path):
 
 def test_converters_is_a_subpackage_and_no_top_level_module_is_installed(tmp_path):
     # run outside the source tree, so only what is installed can be found
-    code = ("import importlib.util, akfs_log.converters as c; "
-            "print(importlib.util.find_spec('converters') is None, c.__name__)")
-    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
-                            text=True, check=True)
+    code = (
+        "import importlib.util, akfs_log.converters as c; "
+        "print(importlib.util.find_spec('converters') is None, c.__name__)"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
+    )
     assert result.stdout.split() == ["True", "akfs_log.converters"]
 
 
@@ -44,9 +51,12 @@ def test_the_source_tree_imports_like_the_installed_package(tmp_path):
     """A Ray worker started in the repository imports akfs_log from the source tree, where
     converters/ and samples/ sit beside akfs_log/ rather than inside it."""
     root = Path(__file__).resolve().parents[1]
-    code = (f"import sys; sys.path.insert(0, {str(root)!r}); import akfs_log, akfs_log.converters, "
-            "akfs_log.samples; print(akfs_log.converters.open_source.__module__, "
-            "akfs_log.samples.sample_path().name)")
-    result = subprocess.run([sys.executable, "-c", code], cwd=tmp_path, capture_output=True,
-                            text=True, check=True)
+    code = (
+        f"import sys; sys.path.insert(0, {str(root)!r}); import akfs_log, akfs_log.converters, "
+        "akfs_log.samples; print(akfs_log.converters.open_source.__module__, "
+        "akfs_log.samples.sample_path().name)"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
+    )
     assert result.stdout.split() == ["akfs_log.converters", "walking_160x120"]

@@ -8,6 +8,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import roswriters as rw
 from click.testing import CliRunner
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
@@ -16,7 +17,7 @@ from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores
 from scipy.spatial.transform import Rotation, Slerp
 
-import roswriters as rw
+from akfs_log import Frame
 from akfs_log.cli import main
 from akfs_log.converters import open_source
 from akfs_log.converters.mcap import McapLog
@@ -24,7 +25,6 @@ from akfs_log.converters.rosbag import RosbagLog
 from akfs_log.converters.roslike import read_tf
 from akfs_log.synthetic import Renderer, kinect_camera, render_frames
 from akfs_log.synthetic.scenes import scene_static
-from akfs_log import Frame
 
 
 @pytest.fixture(scope="module")
@@ -40,15 +40,19 @@ def assert_same_frames(got, want, depth_tol):
         np.testing.assert_allclose(g.pose, w.pose, atol=1e-6)
         assert g.timestamp_ns == w.timestamp_ns
         assert (g.camera.fx, g.camera.fy, g.camera.cx, g.camera.cy) == pytest.approx(
-            (w.camera.fx, w.camera.fy, w.camera.cx, w.camera.cy))
+            (w.camera.fx, w.camera.fy, w.camera.cx, w.camera.cy)
+        )
         assert g.source.rgb_topic and g.source.depth_topic and g.source.rgb_log_time
 
 
-@pytest.mark.parametrize("kind, kw, depth_tol", [
-    ("ros2-mcap", {}, 0.5e-3),                                           # 16UC1 mm
-    ("ros2-sqlite", {"depth_encoding": "32FC1", "rgb_encoding": "bgr8"}, 0.0),
-    ("ros1", {"compressed": True}, 0.5e-3),                              # PNG CompressedImage
-])
+@pytest.mark.parametrize(
+    "kind, kw, depth_tol",
+    [
+        ("ros2-mcap", {}, 0.5e-3),  # 16UC1 mm
+        ("ros2-sqlite", {"depth_encoding": "32FC1", "rgb_encoding": "bgr8"}, 0.0),
+        ("ros1", {"compressed": True}, 0.5e-3),  # PNG CompressedImage
+    ],
+)
 def test_rosbags_written_logs_give_back_the_frames(tmp_path, frames, kind, kw, depth_tol):
     if kind == "ros1":
         path = rw.write_rosbag1(tmp_path / "log.bag", frames, **kw)
@@ -68,8 +72,12 @@ def test_rosbags_written_logs_give_back_the_frames(tmp_path, frames, kind, kw, d
 def test_foxglove_protobuf_mcap_gives_back_the_frames(tmp_path, frames):
     path = rw.write_foxglove_mcap(tmp_path / "fox.mcap", frames)
     source = open_source(path)
-    assert source.describe()["roles"] == {"rgb": "/cam/color", "depth": "/cam/depth",
-                                          "camera_info": "/cam/calibration", "pose": "TF"}
+    assert source.describe()["roles"] == {
+        "rgb": "/cam/color",
+        "depth": "/cam/depth",
+        "camera_info": "/cam/calibration",
+        "pose": "TF",
+    }
     assert_same_frames(list(source), frames, 0.0)
 
 
@@ -84,13 +92,19 @@ def test_pose_topic_of_a_body_is_composed_with_static_tf(tmp_path, frames):
         q = Rotation.from_matrix(base[:3, :3]).as_quat()
         pose = t["geometry_msgs/msg/Pose"](
             position=t["geometry_msgs/msg/Point"](x=base[0, 3], y=base[1, 3], z=base[2, 3]),
-            orientation=t["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]))
+            orientation=t["geometry_msgs/msg/Quaternion"](x=q[0], y=q[1], z=q[2], w=q[3]),
+        )
         cov = t["geometry_msgs/msg/PoseWithCovariance"](pose=pose, covariance=np.zeros(36))
         zero = t["geometry_msgs/msg/Vector3"](x=0.0, y=0.0, z=0.0)
         twist = t["geometry_msgs/msg/TwistWithCovariance"](
-            twist=t["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=np.zeros(36))
-        odom = t["nav_msgs/msg/Odometry"](header=msgs.header(f.timestamp_ns, "odom"),
-                                          child_frame_id="base_link", pose=cov, twist=twist)
+            twist=t["geometry_msgs/msg/Twist"](linear=zero, angular=zero), covariance=np.zeros(36)
+        )
+        odom = t["nav_msgs/msg/Odometry"](
+            header=msgs.header(f.timestamp_ns, "odom"),
+            child_frame_id="base_link",
+            pose=cov,
+            twist=twist,
+        )
         items.append(("/odom", "nav_msgs/msg/Odometry", f.timestamp_ns, odom))
     items.sort(key=lambda m: m[2])
     with Ros2Writer(tmp_path / "odom", version=9, storage_plugin=StoragePlugin.MCAP) as writer:
@@ -114,8 +128,16 @@ def raw_transforms(path):
             for t in msg.transforms:
                 s = t.header.stamp.sec * 10**9 + t.header.stamp.nanosec
                 tr, q = t.transform.translation, t.transform.rotation
-                out.append((channel.topic, t.header.frame_id, t.child_frame_id, s,
-                            (tr.x, tr.y, tr.z), (q.x, q.y, q.z, q.w)))
+                out.append(
+                    (
+                        channel.topic,
+                        t.header.frame_id,
+                        t.child_frame_id,
+                        s,
+                        (tr.x, tr.y, tr.z),
+                        (q.x, q.y, q.z, q.w),
+                    )
+                )
     return out
 
 
@@ -137,9 +159,16 @@ def test_nav2_tf_resolves_map_to_the_camera_optical_frame(shared_data):
     path = shared_data / "ros" / "nav2_turtlebot.mcap"
     tf = read_tf(McapLog(path))
     camera = "oakd_rgb_camera_optical_frame"
-    assert tf.chain("map", camera) == ["map", "odom", "base_link", "shell_link",
-                                       "oakd_camera_bracket", "oakd_link",
-                                       "oakd_rgb_camera_frame", camera]
+    assert tf.chain("map", camera) == [
+        "map",
+        "odom",
+        "base_link",
+        "shell_link",
+        "oakd_camera_bracket",
+        "oakd_link",
+        "oakd_rgb_camera_frame",
+        camera,
+    ]
     transforms = raw_transforms(path)
     edges = list(zip(tf.chain("map", camera)[:-1], tf.chain("map", camera)[1:]))
     odom_stamps = sorted({r[3] for r in transforms if r[2] == "base_link"})
@@ -184,15 +213,23 @@ def test_realistic_robot_log_real_tf_with_rendered_camera(tmp_path, shared_data)
     src = shared_data / "ros" / "nav2_turtlebot.mcap"
     transforms = raw_transforms(src)
     camera = "oakd_rgb_camera_optical_frame"
-    chain = [("map", "odom"), ("odom", "base_link"), ("base_link", "shell_link"),
-             ("shell_link", "oakd_camera_bracket"), ("oakd_camera_bracket", "oakd_link"),
-             ("oakd_link", "oakd_rgb_camera_frame"), ("oakd_rgb_camera_frame", camera)]
+    chain = [
+        ("map", "odom"),
+        ("odom", "base_link"),
+        ("base_link", "shell_link"),
+        ("shell_link", "oakd_camera_bracket"),
+        ("oakd_camera_bracket", "oakd_link"),
+        ("oakd_link", "oakd_rgb_camera_frame"),
+        ("oakd_rgb_camera_frame", camera),
+    ]
     odom = sorted({r[3] for r in transforms if r[2] == "base_link"})
     amcl = sorted({r[3] for r in transforms if r[2] == "odom"})
-    stamps = [s for s in odom if amcl[0] < s < amcl[-1]][200:200 + 6 * 30:30]
+    stamps = [s for s in odom if amcl[0] < s < amcl[-1]][200 : 200 + 6 * 30 : 30]
 
     def interpolated(parent, child, stamp):  # independent of the project's TF buffer
-        rows = sorted((r for r in transforms if r[1] == parent and r[2] == child), key=lambda r: r[3])
+        rows = sorted(
+            (r for r in transforms if r[1] == parent and r[2] == child), key=lambda r: r[3]
+        )
         if rows[0][0] == "/tf_static":
             row = rows[-1]
             E = np.eye(4)
@@ -217,8 +254,16 @@ def test_realistic_robot_log_real_tf_with_rendered_camera(tmp_path, shared_data)
     frames = []
     for i, (s, pose) in enumerate(zip(stamps, poses)):
         rgb, depth, _ = renderer.render_view(pose, 0.0)
-        frames.append(Frame(i, s, np.clip(rgb, 0, 255).astype(np.uint8),
-                            np.where(depth < 7, depth, 0).astype(np.float32), pose, renderer.camera))
+        frames.append(
+            Frame(
+                i,
+                s,
+                np.clip(rgb, 0, 255).astype(np.uint8),
+                np.where(depth < 7, depth, 0).astype(np.float32),
+                pose,
+                renderer.camera,
+            )
+        )
     # the new log: raw CDR bytes of the real TF, plus images and camera info, by rosbags
     msgs = rw._Msgs(Stores.ROS2_HUMBLE)
     camera_items = [m for m in rw.robot_messages(frames, msgs) if not m[0].startswith("/tf")]
@@ -247,8 +292,11 @@ def rerun_cli(tmp_path_factory):
     exe = str(beside) if beside.exists() else shutil.which("rerun") or ""
     if not Path(exe).exists():
         pytest.fail("the rerun CLI (rerun-sdk) is not installed")
-    env = dict(os.environ, XDG_CONFIG_HOME=str(tmp_path_factory.mktemp("rerun-config")),
-               XDG_DATA_HOME=str(tmp_path_factory.mktemp("rerun-data")))
+    env = dict(
+        os.environ,
+        XDG_CONFIG_HOME=str(tmp_path_factory.mktemp("rerun-config")),
+        XDG_DATA_HOME=str(tmp_path_factory.mktemp("rerun-data")),
+    )
     subprocess.run([exe, "analytics", "disable"], env=env, check=True, capture_output=True)
     return exe, env
 
@@ -256,8 +304,20 @@ def rerun_cli(tmp_path_factory):
 @pytest.mark.parametrize("kind", ["tum", "ros2-mcap", "foxglove", "ros1", "rosbag2-sqlite"])
 def test_convert_output_reads_back_and_rerun_accepts_it(tmp_path, frames, rerun_cli, kind):
     if kind == "tum":
-        result = CliRunner().invoke(main, ["synth", str(tmp_path / "in"), "--frames", "8",
-                                           "--size", "64x48", "--seed", "2", "--quiet"])
+        result = CliRunner().invoke(
+            main,
+            [
+                "synth",
+                str(tmp_path / "in"),
+                "--frames",
+                "8",
+                "--size",
+                "64x48",
+                "--seed",
+                "2",
+                "--quiet",
+            ],
+        )
         assert result.exit_code == 0
         inp = tmp_path / "in"
     elif kind == "ros2-mcap":
@@ -277,8 +337,13 @@ def test_convert_output_reads_back_and_rerun_accepts_it(tmp_path, frames, rerun_
     assert_same_frames(back, original, 0.5 / scale + 1e-7)
     exe, env = rerun_cli
     rrd = tmp_path / "x.rrd"
-    run = subprocess.run([exe, "mcap", "convert", str(out), "-o", str(rrd)], env=env,
-                         capture_output=True, text=True, timeout=120)
+    run = subprocess.run(
+        [exe, "mcap", "convert", str(out), "-o", str(rrd)],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert run.returncode == 0, run.stderr
     assert rrd.stat().st_size > 0
     for entity in ("/camera/rgb", "/camera/depth", "/camera/calibration", "/tf"):

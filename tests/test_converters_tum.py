@@ -11,15 +11,23 @@ from click.testing import CliRunner
 from akfs_log import InputError
 from akfs_log.cli import main
 from akfs_log.converters import open_source
-from akfs_log.converters.tum import (BONN_T_M_PUBLISHED, BONN_T_ROS, PRESETS, TumSource, associate,
-                                     bonn_marker_to_sensor)
+from akfs_log.converters.tum import (
+    BONN_T_M_PUBLISHED,
+    BONN_T_ROS,
+    PRESETS,
+    TumSource,
+    associate,
+    bonn_marker_to_sensor,
+)
 
 
 @pytest.fixture(scope="module")
 def synth_folder(tmp_path_factory):
     root = tmp_path_factory.mktemp("tum") / "seq"
-    result = CliRunner().invoke(main, ["synth", str(root), "--scene", "slow-pan", "--frames", "6",
-                                       "--size", "64x48", "--quiet"])
+    result = CliRunner().invoke(
+        main,
+        ["synth", str(root), "--scene", "slow-pan", "--frames", "6", "--size", "64x48", "--quiet"],
+    )
     assert result.exit_code == 0
     return root
 
@@ -37,7 +45,10 @@ def write(path, lines):
 
 def test_association_takes_closest_pairs_first_and_each_stamp_once():
     ms = 1_000_000
-    assert associate([0, 33 * ms, 66 * ms], [5 * ms, 30 * ms, 100 * ms], 20 * ms) == [(0, 0), (1, 1)]
+    assert associate([0, 33 * ms, 66 * ms], [5 * ms, 30 * ms, 100 * ms], 20 * ms) == [
+        (0, 0),
+        (1, 1),
+    ]
     assert associate([0, 10 * ms], [6 * ms], 20 * ms) == [(1, 0)]  # 4 ms beats 6 ms
 
 
@@ -49,10 +60,18 @@ def test_pose_interpolation_is_linear_and_slerp(tmp_path, synth_folder):
     q0 = np.array([0, 0, 0, 1.0])
     q1 = np.array([0, np.sin(angle / 2), 0, np.cos(angle / 2)])  # 50 deg about y
     t0, t1 = t_img - 0.03, t_img + 0.05  # a = 0.375
-    write(root / "groundtruth.txt", ["# ground truth", "# file", "# timestamp tx ty tz qx qy qz qw",
-                                     f"{t0 - 5:.4f} 0 0 0 0 0 0 1", f"{t0:.4f} 1 2 3 " + " ".join(map(str, q0)),
-                                     f"{t1:.4f} 3 2 1 " + " ".join(map(str, q1)),
-                                     f"{t1 + 0.05:.4f} 3 2 1 " + " ".join(map(str, q1))])
+    write(
+        root / "groundtruth.txt",
+        [
+            "# ground truth",
+            "# file",
+            "# timestamp tx ty tz qx qy qz qw",
+            f"{t0 - 5:.4f} 0 0 0 0 0 0 1",
+            f"{t0:.4f} 1 2 3 " + " ".join(map(str, q0)),
+            f"{t1:.4f} 3 2 1 " + " ".join(map(str, q1)),
+            f"{t1 + 0.05:.4f} 3 2 1 " + " ".join(map(str, q1)),
+        ],
+    )
     source = TumSource(root)
     frames = list(source)
     assert source.skipped["ground-truth gap"] == 2  # the images inside the 5 s hole
@@ -61,8 +80,9 @@ def test_pose_interpolation_is_linear_and_slerp(tmp_path, synth_folder):
 
     d_img, d0, d1 = Decimal(rgb[2][0]), Decimal(f"{t0:.4f}"), Decimal(f"{t1:.4f}")
     a = float((d_img - d0) / (d1 - d0))
-    np.testing.assert_allclose(frame.pose[:3, 3], (1 - a) * np.array([1, 2, 3]) + a * np.array([3, 2, 1]),
-                               atol=1e-9)
+    np.testing.assert_allclose(
+        frame.pose[:3, 3], (1 - a) * np.array([1, 2, 3]) + a * np.array([3, 2, 1]), atol=1e-9
+    )
     # SLERP by hand: rotation about y by a * 50 degrees
     c, s = np.cos(a * angle), np.sin(a * angle)
     np.testing.assert_allclose(frame.pose[:3, :3], [[c, 0, s], [0, 1, 0], [-s, 0, c]], atol=1e-9)
@@ -98,8 +118,9 @@ def test_bonn_folders_get_the_marker_to_camera_correction(tmp_path, synth_folder
     corrected = list(open_source(bonn))
     assert next(iter(corrected)).camera.fx == PRESETS["rgbd_bonn"][0]
     for p, c in zip(plain, corrected):
-        np.testing.assert_allclose(c.pose, np.linalg.inv(BONN_T_ROS) @ p.pose @ BONN_T_ROS @ t_m,
-                                   atol=1e-12)
+        np.testing.assert_allclose(
+            c.pose, np.linalg.inv(BONN_T_ROS) @ p.pose @ BONN_T_ROS @ t_m, atol=1e-12
+        )
     forced = list(open_source(copy_as(synth_folder, tmp_path / "other"), bonn_correction=True))
     np.testing.assert_allclose(forced[0].pose, corrected[0].pose, atol=1e-12)
 
@@ -135,8 +156,11 @@ def test_associations_file_and_crlf_comments_are_read(tmp_path, synth_folder):
     root = copy_as(synth_folder, tmp_path / "seq", keep_camera=True)
     rgb = (root / "rgb.txt").read_text().splitlines()[3:]
     depth = (root / "depth.txt").read_text().splitlines()[3:]
-    (root / "rgb.txt").write_bytes(("# c\r\n# c\r\n# c\r\n" + "\r\n".join(
-        "  ".join(line.split()) for line in rgb) + "\r\n").encode())
+    (root / "rgb.txt").write_bytes(
+        (
+            "# c\r\n# c\r\n# c\r\n" + "\r\n".join("  ".join(line.split()) for line in rgb) + "\r\n"
+        ).encode()
+    )
     want = [f.timestamp_ns for f in TumSource(root)]
     write(root / "associations.txt", [f"{r} {d}" for r, d in zip(rgb, depth)][:4])
     got = [f.timestamp_ns for f in TumSource(root)]

@@ -9,9 +9,16 @@ from click.testing import CliRunner
 
 from akfs_log import AdaptiveSelector, CameraModel, Frame, SelectorConfig
 from akfs_log.cli import main
-from akfs_log.evaluation.metrics import (Sequence3D, build_cloud, calibrate, cloud_metrics,
-                                 dynamic_coverage, frame_points, prediction_errors)
-from akfs_log.selection.strategies import STRATEGIES, make_selector
+from akfs_log.evaluation.metrics import (
+    Sequence3D,
+    build_cloud,
+    cloud_metrics,
+    dynamic_coverage,
+    frame_points,
+    prediction_errors,
+)
+from akfs_log.selection.budget import calibrate
+from akfs_log.selection.registry import STRATEGIES, make_selector
 from akfs_log.synthetic import render_frames
 
 
@@ -27,8 +34,14 @@ def plane_frame(index, z=2.0, back=0.0, size=(40, 30)):
     cam = CameraModel(w, h, 30.0, 30.0, (w - 1) / 2, (h - 1) / 2)
     pose = np.eye(4)
     pose[2, 3] = -back
-    return Frame(index, index * 10**8, np.full((h, w, 3), 100, np.uint8),
-                 np.full((h, w), z, np.float32), pose, cam)
+    return Frame(
+        index,
+        index * 10**8,
+        np.full((h, w, 3), 100, np.uint8),
+        np.full((h, w), z, np.float32),
+        pose,
+        cam,
+    )
 
 
 def test_identical_clouds_are_at_distance_zero_and_a_plane_is_normal_consistent():
@@ -94,20 +107,25 @@ def test_budget_matching_lands_within_tolerance(scene, strategy):
     if strategy in ("uniform", "interval", "pose", "fixed-threshold"):
         assert gap <= tolerance, calibrated.params
     elif strategy == "overlap":  # keyframe choices cascade: the count is not monotone in tau
-        grid = [make_selector("overlap", tau=t).run(frames).keyframes
-                for t in np.linspace(0.5, 1.0, 51)]
+        grid = [
+            make_selector("overlap", tau=t).run(frames).keyframes for t in np.linspace(0.5, 1.0, 51)
+        ]
         assert gap <= max(min(abs(k - target) for k in grid), tolerance) + 1, calibrated.params
     else:
         # the paper's threshold rides along with the error, so theta0 cannot reach every budget:
         # the calibration must then find (about) the closest any theta0 on a fine grid reaches
-        grid = [make_selector(strategy, theta0=t).run(frames).keyframes
-                for t in np.linspace(0.0, 0.3, 31)]
+        grid = [
+            make_selector(strategy, theta0=t).run(frames).keyframes
+            for t in np.linspace(0.0, 0.3, 31)
+        ]
         best = min(abs(k - target) for k in grid)
         assert gap <= max(best, tolerance) + 1, (calibrated.params, grid)
 
 
-@pytest.mark.parametrize("name, config", [("photo-only", dict(alpha=1.0, beta=0.0)),
-                                          ("ssim-only", dict(alpha=0.0, beta=1.0))])
+@pytest.mark.parametrize(
+    "name, config",
+    [("photo-only", dict(alpha=1.0, beta=0.0)), ("ssim-only", dict(alpha=0.0, beta=1.0))],
+)
 def test_ablations_equal_the_core_with_their_weights(walking, name, config):
     frames, _ = walking
     got = make_selector(name).run(frames).decisions
@@ -152,21 +170,64 @@ def test_eval_end_to_end_on_two_short_scenes(tmp_path):
     inputs = []
     for scene in ("walking", "slow-pan"):
         folder = tmp_path / scene
-        assert CliRunner().invoke(main, ["synth", str(folder), "--scene", scene, "--frames", "30",
-                                         "--size", "64x48", "--quiet"]).exit_code == 0
+        assert (
+            CliRunner()
+            .invoke(
+                main,
+                [
+                    "synth",
+                    str(folder),
+                    "--scene",
+                    scene,
+                    "--frames",
+                    "30",
+                    "--size",
+                    "64x48",
+                    "--quiet",
+                ],
+            )
+            .exit_code
+            == 0
+        )
         inputs.append(str(folder))
     out = tmp_path / "results"
-    result = CliRunner().invoke(main, ["eval", *inputs, "--strategies", "adaptive,uniform,overlap",
-                                       "--target-kfcr", "80", "--out", str(out), "--quiet"])
+    result = CliRunner().invoke(
+        main,
+        [
+            "eval",
+            *inputs,
+            "--strategies",
+            "adaptive,uniform,overlap",
+            "--target-kfcr",
+            "80",
+            "--out",
+            str(out),
+            "--quiet",
+        ],
+    )
     assert result.exit_code == 0, result.output
     import csv
     import json
 
     rows = list(csv.DictReader(open(out / "results.csv")))
     assert len(rows) == 6
-    assert list(rows[0]) == ["sequence", "strategy", "frames", "keyframes", "kfcr", "dropped_l1",
-                             "dropped_psnr", "uncovered", "accuracy", "completeness", "chamfer",
-                             "normal_consistency", "coverage", "dynamic_coverage", "ms_per_frame"]
+    assert list(rows[0]) == [
+        "sequence",
+        "strategy",
+        "frames",
+        "keyframes",
+        "kfcr",
+        "dropped_l1",
+        "dropped_psnr",
+        "uncovered",
+        "accuracy",
+        "completeness",
+        "chamfer",
+        "normal_consistency",
+        "coverage",
+        "dynamic_coverage",
+        "ms_per_frame",
+    ]
     assert {r["strategy"] for r in rows} == {"adaptive", "uniform", "overlap"}
     assert len(json.loads((out / "results.json").read_text())) == 6
     for png in ("kfcr.png", "chamfer.png", "trace_walking.png", "trace_slow-pan.png"):

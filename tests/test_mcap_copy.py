@@ -9,9 +9,9 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, MessageIndex
 from mcap.stream_reader import StreamReader
 from mcap.writer import CompressionType, Writer
+from mcapcheck import check_indexes, chunks
 
 from akfs_log.sinks.mcap_copy import ChunkCopyWriter
-from mcapcheck import check_indexes, chunks
 
 
 @pytest.fixture
@@ -34,8 +34,10 @@ def source(tmp_path):
 
 def messages(path):
     with open(path, "rb") as f:
-        return sorted((c.topic, m.log_time, m.publish_time, m.sequence, m.data)
-                      for _, c, m in make_reader(f).iter_messages())
+        return sorted(
+            (c.topic, m.log_time, m.publish_time, m.sequence, m.data)
+            for _, c, m in make_reader(f).iter_messages()
+        )
 
 
 def test_copied_chunks_and_new_messages_read_back_whole(source, tmp_path):
@@ -48,8 +50,9 @@ def test_copied_chunks_and_new_messages_read_back_whole(source, tmp_path):
     input_channel = next(c.id for c in summary.channels.values() if c.topic == "/a")
     with open(out, "wb") as f:
         writer = ChunkCopyWriter(f, "zstd")
-        writer.start(header.profile, "akfs-log test", summary.schemas.values(),
-                     summary.channels.values())
+        writer.start(
+            header.profile, "akfs-log test", summary.schemas.values(), summary.channels.values()
+        )
         schema = writer.register_schema("note", "jsonschema", b"{}")
         notes = writer.register_channel("/note", "json", schema)
         chunk, indexes = None, []
@@ -80,11 +83,16 @@ def test_copied_chunks_and_new_messages_read_back_whole(source, tmp_path):
         reader = make_reader(f)
         assert reader.get_header().profile == "test"
         assert {c.topic: dict(c.metadata) for c in reader.get_summary().channels.values()} == {
-            "/a": {"k": "v"}, "/b": {}, "/note": {}}
+            "/a": {"k": "v"},
+            "/b": {},
+            "/note": {},
+        }
         assert [(m.name, dict(m.metadata)) for m in reader.iter_metadata()] == [
-            ("info", {"robot": "r1"})]
+            ("info", {"robot": "r1"})
+        ]
         assert [(a.name, a.data, a.log_time) for a in reader.iter_attachments()] == [
-            ("calib.yaml", b"fx: 1", 6)]
+            ("calib.yaml", b"fx: 1", 6)
+        ]
 
 
 def test_unknown_channels_are_refused():
@@ -101,7 +109,9 @@ def summary_of(tmp_path, **options):
     with open(path, "wb") as f:
         writer = Writer(f, **options)
         writer.start()
-        channel = writer.register_channel("/a", "json", writer.register_schema("s", "jsonschema", b"{}"))
+        channel = writer.register_channel(
+            "/a", "json", writer.register_schema("s", "jsonschema", b"{}")
+        )
         writer.add_message(channel, 1, b"{}", 1)
         writer.finish()
     with open(path, "rb") as f:

@@ -10,17 +10,18 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import roswriters as rw
 from click.testing import CliRunner
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
-
-import roswriters as rw
 from mcapcheck import check_indexes, chunks
+
 from akfs_log import AdaptiveSelector, ConfigError, SelectorConfig
+from akfs_log.app.process import annotate, process
+from akfs_log.app.specs import OutputOptions
 from akfs_log.cli import main
 from akfs_log.converters import open_source
-from akfs_log.app.process import process
-from akfs_log.selection.strategies import make_selector
+from akfs_log.selection.registry import make_selector
 from akfs_log.synthetic import render_frames
 
 
@@ -42,8 +43,27 @@ def foxglove_mcap(tmp_path_factory, frames):
 @pytest.fixture(scope="module")
 def tum_folder(tmp_path_factory):
     root = tmp_path_factory.mktemp("tum") / "seq"
-    assert CliRunner().invoke(main, ["synth", str(root), "--scene", "walking", "--frames", "40",
-                                     "--size", "64x48", "--seed", "4", "--quiet"]).exit_code == 0
+    assert (
+        CliRunner()
+        .invoke(
+            main,
+            [
+                "synth",
+                str(root),
+                "--scene",
+                "walking",
+                "--frames",
+                "40",
+                "--size",
+                "64x48",
+                "--seed",
+                "4",
+                "--quiet",
+            ],
+        )
+        .exit_code
+        == 0
+    )
     return root
 
 
@@ -71,8 +91,13 @@ def annotations(path):
     out = defaultdict(list)
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        topics = ["/akfs/keyframe", "/akfs/error", "/akfs/threshold", "/akfs/mask",
-                  "/akfs/keyframe_pose"]
+        topics = [
+            "/akfs/keyframe",
+            "/akfs/error",
+            "/akfs/threshold",
+            "/akfs/mask",
+            "/akfs/keyframe_pose",
+        ]
         for _, channel, message, decoded in reader.iter_decoded_messages(topics=topics):
             out[channel.topic].append((message.log_time, decoded))
     return out
@@ -97,7 +122,7 @@ def test_mcap_input_is_kept_whole_and_annotated_with_the_decisions(request, tmp_
     flags = [m for _, m in got["/akfs/keyframe"]]
     assert [f.is_keyframe for f in flags] == [d.is_keyframe for d in expected]
     assert [f.frame_index for f in flags] == [d.frame_index for d in expected]
-    assert [f.reason for f in flags] == [d.reason for d in expected]
+    assert [f.reason for f in flags] == [d.reason_text for d in expected]
     rgb_topic = open_source(inp).rgb.topic
     assert [t for t, _ in got["/akfs/keyframe"]] == [t for t, _ in before[rgb_topic]]
     assert [f.rgb_log_time for f in flags] == [t for t, _ in before[rgb_topic]]
@@ -111,7 +136,8 @@ def test_mcap_input_is_kept_whole_and_annotated_with_the_decisions(request, tmp_
     meta = metadata(out)["akfs"]
     assert meta["frames"] == str(len(expected)) and meta["param.theta0"] == "0.05"
     assert float(meta["kfcr"]) == pytest.approx(
-        100 * (1 - sum(d.is_keyframe for d in expected) / len(expected)), abs=1e-3)
+        100 * (1 - sum(d.is_keyframe for d in expected) / len(expected)), abs=1e-3
+    )
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["keyframe_indices"] == [d.frame_index for d in expected if d.is_keyframe]
     assert len(summary["keyframe_timestamps_ns"]) == len(summary["keyframe_indices"])
@@ -125,7 +151,9 @@ def test_keyframes_only_drops_exactly_the_non_keyframe_image_messages(tmp_path, 
     flags = [m for _, m in annotations(full)["/akfs/keyframe"]]
     keep_rgb = {f.rgb_log_time for f in flags if f.is_keyframe}
     keep_depth = {f.depth_log_time for f in flags if f.is_keyframe}
-    assert b["/camera/color/image_raw"] == [m for m in a["/camera/color/image_raw"] if m[0] in keep_rgb]
+    assert b["/camera/color/image_raw"] == [
+        m for m in a["/camera/color/image_raw"] if m[0] in keep_rgb
+    ]
     depth = "/camera/aligned_depth_to_color/image_raw"
     assert b[depth] == [m for m in a[depth] if m[0] in keep_depth]
     assert len(b["/camera/color/camera_info"]) == len(keep_rgb)
@@ -166,8 +194,9 @@ def test_tum_input_gets_the_convert_channels_and_skipped_frames_are_flagged(tmp_
     assert json.loads(metadata(out)["akfs"]["skipped_by_reason"]) == {"ground-truth gap": 5}
 
 
-@pytest.mark.parametrize("which, options", [("foxglove_mcap", []),
-                                            ("ros2_mcap", ["--compression", "none"])])
+@pytest.mark.parametrize(
+    "which, options", [("foxglove_mcap", []), ("ros2_mcap", ["--compression", "none"])]
+)
 def test_chunks_already_compressed_as_asked_are_copied_unchanged(request, tmp_path, which, options):
     """The fast copy: the input's chunks (compressed bytes and all) are in the output as they
     are, the annotations in chunks between them, and the result equals the message-by-message
@@ -190,8 +219,11 @@ def test_chunks_already_compressed_as_asked_are_copied_unchanged(request, tmp_pa
 @pytest.fixture(scope="module")
 def rerun_exe(tmp_path_factory):
     exe = Path(sys.executable).parent / "rerun"
-    env = {"XDG_CONFIG_HOME": str(tmp_path_factory.mktemp("cfg")),
-           "XDG_DATA_HOME": str(tmp_path_factory.mktemp("data")), "PATH": "/usr/bin:/bin"}
+    env = {
+        "XDG_CONFIG_HOME": str(tmp_path_factory.mktemp("cfg")),
+        "XDG_DATA_HOME": str(tmp_path_factory.mktemp("data")),
+        "PATH": "/usr/bin:/bin",
+    }
     subprocess.run([exe, "analytics", "disable"], env=env, check=True, capture_output=True)
     return exe, env
 
@@ -201,8 +233,13 @@ def test_rerun_converts_every_output(request, tmp_path, rerun_exe, which):
     out = tmp_path / "out.mcap"
     assert run("process", request.getfixturevalue(which), out, "--quiet").exit_code == 0
     exe, env = rerun_exe
-    result = subprocess.run([exe, "mcap", "convert", out, "-o", tmp_path / "x.rrd"], env=env,
-                            capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [exe, "mcap", "convert", out, "-o", tmp_path / "x.rrd"],
+        env=env,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 0, result.stderr
     assert "/akfs/keyframe" in result.stderr and "/akfs/mask" in result.stderr
 
@@ -214,11 +251,23 @@ def test_an_error_mid_write_leaves_no_output_and_an_old_one_untouched(tmp_path, 
         raise RuntimeError("simulated failure after writing")
 
     with pytest.raises(RuntimeError):
-        process(ros2_mcap, out, open_source(ros2_mcap), after_write=boom)
+        annotate(
+            ros2_mcap,
+            OutputOptions(out),
+            open_source(ros2_mcap),
+            make_selector("adaptive"),
+            after_write=boom,
+        )
     assert not out.exists() and not list(tmp_path.iterdir())
     out.write_bytes(b"old")
     with pytest.raises(RuntimeError):
-        process(ros2_mcap, out, open_source(ros2_mcap), force=True, after_write=boom)
+        annotate(
+            ros2_mcap,
+            OutputOptions(out, force=True),
+            open_source(ros2_mcap),
+            make_selector("adaptive"),
+            after_write=boom,
+        )
     assert out.read_bytes() == b"old" and list(tmp_path.iterdir()) == [out]
 
 
@@ -232,7 +281,7 @@ def test_existing_output_needs_force_and_output_cannot_be_the_input(tmp_path, ro
     result = run("process", out, out, "--quiet", "--force")
     assert result.exit_code == 2 and "is the input" in result.output
     with pytest.raises(ConfigError):
-        process(out, out, None, force=True)
+        process(out, OutputOptions(out, force=True))
 
 
 def test_export_round_trip(tmp_path, tum_folder):
@@ -267,8 +316,12 @@ def test_demo_writes_demo_out(tmp_path):
 
 def test_selector_options_reach_the_selector(tmp_path, ros2_mcap):
     out = tmp_path / "out.mcap"
-    assert run("process", ros2_mcap, out, "--quiet", "--theta0", "0.5",
-               "--strategy", "adaptive").exit_code == 0
+    assert (
+        run(
+            "process", ros2_mcap, out, "--quiet", "--theta0", "0.5", "--strategy", "adaptive"
+        ).exit_code
+        == 0
+    )
     flags = [m for _, m in annotations(out)["/akfs/keyframe"]]
     assert sum(f.is_keyframe for f in flags) == 1  # nothing beats 0.5
     assert metadata(out)["akfs"]["param.theta0"] == "0.5"
@@ -280,8 +333,18 @@ def test_selector_options_reach_the_selector(tmp_path, ros2_mcap):
 @pytest.mark.parametrize("strategy", ["uniform", "overlap", "adaptive+"])
 def test_process_with_other_strategies_and_a_target_kfcr(tmp_path, tum_folder, strategy):
     out = tmp_path / "out.mcap"
-    result = run("process", tum_folder, out, "--quiet", "--strategy", strategy,
-                 "--target-kfcr", "75", "--summary", tmp_path / "s.json")
+    result = run(
+        "process",
+        tum_folder,
+        out,
+        "--quiet",
+        "--strategy",
+        strategy,
+        "--target-kfcr",
+        "75",
+        "--summary",
+        tmp_path / "s.json",
+    )
     assert result.exit_code == 0, result.output
     summary = json.loads((tmp_path / "s.json").read_text())
     assert summary["strategy"] == strategy
@@ -297,8 +360,18 @@ def test_process_with_other_strategies_and_a_target_kfcr(tmp_path, tum_folder, s
 
 
 def test_guard_options_need_adaptive_plus(tmp_path, tum_folder):
-    result = run("process", tum_folder, tmp_path / "o.mcap", "--quiet", "--min-overlap", "0.3",
-                 "--strategy", "adaptive")
+    result = run(
+        "process",
+        tum_folder,
+        tmp_path / "o.mcap",
+        "--quiet",
+        "--min-overlap",
+        "0.3",
+        "--strategy",
+        "adaptive",
+    )
     assert result.exit_code == 2 and "adaptive+" in result.output
-    assert run("process", tum_folder, tmp_path / "o.mcap", "--quiet",
-               "--min-overlap", "0.3").exit_code == 0  # adaptive+ is the default
+    assert (
+        run("process", tum_folder, tmp_path / "o.mcap", "--quiet", "--min-overlap", "0.3").exit_code
+        == 0
+    )  # adaptive+ is the default

@@ -14,11 +14,24 @@ from mcap_protobuf.decoder import DecoderFactory
 from akfs_log.cli import main
 from akfs_log.converters import open_source
 
-ENTITIES = ["/world/camera", "/world/camera/rgb", "/world/camera/depth", "/debug/warped",
-            "/debug/residual", "/debug/ssim", "/debug/mask", "/events/keyframes",
-            "/world/trajectory", "/metrics/error", "/metrics/photo_error", "/metrics/ssim_error",
-            "/metrics/threshold", "/metrics/adaptive_threshold", "/metrics/window_mean",
-            "/metrics/mask_ratio"]
+ENTITIES = [
+    "/world/camera",
+    "/world/camera/rgb",
+    "/world/camera/depth",
+    "/debug/warped",
+    "/debug/residual",
+    "/debug/ssim",
+    "/debug/mask",
+    "/events/keyframes",
+    "/world/trajectory",
+    "/metrics/error",
+    "/metrics/photo_error",
+    "/metrics/ssim_error",
+    "/metrics/threshold",
+    "/metrics/adaptive_threshold",
+    "/metrics/window_mean",
+    "/metrics/mask_ratio",
+]
 
 
 def read_rrd(path):
@@ -45,16 +58,30 @@ def series(entity_columns, column="Scalars:scalars"):
 @pytest.fixture(scope="module")
 def seq(tmp_path_factory):
     root = tmp_path_factory.mktemp("rr") / "walk"
-    assert CliRunner().invoke(main, ["synth", str(root), "--frames", "40", "--size", "64x48",
-                                     "--quiet"]).exit_code == 0
+    assert (
+        CliRunner()
+        .invoke(main, ["synth", str(root), "--frames", "40", "--size", "64x48", "--quiet"])
+        .exit_code
+        == 0
+    )
     return root
 
 
 @pytest.fixture(scope="module")
 def processed(tmp_path_factory, seq):
     tmp = tmp_path_factory.mktemp("out")
-    result = CliRunner().invoke(main, ["process", str(seq), str(tmp / "out.mcap"), "--quiet",
-                                       "--rrd", str(tmp / "run.rrd"), "--rrd-points"])
+    result = CliRunner().invoke(
+        main,
+        [
+            "process",
+            str(seq),
+            str(tmp / "out.mcap"),
+            "--quiet",
+            "--rrd",
+            str(tmp / "run.rrd"),
+            "--rrd-points",
+        ],
+    )
     assert result.exit_code == 0, result.output
     return tmp / "out.mcap", tmp / "run.rrd"
 
@@ -63,8 +90,9 @@ def mcap_decisions(path):
     out = defaultdict(list)
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, ch, _, msg in reader.iter_decoded_messages(topics=["/akfs/keyframe", "/akfs/error",
-                                                                  "/akfs/threshold"]):
+        for _, ch, _, msg in reader.iter_decoded_messages(
+            topics=["/akfs/keyframe", "/akfs/error", "/akfs/threshold"]
+        ):
             out[ch.topic].append(msg)
     return out
 
@@ -80,8 +108,11 @@ def test_process_recording_has_every_entity_and_matches_the_mcap(processed, seq)
     got = series(data["/metrics/error"])
     assert [f for f, _ in got] == list(range(n))  # one value per frame
     np.testing.assert_allclose([v for _, v in got], [e.error for e in errors], rtol=1e-6)
-    np.testing.assert_allclose([v for _, v in series(data["/metrics/mask_ratio"])],
-                               [e.mask_ratio for e in errors], rtol=1e-6)
+    np.testing.assert_allclose(
+        [v for _, v in series(data["/metrics/mask_ratio"])],
+        [e.mask_ratio for e in errors],
+        rtol=1e-6,
+    )
     thresholds = [t.threshold for t in decisions["/akfs/threshold"]]
     got_t = series(data["/metrics/threshold"])
     assert [f for f, _ in got_t] == list(range(1, n))  # none for the first frame (nothing compared)
@@ -105,14 +136,17 @@ def test_process_recording_has_every_entity_and_matches_the_mcap(processed, seq)
 def test_rerun_verifies_the_recording(processed):
     _, rrd = processed
     exe = Path(sys.executable).parent / "rerun"
-    result = subprocess.run([exe, "rrd", "verify", rrd], capture_output=True, text=True, timeout=120)
+    result = subprocess.run(
+        [exe, "rrd", "verify", rrd], capture_output=True, text=True, timeout=120
+    )
     assert result.returncode == 0, result.stderr
 
 
 def test_view_records_the_chosen_time_range(tmp_path, seq):
     rrd = tmp_path / "view.rrd"
-    result = CliRunner().invoke(main, ["view", str(seq), "--rrd", str(rrd), "--quiet",
-                                       "--from", "0.5", "--to", "1.0"])
+    result = CliRunner().invoke(
+        main, ["view", str(seq), "--rrd", str(rrd), "--quiet", "--from", "0.5", "--to", "1.0"]
+    )
     assert result.exit_code == 0, result.output
     frames = [f for f, _ in series(read_rrd(rrd)["/metrics/error"])]
     assert frames == list(range(15, 31))  # 30 frames/s: t = 0.5 .. 1.0 s
@@ -120,9 +154,12 @@ def test_view_records_the_chosen_time_range(tmp_path, seq):
 
 
 def test_no_rerun_work_without_the_flags(tmp_path, seq):
-    code = ("import sys; from akfs_log.cli import main; "
-            f"main(['process', {str(seq)!r}, {str(tmp_path / 'o.mcap')!r}, '--quiet'], "
-            "standalone_mode=False); print('rerun' in sys.modules)")
-    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True,
-                            cwd=tmp_path, check=True)
+    code = (
+        "import sys; from akfs_log.cli import main; "
+        f"main(['process', {str(seq)!r}, {str(tmp_path / 'o.mcap')!r}, '--quiet'], "
+        "standalone_mode=False); print('rerun' in sys.modules)"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=True
+    )
     assert result.stdout.strip().splitlines()[-1] == "False"

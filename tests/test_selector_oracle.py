@@ -3,14 +3,14 @@
 import math
 
 import numpy as np
+import oracle
 import pytest
+from helpers import make_frame, pose_from, textured_rgb
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-import oracle
 from akfs_log import AdaptiveSelector, SelectorConfig
 from akfs_log.synthetic import render_frames
-from helpers import make_frame, pose_from, textured_rgb
 
 TOL = 1e-5
 
@@ -57,8 +57,10 @@ def sequences(draw):
         depth = rng.uniform(0.5, 4.0, (h, w))
         depth[rng.random((h, w)) < 0.1] = 0.0
         depth[rng.random((h, w)) < 0.05] = np.nan
-        step = pose_from(rng.normal(0, draw(st.sampled_from([0.0, 0.02, 0.2, 1.5])), 3),
-                         rng.normal(0, draw(st.sampled_from([0.0, 0.05, 0.5])), 3))
+        step = pose_from(
+            rng.normal(0, draw(st.sampled_from([0.0, 0.02, 0.2, 1.5])), 3),
+            rng.normal(0, draw(st.sampled_from([0.0, 0.05, 0.5])), 3),
+        )
         pose = pose @ step
         frames.append(make_frame(i, rgb, depth, pose))
     params = dict(

@@ -15,10 +15,10 @@ from akfs_log import AdaptiveSelector
 from akfs_log.cli import main
 from akfs_log.converters.tum import TumSource
 from akfs_log.selection.metrics import to_gray
+from akfs_log.selection.warp import warp_image
 from akfs_log.synthetic import Renderer, Scene, kinect_camera, kinect_sigma, render_frames
 from akfs_log.synthetic.scene import Geometry, look_pose
 from akfs_log.synthetic.scenes import ROOM_TEXTURES
-from akfs_log.selection.warp import warp_image
 
 
 def synth(out, *args):
@@ -52,7 +52,7 @@ def test_synth_writes_a_tum_folder_in_the_benchmark_formats(tmp_path):
             else:
                 assert img.dtype == np.uint16 and img.ndim == 2
                 metres = img[img > 0] / 5000.0
-                assert 0.4 <= metres.min() and metres.max() <= 7.0  # valid range, to the quantum
+                assert metres.min() >= 0.4 and metres.max() <= 7.0  # valid range, to the quantum
     rgb_t = np.array([float(s) for s, _ in rgb])
     depth_t = np.array([float(s) for s, _ in depth])
     offsets = np.abs(rgb_t - depth_t)
@@ -68,8 +68,13 @@ def test_synth_writes_a_tum_folder_in_the_benchmark_formats(tmp_path):
     assert {"fx", "fy", "cx", "cy", "width", "height", "depth_scale"} <= camera.keys()
     labels = (root / "truth" / "labels.csv").read_text().splitlines()
     assert labels[0].startswith("index,") and len(labels) == 13
-    assert {line.split(",")[3] for line in labels[1:]} <= {"static", "slow", "fast", "dynamic",
-                                                          "lighting"}
+    assert {line.split(",")[3] for line in labels[1:]} <= {
+        "static",
+        "slow",
+        "fast",
+        "dynamic",
+        "lighting",
+    }
     masks = sorted((root / "truth" / "masks").glob("*.png"))
     assert len(masks) == 12
     assert set(np.unique(cv2.imread(str(masks[-1]), cv2.IMREAD_UNCHANGED))) <= {0, 255}
@@ -77,14 +82,23 @@ def test_synth_writes_a_tum_folder_in_the_benchmark_formats(tmp_path):
 
 
 def digest(root: Path) -> dict:
-    return {str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
-            for p in sorted(root.rglob("*")) if p.is_file()}
+    return {
+        str(p.relative_to(root)): hashlib.sha256(p.read_bytes()).hexdigest()
+        for p in sorted(root.rglob("*"))
+        if p.is_file()
+    }
 
 
 def test_same_seed_gives_byte_identical_output(tmp_path):
-    a = synth(tmp_path / "a", "--scene", "elevator", "--frames", "6", "--size", "48x36", "--seed", "7")
-    b = synth(tmp_path / "b", "--scene", "elevator", "--frames", "6", "--size", "48x36", "--seed", "7")
-    c = synth(tmp_path / "c", "--scene", "elevator", "--frames", "6", "--size", "48x36", "--seed", "8")
+    a = synth(
+        tmp_path / "a", "--scene", "elevator", "--frames", "6", "--size", "48x36", "--seed", "7"
+    )
+    b = synth(
+        tmp_path / "b", "--scene", "elevator", "--frames", "6", "--size", "48x36", "--seed", "7"
+    )
+    c = synth(
+        tmp_path / "c", "--scene", "elevator", "--frames", "6", "--size", "48x36", "--seed", "8"
+    )
     assert digest(a) == digest(b)
     assert digest(a) != digest(c)
 
@@ -98,8 +112,9 @@ def test_existing_output_needs_force_and_bad_size_is_a_usage_error(tmp_path):
     assert not (tmp_path / "y").exists()
 
 
-@pytest.mark.parametrize("scene, k, t", [("slow-pan", 0, 20), ("walking", 10, 16),
-                                         ("tum-fr1-xyz", 0, 25)])
+@pytest.mark.parametrize(
+    "scene, k, t", [("slow-pan", 0, 20), ("walking", 10, 16), ("tum-fr1-xyz", 0, 25)]
+)
 def test_warping_with_true_depth_and_poses_reproduces_the_frame(scene, k, t, shared_data):
     options = {"trajectory_dir": shared_data / "trajectories"} if scene == "tum-fr1-xyz" else {}
     # 320x240: below that, nearest-pixel resampling of the textures alone costs ~0.03
@@ -117,8 +132,14 @@ def test_warping_with_true_depth_and_poses_reproduces_the_frame(scene, k, t, sha
 def wall_scene(distance: float, frames: int = 1) -> Scene:
     """A camera looking straight at the +y wall of an empty room from ``distance`` metres."""
     pose = look_pose((0.0, 4.0 - distance, 1.5), math.radians(90), 0.0)
-    return Scene("wall", (-4.0, -4.0, 0.0, 4.0, 4.0, 3.0), ROOM_TEXTURES,
-                 np.arange(frames) / 30.0, lambda t: pose.copy(), lambda t: Geometry())
+    return Scene(
+        "wall",
+        (-4.0, -4.0, 0.0, 4.0, 4.0, 3.0),
+        ROOM_TEXTURES,
+        np.arange(frames) / 30.0,
+        lambda t: pose.copy(),
+        lambda t: Geometry(),
+    )
 
 
 @pytest.mark.parametrize("distance", [1.0, 2.3, 3.2])
@@ -133,15 +154,18 @@ def test_depth_equals_the_analytic_distance_to_the_plane(distance):
 @pytest.mark.parametrize("distance", [1.0, 2.5, 4.0])
 def test_depth_noise_follows_the_kinect_axial_model(distance):
     renderer = Renderer(wall_scene(distance, frames=3), kinect_camera(160, 120), seed=1)
-    residuals = np.concatenate([(r.frame.depth - r.clean_depth)[r.frame.depth > 0] for r in renderer])
+    residuals = np.concatenate(
+        [(r.frame.depth - r.clean_depth)[r.frame.depth > 0] for r in renderer]
+    )
     assert abs(residuals.mean()) < 0.1 * kinect_sigma(distance)
     assert residuals.std() == pytest.approx(kinect_sigma(distance), rel=0.10)
 
 
 def test_rendered_poses_follow_the_real_tum_trajectory(shared_data):
     traj = shared_data / "trajectories"
-    rendered = list(render_frames("tum-fr1-xyz", frames=40, size=(32, 24), noise=False,
-                                  trajectory_dir=traj))
+    rendered = list(
+        render_frames("tum-fr1-xyz", frames=40, size=(32, 24), noise=False, trajectory_dir=traj)
+    )
     gt = np.loadtxt(traj / "freiburg1_xyz-groundtruth.txt")
     stamps = np.loadtxt(traj / "freiburg1_xyz-rgbdslam.txt")[:, 0]
     stamps = stamps[(stamps >= gt[0, 0]) & (stamps <= gt[-1, 0])][:40]
@@ -155,8 +179,9 @@ def test_rendered_poses_follow_the_real_tum_trajectory(shared_data):
 
 def keyframes_per_second(scene, frames):
     # 320x240: at 160x120 texture aliasing alone lifts a slow pan's error towards theta0
-    result = AdaptiveSelector().run(r.frame for r in render_frames(scene, frames=frames,
-                                                                   size=(320, 240)))
+    result = AdaptiveSelector().run(
+        r.frame for r in render_frames(scene, frames=frames, size=(320, 240))
+    )
     return (result.keyframes - 1) / (frames / 30.0), result
 
 
@@ -199,16 +224,44 @@ def test_box_culling_rectangles_hold_every_pixel_of_the_box():
     obj = np.empty((72, 96), np.int32)
     checked = 0
     for _ in range(60):
-        pose = look_pose(rng.uniform(-1, 1, 3) + (0, 0, 1.5), rng.uniform(-np.pi, np.pi),
-                         rng.uniform(-0.5, 0.5), rng.uniform(-0.3, 0.3))
+        pose = look_pose(
+            rng.uniform(-1, 1, 3) + (0, 0, 1.5),
+            rng.uniform(-np.pi, np.pi),
+            rng.uniform(-0.5, 0.5),
+            rng.uniform(-0.3, 0.3),
+        )
         rot = Rotation.from_rotvec(rng.normal(0, 1, 3)).as_matrix()
-        box = box_row(rng.uniform(-2.5, 2.5, 3) + (0, 0, 1.5), rng.uniform(0.05, 2.0, 3), "brick",
-                      obj=1, rotation=rot)[None]
-        raycast.render(pose[:3, :3].copy(), pose[:3, 3].copy(), cam.fx, cam.fy, cam.cx, cam.cy,
-                       96, 72, room, room_tex, box, *empty, texture_atlas(), np.array([0, 0, 1.0]),
-                       0.5, 1.0, rgb, depth, obj)
-        u0, u1, v0, v1 = raycast._box_rects(box, pose[:3, :3].copy(), pose[:3, 3].copy(), cam.fx,
-                                            cam.fy, cam.cx, cam.cy, 96, 72)[0]
+        box = box_row(
+            rng.uniform(-2.5, 2.5, 3) + (0, 0, 1.5),
+            rng.uniform(0.05, 2.0, 3),
+            "brick",
+            obj=1,
+            rotation=rot,
+        )[None]
+        raycast.render(
+            pose[:3, :3].copy(),
+            pose[:3, 3].copy(),
+            cam.fx,
+            cam.fy,
+            cam.cx,
+            cam.cy,
+            96,
+            72,
+            room,
+            room_tex,
+            box,
+            *empty,
+            texture_atlas(),
+            np.array([0, 0, 1.0]),
+            0.5,
+            1.0,
+            rgb,
+            depth,
+            obj,
+        )
+        u0, u1, v0, v1 = raycast._box_rects(
+            box, pose[:3, :3].copy(), pose[:3, 3].copy(), cam.fx, cam.fy, cam.cx, cam.cy, 96, 72
+        )[0]
         # every ray that meets the box, by a plain NumPy slab test (no culling)
         v, u = np.mgrid[0:72, 0:96]
         rays = np.stack([(u - cam.cx) / cam.fx, (v - cam.cy) / cam.fy, np.ones_like(u, float)], -1)
@@ -230,8 +283,17 @@ def test_box_culling_rectangles_hold_every_pixel_of_the_box():
 
 def test_any_tum_trajectory_file_and_the_corridor_walk(tmp_path, shared_data):
     traj = shared_data / "trajectories" / "freiburg1_xyz-groundtruth.txt"
-    out = synth(tmp_path / "t", "--scene", "trajectory", "--trajectory", str(traj), "--frames",
-                "5", "--size", "32x24")
+    out = synth(
+        tmp_path / "t",
+        "--scene",
+        "trajectory",
+        "--trajectory",
+        str(traj),
+        "--frames",
+        "5",
+        "--size",
+        "32x24",
+    )
     rgb = parse_list(out / "rgb.txt")
     gt = np.loadtxt(traj)
     assert float(rgb[0][0]) == pytest.approx(gt[0, 0], abs=1e-6)  # 30 Hz from the first pose
@@ -245,8 +307,9 @@ def test_any_tum_trajectory_file_and_the_corridor_walk(tmp_path, shared_data):
 
 def test_motion_blur_smooths_fast_motion_only():
     def sharpness(scene, blur):
-        frame = list(render_frames(scene, frames=3, size=(160, 120), noise=False,
-                                   motion_blur=blur))[2].frame
+        frame = list(
+            render_frames(scene, frames=3, size=(160, 120), noise=False, motion_blur=blur)
+        )[2].frame
         gray = to_gray(frame.rgb)
         return np.abs(np.diff(gray, axis=1)).mean()
 

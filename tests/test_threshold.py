@@ -4,10 +4,10 @@ import math
 
 import numpy as np
 import pytest
+from helpers import make_frame, pose_from, textured_rgb
 
 from akfs_log import AdaptiveSelector, SelectorConfig
 from akfs_log.selection.threshold import MomentumThreshold
-from helpers import make_frame, pose_from, textured_rgb
 
 
 def make(mode="refractory", **kw):
@@ -115,7 +115,11 @@ def test_first_frame_and_no_overlap_decisions():
     ]
     d = AdaptiveSelector(SelectorConfig()).run(frames).decisions
     assert (d[0].is_keyframe, d[0].reason, d[0].error, d[0].reference_keyframe_index) == (
-        True, "first", 0.0, None)
+        True,
+        "first",
+        0.0,
+        None,
+    )
     assert (d[1].is_keyframe, d[1].reason) == (False, "below-threshold")
     assert d[1].error == pytest.approx(0.0, abs=1e-6)
     assert (d[2].is_keyframe, d[2].reason, d[2].mask_ratio) == (True, "no-overlap", 0.0)

@@ -2,10 +2,10 @@
 
 import numpy as np
 import pytest
+from helpers import pose_from, textured_rgb
 
 from akfs_log import CameraModel
 from akfs_log.selection.warp import warp_image
-from helpers import pose_from, textured_rgb
 
 H, W = 48, 64
 CAM = CameraModel(W, H, 50.0, 50.0, (W - 1) / 2, (H - 1) / 2)
@@ -36,7 +36,7 @@ def test_lateral_translation_shifts_by_fx_tx_over_z(tx, z):
         assert mask[:, : W - s].all() and not mask[:, W - s :].any()
     else:
         np.testing.assert_array_equal(warped[:, -s:], img[:, : W + s])
-        assert mask[:, -s:].all() and not mask[:, : -s].any()
+        assert mask[:, -s:].all() and not mask[:, :-s].any()
 
 
 def test_pure_rotation_needs_no_depth():

@@ -12,32 +12,27 @@ import glob
 import json
 import os
 import time
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
 
+from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
 from ..errors import ConfigError, InputError
-
-LOG_SUFFIXES = (".mcap", ".bag")
+from ..selection.registry import StrategySpec
+from .specs import CHUNK_SIZE, BatchOptions, OutputOptions
 
 
 @dataclass(frozen=True)
 class Job:
+    """One log of a batch: exactly what ``process`` would be given."""
+
     input: str
     output: str
-    source_options: dict = field(default_factory=dict)
-    strategy: str = "adaptive+"
-    strategy_params: dict = field(default_factory=dict)
-    config: dict = field(default_factory=dict)
+    source: SourceOptions = field(default_factory=SourceOptions)
+    strategy: StrategySpec = field(default_factory=StrategySpec)
     keyframes_only: bool = False
     compression: str = "zstd"
-    chunk_size: int = 4 << 20
-    target_kfcr: float | None = None
-
-
-def _is_log_folder(path: Path) -> bool:
-    return (path / "rgb.txt").is_file() or (path / "associations.txt").is_file() or (
-        path / "metadata.yaml").is_file()
+    chunk_size: int = CHUNK_SIZE
 
 
 def find_logs(inputs: Iterable[str]) -> list[Path]:
@@ -51,12 +46,12 @@ def find_logs(inputs: Iterable[str]) -> list[Path]:
             path = Path(match)
             if not path.exists():
                 raise InputError(f"{path}: no such file or folder")
-            if path.is_file() or _is_log_folder(path):
+            if path.is_file() or is_log_folder(path):
                 found.append(path)
                 continue
             for root, dirs, files in os.walk(path):
                 here = Path(root)
-                log_dirs = sorted(d for d in dirs if _is_log_folder(here / d))
+                log_dirs = sorted(d for d in dirs if is_log_folder(here / d))
                 found += [here / d for d in log_dirs]
                 dirs[:] = sorted(d for d in dirs if d not in log_dirs)
                 found += [here / f for f in sorted(files) if f.endswith(LOG_SUFFIXES)]
@@ -74,9 +69,13 @@ def output_paths(logs: list[Path], out_dir: Path) -> list[Path]:
     outs = []
     for log in logs:
         rel = log.relative_to(common)
-        out = (out_dir / rel).with_suffix(".mcap") if log.is_file() else out_dir / (str(rel) + ".mcap")
+        out = (
+            (out_dir / rel).with_suffix(".mcap")
+            if log.is_file()
+            else out_dir / (str(rel) + ".mcap")
+        )
         if Path(os.path.abspath(out)) in set(logs) or out.resolve() in {p.resolve() for p in logs}:
-            raise ConfigError(f"{out} would overwrite an input; choose another --out-dir")
+            raise ConfigError(f"{out} would overwrite an input; choose another `out_dir`")
         outs.append(out)
     if len(set(outs)) != len(outs):
         raise ConfigError("two inputs map to the same output name; give them distinct names")
@@ -90,7 +89,9 @@ def input_signature(path: Path) -> tuple[int, float]:
         st = path.stat()
         return st.st_size, st.st_mtime
     files = [p for p in path.rglob("*") if p.is_file()]
-    return sum(p.stat().st_size for p in files), max((p.stat().st_mtime for p in files), default=0.0)
+    return sum(p.stat().st_size for p in files), max(
+        (p.stat().st_mtime for p in files), default=0.0
+    )
 
 
 def is_complete_mcap(path: Path) -> bool:
@@ -106,34 +107,34 @@ def is_complete_mcap(path: Path) -> bool:
 
 def process_one(job: Job) -> dict:
     """One log through the ``process`` code path; never raises for a bad log (it is reported)."""
-    from ..converters import open_source
     from .process import process
-    from ..selection.selector import SelectorConfig
-    from ..selection.strategies import make_selector
 
     start = time.perf_counter()
     size, mtime = input_signature(Path(job.input))
     line = {"input": job.input, "output": job.output, "input_bytes": size, "input_mtime": mtime}
     try:
         Path(job.output).parent.mkdir(parents=True, exist_ok=True)
-        config = SelectorConfig(**job.config)
-        params = dict(job.strategy_params)
-        if job.target_kfcr is not None:
-            from ..evaluation.metrics import calibrate
-
-            frames = list(open_source(job.input, **job.source_options))
-            target = max(1, round(len(frames) * (1 - job.target_kfcr / 100)))
-            params.update(calibrate(job.strategy, frames, target, config).params)
-            del frames
-        source = open_source(job.input, **job.source_options)
-        selector = make_selector(job.strategy, config, **params)
-        summary = process(Path(job.input), Path(job.output), source, selector, job.keyframes_only,
-                          job.compression, job.chunk_size, force=True, strategy_params=params)
-        line.update(status="ok", frames=summary.frames, keyframes=summary.keyframes,
-                    kfcr=round(summary.kfcr, 4), output_bytes=summary.output_bytes, error=None)
-    except Exception as exc:  # noqa: BLE001 - one bad log must not stop the batch; it is reported
-        line.update(status="failed", frames=0, keyframes=0, kfcr=None, output_bytes=0,
-                    error=f"{type(exc).__name__}: {exc}")
+        output = OutputOptions(
+            Path(job.output), job.keyframes_only, job.compression, job.chunk_size, force=True
+        )
+        summary = process(Path(job.input), output, job.source, job.strategy)
+        line.update(
+            status="ok",
+            frames=summary.frames,
+            keyframes=summary.keyframes,
+            kfcr=round(summary.kfcr, 4),
+            output_bytes=summary.output_bytes,
+            error=None,
+        )
+    except Exception as exc:
+        line.update(
+            status="failed",
+            frames=0,
+            keyframes=0,
+            kfcr=None,
+            output_bytes=0,
+            error=f"{type(exc).__name__}: {exc}",
+        )
     line["seconds"] = round(time.perf_counter() - start, 3)
     return line
 
@@ -155,25 +156,29 @@ def resumable(job: Job, previous: dict | None) -> bool:
     if not previous or previous.get("status") not in ("ok", "skipped"):
         return False
     size, mtime = input_signature(Path(job.input))
-    return (previous.get("input_bytes") == size and previous.get("input_mtime") == mtime
-            and is_complete_mcap(Path(job.output)))
+    return (
+        previous.get("input_bytes") == size
+        and previous.get("input_mtime") == mtime
+        and is_complete_mcap(Path(job.output))
+    )
 
 
 def _worker_init(threads: int) -> None:
     """Each local worker gets its share of the cores for numba's parallel loops."""
-    import numba
+    from ..jit import numba
 
     numba.set_num_threads(max(1, threads))
 
 
 def run_local(jobs: list[Job], workers: int) -> Iterable[dict]:
-    from concurrent.futures import ProcessPoolExecutor, as_completed
     import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
 
     threads = max(1, (os.cpu_count() or 1) // max(workers, 1))
     context = multiprocessing.get_context("spawn")  # no forked numba/OpenMP state
-    with ProcessPoolExecutor(workers, mp_context=context, initializer=_worker_init,
-                             initargs=(threads,)) as pool:
+    with ProcessPoolExecutor(
+        workers, mp_context=context, initializer=_worker_init, initargs=(threads,)
+    ) as pool:
         futures = [pool.submit(process_one, job) for job in jobs]
         try:
             for future in as_completed(futures):
@@ -190,14 +195,15 @@ def run_ray(jobs: list[Job], workers: int | None, address: str | None) -> Iterab
     try:
         import ray
     except ImportError:
-        raise ConfigError("--engine ray needs the ray extra: pip install 'akfs-log[ray]'") from None
+        raise ConfigError("`engine` ray needs the ray extra: pip install 'akfs-log[ray]'") from None
     started = False
     if not ray.is_initialized():
         if address:
             ray.init(address=address, include_dashboard=False, log_to_driver=False)
         else:
-            ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False,
-                     log_to_driver=False)
+            ray.init(
+                num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False
+            )
         started = True
     remote = ray.remote(num_cpus=1)(process_one)
     pending = [remote.remote(job) for job in jobs]
@@ -214,31 +220,50 @@ def run_ray(jobs: list[Job], workers: int | None, address: str | None) -> Iterab
             ray.shutdown()
 
 
-def run_batch(jobs: list[Job], out_dir: Path, engine: str = "local", workers: int | None = None,
-              ray_address: str | None = None, resume: bool = False,
-              on_result: Callable[[dict], None] | None = None) -> list[dict]:
+def plan(
+    inputs: Iterable[str],
+    out_dir: Path,
+    source: SourceOptions,
+    strategy: StrategySpec,
+    keyframes_only: bool = False,
+    compression: str = "zstd",
+    chunk_size: int = CHUNK_SIZE,
+) -> list[Job]:
+    """One job per log found in ``inputs``, its output under ``out_dir``. A strategy that cannot
+    be built fails here, not in every worker."""
+    strategy.build()
+    OutputOptions(out_dir / "check.mcap", keyframes_only, compression, chunk_size)
+    logs = find_logs(inputs)
+    return [
+        Job(str(log), str(out), source, strategy, keyframes_only, compression, chunk_size)
+        for log, out in zip(logs, output_paths(logs, out_dir), strict=True)
+    ]
+
+
+def run_batch(jobs: list[Job], options: BatchOptions) -> Iterator[dict]:
+    """Runs ``jobs``; yields each log's manifest line as it is appended (``resume``: logs done
+    before come back as ``skipped``)."""
+    out_dir = Path(options.out_dir or ".")
     out_dir.mkdir(parents=True, exist_ok=True)
     manifest = out_dir / "manifest.jsonl"
-    previous = read_manifest(manifest) if resume else {}
-    results, todo = [], []
+    previous = read_manifest(manifest) if options.resume else {}
+    todo = []
     for job in jobs:
-        if resume and resumable(job, previous.get(job.input)):
+        if options.resume and resumable(job, previous.get(job.input)):
             line = dict(previous[job.input], status="skipped")
-            results.append(line)
             _append(manifest, line)
-            if on_result:
-                on_result(line)
+            yield line
         else:
             todo.append(job)
-    workers = workers or os.cpu_count() or 1
+    workers = options.workers or os.cpu_count() or 1
     if todo:
-        stream = run_ray(todo, workers, ray_address) if engine == "ray" else run_local(todo, workers)
+        if options.engine == "ray":
+            stream = run_ray(todo, workers, options.ray_address)
+        else:
+            stream = run_local(todo, workers)
         for line in stream:
-            results.append(line)
             _append(manifest, line)
-            if on_result:
-                on_result(line)
-    return results
+            yield line
 
 
 def _append(manifest: Path, line: dict) -> None:

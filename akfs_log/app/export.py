@@ -2,16 +2,17 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
+from ..converters import open_source
+from ..errors import InputError
+from ..progress import NO_PROGRESS, Progress
 from ..sinks import annotations as A
 from ..sinks.atomic import atomic_dir
-from ..errors import InputError
 from ..sinks.tum_out import DEPTH_FACTOR, TumWriter, pose_line_of, stamp_text
 
 
@@ -30,11 +31,13 @@ def keyframe_log_times(path: Path) -> set[int]:
     return times
 
 
-def export_keyframes(annotated: Path, out_dir: Path, force: bool = False,
-                     progress: Callable[[], None] | None = None) -> int:
-    from ..converters import open_source
-
+def export_keyframes(
+    annotated: Path, out_dir: Path, force: bool = False, progress: Progress = NO_PROGRESS
+) -> int:
+    """``akfs-log export``: the keyframes of an annotated MCAP as a TUM-layout folder; returns
+    their number."""
     annotated = Path(annotated)
+    progress.start(f"export: {annotated.name}")
     wanted = keyframe_log_times(annotated)
     source = open_source(annotated)
     n = 0
@@ -44,18 +47,21 @@ def export_keyframes(annotated: Path, out_dir: Path, force: bool = False,
         for frame in source:
             if frame.source.rgb_log_time not in wanted:
                 continue
-            extra = frame.source.extra
-            rgb = extra.get("rgb_bytes") if extra.get("rgb_format") == "png" else None
+            encoded = frame.source.rgb_encoded
+            rgb = encoded.data if encoded and encoded.encoding == "png" else None
             depth16 = np.clip(np.rint(np.nan_to_num(frame.depth) * DEPTH_FACTOR), 0, 65535)
-            depth_stamp = extra.get("depth_stamp_ns") or frame.source.depth_log_time
+            depth_stamp = frame.source.depth_stamp_ns or frame.source.depth_log_time
             rgb_t = stamp_text(frame.timestamp_ns / 1e9)
-            tum.add(rgb_t, rgb if rgb else frame.rgb, stamp_text(depth_stamp / 1e9),
-                    depth16.astype(np.uint16))
+            tum.add(
+                rgb_t,
+                rgb if rgb else frame.rgb,
+                stamp_text(depth_stamp / 1e9),
+                depth16.astype(np.uint16),
+            )
             tum.add_pose(pose_line_of(rgb_t, frame.pose))  # at the image's own stamp
             camera = frame.camera
             n += 1
-            if progress is not None:
-                progress()
+            progress.advance()
         if camera is None:
             raise InputError(f"{annotated}: none of its keyframes could be read back")
         tum.finish(camera, DEPTH_FACTOR)

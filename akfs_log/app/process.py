@@ -21,12 +21,12 @@ import json
 import os
 import tempfile
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
+from typing import IO
 
 import cv2
-import numba
 import numpy as np
 from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
@@ -37,11 +37,28 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from scipy.spatial.transform import Rotation
 
 from .. import __version__
+from ..converters import FrameSource, SourceOptions, open_source
+from ..errors import ProcessingError
+from ..frames import Frame
+from ..jit import numba
+from ..progress import NO_PROGRESS, Progress
+from ..selection.base import Decision, Selector
+from ..selection.registry import StrategySpec
 from ..sinks import annotations as A
 from ..sinks.atomic import atomic_file, check_output
-from ..errors import ProcessingError
-from ..sinks.mcap_frames import COMPRESSION, FrameMcapWriter, ProtobufChannels, timestamp
-from ..selection.selector import AdaptiveSelector, Decision, Selector, SelectorConfig
+from ..sinks.mcap_frames import (
+    CALIBRATION_TOPIC,
+    CAMERA_FRAME,
+    COMPRESSION,
+    DEPTH_TOPIC,
+    RGB_TOPIC,
+    WORLD_FRAME,
+    FrameMcapWriter,
+    ProtobufChannels,
+    timestamp,
+)
+from .select import build_selector, recorder_for
+from .specs import OutputOptions, RecordingOptions
 
 NO_INDEX = -1
 
@@ -82,6 +99,26 @@ class ProcessSummary:
     def as_dict(self) -> dict:
         return asdict(self)
 
+    def describe(self) -> list[tuple[str, str]]:
+        """The summary in words, one (name, value) pair per line."""
+        skipped = ", ".join(f"{k}: {v}" for k, v in self.skipped.items()) or "none"
+        sizes = f"input {_bytes(self.input_bytes)} -> output {_bytes(self.output_bytes)}"
+        return [
+            ("output", self.output), ("frames", str(self.frames)),
+            ("keyframes", str(self.keyframes)), ("KFCR", f"{self.kfcr:.1f} %"),
+            ("skipped", skipped),
+            ("wall time", f"{self.wall_seconds:.2f} s ({self.frames_per_second:.1f} frames/s)"),
+            ("sizes", sizes + (" (keyframes only)" if self.keyframes_only else "")),
+        ]  # fmt: skip
+
+
+def _bytes(n: float) -> str:
+    for unit in ("B", "KB", "MB"):
+        if n < 1024:
+            return f"{n:.0f} B" if unit == "B" else f"{n:.1f} {unit}"
+        n /= 1024
+    return f"{n:.1f} GB"
+
 
 def _size(path: Path) -> int:
     path = Path(path)
@@ -92,8 +129,14 @@ def _size(path: Path) -> int:
 
 # Masks are large runs of 0 and 255: no row filter and run-length deflate encode them in 40 % of
 # the time of OpenCV's defaults (1.4 vs 3.5 ms at 640x480) and half the size.
-_MASK_PNG = [cv2.IMWRITE_PNG_COMPRESSION, 1, cv2.IMWRITE_PNG_FILTER, cv2.IMWRITE_PNG_FILTER_NONE,
-             cv2.IMWRITE_PNG_STRATEGY, cv2.IMWRITE_PNG_STRATEGY_RLE]
+_MASK_PNG = [
+    cv2.IMWRITE_PNG_COMPRESSION,
+    1,
+    cv2.IMWRITE_PNG_FILTER,
+    cv2.IMWRITE_PNG_FILTER_NONE,
+    cv2.IMWRITE_PNG_STRATEGY,
+    cv2.IMWRITE_PNG_STRATEGY_RLE,
+]
 
 
 def _mask_png(mask: np.ndarray) -> bytes:
@@ -143,16 +186,24 @@ def prefetch(iterable, depth: int = 3):
         thread.join()
 
 
-def _select(source, selector: Selector, spool, converted: FrameMcapWriter | None,
-            progress: Callable[[Decision], None] | None,
-            observe: Callable | None = None) -> list[_Record]:
+Observer = Callable[[Frame, Decision, int], None]  # frame, decision, colour log time
+
+
+def _select(
+    source: FrameSource,
+    selector: Selector,
+    spool: IO[bytes],
+    converted: FrameMcapWriter | None,
+    progress: Progress,
+    observe: Observer | None = None,
+) -> list[_Record]:
     """Pass 1. Frames are read and decoded ahead in one helper thread and mask PNGs encoded in
     another, so that both overlap with the selector."""
     from collections import deque
-    from concurrent.futures import ThreadPoolExecutor
+    from concurrent.futures import Future, ThreadPoolExecutor
 
     records: list[_Record] = []
-    pending: deque = deque()  # (record, future of its mask PNG), oldest first
+    pending: deque[tuple[_Record, Future[bytes]]] = deque()  # oldest first
 
     def spool_done(wait: bool) -> None:
         while pending and (wait or pending[0][1].done()):
@@ -161,15 +212,13 @@ def _select(source, selector: Selector, spool, converted: FrameMcapWriter | None
             record.mask_at = (spool.tell(), len(png))
             spool.write(png)
 
-    selector.reset()
     # One core decodes ahead; the selector's parallel loops get the others. On 2 cores a serial
     # selector beside the decode thread is ~5 % faster than both fighting over the two.
     threads = numba.get_num_threads()
     numba.set_num_threads(max(1, threads - 1))  # this thread's setting only
     try:
         with ThreadPoolExecutor(1, thread_name_prefix="akfs-mask") as encoder:
-            for frame in prefetch(source):
-                decision = selector.update(frame)
+            for frame, decision in selector.decisions(prefetch(source)):
                 if converted is not None:
                     converted.write(frame)
                 record = _frame_record(frame, decision, converted is not None)
@@ -180,16 +229,25 @@ def _select(source, selector: Selector, spool, converted: FrameMcapWriter | None
                 if mask is not None:  # strategies that do not warp have no mask to annotate
                     pending.append((record, encoder.submit(_mask_png, mask.copy())))
                 spool_done(wait=len(pending) > 8)
-                if progress is not None:
-                    progress(decision)
+                progress.advance(keyframe=decision.is_keyframe)
             spool_done(wait=True)
     finally:
         numba.set_num_threads(threads)
     for topic, log_time, stamp, reason in source.skipped_frames:
         if converted is not None:
-            topic = "/camera/rgb"
-        records.append(_Record(NO_INDEX, stamp if stamp is not None else log_time, topic,
-                               log_time, None, None, None, f"skipped: {reason}"))
+            topic = RGB_TOPIC
+        records.append(
+            _Record(
+                NO_INDEX,
+                stamp if stamp is not None else log_time,
+                topic,
+                log_time,
+                None,
+                None,
+                None,
+                f"skipped: {reason}",
+            )
+        )
     records.sort(key=lambda r: r.rgb_log)
     return records
 
@@ -198,37 +256,77 @@ def _frame_record(frame, decision: Decision, converted: bool) -> _Record:
     src = frame.source
     rgb_log = src.rgb_log_time if src.rgb_log_time is not None else frame.timestamp_ns
     if converted:  # the temporary MCAP's topics (see mcap_frames)
-        topics = ("/camera/rgb", "/camera/depth")
+        topics = (RGB_TOPIC, DEPTH_TOPIC)
     else:
         topics = (src.rgb_topic, src.depth_topic)
-    return _Record(frame.index, frame.timestamp_ns, topics[0], rgb_log, topics[1],
-                   src.depth_log_time, decision, decision.reason,
-                   frame.pose.copy() if decision.is_keyframe else None)
+    return _Record(
+        frame.index,
+        frame.timestamp_ns,
+        topics[0],
+        rgb_log,
+        topics[1],
+        src.depth_log_time,
+        decision,
+        decision.reason_text,
+        frame.pose.copy() if decision.is_keyframe else None,
+    )
 
 
 def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):
     """(topic, protobuf message) pairs of one record."""
     d = record.decision
-    ref = NO_INDEX if d is None or d.reference_keyframe_index is None else d.reference_keyframe_index
-    yield A.KEYFRAME_TOPIC, A.KeyframeFlag(
-        frame_index=record.frame_index, timestamp=record.stamp_ns,
-        is_keyframe=bool(d and d.is_keyframe), reference_keyframe_index=ref, reason=record.reason,
-        rgb_log_time=record.rgb_log, depth_log_time=record.depth_log or 0)
+    ref = (
+        NO_INDEX if d is None or d.reference_keyframe_index is None else d.reference_keyframe_index
+    )
+    yield (
+        A.KEYFRAME_TOPIC,
+        A.KeyframeFlag(
+            frame_index=record.frame_index,
+            timestamp=record.stamp_ns,
+            is_keyframe=bool(d and d.is_keyframe),
+            reference_keyframe_index=ref,
+            reason=record.reason,
+            rgb_log_time=record.rgb_log,
+            depth_log_time=record.depth_log or 0,
+        ),
+    )
     if d is None:
         return
-    yield A.ERROR_TOPIC, A.FrameError(frame_index=d.frame_index, timestamp=d.timestamp_ns,
-                                      error=d.error, photo_error=d.photo_error,
-                                      ssim_error=d.ssim_error, mask_ratio=d.mask_ratio)
-    yield A.THRESHOLD_TOPIC, A.Threshold(
-        frame_index=d.frame_index, timestamp=d.timestamp_ns, threshold=d.threshold,
-        adaptive_threshold=d.adaptive_threshold, window_mean=d.window_mean,
-        window_std=d.window_std, refractory=d.refractory)
+    yield (
+        A.ERROR_TOPIC,
+        A.FrameError(
+            frame_index=d.frame_index,
+            timestamp=d.timestamp_ns,
+            error=d.error,
+            photo_error=d.photo_error,
+            ssim_error=d.ssim_error,
+            mask_ratio=d.mask_ratio,
+        ),
+    )
+    yield (
+        A.THRESHOLD_TOPIC,
+        A.Threshold(
+            frame_index=d.frame_index,
+            timestamp=d.timestamp_ns,
+            threshold=d.threshold,
+            adaptive_threshold=d.adaptive_threshold,
+            window_mean=d.window_mean,
+            window_std=d.window_std,
+            refractory=d.refractory,
+        ),
+    )
     if record.mask_at is not None:
         offset, length = record.mask_at
         spool.seek(offset)
-        yield A.MASK_TOPIC, CompressedImage(timestamp=timestamp(d.timestamp_ns),
-                                            frame_id=camera_frame, data=spool.read(length),
-                                            format="png")
+        yield (
+            A.MASK_TOPIC,
+            CompressedImage(
+                timestamp=timestamp(d.timestamp_ns),
+                frame_id=camera_frame,
+                data=spool.read(length),
+                format="png",
+            ),
+        )
     if d.is_keyframe:
         pose = PoseInFrame(timestamp=timestamp(d.timestamp_ns), frame_id=world_frame)
         q = Rotation.from_matrix(record.pose[:3, :3]).as_quat()
@@ -262,8 +360,9 @@ class _Annotator:
     """Writes the annotation messages of ``records`` (sorted by colour log time) in order, as
     far as the copy has got."""
 
-    def __init__(self, writer, records: list[_Record], spool, camera_frame: str,
-                 world_frame: str) -> None:
+    def __init__(
+        self, writer, records: list[_Record], spool, camera_frame: str, world_frame: str
+    ) -> None:
         self._channels = ProtobufChannels(writer)
         self._records = iter(records)
         self._next = next(self._records, None)
@@ -278,9 +377,20 @@ class _Annotator:
             self._next = next(self._records, None)
 
 
-def _copy(mcap_path: Path, out: Path, records: list[_Record], spool, metadata: dict[str, str],
-          keyframes_only: bool, image_topics: set[str], calibration_topic: str | None,
-          camera_frame: str, world_frame: str, compression: str, chunk_size: int) -> None:
+def _copy(
+    mcap_path: Path,
+    out: Path,
+    records: list[_Record],
+    spool,
+    metadata: dict[str, str],
+    keyframes_only: bool,
+    image_topics: set[str],
+    calibration_topic: str | None,
+    camera_frame: str,
+    world_frame: str,
+    compression: str,
+    chunk_size: int,
+) -> None:
     keep = set()  # (topic, log time) of the image messages of keyframes
     drop_stamps = set()
     keep_stamps = set()
@@ -315,13 +425,20 @@ def _copy(mcap_path: Path, out: Path, records: list[_Record], spool, metadata: d
                 sid = 0
                 if schema is not None:
                     if schema.id not in schema_ids:
-                        schema_ids[schema.id] = writer.register_schema(schema.name, schema.encoding,
-                                                                       schema.data)
+                        schema_ids[schema.id] = writer.register_schema(
+                            schema.name, schema.encoding, schema.data
+                        )
                     sid = schema_ids[schema.id]
                 channel_ids[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, sid, dict(channel.metadata))
-            writer.add_message(channel_ids[channel.id], message.log_time, message.data,
-                               message.publish_time, message.sequence)
+                    channel.topic, channel.message_encoding, sid, dict(channel.metadata)
+                )
+            writer.add_message(
+                channel_ids[channel.id],
+                message.log_time,
+                message.data,
+                message.publish_time,
+                message.sequence,
+            )
         annotator.until(None)
         for record in reader.iter_metadata():
             if record.name != A.METADATA_NAME:
@@ -343,14 +460,25 @@ def _copyable(summary, compression: str, keyframes_only: bool) -> bool:
     if any(c.topic.startswith(A.TOPIC_PREFIX) for c in summary.channels.values()):
         return False  # an earlier run's annotations are inside the chunks: they must go
     wanted = _MCAP_COMPRESSION[compression]
-    return all(i.compression == wanted and (i.message_index_offsets or i.uncompressed_size == 0)
-               and set(i.message_index_offsets) <= set(summary.channels)
-               for i in summary.chunk_indexes)
+    return all(
+        i.compression == wanted
+        and (i.message_index_offsets or i.uncompressed_size == 0)
+        and set(i.message_index_offsets) <= set(summary.channels)
+        for i in summary.chunk_indexes
+    )
 
 
-def _copy_chunks(mcap_path: Path, out: Path, summary, records: list[_Record], spool,
-                 metadata: dict[str, str], camera_frame: str, world_frame: str,
-                 compression: str) -> None:
+def _copy_chunks(
+    mcap_path: Path,
+    out: Path,
+    summary,
+    records: list[_Record],
+    spool,
+    metadata: dict[str, str],
+    camera_frame: str,
+    world_frame: str,
+    compression: str,
+) -> None:
     """The copy pass when :func:`_copyable`: every input chunk and its message indexes are written
     unchanged, each followed by a chunk of the annotations of the frames it holds (colour log
     time up to the chunk's end). A message outside any chunk joins the next annotation chunk."""
@@ -361,8 +489,12 @@ def _copy_chunks(mcap_path: Path, out: Path, summary, records: list[_Record], sp
 
     with open(mcap_path, "rb") as f_in, open(out, "wb") as f_out:
         writer = ChunkCopyWriter(f_out, _MCAP_COMPRESSION[compression])
-        writer.start(make_reader(f_in).get_header().profile, f"akfs-log {__version__}",
-                     summary.schemas.values(), summary.channels.values())
+        writer.start(
+            make_reader(f_in).get_header().profile,
+            f"akfs-log {__version__}",
+            summary.schemas.values(),
+            summary.channels.values(),
+        )
         annotator = _Annotator(writer, records, spool, camera_frame, world_frame)
         chunk, indexes = None, []
 
@@ -383,14 +515,20 @@ def _copy_chunks(mcap_path: Path, out: Path, summary, records: list[_Record], sp
             if isinstance(record, Chunk):
                 chunk = record
             elif isinstance(record, Message):
-                writer.add_message(record.channel_id, record.log_time, record.data,
-                                   record.publish_time, record.sequence)
+                writer.add_message(
+                    record.channel_id,
+                    record.log_time,
+                    record.data,
+                    record.publish_time,
+                    record.sequence,
+                )
             elif isinstance(record, Metadata):
                 if record.name != A.METADATA_NAME:
                     writer.add_metadata(record.name, record.metadata)
             elif isinstance(record, Attachment):
-                writer.add_attachment(record.create_time, record.log_time, record.name,
-                                      record.media_type, record.data)
+                writer.add_attachment(
+                    record.create_time, record.log_time, record.name, record.media_type, record.data
+                )
             elif isinstance(record, DataEnd):
                 break
             # Header, schemas and channels were written by start(); indexes are rebuilt.
@@ -400,18 +538,25 @@ def _copy_chunks(mcap_path: Path, out: Path, summary, records: list[_Record], sp
         writer.finish()
 
 
-def process(input_path: Path, out: Path, source, selector: Selector | None = None,
-            keyframes_only: bool = False, compression: str = "zstd", chunk_size: int = 4 << 20,
-            force: bool = False, progress: Callable[[Decision], None] | None = None,
-            after_write: Callable[[Path], None] | None = None,
-            observe: Callable | None = None,
-            strategy_params: dict | None = None) -> ProcessSummary:
-    """Runs ``selector`` over ``source`` (opened from ``input_path``) and writes ``out``.
-    ``observe(frame, decision, rgb_log_time)`` sees every frame (the Rerun recorder)."""
-    input_path, out = Path(input_path), Path(out)
-    check_output(out, [input_path], force)
-    selector = selector or AdaptiveSelector(SelectorConfig())
+def annotate(
+    input_path: Path,
+    output: OutputOptions,
+    source: FrameSource,
+    selector: Selector,
+    params: Mapping[str, object] | None = None,
+    progress: Progress = NO_PROGRESS,
+    observe: Observer | None = None,
+    after_write: Callable[[Path], None] | None = None,
+) -> ProcessSummary:
+    """Runs ``selector`` over ``source`` (opened from ``input_path``) and writes ``output``.
+    ``params`` are the strategy's parameters (recorded in the metadata); ``observe(frame,
+    decision, rgb_log_time)`` sees every frame (the Rerun recorder)."""
+    input_path, out = Path(input_path), Path(output.path)
+    check_output(out, [input_path], output.force)
+    compression, chunk_size = output.compression, output.chunk_size
+    keyframes_only = output.keyframes_only
     start = time.perf_counter()
+    progress.start(f"process: {input_path.name}", source.length())
     is_mcap = source.format_name == "mcap"
     with tempfile.TemporaryFile() as spool, atomic_file(out) as tmp_out:
         converted_path = None
@@ -423,18 +568,17 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
                 calibration_topic = source.calibration.topic if source.calibration else None
                 camera_frame, world_frame = source.camera_frame, source.world_frame
             else:
-                fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".convert.mcap",
-                                            dir=out.parent)
+                fd, name = tempfile.mkstemp(
+                    prefix=f".{out.name}.", suffix=".convert.mcap", dir=out.parent
+                )
                 converted_path = Path(name)
                 with os.fdopen(fd, "wb") as stream:
                     converted = FrameMcapWriter(stream, compression, chunk_size)
                     records = _select(source, selector, spool, converted, progress, observe)
                     converted.finish({"input": str(input_path), "format": source.format_name})
                 mcap_path = converted_path
-                image_topics = {"/camera/rgb", "/camera/depth"}
-                calibration_topic = "/camera/calibration"
-                from ..sinks.mcap_frames import CAMERA_FRAME, WORLD_FRAME
-
+                image_topics = {RGB_TOPIC, DEPTH_TOPIC}
+                calibration_topic = CALIBRATION_TOPIC
                 camera_frame, world_frame = CAMERA_FRAME, WORLD_FRAME
             decisions = [r.decision for r in records if r.decision is not None]
             keyframes = [d for d in decisions if d.is_keyframe]
@@ -442,24 +586,51 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
             kfcr = 100.0 * (1 - len(keyframes) / len(decisions)) if decisions else 0.0
             config = getattr(selector, "config", None)
             metadata = {
-                "tool": "akfs-log", "version": __version__, "input": input_path.name,
-                "input_format": source.format_name, "strategy": selector.name,
-                "frames": str(len(decisions)), "keyframes": str(len(keyframes)),
-                "skipped": str(sum(skipped.values())), "skipped_by_reason": json.dumps(skipped),
-                "kfcr": f"{kfcr:.4f}", "keyframes_only": str(keyframes_only).lower(),
+                "tool": "akfs-log",
+                "version": __version__,
+                "input": input_path.name,
+                "input_format": source.format_name,
+                "strategy": selector.name,
+                "frames": str(len(decisions)),
+                "keyframes": str(len(keyframes)),
+                "skipped": str(sum(skipped.values())),
+                "skipped_by_reason": json.dumps(skipped),
+                "kfcr": f"{kfcr:.4f}",
+                "keyframes_only": str(keyframes_only).lower(),
             }
             if config is not None:
                 metadata.update({f"param.{k}": str(v) for k, v in config.as_dict().items()})
-            for k, v in (strategy_params or {}).items():
+            for k, v in (params or {}).items():
                 metadata[f"param.{k}"] = str(v)
             with open(mcap_path, "rb") as stream:
                 summary = make_reader(stream).get_summary()
             if _copyable(summary, compression, keyframes_only):
-                _copy_chunks(mcap_path, tmp_out, summary, records, spool, metadata, camera_frame,
-                             world_frame, compression)
+                _copy_chunks(
+                    mcap_path,
+                    tmp_out,
+                    summary,
+                    records,
+                    spool,
+                    metadata,
+                    camera_frame,
+                    world_frame,
+                    compression,
+                )
             else:
-                _copy(mcap_path, tmp_out, records, spool, metadata, keyframes_only, image_topics,
-                      calibration_topic, camera_frame, world_frame, compression, chunk_size)
+                _copy(
+                    mcap_path,
+                    tmp_out,
+                    records,
+                    spool,
+                    metadata,
+                    keyframes_only,
+                    image_topics,
+                    calibration_topic,
+                    camera_frame,
+                    world_frame,
+                    compression,
+                    chunk_size,
+                )
             if after_write is not None:
                 after_write(tmp_out)
         finally:
@@ -467,7 +638,70 @@ def process(input_path: Path, out: Path, source, selector: Selector | None = Non
                 converted_path.unlink(missing_ok=True)
     seconds = time.perf_counter() - start
     return ProcessSummary(
-        str(input_path), str(out), selector.name, len(decisions), len(keyframes), kfcr, skipped,
-        seconds, len(decisions) / seconds if seconds > 0 else 0.0, _size(input_path),
-        _size(out), keyframes_only, [d.frame_index for d in keyframes],
-        [d.timestamp_ns for d in keyframes])
+        str(input_path),
+        str(out),
+        selector.name,
+        len(decisions),
+        len(keyframes),
+        kfcr,
+        skipped,
+        seconds,
+        len(decisions) / seconds if seconds > 0 else 0.0,
+        _size(input_path),
+        _size(out),
+        keyframes_only,
+        [d.frame_index for d in keyframes],
+        [d.timestamp_ns for d in keyframes],
+    )
+
+
+def process(
+    input_path: Path,
+    output: OutputOptions,
+    source: SourceOptions | None = None,
+    strategy: StrategySpec | None = None,
+    recording: RecordingOptions | None = None,
+    progress: Progress = NO_PROGRESS,
+) -> ProcessSummary:
+    """``akfs-log process``: select keyframes in ``input_path`` with ``strategy`` and write the
+    annotated MCAP (and the summary JSON, the Rerun recording) that ``output`` and ``recording``
+    ask for."""
+    input_path = Path(input_path)
+    source = source or SourceOptions()
+    strategy = strategy or StrategySpec()
+    check_output(Path(output.path), [input_path], output.force)
+    with recorder_for(recording, f"akfs-log process {input_path.name}") as recorder:
+        selector, params = build_selector(
+            strategy, lambda: open_source(input_path, source), keep_debug=recorder is not None
+        )
+        summary = annotate(
+            input_path,
+            output,
+            open_source(input_path, source),
+            selector,
+            params,
+            progress,
+            recorder.log if recorder is not None else None,
+        )
+    if output.summary is not None:
+        output.summary.write_text(json.dumps(summary.as_dict(), indent=2) + "\n")
+    return summary
+
+
+def demo(
+    out_dir: Path,
+    sample: Path | None = None,
+    strategy: StrategySpec | None = None,
+    progress: Progress = NO_PROGRESS,
+) -> ProcessSummary:
+    """``akfs-log demo``: ``process`` on the shipped sample (or ``sample``) into ``out_dir``."""
+    from ..samples import sample_path
+
+    folder = sample or sample_path()
+    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    output = OutputOptions(
+        Path(out_dir) / f"{folder.name}.annotated.mcap",
+        force=True,
+        summary=Path(out_dir) / "summary.json",
+    )
+    return process(folder, output, strategy=strategy, progress=progress)

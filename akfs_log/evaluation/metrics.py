@@ -21,92 +21,44 @@ Metrics per sequence and strategy:
 from __future__ import annotations
 
 import math
-import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
 import numpy as np
 from scipy.spatial import cKDTree
 
-from ..errors import ConfigError
 from ..frames import Frame
+from ..progress import NO_PROGRESS, Progress
+from ..selection.budget import Calibrated, calibrate
 from ..selection.metrics import to_gray
-from ..selection.selector import SelectionResult, SelectorConfig
-from ..selection.strategies import MAIN_PARAMETER, make_selector
+from ..selection.registry import StrategySpec
 from ..selection.warp import Warper
 
-COLUMNS = ("sequence", "strategy", "frames", "keyframes", "kfcr", "dropped_l1", "dropped_psnr",
-           "uncovered", "accuracy", "completeness", "chamfer", "normal_consistency", "coverage",
-           "dynamic_coverage", "ms_per_frame")
-
-
-# --- budget matching --------------------------------------------------------------------------
-
-
-@dataclass
-class Calibrated:
-    strategy: str
-    params: dict
-    result: SelectionResult
-    seconds: float
-    runs: int
-
-
-def _run(name: str, frames: Sequence[Frame], config: SelectorConfig, params: dict):
-    selector = make_selector(name, config, **dict(params))
-    start = time.perf_counter()
-    result = selector.run(frames)
-    return result, time.perf_counter() - start
-
-
-def calibrate(name: str, frames: Sequence[Frame], target: int | None,
-              config: SelectorConfig | None = None, max_runs: int = 16) -> Calibrated:
-    """The strategy's main parameter set by bisection so that it keeps ``target`` keyframes
-    (within 1 % of the frame count, or the closest reached); ``target=None`` runs the defaults."""
-    config = config or SelectorConfig()
-    if name not in MAIN_PARAMETER:
-        raise ConfigError(f"unknown strategy {name!r}")
-    if target is None:
-        result, seconds = _run(name, frames, config, {})
-        return Calibrated(name, {}, result, seconds, 1)
-    param, increasing, (lo, hi) = MAIN_PARAMETER[name]
-    n = len(frames)
-    tol = max(1, int(0.01 * n))
-    if name == "uniform":  # keyframes = ceil(n / step): solve it
-        step = max(1, min(n, round(n / max(target, 1))))
-        candidates = {s for s in (step - 1, step, step + 1) if s >= 1}
-        best = min(((abs(math.ceil(n / s) - target), s) for s in candidates))[1]
-        result, seconds = _run(name, frames, config, {"n": best})
-        return Calibrated(name, {"n": best}, result, seconds, 1)
-    best = None
-    runs = 0
-    log_scale = lo > 0
-    a, b = (math.log(lo), math.log(hi)) if log_scale else (lo, hi)
-    while runs < max_runs:
-        mid = (a + b) / 2
-        value = math.exp(mid) if log_scale else mid
-        result, seconds = _run(name, frames, config, {param: value})
-        runs += 1
-        gap = result.keyframes - target
-        if best is None or abs(gap) < abs(best[0]):
-            best = (gap, value, result, seconds)
-        if abs(gap) <= tol:
-            break
-        too_many = gap > 0
-        # more keyframes than wanted: move the parameter the way that gives fewer
-        if too_many != increasing:
-            a = mid
-        else:
-            b = mid
-    gap, value, result, seconds = best
-    return Calibrated(name, {param: value}, result, seconds, runs)
+COLUMNS = (
+    "sequence",
+    "strategy",
+    "frames",
+    "keyframes",
+    "kfcr",
+    "dropped_l1",
+    "dropped_psnr",
+    "uncovered",
+    "accuracy",
+    "completeness",
+    "chamfer",
+    "normal_consistency",
+    "coverage",
+    "dynamic_coverage",
+    "ms_per_frame",
+)
 
 
 # --- metrics ------------------------------------------------------------------------------------
 
 
-def prediction_errors(frames: Sequence[Frame], keyframes: Sequence[int],
-                      grays: Sequence[np.ndarray] | None = None) -> dict:
+def prediction_errors(
+    frames: Sequence[Frame], keyframes: Sequence[int], grays: Sequence[np.ndarray] | None = None
+) -> dict:
     """Dropped-frame prediction from the nearest keyframes on each side (see module doc)."""
     grays = grays or [to_gray(f.rgb) for f in frames]
     positions = {f.index: i for i, f in enumerate(frames)}
@@ -125,8 +77,14 @@ def prediction_errors(frames: Sequence[Frame], keyframes: Sequence[int],
         covered = np.zeros(grays[i].shape, bool)
         for warper, k in zip((a, b), sources):
             key = frames[k]
-            warper.warp(grays[k], np.ascontiguousarray(key.depth), key.camera, key.pose,
-                        frame.camera, frame.pose)
+            warper.warp(
+                grays[k],
+                np.ascontiguousarray(key.depth),
+                key.camera,
+                key.pose,
+                frame.camera,
+                frame.pose,
+            )
             nearer = warper.mask & (warper.zbuf < zbuf)
             warped[nearer] = warper.warped[nearer]
             zbuf[nearer] = warper.zbuf[nearer]
@@ -138,9 +96,14 @@ def prediction_errors(frames: Sequence[Frame], keyframes: Sequence[int],
             mse = float(np.mean(diff.astype(np.float64) ** 2))
             psnrs.append(10 * math.log10(1.0 / max(mse, 1e-12)))
     if not uncovered:  # every frame kept
-        return {"dropped_l1": 0.0, "dropped_psnr": math.inf, "uncovered": 0.0,
-                "dropped_l1_worst5": 0.0, "dropped_psnr_worst5": math.inf,
-                "uncovered_worst5": 0.0}
+        return {
+            "dropped_l1": 0.0,
+            "dropped_psnr": math.inf,
+            "uncovered": 0.0,
+            "dropped_l1_worst5": 0.0,
+            "dropped_psnr_worst5": math.inf,
+            "uncovered_worst5": 0.0,
+        }
     nan = math.nan
     return {
         "dropped_l1": float(np.mean(l1s)) if l1s else nan,
@@ -171,7 +134,7 @@ def frame_points(frame: Frame, stride: int = 2) -> tuple[np.ndarray, np.ndarray]
     """World points and unit normals (from the depth map) of every ``stride``-th valid pixel."""
     c = frame.camera
     z = np.nan_to_num(frame.depth[::stride, ::stride]).astype(np.float64)
-    v, u = np.mgrid[0:c.height:stride, 0:c.width:stride]
+    v, u = np.mgrid[0 : c.height : stride, 0 : c.width : stride]
     cam = np.stack([(u - c.cx) * z / c.fx, (v - c.cy) * z / c.fy, z], -1)
     du = np.zeros_like(cam)
     dv = np.zeros_like(cam)
@@ -205,13 +168,16 @@ def _dedup(pts, nrm, keys) -> Cloud:
     return Cloud(pts[first], nrm[first], keys_u)
 
 
-def cloud_metrics(all_cloud: Cloud, parts_all: list, keyframe_positions: Sequence[int],
-                  voxel: float) -> dict:
+def cloud_metrics(
+    all_cloud: Cloud, parts_all: list, keyframe_positions: Sequence[int], voxel: float
+) -> dict:
     """3D metrics of the keyframes' cloud against ``all_cloud`` (same voxel grid)."""
     # keyframe voxels share the all-frames grid: their keys are a subset of the all-frames keys
     pts = np.concatenate([parts_all[k][0] for k in keyframe_positions])
     nrm = np.concatenate([parts_all[k][1] for k in keyframe_positions])
-    origin = np.floor(np.concatenate([p for p, _ in parts_all]).min(axis=0) / voxel).astype(np.int64)
+    origin = np.floor(np.concatenate([p for p, _ in parts_all]).min(axis=0) / voxel).astype(
+        np.int64
+    )
     cells = np.floor(pts / voxel).astype(np.int64) - origin
     all_cells = np.floor(all_cloud.points / voxel).astype(np.int64) - origin
     span = np.maximum(cells.max(axis=0), all_cells.max(axis=0)) + 1
@@ -223,13 +189,21 @@ def cloud_metrics(all_cloud: Cloud, parts_all: list, keyframe_positions: Sequenc
     nc_a = np.abs(np.sum(kf_cloud.normals * all_cloud.normals[i_acc], axis=1)).mean()
     nc_b = np.abs(np.sum(all_cloud.normals * kf_cloud.normals[i_comp], axis=1)).mean()
     accuracy, completeness = float(d_acc.mean()), float(d_comp.mean())
-    return {"accuracy": accuracy, "completeness": completeness,
-            "chamfer": (accuracy + completeness) / 2, "normal_consistency": float((nc_a + nc_b) / 2),
-            "coverage": float(np.isin(all_keys, kf_cloud.keys).mean())}
+    return {
+        "accuracy": accuracy,
+        "completeness": completeness,
+        "chamfer": (accuracy + completeness) / 2,
+        "normal_consistency": float((nc_a + nc_b) / 2),
+        "coverage": float(np.isin(all_keys, kf_cloud.keys).mean()),
+    }
 
 
-def dynamic_coverage(frames: Sequence[Frame], keyframes: Sequence[int],
-                     dynamic: Sequence[bool] | None, window_s: float = 0.2) -> float:
+def dynamic_coverage(
+    frames: Sequence[Frame],
+    keyframes: Sequence[int],
+    dynamic: Sequence[bool] | None,
+    window_s: float = 0.2,
+) -> float:
     if dynamic is None:
         return math.nan
     stamps = np.array([f.timestamp_ns for f in frames]) / 1e9
@@ -239,15 +213,22 @@ def dynamic_coverage(frames: Sequence[Frame], keyframes: Sequence[int],
     if not shown:
         return math.nan
     kf_dynamic = np.array(kf_dynamic)
-    covered = sum(1 for i in shown if kf_dynamic.size and np.min(np.abs(kf_dynamic - stamps[i])) <= window_s)
+    covered = sum(
+        1 for i in shown if kf_dynamic.size and np.min(np.abs(kf_dynamic - stamps[i])) <= window_s
+    )
     return covered / len(shown)
 
 
 class Sequence3D:
     """Per-sequence data shared by every strategy's evaluation (computed once)."""
 
-    def __init__(self, name: str, frames: Sequence[Frame], dynamic: Sequence[bool] | None = None,
-                 voxel: float = 0.01) -> None:
+    def __init__(
+        self,
+        name: str,
+        frames: Sequence[Frame],
+        dynamic: Sequence[bool] | None = None,
+        voxel: float = 0.01,
+    ) -> None:
         self.name = name
         self.frames = list(frames)
         self.dynamic = dynamic
@@ -260,11 +241,17 @@ class Sequence3D:
         result = calibrated.result
         keyframes = result.keyframe_indices
         positions = {f.index: i for i, f in enumerate(self.frames)}
-        row = {"sequence": self.name, "strategy": calibrated.strategy, "frames": result.frames,
-               "keyframes": result.keyframes, "kfcr": result.kfcr}
+        row = {
+            "sequence": self.name,
+            "strategy": calibrated.strategy,
+            "frames": result.frames,
+            "keyframes": result.keyframes,
+            "kfcr": result.kfcr,
+        }
         row.update(prediction_errors(self.frames, keyframes, self.grays))
-        row.update(cloud_metrics(self.cloud, self.parts, [positions[k] for k in keyframes],
-                                 self.voxel))
+        row.update(
+            cloud_metrics(self.cloud, self.parts, [positions[k] for k in keyframes], self.voxel)
+        )
         row["dynamic_coverage"] = dynamic_coverage(self.frames, keyframes, self.dynamic)
         row["ms_per_frame"] = 1000 * calibrated.seconds / max(result.frames, 1)
         row["params"] = calibrated.params
@@ -277,8 +264,12 @@ SUITE_SIZE = (256, 192)
 SUITE_FRAMES = 150
 
 
-def suite_sequences(frames: int = SUITE_FRAMES, size: tuple[int, int] = SUITE_SIZE,
-                    voxel: float = 0.01, scenes: Sequence[str] | None = None):
+def suite_sequences(
+    frames: int = SUITE_FRAMES,
+    size: tuple[int, int] = SUITE_SIZE,
+    voxel: float = 0.01,
+    scenes: Sequence[str] | None = None,
+):
     """The named synthetic scenes, rendered (seed 0) and prepared for evaluation."""
     from ..synthetic import SCENES, render_frames
 
@@ -291,29 +282,31 @@ def suite_sequences(frames: int = SUITE_FRAMES, size: tuple[int, int] = SUITE_SI
             if isinstance(exc, InputError):
                 continue
             raise
-        yield Sequence3D(name, [r.frame for r in rendered], [bool(r.dynamic_mask.any())
-                                                             for r in rendered], voxel)
+        yield Sequence3D(
+            name, [r.frame for r in rendered], [bool(r.dynamic_mask.any()) for r in rendered], voxel
+        )
 
 
-def evaluate_all(sequences, strategies: Sequence[str], target_kfcr: float | None = None,
-                 keyframes: int | None = None, config: SelectorConfig | None = None,
-                 progress=None) -> tuple[list[dict], dict]:
-    """Rows of metrics (one per sequence and strategy) and the per-sequence adaptive traces."""
+def evaluate_all(
+    sequences: Iterable[Sequence3D],
+    strategies: Sequence[str],
+    budget: StrategySpec | None = None,
+    progress: Progress = NO_PROGRESS,
+) -> tuple[list[dict], dict]:
+    """Rows of metrics (one per sequence and strategy) and the per-sequence adaptive traces.
+    ``budget`` gives the keyframe budget and the paper's parameters for every strategy."""
+    budget = budget or StrategySpec()
     rows, traces = [], {}
+    progress.start("eval")
     for seq in sequences:
-        n = len(seq.frames)
-        if keyframes is not None:
-            target = keyframes
-        elif target_kfcr is not None:
-            target = max(1, round(n * (1 - target_kfcr / 100)))
-        else:
-            target = None
+        target = budget.target(len(seq.frames))
         for name in strategies:
-            calibrated = calibrate(name, seq.frames, target, config)
+            calibrated = calibrate(name, seq.frames, target, budget.config)
             rows.append(seq.evaluate(calibrated))
             if name == "adaptive":
-                traces[seq.name] = [(d.frame_index, d.error, d.threshold, d.is_keyframe)
-                                    for d in calibrated.result.decisions]
-            if progress is not None:
-                progress(seq.name, name)
+                traces[seq.name] = [
+                    (d.frame_index, d.error, d.threshold, d.is_keyframe)
+                    for d in calibrated.result.decisions
+                ]
+            progress.advance(label=f"eval {seq.name}: {name}")
     return rows, traces

@@ -13,7 +13,8 @@ import os
 
 import cv2
 import numpy as np
-from numba import njit, prange
+
+from ..jit import njit, prange
 
 GRAY_WEIGHTS = (0.299, 0.587, 0.114)
 SSIM_SIGMA = 1.5
@@ -86,7 +87,9 @@ def _masked_errors(cur, filled, mask, mu_x, mu_y, e_xx, e_yy, e_xy, c1, c2, ssim
             cxy = e_xy[v, u] - cx * cy
             mx = cx + 0.5
             my = cy + 0.5
-            s = ((2.0 * mx * my + c1) * (2.0 * cxy + c2)) / ((mx * mx + my * my + c1) * (vx + vy + c2))
+            s = ((2.0 * mx * my + c1) * (2.0 * cxy + c2)) / (
+                (mx * mx + my * my + c1) * (vx + vy + c2)
+            )
             if want_map:
                 ssim_map[v, u] = s
             if mask[v, u]:
@@ -118,8 +121,9 @@ def _sum_abs_diff(a, b):
 
 def _blur(src: np.ndarray, dst: np.ndarray) -> None:
     ksize = 2 * SSIM_RADIUS + 1
-    cv2.GaussianBlur(src, (ksize, ksize), SSIM_SIGMA, dst=dst, sigmaY=SSIM_SIGMA,
-                     borderType=cv2.BORDER_REFLECT)
+    cv2.GaussianBlur(
+        src, (ksize, ksize), SSIM_SIGMA, dst=dst, sigmaY=SSIM_SIGMA, borderType=cv2.BORDER_REFLECT
+    )
 
 
 def _blur_all(pairs: list[tuple[np.ndarray, np.ndarray]]) -> None:
@@ -173,14 +177,31 @@ class ErrorComputer:
     ) -> tuple[float, float]:
         """``(e_photo, e_ssim)``; writes the full SSIM map into ``ssim_map`` when given."""
         self._buffers(cur.shape)
-        _fill_and_products(cur, warped, mask, self.filled, self.xc, self.yc, self.xx, self.yy,
-                           self.xy)
-        _blur_all([(self.xc, self.mu_x), (self.yc, self.mu_y), (self.xx, self.e_xx),
-                   (self.yy, self.e_yy), (self.xy, self.e_xy)])
+        _fill_and_products(
+            cur, warped, mask, self.filled, self.xc, self.yc, self.xx, self.yy, self.xy
+        )
+        _blur_all(
+            [
+                (self.xc, self.mu_x),
+                (self.yc, self.mu_y),
+                (self.xx, self.e_xx),
+                (self.yy, self.e_yy),
+                (self.xy, self.e_xy),
+            ]
+        )
         out_map = self._no_map if ssim_map is None else ssim_map
         l1, s_sum, n = _masked_errors(
-            cur, self.filled, mask, self.mu_x, self.mu_y, self.e_xx, self.e_yy, self.e_xy,
-            SSIM_C1, SSIM_C2, out_map,
+            cur,
+            self.filled,
+            mask,
+            self.mu_x,
+            self.mu_y,
+            self.e_xx,
+            self.e_yy,
+            self.e_xy,
+            SSIM_C1,
+            SSIM_C2,
+            out_map,
         )
         if n > 0:
             return l1 / n, 1.0 - s_sum / n
@@ -188,7 +209,18 @@ class ErrorComputer:
         # 0 everywhere, and the filled image equals the current one, so SSIM is 1 everywhere.
         if ssim_map is None:
             out_map = np.empty(cur.shape, np.float32)
-            _masked_errors(cur, self.filled, np.ones_like(mask), self.mu_x, self.mu_y, self.e_xx,
-                           self.e_yy, self.e_xy, SSIM_C1, SSIM_C2, out_map)
+            _masked_errors(
+                cur,
+                self.filled,
+                np.ones_like(mask),
+                self.mu_x,
+                self.mu_y,
+                self.e_xx,
+                self.e_yy,
+                self.e_xy,
+                SSIM_C1,
+                SSIM_C2,
+                out_map,
+            )
         photo = _sum_abs_diff(cur, warped) / cur.size
         return photo, 1.0 - float(np.mean(out_map, dtype=np.float64))

@@ -1,38 +1,53 @@
-"""Selection strategies, all behind the one :class:`~akfs_log.selector.Selector` interface.
+"""Selection strategies, all behind the one :class:`~.base.Selector` interface.
 
-| name | rule | main parameter (budget matching) |
-| --- | --- | --- |
-| ``adaptive`` | the paper (the core, exactly) | ``theta0`` |
-| ``adaptive+`` | the paper plus guards: a keyframe when the co-visible fraction (of the keyframe's pixels with depth) drops below ``min_overlap``, or ``max_gap_frames`` / ``max_gap_s`` have passed | ``theta0`` |
-| ``uniform`` | every n-th frame | ``n`` |
-| ``interval`` | every ``dt`` seconds of log time | ``dt`` |
-| ``pose`` | translation > ``tau_t`` m or rotation > ``tau_r`` deg since the last keyframe | ``scale`` (of both) |
-| ``overlap`` | co-visible fraction of the last keyframe in the view < ``tau`` (same warp) | ``tau`` |
-| ``photo-only`` / ``ssim-only`` | the paper with alpha=1, beta=0 / alpha=0, beta=1 | ``theta0`` |
-| ``no-warp`` | the paper comparing with the unwarped keyframe (frame differencing) | ``theta0`` |
-| ``fixed-threshold`` | the paper with theta = theta0, no momentum, no decay | ``theta0`` |
+Their names, parameters, defaults and help live in :mod:`.registry`; build them with
+:func:`~.registry.make_selector`.
 """
 
 from __future__ import annotations
 
-import dataclasses
 import math
+
 import numpy as np
+from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError
 from ..frames import Frame
-from .selector import (REASON_BELOW, REASON_FIRST, REASON_NO_OVERLAP, AdaptiveSelector, Decision,
-                       Selector, SelectorConfig)
-from .threshold import ThresholdState
-from .warp import Warper
+from .base import Decision, Reason, Selector, SelectorConfig
+from .selector import AdaptiveSelector, Forced
+from .threshold import ThresholdRule, ThresholdState
+from .warp import MAX_DEPTH, MIN_DEPTH, Warper
 
 NAN = math.nan
+Rule = tuple[bool, Reason, str, float, float]  # selected, reason, detail, mask ratio, value
 
 
-def _plain(frame: Frame, selected: bool, reference: int | None, reason: str,
-           mask_ratio: float = NAN, error: float = NAN, threshold: float = NAN) -> Decision:
-    return Decision(frame.index, frame.timestamp_ns, selected, reference, error, NAN, NAN,
-                    threshold, NAN, NAN, NAN, 0.0, mask_ratio, reason)
+def _plain(
+    frame: Frame,
+    selected: bool,
+    reference: int | None,
+    reason: Reason,
+    detail: str = "",
+    mask_ratio: float = NAN,
+    error: float = NAN,
+) -> Decision:
+    return Decision(
+        frame.index,
+        frame.timestamp_ns,
+        selected,
+        reference,
+        error,
+        NAN,
+        NAN,
+        NAN,
+        NAN,
+        NAN,
+        NAN,
+        0.0,
+        mask_ratio,
+        reason,
+        detail,
+    )
 
 
 class _Simple(Selector):
@@ -46,42 +61,43 @@ class _Simple(Selector):
         self._t += 1
         if self._key is None:
             self._key = frame
-            return _plain(frame, True, None, REASON_FIRST, 1.0, 0.0)
-        selected, reason, ratio, value = self._rule(frame)
+            return _plain(frame, True, None, Reason.FIRST, "", 1.0, 0.0)
+        selected, reason, detail, ratio, value = self._rule(frame, self._key)
         reference = self._key.index
         if selected:
             self._key = frame
-        return _plain(frame, selected, reference, reason if selected else REASON_BELOW, ratio, value)
+            return _plain(frame, True, reference, reason, detail, ratio, value)
+        return _plain(frame, False, reference, Reason.BELOW, "", ratio, value)
 
-    def _rule(self, frame: Frame) -> tuple[bool, str, float, float]:
+    def _rule(self, frame: Frame, key: Frame) -> Rule:
         raise NotImplementedError
 
 
 class UniformSelector(_Simple):
     name = "uniform"
 
-    def __init__(self, n: int = 10) -> None:
+    def __init__(self, n: int) -> None:
         if n < 1:
-            raise ConfigError(f"uniform: n must be >= 1, got {n}")
+            raise ConfigError(f"uniform: `n` must be >= 1, got {n}")
         self.n = int(n)
         self.reset()
 
-    def _rule(self, frame):
-        return (self._t - 1) % self.n == 0, f"every {self.n} frames", NAN, NAN
+    def _rule(self, frame: Frame, key: Frame) -> Rule:
+        return (self._t - 1) % self.n == 0, Reason.EVERY_N, f"{self.n} frames", NAN, NAN
 
 
 class IntervalSelector(_Simple):
     name = "interval"
 
-    def __init__(self, dt: float = 1.0) -> None:
+    def __init__(self, dt: float) -> None:
         if not dt > 0:
-            raise ConfigError(f"interval: dt must be > 0 s, got {dt}")
+            raise ConfigError(f"interval: `dt` must be > 0 s, got {dt}")
         self.dt = float(dt)
         self.reset()
 
-    def _rule(self, frame):
-        elapsed = (frame.timestamp_ns - self._key.timestamp_ns) / 1e9
-        return elapsed >= self.dt - 1e-9, f"{elapsed:.2f} s since the last keyframe", NAN, elapsed
+    def _rule(self, frame: Frame, key: Frame) -> Rule:
+        elapsed = (frame.timestamp_ns - key.timestamp_ns) / 1e9
+        return elapsed >= self.dt - 1e-9, Reason.INTERVAL, f"{elapsed:.2f} s", NAN, elapsed
 
 
 class PoseSelector(_Simple):
@@ -89,18 +105,18 @@ class PoseSelector(_Simple):
 
     name = "pose"
 
-    def __init__(self, tau_t: float = 0.3, tau_r: float = 15.0, scale: float = 1.0) -> None:
+    def __init__(self, tau_t: float, tau_r: float, scale: float) -> None:
         if not (tau_t > 0 and tau_r > 0 and scale > 0):
-            raise ConfigError("pose: tau_t (m), tau_r (deg) and scale must be > 0")
+            raise ConfigError("pose: `tau_t` (m), `tau_r` (deg) and `scale` must be > 0")
         self.tau_t, self.tau_r, self.scale = float(tau_t), float(tau_r), float(scale)
         self.reset()
 
-    def _rule(self, frame):
-        rel = np.linalg.inv(self._key.pose) @ frame.pose
+    def _rule(self, frame: Frame, key: Frame) -> Rule:
+        rel = np.linalg.inv(key.pose) @ frame.pose
         moved = float(np.linalg.norm(rel[:3, 3]))
-        angle = math.degrees(math.acos(max(-1.0, min(1.0, (np.trace(rel[:3, :3]) - 1) / 2))))
+        angle = math.degrees(Rotation.from_matrix(rel[:3, :3]).magnitude())
         selected = moved > self.tau_t * self.scale or angle > self.tau_r * self.scale
-        return selected, f"moved {moved:.2f} m, turned {angle:.1f} deg", NAN, moved
+        return selected, Reason.MOTION, f"{moved:.2f} m, {angle:.1f} deg", NAN, moved
 
 
 class OverlapSelector(_Simple):
@@ -109,41 +125,44 @@ class OverlapSelector(_Simple):
 
     name = "overlap"
 
-    def __init__(self, tau: float = 0.6) -> None:
+    def __init__(self, tau: float) -> None:
         if not 0 < tau <= 1:
-            raise ConfigError(f"overlap: tau must be in (0, 1], got {tau}")
+            raise ConfigError(f"overlap: `tau` must be in (0, 1], got {tau}")
         self.tau = float(tau)
         self._warper = Warper()
-        self._dummy = None
+        self._dummy: np.ndarray | None = None
         self.reset()
 
     @property
-    def mask(self):
+    def mask(self) -> np.ndarray | None:
         return None if self._t <= 1 else self._warper.mask
 
-    def _rule(self, frame):
-        key = self._key
+    def _rule(self, frame: Frame, key: Frame) -> Rule:
         if self._dummy is None or self._dummy.shape != key.depth.shape:
             self._dummy = np.zeros(key.depth.shape, np.float32)  # only the mask is needed
-        count = self._warper.warp(self._dummy, np.ascontiguousarray(key.depth), key.camera,
-                                  key.pose, frame.camera, frame.pose)
+        count = self._warper.warp(
+            self._dummy,
+            np.ascontiguousarray(key.depth),
+            key.camera,
+            key.pose,
+            frame.camera,
+            frame.pose,
+        )
         # co-visible fraction of the keyframe's measured pixels
         ratio = count / (frame.camera.width * frame.camera.height) / covisible_base(key.depth)
-        reason = REASON_NO_OVERLAP if count == 0 else f"overlap {ratio:.2f} < {self.tau}"
-        return ratio < self.tau, reason, ratio, ratio
+        if count == 0:
+            return True, Reason.NO_OVERLAP, "", ratio, ratio
+        return ratio < self.tau, Reason.OVERLAP, f"{ratio:.2f} < {self.tau}", ratio, ratio
 
 
 def covisible_base(depth: np.ndarray) -> float:
     """The fraction of pixels with a usable depth (the warp's valid range), at least one pixel."""
-    from .warp import MAX_DEPTH, MIN_DEPTH
-
     with np.errstate(invalid="ignore"):
         valid = np.count_nonzero((depth > MIN_DEPTH) & (depth < MAX_DEPTH))
     return max(valid, 1) / depth.size
 
 
 class NoWarpSelector(AdaptiveSelector):
-    name = "no-warp"
     use_poses = False
 
 
@@ -156,27 +175,28 @@ class _FixedThreshold:
     def reset(self) -> None:
         pass
 
-    def step(self, error: float, force: bool = False):
+    def step(self, error: float, force: bool = False) -> tuple[bool, ThresholdState]:
         return force or error > self.theta0, ThresholdState(self.theta0, self.theta0, NAN, NAN, 0.0)
 
 
 class FixedThresholdSelector(AdaptiveSelector):
-    name = "fixed-threshold"
-
-    def _make_threshold(self):
+    def _make_threshold(self) -> ThresholdRule:
         return _FixedThreshold(self.config.theta0)
 
 
 class AdaptivePlusSelector(AdaptiveSelector):
     """The paper's rule plus the guards a user expects (see docs/EVALUATION.md)."""
 
-    name = "adaptive+"
-
-    def __init__(self, config: SelectorConfig | None = None, keep_debug: bool = False,
-                 min_overlap: float = 0.5, max_gap_frames: int | None = None,
-                 max_gap_s: float | None = 3.0) -> None:
+    def __init__(
+        self,
+        config: SelectorConfig | None,
+        keep_debug: bool,
+        min_overlap: float,
+        max_gap_s: float | None = None,
+        max_gap_frames: int | None = None,
+    ) -> None:
         if not 0 <= min_overlap < 1:
-            raise ConfigError(f"--min-overlap must be in [0, 1), got {min_overlap}")
+            raise ConfigError(f"`min_overlap` must be in [0, 1), got {min_overlap}")
         self.min_overlap = min_overlap
         self.max_gap_frames = max_gap_frames
         self.max_gap_s = max_gap_s
@@ -187,12 +207,10 @@ class AdaptivePlusSelector(AdaptiveSelector):
         self._since = 0
         self._measured: tuple[int, float] | None = None
 
-    def _measured_fraction(self) -> float:
+    def _measured_fraction(self, key_index: int, key_depth: np.ndarray) -> float:
         """Fraction of the keyframe's pixels with depth: the most of it any view can cover."""
-        key = self._keyframe
-        if self._measured is None or self._measured[0] != key.index:
-            valid = covisible_base(key.depth)
-            self._measured = (key.index, valid)
+        if self._measured is None or self._measured[0] != key_index:
+            self._measured = (key_index, covisible_base(key_depth))
         return self._measured[1]
 
     def update(self, frame: Frame) -> Decision:
@@ -200,68 +218,16 @@ class AdaptivePlusSelector(AdaptiveSelector):
         self._since = 0 if decision.is_keyframe else self._since + 1
         return decision
 
-    def _forced(self, frame: Frame, mask_ratio: float) -> str | None:
-        overlap = mask_ratio / self._measured_fraction()
+    def _forced(self, frame: Frame, mask_ratio: float) -> Forced:
+        key = self._keyframe
+        assert key is not None  # _forced is only asked once a keyframe exists
+        overlap = mask_ratio / self._measured_fraction(key.index, key.depth)
         if overlap < self.min_overlap:
-            return f"low-overlap ({overlap:.2f} < {self.min_overlap})"
+            return Reason.LOW_OVERLAP, f"{overlap:.2f} < {self.min_overlap}"
         if self.max_gap_frames is not None and self._since + 1 >= self.max_gap_frames:
-            return f"max-gap ({self.max_gap_frames} frames)"
+            return Reason.MAX_GAP, f"{self.max_gap_frames} frames"
         if self.max_gap_s is not None:
             gap = (frame.timestamp_ns - self._keyframe_time) / 1e9
             if gap >= self.max_gap_s:
-                return f"max-gap ({gap:.1f} s)"
+                return Reason.MAX_GAP, f"{gap:.1f} s"
         return None
-
-
-# name -> (main parameter, is the keyframe count increasing in it?, search range)
-MAIN_PARAMETER = {
-    "adaptive": ("theta0", False, (0.0, 1.0)),
-    "adaptive+": ("theta0", False, (0.0, 1.0)),
-    "photo-only": ("theta0", False, (0.0, 1.0)),
-    "ssim-only": ("theta0", False, (0.0, 1.0)),
-    "no-warp": ("theta0", False, (0.0, 1.0)),
-    "fixed-threshold": ("theta0", False, (0.0, 1.0)),
-    "uniform": ("n", False, (1, 100000)),
-    "interval": ("dt", False, (1e-3, 3600.0)),
-    "pose": ("scale", False, (1e-3, 100.0)),
-    "overlap": ("tau", True, (1e-3, 1.0)),
-}
-STRATEGIES = tuple(MAIN_PARAMETER)
-
-
-def make_selector(name: str, config: SelectorConfig | None = None, keep_debug: bool = False,
-                  **params) -> Selector:
-    """A strategy by name. ``config`` is the paper's parameters (for the adaptive family);
-    ``params`` the strategy's own (``n``, ``dt``, ``tau``, ``min_overlap``, ``theta0`` ...)."""
-    config = config or SelectorConfig()
-    if "theta0" in params:
-        config = dataclasses.replace(config, theta0=float(params.pop("theta0")))
-    if name == "adaptive":
-        selector = AdaptiveSelector(config, keep_debug)
-    elif name == "adaptive+":
-        selector = AdaptivePlusSelector(config, keep_debug, **params)
-        params = {}
-    elif name == "photo-only":
-        selector = AdaptiveSelector(dataclasses.replace(config, alpha=1.0, beta=0.0), keep_debug)
-    elif name == "ssim-only":
-        selector = AdaptiveSelector(dataclasses.replace(config, alpha=0.0, beta=1.0), keep_debug)
-    elif name == "no-warp":
-        selector = NoWarpSelector(config, keep_debug)
-    elif name == "fixed-threshold":
-        selector = FixedThresholdSelector(config, keep_debug)
-    elif name == "uniform":
-        selector = UniformSelector(int(params.pop("n", 10)))
-    elif name == "interval":
-        selector = IntervalSelector(float(params.pop("dt", 1.0)))
-    elif name == "pose":
-        selector = PoseSelector(**{k: float(params.pop(k)) for k in list(params)
-                                   if k in ("tau_t", "tau_r", "scale")})
-    elif name == "overlap":
-        selector = OverlapSelector(float(params.pop("tau", 0.6)))
-    else:
-        raise ConfigError(f"unknown strategy {name!r}; choose one of {', '.join(STRATEGIES)}")
-    if params:
-        raise ConfigError(f"strategy {name} has no parameter(s) {', '.join(params)}")
-    if isinstance(selector, AdaptiveSelector) and name != "adaptive":
-        selector.name = name
-    return selector

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from collections import deque
 from dataclasses import dataclass
+from typing import Protocol
 
 DECAY_MODES = ("refractory", "paper")
 
@@ -36,6 +37,14 @@ class ThresholdState:
     window_mean: float  # NaN during warm-up
     window_std: float  # NaN during warm-up
     refractory: float  # the refractory level r that applied to this frame
+
+
+class ThresholdRule(Protocol):
+    """What a selector asks of its threshold: one step per frame after the first."""
+
+    def reset(self) -> None: ...
+
+    def step(self, error: float, force: bool = False) -> tuple[bool, ThresholdState]: ...
 
 
 class MomentumThreshold:

@@ -11,9 +11,9 @@ order.
 from __future__ import annotations
 
 import numpy as np
-from numba import njit, prange
 
 from ..frames import CameraModel
+from ..jit import njit, prange
 
 MIN_DEPTH = 1e-3
 MAX_DEPTH = 1e4
@@ -113,7 +113,10 @@ class Warper:
         key = (cam.width, cam.height, cam.fx, cam.fy, cam.cx, cam.cy)
         rays = self._rays.get(key)
         if rays is None:
-            rays = ((np.arange(cam.width) - cam.cx) / cam.fx, (np.arange(cam.height) - cam.cy) / cam.fy)
+            rays = (
+                (np.arange(cam.width) - cam.cx) / cam.fx,
+                (np.arange(cam.height) - cam.cy) / cam.fy,
+            )
             self._rays = {key: rays}
         return rays
 
@@ -134,8 +137,20 @@ class Warper:
         self._buffers((cam_cur.height, cam_cur.width), depth.size)
         xr, yr = self._ray_tables(cam_key)
         T = relative_transform(pose_key, pose_cur)
-        _project(depth, xr, yr, T, cam_cur.fx, cam_cur.fy, cam_cur.cx, cam_cur.cy,
-                 cam_cur.height, cam_cur.width, self._target, self._ztarget)
+        _project(
+            depth,
+            xr,
+            yr,
+            T,
+            cam_cur.fx,
+            cam_cur.fy,
+            cam_cur.cx,
+            cam_cur.cy,
+            cam_cur.height,
+            cam_cur.width,
+            self._target,
+            self._ztarget,
+        )
         _scatter(src, self._target, self._ztarget, self.warped, self.zbuf)
         return _mask_from_zbuf(self.zbuf, self.mask)
 
@@ -150,6 +165,12 @@ def warp_image(
 ) -> tuple[np.ndarray, np.ndarray]:
     """Convenience wrapper: returns fresh ``(warped, mask)`` arrays."""
     warper = Warper()
-    warper.warp(np.ascontiguousarray(src, np.float32), np.ascontiguousarray(depth, np.float32),
-                cam_key, pose_key, cam_cur, pose_cur)
+    warper.warp(
+        np.ascontiguousarray(src, np.float32),
+        np.ascontiguousarray(depth, np.float32),
+        cam_key,
+        pose_key,
+        cam_cur,
+        pose_cur,
+    )
     return warper.warped.copy(), warper.mask.copy()

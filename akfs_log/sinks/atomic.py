@@ -18,7 +18,7 @@ def check_output(out: Path, inputs: list[Path], force: bool) -> None:
         if out.exists() and Path(inp).exists() and out.resolve() == Path(inp).resolve():
             raise ConfigError(f"the output {out} is the input; choose another output path")
     if out.exists() and not force:
-        raise ConfigError(f"{out} already exists; pass --force to replace it")
+        raise ConfigError(f"{out} already exists; pass `force` to replace it")
 
 
 @contextmanager
@@ -46,7 +46,7 @@ def atomic_dir(out: Path, force: bool = False) -> Iterator[Path]:
 
     out = Path(out)
     if out.exists() and not force:
-        raise ConfigError(f"{out} already exists; pass --force to replace it")
+        raise ConfigError(f"{out} already exists; pass `force` to replace it")
     out.parent.mkdir(parents=True, exist_ok=True)
     tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
     try:

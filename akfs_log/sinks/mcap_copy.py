@@ -106,29 +106,47 @@ class ChunkCopyWriter:
             self._write(channel)
 
     def register_schema(self, name: str, encoding: str, data: bytes) -> int:
-        schema = Schema(id=max(self._schemas, default=0) + 1, data=data, encoding=encoding,
-                        name=name)
+        schema = Schema(
+            id=max(self._schemas, default=0) + 1, data=data, encoding=encoding, name=name
+        )
         self._schemas[schema.id] = schema
         self._write(schema)
         return schema.id
 
-    def register_channel(self, topic: str, message_encoding: str, schema_id: int,
-                         metadata: dict[str, str] | None = None) -> int:
-        channel = Channel(id=max(self._channels, default=-1) + 1, topic=topic,
-                          message_encoding=message_encoding, metadata=dict(metadata or {}),
-                          schema_id=schema_id)
+    def register_channel(
+        self,
+        topic: str,
+        message_encoding: str,
+        schema_id: int,
+        metadata: dict[str, str] | None = None,
+    ) -> int:
+        channel = Channel(
+            id=max(self._channels, default=-1) + 1,
+            topic=topic,
+            message_encoding=message_encoding,
+            metadata=dict(metadata or {}),
+            schema_id=schema_id,
+        )
         self._channels[channel.id] = channel
         self._write(channel)
         return channel.id
 
-    def add_message(self, channel_id: int, log_time: int, data: bytes, publish_time: int,
-                    sequence: int = 0) -> None:
+    def add_message(
+        self, channel_id: int, log_time: int, data: bytes, publish_time: int, sequence: int = 0
+    ) -> None:
         """Buffers a message of a known channel; :meth:`flush_chunk` writes the buffered ones as
         one chunk."""
         if channel_id not in self._channels:
             raise ValueError(f"message of unknown channel {channel_id}")
-        self._pending.append(Message(channel_id=channel_id, log_time=log_time, data=data,
-                                     publish_time=publish_time, sequence=sequence))
+        self._pending.append(
+            Message(
+                channel_id=channel_id,
+                log_time=log_time,
+                data=data,
+                publish_time=publish_time,
+                sequence=sequence,
+            )
+        )
 
     # -- chunks ------------------------------------------------------------------------------
 
@@ -152,9 +170,14 @@ class ChunkCopyWriter:
             message.write(builder)
         data = builder.end()
         times = [m.log_time for m in self._pending]
-        chunk = Chunk(compression=self._compression, data=compress(data, self._compression),
-                      message_start_time=min(times), message_end_time=max(times),
-                      uncompressed_crc=zlib.crc32(data), uncompressed_size=len(data))
+        chunk = Chunk(
+            compression=self._compression,
+            data=compress(data, self._compression),
+            message_start_time=min(times),
+            message_end_time=max(times),
+            uncompressed_crc=zlib.crc32(data),
+            uncompressed_size=len(data),
+        )
         self._pending = []
         self._chunk(chunk, [MessageIndex(channel_id=c, records=r) for c, r in offsets.items()])
 
@@ -165,13 +188,19 @@ class ChunkCopyWriter:
         for index in indexes:
             index_offsets[index.channel_id], _ = self._write(index)
             self._counts[index.channel_id] += len(index.records)
-        self._chunk_indexes.append(ChunkIndex(
-            message_start_time=chunk.message_start_time, message_end_time=chunk.message_end_time,
-            chunk_start_offset=chunk_offset, chunk_length=chunk_length,
-            message_index_offsets=index_offsets,
-            message_index_length=self._stream.tell() - index_start,
-            compression=chunk.compression, compressed_size=len(chunk.data),
-            uncompressed_size=chunk.uncompressed_size))
+        self._chunk_indexes.append(
+            ChunkIndex(
+                message_start_time=chunk.message_start_time,
+                message_end_time=chunk.message_end_time,
+                chunk_start_offset=chunk_offset,
+                chunk_length=chunk_length,
+                message_index_offsets=index_offsets,
+                message_index_length=self._stream.tell() - index_start,
+                compression=chunk.compression,
+                compressed_size=len(chunk.data),
+                uncompressed_size=chunk.uncompressed_size,
+            )
+        )
         if any(index.records for index in indexes):
             self._times(chunk.message_start_time, chunk.message_end_time)
 
@@ -181,13 +210,29 @@ class ChunkCopyWriter:
         offset, length = self._write(Metadata(name=name, metadata=dict(metadata)))
         self._metadata_indexes.append(MetadataIndex(offset=offset, length=length, name=name))
 
-    def add_attachment(self, create_time: int, log_time: int, name: str, media_type: str,
-                       data: bytes) -> None:
-        offset, length = self._write(Attachment(create_time=create_time, log_time=log_time,
-                                                name=name, media_type=media_type, data=data))
-        self._attachment_indexes.append(AttachmentIndex(
-            offset=offset, length=length, log_time=log_time, create_time=create_time,
-            data_size=len(data), name=name, media_type=media_type))
+    def add_attachment(
+        self, create_time: int, log_time: int, name: str, media_type: str, data: bytes
+    ) -> None:
+        offset, length = self._write(
+            Attachment(
+                create_time=create_time,
+                log_time=log_time,
+                name=name,
+                media_type=media_type,
+                data=data,
+            )
+        )
+        self._attachment_indexes.append(
+            AttachmentIndex(
+                offset=offset,
+                length=length,
+                log_time=log_time,
+                create_time=create_time,
+                data_size=len(data),
+                name=name,
+                media_type=media_type,
+            )
+        )
 
     def finish(self) -> None:
         """Writes the last chunk, the data end, the summary section and the footer."""
@@ -201,15 +246,25 @@ class ChunkCopyWriter:
             start = builder.count
             for record in records:
                 record.write(builder)
-            offsets.append(SummaryOffset(group_opcode=opcode, group_start=summary_start + start,
-                                         group_length=builder.count - start))
+            offsets.append(
+                SummaryOffset(
+                    group_opcode=opcode,
+                    group_start=summary_start + start,
+                    group_length=builder.count - start,
+                )
+            )
 
         statistics = Statistics(
-            attachment_count=len(self._attachment_indexes), channel_count=len(self._channels),
-            channel_message_counts=dict(self._counts), chunk_count=len(self._chunk_indexes),
-            message_count=sum(self._counts.values()), message_end_time=self._end_time,
+            attachment_count=len(self._attachment_indexes),
+            channel_count=len(self._channels),
+            channel_message_counts=dict(self._counts),
+            chunk_count=len(self._chunk_indexes),
+            message_count=sum(self._counts.values()),
+            message_end_time=self._end_time,
             message_start_time=self._start_time or 0,
-            metadata_count=len(self._metadata_indexes), schema_count=len(self._schemas))
+            metadata_count=len(self._metadata_indexes),
+            schema_count=len(self._schemas),
+        )
         group(Opcode.SCHEMA, self._schemas.values())
         group(Opcode.CHANNEL, self._channels.values())
         group(Opcode.STATISTICS, [statistics])
@@ -222,9 +277,15 @@ class ChunkCopyWriter:
         summary = builder.end()
         # The footer's CRC covers the summary section and the footer up to its own CRC field.
         crc = zlib.crc32(summary)
-        crc = zlib.crc32(struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start,
-                                     summary_offset_start), crc)
+        crc = zlib.crc32(
+            struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc
+        )
         self._stream.write(summary)
-        self._write(Footer(summary_start=summary_start, summary_offset_start=summary_offset_start,
-                           summary_crc=crc))
+        self._write(
+            Footer(
+                summary_start=summary_start,
+                summary_offset_start=summary_offset_start,
+                summary_crc=crc,
+            )
+        )
         self._stream.write(MAGIC)

@@ -20,10 +20,17 @@ import rerun.blueprint as rrb
 
 from ..errors import ConfigError
 from ..frames import Frame
-from ..selection.selector import Decision, dissimilarity, residual_map
+from ..selection.base import Decision, dissimilarity, residual_map
 
-METRICS = ("error", "photo_error", "ssim_error", "threshold", "adaptive_threshold", "window_mean",
-           "mask_ratio")
+METRICS = (
+    "error",
+    "photo_error",
+    "ssim_error",
+    "threshold",
+    "adaptive_threshold",
+    "window_mean",
+    "mask_ratio",
+)
 # Sizes and qualities chosen to keep a 640x480 frame under 40 KB at --rrd-scale 0.5 (measured by
 # tests/bench/bench_rerun.py): noisy depth compresses worst, so it is the smallest.
 RGB_QUALITY = 65
@@ -58,9 +65,11 @@ def blueprint() -> rrb.Blueprint:
                     rrb.Spatial2DView(name="residual |I_t - I^_k|", origin="debug/residual"),
                     rrb.Spatial2DView(name="valid mask M", origin="debug/mask"),
                 ),
-                rrb.TimeSeriesView(name="error vs threshold", origin="metrics",
-                                   contents=["metrics/error", "metrics/threshold",
-                                             "metrics/keyframe"]),
+                rrb.TimeSeriesView(
+                    name="error vs threshold",
+                    origin="metrics",
+                    contents=["metrics/error", "metrics/threshold", "metrics/keyframe"],
+                ),
                 row_shares=[3, 2],
             ),
             column_shares=[2, 3],
@@ -72,12 +81,19 @@ def blueprint() -> rrb.Blueprint:
 class Recorder:
     """Logs frames and decisions to a Rerun recording stream."""
 
-    def __init__(self, rrd: str | None = None, spawn: bool = False, connect: str | None = None,
-                 scale: float = 0.5, points: bool = False, name: str = "akfs-log") -> None:
+    def __init__(
+        self,
+        rrd: str | None = None,
+        spawn: bool = False,
+        connect: str | None = None,
+        scale: float = 0.5,
+        points: bool = False,
+        name: str = "akfs-log",
+    ) -> None:
         if not (rrd or spawn or connect):
-            raise ConfigError("a recording needs --rrd PATH, --spawn or --connect")
+            raise ConfigError("a recording needs `rrd` PATH, `spawn` or `connect`")
         if not 0 < scale <= 1:
-            raise ConfigError(f"--rrd-scale must be in (0, 1], got {scale}")
+            raise ConfigError(f"`rrd_scale` must be in (0, 1], got {scale}")
         self.rec = rr.RecordingStream(name)
         sinks = []
         if rrd:
@@ -92,8 +108,11 @@ class Recorder:
         self.scale = scale
         self.points = points
         self._trajectory: list[np.ndarray] = []
-        self.rec.log("metrics/keyframe", rr.SeriesPoints(markers="diamond", marker_sizes=6,
-                                                         names="keyframe"), static=True)
+        self.rec.log(
+            "metrics/keyframe",
+            rr.SeriesPoints(markers="diamond", marker_sizes=6, names="keyframe"),
+            static=True,
+        )
         self.rec.log("metrics/error", rr.SeriesLines(names="error e_t"), static=True)
         self.rec.log("metrics/threshold", rr.SeriesLines(names="threshold θ"), static=True)
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
@@ -104,7 +123,9 @@ class Recorder:
             return image
         h, w = image.shape[:2]
         size = (max(1, round(w * scale)), max(1, round(h * scale)))
-        return cv2.resize(image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA)
+        return cv2.resize(
+            image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA
+        )
 
     def log(self, frame: Frame, decision: Decision, log_time_ns: int | None = None) -> None:
         rec = self.rec
@@ -112,17 +133,31 @@ class Recorder:
         rec.set_time("log_time", timestamp=np.datetime64(log_time_ns or frame.timestamp_ns, "ns"))
         cam = frame.camera.scaled(self.scale)
         pose = frame.pose
-        rec.log("world/camera", rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]),
-                rr.Pinhole(image_from_camera=cam.K, resolution=[cam.width, cam.height],
-                           image_plane_distance=0.3))
-        rec.log("world/camera/rgb", rr.EncodedImage(
-            contents=_jpeg(cv2.cvtColor(self._small(frame.rgb), cv2.COLOR_RGB2BGR), RGB_QUALITY),
-            media_type="image/jpeg"))
+        rec.log(
+            "world/camera",
+            rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]),
+            rr.Pinhole(
+                image_from_camera=cam.K,
+                resolution=[cam.width, cam.height],
+                image_plane_distance=0.3,
+            ),
+        )
+        rec.log(
+            "world/camera/rgb",
+            rr.EncodedImage(
+                contents=_jpeg(
+                    cv2.cvtColor(self._small(frame.rgb), cv2.COLOR_RGB2BGR), RGB_QUALITY
+                ),
+                media_type="image/jpeg",
+            ),
+        )
         # centimetres: sensor noise in mm does not compress, and the viewer needs no more
         small_depth = self._small(frame.depth, nearest=True, factor=DEPTH_FACTOR)
         depth_cm = np.clip(np.rint(np.nan_to_num(small_depth) * 100), 0, 65535).astype(np.uint16)
-        rec.log("world/camera/depth", rr.EncodedDepthImage(blob=_png(depth_cm),
-                                                            media_type="image/png", meter=100.0))
+        rec.log(
+            "world/camera/depth",
+            rr.EncodedDepthImage(blob=_png(depth_cm), media_type="image/png", meter=100.0),
+        )
         debug = decision.debug
         if debug is not None:  # downscaled first, then mapped: a quarter of the pixels
             warped_jpeg = _jpeg(_to8(self._small(debug.warped)), WARPED_QUALITY)
@@ -133,15 +168,25 @@ class Recorder:
             mask = self._small(debug.mask.astype(np.uint8), nearest=True, factor=MAP_FACTOR) > 0
             residual = residual_map(current, warped, mask)
             residual = residual / max(float(residual.max()), 1e-6)
-            rec.log("debug/residual", rr.EncodedImage(
-                contents=_jpeg(cv2.applyColorMap(_to8(residual), cv2.COLORMAP_INFERNO)),
-                media_type="image/jpeg"))
+            rec.log(
+                "debug/residual",
+                rr.EncodedImage(
+                    contents=_jpeg(cv2.applyColorMap(_to8(residual), cv2.COLORMAP_INFERNO)),
+                    media_type="image/jpeg",
+                ),
+            )
             ssim = dissimilarity(self._small(debug.ssim_map, factor=MAP_FACTOR))
-            rec.log("debug/ssim", rr.EncodedImage(
-                contents=_jpeg(cv2.applyColorMap(_to8(ssim), cv2.COLORMAP_VIRIDIS)),
-                media_type="image/jpeg"))
-            rec.log("debug/mask", rr.EncodedImage(contents=_png(mask.astype(np.uint8) * 255),
-                                                  media_type="image/png"))
+            rec.log(
+                "debug/ssim",
+                rr.EncodedImage(
+                    contents=_jpeg(cv2.applyColorMap(_to8(ssim), cv2.COLORMAP_VIRIDIS)),
+                    media_type="image/jpeg",
+                ),
+            )
+            rec.log(
+                "debug/mask",
+                rr.EncodedImage(contents=_png(mask.astype(np.uint8) * 255), media_type="image/png"),
+            )
         for name in METRICS:
             value = getattr(decision, name)
             if np.isfinite(value):
@@ -149,29 +194,44 @@ class Recorder:
         self._trajectory.append(pose[:3, 3].copy())
         if decision.is_keyframe:
             rec.log("metrics/keyframe", rr.Scalars(decision.error))
-            rec.log("events/keyframes", rr.TextLog(
-                f"keyframe {decision.frame_index}: {decision.reason}, error {decision.error:.4f}, "
-                f"threshold {decision.threshold:.4f}, mask {decision.mask_ratio:.2f}",
-                level=rr.TextLogLevel.INFO))
+            rec.log(
+                "events/keyframes",
+                rr.TextLog(
+                    f"keyframe {decision.frame_index}: {decision.reason_text}, error {decision.error:.4f}, "
+                    f"threshold {decision.threshold:.4f}, mask {decision.mask_ratio:.2f}",
+                    level=rr.TextLogLevel.INFO,
+                ),
+            )
             path = f"world/keyframes/{decision.frame_index}"
-            rec.log(path, rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]),
-                    rr.Pinhole(image_from_camera=cam.K, resolution=[cam.width, cam.height],
-                               image_plane_distance=0.15), static=True)
+            rec.log(
+                path,
+                rr.Transform3D(translation=pose[:3, 3], mat3x3=pose[:3, :3]),
+                rr.Pinhole(
+                    image_from_camera=cam.K,
+                    resolution=[cam.width, cam.height],
+                    image_plane_distance=0.15,
+                ),
+                static=True,
+            )
             if self.points:
                 self._points(path, frame)
 
     def _points(self, path: str, frame: Frame, step: int = 8) -> None:
         c = frame.camera
-        v, u = np.mgrid[0:c.height:step, 0:c.width:step]
+        v, u = np.mgrid[0 : c.height : step, 0 : c.width : step]
         z = frame.depth[v, u]
         ok = np.isfinite(z) & (z > 0)
         xyz = np.stack([(u[ok] - c.cx) * z[ok] / c.fx, (v[ok] - c.cy) * z[ok] / c.fy, z[ok]], -1)
-        self.rec.log(f"{path}/points", rr.Points3D(xyz, colors=frame.rgb[v, u][ok], radii=0.005),
-                     static=True)
+        self.rec.log(
+            f"{path}/points", rr.Points3D(xyz, colors=frame.rgb[v, u][ok], radii=0.005), static=True
+        )
 
     def close(self) -> None:
         if self._trajectory:
-            self.rec.log("world/trajectory", rr.LineStrips3D([np.array(self._trajectory)],
-                                                             radii=0.005), static=True)
+            self.rec.log(
+                "world/trajectory",
+                rr.LineStrips3D([np.array(self._trajectory)], radii=0.005),
+                static=True,
+            )
         self.rec.flush()
         self.rec.disconnect()

@@ -50,10 +50,15 @@ class TumWriter:
         header = f"# file: '{origin}'\n"
         self.rgb_lines = ["# color images\n", header, "# timestamp filename\n"]
         self.depth_lines = ["# depth maps\n", header, "# timestamp filename\n"]
-        self.gt_lines = ["# ground truth trajectory\n", header, "# timestamp tx ty tz qx qy qz qw\n"]
+        self.gt_lines = [
+            "# ground truth trajectory\n",
+            header,
+            "# timestamp tx ty tz qx qy qz qw\n",
+        ]
 
-    def add(self, rgb_stamp: str, rgb: np.ndarray | bytes, depth_stamp: str,
-            depth16: np.ndarray) -> None:
+    def add(
+        self, rgb_stamp: str, rgb: np.ndarray | bytes, depth_stamp: str, depth16: np.ndarray
+    ) -> None:
         """``rgb``: HxWx3 RGB uint8, or the bytes of a PNG to store as they are."""
         path = self.root / "rgb" / f"{rgb_stamp}.png"
         if isinstance(rgb, bytes):
@@ -71,8 +76,14 @@ class TumWriter:
         (self.root / "rgb.txt").write_text("".join(self.rgb_lines))
         (self.root / "depth.txt").write_text("".join(self.depth_lines))
         (self.root / "groundtruth.txt").write_text("".join(self.gt_lines))
-        info = {"width": camera.width, "height": camera.height, "fx": camera.fx, "fy": camera.fy,
-                "cx": camera.cx, "cy": camera.cy,
-                "distortion": list(camera.distortion) if camera.distortion else None,
-                "depth_scale": depth_scale}
+        info = {
+            "width": camera.width,
+            "height": camera.height,
+            "fx": camera.fx,
+            "fy": camera.fy,
+            "cx": camera.cx,
+            "cy": camera.cy,
+            "distortion": list(camera.distortion) if camera.distortion else None,
+            "depth_scale": depth_scale,
+        }
         (self.root / "camera.json").write_text(json.dumps(info, indent=2) + "\n")

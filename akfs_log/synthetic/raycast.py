@@ -18,7 +18,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from numba import njit
+
+from ..jit import njit
 
 BOX_COLS = 18
 SPHERE_COLS = 7
@@ -46,9 +47,11 @@ def _sample(textures, tex, s, t, tex_size):
     w11 = a * b
     t00, t01 = textures[tex, j0, i0], textures[tex, j0, i1]
     t10, t11 = textures[tex, j1, i0], textures[tex, j1, i1]
-    return (w00 * t00[0] + w01 * t01[0] + w10 * t10[0] + w11 * t11[0],
-            w00 * t00[1] + w01 * t01[1] + w10 * t10[1] + w11 * t11[1],
-            w00 * t00[2] + w01 * t01[2] + w10 * t10[2] + w11 * t11[2])
+    return (
+        w00 * t00[0] + w01 * t01[0] + w10 * t10[0] + w11 * t11[0],
+        w00 * t00[1] + w01 * t01[1] + w10 * t10[1] + w11 * t11[1],
+        w00 * t00[2] + w01 * t01[2] + w10 * t10[2] + w11 * t11[2],
+    )
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -111,8 +114,28 @@ def _box_rects(boxes, R, o, fx, fy, cx, cy, width, height):
 
 
 @njit(cache=True, nogil=True, fastmath=True)
-def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, capsules,
-           textures, light, ambient, gain, rgb_out, depth_out, obj_out):
+def render(
+    R,
+    o,
+    fx,
+    fy,
+    cx,
+    cy,
+    width,
+    height,
+    room,
+    room_tex,
+    boxes,
+    spheres,
+    capsules,
+    textures,
+    light,
+    ambient,
+    gain,
+    rgb_out,
+    depth_out,
+    obj_out,
+):
     """Render one view into ``rgb_out`` (HxWx3 float32, 0..255 before gain clipping),
     ``depth_out`` (HxW float32, camera z) and ``obj_out`` (HxW int32 object ids)."""
     ox, oy, oz = o[0], o[1], o[2]
@@ -164,7 +187,12 @@ def render(R, o, fx, fy, cx, cy, width, height, room, room_tex, boxes, spheres, 
             which = face
             # --- oriented boxes (bounding-sphere reject, then the slab test in the box frame)
             for i in range(nb):
-                if u < box_rect[i, 0] or u > box_rect[i, 1] or v < box_rect[i, 2] or v > box_rect[i, 3]:
+                if (
+                    u < box_rect[i, 0]
+                    or u > box_rect[i, 1]
+                    or v < box_rect[i, 2]
+                    or v > box_rect[i, 3]
+                ):
                     continue
                 b = boxes[i]
                 px, py, pz = ox - b[0], oy - b[1], oz - b[2]

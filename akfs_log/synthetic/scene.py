@@ -53,8 +53,14 @@ def rotation_z(angle: float) -> np.ndarray:
     return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
 
 
-def box_row(center, half, texture: str, tex_size: float = 1.0, obj: int = 0,
-            rotation: np.ndarray | None = None) -> np.ndarray:
+def box_row(
+    center,
+    half,
+    texture: str,
+    tex_size: float = 1.0,
+    obj: int = 0,
+    rotation: np.ndarray | None = None,
+) -> np.ndarray:
     rot = np.eye(3) if rotation is None else rotation
     return np.concatenate([center, rot.ravel(), half, [texture_id(texture), tex_size, obj]])
 
@@ -63,10 +69,19 @@ def sphere_row(center, radius: float, texture: str, tex_size: float = 1.0, obj: 
     return np.array([*center, radius, texture_id(texture), tex_size, obj], dtype=np.float64)
 
 
-def capsule_row(x: float, y: float, z_bottom: float, z_top: float, radius: float, texture: str,
-                tex_size: float = 1.0, obj: int = 0):
-    return np.array([x, y, z_bottom, z_top, radius, texture_id(texture), tex_size, obj],
-                    dtype=np.float64)
+def capsule_row(
+    x: float,
+    y: float,
+    z_bottom: float,
+    z_top: float,
+    radius: float,
+    texture: str,
+    tex_size: float = 1.0,
+    obj: int = 0,
+):
+    return np.array(
+        [x, y, z_bottom, z_top, radius, texture_id(texture), tex_size, obj], dtype=np.float64
+    )
 
 
 @dataclass
@@ -81,8 +96,11 @@ class Geometry:
         def table(rows, cols):
             return np.array(rows, dtype=np.float64).reshape(len(rows), cols)
 
-        return (table(self.boxes, raycast.BOX_COLS), table(self.spheres, raycast.SPHERE_COLS),
-                table(self.capsules, raycast.CAPSULE_COLS))
+        return (
+            table(self.boxes, raycast.BOX_COLS),
+            table(self.spheres, raycast.SPHERE_COLS),
+            table(self.capsules, raycast.CAPSULE_COLS),
+        )
 
 
 @dataclass
@@ -130,8 +148,14 @@ class RenderedFrame:
 class Renderer:
     """Renders a :class:`Scene` frame by frame (deterministic for a given seed)."""
 
-    def __init__(self, scene: Scene, camera: CameraModel, seed: int = 0, noise: bool = True,
-                 motion_blur: bool = False) -> None:
+    def __init__(
+        self,
+        scene: Scene,
+        camera: CameraModel,
+        seed: int = 0,
+        noise: bool = True,
+        motion_blur: bool = False,
+    ) -> None:
         self.scene = scene
         self.camera = camera
         self.noise = noise
@@ -149,7 +173,9 @@ class Renderer:
         self._depth = np.empty(shape, np.float32)
         self._obj = np.empty(shape, np.int32)
 
-    def render_view(self, pose_world: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    def render_view(
+        self, pose_world: np.ndarray, t: float
+    ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """Noise-free float RGB (0..255), camera depth and object ids of one view at time t."""
         pose = np.linalg.inv(self.scene.world_from_room) @ pose_world
         boxes, spheres, capsules = self.scene.geometry_at(t).tables()
@@ -157,10 +183,26 @@ class Renderer:
         boxes = boxes[self._in_view(pose, boxes[:, :3], np.linalg.norm(boxes[:, 12:15], axis=1))]
         spheres = spheres[self._in_view(pose, spheres[:, :3], spheres[:, 3])]
         raycast.render(
-            np.ascontiguousarray(pose[:3, :3]), np.ascontiguousarray(pose[:3, 3]), cam.fx, cam.fy,
-            cam.cx, cam.cy, cam.width, cam.height, self._room, self._room_tex, boxes, spheres,
-            capsules, self._textures, self._light, self.scene.ambient, self.scene.gain_at(t),
-            self._rgb, self._depth, self._obj,
+            np.ascontiguousarray(pose[:3, :3]),
+            np.ascontiguousarray(pose[:3, 3]),
+            cam.fx,
+            cam.fy,
+            cam.cx,
+            cam.cy,
+            cam.width,
+            cam.height,
+            self._room,
+            self._room_tex,
+            boxes,
+            spheres,
+            capsules,
+            self._textures,
+            self._light,
+            self.scene.ambient,
+            self.scene.gain_at(t),
+            self._rgb,
+            self._depth,
+            self._obj,
         )
         return self._rgb.copy(), self._depth.copy(), self._obj.copy()
 
@@ -172,8 +214,12 @@ class Renderer:
         x, y, z = local[:, 0], local[:, 1], local[:, 2]
         keep = z > -radii
         # side planes through the optical centre, with outward unit normals
-        for a, b, sign in (((cam.width - 0.5 - cam.cx) / cam.fx, 0, 1), ((-0.5 - cam.cx) / cam.fx, 0, -1),
-                           ((cam.height - 0.5 - cam.cy) / cam.fy, 1, 1), ((-0.5 - cam.cy) / cam.fy, 1, -1)):
+        for a, b, sign in (
+            ((cam.width - 0.5 - cam.cx) / cam.fx, 0, 1),
+            ((-0.5 - cam.cx) / cam.fx, 0, -1),
+            ((cam.height - 0.5 - cam.cy) / cam.fy, 1, 1),
+            ((-0.5 - cam.cy) / cam.fy, 1, -1),
+        ):
             coord = x if b == 0 else y
             # plane: coord = a * z; outside when sign * (coord - a z) / sqrt(1 + a^2) > r
             keep &= sign * (coord - a * z) / np.sqrt(1 + a * a) <= radii
@@ -203,11 +249,18 @@ class Renderer:
         bank = self._noise_bank
         start = int(self.rng.integers(bank.size))
         if start + n <= bank.size:
-            return bank[start:start + n].reshape(shape)
+            return bank[start : start + n].reshape(shape)
         return np.concatenate([bank[start:], bank[: n - (bank.size - start)]]).reshape(shape)
 
-    def _finish(self, index: int, t: float, pose: np.ndarray, rgb: np.ndarray, depth: np.ndarray,
-                obj: np.ndarray) -> RenderedFrame:
+    def _finish(
+        self,
+        index: int,
+        t: float,
+        pose: np.ndarray,
+        rgb: np.ndarray,
+        depth: np.ndarray,
+        obj: np.ndarray,
+    ) -> RenderedFrame:
         rng = self.rng
         clean = depth
         if self.noise:
@@ -217,7 +270,9 @@ class Renderer:
         else:
             noisy = clean.copy()
         rgb8 = np.clip(np.rint(rgb), 0, 255).astype(np.uint8)
-        in_range = (clean > DEPTH_MIN) & (clean < DEPTH_MAX) & (noisy > DEPTH_MIN) & (noisy < DEPTH_MAX)
+        in_range = (
+            (clean > DEPTH_MIN) & (clean < DEPTH_MAX) & (noisy > DEPTH_MIN) & (noisy < DEPTH_MAX)
+        )
         invalid = ~in_range | _discontinuities(clean)
         depth16 = np.clip(np.rint(noisy * DEPTH_FACTOR), 0, 65535).astype(np.uint16)
         depth16[invalid] = 0
@@ -234,7 +289,9 @@ def _discontinuities(depth: np.ndarray) -> np.ndarray:
     jump = np.zeros(depth.shape, bool)
     with np.errstate(invalid="ignore"):
         dv = np.abs(np.diff(depth, axis=0)) > DISCONTINUITY * np.minimum(depth[1:], depth[:-1])
-        du = np.abs(np.diff(depth, axis=1)) > DISCONTINUITY * np.minimum(depth[:, 1:], depth[:, :-1])
+        du = np.abs(np.diff(depth, axis=1)) > DISCONTINUITY * np.minimum(
+            depth[:, 1:], depth[:, :-1]
+        )
     jump[1:] |= dv
     jump[:-1] |= dv
     jump[:, 1:] |= du

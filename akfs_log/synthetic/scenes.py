@@ -13,16 +13,23 @@ from ..errors import ConfigError, InputError
 from .scene import FPS, Geometry, Scene, box_row, capsule_row, look_pose, rotation_z, sphere_row
 
 ROOM = (-4.0, -4.0, 0.0, 4.0, 4.0, 3.0)
-ROOM_TEXTURES = (("brick", 1.2), ("coffee", 1.5), ("astronaut", 1.6), ("chelsea", 1.4),
-                 ("gravel", 1.0), ("camera", 2.0))
+ROOM_TEXTURES = (
+    ("brick", 1.2),
+    ("coffee", 1.5),
+    ("astronaut", 1.6),
+    ("chelsea", 1.4),
+    ("gravel", 1.0),
+    ("camera", 2.0),
+)
 
 
 def _furniture() -> Geometry:
     """Static boxes and spheres that give the room parallax."""
     g = Geometry()
     g.boxes.append(box_row((1.5, 2.2, 0.45), (0.6, 0.4, 0.45), "rocket", 0.8))
-    g.boxes.append(box_row((-2.0, 1.0, 0.35), (0.35, 0.35, 0.35), "grass", 0.7,
-                           rotation=rotation_z(0.5)))
+    g.boxes.append(
+        box_row((-2.0, 1.0, 0.35), (0.35, 0.35, 0.35), "grass", 0.7, rotation=rotation_z(0.5))
+    )
     g.boxes.append(box_row((-0.6, 3.2, 1.1), (0.5, 0.25, 1.1), "chelsea", 1.0))
     g.spheres.append(sphere_row((0.4, 1.6, 0.35), 0.35, "coffee", 0.9))
     g.spheres.append(sphere_row((2.6, -1.0, 1.2), 0.4, "brick", 0.6))
@@ -39,8 +46,15 @@ def _static_geometry(t: float) -> Geometry:
 
 def scene_static(frames: int) -> Scene:
     pose = look_pose((0.0, -2.5, 1.3), math.radians(90), math.radians(-8))
-    return Scene("static", ROOM, ROOM_TEXTURES, _times(frames), lambda t: pose.copy(),
-                 _static_geometry, description={"camera": "still", "objects": "none moving"})
+    return Scene(
+        "static",
+        ROOM,
+        ROOM_TEXTURES,
+        _times(frames),
+        lambda t: pose.copy(),
+        _static_geometry,
+        description={"camera": "still", "objects": "none moving"},
+    )
 
 
 def _pan(name: str, frames: int, rate_deg: float, phase: str) -> Scene:
@@ -50,9 +64,16 @@ def _pan(name: str, frames: int, rate_deg: float, phase: str) -> Scene:
     def pose_at(t: float) -> np.ndarray:
         return look_pose((0.0, -1.5, 1.3), start + rate * t, math.radians(-6))
 
-    return Scene(name, ROOM, ROOM_TEXTURES, _times(frames), pose_at, _static_geometry,
-                 phase_at=lambda t: phase,
-                 description={"camera": f"yaw pan at {rate_deg} deg/s about a fixed point"})
+    return Scene(
+        name,
+        ROOM,
+        ROOM_TEXTURES,
+        _times(frames),
+        pose_at,
+        _static_geometry,
+        phase_at=lambda t: phase,
+        description={"camera": f"yaw pan at {rate_deg} deg/s about a fixed point"},
+    )
 
 
 def scene_slow_pan(frames: int) -> Scene:
@@ -64,8 +85,12 @@ def scene_fast_rotation(frames: int) -> Scene:
 
 
 # People-like capsules crossing in front of the camera: (start time s, y, speed m/s, texture)
-_WALKERS = ((0.3, 0.6, 1.3, "astronaut"), (1.6, 1.6, -1.1, "rocket"), (3.0, 0.2, 1.5, "grass"),
-            (4.2, 1.2, -1.2, "coffee"))
+_WALKERS = (
+    (0.3, 0.6, 1.3, "astronaut"),
+    (1.6, 1.6, -1.1, "rocket"),
+    (3.0, 0.2, 1.5, "grass"),
+    (4.2, 1.2, -1.2, "coffee"),
+)
 
 
 def _walking_geometry(t: float) -> Geometry:
@@ -75,8 +100,15 @@ def _walking_geometry(t: float) -> Geometry:
         if t >= t0 and -3.7 <= x <= 3.7:
             g.capsules.append(capsule_row(x, y, 0.0, 1.75, 0.25, tex, 0.8, obj=i))
     # a balloon bobbing above the sphere
-    g.spheres.append(sphere_row((0.4, 1.6, 1.6 + 0.25 * math.sin(2 * math.pi * 0.6 * t)), 0.2,
-                                "rocket", 0.5, obj=len(_WALKERS) + 1))
+    g.spheres.append(
+        sphere_row(
+            (0.4, 1.6, 1.6 + 0.25 * math.sin(2 * math.pi * 0.6 * t)),
+            0.2,
+            "rocket",
+            0.5,
+            obj=len(_WALKERS) + 1,
+        )
+    )
     return g
 
 
@@ -89,13 +121,25 @@ def _walking_phase(t: float) -> str:
 
 def scene_walking(frames: int) -> Scene:
     def pose_at(t: float) -> np.ndarray:
-        return look_pose((0.15 * math.sin(0.4 * t), -3.0, 1.35), math.radians(90 + 4 * math.sin(0.3 * t)),
-                         math.radians(-10))
+        return look_pose(
+            (0.15 * math.sin(0.4 * t), -3.0, 1.35),
+            math.radians(90 + 4 * math.sin(0.3 * t)),
+            math.radians(-10),
+        )
 
-    return Scene("walking", ROOM, ROOM_TEXTURES, _times(frames), pose_at, _walking_geometry,
-                 phase_at=_walking_phase,
-                 description={"camera": "slow sway", "objects": "people-like capsules crossing, "
-                              "a bobbing balloon"})
+    return Scene(
+        "walking",
+        ROOM,
+        ROOM_TEXTURES,
+        _times(frames),
+        pose_at,
+        _walking_geometry,
+        phase_at=_walking_phase,
+        description={
+            "camera": "slow sway",
+            "objects": "people-like capsules crossing, a bobbing balloon",
+        },
+    )
 
 
 def scene_lights(frames: int) -> Scene:
@@ -118,10 +162,20 @@ def scene_lights(frames: int) -> Scene:
         return "lighting" if near_step or flicker[0] <= t < flicker[1] else "static"
 
     pose = look_pose((0.0, -2.5, 1.3), math.radians(90), math.radians(-8))
-    return Scene("lights", ROOM, ROOM_TEXTURES, _times(frames), lambda t: pose.copy(),
-                 _static_geometry, gain_at=gain_at, phase_at=phase_at,
-                 description={"camera": "still", "light": f"gain steps at {steps} s, flicker "
-                              f"in {flicker} s"})
+    return Scene(
+        "lights",
+        ROOM,
+        ROOM_TEXTURES,
+        _times(frames),
+        lambda t: pose.copy(),
+        _static_geometry,
+        gain_at=gain_at,
+        phase_at=phase_at,
+        description={
+            "camera": "still",
+            "light": f"gain steps at {steps} s, flicker in {flicker} s",
+        },
+    )
 
 
 def scene_elevator(frames: int) -> Scene:
@@ -132,16 +186,20 @@ def scene_elevator(frames: int) -> Scene:
 
     def geometry_at(t: float) -> Geometry:
         g = _furniture()
-        g.boxes = [box_row((1.5, 5.2, 0.45), (0.6, 0.4, 0.45), "rocket", 0.8),
-                   box_row((-2.0, 4.0, 0.35), (0.35, 0.35, 0.35), "grass", 0.7)]
+        g.boxes = [
+            box_row((1.5, 5.2, 0.45), (0.6, 0.4, 0.45), "rocket", 0.8),
+            box_row((-2.0, 4.0, 0.35), (0.35, 0.35, 0.35), "grass", 0.7),
+        ]
         g.spheres = [sphere_row((0.4, 3.6, 0.35), 0.35, "coffee", 0.9)]
         # the cabin: side walls, back wall and a front wall with a 1.2 m doorway
-        g.boxes += [box_row((-1.05, -2.0, 1.5), (0.05, 1.0, 1.5), "camera", 1.0),
-                    box_row((1.05, -2.0, 1.5), (0.05, 1.0, 1.5), "camera", 1.0),
-                    box_row((0.0, -3.05, 1.5), (1.1, 0.05, 1.5), "camera", 1.0),
-                    box_row((-0.85, -0.95, 1.5), (0.25, 0.05, 1.5), "gravel", 1.0),
-                    box_row((0.85, -0.95, 1.5), (0.25, 0.05, 1.5), "gravel", 1.0),
-                    box_row((0.0, -0.95, 2.6), (0.6, 0.05, 0.4), "gravel", 1.0)]
+        g.boxes += [
+            box_row((-1.05, -2.0, 1.5), (0.05, 1.0, 1.5), "camera", 1.0),
+            box_row((1.05, -2.0, 1.5), (0.05, 1.0, 1.5), "camera", 1.0),
+            box_row((0.0, -3.05, 1.5), (1.1, 0.05, 1.5), "camera", 1.0),
+            box_row((-0.85, -0.95, 1.5), (0.25, 0.05, 1.5), "gravel", 1.0),
+            box_row((0.85, -0.95, 1.5), (0.25, 0.05, 1.5), "gravel", 1.0),
+            box_row((0.0, -0.95, 2.6), (0.6, 0.05, 0.4), "gravel", 1.0),
+        ]
         opened = min(max((t - t_open) / open_time, 0.0), 1.0)
         for i, side in enumerate((-1.0, 1.0), start=1):
             x = side * (0.3 + 0.6 * opened)
@@ -157,15 +215,29 @@ def scene_elevator(frames: int) -> Scene:
             return "static"
         return "dynamic" if t < t_drive else "slow"
 
-    return Scene("elevator", hall, ROOM_TEXTURES, _times(frames), pose_at, geometry_at,
-                 phase_at=phase_at,
-                 description={"camera": f"waits {t_open:.1f} s, doors open, drives out at "
-                              f"{t_drive:.1f} s, 0.9 m/s"})
+    return Scene(
+        "elevator",
+        hall,
+        ROOM_TEXTURES,
+        _times(frames),
+        pose_at,
+        geometry_at,
+        phase_at=phase_at,
+        description={
+            "camera": f"waits {t_open:.1f} s, doors open, drives out at {t_drive:.1f} s, 0.9 m/s"
+        },
+    )
 
 
 CORRIDOR = (-1.2, -2.0, 0.0, 1.2, 30.0, 2.6)
-CORRIDOR_TEXTURES = (("brick", 1.0), ("chelsea", 1.3), ("camera", 1.5), ("astronaut", 1.5),
-                     ("gravel", 0.8), ("coffee", 1.5))
+CORRIDOR_TEXTURES = (
+    ("brick", 1.0),
+    ("chelsea", 1.3),
+    ("camera", 1.5),
+    ("astronaut", 1.5),
+    ("gravel", 0.8),
+    ("coffee", 1.5),
+)
 
 
 def _corridor_geometry(t: float) -> Geometry:
@@ -183,12 +255,22 @@ def scene_corridor(frames: int) -> Scene:
 
     def pose_at(t: float) -> np.ndarray:
         bob = 0.03 * math.sin(2 * math.pi * 1.8 * t)
-        return look_pose((0.1 * math.sin(0.9 * t), -1.5 + 1.2 * t, 1.5 + bob),
-                         math.radians(90 + 3 * math.sin(0.9 * t)), math.radians(-4))
+        return look_pose(
+            (0.1 * math.sin(0.9 * t), -1.5 + 1.2 * t, 1.5 + bob),
+            math.radians(90 + 3 * math.sin(0.9 * t)),
+            math.radians(-4),
+        )
 
-    return Scene("corridor", CORRIDOR, CORRIDOR_TEXTURES, _times(frames), pose_at,
-                 _corridor_geometry, phase_at=lambda t: "slow",
-                 description={"camera": "walks along a 2.4 m wide corridor at 1.2 m/s"})
+    return Scene(
+        "corridor",
+        CORRIDOR,
+        CORRIDOR_TEXTURES,
+        _times(frames),
+        pose_at,
+        _corridor_geometry,
+        phase_at=lambda t: "slow",
+        description={"camera": "walks along a 2.4 m wide corridor at 1.2 m/s"},
+    )
 
 
 def read_tum_trajectory(path: Path) -> np.ndarray:
@@ -200,7 +282,9 @@ def read_tum_trajectory(path: Path) -> np.ndarray:
         try:
             values.append([float(f) for f in fields[:8]])
         except ValueError:
-            raise InputError(f"{path}:{number}: not a TUM pose line: {' '.join(fields)[:60]!r}") from None
+            raise InputError(
+                f"{path}:{number}: not a TUM pose line: {' '.join(fields)[:60]!r}"
+            ) from None
     if len(values) < 2:
         raise InputError(f"{path}: needs at least two poses")
     arr = np.array(values)
@@ -222,8 +306,12 @@ def trajectory_interpolator(traj: np.ndarray) -> Callable[[float], np.ndarray]:
     return pose_at
 
 
-def scene_trajectory(frames: int, trajectory: Path | None = None, stamps: Path | None = None,
-                     name: str = "trajectory") -> Scene:
+def scene_trajectory(
+    frames: int,
+    trajectory: Path | None = None,
+    stamps: Path | None = None,
+    name: str = "trajectory",
+) -> Scene:
     """The room seen along a real camera trajectory (TUM format, camera-to-world, optical frame).
 
     Frame times are the stamps of ``stamps`` (another TUM file, e.g. the rgbdslam estimate whose
@@ -231,8 +319,10 @@ def scene_trajectory(frames: int, trajectory: Path | None = None, stamps: Path |
     placed so that the first camera stands 2.5 m in front of the +y wall, upright, looking into it.
     """
     if trajectory is None:
-        raise ConfigError("the trajectory scene needs --trajectory FILE (a TUM trajectory: "
-                          "'timestamp tx ty tz qx qy qz qw', camera-to-world, optical frame)")
+        raise ConfigError(
+            "the trajectory scene needs `trajectory` FILE (a TUM trajectory: "
+            "'timestamp tx ty tz qx qy qz qw', camera-to-world, optical frame)"
+        )
     gt = read_tum_trajectory(trajectory)
     if stamps is not None:
         t_abs = read_tum_trajectory(stamps)[:, 0]
@@ -254,11 +344,22 @@ def scene_trajectory(frames: int, trajectory: Path | None = None, stamps: Path |
     world_from_room[:3, 3] = first[:3, 3] - world_from_room[:3, :3] @ np.array([0.0, -1.5, 1.3])
     start = float(t_abs[0])
     in_span = gt[(gt[:, 0] >= t_abs[0] - 0.05) & (gt[:, 0] <= t_abs[-1] + 0.05)]
-    return Scene(name, ROOM, ROOM_TEXTURES, t_abs - start, lambda t: interp(start + t),
-                 _static_geometry, phase_at=lambda t: "slow", start_time=start,
-                 ground_truth=in_span, world_from_room=world_from_room,
-                 description={"camera": f"real trajectory {Path(trajectory).name}",
-                              "stamps": None if stamps is None else Path(stamps).name})
+    return Scene(
+        name,
+        ROOM,
+        ROOM_TEXTURES,
+        t_abs - start,
+        lambda t: interp(start + t),
+        _static_geometry,
+        phase_at=lambda t: "slow",
+        start_time=start,
+        ground_truth=in_span,
+        world_from_room=world_from_room,
+        description={
+            "camera": f"real trajectory {Path(trajectory).name}",
+            "stamps": None if stamps is None else Path(stamps).name,
+        },
+    )
 
 
 def _shared_trajectories() -> Path:
@@ -276,8 +377,10 @@ def scene_tum_fr1_xyz(frames: int, trajectory_dir: Path | None = None) -> Scene:
     folder = Path(trajectory_dir) if trajectory_dir else _shared_trajectories()
     gt = folder / "freiburg1_xyz-groundtruth.txt"
     if not gt.exists():
-        raise InputError(f"tum-fr1-xyz needs {gt}; pass --trajectory-dir to the folder holding "
-                         "freiburg1_xyz-groundtruth.txt and freiburg1_xyz-rgbdslam.txt")
+        raise InputError(
+            f"tum-fr1-xyz needs {gt}; pass `trajectory_dir` to the folder holding "
+            "freiburg1_xyz-groundtruth.txt and freiburg1_xyz-rgbdslam.txt"
+        )
     return scene_trajectory(frames, gt, folder / "freiburg1_xyz-rgbdslam.txt", "tum-fr1-xyz")
 
 
@@ -301,5 +404,5 @@ def build_scene(name: str, frames: int | None = None, **options) -> Scene:
     builder, default = SCENES[name]
     frames = default if frames is None else frames
     if frames < 1:
-        raise ConfigError(f"--frames must be >= 1, got {frames}")
+        raise ConfigError(f"`frames` must be >= 1, got {frames}")
     return builder(frames, **options)

@@ -11,28 +11,32 @@ beside ``out_dir`` and renamed into place, so an interrupted run leaves nothing 
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
 
+from ..progress import NO_PROGRESS, Progress
 from ..sinks.atomic import atomic_dir
 from ..sinks.tum_out import TumWriter, pose_line, pose_line_of, stamp_text, write_png
-from .scene import DEPTH_FACTOR, DEPTH_MAX, DEPTH_MIN, IMAGE_NOISE, RenderedFrame, Renderer
+from .scene import DEPTH_FACTOR, DEPTH_MAX, DEPTH_MIN, IMAGE_NOISE, Renderer
 
 GT_RATE = 100.0
 GT_CLOCK_OFFSET = 0.0037  # s: the mocap clock does not tick in step with the camera
 
 
-def write_tum_folder(renderer: Renderer, out_dir: Path, seed: int, force: bool = False,
-                     progress: Callable[[RenderedFrame], None] | None = None) -> Path:
+def write_tum_folder(
+    renderer: Renderer,
+    out_dir: Path,
+    seed: int,
+    force: bool = False,
+    progress: Progress = NO_PROGRESS,
+) -> Path:
     with atomic_dir(out_dir, force) as tmp:
         _write(renderer, tmp, seed, progress)
     return Path(out_dir)
 
 
-def _write(renderer: Renderer, root: Path, seed: int,
-           progress: Callable[[RenderedFrame], None] | None) -> None:
+def _write(renderer: Renderer, root: Path, seed: int, progress: Progress) -> None:
     scene, cam = renderer.scene, renderer.camera
     tum = TumWriter(root, f"akfs-log synth {scene.name}")
     (root / "truth" / "masks").mkdir(parents=True)
@@ -43,13 +47,14 @@ def _write(renderer: Renderer, root: Path, seed: int,
         rgb_t = stamp_text(f.timestamp_ns / 1e9)
         depth_t = stamp_text(item.depth_time)
         tum.add(rgb_t, f.rgb, depth_t, item.depth_png)
-        write_png(root / "truth" / "masks" / f"{f.index:06d}.png",
-                  item.dynamic_mask.astype(np.uint8) * 255)
+        write_png(
+            root / "truth" / "masks" / f"{f.index:06d}.png",
+            item.dynamic_mask.astype(np.uint8) * 255,
+        )
         labels.append(f"{f.index},{rgb_t},{depth_t},{item.phase},{item.dynamic_mask.mean():.6f}\n")
         first = f.timestamp_ns / 1e9 if first is None else first
         last = f.timestamp_ns / 1e9
-        if progress is not None:
-            progress(item)
+        progress.advance()
     if scene.ground_truth is not None:  # a real trajectory: publish its own samples
         for row in scene.ground_truth:
             tum.add_pose(pose_line(row[0], row[1:4], row[4:8]))
@@ -59,14 +64,18 @@ def _write(renderer: Renderer, root: Path, seed: int,
     tum.finish(cam, DEPTH_FACTOR)
     (root / "truth" / "labels.csv").write_text("".join(labels))
     description = {
-        "scene": scene.name, "seed": seed, "frames": len(scene.times),
-        "size": [cam.width, cam.height], "fps": round(1 / np.median(np.diff(scene.times)), 3)
-        if len(scene.times) > 1 else None,
-        "noise": renderer.noise, "motion_blur": renderer.motion_blur,
+        "scene": scene.name,
+        "seed": seed,
+        "frames": len(scene.times),
+        "size": [cam.width, cam.height],
+        "fps": round(1 / np.median(np.diff(scene.times)), 3) if len(scene.times) > 1 else None,
+        "noise": renderer.noise,
+        "motion_blur": renderer.motion_blur,
         "image_noise_std": IMAGE_NOISE if renderer.noise else 0.0,
         "depth_noise": "sigma(z) = 0.0012 + 0.0019 (z - 0.4)^2 m" if renderer.noise else None,
         "depth_valid_range_m": [DEPTH_MIN, DEPTH_MAX],
-        "room": list(scene.room), "world_from_room": scene.world_from_room.tolist(),
+        "room": list(scene.room),
+        "world_from_room": scene.world_from_room.tolist(),
         **scene.description,
     }
     (root / "truth" / "scene.json").write_text(json.dumps(description, indent=2) + "\n")

@@ -26,17 +26,36 @@ def main(logs: int = 8, frames: int = 120) -> dict:
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
         for i in range(logs):
-            run("synth", tmp / "logs" / f"log{i}", "--frames", frames, "--size", "320x240",
-                "--seed", i, "--quiet")
+            run(
+                "synth",
+                tmp / "logs" / f"log{i}",
+                "--frames",
+                frames,
+                "--size",
+                "320x240",
+                "--seed",
+                i,
+                "--quiet",
+            )
         run("process", tmp / "logs" / "log0", tmp / "warm.mcap", "--quiet")  # JIT cache
         for workers in (1, 2):
             start = time.perf_counter()
-            run("batch", tmp / "logs", "--out-dir", tmp / f"out{workers}", "--workers", workers,
-                "--quiet")
+            run(
+                "batch",
+                tmp / "logs",
+                "--out-dir",
+                tmp / f"out{workers}",
+                "--workers",
+                workers,
+                "--quiet",
+            )
             seconds = time.perf_counter() - start
             figures[workers] = seconds
-            print(f"{workers} worker(s): {logs} logs x {frames} frames in {seconds:.1f} s = "
-                  f"{logs / seconds:.2f} logs/s, {logs * frames / seconds:.1f} frames/s", flush=True)
+            print(
+                f"{workers} worker(s): {logs} logs x {frames} frames in {seconds:.1f} s = "
+                f"{logs / seconds:.2f} logs/s, {logs * frames / seconds:.1f} frames/s",
+                flush=True,
+            )
     print(f"speed-up 2 vs 1 workers: {figures[1] / figures[2]:.2f}x")
     return figures
 

@@ -24,8 +24,9 @@ def make_log(path: Path, frames: int, base: int = 1000) -> None:
     from akfs_log.sinks.mcap_frames import FrameMcapWriter
     from akfs_log.synthetic import render_frames
 
-    rendered = [r.frame for r in render_frames("walking", frames=min(base, frames),
-                                               size=(640, 480), seed=0)]
+    rendered = [
+        r.frame for r in render_frames("walking", frames=min(base, frames), size=(640, 480), seed=0)
+    ]
     period = rendered[-1].timestamp_ns - rendered[0].timestamp_ns + 33_333_333
     with open(path, "wb") as stream:
         writer = FrameMcapWriter(stream)
@@ -67,8 +68,12 @@ print(json.dumps({"frames": n, "seconds": seconds, "peak_rss_mb": hwm / 1024}))
 def child(mode: str, log: Path, out: Path) -> dict:
     """Runs one pass in a fresh interpreter; its peak RSS is the child's own VmHWM (the
     high-water mark of its address space after exec, not the forking parent's pages)."""
-    result = subprocess.run([sys.executable, "-c", CHILD, mode, str(log), str(out)],
-                            capture_output=True, text=True, check=True)
+    result = subprocess.run(
+        [sys.executable, "-c", CHILD, mode, str(log), str(out)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
@@ -80,24 +85,35 @@ def main(frames: int = 1000, long: int = 3000) -> dict:
             log = tmp / f"log{n}.mcap"
             t = time.perf_counter()
             make_log(log, n, base=frames)
-            print(f"made {n}-frame 640x480 log ({log.stat().st_size / 2**20:.0f} MB) in "
-                  f"{time.perf_counter() - t:.0f} s", flush=True)
+            print(
+                f"made {n}-frame 640x480 log ({log.stat().st_size / 2**20:.0f} MB) in "
+                f"{time.perf_counter() - t:.0f} s",
+                flush=True,
+            )
             decode = child("decode", log, tmp / "x.mcap")
             proc = child("process", log, tmp / "out.mcap")
             figures[n] = {"decode": decode, "process": proc}
-            print(f"{n} frames: process {proc['frames'] / proc['seconds']:.1f} frames/s "
-                  f"({proc['seconds']:.1f} s), decode-only {decode['frames'] / decode['seconds']:.1f} "
-                  f"frames/s ({decode['seconds']:.1f} s), ratio {proc['seconds'] / decode['seconds']:.2f}x, "
-                  f"peak RSS process {proc['peak_rss_mb']:.0f} MB", flush=True)
+            print(
+                f"{n} frames: process {proc['frames'] / proc['seconds']:.1f} frames/s "
+                f"({proc['seconds']:.1f} s), decode-only {decode['frames'] / decode['seconds']:.1f} "
+                f"frames/s ({decode['seconds']:.1f} s), ratio {proc['seconds'] / decode['seconds']:.2f}x, "
+                f"peak RSS process {proc['peak_rss_mb']:.0f} MB",
+                flush=True,
+            )
             if n == frames:  # the documented trade-off: the method on half-size frames
                 half = child("process-half", log, tmp / "out.mcap")
                 figures[n]["process_half"] = half
-                print(f"{n} frames, --scale 0.5: process {half['frames'] / half['seconds']:.1f} "
-                      f"frames/s ({half['seconds']:.1f} s), ratio "
-                      f"{half['seconds'] / decode['seconds']:.2f}x", flush=True)
+                print(
+                    f"{n} frames, --scale 0.5: process {half['frames'] / half['seconds']:.1f} "
+                    f"frames/s ({half['seconds']:.1f} s), ratio "
+                    f"{half['seconds'] / decode['seconds']:.2f}x",
+                    flush=True,
+                )
             log.unlink()
     a, b = figures[frames]["process"]["peak_rss_mb"], figures[long]["process"]["peak_rss_mb"]
-    print(f"peak RSS {long} vs {frames} frames: {b:.0f} MB vs {a:.0f} MB ({100 * (b / a - 1):+.1f} %)")
+    print(
+        f"peak RSS {long} vs {frames} frames: {b:.0f} MB vs {a:.0f} MB ({100 * (b / a - 1):+.1f} %)"
+    )
     return figures
 
 

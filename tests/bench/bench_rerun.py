@@ -35,9 +35,11 @@ def main(frames: int = 300) -> dict:
             timings[label] = best
         size = (tmp / "run.rrd").stat().st_size
     cost = timings["with --rrd"] / timings["without"] - 1
-    print(f"process {frames} frames 640x480: {timings['without']:.2f} s without recording, "
-          f"{timings['with --rrd']:.2f} s with --rrd (+{100 * cost:.0f} %); recording "
-          f"{size / frames / 1024:.1f} KB per frame at --rrd-scale 0.5")
+    print(
+        f"process {frames} frames 640x480: {timings['without']:.2f} s without recording, "
+        f"{timings['with --rrd']:.2f} s with --rrd (+{100 * cost:.0f} %); recording "
+        f"{size / frames / 1024:.1f} KB per frame at --rrd-scale 0.5"
+    )
     return {"timings": timings, "bytes_per_frame": size / frames, "cost": cost}
 
 

@@ -27,8 +27,10 @@ def test_selector_update_ms_per_frame(benchmark, frames, scale):
 
     benchmark.pedantic(run_all, rounds=3, iterations=1)
     per_frame = benchmark.stats.stats.min / len(frames) * 1000
-    print(f"\nAdaptiveSelector.update 640x480 scale={scale}: {per_frame:.2f} ms/frame "
-          f"({1000 / per_frame:.0f} frames/s), best of 3 runs over {len(frames)} frames")
+    print(
+        f"\nAdaptiveSelector.update 640x480 scale={scale}: {per_frame:.2f} ms/frame "
+        f"({1000 / per_frame:.0f} frames/s), best of 3 runs over {len(frames)} frames"
+    )
 
 
 def test_oracle_ms_per_frame(frames):

@@ -20,5 +20,7 @@ def test_render_frames_per_second(scene):
     n = sum(1 for _ in it)
     cpu = time.process_time() - start
     seconds = time.perf_counter() - wall
-    print(f"\nrender {scene} 640x480: {n / seconds:.1f} frames/s wall, {n / cpu:.1f} frames/s per "
-          f"CPU-second (single-threaded renderer; {os.cpu_count()} cores present)")
+    print(
+        f"\nrender {scene} 640x480: {n / seconds:.1f} frames/s wall, {n / cpu:.1f} frames/s per "
+        f"CPU-second (single-threaded renderer; {os.cpu_count()} cores present)"
+    )

@@ -1,0 +1,75 @@
+"""``akfs-log eval``: strategies side by side at equal budgets, written as tables, plots and a
+Markdown report (docs/EVALUATION.md)."""
+
+from __future__ import annotations
+
+from collections.abc import Iterator, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+from ..converters import SourceOptions, open_source
+from ..errors import ConfigError
+from ..evaluation.metrics import Sequence3D, evaluate_all, suite_sequences
+from ..progress import NO_PROGRESS, Progress
+from ..selection.registry import StrategySpec, strategy
+from .specs import EvalOptions
+
+
+SHOWN = ("sequence", "strategy", "keyframes", "kfcr", "dropped_psnr", "uncovered", "chamfer",
+         "coverage", "dynamic_coverage", "ms_per_frame")  # fmt: skip  # the columns eval prints
+
+
+@dataclass(frozen=True)
+class EvalReport:
+    rows: list[dict]
+    plots: list[Path]
+    report: Path
+    budget: str  # in words
+
+
+def budget_text(budget: StrategySpec) -> str:
+    if budget.target_kfcr is not None:
+        return f"KFCR {budget.target_kfcr:g} %"
+    if budget.keyframes is not None:
+        return f"{budget.keyframes} keyframes"
+    return "each strategy's defaults"
+
+
+def evaluate(
+    inputs: Sequence[Path],
+    options: EvalOptions,
+    budget: StrategySpec | None = None,
+    source: SourceOptions | None = None,
+    command: str = "akfs-log eval",
+    progress: Progress = NO_PROGRESS,
+) -> EvalReport:
+    """Evaluates ``options.strategies`` on ``inputs`` (and the suite) at ``budget``'s keyframe
+    count (and paper parameters) and writes results.csv, results.json, plots and the report
+    (default OUT/RESULTS.md). ``command`` is quoted in the report as the way to regenerate it."""
+    from ..evaluation.report import markdown, plot, write_tables
+
+    if not inputs and not options.suite:
+        raise ConfigError("give INPUT logs or `suite` synthetic")
+    if options.out_dir is None:
+        raise ConfigError("`out_dir` is required")
+    for name in options.names:
+        strategy(name)
+    budget = budget or StrategySpec()
+    source = source or SourceOptions()
+
+    def sequences() -> Iterator[Sequence3D]:
+        for path in inputs:
+            yield Sequence3D(Path(path).name, list(open_source(path, source)), None, options.voxel)
+        if options.suite:
+            yield from suite_sequences(options.suite_frames, voxel=options.voxel)
+
+    rows, traces = evaluate_all(sequences(), options.names, budget, progress)
+    out_dir = options.out_dir
+    out_dir.mkdir(parents=True, exist_ok=True)
+    write_tables(rows, out_dir)
+    plots = plot(rows, traces, out_dir)
+    report = options.report or out_dir / "RESULTS.md"
+    report.parent.mkdir(parents=True, exist_ok=True)
+    text = budget_text(budget)
+    report.write_text(markdown(rows, plots, report, command, text))
+    return EvalReport(rows, plots, report, text)

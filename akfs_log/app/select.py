@@ -1,0 +1,127 @@
+"""Selection as the commands run it: the selector a :class:`StrategySpec` asks for (budget
+matching included), the Rerun recorder, and ``view``."""
+
+from __future__ import annotations
+
+import logging
+from collections.abc import Callable, Iterable, Iterator
+from contextlib import contextmanager
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+from ..converters import SourceOptions, open_source
+from ..frames import Frame
+from ..progress import NO_PROGRESS, Progress
+from ..selection.base import Selector
+from ..selection.budget import calibrate, tolerance
+from ..selection.registry import StrategySpec, make_selector, strategy
+from .specs import RecordingOptions
+
+if TYPE_CHECKING:
+    from ..sinks.rerun import Recorder
+
+log = logging.getLogger("akfs_log")
+
+
+def build_selector(
+    spec: StrategySpec, open_frames: Callable[[], Iterable[Frame]], keep_debug: bool = False
+) -> tuple[Selector, dict[str, float | int]]:
+    """The selector ``spec`` asks for and the parameters it runs with (what outputs record).
+    With a budget, the main parameter is matched on ``open_frames()`` (read into memory)."""
+    params = spec.resolved()
+    if spec.has_budget:
+        frames = list(open_frames())
+        target = spec.target(len(frames))
+        assert target is not None
+        matched = calibrate(spec.name, frames, target, spec.config, params=params)
+        if abs(matched.keyframes - target) > tolerance(len(frames)):
+            budget = (
+                f"`target_kfcr` {spec.target_kfcr:g}"
+                if spec.target_kfcr is not None
+                else f"`keyframes` {spec.keyframes}"
+            )
+            log.warning(
+                "%s: %s reaches %d keyframes at best, not %d: its main parameter (%s) "
+                "cannot get closer on this input",
+                budget,
+                spec.name,
+                matched.keyframes,
+                target,
+                strategy(spec.name).main,
+            )
+        del frames
+        params = {**params, **matched.params}
+    return make_selector(spec.name, spec.config, keep_debug, **params), params
+
+
+@contextmanager
+def recorder_for(recording: RecordingOptions | None, name: str) -> Iterator[Recorder | None]:
+    """The Rerun recorder ``recording`` asks for (None: no recording, Rerun not imported),
+    closed at the end."""
+    if recording is None or not recording.enabled:
+        yield None
+        return
+    from ..sinks.rerun import Recorder
+
+    r = recording
+    recorder = Recorder(
+        str(r.rrd) if r.rrd else None, r.spawn, r.connect, r.rrd_scale, r.rrd_points, name=name
+    )
+    try:
+        yield recorder
+    finally:
+        recorder.close()
+
+
+def time_window(
+    frames: Iterable[Frame],
+    start: float | None,
+    end: float | None,
+    progress: Progress = NO_PROGRESS,
+) -> Iterator[Frame]:
+    """The frames from ``start`` to ``end`` seconds after the first one (None: open ended)."""
+    first = None
+    for frame in frames:
+        first = frame.timestamp_ns if first is None else first
+        t = (frame.timestamp_ns - first) / 1e9
+        if end is not None and t > end:
+            return
+        if start is not None and t < start:
+            progress.advance()
+            continue
+        yield frame
+
+
+@dataclass(frozen=True)
+class ViewSummary:
+    frames: int
+    keyframes: int
+    where: str
+
+
+def view(
+    input_path: Path,
+    recording: RecordingOptions,
+    source: SourceOptions | None = None,
+    strategy: StrategySpec | None = None,
+    start: float | None = None,
+    end: float | None = None,
+    progress: Progress = NO_PROGRESS,
+) -> ViewSummary:
+    """``akfs-log view``: the selection on ``input_path`` (from ``start`` to ``end`` seconds),
+    recorded to Rerun without writing an MCAP."""
+    source = source or SourceOptions()
+    spec = strategy or StrategySpec()
+    frames = keyframes = 0
+    with recorder_for(recording, f"akfs-log view {Path(input_path).name}") as recorder:
+        assert recorder is not None, "view needs a recording"
+        selector, _ = build_selector(spec, lambda: open_source(input_path, source), True)
+        stream = open_source(input_path, source)
+        progress.start(f"view: {Path(input_path).name}", stream.length())
+        for frame, decision in selector.decisions(time_window(stream, start, end, progress)):
+            recorder.log(frame, decision, frame.source.rgb_log_time if frame.source else None)
+            frames += 1
+            keyframes += decision.is_keyframe
+            progress.advance(keyframe=decision.is_keyframe)
+    return ViewSummary(frames, keyframes, recording.where)

@@ -1,0 +1,16 @@
+"""Spec fields that document themselves: the help text a field carries is what the command line
+shows for its option, so each default and its meaning are written once, beside each other."""
+
+from __future__ import annotations
+
+from dataclasses import field
+from typing import Any
+
+
+def option(default: Any, help: str, **extra: Any) -> Any:
+    """A dataclass field with ``default`` and ``metadata`` = ``{"help": help, **extra}``.
+
+    Extra keys the CLI reads: ``choices``, ``flag`` (another flag than ``--field-name``),
+    ``required``, ``flag_value`` and ``metavar``.
+    """
+    return field(default=default, metadata={"help": help, **extra})

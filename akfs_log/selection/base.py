@@ -1,0 +1,199 @@
+"""What every selection strategy shares: its parameters, its decisions and its interface.
+
+Nothing here imports numba or OpenCV, so the command line and the specs can read the defaults
+without loading the kernels.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Iterable, Iterator
+from dataclasses import asdict, dataclass, field, fields
+from enum import StrEnum
+from typing import Any
+
+import numpy as np
+
+from ..errors import ConfigError
+from ..fields import option
+from ..frames import Frame
+from .threshold import DECAY_MODES
+
+
+@dataclass(frozen=True)
+class SelectorConfig:
+    """Parameters of the paper's selector (defaults: the paper's and the authors' code)."""
+
+    alpha: float = option(0.7, "Weight of the photometric (L1) error.")
+    beta: float = option(0.3, "Weight of the SSIM error.")
+    window: int = option(5, "W: number of recent errors in the sliding window.")
+    k: float = option(1.5, "Sensitivity: theta = max(theta0, mean + k * std).")
+    decay: float = option(0.95, "gamma: post-selection decay factor.")
+    decay_mode: str = option(
+        "refractory",
+        "'refractory' (authors' code) or 'paper' (Eq. 7 read literally).",
+        choices=DECAY_MODES,
+    )
+    theta0: float = option(0.05, "Base threshold.")
+    theta_init: float = option(0.15, "Threshold at the start of the warm-up.")
+    scale: float = option(1.0, "Processing scale; 1.0 is exact, 0.5 runs the math at half size.")
+
+    def __post_init__(self) -> None:
+        for name in ("alpha", "beta", "k", "theta0", "theta_init"):
+            value = getattr(self, name)
+            if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
+                raise ConfigError(f"`{name}` must be a finite number >= 0, got {value!r}")
+        if self.alpha == 0 and self.beta == 0:
+            raise ConfigError("`alpha` and `beta` cannot both be 0: the error would always be 0")
+        if not (isinstance(self.window, int) and self.window >= 1):
+            raise ConfigError(f"`window` must be an integer >= 1, got {self.window!r}")
+        if not 0 < self.decay <= 1:
+            raise ConfigError(f"`decay` must be in (0, 1], got {self.decay!r}")
+        if self.decay_mode not in DECAY_MODES:
+            raise ConfigError(
+                f"`decay_mode` must be one of {', '.join(DECAY_MODES)}, got {self.decay_mode!r}"
+            )
+        if not 0 < self.scale <= 1:
+            raise ConfigError(f"`scale` must be in (0, 1], got {self.scale!r}")
+
+    def as_dict(self) -> dict[str, Any]:
+        return asdict(self)
+
+    @classmethod
+    def field_names(cls) -> tuple[str, ...]:
+        return tuple(f.name for f in fields(cls))
+
+
+class Reason(StrEnum):
+    """Why a frame was, or was not, selected: a closed set (docs/OUTPUT.md lists it)."""
+
+    FIRST = "first"  # the first frame of a run
+    ERROR = "error>threshold"  # the paper's rule: e_t > theta_eff
+    BELOW = "below-threshold"  # not selected
+    NO_OVERLAP = "no-overlap"  # no pixel of the keyframe lands in the view
+    LOW_OVERLAP = "low-overlap"  # adaptive+: co-visible fraction below min_overlap
+    MAX_GAP = "max-gap"  # adaptive+: max_gap_frames or max_gap_s passed
+    EVERY_N = "every-n"  # uniform
+    INTERVAL = "interval"  # interval: dt seconds of log time passed
+    MOTION = "motion"  # pose: moved or turned enough
+    OVERLAP = "overlap"  # overlap: co-visible fraction below tau
+
+
+@dataclass(frozen=True, eq=False)
+class DebugImages:
+    """Per-frame images for the Rerun recorder (only produced when asked for)."""
+
+    current: np.ndarray  # gray I_t, float32 in [0, 1]
+    warped: np.ndarray  # warped keyframe I^_k, 0 where invalid
+    ssim_map: np.ndarray  # SSIM map (1 = identical)
+    mask: np.ndarray  # valid mask M (bool)
+
+    @property
+    def residual(self) -> np.ndarray:
+        """|I_t - I^_k| on M, 0 elsewhere."""
+        return residual_map(self.current, self.warped, self.mask)
+
+    @property
+    def ssim(self) -> np.ndarray:
+        """SSIM dissimilarity (1 - SSIM) / 2, in [0, 1]."""
+        return dissimilarity(self.ssim_map)
+
+
+def residual_map(current: np.ndarray, warped: np.ndarray, mask: np.ndarray) -> np.ndarray:
+    return np.where(mask, np.abs(current - warped), 0.0).astype(np.float32)
+
+
+def dissimilarity(ssim_map: np.ndarray) -> np.ndarray:
+    return np.clip((1.0 - ssim_map) / 2.0, 0.0, 1.0).astype(np.float32)
+
+
+@dataclass(frozen=True)
+class Decision:
+    """One frame's selection decision and every figure that went into it."""
+
+    frame_index: int
+    timestamp_ns: int
+    is_keyframe: bool
+    reference_keyframe_index: int | None  # keyframe compared with (None for the first frame)
+    error: float
+    photo_error: float
+    ssim_error: float
+    threshold: float  # theta_eff, the value the error was compared with
+    adaptive_threshold: float
+    window_mean: float  # NaN during warm-up
+    window_std: float  # NaN during warm-up
+    refractory: float
+    mask_ratio: float  # |M| / pixels
+    reason: Reason
+    detail: str = ""  # the figures behind the reason, e.g. "0.47 < 0.5" for low-overlap
+    debug: DebugImages | None = field(default=None, compare=False, repr=False)
+
+    @property
+    def reason_text(self) -> str:
+        """``reason`` or ``reason (detail)``: what the annotated MCAP writes."""
+        return f"{self.reason} ({self.detail})" if self.detail else str(self.reason)
+
+    def as_dict(self) -> dict[str, Any]:
+        out = asdict(self)
+        out.pop("debug")
+        out["reason"] = str(self.reason)
+        return out
+
+
+@dataclass
+class SelectionResult:
+    """All decisions of a run."""
+
+    decisions: list[Decision]
+
+    @property
+    def keyframe_indices(self) -> list[int]:
+        return [d.frame_index for d in self.decisions if d.is_keyframe]
+
+    @property
+    def frames(self) -> int:
+        return len(self.decisions)
+
+    @property
+    def keyframes(self) -> int:
+        return sum(d.is_keyframe for d in self.decisions)
+
+    @property
+    def kfcr(self) -> float:
+        """Keyframe compression ratio, ``100 * (1 - keyframes / frames)`` (the paper's KFCR)."""
+        return 100.0 * (1.0 - self.keyframes / self.frames) if self.decisions else 0.0
+
+
+class Selector:
+    """The interface every selection strategy implements."""
+
+    name = "selector"
+
+    @property
+    def mask(self) -> np.ndarray | None:
+        """The valid mask M of the last update, for strategies that warp (else None)."""
+        return None
+
+    def reset(self) -> None:
+        raise NotImplementedError
+
+    def update(self, frame: Frame) -> Decision:
+        raise NotImplementedError
+
+    def decisions(self, frames: Iterable[Frame]) -> Iterator[tuple[Frame, Decision]]:
+        """Reset, then ``(frame, decision)`` for every frame of ``frames`` in order: the one
+        selection loop (``run``, ``process`` and ``view`` all go through it)."""
+        self.reset()
+        for frame in frames:
+            yield frame, self.update(frame)
+
+    def run(
+        self, frames: Iterable[Frame], progress: Callable[[Decision], None] | None = None
+    ) -> SelectionResult:
+        """Reset, then decide every frame of ``frames`` in order."""
+        decisions = []
+        for _, decision in self.decisions(frames):
+            decisions.append(decision)
+            if progress is not None:
+                progress(decision)
+        return SelectionResult(decisions)
