@@ -25,13 +25,13 @@ from rich.table import Table
 from rich.text import Text
 
 from . import __version__
-from .app import specs as S
+from .app import specs as sp
 from .errors import AkfsError
 from .progress import Progress
 
 console, stdout = Console(stderr=True), Console()
 TYPES = {"str": str, "float": float, "int": int, "Path": click.Path(path_type=Path)}
-Command = Callable[..., Any]
+Fn = Callable[..., Any]
 
 
 def _floats(ctx: click.Context, param: click.Parameter, value: str | None) -> tuple | None:
@@ -41,7 +41,7 @@ def _floats(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
         raise click.BadParameter("expected comma-separated numbers") from None
 
 
-def _option(f: dataclasses.Field) -> Command:
+def _option(f: dataclasses.Field) -> Fn:
     """The click option of a spec field: flag, type, default and help from the field."""
     meta, name = f.metadata, f.name.replace("_", "-")
     flag = meta.get("flag", f"--{name}")
@@ -60,10 +60,10 @@ def _option(f: dataclasses.Field) -> Command:
     return click.option(flag, f.name, **kw)
 
 
-def options(*specs: type, skip: tuple[str, ...] = ()) -> Callable[[Command], Command]:
+def options(*specs: type, skip: tuple[str, ...] = ()) -> Callable[[Fn], Fn]:
     """Decorates a command with the options of the spec classes' fields."""
 
-    def decorate(command: Command) -> Command:
+    def decorate(command: Fn) -> Fn:
         for cls in reversed(specs):
             for f in reversed(dataclasses.fields(cls)):
                 command = command if f.name in {*skip, "path"} else _option(f)(command)
@@ -78,8 +78,8 @@ def spec(cls: type, kwargs: dict, **extra: Any) -> Any:
     return cls(**{k: kwargs.pop(k) for k in list(kwargs) if k in names}, **extra)
 
 
-def strategy(kwargs: dict) -> S.StrategySpec:
-    return spec(S.StrategyOptions, kwargs).spec(spec(S.SelectorConfig, kwargs))
+def strategy(kwargs: dict) -> sp.StrategySpec:
+    return spec(sp.StrategyOptions, kwargs).spec(spec(sp.SelectorConfig, kwargs))
 
 
 def user_text(message: str) -> str:
@@ -154,26 +154,18 @@ def table(title: str, rows: list[tuple], header: tuple[str, ...] | None = None) 
     stdout.print(t)
 
 
-def summary_table(s: Any) -> None:
-    table(f"akfs-log process {s.input}", s.describe())
-
-
 def skipped(counts: dict[str, int]) -> str:
     return ", ".join(f"{k}: {v}" for k, v in counts.items()) or "none"
 
 
 quiet = click.option("--quiet", is_flag=True, help="No progress bar.")
 force = click.option("--force", is_flag=True, help="Replace the output if it exists.")
-SELECTING = (S.SelectorConfig, S.SourceOptions, S.StrategyOptions)  # every command that selects
+SELECTING = (sp.SelectorConfig, sp.SourceOptions, sp.StrategyOptions)  # every command that selects
 input_arg = click.argument("input_path", metavar="INPUT", type=click.Path(path_type=Path))
 out_arg = click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
 
 
-class Group(click.Group):
-    command_class = Command
-
-
-@click.group(cls=Group, context_settings={"help_option_names": ["-h", "--help"]})
+@click.group(context_settings={"help_option_names": ["-h", "--help"]})
 @click.version_option(__version__, prog_name="akfs-log")
 def main() -> None:
     """Compress and explain RGB-D robot logs by adaptive keyframe selection."""
@@ -182,18 +174,21 @@ def main() -> None:
         root.addHandler(_WarningLine(logging.WARNING))
 
 
+main.command_class = Command  # every command: typed errors as one line and an exit code
+
+
 @main.command()
 @click.option("--sample", type=TYPES["Path"], help="TUM folder to run on (default: the sample).")
 @click.option("--out-dir", type=TYPES["Path"], default="demo-out", help="Output folder [demo-out].")
-@options(S.SelectorConfig)
+@options(sp.SelectorConfig)
 @quiet
 def demo(sample: Path | None, out_dir: Path, quiet: bool, **kwargs: Any) -> None:
     """Process the shipped sample sequence into OUT_DIR and say what to open next."""
     from .app.process import demo as run
 
     with Bar(quiet) as bar:
-        s = run(out_dir, sample, S.StrategySpec(config=spec(S.SelectorConfig, kwargs)), bar)
-    summary_table(s)
+        s = run(out_dir, sample, sp.StrategySpec(config=spec(sp.SelectorConfig, kwargs)), bar)
+    table(f"akfs-log process {s.input}", s.describe())
     say(
         f"next: open {s.output} in Foxglove, or `rerun mcap convert {s.output} -o demo.rrd`; "
         f"export the keyframes with `akfs-log export {s.output} keyframes/`; summary in "
@@ -203,50 +198,44 @@ def demo(sample: Path | None, out_dir: Path, quiet: bool, **kwargs: Any) -> None
 
 @main.command()
 @click.argument("out", type=TYPES["Path"])
-@options(S.SynthSpec)
+@options(sp.SynthSpec)
 @force
 @quiet
 def synth(out: Path, force: bool, quiet: bool, **kwargs: Any) -> None:
     """Render a synthetic RGB-D scene with ground truth into a TUM-layout folder OUT."""
     from .app.convert import synth as run
 
-    scene = spec(S.SynthSpec, kwargs)
+    scene = spec(sp.SynthSpec, kwargs)
     with Bar(quiet) as bar:
-        done = run(out, scene, force, bar)
-    say(
-        f"wrote {out}: {done.frames} frames of '{scene.scene}' at {scene.size} in "
-        f"{done.seconds:.1f} s"
-    )
+        d = run(out, scene, force, bar)
+    say(f"wrote {out}: {d.frames} frames of '{scene.scene}' at {scene.size} in {d.seconds:.1f} s")
 
 
 @main.command()
 @input_arg
 @out_arg
-@options(S.SourceOptions, S.OutputOptions, skip=("keyframes_only", "summary"))
+@options(sp.SourceOptions, sp.OutputOptions, skip=("keyframes_only", "summary"))
 @quiet
 def convert(input_path: Path, out: Path, quiet: bool, **kwargs: Any) -> None:
     """Convert INPUT (TUM/Bonn folder, MCAP, ROS 1 bag, rosbag2) to an MCAP frame stream with
     Foxglove schemas (opens in Foxglove and Rerun)."""
     from .app.convert import convert as run
 
-    output, source = spec(S.OutputOptions, kwargs, path=out), spec(S.SourceOptions, kwargs)
+    output, source = spec(sp.OutputOptions, kwargs, path=out), spec(sp.SourceOptions, kwargs)
     with Bar(quiet) as bar:
-        done = run(input_path, output, source, bar)
-    say(
-        f"wrote {out}: {done.frames} frames in {done.seconds:.1f} s "
-        f"(skipped: {skipped(done.skipped)})"
-    )
+        d = run(input_path, output, source, bar)
+    say(f"wrote {out}: {d.frames} frames in {d.seconds:.1f} s (skipped: {skipped(d.skipped)})")
 
 
 @main.command()
 @input_arg
-@options(S.SourceOptions)
+@options(sp.SourceOptions)
 @click.option("--json", "as_json", is_flag=True, help="Print JSON for scripts.")
 def inspect(input_path: Path, as_json: bool, **kwargs: Any) -> None:
     """Show what akfs-log reads from INPUT: format, topics and roles, camera, poses, skips."""
     from .app.convert import inspect as describe
 
-    info = describe(input_path, spec(S.SourceOptions, kwargs))
+    info = describe(input_path, spec(sp.SourceOptions, kwargs))
     if as_json:
         click.echo(json.dumps(info, indent=2, default=str))
         return
@@ -259,17 +248,18 @@ def inspect(input_path: Path, as_json: bool, **kwargs: Any) -> None:
 @main.command()
 @input_arg
 @out_arg
-@options(*SELECTING, S.OutputOptions, S.RecordingOptions)
+@options(*SELECTING, sp.OutputOptions, sp.RecordingOptions)
 @quiet
 def process(input_path: Path, out: Path, quiet: bool, **kwargs: Any) -> None:
     """Select keyframes in INPUT and write OUT.mcap: everything INPUT had, plus /akfs/* channels
     with every decision (see docs/OUTPUT.md)."""
     from .app.process import process as run
 
-    chosen, output = strategy(kwargs), spec(S.OutputOptions, kwargs, path=out)
-    source, recording = spec(S.SourceOptions, kwargs), spec(S.RecordingOptions, kwargs)
+    chosen, output = strategy(kwargs), spec(sp.OutputOptions, kwargs, path=out)
+    source, recording = spec(sp.SourceOptions, kwargs), spec(sp.RecordingOptions, kwargs)
     with Bar(quiet) as bar:
-        summary_table(run(input_path, output, source, chosen, recording, bar))
+        s = run(input_path, output, source, chosen, recording, bar)
+    table(f"akfs-log process {s.input}", s.describe())
 
 
 @main.command()
@@ -289,7 +279,7 @@ def export(annotated: Path, out_dir: Path, force: bool, quiet: bool) -> None:
 
 @main.command()
 @input_arg
-@options(*SELECTING, S.RecordingOptions)
+@options(*SELECTING, sp.RecordingOptions)
 @click.option("--from", "start", type=float, help="Start, in seconds from the first frame.")
 @click.option("--to", "end", type=float, help="End, in seconds from the first frame.")
 @quiet
@@ -298,44 +288,42 @@ def view(input_path: Path, start: float | None, end: float | None, quiet: bool, 
     recording of it, without writing an MCAP."""
     from .app.select import view as run
 
-    recording = spec(S.RecordingOptions, kw)
+    recording = spec(sp.RecordingOptions, kw)
     recording = recording if recording.enabled else dataclasses.replace(recording, spawn=True)
     with Bar(quiet) as bar:
-        done = run(input_path, recording, spec(S.SourceOptions, kw), strategy(kw), start, end, bar)
+        done = run(input_path, recording, spec(sp.SourceOptions, kw), strategy(kw), start, end, bar)
     say(f"recorded {done.frames} frames, {done.keyframes} keyframes to {done.where}")
 
 
 @main.command(name="eval")
 @click.argument("inputs", nargs=-1, type=TYPES["Path"])
-@options(S.EvalOptions, *SELECTING, skip=("strategy", *S.StrategyOptions.GUARDS))
+@options(sp.EvalOptions, *SELECTING, skip=("strategy", *sp.StrategyOptions.GUARDS))
 @quiet
 def eval_command(inputs: tuple[Path, ...], quiet: bool, **kwargs: Any) -> None:
     """Compare selection strategies at equal keyframe budgets on INPUT logs or the synthetic
     suite: prediction of dropped frames, 3D accuracy/completeness/Chamfer, dynamic coverage."""
     from .app.evaluate import SHOWN, evaluate
 
-    what, budget = spec(S.EvalOptions, kwargs), strategy(kwargs)
+    what, budget = spec(sp.EvalOptions, kwargs), strategy(kwargs)
     command = "akfs-log " + " ".join(sys.argv[1:]) if sys.argv[1:] else "akfs-log eval"
     with Bar(quiet) as bar:
-        done = evaluate(list(inputs), what, budget, spec(S.SourceOptions, kwargs), command, bar)
+        done = evaluate(list(inputs), what, budget, spec(sp.SourceOptions, kwargs), command, bar)
     rows = [tuple(r[c] for c in SHOWN) for r in done.rows]
     table(f"akfs-log eval ({done.budget})", rows, SHOWN)
-    say(
-        f"wrote {what.out_dir}/results.csv, results.json, {len(done.plots)} plots and {done.report}"
-    )
+    say(f"wrote {what.out_dir}/results.csv, results.json, {len(done.plots)} plots, {done.report}")
 
 
 @main.command()
 @click.argument("inputs", nargs=-1, required=True)
-@options(S.BatchOptions, *SELECTING, S.OutputOptions, skip=("summary", "force"))
+@options(sp.BatchOptions, *SELECTING, sp.OutputOptions, skip=("summary", "force"))
 @quiet
 def batch(inputs: tuple[str, ...], quiet: bool, **kwargs: Any) -> None:
     """Process many logs (files, folders, glob patterns), each exactly as `process` would.
     One bad log does not stop the others; the exit code is 1 if any failed."""
     from .app.batch import plan, run_batch
 
-    how, chosen = spec(S.BatchOptions, kwargs), strategy(kwargs)
-    jobs = plan(inputs, Path(how.out_dir or "."), spec(S.SourceOptions, kwargs), chosen, **kwargs)
+    how, chosen = spec(sp.BatchOptions, kwargs), strategy(kwargs)
+    jobs = plan(inputs, Path(how.out_dir or "."), spec(sp.SourceOptions, kwargs), chosen, **kwargs)
     start, frames, lines = time.perf_counter(), 0, []
     with Bar(quiet) as bar:
         bar.start(f"batch ({how.engine})", len(jobs))
@@ -348,9 +336,10 @@ def batch(inputs: tuple[str, ...], quiet: bool, **kwargs: Any) -> None:
             line(f"{r['status']:>7} ", style, f"{r['input']}: {r.get('error') or detail}")
     failed = [r for r in lines if r["status"] == "failed"]
     s = max(time.perf_counter() - start, 1e-9)
+    rates = f"{len(lines) / s:.2f} logs/s, {frames / s:.1f} frames/s"
     say(
-        f"{len(lines) - len(failed)} of {len(lines)} logs done in {s:.1f} s ({len(lines) / s:.2f} "
-        f"logs/s, {frames / s:.1f} frames/s); manifest: {Path(how.out_dir or '.') / 'manifest.jsonl'}"
+        f"{len(lines) - len(failed)} of {len(lines)} logs done in {s:.1f} s ({rates}); manifest: "
+        f"{Path(how.out_dir or '.') / 'manifest.jsonl'}"
     )
     for r in failed:
         line("failed: ", "bold red", f"{r['input']}: {r['error']}")

@@ -9,7 +9,6 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
-import cv2
 import numpy as np
 
 from akfs_log.errors import InputError
@@ -238,6 +237,8 @@ def as_pose(schema: str, msg) -> PoseMsg:
 
 def decode_color(img: ImageMsg, where: str) -> np.ndarray:
     """HxWx3 uint8 RGB of a colour image message."""
+    import cv2  # only when images are decoded: inspect does not load OpenCV
+
     if img.compressed:
         array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR_RGB)
         if array is None:
@@ -272,6 +273,8 @@ def decode_depth_units(
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """``(metres, units)``: :func:`decode_depth`'s metres and, for 16-bit depth, the raw uint16
     values (for lossless re-writing; None for 32FC1), from one decode."""
+    import cv2  # only when images are decoded: inspect does not load OpenCV
+
     if img.compressed:
         array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
         if array is None or array.ndim != 2 or array.dtype != np.uint16:

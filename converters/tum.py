@@ -17,7 +17,6 @@ from collections.abc import Iterator
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
-import cv2
 import numpy as np
 from scipy.spatial.transform import Rotation, Slerp
 
@@ -337,6 +336,8 @@ class TumSource(FrameSource):
             raise InputError(f"{where}: cannot read {relative}: {exc.strerror}") from None
 
     def _decode(self, data: bytes, relative: str, flags: int, where: str) -> np.ndarray:
+        import cv2
+
         image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
         if image is None:
             raise InputError(
@@ -356,6 +357,8 @@ class TumSource(FrameSource):
                     f"{self.root}: `undistort` needs distortion coefficients, and "
                     f"{self._camera_source} has none"
                 )
+            import cv2
+
             K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
             self._maps = cv2.initUndistortRectifyMap(
                 K, np.array(dist), None, K, (w, h), cv2.CV_32FC1
@@ -377,6 +380,8 @@ class TumSource(FrameSource):
         return n, skipped
 
     def __iter__(self) -> Iterator[Frame]:
+        import cv2  # only when frames are read: inspect does not load OpenCV
+
         self._reset_skips()
         index = 0
         for rgb_ns, rgb_rel, depth_ns, depth_rel in self._pairs:

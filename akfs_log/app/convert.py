@@ -10,7 +10,6 @@ from typing import Any
 from ..converters import SourceOptions, open_source
 from ..progress import NO_PROGRESS, Progress
 from ..sinks.atomic import atomic_file, check_output
-from ..sinks.mcap_frames import write_frames
 from .specs import OutputOptions, SynthSpec
 
 
@@ -31,6 +30,8 @@ def convert(
     progress: Progress = NO_PROGRESS,
 ) -> Written:
     """``INPUT`` (any format) as one MCAP frame stream with Foxglove schemas."""
+    from ..sinks.mcap_frames import write_frames
+
     out = Path(output.path)
     check_output(out, [input_path], output.force)
     stream = open_source(input_path, source or SourceOptions())

@@ -1,0 +1,42 @@
+"""The layering the tree promises: a cheap command line, and inspect without the kernels."""
+
+import subprocess
+import sys
+
+from click.testing import CliRunner
+
+from akfs_log.cli import main
+from akfs_log.samples import sample_path
+
+HEAVY = ("numba", "cv2", "rerun", "matplotlib")
+
+
+def imported(code: str) -> set[str]:
+    """Top-level names of every module that ``code`` imports (python -X importtime)."""
+    result = subprocess.run([sys.executable, "-X", "importtime", "-c", code], capture_output=True,
+                            text=True, check=True)
+    names = set()
+    for line in result.stderr.splitlines():
+        if line.startswith("import time:") and "|" in line:
+            names.add(line.rsplit("|", 1)[1].strip().split(".")[0])
+    return names
+
+
+def test_importing_the_cli_loads_no_kernels_opencv_rerun_or_matplotlib():
+    names = imported("import akfs_log.cli")
+    assert "akfs_log" in names and "click" in names  # the parse is real
+    assert not names & set(HEAVY), names & set(HEAVY)
+
+
+def test_help_and_inspect_load_none_of_them_either(tmp_path):
+    mcap = tmp_path / "sample.mcap"
+    assert CliRunner().invoke(main, ["convert", str(sample_path()), str(mcap), "--quiet"]).exit_code == 0
+    code = ("import sys\nfrom akfs_log.cli import main\n"
+            "for args in (['--help'], ['inspect', sys.argv[1]], ['inspect', sys.argv[2]]):\n"
+            "    try:\n        main(args)\n    except SystemExit as e:\n"
+            "        assert e.code == 0, (args, e.code)\n"
+            f"print(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}))")
+    result = subprocess.run([sys.executable, "-c", code, str(sample_path()), str(mcap)],
+                            capture_output=True, text=True, check=True, cwd=tmp_path)
+    assert "frames" in result.stdout  # inspect printed its table
+    assert result.stdout.strip().splitlines()[-1] == "[]"
