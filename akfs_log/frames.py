@@ -185,7 +185,8 @@ class Frame:
         depth = self.depth
         if not isinstance(depth, np.ndarray) or depth.ndim != 2:
             raise InputError(
-                f"frame {self.index}: depth must be an HxW array, got {getattr(depth, 'shape', None)}"
+                f"frame {self.index}: depth must be an HxW array, got "
+                f"{getattr(depth, 'shape', None)}"
             )
         if depth.dtype != np.float32:
             if depth.dtype.kind != "f":

@@ -31,7 +31,8 @@ DEPTH_ENCODINGS = {"16uc1", "32fc1", "mono16"}
 
 
 def normalize_schema(name: str) -> str:
-    """ROS 1 and ROS 2 spell types differently (``sensor_msgs/Image`` vs ``sensor_msgs/msg/Image``)."""
+    """ROS 1 and ROS 2 spell types differently (``sensor_msgs/Image`` vs
+    ``sensor_msgs/msg/Image``)."""
     if "/" in name and "/msg/" not in name:
         package, _, typ = name.partition("/")
         return f"{package}/msg/{typ}"

@@ -361,8 +361,8 @@ class RosLikeSource(FrameSource):
                 raise InputError(
                     f"{where_depth}: depth is {metres.shape[1]}x{metres.shape[0]} but colour is "
                     f"{color.shape[1]}x{color.shape[0]}; depth must be registered to the colour "
-                    "camera: use the aligned-depth topic (e.g. .../aligned_depth_to_color/image_raw) "
-                    "with `depth_topic`"
+                    "camera: use the aligned-depth topic (e.g. "
+                    ".../aligned_depth_to_color/image_raw) with `depth_topic`"
                 )
             camera = self.camera
             if camera is None:  # the intrinsics option

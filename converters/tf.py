@@ -146,7 +146,7 @@ class TfBuffer:
                 f"TF has no connection between {target!r} and {source!r} "
                 f"(roots {up_target[-1]!r} and {up_source[-1]!r})"
             )
-        return up_target[: up_target.index(common)], up_source[: up_source.index(common)] + [common]
+        return up_target[: up_target.index(common)], [*up_source[: up_source.index(common)], common]
 
     def chain(self, target: str, source: str) -> list[str]:
         """Frames from ``target`` down to ``source`` (inclusive), or an InputError."""

@@ -15,7 +15,7 @@ def gray(rgb):
     return (0.299 * rgb[..., 0] + 0.587 * rgb[..., 1] + 0.114 * rgb[..., 2]) / 255.0
 
 
-def K_of(cam):
+def k_of(cam):
     return np.array([[cam.fx, 0, cam.cx], [0, cam.fy, cam.cy], [0, 0, 1.0]])
 
 
@@ -87,22 +87,22 @@ def select(
         if t == 1:
             key = (frame, g)
             out.append(
-                dict(
-                    index=frame.index,
-                    keyframe=True,
-                    reference=None,
-                    error=0.0,
-                    photo=0.0,
-                    ssim=0.0,
-                    threshold=np.nan,
-                    mask_ratio=1.0,
-                    reason="first",
-                )
+                {
+                    "index": frame.index,
+                    "keyframe": True,
+                    "reference": None,
+                    "error": 0.0,
+                    "photo": 0.0,
+                    "ssim": 0.0,
+                    "threshold": np.nan,
+                    "mask_ratio": 1.0,
+                    "reason": "first",
+                }
             )
             continue
         kf, kg = key
         warped, mask = warp(
-            kg, kf.depth, K_of(kf.camera), kf.pose, K_of(frame.camera), frame.pose, g.shape
+            kg, kf.depth, k_of(kf.camera), kf.pose, k_of(frame.camera), frame.pose, g.shape
         )
         photo, ssim = errors(g, warped, mask)
         e = alpha * photo + beta * ssim
@@ -124,17 +124,17 @@ def select(
             "no-overlap" if no_overlap else ("error>threshold" if selected else "below-threshold")
         )
         out.append(
-            dict(
-                index=frame.index,
-                keyframe=bool(selected),
-                reference=kf.index,
-                error=e,
-                photo=photo,
-                ssim=ssim,
-                threshold=theta,
-                mask_ratio=mask.mean(),
-                reason=reason,
-            )
+            {
+                "index": frame.index,
+                "keyframe": bool(selected),
+                "reference": kf.index,
+                "error": e,
+                "photo": photo,
+                "ssim": ssim,
+                "threshold": theta,
+                "mask_ratio": mask.mean(),
+                "reason": reason,
+            }
         )
         if selected:
             key = (frame, g)

@@ -67,24 +67,25 @@ class _Msgs:
 
     def compressed(self, ns, frame, bgr, fmt="png"):
         ok, buf = cv2.imencode("." + fmt, bgr)
+        assert ok
         return self.Compressed(header=self.header(ns, frame), format=fmt, data=buf.reshape(-1))
 
     def info(self, ns, frame, cam):
         k = np.array([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1], float)
         p = np.array([cam.fx, 0, cam.cx, 0, 0, cam.fy, cam.cy, 0, 0, 0, 1, 0], float)
         roi = self.ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)
-        fields = dict(
-            header=self.header(ns, frame),
-            height=cam.height,
-            width=cam.width,
-            distortion_model="plumb_bob",
-            binning_x=0,
-            binning_y=0,
-            roi=roi,
-        )
+        fields = {
+            "header": self.header(ns, frame),
+            "height": cam.height,
+            "width": cam.width,
+            "distortion_model": "plumb_bob",
+            "binning_x": 0,
+            "binning_y": 0,
+            "roi": roi,
+        }
         names = ("D", "K", "R", "P") if self.ros1 else ("d", "k", "r", "p")
         values = (np.zeros(5), k, np.eye(3).ravel(), p)
-        return self.Info(**fields, **dict(zip(names, values)))
+        return self.Info(**fields, **dict(zip(names, values, strict=True)))
 
     def tf(self, items):
         transforms = []
@@ -214,6 +215,7 @@ def write_foxglove_mcap(path: Path, frames) -> Path:
             tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = q
             writer.write_message("/tf", tf, ns, ns)
             ok, buf = cv2.imencode(".png", cv2.cvtColor(fr.rgb, cv2.COLOR_RGB2BGR))
+            assert ok
             writer.write_message(
                 "/cam/color",
                 CompressedImage(

@@ -13,8 +13,9 @@ HEAVY = ("numba", "cv2", "rerun", "matplotlib")
 
 def imported(code: str) -> set[str]:
     """Top-level names of every module that ``code`` imports (python -X importtime)."""
-    result = subprocess.run([sys.executable, "-X", "importtime", "-c", code], capture_output=True,
-                            text=True, check=True)
+    result = subprocess.run(
+        [sys.executable, "-X", "importtime", "-c", code], capture_output=True, text=True, check=True
+    )
     names = set()
     for line in result.stderr.splitlines():
         if line.startswith("import time:") and "|" in line:
@@ -30,13 +31,21 @@ def test_importing_the_cli_loads_no_kernels_opencv_rerun_or_matplotlib():
 
 def test_help_and_inspect_load_none_of_them_either(tmp_path):
     mcap = tmp_path / "sample.mcap"
-    assert CliRunner().invoke(main, ["convert", str(sample_path()), str(mcap), "--quiet"]).exit_code == 0
-    code = ("import sys\nfrom akfs_log.cli import main\n"
-            "for args in (['--help'], ['inspect', sys.argv[1]], ['inspect', sys.argv[2]]):\n"
-            "    try:\n        main(args)\n    except SystemExit as e:\n"
-            "        assert e.code == 0, (args, e.code)\n"
-            f"print(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}))")
-    result = subprocess.run([sys.executable, "-c", code, str(sample_path()), str(mcap)],
-                            capture_output=True, text=True, check=True, cwd=tmp_path)
+    converted = CliRunner().invoke(main, ["convert", str(sample_path()), str(mcap), "--quiet"])
+    assert converted.exit_code == 0, converted.output
+    code = (
+        "import sys\nfrom akfs_log.cli import main\n"
+        "for args in (['--help'], ['inspect', sys.argv[1]], ['inspect', sys.argv[2]]):\n"
+        "    try:\n        main(args)\n    except SystemExit as e:\n"
+        "        assert e.code == 0, (args, e.code)\n"
+        f"print(sorted(m for m in sys.modules if m.split('.')[0] in {HEAVY!r}))"
+    )
+    result = subprocess.run(
+        [sys.executable, "-c", code, str(sample_path()), str(mcap)],
+        capture_output=True,
+        text=True,
+        check=True,
+        cwd=tmp_path,
+    )
     assert "frames" in result.stdout  # inspect printed its table
     assert result.stdout.strip().splitlines()[-1] == "[]"

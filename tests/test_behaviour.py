@@ -14,7 +14,7 @@ def select(scene, frames, size=(160, 120), **config):
 
 
 def test_static_sequence_with_sensor_noise_selects_only_the_first_frame():
-    rendered, result = select("static", 60)
+    _, result = select("static", 60)
     assert result.keyframe_indices == [0]
     errors = [d.error for d in result.decisions[1:]]
     assert 0 < max(errors) < SelectorConfig().theta0  # noise is seen, and stays below theta0
@@ -68,26 +68,26 @@ CAM = CameraModel(8, 6, 5.0, 5.0, 3.5, 2.5)
 @pytest.mark.parametrize(
     "change, message",
     [
-        (dict(rgb=np.zeros((6, 8), np.uint8)), "HxWx3 uint8"),
-        (dict(rgb=np.zeros((6, 8, 3), np.float32)), "HxWx3 uint8"),
-        (dict(rgb=np.zeros((5, 8, 3), np.uint8)), "camera model"),
-        (dict(depth=np.zeros((6, 7), np.float32)), "registered"),
-        (dict(depth=np.zeros((6, 8), np.uint16)), "depth scale"),
-        (dict(pose=np.eye(3)), "4x4"),
-        (dict(pose=np.full((4, 4), np.nan)), "NaN"),
-        (dict(pose=np.diag([2.0, 1, 1, 1])), "orthonormal"),
-        (dict(index=-1), "non-negative"),
+        ({"rgb": np.zeros((6, 8), np.uint8)}, "HxWx3 uint8"),
+        ({"rgb": np.zeros((6, 8, 3), np.float32)}, "HxWx3 uint8"),
+        ({"rgb": np.zeros((5, 8, 3), np.uint8)}, "camera model"),
+        ({"depth": np.zeros((6, 7), np.float32)}, "registered"),
+        ({"depth": np.zeros((6, 8), np.uint16)}, "depth scale"),
+        ({"pose": np.eye(3)}, "4x4"),
+        ({"pose": np.full((4, 4), np.nan)}, "NaN"),
+        ({"pose": np.diag([2.0, 1, 1, 1])}, "orthonormal"),
+        ({"index": -1}, "non-negative"),
     ],
 )
 def test_frame_validation_errors_are_clear(change, message):
-    args = dict(
-        index=0,
-        timestamp_ns=0,
-        rgb=np.zeros((6, 8, 3), np.uint8),
-        depth=np.ones((6, 8), np.float32),
-        pose=np.eye(4),
-        camera=CAM,
-    )
+    args = {
+        "index": 0,
+        "timestamp_ns": 0,
+        "rgb": np.zeros((6, 8, 3), np.uint8),
+        "depth": np.ones((6, 8), np.float32),
+        "pose": np.eye(4),
+        "camera": CAM,
+    }
     args.update(change)
     with pytest.raises(InputError, match=message):
         Frame(**args)

@@ -1,5 +1,6 @@
 """ROS-like logs: files written by third-party writers and the real files in ../shared/data."""
 
+import itertools
 import os
 import shutil
 import subprocess
@@ -34,7 +35,7 @@ def frames():
 
 def assert_same_frames(got, want, depth_tol):
     assert len(got) == len(want)
-    for g, w in zip(got, want):
+    for g, w in zip(got, want, strict=True):
         np.testing.assert_array_equal(g.rgb, w.rgb)
         assert np.abs(g.depth - w.depth).max() <= depth_tol
         np.testing.assert_allclose(g.pose, w.pose, atol=1e-6)
@@ -170,7 +171,7 @@ def test_nav2_tf_resolves_map_to_the_camera_optical_frame(shared_data):
         camera,
     ]
     transforms = raw_transforms(path)
-    edges = list(zip(tf.chain("map", camera)[:-1], tf.chain("map", camera)[1:]))
+    edges = list(itertools.pairwise(tf.chain("map", camera)))
     odom_stamps = sorted({r[3] for r in transforms if r[2] == "base_link"})
     amcl = sorted({r[3] for r in transforms if r[2] == "odom"})
     inside = [s for s in odom_stamps if amcl[0] < s < amcl[-1]]
@@ -193,7 +194,7 @@ def test_ros1_and_ros2_tf_example_bags_agree(shared_data):
     tf2 = read_tf(RosbagLog(shared_data / "ros" / "tf_example"))
     assert tf1.chain("odom", "base_link") == ["odom", "base_footprint", "base_link"]
     stamps = tf1._edges["base_footprint"].stamps
-    for stamp in stamps[::40] + [(stamps[10] + stamps[11]) // 2]:
+    for stamp in [*stamps[::40], (stamps[10] + stamps[11]) // 2]:
         a = tf1.lookup("odom", "base_link", stamp)
         b = tf2.lookup("odom", "base_link", stamp)
         assert a is not None
@@ -252,7 +253,7 @@ def test_realistic_robot_log_real_tf_with_rendered_camera(tmp_path, shared_data)
     scene.world_from_room[:2, 3] = poses[0][:2, 3]
     renderer = Renderer(scene, kinect_camera(64, 48), noise=False)
     frames = []
-    for i, (s, pose) in enumerate(zip(stamps, poses)):
+    for i, (s, pose) in enumerate(zip(stamps, poses, strict=True)):
         rgb, depth, _ = renderer.render_view(pose, 0.0)
         frames.append(
             Frame(
@@ -279,7 +280,7 @@ def test_realistic_robot_log_real_tf_with_rendered_camera(tmp_path, shared_data)
     assert source.describe()["world_frame"] == "map"
     got = list(source)
     assert len(got) == len(frames)
-    for g, w in zip(got, frames):
+    for g, w in zip(got, frames, strict=True):
         np.testing.assert_allclose(g.pose, w.pose, atol=1e-6)
 
 

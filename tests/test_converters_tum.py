@@ -117,7 +117,7 @@ def test_bonn_folders_get_the_marker_to_camera_correction(tmp_path, synth_folder
     plain = list(open_source(bonn, bonn_correction=False))
     corrected = list(open_source(bonn))
     assert next(iter(corrected)).camera.fx == PRESETS["rgbd_bonn"][0]
-    for p, c in zip(plain, corrected):
+    for p, c in zip(plain, corrected, strict=True):
         np.testing.assert_allclose(
             c.pose, np.linalg.inv(BONN_T_ROS) @ p.pose @ BONN_T_ROS @ t_m, atol=1e-12
         )
@@ -162,6 +162,6 @@ def test_associations_file_and_crlf_comments_are_read(tmp_path, synth_folder):
         ).encode()
     )
     want = [f.timestamp_ns for f in TumSource(root)]
-    write(root / "associations.txt", [f"{r} {d}" for r, d in zip(rgb, depth)][:4])
+    write(root / "associations.txt", [f"{r} {d}" for r, d in zip(rgb, depth, strict=True)][:4])
     got = [f.timestamp_ns for f in TumSource(root)]
     assert got == want[:4]

@@ -1,6 +1,7 @@
 """Evaluation metrics on hand-made cases, budget matching, ablations, and eval end to end."""
 
 import dataclasses
+import itertools
 import math
 
 import numpy as np
@@ -124,7 +125,7 @@ def test_budget_matching_lands_within_tolerance(scene, strategy):
 
 @pytest.mark.parametrize(
     "name, config",
-    [("photo-only", dict(alpha=1.0, beta=0.0)), ("ssim-only", dict(alpha=0.0, beta=1.0))],
+    [("photo-only", {"alpha": 1.0, "beta": 0.0}), ("ssim-only", {"alpha": 0.0, "beta": 1.0})],
 )
 def test_ablations_equal_the_core_with_their_weights(walking, name, config):
     frames, _ = walking
@@ -163,7 +164,7 @@ def test_adaptive_plus_guards():
     assert plus.keyframes >= plain.keyframes
     gaps = make_selector("adaptive+", min_overlap=0.0, max_gap_frames=10).run(frames)
     kf = gaps.keyframe_indices
-    assert max(b - a for a, b in zip(kf, kf[1:])) <= 10
+    assert max(b - a for a, b in itertools.pairwise(kf)) <= 10
 
 
 def test_eval_end_to_end_on_two_short_scenes(tmp_path):
@@ -209,7 +210,8 @@ def test_eval_end_to_end_on_two_short_scenes(tmp_path):
     import csv
     import json
 
-    rows = list(csv.DictReader(open(out / "results.csv")))
+    with open(out / "results.csv") as f:
+        rows = list(csv.DictReader(f))
     assert len(rows) == 6
     assert list(rows[0]) == [
         "sequence",

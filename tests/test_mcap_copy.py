@@ -56,7 +56,7 @@ def test_copied_chunks_and_new_messages_read_back_whole(source, tmp_path):
         schema = writer.register_schema("note", "jsonschema", b"{}")
         notes = writer.register_channel("/note", "json", schema)
         chunk, indexes = None, []
-        for record in records + [None]:
+        for record in [*records, None]:
             if isinstance(record, MessageIndex):
                 indexes.append(record)
                 continue

@@ -46,7 +46,7 @@ def read_rrd(path):
         for name in names:
             if name in ("frame", "log_time") or name.startswith("rerun."):
                 continue
-            for f, value in zip(frames, batch.column(name).to_pylist()):
+            for f, value in zip(frames, batch.column(name).to_pylist(), strict=True):
                 out[str(chunk.entity_path)][name].append((f, value))
     return out
 

@@ -19,7 +19,7 @@ def assert_matches_oracle(frames, **params):
     expected = oracle.select(frames, **params)
     result = AdaptiveSelector(SelectorConfig(**params)).run(frames)
     assert [d.is_keyframe for d in result.decisions] == [e["keyframe"] for e in expected]
-    for got, exp in zip(result.decisions, expected):
+    for got, exp in zip(result.decisions, expected, strict=True):
         assert got.reason == exp["reason"]
         assert got.reference_keyframe_index == exp["reference"]
         assert got.error == pytest.approx(exp["error"], abs=TOL)
@@ -63,15 +63,15 @@ def sequences(draw):
         )
         pose = pose @ step
         frames.append(make_frame(i, rgb, depth, pose))
-    params = dict(
-        theta0=draw(st.sampled_from([0.0, 0.02, 0.05, 0.2])),
-        window=draw(st.integers(1, 6)),
-        k=draw(st.sampled_from([0.0, 1.5, 3.0])),
-        decay=draw(st.sampled_from([0.5, 0.95, 1.0])),
-        decay_mode=draw(st.sampled_from(["refractory", "paper"])),
-        alpha=draw(st.sampled_from([0.7, 1.0, 0.0])),
-        beta=draw(st.sampled_from([0.3, 1.0])),
-    )
+    params = {
+        "theta0": draw(st.sampled_from([0.0, 0.02, 0.05, 0.2])),
+        "window": draw(st.integers(1, 6)),
+        "k": draw(st.sampled_from([0.0, 1.5, 3.0])),
+        "decay": draw(st.sampled_from([0.5, 0.95, 1.0])),
+        "decay_mode": draw(st.sampled_from(["refractory", "paper"])),
+        "alpha": draw(st.sampled_from([0.7, 1.0, 0.0])),
+        "beta": draw(st.sampled_from([0.3, 1.0])),
+    }
     return frames, params
 
 

@@ -200,7 +200,7 @@ def test_tum_reader_gets_back_what_synth_wrote(tmp_path):
     rendered = list(render_frames("walking", frames=10, size=(64, 48), seed=0))
     read = list(TumSource(root))
     assert len(read) == 10
-    for got, want in zip(read, rendered):
+    for got, want in zip(read, rendered, strict=True):
         np.testing.assert_array_equal(got.rgb, want.frame.rgb)
         np.testing.assert_array_equal(got.depth, want.frame.depth)
         assert got.timestamp_ns == want.frame.timestamp_ns
@@ -225,14 +225,14 @@ def test_box_culling_rectangles_hold_every_pixel_of_the_box():
     checked = 0
     for _ in range(60):
         pose = look_pose(
-            rng.uniform(-1, 1, 3) + (0, 0, 1.5),
+            rng.uniform(-1, 1, 3) + np.array([0, 0, 1.5]),
             rng.uniform(-np.pi, np.pi),
             rng.uniform(-0.5, 0.5),
             rng.uniform(-0.3, 0.3),
         )
         rot = Rotation.from_rotvec(rng.normal(0, 1, 3)).as_matrix()
         box = box_row(
-            rng.uniform(-2.5, 2.5, 3) + (0, 0, 1.5),
+            rng.uniform(-2.5, 2.5, 3) + np.array([0, 0, 1.5]),
             rng.uniform(0.05, 2.0, 3),
             "brick",
             obj=1,

@@ -11,7 +11,14 @@ from akfs_log.selection.threshold import MomentumThreshold
 
 
 def make(mode="refractory", **kw):
-    params = dict(theta0=0.05, theta_init=0.15, window=5, k=1.5, decay=0.95, decay_mode=mode)
+    params = {
+        "theta0": 0.05,
+        "theta_init": 0.15,
+        "window": 5,
+        "k": 1.5,
+        "decay": 0.95,
+        "decay_mode": mode,
+    }
     params.update(kw)
     return MomentumThreshold(**params)
 
@@ -19,7 +26,7 @@ def make(mode="refractory", **kw):
 def test_warm_up_blends_theta_init_into_theta0():
     th = make()
     # t = 2..5: f = t / 5, theta = 0.05 f + 0.15 (1 - f)
-    for t, expected in zip(range(2, 6), (0.11, 0.09, 0.07, 0.05)):
+    for _t, expected in zip(range(2, 6), (0.11, 0.09, 0.07, 0.05), strict=True):
         selected, state = th.step(0.0)
         assert not selected
         assert state.adaptive_threshold == pytest.approx(expected)
@@ -42,7 +49,7 @@ def test_full_window_uses_mean_plus_k_population_std():
 def test_theta0_is_a_floor():
     th = make()
     for _ in range(6):
-        selected, state = th.step(0.001)
+        _, state = th.step(0.001)
     assert state.adaptive_threshold == 0.05
 
 

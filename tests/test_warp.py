@@ -29,7 +29,7 @@ def test_lateral_translation_shifts_by_fx_tx_over_z(tx, z):
     depth = np.full((H, W), z, np.float32)
     shift = CAM.fx * tx / z  # pixels; the current camera moved +tx, so content moves left
     assert shift == pytest.approx(round(shift))
-    s = int(round(shift))
+    s = round(shift)
     warped, mask = warp_image(img, depth, CAM, np.eye(4), CAM, pose_from(translation=(tx, 0, 0)))
     if s > 0:
         np.testing.assert_array_equal(warped[:, : W - s], img[:, s:])
@@ -69,6 +69,6 @@ def test_zbuffer_keeps_the_nearest_surface():
     img[:, 20:30] = 1.0  # a near strip at 1 m in front of a far wall
     depth[:, 20:30] = 1.0
     # moving right makes the near strip slide left over the far wall behind it
-    warped, mask = warp_image(img, depth, CAM, np.eye(4), CAM, pose_from(translation=(0.1, 0, 0)))
-    shift_near = int(round(CAM.fx * 0.1 / 1.0))  # 5 px
+    warped, _ = warp_image(img, depth, CAM, np.eye(4), CAM, pose_from(translation=(0.1, 0, 0)))
+    shift_near = round(CAM.fx * 0.1 / 1.0)  # 5 px
     np.testing.assert_array_equal(warped[:, 20 - shift_near : 30 - shift_near], 1.0)

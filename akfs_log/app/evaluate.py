@@ -14,7 +14,6 @@ from ..progress import NO_PROGRESS, Progress
 from ..selection.registry import StrategySpec, strategy
 from .specs import EvalOptions
 
-
 SHOWN = ("sequence", "strategy", "keyframes", "kfcr", "dropped_psnr", "uncovered", "chamfer",
          "coverage", "dynamic_coverage", "ms_per_frame")  # fmt: skip  # the columns eval prints
 

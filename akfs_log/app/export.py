@@ -11,7 +11,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from ..converters import open_source
 from ..errors import InputError
 from ..progress import NO_PROGRESS, Progress
-from ..sinks import annotations as A
+from ..sinks import annotations as ann
 from ..sinks.atomic import atomic_dir
 from ..sinks.tum_out import DEPTH_FACTOR, TumWriter, pose_line_of, stamp_text
 
@@ -22,12 +22,12 @@ def keyframe_log_times(path: Path) -> set[int]:
     seen = False
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, _, _, flag in reader.iter_decoded_messages(topics=[A.KEYFRAME_TOPIC]):
+        for _, _, _, flag in reader.iter_decoded_messages(topics=[ann.KEYFRAME_TOPIC]):
             seen = True
             if flag.is_keyframe:
                 times.add(flag.rgb_log_time)
     if not seen:
-        raise InputError(f"{path}: no {A.KEYFRAME_TOPIC} channel; run `akfs-log process` first")
+        raise InputError(f"{path}: no {ann.KEYFRAME_TOPIC} channel; run `akfs-log process` first")
     return times
 
 

@@ -44,7 +44,7 @@ from ..jit import numba
 from ..progress import NO_PROGRESS, Progress
 from ..selection.base import Decision, Selector
 from ..selection.registry import StrategySpec
-from ..sinks import annotations as A
+from ..sinks import annotations as ann
 from ..sinks.atomic import atomic_file, check_output
 from ..sinks.mcap_frames import (
     CALIBRATION_TOPIC,
@@ -279,8 +279,8 @@ def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):
         NO_INDEX if d is None or d.reference_keyframe_index is None else d.reference_keyframe_index
     )
     yield (
-        A.KEYFRAME_TOPIC,
-        A.KeyframeFlag(
+        ann.KEYFRAME_TOPIC,
+        ann.KeyframeFlag(
             frame_index=record.frame_index,
             timestamp=record.stamp_ns,
             is_keyframe=bool(d and d.is_keyframe),
@@ -293,8 +293,8 @@ def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):
     if d is None:
         return
     yield (
-        A.ERROR_TOPIC,
-        A.FrameError(
+        ann.ERROR_TOPIC,
+        ann.FrameError(
             frame_index=d.frame_index,
             timestamp=d.timestamp_ns,
             error=d.error,
@@ -304,8 +304,8 @@ def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):
         ),
     )
     yield (
-        A.THRESHOLD_TOPIC,
-        A.Threshold(
+        ann.THRESHOLD_TOPIC,
+        ann.Threshold(
             frame_index=d.frame_index,
             timestamp=d.timestamp_ns,
             threshold=d.threshold,
@@ -319,7 +319,7 @@ def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):
         offset, length = record.mask_at
         spool.seek(offset)
         yield (
-            A.MASK_TOPIC,
+            ann.MASK_TOPIC,
             CompressedImage(
                 timestamp=timestamp(d.timestamp_ns),
                 frame_id=camera_frame,
@@ -333,7 +333,7 @@ def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):
         p = pose.pose
         p.position.x, p.position.y, p.position.z = (float(v) for v in record.pose[:3, 3])
         p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(v) for v in q)
-        yield A.POSE_TOPIC, pose
+        yield ann.POSE_TOPIC, pose
 
 
 class _CalibrationStamps:
@@ -411,7 +411,7 @@ def _copy(
         channel_ids: dict[int, int] = {}
         annotator = _Annotator(writer, records, spool, camera_frame, world_frame)
         for schema, channel, message in reader.iter_messages(log_time_order=True):
-            if channel.topic.startswith(A.TOPIC_PREFIX):
+            if channel.topic.startswith(ann.TOPIC_PREFIX):
                 continue
             annotator.until(message.log_time)
             if keyframes_only:
@@ -441,11 +441,11 @@ def _copy(
             )
         annotator.until(None)
         for record in reader.iter_metadata():
-            if record.name != A.METADATA_NAME:
+            if record.name != ann.METADATA_NAME:
                 writer.add_metadata(record.name, dict(record.metadata))
         for att in reader.iter_attachments():
             writer.add_attachment(att.create_time, att.log_time, att.name, att.media_type, att.data)
-        writer.add_metadata(A.METADATA_NAME, metadata)
+        writer.add_metadata(ann.METADATA_NAME, metadata)
         writer.finish()
 
 
@@ -457,7 +457,7 @@ def _copyable(summary, compression: str, keyframes_only: bool) -> bool:
     are already compressed as asked, indexed, and the summary lists their channels."""
     if keyframes_only or summary is None or not summary.chunk_indexes:
         return False
-    if any(c.topic.startswith(A.TOPIC_PREFIX) for c in summary.channels.values()):
+    if any(c.topic.startswith(ann.TOPIC_PREFIX) for c in summary.channels.values()):
         return False  # an earlier run's annotations are inside the chunks: they must go
     wanted = _MCAP_COMPRESSION[compression]
     return all(
@@ -523,7 +523,7 @@ def _copy_chunks(
                     record.sequence,
                 )
             elif isinstance(record, Metadata):
-                if record.name != A.METADATA_NAME:
+                if record.name != ann.METADATA_NAME:
                     writer.add_metadata(record.name, record.metadata)
             elif isinstance(record, Attachment):
                 writer.add_attachment(
@@ -534,7 +534,7 @@ def _copy_chunks(
             # Header, schemas and channels were written by start(); indexes are rebuilt.
         copy_pending()
         annotator.until(None)
-        writer.add_metadata(A.METADATA_NAME, metadata)
+        writer.add_metadata(ann.METADATA_NAME, metadata)
         writer.finish()
 
 

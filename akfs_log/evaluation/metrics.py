@@ -75,7 +75,7 @@ def prediction_errors(
         warped = np.zeros(grays[i].shape, np.float32)
         zbuf = np.full(grays[i].shape, np.inf)
         covered = np.zeros(grays[i].shape, bool)
-        for warper, k in zip((a, b), sources):
+        for warper, k in zip((a, b), sources, strict=False):  # one or two keyframes
             key = frames[k]
             warper.warp(
                 grays[k],

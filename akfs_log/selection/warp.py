@@ -3,9 +3,9 @@
 Every keyframe pixel with valid depth (``MIN_DEPTH < z < MAX_DEPTH``) is back-projected with the
 keyframe's intrinsics, moved by ``inv(pose_t) @ pose_k``, kept when in front of the camera
 (``z' > MIN_DEPTH``), projected with the current intrinsics and rounded to the nearest pixel
-(round half to even, as ``numpy.round``). A z-buffer resolves collisions: each target pixel takes the
-source with the smallest transformed depth; exact ties go to the earliest source pixel in row-major
-order.
+(round half to even, as ``numpy.round``). A z-buffer resolves collisions: each target pixel takes
+the source with the smallest transformed depth; exact ties go to the earliest source pixel in
+row-major order.
 """
 
 from __future__ import annotations

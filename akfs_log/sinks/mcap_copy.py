@@ -9,8 +9,9 @@ chunks of their own, between the copied ones. Records are encoded with ``mcap.re
 summary section (schemas, channels, statistics, chunk / attachment / metadata indexes, summary
 offsets, footer CRC) is laid out as ``mcap.writer.Writer`` lays it out.
 
-It duck-types the part of ``mcap.writer.Writer`` that :class:`~akfs_log.sinks.mcap_frames.ProtobufChannels`
-and ``mcap_protobuf.writer.register_schema`` use (``register_schema``, ``register_channel``,
+It duck-types the part of ``mcap.writer.Writer`` that
+:class:`~akfs_log.sinks.mcap_frames.ProtobufChannels` and
+``mcap_protobuf.writer.register_schema`` use (``register_schema``, ``register_channel``,
 ``add_message``).
 """
 

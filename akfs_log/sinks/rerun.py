@@ -18,7 +18,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ..errors import ConfigError
+from ..errors import ConfigError, ProcessingError
 from ..frames import Frame
 from ..selection.base import Decision, dissimilarity, residual_map
 
@@ -41,12 +41,16 @@ DEPTH_FACTOR = 0.25  # depth (cm) at a quarter of it
 
 
 def _jpeg(image: np.ndarray, quality: int = MAP_QUALITY) -> bytes:
-    ok, buf = cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality])
-    return buf.tobytes()
+    return _encoded(*cv2.imencode(".jpg", image, [cv2.IMWRITE_JPEG_QUALITY, quality]))
 
 
 def _png(image: np.ndarray) -> bytes:
-    ok, buf = cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1])
+    return _encoded(*cv2.imencode(".png", image, [cv2.IMWRITE_PNG_COMPRESSION, 1]))
+
+
+def _encoded(ok: bool, buf: np.ndarray) -> bytes:
+    if not ok:
+        raise ProcessingError("image encoding for the Rerun recording failed")
     return buf.tobytes()
 
 
@@ -197,7 +201,8 @@ class Recorder:
             rec.log(
                 "events/keyframes",
                 rr.TextLog(
-                    f"keyframe {decision.frame_index}: {decision.reason_text}, error {decision.error:.4f}, "
+                    f"keyframe {decision.frame_index}: {decision.reason_text}, "
+                    f"error {decision.error:.4f}, "
                     f"threshold {decision.threshold:.4f}, mask {decision.mask_ratio:.2f}",
                     level=rr.TextLogLevel.INFO,
                 ),

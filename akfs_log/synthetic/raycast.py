@@ -106,10 +106,10 @@ def _box_rects(boxes, R, o, fx, fy, cx, cy, width, height):
         if u0 > u1:  # nothing in front of the camera
             rects[i, 0], rects[i, 1], rects[i, 2], rects[i, 3] = 1, 0, 1, 0
             continue
-        rects[i, 0] = int(math.floor(max(u0, -2.0))) - 1
-        rects[i, 1] = int(math.ceil(min(u1, width + 1.0))) + 1
-        rects[i, 2] = int(math.floor(max(v0, -2.0))) - 1
-        rects[i, 3] = int(math.ceil(min(v1, height + 1.0))) + 1
+        rects[i, 0] = math.floor(max(u0, -2.0)) - 1
+        rects[i, 1] = math.ceil(min(u1, width + 1.0)) + 1
+        rects[i, 2] = math.floor(max(v0, -2.0)) - 1
+        rects[i, 3] = math.ceil(min(v1, height + 1.0)) + 1
     return rects
 
 

@@ -18,7 +18,8 @@ from pathlib import Path
 
 
 def make_log(path: Path, frames: int, base: int = 1000) -> None:
-    """Renders ``base`` frames of 'walking' once and repeats them (shifted in time) to ``frames``."""
+    """Renders ``base`` frames of 'walking' once and repeats them (shifted in time) to
+    ``frames``."""
     import dataclasses
 
     from akfs_log.sinks.mcap_frames import FrameMcapWriter
@@ -47,7 +48,8 @@ start = time.perf_counter()
 if mode == "decode":
     from akfs_log.converters import messages as m
     n = 0
-    for topic, schema, log_time, msg in source.reader.messages([source.rgb.topic, source.depth.topic]):
+    topics = [source.rgb.topic, source.depth.topic]
+    for _topic, schema, _log_time, msg in source.reader.messages(topics):
         img = m.as_image(schema, msg)
         if topic == source.rgb.topic:
             m.decode_color(img, "")
@@ -95,8 +97,10 @@ def main(frames: int = 1000, long: int = 3000) -> dict:
             figures[n] = {"decode": decode, "process": proc}
             print(
                 f"{n} frames: process {proc['frames'] / proc['seconds']:.1f} frames/s "
-                f"({proc['seconds']:.1f} s), decode-only {decode['frames'] / decode['seconds']:.1f} "
-                f"frames/s ({decode['seconds']:.1f} s), ratio {proc['seconds'] / decode['seconds']:.2f}x, "
+                f"({proc['seconds']:.1f} s), "
+                f"decode-only {decode['frames'] / decode['seconds']:.1f} "
+                f"frames/s ({decode['seconds']:.1f} s), "
+                f"ratio {proc['seconds'] / decode['seconds']:.2f}x, "
                 f"peak RSS process {proc['peak_rss_mb']:.0f} MB",
                 flush=True,
             )
