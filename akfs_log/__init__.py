@@ -8,18 +8,7 @@ from __future__ import annotations
 
 import importlib
 from importlib.metadata import PackageNotFoundError, version
-from pathlib import Path as _Path
 from typing import Any
-
-# Imported from a source checkout rather than an installed copy (a Ray worker whose working
-# directory is the repository, ``python -m akfs_log`` there): the subpackages that setuptools
-# maps from the top level (converters/, samples/; see [tool.setuptools.package-dir]) are found
-# beside this folder. See docs/ARCHITECTURE.md, "Packaging".
-_root = _Path(__file__).resolve().parent.parent
-if (_root / "converters" / "__init__.py").is_file() and not (
-    _Path(__file__).parent / "converters"
-).exists():
-    __path__.append(str(_root))
 
 try:
     __version__ = version("akfs-log")

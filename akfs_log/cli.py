@@ -132,8 +132,7 @@ class Bar(Progress):
     def advance(self, steps: int = 1, *, keyframe: bool = False, label: str | None = None) -> None:
         self.done, self.kf = self.done + steps, self.kf + keyframe
         rate = f"{self.done / max(time.perf_counter() - self.t0, 1e-9):.1f}/s"
-        extra = {"description": label} if label else {}
-        self.bar.update(self.task, advance=steps, rate=rate, kf=self.kf, **extra)
+        self.bar.update(self.task, advance=steps, rate=rate, kf=self.kf, description=label)
 
 
 class _WarningLine(logging.Handler):

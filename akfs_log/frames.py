@@ -129,11 +129,12 @@ def unit_quaternions(quaternions: Any) -> np.ndarray:
         if not np.isfinite(rows[i]).all():
             raise ValueError(f"{where}NaN or infinite quaternion")
         raise ValueError(f"{where}quaternion norm {norms[i]:.4f} is far from 1")
-    return q / (norms[:, None] if q.ndim == 2 else norms[0])
+    unit: np.ndarray = q / (norms[:, None] if q.ndim == 2 else norms[0])
+    return unit
 
 
-def _check_pose(pose: Any) -> np.ndarray:
-    pose = np.asarray(pose, dtype=np.float64)
+def _check_pose(value: Any) -> np.ndarray:
+    pose: np.ndarray = np.asarray(value, dtype=np.float64)
     if pose.shape != (4, 4):
         raise InputError(f"pose must be a 4x4 matrix, got shape {pose.shape}")
     if not np.all(np.isfinite(pose)):

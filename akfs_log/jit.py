@@ -8,10 +8,21 @@ value the user set is kept. It must be set before numba's threading layer starts
 from __future__ import annotations
 
 import os
+from collections.abc import Callable
+from typing import Any, TypeVar
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 import numba
-from numba import njit, prange
+
+F = TypeVar("F", bound=Callable[..., Any])
+prange: type[range] = numba.prange  # range in Python, a parallel loop in a kernel
+
+
+def njit(**options: Any) -> Callable[[F], F]:
+    """``numba.njit(**options)``, typed: the kernel keeps its Python signature for mypy."""
+    decorate: Callable[[F], F] = numba.njit(**options)
+    return decorate
+
 
 __all__ = ["njit", "numba", "prange"]

@@ -4,24 +4,28 @@ from __future__ import annotations
 
 from collections import Counter
 from collections.abc import Iterator
+from typing import Any
 
-from akfs_log.frames import CameraModel, Frame
+from akfs_log.frames import Frame
 
 
 class FrameSource:
     """Iterate to get :class:`Frame` s in time order; streaming, memory does not grow with length.
 
-    ``len()`` is the number of frames that will be yielded when the format tells it up front
-    (``None`` from :meth:`length` otherwise); ``cameras`` the camera model(s); ``skipped`` counts
-    frames left out, by reason; :meth:`describe` what ``inspect`` prints.
+    :meth:`length` is an upper bound of the frames (the paired colour images, before poses are
+    checked), for progress bars; ``skipped`` counts frames left out, by reason, and
+    ``skipped_frames`` lists those with a colour message; :meth:`describe` is what ``inspect``
+    prints.
     """
 
     format_name = "unknown"
     world_frame = "world"
+    _skipped: Counter[str]  # set by _reset_skips(), which every source's __init__ calls
 
     def _reset_skips(self) -> None:
-        self._skipped = Counter()
-        self.skipped_frames: list[tuple[str | None, int, int, str]] = []
+        self._skipped: Counter[str] = Counter()
+        # (colour topic or file, colour log time, stamp or None, reason)
+        self.skipped_frames: list[tuple[str | None, int, int | None, str]] = []
 
     def _skip(
         self,
@@ -40,26 +44,17 @@ class FrameSource:
         raise NotImplementedError
 
     def length(self) -> int | None:
+        """At most this many frames will be yielded (None: unknown)."""
         return None
 
-    def __len__(self) -> int:
-        n = self.length()
-        if n is None:
-            raise TypeError(f"{self.format_name} source does not know its length up front")
-        return n
-
     @property
-    def cameras(self) -> list[CameraModel]:
-        raise NotImplementedError
+    def skipped(self) -> Counter[str]:
+        return self._skipped
 
-    @property
-    def skipped(self) -> Counter:
-        return getattr(self, "_skipped", Counter())
-
-    def describe(self) -> dict:
+    def describe(self) -> dict[str, Any]:
         return {"format": self.format_name}
 
-    def preview(self) -> tuple[int, Counter]:
+    def preview(self) -> tuple[int, Counter[str]]:
         """``(frames that would be yielded, frames that would be skipped by reason)`` without
         decoding images (what ``inspect`` reports)."""
         raise NotImplementedError

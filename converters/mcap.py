@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from pathlib import Path
+from typing import Any
 
 from mcap.exceptions import McapError
 from mcap.reader import make_reader
@@ -71,8 +72,8 @@ class McapLog(LogReader):
     def topics(self) -> list[TopicInfo]:
         out = []
         if self._summary is not None and self._summary.statistics is not None:
-            s = self._summary
-            counts = s.statistics.channel_message_counts
+            s, stats = self._summary, self._summary.statistics
+            counts = stats.channel_message_counts
             for cid, ch in s.channels.items():
                 schema = s.schemas.get(ch.schema_id)
                 out.append(
@@ -80,8 +81,8 @@ class McapLog(LogReader):
                         ch.topic,
                         normalize_schema(schema.name if schema else ""),
                         counts.get(cid, 0),
-                        s.statistics.message_start_time,
-                        s.statistics.message_end_time,
+                        stats.message_start_time,
+                        stats.message_end_time,
                         tuple(ch.metadata.items()),
                     )
                 )
@@ -112,7 +113,8 @@ class McapLog(LogReader):
                 it = self._stream_decoded(f, set(topics))
             try:
                 for schema, channel, message, decoded in it:
-                    yield channel.topic, normalize_schema(schema.name), message.log_time, decoded
+                    name = schema.name if schema else ""
+                    yield channel.topic, normalize_schema(name), message.log_time, decoded
             except (McapError, ValueError, EOFError, AssertionError):
                 if not self.allow_truncated:
                     raise InputError(
@@ -121,7 +123,7 @@ class McapLog(LogReader):
 
     def _stream_decoded(self, f, topics: set[str]):
         """Decoded messages of a file without a summary, in file order (up to any damage)."""
-        decoders: dict[int, object] = {}
+        decoders: dict[int, Callable[[bytes], Any]] = {}
         for record in StreamReader(f, skip_magic=False).records:
             if isinstance(record, Message):
                 channel = self._channels.get(record.channel_id)

@@ -128,6 +128,7 @@ class RosLikeSource(FrameSource):
             "/"
         )
         cals = [(t, "") for t in self._topics.values() if t.schema in m.CALIBRATION_SCHEMAS]
+        self.calibration: TopicInfo | None
         if o.camera_info_topic:
             self.calibration = self._topics[o.camera_info_topic]
         elif o.intrinsics is not None:
@@ -256,27 +257,21 @@ class RosLikeSource(FrameSource):
             self.camera_frame = body
             self.pose_source = f"{o.pose_topic} ({world} -> {body})"
 
-    def _camera_model(self) -> CameraModel:
+    def _camera_model(self) -> CameraModel | None:
         o = self.options
         if o.intrinsics is not None:
             self.intrinsics_source = "the intrinsics option"
-            return None  # type: ignore[return-value]  # the size comes with the first image
-        c = self._calibration_msg
+            return None  # the size comes with the first image
+        c, topic = self._calibration_msg, self.calibration.topic if self.calibration else "?"
         if c is None:
-            raise InputError(
-                f"{self.reader.path}: camera-info topic {self.calibration.topic} has no messages"
-            )
-        self.intrinsics_source = self.calibration.topic
+            raise InputError(f"{self.reader.path}: camera-info topic {topic} has no messages")
+        self.intrinsics_source = topic
         dist = tuple(c.D[:5]) if any(abs(v) > 0 for v in c.D) else None
         return CameraModel(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5], dist)
 
     # --- the frame stream (pass 2) -----------------------------------------------------------
     def length(self) -> int | None:
         return min(self.rgb.count or 0, self.depth.count or 0) or None
-
-    @property
-    def cameras(self) -> list[CameraModel]:
-        return [self.camera] if self.camera is not None else []
 
     def _depth_scale(self) -> float | None:
         if self.options.depth_scale:
@@ -291,7 +286,8 @@ class RosLikeSource(FrameSource):
         max_diff = round(self.options.max_time_diff * 1e9)
         rgb_pending: deque = deque()
         depth_pending: deque = deque()
-        last_depth = last_rgb = None
+        last_depth: int | None = None
+        last_rgb: int | None = None
         topics = [self.rgb.topic, self.depth.topic]
         for topic, schema, log_time, msg in self.reader.messages(topics):
             img = m.as_image(schema, msg)
@@ -366,6 +362,7 @@ class RosLikeSource(FrameSource):
                 )
             camera = self.camera
             if camera is None:  # the intrinsics option
+                assert self.options.intrinsics is not None
                 fx, fy, cx, cy = self.options.intrinsics
                 camera = self.camera = CameraModel(color.shape[1], color.shape[0], fx, fy, cx, cy)
             if (camera.height, camera.width) != color.shape[:2]:

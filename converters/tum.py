@@ -216,7 +216,7 @@ class TumSource(FrameSource):
         bonn = o.bonn_correction
         self.bonn = ("rgbd_bonn" in self.root.resolve().name) if bonn is None else bonn
         self._bonn_t_m = bonn_marker_to_sensor() if self.bonn else None
-        self._maps = None
+        self._maps: tuple[np.ndarray, np.ndarray] | None = None
         self._camera_source, fx, fy, cx, cy, dist, scale = self._intrinsics(o.intrinsics)
         self.depth_scale = float(o.depth_scale or scale)
         self._fxy = (fx, fy, cx, cy, dist)
@@ -237,9 +237,11 @@ class TumSource(FrameSource):
             except ValueError as exc:
                 raise InputError(f"{gt_path}:{number}: {exc}") from None
             values.append(row)
-        values = np.array(values, dtype=np.float64)
         self._poses = PoseInterpolator(
-            stamps, values.reshape(-1, 7), MAX_GAP, str(self.root / "groundtruth.txt")
+            stamps,
+            np.array(values, dtype=np.float64).reshape(-1, 7),
+            MAX_GAP,
+            str(self.root / "groundtruth.txt"),
         )
         self._reset_skips()
         self._camera: CameraModel | None = None
@@ -297,18 +299,14 @@ class TumSource(FrameSource):
                         f"{self.root / name}:{rows[k][0]}: timestamp is not after "
                         "the previous one (duplicate or out of order)"
                     )
-        pairs = associate(
+        matched = associate(
             [s for _, s, _ in rgb], [s for _, s, _ in depth], round(self.max_time_diff * 1e9)
         )
-        self._unmatched_rgb = len(rgb) - len(pairs)
-        return [(rgb[i][1], rgb[i][2][0], depth[j][1], depth[j][2][0]) for i, j in pairs]
+        self._unmatched_rgb = len(rgb) - len(matched)
+        return [(rgb[i][1], rgb[i][2][0], depth[j][1], depth[j][2][0]) for i, j in matched]
 
     def length(self) -> int | None:
         return len(self._pairs)  # an upper bound before poses are checked; exact without gaps
-
-    @property
-    def cameras(self) -> list[CameraModel]:
-        return [self._camera] if self._camera is not None else []
 
     def describe(self) -> dict:
         fx, fy, cx, cy, dist = self._fxy
@@ -366,8 +364,8 @@ class TumSource(FrameSource):
             return CameraModel(w, h, fx, fy, cx, cy, None)
         return CameraModel(w, h, fx, fy, cx, cy, tuple(dist) if dist is not None else None)
 
-    def preview(self) -> tuple[int, Counter]:
-        skipped = Counter()
+    def preview(self) -> tuple[int, Counter[str]]:
+        skipped: Counter[str] = Counter()
         if self._unmatched_rgb:
             skipped["rgb without depth"] = self._unmatched_rgb
         n = 0
@@ -387,12 +385,14 @@ class TumSource(FrameSource):
         for rgb_ns, rgb_rel, depth_ns, depth_rel in self._pairs:
             pose, reason = self._poses(rgb_ns)
             if pose is None:
-                self._skip(reason, rgb_rel, rgb_ns, rgb_ns)
+                self._skip(reason or "no pose", rgb_rel, rgb_ns, rgb_ns)
                 continue
             if self.bonn:
                 pose = bonn_camera_pose(pose, self._bonn_t_m)
-            rgb_bytes = self._bytes(rgb_rel, str(self.root / "rgb.txt"))
-            bgr = self._decode(rgb_bytes, rgb_rel, cv2.IMREAD_COLOR, str(self.root / "rgb.txt"))
+            rgb_bytes: bytes | None = self._bytes(rgb_rel, str(self.root / "rgb.txt"))
+            bgr = self._decode(
+                rgb_bytes or b"", rgb_rel, cv2.IMREAD_COLOR, str(self.root / "rgb.txt")
+            )
             raw = self._read(depth_rel, cv2.IMREAD_UNCHANGED, str(self.root / "depth.txt"))
             if raw.ndim != 2 or raw.dtype != np.uint16:
                 raise InputError(

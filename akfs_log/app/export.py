@@ -45,12 +45,13 @@ def export_keyframes(
         tum = TumWriter(tmp, f"akfs-log export {annotated.name}")
         camera = None
         for frame in source:
-            if frame.source.rgb_log_time not in wanted:
+            src = frame.source
+            if src is None or src.rgb_log_time not in wanted:
                 continue
-            encoded = frame.source.rgb_encoded
+            encoded = src.rgb_encoded
             rgb = encoded.data if encoded and encoded.encoding == "png" else None
             depth16 = np.clip(np.rint(np.nan_to_num(frame.depth) * DEPTH_FACTOR), 0, 65535)
-            depth_stamp = frame.source.depth_stamp_ns or frame.source.depth_log_time
+            depth_stamp = src.depth_stamp_ns or src.depth_log_time or frame.timestamp_ns
             rgb_t = stamp_text(frame.timestamp_ns / 1e9)
             tum.add(
                 rgb_t,

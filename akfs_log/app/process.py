@@ -24,7 +24,7 @@ import time
 from collections.abc import Callable, Mapping
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import cv2
 import numpy as np
@@ -327,7 +327,7 @@ def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):
                 format="png",
             ),
         )
-    if d.is_keyframe:
+    if d.is_keyframe and record.pose is not None:
         pose = PoseInFrame(timestamp=timestamp(d.timestamp_ns), frame_id=world_frame)
         q = Rotation.from_matrix(record.pose[:3, :3]).as_quat()
         p = pose.pose
@@ -341,18 +341,15 @@ class _CalibrationStamps:
 
     def __init__(self) -> None:
         self._factories = [Ros2DecoderFactory(), ProtobufDecoderFactory()]
-        self._decoders: dict[int, Callable] = {}
+        self._decoders: dict[int, Callable[[bytes], Any]] = {}
 
-    def stamp(self, schema, channel, data: bytes) -> int:
+    def stamp(self, schema: Any, channel: Any, data: bytes) -> int:
         from ..converters import messages as m
 
         decoder = self._decoders.get(channel.id)
         if decoder is None:
-            for factory in self._factories:
-                decoder = factory.decoder_for(channel.message_encoding, schema)
-                if decoder is not None:
-                    break
-            self._decoders[channel.id] = decoder
+            found = (f.decoder_for(channel.message_encoding, schema) for f in self._factories)
+            decoder = self._decoders[channel.id] = next(d for d in found if d is not None)
         return m.as_calibration(m.normalize_schema(schema.name), decoder(data)).stamp_ns
 
 
@@ -397,7 +394,8 @@ def _copy(
     for r in records:
         if r.decision is not None and r.decision.is_keyframe:
             keep.add((r.rgb_topic, r.rgb_log))
-            keep.add((r.depth_topic, r.depth_log))
+            if r.depth_log is not None:
+                keep.add((r.depth_topic, r.depth_log))
             keep_stamps.add(r.stamp_ns)
         else:
             drop_stamps.add(r.stamp_ns)
@@ -496,7 +494,8 @@ def _copy_chunks(
             summary.channels.values(),
         )
         annotator = _Annotator(writer, records, spool, camera_frame, world_frame)
-        chunk, indexes = None, []
+        chunk: Chunk | None = None
+        indexes: list[MessageIndex] = []
 
         def copy_pending() -> None:
             nonlocal chunk, indexes
@@ -557,11 +556,12 @@ def annotate(
     keyframes_only = output.keyframes_only
     start = time.perf_counter()
     progress.start(f"process: {input_path.name}", source.length())
-    is_mcap = source.format_name == "mcap"
+    from ..converters.mcap import McapSource
+
     with tempfile.TemporaryFile() as spool, atomic_file(out) as tmp_out:
         converted_path = None
         try:
-            if is_mcap:
+            if isinstance(source, McapSource):
                 records = _select(source, selector, spool, None, progress, observe)
                 mcap_path = input_path
                 image_topics = {source.rgb.topic, source.depth.topic}

@@ -208,11 +208,10 @@ def dynamic_coverage(
         return math.nan
     stamps = np.array([f.timestamp_ns for f in frames]) / 1e9
     positions = {f.index: i for i, f in enumerate(frames)}
-    kf_dynamic = [stamps[positions[k]] for k in keyframes if dynamic[positions[k]]]
+    kf_dynamic = np.array([stamps[positions[k]] for k in keyframes if dynamic[positions[k]]])
     shown = [i for i, d in enumerate(dynamic) if d]
     if not shown:
         return math.nan
-    kf_dynamic = np.array(kf_dynamic)
     covered = sum(
         1 for i in shown if kf_dynamic.size and np.min(np.abs(kf_dynamic - stamps[i])) <= window_s
     )

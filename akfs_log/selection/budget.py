@@ -36,7 +36,7 @@ def tolerance(frames: int) -> int:
 def _run(
     name: str, frames: Sequence[Frame], config: SelectorConfig, params: Params
 ) -> tuple[SelectionResult, float]:
-    selector = make_selector(name, config, **dict(params))
+    selector = make_selector(name, config, False, **dict(params))
     start = time.perf_counter()
     result = selector.run(frames)
     return result, time.perf_counter() - start

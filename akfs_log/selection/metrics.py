@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import os
+from concurrent.futures import ThreadPoolExecutor
 
 import cv2
 import numpy as np
@@ -22,10 +23,11 @@ SSIM_TRUNCATE = 3.5
 SSIM_RADIUS = int(SSIM_TRUNCATE * SSIM_SIGMA + 0.5)  # 5 -> 11 taps, as scipy.ndimage
 SSIM_C1 = 0.01**2
 SSIM_C2 = 0.03**2
+Array = np.ndarray
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _gray_into(rgb, out):
+def _gray_into(rgb: np.ndarray, out: np.ndarray) -> None:
     h, w, _ = rgb.shape
     for v in prange(h):
         for u in range(w):
@@ -44,7 +46,17 @@ def to_gray(rgb: np.ndarray) -> np.ndarray:
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _fill_and_products(cur, warped, mask, filled, xc, yc, xx, yy, xy):
+def _fill_and_products(
+    cur: Array,
+    warped: Array,
+    mask: Array,
+    filled: Array,
+    xc: Array,
+    yc: Array,
+    xx: Array,
+    yy: Array,
+    xy: Array,
+) -> None:
     """``filled`` = warped on M, current elsewhere; the blur inputs are centred on 0.5
     (``xc = x - 0.5``): the SSIM statistics are shift-invariant, and float32 second moments of
     values in [-0.5, 0.5] lose less to cancellation (``E[x^2] - mu^2``) than of values in [0, 1]."""
@@ -65,7 +77,19 @@ def _fill_and_products(cur, warped, mask, filled, xc, yc, xx, yy, xy):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _masked_errors(cur, filled, mask, mu_x, mu_y, e_xx, e_yy, e_xy, c1, c2, ssim_map):
+def _masked_errors(
+    cur: Array,
+    filled: Array,
+    mask: Array,
+    mu_x: Array,
+    mu_y: Array,
+    e_xx: Array,
+    e_yy: Array,
+    e_xy: Array,
+    c1: float,
+    c2: float,
+    ssim_map: Array,
+) -> tuple[float, float, int]:
     """Returns (sum |x - y| over M, sum SSIM over M, |M|); fills ``ssim_map`` when it is 2-D.
 
     Each row is summed by one thread and the rows are added in order afterwards, so the result
@@ -110,7 +134,7 @@ def _masked_errors(cur, filled, mask, mu_x, mu_y, e_xx, e_yy, e_xy, c1, c2, ssim
 
 
 @njit(cache=True, nogil=True)
-def _sum_abs_diff(a, b):
+def _sum_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
     h, w = a.shape
     total = 0.0
     for v in range(h):
@@ -134,21 +158,32 @@ def _blur_all(pairs: list[tuple[np.ndarray, np.ndarray]]) -> None:
             _blur(src, dst)
         return
     half = len(pairs) // 2
-    job = _pool.submit(lambda: [_blur(src, dst) for src, dst in pairs[:half]])
+    job = _pool.submit(lambda: [_blur(src, dst) for src, dst in pairs[:half]])  # type: ignore[func-returns-value]
     for src, dst in pairs[half:]:
         _blur(src, dst)
     job.result()
 
 
-def _make_pool():
+def _make_pool() -> ThreadPoolExecutor | None:
     if (os.cpu_count() or 1) < 2:
         return None
-    from concurrent.futures import ThreadPoolExecutor
-
     return ThreadPoolExecutor(1, thread_name_prefix="akfs-blur")
 
 
 _pool = _make_pool()
+
+
+class _Scratch:
+    """One image size's buffers: the filled image, the blur inputs and their blurs."""
+
+    def __init__(self, shape: tuple[int, ...]) -> None:
+        self.shape = shape
+        self.filled, self.xc, self.yc, self.xx, self.yy, self.xy = _empty(shape, 6)
+        self.mu_x, self.mu_y, self.e_xx, self.e_yy, self.e_xy = _empty(shape, 5)
+
+
+def _empty(shape: tuple[int, ...], n: int) -> list[np.ndarray]:
+    return [np.empty(shape, np.float32) for _ in range(n)]
 
 
 class ErrorComputer:
@@ -158,15 +193,8 @@ class ErrorComputer:
     """
 
     def __init__(self) -> None:
-        self._shape: tuple[int, int] | None = None
+        self._s: _Scratch | None = None
         self._no_map = np.zeros((0, 0), np.float32)
-
-    def _buffers(self, shape: tuple[int, int]) -> None:
-        if self._shape != shape:
-            names = ("filled", "xc", "yc", "xx", "yy", "xy", "mu_x", "mu_y", "e_xx", "e_yy", "e_xy")
-            for name in names:
-                setattr(self, name, np.empty(shape, np.float32))
-            self._shape = shape
 
     def errors(
         self,
@@ -176,48 +204,48 @@ class ErrorComputer:
         ssim_map: np.ndarray | None = None,
     ) -> tuple[float, float]:
         """``(e_photo, e_ssim)``; writes the full SSIM map into ``ssim_map`` when given."""
-        self._buffers(cur.shape)
-        _fill_and_products(
-            cur, warped, mask, self.filled, self.xc, self.yc, self.xx, self.yy, self.xy
-        )
+        if self._s is None or self._s.shape != cur.shape:
+            self._s = _Scratch(cur.shape)
+        s = self._s
+        _fill_and_products(cur, warped, mask, s.filled, s.xc, s.yc, s.xx, s.yy, s.xy)
         _blur_all(
             [
-                (self.xc, self.mu_x),
-                (self.yc, self.mu_y),
-                (self.xx, self.e_xx),
-                (self.yy, self.e_yy),
-                (self.xy, self.e_xy),
+                (s.xc, s.mu_x),
+                (s.yc, s.mu_y),
+                (s.xx, s.e_xx),
+                (s.yy, s.e_yy),
+                (s.xy, s.e_xy),
             ]
         )
         out_map = self._no_map if ssim_map is None else ssim_map
-        l1, s_sum, n = _masked_errors(
+        l1, ssim_sum, n = _masked_errors(
             cur,
-            self.filled,
+            s.filled,
             mask,
-            self.mu_x,
-            self.mu_y,
-            self.e_xx,
-            self.e_yy,
-            self.e_xy,
+            s.mu_x,
+            s.mu_y,
+            s.e_xx,
+            s.e_yy,
+            s.e_xy,
             SSIM_C1,
             SSIM_C2,
             out_map,
         )
         if n > 0:
-            return l1 / n, 1.0 - s_sum / n
+            return l1 / n, 1.0 - ssim_sum / n
         # Empty mask: the paper's means are taken over the whole image instead. The warped image is
         # 0 everywhere, and the filled image equals the current one, so SSIM is 1 everywhere.
         if ssim_map is None:
             out_map = np.empty(cur.shape, np.float32)
             _masked_errors(
                 cur,
-                self.filled,
+                s.filled,
                 np.ones_like(mask),
-                self.mu_x,
-                self.mu_y,
-                self.e_xx,
-                self.e_yy,
-                self.e_xy,
+                s.mu_x,
+                s.mu_y,
+                s.e_xx,
+                s.e_yy,
+                s.e_xy,
                 SSIM_C1,
                 SSIM_C2,
                 out_map,

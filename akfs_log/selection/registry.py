@@ -165,8 +165,10 @@ def make_selector(
     module, cls = info.factory.split(":")
     factory = getattr(importlib.import_module(f"{__package__}.{module}"), cls)
     if not info.adaptive:
-        return factory(**own)  # type: ignore[no-any-return]
-    config = dataclasses.replace(config or SelectorConfig(), **info.config)
+        plain: Selector = factory(**own)
+        return plain
+    fixed: dict[str, Any] = dict(info.config)
+    config = dataclasses.replace(config or SelectorConfig(), **fixed)
     if "theta0" in own:
         config = dataclasses.replace(config, theta0=float(own.pop("theta0")))
     selector: Selector = factory(config, keep_debug, **own)

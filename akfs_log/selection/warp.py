@@ -17,6 +17,7 @@ from ..jit import njit, prange
 
 MIN_DEPTH = 1e-3
 MAX_DEPTH = 1e4
+Array = np.ndarray
 
 
 def relative_transform(pose_key: np.ndarray, pose_cur: np.ndarray) -> np.ndarray:
@@ -25,11 +26,25 @@ def relative_transform(pose_key: np.ndarray, pose_cur: np.ndarray) -> np.ndarray
     inv = np.eye(4)
     inv[:3, :3] = rot.T
     inv[:3, 3] = -rot.T @ pose_cur[:3, 3]
-    return inv @ pose_key
+    out: np.ndarray = inv @ pose_key
+    return out
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _project(depth, xr, yr, T, fx_t, fy_t, cx_t, cy_t, h_out, w_out, target, ztarget):
+def _project(
+    depth: Array,
+    xr: Array,
+    yr: Array,
+    T: Array,
+    fx_t: float,
+    fy_t: float,
+    cx_t: float,
+    cy_t: float,
+    h_out: int,
+    w_out: int,
+    target: Array,
+    ztarget: Array,
+) -> None:
     """Pass 1 (parallel over rows): the target pixel (linear index, -1 = none) and transformed
     depth of every source pixel."""
     h, w = depth.shape
@@ -60,7 +75,7 @@ def _project(depth, xr, yr, T, fx_t, fy_t, cx_t, cy_t, h_out, w_out, target, zta
 
 
 @njit(cache=True, nogil=True)
-def _scatter(src, target, ztarget, out, zbuf):
+def _scatter(src: Array, target: Array, ztarget: Array, out: Array, zbuf: Array) -> None:
     """Pass 2 (serial, source order): z-buffered scatter; strict ``<`` keeps the earliest source
     among exact ties."""
     s = src.ravel()
@@ -78,7 +93,7 @@ def _scatter(src, target, ztarget, out, zbuf):
 
 
 @njit(cache=True, nogil=True, parallel=True)
-def _mask_from_zbuf(zbuf, mask):
+def _mask_from_zbuf(zbuf: Array, mask: Array) -> int:
     zb = zbuf.ravel()
     m = mask.ravel()
     count = 0
@@ -95,7 +110,7 @@ class Warper:
     def __init__(self) -> None:
         self._shape: tuple[int, int] | None = None
         self._src_size = -1
-        self._rays: dict[tuple, tuple[np.ndarray, np.ndarray]] = {}
+        self._rays: dict[tuple[float, ...], tuple[np.ndarray, np.ndarray]] = {}
 
     def _buffers(self, shape: tuple[int, int], src_size: int) -> None:
         if self._shape != shape:

@@ -99,7 +99,7 @@ class Recorder:
         if not 0 < scale <= 1:
             raise ConfigError(f"`rrd_scale` must be in (0, 1], got {scale}")
         self.rec = rr.RecordingStream(name)
-        sinks = []
+        sinks: list[rr.FileSink | rr.GrpcSink] = []
         if rrd:
             sinks.append(rr.FileSink(str(rrd)))
         if connect:

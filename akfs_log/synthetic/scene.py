@@ -247,6 +247,7 @@ class Renderer:
         """Standard normals of ``shape`` read from the bank at a random offset (wrapping)."""
         n = int(np.prod(shape))
         bank = self._noise_bank
+        assert bank is not None, "noise was not asked for"
         start = int(self.rng.integers(bank.size))
         if start + n <= bank.size:
             return bank[start : start + n].reshape(shape)
@@ -265,7 +266,7 @@ class Renderer:
         clean = depth
         if self.noise:
             rgb = rgb + self._normals(rgb.shape) * np.float32(IMAGE_NOISE)
-            sigma = kinect_sigma(clean).astype(np.float32)
+            sigma = np.asarray(kinect_sigma(clean), np.float32)
             noisy = clean + sigma * self._normals(clean.shape)
         else:
             noisy = clean.copy()

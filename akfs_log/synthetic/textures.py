@@ -32,6 +32,7 @@ def _tile(name: str) -> np.ndarray:
     loader, tint = _SOURCES[name]
     img = np.asarray(loader())
     if img.ndim == 2:
+        assert tint is not None, f"gray texture {name} needs a tint"
         img = np.stack([img * t for t in tint], axis=-1)
     img = img[..., :3].astype(np.float32)
     side = min(img.shape[:2])

@@ -41,7 +41,8 @@ def _write(renderer: Renderer, root: Path, seed: int, progress: Progress) -> Non
     tum = TumWriter(root, f"akfs-log synth {scene.name}")
     (root / "truth" / "masks").mkdir(parents=True)
     labels = ["index,rgb_timestamp,depth_timestamp,phase,dynamic_fraction\n"]
-    first = last = None
+    first: float | None = None
+    last = 0.0
     for item in renderer:
         f = item.frame
         rgb_t = stamp_text(f.timestamp_ns / 1e9)
@@ -59,6 +60,7 @@ def _write(renderer: Renderer, root: Path, seed: int, progress: Progress) -> Non
         for row in scene.ground_truth:
             tum.add_pose(pose_line(row[0], row[1:4], row[4:8]))
     else:
+        assert first is not None, "a scene has at least one frame"
         for ts in np.arange(first - 0.05 + GT_CLOCK_OFFSET, last + 0.05, 1.0 / GT_RATE):
             tum.add_pose(pose_line_of(ts, scene.pose_at(ts - scene.start_time)))
     tum.finish(cam, DEPTH_FACTOR)
