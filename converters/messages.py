@@ -263,16 +263,11 @@ def decode_color(img: ImageMsg, where: str) -> np.ndarray:
     return cv2.cvtColor(array, code)
 
 
-def decode_depth(img: ImageMsg, where: str, depth_scale: float | None = None) -> np.ndarray:
-    """HxW float32 metres of a depth image message (16UC1/mono16: mm unless ``depth_scale``
-    says how many units make a metre; 32FC1: metres)."""
-    return decode_depth_units(img, where, depth_scale)[0]
-
-
 def decode_depth_units(
     img: ImageMsg, where: str, depth_scale: float | None = None
 ) -> tuple[np.ndarray, np.ndarray | None]:
-    """``(metres, units)``: :func:`decode_depth`'s metres and, for 16-bit depth, the raw uint16
+    """``(metres, units)``: HxW float32 metres (16UC1/mono16: mm unless ``depth_scale`` says how
+    many units make a metre; 32FC1: metres) and, for 16-bit depth, the raw uint16
     values (for lossless re-writing; None for 32FC1), from one decode."""
     import cv2  # only when images are decoded: inspect does not load OpenCV
 

@@ -425,12 +425,3 @@ def add_transforms(
         return
     for t in m.as_transforms(schema, msg):
         tf.add(t.parent, t.child, t.stamp_ns, t.translation, t.rotation, static=static, where=where)
-
-
-def read_tf(reader: LogReader, **buffer_options) -> TfBuffer:
-    """The whole TF of a log (every TF-schema topic)."""
-    tf = TfBuffer(**buffer_options)
-    topics = [t.topic for t in reader.topics() if t.schema in m.TF_SCHEMAS]
-    for topic, schema, log_time, msg in reader.messages(topics):
-        add_transforms(tf, topic, schema, msg, f"{reader.path} {topic} at log time {log_time}")
-    return tf

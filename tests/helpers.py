@@ -27,3 +27,32 @@ def make_frame(index, rgb, depth, pose, camera=None, timestamp_ns=None) -> Frame
     camera = camera or CameraModel(w, h, 0.8 * w, 0.8 * w, (w - 1) / 2, (h - 1) / 2)
     ts = index * 33_333_333 if timestamp_ns is None else timestamp_ns
     return Frame(index, ts, rgb, depth.astype(np.float32), pose, camera)
+
+
+def warp_image(src, depth, cam_key, pose_key, cam_cur, pose_cur):
+    """Fresh ``(warped, mask)`` arrays of one warp (the selector keeps a Warper instead)."""
+    from akfs_log.selection.warp import Warper
+
+    warper = Warper()
+    warper.warp(
+        np.ascontiguousarray(src, np.float32),
+        np.ascontiguousarray(depth, np.float32),
+        cam_key,
+        pose_key,
+        cam_cur,
+        pose_cur,
+    )
+    return warper.warped.copy(), warper.mask.copy()
+
+
+def read_tf(reader, **buffer_options):
+    """The whole TF of a log reader (every TF-schema topic), as the converters read it."""
+    from akfs_log.converters import messages as m
+    from akfs_log.converters.roslike import add_transforms
+    from akfs_log.converters.tf import TfBuffer
+
+    tf = TfBuffer(**buffer_options)
+    topics = [t.topic for t in reader.topics() if t.schema in m.TF_SCHEMAS]
+    for topic, schema, log_time, msg in reader.messages(topics):
+        add_transforms(tf, topic, schema, msg, f"{reader.path} {topic} at log time {log_time}")
+    return tf

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 import roswriters as rw
 from click.testing import CliRunner
+from helpers import read_tf
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from rosbags.rosbag2 import StoragePlugin
@@ -23,7 +24,6 @@ from akfs_log.cli import main
 from akfs_log.converters import open_source
 from akfs_log.converters.mcap import McapLog
 from akfs_log.converters.rosbag import RosbagLog
-from akfs_log.converters.roslike import read_tf
 from akfs_log.synthetic import Renderer, kinect_camera, render_frames
 from akfs_log.synthetic.scenes import scene_static
 

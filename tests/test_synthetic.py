@@ -9,13 +9,13 @@ import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import warp_image
 from scipy.spatial.transform import Rotation, Slerp
 
 from akfs_log import AdaptiveSelector
 from akfs_log.cli import main
 from akfs_log.converters.tum import TumSource
 from akfs_log.selection.metrics import to_gray
-from akfs_log.selection.warp import warp_image
 from akfs_log.synthetic import Renderer, Scene, kinect_camera, kinect_sigma, render_frames
 from akfs_log.synthetic.scene import Geometry, look_pose
 from akfs_log.synthetic.scenes import ROOM_TEXTURES
@@ -115,8 +115,10 @@ def test_existing_output_needs_force_and_bad_size_is_a_usage_error(tmp_path):
 @pytest.mark.parametrize(
     "scene, k, t", [("slow-pan", 0, 20), ("walking", 10, 16), ("tum-fr1-xyz", 0, 25)]
 )
-def test_warping_with_true_depth_and_poses_reproduces_the_frame(scene, k, t, shared_data):
-    options = {"trajectory_dir": shared_data / "trajectories"} if scene == "tum-fr1-xyz" else {}
+def test_warping_with_true_depth_and_poses_reproduces_the_frame(request, scene, k, t):
+    options = {}
+    if scene == "tum-fr1-xyz":
+        options = {"trajectory_dir": request.getfixturevalue("shared_data") / "trajectories"}
     # 320x240: below that, nearest-pixel resampling of the textures alone costs ~0.03
     frames = list(render_frames(scene, frames=t + 1, size=(320, 240), noise=False, **options))
     a, b = frames[k], frames[t]

@@ -2,10 +2,9 @@
 
 import numpy as np
 import pytest
-from helpers import pose_from, textured_rgb
+from helpers import pose_from, textured_rgb, warp_image
 
 from akfs_log import CameraModel
-from akfs_log.selection.warp import warp_image
 
 H, W = 48, 64
 CAM = CameraModel(W, H, 50.0, 50.0, (W - 1) / 2, (H - 1) / 2)

@@ -17,7 +17,6 @@ import numpy as np
 
 from ..jit import njit, prange
 
-GRAY_WEIGHTS = (0.299, 0.587, 0.114)
 SSIM_SIGMA = 1.5
 SSIM_TRUNCATE = 3.5
 SSIM_RADIUS = int(SSIM_TRUNCATE * SSIM_SIGMA + 0.5)  # 5 -> 11 taps, as scipy.ndimage

@@ -122,11 +122,6 @@ STRATEGIES: Mapping[str, Strategy] = MappingProxyType(
         )
     }
 )
-PARAMETER_HELP = {  # the parameters the command line offers as options
-    "min_overlap": "adaptive+: force a keyframe below this co-visible fraction.",
-    "max_gap_s": "adaptive+: force a keyframe after this many seconds.",
-    "max_gap_frames": "adaptive+: force a keyframe after this many frames.",
-}
 
 
 def strategy(name: str) -> Strategy:

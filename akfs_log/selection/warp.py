@@ -168,24 +168,3 @@ class Warper:
         )
         _scatter(src, self._target, self._ztarget, self.warped, self.zbuf)
         return _mask_from_zbuf(self.zbuf, self.mask)
-
-
-def warp_image(
-    src: np.ndarray,
-    depth: np.ndarray,
-    cam_key: CameraModel,
-    pose_key: np.ndarray,
-    cam_cur: CameraModel,
-    pose_cur: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Convenience wrapper: returns fresh ``(warped, mask)`` arrays."""
-    warper = Warper()
-    warper.warp(
-        np.ascontiguousarray(src, np.float32),
-        np.ascontiguousarray(depth, np.float32),
-        cam_key,
-        pose_key,
-        cam_cur,
-        pose_cur,
-    )
-    return warper.warped.copy(), warper.mask.copy()

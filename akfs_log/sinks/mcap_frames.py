@@ -122,7 +122,7 @@ def depth_units(frame: Frame) -> tuple[np.ndarray, float]:
     return np.clip(np.rint(mm), 0, 65535).astype(np.uint16), 1000.0
 
 
-def depth_message(frame: Frame, units: np.ndarray, stamp_ns: int) -> RawImage:
+def depth_message(units: np.ndarray, stamp_ns: int) -> RawImage:
     h, w = units.shape
     return RawImage(
         timestamp=timestamp(stamp_ns),
@@ -164,7 +164,7 @@ class FrameMcapWriter:
         w(RGB_TOPIC, rgb_message(frame), rgb_log)
         w(
             DEPTH_TOPIC,
-            depth_message(frame, units, depth_stamp),
+            depth_message(units, depth_stamp),
             depth_log,
             {"depth_scale": f"{scale:g}"},
         )

@@ -55,7 +55,7 @@ if mode == "decode":
             m.decode_color(img, "")
             n += 1
         else:
-            m.decode_depth(img, "", 5000.0)
+            m.decode_depth_units(img, "", 5000.0)[0]
 else:
     from akfs_log.app.process import process
     from akfs_log.selection.selector import AdaptiveSelector, SelectorConfig
