@@ -15,11 +15,12 @@ import time
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass, field
 from pathlib import Path
+from typing import Any
 
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
 from ..errors import ConfigError, InputError
 from ..selection.registry import StrategySpec
-from .specs import CHUNK_SIZE, BatchOptions, OutputOptions
+from .specs import BatchOptions, OutputOptions
 
 
 @dataclass(frozen=True)
@@ -27,12 +28,9 @@ class Job:
     """One log of a batch: exactly what ``process`` would be given."""
 
     input: str
-    output: str
+    output: OutputOptions
     source: SourceOptions = field(default_factory=SourceOptions)
     strategy: StrategySpec = field(default_factory=StrategySpec)
-    keyframes_only: bool = False
-    compression: str = "zstd"
-    chunk_size: int = CHUNK_SIZE
 
 
 def find_logs(inputs: Iterable[str]) -> list[Path]:
@@ -111,13 +109,11 @@ def process_one(job: Job) -> dict:
 
     start = time.perf_counter()
     size, mtime = input_signature(Path(job.input))
-    line = {"input": job.input, "output": job.output, "input_bytes": size, "input_mtime": mtime}
+    out = Path(job.output.path)
+    line = {"input": job.input, "output": str(out), "input_bytes": size, "input_mtime": mtime}
     try:
-        Path(job.output).parent.mkdir(parents=True, exist_ok=True)
-        output = OutputOptions(
-            Path(job.output), job.keyframes_only, job.compression, job.chunk_size, force=True
-        )
-        summary = process(Path(job.input), output, job.source, job.strategy)
+        out.parent.mkdir(parents=True, exist_ok=True)
+        summary = process(Path(job.input), job.output, job.source, job.strategy)
         line.update(
             status="ok",
             frames=summary.frames,
@@ -159,7 +155,7 @@ def resumable(job: Job, previous: dict | None) -> bool:
     return (
         previous.get("input_bytes") == size
         and previous.get("input_mtime") == mtime
-        and is_complete_mcap(Path(job.output))
+        and is_complete_mcap(Path(job.output.path))
     )
 
 
@@ -225,18 +221,17 @@ def plan(
     out_dir: Path,
     source: SourceOptions,
     strategy: StrategySpec,
-    keyframes_only: bool = False,
-    compression: str = "zstd",
-    chunk_size: int = CHUNK_SIZE,
+    **output: Any,
 ) -> list[Job]:
-    """One job per log found in ``inputs``, its output under ``out_dir``. A strategy that cannot
-    be built fails here, not in every worker."""
+    """One job per log found in ``inputs``, its output under ``out_dir`` (``output``: the other
+    OutputOptions fields; existing outputs are replaced). A strategy or an output option that
+    cannot work fails here, not in every worker."""
     strategy.build()
-    OutputOptions(out_dir / "check.mcap", keyframes_only, compression, chunk_size)
     logs = find_logs(inputs)
+    outs = output_paths(logs, out_dir)
     return [
-        Job(str(log), str(out), source, strategy, keyframes_only, compression, chunk_size)
-        for log, out in zip(logs, output_paths(logs, out_dir), strict=True)
+        Job(str(log), OutputOptions(out, force=True, **output), source, strategy)
+        for log, out in zip(logs, outs, strict=True)
     ]
 
 

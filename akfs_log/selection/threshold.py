@@ -57,7 +57,7 @@ class MomentumThreshold:
         window: int,
         k: float,
         decay: float,
-        decay_mode: str = "refractory",
+        decay_mode: str,
     ) -> None:
         self.theta0 = theta0
         self.theta_init = theta_init

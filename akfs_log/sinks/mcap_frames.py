@@ -14,6 +14,7 @@ from __future__ import annotations
 
 from collections.abc import Iterable
 from pathlib import Path
+from typing import IO
 
 import cv2
 import numpy as np
@@ -138,9 +139,7 @@ def depth_message(units: np.ndarray, stamp_ns: int) -> RawImage:
 class FrameMcapWriter:
     """Writes frames into an open binary stream; call :meth:`finish` once at the end."""
 
-    def __init__(
-        self, stream, compression: str = "zstd", chunk_size: int = 4 * 1024 * 1024
-    ) -> None:
+    def __init__(self, stream: IO[bytes], compression: str, chunk_size: int) -> None:
         self.writer = Writer(stream, chunk_size=chunk_size, compression=COMPRESSION[compression])
         self.writer.start(profile="", library=f"akfs-log {__version__}")
         self.channels = ProtobufChannels(self.writer)
@@ -178,8 +177,8 @@ class FrameMcapWriter:
 def write_frames(
     frames: Iterable[Frame],
     out: Path,
-    compression: str = "zstd",
-    chunk_size: int = 4 << 20,
+    compression: str,
+    chunk_size: int,
     progress: Progress = NO_PROGRESS,
     metadata: dict[str, str] | None = None,
 ) -> int:

@@ -87,12 +87,12 @@ class Recorder:
 
     def __init__(
         self,
-        rrd: str | None = None,
-        spawn: bool = False,
-        connect: str | None = None,
-        scale: float = 0.5,
-        points: bool = False,
-        name: str = "akfs-log",
+        rrd: str | None,
+        spawn: bool,
+        connect: str | None,
+        scale: float,
+        points: bool,
+        name: str,
     ) -> None:
         if not (rrd or spawn or connect):
             raise ConfigError("a recording needs `rrd` PATH, `spawn` or `connect`")

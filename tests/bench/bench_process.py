@@ -30,7 +30,7 @@ def make_log(path: Path, frames: int, base: int = 1000) -> None:
     ]
     period = rendered[-1].timestamp_ns - rendered[0].timestamp_ns + 33_333_333
     with open(path, "wb") as stream:
-        writer = FrameMcapWriter(stream)
+        writer = FrameMcapWriter(stream, "zstd", 4 << 20)
         for i in range(frames):
             f = rendered[i % len(rendered)]
             shift = (i // len(rendered)) * period
