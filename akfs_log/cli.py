@@ -44,7 +44,7 @@ def _floats(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
 def _option(f: dataclasses.Field) -> Fn:
     """The click option of a spec field: flag, type, default and help from the field."""
     meta, name = f.metadata, f.name.replace("_", "-")
-    flag = meta.get("flag", f"--{name}")
+    flag = f"--{name}"
     kw: dict[str, Any] = {"help": meta["help"], "default": f.default, "show_default": True}
     if "choices" in meta:
         kw["type"] = click.Choice(meta["choices"])
@@ -309,7 +309,7 @@ def eval_command(inputs: tuple[Path, ...], quiet: bool, **kwargs: Any) -> None:
         done = evaluate(list(inputs), what, budget, spec(sp.SourceOptions, kwargs), command, bar)
     rows = [tuple(r[c] for c in SHOWN) for r in done.rows]
     table(f"akfs-log eval ({done.budget})", rows, SHOWN)
-    say(f"wrote {what.out_dir}/results.csv, results.json, {len(done.plots)} plots, {done.report}")
+    say(f"wrote {what.out}/results.csv, results.json, {len(done.plots)} plots, {done.report}")
 
 
 @main.command()

@@ -271,7 +271,7 @@ class TumSource(FrameSource):
                 return f"preset {key}", fx, fy, cx, cy, dist, DEPTH_SCALE
         log.warning(
             "%s: unknown dataset, using the ROS default intrinsics 525, 525, 319.5, "
-            "239.5; pass --intrinsics fx,fy,cx,cy if they are wrong",
+            "239.5; pass `intrinsics` fx,fy,cx,cy if they are wrong",
             name,
         )
         return "ROS default", *ROS_DEFAULT, DEPTH_SCALE

@@ -49,8 +49,8 @@ def evaluate(
 
     if not inputs and not options.suite:
         raise ConfigError("give INPUT logs or `suite` synthetic")
-    if options.out_dir is None:
-        raise ConfigError("`out_dir` is required")
+    if options.out is None:
+        raise ConfigError("`out` is required")
     for name in options.names:
         strategy(name)
     budget = budget or StrategySpec()
@@ -63,7 +63,7 @@ def evaluate(
             yield from suite_sequences(options.suite_frames, voxel=options.voxel)
 
     rows, traces = evaluate_all(sequences(), options.names, budget, progress)
-    out_dir = options.out_dir
+    out_dir = options.out
     out_dir.mkdir(parents=True, exist_ok=True)
     write_tables(rows, out_dir)
     plots = plot(rows, traces, out_dir)

@@ -117,7 +117,7 @@ class SynthSpec:
     scene: str = option(
         "walking",
         "static, slow-pan, fast-rotation, walking, lights, elevator, "
-        "corridor, tum-fr1-xyz, or trajectory (with --trajectory).",
+        "corridor, tum-fr1-xyz, or trajectory (with a trajectory file).",
     )
     frames: int | None = option(None, "Number of frames (default: the scene's own length).")
     size: str = option("640x480", "Image size WxH.")
@@ -160,8 +160,8 @@ class SynthSpec:
 class EvalOptions:
     """What ``eval`` compares and where it writes (docs/EVALUATION.md)."""
 
-    out_dir: Path | None = option(
-        None, "Folder for results.csv, results.json and plots.", flag="--out", required=True
+    out: Path | None = option(
+        None, "Folder for results.csv, results.json and plots.", required=True
     )
     suite: str | None = option(
         None, "Render the named synthetic scenes and evaluate on them.", choices=SUITES

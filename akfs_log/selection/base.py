@@ -7,7 +7,7 @@ without loading the kernels.
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Iterable, Iterator
+from collections.abc import Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
 from typing import Any
@@ -183,13 +183,6 @@ class Selector:
         for frame in frames:
             yield frame, self.update(frame)
 
-    def run(
-        self, frames: Iterable[Frame], progress: Callable[[Decision], None] | None = None
-    ) -> SelectionResult:
+    def run(self, frames: Iterable[Frame]) -> SelectionResult:
         """Reset, then decide every frame of ``frames`` in order."""
-        decisions = []
-        for _, decision in self.decisions(frames):
-            decisions.append(decision)
-            if progress is not None:
-                progress(decision)
-        return SelectionResult(decisions)
+        return SelectionResult([decision for _, decision in self.decisions(frames)])
