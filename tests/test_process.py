@@ -247,7 +247,7 @@ def test_rerun_converts_every_output(request, tmp_path, rerun_exe, which):
 def test_an_error_mid_write_leaves_no_output_and_an_old_one_untouched(tmp_path, ros2_mcap):
     out = tmp_path / "out.mcap"
 
-    def boom(_):
+    def boom(*_):
         raise RuntimeError("simulated failure after writing")
 
     with pytest.raises(RuntimeError):
@@ -256,7 +256,7 @@ def test_an_error_mid_write_leaves_no_output_and_an_old_one_untouched(tmp_path, 
             OutputOptions(out),
             open_source(ros2_mcap),
             make_selector("adaptive"),
-            after_write=boom,
+            before_rename=boom,
         )
     assert not out.exists() and not list(tmp_path.iterdir())
     out.write_bytes(b"old")
@@ -266,7 +266,7 @@ def test_an_error_mid_write_leaves_no_output_and_an_old_one_untouched(tmp_path, 
             OutputOptions(out, force=True),
             open_source(ros2_mcap),
             make_selector("adaptive"),
-            after_write=boom,
+            before_rename=boom,
         )
     assert out.read_bytes() == b"old" and list(tmp_path.iterdir()) == [out]
 

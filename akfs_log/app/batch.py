@@ -20,6 +20,7 @@ from typing import Any
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
 from ..errors import ConfigError, InputError
 from ..selection.registry import StrategySpec
+from ..sinks.atomic import check_paths
 from .specs import BatchOptions, OutputOptions
 
 
@@ -228,6 +229,7 @@ def plan(
     cannot work fails here, not in every worker."""
     strategy.build()
     logs = find_logs(inputs)
+    check_paths({"`out_dir`": out_dir}, logs, replaceable={"`out_dir`"})
     outs = output_paths(logs, out_dir)
     return [
         Job(str(log), OutputOptions(out, force=True, **output), source, strategy)

@@ -9,7 +9,7 @@ from typing import Any
 
 from ..converters import SourceOptions, open_source
 from ..progress import NO_PROGRESS, Progress
-from ..sinks.atomic import atomic_file, check_output
+from ..sinks.atomic import atomic_file, check_paths
 from .specs import OutputOptions, SynthSpec
 
 
@@ -33,7 +33,7 @@ def convert(
     from ..sinks.mcap_frames import write_frames
 
     out = Path(output.path)
-    check_output(out, [input_path], output.force)
+    check_paths({"OUT": out}, [input_path], output.force)
     stream = open_source(input_path, source or SourceOptions())
     start = time.perf_counter()
     progress.start(f"convert: {Path(input_path).name}", stream.length())
@@ -67,6 +67,7 @@ def synth(
     from ..synthetic import Renderer, build_scene, kinect_camera
     from ..synthetic.writer import write_tum_folder
 
+    check_paths({"OUT": Path(out)}, [spec.trajectory_dir, spec.trajectory, spec.stamps], force)
     options: dict[str, Path | None] = {}
     if spec.scene == "tum-fr1-xyz":
         options = {"trajectory_dir": spec.trajectory_dir}

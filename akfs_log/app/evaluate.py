@@ -12,6 +12,7 @@ from ..errors import ConfigError
 from ..evaluation.metrics import Sequence3D, evaluate_all, suite_sequences
 from ..progress import NO_PROGRESS, Progress
 from ..selection.registry import StrategySpec, strategy
+from ..sinks.atomic import check_paths
 from .specs import EvalOptions
 
 SHOWN = ("sequence", "strategy", "keyframes", "kfcr", "dropped_psnr", "uncovered", "chamfer",
@@ -53,6 +54,8 @@ def evaluate(
         raise ConfigError("`out` is required")
     for name in options.names:
         strategy(name)
+    outputs = {"`out`": options.out, "`report`": options.report}
+    check_paths(outputs, inputs, replaceable=outputs)
     budget = budget or StrategySpec()
     source = source or SourceOptions()
 

@@ -12,7 +12,7 @@ from ..converters import open_source
 from ..errors import InputError
 from ..progress import NO_PROGRESS, Progress
 from ..sinks import annotations as ann
-from ..sinks.atomic import atomic_dir
+from ..sinks.atomic import atomic_dir, check_paths
 from ..sinks.tum_out import DEPTH_FACTOR, TumWriter, pose_line_of, stamp_text
 
 
@@ -37,11 +37,12 @@ def export_keyframes(
     """``akfs-log export``: the keyframes of an annotated MCAP as a TUM-layout folder; returns
     their number."""
     annotated = Path(annotated)
+    check_paths({"DIR": Path(out_dir)}, [annotated], force)
     progress.start(f"export: {annotated.name}")
     wanted = keyframe_log_times(annotated)
     source = open_source(annotated)
     n = 0
-    with atomic_dir(out_dir, force) as tmp:
+    with atomic_dir(out_dir, force, f"akfs-log export {annotated.name}") as tmp:
         tum = TumWriter(tmp, f"akfs-log export {annotated.name}")
         camera = None
         for frame in source:

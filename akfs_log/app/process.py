@@ -18,10 +18,10 @@ Two passes, so memory stays bounded however long the log is:
 from __future__ import annotations
 
 import json
-import os
 import tempfile
 import time
 from collections.abc import Callable, Mapping
+from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any
@@ -38,14 +38,14 @@ from scipy.spatial.transform import Rotation
 
 from .. import __version__
 from ..converters import FrameSource, SourceOptions, open_source
-from ..errors import ProcessingError
+from ..errors import ConfigError, ProcessingError
 from ..frames import Frame
 from ..jit import numba
 from ..progress import NO_PROGRESS, Progress
 from ..selection.base import Decision, Selector
 from ..selection.registry import StrategySpec
 from ..sinks import annotations as ann
-from ..sinks.atomic import atomic_file, check_output
+from ..sinks.atomic import atomic_file, check_paths, temp_file
 from ..sinks.mcap_frames import (
     CALIBRATION_TOPIC,
     CAMERA_FRAME,
@@ -545,13 +545,15 @@ def annotate(
     params: Mapping[str, object] | None = None,
     progress: Progress = NO_PROGRESS,
     observe: Observer | None = None,
-    after_write: Callable[[Path], None] | None = None,
+    before_rename: Callable[[Path, ProcessSummary], None] | None = None,
 ) -> ProcessSummary:
     """Runs ``selector`` over ``source`` (opened from ``input_path``) and writes ``output``.
     ``params`` are the strategy's parameters (recorded in the metadata); ``observe(frame,
-    decision, rgb_log_time)`` sees every frame (the Rerun recorder)."""
+    decision, rgb_log_time)`` sees every frame (the Rerun recorder); ``before_rename(tmp,
+    summary)`` runs once the output is complete, before it is renamed into place (an exception
+    there leaves no output)."""
     input_path, out = Path(input_path), Path(output.path)
-    check_output(out, [input_path], output.force)
+    check_paths({"OUT": out}, [input_path], output.force)
     compression, chunk_size = output.compression, output.chunk_size
     keyframes_only = output.keyframes_only
     start = time.perf_counter()
@@ -568,11 +570,8 @@ def annotate(
                 calibration_topic = source.calibration.topic if source.calibration else None
                 camera_frame, world_frame = source.camera_frame, source.world_frame
             else:
-                fd, name = tempfile.mkstemp(
-                    prefix=f".{out.name}.", suffix=".convert.mcap", dir=out.parent
-                )
-                converted_path = Path(name)
-                with os.fdopen(fd, "wb") as stream:
+                converted_path = temp_file(out, ".convert.mcap")
+                with open(converted_path, "wb") as stream:
                     converted = FrameMcapWriter(stream, compression, chunk_size)
                     records = _select(source, selector, spool, converted, progress, observe)
                     converted.finish({"input": str(input_path), "format": source.format_name})
@@ -631,28 +630,29 @@ def annotate(
                     compression,
                     chunk_size,
                 )
-            if after_write is not None:
-                after_write(tmp_out)
+            seconds = time.perf_counter() - start
+            result = ProcessSummary(
+                str(input_path),
+                str(out),
+                selector.name,
+                len(decisions),
+                len(keyframes),
+                kfcr,
+                skipped,
+                seconds,
+                len(decisions) / seconds if seconds > 0 else 0.0,
+                _size(input_path),
+                _size(tmp_out),
+                keyframes_only,
+                [d.frame_index for d in keyframes],
+                [d.timestamp_ns for d in keyframes],
+            )
+            if before_rename is not None:
+                before_rename(tmp_out, result)
         finally:
             if converted_path is not None:
                 converted_path.unlink(missing_ok=True)
-    seconds = time.perf_counter() - start
-    return ProcessSummary(
-        str(input_path),
-        str(out),
-        selector.name,
-        len(decisions),
-        len(keyframes),
-        kfcr,
-        skipped,
-        seconds,
-        len(decisions) / seconds if seconds > 0 else 0.0,
-        _size(input_path),
-        _size(out),
-        keyframes_only,
-        [d.frame_index for d in keyframes],
-        [d.timestamp_ns for d in keyframes],
-    )
+    return result
 
 
 def process(
@@ -669,8 +669,17 @@ def process(
     input_path = Path(input_path)
     source = source or SourceOptions()
     strategy = strategy or StrategySpec()
-    check_output(Path(output.path), [input_path], output.force)
-    with recorder_for(recording, f"akfs-log process {input_path.name}") as recorder:
+    rrd = recording.rrd if recording is not None else None
+    outputs = {"OUT": Path(output.path), "`summary`": output.summary, "`rrd`": rrd}
+    check_paths(outputs, [input_path], output.force, replaceable={"`rrd`"})
+    if output.summary is not None and not output.summary.parent.is_dir():
+        raise ConfigError(
+            f"`summary` {output.summary}: the folder {output.summary.parent} does not exist"
+        )
+    with (
+        recorder_for(recording, f"akfs-log process {input_path.name}") as recorder,
+        atomic_file(output.summary) if output.summary else nullcontext() as tmp_summary,
+    ):
         selector, params = build_selector(
             strategy, lambda: open_source(input_path, source), keep_debug=recorder is not None
         )
@@ -682,10 +691,14 @@ def process(
             params,
             progress,
             recorder.log if recorder is not None else None,
+            lambda _, s: _write_summary(tmp_summary, s),
         )
-    if output.summary is not None:
-        output.summary.write_text(json.dumps(summary.as_dict(), indent=2) + "\n")
     return summary
+
+
+def _write_summary(path: Path | None, summary: ProcessSummary) -> None:
+    if path is not None:
+        path.write_text(json.dumps(summary.as_dict(), indent=2) + "\n")
 
 
 def demo(
@@ -698,6 +711,7 @@ def demo(
     from ..samples import sample_path
 
     folder = sample or sample_path()
+    check_paths({"`out_dir`": Path(out_dir)}, [folder], replaceable={"`out_dir`"})
     Path(out_dir).mkdir(parents=True, exist_ok=True)
     output = OutputOptions(
         Path(out_dir) / f"{folder.name}.annotated.mcap",

@@ -16,6 +16,7 @@ from ..progress import NO_PROGRESS, Progress
 from ..selection.base import Selector
 from ..selection.budget import calibrate, tolerance
 from ..selection.registry import StrategySpec, make_selector, strategy
+from ..sinks.atomic import check_paths
 from .specs import RecordingOptions
 
 if TYPE_CHECKING:
@@ -113,6 +114,7 @@ def view(
     recorded to Rerun without writing an MCAP."""
     source = source or SourceOptions()
     spec = strategy or StrategySpec()
+    check_paths({"`rrd`": recording.rrd}, [input_path], replaceable={"`rrd`"})
     frames = keyframes = 0
     with recorder_for(recording, f"akfs-log view {Path(input_path).name}") as recorder:
         assert recorder is not None, "view needs a recording"

@@ -1,24 +1,141 @@
-"""Atomic outputs: write to a temporary file beside the target, rename into place on success."""
+"""Safe outputs: never on an input, never a foreign folder replaced, never a partial file.
+
+* :func:`check_paths` refuses an output that equals, contains or lies inside an input (resolved
+  paths, symlinks followed, hard links by ``os.path.samefile``), that equals another output, or
+  that exists without ``force``; ``force`` replaces a file, but a folder only if akfs-log wrote
+  it (it holds the :data:`MARKER` file).
+* :func:`atomic_file` / :func:`atomic_dir` write beside the target under a temporary name and
+  rename into place on success; on any exception (Ctrl-C and SIGTERM included) the temporary is
+  removed. Temporary names carry the writer's pid, so a later run for the same output removes
+  the ones a killed run left behind.
+* Outputs get the permissions the umask gives (``mkstemp`` would make them private).
+"""
 
 from __future__ import annotations
 
 import os
+import re
+import shutil
 import tempfile
-from collections.abc import Iterator
+from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
 from ..errors import ConfigError
 
+MARKER = ".akfs-log"  # in every folder akfs-log writes; its content names the command
+TEMP = ".akfs-tmp"  # in every temporary name: .<output name>.akfs-tmp-<pid>-<random><suffix>
 
-def check_output(out: Path, inputs: list[Path], force: bool) -> None:
-    """Refuses an output that is one of the inputs, or exists without ``force``."""
-    out = Path(out)
-    for inp in inputs:
-        if out.exists() and Path(inp).exists() and out.resolve() == Path(inp).resolve():
-            raise ConfigError(f"the output {out} is the input; choose another output path")
-    if out.exists() and not force:
-        raise ConfigError(f"{out} already exists; pass `force` to replace it")
+
+def _resolved(path: Path) -> Path:
+    return Path(os.path.realpath(path))
+
+
+def _same(a: Path, b: Path) -> bool:
+    if _resolved(a) == _resolved(b):
+        return True
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _inside(inner: Path, outer: Path) -> bool:
+    inner, outer = _resolved(inner), _resolved(outer)
+    return inner != outer and inner.is_relative_to(outer)
+
+
+def check_paths(
+    outputs: Mapping[str, Path | None],
+    inputs: Iterable[Path | str | None],
+    force: bool = False,
+    replaceable: Iterable[str] = (),
+) -> None:
+    """Refuses outputs (label -> path; None: not asked for) that would land on an input or on
+    each other, or that exist without ``force`` (see the module doc); outputs labelled in
+    ``replaceable`` may exist (a recording, a results folder written into). Labels name the
+    outputs in messages (a spec field in backquotes, or ``OUT``)."""
+    free = set(replaceable)
+    given = {label: Path(p) for label, p in outputs.items() if p is not None}
+    ins = [Path(p) for p in inputs if p is not None]
+    for label, out in given.items():
+        for inp in ins:
+            if _same(out, inp):
+                raise ConfigError(f"{label} {out} is the input; choose another path")
+            if _inside(out, inp):
+                raise ConfigError(
+                    f"{label} {out} is inside the input {inp}; choose a path outside it"
+                )
+            if _inside(inp, out):
+                raise ConfigError(
+                    f"{label} {out} contains the input {inp}: writing there could "
+                    "overwrite an input; choose another path"
+                )
+        for other, path in given.items():
+            if other != label and (_same(out, path) or _inside(out, path)):
+                raise ConfigError(
+                    f"{label} {out} and {other} {path} are the same path; give each output its own"
+                )
+        if label not in free:
+            _check_existing(label, out, force)
+
+
+def _check_existing(label: str, out: Path, force: bool) -> None:
+    if not out.exists() and not out.is_symlink():
+        return
+    if not force:
+        raise ConfigError(f"{label} {out} already exists; pass `force` to replace it")
+    if out.is_dir() and not (out / MARKER).is_file():
+        raise ConfigError(
+            f"{label} {out} is a folder akfs-log did not write (no {MARKER} in it); "
+            "`force` replaces only akfs-log's own folders: remove it yourself or "
+            "choose another path"
+        )
+
+
+def _umask() -> int:
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def _temp_name(out: Path) -> str:
+    return f".{out.name}{TEMP}-{os.getpid()}-"
+
+
+def remove_stale(out: Path) -> None:
+    """Removes temporaries of ``out`` that a run which is no longer alive left behind."""
+    pattern = re.compile(re.escape(f".{out.name}{TEMP}-") + r"(\d+)-")
+    parent = out.parent if str(out.parent) else Path(".")
+    if not parent.is_dir():
+        return
+    for entry in parent.iterdir():
+        match = pattern.match(entry.name)
+        if match and not _alive(int(match.group(1))):
+            shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(
+                missing_ok=True
+            )
+
+
+def _alive(pid: int) -> bool:
+    if pid == os.getpid():
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def temp_file(out: Path, suffix: str) -> Path:
+    """A new empty temporary file beside ``out`` (the caller removes it); umask permissions."""
+    out.parent.mkdir(parents=True, exist_ok=True)
+    fd, name = tempfile.mkstemp(prefix=_temp_name(out), suffix=suffix, dir=out.parent)
+    os.fchmod(fd, 0o666 & ~_umask())
+    os.close(fd)
+    return Path(name)
 
 
 @contextmanager
@@ -26,10 +143,8 @@ def atomic_file(out: Path) -> Iterator[Path]:
     """Yields a temporary path in ``out``'s folder; renamed to ``out`` if the block succeeds,
     removed if it raises (including KeyboardInterrupt)."""
     out = Path(out)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=f".{out.name}.", suffix=".part", dir=out.parent)
-    os.close(fd)
-    tmp = Path(name)
+    remove_stale(out)
+    tmp = temp_file(out, ".part")
     try:
         yield tmp
         os.replace(tmp, out)
@@ -39,21 +154,30 @@ def atomic_file(out: Path) -> Iterator[Path]:
 
 
 @contextmanager
-def atomic_dir(out: Path, force: bool = False) -> Iterator[Path]:
-    """Yields a temporary folder beside ``out``; it replaces ``out`` if the block succeeds and is
-    removed if it raises. An existing ``out`` needs ``force``."""
-    import shutil
-
+def atomic_dir(out: Path, force: bool = False, marker: str = "akfs-log") -> Iterator[Path]:
+    """Yields a temporary folder beside ``out`` (with the :data:`MARKER` file, holding
+    ``marker``); it replaces ``out`` if the block succeeds and is removed if it raises. An
+    existing ``out`` needs ``force`` and must be akfs-log's own folder."""
     out = Path(out)
-    if out.exists() and not force:
-        raise ConfigError(f"{out} already exists; pass `force` to replace it")
+    _check_existing("the output", out, force)
     out.parent.mkdir(parents=True, exist_ok=True)
-    tmp = Path(tempfile.mkdtemp(prefix=f".{out.name}.", dir=out.parent))
+    remove_stale(out)
+    tmp = Path(tempfile.mkdtemp(prefix=_temp_name(out), dir=out.parent))
+    os.chmod(tmp, 0o777 & ~_umask())
     try:
+        (tmp / MARKER).write_text(marker + "\n")
         yield tmp
         if out.exists():
-            shutil.rmtree(out) if out.is_dir() else out.unlink()
-        tmp.rename(out)
+            old = Path(tempfile.mkdtemp(prefix=_temp_name(out), dir=out.parent))
+            os.replace(out, old / "old")  # out is gone only once tmp is ready to take its place
+            try:
+                os.replace(tmp, out)
+            except BaseException:
+                os.replace(old / "old", out)
+                raise
+            shutil.rmtree(old, ignore_errors=True)
+        else:
+            os.replace(tmp, out)
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise

@@ -31,7 +31,7 @@ def write_tum_folder(
     force: bool = False,
     progress: Progress = NO_PROGRESS,
 ) -> Path:
-    with atomic_dir(out_dir, force) as tmp:
+    with atomic_dir(out_dir, force, f"akfs-log synth {renderer.scene.name}") as tmp:
         _write(renderer, tmp, seed, progress)
     return Path(out_dir)
 
