@@ -278,7 +278,7 @@ class TumSource(FrameSource):
 
     def _associate(self) -> list[tuple[int, str, int, str]]:
         assoc = self.root / "associations.txt"
-        self._unmatched_rgb = 0
+        self._unmatched: list[tuple[int, str]] = []  # (stamp, file) of colour images left alone
         if assoc.is_file():
             rows = read_list(assoc, 4)
             pairs = []
@@ -288,6 +288,8 @@ class TumSource(FrameSource):
                 except ValueError as exc:
                     raise InputError(f"{assoc}:{number}: {exc}") from None
                 pairs.append((stamp, fields[0], depth_stamp, fields[2]))
+            if not pairs:
+                raise InputError(f"{assoc}: lists no image pairs")
             return pairs
         rgb = read_list(self.root / "rgb.txt", 2)
         depth = read_list(self.root / "depth.txt", 2)
@@ -299,10 +301,21 @@ class TumSource(FrameSource):
                         f"{self.root / name}:{rows[k][0]}: timestamp is not after "
                         "the previous one (duplicate or out of order)"
                     )
+        if not rgb or not depth:
+            raise InputError(
+                f"{self.root / ('rgb.txt' if not rgb else 'depth.txt')}: lists no images"
+            )
         matched = associate(
             [s for _, s, _ in rgb], [s for _, s, _ in depth], round(self.max_time_diff * 1e9)
         )
-        self._unmatched_rgb = len(rgb) - len(matched)
+        if not matched:
+            raise InputError(
+                f"{self.root}: no colour image has a depth image within "
+                f"{self.max_time_diff:g} s (`max_time_diff`); rgb.txt lists "
+                f"{len(rgb)}, depth.txt {len(depth)}"
+            )
+        paired = {i for i, _ in matched}
+        self._unmatched = [(rgb[i][1], rgb[i][2][0]) for i in range(len(rgb)) if i not in paired]
         return [(rgb[i][1], rgb[i][2][0], depth[j][1], depth[j][2][0]) for i, j in matched]
 
     def length(self) -> int | None:
@@ -314,7 +327,7 @@ class TumSource(FrameSource):
             "format": "tum",
             "path": str(self.root),
             "pairs": len(self._pairs),
-            "unmatched_rgb": self._unmatched_rgb,
+            "unmatched_rgb": len(self._unmatched),
             "intrinsics": [fx, fy, cx, cy],
             "distortion": list(dist) if dist else None,
             "undistort": self.undistort,
@@ -366,8 +379,8 @@ class TumSource(FrameSource):
 
     def preview(self) -> tuple[int, Counter[str]]:
         skipped: Counter[str] = Counter()
-        if self._unmatched_rgb:
-            skipped["rgb without depth"] = self._unmatched_rgb
+        if self._unmatched:
+            skipped["rgb without depth"] = len(self._unmatched)
         n = 0
         for rgb_ns, *_ in self._pairs:
             _, reason = self._poses(rgb_ns)
@@ -431,3 +444,5 @@ class TumSource(FrameSource):
                 source,
             )
             index += 1
+        for stamp, rel in self._unmatched:  # every colour image is yielded or reported
+            self._skip("rgb without depth", rel, stamp, stamp)

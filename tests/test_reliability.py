@@ -108,3 +108,107 @@ def test_an_output_inside_an_input_folder_is_refused(tmp_path):
     refused(run("process", seq, seq / "out.mcap", "--quiet"), "inside the input")
     refused(run("convert", seq, seq / "rgb" / "x.mcap", "--quiet"), "inside the input")
     assert digest(seq) == before
+
+
+# --- every frame the source saw is decided or reported ------------------------------------------
+
+
+def test_colour_frames_without_depth_are_reported_not_lost(tmp_path):
+    import json
+
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    lines = (seq / "depth.txt").read_text().splitlines()
+    header, rows = (
+        [x for x in lines if x.startswith("#")],
+        [x for x in lines if not x.startswith("#")],
+    )
+    kept = [r for k, r in enumerate(rows) if not 40 <= k < 45]  # five depth images missing
+    (seq / "depth.txt").write_text("\n".join(header + kept) + "\n")
+    out, summary = tmp_path / "out.mcap", tmp_path / "s.json"
+    result = run("process", seq, out, "--summary", summary, "--quiet")
+    assert result.exit_code == 0, result.output
+    assert "rgb without depth: 5" in result.output  # the summary table
+    data = json.loads(summary.read_text())
+    assert data["frames"] == len(rows) - 5 and data["skipped"] == {"rgb without depth": 5}
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}["akfs"]
+        flags = [m for *_, m in reader.iter_decoded_messages(topics=["/akfs/keyframe"])]
+    assert json.loads(meta["skipped_by_reason"]) == {"rgb without depth": 5}
+    assert len(flags) == len(rows)  # one decision or skip record per colour image
+    assert sum(f.reason == "skipped: rgb without depth" for f in flags) == 5
+    inspect = run("inspect", seq, "--json")
+    assert json.loads(inspect.output)["skipped"] == {"rgb without depth": 5}
+
+
+@pytest.mark.parametrize("damage", ["empty rgb.txt", "no pairs"])
+def test_a_folder_with_nothing_to_process_is_an_input_error(tmp_path, damage):
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    if damage == "empty rgb.txt":
+        (seq / "rgb.txt").write_text("# color images\n# file: 'x'\n# timestamp filename\n")
+    else:  # every depth stamp moved 1 s away from its colour image
+        lines = (seq / "depth.txt").read_text().splitlines()
+        shifted = [
+            x if x.startswith("#") else f"{float(x.split()[0]) + 100:.6f} {x.split()[1]}"
+            for x in lines
+        ]
+        (seq / "depth.txt").write_text("\n".join(shifted) + "\n")
+    for command in ("inspect", "process"):
+        args = [seq] if command == "inspect" else [seq, tmp_path / "out.mcap", "--quiet"]
+        refused(run(command, *args), "rgb.txt" if damage == "empty rgb.txt" else "depth image")
+    assert not (tmp_path / "out.mcap").exists()
+
+
+# --- never hang -------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("before_end", [2, 3, 4, 5])
+def test_an_error_near_the_end_of_the_input_ends_the_run_instead_of_hanging(
+    tmp_path, work, before_end
+):
+    """The read-ahead thread used to wait forever on its last hand-off when the main thread
+    raised a few frames before the end (observer here; a full disk or Ctrl-C there): with the
+    read-ahead queue full, 3 frames before the end hung the previous code every time."""
+    import threading
+    import time
+
+    from akfs_log.app.process import annotate
+    from akfs_log.app.specs import OutputOptions
+    from akfs_log.converters import open_source
+    from akfs_log.selection.registry import make_selector
+
+    source = open_source(work)
+    last = source.length() - 1
+
+    def observe(frame, decision, log_time):
+        time.sleep(0.005)  # a slow consumer: the read-ahead queue is full
+        if frame.index == last - before_end:
+            raise RuntimeError("observer failed")
+
+    outcome = {}
+
+    def target():
+        try:
+            annotate(
+                work,
+                OutputOptions(tmp_path / "out.mcap"),
+                source,
+                make_selector("uniform"),
+                observe=observe,
+            )
+        except RuntimeError as exc:
+            outcome["error"] = str(exc)
+
+    start = time.perf_counter()
+    thread = threading.Thread(target=target, daemon=True)
+    thread.start()
+    thread.join(timeout=60)
+    assert not thread.is_alive(), "process hung after an error near the end of the input"
+    assert outcome == {"error": "observer failed"}
+    assert time.perf_counter() - start < 30
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap"]

@@ -20,11 +20,11 @@ from __future__ import annotations
 import json
 import tempfile
 import time
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import IO, Any
+from typing import IO, Any, TypeVar
 
 import cv2
 import numpy as np
@@ -61,6 +61,7 @@ from .select import build_selector, recorder_for
 from .specs import OutputOptions, RecordingOptions
 
 NO_INDEX = -1
+T = TypeVar("T")
 
 
 @dataclass
@@ -146,30 +147,37 @@ def _mask_png(mask: np.ndarray) -> bytes:
     return buf.tobytes()
 
 
-def prefetch(iterable, depth: int = 3):
+def prefetch(iterable: Iterable[T], depth: int = 3) -> Iterator[T]:
     """Iterates ``iterable`` in a helper thread, ``depth`` items ahead: reading and decoding the
-    next frames (zstd, PNG: they release the GIL) overlaps with selecting the current one."""
+    next frames (zstd, PNG: they release the GIL) overlaps with selecting the current one.
+
+    Every hand-off has an exit: when the consumer stops (an error, Ctrl-C, the end of a window)
+    the helper stops at its next item instead of waiting on a full queue, and an error in the
+    helper is raised in the consumer."""
     import queue
     import threading
 
-    items: queue.Queue = queue.Queue(maxsize=depth)
+    items: queue.Queue[tuple[object, BaseException | None]] = queue.Queue(maxsize=depth)
     done = object()
     stop = threading.Event()
+
+    def hand(item: object, exc: BaseException | None = None) -> bool:
+        while not stop.is_set():
+            try:
+                items.put((item, exc), timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
 
     def work() -> None:
         try:
             for item in iterable:
-                while not stop.is_set():
-                    try:
-                        items.put((item, None), timeout=0.1)
-                        break
-                    except queue.Full:
-                        continue
-                if stop.is_set():
+                if not hand(item):
                     return
-            items.put((done, None))
+            hand(done)
         except BaseException as exc:  # handed to the consumer, raised there
-            items.put((done, exc))
+            hand(done, exc)
 
     thread = threading.Thread(target=work, name="akfs-prefetch", daemon=True)
     thread.start()
@@ -180,10 +188,10 @@ def prefetch(iterable, depth: int = 3):
                 raise exc
             if item is done:
                 return
-            yield item
+            yield item  # type: ignore[misc]
     finally:
         stop.set()
-        thread.join()
+        thread.join(timeout=10)  # one item's read at most; a daemon either way
 
 
 Observer = Callable[[Frame, Decision, int], None]  # frame, decision, colour log time
