@@ -10,17 +10,18 @@ from __future__ import annotations
 import dataclasses
 import json
 import logging
+import os
 import re
+import signal
 import sys
-import time
+import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import click
+from rich import progress as rp
 from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, TextColumn, TimeRemainingColumn
-from rich.progress import Progress as RichProgress
 from rich.table import Table
 from rich.text import Text
 
@@ -55,8 +56,7 @@ def _option(f: dataclasses.Field) -> Fn:
         kw.update(callback=_floats, metavar="A,B,...")
     else:
         kw["type"] = TYPES[str(f.type).split(" ")[0]]
-    for key in ("required", "metavar", "flag_value"):
-        kw.update({key: meta[key]} if key in meta else {})
+    kw.update({k: meta[k] for k in ("required", "metavar", "flag_value") if k in meta})
     return click.option(flag, f.name, **kw)
 
 
@@ -89,50 +89,63 @@ def user_text(message: str) -> str:
     return re.sub(r"`(\w+)`", lambda m: table.get(m.group(1), m.group(0)), message)
 
 
+class Terminated(BaseException):
+    """SIGTERM (a timeout, a service stop, a preemption): unwinds like Ctrl-C, temp files go."""
+
+
+def failure(exc: BaseException) -> tuple[str, int]:
+    """The one line and the exit code of what ended a command: akfs-log's typed errors their own
+    code, an OS error 1, Ctrl-C 130, SIGTERM 143; anything else is a bug (exit 1)."""
+    if isinstance(exc, AkfsError):
+        return user_text(str(exc)), exc.exit_code
+    if isinstance(exc, KeyboardInterrupt | Terminated):
+        return ("interrupted", 130) if isinstance(exc, KeyboardInterrupt) else ("terminated", 143)
+    if isinstance(exc, OSError):
+        return (f"{exc.filename}: " if exc.filename else "") + str(exc.strerror or exc), 1
+    return f"unexpected {type(exc).__name__}: {exc} (a bug; AKFS_DEBUG=1 shows where)", 1
+
+
 class Command(click.Command):
-    """A command whose akfs-log errors become one red line and an exit code (no traceback)."""
+    """A command whose end, whatever it is, is one red line and an exit code, no traceback."""
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
             return super().invoke(ctx)
-        except AkfsError as exc:  # one line, never wrapped; the message is text, not markup
-            line("error: ", "bold red", user_text(str(exc)))
-            ctx.exit(exc.exit_code)
-        except KeyboardInterrupt:
-            line("interrupted", "yellow")
-            ctx.exit(130)
+        except (SystemExit, click.exceptions.Exit, click.ClickException):
+            raise
+        except BaseException as exc:
+            if os.environ.get("AKFS_DEBUG") and not isinstance(exc, AkfsError):
+                raise
+            text, code = failure(exc)
+            line("error: ", "bold red", text)  # one line, never wrapped; text, not markup
+            ctx.exit(code)
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise Terminated
 
 
 def line(head: str, style: str, text: str = "") -> None:
     console.print(Text.assemble((head, style), text), soft_wrap=True, highlight=False)
 
 
-class Bar(Progress):
+class Bar(rp.Progress, Progress):
     """The library's progress as a rich bar on stderr (none when quiet or not a terminal)."""
 
     def __init__(self, quiet: bool) -> None:
-        columns = [TextColumn("[bold]{task.description}"), BarColumn(), MofNCompleteColumn()]
-        columns += [TextColumn("{task.fields[rate]} kf {task.fields[kf]}"), TimeRemainingColumn()]
-        self.bar = RichProgress(*columns, console=console, disable=quiet or not console.is_terminal)
-        self.task = self.bar.add_task("", total=None, rate="", kf=0)
-        self.done = self.kf = 0
-        self.t0 = time.perf_counter()
+        columns = [rp.TextColumn("[bold]{task.description}"), rp.BarColumn()]
+        columns += [rp.MofNCompleteColumn(), rp.TextColumn("kf {task.fields[kf]}")]
+        columns += [rp.TimeElapsedColumn(), rp.TimeRemainingColumn()]
+        super().__init__(*columns, console=console, disable=quiet or not console.is_terminal)
+        self.task, self.kf = self.add_task("", total=None, kf=0), 0
 
-    def __enter__(self) -> Bar:
-        self.bar.__enter__()
-        return self
+    def begin(self, label: str, total: int | None = None) -> None:
+        self.kf = 0
+        self.reset(self.task, total=total, description=label, kf=0)
 
-    def __exit__(self, *exc: object) -> None:
-        self.bar.__exit__(None, None, None)
-
-    def start(self, label: str, total: int | None = None) -> None:
-        self.bar.reset(self.task, total=total, description=label)
-        self.done, self.kf, self.t0 = 0, 0, time.perf_counter()
-
-    def advance(self, steps: int = 1, *, keyframe: bool = False, label: str | None = None) -> None:
-        self.done, self.kf = self.done + steps, self.kf + keyframe
-        rate = f"{self.done / max(time.perf_counter() - self.t0, 1e-9):.1f}/s"
-        self.bar.update(self.task, advance=steps, rate=rate, kf=self.kf, description=label)
+    def step(self, steps: int = 1, *, keyframe: bool = False, label: str | None = None) -> None:
+        self.kf += keyframe
+        self.update(self.task, advance=steps, kf=self.kf, description=label)
 
 
 class _WarningLine(logging.Handler):
@@ -153,10 +166,6 @@ def table(title: str, rows: list[tuple], header: tuple[str, ...] | None = None) 
     stdout.print(t)
 
 
-def skipped(counts: dict[str, int]) -> str:
-    return ", ".join(f"{k}: {v}" for k, v in counts.items()) or "none"
-
-
 quiet = click.option("--quiet", is_flag=True, help="No progress bar.")
 force = click.option("--force", is_flag=True, help="Replace the output if it exists.")
 SELECTING = (sp.SelectorConfig, sp.SourceOptions, sp.StrategyOptions)  # every command that selects
@@ -171,6 +180,8 @@ def main() -> None:
     root = logging.getLogger("akfs_log")
     if not any(isinstance(h, _WarningLine) for h in root.handlers):
         root.addHandler(_WarningLine(logging.WARNING))
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _terminate)
 
 
 main.command_class = Command  # every command: typed errors as one line and an exit code
@@ -223,7 +234,7 @@ def convert(input_path: Path, out: Path, quiet: bool, **kwargs: Any) -> None:
     output, source = spec(sp.OutputOptions, kwargs, path=out), spec(sp.SourceOptions, kwargs)
     with Bar(quiet) as bar:
         d = run(input_path, output, source, bar)
-    say(f"wrote {out}: {d.frames} frames in {d.seconds:.1f} s (skipped: {skipped(d.skipped)})")
+    say(f"wrote {out}: {d.frames} frames in {d.seconds:.1f} s (skipped: {d.skipped_text})")
 
 
 @main.command()
@@ -319,27 +330,18 @@ def eval_command(inputs: tuple[Path, ...], quiet: bool, **kwargs: Any) -> None:
 def batch(inputs: tuple[str, ...], quiet: bool, **kwargs: Any) -> None:
     """Process many logs (files, folders, glob patterns), each exactly as `process` would.
     One bad log does not stop the others; the exit code is 1 if any failed."""
-    from .app.batch import plan, run_batch
+    from .app.batch import Tally, plan, run_batch
 
     how, chosen = spec(sp.BatchOptions, kwargs), strategy(kwargs)
     jobs = plan(inputs, Path(how.out_dir or "."), spec(sp.SourceOptions, kwargs), chosen, **kwargs)
-    start, frames, lines = time.perf_counter(), 0, []
+    tally = Tally(Path(how.out_dir or ".") / "manifest.jsonl")
     with Bar(quiet) as bar:
-        bar.start(f"batch ({how.engine})", len(jobs))
+        bar.begin(f"batch ({how.engine})", len(jobs))
         for r in run_batch(jobs, how):
-            lines.append(r)
-            frames += r["frames"] if r["status"] == "ok" else 0
-            bar.advance()
-            detail = f"{r['frames']} frames, {r['keyframes']} keyframes, {r['seconds']:.1f} s"
+            bar.step()
             style = {"ok": "green", "skipped": "cyan", "failed": "red"}[r["status"]]
-            line(f"{r['status']:>7} ", style, f"{r['input']}: {r.get('error') or detail}")
-    failed = [r for r in lines if r["status"] == "failed"]
-    s = max(time.perf_counter() - start, 1e-9)
-    rates = f"{len(lines) / s:.2f} logs/s, {frames / s:.1f} frames/s"
-    say(
-        f"{len(lines) - len(failed)} of {len(lines)} logs done in {s:.1f} s ({rates}); manifest: "
-        f"{Path(how.out_dir or '.') / 'manifest.jsonl'}"
-    )
-    for r in failed:
+            line(f"{r['status']:>7} ", style, tally.add(r))
+    say(tally.summary())
+    for r in tally.failed:
         line("failed: ", "bold red", f"{r['input']}: {r['error']}")
-    sys.exit(1 if failed else 0)
+    sys.exit(1 if tally.failed else 0)

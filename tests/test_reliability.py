@@ -212,3 +212,138 @@ def test_an_error_near_the_end_of_the_input_ends_the_run_instead_of_hanging(
     assert outcome == {"error": "observer failed"}
     assert time.perf_counter() - start < 30
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap"]
+
+
+# --- signals ----------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("sig, code", [("SIGTERM", 143), ("SIGINT", 130)])
+def test_a_signal_mid_run_removes_every_temp_file_and_exits_with_its_code(tmp_path, sig, code):
+    """SIGTERM (timeout, service stop, preemption) used to leave hundreds of MB of .part and
+    .convert.mcap files behind."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    out_dir = tmp_path / "out"
+    out_dir.mkdir()
+    proc = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "akfs_log",
+            "process",
+            str(seq),
+            str(out_dir / "o.mcap"),
+            "--strategy",
+            "adaptive",
+            "--quiet",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while not any(p.name.endswith(".convert.mcap") for p in out_dir.iterdir()):
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline
+        time.sleep(0.005)
+    proc.send_signal(getattr(signal, sig))
+    stdout, stderr = proc.communicate(timeout=60)
+    assert proc.returncode == code, (stdout, stderr)
+    assert "Traceback" not in stderr and len(stderr.strip().splitlines()) == 1, stderr
+    assert list(out_dir.iterdir()) == []
+
+
+def test_a_later_run_removes_the_temp_files_of_a_killed_one(tmp_path, work):
+    """kill -9 leaves temporaries behind; the next run for the same output removes them."""
+    out = tmp_path / "o.mcap"
+    dead = 2**22 + 12345  # above the default pid_max: no such process
+    stale = [
+        tmp_path / f".o.mcap.akfs-tmp-{dead}-x.part",
+        tmp_path / f".o.mcap.akfs-tmp-{dead}-y.convert.mcap",
+    ]
+    for path in stale:
+        path.write_bytes(b"left by a killed run")
+    other = tmp_path / f".other.mcap.akfs-tmp-{dead}-z.part"  # another output's: not ours
+    other.write_bytes(b"x")
+    assert run("process", work, out, "--quiet").exit_code == 0
+    assert not any(p.exists() for p in stale) and other.exists() and out.exists()
+
+
+def test_outputs_honour_the_umask(tmp_path, work):
+    old = os.umask(0o022)
+    try:
+        assert run("process", work, tmp_path / "o.mcap", "--quiet").exit_code == 0
+        assert run("export", tmp_path / "o.mcap", tmp_path / "kf", "--quiet").exit_code == 0
+        assert (
+            run("synth", tmp_path / "s", "--frames", "2", "--size", "32x24", "--quiet").exit_code
+            == 0
+        )
+    finally:
+        os.umask(old)
+    assert (tmp_path / "o.mcap").stat().st_mode & 0o777 == 0o644
+    assert (tmp_path / "kf").stat().st_mode & 0o777 == 0o755
+    assert (tmp_path / "s").stat().st_mode & 0o777 == 0o755
+
+
+# --- full disks, read-only folders ------------------------------------------------------------
+
+
+@pytest.fixture
+def small_disk(tmp_path):
+    """A 256 KiB tmpfs: a real full disk (needs root and mount(2); skipped where not
+    permitted)."""
+    import subprocess
+
+    mnt = tmp_path / "disk"
+    mnt.mkdir()
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=256k", "tmpfs", str(mnt)],
+        capture_output=True,
+        text=True,
+    )
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a small tmpfs here: {mounted.stderr.strip()}")
+    yield mnt
+    subprocess.run(["umount", str(mnt)], check=True)
+
+
+@pytest.mark.parametrize("command", ["process", "convert", "export", "synth", "batch"])
+@pytest.mark.parametrize("fault", ["full disk", "read-only folder"])
+def test_a_full_disk_or_a_read_only_folder_is_one_line_and_exit_1(
+    tmp_path, work, small_disk, command, fault
+):
+    import json
+    import subprocess
+
+    annotated = tmp_path / "ann.mcap"
+    if command == "export":
+        assert run("process", work, annotated, "--quiet").exit_code == 0
+    if fault == "read-only folder":
+        subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
+    target = small_disk / "o"
+    args = {
+        "process": ["process", work, target, "--quiet"],
+        "convert": ["convert", work, target, "--quiet"],
+        "export": ["export", annotated, target, "--quiet"],
+        "synth": ["synth", target, "--frames", "40", "--size", "160x120", "--quiet"],
+        "batch": ["batch", work, "--out-dir", target, "--workers", "1", "--quiet"],
+    }
+    result = run(*args[command])
+    text = result.output.strip()
+    assert result.exit_code == 1, text
+    assert "Traceback" not in text and "libpng" not in text
+    why = "No space left" if fault == "full disk" else "Read-only"
+    if command == "batch" and fault == "full disk":  # the log failed, the manifest says so
+        lines = (target / "manifest.jsonl").read_text().splitlines()
+        assert [json.loads(x)["status"] for x in lines] == ["failed"] and why in lines[0]
+        assert sorted(p.name for p in target.iterdir()) == ["manifest.jsonl"]
+        return
+    assert len(text.splitlines()) == 1 and text.startswith("error: "), text
+    assert why in text, text
+    assert "cannot write" in text or command == "batch", text  # batch: its --out-dir itself
+    assert sorted(p.name for p in small_disk.iterdir()) == []

@@ -263,6 +263,33 @@ def run_batch(jobs: list[Job], options: BatchOptions) -> Iterator[dict]:
             yield line
 
 
+class Tally:
+    """What a batch has done so far, in words (the CLI prints it)."""
+
+    def __init__(self, manifest: Path) -> None:
+        self.manifest, self.start = manifest, time.perf_counter()
+        self.lines: list[dict] = []
+
+    def add(self, line: dict) -> str:
+        """Counts a manifest line; returns it as ``input: what happened``."""
+        self.lines.append(line)
+        done = f"{line['frames']} frames, {line['keyframes']} keyframes, {line['seconds']:.1f} s"
+        return f"{line['input']}: {line.get('error') or done}"
+
+    @property
+    def failed(self) -> list[dict]:
+        return [r for r in self.lines if r["status"] == "failed"]
+
+    def summary(self) -> str:
+        s = max(time.perf_counter() - self.start, 1e-9)
+        frames = sum(r["frames"] for r in self.lines if r["status"] == "ok")
+        n, ok = len(self.lines), len(self.lines) - len(self.failed)
+        return (
+            f"{ok} of {n} logs done in {s:.1f} s ({n / s:.2f} logs/s, {frames / s:.1f} "
+            f"frames/s); manifest: {self.manifest}"
+        )
+
+
 def _append(manifest: Path, line: dict) -> None:
     """Appends one line; a line an interruption cut short is closed first, so it stays alone."""
     with open(manifest, "a+b") as f:

@@ -22,6 +22,10 @@ class Written:
     seconds: float
     skipped: dict[str, int]
 
+    @property
+    def skipped_text(self) -> str:
+        return ", ".join(f"{k}: {v}" for k, v in self.skipped.items()) or "none"
+
 
 def convert(
     input_path: Path,
@@ -36,7 +40,7 @@ def convert(
     check_paths({"OUT": out}, [input_path], output.force)
     stream = open_source(input_path, source or SourceOptions())
     start = time.perf_counter()
-    progress.start(f"convert: {Path(input_path).name}", stream.length())
+    progress.begin(f"convert: {Path(input_path).name}", stream.length())
     with atomic_file(out) as tmp:
         n = write_frames(
             stream,
@@ -82,7 +86,7 @@ def synth(
         motion_blur=spec.motion_blur,
     )
     start = time.perf_counter()
-    progress.start(f"synth: {spec.scene}", len(scene.times))
+    progress.begin(f"synth: {spec.scene}", len(scene.times))
     write_tum_folder(renderer, out, spec.seed, force=force, progress=progress)
     return Written(Path(out), len(scene.times), time.perf_counter() - start, {})
 

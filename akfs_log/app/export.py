@@ -38,7 +38,7 @@ def export_keyframes(
     their number."""
     annotated = Path(annotated)
     check_paths({"DIR": Path(out_dir)}, [annotated], force)
-    progress.start(f"export: {annotated.name}")
+    progress.begin(f"export: {annotated.name}")
     wanted = keyframe_log_times(annotated)
     source = open_source(annotated)
     n = 0
@@ -63,7 +63,7 @@ def export_keyframes(
             tum.add_pose(pose_line_of(rgb_t, frame.pose))  # at the image's own stamp
             camera = frame.camera
             n += 1
-            progress.advance()
+            progress.step()
         if camera is None:
             raise InputError(f"{annotated}: none of its keyframes could be read back")
         tum.finish(camera, DEPTH_FACTOR)

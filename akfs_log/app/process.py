@@ -237,7 +237,7 @@ def _select(
                 if mask is not None:  # strategies that do not warp have no mask to annotate
                     pending.append((record, encoder.submit(_mask_png, mask.copy())))
                 spool_done(wait=len(pending) > 8)
-                progress.advance(keyframe=decision.is_keyframe)
+                progress.step(keyframe=decision.is_keyframe)
             spool_done(wait=True)
     finally:
         numba.set_num_threads(threads)
@@ -565,7 +565,7 @@ def annotate(
     compression, chunk_size = output.compression, output.chunk_size
     keyframes_only = output.keyframes_only
     start = time.perf_counter()
-    progress.start(f"process: {input_path.name}", source.length())
+    progress.begin(f"process: {input_path.name}", source.length())
     from ..converters.mcap import McapSource
 
     with tempfile.TemporaryFile() as spool, atomic_file(out) as tmp_out:

@@ -89,7 +89,7 @@ def time_window(
         if end is not None and t > end:
             return
         if start is not None and t < start:
-            progress.advance()
+            progress.step()
             continue
         yield frame
 
@@ -120,10 +120,10 @@ def view(
         assert recorder is not None, "view needs a recording"
         selector, _ = build_selector(spec, lambda: open_source(input_path, source), True)
         stream = open_source(input_path, source)
-        progress.start(f"view: {Path(input_path).name}", stream.length())
+        progress.begin(f"view: {Path(input_path).name}", stream.length())
         for frame, decision in selector.decisions(time_window(stream, start, end, progress)):
             recorder.log(frame, decision, frame.source.rgb_log_time if frame.source else None)
             frames += 1
             keyframes += decision.is_keyframe
-            progress.advance(keyframe=decision.is_keyframe)
+            progress.step(keyframe=decision.is_keyframe)
     return ViewSummary(frames, keyframes, recording.where)

@@ -296,7 +296,7 @@ def evaluate_all(
     ``budget`` gives the keyframe budget and the paper's parameters for every strategy."""
     budget = budget or StrategySpec()
     rows, traces = [], {}
-    progress.start("eval")
+    progress.begin("eval")
     for seq in sequences:
         target = budget.target(len(seq.frames))
         for name in strategies:
@@ -307,5 +307,5 @@ def evaluate_all(
                     (d.frame_index, d.error, d.threshold, d.is_keyframe)
                     for d in calibrated.result.decisions
                 ]
-            progress.advance(label=f"eval {seq.name}: {name}")
+            progress.step(label=f"eval {seq.name}: {name}")
     return rows, traces

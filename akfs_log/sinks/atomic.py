@@ -13,6 +13,7 @@
 
 from __future__ import annotations
 
+import errno
 import os
 import re
 import shutil
@@ -21,8 +22,9 @@ from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..errors import ConfigError
+from ..errors import ConfigError, ProcessingError
 
+WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
 MARKER = ".akfs-log"  # in every folder akfs-log writes; its content names the command
 TEMP = ".akfs-tmp"  # in every temporary name: .<output name>.akfs-tmp-<pid>-<random><suffix>
 
@@ -129,10 +131,23 @@ def _alive(pid: int) -> bool:
     return True
 
 
+@contextmanager
+def writing(out: Path) -> Iterator[None]:
+    """A full disk, a read-only or forbidden folder while writing ``out``: a ProcessingError
+    that names ``out`` (not the temporary) and says why."""
+    try:
+        yield
+    except OSError as exc:
+        if exc.errno not in WRITE_ERRNOS:
+            raise
+        raise ProcessingError(f"cannot write {out}: {exc.strerror}") from None
+
+
 def temp_file(out: Path, suffix: str) -> Path:
     """A new empty temporary file beside ``out`` (the caller removes it); umask permissions."""
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fd, name = tempfile.mkstemp(prefix=_temp_name(out), suffix=suffix, dir=out.parent)
+    with writing(out):
+        out.parent.mkdir(parents=True, exist_ok=True)
+        fd, name = tempfile.mkstemp(prefix=_temp_name(out), suffix=suffix, dir=out.parent)
     os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
     return Path(name)
@@ -146,8 +161,9 @@ def atomic_file(out: Path) -> Iterator[Path]:
     remove_stale(out)
     tmp = temp_file(out, ".part")
     try:
-        yield tmp
-        os.replace(tmp, out)
+        with writing(out):
+            yield tmp
+            os.replace(tmp, out)
     except BaseException:
         tmp.unlink(missing_ok=True)
         raise
@@ -160,13 +176,15 @@ def atomic_dir(out: Path, force: bool = False, marker: str = "akfs-log") -> Iter
     existing ``out`` needs ``force`` and must be akfs-log's own folder."""
     out = Path(out)
     _check_existing("the output", out, force)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    remove_stale(out)
-    tmp = Path(tempfile.mkdtemp(prefix=_temp_name(out), dir=out.parent))
+    with writing(out):
+        out.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale(out)
+        tmp = Path(tempfile.mkdtemp(prefix=_temp_name(out), dir=out.parent))
     os.chmod(tmp, 0o777 & ~_umask())
     try:
-        (tmp / MARKER).write_text(marker + "\n")
-        yield tmp
+        with writing(out):
+            (tmp / MARKER).write_text(marker + "\n")
+            yield tmp
         if out.exists():
             old = Path(tempfile.mkdtemp(prefix=_temp_name(out), dir=out.parent))
             os.replace(out, old / "old")  # out is gone only once tmp is ready to take its place

@@ -189,6 +189,6 @@ def write_frames(
         for frame in frames:
             writer.write(frame)
             n += 1
-            progress.advance()
+            progress.step()
         writer.finish(metadata)
     return n

@@ -36,8 +36,12 @@ def pose_line_of(t: float | str, pose: np.ndarray) -> str:
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
-    if not cv2.imwrite(str(path), image):
-        raise ProcessingError(f"could not write {path}")
+    """Encodes in memory and writes with Python, so a full disk is an OSError (ENOSPC) like any
+    other write, not a libpng message on stderr."""
+    ok, data = cv2.imencode(".png", image)
+    if not ok:
+        raise ProcessingError(f"PNG encoding of {path.name} failed")
+    path.write_bytes(data.tobytes())
 
 
 class TumWriter:

@@ -55,7 +55,7 @@ def _write(renderer: Renderer, root: Path, seed: int, progress: Progress) -> Non
         labels.append(f"{f.index},{rgb_t},{depth_t},{item.phase},{item.dynamic_mask.mean():.6f}\n")
         first = f.timestamp_ns / 1e9 if first is None else first
         last = f.timestamp_ns / 1e9
-        progress.advance()
+        progress.step()
     if scene.ground_truth is not None:  # a real trajectory: publish its own samples
         for row in scene.ground_truth:
             tum.add_pose(pose_line(row[0], row[1:4], row[4:8]))
