@@ -6,10 +6,10 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import McapError
+from mcap.exceptions import DecoderNotFoundError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
-from mcap.stream_reader import StreamReader
+from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
@@ -18,6 +18,14 @@ from akfs_log.errors import InputError
 from .messages import normalize_schema
 from .options import SourceOptions
 from .roslike import LogReader, RosLikeSource, TopicInfo
+
+
+def damage(exc: BaseException) -> str:
+    """What went wrong reading an MCAP, in words (never empty)."""
+    if isinstance(exc, CRCValidationError):
+        what = type(exc.record).__name__.lower().replace("dataend", "data section")
+        return f"{what} CRC mismatch: expected {exc.expected:#010x}, computed {exc.actual:#010x}"
+    return str(exc) or type(exc).__name__
 
 
 class McapLog(LogReader):
@@ -34,8 +42,8 @@ class McapLog(LogReader):
             f.seek(0)
             try:
                 summary = make_reader(f).get_summary()
-            except (McapError, ValueError, EOFError, AssertionError):
-                summary = None  # a damaged end: the records are scanned instead
+            except Exception:  # a damaged end of any kind: the records are scanned
+                summary = None
         self._summary = summary
         if summary is None or summary.statistics is None:
             self._scan()  # no summary (truncated or written without one): one streaming pass
@@ -48,7 +56,7 @@ class McapLog(LogReader):
         read = 0
         try:
             with open(self.path, "rb") as f:
-                for record in StreamReader(f, skip_magic=False).records:
+                for record in StreamReader(f, skip_magic=False, validate_crcs=True).records:
                     if isinstance(record, Schema):
                         self._schemas[record.id] = record
                     elif isinstance(record, Channel):
@@ -61,9 +69,9 @@ class McapLog(LogReader):
                         c[0] += 1
                         c[1] = min(c[1], record.log_time)
                         c[2] = max(c[2], record.log_time)
-        except (McapError, ValueError, EOFError, AssertionError) as exc:
+        except Exception as exc:  # any damage ends the scan; what is lost is said
             self.truncated = (
-                f"{self.path}: the file is damaged or truncated ({exc}); {read} "
+                f"{self.path}: the file is damaged or truncated ({damage(exc)}); {read} "
                 "messages were read before the damage, the rest are lost"
             )
             if not self.allow_truncated:
@@ -107,7 +115,7 @@ class McapLog(LogReader):
             return
         with open(self.path, "rb") as f:
             if self._summary is not None:
-                reader = make_reader(f, decoder_factories=self._decoders)
+                reader = make_reader(f, decoder_factories=self._decoders, validate_crcs=True)
                 it = reader.iter_decoded_messages(topics=topics, log_time_order=True)
             else:
                 it = self._stream_decoded(f, set(topics))
@@ -115,10 +123,16 @@ class McapLog(LogReader):
                 for schema, channel, message, decoded in it:
                     name = schema.name if schema else ""
                     yield channel.topic, normalize_schema(name), message.log_time, decoded
-            except (McapError, ValueError, EOFError, AssertionError):
+            except InputError:
+                raise
+            except DecoderNotFoundError as exc:
+                raise InputError(
+                    f"{self.path}: unsupported message encoding or schema ({exc})"
+                ) from None
+            except Exception as exc:  # the reader boundary: damage of any kind
                 if not self.allow_truncated:
                     raise InputError(
-                        self.truncated or f"{self.path}: the file is damaged"
+                        self.truncated or f"{self.path}: the file is damaged ({damage(exc)})"
                     ) from None
 
     def _stream_decoded(self, f, topics: set[str]):
@@ -138,8 +152,9 @@ class McapLog(LogReader):
                             break
                     if decoder is None:
                         raise InputError(
-                            f"{self.path}: no decoder for {channel.topic} "
-                            f"({channel.message_encoding}, {schema.name if schema else '?'})"
+                            f"{self.path}: unsupported message encoding or schema on "
+                            f"{channel.topic} ({channel.message_encoding}, "
+                            f"{schema.name if schema else 'no schema'})"
                         )
                     decoders[channel.id] = decoder
                 yield schema, channel, record, decoder(record.data)

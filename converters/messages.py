@@ -14,6 +14,8 @@ import numpy as np
 from akfs_log.errors import InputError
 from akfs_log.frames import MAX_IMAGE_SIDE
 
+from .images import check_size
+
 IMAGE_SCHEMAS = {"sensor_msgs/msg/Image", "foxglove.RawImage"}
 COMPRESSED_SCHEMAS = {"sensor_msgs/msg/CompressedImage", "foxglove.CompressedImage"}
 CALIBRATION_SCHEMAS = {"sensor_msgs/msg/CameraInfo", "foxglove.CameraCalibration"}
@@ -236,12 +238,23 @@ def as_pose(schema: str, msg) -> PoseMsg:
     raise InputError(f"not a pose schema: {schema}")
 
 
+def _imdecode(data: bytes, flags: int, where: str) -> np.ndarray | None:
+    """cv2.imdecode after the header's size is checked (no image bombs); None if unreadable."""
+    import cv2
+
+    check_size(data, where)
+    try:
+        return cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
+    except cv2.error:
+        return None
+
+
 def decode_color(img: ImageMsg, where: str) -> np.ndarray:
     """HxWx3 uint8 RGB of a colour image message."""
     import cv2  # only when images are decoded: inspect does not load OpenCV
 
     if img.compressed:
-        array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_COLOR_RGB)
+        array = _imdecode(img.data, cv2.IMREAD_COLOR_RGB, where)
         if array is None:
             raise InputError(f"{where}: compressed image ({img.encoding}) cannot be decoded")
         return array
@@ -272,7 +285,7 @@ def decode_depth_units(
     import cv2  # only when images are decoded: inspect does not load OpenCV
 
     if img.compressed:
-        array = cv2.imdecode(np.frombuffer(img.data, np.uint8), cv2.IMREAD_UNCHANGED)
+        array = _imdecode(img.data, cv2.IMREAD_UNCHANGED, where)
         if array is None or array.ndim != 2 or array.dtype != np.uint16:
             raise InputError(f"{where}: compressed depth must be a 16-bit single-channel PNG")
         return array.astype(np.float32) / np.float32(depth_scale or 1000.0), array

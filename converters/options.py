@@ -38,6 +38,13 @@ class SourceOptions:
         False, "Use what is readable of a damaged MCAP instead of failing."
     )
 
+    def __post_init__(self) -> None:
+        scale = self.depth_scale
+        if scale is not None and not (isinstance(scale, int | float) and 0 < scale < float("inf")):
+            raise ConfigError(f"`depth_scale` must be a number > 0, got {scale!r}")
+        if not self.max_time_diff > 0:
+            raise ConfigError(f"`max_time_diff` must be > 0 s, got {self.max_time_diff!r}")
+
     def given(self) -> dict[str, Any]:
         """The options set to something other than their default."""
         return {

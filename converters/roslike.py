@@ -277,7 +277,19 @@ class RosLikeSource(FrameSource):
         if self.options.depth_scale:
             return self.options.depth_scale
         meta = dict(self.depth.metadata)
-        return float(meta["depth_scale"]) if "depth_scale" in meta else None
+        if "depth_scale" not in meta:
+            return None
+        try:
+            scale = float(meta["depth_scale"])
+        except ValueError:
+            scale = float("nan")
+        if not 0 < scale < float("inf"):
+            raise InputError(
+                f"{self.reader.path}: {self.depth.topic} says depth_scale="
+                f"{meta['depth_scale']!r} in its channel metadata; it must be a "
+                "number > 0 (pass `depth_scale` to override it)"
+            )
+        return scale
 
     def pairs(self) -> Iterator[tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]]:
         """``((rgb log time, rgb), (depth log time, depth))`` pairs by header stamp: nearest within

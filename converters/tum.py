@@ -12,6 +12,8 @@ from __future__ import annotations
 
 import json
 import logging
+import math
+import os
 from collections import Counter
 from collections.abc import Iterator
 from decimal import Decimal, InvalidOperation
@@ -24,6 +26,7 @@ from akfs_log.errors import InputError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_quaternions
 
 from .base import FrameSource
+from .images import check_size
 from .options import SourceOptions
 
 log = logging.getLogger(__name__)
@@ -76,11 +79,18 @@ def bonn_camera_pose(marker_pose: np.ndarray, t_m: np.ndarray | None = None) -> 
     return np.linalg.inv(BONN_T_ROS) @ marker_pose @ BONN_T_ROS @ t_m
 
 
+MAX_STAMP_S = 2**63 // 10**9 - 1  # what int64 nanoseconds hold (year 2262)
+
+
 def parse_stamp(text: str) -> int:
-    """A decimal seconds stamp as integer nanoseconds, without float rounding."""
+    """A decimal seconds stamp as integer nanoseconds, without float rounding; a ValueError for
+    anything else (``nan``, ``inf``, ``1e999999999``, negative or beyond int64 nanoseconds)."""
     try:
-        return int((Decimal(text) * 1_000_000_000).to_integral_value())
-    except InvalidOperation:
+        value = Decimal(text)
+        if not value.is_finite() or not 0 <= value <= MAX_STAMP_S:
+            raise ValueError(f"not a timestamp in 0..{MAX_STAMP_S} s: {text!r}")
+        return int((value * 1_000_000_000).to_integral_value())
+    except (InvalidOperation, ArithmeticError):
         raise ValueError(f"not a timestamp: {text!r}") from None
 
 
@@ -192,13 +202,19 @@ class PoseInterpolator:
 
 
 def _safe_path(root: Path, relative: str, where: str) -> Path:
+    """``root / relative``, refused when it leaves the dataset folder: an absolute path, ``..``,
+    or a symlink (of the file or of a folder on the way) that resolves outside it."""
+    if "\x00" in relative:
+        raise InputError(f"{where}: path {relative!r} has a NUL byte")
     rel = Path(relative)
-    if rel.is_absolute() or ".." in rel.parts:
+    path = root / rel
+    inside = Path(os.path.realpath(path)).is_relative_to(Path(os.path.realpath(root)))
+    if rel.is_absolute() or ".." in rel.parts or not inside:
         raise InputError(
             f"{where}: path {relative!r} leaves the dataset folder; only paths "
             "inside it are allowed"
         )
-    return root / rel
+    return path
 
 
 class TumSource(FrameSource):
@@ -217,6 +233,8 @@ class TumSource(FrameSource):
         self.bonn = ("rgbd_bonn" in self.root.resolve().name) if bonn is None else bonn
         self._bonn_t_m = bonn_marker_to_sensor() if self.bonn else None
         self._maps: tuple[np.ndarray, np.ndarray] | None = None
+        self._json_size: tuple[int, int] | None = None  # camera.json's width and height
+        self._camera: CameraModel | None = None
         self._camera_source, fx, fy, cx, cy, dist, scale = self._intrinsics(o.intrinsics)
         self.depth_scale = float(o.depth_scale or scale)
         self._fxy = (fx, fy, cx, cy, dist)
@@ -244,7 +262,6 @@ class TumSource(FrameSource):
             str(self.root / "groundtruth.txt"),
         )
         self._reset_skips()
-        self._camera: CameraModel | None = None
 
     def _intrinsics(self, override):
         camera_json = self.root / "camera.json"
@@ -255,17 +272,17 @@ class TumSource(FrameSource):
         if camera_json.is_file():
             try:
                 c = json.loads(camera_json.read_text())
-                return (
-                    "camera.json",
-                    float(c["fx"]),
-                    float(c["fy"]),
-                    float(c["cx"]),
-                    float(c["cy"]),
-                    c.get("distortion"),
-                    float(c.get("depth_scale", DEPTH_SCALE)),
-                )
-            except (ValueError, KeyError, TypeError) as exc:
+                dist = c.get("distortion")
+                dist = None if dist is None else tuple(float(v) for v in dist)
+                scale = float(c.get("depth_scale", DEPTH_SCALE))
+                if "width" in c or "height" in c:
+                    self._json_size = (int(c["width"]), int(c["height"]))
+                values = [float(c[k]) for k in ("fx", "fy", "cx", "cy")]
+            except (ValueError, KeyError, TypeError, OverflowError, UnicodeDecodeError) as exc:
                 raise InputError(f"{camera_json}: not a valid camera file ({exc})") from None
+            if not (math.isfinite(scale) and scale > 0):
+                raise InputError(f"{camera_json}: depth_scale must be > 0, got {scale}")
+            return ("camera.json", *values, dist, scale)
         for key, (fx, fy, cx, cy, dist) in PRESETS.items():
             if key in name:
                 return f"preset {key}", fx, fy, cx, cy, dist, DEPTH_SCALE
@@ -349,7 +366,14 @@ class TumSource(FrameSource):
     def _decode(self, data: bytes, relative: str, flags: int, where: str) -> np.ndarray:
         import cv2
 
-        image = cv2.imdecode(np.frombuffer(data, np.uint8), flags)
+        expected = self._json_size or (
+            (self._camera.width, self._camera.height) if self._camera else None
+        )
+        check_size(data, f"{where}: {relative}", expected)
+        try:
+            image = cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
+        except cv2.error:
+            image = None
         if image is None:
             raise InputError(
                 f"{where}: {relative} is not a readable PNG/JPEG (truncated or corrupt)"

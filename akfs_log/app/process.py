@@ -21,7 +21,7 @@ import json
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
-from contextlib import nullcontext
+from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import IO, Any, TypeVar
@@ -38,7 +38,8 @@ from scipy.spatial.transform import Rotation
 
 from .. import __version__
 from ..converters import FrameSource, SourceOptions, open_source
-from ..errors import ConfigError, ProcessingError
+from ..converters.mcap import damage
+from ..errors import AkfsError, ConfigError, InputError, ProcessingError
 from ..frames import Frame
 from ..jit import numba
 from ..progress import NO_PROGRESS, Progress
@@ -409,7 +410,7 @@ def _copy(
             drop_stamps.add(r.stamp_ns)
     calibration = _CalibrationStamps()
     with open(mcap_path, "rb") as f_in, open(out, "wb") as f_out:
-        reader = make_reader(f_in)
+        reader = make_reader(f_in, validate_crcs=True)
         writer = Writer(f_out, chunk_size=chunk_size, compression=COMPRESSION[compression])
         header = reader.get_header()
         writer.start(profile=header.profile, library=f"akfs-log {__version__}")
@@ -474,6 +475,32 @@ def _copyable(summary, compression: str, keyframes_only: bool) -> bool:
     )
 
 
+@contextmanager
+def reading(path: Path) -> Iterator[None]:
+    """The reader boundary of the copy pass: damage of any kind in ``path`` is an InputError
+    that says what it is (writing errors and akfs-log's own errors pass through)."""
+    try:
+        yield
+    except (AkfsError, OSError):
+        raise
+    except (
+        Exception
+    ) as exc:  # the mcap, zstd, lz4 and protobuf readers' errors, whatever their type
+        raise InputError(f"{path}: the file is damaged ({damage(exc)})") from None
+
+
+def _validate(path: Path, chunk: Any, offset: int | None) -> None:
+    """A chunk copied unchanged must be what its CRC says: a flipped byte is an input error."""
+    from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
+
+    try:
+        get_chunk_data_stream(chunk, validate_crc=True)
+    except CRCValidationError as exc:
+        raise InputError(
+            f"{path}: the chunk at byte {offset}: {damage(exc)}; the file is damaged"
+        ) from None
+
+
 def _copy_chunks(
     mcap_path: Path,
     out: Path,
@@ -514,12 +541,14 @@ def _copy_chunks(
             chunk, indexes = None, []
 
         f_in.seek(0)
-        for record in StreamReader(f_in, emit_chunks=True).records:
+        offsets = iter(sorted(i.chunk_start_offset for i in summary.chunk_indexes))
+        for record in StreamReader(f_in, emit_chunks=True, validate_crcs=True).records:
             if isinstance(record, MessageIndex):
                 indexes.append(record)
                 continue
             copy_pending()
             if isinstance(record, Chunk):
+                _validate(mcap_path, record, next(offsets, None))
                 chunk = record
             elif isinstance(record, Message):
                 writer.add_message(
@@ -609,35 +638,36 @@ def annotate(
                 metadata.update({f"param.{k}": str(v) for k, v in config.as_dict().items()})
             for k, v in (params or {}).items():
                 metadata[f"param.{k}"] = str(v)
-            with open(mcap_path, "rb") as stream:
+            with open(mcap_path, "rb") as stream, reading(mcap_path):
                 summary = make_reader(stream).get_summary()
-            if _copyable(summary, compression, keyframes_only):
-                _copy_chunks(
-                    mcap_path,
-                    tmp_out,
-                    summary,
-                    records,
-                    spool,
-                    metadata,
-                    camera_frame,
-                    world_frame,
-                    compression,
-                )
-            else:
-                _copy(
-                    mcap_path,
-                    tmp_out,
-                    records,
-                    spool,
-                    metadata,
-                    keyframes_only,
-                    image_topics,
-                    calibration_topic,
-                    camera_frame,
-                    world_frame,
-                    compression,
-                    chunk_size,
-                )
+            with reading(mcap_path):
+                if _copyable(summary, compression, keyframes_only):
+                    _copy_chunks(
+                        mcap_path,
+                        tmp_out,
+                        summary,
+                        records,
+                        spool,
+                        metadata,
+                        camera_frame,
+                        world_frame,
+                        compression,
+                    )
+                else:
+                    _copy(
+                        mcap_path,
+                        tmp_out,
+                        records,
+                        spool,
+                        metadata,
+                        keyframes_only,
+                        image_topics,
+                        calibration_topic,
+                        camera_frame,
+                        world_frame,
+                        compression,
+                        chunk_size,
+                    )
             seconds = time.perf_counter() - start
             result = ProcessSummary(
                 str(input_path),

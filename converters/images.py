@@ -1,0 +1,56 @@
+"""Image sizes from their headers (PNG IHDR, JPEG SOF), read before anything is decoded, so an
+image "bomb" (a small file declaring a huge image) is refused before it costs memory."""
+
+from __future__ import annotations
+
+import struct
+
+from akfs_log.errors import InputError
+from akfs_log.frames import MAX_IMAGE_SIDE
+
+PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
+
+
+def header_size(data: bytes) -> tuple[int, int] | None:
+    """``(width, height)`` a PNG or JPEG declares, or None when the bytes are neither (or the
+    header is cut short)."""
+    if data.startswith(PNG_MAGIC):
+        if len(data) < 24 or data[12:16] != b"IHDR":
+            return None
+        width, height = struct.unpack(">II", data[16:24])
+        return int(width), int(height)
+    if data.startswith(b"\xff\xd8"):
+        i = 2
+        while i + 9 <= len(data):
+            if data[i] != 0xFF:
+                return None
+            marker = data[i + 1]
+            if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
+                i += 2
+                continue
+            (length,) = struct.unpack(">H", data[i + 2 : i + 4])
+            if marker in _SOF:
+                height, width = struct.unpack(">HH", data[i + 5 : i + 9])
+                return int(width), int(height)
+            i += 2 + length
+    return None
+
+
+def check_size(data: bytes, where: str, expected: tuple[int, int] | None = None) -> None:
+    """Refuses an image whose header declares more than :data:`MAX_IMAGE_SIDE` pixels a side,
+    or a size other than ``expected`` (width, height), before it is decoded."""
+    size = header_size(data)
+    if size is None:
+        return  # not PNG/JPEG, or unreadable: the decoder reports it
+    width, height = size
+    if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
+        raise InputError(
+            f"{where}: the image declares {width}x{height} pixels (at most "
+            f"{MAX_IMAGE_SIDE} a side); refusing to decode it"
+        )
+    if expected is not None and (width, height) != expected:
+        raise InputError(
+            f"{where}: the image is {width}x{height} but the camera model says "
+            f"{expected[0]}x{expected[1]}"
+        )

@@ -1,0 +1,192 @@
+"""A seeded mutation fuzzer over a small MCAP and a small TUM folder.
+
+Each mutant goes through ``inspect`` and ``process``. Each run must end with exit 0, 1 or 2
+within a timeout, print no traceback and no "unexpected" (an exception nobody mapped), leave no
+file behind when it fails, and an exit-0 output must read back with every CRC checked.
+
+The default run takes ``FUZZ_DEFAULT`` mutants (under a minute); ``pytest -m fuzz -s`` takes
+``FUZZ_FULL`` and prints the counts.
+"""
+
+import collections
+import random
+import shutil
+import signal
+import time
+
+import pytest
+from click.testing import CliRunner
+from mcap.reader import make_reader
+
+from akfs_log.cli import main
+
+FUZZ_DEFAULT, FUZZ_FULL = 150, 1000
+TIMEOUT_S = 60
+SEED = 20261214
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+@pytest.fixture(scope="module")
+def corpus(tmp_path_factory):
+    """A 24-frame 80x60 scene as a TUM folder and as MCAPs (zstd and uncompressed chunks, both
+    several chunks long)."""
+    root = tmp_path_factory.mktemp("corpus")
+    tum = root / "tum"
+    assert run("synth", tum, "--frames", "24", "--size", "80x60", "--quiet").exit_code == 0
+    mcaps = []
+    for compression in ("zstd", "none"):
+        path = root / f"{compression}.mcap"
+        result = run(
+            "convert", tum, path, "--compression", compression, "--chunk-size", "32768", "--quiet"
+        )
+        assert result.exit_code == 0, result.output
+        with open(path, "rb") as f:
+            summary = make_reader(f).get_summary()
+        assert len(summary.chunk_indexes) >= 3 and path.stat().st_size <= 2 << 20
+        mcaps.append(
+            (
+                path,
+                sorted(
+                    (i.chunk_start_offset, i.chunk_start_offset + i.chunk_length)
+                    for i in summary.chunk_indexes
+                ),
+            )
+        )
+    return tum, mcaps
+
+
+def mutate_bytes(
+    data: bytes, rng: random.Random, chunks: list[tuple[int, int]]
+) -> tuple[str, bytes]:
+    data = bytearray(data)
+    kind = rng.choice(["flip", "truncate", "insert", "duplicate", "zero", "chunk"])
+    i = rng.randrange(len(data))
+    n = rng.randint(1, 64)
+    if kind == "flip":
+        for k in rng.sample(range(len(data)), rng.randint(1, 8)):
+            data[k] ^= 1 << rng.randrange(8)
+    elif kind == "truncate":
+        del data[i:]
+    elif kind == "insert":
+        data[i:i] = bytes(rng.randrange(256) for _ in range(n))
+    elif kind == "duplicate":
+        data[i:i] = data[i : i + n]
+    elif kind == "zero":
+        data[i : i + n] = bytes(len(data[i : i + n]))
+    else:  # a whole chunk again, right after itself
+        start, end = rng.choice(chunks)
+        data[end:end] = data[start:end]
+    return kind, bytes(data)
+
+
+def mutate_folder(tum, target, rng: random.Random) -> str:
+    shutil.copytree(tum, target)
+    name = rng.choice(["rgb.txt", "depth.txt", "groundtruth.txt", "camera.json", "png"])
+    if name == "png":
+        path = rng.choice(sorted((target / rng.choice(["rgb", "depth"])).iterdir()))
+    else:
+        path = target / name
+    data = path.read_bytes()
+    if name != "png" and rng.random() < 0.5:  # text-aware: swap in a nasty token
+        tokens = data.split(b" ")
+        if tokens:
+            k = rng.randrange(len(tokens))
+            tokens[k] = rng.choice(
+                [
+                    b"nan",
+                    b"inf",
+                    b"-1",
+                    b"1e999999999",
+                    b"0",
+                    b"abc",
+                    b"",
+                    b'"x"',
+                    b'[1, "x"]',
+                    b"99999999999999999999",
+                    b"\x00",
+                ]
+            )
+            path.write_bytes(b" ".join(tokens))
+            return f"{name}: token"
+    kind, mutated = mutate_bytes(data, rng, [(0, len(data))])
+    path.write_bytes(mutated)
+    return f"{name}: {kind}"
+
+
+class HungError(Exception):
+    pass
+
+
+def checked_run(args, out_dir):
+    """One run with a timeout; returns (exit code, output text, hung)."""
+    hung = []
+
+    def alarm(*_):
+        hung.append(True)
+        raise HungError
+
+    old = signal.signal(signal.SIGALRM, alarm)
+    signal.alarm(TIMEOUT_S)
+    try:
+        result = run(*args)
+    finally:
+        signal.alarm(0)
+        signal.signal(signal.SIGALRM, old)
+    return result.exit_code, result.output, bool(hung)
+
+
+def fuzz(corpus, tmp_path, count: int) -> collections.Counter:
+    tum, mcaps = corpus
+    rng = random.Random(SEED)
+    counts: collections.Counter = collections.Counter()
+    problems = []
+    for k in range(count):
+        case = tmp_path / f"m{k}"
+        case.mkdir()
+        if k % 3 == 2:
+            what = mutate_folder(tum, case / "seq", rng)
+            inp = case / "seq"
+        else:
+            source, chunks = mcaps[k % 3]
+            kind, data = mutate_bytes(source.read_bytes(), rng, chunks)
+            what, inp = f"mcap: {kind}", case / "in.mcap"
+            inp.write_bytes(data)
+        out_dir = case / "out"
+        out_dir.mkdir()
+        for command in ("inspect", "process"):
+            args = [command, inp] + (
+                [out_dir / "o.mcap", "--quiet"] if command == "process" else []
+            )
+            code, text, hung = checked_run(args, out_dir)
+            counts[f"{command} exit {code}"] += 1
+            if hung or code not in (0, 1, 2) or "Traceback" in text or "unexpected" in text:
+                problems.append((k, what, command, code, hung, text.strip()[-300:]))
+            elif code != 0 and list(out_dir.iterdir()):
+                problems.append((k, what, command, code, "left files", list(out_dir.iterdir())))
+            elif command == "process" and code == 0:
+                with open(out_dir / "o.mcap", "rb") as f:  # every CRC checked
+                    for _ in make_reader(f, validate_crcs=True).iter_messages():
+                        pass
+        shutil.rmtree(case)
+    assert not problems, "\n".join(map(str, problems[:10]))
+    return counts
+
+
+def test_fuzz_default(corpus, tmp_path):
+    start = time.perf_counter()
+    counts = fuzz(corpus, tmp_path, FUZZ_DEFAULT)
+    assert sum(counts.values()) == 2 * FUZZ_DEFAULT
+    print(f"{FUZZ_DEFAULT} mutants in {time.perf_counter() - start:.0f} s: {dict(counts)}")
+
+
+@pytest.mark.fuzz
+def test_fuzz_full(corpus, tmp_path):
+    start = time.perf_counter()
+    counts = fuzz(corpus, tmp_path, FUZZ_FULL)
+    print(
+        f"\n{FUZZ_FULL} mutants in {time.perf_counter() - start:.0f} s: {dict(counts)}; "
+        "0 tracebacks, 0 hangs, 0 outputs failing CRC validation, 0 files left behind"
+    )
