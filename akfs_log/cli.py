@@ -27,6 +27,7 @@ from rich.text import Text
 
 from . import __version__
 from .app import specs as sp
+from .app.stderr import without_native_noise
 from .errors import AkfsError
 from .progress import Progress
 
@@ -110,7 +111,8 @@ class Command(click.Command):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
-            return super().invoke(ctx)
+            with without_native_noise():  # no libpng lines beside ours
+                return super().invoke(ctx)
         except (SystemExit, click.exceptions.Exit, click.ClickException):
             raise
         except BaseException as exc:

@@ -347,3 +347,68 @@ def test_a_full_disk_or_a_read_only_folder_is_one_line_and_exit_1(
     assert why in text, text
     assert "cannot write" in text or command == "batch", text  # batch: its --out-dir itself
     assert sorted(p.name for p in small_disk.iterdir()) == []
+
+
+def test_native_library_noise_does_not_reach_the_user(tmp_path):
+    """libpng used to print its own 'libpng error:' line before ours."""
+    import subprocess
+    import sys
+
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    png = sorted((seq / "rgb").iterdir())[10]
+    data = bytearray(png.read_bytes())
+    data[300] ^= 0xFF  # inside the image data: libpng complains about it
+    png.write_bytes(bytes(data))
+    result = subprocess.run([sys.executable, "-m", "akfs_log", "process", str(seq),
+                             str(tmp_path / "o.mcap"), "--quiet"], capture_output=True, text=True,
+                            timeout=120)
+    assert result.returncode == 2
+    assert result.stderr.splitlines() == [
+        f"error: {seq / 'rgb.txt'}: rgb/{png.name} is not a readable PNG/JPEG (truncated or "
+        "corrupt)"]
+
+
+def test_the_noise_filter_passes_everything_else_through_as_it_comes():
+    from akfs_log.app.stderr import _keep
+
+    r, w = os.pipe()
+    pending = _keep(b"frame 3/10\r", w, b"")  # a progress bar's partial line goes at once
+    pending = _keep(b"libpng warning: iCCP: known incorrect sRGB profile\nlib", w, pending)
+    assert pending == b"lib"  # may still be libpng: held
+    pending = _keep(b"rary ok\nlibpng error: IDAT: CRC error\nend", w, pending)
+    assert pending == b""
+    os.close(w)
+    with os.fdopen(r, "rb") as f:
+        assert f.read() == b"frame 3/10\rlibrary ok\nend"
+
+
+@pytest.mark.parametrize("how", [["--compression", "lz4"], ["--keyframes-only"], ["again"]])
+def test_channels_without_messages_are_kept_on_every_copy_path(tmp_path, work, how):
+    """OUTPUT.md promises every channel: the message-by-message copy used to drop the empty ones."""
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    inp = tmp_path / "with-empty.mcap"  # the log plus a channel that never got a message
+    with open(work, "rb") as f_in, open(inp, "wb") as f_out:
+        reader = make_reader(f_in)
+        writer = Writer(f_out)
+        writer.start("", "test")
+        ids = {}
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            if channel.id not in ids:
+                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
+                                                          sid, dict(channel.metadata))
+            writer.add_message(ids[channel.id], message.log_time, message.data,
+                               message.publish_time)
+        writer.register_channel("/robot/bumper", "json", 0, {"note": "no messages"})
+        writer.finish()
+    out = tmp_path / "o.mcap"
+    if how == ["again"]:  # re-processing an annotated output rewrites it message by message
+        assert run("process", inp, tmp_path / "first.mcap", "--quiet").exit_code == 0
+        inp, how = tmp_path / "first.mcap", []
+    assert run("process", inp, out, *how, "--quiet").exit_code == 0
+    with open(out, "rb") as f:
+        topics = {c.topic: c for c in make_reader(f).get_summary().channels.values()}
+    assert topics["/robot/bumper"].metadata == {"note": "no messages"}

@@ -416,6 +416,19 @@ def _copy(
         writer.start(profile=header.profile, library=f"akfs-log {__version__}")
         schema_ids: dict[int, int] = {}
         channel_ids: dict[int, int] = {}
+
+        def register(schema: Any, channel: Any) -> None:
+            sid = 0
+            if schema is not None:
+                if schema.id not in schema_ids:
+                    schema_ids[schema.id] = writer.register_schema(
+                        schema.name, schema.encoding, schema.data
+                    )
+                sid = schema_ids[schema.id]
+            channel_ids[channel.id] = writer.register_channel(
+                channel.topic, channel.message_encoding, sid, dict(channel.metadata)
+            )
+
         annotator = _Annotator(writer, records, spool, camera_frame, world_frame)
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             if channel.topic.startswith(ann.TOPIC_PREFIX):
@@ -429,16 +442,7 @@ def _copy(
                     if stamp in drop_stamps and stamp not in keep_stamps:
                         continue
             if channel.id not in channel_ids:
-                sid = 0
-                if schema is not None:
-                    if schema.id not in schema_ids:
-                        schema_ids[schema.id] = writer.register_schema(
-                            schema.name, schema.encoding, schema.data
-                        )
-                    sid = schema_ids[schema.id]
-                channel_ids[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, sid, dict(channel.metadata)
-                )
+                register(schema, channel)
             writer.add_message(
                 channel_ids[channel.id],
                 message.log_time,
@@ -446,6 +450,11 @@ def _copy(
                 message.publish_time,
                 message.sequence,
             )
+        summary = reader.get_summary()  # channels that had no message: kept all the same
+        schemas, channels = (summary.schemas, summary.channels) if summary else ({}, {})
+        for channel in channels.values():
+            if channel.id not in channel_ids and not channel.topic.startswith(ann.TOPIC_PREFIX):
+                register(schemas.get(channel.schema_id), channel)
         annotator.until(None)
         for record in reader.iter_metadata():
             if record.name != ann.METADATA_NAME:
