@@ -1,9 +1,6 @@
 """The ``akfs-log`` command line: parse options, build specs, call :mod:`akfs_log.app`, render.
-
-The only place that prints and turns errors into exit codes: 0 success, 1 processing failure,
-2 bad usage or bad input. Every option is generated from a spec field (its default and help live
-there, once); a library error names a field in backquotes, which is shown here as its flag.
-"""
+The only place that prints and sets exit codes (0 done, 1 processing failure, 2 bad usage or
+input). Options come from spec fields; a `field` in a library message is shown as its flag."""
 
 from __future__ import annotations
 
@@ -28,7 +25,7 @@ from rich.text import Text
 from . import __version__
 from .app import specs as sp
 from .app.stderr import without_native_noise
-from .errors import AkfsError
+from .errors import AkfsError, Terminated
 from .progress import Progress
 
 console, stdout = Console(stderr=True), Console()
@@ -90,10 +87,6 @@ def user_text(message: str) -> str:
     return re.sub(r"`(\w+)`", lambda m: table.get(m.group(1), m.group(0)), message)
 
 
-class Terminated(BaseException):
-    """SIGTERM (a timeout, a service stop, a preemption): unwinds like Ctrl-C, temp files go."""
-
-
 def failure(exc: BaseException) -> tuple[str, int]:
     """The one line and the exit code of what ended a command: akfs-log's typed errors their own
     code, an OS error 1, Ctrl-C 130, SIGTERM 143; anything else is a bug (exit 1)."""
@@ -121,10 +114,6 @@ class Command(click.Command):
             text, code = failure(exc)
             line("error: ", "bold red", text)  # one line, never wrapped; text, not markup
             ctx.exit(code)
-
-
-def _terminate(signum: int, frame: object) -> None:
-    raise Terminated
 
 
 def line(head: str, style: str, text: str = "") -> None:
@@ -183,10 +172,22 @@ def main() -> None:
     if not any(isinstance(h, _WarningLine) for h in root.handlers):
         root.addHandler(_WarningLine(logging.WARNING))
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _terminate)
+        signal.signal(signal.SIGTERM, Terminated.handler)
 
 
 main.command_class = Command  # every command: typed errors as one line and an exit code
+
+
+def entry() -> None:
+    """The console script: ``main``, and after a signal (cleanup done, the line printed) an
+    immediate exit, so no native thread still finishing a frame meets interpreter shutdown."""
+    try:
+        main()
+    except SystemExit as exc:
+        if exc.code in (130, 143):
+            sys.stdout.flush(), sys.stderr.flush()
+            os._exit(exc.code)
+        raise
 
 
 @main.command()
@@ -201,11 +202,7 @@ def demo(sample: Path | None, out_dir: Path, quiet: bool, **kwargs: Any) -> None
     with Bar(quiet) as bar:
         s = run(out_dir, sample, sp.StrategySpec(config=spec(sp.SelectorConfig, kwargs)), bar)
     table(f"akfs-log process {s.input}", s.describe())
-    say(
-        f"next: open {s.output} in Foxglove, or `rerun mcap convert {s.output} -o demo.rrd`; "
-        f"export the keyframes with `akfs-log export {s.output} keyframes/`; summary in "
-        f"{out_dir / 'summary.json'}"
-    )
+    say(f"next: open {s.output} in Foxglove or Rerun, or `akfs-log export {s.output} DIR`")
 
 
 @main.command()

@@ -29,3 +29,13 @@ class ProcessingError(AkfsError, RuntimeError):
     """Valid input could not be processed (a failure of the run, not of the user)."""
 
     exit_code = 1
+
+
+class Terminated(BaseException):
+    """SIGTERM (a timeout, a service stop, a preemption): unwinds like Ctrl-C, so every
+    temporary file is removed on the way; the CLI exits 143."""
+
+    @classmethod
+    def handler(cls, signum: int, frame: object) -> None:
+        """The SIGTERM handler that raises it."""
+        raise cls

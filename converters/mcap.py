@@ -134,6 +134,7 @@ class McapLog(LogReader):
                     raise InputError(
                         self.truncated or f"{self.path}: the file is damaged ({damage(exc)})"
                     ) from None
+                self.truncated = self.truncated or f"{self.path}: damaged ({damage(exc)})"
 
     def _stream_decoded(self, f, topics: set[str]):
         """Decoded messages of a file without a summary, in file order (up to any damage)."""

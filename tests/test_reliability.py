@@ -360,13 +360,25 @@ def test_native_library_noise_does_not_reach_the_user(tmp_path):
     data = bytearray(png.read_bytes())
     data[300] ^= 0xFF  # inside the image data: libpng complains about it
     png.write_bytes(bytes(data))
-    result = subprocess.run([sys.executable, "-m", "akfs_log", "process", str(seq),
-                             str(tmp_path / "o.mcap"), "--quiet"], capture_output=True, text=True,
-                            timeout=120)
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "akfs_log",
+            "process",
+            str(seq),
+            str(tmp_path / "o.mcap"),
+            "--quiet",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
     assert result.returncode == 2
     assert result.stderr.splitlines() == [
         f"error: {seq / 'rgb.txt'}: rgb/{png.name} is not a readable PNG/JPEG (truncated or "
-        "corrupt)"]
+        "corrupt)"
+    ]
 
 
 def test_the_noise_filter_passes_everything_else_through_as_it_comes():
@@ -398,10 +410,12 @@ def test_channels_without_messages_are_kept_on_every_copy_path(tmp_path, work, h
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             if channel.id not in ids:
                 sid = writer.register_schema(schema.name, schema.encoding, schema.data)
-                ids[channel.id] = writer.register_channel(channel.topic, channel.message_encoding,
-                                                          sid, dict(channel.metadata))
-            writer.add_message(ids[channel.id], message.log_time, message.data,
-                               message.publish_time)
+                ids[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, sid, dict(channel.metadata)
+                )
+            writer.add_message(
+                ids[channel.id], message.log_time, message.data, message.publish_time
+            )
         writer.register_channel("/robot/bumper", "json", 0, {"note": "no messages"})
         writer.finish()
     out = tmp_path / "o.mcap"
@@ -412,3 +426,86 @@ def test_channels_without_messages_are_kept_on_every_copy_path(tmp_path, work, h
     with open(out, "rb") as f:
         topics = {c.topic: c for c in make_reader(f).get_summary().channels.values()}
     assert topics["/robot/bumper"].metadata == {"note": "no messages"}
+
+
+# --- damaged input ------------------------------------------------------------------------------
+
+
+def rewrite(src, dst, change=lambda channel: channel.message_encoding, compression="zstd"):
+    """``src`` re-written by mcap's own Writer, a channel's message encoding chosen by
+    ``change(channel)``."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    kind = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression]
+    with open(src, "rb") as f_in, open(dst, "wb") as f_out:
+        writer = Writer(f_out, compression=kind, chunk_size=1 << 16)
+        writer.start("", "test")
+        ids = {}
+        for schema, channel, message in make_reader(f_in).iter_messages(log_time_order=True):
+            if channel.id not in ids:
+                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.id] = writer.register_channel(
+                    channel.topic, change(channel), sid, dict(channel.metadata)
+                )
+            writer.add_message(
+                ids[channel.id], message.log_time, message.data, message.publish_time
+            )
+        writer.finish()
+    return dst
+
+
+def test_a_flipped_byte_in_an_uncompressed_chunk_is_caught_by_its_crc(tmp_path, work):
+    """It used to pass with exit 0, the damaged chunk copied into the output unchanged."""
+    from mcap.reader import make_reader
+
+    plain = rewrite(work, tmp_path / "plain.mcap", compression="none")
+    with open(plain, "rb") as f:
+        chunks = sorted(
+            make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
+        )
+    target = chunks[len(chunks) // 2]
+    data = bytearray(plain.read_bytes())
+    data[target.chunk_start_offset + target.chunk_length - 100] ^= 0x01  # inside the records
+    plain.write_bytes(bytes(data))
+    out = tmp_path / "out.mcap"
+    refused(run("process", plain, out, "--quiet"), "CRC mismatch", "damaged")
+    assert not out.exists()
+
+
+def test_allow_truncated_salvages_what_is_readable_and_says_what_was_lost(tmp_path, work):
+    import json
+
+    from mcap.reader import make_reader
+
+    cut = tmp_path / "cut.mcap"
+    data = work.read_bytes()
+    cut.write_bytes(data[: int(len(data) * 0.9)])
+    out, summary = tmp_path / "out.mcap", tmp_path / "s.json"
+    refused(
+        run("process", cut, out, "--quiet"), "truncated", "messages were read", "--allow-truncated"
+    )
+    result = run("process", cut, out, "--allow-truncated", "--summary", summary, "--quiet")
+    assert result.exit_code == 0, result.output
+    data = json.loads(summary.read_text())
+    assert 0 < data["frames"] < 120 and "the rest is lost" in data["salvaged"]
+    with open(out, "rb") as f:  # a whole, indexed file with every CRC right
+        reader = make_reader(f, validate_crcs=True)
+        counts = reader.get_summary().statistics.channel_message_counts
+        meta = {m.name: m.metadata for m in reader.iter_metadata()}["akfs"]
+        assert sum(1 for _ in reader.iter_messages()) == sum(counts.values())
+    assert meta["salvaged"] == data["salvaged"] and meta["frames"] == str(data["frames"])
+
+
+def test_an_mcap_of_only_its_magic_and_an_unknown_encoding_are_one_line(tmp_path, work):
+    magic = tmp_path / "magic.mcap"
+    magic.write_bytes(b"\x89MCAP0\r\n")
+    for command in ("inspect", "process"):
+        args = [magic] if command == "inspect" else [magic, tmp_path / "o.mcap", "--quiet"]
+        refused(run(command, *args), "magic.mcap")
+    odd = rewrite(
+        work,
+        tmp_path / "odd.mcap",
+        lambda ch: "flatbuffer" if ch.topic == "/camera/rgb" else ch.message_encoding,
+    )
+    refused(run("inspect", odd), "unsupported", "flatbuffer")

@@ -97,6 +97,7 @@ class ProcessSummary:
     keyframes_only: bool
     keyframe_indices: list[int] = field(default_factory=list)
     keyframe_timestamps_ns: list[int] = field(default_factory=list)
+    salvaged: str | None = None  # with allow_truncated: what could be copied of a damaged input
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -111,7 +112,7 @@ class ProcessSummary:
             ("skipped", skipped),
             ("wall time", f"{self.wall_seconds:.2f} s ({self.frames_per_second:.1f} frames/s)"),
             ("sizes", sizes + (" (keyframes only)" if self.keyframes_only else "")),
-        ]  # fmt: skip
+        ] + ([("salvaged", self.salvaged)] if self.salvaged else [])  # fmt: skip
 
 
 def _bytes(n: float) -> str:
@@ -396,6 +397,7 @@ def _copy(
     world_frame: str,
     compression: str,
     chunk_size: int,
+    salvage: bool = False,
 ) -> None:
     keep = set()  # (topic, log time) of the image messages of keyframes
     drop_stamps = set()
@@ -410,7 +412,7 @@ def _copy(
             drop_stamps.add(r.stamp_ns)
     calibration = _CalibrationStamps()
     with open(mcap_path, "rb") as f_in, open(out, "wb") as f_out:
-        reader = make_reader(f_in, validate_crcs=True)
+        reader: Any = _Salvaged(f_in) if salvage else make_reader(f_in, validate_crcs=True)
         writer = Writer(f_out, chunk_size=chunk_size, compression=COMPRESSION[compression])
         header = reader.get_header()
         writer.start(profile=header.profile, library=f"akfs-log {__version__}")
@@ -456,6 +458,8 @@ def _copy(
             if channel.id not in channel_ids and not channel.topic.startswith(ann.TOPIC_PREFIX):
                 register(schemas.get(channel.schema_id), channel)
         annotator.until(None)
+        if salvage:
+            metadata["salvaged"] = reader.lost or "the whole file was readable"
         for record in reader.iter_metadata():
             if record.name != ann.METADATA_NAME:
                 writer.add_metadata(record.name, dict(record.metadata))
@@ -463,6 +467,60 @@ def _copy(
             writer.add_attachment(att.create_time, att.log_time, att.name, att.media_type, att.data)
         writer.add_metadata(ann.METADATA_NAME, metadata)
         writer.finish()
+
+
+class _Salvaged:
+    """The readable part of a damaged MCAP (no usable summary), streamed in file order up to
+    the damage, as ``mcap recover`` does; quacks like the reader ``_copy`` uses."""
+
+    def __init__(self, stream: IO[bytes]) -> None:
+        from mcap.records import Header
+        from mcap.stream_reader import StreamReader
+
+        self._stream = stream
+        self.lost: str | None = None
+        self.schemas: dict[int, Any] = {}
+        self.channels: dict[int, Any] = {}
+        self._metadata: list[Any] = []
+        self._attachments: list[Any] = []
+        stream.seek(0)
+        first = next(iter(StreamReader(stream).records))
+        self._header = first if isinstance(first, Header) else None
+
+    def get_header(self) -> Any:
+        return self._header
+
+    def get_summary(self) -> Any:
+        return self  # the schemas and channels seen
+
+    def iter_messages(self, log_time_order: bool = True) -> Iterator[tuple[Any, Any, Any]]:
+        from mcap.records import Attachment, Channel, Message, Metadata, Schema
+        from mcap.stream_reader import StreamReader
+
+        self._stream.seek(0)
+        read = 0
+        try:
+            for record in StreamReader(self._stream, validate_crcs=True).records:
+                if isinstance(record, Schema):
+                    self.schemas[record.id] = record
+                elif isinstance(record, Channel):
+                    self.channels[record.id] = record
+                elif isinstance(record, Metadata):
+                    self._metadata.append(record)
+                elif isinstance(record, Attachment):
+                    self._attachments.append(record)
+                elif isinstance(record, Message) and record.channel_id in self.channels:
+                    channel = self.channels[record.channel_id]
+                    read += 1
+                    yield self.schemas.get(channel.schema_id), channel, record
+        except Exception as exc:  # the damage: everything after it is lost
+            self.lost = f"{read} messages copied; the rest is lost ({damage(exc)})"
+
+    def iter_metadata(self) -> Iterator[Any]:
+        return iter(self._metadata)
+
+    def iter_attachments(self) -> Iterator[Any]:
+        return iter(self._attachments)
 
 
 _MCAP_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}
@@ -647,8 +705,9 @@ def annotate(
                 metadata.update({f"param.{k}": str(v) for k, v in config.as_dict().items()})
             for k, v in (params or {}).items():
                 metadata[f"param.{k}"] = str(v)
+            salvage = isinstance(source, McapSource) and source.log.truncated is not None
             with open(mcap_path, "rb") as stream, reading(mcap_path):
-                summary = make_reader(stream).get_summary()
+                summary = None if salvage else make_reader(stream).get_summary()
             with reading(mcap_path):
                 if _copyable(summary, compression, keyframes_only):
                     _copy_chunks(
@@ -676,6 +735,7 @@ def annotate(
                         world_frame,
                         compression,
                         chunk_size,
+                        salvage,
                     )
             seconds = time.perf_counter() - start
             result = ProcessSummary(
@@ -693,6 +753,7 @@ def annotate(
                 keyframes_only,
                 [d.frame_index for d in keyframes],
                 [d.timestamp_ns for d in keyframes],
+                metadata.get("salvaged"),
             )
             if before_rename is not None:
                 before_rename(tmp_out, result)

@@ -14,6 +14,7 @@
 from __future__ import annotations
 
 import errno
+import glob
 import os
 import re
 import shutil
@@ -165,8 +166,16 @@ def atomic_file(out: Path) -> Iterator[Path]:
             yield tmp
             os.replace(tmp, out)
     except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+        remove_own(out)  # this one, and any other this run made for out (a signal may come
+        raise  # between a temporary's creation and the code that would remove it)
+
+
+def remove_own(out: Path) -> None:
+    """Removes every temporary this process made for ``out``."""
+    for entry in Path(out).parent.glob(glob.escape(_temp_name(Path(out))) + "*"):
+        shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(
+            missing_ok=True
+        )
 
 
 @contextmanager
