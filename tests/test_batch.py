@@ -1,6 +1,7 @@
 """batch: local and Ray engines give what sequential process runs give; failures and resume."""
 
 import json
+import shutil
 from pathlib import Path
 
 import pytest
@@ -143,3 +144,55 @@ def test_resume_processes_only_what_is_missing(tmp_path, logs):
 def test_outputs_never_overwrite_inputs(tmp_path, logs):
     result = run("batch", logs / "ros0.mcap", "--out-dir", logs, "--quiet")
     assert result.exit_code == 2 and "overwrite an input" in result.output
+
+
+def test_workers_exit_when_the_driver_is_killed(tmp_path):
+    """kill -9 of the driver used to leave its local workers running (re-parented, idle, ~240 MB
+    each); they now watch their parent and exit."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from akfs_log.samples import sample_path
+
+    for i in range(4):
+        shutil.copytree(sample_path(), tmp_path / "logs" / f"seq{i}")
+    driver = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "akfs_log",
+            "batch",
+            str(tmp_path / "logs"),
+            "--out-dir",
+            str(tmp_path / "out"),
+            "--workers",
+            "2",
+            "--quiet",
+        ],
+        stdout=subprocess.DEVNULL,
+        stderr=subprocess.DEVNULL,
+    )
+
+    def children():
+        found = subprocess.run(["pgrep", "-P", str(driver.pid)], capture_output=True, text=True)
+        return [int(p) for p in found.stdout.split()]
+
+    deadline = time.monotonic() + 60
+    while len(children()) < 3:  # the resource tracker and two workers
+        assert driver.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    workers = children()
+    driver.send_signal(signal.SIGKILL)
+    driver.wait()
+    deadline = time.monotonic() + 15
+    alive = workers
+    while alive and time.monotonic() < deadline:
+        time.sleep(0.1)
+        alive = [
+            p
+            for p in workers
+            if Path(f"/proc/{p}").exists() and Path(f"/proc/{p}/stat").read_text().split()[2] != "Z"
+        ]
+    assert not alive, f"workers still running after the driver died: {alive}"

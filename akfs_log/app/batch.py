@@ -20,7 +20,7 @@ from typing import Any
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
 from ..errors import ConfigError, InputError
 from ..selection.registry import StrategySpec
-from ..sinks.atomic import check_paths
+from ..sinks.atomic import check_paths, pid_alive
 from .specs import BatchOptions, OutputOptions
 
 
@@ -160,11 +160,34 @@ def resumable(job: Job, previous: dict | None) -> bool:
     )
 
 
-def _worker_init(threads: int) -> None:
-    """Each local worker gets its share of the cores for numba's parallel loops."""
+def _worker_init(threads: int, driver: int) -> None:
+    """Each local worker gets its share of the cores for numba's parallel loops, and exits as
+    soon as the driver is gone (kill -9 of the driver used to leave workers running)."""
+    import threading
+
     from ..jit import numba
 
     numba.set_num_threads(max(1, threads))
+    threading.Thread(target=_exit_with, args=(driver,), name="akfs-watch", daemon=True).start()
+
+
+def _exit_with(driver: int, every_s: float = 0.5, parent: bool = True) -> None:
+    """Ends this process (its temporaries are left for the next run to remove) once ``driver``
+    is no longer its parent (``parent=False``: no longer alive at all)."""
+    while os.getppid() == driver if parent else pid_alive(driver):
+        time.sleep(every_s)
+    os._exit(1)
+
+
+def _ray_task(job: Job, driver: int | None) -> dict:
+    """A Ray worker's log; on a local Ray it ends with the driver (raylet's workers are not the
+    driver's children, so they watch its pid)."""
+    if driver is not None:
+        import threading
+
+        watch = threading.Thread(target=_exit_with, args=(driver, 0.5, False), daemon=True)
+        watch.start()
+    return process_one(job)
 
 
 def run_local(jobs: list[Job], workers: int) -> Iterable[dict]:
@@ -174,7 +197,7 @@ def run_local(jobs: list[Job], workers: int) -> Iterable[dict]:
     threads = max(1, (os.cpu_count() or 1) // max(workers, 1))
     context = multiprocessing.get_context("spawn")  # no forked numba/OpenMP state
     with ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_worker_init, initargs=(threads,)
+        workers, mp_context=context, initializer=_worker_init, initargs=(threads, os.getpid())
     ) as pool:
         futures = [pool.submit(process_one, job) for job in jobs]
         try:
@@ -202,8 +225,9 @@ def run_ray(jobs: list[Job], workers: int | None, address: str | None) -> Iterab
                 num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False
             )
         started = True
-    remote = ray.remote(num_cpus=1)(process_one)
-    pending = [remote.remote(job) for job in jobs]
+    remote = ray.remote(num_cpus=1)(_ray_task)
+    driver = os.getpid() if started and not address else None  # a Ray of our own, here
+    pending = [remote.remote(job, driver) for job in jobs]
     try:
         while pending:
             done, pending = ray.wait(pending, num_returns=1)

@@ -114,13 +114,14 @@ def remove_stale(out: Path) -> None:
         return
     for entry in parent.iterdir():
         match = pattern.match(entry.name)
-        if match and not _alive(int(match.group(1))):
+        if match and not pid_alive(int(match.group(1))):
             shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(
                 missing_ok=True
             )
 
 
-def _alive(pid: int) -> bool:
+def pid_alive(pid: int) -> bool:
+    """Whether a process with this pid exists (this one included)."""
     if pid == os.getpid():
         return True
     try:
