@@ -26,7 +26,7 @@ from akfs_log.errors import InputError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_quaternions
 
 from .base import FrameSource
-from .images import check_size
+from .images import check_size, header_size
 from .options import SourceOptions
 
 log = logging.getLogger(__name__)
@@ -402,6 +402,19 @@ class TumSource(FrameSource):
         return CameraModel(w, h, fx, fy, cx, cy, tuple(dist) if dist is not None else None)
 
     def preview(self) -> tuple[int, Counter[str]]:
+        """What ``process`` would yield and skip; the first pair's files are checked as
+        ``process`` checks them (inside the folder, readable, sizes by their headers)."""
+        _, rgb_rel, _, depth_rel = self._pairs[0]
+        sizes = set()
+        for rel, listed in ((rgb_rel, "rgb.txt"), (depth_rel, "depth.txt")):
+            data = self._bytes(rel, str(self.root / listed))
+            check_size(data, f"{self.root / listed}: {rel}", self._json_size)
+            sizes.add(header_size(data))
+        if len(sizes - {None}) > 1:
+            raise InputError(
+                f"{self.root}: {rgb_rel} and {depth_rel} differ in size; depth must "
+                "be registered to the colour camera"
+            )
         skipped: Counter[str] = Counter()
         if self._unmatched:
             skipped["rgb without depth"] = len(self._unmatched)

@@ -509,3 +509,54 @@ def test_an_mcap_of_only_its_magic_and_an_unknown_encoding_are_one_line(tmp_path
         lambda ch: "flatbuffer" if ch.topic == "/camera/rgb" else ch.message_encoding,
     )
     refused(run("inspect", odd), "unsupported", "flatbuffer")
+
+
+@pytest.mark.parametrize("damage", ["bomb", "size", "symlink", "depth scale", "distortion"])
+def test_bad_values_are_refused_by_inspect_and_process_alike(tmp_path, damage):
+    """Each was accepted before: a 20000x20000 PNG header (2.5 GB decoded), a camera.json size
+    the images contradict, a symlink out of the folder, depth scale 0, distortion [1, "x"]."""
+    import json
+    import struct
+    import zlib
+
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    first = sorted((seq / "rgb").iterdir())[0]
+    camera = json.loads((seq / "camera.json").read_text())
+    if damage == "bomb":  # a valid PNG header declaring 20000x20000 pixels
+        ihdr = struct.pack(">IIBBBBB", 20000, 20000, 8, 2, 0, 0, 0)
+        first.write_bytes(
+            b"\x89PNG\r\n\x1a\n"
+            + struct.pack(">I", 13)
+            + b"IHDR"
+            + ihdr
+            + struct.pack(">I", zlib.crc32(b"IHDR" + ihdr))
+            + b"\0" * 1000
+        )
+        expect = "20000x20000"
+    elif damage == "size":
+        camera["width"] = 320
+        expect = "320x120"
+    elif damage == "symlink":
+        outside = tmp_path / "elsewhere.png"
+        shutil.copy(first, outside)
+        first.unlink()
+        first.symlink_to(outside)
+        expect = "leaves the dataset folder"
+    elif damage == "depth scale":
+        camera["depth_scale"] = 0
+        expect = "depth_scale"
+    else:
+        camera["distortion"] = [1, "x"]
+        expect = "camera.json"
+    (seq / "camera.json").write_text(json.dumps(camera))
+    refused(run("inspect", seq), expect)
+    refused(run("process", seq, tmp_path / "o.mcap", "--quiet"), expect)
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_a_depth_scale_of_0_is_refused_not_replaced_by_the_default(tmp_path):
+    refused(
+        run("process", sample_path(), tmp_path / "o.mcap", "--depth-scale", "0", "--quiet"),
+        "--depth-scale",
+    )
