@@ -196,3 +196,46 @@ def test_workers_exit_when_the_driver_is_killed(tmp_path):
             if Path(f"/proc/{p}").exists() and Path(f"/proc/{p}/stat").read_text().split()[2] != "Z"
         ]
     assert not alive, f"workers still running after the driver died: {alive}"
+
+
+def test_ctrl_c_to_the_driver_keeps_the_manifest_lines_of_the_logs_that_finished(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from akfs_log.samples import sample_path
+
+    for i in range(4):
+        shutil.copytree(sample_path(), tmp_path / "logs" / f"seq{i}")
+    manifest = tmp_path / "out" / "manifest.jsonl"
+    driver = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "akfs_log",
+            "batch",
+            str(tmp_path / "logs"),
+            "--out-dir",
+            str(tmp_path / "out"),
+            "--workers",
+            "1",
+            "--quiet",
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    deadline = time.monotonic() + 120
+    while not (manifest.exists() and manifest.read_text().count("\n") >= 1):
+        assert driver.poll() is None and time.monotonic() < deadline
+        time.sleep(0.05)
+    driver.send_signal(signal.SIGINT)
+    _, stderr = driver.communicate(timeout=60)
+    assert driver.returncode == 130, stderr
+    assert "Traceback" not in stderr
+    lines = [json.loads(x) for x in manifest.read_text().splitlines()]
+    assert 1 <= len(lines) < 4 and all(x["status"] == "ok" for x in lines)
+    for line in lines:  # each listed output is whole
+        with open(line["output"], "rb") as f:
+            assert make_reader(f).get_summary().statistics.message_count > 0

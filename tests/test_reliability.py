@@ -560,3 +560,25 @@ def test_a_depth_scale_of_0_is_refused_not_replaced_by_the_default(tmp_path):
         run("process", sample_path(), tmp_path / "o.mcap", "--depth-scale", "0", "--quiet"),
         "--depth-scale",
     )
+
+
+def test_a_channel_depth_scale_that_is_not_a_positive_number_is_an_input_error(tmp_path, work):
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    for bad in ("abc", "0", "-1000"):
+        inp = tmp_path / f"scale-{bad}.mcap"
+        with open(work, "rb") as f_in, open(inp, "wb") as f_out:
+            writer = Writer(f_out)
+            writer.start("", "test")
+            ids = {}
+            for schema, ch, message in make_reader(f_in).iter_messages(log_time_order=True):
+                if ch.id not in ids:
+                    meta = dict(ch.metadata)
+                    if "depth_scale" in meta:
+                        meta["depth_scale"] = bad
+                    sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                    ids[ch.id] = writer.register_channel(ch.topic, ch.message_encoding, sid, meta)
+                writer.add_message(ids[ch.id], message.log_time, message.data, message.publish_time)
+            writer.finish()
+        refused(run("process", inp, tmp_path / "o.mcap", "--quiet"), "depth_scale", repr(bad))
