@@ -312,7 +312,7 @@ def small_disk(tmp_path):
     subprocess.run(["umount", str(mnt)], check=True)
 
 
-@pytest.mark.parametrize("command", ["process", "convert", "export", "synth", "batch"])
+@pytest.mark.parametrize("command", ["process", "convert", "export", "synth", "batch", "eval"])
 @pytest.mark.parametrize("fault", ["full disk", "read-only folder"])
 def test_a_full_disk_or_a_read_only_folder_is_one_line_and_exit_1(
     tmp_path, work, small_disk, command, fault
@@ -323,6 +323,10 @@ def test_a_full_disk_or_a_read_only_folder_is_one_line_and_exit_1(
     annotated = tmp_path / "ann.mcap"
     if command == "export":
         assert run("process", work, annotated, "--quiet").exit_code == 0
+    filler = []
+    if command == "eval" and fault == "full disk":  # eval's tables and plots are small
+        (small_disk / "filler").write_bytes(bytes(240 << 10))
+        filler = ["filler"]
     if fault == "read-only folder":
         subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
     target = small_disk / "o"
@@ -332,6 +336,7 @@ def test_a_full_disk_or_a_read_only_folder_is_one_line_and_exit_1(
         "export": ["export", annotated, target, "--quiet"],
         "synth": ["synth", target, "--frames", "40", "--size", "160x120", "--quiet"],
         "batch": ["batch", work, "--out-dir", target, "--workers", "1", "--quiet"],
+        "eval": ["eval", work, "--strategies", "uniform", "--out", target, "--quiet"],
     }
     result = run(*args[command])
     text = result.output.strip()
@@ -346,7 +351,7 @@ def test_a_full_disk_or_a_read_only_folder_is_one_line_and_exit_1(
     assert len(text.splitlines()) == 1 and text.startswith("error: "), text
     assert why in text, text
     assert "cannot write" in text or command == "batch", text  # batch: its --out-dir itself
-    assert sorted(p.name for p in small_disk.iterdir()) == []
+    assert sorted(p.name for p in small_disk.iterdir()) == filler
 
 
 def test_native_library_noise_does_not_reach_the_user(tmp_path):

@@ -12,7 +12,7 @@ from ..errors import ConfigError
 from ..evaluation.metrics import Sequence3D, evaluate_all, suite_sequences
 from ..progress import NO_PROGRESS, Progress
 from ..selection.registry import StrategySpec, strategy
-from ..sinks.atomic import check_paths
+from ..sinks.atomic import atomic_file, check_paths, staged_files
 from .specs import EvalOptions
 
 SHOWN = ("sequence", "strategy", "keyframes", "kfcr", "dropped_psnr", "uncovered", "chamfer",
@@ -67,11 +67,11 @@ def evaluate(
 
     rows, traces = evaluate_all(sequences(), options.names, budget, progress)
     out_dir = options.out
-    out_dir.mkdir(parents=True, exist_ok=True)
-    write_tables(rows, out_dir)
-    plots = plot(rows, traces, out_dir)
     report = options.report or out_dir / "RESULTS.md"
-    report.parent.mkdir(parents=True, exist_ok=True)
     text = budget_text(budget)
-    report.write_text(markdown(rows, plots, report, command, text))
+    with staged_files(out_dir) as staging:  # all files appear together, or none
+        write_tables(rows, staging)
+        plots = [out_dir / p.name for p in plot(rows, traces, staging)]
+        with atomic_file(report) as tmp_report:
+            tmp_report.write_text(markdown(rows, plots, report, command, text))
     return EvalReport(rows, plots, report, text)

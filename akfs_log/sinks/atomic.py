@@ -209,3 +209,23 @@ def atomic_dir(out: Path, force: bool = False, marker: str = "akfs-log") -> Iter
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
+
+
+@contextmanager
+def staged_files(folder: Path) -> Iterator[Path]:
+    """Yields a temporary folder beside ``folder``; the files written into it are moved into
+    ``folder`` (created if needed, other files in it kept) when the block succeeds, and dropped
+    if it raises."""
+    folder = Path(folder)
+    with writing(folder):
+        folder.parent.mkdir(parents=True, exist_ok=True)
+        remove_stale(folder)
+        tmp = Path(tempfile.mkdtemp(prefix=_temp_name(folder), dir=folder.parent))
+    try:
+        with writing(folder):
+            yield tmp
+            folder.mkdir(exist_ok=True)  # files written with open() have umask permissions
+            for entry in tmp.iterdir():
+                os.replace(entry, folder / entry.name)
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
