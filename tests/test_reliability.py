@@ -38,9 +38,9 @@ def work(tmp_path, log):
     return copy
 
 
-def refused(result, *pieces):
+def refused(result, *pieces, code=2):
     text = result.output.strip()
-    assert result.exit_code == 2, text
+    assert result.exit_code == code, text
     assert len(text.splitlines()) == 1 and text.startswith("error: "), text
     for piece in pieces:
         assert piece in text, text
@@ -61,8 +61,10 @@ def test_the_summary_never_lands_on_the_input_or_the_output_and_its_folder_must_
     before, out = digest(work), tmp_path / "out.mcap"
     refused(run("process", work, out, "--summary", work, "--quiet"), "--summary", "is the input")
     refused(run("process", work, out, "--summary", out, "--quiet"), "--summary", "same path")
-    missing = tmp_path / "missing-dir" / "s.json"
-    refused(run("process", work, out, "--summary", missing, "--quiet"), "--summary", "missing-dir")
+    missing = tmp_path / "missing-dir" / "s.json"  # a missing folder is a fault, exit 1 (it was a
+    # traceback after OUT had been written)
+    refused(run("process", work, out, "--summary", missing, "--quiet"), "missing-dir", code=1)
+    refused(run("process", work, tmp_path / "nope" / "o.mcap", "--quiet"), "nope", code=1)
     assert digest(work) == before
     assert sorted(p.name for p in tmp_path.iterdir()) == ["in.mcap"]  # no output, no temp
 
@@ -516,7 +518,9 @@ def test_an_mcap_of_only_its_magic_and_an_unknown_encoding_are_one_line(tmp_path
     refused(run("inspect", odd), "unsupported", "flatbuffer")
 
 
-@pytest.mark.parametrize("damage", ["bomb", "size", "symlink", "depth scale", "distortion"])
+@pytest.mark.parametrize(
+    "damage", ["bomb", "size", "symlink", "symlinked rgb/", "depth scale", "distortion"]
+)
 def test_bad_values_are_refused_by_inspect_and_process_alike(tmp_path, damage):
     """Each was accepted before: a 20000x20000 PNG header (2.5 GB decoded), a camera.json size
     the images contradict, a symlink out of the folder, depth scale 0, distortion [1, "x"]."""
@@ -547,6 +551,10 @@ def test_bad_values_are_refused_by_inspect_and_process_alike(tmp_path, damage):
         shutil.copy(first, outside)
         first.unlink()
         first.symlink_to(outside)
+        expect = "leaves the dataset folder"
+    elif damage == "symlinked rgb/":
+        shutil.move(seq / "rgb", tmp_path / "rgb-elsewhere")
+        (seq / "rgb").symlink_to(tmp_path / "rgb-elsewhere")
         expect = "leaves the dataset folder"
     elif damage == "depth scale":
         camera["depth_scale"] = 0

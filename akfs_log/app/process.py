@@ -39,7 +39,7 @@ from scipy.spatial.transform import Rotation
 from .. import __version__
 from ..converters import FrameSource, SourceOptions, open_source
 from ..converters.mcap import damage
-from ..errors import AkfsError, ConfigError, InputError, ProcessingError
+from ..errors import AkfsError, InputError, ProcessingError
 from ..frames import Frame
 from ..jit import numba
 from ..progress import NO_PROGRESS, Progress
@@ -780,10 +780,6 @@ def process(
     rrd = recording.rrd if recording is not None else None
     outputs = {"OUT": Path(output.path), "`summary`": output.summary, "`rrd`": rrd}
     check_paths(outputs, [input_path], output.force, replaceable={"`rrd`"})
-    if output.summary is not None and not output.summary.parent.is_dir():
-        raise ConfigError(
-            f"`summary` {output.summary}: the folder {output.summary.parent} does not exist"
-        )
     with (
         recorder_for(recording, f"akfs-log process {input_path.name}") as recorder,
         atomic_file(output.summary) if output.summary else nullcontext() as tmp_summary,

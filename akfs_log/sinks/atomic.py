@@ -9,6 +9,8 @@
   removed. Temporary names carry the writer's pid, so a later run for the same output removes
   the ones a killed run left behind.
 * Outputs get the permissions the umask gives (``mkstemp`` would make them private).
+* The folder an output is written in must exist (a missing one is an error, exit 1); an output
+  folder itself is created.
 """
 
 from __future__ import annotations
@@ -81,6 +83,8 @@ def check_paths(
                 )
         if label not in free:
             _check_existing(label, out, force)
+        if not out.parent.is_dir():  # like any writing tool: the folder it writes in must exist
+            raise ProcessingError(f"cannot write {out}: the folder {out.parent} does not exist")
 
 
 def _check_existing(label: str, out: Path, force: bool) -> None:
