@@ -146,34 +146,38 @@ def test_outputs_never_overwrite_inputs(tmp_path, logs):
     assert result.exit_code == 2 and "overwrite an input" in result.output
 
 
-def test_workers_exit_when_the_driver_is_killed(tmp_path):
-    """kill -9 of the driver used to leave its local workers running (re-parented, idle, ~240 MB
-    each); they now watch their parent and exit."""
-    import signal
+def start_driver(tmp_path, workers, **popen):
+    """``batch`` on four copies of the shipped sample, as a real process of its own."""
     import subprocess
     import sys
-    import time
 
     from akfs_log.samples import sample_path
 
     for i in range(4):
         shutil.copytree(sample_path(), tmp_path / "logs" / f"seq{i}")
-    driver = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "akfs_log",
-            "batch",
-            str(tmp_path / "logs"),
-            "--out-dir",
-            str(tmp_path / "out"),
-            "--workers",
-            "2",
-            "--quiet",
-        ],
-        stdout=subprocess.DEVNULL,
-        stderr=subprocess.DEVNULL,
-    )
+    args = [
+        sys.executable,
+        "-m",
+        "akfs_log",
+        "batch",
+        str(tmp_path / "logs"),
+        "--out-dir",
+        str(tmp_path / "out"),
+        "--workers",
+        str(workers),
+        "--quiet",
+    ]
+    return subprocess.Popen(args, **popen)
+
+
+def test_workers_exit_when_the_driver_is_killed(tmp_path):
+    """kill -9 of the driver used to leave its local workers running (re-parented, idle, ~240 MB
+    each); they now watch their parent and exit."""
+    import signal
+    import subprocess
+    import time
+
+    driver = start_driver(tmp_path, 2, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
 
     def children():
         found = subprocess.run(["pgrep", "-P", str(driver.pid)], capture_output=True, text=True)
@@ -201,31 +205,10 @@ def test_workers_exit_when_the_driver_is_killed(tmp_path):
 def test_ctrl_c_to_the_driver_keeps_the_manifest_lines_of_the_logs_that_finished(tmp_path):
     import signal
     import subprocess
-    import sys
     import time
 
-    from akfs_log.samples import sample_path
-
-    for i in range(4):
-        shutil.copytree(sample_path(), tmp_path / "logs" / f"seq{i}")
     manifest = tmp_path / "out" / "manifest.jsonl"
-    driver = subprocess.Popen(
-        [
-            sys.executable,
-            "-m",
-            "akfs_log",
-            "batch",
-            str(tmp_path / "logs"),
-            "--out-dir",
-            str(tmp_path / "out"),
-            "--workers",
-            "1",
-            "--quiet",
-        ],
-        stdout=subprocess.PIPE,
-        stderr=subprocess.PIPE,
-        text=True,
-    )
+    driver = start_driver(tmp_path, 1, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not (manifest.exists() and manifest.read_text().count("\n") >= 1):
         assert driver.poll() is None and time.monotonic() < deadline

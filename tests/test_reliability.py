@@ -46,6 +46,34 @@ def refused(result, *pieces, code=2):
         assert piece in text, text
 
 
+def rewrite(src, dst, encoding=None, metadata=None, compression="zstd", empty_channel=None):
+    """``src`` written again by mcap's own Writer (a third-party writer for these tests):
+    ``encoding(channel)`` and ``metadata(channel)`` may change a channel's message encoding and
+    metadata; ``empty_channel`` adds a channel (topic, metadata) that never gets a message."""
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+
+    kind = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression]
+    with open(src, "rb") as f_in, open(dst, "wb") as f_out:
+        writer = Writer(f_out, compression=kind, chunk_size=1 << 16)
+        writer.start("", "test")
+        ids = {}
+        for schema, ch, message in make_reader(f_in).iter_messages(log_time_order=True):
+            if ch.id not in ids:
+                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                ids[ch.id] = writer.register_channel(
+                    ch.topic,
+                    encoding(ch) if encoding else ch.message_encoding,
+                    sid,
+                    metadata(ch) if metadata else dict(ch.metadata),
+                )
+            writer.add_message(ids[ch.id], message.log_time, message.data, message.publish_time)
+        if empty_channel:
+            writer.register_channel(empty_channel[0], "json", 0, empty_channel[1])
+        writer.finish()
+    return dst
+
+
 @pytest.mark.parametrize("command", ["process", "view"])
 def test_a_recording_never_lands_on_the_input(tmp_path, work, command):
     before = digest(work)
@@ -406,25 +434,12 @@ def test_the_noise_filter_passes_everything_else_through_as_it_comes():
 def test_channels_without_messages_are_kept_on_every_copy_path(tmp_path, work, how):
     """OUTPUT.md promises every channel: the message-by-message copy used to drop the empty ones."""
     from mcap.reader import make_reader
-    from mcap.writer import Writer
 
-    inp = tmp_path / "with-empty.mcap"  # the log plus a channel that never got a message
-    with open(work, "rb") as f_in, open(inp, "wb") as f_out:
-        reader = make_reader(f_in)
-        writer = Writer(f_out)
-        writer.start("", "test")
-        ids = {}
-        for schema, channel, message in reader.iter_messages(log_time_order=True):
-            if channel.id not in ids:
-                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
-                ids[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, sid, dict(channel.metadata)
-                )
-            writer.add_message(
-                ids[channel.id], message.log_time, message.data, message.publish_time
-            )
-        writer.register_channel("/robot/bumper", "json", 0, {"note": "no messages"})
-        writer.finish()
+    inp = rewrite(
+        work,
+        tmp_path / "with-empty.mcap",  # plus a channel that never got a message
+        empty_channel=("/robot/bumper", {"note": "no messages"}),
+    )
     out = tmp_path / "o.mcap"
     if how == ["again"]:  # re-processing an annotated output rewrites it message by message
         assert run("process", inp, tmp_path / "first.mcap", "--quiet").exit_code == 0
@@ -436,30 +451,6 @@ def test_channels_without_messages_are_kept_on_every_copy_path(tmp_path, work, h
 
 
 # --- damaged input ------------------------------------------------------------------------------
-
-
-def rewrite(src, dst, change=lambda channel: channel.message_encoding, compression="zstd"):
-    """``src`` re-written by mcap's own Writer, a channel's message encoding chosen by
-    ``change(channel)``."""
-    from mcap.reader import make_reader
-    from mcap.writer import CompressionType, Writer
-
-    kind = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression]
-    with open(src, "rb") as f_in, open(dst, "wb") as f_out:
-        writer = Writer(f_out, compression=kind, chunk_size=1 << 16)
-        writer.start("", "test")
-        ids = {}
-        for schema, channel, message in make_reader(f_in).iter_messages(log_time_order=True):
-            if channel.id not in ids:
-                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
-                ids[channel.id] = writer.register_channel(
-                    channel.topic, change(channel), sid, dict(channel.metadata)
-                )
-            writer.add_message(
-                ids[channel.id], message.log_time, message.data, message.publish_time
-            )
-        writer.finish()
-    return dst
 
 
 def test_a_flipped_byte_in_an_uncompressed_chunk_is_caught_by_its_crc(tmp_path, work):
@@ -513,7 +504,7 @@ def test_an_mcap_of_only_its_magic_and_an_unknown_encoding_are_one_line(tmp_path
     odd = rewrite(
         work,
         tmp_path / "odd.mcap",
-        lambda ch: "flatbuffer" if ch.topic == "/camera/rgb" else ch.message_encoding,
+        encoding=lambda ch: "flatbuffer" if ch.topic == "/camera/rgb" else ch.message_encoding,
     )
     refused(run("inspect", odd), "unsupported", "flatbuffer")
 
@@ -576,22 +567,11 @@ def test_a_depth_scale_of_0_is_refused_not_replaced_by_the_default(tmp_path):
 
 
 def test_a_channel_depth_scale_that_is_not_a_positive_number_is_an_input_error(tmp_path, work):
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
-
     for bad in ("abc", "0", "-1000"):
-        inp = tmp_path / f"scale-{bad}.mcap"
-        with open(work, "rb") as f_in, open(inp, "wb") as f_out:
-            writer = Writer(f_out)
-            writer.start("", "test")
-            ids = {}
-            for schema, ch, message in make_reader(f_in).iter_messages(log_time_order=True):
-                if ch.id not in ids:
-                    meta = dict(ch.metadata)
-                    if "depth_scale" in meta:
-                        meta["depth_scale"] = bad
-                    sid = writer.register_schema(schema.name, schema.encoding, schema.data)
-                    ids[ch.id] = writer.register_channel(ch.topic, ch.message_encoding, sid, meta)
-                writer.add_message(ids[ch.id], message.log_time, message.data, message.publish_time)
-            writer.finish()
+
+        def with_bad_scale(channel, bad=bad):
+            meta = dict(channel.metadata)
+            return {**meta, "depth_scale": bad} if "depth_scale" in meta else meta
+
+        inp = rewrite(work, tmp_path / f"scale-{bad}.mcap", metadata=with_bad_scale)
         refused(run("process", inp, tmp_path / "o.mcap", "--quiet"), "depth_scale", repr(bad))
