@@ -317,3 +317,39 @@ def test_motion_blur_smooths_fast_motion_only():
 
     assert sharpness("fast-rotation", True) < 0.8 * sharpness("fast-rotation", False)
     assert sharpness("static", True) == pytest.approx(sharpness("static", False), rel=1e-3)
+
+
+def test_tum_fr1_xyz_renders_from_the_shipped_trajectory_outside_the_source_tree(tmp_path):
+    """A pip-installed user has no ../shared: the trajectory (CC BY 4.0) ships with the
+    package, with its attribution."""
+    import subprocess
+    import sys
+
+    code = (
+        "from akfs_log.synthetic.scenes import SHIPPED_TRAJECTORIES as t; "
+        "print((t / 'ATTRIBUTION.md').is_file(), t.is_relative_to(t.parents[2]))"
+    )
+    assert subprocess.run(
+        [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
+    ).stdout.split() == ["True", "True"]
+    result = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "akfs_log",
+            "synth",
+            str(tmp_path / "fr1"),
+            "--scene",
+            "tum-fr1-xyz",
+            "--frames",
+            "3",
+            "--size",
+            "32x24",
+            "--quiet",
+        ],
+        cwd=tmp_path,
+        capture_output=True,
+        text=True,
+    )
+    assert result.returncode == 0, result.stderr
+    assert len((tmp_path / "fr1" / "rgb.txt").read_text().splitlines()) == 3 + 3  # + header

@@ -125,7 +125,7 @@ class SynthSpec:
     noise: bool = option(True, "Image and depth noise.")
     motion_blur: bool = option(False, "Blur proportional to image motion.")
     trajectory_dir: Path | None = option(
-        None, "Folder of the freiburg1_xyz trajectories (tum-fr1-xyz scene)."
+        None, "Folder of other freiburg1_xyz trajectories (tum-fr1-xyz; default: the shipped ones)."
     )
     trajectory: Path | None = option(
         None, "TUM trajectory file to render along (trajectory scene)."

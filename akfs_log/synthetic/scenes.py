@@ -362,19 +362,11 @@ def scene_trajectory(
     )
 
 
-def _shared_trajectories() -> Path:
-    """``../shared/data/trajectories`` of a source checkout: beside the source tree of an
-    editable install, else relative to the working directory (the repository root)."""
-    candidates = [Path(__file__).resolve().parents[2].parent, Path.cwd().resolve().parent]
-    for base in candidates:
-        folder = base / "shared" / "data" / "trajectories"
-        if folder.is_dir():
-            return folder
-    return candidates[-1] / "shared" / "data" / "trajectories"
+SHIPPED_TRAJECTORIES = Path(__file__).resolve().parent / "trajectories"  # CC BY 4.0, see there
 
 
 def scene_tum_fr1_xyz(frames: int, trajectory_dir: Path | None = None) -> Scene:
-    folder = Path(trajectory_dir) if trajectory_dir else _shared_trajectories()
+    folder = Path(trajectory_dir) if trajectory_dir else SHIPPED_TRAJECTORIES
     gt = folder / "freiburg1_xyz-groundtruth.txt"
     if not gt.exists():
         raise InputError(
