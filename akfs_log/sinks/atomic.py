@@ -110,6 +110,14 @@ def _temp_name(out: Path) -> str:
     return f".{out.name}{TEMP}-{os.getpid()}-"
 
 
+def _remove(path: Path) -> None:
+    """A temporary file or folder, gone (whichever it is)."""
+    if path.is_dir() and not path.is_symlink():
+        shutil.rmtree(path, ignore_errors=True)
+    else:
+        path.unlink(missing_ok=True)
+
+
 def remove_stale(out: Path) -> None:
     """Removes temporaries of ``out`` that a run which is no longer alive left behind."""
     pattern = re.compile(re.escape(f".{out.name}{TEMP}-") + r"(\d+)-")
@@ -119,9 +127,7 @@ def remove_stale(out: Path) -> None:
     for entry in parent.iterdir():
         match = pattern.match(entry.name)
         if match and not pid_alive(int(match.group(1))):
-            shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(
-                missing_ok=True
-            )
+            _remove(entry)
 
 
 def pid_alive(pid: int) -> bool:
@@ -178,9 +184,7 @@ def atomic_file(out: Path) -> Iterator[Path]:
 def remove_own(out: Path) -> None:
     """Removes every temporary this process made for ``out``."""
     for entry in Path(out).parent.glob(glob.escape(_temp_name(Path(out))) + "*"):
-        shutil.rmtree(entry, ignore_errors=True) if entry.is_dir() else entry.unlink(
-            missing_ok=True
-        )
+        _remove(entry)
 
 
 @contextmanager
