@@ -6,6 +6,8 @@ with ``akfs_log``. The fast path must match it (identical decisions, errors with
 
 from __future__ import annotations
 
+from itertools import pairwise
+
 import numpy as np
 from scipy.ndimage import gaussian_filter
 
@@ -139,3 +141,83 @@ def select(
         if selected:
             key = (frame, g)
     return out
+
+
+# --- the offline strategy's costs (akfs_log/selection/offline.py), as plainly as possible -------
+
+
+def pair_cost_map(key, cur, alpha=0.7, beta=0.3):
+    """Per-pixel cost of explaining frame ``cur`` from frame ``key`` (both at analysis size), and
+    the mask of the pixels ``key`` explains."""
+    g_key, g_cur = gray(key.rgb), gray(cur.rgb)
+    warped, mask = warp(g_key, key.depth, k_of(key.camera), key.pose, k_of(cur.camera), cur.pose,
+                        g_cur.shape)  # fmt: skip
+    filled = np.where(mask, warped, g_cur)
+    dissimilarity = np.clip((1.0 - ssim_map(g_cur, filled)) / 2.0, 0.0, 1.0)
+    return alpha * np.abs(g_cur - warped) + beta * dissimilarity, mask
+
+
+def band_costs(frames, gap, uncovered=0.25, **params):
+    """seg[a, s]: summed cost of the frames strictly between keyframes a and a + s, each pixel
+    explained by the one nearer in time where both see it, by the one that sees it elsewhere, and
+    costing ``uncovered`` where neither does; head[b]: of the frames before a first keyframe b
+    (b <= gap); tail[a]: of the frames after a last keyframe a (inf if more than gap follow)."""
+    n = len(frames)
+    maps = {}
+    for i in range(n):
+        for j in range(max(0, i - gap), min(n, i + gap + 1)):
+            if i != j:
+                maps[j, i] = pair_cost_map(frames[j], frames[i], **params)
+
+    def explained(i, first, second):  # first wherever it sees, then second, then uncovered
+        (c1, m1), (c2, m2) = maps[first, i], maps[second, i]
+        return np.where(m1, c1, np.where(m2, c2, uncovered)).mean()
+
+    def alone(j, i):
+        c, m = maps[j, i]
+        return np.where(m, c, uncovered).mean()
+
+    seg = np.zeros((n, gap + 1))
+    for a in range(n):
+        for s in range(1, gap + 1):
+            b = a + s
+            if b < n:
+                seg[a, s] = sum(
+                    explained(i, a, b) if i - a <= b - i else explained(i, b, a)
+                    for i in range(a + 1, b)
+                )
+    head = np.zeros(gap + 1)
+    for b in range(min(n, gap + 1)):
+        head[b] = sum(alone(b, i) for i in range(b))
+    tail = np.full(n, np.inf)
+    for a in range(n):
+        if n - 1 - a <= gap:
+            tail[a] = sum(alone(a, i) for i in range(a + 1, n))
+    return seg, head, tail
+
+
+def objective(keyframes, seg, head, tail, gap):
+    """Total cost of the dropped frames for a sorted keyframe list (inf if a gap is too long)."""
+    if not keyframes or keyframes[0] > gap:
+        return np.inf
+    total = head[keyframes[0]] + tail[keyframes[-1]]
+    for a, b in pairwise(keyframes):
+        if b - a > gap:
+            return np.inf
+        total += seg[a, b - a]
+    return total
+
+
+def best_keyframes(n, seg, head, tail, gap, count=None, price=0.0, first=False):
+    """Brute force over every subset: the least cost (+ price per keyframe) with ``count``
+    keyframes (any count if None); ``first``: only subsets that hold frame 0."""
+    from itertools import combinations
+
+    best = (np.inf, ())
+    for k in range(1, n + 1) if count is None else [count]:
+        for chosen in combinations(range(n), k):
+            if first and chosen[0] != 0:
+                continue
+            value = objective(list(chosen), seg, head, tail, gap) + price * k
+            best = min(best, (value, chosen))
+    return best

@@ -73,6 +73,7 @@ class Reason(StrEnum):
     INTERVAL = "interval"  # interval: dt seconds of log time passed
     MOTION = "motion"  # pose: moved or turned enough
     OVERLAP = "overlap"  # overlap: co-visible fraction below tau
+    PLANNED = "planned"  # optimal: chosen by the budgeted programme over the whole log
 
 
 @dataclass(frozen=True, eq=False)

@@ -49,24 +49,27 @@ def calibrate(
     config: SelectorConfig | None = None,
     max_runs: int = 16,
     params: Params | None = None,
+    tables: dict[object, object] | None = None,
 ) -> Calibrated:
     """The strategy's main parameter set by bisection so that it keeps ``target`` keyframes
     (within :func:`tolerance`, or the closest reached); ``target=None`` runs the defaults.
-    ``params`` are the strategy's other parameters, held fixed."""
+    ``params`` are the strategy's other parameters, held fixed. An offline strategy meets the
+    target exactly by itself; ``tables`` keeps its analysis of ``frames`` for the next call."""
     config = config or SelectorConfig()
     fixed = dict(params or {})
     info = strategy(name)
+    if info.offline:
+        return _offline(name, frames, target, config, fixed, tables)
     if target is None:
         result, seconds = _run(name, frames, config, fixed)
         return Calibrated(name, {}, result, seconds, 1)
     param, increasing, (lo, hi) = info.main, info.increasing, info.search
     n = len(frames)
-    if name == "uniform":  # keyframes = ceil(n / step): solve it
-        step = max(1, min(n, round(n / max(target, 1))))
-        candidates = {s for s in (step - 1, step, step + 1) if s >= 1}
-        best_step = min((abs(math.ceil(n / s) - target), s) for s in candidates)[1]
-        result, seconds = _run(name, frames, config, {**fixed, "n": best_step})
-        return Calibrated(name, {"n": best_step}, result, seconds, 1)
+    if name == "uniform":  # every (n / target)-th frame, a fraction if need be: exactly target
+        ratio = max(1.0, n / max(target, 1))
+        step: float | int = int(ratio) if ratio.is_integer() else ratio
+        result, seconds = _run(name, frames, config, {**fixed, "n": step})
+        return Calibrated(name, {"n": step}, result, seconds, 1)
     best: tuple[int, float, SelectionResult, float] | None = None
     runs = 0
     log_scale = lo > 0
@@ -90,3 +93,23 @@ def calibrate(
     assert best is not None  # max_runs >= 1
     _, value, result, seconds = best
     return Calibrated(name, {param: value}, result, seconds, runs)
+
+
+def _offline(
+    name: str,
+    frames: Sequence[Frame],
+    target: int | None,
+    config: SelectorConfig,
+    params: dict[str, float | int | None],
+    tables: dict[object, object] | None,
+) -> Calibrated:
+    selector = make_selector(name, config, False, **params)
+    key = (name, id(frames), tuple(sorted((k, v) for k, v in params.items() if k != "price")))
+    cached = tables.get(key) if tables is not None else None
+    start = time.perf_counter()
+    plan = selector.analyse(frames, target, len(frames), cached)  # type: ignore[attr-defined]
+    result = selector.run(frames)
+    seconds = time.perf_counter() - start
+    if tables is not None:
+        tables[key] = selector.table  # type: ignore[attr-defined]
+    return Calibrated(name, {"price": plan.price} if target is not None else {}, result, seconds, 1)

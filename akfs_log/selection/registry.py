@@ -16,7 +16,7 @@ from typing import Any
 from ..errors import ConfigError
 from .base import Selector, SelectorConfig
 
-DEFAULT_STRATEGY = "adaptive+"  # never worse than the paper's rule on the suite (EVALUATION.md)
+DEFAULT_STRATEGY = "optimal"  # the best at equal budgets on the suite (EVALUATION.md)
 
 Params = Mapping[str, float | int | None]
 
@@ -34,6 +34,7 @@ class Strategy:
     params: Params = field(default_factory=dict)  # its own parameters and their defaults
     config: Params = field(default_factory=dict)  # SelectorConfig values it fixes (ablations)
     compared: bool = True  # in eval's default list (the ablations are not)
+    offline: bool = False  # sees the whole log first (analyse, then update); meets budgets itself
 
     @property
     def adaptive(self) -> bool:
@@ -57,6 +58,21 @@ STRATEGIES: Mapping[str, Strategy] = MappingProxyType(
                 "seconds / max_gap_frames frames",
                 "strategies:AdaptivePlusSelector",
                 params={"min_overlap": 0.5, "max_gap_s": 3.0, "max_gap_frames": None},
+            ),
+            Strategy(
+                "optimal",
+                "offline: the keyframes that explain every dropped frame best (the paper's "
+                "error, union coverage of the neighbouring keyframes), exactly the budget's "
+                "count; without a budget, a keyframe where it saves more than price",
+                "offline:OptimalSelector",
+                "price",
+                False,
+                (1e-9, 1e9),
+                # price: the summed per-frame cost one keyframe must save (EVALUATION.md);
+                # max_gap_frames: 1 s at 30 Hz (with a budget: 1.25 x the mean gap); width: the
+                # analysis width (px); uncovered: the cost of a pixel no keyframe explains
+                {"price": 0.15, "max_gap_frames": 30, "width": 64, "uncovered": 0.25},
+                offline=True,
             ),
             Strategy(
                 "uniform",
@@ -159,6 +175,9 @@ def make_selector(
     own = resolve_params(name, params)
     module, cls = info.factory.split(":")
     factory = getattr(importlib.import_module(f"{__package__}.{module}"), cls)
+    if info.offline:
+        offline: Selector = factory(config or SelectorConfig(), keep_debug, **own)
+        return offline
     if not info.adaptive:
         plain: Selector = factory(**own)
         return plain

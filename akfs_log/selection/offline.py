@@ -1,0 +1,792 @@
+"""The budgeted offline selector, ``optimal``: the keyframes that explain the whole log best.
+
+akfs-log runs on recorded logs, so it can see every frame before choosing. The cost of explaining
+frame ``i`` from keyframe ``j`` is the paper's own measure, per pixel at an analysis scale:
+``alpha |I_i - I^_j| + beta (1 - SSIM) / 2`` where the warp of ``j`` covers the pixel, and
+``uncovered`` where it does not. A dropped frame between keyframes ``a`` and ``b`` is explained,
+pixel by pixel, by the nearer of the two in time where both see the pixel and by the one that does
+elsewhere (so the *union* of their coverage counts, not each one alone); its cost is the mean over
+the image. ``eval`` predicts dropped frames by the same rule (docs/EVALUATION.md). The plan
+minimises the total cost of every dropped frame plus ``price`` per keyframe, with no gap longer
+than ``max_gap_frames``:
+
+* Pass 1 (:class:`CostTable`) streams the frames once and keeps only the band costs: for every
+  pair ``a < b`` at most ``L = max_gap_frames`` apart, the summed cost of the frames between
+  them, plus the one-sided costs at the two ends of the log. Memory: ``O(N L)`` numbers and
+  ``O(L^2)`` cost maps in flight, never an ``N x K`` table.
+* The programme (:func:`plan`) is a dynamic programme over the sequence with the penalty
+  ``price`` (a Lagrangian relaxation of the count). For a budget of exactly ``K`` keyframes the
+  penalty is searched by bisection; when no penalty gives ``K`` exactly (the count jumps), the
+  nearest plan is completed by the cheapest insertions or removals, so the count is always ``K``.
+* Pass 2 (:class:`OptimalSelector.update`) replays the plan frame by frame: each frame is compared
+  with the last keyframe (error, mask) so the outputs carry the same channels as the paper's rule.
+
+docs/EVALUATION.md has the figures that chose the defaults.
+"""
+
+from __future__ import annotations
+
+import math
+from collections import deque
+from collections.abc import Callable, Iterable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+
+from ..errors import ConfigError, ProcessingError
+from ..frames import CameraModel, Frame
+from ..jit import njit
+from .base import DebugImages, Decision, Reason, Selector, SelectorConfig, dissimilarity
+from .metrics import SSIM_C1, SSIM_C2, SSIM_RADIUS, SSIM_SIGMA, to_gray
+from .warp import MAX_DEPTH, MIN_DEPTH, relative_transform
+
+Array = np.ndarray
+SPREAD = 1.25  # with a budget, the longest gap over the mean gap (EVALUATION.md: 2 and 1.5)
+INF = math.inf
+OnFrame = Callable[[], None] | None  # called once per analysed frame (progress)
+_Pending = tuple[int, "Array", int, "Array", list[int]]  # frame, before maps, count, after, count
+UNSEEN = -1.0  # the cost maps' mark of a pixel the keyframe does not explain
+
+
+# --- frames at the analysis scale ---------------------------------------------------------------
+
+
+@dataclass(frozen=True, eq=False)
+class Small:
+    """A frame at the analysis scale, with the blurs of its own SSIM statistics."""
+
+    gray: Array
+    depth: Array
+    pose: Array
+    camera: CameraModel
+    mu: Array  # blurred (gray - 0.5)
+    sq: Array  # blurred (gray - 0.5)^2
+
+
+def _blur(src: Array) -> Array:
+    k = 2 * SSIM_RADIUS + 1
+    out: Array = cv2.GaussianBlur(
+        src, (k, k), SSIM_SIGMA, sigmaY=SSIM_SIGMA, borderType=cv2.BORDER_REFLECT
+    )
+    return out
+
+
+def analysis_scale(camera: CameraModel, width: int) -> float:
+    return min(1.0, width / camera.width)
+
+
+def small(frame: Frame, width: int) -> Small:
+    scale = analysis_scale(frame.camera, width)
+    camera, rgb, depth = frame.camera, frame.rgb, frame.depth
+    if scale < 1.0:
+        camera = camera.scaled(scale)
+        size = (camera.width, camera.height)
+        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+        depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
+    gray = to_gray(rgb)
+    centred = gray - np.float32(0.5)
+    return Small(
+        gray,
+        np.ascontiguousarray(depth, np.float32),
+        frame.pose,
+        camera,
+        _blur(centred),
+        _blur(centred * centred),
+    )
+
+
+@njit(cache=True, nogil=True)
+def _warp_fill(
+    src: Array,
+    depth: Array,
+    xr: Array,
+    yr: Array,
+    T: Array,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    cur: Array,
+    warped: Array,
+    zbuf: Array,
+    mask: Array,
+    stats: Array,
+) -> int:
+    """The forward warp of :mod:`.warp` (same rounding, z-buffer and tie rule) in one serial loop,
+    which at the analysis scale beats the parallel kernels' start-up; then the SSIM inputs of the
+    filled warp (``stats[..., 0:3]`` = y, y^2, x y, centred on 0.5). Returns ``|M|``."""
+    h, w = depth.shape
+    ho, wo = cur.shape
+    warped[:] = 0.0
+    zbuf[:] = np.inf
+    for v in range(h):
+        for u in range(w):
+            z = np.float64(depth[v, u])
+            if not (z > MIN_DEPTH and z < MAX_DEPTH):
+                continue
+            x = xr[u] * z
+            y = yr[v] * z
+            zt = T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3]
+            if not zt > MIN_DEPTH:
+                continue
+            uf = np.rint(fx * (T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3]) / zt + cx)
+            vf = np.rint(fy * (T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3]) / zt + cy)
+            if 0.0 <= uf < wo and 0.0 <= vf < ho:
+                tu = np.int64(uf)
+                tv = np.int64(vf)
+                if zt < zbuf[tv, tu]:
+                    zbuf[tv, tu] = zt
+                    warped[tv, tu] = src[v, u]
+    count = 0
+    half = np.float32(0.5)
+    for v in range(ho):
+        for u in range(wo):
+            m = zbuf[v, u] < np.inf
+            mask[v, u] = m
+            count += m
+            a = cur[v, u] - half
+            b = (warped[v, u] if m else cur[v, u]) - half
+            stats[v, u, 0] = b
+            stats[v, u, 1] = b * b
+            stats[v, u, 2] = a * b
+    return count
+
+
+@njit(cache=True, nogil=True)
+def _cost_map(
+    cur: Array,
+    warped: Array,
+    mask: Array,
+    mu_x: Array,
+    e_xx: Array,
+    blurred: Array,
+    alpha: float,
+    beta: float,
+    uncovered: float,
+    out: Array,
+    ssim_out: Array,
+) -> tuple[float, float, int]:
+    """The per-pixel cost map into ``out`` (``UNSEEN`` off the mask); returns (sum L1 over M,
+    sum SSIM over M, |M|)."""
+    h, w = cur.shape
+    l1 = 0.0
+    s_sum = 0.0
+    n = 0
+    for v in range(h):
+        for u in range(w):
+            cx = np.float64(mu_x[v, u])
+            cy = np.float64(blurred[v, u, 0])
+            vx = e_xx[v, u] - cx * cx
+            vy = blurred[v, u, 1] - cy * cy
+            cxy = blurred[v, u, 2] - cx * cy
+            mx = cx + 0.5
+            my = cy + 0.5
+            s = ((2.0 * mx * my + SSIM_C1) * (2.0 * cxy + SSIM_C2)) / (
+                (mx * mx + my * my + SSIM_C1) * (vx + vy + SSIM_C2)
+            )
+            ssim_out[v, u] = s
+            if mask[v, u]:
+                d = abs(np.float64(cur[v, u]) - np.float64(warped[v, u]))
+                dis = min(max((1.0 - s) / 2.0, 0.0), 1.0)
+                out[v, u] = alpha * d + beta * dis
+                l1 += d
+                s_sum += s
+                n += 1
+            else:
+                out[v, u] = UNSEEN
+    return l1, s_sum, n
+
+
+@dataclass(frozen=True)
+class PairResult:
+    cost: float  # mean of the cost map
+    photo: float  # mean L1 over the mask (NaN if empty)
+    ssim: float  # 1 - mean SSIM over the mask (NaN if empty)
+    mask_ratio: float
+
+
+class PairScorer:
+    """Cost maps of explaining one analysis frame from another (owns its buffers)."""
+
+    def __init__(self, alpha: float, beta: float, uncovered: float) -> None:
+        self.alpha, self.beta, self.uncovered = alpha, beta, uncovered
+        self._shape: tuple[int, ...] = ()
+        self._rays: dict[tuple[float, ...], tuple[Array, Array]] = {}
+
+    def _buffers(self, shape: tuple[int, ...]) -> None:
+        if shape != self._shape:
+            self.warped = np.zeros(shape, np.float32)
+            self.ssim_map = np.empty(shape, np.float32)
+            self.mask = np.zeros(shape, np.bool_)
+            self._zbuf = np.empty(shape, np.float64)
+            self._stats = np.empty((*shape, 3), np.float32)
+            self._shape = shape
+
+    def _ray_tables(self, c: CameraModel) -> tuple[Array, Array]:
+        key = (c.width, c.height, c.fx, c.fy, c.cx, c.cy)
+        if key not in self._rays:
+            self._rays = {
+                key: ((np.arange(c.width) - c.cx) / c.fx, (np.arange(c.height) - c.cy) / c.fy)
+            }
+        return self._rays[key]
+
+    def score(self, key: Small, cur: Small, out: Array) -> PairResult:
+        """Writes the cost map of explaining ``cur`` from ``key`` into ``out``."""
+        self._buffers(cur.gray.shape)
+        xr, yr = self._ray_tables(key.camera)
+        c = cur.camera
+        count = _warp_fill(
+            key.gray,
+            key.depth,
+            xr,
+            yr,
+            relative_transform(key.pose, cur.pose),
+            c.fx,
+            c.fy,
+            c.cx,
+            c.cy,
+            cur.gray,
+            self.warped,
+            self._zbuf,
+            self.mask,
+            self._stats,
+        )
+        l1, s_sum, n = _cost_map(
+            cur.gray,
+            self.warped,
+            self.mask,
+            cur.mu,
+            cur.sq,
+            _blur(self._stats),
+            self.alpha,
+            self.beta,
+            self.uncovered,
+            out,
+            self.ssim_map,
+        )
+        nan = math.nan
+        covered_cost = float(out.sum(dtype=np.float64)) - UNSEEN * (out.size - n)
+        return PairResult(
+            (covered_cost + self.uncovered * (out.size - n)) / out.size,
+            l1 / n if n else nan,
+            1.0 - s_sum / n if n else nan,
+            count / cur.gray.size,
+        )
+
+
+# --- pass 1: the band costs ---------------------------------------------------------------------
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _seen(x: float, uncovered: float) -> float:
+    """A cost map's value: ``x`` where the keyframe explains the pixel, else ``uncovered``."""
+    return x if x >= 0.0 else uncovered
+
+
+@njit(cache=True, nogil=True)
+def _accumulate(
+    i: int,
+    before: Array,
+    nb: int,
+    after: Array,
+    na: int,
+    gap: int,
+    uncovered: float,
+    seg: Array,
+    tail: Array,
+    head: Array,
+) -> None:
+    """Frame ``i``'s share of the band costs. ``before[g-1]`` is its cost map from frame
+    ``i - g``, ``after[h-1]`` from ``i + h`` (``UNSEEN`` where that frame does not explain it):
+    ``seg[a, s]`` gains, for ``a = i - g`` and ``s = g + h <= gap``, the mean over the pixels of
+    the nearer frame's cost where both see a pixel (the earlier on a tie), of the one that sees it
+    elsewhere, and ``uncovered`` where neither does; ``tail[a, g]`` and ``head[b]`` the one-sided
+    means (the ends of the log)."""
+    p = before.shape[1]
+    for g in range(1, nb + 1):
+        a = i - g
+        b_map = before[g - 1]
+        total = 0.0
+        for k in range(p):
+            total += _seen(b_map[k], uncovered)
+        tail[a, g] = total / p
+        for h in range(1, min(na, gap - g) + 1):
+            a_map = after[h - 1]
+            total = 0.0
+            if g <= h:  # the earlier keyframe is nearer: it explains what it sees
+                for k in range(p):
+                    x = b_map[k]
+                    total += x if x >= 0.0 else _seen(a_map[k], uncovered)
+            else:
+                for k in range(p):
+                    y = a_map[k]
+                    total += y if y >= 0.0 else _seen(b_map[k], uncovered)
+            seg[a, g + h] += total / p
+    for h in range(1, na + 1):
+        if i + h <= gap:
+            a_map = after[h - 1]
+            total = 0.0
+            for k in range(p):
+                total += _seen(a_map[k], uncovered)
+            head[i + h] += total / p
+
+
+class CostTable:
+    """Pass 1: the band costs of a sequence, computed as the frames arrive.
+
+    ``seg[a, s]``: summed cost of the frames strictly between keyframes ``a`` and ``a + s``
+    (``1 <= s <= gap``); ``head[b]``: of the frames before a first keyframe ``b``; ``tail(a)``: of
+    the frames after a last keyframe ``a``. Positions count frames of the stream from 0."""
+
+    def __init__(
+        self,
+        frames: Iterable[Frame],
+        gap: int,
+        width: int,
+        alpha: float,
+        beta: float,
+        uncovered: float,
+        on_frame: OnFrame = None,
+    ) -> None:
+        self.gap = gap
+        self.uncovered = uncovered
+        scorer = PairScorer(alpha, beta, uncovered)
+        helper = PairScorer(alpha, beta, uncovered)  # the kernels release the GIL: 2 threads
+        recent: deque[Small] = deque(maxlen=gap)
+        pending: deque[_Pending] = deque()
+        seg = np.zeros((64, gap + 1))
+        tail = np.zeros((64, gap + 1))
+        head = np.zeros(gap + 1)
+        n = 0
+        self.indices: list[int] = []  # the frames' own indices, in stream order
+
+        def explain(cur: Small, keys: list[Small], before: Array) -> None:
+            for g, key in enumerate(keys, start=1):  # key = frame n - g
+                helper.score(key, cur, before[g - 1].reshape(cur.gray.shape))
+
+        with ThreadPoolExecutor(1, thread_name_prefix="akfs-costs") as pool:
+            for frame in frames:
+                self.indices.append(frame.index)
+                cur = small(frame, width)
+                if n == seg.shape[0]:  # grow by doubling: O(N gap) numbers in all
+                    seg = np.concatenate([seg, np.zeros_like(seg)])
+                    tail = np.concatenate([tail, np.zeros_like(tail)])
+                shape = (gap, cur.gray.size)
+                before = np.empty(shape, np.float32)
+                after = np.empty(shape, np.float32)
+                job = pool.submit(explain, cur, list(reversed(recent)), before)
+                for j, _, _, a_maps, na in pending:  # cur explains the earlier frame j
+                    earlier = recent[len(recent) - (n - j)]
+                    scorer.score(cur, earlier, a_maps[na[0]].reshape(cur.gray.shape))
+                    na[0] += 1
+                job.result()
+                pending.append((n, before, len(recent), after, [0]))
+                recent.append(cur)
+                while pending and pending[0][4][0] == gap:
+                    self._finish(pending.popleft(), seg, tail, head)
+                n += 1
+                if on_frame is not None:
+                    on_frame()
+        while pending:
+            self._finish(pending.popleft(), seg, tail, head)
+        self.frames = n
+        self.seg = seg[:n]
+        self._tail = tail[:n]
+        self.head = head
+
+    def _finish(self, item: _Pending, seg: Array, tail: Array, head: Array) -> None:
+        i, before, nb, after, na = item
+        _accumulate(i, before, nb, after, na[0], self.gap, self.uncovered, seg, tail, head)
+
+    def tail(self) -> Array:
+        """The cost of the frames after each possible last keyframe (inf beyond the gap)."""
+        n = self.frames
+        out = np.full(n, INF)
+        for a in range(max(0, n - 1 - self.gap), n):
+            out[a] = float(self._tail[a, 1 : n - a].sum())
+        return out
+
+
+# --- the programme -------------------------------------------------------------------------------
+
+
+@njit(cache=True, nogil=True)
+def _programme(seg: Array, head: Array, tail: Array, gap: int, price: float) -> Array:
+    """The keyframe flags minimising total cost + price per keyframe (gaps <= ``gap``)."""
+    n = seg.shape[0]
+    best = np.full(n, np.inf)
+    back = np.full(n, -1, np.int64)
+    for b in range(n):
+        value = head[b] if b <= gap else np.inf
+        arg = -1
+        for s in range(1, min(gap, b) + 1):
+            v = best[b - s] + seg[b - s, s]
+            if v < value:
+                value = v
+                arg = b - s
+        best[b] = value + price
+        back[b] = arg
+    end = -1
+    value = np.inf
+    for a in range(n):
+        v = best[a] + tail[a]
+        if v < value:
+            value = v
+            end = a
+    flags = np.zeros(n, np.bool_)
+    k = end
+    while k >= 0:
+        flags[k] = True
+        k = back[k]
+    return flags
+
+
+@njit(cache=True, nogil=True)
+def _exact(seg: Array, head: Array, tail: Array, gap: int, count: int) -> Array:
+    """The keyframe flags of least cost with exactly ``count`` keyframes (gaps <= ``gap``): the
+    programme over (frame, count), with a ``count x N`` table of back pointers."""
+    n = seg.shape[0]
+    prev = np.full(n, np.inf)
+    for b in range(min(n, gap + 1)):
+        prev[b] = head[b]
+    back = np.full((count, n), -1, np.int32)
+    for k in range(1, count):
+        cur = np.full(n, np.inf)
+        for b in range(n):
+            for s in range(1, min(gap, b) + 1):
+                v = prev[b - s] + seg[b - s, s]
+                if v < cur[b]:
+                    cur[b] = v
+                    back[k, b] = b - s
+        prev = cur
+    end = -1
+    value = np.inf
+    for a in range(n):
+        v = prev[a] + tail[a]
+        if v < value:
+            value = v
+            end = a
+    flags = np.zeros(n, np.bool_)
+    k = count - 1
+    while end >= 0 and k >= 0:
+        flags[end] = True
+        end = back[k, end]
+        k -= 1
+    return flags
+
+
+@njit(cache=True, nogil=True)
+def _objective(flags: Array, seg: Array, head: Array, tail: Array, gap: int) -> float:
+    n = flags.size
+    last = -1
+    total = 0.0
+    for k in range(n):
+        if flags[k]:
+            if last < 0:
+                if k > gap:
+                    return np.inf
+                total += head[k]
+            else:
+                if k - last > gap:
+                    return np.inf
+                total += seg[last, k - last]
+            last = k
+    if last < 0:
+        return np.inf
+    result: float = total + tail[last]
+    return result
+
+
+@njit(cache=True, nogil=True)
+def _best_change(flags: Array, seg: Array, head: Array, tail: Array, gap: int, add: bool) -> int:
+    """The frame whose insertion (``add``) or removal raises the objective least (-1: none
+    possible), from the costs of the one or two segments it changes."""
+    n = flags.size
+    following = np.full(n, -1, np.int64)  # the next keyframe after each position
+    nxt = -1
+    for k in range(n - 1, -1, -1):
+        following[k] = nxt
+        if flags[k]:
+            nxt = k
+    best = -1
+    value = np.inf
+    a = -1  # the last keyframe before c
+    for c in range(n):
+        b = following[c]
+        delta = np.inf
+        if add and not flags[c]:
+            left = (head[c] if c <= gap else np.inf) if a < 0 else seg[a, c - a]
+            if b < 0:
+                delta = left + tail[c] - (tail[a] if a >= 0 else 0.0)
+            else:
+                delta = left + seg[c, b - c] - (head[b] if a < 0 else seg[a, b - a])
+        elif not add and flags[c] and (a >= 0 or b >= 0):
+            if b < 0:
+                delta = tail[a] - seg[a, c - a] - tail[c]
+            elif a < 0:
+                delta = (head[b] if b <= gap else np.inf) - head[min(c, gap)] - seg[c, b - c]
+            elif b - a <= gap:
+                delta = seg[a, b - a] - seg[a, c - a] - seg[c, b - c]
+        if delta < value:
+            value = delta
+            best = c
+        if flags[c]:
+            a = c
+    return best
+
+
+@dataclass(frozen=True)
+class Plan:
+    keyframes: tuple[int, ...]  # positions in the stream
+    frames: int
+    indices: tuple[int, ...]  # the keyframes' frame indices
+    price: float  # the penalty the plan was found at
+    cost: float  # total cost of the dropped frames
+    gap: int
+
+
+EXACT_LIMIT = 5_000_000  # frames x keyframes up to which a budget is solved exactly (20 MB)
+
+
+def plan(
+    table: CostTable,
+    target: int | None,
+    price: float,
+    exact_limit: int = EXACT_LIMIT,
+) -> Plan:
+    """The plan for exactly ``target`` keyframes (the fewest the gap allows, if more), or the
+    count ``price`` gives. The first frame is always one of them. A budget is solved exactly
+    while frames x keyframes <= ``exact_limit``; beyond, by the penalty search, completed by
+    the cheapest changes where no penalty gives the count (memory stays O(N gap))."""
+    n = table.frames
+    if n == 0:
+        return Plan((), 0, (), price, 0.0, table.gap)
+    seg, tail, gap = table.seg, table.tail(), table.gap
+    head = np.full(gap + 1, INF)
+    head[0] = 0.0  # the first frame is a keyframe, as with every strategy: all others have one
+
+    def solve(p: float) -> Array:
+        flags: Array = _programme(seg, head, tail, gap, p)
+        return flags
+
+    flags = solve(price)
+    if target is not None:
+        target = min(target, n)
+        fewer, more, price = _search(solve, target, n, price)
+        flags = fewer
+        if int(fewer.sum()) != target and n * target <= exact_limit:
+            exact = _exact(seg, head, tail, gap, target)
+            if int(exact.sum()) == target:
+                flags = exact
+        if int(flags.sum()) != target:
+            options = [_complete(f, target, seg, head, tail, gap) for f in (fewer, more)]
+            met = [f for f in options if int(f.sum()) == target] or options
+            flags = min(met, key=lambda f: _objective(f, seg, head, tail, gap))
+    keyframes = tuple(int(k) for k in np.flatnonzero(flags))
+    indices = tuple(table.indices[k] for k in keyframes)
+    cost = float(_objective(flags, seg, head, tail, gap))
+    return Plan(keyframes, n, indices, price, cost, gap)
+
+
+def _search(
+    solve: Callable[[float], Array], target: int, n: int, price: float
+) -> tuple[Array, Array, float]:
+    """The plans just below and just above ``target`` keyframes (the same plan twice when a
+    penalty gives it exactly), by bisection on the penalty in log space (the programme's count
+    falls as the penalty rises), and the penalty of the nearest."""
+    lo, hi = 1e-9, 1e3 * max(n, 1)
+    more, fewer = solve(lo), solve(hi)
+    if int(more.sum()) <= target:
+        return more, more, lo
+    if int(fewer.sum()) >= target:
+        return fewer, fewer, hi
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        trial = solve(mid)
+        k = int(trial.sum())
+        if k == target:
+            return trial, trial, mid
+        if k > target:
+            lo, more = mid, trial
+        else:
+            hi, fewer = mid, trial
+    return fewer, more, hi
+
+
+def _complete(flags: Array, target: int, seg: Array, head: Array, tail: Array, gap: int) -> Array:
+    """``target`` keyframes from ``flags``: the cheapest insertions (or removals) one at a time,
+    then exchanges (the cheapest removal with the best insertion) while they lower the cost."""
+    flags = flags.copy()
+    while int(flags.sum()) != target:
+        c = _best_change(flags, seg, head, tail, gap, int(flags.sum()) < target)
+        if c < 0:
+            return flags
+        flags[c] = not flags[c]
+    value = _objective(flags, seg, head, tail, gap)
+    for _ in range(4 * target):
+        trial = flags.copy()
+        out = _best_change(trial, seg, head, tail, gap, False)
+        if out < 0:
+            break
+        trial[out] = False
+        trial[_best_change(trial, seg, head, tail, gap, True)] = True
+        better = _objective(trial, seg, head, tail, gap)
+        if not better < value - 1e-12:
+            break
+        flags, value = trial, better
+    return flags
+
+
+# --- the selector --------------------------------------------------------------------------------
+
+
+class OptimalSelector(Selector):
+    """The offline strategy behind the :class:`Selector` interface: :meth:`analyse` (pass 1 and
+    the programme), then the usual ``update`` per frame replays the plan."""
+
+    name = "optimal"
+    offline = True
+
+    def __init__(
+        self,
+        config: SelectorConfig | None,
+        keep_debug: bool,
+        price: float,
+        max_gap_frames: int,
+        width: int,
+        uncovered: float,
+    ) -> None:
+        """The parameters and their defaults are in the registry (``make_selector("optimal")``):
+        ``price`` per keyframe without a budget, the longest gap ``max_gap_frames`` (without a
+        budget), the analysis ``width`` and the cost of an ``uncovered`` pixel."""
+        if not (math.isfinite(price) and price > 0):
+            raise ConfigError(f"`price` must be a number > 0, got {price!r}")
+        if not (isinstance(max_gap_frames, int) and max_gap_frames >= 1):
+            raise ConfigError(f"`max_gap_frames` must be an integer >= 1, got {max_gap_frames!r}")
+        if not (isinstance(width, int) and width >= 8):
+            raise ConfigError(f"`width` must be an integer >= 8, got {width!r}")
+        if not (math.isfinite(uncovered) and uncovered >= 0):
+            raise ConfigError(f"`uncovered` must be a number >= 0, got {uncovered!r}")
+        self.config = config or SelectorConfig()
+        self.keep_debug = keep_debug
+        self.price, self.max_gap, self.width, self.uncovered = (
+            price,
+            max_gap_frames,
+            width,
+            uncovered,
+        )
+        self.table: CostTable | None = None
+        self.plan: Plan | None = None
+        self.reset()
+
+    def gap_for(self, frames: int | None, target: int | None) -> int:
+        """The band, the longest gap a plan may leave: ``max_gap_frames`` without a budget; with
+        one, ``SPREAD`` times the mean gap of ``target`` keyframes over ``frames``."""
+        if frames is None or target is None:
+            return self.max_gap
+        return max(2, math.ceil(SPREAD * frames / max(target, 1)))
+
+    def costs(self, frames: Iterable[Frame], gap: int, on_frame: OnFrame = None) -> CostTable:
+        c = self.config
+        return CostTable(frames, gap, self.width, c.alpha, c.beta, self.uncovered, on_frame)
+
+    def analyse(
+        self,
+        frames: Iterable[Frame],
+        target: int | None = None,
+        length: int | None = None,
+        table: CostTable | None = None,
+        on_frame: OnFrame = None,
+    ) -> Plan:
+        """Pass 1 over ``frames`` (``length``: their number, or an upper bound, if known) and the
+        programme; ``table`` reuses an earlier pass 1 over the same frames."""
+        gap = self.gap_for(length, target)
+        if table is None or table.gap < gap:
+            table = self.costs(frames, gap, on_frame)
+        self.table = table
+        self.plan = plan(table, target, self.price)
+        self.reset()
+        return self.plan
+
+    # pass 2 ---------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        self._position = 0
+        self._key: tuple[int, Small] | None = None
+        self._mask: Array | None = None
+        self._chosen = set(self.plan.indices) if self.plan else set()
+        self._scorer = PairScorer(self.config.alpha, self.config.beta, self.uncovered)
+
+    @property
+    def mask(self) -> Array | None:
+        return self._mask
+
+    def decisions(self, frames: Iterable[Frame]) -> Iterator[tuple[Frame, Decision]]:
+        if self.plan is None:  # both passes over frames held in memory
+            frames = frames if isinstance(frames, Sequence) else list(frames)
+            self.analyse(frames, None, len(frames))
+        return super().decisions(frames)
+
+    def update(self, frame: Frame) -> Decision:
+        if self.plan is None:
+            raise ProcessingError("the optimal strategy needs its analysis pass first")
+        if self._position >= self.plan.frames:
+            raise ProcessingError(
+                f"the input gave more frames the second time ({self._position + 1}) than in the "
+                f"analysis pass ({self.plan.frames})"
+            )
+        selected = frame.index in self._chosen
+        self._position += 1
+        cur = small(frame, self.width)
+        nan = math.nan
+        reference = self._key[0] if self._key else None
+        result = None
+        debug = None
+        if self._key is not None:
+            cost_map = np.empty(cur.gray.shape, np.float32)
+            result = self._scorer.score(self._key[1], cur, cost_map)
+            self._mask = self._scorer.mask.copy()
+            if self.keep_debug:
+                debug = DebugImages(
+                    cur.gray, self._scorer.warped.copy(), self._scorer.ssim_map.copy(), self._mask
+                )
+        else:  # the first frame: it explains itself
+            result = PairResult(0.0, 0.0, 0.0, 1.0)
+            self._mask = np.ones(cur.gray.shape, np.bool_)
+            if self.keep_debug:
+                debug = DebugImages(cur.gray, cur.gray, np.ones_like(cur.gray), self._mask)
+        if selected:
+            self._key = (frame.index, cur)
+        p = self.plan
+        reason = (
+            (Reason.FIRST if reference is None else Reason.PLANNED) if selected else Reason.BELOW
+        )
+        return Decision(
+            frame.index,
+            frame.timestamp_ns,
+            selected,
+            reference,
+            result.cost,
+            result.photo,
+            result.ssim,
+            nan,
+            nan,
+            nan,
+            nan,
+            0.0,
+            result.mask_ratio,
+            reason,
+            f"{len(p.keyframes)} of {p.frames}, price {p.price:.3g}" if selected else "",
+            debug,
+        )
+
+
+__all__ = [
+    "CostTable",
+    "OptimalSelector",
+    "Plan",
+    "dissimilarity",
+    "plan",
+]

@@ -1,0 +1,111 @@
+"""The offline strategy (``optimal``) against the oracle: its band costs, its programme and its
+exact budgets."""
+
+import numpy as np
+import oracle
+import pytest
+
+from akfs_log.selection.offline import CostTable, _objective, _programme, plan
+from akfs_log.selection.registry import make_selector
+from akfs_log.synthetic import render_frames
+
+
+class Table:  # the arrays plan() reads, filled by hand
+    def __init__(self, seg, head, tail, gap):
+        self.seg, self.head, self._tail, self.gap, self.frames = seg, head, tail, gap, len(seg)
+        self.indices = list(range(len(seg)))
+
+    def tail(self):
+        return self._tail
+
+
+@pytest.fixture(scope="module")
+def frames():
+    # 64 px wide: the default analysis width, so pass 1 works on the frames as they are
+    return [r.frame for r in render_frames("fast-rotation", frames=11, size=(64, 48), seed=2)]
+
+
+@pytest.mark.parametrize("uncovered", [0.25, 0.6])
+def test_band_costs_match_oracle(frames, uncovered):
+    gap = 4
+    table = CostTable(frames, gap, 64, 0.7, 0.3, uncovered)
+    seg, head, tail = oracle.band_costs(frames, gap, uncovered)
+    assert table.frames == len(frames)
+    np.testing.assert_allclose(table.seg, seg, atol=1e-4)
+    np.testing.assert_allclose(table.head, head, atol=1e-4)
+    np.testing.assert_allclose(table.tail(), tail, atol=1e-4)
+    assert seg[0, 4] > seg[0, 2] > 0  # a longer gap leaves more to explain
+
+
+def random_table(seed, n=10, gap=4):
+    rng = np.random.default_rng(seed)
+    seg = np.cumsum(rng.uniform(0, 1, (n, gap + 1)), axis=1)
+    seg[:, 1] = 0.0  # nothing lies between neighbours
+    head = np.concatenate([[0.0], np.cumsum(rng.uniform(0, 1, gap))])
+    tail = np.full(n, np.inf)
+    tail[n - 1 - gap :] = np.cumsum(rng.uniform(0, 1, gap + 1))[::-1] - rng.uniform(0, 0.5)
+    tail[n - 1] = 0.0
+    return seg, head, tail, gap
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("price", [0.05, 0.5, 3.0])
+def test_programme_is_the_brute_force_optimum(seed, price):
+    seg, head, tail, gap = random_table(seed)
+    flags = _programme(seg, head, tail, gap, price)
+    got = _objective(flags, seg, head, tail, gap) + price * flags.sum()
+    expected, _ = oracle.best_keyframes(len(seg), seg, head, tail, gap, price=price)
+    assert got == pytest.approx(expected, abs=1e-9)
+
+
+@pytest.mark.parametrize("seed", range(5))
+@pytest.mark.parametrize("exact_limit", [10**6, 0])  # exact programme, penalty search
+def test_every_feasible_budget_is_met_exactly(seed, exact_limit):
+    seg, head, tail, gap = random_table(seed)
+    n = len(seg)
+    optimal = feasible = 0
+    for count in range(1, n + 1):
+        expected, _ = oracle.best_keyframes(n, seg, head, tail, gap, count=count, first=True)
+        result = plan(Table(seg, head, tail, gap), count, 1.0, exact_limit=exact_limit)
+        assert result.keyframes[0] == 0
+        if not np.isfinite(expected):  # too few keyframes for the gap: the fewest possible
+            assert len(result.keyframes) > count
+            continue
+        assert len(result.keyframes) == count
+        feasible += 1
+        got = oracle.objective(list(result.keyframes), seg, head, tail, gap)
+        assert got >= expected - 1e-9
+        optimal += got <= expected + 1e-9
+    # the penalty search misses counts on these random costs; the completion gets most of them
+    assert optimal == feasible if exact_limit else optimal >= feasible // 2
+
+
+def test_selector_replays_its_plan(frames):
+    selector = make_selector("optimal", max_gap_frames=5)
+    result = selector.run(frames)
+    chosen = selector.plan.keyframes
+    assert result.keyframe_indices == [frames[i].index for i in chosen]
+    assert chosen[0] == 0 and str(result.decisions[0].reason) == "first"
+    for i, d in enumerate(result.decisions[1:], start=1):
+        assert d.is_keyframe == (i in chosen)
+        assert str(d.reason) == ("planned" if d.is_keyframe else "below-threshold")
+        # compared with the last keyframe before it, as the paper's rule is
+        assert d.reference_keyframe_index == max(frames[k].index for k in chosen if k < i)
+        assert 0 <= d.error <= 0.25 and 0 <= d.mask_ratio <= 1
+
+
+def test_exact_budget_on_a_rendered_sequence(frames):
+    selector = make_selector("optimal")
+    for count in (2, 3, 5, 8, 11):
+        assert len(selector.analyse(frames, count, len(frames)).keyframes) == count
+
+
+def test_bad_parameters_are_refused():
+    from akfs_log.errors import ConfigError
+
+    with pytest.raises(ConfigError, match="price"):
+        make_selector("optimal", price=0)
+    with pytest.raises(ConfigError, match="max_gap_frames"):
+        make_selector("optimal", max_gap_frames=0)
+    with pytest.raises(ConfigError, match="does not apply"):
+        make_selector("optimal", min_overlap=0.5)
