@@ -21,7 +21,7 @@ from akfs_log.app.process import annotate, process
 from akfs_log.app.specs import OutputOptions
 from akfs_log.cli import main
 from akfs_log.converters import open_source
-from akfs_log.selection.registry import make_selector
+from akfs_log.selection.registry import DEFAULT_STRATEGY, make_selector
 from akfs_log.synthetic import render_frames
 
 
@@ -68,8 +68,8 @@ def tum_folder(tmp_path_factory):
 
 
 def default_selector():
-    """What process uses without --strategy: adaptive+ with its default guards."""
-    return make_selector("adaptive+", min_overlap=0.5, max_gap_s=3.0)
+    """What process uses without --strategy."""
+    return make_selector(DEFAULT_STRATEGY)
 
 
 def run(*args):
@@ -371,7 +371,7 @@ def test_guard_options_need_adaptive_plus(tmp_path, tum_folder):
         "adaptive",
     )
     assert result.exit_code == 2 and "adaptive+" in result.output
-    assert (
-        run("process", tum_folder, tmp_path / "o.mcap", "--quiet", "--min-overlap", "0.3").exit_code
-        == 0
-    )  # adaptive+ is the default
+    result = run("process", tum_folder, tmp_path / "o.mcap", "--quiet", "--min-overlap", "0.3")
+    assert result.exit_code == 2 and "adaptive+" in result.output  # not of the default, optimal
+    args = ("--min-overlap", "0.3", "--strategy", "adaptive+")
+    assert run("process", tum_folder, tmp_path / "o.mcap", "--quiet", *args).exit_code == 0

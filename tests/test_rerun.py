@@ -80,6 +80,8 @@ def processed(tmp_path_factory, seq):
             "--rrd",
             str(tmp / "run.rrd"),
             "--rrd-points",
+            "--strategy",
+            "adaptive+",  # the paper's rule: it has a threshold to plot (optimal has none)
         ],
     )
     assert result.exit_code == 0, result.output

@@ -650,17 +650,19 @@ def annotate(
     progress: Progress = NO_PROGRESS,
     observe: Observer | None = None,
     before_rename: Callable[[Path, ProcessSummary], None] | None = None,
+    started: float | None = None,
 ) -> ProcessSummary:
     """Runs ``selector`` over ``source`` (opened from ``input_path``) and writes ``output``.
     ``params`` are the strategy's parameters (recorded in the metadata); ``observe(frame,
     decision, rgb_log_time)`` sees every frame (the Rerun recorder); ``before_rename(tmp,
     summary)`` runs once the output is complete, before it is renamed into place (an exception
-    there leaves no output)."""
+    there leaves no output). ``started`` (a ``time.perf_counter()``) is when the run began, if
+    earlier (an offline strategy's analysis pass): the summary's wall time counts from there."""
     input_path, out = Path(input_path), Path(output.path)
     check_paths({"OUT": out}, [input_path], output.force)
     compression, chunk_size = output.compression, output.chunk_size
     keyframes_only = output.keyframes_only
-    start = time.perf_counter()
+    start = time.perf_counter() if started is None else started
     progress.begin(f"process: {input_path.name}", source.length())
     from ..converters.mcap import McapSource
 
@@ -784,8 +786,12 @@ def process(
         recorder_for(recording, f"akfs-log process {input_path.name}") as recorder,
         atomic_file(output.summary) if output.summary else nullcontext() as tmp_summary,
     ):
+        started = time.perf_counter()
         selector, params = build_selector(
-            strategy, lambda: open_source(input_path, source), keep_debug=recorder is not None
+            strategy,
+            lambda: open_source(input_path, source),
+            keep_debug=recorder is not None,
+            progress=progress,
         )
         summary = annotate(
             input_path,
@@ -796,6 +802,7 @@ def process(
             progress,
             recorder.log if recorder is not None else None,
             lambda _, s: _write_summary(tmp_summary, s),
+            started,
         )
     return summary
 

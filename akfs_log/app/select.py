@@ -26,11 +26,17 @@ log = logging.getLogger("akfs_log")
 
 
 def build_selector(
-    spec: StrategySpec, open_frames: Callable[[], Iterable[Frame]], keep_debug: bool = False
+    spec: StrategySpec,
+    open_frames: Callable[[], Iterable[Frame]],
+    keep_debug: bool = False,
+    progress: Progress = NO_PROGRESS,
 ) -> tuple[Selector, dict[str, float | int]]:
     """The selector ``spec`` asks for and the parameters it runs with (what outputs record).
-    With a budget, the main parameter is matched on ``open_frames()`` (read into memory)."""
+    With a budget, the main parameter is matched on ``open_frames()`` (read into memory); an
+    offline strategy analyses ``open_frames()`` as a stream first (``progress`` shows it)."""
     params = spec.resolved()
+    if strategy(spec.name).offline:
+        return _offline(spec, open_frames, keep_debug, params, progress)
     if spec.has_budget:
         frames = list(open_frames())
         target = spec.target(len(frames))
@@ -54,6 +60,40 @@ def build_selector(
         del frames
         params = {**params, **matched.params}
     return make_selector(spec.name, spec.config, keep_debug, **params), params
+
+
+def _offline(
+    spec: StrategySpec,
+    open_frames: Callable[[], Iterable[Frame]],
+    keep_debug: bool,
+    params: dict[str, float | int],
+    progress: Progress,
+) -> tuple[Selector, dict[str, float | int]]:
+    """An offline strategy's analysis pass over ``open_frames()`` (streamed: memory does not grow
+    with the log) and its plan; the budget's count is met exactly."""
+    selector = make_selector(spec.name, spec.config, keep_debug, **params)
+    stream = open_frames()
+    length = getattr(stream, "length", lambda: None)()
+    analyse = selector.analyse  # type: ignore[attr-defined]
+    progress.begin(f"analyse ({spec.name})", length)
+    plan = analyse(stream, spec.target(length) if length else None, length, None, progress.step)
+    target = spec.target(plan.frames)
+    if target is not None and (len(plan.keyframes) != target or length != plan.frames):
+        # the count was not known ahead: plan again, reading again only if the band must widen
+        table = selector.table  # type: ignore[attr-defined]
+        again = table.gap < selector.gap_for(plan.frames, target)  # type: ignore[attr-defined]
+        if again:
+            progress.begin(f"analyse ({spec.name}, wider band)", plan.frames)
+        plan = analyse(open_frames() if again else (), target, plan.frames, table, progress.step)
+    if target is not None and len(plan.keyframes) != target:
+        log.warning(
+            "%s keeps %d keyframes at fewest with gaps of at most %d frames, not %d",
+            spec.name,
+            len(plan.keyframes),
+            plan.gap,
+            target,
+        )
+    return selector, {**params, "price": plan.price, "max_gap_frames": plan.gap}
 
 
 @contextmanager
@@ -118,7 +158,7 @@ def view(
     frames = keyframes = 0
     with recorder_for(recording, f"akfs-log view {Path(input_path).name}") as recorder:
         assert recorder is not None, "view needs a recording"
-        selector, _ = build_selector(spec, lambda: open_source(input_path, source), True)
+        selector, _ = build_selector(spec, lambda: open_source(input_path, source), True, progress)
         stream = open_source(input_path, source)
         progress.begin(f"view: {Path(input_path).name}", stream.length())
         for frame, decision in selector.decisions(time_window(stream, start, end, progress)):

@@ -27,7 +27,7 @@ COMPRESSIONS = ("zstd", "lz4", "none")
 CHUNK_SIZE = 4 << 20
 SUITES = ("synthetic",)
 ENGINES = ("local", "ray")
-_GUARDS = STRATEGIES[DEFAULT_STRATEGY].params
+_GUARDS = STRATEGIES["adaptive+"].params
 _COMPARED = ",".join(name for name, s in STRATEGIES.items() if s.compared)
 _BUDGET = "Keyframe budget: set the strategy's main parameter by search to"
 
@@ -49,11 +49,20 @@ class StrategyOptions:
     max_gap_s: float | None = option(
         None, f"adaptive+: keyframe after this many seconds [{_GUARDS['max_gap_s']}]."
     )
-    max_gap_frames: int | None = option(None, "adaptive+: keyframe after this many frames.")
+    max_gap_frames: int | None = option(
+        None,
+        "adaptive+: keyframe after this many frames; optimal: the longest gap it plans "
+        f"[{STRATEGIES['optimal'].params['max_gap_frames']}, raised to fit a small budget].",
+    )
+    price: float | None = option(
+        None,
+        "optimal, without a budget: the cost one keyframe must save (summed per-frame error) "
+        f"[{STRATEGIES['optimal'].params['price']}].",
+    )
     target_kfcr: float | None = option(None, f"{_BUDGET} drop this percentage of frames.")
     keyframes: int | None = option(None, f"{_BUDGET} keep this many keyframes.")
 
-    GUARDS = ("min_overlap", "max_gap_s", "max_gap_frames")  # adaptive+'s own parameters
+    GUARDS = ("min_overlap", "max_gap_s", "max_gap_frames", "price")  # the strategies' own
 
     def spec(self, config: SelectorConfig) -> StrategySpec:
         params = {k: v for k in self.GUARDS if (v := getattr(self, k)) is not None}
@@ -116,8 +125,8 @@ class SynthSpec:
 
     scene: str = option(
         "walking",
-        "static, slow-pan, fast-rotation, walking, lights, elevator, "
-        "corridor, tum-fr1-xyz, or trajectory (with a trajectory file).",
+        "static, slow-pan, fast-rotation, walking, lights, elevator, corridor, tum-fr1-xyz, "
+        "stop-and-go, blur-turns, or trajectory (with a trajectory file).",
     )
     frames: int | None = option(None, "Number of frames (default: the scene's own length).")
     size: str = option("640x480", "Image size WxH.")
@@ -169,11 +178,35 @@ class EvalOptions:
     strategies: str = option(_COMPARED, f"Comma-separated, of: {', '.join(STRATEGIES)}.")
     report: Path | None = option(None, "Markdown report path (default OUT/RESULTS.md).")
     suite_frames: int = option(150, "Frames per synthetic scene (at most its default length).")
+    scenes: str | None = option(None, "Comma-separated scenes of the suite (default: all).")
+    kfcr: str | None = option(
+        None,
+        "Comma-separated KFCR budgets (%), e.g. 80,90,95,98: the rate-distortion run "
+        "(default: the one budget of --target-kfcr or --keyframes).",
+    )
     voxel: float = option(0.01, "Voxel size (m) of the 3D metrics.")
+
+    def __post_init__(self) -> None:
+        for value in self.budgets:
+            if not 0 <= value < 100:
+                raise ConfigError(f"`kfcr` values must be in [0, 100), got {value:g}")
 
     @property
     def names(self) -> list[str]:
         return [n.strip() for n in self.strategies.split(",") if n.strip()]
+
+    @property
+    def scene_names(self) -> list[str] | None:
+        return [n.strip() for n in self.scenes.split(",") if n.strip()] if self.scenes else None
+
+    @property
+    def budgets(self) -> list[float]:
+        try:
+            return [float(v) for v in (self.kfcr or "").split(",") if v.strip()]
+        except ValueError:
+            raise ConfigError(
+                f"`kfcr` must be numbers separated by commas: {self.kfcr!r}"
+            ) from None
 
 
 @dataclass(frozen=True)

@@ -76,14 +76,22 @@ class _Simple(Selector):
 class UniformSelector(_Simple):
     name = "uniform"
 
-    def __init__(self, n: int) -> None:
-        if n < 1:
+    def __init__(self, n: float) -> None:
+        if not n >= 1:
             raise ConfigError(f"uniform: `n` must be >= 1, got {n}")
-        self.n = int(n)
+        self.n = int(n) if float(n).is_integer() else float(n)  # a fraction meets any budget
         self.reset()
 
+    def reset(self) -> None:
+        super().reset()
+        self._multiple = 1  # frame m * n is the next keyframe (frame 0 is the first)
+
     def _rule(self, frame: Frame, key: Frame) -> Rule:
-        return (self._t - 1) % self.n == 0, Reason.EVERY_N, f"{self.n} frames", NAN, NAN
+        position = self._t - 1
+        selected = position >= self._multiple * self.n - 1e-9
+        if selected:
+            self._multiple += 1
+        return selected, Reason.EVERY_N, f"{self.n:g} frames", NAN, NAN
 
 
 class IntervalSelector(_Simple):
