@@ -28,7 +28,7 @@ def pose_line(t: float | str, xyz, quat) -> str:
     x, y, z = xyz
     q = np.asarray(quat, dtype=np.float64) / np.linalg.norm(quat)
     t = t if isinstance(t, str) else f"{t:.4f}"
-    return f"{t} {x:.6f} {y:.6f} {z:.6f} {q[0]:.6f} {q[1]:.6f} {q[2]:.6f} {q[3]:.6f}\n"
+    return f"{t} {x:.9f} {y:.9f} {z:.9f} {q[0]:.9f} {q[1]:.9f} {q[2]:.9f} {q[3]:.9f}\n"
 
 
 def pose_line_of(t: float | str, pose: np.ndarray) -> str:
