@@ -1,7 +1,7 @@
 """Synthetic RGB-D scenes with ground truth (ray-cast rooms along scripted or real trajectories)."""
 
 from .scene import RenderedFrame, Renderer, Scene, kinect_camera, kinect_sigma
-from .scenes import SCENES, build_scene
+from .scenes import SCENES, SUITE, build_scene
 
 
 def render_frames(
@@ -20,6 +20,7 @@ def render_frames(
 
 __all__ = [
     "SCENES",
+    "SUITE",
     "RenderedFrame",
     "Renderer",
     "Scene",

@@ -127,6 +127,7 @@ class Scene:
     description: dict = field(default_factory=dict)
     ground_truth: np.ndarray | None = None  # optional real samples [t, 4x4 pose] to publish
     world_from_room: np.ndarray = field(default_factory=lambda: np.eye(4))
+    motion_blur: bool = False  # the scene is rendered with motion blur whatever the renderer says
 
     def room_table(self) -> tuple[np.ndarray, np.ndarray]:
         tex = np.array([[texture_id(n), s] for n, s in self.room_textures], dtype=np.float64)
@@ -159,7 +160,7 @@ class Renderer:
         self.scene = scene
         self.camera = camera
         self.noise = noise
-        self.motion_blur = motion_blur
+        self.motion_blur = motion_blur or scene.motion_blur
         self.rng = np.random.default_rng(seed)
         # Gaussian noise is drawn once into a bank and read at a random offset per image: drawing
         # 1.2 M normals per 640x480 frame would cost more than rendering it.

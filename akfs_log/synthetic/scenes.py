@@ -362,6 +362,123 @@ def scene_trajectory(
     )
 
 
+def _drive(segments: tuple[tuple[float, float, float], ...], duration: float, start, yaw0: float):
+    """A ground robot's path: ``segments`` of (start as a fraction of ``duration``, speed m/s,
+    yaw rate deg/s), integrated on a 1 ms grid; returns (x, y, yaw) at any time."""
+    grid = np.arange(0.0, duration + 0.002, 0.001)
+    speed = np.zeros_like(grid)
+    rate = np.zeros_like(grid)
+    for begin, v, w in segments:
+        on = grid >= begin * duration
+        speed[on], rate[on] = v, math.radians(w)
+    yaw = yaw0 + np.concatenate([[0.0], np.cumsum(rate[:-1] * 0.001)])
+    x = start[0] + np.concatenate([[0.0], np.cumsum(speed[:-1] * np.cos(yaw[:-1]) * 0.001)])
+    y = start[1] + np.concatenate([[0.0], np.cumsum(speed[:-1] * np.sin(yaw[:-1]) * 0.001)])
+
+    def state(t: float) -> tuple[float, float, float]:
+        return (
+            float(np.interp(t, grid, x)),
+            float(np.interp(t, grid, y)),
+            float(np.interp(t, grid, yaw)),
+        )
+
+    return state
+
+
+def scene_stop_and_go(frames: int) -> Scene:
+    """A robot's log: waits, drives, turns in place, stops while a person crosses, drives on."""
+    duration = frames / FPS
+    segments = (
+        (0.0, 0.0, 0.0),  # waiting
+        (0.2, 0.8, 0.0),  # drives
+        (0.38, 0.0, 110.0),  # turns in place
+        (0.55, 0.0, 0.0),  # stops; a person crosses
+        (0.8, 0.7, -15.0),  # drives on, bending left
+    )
+    state = _drive(segments, duration, (0.5, -3.0), math.radians(90))
+    crossing = 0.55 * duration
+
+    def pose_at(t: float) -> np.ndarray:
+        x, y, yaw = state(t)
+        return look_pose((x, y, 0.7), yaw, math.radians(-5))
+
+    def geometry_at(t: float) -> Geometry:
+        g = _furniture()
+        py = -3.9 + 1.4 * (t - crossing)  # crosses 2 m ahead of the stopped robot (facing -x)
+        if t >= crossing and py <= 3.7:
+            g.capsules.append(capsule_row(-1.5, py, 0.0, 1.75, 0.25, "astronaut", 0.8, obj=1))
+        return g
+
+    def phase_at(t: float) -> str:
+        f = t / duration
+        if f < 0.2:
+            return "static"
+        if f < 0.38:
+            return "slow"
+        if f < 0.55:
+            return "fast"
+        return "dynamic" if f < 0.8 else "slow"
+
+    return Scene(
+        "stop-and-go",
+        ROOM,
+        ROOM_TEXTURES,
+        _times(frames),
+        pose_at,
+        geometry_at,
+        phase_at=phase_at,
+        description={
+            "camera": "waits, drives, turns in place, stops, drives on (robot height)",
+            "objects": "a person crossing while the robot stands",
+        },
+    )
+
+
+def scene_blur_turns(frames: int) -> Scene:
+    """Bursts of fast turning in place with motion blur, and an auto-exposure change."""
+    duration = frames / FPS
+    segments = (
+        (0.0, 0.0, 0.0),
+        (0.15, 0.0, 160.0),
+        (0.27, 0.0, 0.0),
+        (0.5, 0.0, -150.0),
+        (0.64, 0.0, 0.0),
+        (0.85, 0.0, 120.0),
+    )
+    state = _drive(segments, duration, (0.3, -0.8), math.radians(70))
+    ramp = (0.7 * duration, 0.8 * duration)
+
+    def pose_at(t: float) -> np.ndarray:
+        x, y, yaw = state(t)
+        return look_pose((x, y, 1.1), yaw, math.radians(-8))
+
+    def gain_at(t: float) -> float:
+        f = min(max((t - ramp[0]) / (ramp[1] - ramp[0]), 0.0), 1.0)
+        return 1.0 - 0.3 * f  # the camera's exposure settles darker
+
+    def phase_at(t: float) -> str:
+        f = t / duration
+        turning = 0.15 <= f < 0.27 or 0.5 <= f < 0.64 or f >= 0.85
+        return "fast" if turning else ("lighting" if ramp[0] <= t < ramp[1] else "static")
+
+    return Scene(
+        "blur-turns",
+        ROOM,
+        ROOM_TEXTURES,
+        _times(frames),
+        pose_at,
+        _static_geometry,
+        gain_at=gain_at,
+        phase_at=phase_at,
+        description={
+            "camera": "holds, then turns in place at 120-160 deg/s, three times",
+            "render": "motion blur",
+            "light": "exposure settles 30 % darker",
+        },
+        motion_blur=True,
+    )
+
+
 SHIPPED_TRAJECTORIES = Path(__file__).resolve().parent / "trajectories"  # CC BY 4.0, see there
 
 
@@ -386,8 +503,13 @@ SCENES: dict[str, tuple[Callable[..., Scene], int]] = {
     "elevator": (scene_elevator, 240),
     "corridor": (scene_corridor, 240),
     "tum-fr1-xyz": (scene_tum_fr1_xyz, 300),
+    "stop-and-go": (scene_stop_and_go, 150),
+    "blur-turns": (scene_blur_turns, 150),
     "trajectory": (scene_trajectory, 300),  # needs trajectory=FILE, optional stamps=FILE
 }
+
+
+SUITE = tuple(name for name in SCENES if name != "trajectory")  # eval --suite synthetic
 
 
 def build_scene(name: str, frames: int | None = None, **options) -> Scene:
