@@ -3,6 +3,7 @@
 import dataclasses
 import itertools
 import math
+import os
 
 import numpy as np
 import pytest
@@ -11,12 +12,14 @@ from click.testing import CliRunner
 from akfs_log import AdaptiveSelector, CameraModel, Frame, SelectorConfig
 from akfs_log.cli import main
 from akfs_log.evaluation.metrics import (
+    COLUMNS,
     Sequence3D,
     build_cloud,
     cloud_metrics,
     dynamic_coverage,
     frame_points,
     prediction_errors,
+    truth_points,
 )
 from akfs_log.selection.budget import calibrate
 from akfs_log.selection.registry import STRATEGIES, make_selector
@@ -105,7 +108,9 @@ def test_budget_matching_lands_within_tolerance(scene, strategy):
     calibrated = calibrate(strategy, frames, target)
     tolerance = max(1, int(0.01 * len(frames)))
     gap = abs(calibrated.result.keyframes - target)
-    if strategy in ("uniform", "interval", "pose", "fixed-threshold"):
+    if strategy in ("uniform", "optimal"):  # a fractional step; the programme: exactly
+        assert gap == 0, calibrated.params
+    elif strategy in ("interval", "pose", "fixed-threshold"):
         assert gap <= tolerance, calibrated.params
     elif strategy == "overlap":  # keyframe choices cascade: the count is not monotone in tau
         grid = [
@@ -213,26 +218,65 @@ def test_eval_end_to_end_on_two_short_scenes(tmp_path):
     with open(out / "results.csv") as f:
         rows = list(csv.DictReader(f))
     assert len(rows) == 6
-    assert list(rows[0]) == [
-        "sequence",
-        "strategy",
-        "frames",
-        "keyframes",
-        "kfcr",
-        "dropped_l1",
-        "dropped_psnr",
-        "uncovered",
-        "accuracy",
-        "completeness",
-        "chamfer",
-        "normal_consistency",
-        "coverage",
-        "dynamic_coverage",
-        "ms_per_frame",
-    ]
+    assert list(rows[0]) == list(COLUMNS)
     assert {r["strategy"] for r in rows} == {"adaptive", "uniform", "overlap"}
+    assert {r["budget"] for r in rows} == {"KFCR 80"}
+    for r in rows:  # 30 frames at KFCR 80: 6 keyframes; uniform meets it exactly
+        assert r["target"] == "6"
+        assert (r["reachable"] == "True") == (abs(int(r["keyframes"]) - 6) <= 1)
+        if r["strategy"] == "uniform":
+            assert r["keyframes"] == "6"
     assert len(json.loads((out / "results.json").read_text())) == 6
-    for png in ("kfcr.png", "chamfer.png", "trace_walking.png", "trace_slow-pan.png"):
+    for png in ("rd_pooled_psnr.png", "rd_uncovered.png", "trace_walking.png"):
         assert (out / png).stat().st_size > 1000
     report = (out / "RESULTS.md").read_text()
-    assert "## walking" in report and "kfcr.png" in report
+    assert "## walking" in report and "rd_pooled_psnr.png" in report
+    assert "## Wins against `uniform`" in report
+
+
+def _open3d_or_skip():
+    from akfs_log.evaluation.tsdf import open3d
+
+    if open3d() is None:
+        if os.environ.get("AKFS_REQUIRE_OPEN3D"):
+            pytest.fail("open3d is required here (AKFS_REQUIRE_OPEN3D) but cannot be imported")
+        pytest.skip("open3d cannot be imported (pip install 'akfs-log[eval]'; it needs libusb)")
+
+
+def test_tsdf_of_every_frame_matches_the_truth_better_than_of_one(walking):
+    _open3d_or_skip()
+    from akfs_log.evaluation.tsdf import Reference, fuse, surface_metrics
+
+    rendered = list(render_frames("walking", frames=20, size=(128, 96), seed=1))
+    truth = Reference(truth_points(rendered))
+    frames = [r.frame for r in rendered]
+    all_frames = surface_metrics(fuse(frames), truth)
+    one = surface_metrics(fuse(frames[:1]), truth)
+    assert 0 < one["recall"] < all_frames["recall"] <= 1
+    assert all_frames["fscore"] > one["fscore"] > 0
+    assert surface_metrics(truth.points, truth)["fscore"] == 1.0  # the truth against itself
+    shifted = surface_metrics(truth.points + 0.05, truth)  # 5 cm off every axis-aligned plane
+    assert shifted["precision"] < 0.2 and shifted["accuracy"] > 0.02
+
+
+def test_the_mini_suite_compares_at_exactly_equal_budgets(tmp_path):
+    """What CI runs of the suite: two scenes, two budgets, the default against uniform."""
+    _open3d_or_skip()
+    out = tmp_path / "suite"
+    args = ["eval", "--suite", "synthetic", "--scenes", "stop-and-go,blur-turns", "--kfcr",
+            "90,95", "--strategies", "optimal,uniform", "--suite-frames", "60", "--out",
+            str(out), "--quiet"]  # fmt: skip
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    import json
+
+    rows = json.loads((out / "results.json").read_text())
+    assert len(rows) == 2 * 2 * 2
+    for r in rows:
+        assert r["keyframes"] == r["target"] == {"KFCR 90": 6, "KFCR 95": 3}[r["budget"]]
+        assert 0 <= r["tsdf_fscore"] <= 1 and r["tsdf_chamfer"] > 0
+        assert r["pooled_psnr"] > 10
+    report = (out / "RESULTS.md").read_text()
+    assert "| TSDF F-score at 2 cm | KFCR 90 | " in report
+    assert "Where `optimal` (the default) does not beat `uniform`" in report
+    assert (out / "rd_tsdf_fscore.png").stat().st_size > 1000

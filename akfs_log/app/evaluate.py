@@ -3,6 +3,7 @@ Markdown report (docs/EVALUATION.md)."""
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -11,12 +12,12 @@ from ..converters import SourceOptions, open_source
 from ..errors import ConfigError
 from ..evaluation.metrics import Sequence3D, evaluate_all, suite_sequences
 from ..progress import NO_PROGRESS, Progress
-from ..selection.registry import StrategySpec, strategy
+from ..selection.registry import DEFAULT_STRATEGY, StrategySpec, strategy
 from ..sinks.atomic import atomic_file, check_paths, staged_files
 from .specs import EvalOptions
 
-SHOWN = ("sequence", "strategy", "keyframes", "kfcr", "dropped_psnr", "uncovered", "chamfer",
-         "coverage", "dynamic_coverage", "ms_per_frame")  # fmt: skip  # the columns eval prints
+SHOWN = ("sequence", "budget", "strategy", "keyframes", "pooled_psnr", "uncovered", "tsdf_fscore",
+         "dynamic_coverage", "ms_per_frame")  # fmt: skip  # the columns eval prints
 
 
 @dataclass(frozen=True)
@@ -27,7 +28,9 @@ class EvalReport:
     budget: str  # in words
 
 
-def budget_text(budget: StrategySpec) -> str:
+def budget_text(budget: StrategySpec, kfcrs: Sequence[float] = ()) -> str:
+    if kfcrs:
+        return "KFCR " + ", ".join(f"{k:g}" for k in kfcrs) + " %"
     if budget.target_kfcr is not None:
         return f"KFCR {budget.target_kfcr:g} %"
     if budget.keyframes is not None:
@@ -54,6 +57,14 @@ def evaluate(
         raise ConfigError("`out` is required")
     for name in options.names:
         strategy(name)
+    if options.scene_names:
+        from ..synthetic.scenes import SUITE
+
+        unknown = [n for n in options.scene_names if n not in SUITE]
+        if unknown:
+            raise ConfigError(
+                f"unknown scene {unknown[0]!r} in `scenes`; choose from {', '.join(SUITE)}"
+            )
     outputs = {"`out`": options.out, "`report`": options.report}
     check_paths(outputs, inputs, replaceable=outputs)
     budget = budget or StrategySpec()
@@ -63,15 +74,20 @@ def evaluate(
         for path in inputs:
             yield Sequence3D(Path(path).name, list(open_source(path, source)), None, options.voxel)
         if options.suite:
-            yield from suite_sequences(options.suite_frames, voxel=options.voxel)
+            yield from suite_sequences(
+                options.suite_frames, voxel=options.voxel, scenes=options.scene_names
+            )
 
-    rows, traces = evaluate_all(sequences(), options.names, budget, progress)
+    budgets = [
+        dataclasses.replace(budget, target_kfcr=k, keyframes=None) for k in options.budgets
+    ] or [budget]
+    rows, traces = evaluate_all(sequences(), options.names, budgets, progress)
     out_dir = options.out
     report = options.report or out_dir / "RESULTS.md"
-    text = budget_text(budget)
+    text = budget_text(budget, options.budgets)
     with staged_files(out_dir) as staging:  # all files appear together, or none
         write_tables(rows, staging)
         plots = [out_dir / p.name for p in plot(rows, traces, staging)]
         with atomic_file(report) as tmp_report:
-            tmp_report.write_text(markdown(rows, plots, report, command, text))
+            tmp_report.write_text(markdown(rows, plots, report, command, text, DEFAULT_STRATEGY))
     return EvalReport(rows, plots, report, text)

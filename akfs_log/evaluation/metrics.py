@@ -4,10 +4,19 @@ Metrics per sequence and strategy:
 
 * ``kfcr`` = 100 (1 - keyframes / frames).
 * Dropped-frame prediction: every non-keyframe is predicted by warping its nearest preceding and
-  following keyframes into it (depth and poses of the log), combined by z-buffer; ``dropped_l1``
+  following keyframes into it (depth and poses of the log): each pixel from the keyframe nearer in
+  time that sees it (the earlier on a tie), else from the other one; ``dropped_l1``
   (mean |I - I^| on gray [0, 1]) and ``dropped_psnr`` (dB, peak 1) over the covered pixels,
   ``uncovered`` the fraction no keyframe explains. Means over dropped frames; ``*_worst5`` the
   worst 5 % (95th percentile of L1 and uncovered, 5th of PSNR).
+* The same prediction with the uncovered pixels filled from the temporally nearest keyframe as it
+  is (what a viewer of the kept frames sees there): ``pooled_psnr`` (one MSE over every pixel of
+  every dropped frame, then the log: near-static frames cannot dominate it) and
+  ``dropped_l1_full`` (mean L1 over every pixel of every dropped frame).
+* Reconstruction (:mod:`.tsdf`, with Open3D): the kept frames' depth TSDF-fused at 2 cm against
+  the scene's true surface (the renderer's noise-free depth of every frame) or, for logs without
+  truth, the all-frames fusion: ``tsdf_accuracy``, ``tsdf_completeness``, ``tsdf_chamfer`` (m) and
+  ``tsdf_fscore`` at 2 cm; ``tsdf_fscore_all`` against the all-frames fusion.
 * 3D: every 2nd pixel of every frame back-projected into the world, voxel-downsampled
   (``voxel`` m, 1 cm): ``accuracy`` (mean distance keyframe cloud -> all-frames cloud),
   ``completeness`` (all -> keyframes), ``chamfer`` (their mean), ``normal_consistency`` (mean
@@ -33,16 +42,27 @@ from ..selection.budget import Calibrated, calibrate
 from ..selection.metrics import to_gray
 from ..selection.registry import StrategySpec
 from ..selection.warp import Warper
+from . import tsdf as tsdf_module
 
 COLUMNS = (
     "sequence",
+    "budget",
+    "target",
+    "reachable",
     "strategy",
     "frames",
     "keyframes",
     "kfcr",
     "dropped_l1",
     "dropped_psnr",
+    "pooled_psnr",
+    "dropped_l1_full",
     "uncovered",
+    "tsdf_accuracy",
+    "tsdf_completeness",
+    "tsdf_chamfer",
+    "tsdf_fscore",
+    "tsdf_fscore_all",
     "accuracy",
     "completeness",
     "chamfer",
@@ -66,16 +86,19 @@ def prediction_errors(
     kf_set = set(kf)
     a, b = Warper(), Warper()
     l1s, psnrs, uncovered = [], [], []
+    full_sq = full_abs = 0.0
+    full_pixels = 0
     for i, frame in enumerate(frames):
         if i in kf_set:
             continue
         before = [k for k in kf if k < i]
         after = [k for k in kf if k > i]
         sources = ([before[-1]] if before else []) + ([after[0]] if after else [])
+        nearest = min(sources, key=lambda k: (abs(k - i), k))
         warped = np.zeros(grays[i].shape, np.float32)
-        zbuf = np.full(grays[i].shape, np.inf)
         covered = np.zeros(grays[i].shape, bool)
-        for warper, k in zip((a, b), sources, strict=False):  # one or two keyframes
+        # the nearer keyframe in time explains what it sees, the other one the rest
+        for warper, k in zip((a, b), sorted(sources, key=lambda k: (abs(k - i), k)), strict=False):
             key = frames[k]
             warper.warp(
                 grays[k],
@@ -85,11 +108,14 @@ def prediction_errors(
                 frame.camera,
                 frame.pose,
             )
-            nearer = warper.mask & (warper.zbuf < zbuf)
-            warped[nearer] = warper.warped[nearer]
-            zbuf[nearer] = warper.zbuf[nearer]
+            new = warper.mask & ~covered
+            warped[new] = warper.warped[new]
             covered |= warper.mask
         uncovered.append(1.0 - covered.mean())
+        full = np.where(covered, warped, grays[nearest]) - grays[i]
+        full_sq += float(np.sum(full.astype(np.float64) ** 2))
+        full_abs += float(np.sum(np.abs(full), dtype=np.float64))
+        full_pixels += full.size
         if covered.any():
             diff = grays[i][covered] - warped[covered]
             l1s.append(float(np.abs(diff).mean()))
@@ -99,6 +125,8 @@ def prediction_errors(
         return {
             "dropped_l1": 0.0,
             "dropped_psnr": math.inf,
+            "pooled_psnr": math.inf,
+            "dropped_l1_full": 0.0,
             "uncovered": 0.0,
             "dropped_l1_worst5": 0.0,
             "dropped_psnr_worst5": math.inf,
@@ -108,6 +136,8 @@ def prediction_errors(
     return {
         "dropped_l1": float(np.mean(l1s)) if l1s else nan,
         "dropped_psnr": float(np.mean(psnrs)) if psnrs else nan,
+        "pooled_psnr": 10 * math.log10(1.0 / max(full_sq / full_pixels, 1e-12)),
+        "dropped_l1_full": full_abs / full_pixels,
         "uncovered": float(np.mean(uncovered)),
         "dropped_l1_worst5": float(np.percentile(l1s, 95)) if l1s else nan,
         "dropped_psnr_worst5": float(np.percentile(psnrs, 5)) if psnrs else nan,
@@ -227,6 +257,8 @@ class Sequence3D:
         frames: Sequence[Frame],
         dynamic: Sequence[bool] | None = None,
         voxel: float = 0.01,
+        truth: np.ndarray | None = None,
+        tsdf: bool = True,
     ) -> None:
         self.name = name
         self.frames = list(frames)
@@ -235,6 +267,14 @@ class Sequence3D:
         self.grays = [to_gray(f.rgb) for f in self.frames]
         self.parts = [frame_points(f) for f in self.frames]
         self.cloud = build_cloud(self.parts, voxel)
+        self.tsdf = tsdf and tsdf_module.open3d() is not None
+        self.fused_all: tsdf_module.Reference | None = None
+        self.truth: tsdf_module.Reference | None = None
+        if self.tsdf:
+            fused = tsdf_module.fuse(self.frames)
+            assert fused is not None
+            self.fused_all = tsdf_module.Reference(fused)
+            self.truth = self.fused_all if truth is None else tsdf_module.Reference(truth)
 
     def evaluate(self, calibrated: Calibrated) -> dict:
         result = calibrated.result
@@ -251,6 +291,12 @@ class Sequence3D:
         row.update(
             cloud_metrics(self.cloud, self.parts, [positions[k] for k in keyframes], self.voxel)
         )
+        kept = [self.frames[positions[k]] for k in keyframes]
+        points = tsdf_module.fuse(kept) if self.tsdf else None
+        surface = tsdf_module.surface_metrics(points, self.truth)
+        row.update({f"tsdf_{k}": surface[k] for k in ("accuracy", "completeness", "chamfer")})
+        row["tsdf_fscore"] = surface["fscore"]
+        row["tsdf_fscore_all"] = tsdf_module.surface_metrics(points, self.fused_all)["fscore"]
         row["dynamic_coverage"] = dynamic_coverage(self.frames, keyframes, self.dynamic)
         row["ms_per_frame"] = 1000 * calibrated.seconds / max(result.frames, 1)
         row["params"] = calibrated.params
@@ -263,6 +309,20 @@ SUITE_SIZE = (256, 192)
 SUITE_FRAMES = 150
 
 
+def truth_points(rendered: Sequence, stride: int = 2) -> np.ndarray:
+    """The true surface a synthetic sequence shows: every ``stride``-th pixel of the renderer's
+    noise-free depth of every frame, in the world, one point per TSDF voxel."""
+    parts = []
+    for r in rendered:
+        f, z = r.frame, r.clean_depth[::stride, ::stride].astype(np.float64)
+        c = f.camera
+        v, u = np.mgrid[0 : c.height : stride, 0 : c.width : stride]
+        ok = np.isfinite(z) & (z > 0) & (z < tsdf_module.DEPTH_MAX)
+        cam = np.stack([(u - c.cx) * z / c.fx, (v - c.cy) * z / c.fy, z], -1)[ok]
+        parts.append(cam @ f.pose[:3, :3].T + f.pose[:3, 3])
+    return tsdf_module.downsample(np.concatenate(parts), tsdf_module.VOXEL / 2)
+
+
 def suite_sequences(
     frames: int = SUITE_FRAMES,
     size: tuple[int, int] = SUITE_SIZE,
@@ -270,42 +330,67 @@ def suite_sequences(
     scenes: Sequence[str] | None = None,
 ):
     """The named synthetic scenes, rendered (seed 0) and prepared for evaluation."""
-    from ..synthetic import SCENES, render_frames
+    from ..errors import InputError
+    from ..synthetic import SCENES, SUITE, render_frames
 
-    for name in scenes or [s for s in SCENES if s != "trajectory"]:
+    for name in scenes or SUITE:
         try:
             rendered = list(render_frames(name, frames=min(frames, SCENES[name][1]), size=size))
-        except Exception as exc:  # e.g. tum-fr1-xyz without its trajectory files
-            from ..errors import InputError
-
-            if isinstance(exc, InputError):
-                continue
-            raise
+        except InputError:  # e.g. tum-fr1-xyz without its trajectory files
+            continue
         yield Sequence3D(
-            name, [r.frame for r in rendered], [bool(r.dynamic_mask.any()) for r in rendered], voxel
+            name,
+            [r.frame for r in rendered],
+            [bool(r.dynamic_mask.any()) for r in rendered],
+            voxel,
+            truth_points(rendered),
         )
+
+
+def budget_label(budget: StrategySpec) -> str:
+    if budget.target_kfcr is not None:
+        return f"KFCR {budget.target_kfcr:g}"
+    if budget.keyframes is not None:
+        return f"{budget.keyframes} keyframes"
+    return "defaults"
 
 
 def evaluate_all(
     sequences: Iterable[Sequence3D],
     strategies: Sequence[str],
-    budget: StrategySpec | None = None,
+    budgets: StrategySpec | Sequence[StrategySpec] | None = None,
     progress: Progress = NO_PROGRESS,
 ) -> tuple[list[dict], dict]:
-    """Rows of metrics (one per sequence and strategy) and the per-sequence adaptive traces.
-    ``budget`` gives the keyframe budget and the paper's parameters for every strategy."""
-    budget = budget or StrategySpec()
+    """Rows of metrics (one per sequence, budget and strategy) and the per-sequence adaptive
+    traces (at the first budget). Each budget gives the keyframe count and the paper's parameters
+    for every strategy; a row is ``reachable`` when its count is within 1 of the target."""
+    if budgets is None:
+        budgets = [StrategySpec()]
+    elif isinstance(budgets, StrategySpec):
+        budgets = [budgets]
     rows, traces = [], {}
     progress.begin("eval")
     for seq in sequences:
-        target = budget.target(len(seq.frames))
-        for name in strategies:
-            calibrated = calibrate(name, seq.frames, target, budget.config)
-            rows.append(seq.evaluate(calibrated))
-            if name == "adaptive":
-                traces[seq.name] = [
-                    (d.frame_index, d.error, d.threshold, d.is_keyframe)
-                    for d in calibrated.result.decisions
-                ]
-            progress.step(label=f"eval {seq.name}: {name}")
+        tables: dict = {}  # an offline strategy's analysis, shared by the budgets
+        n = len(seq.frames)
+        # the smallest count first: its analysis band is the widest, and serves the others
+        ordered = sorted(budgets, key=lambda b: b.target(n) or n)
+        seq_rows = []
+        for budget in ordered:
+            target = budget.target(n)
+            for name in strategies:
+                calibrated = calibrate(name, seq.frames, target, budget.config, tables=tables)
+                row = seq.evaluate(calibrated)
+                row["budget"] = budget_label(budget)
+                row["target"] = target
+                row["reachable"] = target is None or abs(row["keyframes"] - target) <= 1
+                seq_rows.append(row)
+                if name == "adaptive" and budget is budgets[0]:
+                    traces[seq.name] = [
+                        (d.frame_index, d.error, d.threshold, d.is_keyframe)
+                        for d in calibrated.result.decisions
+                    ]
+                progress.step(label=f"eval {seq.name} {row['budget']}: {name}")
+        labels = [budget_label(b) for b in budgets]
+        rows += sorted(seq_rows, key=lambda r: labels.index(r["budget"]))  # stable: strategies
     return rows, traces

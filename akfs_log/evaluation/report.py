@@ -9,6 +9,7 @@ import math
 import os
 from collections import defaultdict
 from pathlib import Path
+from typing import TypeGuard
 
 from .metrics import COLUMNS
 
@@ -49,6 +50,44 @@ def _json_default(value):
     return str(value)
 
 
+TABLE = ("strategy", "keyframes", "kfcr", "pooled_psnr", "dropped_l1_full", "uncovered",
+         "tsdf_fscore", "tsdf_chamfer", "tsdf_fscore_all", "dropped_psnr", "chamfer", "coverage",
+         "dynamic_coverage", "ms_per_frame")  # fmt: skip  # the report's columns (the CSV has all)
+# what the win counts and the rate-distortion plots show: metric -> (label, higher is better)
+HEADLINE = {
+    "pooled_psnr": ("pooled dropped-frame PSNR (dB)", True),
+    "tsdf_fscore": ("TSDF F-score at 2 cm", True),
+    "dropped_l1_full": ("dropped-frame L1, uncovered counted", False),
+    "uncovered": ("uncovered fraction", False),
+    "dynamic_coverage": ("dynamic coverage", True),
+}
+BASELINE = "uniform"
+TIE = 1e-9
+
+
+def _finite(value: object) -> TypeGuard[float]:
+    return isinstance(value, int | float) and math.isfinite(value)
+
+
+def wins(rows: list[dict], metric: str, high: bool) -> dict[tuple[str, str], tuple[int, int]]:
+    """(budget, strategy) -> (sequences where it beats uniform on ``metric``, sequences compared).
+    A sequence counts where both reached the budget and both values are finite; a tie is no
+    win."""
+    base = {(r["sequence"], r["budget"]): r for r in rows if r["strategy"] == BASELINE}
+    out: dict[tuple[str, str], list[int]] = defaultdict(lambda: [0, 0])
+    for r in rows:
+        b = base.get((r["sequence"], r["budget"]))
+        if r["strategy"] == BASELINE or b is None or not (r["reachable"] and b["reachable"]):
+            continue
+        mine, theirs = r.get(metric), b.get(metric)
+        if not _finite(mine) or not _finite(theirs):
+            continue
+        count = out[(r["budget"], r["strategy"])]
+        count[1] += 1
+        count[0] += (mine - theirs > TIE) if high else (theirs - mine > TIE)
+    return {k: (v[0], v[1]) for k, v in out.items()}
+
+
 def plot(rows: list[dict], traces: dict, out: Path) -> list[Path]:
     import matplotlib
 
@@ -58,23 +97,34 @@ def plot(rows: list[dict], traces: dict, out: Path) -> list[Path]:
     files = []
     sequences = list(dict.fromkeys(r["sequence"] for r in rows))
     strategies = list(dict.fromkeys(r["strategy"] for r in rows))
-    by = {(r["sequence"], r["strategy"]): r for r in rows}
-    for metric, label in (
-        ("kfcr", "KFCR (%)"),
-        ("chamfer", "Chamfer distance (m)"),
-        ("dropped_psnr", "dropped-frame PSNR (dB)"),
-    ):
-        fig, ax = plt.subplots(figsize=(max(6, 1.2 * len(sequences)), 3.6))
-        width = 0.8 / max(len(strategies), 1)
-        for j, strategy in enumerate(strategies):
-            values = [by.get((s, strategy), {}).get(metric, math.nan) for s in sequences]
-            ax.bar([i + j * width for i in range(len(sequences))], values, width, label=strategy)
-        ax.set_xticks([i + 0.4 - width / 2 for i in range(len(sequences))], sequences, rotation=20)
-        ax.set_ylabel(label)
-        ax.legend(fontsize=7, ncol=min(5, len(strategies)))
+    cols = min(4, len(sequences))
+    grid_rows = math.ceil(len(sequences) / cols)
+    for metric, (label, _) in HEADLINE.items():
+        if not any(_finite(r.get(metric)) for r in rows):
+            continue
+        fig, axes = plt.subplots(
+            grid_rows, cols, figsize=(3.2 * cols, 2.6 * grid_rows), squeeze=False
+        )
+        for ax, seq in zip(axes.flat, sequences, strict=False):
+            for strategy in strategies:
+                points = sorted(
+                    (r["kfcr"], r[metric])
+                    for r in rows
+                    if r["sequence"] == seq and r["strategy"] == strategy
+                    and r["reachable"] and _finite(r.get(metric))
+                )  # fmt: skip
+                if points:
+                    ax.plot(*zip(*points, strict=True), marker="o", ms=3, lw=1, label=strategy)
+            ax.set_title(seq, fontsize=9)
+            ax.set_xlabel("KFCR (%)", fontsize=8)
+            ax.tick_params(labelsize=7)
+        for ax in list(axes.flat)[len(sequences) :]:
+            ax.axis("off")
+        axes.flat[0].legend(fontsize=6)
+        fig.suptitle(label, fontsize=10)
         fig.tight_layout()
-        path = out / f"{metric}.png"
-        fig.savefig(path, dpi=110)
+        path = out / f"rd_{metric}.png"
+        fig.savefig(path, dpi=100)
         plt.close(fig)
         files.append(path)
     for name, trace in traces.items():
@@ -85,54 +135,94 @@ def plot(rows: list[dict], traces: dict, out: Path) -> list[Path]:
         kf = [t[0] for t in trace if t[3]]
         ax.vlines(kf, 0, 0.02, colors="k", lw=1, label="keyframes")
         ax.set_xlabel("frame")
-        ax.set_title(f"{name}: adaptive at the matched budget", fontsize=9)
+        ax.set_title(f"{name}: adaptive at the first budget", fontsize=9)
         ax.legend(fontsize=7)
         fig.tight_layout()
         path = out / f"trace_{name}.png"
-        fig.savefig(path, dpi=110)
+        fig.savefig(path, dpi=100)
         plt.close(fig)
         files.append(path)
     return files
 
 
-def markdown(rows: list[dict], plots: list[Path], report: Path, command: str, target: str) -> str:
-    rel = lambda p: os.path.relpath(p, report.parent)  # noqa: E731
+def _row(values) -> str:
+    return "| " + " | ".join(values) + " |"
+
+
+def markdown(
+    rows: list[dict],
+    plots: list[Path],
+    report: Path,
+    command: str,
+    target: str,
+    default: str | None = None,
+) -> str:
+    rel = lambda p: Path(os.path.relpath(p, report.parent)).as_posix()  # noqa: E731
+    budgets = list(dict.fromkeys(r["budget"] for r in rows))
+    strategies = [s for s in dict.fromkeys(r["strategy"] for r in rows) if s != BASELINE]
+    sequences = list(dict.fromkeys(r["sequence"] for r in rows))
     lines = [
         "# Results",
         "",
-        f"Generated by `{command}` (budget: {target}). Do not edit: "
-        "re-run the command. Commentary: [EVALUATION.md](EVALUATION.md).",
+        f"Generated by `{command}` (budgets: {target}). Do not edit: re-run the command. "
+        f"Commentary: [EVALUATION.md]({rel(report.parent / 'EVALUATION.md')}). Every strategy "
+        "is matched to each budget's keyframe count; a row more than one keyframe away is "
+        "*unreachable* (its count is shown) and left out of the win counts.",
         "",
     ]
-    by_seq = defaultdict(list)
-    for r in rows:
-        by_seq[r["sequence"]].append(r)
-    shown = [c for c in COLUMNS if c not in ("sequence",)]
-    for seq, items in by_seq.items():
-        lines += [f"## {seq}", "", "| " + " | ".join(shown) + " |", "|" + "---|" * len(shown)]
-        for r in items:
-            lines.append("| " + " | ".join(_fmt(r.get(c)) for c in shown) + " |")
+    if any(r["strategy"] == BASELINE for r in rows):
+        lines += [f"## Wins against `{BASELINE}`", ""]
+        lines += ["Sequences where each strategy beats every-n-th-frame selection at the same "
+                  "keyframe count (wins / sequences compared; a tie is no win):", ""]  # fmt: skip
+        header = ["metric", "budget", *[f"`{s}`" for s in strategies]]
+        lines += [_row(header), "|" + "---|" * len(header)]
+        for metric, (label, high) in HEADLINE.items():
+            counts = wins(rows, metric, high)
+            for budget in budgets:
+                cells = [f"{counts[(budget, s)][0]}/{counts[(budget, s)][1]}"
+                         if (budget, s) in counts else "–" for s in strategies]  # fmt: skip
+                lines.append(_row([label, budget, *cells]))
         lines.append("")
-    lines += [
-        "## Where adaptive stands",
-        "",
-        "Rank of `adaptive` among the strategies per metric (1 = best), per sequence:",
-        "",
-        "| sequence | " + " | ".join(BETTER_HIGH) + " |",
-        "|---|" + "---|" * len(BETTER_HIGH),
-    ]
-    for seq, items in by_seq.items():
-        ranks = []
-        for metric, high in BETTER_HIGH.items():
-            values = [
-                (r[metric], r["strategy"]) for r in items if not math.isnan(r.get(metric, math.nan))
-            ]
-            if not values or "adaptive" not in [s for _, s in values]:
-                ranks.append("–")
+        if default is not None and default in strategies:
+            lines += _losses(rows, default)
+    for seq in sequences:
+        lines += [f"## {seq}", ""]
+        for budget in budgets:
+            items = [r for r in rows if r["sequence"] == seq and r["budget"] == budget]
+            if not items:
                 continue
-            order = sorted(values, key=lambda v: -v[0] if high else v[0])
-            ranks.append(f"{[s for _, s in order].index('adaptive') + 1}/{len(order)}")
-        lines.append(f"| {seq} | " + " | ".join(ranks) + " |")
-    lines += ["", "## Plots", ""]
+            lines += [f"{budget} ({items[0]['target']} keyframes of {items[0]['frames']}):", ""]
+            lines += [_row(TABLE), "|" + "---|" * len(TABLE)]
+            for r in items:
+                cells = [_fmt(r.get(c)) for c in TABLE]
+                if not r["reachable"]:
+                    cells[1] = f"{r['keyframes']} (unreachable)"
+                lines.append(_row(cells))
+            lines.append("")
+    lines += ["## Plots", ""]
     lines += [f"![{p.stem}]({rel(p)})" for p in plots]
     return "\n".join(lines) + "\n"
+
+
+def _losses(rows: list[dict], default: str) -> list[str]:
+    """Every sequence and budget where ``default`` does not beat uniform, and by how much."""
+    base = {(r["sequence"], r["budget"]): r for r in rows if r["strategy"] == BASELINE}
+    lines = [f"Where `{default}` (the default) does not beat `{BASELINE}`:", ""]
+    found = False
+    for metric, (label, high) in HEADLINE.items():
+        for r in rows:
+            b = base.get((r["sequence"], r["budget"]))
+            if r["strategy"] != default or b is None:
+                continue
+            mine, theirs = r.get(metric), b.get(metric)
+            if not _finite(mine) or not _finite(theirs):
+                continue
+            better = (mine - theirs > TIE) if high else (theirs - mine > TIE)
+            if not better or not r["reachable"]:
+                why = "" if r["reachable"] else f" (unreachable: {r['keyframes']} keyframes)"
+                lines.append(f"- {r['sequence']}, {r['budget']}, {label}: {_fmt(mine)} vs "
+                             f"{_fmt(theirs)} ({_fmt(mine - theirs)}){why}")  # fmt: skip
+                found = True
+    if not found:
+        lines.append("- nowhere")
+    return [*lines, ""]
