@@ -21,3 +21,9 @@ def test_batch_throughput():
     from bench_batch import main
 
     main()
+
+
+def test_offline_selector_cost_and_memory():
+    from bench_offline import main
+
+    main()
