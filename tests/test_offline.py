@@ -1,6 +1,8 @@
 """The offline strategy (``optimal``) against the oracle: its band costs, its programme and its
 exact budgets."""
 
+import itertools
+
 import numpy as np
 import oracle
 import pytest
@@ -15,7 +17,7 @@ class Table:  # the arrays plan() reads, filled by hand
         self.seg, self.head, self._tail, self.gap, self.frames = seg, head, tail, gap, len(seg)
         self.indices = list(range(len(seg)))
 
-    def tail(self):
+    def tail(self, gap=None):
         return self._tail
 
 
@@ -96,8 +98,13 @@ def test_selector_replays_its_plan(frames):
 
 def test_exact_budget_on_a_rendered_sequence(frames):
     selector = make_selector("optimal")
-    for count in (2, 3, 5, 8, 11):
-        assert len(selector.analyse(frames, count, len(frames)).keyframes) == count
+    table = None
+    for count in (2, 3, 5, 8, 11):  # the widest band first: the others reuse its table
+        result = selector.analyse(frames, count, len(frames), table)
+        table = selector.table
+        assert len(result.keyframes) == count
+        assert result.gap == selector.gap_for(len(frames), count) <= table.gap
+        assert max(b - a for a, b in itertools.pairwise(result.keyframes)) <= result.gap
 
 
 def test_bad_parameters_are_refused():
@@ -109,3 +116,31 @@ def test_bad_parameters_are_refused():
         make_selector("optimal", max_gap_frames=0)
     with pytest.raises(ConfigError, match="does not apply"):
         make_selector("optimal", min_overlap=0.5)
+
+
+def test_a_wider_table_restricted_to_a_band_plans_as_a_table_of_that_band(frames):
+    wide = CostTable(frames, 8, 64, 0.7, 0.3, 0.25)
+    narrow = CostTable(frames, 3, 64, 0.7, 0.3, 0.25)
+    np.testing.assert_allclose(wide.seg[:, :4], narrow.seg)
+    for count in (4, 6):
+        assert plan(wide, count, 1.0, gap=3) == plan(narrow, count, 1.0)
+
+
+def test_a_blurred_keyframe_costs_more_and_is_avoided_when_a_sharp_one_does_as_well():
+    from akfs_log.selection.offline import blur_costs
+
+    sharp = np.full(9, 100.0)
+    sharp[4] = 25.0  # a quarter as sharp as its neighbours
+    assert blur_costs(sharp, 3, 2.0)[4] == pytest.approx(2.0 * 0.75)
+    assert blur_costs(sharp, 3, 2.0)[3] == 0 and not blur_costs(sharp, 3, 0.0).any()
+    n, gap = 9, 8
+    seg = np.zeros((n, gap + 1))
+    for a in range(n):  # dropping a frame costs 1 whatever explains it: any keyframe will do
+        for s in range(2, gap + 1):
+            seg[a, s] = s - 1.0
+    tail = np.array([float(n - 1 - a) for a in range(n)])
+    table = Table(seg, np.zeros(gap + 1), tail, gap)
+    table.sharpness = sharp
+    table.seg[0, 4] -= 0.1  # frame 4 would be the best second keyframe, slightly, if sharp
+    assert plan(table, 2, 1.0).keyframes == (0, 4)
+    assert plan(table, 2, 1.0, blur=1.0).keyframes != (0, 4)

@@ -73,6 +73,30 @@ def _blur(src: Array) -> Array:
     return out
 
 
+def laplacian_variance(frame: Frame, width: int = 320) -> float:
+    """Sharpness: the variance of the Laplacian of the gray image at most ``width`` wide (motion
+    blur lowers it)."""
+    gray = cv2.cvtColor(frame.rgb, cv2.COLOR_RGB2GRAY)
+    if gray.shape[1] > width:
+        size = (width, round(gray.shape[0] * width / gray.shape[1]))
+        gray = cv2.resize(gray, size, interpolation=cv2.INTER_AREA)
+    return float(cv2.Laplacian(gray, cv2.CV_32F).var())
+
+
+def blur_costs(sharpness: Array, gap: int, weight: float) -> Array:
+    """Per frame, what choosing it as a keyframe costs for its blur: ``weight`` times how far its
+    sharpness falls below the median of the frames within ``gap`` of it (0 if sharper)."""
+    n = sharpness.size
+    cost = np.zeros(n)
+    if weight <= 0 or n == 0:
+        return cost
+    for b in range(n):
+        local = float(np.median(sharpness[max(0, b - gap) : b + gap + 1]))
+        if local > 0:
+            cost[b] = weight * max(0.0, 1.0 - sharpness[b] / local)
+    return cost
+
+
 def analysis_scale(camera: CameraModel, width: int) -> float:
     return min(1.0, width / camera.width)
 
@@ -361,6 +385,7 @@ class CostTable:
         head = np.zeros(gap + 1)
         n = 0
         self.indices: list[int] = []  # the frames' own indices, in stream order
+        sharpness: list[float] = []  # variance of the Laplacian at <= 320 px wide
 
         def explain(cur: Small, keys: list[Small], before: Array) -> None:
             for g, key in enumerate(keys, start=1):  # key = frame n - g
@@ -369,6 +394,7 @@ class CostTable:
         with ThreadPoolExecutor(1, thread_name_prefix="akfs-costs") as pool:
             for frame in frames:
                 self.indices.append(frame.index)
+                sharpness.append(laplacian_variance(frame))
                 cur = small(frame, width)
                 if n == seg.shape[0]:  # grow by doubling: O(N gap) numbers in all
                     seg = np.concatenate([seg, np.zeros_like(seg)])
@@ -392,6 +418,7 @@ class CostTable:
         while pending:
             self._finish(pending.popleft(), seg, tail, head)
         self.frames = n
+        self.sharpness = np.array(sharpness)
         self.seg = seg[:n]
         self._tail = tail[:n]
         self.head = head
@@ -400,11 +427,12 @@ class CostTable:
         i, before, nb, after, na = item
         _accumulate(i, before, nb, after, na[0], self.gap, self.uncovered, seg, tail, head)
 
-    def tail(self) -> Array:
-        """The cost of the frames after each possible last keyframe (inf beyond the gap)."""
+    def tail(self, gap: int | None = None) -> Array:
+        """The cost of the frames after each possible last keyframe (inf beyond ``gap``, by
+        default the table's)."""
         n = self.frames
         out = np.full(n, INF)
-        for a in range(max(0, n - 1 - self.gap), n):
+        for a in range(max(0, n - 1 - min(gap or self.gap, self.gap)), n):
             out[a] = float(self._tail[a, 1 : n - a].sum())
         return out
 
@@ -555,15 +583,24 @@ def plan(
     target: int | None,
     price: float,
     exact_limit: int = EXACT_LIMIT,
+    gap: int | None = None,
+    blur: float = 0.0,
 ) -> Plan:
     """The plan for exactly ``target`` keyframes (the fewest the gap allows, if more), or the
-    count ``price`` gives. The first frame is always one of them. A budget is solved exactly
-    while frames x keyframes <= ``exact_limit``; beyond, by the penalty search, completed by
-    the cheapest changes where no penalty gives the count (memory stays O(N gap))."""
+    count ``price`` gives, with no gap over ``gap`` frames (default, and at most, the table's
+    band); a keyframe blurrier than its neighbours costs up to ``blur`` more (:func:`blur_costs`).
+    The first frame is always one of them. A budget is solved exactly while frames x keyframes
+    <= ``exact_limit``; beyond, by the penalty search, completed by the cheapest changes where
+    no penalty gives the count (memory stays O(N gap))."""
     n = table.frames
     if n == 0:
-        return Plan((), 0, (), price, 0.0, table.gap)
-    seg, tail, gap = table.seg, table.tail(), table.gap
+        return Plan((), 0, (), price, 0.0, gap or table.gap)
+    gap = min(gap or table.gap, table.gap)
+    seg, tail = np.array(table.seg[:, : gap + 1]), table.tail(gap)
+    if blur > 0:  # a keyframe ends one segment: its blur cost joins that segment's
+        extra = blur_costs(table.sharpness, gap, blur)
+        for s in range(1, gap + 1):
+            seg[: n - s, s] += extra[s:]
     head = np.full(gap + 1, INF)
     head[0] = 0.0  # the first frame is a keyframe, as with every strategy: all others have one
 
@@ -657,6 +694,7 @@ class OptimalSelector(Selector):
         max_gap_frames: int,
         width: int,
         uncovered: float,
+        blur: float,
     ) -> None:
         """The parameters and their defaults are in the registry (``make_selector("optimal")``):
         ``price`` per keyframe without a budget, the longest gap ``max_gap_frames`` (without a
@@ -667,8 +705,10 @@ class OptimalSelector(Selector):
             raise ConfigError(f"`max_gap_frames` must be an integer >= 1, got {max_gap_frames!r}")
         if not (isinstance(width, int) and width >= 8):
             raise ConfigError(f"`width` must be an integer >= 8, got {width!r}")
-        if not (math.isfinite(uncovered) and uncovered >= 0):
-            raise ConfigError(f"`uncovered` must be a number >= 0, got {uncovered!r}")
+        for name, value in (("uncovered", uncovered), ("blur", blur)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"`{name}` must be a number >= 0, got {value!r}")
+        self.blur = blur
         self.config = config or SelectorConfig()
         self.keep_debug = keep_debug
         self.price, self.max_gap, self.width, self.uncovered = (
@@ -706,7 +746,7 @@ class OptimalSelector(Selector):
         if table is None or table.gap < gap:
             table = self.costs(frames, gap, on_frame)
         self.table = table
-        self.plan = plan(table, target, self.price)
+        self.plan = plan(table, target, self.price, gap=gap, blur=self.blur)
         self.reset()
         return self.plan
 
@@ -778,7 +818,9 @@ class OptimalSelector(Selector):
             0.0,
             result.mask_ratio,
             reason,
-            f"{len(p.keyframes)} of {p.frames}, price {p.price:.3g}" if selected else "",
+            f"{len(p.keyframes)} of {p.frames}, price {p.price:.3g}"
+            if reason is Reason.PLANNED
+            else "",
             debug,
         )
 

@@ -70,8 +70,9 @@ STRATEGIES: Mapping[str, Strategy] = MappingProxyType(
                 (1e-9, 1e9),
                 # price: the summed per-frame cost one keyframe must save (EVALUATION.md);
                 # max_gap_frames: 1 s at 30 Hz (with a budget: 1.25 x the mean gap); width: the
-                # analysis width (px); uncovered: the cost of a pixel no keyframe explains
-                {"price": 0.15, "max_gap_frames": 30, "width": 64, "uncovered": 0.25},
+                # analysis width (px); uncovered: the cost of a pixel no keyframe explains;
+                # blur: the most a keyframe blurrier than its neighbours costs
+                {"price": 0.15, "max_gap_frames": 30, "width": 64, "uncovered": 0.25, "blur": 0.0},
                 offline=True,
             ),
             Strategy(
