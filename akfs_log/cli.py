@@ -309,8 +309,8 @@ def view(input_path: Path, start: float | None, end: float | None, quiet: bool, 
 @options(sp.EvalOptions, *SELECTING, skip=("strategy", *sp.StrategyOptions.GUARDS))
 @quiet
 def eval_command(inputs: tuple[Path, ...], quiet: bool, **kwargs: Any) -> None:
-    """Compare selection strategies at equal keyframe budgets on INPUT logs or the synthetic
-    suite: prediction of dropped frames, 3D accuracy/completeness/Chamfer, dynamic coverage."""
+    """Compare selection strategies at exactly equal keyframe budgets (--kfcr for several) on
+    INPUT logs or the synthetic suite: dropped-frame prediction, TSDF reconstruction, coverage."""
     from .app.evaluate import SHOWN, evaluate
 
     what, budget = spec(sp.EvalOptions, kwargs), strategy(kwargs)

@@ -375,3 +375,22 @@ def test_guard_options_need_adaptive_plus(tmp_path, tum_folder):
     assert result.exit_code == 2 and "adaptive+" in result.output  # not of the default, optimal
     args = ("--min-overlap", "0.3", "--strategy", "adaptive+")
     assert run("process", tum_folder, tmp_path / "o.mcap", "--quiet", *args).exit_code == 0
+
+
+@pytest.mark.parametrize(
+    "budget, expected", [(("--keyframes", "7"), 7), (("--target-kfcr", "90"), 4)]
+)
+def test_the_default_strategy_meets_a_budget_exactly(tmp_path, tum_folder, budget, expected):
+    out = tmp_path / "out.mcap"
+    summary = tmp_path / "s.json"
+    result = run("process", tum_folder, out, "--quiet", *budget, "--summary", summary)
+    assert result.exit_code == 0, result.output
+    data = json.loads(summary.read_text())
+    assert data["strategy"] == DEFAULT_STRATEGY == "optimal"
+    assert data["keyframes"] == expected  # 40 frames: 7, and 10 % of 40
+    flags = [m for _, m in annotations(out)["/akfs/keyframe"]]
+    assert sum(f.is_keyframe for f in flags) == expected
+    assert flags[0].is_keyframe and flags[0].reason == "first"
+    assert {f.reason.split(" (")[0] for f in flags[1:]} <= {"planned", "below-threshold"}
+    meta = metadata(out)["akfs"]
+    assert float(meta["param.price"]) > 0 and int(meta["param.max_gap_frames"]) >= 40 / expected
