@@ -274,15 +274,18 @@ def process(input_path: Path, out: Path, quiet: bool, **kwargs: Any) -> None:
 @main.command()
 @click.argument("annotated", type=TYPES["Path"])
 @click.argument("out_dir", type=TYPES["Path"])
+@click.option(
+    "--format", "fmt", type=click.Choice(sp.EXPORT_FORMATS), default="tum", show_default=True
+)
 @force
 @quiet
-def export(annotated: Path, out_dir: Path, force: bool, quiet: bool) -> None:
-    """Write the keyframes of an annotated MCAP as a TUM-layout folder (rgb/, depth/, lists,
-    groundtruth.txt, camera.json): the input reconstruction networks take."""
+def export(annotated: Path, out_dir: Path, fmt: str, force: bool, quiet: bool) -> None:
+    """Write the keyframes of an annotated MCAP for training: a TUM-layout folder, a nerfstudio
+    dataset (transforms.json), a COLMAP text model (sparse/0) or keyframes.csv (docs/OUTPUT.md)."""
     from .app.export import export_keyframes
 
     with Bar(quiet) as bar:
-        n = export_keyframes(annotated, out_dir, force, bar)
+        n = export_keyframes(annotated, out_dir, force, bar, fmt)
     say(f"wrote {out_dir}: {n} keyframes")
 
 

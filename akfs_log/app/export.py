@@ -1,7 +1,9 @@
-"""``export``: the keyframes of an annotated MCAP as a TUM-layout folder."""
+"""``export``: the keyframes of an annotated MCAP as a TUM-layout folder, a nerfstudio dataset, a
+COLMAP text model or a CSV of the decisions (docs/OUTPUT.md, "Exports")."""
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
@@ -9,65 +11,109 @@ from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 
 from ..converters import open_source
-from ..errors import InputError
+from ..errors import ConfigError, InputError
+from ..frames import CameraModel, Frame
 from ..progress import NO_PROGRESS, Progress
 from ..sinks import annotations as ann
 from ..sinks.atomic import atomic_dir, check_paths
+from ..sinks.training_out import ColmapWriter, CsvWriter, ExportWriter, NerfstudioWriter
 from ..sinks.tum_out import DEPTH_FACTOR, TumWriter, pose_line_of, stamp_text
+from .specs import EXPORT_FORMATS
 
 
 def keyframe_log_times(path: Path) -> set[int]:
     """Colour-message log times of the frames that ``/akfs/keyframe`` marks as keyframes."""
-    times = set()
+    return set(keyframe_records(path))
+
+
+def keyframe_records(path: Path) -> dict[int, dict]:
+    """The keyframes ``/akfs/keyframe`` marks, by colour-message log time: their frame index,
+    reason, and the error and threshold of ``/akfs/error`` and ``/akfs/threshold``."""
+    records: dict[int, dict] = {}
+    by_index: dict[int, dict] = {}
     seen = False
+    topics = [ann.KEYFRAME_TOPIC, ann.ERROR_TOPIC, ann.THRESHOLD_TOPIC]
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
-        for _, _, _, flag in reader.iter_decoded_messages(topics=[ann.KEYFRAME_TOPIC]):
-            seen = True
-            if flag.is_keyframe:
-                times.add(flag.rgb_log_time)
+        for _, channel, _, msg in reader.iter_decoded_messages(topics=topics):
+            if channel.topic == ann.KEYFRAME_TOPIC:
+                seen = True
+                if msg.is_keyframe:
+                    record = {"frame_index": msg.frame_index, "reason": msg.reason}
+                    records[msg.rgb_log_time] = by_index[msg.frame_index] = record
+            elif msg.frame_index in by_index:
+                field = "error" if channel.topic == ann.ERROR_TOPIC else "threshold"
+                by_index[msg.frame_index][field] = getattr(msg, field)
     if not seen:
         raise InputError(f"{path}: no {ann.KEYFRAME_TOPIC} channel; run `akfs-log process` first")
-    return times
+    return records
+
+
+class _Tum:
+    """The TUM-layout writer behind the export writers' ``add(frame, record)`` interface."""
+
+    def __init__(self, root: Path, origin: str) -> None:
+        self.writer = TumWriter(root, origin)
+
+    def add(self, frame: Frame, record: dict) -> None:
+        src = frame.source
+        assert src is not None
+        encoded = src.rgb_encoded
+        rgb = encoded.data if encoded and encoded.encoding == "png" else None
+        depth16 = np.clip(np.rint(np.nan_to_num(frame.depth) * DEPTH_FACTOR), 0, 65535)
+        depth_stamp = src.depth_stamp_ns or src.depth_log_time or frame.timestamp_ns
+        rgb_t = stamp_text(frame.timestamp_ns / 1e9)
+        self.writer.add(
+            rgb_t,
+            rgb if rgb else frame.rgb,
+            stamp_text(depth_stamp / 1e9),
+            depth16.astype(np.uint16),
+        )
+        self.writer.add_pose(pose_line_of(rgb_t, frame.pose))  # at the image's own stamp
+
+    def finish(self, camera: CameraModel) -> None:
+        self.writer.finish(camera, DEPTH_FACTOR)
 
 
 def export_keyframes(
-    annotated: Path, out_dir: Path, force: bool = False, progress: Progress = NO_PROGRESS
+    annotated: Path,
+    out_dir: Path,
+    force: bool = False,
+    progress: Progress = NO_PROGRESS,
+    fmt: str = "tum",
 ) -> int:
-    """``akfs-log export``: the keyframes of an annotated MCAP as a TUM-layout folder; returns
-    their number."""
+    """``akfs-log export``: the keyframes of an annotated MCAP in ``fmt`` (one of
+    ``EXPORT_FORMATS``) into ``out_dir``; returns their number."""
+    if fmt not in EXPORT_FORMATS:
+        raise ConfigError(f"`format` must be one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")
     annotated = Path(annotated)
     check_paths({"DIR": Path(out_dir)}, [annotated], force)
-    progress.begin(f"export: {annotated.name}")
-    wanted = keyframe_log_times(annotated)
+    progress.begin(f"export ({fmt}): {annotated.name}")
+    wanted = keyframe_records(annotated)
     source = open_source(annotated)
     n = 0
-    with atomic_dir(out_dir, force, f"akfs-log export {annotated.name}") as tmp:
-        tum = TumWriter(tmp, f"akfs-log export {annotated.name}")
+    origin = f"akfs-log export {annotated.name}"
+    with atomic_dir(out_dir, force, origin) as tmp:
+        writers: dict[str, Callable[[], ExportWriter]] = {
+            "tum": lambda: _Tum(tmp, origin),
+            "nerfstudio": lambda: NerfstudioWriter(tmp),
+            "colmap": lambda: ColmapWriter(tmp),
+            "csv": lambda: CsvWriter(tmp),
+        }
+        writer = writers[fmt]()
         camera = None
         for frame in source:
             src = frame.source
             if src is None or src.rgb_log_time not in wanted:
                 continue
-            encoded = src.rgb_encoded
-            rgb = encoded.data if encoded and encoded.encoding == "png" else None
-            depth16 = np.clip(np.rint(np.nan_to_num(frame.depth) * DEPTH_FACTOR), 0, 65535)
-            depth_stamp = src.depth_stamp_ns or src.depth_log_time or frame.timestamp_ns
-            rgb_t = stamp_text(frame.timestamp_ns / 1e9)
-            tum.add(
-                rgb_t,
-                rgb if rgb else frame.rgb,
-                stamp_text(depth_stamp / 1e9),
-                depth16.astype(np.uint16),
-            )
-            tum.add_pose(pose_line_of(rgb_t, frame.pose))  # at the image's own stamp
+            writer.add(frame, wanted[src.rgb_log_time])
             camera = frame.camera
             n += 1
             progress.step()
         if camera is None:
             raise InputError(f"{annotated}: none of its keyframes could be read back")
-        tum.finish(camera, DEPTH_FACTOR)
+        writer.finish(camera)
     return n
 
 
-__all__ = ["export_keyframes", "keyframe_log_times"]
+__all__ = ["EXPORT_FORMATS", "export_keyframes", "keyframe_log_times", "keyframe_records"]

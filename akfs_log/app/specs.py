@@ -25,6 +25,7 @@ from ..selection.registry import DEFAULT_STRATEGY, STRATEGIES, StrategySpec
 
 COMPRESSIONS = ("zstd", "lz4", "none")
 CHUNK_SIZE = 4 << 20
+EXPORT_FORMATS = ("tum", "nerfstudio", "colmap", "csv")  # export --format (docs/OUTPUT.md)
 SUITES = ("synthetic",)
 ENGINES = ("local", "ray")
 _GUARDS = STRATEGIES["adaptive+"].params
