@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import click
+from rich import box
 from rich import progress as rp
 from rich.console import Console
 from rich.table import Table
@@ -28,7 +29,7 @@ from .app.stderr import without_native_noise
 from .errors import AkfsError, Terminated
 from .progress import Progress
 
-console, stdout = Console(stderr=True), Console()
+console, stdout = Console(stderr=True), Console(width=None if sys.stdout.isatty() else 1 << 12)
 TYPES = {"str": str, "float": float, "int": int, "Path": click.Path(path_type=Path)}
 Fn = Callable[..., Any]
 
@@ -151,7 +152,8 @@ def say(text: str) -> None:
 
 
 def table(title: str, rows: list[tuple], header: tuple[str, ...] | None = None) -> None:
-    t = Table(*(header or ("", "")), title=title, show_header=header is not None)
+    t = Table(*(header or ("", "")), title=title, show_header=header is not None,
+              box=box.SQUARE if stdout.is_terminal else None)  # fmt: skip  # pipes: plain, whole
     for row in rows:
         t.add_row(*[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row])
     stdout.print(t)
@@ -274,9 +276,7 @@ def process(input_path: Path, out: Path, quiet: bool, **kwargs: Any) -> None:
 @main.command()
 @click.argument("annotated", type=TYPES["Path"])
 @click.argument("out_dir", type=TYPES["Path"])
-@click.option(
-    "--format", "fmt", type=click.Choice(sp.EXPORT_FORMATS), default="tum", show_default=True
-)
+@click.option("--format", "fmt", type=click.Choice(sp.EXPORT_FORMATS), default="tum", help="[tum]")
 @force
 @quiet
 def export(annotated: Path, out_dir: Path, fmt: str, force: bool, quiet: bool) -> None:

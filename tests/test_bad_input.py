@@ -238,3 +238,13 @@ def test_unknown_input_and_options_that_do_not_apply(tmp_path, tum):
     (tmp_path / "x.txt").write_text("hello")
     fails("inspect", str(tmp_path / "x.txt"), expect=["unknown input format"])
     fails("inspect", str(tum), "--rgb-topic", "/a", expect=["--rgb-topic does not apply to TUM"])
+
+
+@pytest.mark.parametrize("option", ["--alpha", "--beta"])
+def test_hybrid_weights_outside_zero_one_are_refused(tmp_path, option):
+    from akfs_log.samples import sample_path
+
+    result = CliRunner().invoke(main, ["process", str(sample_path()), str(tmp_path / "o.mcap"),
+                                       option, "2", "--quiet"])  # fmt: skip
+    assert result.exit_code == 2 and f"{option} must be in [0, 1]" in result.output
+    assert not (tmp_path / "o.mcap").exists()

@@ -212,6 +212,8 @@ def test_eval_end_to_end_on_two_short_scenes(tmp_path):
         ],
     )
     assert result.exit_code == 0, result.output
+    assert "…" not in result.output  # not a terminal: plain text, no name cut at 80 columns
+    assert "adaptive" in result.output.split() and "overlap" in result.output.split()
     import csv
     import json
 

@@ -116,11 +116,11 @@ class ProcessSummary:
 
 
 def _bytes(n: float) -> str:
-    for unit in ("B", "KB", "MB"):
+    for unit in ("B", "KiB", "MiB"):
         if n < 1024:
             return f"{n:.0f} B" if unit == "B" else f"{n:.1f} {unit}"
         n /= 1024
-    return f"{n:.1f} GB"
+    return f"{n:.1f} GiB"
 
 
 def _size(path: Path) -> int:

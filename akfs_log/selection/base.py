@@ -43,6 +43,9 @@ class SelectorConfig:
             value = getattr(self, name)
             if not (isinstance(value, int | float) and math.isfinite(value) and value >= 0):
                 raise ConfigError(f"`{name}` must be a finite number >= 0, got {value!r}")
+        for name in ("alpha", "beta"):  # weights of the hybrid error: fractions
+            if getattr(self, name) > 1:
+                raise ConfigError(f"`{name}` must be in [0, 1], got {getattr(self, name)!r}")
         if self.alpha == 0 and self.beta == 0:
             raise ConfigError("`alpha` and `beta` cannot both be 0: the error would always be 0")
         if not (isinstance(self.window, int) and self.window >= 1):
