@@ -152,11 +152,12 @@ def say(text: str) -> None:
 
 
 def table(title: str, rows: list[tuple], header: tuple[str, ...] | None = None) -> None:
-    t = Table(*(header or ("", "")), title=title, show_header=header is not None,
-              box=box.SQUARE if stdout.is_terminal else None)  # fmt: skip  # pipes: plain, whole
+    plain = not stdout.is_terminal  # a pipe or a file: plain text, nothing cut or wrapped
+    t = Table(*(header or ("", "")), title=None if plain else title, box=None if plain else
+              box.SQUARE, show_header=header is not None)  # fmt: skip
     for row in rows:
         t.add_row(*[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row])
-    stdout.print(t)
+    stdout.print(*([title] if plain else []), t, sep="\n")
 
 
 quiet = click.option("--quiet", is_flag=True, help="No progress bar.")
@@ -181,8 +182,7 @@ main.command_class = Command  # every command: typed errors as one line and an e
 
 
 def entry() -> None:
-    """The console script: ``main``, and after a signal (cleanup done, the line printed) an
-    immediate exit, so no native thread still finishing a frame meets interpreter shutdown."""
+    """The console script: ``main``; after a signal, exit at once (before native threads end)."""
     try:
         main()
     except SystemExit as exc:
