@@ -248,3 +248,12 @@ def test_hybrid_weights_outside_zero_one_are_refused(tmp_path, option):
                                        option, "2", "--quiet"])  # fmt: skip
     assert result.exit_code == 2 and f"{option} must be in [0, 1]" in result.output
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_an_output_without_the_mcap_suffix_is_warned_about(tmp_path):
+    from akfs_log.samples import sample_path
+
+    out = tmp_path / "o.bin"
+    result = CliRunner().invoke(main, ["process", str(sample_path()), str(out), "--quiet"])
+    assert result.exit_code == 0 and out.exists()
+    assert "does not end in .mcap" in result.output

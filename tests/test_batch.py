@@ -131,13 +131,18 @@ def test_resume_processes_only_what_is_missing(tmp_path, logs):
     assert {line["input"] for line in lost} == {k for k, v in status.items() if v == "ok"}
     for output, mtime in before.items():
         assert Path(output).stat().st_mtime_ns == mtime  # not rewritten
+    assert "2 up to date" in result.output
+    result = run("batch", logs, "--out-dir", out, "--quiet", "--resume")  # nothing left to do
+    assert (
+        "nothing to process, 4 up to date" in result.output and "0.0 frames/s" not in result.output
+    )
     # an input that changed is processed again
     changed = Path(kept[0]["input"])
     target = next(changed.rglob("*.txt")) if changed.is_dir() else changed
     target.touch()
     result = run("batch", logs, "--out-dir", out, "--workers", 1, "--quiet", "--resume")
     assert result.exit_code == 0
-    last = manifest(out)[-4:]
+    last = manifest(out)[-4:]  # the newest run's four lines
     assert [line["status"] for line in last].count("ok") == 1
 
 

@@ -305,13 +305,15 @@ class Tally:
         return [r for r in self.lines if r["status"] == "failed"]
 
     def summary(self) -> str:
+        """Logs done, and the rate over the logs processed now (a resumed log took no time)."""
         s = max(time.perf_counter() - self.start, 1e-9)
-        frames = sum(r["frames"] for r in self.lines if r["status"] == "ok")
+        processed = [r for r in self.lines if r["status"] == "ok"]
+        skipped = sum(r["status"] == "skipped" for r in self.lines)
         n, ok = len(self.lines), len(self.lines) - len(self.failed)
-        return (
-            f"{ok} of {n} logs done in {s:.1f} s ({n / s:.2f} logs/s, {frames / s:.1f} "
-            f"frames/s); manifest: {self.manifest}"
-        )
+        rate = f"{len(processed) / s:.2f} logs/s, {sum(r['frames'] for r in processed) / s:.1f} "
+        rate = rate + "frames/s" if processed else "nothing to process"
+        kept = f", {skipped} up to date" if skipped else ""
+        return f"{ok} of {n} logs done in {s:.1f} s ({rate}{kept}); manifest: {self.manifest}"
 
 
 def _append(manifest: Path, line: dict) -> None:

@@ -18,6 +18,7 @@ Two passes, so memory stays bounded however long the log is:
 from __future__ import annotations
 
 import json
+import logging
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -779,6 +780,11 @@ def process(
     input_path = Path(input_path)
     source = source or SourceOptions()
     strategy = strategy or StrategySpec()
+    if Path(output.path).suffix.lower() != ".mcap":
+        logging.getLogger("akfs_log").warning(
+            "OUT %s does not end in .mcap: Foxglove, Rerun and `akfs-log` tell MCAP files by it",
+            output.path,
+        )
     rrd = recording.rrd if recording is not None else None
     outputs = {"OUT": Path(output.path), "`summary`": output.summary, "`rrd`": rrd}
     check_paths(outputs, [input_path], output.force, replaceable={"`rrd`"})
