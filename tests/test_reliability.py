@@ -361,7 +361,7 @@ def test_a_full_disk_or_a_read_only_folder_is_one_line_and_exit_1(
         subprocess.run(["mount", "-o", "remount,ro", str(small_disk)], check=True)
     target = small_disk / "o"
     args = {
-        "process": ["process", work, target, "--quiet"],
+        "process": ["process", work, target.with_suffix(".mcap"), "--quiet"],
         "convert": ["convert", work, target, "--quiet"],
         "export": ["export", annotated, target, "--quiet"],
         "synth": ["synth", target, "--frames", "40", "--size", "160x120", "--quiet"],
