@@ -75,6 +75,25 @@ def _fill_and_products(
             xy[v, u] = a * b
 
 
+@njit(cache=True, nogil=True, inline="always")
+def ssim_of(
+    mu_x: float, mu_y: float, e_xx: float, e_yy: float, e_xy: float, c1: float, c2: float
+) -> float:
+    """One pixel's SSIM from the blurred statistics of two images centred on 0.5 (means
+    ``mu_*``, second moments ``e_*``), in float64."""
+    cx = np.float64(mu_x)
+    cy = np.float64(mu_y)
+    vx = e_xx - cx * cx
+    vy = e_yy - cy * cy
+    cxy = e_xy - cx * cy
+    mx = cx + 0.5
+    my = cy + 0.5
+    s: float = ((2.0 * mx * my + c1) * (2.0 * cxy + c2)) / (
+        (mx * mx + my * my + c1) * (vx + vy + c2)
+    )
+    return s
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _masked_errors(
     cur: Array,
@@ -103,16 +122,7 @@ def _masked_errors(
         s_sum = 0.0
         n = 0
         for u in range(w):
-            cx = np.float64(mu_x[v, u])  # means of the centred images
-            cy = np.float64(mu_y[v, u])
-            vx = e_xx[v, u] - cx * cx
-            vy = e_yy[v, u] - cy * cy
-            cxy = e_xy[v, u] - cx * cy
-            mx = cx + 0.5
-            my = cy + 0.5
-            s = ((2.0 * mx * my + c1) * (2.0 * cxy + c2)) / (
-                (mx * mx + my * my + c1) * (vx + vy + c2)
-            )
+            s = ssim_of(mu_x[v, u], mu_y[v, u], e_xx[v, u], e_yy[v, u], e_xy[v, u], c1, c2)
             if want_map:
                 ssim_map[v, u] = s
             if mask[v, u]:
@@ -142,11 +152,14 @@ def _sum_abs_diff(a: np.ndarray, b: np.ndarray) -> float:
     return total
 
 
-def _blur(src: np.ndarray, dst: np.ndarray) -> None:
+def ssim_blur(src: np.ndarray, dst: np.ndarray | None = None) -> np.ndarray:
+    """The SSIM window (Gaussian, sigma 1.5, 11 taps, reflect borders) over ``src``, into ``dst``
+    (a new array if None)."""
     ksize = 2 * SSIM_RADIUS + 1
-    cv2.GaussianBlur(
+    out: np.ndarray = cv2.GaussianBlur(
         src, (ksize, ksize), SSIM_SIGMA, dst=dst, sigmaY=SSIM_SIGMA, borderType=cv2.BORDER_REFLECT
     )
+    return out
 
 
 def _blur_all(pairs: list[tuple[np.ndarray, np.ndarray]]) -> None:
@@ -154,12 +167,12 @@ def _blur_all(pairs: list[tuple[np.ndarray, np.ndarray]]) -> None:
     thread takes half of them (cv2 releases the GIL)."""
     if _pool is None:
         for src, dst in pairs:
-            _blur(src, dst)
+            ssim_blur(src, dst)
         return
     half = len(pairs) // 2
-    job = _pool.submit(lambda: [_blur(src, dst) for src, dst in pairs[:half]])  # type: ignore[func-returns-value]
+    job = _pool.submit(lambda: [ssim_blur(src, dst) for src, dst in pairs[:half]])
     for src, dst in pairs[half:]:
-        _blur(src, dst)
+        ssim_blur(src, dst)
     job.result()
 
 

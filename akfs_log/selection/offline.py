@@ -39,7 +39,8 @@ from ..errors import ConfigError, ProcessingError
 from ..frames import CameraModel, Frame
 from ..jit import njit
 from .base import DebugImages, Decision, Reason, Selector, SelectorConfig, dissimilarity
-from .metrics import SSIM_C1, SSIM_C2, SSIM_RADIUS, SSIM_SIGMA, to_gray
+from .metrics import SSIM_C1, SSIM_C2, ssim_blur, ssim_of
+from .selector import prepare
 from .warp import MAX_DEPTH, MIN_DEPTH, relative_transform
 
 Array = np.ndarray
@@ -63,14 +64,6 @@ class Small:
     camera: CameraModel
     mu: Array  # blurred (gray - 0.5)
     sq: Array  # blurred (gray - 0.5)^2
-
-
-def _blur(src: Array) -> Array:
-    k = 2 * SSIM_RADIUS + 1
-    out: Array = cv2.GaussianBlur(
-        src, (k, k), SSIM_SIGMA, sigmaY=SSIM_SIGMA, borderType=cv2.BORDER_REFLECT
-    )
-    return out
 
 
 def laplacian_variance(frame: Frame, width: int = 320) -> float:
@@ -102,22 +95,10 @@ def analysis_scale(camera: CameraModel, width: int) -> float:
 
 
 def small(frame: Frame, width: int) -> Small:
-    scale = analysis_scale(frame.camera, width)
-    camera, rgb, depth = frame.camera, frame.rgb, frame.depth
-    if scale < 1.0:
-        camera = camera.scaled(scale)
-        size = (camera.width, camera.height)
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-        depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
-    gray = to_gray(rgb)
-    centred = gray - np.float32(0.5)
+    p = prepare(frame, analysis_scale(frame.camera, width))
+    centred = p.gray - np.float32(0.5)
     return Small(
-        gray,
-        np.ascontiguousarray(depth, np.float32),
-        frame.pose,
-        camera,
-        _blur(centred),
-        _blur(centred * centred),
+        p.gray, p.depth, p.pose, p.camera, ssim_blur(centred), ssim_blur(centred * centred)
     )
 
 
@@ -200,16 +181,8 @@ def _cost_map(
     n = 0
     for v in range(h):
         for u in range(w):
-            cx = np.float64(mu_x[v, u])
-            cy = np.float64(blurred[v, u, 0])
-            vx = e_xx[v, u] - cx * cx
-            vy = blurred[v, u, 1] - cy * cy
-            cxy = blurred[v, u, 2] - cx * cy
-            mx = cx + 0.5
-            my = cy + 0.5
-            s = ((2.0 * mx * my + SSIM_C1) * (2.0 * cxy + SSIM_C2)) / (
-                (mx * mx + my * my + SSIM_C1) * (vx + vy + SSIM_C2)
-            )
+            y = blurred[v, u]
+            s = ssim_of(mu_x[v, u], y[0], e_xx[v, u], y[1], y[2], SSIM_C1, SSIM_C2)
             ssim_out[v, u] = s
             if mask[v, u]:
                 d = abs(np.float64(cur[v, u]) - np.float64(warped[v, u]))
@@ -283,7 +256,7 @@ class PairScorer:
             self.mask,
             cur.mu,
             cur.sq,
-            _blur(self._stats),
+            ssim_blur(self._stats),
             self.alpha,
             self.beta,
             self.uncovered,
@@ -441,6 +414,19 @@ class CostTable:
 
 
 @njit(cache=True, nogil=True)
+def _cheapest_end(cost: Array, tail: Array) -> int:
+    """The last keyframe: the position whose cost so far plus ``tail`` after it is least."""
+    end = -1
+    value = np.inf
+    for a in range(cost.size):
+        v = cost[a] + tail[a]
+        if v < value:
+            value = v
+            end = a
+    return end
+
+
+@njit(cache=True, nogil=True)
 def _programme(seg: Array, head: Array, tail: Array, gap: int, price: float) -> Array:
     """The keyframe flags minimising total cost + price per keyframe (gaps <= ``gap``)."""
     n = seg.shape[0]
@@ -456,15 +442,8 @@ def _programme(seg: Array, head: Array, tail: Array, gap: int, price: float) -> 
                 arg = b - s
         best[b] = value + price
         back[b] = arg
-    end = -1
-    value = np.inf
-    for a in range(n):
-        v = best[a] + tail[a]
-        if v < value:
-            value = v
-            end = a
     flags = np.zeros(n, np.bool_)
-    k = end
+    k = _cheapest_end(best, tail)
     while k >= 0:
         flags[k] = True
         k = back[k]
@@ -489,13 +468,7 @@ def _exact(seg: Array, head: Array, tail: Array, gap: int, count: int) -> Array:
                     cur[b] = v
                     back[k, b] = b - s
         prev = cur
-    end = -1
-    value = np.inf
-    for a in range(n):
-        v = prev[a] + tail[a]
-        if v < value:
-            value = v
-            end = a
+    end = _cheapest_end(prev, tail)
     flags = np.zeros(n, np.bool_)
     k = count - 1
     while end >= 0 and k >= 0:

@@ -20,7 +20,7 @@ from .warp import Warper
 
 
 @dataclass(frozen=True, eq=False)
-class _Prepared:
+class Prepared:
     index: int
     gray: np.ndarray
     depth: np.ndarray
@@ -28,14 +28,15 @@ class _Prepared:
     camera: CameraModel
 
 
-def _prepare(frame: Frame, scale: float) -> _Prepared:
+def prepare(frame: Frame, scale: float) -> Prepared:
+    """A frame's gray image and depth (float32, contiguous) resized by ``scale`` with its camera."""
     rgb, depth, camera = frame.rgb, frame.depth, frame.camera
     if scale != 1.0:
         camera = camera.scaled(scale)
         size = (camera.width, camera.height)
         rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
         depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
-    return _Prepared(
+    return Prepared(
         frame.index, to_gray(rgb), np.ascontiguousarray(depth, np.float32), frame.pose, camera
     )
 
@@ -67,7 +68,7 @@ class AdaptiveSelector(Selector):
         return MomentumThreshold(c.theta0, c.theta_init, c.window, c.k, c.decay, c.decay_mode)
 
     def reset(self) -> None:
-        self._keyframe: _Prepared | None = None
+        self._keyframe: Prepared | None = None
         self._first_mask: np.ndarray | None = None
         self._threshold.reset()
 
@@ -80,7 +81,7 @@ class AdaptiveSelector(Selector):
         return self._warper.mask
 
     def update(self, frame: Frame) -> Decision:
-        cur = _prepare(frame, self.config.scale)
+        cur = prepare(frame, self.config.scale)
         key = self._keyframe
         self._first_mask = None
         if key is None:
@@ -148,5 +149,5 @@ class AdaptiveSelector(Selector):
         """A reason to select the frame whatever its error (subclasses add guards)."""
         return None
 
-    def _debug(self, cur: _Prepared, ssim_map: np.ndarray) -> DebugImages:
+    def _debug(self, cur: Prepared, ssim_map: np.ndarray) -> DebugImages:
         return DebugImages(cur.gray, self._warper.warped.copy(), ssim_map, self._warper.mask.copy())
