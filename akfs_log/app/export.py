@@ -21,11 +21,6 @@ from ..sinks.tum_out import DEPTH_FACTOR, TumWriter, pose_line_of, stamp_text
 from .specs import EXPORT_FORMATS
 
 
-def keyframe_log_times(path: Path) -> set[int]:
-    """Colour-message log times of the frames that ``/akfs/keyframe`` marks as keyframes."""
-    return set(keyframe_records(path))
-
-
 def keyframe_records(path: Path) -> dict[int, dict]:
     """The keyframes ``/akfs/keyframe`` marks, by colour-message log time: their frame index,
     reason, and the error and threshold of ``/akfs/error`` and ``/akfs/threshold``."""
@@ -116,4 +111,4 @@ def export_keyframes(
     return n
 
 
-__all__ = ["EXPORT_FORMATS", "export_keyframes", "keyframe_log_times", "keyframe_records"]
+__all__ = ["EXPORT_FORMATS", "export_keyframes", "keyframe_records"]

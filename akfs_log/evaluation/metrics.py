@@ -94,11 +94,12 @@ def prediction_errors(
         before = [k for k in kf if k < i]
         after = [k for k in kf if k > i]
         sources = ([before[-1]] if before else []) + ([after[0]] if after else [])
-        nearest = min(sources, key=lambda k: (abs(k - i), k))
+        sources.sort(key=lambda k: (abs(k - i), k))  # the nearer in time first (earlier on a tie)
+        nearest = sources[0]
         warped = np.zeros(grays[i].shape, np.float32)
         covered = np.zeros(grays[i].shape, bool)
         # the nearer keyframe in time explains what it sees, the other one the rest
-        for warper, k in zip((a, b), sorted(sources, key=lambda k: (abs(k - i), k)), strict=False):
+        for warper, k in zip((a, b), sources, strict=False):
             key = frames[k]
             warper.warp(
                 grays[k],
@@ -160,12 +161,19 @@ class Cloud:
         return self.tree
 
 
+def camera_points(depth: np.ndarray, frame: Frame, stride: int) -> np.ndarray:
+    """Every ``stride``-th pixel of ``depth`` (a depth map of ``frame``'s camera) back-projected
+    into the camera: an H' x W' x 3 array."""
+    c = frame.camera
+    z = depth[::stride, ::stride].astype(np.float64)
+    v, u = np.mgrid[0 : c.height : stride, 0 : c.width : stride]
+    return np.stack([(u - c.cx) * z / c.fx, (v - c.cy) * z / c.fy, z], -1)
+
+
 def frame_points(frame: Frame, stride: int = 2) -> tuple[np.ndarray, np.ndarray]:
     """World points and unit normals (from the depth map) of every ``stride``-th valid pixel."""
-    c = frame.camera
-    z = np.nan_to_num(frame.depth[::stride, ::stride]).astype(np.float64)
-    v, u = np.mgrid[0 : c.height : stride, 0 : c.width : stride]
-    cam = np.stack([(u - c.cx) * z / c.fx, (v - c.cy) * z / c.fy, z], -1)
+    cam = camera_points(np.nan_to_num(frame.depth), frame, stride)
+    z = cam[..., 2]
     du = np.zeros_like(cam)
     dv = np.zeros_like(cam)
     du[:, :-1] = cam[:, 1:] - cam[:, :-1]
@@ -314,12 +322,10 @@ def truth_points(rendered: Sequence, stride: int = 2) -> np.ndarray:
     noise-free depth of every frame, in the world, one point per TSDF voxel."""
     parts = []
     for r in rendered:
-        f, z = r.frame, r.clean_depth[::stride, ::stride].astype(np.float64)
-        c = f.camera
-        v, u = np.mgrid[0 : c.height : stride, 0 : c.width : stride]
+        cam = camera_points(r.clean_depth, r.frame, stride)
+        z = cam[..., 2]
         ok = np.isfinite(z) & (z > 0) & (z < tsdf_module.DEPTH_MAX)
-        cam = np.stack([(u - c.cx) * z / c.fx, (v - c.cy) * z / c.fy, z], -1)[ok]
-        parts.append(cam @ f.pose[:3, :3].T + f.pose[:3, 3])
+        parts.append(cam[ok] @ r.frame.pose[:3, :3].T + r.frame.pose[:3, 3])
     return tsdf_module.downsample(np.concatenate(parts), tsdf_module.VOXEL / 2)
 
 

@@ -69,6 +69,12 @@ def _finite(value: object) -> TypeGuard[float]:
     return isinstance(value, int | float) and math.isfinite(value)
 
 
+def beats(mine: float, theirs: float, high: bool) -> bool:
+    """Whether ``mine`` is better than ``theirs`` by more than a tie (higher or lower is
+    better)."""
+    return (mine - theirs > TIE) if high else (theirs - mine > TIE)
+
+
 def wins(rows: list[dict], metric: str, high: bool) -> dict[tuple[str, str], tuple[int, int]]:
     """(budget, strategy) -> (sequences where it beats uniform on ``metric``, sequences compared).
     A sequence counts where both reached the budget and both values are finite; a tie is no
@@ -84,7 +90,7 @@ def wins(rows: list[dict], metric: str, high: bool) -> dict[tuple[str, str], tup
             continue
         count = out[(r["budget"], r["strategy"])]
         count[1] += 1
-        count[0] += (mine - theirs > TIE) if high else (theirs - mine > TIE)
+        count[0] += beats(mine, theirs, high)
     return {k: (v[0], v[1]) for k, v in out.items()}
 
 
@@ -217,7 +223,7 @@ def _losses(rows: list[dict], default: str) -> list[str]:
             mine, theirs = r.get(metric), b.get(metric)
             if not _finite(mine) or not _finite(theirs):
                 continue
-            better = (mine - theirs > TIE) if high else (theirs - mine > TIE)
+            better = beats(mine, theirs, high)
             if not better or not r["reachable"]:
                 why = "" if r["reachable"] else f" (unreachable: {r['keyframes']} keyframes)"
                 lines.append(f"- {r['sequence']}, {r['budget']}, {label}: {_fmt(mine)} vs "
