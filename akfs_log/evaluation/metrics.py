@@ -304,7 +304,9 @@ class Sequence3D:
         surface = tsdf_module.surface_metrics(points, self.truth)
         row.update({f"tsdf_{k}": surface[k] for k in ("accuracy", "completeness", "chamfer")})
         row["tsdf_fscore"] = surface["fscore"]
-        row["tsdf_fscore_all"] = tsdf_module.surface_metrics(points, self.fused_all)["fscore"]
+        if self.truth is not self.fused_all:  # without truth, the fusion was the reference
+            surface = tsdf_module.surface_metrics(points, self.fused_all)
+        row["tsdf_fscore_all"] = surface["fscore"]
         row["dynamic_coverage"] = dynamic_coverage(self.frames, keyframes, self.dynamic)
         row["ms_per_frame"] = 1000 * calibrated.seconds / max(result.frames, 1)
         row["params"] = calibrated.params
