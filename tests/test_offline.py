@@ -7,6 +7,7 @@ import numpy as np
 import oracle
 import pytest
 
+from akfs_log.errors import ProcessingError
 from akfs_log.selection.offline import CostTable, _objective, _programme, plan
 from akfs_log.selection.registry import make_selector
 from akfs_log.synthetic import render_frames
@@ -144,3 +145,15 @@ def test_a_blurred_keyframe_costs_more_and_is_avoided_when_a_sharp_one_does_as_w
     table.seg[0, 4] -= 0.1  # frame 4 would be the best second keyframe, slightly, if sharp
     assert plan(table, 2, 1.0).keyframes == (0, 4)
     assert plan(table, 2, 1.0, blur=1.0).keyframes != (0, 4)
+
+
+def test_sharpness_is_measured_only_for_a_blur_cost(frames):
+    plain = make_selector("optimal")
+    plain.analyse(frames, 5, len(frames))
+    assert plain.table.sharpness is None  # the default (blur 0) pays nothing for it
+    blurred = make_selector("optimal", blur=0.5)
+    result = blurred.analyse(frames, 5, len(frames), plain.table)  # reused only if measured
+    assert blurred.table is not plain.table and len(blurred.table.sharpness) == len(frames)
+    assert len(result.keyframes) == 5
+    with pytest.raises(ProcessingError, match="sharpness"):
+        plan(plain.table, 5, 1.0, blur=0.5)

@@ -346,6 +346,7 @@ class CostTable:
         beta: float,
         uncovered: float,
         on_frame: OnFrame = None,
+        sharpness: bool = False,
     ) -> None:
         self.gap = gap
         self.uncovered = uncovered
@@ -358,7 +359,7 @@ class CostTable:
         head = np.zeros(gap + 1)
         n = 0
         self.indices: list[int] = []  # the frames' own indices, in stream order
-        sharpness: list[float] = []  # variance of the Laplacian at <= 320 px wide
+        sharp: list[float] = []  # variance of the Laplacian at <= 320 px wide, if asked for
 
         def explain(cur: Small, keys: list[Small], before: Array) -> None:
             for g, key in enumerate(keys, start=1):  # key = frame n - g
@@ -367,7 +368,8 @@ class CostTable:
         with ThreadPoolExecutor(1, thread_name_prefix="akfs-costs") as pool:
             for frame in frames:
                 self.indices.append(frame.index)
-                sharpness.append(laplacian_variance(frame))
+                if sharpness:
+                    sharp.append(laplacian_variance(frame))
                 cur = small(frame, width)
                 if n == seg.shape[0]:  # grow by doubling: O(N gap) numbers in all
                     seg = np.concatenate([seg, np.zeros_like(seg)])
@@ -391,7 +393,7 @@ class CostTable:
         while pending:
             self._finish(pending.popleft(), seg, tail, head)
         self.frames = n
-        self.sharpness = np.array(sharpness)
+        self.sharpness: Array | None = np.array(sharp) if sharpness else None  # for `blur`
         self.seg = seg[:n]
         self._tail = tail[:n]
         self.head = head
@@ -571,6 +573,8 @@ def plan(
     gap = min(gap or table.gap, table.gap)
     seg, tail = np.array(table.seg[:, : gap + 1]), table.tail(gap)
     if blur > 0:  # a keyframe ends one segment: its blur cost joins that segment's
+        if table.sharpness is None:
+            raise ProcessingError("a blur cost needs a cost table that measured sharpness")
         extra = blur_costs(table.sharpness, gap, blur)
         for s in range(1, gap + 1):
             seg[: n - s, s] += extra[s:]
@@ -703,7 +707,9 @@ class OptimalSelector(Selector):
 
     def costs(self, frames: Iterable[Frame], gap: int, on_frame: OnFrame = None) -> CostTable:
         c = self.config
-        return CostTable(frames, gap, self.width, c.alpha, c.beta, self.uncovered, on_frame)
+        return CostTable(
+            frames, gap, self.width, c.alpha, c.beta, self.uncovered, on_frame, self.blur > 0
+        )
 
     def analyse(
         self,
@@ -716,7 +722,7 @@ class OptimalSelector(Selector):
         """Pass 1 over ``frames`` (``length``: their number, or an upper bound, if known) and the
         programme; ``table`` reuses an earlier pass 1 over the same frames."""
         gap = self.gap_for(length, target)
-        if table is None or table.gap < gap:
+        if table is None or table.gap < gap or (self.blur > 0 and table.sharpness is None):
             table = self.costs(frames, gap, on_frame)
         self.table = table
         self.plan = plan(table, target, self.price, gap=gap, blur=self.blur)
