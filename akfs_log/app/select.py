@@ -13,7 +13,7 @@ from typing import TYPE_CHECKING
 from ..converters import SourceOptions, open_source
 from ..frames import Frame
 from ..progress import NO_PROGRESS, Progress
-from ..selection.base import Selector
+from ..selection.base import OfflineSelector, Selector
 from ..selection.budget import calibrate, tolerance
 from ..selection.registry import StrategySpec, make_selector, strategy
 from ..sinks.atomic import check_paths
@@ -72,16 +72,17 @@ def _offline(
     """An offline strategy's analysis pass over ``open_frames()`` (streamed: memory does not grow
     with the log) and its plan; the budget's count is met exactly."""
     selector = make_selector(spec.name, spec.config, keep_debug, **params)
+    assert isinstance(selector, OfflineSelector)
     stream = open_frames()
     length = getattr(stream, "length", lambda: None)()
-    analyse = selector.analyse  # type: ignore[attr-defined]
+    analyse = selector.analyse
     progress.begin(f"analyse ({spec.name})", length)
     plan = analyse(stream, spec.target(length) if length else None, length, None, progress.step)
     target = spec.target(plan.frames)
     if target is not None and (len(plan.keyframes) != target or length != plan.frames):
         # the count was not known ahead: plan again, reading again only if the band must widen
-        table = selector.table  # type: ignore[attr-defined]
-        again = table.gap < selector.gap_for(plan.frames, target)  # type: ignore[attr-defined]
+        table = selector.table
+        again = table is None or table.gap < selector.gap_for(plan.frames, target)
         if again:
             progress.begin(f"analyse ({spec.name}, wider band)", plan.frames)
         plan = analyse(open_frames() if again else (), target, plan.frames, table, progress.step)

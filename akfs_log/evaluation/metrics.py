@@ -38,7 +38,7 @@ from scipy.spatial import cKDTree
 
 from ..frames import Frame
 from ..progress import NO_PROGRESS, Progress
-from ..selection.budget import Calibrated, calibrate
+from ..selection.budget import Calibrated, Tables, calibrate
 from ..selection.metrics import to_gray
 from ..selection.registry import StrategySpec
 from ..selection.warp import Warper
@@ -379,7 +379,7 @@ def evaluate_all(
     rows, traces = [], {}
     progress.begin("eval")
     for seq in sequences:
-        tables: dict = {}  # an offline strategy's analysis, shared by the budgets
+        tables: Tables = {}  # an offline strategy's analysis, shared by the budgets
         n = len(seq.frames)
         # the smallest count first: its analysis band is the widest, and serves the others
         ordered = sorted(budgets, key=lambda b: b.target(n) or n)

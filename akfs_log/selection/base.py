@@ -7,10 +7,10 @@ without loading the kernels.
 from __future__ import annotations
 
 import math
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
@@ -18,6 +18,9 @@ from ..errors import ConfigError
 from ..fields import option
 from ..frames import Frame
 from .threshold import DECAY_MODES
+
+if TYPE_CHECKING:
+    from .offline import CostTable, Plan
 
 
 @dataclass(frozen=True)
@@ -190,3 +193,27 @@ class Selector:
     def run(self, frames: Iterable[Frame]) -> SelectionResult:
         """Reset, then decide every frame of ``frames`` in order."""
         return SelectionResult([decision for _, decision in self.decisions(frames)])
+
+
+class OfflineSelector(Selector):
+    """A strategy that sees the whole log first: :meth:`analyse` (its pass over the frames and
+    its plan), then the usual ``update`` per frame replays the plan (``Strategy.offline``)."""
+
+    table: CostTable | None  # the last analysis, reusable for another budget
+    plan: Plan | None
+
+    def gap_for(self, frames: int | None, target: int | None) -> int:
+        """The longest gap a plan for ``target`` keyframes over ``frames`` may leave."""
+        raise NotImplementedError
+
+    def analyse(
+        self,
+        frames: Iterable[Frame],
+        target: int | None = None,
+        length: int | None = None,
+        table: CostTable | None = None,
+        on_frame: Callable[[], None] | None = None,
+    ) -> Plan:
+        """The pass over ``frames`` (``length`` of them, or an upper bound) and the plan for
+        ``target`` keyframes; ``table`` reuses an earlier pass over the same frames."""
+        raise NotImplementedError

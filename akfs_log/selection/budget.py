@@ -9,10 +9,16 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 from ..frames import Frame
-from .base import SelectionResult, SelectorConfig
+from .base import OfflineSelector, SelectionResult, SelectorConfig
 from .registry import Params, make_selector, strategy
+
+if TYPE_CHECKING:
+    from .offline import CostTable
+
+Tables = dict[tuple[object, ...], "CostTable | None"]  # offline analyses kept for the next budget
 
 
 @dataclass
@@ -49,7 +55,7 @@ def calibrate(
     config: SelectorConfig | None = None,
     max_runs: int = 16,
     params: Params | None = None,
-    tables: dict[object, object] | None = None,
+    tables: Tables | None = None,
 ) -> Calibrated:
     """The strategy's main parameter set by bisection so that it keeps ``target`` keyframes
     (within :func:`tolerance`, or the closest reached); ``target=None`` runs the defaults.
@@ -101,15 +107,16 @@ def _offline(
     target: int | None,
     config: SelectorConfig,
     params: dict[str, float | int | None],
-    tables: dict[object, object] | None,
+    tables: Tables | None,
 ) -> Calibrated:
     selector = make_selector(name, config, False, **params)
+    assert isinstance(selector, OfflineSelector)
     key = (name, id(frames), tuple(sorted((k, v) for k, v in params.items() if k != "price")))
     cached = tables.get(key) if tables is not None else None
     start = time.perf_counter()
-    plan = selector.analyse(frames, target, len(frames), cached)  # type: ignore[attr-defined]
+    plan = selector.analyse(frames, target, len(frames), cached)
     result = selector.run(frames)
     seconds = time.perf_counter() - start
     if tables is not None:
-        tables[key] = selector.table  # type: ignore[attr-defined]
+        tables[key] = selector.table
     return Calibrated(name, {"price": plan.price} if target is not None else {}, result, seconds, 1)

@@ -38,7 +38,7 @@ import numpy as np
 from ..errors import ConfigError, ProcessingError
 from ..frames import CameraModel, Frame
 from ..jit import njit
-from .base import DebugImages, Decision, Reason, Selector, SelectorConfig, dissimilarity
+from .base import DebugImages, Decision, OfflineSelector, Reason, SelectorConfig, dissimilarity
 from .metrics import SSIM_C1, SSIM_C2, ssim_blur, ssim_of
 from .selector import prepare
 from .warp import MAX_DEPTH, MIN_DEPTH, relative_transform
@@ -656,12 +656,11 @@ def _complete(flags: Array, target: int, seg: Array, head: Array, tail: Array, g
 # --- the selector --------------------------------------------------------------------------------
 
 
-class OptimalSelector(Selector):
+class OptimalSelector(OfflineSelector):
     """The offline strategy behind the :class:`Selector` interface: :meth:`analyse` (pass 1 and
     the programme), then the usual ``update`` per frame replays the plan."""
 
     name = "optimal"
-    offline = True
 
     def __init__(
         self,
