@@ -9,6 +9,7 @@ import roswriters as rw
 from click.testing import CliRunner
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from akfs_log.cli import main
 from akfs_log.synthetic import render_frames
@@ -54,9 +55,9 @@ def logs(tmp_path_factory):
 
 def annotations(path):
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), Ros2DecoderFactory()])
         return [
-            (ch.topic, m.log_time, msg.SerializeToString())
+            (ch.topic, m.log_time, m.data)
             for _, ch, m, msg in reader.iter_decoded_messages(
                 topics=["/akfs/keyframe", "/akfs/error", "/akfs/threshold", "/akfs/mask"]
             )

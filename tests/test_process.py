@@ -14,6 +14,7 @@ import roswriters as rw
 from click.testing import CliRunner
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from mcapcheck import check_indexes, chunks
 
 from akfs_log import AdaptiveSelector, ConfigError, SelectorConfig
@@ -90,7 +91,7 @@ def annotations(path):
     """topic -> decoded /akfs/* messages, with mcap-protobuf-support's decoder."""
     out = defaultdict(list)
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), Ros2DecoderFactory()])
         topics = [
             "/akfs/keyframe",
             "/akfs/error",

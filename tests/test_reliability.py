@@ -148,6 +148,7 @@ def test_colour_frames_without_depth_are_reported_not_lost(tmp_path):
 
     from mcap.reader import make_reader
     from mcap_protobuf.decoder import DecoderFactory
+    from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
     seq = tmp_path / "seq"
     shutil.copytree(sample_path(), seq)
@@ -165,7 +166,7 @@ def test_colour_frames_without_depth_are_reported_not_lost(tmp_path):
     data = json.loads(summary.read_text())
     assert data["frames"] == len(rows) - 5 and data["skipped"] == {"rgb without depth": 5}
     with open(out, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), Ros2DecoderFactory()])
         meta = {m.name: m.metadata for m in reader.iter_metadata()}["akfs"]
         flags = [m for *_, m in reader.iter_decoded_messages(topics=["/akfs/keyframe"])]
     assert json.loads(meta["skipped_by_reason"]) == {"rgb without depth": 5}

@@ -10,6 +10,7 @@ import pytest
 from click.testing import CliRunner
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from akfs_log.cli import main
 from akfs_log.converters import open_source
@@ -91,7 +92,7 @@ def processed(tmp_path_factory, seq):
 def mcap_decisions(path):
     out = defaultdict(list)
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), Ros2DecoderFactory()])
         for _, ch, _, msg in reader.iter_decoded_messages(
             topics=["/akfs/keyframe", "/akfs/error", "/akfs/threshold"]
         ):
@@ -124,7 +125,7 @@ def test_process_recording_has_every_entity_and_matches_the_mcap(processed, seq)
     assert len(events) == len(keyframes)
     assert sorted(f for f, _ in events) == keyframes
     assert {f"/world/keyframes/{k}" for k in keyframes} <= set(data)
-    assert all(f"/world/keyframes/{k}/points" in data for k in keyframes)
+    assert all(f"/world/points/{k}" in data for k in keyframes)
     poses = {f.index: f.pose for f in open_source(seq)}
     translations = data["/world/camera"]["Transform3D:translation"]
     assert len(translations) == n

@@ -9,8 +9,9 @@ from pathlib import Path
 import numpy as np
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
-from ..converters import open_source
+from ..converters import SourceOptions, open_source
 from ..errors import ConfigError, InputError
 from ..frames import CameraModel, Frame
 from ..progress import NO_PROGRESS, Progress
@@ -29,7 +30,7 @@ def keyframe_records(path: Path) -> dict[int, dict]:
     seen = False
     topics = [ann.KEYFRAME_TOPIC, ann.ERROR_TOPIC, ann.THRESHOLD_TOPIC]
     with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        reader = make_reader(f, decoder_factories=[DecoderFactory(), Ros2DecoderFactory()])
         for _, channel, _, msg in reader.iter_decoded_messages(topics=topics):
             if channel.topic == ann.KEYFRAME_TOPIC:
                 seen = True
@@ -76,16 +77,18 @@ def export_keyframes(
     force: bool = False,
     progress: Progress = NO_PROGRESS,
     fmt: str = "tum",
+    source: SourceOptions | None = None,
 ) -> int:
     """``akfs-log export``: the keyframes of an annotated MCAP in ``fmt`` (one of
-    ``EXPORT_FORMATS``) into ``out_dir``; returns their number."""
+    ``EXPORT_FORMATS``) into ``out_dir`` (those in the time range of ``source``, if it has one;
+    offsets count from the file's first colour image); returns their number."""
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"`format` must be one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")
     annotated = Path(annotated)
     check_paths({"DIR": Path(out_dir)}, [annotated], force)
     progress.begin(f"export ({fmt}): {annotated.name}")
     wanted = keyframe_records(annotated)
-    source = open_source(annotated)
+    frames = open_source(annotated, source)
     n = 0
     origin = f"akfs-log export {annotated.name}"
     with atomic_dir(out_dir, force, origin) as tmp:
@@ -97,7 +100,7 @@ def export_keyframes(
         }
         writer = writers[fmt]()
         camera = None
-        for frame in source:
+        for frame in frames:
             src = frame.source
             if src is None or src.rgb_log_time not in wanted:
                 continue
@@ -106,7 +109,12 @@ def export_keyframes(
             n += 1
             progress.step()
         if camera is None:
-            raise InputError(f"{annotated}: none of its keyframes could be read back")
+            where = (
+                " in the time range"
+                if source and (source.start, source.end) != (None, None)
+                else ""
+            )
+            raise InputError(f"{annotated}: none of its keyframes{where} could be read back")
         writer.finish(camera)
     return n
 

@@ -4,8 +4,10 @@ Two passes, so memory stays bounded however long the log is:
 
 1. Selection: the frame stream goes through the selector; each decision (a few numbers), the
    frame's input message log times and its mask PNG (spooled to a temporary file) are kept.
-   A non-MCAP input is written as the ``convert`` channels into a temporary MCAP meanwhile,
-   compressed as the output will be, so that pass 2 can copy its chunks as they are.
+   A TUM folder is written as the ``convert`` channels into a temporary MCAP meanwhile,
+   compressed as the output will be, so that pass 2 can copy its chunks as they are; a ROS 1 bag
+   or a rosbag2 is first copied whole, every message's bytes as they are, into a temporary
+   ``ros1``- or ``ros2``-profile MCAP (:mod:`akfs_log.sinks.bag_mcap`).
 2. Copy: every schema, channel, message (bytes unchanged), metadata record and attachment of the
    MCAP is written again, with the annotation messages at their frames' colour log times. When
    no message is to be dropped and the chunks are already compressed as asked, the input's chunks
@@ -19,6 +21,7 @@ from __future__ import annotations
 
 import json
 import logging
+import struct
 import tempfile
 import time
 from collections.abc import Callable, Iterable, Iterator, Mapping
@@ -29,13 +32,10 @@ from typing import IO, Any, TypeVar
 
 import cv2
 import numpy as np
-from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
-from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
 from mcap.reader import make_reader
 from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
-from scipy.spatial.transform import Rotation
 
 from .. import __version__
 from ..converters import FrameSource, SourceOptions, open_source
@@ -56,11 +56,10 @@ from ..sinks.mcap_frames import (
     RGB_TOPIC,
     WORLD_FRAME,
     FrameMcapWriter,
-    ProtobufChannels,
-    timestamp,
 )
 from .select import build_selector, recorder_for
 from .specs import OutputOptions, RecordingOptions
+from .text import path_size, size_text
 
 NO_INDEX = -1
 T = TypeVar("T")
@@ -96,6 +95,7 @@ class ProcessSummary:
     input_bytes: int
     output_bytes: int
     keyframes_only: bool
+    annotations_only: bool = False
     keyframe_indices: list[int] = field(default_factory=list)
     keyframe_timestamps_ns: list[int] = field(default_factory=list)
     salvaged: str | None = None  # with allow_truncated: what could be copied of a damaged input
@@ -103,32 +103,23 @@ class ProcessSummary:
     def as_dict(self) -> dict:
         return asdict(self)
 
+    @property
+    def _kind(self) -> str:
+        if self.annotations_only:
+            return " (annotations only)"
+        return " (keyframes only)" if self.keyframes_only else ""
+
     def describe(self) -> list[tuple[str, str]]:
         """The summary in words, one (name, value) pair per line."""
         skipped = ", ".join(f"{k}: {v}" for k, v in self.skipped.items()) or "none"
-        sizes = f"input {_bytes(self.input_bytes)} -> output {_bytes(self.output_bytes)}"
+        sizes = f"input {size_text(self.input_bytes)} -> output {size_text(self.output_bytes)}"
         return [
             ("output", self.output), ("frames", str(self.frames)),
             ("keyframes", str(self.keyframes)), ("KFCR", f"{self.kfcr:.1f} %"),
             ("skipped", skipped),
             ("wall time", f"{self.wall_seconds:.2f} s ({self.frames_per_second:.1f} frames/s)"),
-            ("sizes", sizes + (" (keyframes only)" if self.keyframes_only else "")),
+            ("sizes", sizes + self._kind),
         ] + ([("salvaged", self.salvaged)] if self.salvaged else [])  # fmt: skip
-
-
-def _bytes(n: float) -> str:
-    for unit in ("B", "KiB", "MiB"):
-        if n < 1024:
-            return f"{n:.0f} B" if unit == "B" else f"{n:.1f} {unit}"
-        n /= 1024
-    return f"{n:.1f} GiB"
-
-
-def _size(path: Path) -> int:
-    path = Path(path)
-    if path.is_dir():
-        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
-    return path.stat().st_size
 
 
 # Masks are large runs of 0 and 255: no row filter and run-length deflate encode them in 40 % of
@@ -283,72 +274,56 @@ def _frame_record(frame, decision: Decision, converted: bool) -> _Record:
     )
 
 
-def _annotations(record: _Record, spool, camera_frame: str, world_frame: str):
-    """(topic, protobuf message) pairs of one record."""
-    d = record.decision
+def _annotate(
+    channels: ann.AnnotationChannels, record: _Record, spool, camera_frame: str, world_frame: str
+) -> None:
+    """Writes the annotation messages of one record at its colour log time."""
+    d, at = record.decision, record.rgb_log
     ref = (
         NO_INDEX if d is None or d.reference_keyframe_index is None else d.reference_keyframe_index
     )
-    yield (
-        ann.KEYFRAME_TOPIC,
-        ann.KeyframeFlag(
-            frame_index=record.frame_index,
-            timestamp=record.stamp_ns,
-            is_keyframe=bool(d and d.is_keyframe),
-            reference_keyframe_index=ref,
-            reason=record.reason,
-            rgb_log_time=record.rgb_log,
-            depth_log_time=record.depth_log or 0,
-        ),
-    )
+    flag = {
+        "frame_index": record.frame_index,
+        "timestamp": record.stamp_ns,
+        "is_keyframe": bool(d and d.is_keyframe),
+        "reference_keyframe_index": ref,
+        "reason": record.reason,
+        "rgb_log_time": record.rgb_log,
+        "depth_log_time": record.depth_log or 0,
+    }
+    channels.decision(ann.KEYFRAME_TOPIC, "KeyframeFlag", flag, at)
     if d is None:
         return
-    yield (
-        ann.ERROR_TOPIC,
-        ann.FrameError(
-            frame_index=d.frame_index,
-            timestamp=d.timestamp_ns,
-            error=d.error,
-            photo_error=d.photo_error,
-            ssim_error=d.ssim_error,
-            mask_ratio=d.mask_ratio,
-        ),
-    )
-    yield (
-        ann.THRESHOLD_TOPIC,
-        ann.Threshold(
-            frame_index=d.frame_index,
-            timestamp=d.timestamp_ns,
-            threshold=d.threshold,
-            adaptive_threshold=d.adaptive_threshold,
-            window_mean=d.window_mean,
-            window_std=d.window_std,
-            refractory=d.refractory,
-        ),
-    )
+    error = {
+        "frame_index": d.frame_index,
+        "timestamp": d.timestamp_ns,
+        "error": d.error,
+        "photo_error": d.photo_error,
+        "ssim_error": d.ssim_error,
+        "mask_ratio": d.mask_ratio,
+    }
+    channels.decision(ann.ERROR_TOPIC, "FrameError", error, at)
+    threshold = {
+        "frame_index": d.frame_index,
+        "timestamp": d.timestamp_ns,
+        "threshold": d.threshold,
+        "adaptive_threshold": d.adaptive_threshold,
+        "window_mean": d.window_mean,
+        "window_std": d.window_std,
+        "refractory": d.refractory,
+    }
+    channels.decision(ann.THRESHOLD_TOPIC, "Threshold", threshold, at)
     if record.mask_at is not None:
         offset, length = record.mask_at
         spool.seek(offset)
-        yield (
-            ann.MASK_TOPIC,
-            CompressedImage(
-                timestamp=timestamp(d.timestamp_ns),
-                frame_id=camera_frame,
-                data=spool.read(length),
-                format="png",
-            ),
-        )
+        channels.mask(d.timestamp_ns, camera_frame, spool.read(length), at)
     if d.is_keyframe and record.pose is not None:
-        pose = PoseInFrame(timestamp=timestamp(d.timestamp_ns), frame_id=world_frame)
-        q = Rotation.from_matrix(record.pose[:3, :3]).as_quat()
-        p = pose.pose
-        p.position.x, p.position.y, p.position.z = (float(v) for v in record.pose[:3, 3])
-        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (float(v) for v in q)
-        yield ann.POSE_TOPIC, pose
+        channels.pose(d.timestamp_ns, world_frame, record.pose, at)
 
 
 class _CalibrationStamps:
-    """Header stamps of camera-info messages, decoded only for ``keyframes_only``."""
+    """Header stamps of camera-info messages, decoded only for ``keyframes_only`` (ROS 2 CDR and
+    protobuf with their mcap decoders; ROS 1 read off the leading header)."""
 
     def __init__(self) -> None:
         self._factories = [Ros2DecoderFactory(), ProtobufDecoderFactory()]
@@ -357,6 +332,9 @@ class _CalibrationStamps:
     def stamp(self, schema: Any, channel: Any, data: bytes) -> int:
         from ..converters import messages as m
 
+        if channel.message_encoding == "ros1":  # a std_msgs/Header first: seq, secs, nsecs
+            secs, nsecs = struct.unpack_from("<II", data, 4)
+            return secs * 1_000_000_000 + nsecs
         decoder = self._decoders.get(channel.id)
         if decoder is None:
             found = (f.decoder_for(channel.message_encoding, schema) for f in self._factories)
@@ -369,9 +347,15 @@ class _Annotator:
     far as the copy has got."""
 
     def __init__(
-        self, writer, records: list[_Record], spool, camera_frame: str, world_frame: str
+        self,
+        writer,
+        profile: str,
+        records: list[_Record],
+        spool,
+        camera_frame: str,
+        world_frame: str,
     ) -> None:
-        self._channels = ProtobufChannels(writer)
+        self._channels = ann.annotation_channels(writer, profile)
         self._records = iter(records)
         self._next = next(self._records, None)
         self._spool, self._frames = spool, (camera_frame, world_frame)
@@ -379,9 +363,7 @@ class _Annotator:
     def until(self, log_time: int | None) -> None:
         """Every record not yet written whose colour log time is <= ``log_time`` (None: all)."""
         while self._next is not None and (log_time is None or self._next.rgb_log <= log_time):
-            record = self._next
-            for topic, msg in _annotations(record, self._spool, *self._frames):
-                self._channels.write(topic, msg, record.rgb_log)
+            _annotate(self._channels, self._next, self._spool, *self._frames)
             self._next = next(self._records, None)
 
 
@@ -432,7 +414,7 @@ def _copy(
                 channel.topic, channel.message_encoding, sid, dict(channel.metadata)
             )
 
-        annotator = _Annotator(writer, records, spool, camera_frame, world_frame)
+        annotator = _Annotator(writer, header.profile, records, spool, camera_frame, world_frame)
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             if channel.topic.startswith(ann.TOPIC_PREFIX):
                 continue
@@ -590,13 +572,14 @@ def _copy_chunks(
 
     with open(mcap_path, "rb") as f_in, open(out, "wb") as f_out:
         writer = ChunkCopyWriter(f_out, _MCAP_COMPRESSION[compression])
+        profile = make_reader(f_in).get_header().profile
         writer.start(
-            make_reader(f_in).get_header().profile,
+            profile,
             f"akfs-log {__version__}",
             summary.schemas.values(),
             summary.channels.values(),
         )
-        annotator = _Annotator(writer, records, spool, camera_frame, world_frame)
+        annotator = _Annotator(writer, profile, records, spool, camera_frame, world_frame)
         chunk: Chunk | None = None
         indexes: list[MessageIndex] = []
 
@@ -642,6 +625,72 @@ def _copy_chunks(
         writer.finish()
 
 
+def _profile(source: FrameSource, path: Path) -> str:
+    """The MCAP profile of ``source``'s log: its header's for an MCAP, ``ros1``/``ros2`` for a
+    bag, none for a folder of images."""
+    from ..converters.mcap import McapSource
+
+    if isinstance(source, McapSource):
+        with open(path, "rb") as stream, reading(path):
+            return make_reader(stream).get_header().profile
+    return {"rosbag1": "ros1", "rosbag2": "ros2"}.get(source.format_name, "")
+
+
+def _write_annotations(
+    out: Path,
+    profile: str,
+    records: list[_Record],
+    spool,
+    metadata: dict[str, str],
+    frames: tuple[str, str],
+    output: OutputOptions,
+) -> None:
+    """``annotations_only``: the annotations and the metadata, at the input frames' log times."""
+    with open(out, "wb") as stream:
+        compression = COMPRESSION[output.compression]
+        writer = Writer(stream, chunk_size=output.chunk_size, compression=compression)
+        writer.start(profile=profile, library=f"akfs-log {__version__}")
+        _Annotator(writer, profile, records, spool, *frames).until(None)
+        writer.add_metadata(ann.METADATA_NAME, metadata)
+        writer.finish()
+
+
+def _copy_annotated(
+    mcap_path: Path,
+    out: Path,
+    records: list[_Record],
+    spool,
+    metadata: dict[str, str],
+    image_topics: set[str],
+    calibration_topic: str | None,
+    frames: tuple[str, str],
+    output: OutputOptions,
+    salvage: bool,
+) -> None:
+    """Pass 2: the whole of ``mcap_path`` with the annotations, chunks copied where they can be."""
+    compression, keyframes_only = output.compression, output.keyframes_only
+    with open(mcap_path, "rb") as stream, reading(mcap_path):
+        summary = None if salvage else make_reader(stream).get_summary()
+    with reading(mcap_path):
+        if _copyable(summary, compression, keyframes_only):
+            _copy_chunks(mcap_path, out, summary, records, spool, metadata, *frames, compression)
+        else:
+            _copy(
+                mcap_path,
+                out,
+                records,
+                spool,
+                metadata,
+                keyframes_only,
+                image_topics,
+                calibration_topic,
+                *frames,
+                compression,
+                output.chunk_size,
+                salvage,
+            )
+
+
 def annotate(
     input_path: Path,
     output: OutputOptions,
@@ -666,23 +715,35 @@ def annotate(
     start = time.perf_counter() if started is None else started
     progress.begin(f"process: {input_path.name}", source.length())
     from ..converters.mcap import McapSource
+    from ..converters.roslike import RosLikeSource
+    from ..sinks.bag_mcap import write_bag_mcap
 
     with tempfile.TemporaryFile() as spool, atomic_file(out) as tmp_out:
         converted_path = None
         try:
-            if isinstance(source, McapSource):
+            only = output.annotations_only  # no copy: nothing but the annotations is written
+            if isinstance(source, RosLikeSource):  # an MCAP, or a bag copied whole into one
+                mcap_path: Path | None = input_path
+                if not isinstance(source, McapSource):
+                    mcap_path = None
+                    if not only:
+                        mcap_path = converted_path = temp_file(out, ".bag.mcap")
+                        with open(converted_path, "wb") as stream, reading(input_path):
+                            write_bag_mcap(input_path, stream, compression, chunk_size)
                 records = _select(source, selector, spool, None, progress, observe)
-                mcap_path = input_path
                 image_topics = {source.rgb.topic, source.depth.topic}
                 calibration_topic = source.calibration.topic if source.calibration else None
                 camera_frame, world_frame = source.camera_frame, source.world_frame
             else:
-                converted_path = temp_file(out, ".convert.mcap")
-                with open(converted_path, "wb") as stream:
-                    converted = FrameMcapWriter(stream, compression, chunk_size)
-                    records = _select(source, selector, spool, converted, progress, observe)
-                    converted.finish({"input": str(input_path), "format": source.format_name})
-                mcap_path = converted_path
+                mcap_path = None
+                if only:
+                    records = _select(source, selector, spool, None, progress, observe)
+                else:
+                    mcap_path = converted_path = temp_file(out, ".convert.mcap")
+                    with open(converted_path, "wb") as stream:
+                        converted = FrameMcapWriter(stream, compression, chunk_size)
+                        records = _select(source, selector, spool, converted, progress, observe)
+                        converted.finish({"input": str(input_path), "format": source.format_name})
                 image_topics = {RGB_TOPIC, DEPTH_TOPIC}
                 calibration_topic = CALIBRATION_TOPIC
                 camera_frame, world_frame = CAMERA_FRAME, WORLD_FRAME
@@ -708,38 +769,32 @@ def annotate(
                 metadata.update({f"param.{k}": str(v) for k, v in config.as_dict().items()})
             for k, v in (params or {}).items():
                 metadata[f"param.{k}"] = str(v)
-            salvage = isinstance(source, McapSource) and source.log.truncated is not None
-            with open(mcap_path, "rb") as stream, reading(mcap_path):
-                summary = None if salvage else make_reader(stream).get_summary()
-            with reading(mcap_path):
-                if _copyable(summary, compression, keyframes_only):
-                    _copy_chunks(
-                        mcap_path,
-                        tmp_out,
-                        summary,
-                        records,
-                        spool,
-                        metadata,
-                        camera_frame,
-                        world_frame,
-                        compression,
+            if only:
+                metadata["annotations_only"] = "true"
+                profile = _profile(source, input_path)
+                with open(tmp_out, "wb") as stream:
+                    writer = Writer(
+                        stream, chunk_size=chunk_size, compression=COMPRESSION[compression]
                     )
-                else:
-                    _copy(
-                        mcap_path,
-                        tmp_out,
-                        records,
-                        spool,
-                        metadata,
-                        keyframes_only,
-                        image_topics,
-                        calibration_topic,
-                        camera_frame,
-                        world_frame,
-                        compression,
-                        chunk_size,
-                        salvage,
-                    )
+                    writer.start(profile=profile, library=f"akfs-log {__version__}")
+                    frames = (camera_frame, world_frame)
+                    _Annotator(writer, profile, records, spool, *frames).until(None)
+                    writer.add_metadata(ann.METADATA_NAME, metadata)
+                    writer.finish()
+            else:
+                assert mcap_path is not None
+                _copy_annotated(
+                    mcap_path,
+                    tmp_out,
+                    records,
+                    spool,
+                    metadata,
+                    image_topics,
+                    calibration_topic,
+                    (camera_frame, world_frame),
+                    output,
+                    salvage=isinstance(source, McapSource) and source.log.truncated is not None,
+                )
             seconds = time.perf_counter() - start
             result = ProcessSummary(
                 str(input_path),
@@ -751,9 +806,10 @@ def annotate(
                 skipped,
                 seconds,
                 len(decisions) / seconds if seconds > 0 else 0.0,
-                _size(input_path),
-                _size(tmp_out),
+                path_size(input_path),
+                path_size(tmp_out),
                 keyframes_only,
+                only,
                 [d.frame_index for d in keyframes],
                 [d.timestamp_ns for d in keyframes],
                 metadata.get("salvaged"),

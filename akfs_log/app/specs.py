@@ -14,7 +14,7 @@ backquotes (`` `theta0` ``); the CLI shows its flag instead. Nothing here import
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, fields
 from pathlib import Path
 
 from ..converters.options import SourceOptions
@@ -28,6 +28,7 @@ CHUNK_SIZE = 4 << 20
 EXPORT_FORMATS = ("tum", "nerfstudio", "colmap", "csv")  # export --format (docs/OUTPUT.md)
 SUITES = ("synthetic",)
 ENGINES = ("local", "ray")
+NOT_RANGE = tuple(f.name for f in fields(SourceOptions) if f.name not in ("start", "end"))
 _GUARDS = STRATEGIES["adaptive+"].params
 _COMPARED = ",".join(name for name, s in STRATEGIES.items() if s.compared)
 _BUDGET = "Keyframe budget: set the strategy's main parameter by search to"
@@ -84,6 +85,11 @@ class OutputOptions:
         choices=COMPRESSIONS,
     )
     chunk_size: int = option(CHUNK_SIZE, "MCAP chunk size in bytes (of re-written chunks).")
+    annotations_only: bool = option(
+        False,
+        "Write only the /akfs/* channels and the metadata (no copy of the input): open it beside "
+        "the input in Foxglove or Rerun.",
+    )
     summary: Path | None = option(None, "Also write the summary as JSON (with keyframe indices).")
     force: bool = option(False, "Replace the output if it exists.")
 
@@ -92,6 +98,8 @@ class OutputOptions:
             raise ConfigError(
                 f"`compression` must be one of {', '.join(COMPRESSIONS)}, got {self.compression!r}"
             )
+        if self.keyframes_only and self.annotations_only:
+            raise ConfigError("`keyframes_only` and `annotations_only` exclude each other")
         if not 1024 <= self.chunk_size <= 1 << 30:
             raise ConfigError(f"`chunk_size` must be within 1024..{1 << 30}, got {self.chunk_size}")
 
@@ -109,11 +117,18 @@ class RecordingOptions:
         metavar="[URL]",
     )
     rrd_scale: float = option(0.5, "Image scale in the recording.")
-    rrd_points: bool = option(False, "Also log a downsampled point cloud of each keyframe.")
+    rrd_points: bool = option(
+        True, "Log each keyframe's coloured point cloud (the scene in the 3D view)."
+    )
+    serve_web: bool = option(
+        False,
+        "Serve Rerun's web viewer (http://localhost:9090, works over SSH with the ports "
+        "forwarded) and keep serving until Ctrl-C.",
+    )
 
     @property
     def enabled(self) -> bool:
-        return bool(self.rrd or self.spawn or self.connect)
+        return bool(self.rrd or self.spawn or self.connect or self.serve_web)
 
     @property
     def where(self) -> str:

@@ -1,12 +1,26 @@
-"""The annotation channels of ``process`` (a public interface, see docs/OUTPUT.md).
+"""The annotation channels of ``process`` (a public interface, see docs/OUTPUT.md), in the
+encoding of the log they annotate.
 
-Protobuf messages ``akfs.KeyframeFlag``, ``akfs.FrameError`` and ``akfs.Threshold`` are built
-from a FileDescriptorProto here (no generated code, no protoc), and written with self-describing
-FileDescriptorSet schemas like every other protobuf channel.
+* Protobuf (Foxglove-schema, ROS 1 and TUM inputs): messages ``akfs.KeyframeFlag``,
+  ``akfs.FrameError`` and ``akfs.Threshold`` are built from a FileDescriptorProto here (no
+  generated code, no protoc) and written with self-describing FileDescriptorSet schemas like
+  every other protobuf channel; the mask is a ``foxglove.CompressedImage``, the keyframe pose a
+  ``foxglove.PoseInFrame``.
+* ROS 2 (a ``ros2``-profile MCAP or a rosbag2 input): CDR with ``ros2msg`` schemas, so that the
+  output stays one serialization format as rosbag2 requires. The three decision messages are
+  ``akfs_msgs/msg/KeyframeFlag``, ``FrameError``, ``Threshold`` with the same fields (their
+  definitions: :data:`ROS2_DEFINITIONS`); the mask is a ``sensor_msgs/msg/CompressedImage``, the
+  keyframe pose a ``geometry_msgs/msg/PoseStamped``.
+
+Both are written through :class:`AnnotationChannels`; :func:`annotation_channels` picks one by
+the MCAP profile.
 """
 
 from __future__ import annotations
 
+from typing import Any
+
+import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 KEYFRAME_TOPIC = "/akfs/keyframe"
@@ -68,3 +82,137 @@ _CLASSES = _build()
 KeyframeFlag = _CLASSES["KeyframeFlag"]
 FrameError = _CLASSES["FrameError"]
 Threshold = _CLASSES["Threshold"]
+
+_ROS2_TYPES = {_F.TYPE_INT64: "int64", _F.TYPE_DOUBLE: "float64", _F.TYPE_BOOL: "bool"}
+_ROS2_TYPES[_F.TYPE_STRING] = "string"
+ROS2_PACKAGE = "akfs_msgs"
+ROS2_DEFINITIONS = {  # ros2msg text of the decision messages, field for field the protobuf ones
+    f"{ROS2_PACKAGE}/msg/{name}": "".join(f"{_ROS2_TYPES[k]} {field}\n" for field, k in fields)
+    for name, fields in _FIELDS.items()
+}
+ROS2_MASK, ROS2_POSE = "sensor_msgs/msg/CompressedImage", "geometry_msgs/msg/PoseStamped"
+
+
+class AnnotationChannels:
+    """Writes annotation messages into an MCAP writer (``mcap.writer.Writer`` or the chunk-copy
+    writer), registering each schema and channel the first time it is used."""
+
+    def __init__(self, writer: Any) -> None:
+        self.writer = writer
+
+    def decision(self, topic: str, name: str, fields: dict[str, Any], log_time: int) -> None:
+        """One of the three decision messages (``name`` a key of ``_FIELDS``)."""
+        raise NotImplementedError
+
+    def mask(self, stamp_ns: int, frame_id: str, png: bytes, log_time: int) -> None:
+        raise NotImplementedError
+
+    def pose(self, stamp_ns: int, frame_id: str, pose: np.ndarray, log_time: int) -> None:
+        """A camera-to-world 4x4 ``pose`` on :data:`POSE_TOPIC`."""
+        raise NotImplementedError
+
+
+def _position_quaternion(pose: np.ndarray) -> tuple[list[float], list[float]]:
+    from scipy.spatial.transform import Rotation
+
+    q = Rotation.from_matrix(pose[:3, :3]).as_quat()  # x, y, z, w
+    return [float(v) for v in pose[:3, 3]], [float(v) for v in q]
+
+
+class ProtobufAnnotations(AnnotationChannels):
+    def __init__(self, writer: Any) -> None:
+        super().__init__(writer)
+        from .mcap_frames import ProtobufChannels
+
+        self._channels = ProtobufChannels(writer)
+
+    def decision(self, topic: str, name: str, fields: dict[str, Any], log_time: int) -> None:
+        self._channels.write(topic, _CLASSES[name](**fields), log_time)
+
+    def mask(self, stamp_ns: int, frame_id: str, png: bytes, log_time: int) -> None:
+        from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
+
+        from .mcap_frames import timestamp
+
+        msg = CompressedImage(
+            timestamp=timestamp(stamp_ns), frame_id=frame_id, data=png, format="png"
+        )
+        self._channels.write(MASK_TOPIC, msg, log_time)
+
+    def pose(self, stamp_ns: int, frame_id: str, pose: np.ndarray, log_time: int) -> None:
+        from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
+
+        from .mcap_frames import timestamp
+
+        msg = PoseInFrame(timestamp=timestamp(stamp_ns), frame_id=frame_id)
+        (x, y, z), (qx, qy, qz, qw) = _position_quaternion(pose)
+        p = msg.pose
+        p.position.x, p.position.y, p.position.z = x, y, z
+        p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = qx, qy, qz, qw
+        self._channels.write(POSE_TOPIC, msg, log_time)
+
+
+class Ros2Annotations(AnnotationChannels):
+    """CDR messages serialised with rosbags' typestore (ROS 2 Humble types plus
+    :data:`ROS2_DEFINITIONS`); each schema is the type's ros2msg text with its dependencies, as
+    rosbag2's MCAP storage writes it."""
+
+    def __init__(self, writer: Any) -> None:
+        super().__init__(writer)
+        from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+        self._store = get_typestore(Stores.ROS2_HUMBLE)
+        for name, text in ROS2_DEFINITIONS.items():
+            self._store.register(get_types_from_msg(text, name))
+        self._schemas: dict[str, int] = {}
+        self._channels: dict[str, int] = {}
+
+    def _write(self, topic: str, typename: str, msg: Any, log_time: int) -> None:
+        channel = self._channels.get(topic)
+        if channel is None:
+            if typename not in self._schemas:
+                text, _ = self._store.generate_msgdef(typename, ros_version=2)
+                self._schemas[typename] = self.writer.register_schema(
+                    typename, "ros2msg", text.encode()
+                )
+            channel = self._channels[topic] = self.writer.register_channel(
+                topic, "cdr", self._schemas[typename], {}
+            )
+        data = bytes(self._store.serialize_cdr(msg, typename))
+        self.writer.add_message(channel, log_time, data, log_time)
+
+    def _header(self, stamp_ns: int, frame_id: str) -> Any:
+        t = self._store.types
+        stamp = t["builtin_interfaces/msg/Time"](
+            sec=stamp_ns // 1_000_000_000, nanosec=stamp_ns % 1_000_000_000
+        )
+        return t["std_msgs/msg/Header"](stamp=stamp, frame_id=frame_id)
+
+    def decision(self, topic: str, name: str, fields: dict[str, Any], log_time: int) -> None:
+        typename = f"{ROS2_PACKAGE}/msg/{name}"
+        self._write(topic, typename, self._store.types[typename](**fields), log_time)
+
+    def mask(self, stamp_ns: int, frame_id: str, png: bytes, log_time: int) -> None:
+        msg = self._store.types[ROS2_MASK](
+            header=self._header(stamp_ns, frame_id),
+            format="png",
+            data=np.frombuffer(png, np.uint8),
+        )
+        self._write(MASK_TOPIC, ROS2_MASK, msg, log_time)
+
+    def pose(self, stamp_ns: int, frame_id: str, pose: np.ndarray, log_time: int) -> None:
+        t = self._store.types
+        (x, y, z), (qx, qy, qz, qw) = _position_quaternion(pose)
+        msg = t[ROS2_POSE](
+            header=self._header(stamp_ns, frame_id),
+            pose=t["geometry_msgs/msg/Pose"](
+                position=t["geometry_msgs/msg/Point"](x=x, y=y, z=z),
+                orientation=t["geometry_msgs/msg/Quaternion"](x=qx, y=qy, z=qz, w=qw),
+            ),
+        )
+        self._write(POSE_TOPIC, ROS2_POSE, msg, log_time)
+
+
+def annotation_channels(writer: Any, profile: str) -> AnnotationChannels:
+    """CDR annotations for a ``ros2``-profile MCAP, protobuf for any other."""
+    return Ros2Annotations(writer) if profile == "ros2" else ProtobufAnnotations(writer)

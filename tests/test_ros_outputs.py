@@ -1,0 +1,140 @@
+"""Bag inputs are kept whole (every message's bytes), and a ROS 2 output is pure CDR that rosbags
+reads back from the schemas embedded in the file."""
+
+import hashlib
+from collections import Counter, defaultdict
+from pathlib import Path
+
+import pytest
+import roswriters as rw
+from click.testing import CliRunner
+from mcap.reader import make_reader
+from rosbags.highlevel import AnyReader
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+
+from akfs_log.cli import main
+from akfs_log.converters import open_source
+from akfs_log.sinks.bag_mcap import write_bag_mcap
+from akfs_log.synthetic import render_frames
+
+AKFS = ("/akfs/keyframe", "/akfs/error", "/akfs/threshold", "/akfs/mask", "/akfs/keyframe_pose")
+
+
+@pytest.fixture(scope="module")
+def frames():
+    return [r.frame for r in render_frames("walking", frames=30, size=(64, 48), seed=2)]
+
+
+@pytest.fixture(scope="module")
+def bags(tmp_path_factory, frames):
+    root = tmp_path_factory.mktemp("bags")
+    return {
+        "ros1": rw.write_rosbag1(root / "in.bag", frames),
+        "rosbag2-sqlite3": rw.write_rosbag2(root / "sqlite", frames, storage="sqlite3"),
+        "rosbag2-mcap": rw.write_rosbag2(root / "mcapbag", frames, storage="mcap"),
+    }
+
+
+def bag_messages(path: Path) -> dict[str, list[tuple[int, str]]]:
+    """topic -> (log time, sha256) of every message, read with rosbags (the writer's library)."""
+    out = defaultdict(list)
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        for conn, log_time, raw in reader.messages():
+            out[conn.topic].append((log_time, hashlib.sha256(bytes(raw)).hexdigest()))
+    return out
+
+
+def mcap_messages(path: Path) -> dict[str, list[tuple[int, str]]]:
+    out = defaultdict(list)
+    with open(path, "rb") as f:
+        for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
+            out[channel.topic].append((message.log_time, hashlib.sha256(message.data).hexdigest()))
+    return out
+
+
+def process(inp: Path, out: Path, *args: str) -> None:
+    result = CliRunner().invoke(main, ["process", str(inp), str(out), "--quiet", *args])
+    assert result.exit_code == 0, result.output
+
+
+@pytest.mark.parametrize("kind", ["ros1", "rosbag2-sqlite3", "rosbag2-mcap"])
+def test_every_message_of_a_bag_input_is_kept_byte_for_byte(tmp_path, bags, kind):
+    inp, out = bags[kind], tmp_path / "out.mcap"
+    process(inp, out)
+    before, after = bag_messages(inp), mcap_messages(out)
+    assert set(before) <= set(after)
+    for topic, items in before.items():
+        assert after[topic] == items, topic  # same count, log times and SHA-256, in order
+    assert set(after) - set(before) == set(AKFS)
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        profile = reader.get_header().profile
+        summary = reader.get_summary()
+    assert profile == ("ros1" if kind == "ros1" else "ros2")
+    schemas = {s.encoding for s in summary.schemas.values()}
+    if kind == "ros1":  # the bag's topics stay ROS 1; the annotations are protobuf beside them
+        bag_channels = [c for c in summary.channels.values() if c.topic in before]
+        assert {c.message_encoding for c in bag_channels} == {"ros1"}
+        assert all(c.metadata["md5sum"] for c in bag_channels)
+        assert schemas == {"ros1msg", "protobuf"}
+    else:
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+        assert schemas == {"ros2msg"}
+
+
+@pytest.mark.parametrize("kind", ["ros1", "rosbag2-sqlite3"])
+def test_keyframes_only_on_a_bag_drops_exactly_the_non_keyframe_images(tmp_path, bags, kind):
+    inp, out = bags[kind], tmp_path / "out.mcap"
+    process(inp, out, "--keyframes-only", "--keyframes", "6")
+    source = open_source(inp)
+    before, after = bag_messages(inp), mcap_messages(out)
+    counts = Counter({t: len(v) for t, v in after.items()})
+    for topic in (source.rgb.topic, source.depth.topic, source.calibration.topic):
+        assert counts[topic] == 6, topic
+        assert set(after[topic]) <= set(before[topic])
+    for topic in ("/tf", "/tf_static"):
+        assert after[topic] == before[topic]
+
+
+def test_a_ros2_output_is_pure_cdr_that_rosbags_reads_from_the_embedded_schemas(tmp_path, bags):
+    out = tmp_path / "out.mcap"
+    process(bags["rosbag2-sqlite3"], out)
+    store = get_typestore(Stores.EMPTY)
+    decoded = defaultdict(list)
+    with open(out, "rb") as f:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        assert {c.message_encoding for c in summary.channels.values()} == {"cdr"}
+        for schema in summary.schemas.values():
+            assert schema.encoding == "ros2msg"
+            store.register(get_types_from_msg(schema.data.decode(), schema.name))
+        for schema, channel, message in reader.iter_messages(topics=list(AKFS)):
+            decoded[channel.topic].append(store.deserialize_cdr(message.data, schema.name))
+    types = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+    assert types["/akfs/keyframe_pose"] == "geometry_msgs/msg/PoseStamped"
+    assert types["/akfs/mask"] == "sensor_msgs/msg/CompressedImage"
+    assert types["/akfs/keyframe"] == "akfs_msgs/msg/KeyframeFlag"
+    flags = decoded["/akfs/keyframe"]
+    assert len(flags) == 30 and flags[0].is_keyframe and flags[0].frame_index == 0
+    keyframes = [f.frame_index for f in flags if f.is_keyframe]
+    assert len(decoded["/akfs/keyframe_pose"]) == len(keyframes)
+    assert decoded["/akfs/mask"][0].format == "png"
+    assert [e.frame_index for e in decoded["/akfs/error"]] == list(range(30))
+    pose = decoded["/akfs/keyframe_pose"][0].pose
+    q = pose.orientation
+    assert abs(q.x**2 + q.y**2 + q.z**2 + q.w**2 - 1) < 1e-9
+
+
+def test_the_real_tf_example_bags_copy_whole(tmp_path, shared_data):
+    """The evo project's real ROS 1 bag and rosbag2 (sqlite3), through the copy on its own: they
+    have no images for a whole ``process``."""
+    for inp in (shared_data / "ros" / "tf_example.bag", shared_data / "ros" / "tf_example"):
+        out = tmp_path / f"{inp.name}.mcap"
+        with open(out, "wb") as stream:
+            count = write_bag_mcap(inp, stream, "zstd", 1 << 20)
+        before, after = bag_messages(inp), mcap_messages(out)
+        assert after == before and count == 518
+        with open(out, "rb") as f:
+            summary = make_reader(f).get_summary()
+        names = {s.name for s in summary.schemas.values()}
+        assert names == ({"tf2_msgs/TFMessage"} if inp.suffix else {"tf2_msgs/msg/TFMessage"})
