@@ -44,7 +44,7 @@ def _floats(ctx: click.Context, param: click.Parameter, value: str | None) -> tu
 def _option(f: dataclasses.Field) -> Fn:
     """The click option of a spec field: flag, type, default and help from the field."""
     meta, name = f.metadata, f.name.replace("_", "-")
-    flag = f"--{name}"
+    flag = meta.get("flag", f"--{name}")
     kw: dict[str, Any] = {"help": meta["help"], "default": f.default, "show_default": True}
     if "choices" in meta:
         kw["type"] = click.Choice(meta["choices"])
@@ -156,7 +156,7 @@ def table(title: str, rows: list[tuple], header: tuple[str, ...] | None = None) 
     t = Table(*(header or ("", "")), title=None if plain else title, box=None if plain else
               box.SQUARE, show_header=header is not None)  # fmt: skip
     for row in rows:
-        t.add_row(*[f"{v:.4g}" if isinstance(v, float) else str(v) for v in row])
+        t.add_row(*[Text(f"{v:.4g}" if isinstance(v, float) else user_text(str(v))) for v in row])
     stdout.print(*([title] if plain else []), t, sep="\n")
 
 
@@ -225,7 +225,7 @@ def synth(out: Path, force: bool, quiet: bool, **kwargs: Any) -> None:
 @main.command()
 @input_arg
 @out_arg
-@options(sp.SourceOptions, sp.OutputOptions, skip=("keyframes_only", "summary"))
+@options(sp.SourceOptions, sp.OutputOptions, skip=("keyframes_only", "annotations_only", "summary"))
 @quiet
 def convert(input_path: Path, out: Path, quiet: bool, **kwargs: Any) -> None:
     """Convert INPUT (TUM/Bonn folder, MCAP, ROS 1 bag, rosbag2) to an MCAP frame stream with
@@ -244,16 +244,14 @@ def convert(input_path: Path, out: Path, quiet: bool, **kwargs: Any) -> None:
 @click.option("--json", "as_json", is_flag=True, help="Print JSON for scripts.")
 def inspect(input_path: Path, as_json: bool, **kwargs: Any) -> None:
     """Show what akfs-log reads from INPUT: format, topics and roles, camera, poses, skips."""
-    from .app.convert import inspect as describe
+    from .app.convert import inspect_log, inspect_rows, topic_rows
 
-    info = describe(input_path, spec(sp.SourceOptions, kwargs))
+    info = inspect_log(input_path, spec(sp.SourceOptions, kwargs))
     if as_json:
-        click.echo(json.dumps(info, indent=2, default=str))
-        return
-    table(f"akfs-log inspect {input_path}", [(k, v) for k, v in info.items() if k != "topics"])
+        return click.echo(json.dumps(info, indent=2, default=str))
+    table(f"akfs-log inspect {input_path}", inspect_rows(info))
     if "topics" in info:
-        rows = [(t["topic"], t["schema"], t["count"], t["rate_hz"] or "-") for t in info["topics"]]
-        table("topics", rows, ("topic", "schema", "count", "rate_hz"))
+        table("topics", topic_rows(info), ("topic", "type", "count", "rate"))
 
 
 @main.command()
@@ -277,33 +275,36 @@ def process(input_path: Path, out: Path, quiet: bool, **kwargs: Any) -> None:
 @click.argument("annotated", type=TYPES["Path"])
 @click.argument("out_dir", type=TYPES["Path"])
 @click.option("--format", "fmt", type=click.Choice(sp.EXPORT_FORMATS), default="tum", help="[tum]")
+@options(sp.SourceOptions, skip=sp.NOT_RANGE)
 @force
 @quiet
-def export(annotated: Path, out_dir: Path, fmt: str, force: bool, quiet: bool) -> None:
+def export(annotated: Path, out_dir: Path, fmt: str, force: bool, quiet: bool, **kw: Any) -> None:
     """Write the keyframes of an annotated MCAP for training: a TUM-layout folder, a nerfstudio
     dataset (transforms.json), a COLMAP text model (sparse/0) or keyframes.csv (docs/OUTPUT.md)."""
     from .app.export import export_keyframes
 
     with Bar(quiet) as bar:
-        n = export_keyframes(annotated, out_dir, force, bar, fmt)
+        n = export_keyframes(annotated, out_dir, force, bar, fmt, spec(sp.SourceOptions, kw))
     say(f"wrote {out_dir}: {n} keyframes")
 
 
 @main.command()
 @input_arg
 @options(*SELECTING, sp.RecordingOptions)
-@click.option("--from", "start", type=float, help="Start, in seconds from the first frame.")
-@click.option("--to", "end", type=float, help="End, in seconds from the first frame.")
 @quiet
-def view(input_path: Path, start: float | None, end: float | None, quiet: bool, **kw: Any) -> None:
+def view(input_path: Path, quiet: bool, **kw: Any) -> None:
     """Recompute the selection on INPUT and open (--spawn, the default) or save (--rrd) a Rerun
     recording of it, without writing an MCAP."""
     from .app.select import view as run
 
-    recording = spec(sp.RecordingOptions, kw)
-    recording = recording if recording.enabled else dataclasses.replace(recording, spawn=True)
+    def serve(url: str) -> None:  # --serve-web: serve until Ctrl-C or SIGTERM
+        line("serving ", "green", f"the recording at {url} (Ctrl-C stops)")
+        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+        signal.sigwait({signal.SIGINT, signal.SIGTERM})
+
+    recording, source = spec(sp.RecordingOptions, kw), spec(sp.SourceOptions, kw)
     with Bar(quiet) as bar:
-        done = run(input_path, recording, spec(sp.SourceOptions, kw), strategy(kw), start, end, bar)
+        done = run(input_path, recording, source, strategy(kw), bar, serve)
     say(f"recorded {done.frames} frames, {done.keyframes} keyframes to {done.where}")
 
 
@@ -320,8 +321,7 @@ def eval_command(inputs: tuple[Path, ...], quiet: bool, **kwargs: Any) -> None:
     command = "akfs-log " + " ".join(sys.argv[1:]) if sys.argv[1:] else "akfs-log eval"
     with Bar(quiet) as bar:
         done = evaluate(list(inputs), what, budget, spec(sp.SourceOptions, kwargs), command, bar)
-    rows = [tuple(r[c] for c in SHOWN) for r in done.rows]
-    table(f"akfs-log eval ({done.budget})", rows, SHOWN)
+    table(f"akfs-log eval ({done.budget})", [tuple(r[c] for c in SHOWN) for r in done.rows], SHOWN)
     say(f"wrote {what.out}/results.csv, results.json, {len(done.plots)} plots, {done.report}")
 
 

@@ -10,7 +10,7 @@ from typing import Any
 def option(default: Any, help: str, **extra: Any) -> Any:
     """A dataclass field with ``default`` and ``metadata`` = ``{"help": help, **extra}``.
 
-    Extra keys the CLI reads: ``choices``, ``required``, ``flag_value`` and ``metavar``; the
-    option's flag is the field's name (``--field-name``).
+    Extra keys the CLI reads: ``choices``, ``required``, ``flag_value``, ``metavar`` and
+    ``flag``; the option's flag is ``flag`` if given, else the field's name (``--field-name``).
     """
     return field(default=default, metadata={"help": help, **extra})

@@ -45,7 +45,8 @@ def _open_rosbag(path: Path, options: SourceOptions) -> FrameSource:
     return RosbagSource(path, options)
 
 
-_ROS = frozenset(
+_WINDOW = frozenset({"start", "end"})  # every format takes a time range
+_ROS = _WINDOW | frozenset(
     {
         "rgb_topic",
         "depth_topic",
@@ -91,9 +92,8 @@ FORMATS: Mapping[str, InputFormat] = MappingProxyType(
                 True,
                 ("rgb.txt", "associations.txt"),
                 b"",
-                frozenset(
-                    {"intrinsics", "depth_scale", "max_time_diff", "undistort", "bonn_correction"}
-                ),
+                _WINDOW
+                | {"intrinsics", "depth_scale", "max_time_diff", "undistort", "bonn_correction"},
                 _open_tum,
             ),
             InputFormat("rosbag2", "rosbag2", True, ("metadata.yaml",), b"", _ROS, _open_rosbag),
@@ -158,6 +158,23 @@ def open_source(
     return fmt.open(path, options)
 
 
+def log_topics(path: str | Path, options: SourceOptions | None = None) -> list | None:
+    """Every topic of a ROS or MCAP log (:class:`~akfs_log.converters.roslike.TopicInfo`), read
+    without choosing roles, so that it works on a log ``open_source`` refuses (no images, say);
+    None for a folder of images. A damaged file is an InputError as for ``open_source``."""
+    path = Path(path)
+    fmt = detect_format(path)
+    if fmt == "mcap":
+        from .mcap import McapLog
+
+        return McapLog(path, (options or SourceOptions()).allow_truncated).topics()
+    if fmt in ("rosbag1", "rosbag2"):
+        from .rosbag import RosbagLog
+
+        return RosbagLog(path).topics()
+    return None
+
+
 __all__ = [
     "FORMATS",
     "LOG_SUFFIXES",
@@ -166,5 +183,6 @@ __all__ = [
     "SourceOptions",
     "detect_format",
     "is_log_folder",
+    "log_topics",
     "open_source",
 ]

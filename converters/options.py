@@ -9,6 +9,11 @@ from akfs_log.errors import ConfigError
 from akfs_log.fields import option
 
 MAX_TIME_DIFF = 0.02  # s between a colour and a depth stamp (TUM's associate.py)
+ABSOLUTE_S = 1e8  # a --from/--to of at least this many seconds (1973) is a stamp, not an offset
+_RANGE = (
+    "seconds from the first colour image, or an absolute stamp in seconds since the epoch "
+    f"(any value >= {ABSOLUTE_S:.0e})"
+)
 
 
 @dataclass(frozen=True)
@@ -37,6 +42,8 @@ class SourceOptions:
     allow_truncated: bool = option(
         False, "Use what is readable of a damaged MCAP instead of failing."
     )
+    start: float | None = option(None, f"Only frames from here: {_RANGE}.", flag="--from")
+    end: float | None = option(None, f"Only frames up to here: {_RANGE}.", flag="--to")
 
     def __post_init__(self) -> None:
         scale = self.depth_scale
@@ -44,6 +51,15 @@ class SourceOptions:
             raise ConfigError(f"`depth_scale` must be a number > 0, got {scale!r}")
         if not self.max_time_diff > 0:
             raise ConfigError(f"`max_time_diff` must be > 0 s, got {self.max_time_diff!r}")
+        for name in ("start", "end"):
+            value = getattr(self, name)
+            if value is not None and not 0 <= value < float("inf"):
+                raise ConfigError(f"`{name}` must be a time >= 0 s, got {value!r}")
+        start, end = self.start, self.end
+        if start is None or end is None or (start >= ABSOLUTE_S) != (end >= ABSOLUTE_S):
+            return  # an offset and a stamp: only the log can tell their order
+        if start > end:
+            raise ConfigError(f"`start` ({start:g}) is after `end` ({end:g})")
 
     def given(self) -> dict[str, Any]:
         """The options set to something other than their default."""
@@ -59,3 +75,42 @@ class SourceOptions:
         if bad:
             names = ", ".join(f"`{name}`" for name in bad)
             raise ConfigError(f"{names} does not apply to {kind} input")
+
+
+class Window:
+    """Where a colour stamp lies against ``start``/``end`` (:class:`SourceOptions`): offsets
+    count from the first stamp asked about, i.e. the log's first colour image."""
+
+    def __init__(self, start: float | None, end: float | None) -> None:
+        self.start, self.end = start, end
+        self._first: int | None = None
+        self._last: int | None = None
+
+    def check_not_empty(self, frames: int, where: object) -> None:
+        """A ConfigError when a range was asked for and no frame fell in it."""
+        if frames or (self.start, self.end) == (None, None) or self._first is None:
+            return
+        span = (self._last - self._first) / 1e9  # type: ignore[operator]
+        asked = " ".join(
+            f"`{name}` {value:g}" for name, value in (("start", self.start), ("end", self.end))
+            if value is not None
+        )  # fmt: skip
+        raise ConfigError(
+            f"{where}: no frame in the time range {asked}; its colour images span 0 to "
+            f"{span:.2f} s from the first, stamped {self._first / 1e9:.3f}"
+        )
+
+    def _ns(self, value: float | None) -> float | None:
+        if value is None:
+            return None
+        return value * 1e9 if value >= ABSOLUTE_S else self._first + value * 1e9  # type: ignore[operator]
+
+    def place(self, stamp_ns: int) -> int:
+        """-1 before the window, 0 inside, 1 after it."""
+        if self._first is None:
+            self._first = stamp_ns
+        self._last = stamp_ns
+        start, end = self._ns(self.start), self._ns(self.end)
+        if start is not None and stamp_ns < start:
+            return -1
+        return 1 if end is not None and stamp_ns > end else 0

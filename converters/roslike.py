@@ -11,12 +11,12 @@ from collections.abc import Iterator
 from dataclasses import dataclass
 from pathlib import Path
 
-from akfs_log.errors import InputError
+from akfs_log.errors import InputError, RoleError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef
 
 from . import messages as m
 from .base import FrameSource
-from .options import SourceOptions
+from .options import SourceOptions, Window
 from .tf import TfBuffer
 
 log = logging.getLogger(__name__)
@@ -96,14 +96,14 @@ class RosLikeSource(FrameSource):
             ("`pose_topic`", o.pose_topic),
         ):
             if topic is not None and topic not in self._topics:
-                raise InputError(
+                raise RoleError(
                     f"{self.reader.path}: {flag} {topic} is not in the log; topics: "
                     f"{', '.join(sorted(self._topics))}"
                 )
         images = self._image_candidates()
         if not images:
             listed = ", ".join(f"{t.topic} [{t.schema}]" for t in self._topics.values())
-            raise InputError(
+            raise RoleError(
                 f"{self.reader.path}: no image topics (sensor_msgs Image/"
                 f"CompressedImage or foxglove RawImage/CompressedImage); it has: {listed}"
             )
@@ -139,13 +139,13 @@ class RosLikeSource(FrameSource):
             prefix = self.rgb.topic.rsplit("/", 1)[0]
             near = [c for c in cals if c[0].topic.rsplit("/", 1)[0] == prefix]
             if len(near) != 1:
-                raise InputError(
+                raise RoleError(
                     f"{self.reader.path}: several camera-info topics: {_table(cals)}; "
                     "pass `camera_info_topic`"
                 )
             self.calibration = near[0][0]
         else:
-            raise InputError(
+            raise RoleError(
                 f"{self.reader.path}: no CameraInfo/CameraCalibration topic; pass "
                 "`intrinsics` fx,fy,cx,cy"
             )
@@ -157,7 +157,7 @@ class RosLikeSource(FrameSource):
             return candidates[0][0]
         what = "several" if candidates else "no"
         shown = candidates or all_images
-        raise InputError(
+        raise RoleError(
             f"{self.reader.path}: {what} {role} image topics found: {_table(shown)}; pass {flag}"
         )
 
@@ -213,7 +213,7 @@ class RosLikeSource(FrameSource):
                 if pose_topics
                 else "no pose topic either"
             )
-            raise InputError(
+            raise RoleError(
                 f"{self.reader.path}: the camera frame {self.camera_frame!r} is not in "
                 f"the TF tree ({hint}); pass `camera_frame` or `pose_topic`"
             )
@@ -356,8 +356,15 @@ class RosLikeSource(FrameSource):
         self._reset_skips()
         index = 0
         scale = self._depth_scale()
+        window, yielded = Window(self.options.start, self.options.end), 0
         for (rgb_log, rgb), (depth_log, depth) in self.pairs():
+            place = window.place(rgb.stamp_ns)
+            if place > 0:
+                break
             pose = self.tf.lookup(self.world_frame, self.camera_frame, rgb.stamp_ns)
+            if place < 0:  # before the range: counted, so that indices are the whole log's
+                index += pose is not None
+                continue
             if pose is None:
                 self._skip("no pose at image stamp", self.rgb.topic, rgb_log, rgb.stamp_ns)
                 continue
@@ -394,6 +401,8 @@ class RosLikeSource(FrameSource):
             )
             yield Frame(index, rgb.stamp_ns, color, metres, pose, camera, source)
             index += 1
+            yielded += 1
+        window.check_not_empty(yielded, self.reader.path)
 
     def describe(self) -> dict:
         topics = [

@@ -27,7 +27,7 @@ from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_qu
 
 from .base import FrameSource
 from .images import check_size, header_size
-from .options import SourceOptions
+from .options import SourceOptions, Window
 
 log = logging.getLogger(__name__)
 
@@ -228,6 +228,7 @@ class TumSource(FrameSource):
         if not ((self.root / "rgb.txt").is_file() or (self.root / "associations.txt").is_file()):
             raise InputError(f"{self.root}: not a TUM folder (no rgb.txt)")
         self.max_time_diff = o.max_time_diff
+        self.window = (o.start, o.end)
         self.undistort = o.undistort
         bonn = o.bonn_correction
         self.bonn = ("rgbd_bonn" in self.root.resolve().name) if bonn is None else bonn
@@ -432,8 +433,15 @@ class TumSource(FrameSource):
 
         self._reset_skips()
         index = 0
+        window, yielded = Window(*self.window), 0
         for rgb_ns, rgb_rel, depth_ns, depth_rel in self._pairs:
+            place = window.place(rgb_ns)
+            if place > 0:
+                break
             pose, reason = self._poses(rgb_ns)
+            if place < 0:  # before the range: counted, so that indices are the whole log's
+                index += pose is not None
+                continue
             if pose is None:
                 self._skip(reason or "no pose", rgb_rel, rgb_ns, rgb_ns)
                 continue
@@ -481,5 +489,8 @@ class TumSource(FrameSource):
                 source,
             )
             index += 1
+            yielded += 1
+        window.check_not_empty(yielded, self.root)
         for stamp, rel in self._unmatched:  # every colour image is yielded or reported
-            self._skip("rgb without depth", rel, stamp, stamp)
+            if not window.place(stamp):
+                self._skip("rgb without depth", rel, stamp, stamp)

@@ -3,6 +3,7 @@ matching included), the Rerun recorder, and ``view``."""
 
 from __future__ import annotations
 
+import dataclasses
 import logging
 from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
@@ -108,31 +109,18 @@ def recorder_for(recording: RecordingOptions | None, name: str) -> Iterator[Reco
 
     r = recording
     recorder = Recorder(
-        str(r.rrd) if r.rrd else None, r.spawn, r.connect, r.rrd_scale, r.rrd_points, name=name
+        str(r.rrd) if r.rrd else None,
+        r.spawn,
+        r.connect,
+        r.rrd_scale,
+        r.rrd_points,
+        name=name,
+        serve_web=r.serve_web,
     )
     try:
         yield recorder
     finally:
         recorder.close()
-
-
-def time_window(
-    frames: Iterable[Frame],
-    start: float | None,
-    end: float | None,
-    progress: Progress = NO_PROGRESS,
-) -> Iterator[Frame]:
-    """The frames from ``start`` to ``end`` seconds after the first one (None: open ended)."""
-    first = None
-    for frame in frames:
-        first = frame.timestamp_ns if first is None else first
-        t = (frame.timestamp_ns - first) / 1e9
-        if end is not None and t > end:
-            return
-        if start is not None and t < start:
-            progress.step()
-            continue
-        yield frame
 
 
 @dataclass(frozen=True)
@@ -147,14 +135,16 @@ def view(
     recording: RecordingOptions,
     source: SourceOptions | None = None,
     strategy: StrategySpec | None = None,
-    start: float | None = None,
-    end: float | None = None,
     progress: Progress = NO_PROGRESS,
+    serving: Callable[[str], None] | None = None,
 ) -> ViewSummary:
-    """``akfs-log view``: the selection on ``input_path`` (from ``start`` to ``end`` seconds),
-    recorded to Rerun without writing an MCAP."""
+    """``akfs-log view``: the selection on ``input_path`` (the range ``source`` gives, if any),
+    recorded to Rerun without writing an MCAP. With ``serve_web``, ``serving(url)`` is called
+    once everything is recorded, while the web viewer still serves it (it may block)."""
     source = source or SourceOptions()
     spec = strategy or StrategySpec()
+    if not recording.enabled:  # a viewer is what view is for
+        recording = dataclasses.replace(recording, spawn=True)
     check_paths({"`rrd`": recording.rrd}, [input_path], replaceable={"`rrd`"})
     frames = keyframes = 0
     with recorder_for(recording, f"akfs-log view {Path(input_path).name}") as recorder:
@@ -162,9 +152,12 @@ def view(
         selector, _ = build_selector(spec, lambda: open_source(input_path, source), True, progress)
         stream = open_source(input_path, source)
         progress.begin(f"view: {Path(input_path).name}", stream.length())
-        for frame, decision in selector.decisions(time_window(stream, start, end, progress)):
+        for frame, decision in selector.decisions(stream):
             recorder.log(frame, decision, frame.source.rgb_log_time if frame.source else None)
             frames += 1
             keyframes += decision.is_keyframe
             progress.step(keyframe=decision.is_keyframe)
-    return ViewSummary(frames, keyframes, recording.where)
+        if recorder.serving and serving is not None:
+            recorder.finish()
+            serving(recorder.serving)
+    return ViewSummary(frames, keyframes, recorder.serving or recording.where)
