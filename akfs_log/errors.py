@@ -25,6 +25,11 @@ class InputError(AkfsError, ValueError):
     exit_code = 2
 
 
+class RoleError(InputError):
+    """A readable log lacks what a role needs (colour or depth images, camera info, poses), or
+    has several candidates: ``inspect`` still describes it, ``process`` cannot run on it."""
+
+
 class ProcessingError(AkfsError, RuntimeError):
     """Valid input could not be processed (a failure of the run, not of the user)."""
 

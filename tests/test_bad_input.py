@@ -128,7 +128,10 @@ def test_unknown_encoding(tmp_path):
         return msg
 
     path = ros_log(tmp_path, yuv)
-    fails("inspect", str(path), expect=["no rgb image topics", "yuv422", "--rgb-topic"])
+    described = CliRunner().invoke(main, ["inspect", str(path)])  # described, not refused
+    assert described.exit_code == 0, described.output
+    for piece in ("cannot run", "no rgb image topics", "yuv422", "--rgb-topic", "/tf_static"):
+        assert piece in described.output
     fails(
         "convert",
         str(path),
@@ -226,10 +229,11 @@ def test_nan_transform_in_tf(tmp_path):
     )
 
 
-def test_log_without_image_topics(shared_data):
+def test_log_without_image_topics(shared_data, tmp_path):
     fails(
-        "inspect",
+        "process",
         str(shared_data / "ros" / "nav2_turtlebot.mcap"),
+        str(tmp_path / "o.mcap"),
         expect=["nav2_turtlebot.mcap", "no image topics", "/odom"],
     )
 

@@ -1,6 +1,7 @@
 """ROS-like logs: files written by third-party writers and the real files in ../shared/data."""
 
 import itertools
+import json
 import os
 import shutil
 import subprocess
@@ -202,10 +203,25 @@ def test_ros1_and_ros2_tf_example_bags_agree(shared_data):
 
 
 def test_nav2_has_no_image_topics_and_inspect_says_so(shared_data):
+    """inspect describes a log process cannot use: every topic with its type, count and rate,
+    the duration, and what is missing; no dict reprs, no None."""
     result = CliRunner().invoke(main, ["inspect", str(shared_data / "ros" / "nav2_turtlebot.mcap")])
-    assert result.exit_code == 2
-    assert "no image topics" in result.output and "/tf" in result.output
-    assert "Traceback" not in result.output
+    assert result.exit_code == 0, result.output
+    out = result.output
+    assert "cannot run" in out and "no image topics" in out
+    rows = {line.split()[0]: line.split()[1:] for line in out.splitlines() if line.strip()}
+    assert rows["/odom"][:2] == ["nav_msgs/msg/Odometry", "2639"]
+    assert rows["/tf"][:2] == ["tf2_msgs/msg/TFMessage", "5422"]
+    assert rows["/tf_static"][:3] == ["tf2_msgs/msg/TFMessage", "1", "-"]
+    assert rows["duration"] == ["1", "min", "37", "s"]
+    assert rows["start"][0].startswith("20") and rows["start"][0].endswith("Z")
+    assert "None" not in out and "{" not in out and "Traceback" not in out
+    data = json.loads(
+        CliRunner()
+        .invoke(main, ["inspect", str(shared_data / "ros" / "nav2_turtlebot.mcap"), "--json"])
+        .output
+    )
+    assert [t["topic"] for t in data["topics"]] == ["/odom", "/tf", "/tf_static", "/amcl_pose"]
 
 
 def test_realistic_robot_log_real_tf_with_rendered_camera(tmp_path, shared_data):

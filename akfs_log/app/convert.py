@@ -7,10 +7,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..converters import SourceOptions, open_source
+from ..converters import FORMATS, SourceOptions, detect_format, log_topics, open_source
+from ..errors import RoleError
 from ..progress import NO_PROGRESS, Progress
 from ..sinks.atomic import atomic_file, check_paths
 from .specs import OutputOptions, SynthSpec
+from .text import duration_text, path_size, size_text, stamp_text, value_text
 
 
 @dataclass(frozen=True)
@@ -53,15 +55,68 @@ def convert(
     return Written(out, n, time.perf_counter() - start, dict(stream.skipped))
 
 
-def inspect(input_path: Path, source: SourceOptions | None = None) -> dict[str, Any]:
-    """What akfs-log reads from ``input_path``: format, topics and roles, camera, poses, and the
-    frames it would yield and skip."""
-    stream = open_source(input_path, source or SourceOptions())
-    info = stream.describe()
+def inspect_log(input_path: Path, source: SourceOptions | None = None) -> dict[str, Any]:
+    """What akfs-log reads from ``input_path``: format, size, duration, every topic (type,
+    count, rate), the roles, camera and poses it would use, and the frames it would yield and
+    skip. A ROS or MCAP log that ``process`` cannot read (no images, say) is described all the
+    same, with ``process`` saying what is missing; a damaged one is an error."""
+    path, source = Path(input_path), source or SourceOptions()
+    fmt = FORMATS[detect_format(path)]
+    source.check(fmt.options, fmt.description)
+    info: dict[str, Any] = {"format": fmt.name, "path": str(path), "size_bytes": path_size(path)}
+    topics = log_topics(path, source)
+    if topics is not None:
+        starts = [t.start_ns for t in topics if t.start_ns is not None]
+        ends = [t.end_ns for t in topics if t.end_ns is not None]
+        if starts and ends:
+            info["start_ns"], info["end_ns"] = min(starts), max(ends)
+        info["topics"] = [
+            {"topic": t.topic, "type": t.schema, "count": t.count, "rate_hz": t.rate}
+            for t in topics
+        ]
+    try:
+        stream = open_source(path, source)
+    except RoleError as exc:
+        if topics is None:
+            raise
+        info["process"] = f"cannot run: {exc}"
+        return info
+    described = stream.describe()
+    described.pop("topics", None)
+    described.pop("time_range_ns", None)
+    info.update({k: v for k, v in described.items() if k not in info})
     frames, skipped = stream.preview()
-    info["frames"] = frames
-    info["skipped"] = dict(skipped)
+    info["frames"], info["skipped"] = frames, dict(skipped)
+    info["process"] = "ready" if frames else "no frame to select from"
     return info
+
+
+def inspect_rows(info: dict[str, Any]) -> list[tuple[str, str]]:
+    """``inspect``'s answer in words, one (name, value) pair per line, without the topics."""
+    rows = []
+    for key, value in info.items():
+        if key in ("topics", "start_ns", "end_ns"):
+            continue
+        if key == "size_bytes":
+            rows.append(("size", size_text(value)))
+            if "start_ns" in info:
+                span = (info["end_ns"] - info["start_ns"]) / 1e9
+                rows.append(("duration", duration_text(span)))
+                rows.append(("start", stamp_text(info["start_ns"])))
+                rows.append(("end", stamp_text(info["end_ns"])))
+            continue
+        if key == "resolution" and value:
+            value = "x".join(str(v) for v in value)
+        rows.append((key.replace("_", " "), value_text(value)))
+    return rows
+
+
+def topic_rows(info: dict[str, Any]) -> list[tuple[str, str, str, str]]:
+    """(topic, type, count, rate) of every topic ``inspect`` found."""
+    return [
+        (t["topic"], t["type"], str(t["count"]), f"{t['rate_hz']:.2f} Hz" if t["rate_hz"] else "-")
+        for t in info.get("topics", [])
+    ]
 
 
 def synth(
@@ -91,4 +146,4 @@ def synth(
     return Written(Path(out), len(scene.times), time.perf_counter() - start, {})
 
 
-__all__ = ["Written", "convert", "inspect", "synth"]
+__all__ = ["Written", "convert", "inspect_log", "inspect_rows", "synth", "topic_rows"]

@@ -7,8 +7,9 @@ Entity paths (timelines ``frame`` = frame index and ``log_time`` = the colour me
 ``world/camera`` (Transform3D + Pinhole), ``world/camera/rgb`` (JPEG), ``world/camera/depth``
 (16-bit PNG depth, cm), ``debug/warped``, ``debug/residual``, ``debug/ssim`` (JPEG),
 ``debug/mask`` (PNG), ``metrics/*`` (Scalars), ``events/keyframes`` (TextLog),
-``world/trajectory`` (LineStrips3D), ``world/keyframes/<index>`` (Transform3D + Pinhole frustum,
-with ``points`` when asked for).
+``world/trajectory`` (LineStrips3D), ``world/keyframes/<index>`` (Transform3D + Pinhole frustum),
+``world/points/<index>`` (the keyframe's coloured cloud, in world coordinates, unless turned off).
+The blueprint's 3D view leaves out the current depth and colour images.
 """
 
 from __future__ import annotations
@@ -38,6 +39,20 @@ WARPED_QUALITY = 55
 MAP_QUALITY = 60
 MAP_FACTOR = 0.5  # residual, SSIM and mask at half the recording's image scale
 DEPTH_FACTOR = 0.25  # depth (cm) at a quarter of it
+WEB_PORT = 9090  # Rerun's default web-viewer port (its gRPC server: 9876)
+POINTS = 4800  # a keyframe's cloud: about this many pixels (every 8th each way at 640x480)
+POINT_RADIUS = 0.012  # m: reads at room scale, does not blot out the frustums
+KEYFRAME_COLOUR = (60, 200, 90)  # the frustums, as the keyframe markers of the plot
+
+
+def has_display() -> bool:
+    """Whether a native viewer can open a window here (macOS and Windows always can)."""
+    import os
+    import sys
+
+    if not sys.platform.startswith("linux"):
+        return True
+    return bool(os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY"))
 
 
 def _jpeg(image: np.ndarray, quality: int = MAP_QUALITY) -> bytes:
@@ -59,9 +74,15 @@ def _to8(gray: np.ndarray) -> np.ndarray:
 
 
 def blueprint() -> rrb.Blueprint:
+    # The 3D view leaves out the depth image: under the camera's pinhole Rerun would draw it as a
+    # dense cloud coloured by depth that hides the scene; the keyframes' clouds show it instead.
     return rrb.Blueprint(
         rrb.Horizontal(
-            rrb.Spatial3DView(name="3D", origin="world"),
+            rrb.Spatial3DView(
+                name="3D",
+                origin="world",
+                contents=["+ world/**", "- world/camera/depth", "- world/camera/rgb"],
+            ),
             rrb.Vertical(
                 rrb.Grid(
                     rrb.Spatial2DView(name="rgb", origin="world/camera/rgb"),
@@ -93,9 +114,16 @@ class Recorder:
         scale: float,
         points: bool,
         name: str,
+        serve_web: bool = False,
     ) -> None:
-        if not (rrd or spawn or connect):
-            raise ConfigError("a recording needs `rrd` PATH, `spawn` or `connect`")
+        if not (rrd or spawn or connect or serve_web):
+            raise ConfigError("a recording needs `rrd` PATH, `spawn`, `connect` or `serve_web`")
+        if spawn and not has_display():
+            raise ConfigError(
+                "no display to open a Rerun viewer on (DISPLAY and WAYLAND_DISPLAY are unset): "
+                "save the recording with `rrd` FILE, or use `serve_web` and open the printed "
+                "address in a browser (over SSH: forward its ports)"
+            )
         if not 0 < scale <= 1:
             raise ConfigError(f"`rrd_scale` must be in (0, 1], got {scale}")
         self.rec = rr.RecordingStream(name)
@@ -107,7 +135,13 @@ class Recorder:
         if spawn:
             rr.spawn(connect=False, recording=self.rec)
             sinks.append(rr.GrpcSink())
-        self.rec.set_sinks(*sinks)
+        self.serving: str | None = None
+        if sinks:
+            self.rec.set_sinks(*sinks)
+        if serve_web:  # after set_sinks, which would replace the server's sink
+            grpc = self.rec.serve_grpc(default_blueprint=blueprint())
+            rr.serve_web_viewer(web_port=WEB_PORT, open_browser=False, connect_to=grpc)
+            self.serving = f"http://localhost:{WEB_PORT}/?url={grpc}"
         self.rec.send_blueprint(blueprint())
         self.scale = scale
         self.points = points
@@ -214,29 +248,42 @@ class Recorder:
                 rr.Pinhole(
                     image_from_camera=cam.K,
                     resolution=[cam.width, cam.height],
-                    image_plane_distance=0.15,
+                    image_plane_distance=0.2,
+                    color=KEYFRAME_COLOUR,
+                    line_width=0.004,
                 ),
                 static=True,
             )
             if self.points:
-                self._points(path, frame)
+                self._points(decision.frame_index, frame)
 
-    def _points(self, path: str, frame: Frame, step: int = 8) -> None:
-        c = frame.camera
+    def _points(self, index: int, frame: Frame) -> None:
+        """About :data:`POINTS` pixels of a keyframe with depth, in world coordinates, in colour."""
+        c, pose = frame.camera, frame.pose
+        step = max(1, round(np.sqrt(c.width * c.height / POINTS)))
         v, u = np.mgrid[0 : c.height : step, 0 : c.width : step]
         z = frame.depth[v, u]
         ok = np.isfinite(z) & (z > 0)
         xyz = np.stack([(u[ok] - c.cx) * z[ok] / c.fx, (v[ok] - c.cy) * z[ok] / c.fy, z[ok]], -1)
+        world = xyz @ pose[:3, :3].T + pose[:3, 3]
         self.rec.log(
-            f"{path}/points", rr.Points3D(xyz, colors=frame.rgb[v, u][ok], radii=0.005), static=True
+            f"world/points/{index}",
+            rr.Points3D(world, colors=frame.rgb[v, u][ok], radii=POINT_RADIUS),
+            static=True,
         )
 
-    def close(self) -> None:
+    def finish(self) -> None:
+        """Logs what needs the whole run (the trajectory line) and flushes; once."""
         if self._trajectory:
             self.rec.log(
                 "world/trajectory",
                 rr.LineStrips3D([np.array(self._trajectory)], radii=0.005),
                 static=True,
             )
+            self._trajectory = []
         self.rec.flush()
-        self.rec.disconnect()
+
+    def close(self) -> None:
+        self.finish()
+        if self.serving is None:  # a server keeps serving until the process ends
+            self.rec.disconnect()
