@@ -141,10 +141,11 @@ class Bar(rp.Progress, Progress):
 
 
 class _WarningLine(logging.Handler):
-    """Library warnings as one yellow ``warning:`` line on stderr."""
+    """Library warnings as one yellow ``warning:`` line on stderr, notes (INFO) as ``note:``."""
 
     def emit(self, record: logging.LogRecord) -> None:
-        line("warning: ", "yellow", user_text(record.getMessage()))
+        head = ("warning: ", "yellow") if record.levelno >= logging.WARNING else ("note: ", "cyan")
+        line(*head, user_text(record.getMessage()))
 
 
 def say(text: str) -> None:
@@ -171,9 +172,9 @@ out_arg = click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
 @click.version_option(__version__, prog_name="akfs-log")
 def main() -> None:
     """Compress and explain RGB-D robot logs by adaptive keyframe selection."""
-    root = logging.getLogger("akfs_log")
-    if not any(isinstance(h, _WarningLine) for h in root.handlers):
-        root.addHandler(_WarningLine(logging.WARNING))
+    root = logging.getLogger("akfs_log")  # one handler however often main runs (tests)
+    root.handlers = [h for h in root.handlers if not isinstance(h, _WarningLine)] + [_WarningLine()]
+    root.setLevel(logging.INFO)
     if threading.current_thread() is threading.main_thread():
         signal.signal(signal.SIGTERM, Terminated.handler)
 
@@ -293,8 +294,7 @@ def export(annotated: Path, out_dir: Path, fmt: str, force: bool, quiet: bool, *
 @options(*SELECTING, sp.RecordingOptions)
 @quiet
 def view(input_path: Path, quiet: bool, **kw: Any) -> None:
-    """Recompute the selection on INPUT and open (--spawn, the default) or save (--rrd) a Rerun
-    recording of it, without writing an MCAP."""
+    """Recompute the selection on INPUT and show it in Rerun (--spawn, --rrd, --serve-web)."""
     from .app.select import view as run
 
     def serve(url: str) -> None:  # --serve-web: serve until Ctrl-C or SIGTERM
@@ -313,8 +313,8 @@ def view(input_path: Path, quiet: bool, **kw: Any) -> None:
 @options(sp.EvalOptions, *SELECTING, skip=("strategy", *sp.StrategyOptions.GUARDS))
 @quiet
 def eval_command(inputs: tuple[Path, ...], quiet: bool, **kwargs: Any) -> None:
-    """Compare selection strategies at exactly equal keyframe budgets (--kfcr for several) on
-    INPUT logs or the synthetic suite: dropped-frame prediction, TSDF reconstruction, coverage."""
+    """Compare strategies on INPUT logs or the suite (prediction, TSDF, coverage), each matched
+    to the count --kfcr (several), --target-kfcr or --keyframes gives; without, at its defaults."""
     from .app.evaluate import SHOWN, evaluate
 
     what, budget = spec(sp.EvalOptions, kwargs), strategy(kwargs)

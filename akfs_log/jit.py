@@ -7,8 +7,10 @@ value the user set is kept. It must be set before numba's threading layer starts
 
 from __future__ import annotations
 
+import logging
 import os
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any, TypeVar
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
@@ -25,4 +27,20 @@ def njit(**options: Any) -> Callable[[F], F]:
     return decorate
 
 
-__all__ = ["njit", "numba", "prange"]
+def note_first_compile(*module_files: str) -> None:
+    """Says on the ``akfs_log`` logger (INFO: the CLI's ``note:`` line) that the kernels of
+    these modules are about to be compiled, when numba's cache (``cache=True``: ``*.nbi`` files
+    in ``__pycache__`` beside them) has none of them yet: the first run after an install takes
+    seconds longer, and should say why. Silent with ``NUMBA_CACHE_DIR`` (cache elsewhere)."""
+    if os.environ.get("NUMBA_CACHE_DIR"):
+        return
+    for name in module_files:
+        path = Path(name)
+        if not any((path.parent / "__pycache__").glob(f"{path.stem}.*.nbi")):
+            logging.getLogger("akfs_log").info(
+                "compiling kernels, first run only (numba caches them for the next runs)"
+            )
+            return
+
+
+__all__ = ["njit", "note_first_compile", "numba", "prange"]

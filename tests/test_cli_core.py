@@ -60,3 +60,44 @@ def test_the_source_tree_imports_like_the_installed_package(tmp_path):
         [sys.executable, "-c", code], cwd=tmp_path, capture_output=True, text=True, check=True
     )
     assert result.stdout.split() == ["akfs_log.converters", "walking_160x120"]
+
+
+def test_the_first_run_says_it_compiles_the_kernels(tmp_path, caplog, monkeypatch):
+    """The note shows while numba's cache has no entry for a kernel module, then never again."""
+    import logging
+
+    from akfs_log.jit import note_first_compile
+
+    monkeypatch.delenv("NUMBA_CACHE_DIR", raising=False)
+    module = tmp_path / "kernels.py"
+    module.write_text("")
+    with caplog.at_level(logging.INFO, logger="akfs_log"):
+        note_first_compile(str(module))
+        assert [r.message for r in caplog.records] == [
+            "compiling kernels, first run only (numba caches them for the next runs)"
+        ]
+        caplog.clear()
+        (tmp_path / "__pycache__").mkdir()
+        (tmp_path / "__pycache__" / "kernels._gray_into-28.py311.nbi").write_bytes(b"")
+        note_first_compile(str(module))
+        assert caplog.records == []
+
+
+def test_the_summary_breaks_keyframes_down_by_reason(tmp_path):
+    import json
+
+    from akfs_log.samples import sample_path
+
+    summary = tmp_path / "s.json"
+    result = CliRunner().invoke(
+        main,
+        ["process", str(sample_path()), str(tmp_path / "o.mcap"), "--quiet",
+         "--strategy", "adaptive+", "--max-gap-frames", "10", "--summary", str(summary)],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    data = json.loads(summary.read_text())
+    reasons = data["keyframes_by_reason"]
+    assert sum(reasons.values()) == data["keyframes"] and reasons["first"] == 1
+    assert reasons.get("max-gap", 0) > 0
+    shown = ", ".join(f"{k}: {v}" for k, v in reasons.items())
+    assert f"{data['keyframes']} ({shown})" in result.output

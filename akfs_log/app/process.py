@@ -24,6 +24,7 @@ import logging
 import struct
 import tempfile
 import time
+from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
@@ -96,6 +97,7 @@ class ProcessSummary:
     output_bytes: int
     keyframes_only: bool
     annotations_only: bool = False
+    keyframes_by_reason: dict[str, int] = field(default_factory=dict)
     keyframe_indices: list[int] = field(default_factory=list)
     keyframe_timestamps_ns: list[int] = field(default_factory=list)
     salvaged: str | None = None  # with allow_truncated: what could be copied of a damaged input
@@ -112,10 +114,12 @@ class ProcessSummary:
     def describe(self) -> list[tuple[str, str]]:
         """The summary in words, one (name, value) pair per line."""
         skipped = ", ".join(f"{k}: {v}" for k, v in self.skipped.items()) or "none"
+        reasons = ", ".join(f"{k}: {v}" for k, v in self.keyframes_by_reason.items())
         sizes = f"input {size_text(self.input_bytes)} -> output {size_text(self.output_bytes)}"
         return [
             ("output", self.output), ("frames", str(self.frames)),
-            ("keyframes", str(self.keyframes)), ("KFCR", f"{self.kfcr:.1f} %"),
+            ("keyframes", f"{self.keyframes}" + (f" ({reasons})" if reasons else "")),
+            ("KFCR", f"{self.kfcr:.1f} %"),
             ("skipped", skipped),
             ("wall time", f"{self.wall_seconds:.2f} s ({self.frames_per_second:.1f} frames/s)"),
             ("sizes", sizes + self._kind),
@@ -810,6 +814,7 @@ def annotate(
                 path_size(tmp_out),
                 keyframes_only,
                 only,
+                dict(Counter(str(d.reason) for d in keyframes)),
                 [d.frame_index for d in keyframes],
                 [d.timestamp_ns for d in keyframes],
                 metadata.get("salvaged"),

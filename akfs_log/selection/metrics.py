@@ -15,7 +15,9 @@ from concurrent.futures import ThreadPoolExecutor
 import cv2
 import numpy as np
 
-from ..jit import njit, prange
+from ..jit import njit, note_first_compile, prange
+
+note_first_compile(__file__)  # every strategy that warps runs these kernels first
 
 SSIM_SIGMA = 1.5
 SSIM_TRUNCATE = 3.5
