@@ -9,6 +9,13 @@ from akfs_log.errors import ConfigError
 from akfs_log.fields import option
 
 MAX_TIME_DIFF = 0.02  # s between a colour and a depth stamp (TUM's associate.py)
+DEPTH_SCALES = "a number of units per metre within 1e-3..1e9"  # float32 stays exact enough
+
+
+def depth_scale_ok(scale: object) -> bool:
+    return isinstance(scale, int | float) and 1e-3 <= scale <= 1e9
+
+
 ABSOLUTE_S = 1e8  # a --from/--to of at least this many seconds (1973) is a stamp, not an offset
 _RANGE = (
     "seconds from the first colour image, or an absolute stamp in seconds since the epoch "
@@ -47,8 +54,8 @@ class SourceOptions:
 
     def __post_init__(self) -> None:
         scale = self.depth_scale
-        if scale is not None and not (isinstance(scale, int | float) and 0 < scale < float("inf")):
-            raise ConfigError(f"`depth_scale` must be a number > 0, got {scale!r}")
+        if scale is not None and not depth_scale_ok(scale):
+            raise ConfigError(f"`depth_scale` must be {DEPTH_SCALES}, got {scale!r}")
         if not self.max_time_diff > 0:
             raise ConfigError(f"`max_time_diff` must be > 0 s, got {self.max_time_diff!r}")
         for name in ("start", "end"):

@@ -16,7 +16,7 @@ from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef
 
 from . import messages as m
 from .base import FrameSource
-from .options import SourceOptions, Window
+from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .tf import TfBuffer
 
 log = logging.getLogger(__name__)
@@ -283,11 +283,11 @@ class RosLikeSource(FrameSource):
             scale = float(meta["depth_scale"])
         except ValueError:
             scale = float("nan")
-        if not 0 < scale < float("inf"):
+        if not depth_scale_ok(scale):
             raise InputError(
                 f"{self.reader.path}: {self.depth.topic} says depth_scale="
-                f"{meta['depth_scale']!r} in its channel metadata; it must be a "
-                "number > 0 (pass `depth_scale` to override it)"
+                f"{meta['depth_scale']!r} in its channel metadata; it must be "
+                f"{DEPTH_SCALES} (pass `depth_scale` to override it)"
             )
         return scale
 

@@ -12,7 +12,6 @@ from __future__ import annotations
 
 import json
 import logging
-import math
 import os
 from collections import Counter
 from collections.abc import Iterator
@@ -27,7 +26,7 @@ from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_qu
 
 from .base import FrameSource
 from .images import check_size, header_size
-from .options import SourceOptions, Window
+from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 
 log = logging.getLogger(__name__)
 
@@ -281,8 +280,8 @@ class TumSource(FrameSource):
                 values = [float(c[k]) for k in ("fx", "fy", "cx", "cy")]
             except (ValueError, KeyError, TypeError, OverflowError, UnicodeDecodeError) as exc:
                 raise InputError(f"{camera_json}: not a valid camera file ({exc})") from None
-            if not (math.isfinite(scale) and scale > 0):
-                raise InputError(f"{camera_json}: depth_scale must be > 0, got {scale}")
+            if not depth_scale_ok(scale):
+                raise InputError(f"{camera_json}: depth_scale must be {DEPTH_SCALES}, got {scale}")
             return ("camera.json", *values, dist, scale)
         for key, (fx, fy, cx, cy, dist) in PRESETS.items():
             if key in name:

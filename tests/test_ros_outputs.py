@@ -138,3 +138,11 @@ def test_the_real_tf_example_bags_copy_whole(tmp_path, shared_data):
             summary = make_reader(f).get_summary()
         names = {s.name for s in summary.schemas.values()}
         assert names == ({"tf2_msgs/TFMessage"} if inp.suffix else {"tf2_msgs/msg/TFMessage"})
+
+
+def test_output_md_shows_the_ros2_definitions_the_writer_uses():
+    from akfs_log.sinks.annotations import ROS2_DEFINITIONS
+
+    text = (Path(__file__).parents[1] / "docs" / "OUTPUT.md").read_text()
+    shown = "".join(f"# {name}\n{definition}" for name, definition in ROS2_DEFINITIONS.items())
+    assert f"```text\n{shown}```" in text
