@@ -2,11 +2,36 @@
 
 from __future__ import annotations
 
-from collections import Counter
-from collections.abc import Iterator
-from typing import Any
+from collections import Counter, deque
+from collections.abc import Callable, Iterable, Iterator
+from typing import Any, TypeVar
 
 from akfs_log.frames import Frame
+
+T = TypeVar("T")
+DECODE_THREADS = 2  # PNG/JPEG decoding and zlib release the GIL: both cores decode
+
+
+def decoded_in_order(
+    jobs: Iterable[Callable[[], T]], threads: int = DECODE_THREADS, ahead: int = 4
+) -> Iterator[T]:
+    """Runs ``jobs`` (a frame's decoding each) on ``threads`` threads, at most ``ahead`` in
+    flight (bounded memory), and yields their results in the order of ``jobs``; an error in a
+    job is raised here, in its turn. Closing the iterator early cancels what has not started."""
+    from concurrent.futures import Future, ThreadPoolExecutor
+
+    pending: deque[Future[T]] = deque()
+    with ThreadPoolExecutor(threads, thread_name_prefix="akfs-decode") as pool:
+        try:
+            for job in jobs:
+                pending.append(pool.submit(job))
+                if len(pending) >= ahead:
+                    yield pending.popleft().result()
+            while pending:
+                yield pending.popleft().result()
+        finally:
+            for future in pending:
+                future.cancel()
 
 
 class FrameSource:

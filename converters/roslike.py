@@ -5,17 +5,20 @@ supplies a :class:`LogReader`: the topics with their schemas and counts, and dec
 from __future__ import annotations
 
 import dataclasses
+import functools
 import logging
 from collections import Counter, deque
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
+
+import numpy as np
 
 from akfs_log.errors import InputError, RoleError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef
 
 from . import messages as m
-from .base import FrameSource
+from .base import FrameSource, decoded_in_order
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .tf import TfBuffer
 
@@ -353,6 +356,10 @@ class RosLikeSource(FrameSource):
         return n, Counter(self._skipped)
 
     def __iter__(self) -> Iterator[Frame]:
+        """Messages are read and paired here, the images decoded on both cores, in order."""
+        return decoded_in_order(self._frame_jobs())
+
+    def _frame_jobs(self) -> Iterator[Callable[[], Frame]]:
         self._reset_skips()
         index = 0
         scale = self._depth_scale()
@@ -368,41 +375,54 @@ class RosLikeSource(FrameSource):
             if pose is None:
                 self._skip("no pose at image stamp", self.rgb.topic, rgb_log, rgb.stamp_ns)
                 continue
-            where_rgb = f"{self.reader.path} {self.rgb.topic} at log time {rgb_log}"
-            where_depth = f"{self.reader.path} {self.depth.topic} at log time {depth_log}"
-            color = m.decode_color(rgb, where_rgb)
-            metres, units = m.decode_depth_units(depth, where_depth, scale)
-            if metres.shape != color.shape[:2]:
-                raise InputError(
-                    f"{where_depth}: depth is {metres.shape[1]}x{metres.shape[0]} but colour is "
-                    f"{color.shape[1]}x{color.shape[0]}; depth must be registered to the colour "
-                    "camera: use the aligned-depth topic (e.g. "
-                    ".../aligned_depth_to_color/image_raw) with `depth_topic`"
-                )
-            camera = self.camera
-            if camera is None:  # the intrinsics option
-                assert self.options.intrinsics is not None
-                fx, fy, cx, cy = self.options.intrinsics
-                camera = self.camera = CameraModel(color.shape[1], color.shape[0], fx, fy, cx, cy)
-            if (camera.height, camera.width) != color.shape[:2]:
-                raise InputError(
-                    f"{where_rgb}: image is {color.shape[1]}x{color.shape[0]} but the "
-                    f"calibration says {camera.width}x{camera.height}"
-                )
-            source = SourceRef(
-                rgb_log,
-                depth_log,
-                self.rgb.topic,
-                self.depth.topic,
-                depth_stamp_ns=depth.stamp_ns,
-                rgb_encoded=EncodedImage(rgb.data, rgb.encoding) if rgb.compressed else None,
-                depth_units=units,
-                depth_scale=scale or (1000.0 if depth.encoding != "32fc1" else None),
-            )
-            yield Frame(index, rgb.stamp_ns, color, metres, pose, camera, source)
+            yield functools.partial(self._frame, index, pose, scale, rgb_log, rgb, depth_log, depth)
             index += 1
             yielded += 1
         window.check_not_empty(yielded, self.reader.path)
+
+    def _frame(
+        self,
+        index: int,
+        pose: np.ndarray,
+        scale: float | None,
+        rgb_log: int,
+        rgb: m.ImageMsg,
+        depth_log: int,
+        depth: m.ImageMsg,
+    ) -> Frame:
+        """One frame's images decoded and checked (on a decoding thread)."""
+        where_rgb = f"{self.reader.path} {self.rgb.topic} at log time {rgb_log}"
+        where_depth = f"{self.reader.path} {self.depth.topic} at log time {depth_log}"
+        color = m.decode_color(rgb, where_rgb)
+        metres, units = m.decode_depth_units(depth, where_depth, scale)
+        if metres.shape != color.shape[:2]:
+            raise InputError(
+                f"{where_depth}: depth is {metres.shape[1]}x{metres.shape[0]} but colour is "
+                f"{color.shape[1]}x{color.shape[0]}; depth must be registered to the colour "
+                "camera: use the aligned-depth topic (e.g. "
+                ".../aligned_depth_to_color/image_raw) with `depth_topic`"
+            )
+        camera = self.camera
+        if camera is None:  # the intrinsics option (threads that race here agree)
+            assert self.options.intrinsics is not None
+            fx, fy, cx, cy = self.options.intrinsics
+            camera = self.camera = CameraModel(color.shape[1], color.shape[0], fx, fy, cx, cy)
+        if (camera.height, camera.width) != color.shape[:2]:
+            raise InputError(
+                f"{where_rgb}: image is {color.shape[1]}x{color.shape[0]} but the "
+                f"calibration says {camera.width}x{camera.height}"
+            )
+        source = SourceRef(
+            rgb_log,
+            depth_log,
+            self.rgb.topic,
+            self.depth.topic,
+            depth_stamp_ns=depth.stamp_ns,
+            rgb_encoded=EncodedImage(rgb.data, rgb.encoding) if rgb.compressed else None,
+            depth_units=units,
+            depth_scale=scale or (1000.0 if depth.encoding != "32fc1" else None),
+        )
+        return Frame(index, rgb.stamp_ns, color, metres, pose, camera, source)
 
     def describe(self) -> dict:
         topics = [

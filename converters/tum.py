@@ -10,11 +10,12 @@ its time span or in a gap longer than ``max_gap`` get no pose and are skipped an
 
 from __future__ import annotations
 
+import functools
 import json
 import logging
 import os
 from collections import Counter
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
@@ -24,7 +25,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from akfs_log.errors import InputError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_quaternions
 
-from .base import FrameSource
+from .base import FrameSource, decoded_in_order
 from .images import check_size, header_size
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 
@@ -428,8 +429,10 @@ class TumSource(FrameSource):
         return n, skipped
 
     def __iter__(self) -> Iterator[Frame]:
-        import cv2  # only when frames are read: inspect does not load OpenCV
+        """Files are listed here, read and decoded on both cores, yielded in order."""
+        return decoded_in_order(self._frame_jobs())
 
+    def _frame_jobs(self) -> Iterator[Callable[[], Frame]]:
         self._reset_skips()
         index = 0
         window, yielded = Window(*self.window), 0
@@ -446,50 +449,52 @@ class TumSource(FrameSource):
                 continue
             if self.bonn:
                 pose = bonn_camera_pose(pose, self._bonn_t_m)
-            rgb_bytes: bytes | None = self._bytes(rgb_rel, str(self.root / "rgb.txt"))
-            bgr = self._decode(
-                rgb_bytes or b"", rgb_rel, cv2.IMREAD_COLOR, str(self.root / "rgb.txt")
-            )
-            raw = self._read(depth_rel, cv2.IMREAD_UNCHANGED, str(self.root / "depth.txt"))
-            if raw.ndim != 2 or raw.dtype != np.uint16:
-                raise InputError(
-                    f"{self.root / depth_rel}: depth must be a 16-bit single-channel "
-                    f"PNG, got {raw.dtype} with shape {raw.shape}"
-                )
-            if raw.shape != bgr.shape[:2]:
-                raise InputError(
-                    f"{self.root / depth_rel}: depth is {raw.shape[1]}x{raw.shape[0]} "
-                    f"but {rgb_rel} is {bgr.shape[1]}x{bgr.shape[0]}"
-                )
-            if self._camera is None:
-                self._camera = self._make_camera(raw.shape)
-            if self._maps is not None:
-                bgr = cv2.remap(bgr, *self._maps, cv2.INTER_LINEAR)
-                raw = cv2.remap(raw, *self._maps, cv2.INTER_NEAREST)
-                rgb_bytes = None  # the original bytes no longer describe the image
-            depth = raw.astype(np.float32) / np.float32(self.depth_scale)
-            fmt = "jpeg" if rgb_rel.lower().endswith((".jpg", ".jpeg")) else "png"
-            source = SourceRef(
-                rgb_log_time=rgb_ns,
-                depth_log_time=depth_ns,
-                rgb_file=rgb_rel,
-                depth_file=depth_rel,
-                rgb_encoded=EncodedImage(rgb_bytes, fmt) if rgb_bytes else None,
-                depth_units=raw,
-                depth_scale=self.depth_scale,
-            )
-            yield Frame(
-                index,
-                rgb_ns,
-                cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB),
-                depth,
-                pose,
-                self._camera,
-                source,
-            )
+            job = functools.partial(self._frame, index, pose, rgb_ns, rgb_rel, depth_ns, depth_rel)
+            if self._camera is None:  # the first frame makes the camera (and undistortion maps)
+                job = functools.partial(lambda frame: frame, job())  # before any other starts
+            yield job
             index += 1
             yielded += 1
         window.check_not_empty(yielded, self.root)
         for stamp, rel in self._unmatched:  # every colour image is yielded or reported
             if not window.place(stamp):
                 self._skip("rgb without depth", rel, stamp, stamp)
+
+    def _frame(
+        self, index: int, pose: np.ndarray, rgb_ns: int, rgb_rel: str, depth_ns: int, depth_rel: str
+    ) -> Frame:
+        """One frame's files read, decoded and checked (on a decoding thread)."""
+        import cv2  # only when frames are read: inspect does not load OpenCV
+
+        rgb_bytes: bytes | None = self._bytes(rgb_rel, str(self.root / "rgb.txt"))
+        bgr = self._decode(rgb_bytes or b"", rgb_rel, cv2.IMREAD_COLOR, str(self.root / "rgb.txt"))
+        raw = self._read(depth_rel, cv2.IMREAD_UNCHANGED, str(self.root / "depth.txt"))
+        if raw.ndim != 2 or raw.dtype != np.uint16:
+            raise InputError(
+                f"{self.root / depth_rel}: depth must be a 16-bit single-channel "
+                f"PNG, got {raw.dtype} with shape {raw.shape}"
+            )
+        if raw.shape != bgr.shape[:2]:
+            raise InputError(
+                f"{self.root / depth_rel}: depth is {raw.shape[1]}x{raw.shape[0]} "
+                f"but {rgb_rel} is {bgr.shape[1]}x{bgr.shape[0]}"
+            )
+        if self._camera is None:
+            self._camera = self._make_camera(raw.shape)
+        if self._maps is not None:
+            bgr = cv2.remap(bgr, *self._maps, cv2.INTER_LINEAR)
+            raw = cv2.remap(raw, *self._maps, cv2.INTER_NEAREST)
+            rgb_bytes = None  # the original bytes no longer describe the image
+        depth = raw.astype(np.float32) / np.float32(self.depth_scale)
+        fmt = "jpeg" if rgb_rel.lower().endswith((".jpg", ".jpeg")) else "png"
+        source = SourceRef(
+            rgb_log_time=rgb_ns,
+            depth_log_time=depth_ns,
+            rgb_file=rgb_rel,
+            depth_file=depth_rel,
+            rgb_encoded=EncodedImage(rgb_bytes, fmt) if rgb_bytes else None,
+            depth_units=raw,
+            depth_scale=self.depth_scale,
+        )
+        rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
+        return Frame(index, rgb_ns, rgb, depth, pose, self._camera, source)

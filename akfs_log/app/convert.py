@@ -11,7 +11,7 @@ from ..converters import FORMATS, SourceOptions, detect_format, log_topics, open
 from ..errors import RoleError
 from ..progress import NO_PROGRESS, Progress
 from ..sinks.atomic import atomic_file, check_paths
-from .specs import OutputOptions, SynthSpec
+from .specs import KEEP, OutputOptions, SynthSpec
 from .text import duration_text, path_size, size_text, stamp_text, value_text
 
 
@@ -47,7 +47,7 @@ def convert(
         n = write_frames(
             stream,
             tmp,
-            output.compression,
+            "zstd" if output.compression == KEEP else output.compression,
             output.chunk_size,
             progress,
             metadata={"input": str(input_path), "format": stream.format_name},

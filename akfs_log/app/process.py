@@ -59,7 +59,7 @@ from ..sinks.mcap_frames import (
     FrameMcapWriter,
 )
 from .select import build_selector, recorder_for
-from .specs import OutputOptions, RecordingOptions
+from .specs import KEEP, OutputOptions, RecordingOptions
 from .text import path_size, size_text
 
 NO_INDEX = -1
@@ -513,16 +513,25 @@ class _Salvaged:
 _MCAP_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}
 
 
+def _input_compression(summary) -> str:
+    """What ``compression = input`` writes new chunks with: the input's most common chunk
+    compression (zstd when it has no chunks)."""
+    names = {mcap: ours for ours, mcap in _MCAP_COMPRESSION.items()}
+    counts = Counter(i.compression for i in summary.chunk_indexes) if summary else Counter()
+    return names.get(counts.most_common(1)[0][0], "zstd") if counts else "zstd"
+
+
 def _copyable(summary, compression: str, keyframes_only: bool) -> bool:
     """Whether the copy can take the input's chunks unchanged: nothing is dropped from them, they
-    are already compressed as asked, indexed, and the summary lists their channels."""
+    are already compressed as asked (``input``: as they are), indexed, and the summary lists
+    their channels."""
     if keyframes_only or summary is None or not summary.chunk_indexes:
         return False
     if any(c.topic.startswith(ann.TOPIC_PREFIX) for c in summary.channels.values()):
         return False  # an earlier run's annotations are inside the chunks: they must go
-    wanted = _MCAP_COMPRESSION[compression]
+    wanted = None if compression == KEEP else _MCAP_COMPRESSION[compression]
     return all(
-        i.compression == wanted
+        (wanted is None or i.compression == wanted)
         and (i.message_index_offsets or i.uncompressed_size == 0)
         and set(i.message_index_offsets) <= set(summary.channels)
         for i in summary.chunk_indexes
@@ -651,7 +660,7 @@ def _write_annotations(
 ) -> None:
     """``annotations_only``: the annotations and the metadata, at the input frames' log times."""
     with open(out, "wb") as stream:
-        compression = COMPRESSION[output.compression]
+        compression = COMPRESSION["zstd" if output.compression == KEEP else output.compression]
         writer = Writer(stream, chunk_size=output.chunk_size, compression=compression)
         writer.start(profile=profile, library=f"akfs-log {__version__}")
         _Annotator(writer, profile, records, spool, *frames).until(None)
@@ -672,11 +681,14 @@ def _copy_annotated(
     salvage: bool,
 ) -> None:
     """Pass 2: the whole of ``mcap_path`` with the annotations, chunks copied where they can be."""
-    compression, keyframes_only = output.compression, output.keyframes_only
+    keyframes_only = output.keyframes_only
     with open(mcap_path, "rb") as stream, reading(mcap_path):
         summary = None if salvage else make_reader(stream).get_summary()
+    compression = output.compression
+    if compression == KEEP:
+        compression = _input_compression(summary)  # of the chunks this writes
     with reading(mcap_path):
-        if _copyable(summary, compression, keyframes_only):
+        if _copyable(summary, output.compression, keyframes_only):
             _copy_chunks(mcap_path, out, summary, records, spool, metadata, *frames, compression)
         else:
             _copy(
@@ -714,8 +726,9 @@ def annotate(
     earlier (an offline strategy's analysis pass): the summary's wall time counts from there."""
     input_path, out = Path(input_path), Path(output.path)
     check_paths({"OUT": out}, [input_path], output.force)
-    compression, chunk_size = output.compression, output.chunk_size
-    keyframes_only = output.keyframes_only
+    # the temporary MCAP of a folder or a bag, and --annotations-only, have no input chunks to keep
+    compression = "zstd" if output.compression == KEEP else output.compression
+    chunk_size, keyframes_only = output.chunk_size, output.keyframes_only
     start = time.perf_counter() if started is None else started
     progress.begin(f"process: {input_path.name}", source.length())
     from ..converters.mcap import McapSource

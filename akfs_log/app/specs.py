@@ -23,7 +23,8 @@ from ..fields import option
 from ..selection.base import SelectorConfig
 from ..selection.registry import DEFAULT_STRATEGY, STRATEGIES, StrategySpec
 
-COMPRESSIONS = ("zstd", "lz4", "none")
+KEEP = "input"  # --compression: the input's own chunk compression
+COMPRESSIONS = (KEEP, "zstd", "lz4", "none")
 CHUNK_SIZE = 4 << 20
 EXPORT_FORMATS = ("tum", "nerfstudio", "colmap", "csv")  # export --format (docs/OUTPUT.md)
 SUITES = ("synthetic",)
@@ -80,8 +81,9 @@ class OutputOptions:
         False, "Drop the colour, depth and camera-info messages of non-keyframes."
     )
     compression: str = option(
-        "zstd",
-        "MCAP chunk compression (process copies input chunks already compressed so unchanged).",
+        KEEP,
+        "MCAP chunk compression: `input` keeps the input MCAP's (its chunks are copied as they "
+        "are; zstd for a folder or a bag), or zstd, lz4, none (chunks re-compressed).",
         choices=COMPRESSIONS,
     )
     chunk_size: int = option(CHUNK_SIZE, "MCAP chunk size in bytes (of re-written chunks).")
