@@ -13,12 +13,15 @@ DECODE_THREADS = 2  # PNG/JPEG decoding and zlib release the GIL: both cores dec
 
 
 def decoded_in_order(
-    jobs: Iterable[Callable[[], T]], threads: int = DECODE_THREADS, ahead: int = 4
+    jobs: Iterable[Callable[[], T]], threads: int | None = None, ahead: int = 4
 ) -> Iterator[T]:
-    """Runs ``jobs`` (a frame's decoding each) on ``threads`` threads, at most ``ahead`` in
-    flight (bounded memory), and yields their results in the order of ``jobs``; an error in a
-    job is raised here, in its turn. Closing the iterator early cancels what has not started."""
+    """Runs ``jobs`` (a frame's decoding each) on ``threads`` threads (:data:`DECODE_THREADS`),
+    at most ``ahead`` in flight (bounded memory), and yields their results in the order of
+    ``jobs``; an error in a job is raised here, in its turn. Closing the iterator early cancels
+    what has not started."""
     from concurrent.futures import Future, ThreadPoolExecutor
+
+    threads = threads or DECODE_THREADS
 
     pending: deque[Future[T]] = deque()
     with ThreadPoolExecutor(threads, thread_name_prefix="akfs-decode") as pool:

@@ -395,3 +395,26 @@ def test_the_default_strategy_meets_a_budget_exactly(tmp_path, tum_folder, budge
     assert {f.reason.split(" (")[0] for f in flags[1:]} <= {"planned", "below-threshold"}
     meta = metadata(out)["akfs"]
     assert float(meta["param.price"]) > 0 and int(meta["param.max_gap_frames"]) >= 40 / expected
+
+
+@pytest.mark.parametrize("which", ["ros2_mcap", "foxglove_mcap"])
+def test_the_default_strategy_decodes_an_mcap_once(request, tmp_path, monkeypatch, which):
+    """The analysis pass keeps its analysis-scale frames for the selection pass (app/replay.py):
+    every colour image is decoded once, and the output is byte for byte what two decoding passes
+    give (the frames read again from the log, as with a Rerun recording or a folder input)."""
+    from akfs_log.app import process as app
+    from akfs_log.converters import messages
+
+    inp = request.getfixturevalue(which)
+    n = sum(1 for _ in open_source(inp))
+    calls = []
+    decode = messages.decode_color
+    monkeypatch.setattr(messages, "decode_color", lambda *a: calls.append(1) or decode(*a))
+    once, twice = tmp_path / "once.mcap", tmp_path / "twice.mcap"
+    assert run("process", inp, once, "--quiet", "--keyframes", "6").exit_code == 0
+    assert len(calls) == n
+    monkeypatch.setattr(app, "_analysis_spool", lambda *a: app.nullcontext())
+    calls.clear()
+    assert run("process", inp, twice, "--quiet", "--keyframes", "6").exit_code == 0
+    assert len(calls) == 2 * n
+    assert once.read_bytes() == twice.read_bytes()

@@ -197,6 +197,7 @@ Observer = Callable[[Frame, Decision, int], None]  # frame, decision, colour log
 
 def _select(
     source: FrameSource,
+    frames: Iterable[Frame] | None,
     selector: Selector,
     spool: IO[bytes],
     converted: FrameMcapWriter | None,
@@ -224,7 +225,7 @@ def _select(
     numba.set_num_threads(max(1, threads - 1))  # this thread's setting only
     try:
         with ThreadPoolExecutor(1, thread_name_prefix="akfs-mask") as encoder:
-            for frame, decision in selector.decisions(prefetch(source)):
+            for frame, decision in selector.decisions(prefetch(frames or source)):
                 if converted is not None:
                     converted.write(frame)
                 record = _frame_record(frame, decision, converted is not None)
@@ -717,13 +718,16 @@ def annotate(
     observe: Observer | None = None,
     before_rename: Callable[[Path, ProcessSummary], None] | None = None,
     started: float | None = None,
+    frames: Iterable[Frame] | None = None,
 ) -> ProcessSummary:
     """Runs ``selector`` over ``source`` (opened from ``input_path``) and writes ``output``.
     ``params`` are the strategy's parameters (recorded in the metadata); ``observe(frame,
     decision, rgb_log_time)`` sees every frame (the Rerun recorder); ``before_rename(tmp,
     summary)`` runs once the output is complete, before it is renamed into place (an exception
     there leaves no output). ``started`` (a ``time.perf_counter()``) is when the run began, if
-    earlier (an offline strategy's analysis pass): the summary's wall time counts from there."""
+    earlier (an offline strategy's analysis pass): the summary's wall time counts from there.
+    ``frames``: what to select from, if not ``source`` itself (frames an analysis pass kept;
+    ``source`` was read to its end then, and still gives the topics, skips and format)."""
     input_path, out = Path(input_path), Path(output.path)
     check_paths({"OUT": out}, [input_path], output.force)
     # the temporary MCAP of a folder or a bag, and --annotations-only, have no input chunks to keep
@@ -747,19 +751,21 @@ def annotate(
                         mcap_path = converted_path = temp_file(out, ".bag.mcap")
                         with open(converted_path, "wb") as stream, reading(input_path):
                             write_bag_mcap(input_path, stream, compression, chunk_size)
-                records = _select(source, selector, spool, None, progress, observe)
+                records = _select(source, frames, selector, spool, None, progress, observe)
                 image_topics = {source.rgb.topic, source.depth.topic}
                 calibration_topic = source.calibration.topic if source.calibration else None
                 camera_frame, world_frame = source.camera_frame, source.world_frame
             else:
                 mcap_path = None
                 if only:
-                    records = _select(source, selector, spool, None, progress, observe)
+                    records = _select(source, frames, selector, spool, None, progress, observe)
                 else:
                     mcap_path = converted_path = temp_file(out, ".convert.mcap")
                     with open(converted_path, "wb") as stream:
                         converted = FrameMcapWriter(stream, compression, chunk_size)
-                        records = _select(source, selector, spool, converted, progress, observe)
+                        records = _select(
+                            source, frames, selector, spool, converted, progress, observe
+                        )
                         converted.finish({"input": str(input_path), "format": source.format_name})
                 image_topics = {RGB_TOPIC, DEPTH_TOPIC}
                 calibration_topic = CALIBRATION_TOPIC
@@ -789,15 +795,8 @@ def annotate(
             if only:
                 metadata["annotations_only"] = "true"
                 profile = _profile(source, input_path)
-                with open(tmp_out, "wb") as stream:
-                    writer = Writer(
-                        stream, chunk_size=chunk_size, compression=COMPRESSION[compression]
-                    )
-                    writer.start(profile=profile, library=f"akfs-log {__version__}")
-                    frames = (camera_frame, world_frame)
-                    _Annotator(writer, profile, records, spool, *frames).until(None)
-                    writer.add_metadata(ann.METADATA_NAME, metadata)
-                    writer.finish()
+                ids = (camera_frame, world_frame)
+                _write_annotations(tmp_out, profile, records, spool, metadata, ids, output)
             else:
                 assert mcap_path is not None
                 _copy_annotated(
@@ -867,24 +866,41 @@ def process(
         atomic_file(output.summary) if output.summary else nullcontext() as tmp_summary,
     ):
         started = time.perf_counter()
-        selector, params = build_selector(
-            strategy,
-            lambda: open_source(input_path, source),
-            keep_debug=recorder is not None,
-            progress=progress,
-        )
-        summary = annotate(
-            input_path,
-            output,
-            open_source(input_path, source),
-            selector,
-            params,
-            progress,
-            recorder.log if recorder is not None else None,
-            lambda _, s: _write_summary(tmp_summary, s),
-            started,
-        )
+        opened = open_source(input_path, source)
+        with _analysis_spool(strategy, opened, recorder is not None) as spool:
+            opens = iter([spool.capture(opened)] if spool is not None else [])
+
+            def frames() -> Iterable[Frame]:  # the first analysis captures; later ones re-read
+                return next(opens, None) or open_source(input_path, source)
+
+            selector, params = build_selector(strategy, frames, recorder is not None, progress)
+            captured = spool is not None and spool.captured > 0
+            summary = annotate(
+                input_path,
+                output,
+                opened if captured else open_source(input_path, source),
+                selector,
+                params,
+                progress,
+                recorder.log if recorder is not None else None,
+                lambda _, s: _write_summary(tmp_summary, s),
+                started,
+                spool.replay() if spool is not None and captured else None,
+            )
     return summary
+
+
+def _analysis_spool(spec: StrategySpec, source: FrameSource, recording: bool):
+    """The spool that spares an offline strategy's second decode, where it can: an MCAP or bag
+    input (a folder is converted from full frames in pass 2) and no recording (it shows full
+    frames)."""
+    from ..converters.roslike import RosLikeSource
+    from ..selection.registry import strategy as registered
+    from .replay import AnalysisSpool
+
+    if recording or not registered(spec.name).offline or not isinstance(source, RosLikeSource):
+        return nullcontext()
+    return AnalysisSpool(int(spec.resolved()["width"]))
 
 
 def _write_summary(path: Path | None, summary: ProcessSummary) -> None:

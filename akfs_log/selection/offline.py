@@ -26,6 +26,7 @@ docs/EVALUATION.md has the figures that chose the defaults.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator, Sequence
@@ -40,7 +41,7 @@ from ..frames import CameraModel, Frame
 from ..jit import njit
 from .base import DebugImages, Decision, OfflineSelector, Reason, SelectorConfig, dissimilarity
 from .metrics import SSIM_C1, SSIM_C2, ssim_blur, ssim_of
-from .selector import prepare
+from .selector import prepare, resized
 from .warp import MAX_DEPTH, MIN_DEPTH, relative_transform
 
 Array = np.ndarray
@@ -92,6 +93,22 @@ def blur_costs(sharpness: Array, gap: int, weight: float) -> Array:
 
 def analysis_scale(camera: CameraModel, width: int) -> float:
     return min(1.0, width / camera.width)
+
+
+def analysis_frame(frame: Frame, width: int) -> Frame:
+    """``frame`` reduced to the analysis scale as :func:`small` reduces it (same resizes), without
+    the source's encoded images: what pass 2 needs of it, a few KB instead of a few MB.
+    ``small(analysis_frame(f, w), w)`` equals ``small(f, w)``: the reduced camera is ``w`` wide,
+    so the analysis scale of the reduced frame is 1 and nothing is resized twice."""
+    scale = analysis_scale(frame.camera, width)
+    rgb, depth, camera = frame.rgb, frame.depth, frame.camera
+    if scale != 1.0:
+        camera = camera.scaled(scale)
+        rgb, depth = resized(rgb, depth, camera)
+    source = frame.source
+    if source is not None:
+        source = dataclasses.replace(source, rgb_encoded=None, depth_units=None)
+    return dataclasses.replace(frame, rgb=rgb, depth=depth, camera=camera, source=source)
 
 
 def small(frame: Frame, width: int) -> Small:

@@ -28,14 +28,21 @@ class Prepared:
     camera: CameraModel
 
 
+def resized(
+    rgb: np.ndarray, depth: np.ndarray, camera: CameraModel
+) -> tuple[np.ndarray, np.ndarray]:
+    """Colour by area averaging, depth by the nearest pixel, to ``camera``'s size."""
+    size = (camera.width, camera.height)
+    rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
+    return rgb, cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
+
+
 def prepare(frame: Frame, scale: float) -> Prepared:
     """A frame's gray image and depth (float32, contiguous) resized by ``scale`` with its camera."""
     rgb, depth, camera = frame.rgb, frame.depth, frame.camera
     if scale != 1.0:
         camera = camera.scaled(scale)
-        size = (camera.width, camera.height)
-        rgb = cv2.resize(rgb, size, interpolation=cv2.INTER_AREA)
-        depth = cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
+        rgb, depth = resized(rgb, depth, camera)
     return Prepared(
         frame.index, to_gray(rgb), np.ascontiguousarray(depth, np.float32), frame.pose, camera
     )

@@ -1,9 +1,20 @@
-"""End-to-end ``process`` speed and memory on 640x480 synthetic MCAP logs (PNG colour, 16-bit
-depth), and a decode-only pass over the same file.
+"""End-to-end ``process`` throughput and memory on 640x480 logs, against decode-only passes.
 
-Run: ``python tests/bench/bench_process.py [--frames 1000] [--long 3000]`` (or ``pytest -m bench
--s tests/bench``). Prints figures; asserts nothing. Peak RSS is measured in a fresh child process
-per run (its ``VmHWM``).
+Run: ``python tests/bench/bench_process.py [--frames 1000] [--long 3000] [--only a,b,c,d]`` (or
+``pytest -m bench -s tests/bench``). Prints figures; asserts nothing. Every pass runs in a fresh
+interpreter (after one warm-up run that fills numba's cache), timed from before ``import`` to
+exit, so start-up counts; peak RSS is the child's own ``VmHWM``.
+
+Logs (the synthetic ``walking`` scene, ``--frames`` rendered once and repeated for longer logs):
+
+* ``png``: what ``convert`` writes: PNG colour, raw 16-bit depth, zstd chunks.
+* ``ros2``: a ROS 2 MCAP written by rosbags (``sensor_msgs/Image`` ``rgb8`` colour, ``16UC1``
+  depth, uncompressed chunks, as ``ros2 bag record`` writes by default).
+
+Rows: (a) ``png`` with the default strategy, (b) the same with ``--annotations-only``, (c)
+``ros2`` with the default strategy, (d) ``png`` with ``--strategy adaptive``; each against a
+decode-only pass of its log on one thread and on two (every image decoded, nothing else).
+Then start-up (``process`` on a 10-frame log), and peak RSS at ``--frames`` and ``--long``.
 """
 
 from __future__ import annotations
@@ -16,108 +27,179 @@ import tempfile
 import time
 from pathlib import Path
 
+ROOT = Path(__file__).resolve().parents[1]
 
-def make_log(path: Path, frames: int, base: int = 1000) -> None:
-    """Renders ``base`` frames of 'walking' once and repeats them (shifted in time) to
-    ``frames``."""
-    import dataclasses
 
-    from akfs_log.sinks.mcap_frames import FrameMcapWriter
+def rendered(frames: int):
     from akfs_log.synthetic import render_frames
 
-    rendered = [
-        r.frame for r in render_frames("walking", frames=min(base, frames), size=(640, 480), seed=0)
-    ]
-    period = rendered[-1].timestamp_ns - rendered[0].timestamp_ns + 33_333_333
+    return [r.frame for r in render_frames("walking", frames=frames, size=(640, 480), seed=0)]
+
+
+def repeated(base, frames: int):
+    """``base`` repeated (shifted in time) to ``frames`` frames."""
+    import dataclasses
+
+    period = base[-1].timestamp_ns - base[0].timestamp_ns + 33_333_333
+    for i in range(frames):
+        f = base[i % len(base)]
+        shift = (i // len(base)) * period
+        yield dataclasses.replace(f, index=i, timestamp_ns=f.timestamp_ns + shift)
+
+
+def make_png_log(path: Path, frames) -> None:
+    from akfs_log.sinks.mcap_frames import FrameMcapWriter
+
     with open(path, "wb") as stream:
         writer = FrameMcapWriter(stream, "zstd", 4 << 20)
-        for i in range(frames):
-            f = rendered[i % len(rendered)]
-            shift = (i // len(rendered)) * period
-            writer.write(dataclasses.replace(f, index=i, timestamp_ns=f.timestamp_ns + shift))
+        for f in frames:
+            writer.write(f)
         writer.finish()
+
+
+def make_ros2_log(path: Path, frames) -> Path:
+    sys.path.insert(0, str(ROOT))
+    import roswriters as rw
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Ros2Writer
+    from rosbags.typesys import Stores
+
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        # rosbags' MCAP storage writes uncompressed chunks, as rosbag2's default does
+        rw.write_all(writer, msgs, rw.robot_messages(list(frames), msgs))
+    return next(path.glob("*.mcap"))
 
 
 CHILD = r"""
 import json, sys, time
-from pathlib import Path
-mode, log, out = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3])
-from akfs_log.converters import open_source
-source = open_source(log)
 start = time.perf_counter()
+mode, log, out, threads = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 if mode == "decode":
-    from akfs_log.converters import messages as m
-    n = 0
-    topics = [source.rgb.topic, source.depth.topic]
-    for _topic, schema, _log_time, msg in source.reader.messages(topics):
-        img = m.as_image(schema, msg)
-        if topic == source.rgb.topic:
-            m.decode_color(img, "")
-            n += 1
-        else:
-            m.decode_depth_units(img, "", 5000.0)[0]
+    from akfs_log.converters import open_source
+    from akfs_log.converters import base
+    base.DECODE_THREADS = threads
+    frames = sum(1 for _ in open_source(log))
 else:
-    from akfs_log.app.process import process
-    from akfs_log.selection.selector import AdaptiveSelector, SelectorConfig
-    scale = 0.5 if mode == "process-half" else 1.0
-    n = process(log, out, source, AdaptiveSelector(SelectorConfig(scale=scale)), force=True).frames
+    from akfs_log.cli import main
+    args = ["process", log, out, "--quiet", "--force", "--summary", out + ".json"]
+    args += mode.split()[1:]
+    try:
+        main(args)
+    except SystemExit as exc:
+        assert exc.code == 0, exc.code
+    frames = json.load(open(out + ".json"))["frames"]
 seconds = time.perf_counter() - start
 hwm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM"))
-print(json.dumps({"frames": n, "seconds": seconds, "peak_rss_mb": hwm / 1024}))
+print(json.dumps({"frames": frames, "seconds": seconds, "peak_rss_mb": hwm / 1024}))
 """
 
 
-def child(mode: str, log: Path, out: Path) -> dict:
-    """Runs one pass in a fresh interpreter; its peak RSS is the child's own VmHWM (the
-    high-water mark of its address space after exec, not the forking parent's pages)."""
+def child(mode: str, log: Path, out: Path, threads: int = 2) -> dict:
+    """One pass in a fresh interpreter; wall time includes its start-up."""
     result = subprocess.run(
-        [sys.executable, "-c", CHILD, mode, str(log), str(out)],
+        [sys.executable, "-c", CHILD, mode, str(log), str(out), str(threads)],
         capture_output=True,
         text=True,
-        check=True,
     )
+    if result.returncode != 0:
+        raise RuntimeError(f"{mode} on {log}: {result.stderr.strip()[-2000:]}")
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
-def main(frames: int = 1000, long: int = 3000) -> dict:
-    figures = {}
+def rate(r: dict) -> float:
+    return r["frames"] / r["seconds"]
+
+
+ROWS = {  # name: (log, process options)
+    "a": ("png", ""),
+    "b": ("png", "--annotations-only"),
+    "c": ("ros2", ""),
+    "d": ("png", "--strategy adaptive"),
+}
+LABELS = {
+    "a": "(a) PNG + raw depth MCAP, default strategy",
+    "b": "(b) same, --annotations-only",
+    "c": "(c) ROS 2 MCAP, raw rgb8, default strategy",
+    "d": "(d) PNG + raw depth MCAP, --strategy adaptive",
+}
+
+
+def selector_ms(frames) -> None:
+    """The exact selector (``adaptive``, scale 1.0) per 640x480 frame already in memory, and the
+    float64 NumPy/SciPy oracle of the tests on the first 10 of them, in this process."""
+    sys.path.insert(0, str(ROOT))
+    import oracle
+
+    from akfs_log import AdaptiveSelector, SelectorConfig
+
+    selector = AdaptiveSelector(SelectorConfig())
+    selector.run(frames[:5])  # compiled or loaded from the cache
+    best = float("inf")
+    for _ in range(3):
+        selector.reset()
+        t = time.perf_counter()
+        for frame in frames:
+            selector.update(frame)
+        best = min(best, (time.perf_counter() - t) / len(frames) * 1000)
+    t = time.perf_counter()
+    oracle.select(frames[:10])
+    slow = (time.perf_counter() - t) / 10 * 1000
+    print(
+        f"exact selector: {best:.2f} ms/frame (best of 3 over {len(frames)}); oracle {slow:.0f} ms"
+    )
+
+
+def main(frames: int = 1000, long: int = 3000, only: str = "abcd") -> dict:
+    figures: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
-        for n in (frames, long):
-            log = tmp / f"log{n}.mcap"
-            t = time.perf_counter()
-            make_log(log, n, base=frames)
+        t = time.perf_counter()
+        base = rendered(frames)
+        logs = {"png": tmp / "png.mcap"}
+        make_png_log(logs["png"], repeated(base, frames))
+        if "c" in only:
+            logs["ros2"] = make_ros2_log(tmp / "ros2", repeated(base, frames))
+        small = tmp / "small.mcap"
+        make_png_log(small, repeated(base[:10], 10))
+        sizes = ", ".join(f"{k} {v.stat().st_size / 2**20:.0f} MiB" for k, v in logs.items())
+        print(f"made {frames}-frame 640x480 logs ({sizes}) in {time.perf_counter() - t:.0f} s")
+        child("process", small, tmp / "warm.mcap")  # fills numba's cache: later runs load it
+        decode = {}
+        for name in sorted({ROWS[r][0] for r in only}):
+            one, two = (child("decode", logs[name], tmp / "x", threads=n) for n in (1, 2))
+            decode[name] = (one, two)
             print(
-                f"made {n}-frame 640x480 log ({log.stat().st_size / 2**20:.0f} MB) in "
-                f"{time.perf_counter() - t:.0f} s",
+                f"decode-only {name}: {rate(one):.1f} frames/s on one thread, {rate(two):.1f} on "
+                f"two ({one['seconds']:.1f} / {two['seconds']:.1f} s)",
                 flush=True,
             )
-            decode = child("decode", log, tmp / "x.mcap")
-            proc = child("process", log, tmp / "out.mcap")
-            figures[n] = {"decode": decode, "process": proc}
+        for row in only:
+            name, options = ROWS[row]
+            r = child(f"process {options}".strip(), logs[name], tmp / "out.mcap")
+            one, two = decode[name]
+            figures[row] = r
             print(
-                f"{n} frames: process {proc['frames'] / proc['seconds']:.1f} frames/s "
-                f"({proc['seconds']:.1f} s), "
-                f"decode-only {decode['frames'] / decode['seconds']:.1f} "
-                f"frames/s ({decode['seconds']:.1f} s), "
-                f"ratio {proc['seconds'] / decode['seconds']:.2f}x, "
-                f"peak RSS process {proc['peak_rss_mb']:.0f} MB",
+                f"{LABELS[row]}: {rate(r):.1f} frames/s ({r['seconds']:.1f} s wall, start-up "
+                f"included), {r['seconds'] / one['seconds']:.2f}x decode-only on one thread, "
+                f"{r['seconds'] / two['seconds']:.2f}x on two; peak RSS {r['peak_rss_mb']:.0f} MB",
                 flush=True,
             )
-            if n == frames:  # the documented trade-off: the method on half-size frames
-                half = child("process-half", log, tmp / "out.mcap")
-                figures[n]["process_half"] = half
-                print(
-                    f"{n} frames, --scale 0.5: process {half['frames'] / half['seconds']:.1f} "
-                    f"frames/s ({half['seconds']:.1f} s), ratio "
-                    f"{half['seconds'] / decode['seconds']:.2f}x",
-                    flush=True,
-                )
-            log.unlink()
-    a, b = figures[frames]["process"]["peak_rss_mb"], figures[long]["process"]["peak_rss_mb"]
-    print(
-        f"peak RSS {long} vs {frames} frames: {b:.0f} MB vs {a:.0f} MB ({100 * (b / a - 1):+.1f} %)"
-    )
+        selector_ms(base[:120])
+        startup = min(child("process", small, tmp / "s.mcap")["seconds"] for _ in range(3))
+        figures["startup"] = startup
+        print(f"start-up: process on a 10-frame log takes {startup:.2f} s wall (best of 3)")
+        if long:
+            logs["png"].unlink()
+            make_png_log(logs["png"], repeated(base, long))
+            r = child("process", logs["png"], tmp / "out.mcap")
+            a = figures.get("a", {}).get("peak_rss_mb")
+            figures["long"] = r
+            change = f" ({100 * (r['peak_rss_mb'] / a - 1):+.1f} % vs {frames})" if a else ""
+            print(
+                f"{long} frames, default strategy: {rate(r):.1f} frames/s, peak RSS "
+                f"{r['peak_rss_mb']:.0f} MB{change}"
+            )
     return figures
 
 
@@ -125,5 +207,6 @@ if __name__ == "__main__":
     parser = argparse.ArgumentParser()
     parser.add_argument("--frames", type=int, default=1000)
     parser.add_argument("--long", type=int, default=3000)
+    parser.add_argument("--only", default="abcd")
     args = parser.parse_args()
-    main(args.frames, args.long)
+    main(args.frames, args.long, args.only.replace(",", ""))

@@ -1,0 +1,71 @@
+"""One decode for an offline strategy: its analysis pass (pass 1) keeps every frame at the
+analysis scale in a temporary file, and the selection that is written out (pass 2) reads them
+back instead of decoding the log a second time.
+
+A 640x480 frame is ~1 MB decoded and ~21 KB at the default 64-px analysis width; pass 2 gets
+``analysis_frame(frame)``, on which the offline selector computes exactly what it computes on
+the full frame (``akfs_log.selection.offline.analysis_frame``). The file is on disk, not in
+memory: memory stays flat however long the log is.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import io
+import pickle
+import tempfile
+from collections.abc import Iterator
+from typing import IO
+
+from ..converters import FrameSource
+from ..frames import Frame
+from ..selection.offline import analysis_frame
+
+
+class AnalysisSpool:
+    """``capture(source)`` for pass 1 (once), ``replay()`` for pass 2; a context manager (the
+    temporary file goes at its end)."""
+
+    def __init__(self, width: int) -> None:
+        self.width = width
+        self.captured = 0  # frames in the file, once a capture has run to its end
+        self._file: IO[bytes] = io.BytesIO()  # replaced by the temporary file on entry
+        self._stack = contextlib.ExitStack()
+
+    def __enter__(self) -> AnalysisSpool:
+        self._file = self._stack.enter_context(tempfile.TemporaryFile(prefix="akfs-analysis-"))
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self._stack.close()
+
+    def capture(self, source: FrameSource) -> _Capture:
+        return _Capture(self, source)
+
+    def replay(self) -> Iterator[Frame]:
+        """The captured frames, reduced, in order (our own file: pickle is safe here)."""
+        self._file.seek(0)
+        for _ in range(self.captured):
+            yield pickle.load(self._file)
+
+
+class _Capture:
+    """The source's frames as they are, each also written reduced to the spool; it has the
+    source's ``length()`` so that the analysis can size its band before it starts."""
+
+    def __init__(self, spool: AnalysisSpool, source: FrameSource) -> None:
+        self._spool, self._source = spool, source
+
+    def length(self) -> int | None:
+        return self._source.length()
+
+    def __iter__(self) -> Iterator[Frame]:
+        spool = self._spool
+        spool._file.seek(0)
+        spool._file.truncate()
+        n = 0
+        for frame in self._source:
+            pickle.dump(analysis_frame(frame, spool.width), spool._file, pickle.HIGHEST_PROTOCOL)
+            n += 1
+            yield frame
+        spool.captured = n
