@@ -29,7 +29,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager, nullcontext
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import IO, Any, TypeVar
+from typing import IO, Any
 
 import cv2
 import numpy as np
@@ -58,12 +58,11 @@ from ..sinks.mcap_frames import (
     WORLD_FRAME,
     FrameMcapWriter,
 )
-from .select import build_selector, recorder_for
+from .select import build_selector, prefetch, recorder_for
 from .specs import KEEP, OutputOptions, RecordingOptions
 from .text import path_size, size_text
 
 NO_INDEX = -1
-T = TypeVar("T")
 
 
 @dataclass
@@ -143,53 +142,6 @@ def _mask_png(mask: np.ndarray) -> bytes:
     if not ok:
         raise ProcessingError("mask PNG encoding failed")
     return buf.tobytes()
-
-
-def prefetch(iterable: Iterable[T], depth: int = 3) -> Iterator[T]:
-    """Iterates ``iterable`` in a helper thread, ``depth`` items ahead: reading and decoding the
-    next frames (zstd, PNG: they release the GIL) overlaps with selecting the current one.
-
-    Every hand-off has an exit: when the consumer stops (an error, Ctrl-C, the end of a window)
-    the helper stops at its next item instead of waiting on a full queue, and an error in the
-    helper is raised in the consumer."""
-    import queue
-    import threading
-
-    items: queue.Queue[tuple[object, BaseException | None]] = queue.Queue(maxsize=depth)
-    done = object()
-    stop = threading.Event()
-
-    def hand(item: object, exc: BaseException | None = None) -> bool:
-        while not stop.is_set():
-            try:
-                items.put((item, exc), timeout=0.05)
-                return True
-            except queue.Full:
-                continue
-        return False
-
-    def work() -> None:
-        try:
-            for item in iterable:
-                if not hand(item):
-                    return
-            hand(done)
-        except BaseException as exc:  # handed to the consumer, raised there
-            hand(done, exc)
-
-    thread = threading.Thread(target=work, name="akfs-prefetch", daemon=True)
-    thread.start()
-    try:
-        while True:
-            item, exc = items.get()
-            if exc is not None:
-                raise exc
-            if item is done:
-                return
-            yield item  # type: ignore[misc]
-    finally:
-        stop.set()
-        thread.join(timeout=10)  # one item's read at most; a daemon either way
 
 
 Observer = Callable[[Frame, Decision, int], None]  # frame, decision, colour log time

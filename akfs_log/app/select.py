@@ -9,7 +9,7 @@ from collections.abc import Callable, Iterable, Iterator
 from contextlib import contextmanager
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING
+from typing import TYPE_CHECKING, TypeVar
 
 from ..converters import SourceOptions, open_source
 from ..frames import Frame
@@ -24,6 +24,54 @@ if TYPE_CHECKING:
     from ..sinks.rerun import Recorder
 
 log = logging.getLogger("akfs_log")
+T = TypeVar("T")
+
+
+def prefetch(iterable: Iterable[T], depth: int = 3) -> Iterator[T]:
+    """Iterates ``iterable`` in a helper thread, ``depth`` items ahead: reading and decoding the
+    next frames (zstd, PNG: they release the GIL) overlaps with selecting the current one.
+
+    Every hand-off has an exit: when the consumer stops (an error, Ctrl-C, the end of a window)
+    the helper stops at its next item instead of waiting on a full queue, and an error in the
+    helper is raised in the consumer."""
+    import queue
+    import threading
+
+    items: queue.Queue[tuple[object, BaseException | None]] = queue.Queue(maxsize=depth)
+    done = object()
+    stop = threading.Event()
+
+    def hand(item: object, exc: BaseException | None = None) -> bool:
+        while not stop.is_set():
+            try:
+                items.put((item, exc), timeout=0.05)
+                return True
+            except queue.Full:
+                continue
+        return False
+
+    def work() -> None:
+        try:
+            for item in iterable:
+                if not hand(item):
+                    return
+            hand(done)
+        except BaseException as exc:  # handed to the consumer, raised there
+            hand(done, exc)
+
+    thread = threading.Thread(target=work, name="akfs-prefetch", daemon=True)
+    thread.start()
+    try:
+        while True:
+            item, exc = items.get()
+            if exc is not None:
+                raise exc
+            if item is done:
+                return
+            yield item  # type: ignore[misc]
+    finally:
+        stop.set()
+        thread.join(timeout=10)  # one item's read at most; a daemon either way
 
 
 def build_selector(
@@ -78,7 +126,9 @@ def _offline(
     length = getattr(stream, "length", lambda: None)()
     analyse = selector.analyse
     progress.begin(f"analyse ({spec.name})", length)
-    plan = analyse(stream, spec.target(length) if length else None, length, None, progress.step)
+    # frames are read and decoded ahead while the analysis scores the band (both release the GIL)
+    target = spec.target(length) if length else None
+    plan = analyse(prefetch(stream), target, length, None, progress.step)
     target = spec.target(plan.frames)
     if target is not None and (len(plan.keyframes) != target or length != plan.frames):
         # the count was not known ahead: plan again, reading again only if the band must widen
@@ -86,7 +136,8 @@ def _offline(
         again = table is None or table.gap < selector.gap_for(plan.frames, target)
         if again:
             progress.begin(f"analyse ({spec.name}, wider band)", plan.frames)
-        plan = analyse(open_frames() if again else (), target, plan.frames, table, progress.step)
+        frames = prefetch(open_frames()) if again else ()
+        plan = analyse(frames, target, plan.frames, table, progress.step)
     if target is not None and len(plan.keyframes) != target:
         log.warning(
             "%s keeps %d keyframes at fewest with gaps of at most %d frames, not %d",
