@@ -38,9 +38,9 @@ import numpy as np
 
 from ..errors import ConfigError, ProcessingError
 from ..frames import CameraModel, Frame
-from ..jit import njit
+from ..jit import njit, prange
 from .base import DebugImages, Decision, OfflineSelector, Reason, SelectorConfig, dissimilarity
-from .metrics import SSIM_C1, SSIM_C2, ssim_blur, ssim_of
+from .metrics import SSIM_C1, SSIM_C2, SSIM_RADIUS, ssim_blur, ssim_of
 from .selector import prepare, resized
 from .warp import MAX_DEPTH, MIN_DEPTH, relative_transform
 
@@ -290,6 +290,161 @@ class PairScorer:
         )
 
 
+@njit(cache=True, nogil=True, parallel=True)
+def _warp_fill_many(
+    src_gray: Array,
+    src_depth: Array,
+    si: Array,
+    xr: Array,
+    yr: Array,
+    Ts: Array,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    dst_gray: Array,
+    di: Array,
+    warped: Array,
+    zbuf: Array,
+    mask: Array,
+    padded: Array,
+) -> None:
+    """:func:`_warp_fill` for pairs ``p`` (source ``si[p]``, target ``di[p]``) in parallel; the
+    SSIM inputs go into ``padded[p]`` between ``SSIM_RADIUS`` rows of reflected padding above and
+    below (BORDER_REFLECT), so that one blur over the stacked pairs equals a blur of each."""
+    r = padded.shape[1] - warped.shape[1]
+    r //= 2
+    h = warped.shape[1]
+    for p in prange(si.shape[0]):
+        stats = padded[p, r : r + h]
+        _warp_fill(
+            src_gray[si[p]],
+            src_depth[si[p]],
+            xr,
+            yr,
+            Ts[p],
+            fx,
+            fy,
+            cx,
+            cy,
+            dst_gray[di[p]],
+            warped[p],
+            zbuf[p],
+            mask[p],
+            stats,
+        )
+        for i in range(r):
+            padded[p, r - 1 - i] = padded[p, r + i]
+            padded[p, r + h + i] = padded[p, r + h - 1 - i]
+
+
+@njit(cache=True, nogil=True, parallel=True)
+def _cost_maps(
+    dst_gray: Array,
+    dst_mu: Array,
+    dst_sq: Array,
+    di: Array,
+    warped: Array,
+    mask: Array,
+    blurred: Array,
+    alpha: float,
+    beta: float,
+    uncovered: float,
+    out: Array,
+    ssim_out: Array,
+) -> None:
+    """:func:`_cost_map` of every pair into ``out[p]`` (``blurred`` padded as ``_warp_fill_many``
+    pads)."""
+    h = warped.shape[1]
+    r = (blurred.shape[1] - h) // 2
+    for p in prange(di.shape[0]):
+        d = di[p]
+        _cost_map(
+            dst_gray[d],
+            warped[p],
+            mask[p],
+            dst_mu[d],
+            dst_sq[d],
+            blurred[p, r : r + h],
+            alpha,
+            beta,
+            uncovered,
+            out[p],
+            ssim_out[p],
+        )
+
+
+def _blur_rows(padded: Array, out: Array) -> None:
+    """:func:`ssim_blur` of stacked padded pairs ``(n, rows, w, 3)`` into ``out``."""
+    n, rows, w, _ = padded.shape
+    ssim_blur(padded.reshape(n * rows, w, 3), out.reshape(n * rows, w, 3))
+
+
+class BatchScorer:
+    """The cost maps of many pairs at once: :class:`PairScorer`'s arithmetic, one parallel call
+    per step for all of them instead of five calls per pair (at the analysis scale the calls,
+    not the pixels, were the cost)."""
+
+    def __init__(self, alpha: float, beta: float, uncovered: float) -> None:
+        self.alpha, self.beta, self.uncovered = alpha, beta, uncovered
+        self._single = PairScorer(alpha, beta, uncovered)  # for its ray tables
+        self._pool = ThreadPoolExecutor(1, thread_name_prefix="akfs-blur")
+
+    def close(self) -> None:
+        self._pool.shutdown()
+
+    def maps(
+        self, sources: list[Small], targets: list[Small], pairs: list[tuple[int, int]]
+    ) -> Array:
+        """Cost maps ``(len(pairs), h * w)`` of explaining ``targets[j]`` from ``sources[i]`` for
+        each ``(i, j)`` in ``pairs``."""
+        first = targets[0]
+        c, h, w = first.camera, *first.gray.shape
+        if any(f.camera != c for f in (*sources, *targets)):  # one camera, else pair by pair
+            out = np.empty((len(pairs), h * w), np.float32)
+            for p, (i, j) in enumerate(pairs):
+                self._single.score(sources[i], targets[j], out[p].reshape(h, w))
+            return out
+        n = len(pairs)
+        si = np.array([i for i, _ in pairs], np.int64)
+        di = np.array([j for _, j in pairs], np.int64)
+        Ts = np.stack([relative_transform(sources[i].pose, targets[j].pose) for i, j in pairs])
+        sg = np.stack([f.gray for f in sources])
+        sd = np.stack([f.depth for f in sources])
+        tg = np.stack([f.gray for f in targets])
+        xr, yr = self._single._ray_tables(c)
+        warped = np.empty((n, h, w), np.float32)
+        zbuf = np.empty((n, h, w), np.float64)
+        mask = np.empty((n, h, w), np.bool_)
+        padded = np.empty((n, h + 2 * SSIM_RADIUS, w, 3), np.float32)
+        _warp_fill_many(
+            sg, sd, si, xr, yr, Ts, c.fx, c.fy, c.cx, c.cy, tg, di, warped, zbuf, mask, padded
+        )
+        blurred = np.empty_like(padded)
+        half = n // 2  # two blurs on two threads (OpenCV does not split a small one itself)
+        halves = [(padded[:half], blurred[:half]), (padded[half:], blurred[half:])]
+        job = self._pool.submit(_blur_rows, *halves[0]) if half else None
+        _blur_rows(*halves[1])
+        if job is not None:
+            job.result()
+        out = np.empty((n, h, w), np.float32)
+        _cost_maps(
+            tg,
+            np.stack([f.mu for f in targets]),
+            np.stack([f.sq for f in targets]),
+            di,
+            warped,
+            mask,
+            blurred,
+            self.alpha,
+            self.beta,
+            self.uncovered,
+            out,
+            np.empty((n, h, w), np.float32),
+        )
+        return out.reshape(n, h * w)
+
+
 # --- pass 1: the band costs ---------------------------------------------------------------------
 
 
@@ -299,7 +454,7 @@ def _seen(x: float, uncovered: float) -> float:
     return x if x >= 0.0 else uncovered
 
 
-@njit(cache=True, nogil=True)
+@njit(cache=True, nogil=True, parallel=True)
 def _accumulate(
     i: int,
     before: Array,
@@ -317,9 +472,11 @@ def _accumulate(
     ``seg[a, s]`` gains, for ``a = i - g`` and ``s = g + h <= gap``, the mean over the pixels of
     the nearer frame's cost where both see a pixel (the earlier on a tie), of the one that sees it
     elsewhere, and ``uncovered`` where neither does; ``tail[a, g]`` and ``head[b]`` the one-sided
-    means (the ends of the log)."""
+    means (the ends of the log). Each ``g`` writes its own row ``a``: the loop over it is
+    parallel, every sum taken in the same order as serially."""
     p = before.shape[1]
-    for g in range(1, nb + 1):
+    for t in prange(nb):  # g = 1, nb, 2, nb - 1, ...: both halves of the range get as much work
+        g = t // 2 + 1 if t % 2 == 0 else nb - t // 2
         a = i - g
         b_map = before[g - 1]
         total = 0.0
@@ -367,8 +524,7 @@ class CostTable:
     ) -> None:
         self.gap = gap
         self.uncovered = uncovered
-        scorer = PairScorer(alpha, beta, uncovered)
-        helper = PairScorer(alpha, beta, uncovered)  # the kernels release the GIL: 2 threads
+        scorer = BatchScorer(alpha, beta, uncovered)
         recent: deque[Small] = deque(maxlen=gap)
         pending: deque[_Pending] = deque()
         seg = np.zeros((64, gap + 1))
@@ -378,11 +534,7 @@ class CostTable:
         self.indices: list[int] = []  # the frames' own indices, in stream order
         sharp: list[float] = []  # variance of the Laplacian at <= 320 px wide, if asked for
 
-        def explain(cur: Small, keys: list[Small], before: Array) -> None:
-            for g, key in enumerate(keys, start=1):  # key = frame n - g
-                helper.score(key, cur, before[g - 1].reshape(cur.gray.shape))
-
-        with ThreadPoolExecutor(1, thread_name_prefix="akfs-costs") as pool:
+        try:
             for frame in frames:
                 self.indices.append(frame.index)
                 if sharpness:
@@ -394,12 +546,18 @@ class CostTable:
                 shape = (gap, cur.gray.size)
                 before = np.empty(shape, np.float32)
                 after = np.empty(shape, np.float32)
-                job = pool.submit(explain, cur, list(reversed(recent)), before)
-                for j, _, _, a_maps, na in pending:  # cur explains the earlier frame j
-                    earlier = recent[len(recent) - (n - j)]
-                    scorer.score(cur, earlier, a_maps[na[0]].reshape(cur.gray.shape))
-                    na[0] += 1
-                job.result()
+                # one batch: the keys n - g (g = 1 .. K) explaining cur, and cur explaining each
+                # earlier frame j still pending
+                keys = list(reversed(recent))
+                earlier = [recent[len(recent) - (n - j)] for j, *_ in pending]
+                pairs = [(g, 0) for g in range(len(keys))]
+                pairs += [(len(keys), 1 + i) for i in range(len(earlier))]
+                if pairs:
+                    maps = scorer.maps([*keys, cur], [cur, *earlier], pairs)
+                    before[: len(keys)] = maps[: len(keys)]
+                    for (_, _, _, a_maps, na), row in zip(pending, maps[len(keys) :], strict=True):
+                        a_maps[na[0]] = row
+                        na[0] += 1
                 pending.append((n, before, len(recent), after, [0]))
                 recent.append(cur)
                 while pending and pending[0][4][0] == gap:
@@ -407,6 +565,8 @@ class CostTable:
                 n += 1
                 if on_frame is not None:
                     on_frame()
+        finally:
+            scorer.close()
         while pending:
             self._finish(pending.popleft(), seg, tail, head)
         self.frames = n
