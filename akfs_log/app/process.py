@@ -531,12 +531,25 @@ def _copy_chunks(
     """The copy pass when :func:`_copyable`: every input chunk and its message indexes are written
     unchanged, each followed by a chunk of the annotations of the frames it holds (colour log
     time up to the chunk's end). A message outside any chunk joins the next annotation chunk."""
+    from collections import deque
+    from concurrent.futures import Future, ThreadPoolExecutor
+
     from mcap.records import Attachment, Chunk, DataEnd, Message, MessageIndex, Metadata
     from mcap.stream_reader import StreamReader
 
     from ..sinks.mcap_copy import ChunkCopyWriter
 
-    with open(mcap_path, "rb") as f_in, open(out, "wb") as f_out:
+    checks: deque[Future[None]] = deque()  # CRC checks run beside the copy (zstd, crc32: no GIL)
+
+    def check(wait: int) -> None:
+        while len(checks) > wait:
+            checks.popleft().result()
+
+    with (
+        open(mcap_path, "rb") as f_in,
+        open(out, "wb") as f_out,
+        ThreadPoolExecutor(1, thread_name_prefix="akfs-crc") as crc,
+    ):
         writer = ChunkCopyWriter(f_out, _MCAP_COMPRESSION[compression])
         profile = make_reader(f_in).get_header().profile
         writer.start(
@@ -565,7 +578,8 @@ def _copy_chunks(
                 continue
             copy_pending()
             if isinstance(record, Chunk):
-                _validate(mcap_path, record, next(offsets, None))
+                checks.append(crc.submit(_validate, mcap_path, record, next(offsets, None)))
+                check(wait=2)  # a damaged chunk still fails the run, a chunk or two later
                 chunk = record
             elif isinstance(record, Message):
                 writer.add_message(
@@ -586,6 +600,7 @@ def _copy_chunks(
                 break
             # Header, schemas and channels were written by start(); indexes are rebuilt.
         copy_pending()
+        check(wait=0)
         annotator.until(None)
         writer.add_metadata(ann.METADATA_NAME, metadata)
         writer.finish()
