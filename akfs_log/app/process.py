@@ -4,6 +4,9 @@ Two passes, so memory stays bounded however long the log is:
 
 1. Selection: the frame stream goes through the selector; each decision (a few numbers), the
    frame's input message log times and its mask PNG (spooled to a temporary file) are kept.
+   An offline strategy (the default) has read the stream once already, in its analysis pass;
+   for an MCAP or bag without a recording, that pass kept the frames at the analysis scale
+   (:mod:`.replay`) and they are what is selected from here: the log is decoded once.
    A TUM folder is written as the ``convert`` channels into a temporary MCAP meanwhile,
    compressed as the output will be, so that pass 2 can copy its chunks as they are; a ROS 1 bag
    or a rosbag2 is first copied whole, every message's bytes as they are, into a temporary
