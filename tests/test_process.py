@@ -418,3 +418,19 @@ def test_the_default_strategy_decodes_an_mcap_once(request, tmp_path, monkeypatc
     assert run("process", inp, twice, "--quiet", "--keyframes", "6").exit_code == 0
     assert len(calls) == 2 * n
     assert once.read_bytes() == twice.read_bytes()
+
+
+def test_an_uncompressed_input_stays_uncompressed_by_default(tmp_path, ros2_mcap):
+    """rosbags writes uncompressed chunks, as ``ros2 bag record`` does: `--compression input`
+    (the default) copies them as they are in process, and keeps them uncompressed in convert."""
+    assert {c.compression for c in chunks(ros2_mcap)} == {""}
+    out, converted = tmp_path / "out.mcap", tmp_path / "convert.mcap"
+    assert run("process", ros2_mcap, out, "--quiet").exit_code == 0
+    assert {c.compression for c in chunks(out)} == {""}
+    kept = {c.data for c in chunks(out)}
+    assert all(c.data in kept for c in chunks(ros2_mcap))
+    assert run("convert", ros2_mcap, converted, "--quiet").exit_code == 0
+    assert {c.compression for c in chunks(converted)} == {""}
+    zstd = tmp_path / "zstd.mcap"
+    assert run("process", ros2_mcap, zstd, "--quiet", "--compression", "zstd").exit_code == 0
+    assert {c.compression for c in chunks(zstd)} == {"zstd"}

@@ -43,11 +43,24 @@ def convert(
     stream = open_source(input_path, source or SourceOptions())
     start = time.perf_counter()
     progress.begin(f"convert: {Path(input_path).name}", stream.length())
+    compression = output.compression
+    if compression == KEEP:  # an MCAP's own chunk compression; zstd for anything else
+        compression = "zstd"
+        if detect_format(Path(input_path)) == "mcap":
+            from mcap.reader import make_reader
+
+            from ..sinks.mcap_frames import compression_of
+
+            try:
+                with open(input_path, "rb") as f:
+                    compression = compression_of(make_reader(f).get_summary())
+            except Exception:  # no readable summary (a damaged input, with allow_truncated)
+                compression = "zstd"
     with atomic_file(out) as tmp:
         n = write_frames(
             stream,
             tmp,
-            "zstd" if output.compression == KEEP else output.compression,
+            compression,
             output.chunk_size,
             progress,
             metadata={"input": str(input_path), "format": stream.format_name},

@@ -57,9 +57,11 @@ from ..sinks.mcap_frames import (
     CAMERA_FRAME,
     COMPRESSION,
     DEPTH_TOPIC,
+    MCAP_COMPRESSION,
     RGB_TOPIC,
     WORLD_FRAME,
     FrameMcapWriter,
+    compression_of,
 )
 from .select import build_selector, prefetch, recorder_for
 from .specs import KEEP, OutputOptions, RecordingOptions
@@ -466,17 +468,6 @@ class _Salvaged:
         return iter(self._attachments)
 
 
-_MCAP_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}
-
-
-def _input_compression(summary) -> str:
-    """What ``compression = input`` writes new chunks with: the input's most common chunk
-    compression (zstd when it has no chunks)."""
-    names = {mcap: ours for ours, mcap in _MCAP_COMPRESSION.items()}
-    counts = Counter(i.compression for i in summary.chunk_indexes) if summary else Counter()
-    return names.get(counts.most_common(1)[0][0], "zstd") if counts else "zstd"
-
-
 def _copyable(summary, compression: str, keyframes_only: bool) -> bool:
     """Whether the copy can take the input's chunks unchanged: nothing is dropped from them, they
     are already compressed as asked (``input``: as they are), indexed, and the summary lists
@@ -485,7 +476,7 @@ def _copyable(summary, compression: str, keyframes_only: bool) -> bool:
         return False
     if any(c.topic.startswith(ann.TOPIC_PREFIX) for c in summary.channels.values()):
         return False  # an earlier run's annotations are inside the chunks: they must go
-    wanted = None if compression == KEEP else _MCAP_COMPRESSION[compression]
+    wanted = None if compression == KEEP else MCAP_COMPRESSION[compression]
     return all(
         (wanted is None or i.compression == wanted)
         and (i.message_index_offsets or i.uncompressed_size == 0)
@@ -553,7 +544,7 @@ def _copy_chunks(
         open(out, "wb") as f_out,
         ThreadPoolExecutor(1, thread_name_prefix="akfs-crc") as crc,
     ):
-        writer = ChunkCopyWriter(f_out, _MCAP_COMPRESSION[compression])
+        writer = ChunkCopyWriter(f_out, MCAP_COMPRESSION[compression])
         profile = make_reader(f_in).get_header().profile
         writer.start(
             profile,
@@ -657,7 +648,7 @@ def _copy_annotated(
         summary = None if salvage else make_reader(stream).get_summary()
     compression = output.compression
     if compression == KEEP:
-        compression = _input_compression(summary)  # of the chunks this writes
+        compression = compression_of(summary)  # of the chunks this writes
     with reading(mcap_path):
         if _copyable(summary, output.compression, keyframes_only):
             _copy_chunks(mcap_path, out, summary, records, spool, metadata, *frames, compression)

@@ -12,9 +12,10 @@ Channels (frame ids: ``world`` and ``camera_optical_frame``):
 
 from __future__ import annotations
 
+from collections import Counter
 from collections.abc import Iterable
 from pathlib import Path
-from typing import IO
+from typing import IO, Any
 
 import cv2
 import numpy as np
@@ -41,6 +42,17 @@ COMPRESSION = {
     "lz4": CompressionType.LZ4,
     "none": CompressionType.NONE,
 }
+
+
+MCAP_COMPRESSION = {"zstd": "zstd", "lz4": "lz4", "none": ""}  # ours -> the chunk records' names
+
+
+def compression_of(summary: Any) -> str:
+    """The most common chunk compression of an MCAP's summary, in our names (zstd without
+    chunks): what ``compression = input`` writes new chunks with."""
+    names = {mcap: ours for ours, mcap in MCAP_COMPRESSION.items()}
+    counts = Counter(i.compression for i in summary.chunk_indexes) if summary else Counter()
+    return names.get(counts.most_common(1)[0][0], "zstd") if counts else "zstd"
 
 
 def timestamp(ns: int) -> Timestamp:
