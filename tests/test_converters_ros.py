@@ -66,6 +66,10 @@ def test_rosbags_written_logs_give_back_the_frames(tmp_path, frames, kind, kw, d
     assert info["roles"]["depth"] == "/camera/aligned_depth_to_color/image_raw"
     assert info["pose_source"] == "TF map -> base_link -> camera_link -> camera_color_optical_frame"
     assert_same_frames(list(source), frames, depth_tol)
+    described = json.loads(CliRunner().invoke(main, ["inspect", str(path), "--json"]).output)
+    counts = {t["topic"]: t["count"] for t in described["topics"]}
+    assert counts["/tf_static"] == 1 and counts["/tf"] == len(frames)
+    assert described["process"] == "ready" and described["frames"] == len(frames)
     if kind == "ros2-mcap":  # the same bag's .mcap file read directly by the MCAP converter
         mcap_file = next(path.glob("*.mcap"))
         assert_same_frames(list(open_source(mcap_file)), frames, depth_tol)

@@ -7,7 +7,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from ..converters import FORMATS, SourceOptions, detect_format, log_topics, open_source
+from ..converters import SourceOptions, detect_format, log_topics, open_source
 from ..errors import RoleError
 from ..progress import NO_PROGRESS, Progress
 from ..sinks.atomic import atomic_file, check_paths
@@ -26,7 +26,7 @@ class Written:
 
     @property
     def skipped_text(self) -> str:
-        return ", ".join(f"{k}: {v}" for k, v in self.skipped.items()) or "none"
+        return value_text(self.skipped)
 
 
 def convert(
@@ -74,26 +74,23 @@ def inspect_log(input_path: Path, source: SourceOptions | None = None) -> dict[s
     skip. A ROS or MCAP log that ``process`` cannot read (no images, say) is described all the
     same, with ``process`` saying what is missing; a damaged one is an error."""
     path, source = Path(input_path), source or SourceOptions()
-    fmt = FORMATS[detect_format(path)]
-    source.check(fmt.options, fmt.description)
-    info: dict[str, Any] = {"format": fmt.name, "path": str(path), "size_bytes": path_size(path)}
-    topics = log_topics(path, source)
-    if topics is not None:
-        starts = [t.start_ns for t in topics if t.start_ns is not None]
-        ends = [t.end_ns for t in topics if t.end_ns is not None]
-        if starts and ends:
-            info["start_ns"], info["end_ns"] = min(starts), max(ends)
-        info["topics"] = [
-            {"topic": t.topic, "type": t.schema, "count": t.count, "rate_hz": t.rate}
-            for t in topics
-        ]
+    info: dict[str, Any] = {
+        "format": detect_format(path),
+        "path": str(path),
+        "size_bytes": path_size(path),
+    }
     try:
         stream = open_source(path, source)
-    except RoleError as exc:
+    except RoleError as exc:  # readable, but not for process: its topics are read on their own
+        topics = log_topics(path, source)
         if topics is None:
             raise
+        info.update(_topics_info(topics))
         info["process"] = f"cannot run: {exc}"
         return info
+    reader = getattr(stream, "reader", None)  # a ROS or MCAP log's (a folder has none)
+    if reader is not None:
+        info.update(_topics_info(reader.topics()))
     described = stream.describe()
     described.pop("topics", None)
     described.pop("time_range_ns", None)
@@ -101,6 +98,19 @@ def inspect_log(input_path: Path, source: SourceOptions | None = None) -> dict[s
     frames, skipped = stream.preview()
     info["frames"], info["skipped"] = frames, dict(skipped)
     info["process"] = "ready" if frames else "no frame to select from"
+    return info
+
+
+def _topics_info(topics: list) -> dict[str, Any]:
+    """The time span and the topics (``TopicInfo``) as ``inspect`` reports them."""
+    info: dict[str, Any] = {}
+    starts = [t.start_ns for t in topics if t.start_ns is not None]
+    ends = [t.end_ns for t in topics if t.end_ns is not None]
+    if starts and ends:
+        info["start_ns"], info["end_ns"] = min(starts), max(ends)
+    info["topics"] = [
+        {"topic": t.topic, "type": t.schema, "count": t.count, "rate_hz": t.rate} for t in topics
+    ]
     return info
 
 
