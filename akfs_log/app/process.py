@@ -65,7 +65,7 @@ from ..sinks.mcap_frames import (
 )
 from .select import build_selector, prefetch, recorder_for
 from .specs import KEEP, OutputOptions, RecordingOptions
-from .text import path_size, size_text
+from .text import path_size, size_text, value_text
 
 NO_INDEX = -1
 
@@ -117,12 +117,11 @@ class ProcessSummary:
 
     def describe(self) -> list[tuple[str, str]]:
         """The summary in words, one (name, value) pair per line."""
-        skipped = ", ".join(f"{k}: {v}" for k, v in self.skipped.items()) or "none"
-        reasons = ", ".join(f"{k}: {v}" for k, v in self.keyframes_by_reason.items())
+        skipped, reasons = value_text(self.skipped), self.keyframes_by_reason
         sizes = f"input {size_text(self.input_bytes)} -> output {size_text(self.output_bytes)}"
         return [
             ("output", self.output), ("frames", str(self.frames)),
-            ("keyframes", f"{self.keyframes}" + (f" ({reasons})" if reasons else "")),
+            ("keyframes", f"{self.keyframes}" + (f" ({value_text(reasons)})" if reasons else "")),
             ("KFCR", f"{self.kfcr:.1f} %"),
             ("skipped", skipped),
             ("wall time", f"{self.wall_seconds:.2f} s ({self.frames_per_second:.1f} frames/s)"),
@@ -618,12 +617,12 @@ def _write_annotations(
     spool,
     metadata: dict[str, str],
     frames: tuple[str, str],
-    output: OutputOptions,
+    compression: str,
+    chunk_size: int,
 ) -> None:
     """``annotations_only``: the annotations and the metadata, at the input frames' log times."""
     with open(out, "wb") as stream:
-        compression = COMPRESSION["zstd" if output.compression == KEEP else output.compression]
-        writer = Writer(stream, chunk_size=output.chunk_size, compression=compression)
+        writer = Writer(stream, chunk_size=chunk_size, compression=COMPRESSION[compression])
         writer.start(profile=profile, library=f"akfs-log {__version__}")
         _Annotator(writer, profile, records, spool, *frames).until(None)
         writer.add_metadata(ann.METADATA_NAME, metadata)
@@ -757,7 +756,9 @@ def annotate(
                 metadata["annotations_only"] = "true"
                 profile = _profile(source, input_path)
                 ids = (camera_frame, world_frame)
-                _write_annotations(tmp_out, profile, records, spool, metadata, ids, output)
+                _write_annotations(
+                    tmp_out, profile, records, spool, metadata, ids, compression, chunk_size
+                )
             else:
                 assert mcap_path is not None
                 _copy_annotated(
