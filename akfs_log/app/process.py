@@ -862,7 +862,8 @@ def _analysis_spool(spec: StrategySpec, source: FrameSource, recording: bool):
 
     if recording or not registered(spec.name).offline or not isinstance(source, RosLikeSource):
         return nullcontext()
-    return AnalysisSpool(int(spec.resolved()["width"]))
+    params = spec.resolved()
+    return AnalysisSpool(int(params["width"]), full=float(params.get("blur", 0)) > 0)
 
 
 def _write_summary(path: Path | None, summary: ProcessSummary) -> None:

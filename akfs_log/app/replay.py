@@ -5,7 +5,9 @@ back instead of decoding the log a second time.
 A 640x480 frame is ~1 MB decoded and ~21 KB at the default 64-px analysis width; pass 2 gets
 ``analysis_frame(frame)``, on which the offline selector computes exactly what it computes on
 the full frame (``akfs_log.selection.offline.analysis_frame``). The file is on disk, not in
-memory: memory stays flat however long the log is.
+memory: memory stays flat however long the log is. Pass 1 gets the reduced frames too (they are
+made in the reading thread, once), unless the analysis needs full frames (``full``: the
+sharpness of ``blur``).
 """
 
 from __future__ import annotations
@@ -26,8 +28,9 @@ class AnalysisSpool:
     """``capture(source)`` for pass 1 (once), ``replay()`` for pass 2; a context manager (the
     temporary file goes at its end)."""
 
-    def __init__(self, width: int) -> None:
+    def __init__(self, width: int, full: bool = False) -> None:
         self.width = width
+        self.full = full  # pass 1 gets the full frames
         self.captured = 0  # frames in the file, once a capture has run to its end
         self._file: IO[bytes] = io.BytesIO()  # replaced by the temporary file on entry
         self._stack = contextlib.ExitStack()
@@ -50,8 +53,9 @@ class AnalysisSpool:
 
 
 class _Capture:
-    """The source's frames as they are, each also written reduced to the spool; it has the
-    source's ``length()`` so that the analysis can size its band before it starts."""
+    """The source's frames, each written reduced to the spool and given reduced (or as they are,
+    with ``full``); it has the source's ``length()`` so that the analysis can size its band
+    before it starts."""
 
     def __init__(self, spool: AnalysisSpool, source: FrameSource) -> None:
         self._spool, self._source = spool, source
@@ -65,7 +69,8 @@ class _Capture:
         spool._file.truncate()
         n = 0
         for frame in self._source:
-            pickle.dump(analysis_frame(frame, spool.width), spool._file, pickle.HIGHEST_PROTOCOL)
+            reduced = analysis_frame(frame, spool.width)
+            pickle.dump(reduced, spool._file, pickle.HIGHEST_PROTOCOL)
             n += 1
-            yield frame
+            yield frame if spool.full else reduced
         spool.captured = n
