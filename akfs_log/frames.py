@@ -11,6 +11,7 @@ Conventions (the spine of the project, see docs/ARCHITECTURE.md):
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -131,6 +132,60 @@ def unit_quaternions(quaternions: Any) -> np.ndarray:
         raise ValueError(f"{where}quaternion norm {norms[i]:.4f} is far from 1")
     unit: np.ndarray = q / (norms[:, None] if q.ndim == 2 else norms[0])
     return unit
+
+
+def quaternion_matrix(q: Any) -> np.ndarray:
+    """The 3x3 rotation matrix of a unit quaternion ``(x, y, z, w)``."""
+    x, y, z, w = (float(v) for v in q)
+    return np.array(
+        [
+            [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
+            [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
+            [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
+        ]
+    )
+
+
+def matrix_quaternion(rotation: Any) -> np.ndarray:
+    """The unit quaternion ``(x, y, z, w)`` of a 3x3 rotation matrix (Shepperd's method: the
+    largest of ``w``, ``x``, ``y``, ``z`` is found first, so no division is by a small number)."""
+    r = np.asarray(rotation, dtype=np.float64)
+    trace = r[0, 0] + r[1, 1] + r[2, 2]
+    i = int(np.argmax(np.diag(r)))
+    q = np.empty(4)
+    if trace >= r[i, i]:
+        q[:] = r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1], 1 + trace
+    else:
+        j, k = (i + 1) % 3, (i + 2) % 3
+        q[i] = 1 - trace + 2 * r[i, i]
+        q[j] = r[j, i] + r[i, j]
+        q[k] = r[k, i] + r[i, k]
+        q[3] = r[k, j] - r[j, k]
+    unit: np.ndarray = q / np.linalg.norm(q)
+    return unit
+
+
+def slerp(q0: Any, q1: Any, a: float) -> np.ndarray:
+    """The unit quaternion a fraction ``a`` of the way from ``q0`` to ``q1`` (both unit, ``(x, y,
+    z, w)``) along the shorter arc, at constant angular speed."""
+    p, q = np.asarray(q0, dtype=np.float64), np.asarray(q1, dtype=np.float64)
+    cos = float(p @ q)
+    if cos < 0:  # q and -q are the same rotation: take the shorter way round
+        q, cos = -q, -cos
+    angle = math.acos(min(cos, 1.0))
+    if angle < 1e-9:
+        out = p + a * (q - p)
+    else:
+        s = math.sin(angle)
+        out = (math.sin((1 - a) * angle) / s) * p + (math.sin(a * angle) / s) * q
+    unit: np.ndarray = out / np.linalg.norm(out)
+    return unit
+
+
+def rotation_angle(rotation: Any) -> float:
+    """The angle (radians, 0..pi) of a 3x3 rotation matrix."""
+    x, y, z, w = matrix_quaternion(rotation)
+    return 2.0 * math.atan2(math.sqrt(x * x + y * y + z * z), abs(w))
 
 
 def _check_pose(value: Any) -> np.ndarray:

@@ -13,10 +13,9 @@ import bisect
 from dataclasses import dataclass, field
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from akfs_log.errors import InputError
-from akfs_log.frames import unit_quaternions
+from akfs_log.frames import quaternion_matrix, slerp, unit_quaternions
 
 
 def matrix(translation, quaternion_xyzw) -> np.ndarray:
@@ -25,7 +24,7 @@ def matrix(translation, quaternion_xyzw) -> np.ndarray:
     if not (np.all(np.isfinite(quaternion_xyzw)) and np.all(np.isfinite(t))):
         raise ValueError("NaN or infinite transform")
     out = np.eye(4)
-    out[:3, :3] = Rotation.from_quat(unit_quaternions(quaternion_xyzw)).as_matrix()
+    out[:3, :3] = quaternion_matrix(unit_quaternions(quaternion_xyzw))
     out[:3, 3] = t
     return out
 
@@ -71,9 +70,9 @@ class _Edge:
         if t1 - t0 > max_gap:
             return None
         a = (stamp - t0) / (t1 - t0)
-        rots = Rotation.from_quat(np.stack([self.quaternions[k - 1], self.quaternions[k]]))
+        q0, q1 = (unit_quaternions(self.quaternions[i]) for i in (k - 1, k))
         out = np.eye(4)
-        out[:3, :3] = Slerp([0.0, 1.0], rots)(a).as_matrix()
+        out[:3, :3] = quaternion_matrix(slerp(q0, q1, a))
         out[:3, 3] = (1 - a) * np.asarray(self.translations[k - 1]) + a * np.asarray(
             self.translations[k]
         )

@@ -9,10 +9,9 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..errors import ConfigError
-from ..frames import Frame
+from ..frames import Frame, rotation_angle
 from .base import Decision, Reason, Selector, SelectorConfig
 from .selector import AdaptiveSelector, Forced
 from .threshold import ThresholdRule, ThresholdState
@@ -122,7 +121,7 @@ class PoseSelector(_Simple):
     def _rule(self, frame: Frame, key: Frame) -> Rule:
         rel = np.linalg.inv(key.pose) @ frame.pose
         moved = float(np.linalg.norm(rel[:3, 3]))
-        angle = math.degrees(Rotation.from_matrix(rel[:3, :3]).magnitude())
+        angle = math.degrees(rotation_angle(rel[:3, :3]))
         selected = moved > self.tau_t * self.scale or angle > self.tau_r * self.scale
         return selected, Reason.MOTION, f"{moved:.2f} m, {angle:.1f} deg", NAN, moved
 

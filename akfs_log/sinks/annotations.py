@@ -23,6 +23,8 @@ from typing import Any
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
+from ..frames import matrix_quaternion
+
 KEYFRAME_TOPIC = "/akfs/keyframe"
 ERROR_TOPIC = "/akfs/error"
 THRESHOLD_TOPIC = "/akfs/threshold"
@@ -113,9 +115,7 @@ class AnnotationChannels:
 
 
 def _position_quaternion(pose: np.ndarray) -> tuple[list[float], list[float]]:
-    from scipy.spatial.transform import Rotation
-
-    q = Rotation.from_matrix(pose[:3, :3]).as_quat()  # x, y, z, w
+    q = matrix_quaternion(pose[:3, :3])  # x, y, z, w
     return [float(v) for v in pose[:3, 3]], [float(v) for v in q]
 
 

@@ -26,11 +26,10 @@ from foxglove_schemas_protobuf.RawImage_pb2 import RawImage
 from google.protobuf.timestamp_pb2 import Timestamp
 from mcap.writer import CompressionType, Writer
 from mcap_protobuf.writer import register_schema
-from scipy.spatial.transform import Rotation
 
 from .. import __version__
 from ..errors import ProcessingError
-from ..frames import Frame
+from ..frames import Frame, matrix_quaternion
 from ..progress import NO_PROGRESS, Progress
 
 WORLD_FRAME = "world"
@@ -97,7 +96,7 @@ def calibration_message(frame: Frame) -> CameraCalibration:
 
 
 def transform_message(frame: Frame) -> FrameTransform:
-    q = Rotation.from_matrix(frame.pose[:3, :3]).as_quat()
+    q = matrix_quaternion(frame.pose[:3, :3])
     t = frame.pose[:3, 3]
     msg = FrameTransform(
         timestamp=timestamp(frame.timestamp_ns),

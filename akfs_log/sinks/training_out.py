@@ -19,9 +19,8 @@ from typing import Protocol
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
-from ..frames import CameraModel, Frame
+from ..frames import CameraModel, Frame, matrix_quaternion
 from .tum_out import write_png
 
 OPENGL_FROM_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
@@ -111,7 +110,7 @@ class ColmapWriter:
         (self.root / "images" / name).write_bytes(data)
         rot = frame.pose[:3, :3].T  # world -> camera
         t = -rot @ frame.pose[:3, 3]
-        x, y, z, w = Rotation.from_matrix(rot).as_quat()
+        x, y, z, w = matrix_quaternion(rot)
         q = np.array([w, x, y, z]) * (1.0 if w >= 0 else -1.0)
         values = " ".join(f"{v:.12g}" for v in (*q, *t))
         self.lines += [f"{self.count} {values} 1 {name}\n", "\n"]
@@ -160,7 +159,7 @@ class CsvWriter:
         self.rows: list[dict] = []
 
     def add(self, frame: Frame, record: dict) -> None:
-        qx, qy, qz, qw = Rotation.from_matrix(frame.pose[:3, :3]).as_quat()
+        qx, qy, qz, qw = matrix_quaternion(frame.pose[:3, :3])
         tx, ty, tz = frame.pose[:3, 3]
         pose = dict(zip(CSV_COLUMNS[5:], (tx, ty, tz, qx, qy, qz, qw), strict=True))
         self.rows.append(

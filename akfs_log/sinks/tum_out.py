@@ -8,10 +8,9 @@ from pathlib import Path
 
 import cv2
 import numpy as np
-from scipy.spatial.transform import Rotation
 
 from ..errors import ProcessingError
-from ..frames import CameraModel
+from ..frames import CameraModel, matrix_quaternion
 
 DEPTH_FACTOR = 5000.0
 
@@ -32,7 +31,7 @@ def pose_line(t: float | str, xyz, quat) -> str:
 
 
 def pose_line_of(t: float | str, pose: np.ndarray) -> str:
-    return pose_line(t, pose[:3, 3], Rotation.from_matrix(pose[:3, :3]).as_quat())
+    return pose_line(t, pose[:3, 3], matrix_quaternion(pose[:3, :3]))
 
 
 def write_png(path: Path, image: np.ndarray) -> None:
