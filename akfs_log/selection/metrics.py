@@ -27,22 +27,39 @@ SSIM_C2 = 0.03**2
 Array = np.ndarray
 
 
+PARALLEL_PIXELS = 1 << 16  # below this, starting a parallel loop costs more than it saves
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _gray_row(rgb: np.ndarray, out: np.ndarray, v: int) -> None:
+    for u in range(rgb.shape[1]):
+        out[v, u] = (
+            np.float32(0.299) * rgb[v, u, 0]
+            + np.float32(0.587) * rgb[v, u, 1]
+            + np.float32(0.114) * rgb[v, u, 2]
+        ) * np.float32(1.0 / 255.0)
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _gray_into(rgb: np.ndarray, out: np.ndarray) -> None:
-    h, w, _ = rgb.shape
-    for v in prange(h):
-        for u in range(w):
-            out[v, u] = (
-                np.float32(0.299) * rgb[v, u, 0]
-                + np.float32(0.587) * rgb[v, u, 1]
-                + np.float32(0.114) * rgb[v, u, 2]
-            ) * np.float32(1.0 / 255.0)
+    for v in prange(rgb.shape[0]):
+        _gray_row(rgb, out, v)
+
+
+@njit(cache=True, nogil=True)
+def _gray_small(rgb: np.ndarray, out: np.ndarray) -> None:
+    for v in range(rgb.shape[0]):
+        _gray_row(rgb, out, v)
 
 
 def to_gray(rgb: np.ndarray) -> np.ndarray:
-    """Grayscale intensity in [0, 1] (float32) of an HxWx3 uint8 RGB image."""
+    """Grayscale intensity in [0, 1] (float32) of an HxWx3 uint8 RGB image (the same values
+    whether the rows run in parallel or not: a small image, such as the default strategy's
+    64-px analysis frames, runs serially; while other threads keep both cores busy, a parallel
+    loop there waited for a descheduled worker)."""
     out = np.empty(rgb.shape[:2], np.float32)
-    _gray_into(np.ascontiguousarray(rgb), out)
+    kernel = _gray_into if out.size >= PARALLEL_PIXELS else _gray_small
+    kernel(np.ascontiguousarray(rgb), out)
     return out
 
 

@@ -42,7 +42,7 @@ from ..jit import njit, prange
 from .base import DebugImages, Decision, OfflineSelector, Reason, SelectorConfig, dissimilarity
 from .metrics import SSIM_C1, SSIM_C2, SSIM_RADIUS, ssim_blur, ssim_of
 from .selector import prepare, resized
-from .warp import MAX_DEPTH, MIN_DEPTH, relative_transform
+from .warp import MAX_DEPTH, MIN_DEPTH, relative_transform, relative_transforms
 
 Array = np.ndarray
 SPREAD = 1.25  # with a budget, the longest gap over the mean gap (EVALUATION.md: 2 and 1.5)
@@ -408,7 +408,9 @@ class BatchScorer:
         n = len(pairs)
         si = np.array([i for i, _ in pairs], np.int64)
         di = np.array([j for _, j in pairs], np.int64)
-        Ts = np.stack([relative_transform(sources[i].pose, targets[j].pose) for i, j in pairs])
+        Ts = relative_transforms(
+            np.stack([sources[i].pose for i in si]), np.stack([targets[j].pose for j in di])
+        )
         sg = np.stack([f.gray for f in sources])
         sd = np.stack([f.depth for f in sources])
         tg = np.stack([f.gray for f in targets])

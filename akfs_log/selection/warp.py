@@ -20,13 +20,22 @@ MAX_DEPTH = 1e4
 Array = np.ndarray
 
 
+def relative_transforms(poses_key: np.ndarray, poses_cur: np.ndarray) -> np.ndarray:
+    """``inv(pose_cur) @ pose_key`` for stacked ``(n, 4, 4)`` poses: keyframe camera coordinates
+    -> current camera coordinates. The inverse of a rigid pose is its transposed rotation and
+    rotated, negated translation (no general matrix inverse)."""
+    rot_t = poses_cur[:, :3, :3].transpose(0, 2, 1)
+    inv = np.zeros_like(poses_cur, dtype=np.float64)
+    inv[:, :3, :3] = rot_t
+    inv[:, :3, 3] = (-rot_t @ poses_cur[:, :3, 3:4])[..., 0]
+    inv[:, 3, 3] = 1.0
+    out: np.ndarray = inv @ poses_key
+    return out
+
+
 def relative_transform(pose_key: np.ndarray, pose_cur: np.ndarray) -> np.ndarray:
-    """``inv(pose_cur) @ pose_key``: keyframe camera coordinates -> current camera coordinates."""
-    rot = pose_cur[:3, :3]
-    inv = np.eye(4)
-    inv[:3, :3] = rot.T
-    inv[:3, 3] = -rot.T @ pose_cur[:3, 3]
-    out: np.ndarray = inv @ pose_key
+    """:func:`relative_transforms` of one pair of 4x4 poses."""
+    out: np.ndarray = relative_transforms(pose_key[None], pose_cur[None])[0]
     return out
 
 
