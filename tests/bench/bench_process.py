@@ -72,7 +72,7 @@ def make_ros2_log(path: Path, frames) -> Path:
 
 
 CHILD = r"""
-import json, sys, time
+import json, os, sys, time
 start = time.perf_counter()
 mode, log, out, threads = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
 if mode == "decode":
@@ -90,8 +90,9 @@ else:
         assert exc.code == 0, exc.code
     frames = json.load(open(out + ".json"))["frames"]
 seconds = time.perf_counter() - start
+cpu = sum(os.times()[:2])  # user + system, every thread of this process
 hwm = next(int(l.split()[1]) for l in open("/proc/self/status") if l.startswith("VmHWM"))
-print(json.dumps({"frames": frames, "seconds": seconds, "peak_rss_mb": hwm / 1024}))
+print(json.dumps({"frames": frames, "seconds": seconds, "cpu": cpu, "peak_rss_mb": hwm / 1024}))
 """
 
 
@@ -109,6 +110,12 @@ def child(mode: str, log: Path, out: Path, threads: int = 2) -> dict:
 
 def rate(r: dict) -> float:
     return r["frames"] / r["seconds"]
+
+
+def cpu_ms(r: dict) -> float:
+    """CPU time (user + system, all threads, start-up included) per frame: on 2 cores, N
+    frames/s leaves at most 2000 / N ms of it per frame."""
+    return r["cpu"] / r["frames"] * 1000
 
 
 ROWS = {  # name: (log, process options)
@@ -171,7 +178,8 @@ def main(frames: int = 1000, long: int = 3000, only: str = "abcd") -> dict:
             decode[name] = (one, two)
             print(
                 f"decode-only {name}: {rate(one):.1f} frames/s on one thread, {rate(two):.1f} on "
-                f"two ({one['seconds']:.1f} / {two['seconds']:.1f} s)",
+                f"two ({one['seconds']:.1f} / {two['seconds']:.1f} s; CPU {cpu_ms(one):.1f} / "
+                f"{cpu_ms(two):.1f} ms per frame)",
                 flush=True,
             )
         for row in only:
@@ -182,7 +190,8 @@ def main(frames: int = 1000, long: int = 3000, only: str = "abcd") -> dict:
             print(
                 f"{LABELS[row]}: {rate(r):.1f} frames/s ({r['seconds']:.1f} s wall, start-up "
                 f"included), {r['seconds'] / one['seconds']:.2f}x decode-only on one thread, "
-                f"{r['seconds'] / two['seconds']:.2f}x on two; peak RSS {r['peak_rss_mb']:.0f} MB",
+                f"{r['seconds'] / two['seconds']:.2f}x on two; CPU {cpu_ms(r):.1f} ms per frame; "
+                f"peak RSS {r['peak_rss_mb']:.0f} MB",
                 flush=True,
             )
         selector_ms(base[:120])
