@@ -27,3 +27,9 @@ def test_offline_selector_cost_and_memory():
     from bench_offline import main
 
     main()
+
+
+def test_analysis_beside_a_reading_thread():
+    from bench_gil import main
+
+    main()
