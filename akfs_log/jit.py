@@ -2,7 +2,8 @@
 
 numba's OpenMP workers busy-wait after each parallel loop by default, which starves the thread
 that runs the SSIM blurs next to them. Passive waiting is faster here (docs/PERFORMANCE.md); a
-value the user set is kept. It must be set before numba's threading layer starts.
+value the user set is kept, here and for the threading layer's priority. Both must be set
+before numba's threading layer starts.
 """
 
 from __future__ import annotations
@@ -14,6 +15,9 @@ from pathlib import Path
 from typing import Any, TypeVar
 
 os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+# OpenMP first (numba tries TBB first): the kernels are measured with it, and a TBB that another
+# package loads (Open3D's, for eval) is older than numba accepts: it only printed a NumbaWarning
+os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp tbb workqueue")
 
 import numba
 

@@ -282,3 +282,26 @@ def test_the_mini_suite_compares_at_exactly_equal_budgets(tmp_path):
     assert "| TSDF F-score at 2 cm | KFCR 90 | " in report
     assert "Where `optimal` (the default) does not beat `uniform`" in report
     assert (out / "rd_tsdf_fscore.png").stat().st_size > 1000
+
+
+def test_open3d_beside_numba_prints_no_threading_warning():
+    """Open3D loads a TBB older than numba's TBB layer accepts; numba tried it first and printed
+    a NumbaWarning in every eval run. OpenMP comes first now (akfs_log.jit)."""
+    _open3d_or_skip()
+    import subprocess
+    import sys
+
+    code = (
+        "import open3d, numpy as np\n"
+        "from akfs_log.selection.metrics import to_gray\n"
+        "to_gray(np.zeros((480, 640, 3), np.uint8))  # a parallel kernel: the layer starts\n"
+        "import numba\n"
+        "print(numba.threading_layer())\n"
+    )
+    env = {k: v for k, v in os.environ.items() if not k.startswith("NUMBA_THREADING")}
+    result = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, env=env, timeout=120
+    )
+    assert result.returncode == 0, result.stderr
+    assert "Warning" not in result.stderr, result.stderr
+    assert result.stdout.split() in (["omp"], ["workqueue"])  # workqueue: no libgomp there
