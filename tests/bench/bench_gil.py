@@ -2,14 +2,14 @@
 
 Run: ``python tests/bench/bench_gil.py [--frames 300]``. Prints figures; asserts nothing.
 
-The analysis (``CostTable``, the band costs of ``optimal``) runs on 64-px frames already in
-memory, three times each: alone, then beside a thread that reads a 640x480 log over and over
-through the converter (which decodes on its two threads), as ``process`` reads ahead while it
-analyses: a PNG-colour MCAP (its decoding mostly releases the GIL, and keeps both cores busy)
-and a raw ROS 2 MCAP (its reading is mostly Python and copies under the GIL, about one core).
-Per frame: wall time and the analysing thread's own CPU time. Where the wall time grows and
-the CPU time does not, the analysis waits: for a core, or (raw ROS 2, with a core to spare)
-for the GIL.
+The analysis (``CostTable``, the band costs of ``optimal`` with the defaults) runs on 64-px
+frames already in memory, three times each: alone, then beside a thread that reads a 640x480
+log over and over through the converter (which decodes on its two threads), as ``process``
+reads ahead while it analyses: a PNG-colour MCAP (its decoding mostly releases the GIL, and
+keeps both cores busy) and a raw ROS 2 MCAP (its reading is mostly Python and copies under the
+GIL, about one core). Per frame: wall time and the analysing thread's own CPU time. Where the
+wall time grows and the CPU time does not, the analysis waits: for a core, or (raw ROS 2, with
+a core to spare) for the GIL.
 """
 
 from __future__ import annotations
@@ -23,12 +23,22 @@ from pathlib import Path
 from bench_process import make_png_log, make_ros2_log, rendered, repeated
 
 
-def analyse(frames, label: str) -> None:
+def table(frames):
+    """The band costs as ``process`` computes them with the defaults (no budget: the band is
+    ``max_gap_frames`` wide, 2 x 30 pairs per frame)."""
+    from akfs_log import SelectorConfig, StrategySpec
     from akfs_log.selection.offline import CostTable
 
+    p, c = StrategySpec().resolved(), SelectorConfig()
+    return CostTable(
+        frames, int(p["max_gap_frames"]), int(p["width"]), c.alpha, c.beta, p["uncovered"]
+    )
+
+
+def analyse(frames, label: str) -> None:
     for _ in range(3):
         cpu, wall = time.thread_time(), time.perf_counter()
-        CostTable(frames, 13, 64, 0.85, 0.15, 0.25)
+        table(frames)
         wall, cpu = time.perf_counter() - wall, time.thread_time() - cpu
         n = len(frames)
         print(
@@ -61,11 +71,11 @@ def beside(log: Path, frames, label: str) -> None:
 
 def main(frames: int = 300) -> None:
     import akfs_log.app  # noqa: F401  (the commands' thread settings)
-    from akfs_log.selection.offline import CostTable, analysis_frame
+    from akfs_log.selection.offline import analysis_frame
 
     base = rendered(frames)
     small = [analysis_frame(f, 64) for f in base]
-    CostTable(small[:20], 13, 64, 0.85, 0.15, 0.25)  # kernels compiled or loaded
+    table(small[:40])  # kernels compiled or loaded
     with tempfile.TemporaryDirectory() as tmp:
         png = Path(tmp) / "png.mcap"
         make_png_log(png, repeated(base, frames))
