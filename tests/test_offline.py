@@ -157,3 +157,20 @@ def test_sharpness_is_measured_only_for_a_blur_cost(frames):
     assert len(result.keyframes) == 5
     with pytest.raises(ProcessingError, match="sharpness"):
         plan(plain.table, 5, 1.0, blur=0.5)
+
+
+def test_band_costs_match_oracle_when_the_camera_model_changes(frames):
+    """A log whose camera info changes part-way (here fx, fy 3 % larger from frame 6 on): pass 1
+    scores such windows pair by pair, and still matches the oracle."""
+    import dataclasses
+
+    c = frames[0].camera
+    zoomed = dataclasses.replace(c, fx=c.fx * 1.03, fy=c.fy * 1.03)
+    changed = [f if i < 6 else dataclasses.replace(f, camera=zoomed) for i, f in enumerate(frames)]
+    gap = 4
+    table = CostTable(changed, gap, 64, 0.7, 0.3, 0.25)
+    seg, head, tail = oracle.band_costs(changed, gap, 0.25)
+    np.testing.assert_allclose(table.seg, seg, atol=1e-4)
+    np.testing.assert_allclose(table.head, head, atol=1e-4)
+    np.testing.assert_allclose(table.tail(), tail, atol=1e-4)
+    assert not np.allclose(seg, CostTable(frames, gap, 64, 0.7, 0.3, 0.25).seg, atol=1e-4)

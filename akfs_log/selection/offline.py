@@ -380,6 +380,33 @@ def _blur_rows(padded: Array, out: Array) -> None:
     ssim_blur(padded.reshape(n * rows, w, 3), out.reshape(n * rows, w, 3))
 
 
+class _Window:
+    """The last ``size`` analysis frames, stacked: frame ``n`` in slot ``n % size``. A frame's
+    batch indexes the slots instead of stacking copies of its ~60 frames every frame."""
+
+    def __init__(self, size: int) -> None:
+        self.size = size
+        self.frames: list[Small | None] = [None] * size
+        self.camera: CameraModel | None = None
+        self.mixed = False  # frames of more than one camera model: scored pair by pair
+
+    def put(self, n: int, f: Small) -> int:
+        """Keeps ``f`` as frame ``n``; returns its slot."""
+        k = n % self.size
+        if self.camera is None:
+            self.camera = f.camera
+            stack = (self.size, *f.gray.shape)
+            self.gray, self.depth = np.zeros(stack, np.float32), np.zeros(stack, np.float32)
+            self.mu, self.sq = np.zeros(stack, np.float32), np.zeros(stack, np.float32)
+            self.pose = np.tile(np.eye(4), (self.size, 1, 1))
+        self.mixed = self.mixed or f.camera != self.camera
+        self.frames[k] = f
+        if not self.mixed:
+            self.gray[k], self.depth[k], self.mu[k], self.sq[k] = f.gray, f.depth, f.mu, f.sq
+            self.pose[k] = f.pose
+        return k
+
+
 class BatchScorer:
     """The cost maps of many pairs at once: :class:`PairScorer`'s arithmetic, one parallel call
     per step for all of them instead of five calls per pair (at the analysis scale the calls,
@@ -393,34 +420,31 @@ class BatchScorer:
     def close(self) -> None:
         self._pool.shutdown()
 
-    def maps(
-        self, sources: list[Small], targets: list[Small], pairs: list[tuple[int, int]]
-    ) -> Array:
-        """Cost maps ``(len(pairs), h * w)`` of explaining ``targets[j]`` from ``sources[i]`` for
-        each ``(i, j)`` in ``pairs``."""
-        first = targets[0]
-        c, h, w = first.camera, *first.gray.shape
-        if any(f.camera != c for f in (*sources, *targets)):  # one camera, else pair by pair
+    def maps(self, window: _Window, pairs: list[tuple[int, int]]) -> Array:
+        """Cost maps ``(len(pairs), h * w)`` of explaining the frame in slot ``j`` of ``window``
+        from the one in slot ``i``, for each ``(i, j)`` in ``pairs``."""
+        c = window.camera
+        assert c is not None, "an empty window"
+        h, w = window.gray.shape[1:]
+        if window.mixed:  # more than one camera model: pair by pair
             out = np.empty((len(pairs), h * w), np.float32)
             for p, (i, j) in enumerate(pairs):
-                self._single.score(sources[i], targets[j], out[p].reshape(h, w))
+                key, cur = window.frames[i], window.frames[j]
+                assert key is not None and cur is not None
+                self._single.score(key, cur, out[p].reshape(cur.gray.shape))
             return out
         n = len(pairs)
         si = np.array([i for i, _ in pairs], np.int64)
         di = np.array([j for _, j in pairs], np.int64)
-        Ts = relative_transforms(
-            np.stack([sources[i].pose for i in si]), np.stack([targets[j].pose for j in di])
-        )
-        sg = np.stack([f.gray for f in sources])
-        sd = np.stack([f.depth for f in sources])
-        tg = np.stack([f.gray for f in targets])
+        Ts = relative_transforms(window.pose[si], window.pose[di])
+        g, d = window.gray, window.depth
         xr, yr = self._single._ray_tables(c)
         warped = np.empty((n, h, w), np.float32)
         zbuf = np.empty((n, h, w), np.float64)
         mask = np.empty((n, h, w), np.bool_)
         padded = np.empty((n, h + 2 * SSIM_RADIUS, w, 3), np.float32)
         _warp_fill_many(
-            sg, sd, si, xr, yr, Ts, c.fx, c.fy, c.cx, c.cy, tg, di, warped, zbuf, mask, padded
+            g, d, si, xr, yr, Ts, c.fx, c.fy, c.cx, c.cy, g, di, warped, zbuf, mask, padded
         )
         blurred = np.empty_like(padded)
         half = n // 2  # two blurs on two threads (OpenCV does not split a small one itself)
@@ -431,9 +455,9 @@ class BatchScorer:
             job.result()
         out = np.empty((n, h, w), np.float32)
         _cost_maps(
-            tg,
-            np.stack([f.mu for f in targets]),
-            np.stack([f.sq for f in targets]),
+            g,
+            window.mu,
+            window.sq,
             di,
             warped,
             mask,
@@ -527,7 +551,7 @@ class CostTable:
         self.gap = gap
         self.uncovered = uncovered
         scorer = BatchScorer(alpha, beta, uncovered)
-        recent: deque[Small] = deque(maxlen=gap)
+        window = _Window(gap + 1)  # frames n - gap .. n: the keys and every pending frame
         pending: deque[_Pending] = deque()
         seg = np.zeros((64, gap + 1))
         tail = np.zeros((64, gap + 1))
@@ -549,19 +573,18 @@ class CostTable:
                 before = np.empty(shape, np.float32)
                 after = np.empty(shape, np.float32)
                 # one batch: the keys n - g (g = 1 .. K) explaining cur, and cur explaining each
-                # earlier frame j still pending
-                keys = list(reversed(recent))
-                earlier = [recent[len(recent) - (n - j)] for j, *_ in pending]
-                pairs = [(g, 0) for g in range(len(keys))]
-                pairs += [(len(keys), 1 + i) for i in range(len(earlier))]
+                # earlier frame j still pending (all in the window: n - j <= gap)
+                keys = min(n, gap)
+                at = window.put(n, cur)
+                pairs = [((n - g) % window.size, at) for g in range(1, keys + 1)]
+                pairs += [(at, j % window.size) for j, *_ in pending]
                 if pairs:
-                    maps = scorer.maps([*keys, cur], [cur, *earlier], pairs)
-                    before[: len(keys)] = maps[: len(keys)]
-                    for (_, _, _, a_maps, na), row in zip(pending, maps[len(keys) :], strict=True):
+                    maps = scorer.maps(window, pairs)
+                    before[:keys] = maps[:keys]
+                    for (_, _, _, a_maps, na), row in zip(pending, maps[keys:], strict=True):
                         a_maps[na[0]] = row
                         na[0] += 1
-                pending.append((n, before, len(recent), after, [0]))
-                recent.append(cur)
+                pending.append((n, before, keys, after, [0]))
                 while pending and pending[0][4][0] == gap:
                     self._finish(pending.popleft(), seg, tail, head)
                 n += 1
