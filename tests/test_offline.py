@@ -159,14 +159,21 @@ def test_sharpness_is_measured_only_for_a_blur_cost(frames):
         plan(plain.table, 5, 1.0, blur=0.5)
 
 
-def test_band_costs_match_oracle_when_the_camera_model_changes(frames):
-    """A log whose camera info changes part-way (here fx, fy 3 % larger from frame 6 on): pass 1
-    scores such windows pair by pair, and still matches the oracle."""
+@pytest.mark.parametrize("change", ["zoom", "aspect"])
+def test_band_costs_match_oracle_when_the_camera_model_changes(frames, change):
+    """A log whose camera changes part-way, from frame 6 on (fx, fy 3 % larger; or 64x40
+    images, another aspect ratio, so other analysis frame sizes): pass 1 scores such windows
+    pair by pair, and still matches the oracle."""
     import dataclasses
 
-    c = frames[0].camera
-    zoomed = dataclasses.replace(c, fx=c.fx * 1.03, fy=c.fy * 1.03)
-    changed = [f if i < 6 else dataclasses.replace(f, camera=zoomed) for i, f in enumerate(frames)]
+    if change == "zoom":
+        c = frames[0].camera
+        zoomed = dataclasses.replace(c, fx=c.fx * 1.03, fy=c.fy * 1.03)
+        later = [dataclasses.replace(f, camera=zoomed) for f in frames]
+    else:
+        later = [r.frame for r in render_frames("fast-rotation", len(frames), (64, 40), seed=2)]
+        assert [f.index for f in later] == [f.index for f in frames]
+    changed = frames[:6] + later[6:]
     gap = 4
     table = CostTable(changed, gap, 64, 0.7, 0.3, 0.25)
     seg, head, tail = oracle.band_costs(changed, gap, 0.25)

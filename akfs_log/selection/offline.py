@@ -420,19 +420,21 @@ class BatchScorer:
     def close(self) -> None:
         self._pool.shutdown()
 
-    def maps(self, window: _Window, pairs: list[tuple[int, int]]) -> Array:
-        """Cost maps ``(len(pairs), h * w)`` of explaining the frame in slot ``j`` of ``window``
-        from the one in slot ``i``, for each ``(i, j)`` in ``pairs``."""
+    def maps(self, window: _Window, pairs: list[tuple[int, int]]) -> Array | list[Array]:
+        """Cost maps (flat, one per pair) of explaining the frame in slot ``j`` of ``window`` from
+        the one in slot ``i``, for each ``(i, j)`` in ``pairs``."""
         c = window.camera
         assert c is not None, "an empty window"
-        h, w = window.gray.shape[1:]
-        if window.mixed:  # more than one camera model: pair by pair
-            out = np.empty((len(pairs), h * w), np.float32)
-            for p, (i, j) in enumerate(pairs):
+        if window.mixed:  # more than one camera model: pair by pair, each the size of its target
+            rows = []
+            for i, j in pairs:
                 key, cur = window.frames[i], window.frames[j]
                 assert key is not None and cur is not None
-                self._single.score(key, cur, out[p].reshape(cur.gray.shape))
-            return out
+                row = np.empty(cur.gray.shape, np.float32)
+                self._single.score(key, cur, row)
+                rows.append(row.reshape(-1))
+            return rows
+        h, w = window.gray.shape[1:]
         n = len(pairs)
         si = np.array([i for i, _ in pairs], np.int64)
         di = np.array([j for _, j in pairs], np.int64)
