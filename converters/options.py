@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, fields
-from typing import Any
+from typing import Any, TypeVar
 
 from akfs_log.errors import ConfigError
 from akfs_log.fields import option
 
+T = TypeVar("T")
 MAX_TIME_DIFF = 0.02  # s between a colour and a depth stamp (TUM's associate.py)
 DEPTH_SCALES = "a number of units per metre within 1e-3..1e9"  # float32 stays exact enough
 
@@ -111,6 +113,36 @@ class Window:
         if value is None:
             return None
         return value * 1e9 if value >= ABSOLUTE_S else self._first + value * 1e9  # type: ignore[operator]
+
+    def frames(
+        self,
+        items: Iterable[T],
+        stamp_ns: Callable[[T], int],
+        pose: Callable[[T], tuple[Any, str]],
+        skip: Callable[[T, str], None],
+        where: object,
+    ) -> Iterator[tuple[int, T, Any]]:
+        """``(index, item, pose)`` for each item (a colour image and its depth, in time order)
+        inside the window that has a pose (``pose(item)``: the pose or None, and why not);
+        ``index`` counts the frames of the whole log, those before the window included. An item
+        in the window without a pose goes to ``skip(item, reason)``; the first after the window
+        ends the iteration; then :meth:`check_not_empty`."""
+        index = yielded = 0
+        for item in items:
+            place = self.place(stamp_ns(item))
+            if place > 0:
+                break
+            found, reason = pose(item)
+            if place < 0:  # before the range: counted, so that indices are the whole log's
+                index += found is not None
+                continue
+            if found is None:
+                skip(item, reason)
+                continue
+            yield index, item, found
+            index += 1
+            yielded += 1
+        self.check_not_empty(yielded, where)
 
     def place(self, stamp_ns: int) -> int:
         """-1 before the window, 0 inside, 1 after it."""

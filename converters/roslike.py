@@ -23,6 +23,7 @@ from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .tf import TfBuffer
 
 log = logging.getLogger(__name__)
+Pair = tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]  # (log time, image): colour, depth
 
 
 @dataclass(frozen=True)
@@ -294,7 +295,7 @@ class RosLikeSource(FrameSource):
             )
         return scale
 
-    def pairs(self) -> Iterator[tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]]:
+    def pairs(self) -> Iterator[Pair]:
         """``((rgb log time, rgb), (depth log time, depth))`` pairs by header stamp: nearest within
         ``max_time_diff``, each message used once. Bounded memory: a pending message is decided
         as soon as no later message can match it better."""
@@ -361,24 +362,22 @@ class RosLikeSource(FrameSource):
 
     def _frame_jobs(self) -> Iterator[Callable[[], Frame]]:
         self._reset_skips()
-        index = 0
         scale = self._depth_scale()
-        window, yielded = Window(self.options.start, self.options.end), 0
-        for (rgb_log, rgb), (depth_log, depth) in self.pairs():
-            place = window.place(rgb.stamp_ns)
-            if place > 0:
-                break
-            pose = self.tf.lookup(self.world_frame, self.camera_frame, rgb.stamp_ns)
-            if place < 0:  # before the range: counted, so that indices are the whole log's
-                index += pose is not None
-                continue
-            if pose is None:
-                self._skip("no pose at image stamp", self.rgb.topic, rgb_log, rgb.stamp_ns)
-                continue
+
+        def stamp_of(pair: Pair) -> int:
+            return pair[0][1].stamp_ns
+
+        def pose_of(pair: Pair) -> tuple[np.ndarray | None, str]:
+            found = self.tf.lookup(self.world_frame, self.camera_frame, stamp_of(pair))
+            return found, "no pose at image stamp"
+
+        def skip(pair: Pair, reason: str) -> None:
+            self._skip(reason, self.rgb.topic, pair[0][0], stamp_of(pair))
+
+        window = Window(self.options.start, self.options.end)
+        frames = window.frames(self.pairs(), stamp_of, pose_of, skip, self.reader.path)
+        for index, ((rgb_log, rgb), (depth_log, depth)), pose in frames:
             yield functools.partial(self._frame, index, pose, scale, rgb_log, rgb, depth_log, depth)
-            index += 1
-            yielded += 1
-        window.check_not_empty(yielded, self.reader.path)
 
     def _frame(
         self,

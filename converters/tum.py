@@ -434,28 +434,23 @@ class TumSource(FrameSource):
 
     def _frame_jobs(self) -> Iterator[Callable[[], Frame]]:
         self._reset_skips()
-        index = 0
-        window, yielded = Window(*self.window), 0
-        for rgb_ns, rgb_rel, depth_ns, depth_rel in self._pairs:
-            place = window.place(rgb_ns)
-            if place > 0:
-                break
-            pose, reason = self._poses(rgb_ns)
-            if place < 0:  # before the range: counted, so that indices are the whole log's
-                index += pose is not None
-                continue
-            if pose is None:
-                self._skip(reason or "no pose", rgb_rel, rgb_ns, rgb_ns)
-                continue
+
+        def pose_of(pair: tuple[int, str, int, str]) -> tuple[np.ndarray | None, str]:
+            pose, reason = self._poses(pair[0])
+            return pose, reason or "no pose"
+
+        def skip(pair: tuple[int, str, int, str], reason: str) -> None:
+            self._skip(reason, pair[1], pair[0], pair[0])
+
+        window = Window(*self.window)
+        frames = window.frames(self._pairs, lambda pair: pair[0], pose_of, skip, self.root)
+        for index, (rgb_ns, rgb_rel, depth_ns, depth_rel), pose in frames:
             if self.bonn:
                 pose = bonn_camera_pose(pose, self._bonn_t_m)
             job = functools.partial(self._frame, index, pose, rgb_ns, rgb_rel, depth_ns, depth_rel)
             if self._camera is None:  # the first frame makes the camera (and undistortion maps)
                 job = functools.partial(lambda frame: frame, job())  # before any other starts
             yield job
-            index += 1
-            yielded += 1
-        window.check_not_empty(yielded, self.root)
         for stamp, rel in self._unmatched:  # every colour image is yielded or reported
             if not window.place(stamp):
                 self._skip("rgb without depth", rel, stamp, stamp)
