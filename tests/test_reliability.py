@@ -4,6 +4,7 @@ outputs before anything is written (docs/OUTPUT.md, "Path safety")."""
 import hashlib
 import os
 import shutil
+import zlib
 
 import pytest
 from click.testing import CliRunner
@@ -46,16 +47,32 @@ def refused(result, *pieces, code=2):
         assert piece in text, text
 
 
-def rewrite(src, dst, encoding=None, metadata=None, compression="zstd", empty_channel=None):
+def rewrite(
+    src,
+    dst,
+    encoding=None,
+    metadata=None,
+    compression="zstd",
+    empty_channel=None,
+    chunk_crcs=True,
+    data_crc=False,
+):
     """``src`` written again by mcap's own Writer (a third-party writer for these tests):
     ``encoding(channel)`` and ``metadata(channel)`` may change a channel's message encoding and
-    metadata; ``empty_channel`` adds a channel (topic, metadata) that never gets a message."""
+    metadata; ``empty_channel`` adds a channel (topic, metadata) that never gets a message;
+    ``chunk_crcs`` and ``data_crc`` are the Writer's ``enable_crcs`` and ``enable_data_crcs``."""
     from mcap.reader import make_reader
     from mcap.writer import CompressionType, Writer
 
     kind = {"zstd": CompressionType.ZSTD, "none": CompressionType.NONE}[compression]
     with open(src, "rb") as f_in, open(dst, "wb") as f_out:
-        writer = Writer(f_out, compression=kind, chunk_size=1 << 16)
+        writer = Writer(
+            f_out,
+            compression=kind,
+            chunk_size=1 << 16,
+            enable_crcs=chunk_crcs,
+            enable_data_crcs=data_crc,
+        )
         writer.start("", "test")
         ids = {}
         for schema, ch, message in make_reader(f_in).iter_messages(log_time_order=True):
@@ -456,19 +473,53 @@ def test_channels_without_messages_are_kept_on_every_copy_path(tmp_path, work, h
 
 def test_a_flipped_byte_in_an_uncompressed_chunk_is_caught_by_its_crc(tmp_path, work):
     """It used to pass with exit 0, the damaged chunk copied into the output unchanged."""
+    plain = rewrite(work, tmp_path / "plain.mcap", compression="none")
+    flip(plain, -100)  # inside the records
+    out = tmp_path / "out.mcap"
+    refused(run("process", plain, out, "--quiet"), "CRC mismatch", "damaged")
+    assert not out.exists()
+
+
+def flip(path, after_chunk: int):
+    """Flips a bit ``after_chunk`` bytes after the end of the middle chunk (negative: inside)."""
     from mcap.reader import make_reader
 
-    plain = rewrite(work, tmp_path / "plain.mcap", compression="none")
-    with open(plain, "rb") as f:
+    with open(path, "rb") as f:
         chunks = sorted(
             make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
         )
     target = chunks[len(chunks) // 2]
-    data = bytearray(plain.read_bytes())
-    data[target.chunk_start_offset + target.chunk_length - 100] ^= 0x01  # inside the records
-    plain.write_bytes(bytes(data))
+    data = bytearray(path.read_bytes())
+    data[target.chunk_start_offset + target.chunk_length + after_chunk] ^= 0x01
+    path.write_bytes(bytes(data))
+
+
+def test_the_data_section_crc_is_read_off_the_data_end_record(tmp_path, work):
+    from akfs_log.app.process import _declared_data_crc
+
+    with_crc = rewrite(work, tmp_path / "crc.mcap", compression="none", data_crc=True)
+    without = rewrite(work, tmp_path / "plain.mcap", compression="none")
+    with open(with_crc, "rb") as f:
+        declared = _declared_data_crc(f)
+    # The Writer's running CRC covers every byte before the DataEnd record (13 bytes long),
+    # which ends where the summary starts (the footer's first field).
+    data = with_crc.read_bytes()
+    summary_start = int.from_bytes(data[-(29 + 8) :][9:17], "little")
+    assert declared == zlib.crc32(data[: summary_start - 13]) != 0
+    with open(without, "rb") as f:
+        assert _declared_data_crc(f) == 0
+
+
+def test_a_flipped_byte_is_caught_by_the_data_section_crc_where_chunks_have_none(tmp_path, work):
+    """The copy checks the data section's CRC only where the file declares one (checking it
+    costs ~1 ms per frame of a raw 640x480 log). A message index is copied as it is and read by
+    nothing else: only that CRC can tell it is damaged."""
+    plain = rewrite(
+        work, tmp_path / "plain.mcap", compression="none", chunk_crcs=False, data_crc=True
+    )
+    flip(plain, 1 + 8 + 2 + 4)  # the first log time in the chunk's first message index
     out = tmp_path / "out.mcap"
-    refused(run("process", plain, out, "--quiet"), "CRC mismatch", "damaged")
+    refused(run("process", plain, out, "--quiet"), "CRC", "damaged")
     assert not out.exists()
 
 

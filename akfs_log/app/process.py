@@ -510,6 +510,28 @@ def _validate(path: Path, chunk: Any, offset: int | None) -> None:
         ) from None
 
 
+def _declared_data_crc(stream: IO[bytes]) -> int | None:
+    """The data section CRC that the file's DataEnd record declares (0: none), read where a
+    summary section starts, or None where no DataEnd record is found there."""
+    from mcap.opcode import Opcode
+    from mcap.records import Footer
+    from mcap.stream_reader import StreamReader
+
+    from ..sinks.mcap_copy import MAGIC
+
+    stream.seek(-(_FOOTER_RECORD + len(MAGIC)), 2)
+    footer = next(iter(StreamReader(stream, skip_magic=True).records))
+    if not isinstance(footer, Footer) or footer.summary_start < _DATA_END_RECORD:
+        return None
+    stream.seek(footer.summary_start - _DATA_END_RECORD)
+    opcode, length, crc = struct.unpack("<BQI", stream.read(_DATA_END_RECORD))
+    return crc if opcode == Opcode.DATA_END and length == 4 else None
+
+
+_FOOTER_RECORD = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, CRC
+_DATA_END_RECORD = 1 + 8 + 4  # opcode, length, data section CRC
+
+
 def _copy_chunks(
     mcap_path: Path,
     out: Path,
@@ -563,9 +585,12 @@ def _copy_chunks(
                 writer.flush_chunk()
             chunk, indexes = None, []
 
+        # The running CRC of the whole data section costs ~1 ms per frame of a raw 640x480 log
+        # on this thread; most writers declare none (0), and then there is nothing to check.
+        data_crc = _declared_data_crc(f_in) != 0
         f_in.seek(0)
         offsets = iter(sorted(i.chunk_start_offset for i in summary.chunk_indexes))
-        for record in StreamReader(f_in, emit_chunks=True, validate_crcs=True).records:
+        for record in StreamReader(f_in, emit_chunks=True, validate_crcs=data_crc).records:
             if isinstance(record, MessageIndex):
                 indexes.append(record)
                 continue
