@@ -482,6 +482,31 @@ def _seen(x: float, uncovered: float) -> float:
     return x if x >= 0.0 else uncovered
 
 
+@njit(cache=True, nogil=True)
+def _split(cost_map: Array, unseen: Array) -> tuple[float, int]:
+    """The sum of ``cost_map`` where its keyframe explains a pixel, and how many it does not;
+    those pixels' indices go to ``unseen[:count]``, in order."""
+    total = 0.0
+    count = 0
+    for k in range(cost_map.size):
+        x = cost_map[k]
+        if x >= 0.0:
+            total += x
+        else:
+            unseen[count] = k
+            count += 1
+    return total, count
+
+
+@njit(cache=True, nogil=True, inline="always")
+def _fill(seen: float, unseen: Array, count: int, other: Array, uncovered: float) -> float:
+    """``seen`` plus, at each pixel in ``unseen[:count]``, the other keyframe's cost."""
+    total = seen
+    for j in range(count):
+        total += _seen(other[unseen[j]], uncovered)
+    return total
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _accumulate(
     i: int,
@@ -500,36 +525,34 @@ def _accumulate(
     ``seg[a, s]`` gains, for ``a = i - g`` and ``s = g + h <= gap``, the mean over the pixels of
     the nearer frame's cost where both see a pixel (the earlier on a tie), of the one that sees it
     elsewhere, and ``uncovered`` where neither does; ``tail[a, g]`` and ``head[b]`` the one-sided
-    means (the ends of the log). Each ``g`` writes its own row ``a``: the loop over it is
-    parallel, every sum taken in the same order as serially."""
+    means (the ends of the log).
+
+    The nearer frame's share is summed once per map (:func:`_split`), so a pair costs only the
+    pixels that frame does not see. Each ``g`` writes its own row ``a``: the loop over it is
+    parallel, and every sum is taken in one order whatever the threads (the cost maps are
+    float32, their sums float64)."""
     p = before.shape[1]
+    seen_after = np.empty(na + 1)
+    unseen_after = np.empty((na + 1, p), np.int32)
+    count_after = np.empty(na + 1, np.int64)
+    for h in range(1, na + 1):
+        seen_after[h], count_after[h] = _split(after[h - 1], unseen_after[h])
     for t in prange(nb):  # g = 1, nb, 2, nb - 1, ...: both halves of the range get as much work
         g = t // 2 + 1 if t % 2 == 0 else nb - t // 2
         a = i - g
         b_map = before[g - 1]
-        total = 0.0
-        for k in range(p):
-            total += _seen(b_map[k], uncovered)
-        tail[a, g] = total / p
+        unseen = np.empty(p, np.int32)
+        seen, count = _split(b_map, unseen)
+        tail[a, g] = (seen + count * uncovered) / p
         for h in range(1, min(na, gap - g) + 1):
-            a_map = after[h - 1]
-            total = 0.0
             if g <= h:  # the earlier keyframe is nearer: it explains what it sees
-                for k in range(p):
-                    x = b_map[k]
-                    total += x if x >= 0.0 else _seen(a_map[k], uncovered)
+                total = _fill(seen, unseen, count, after[h - 1], uncovered)
             else:
-                for k in range(p):
-                    y = a_map[k]
-                    total += y if y >= 0.0 else _seen(b_map[k], uncovered)
+                total = _fill(seen_after[h], unseen_after[h], count_after[h], b_map, uncovered)
             seg[a, g + h] += total / p
     for h in range(1, na + 1):
         if i + h <= gap:
-            a_map = after[h - 1]
-            total = 0.0
-            for k in range(p):
-                total += _seen(a_map[k], uncovered)
-            head[i + h] += total / p
+            head[i + h] += (seen_after[h] + count_after[h] * uncovered) / p
 
 
 class CostTable:
