@@ -42,7 +42,7 @@ from ..jit import njit, prange
 from .base import DebugImages, Decision, OfflineSelector, Reason, SelectorConfig, dissimilarity
 from .metrics import SSIM_C1, SSIM_C2, SSIM_RADIUS, ssim_blur, ssim_of
 from .selector import prepare, resized
-from .warp import MAX_DEPTH, MIN_DEPTH, relative_transform, relative_transforms
+from .warp import MAX_DEPTH, MIN_DEPTH, _scatter, relative_transform, relative_transforms
 
 Array = np.ndarray
 SPREAD = 1.25  # with a budget, the longest gap over the mean gap (EVALUATION.md: 2 and 1.5)
@@ -119,6 +119,47 @@ def small(frame: Frame, width: int) -> Small:
     )
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _project_all(
+    depth: Array,
+    xr: Array,
+    yr: Array,
+    T: Array,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    ho: int,
+    wo: int,
+    target: Array,
+    ztarget: Array,
+) -> None:
+    """The target pixel (linear index, -1 = none) and transformed depth of every source pixel.
+    Without branches, so that it runs on SIMD lanes: every pixel is projected and the tests
+    only choose the index (IEEE division: a pixel that fails them may divide by 0)."""
+    h, w = depth.shape
+    for v in range(h):
+        for u in range(w):
+            z = np.float64(depth[v, u])
+            x = xr[u] * z
+            y = yr[v] * z
+            zt = T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3]
+            uf = np.rint(fx * (T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3]) / zt + cx)
+            vf = np.rint(fy * (T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3]) / zt + cy)
+            inside = (
+                (z > MIN_DEPTH)  # also rejects NaN
+                & (z < MAX_DEPTH)
+                & (zt > MIN_DEPTH)
+                & (uf >= 0.0)
+                & (uf < wo)
+                & (vf >= 0.0)
+                & (vf < ho)
+            )
+            i = v * w + u
+            target[i] = np.int64(vf) * wo + np.int64(uf) if inside else -1
+            ztarget[i] = zt
+
+
 @njit(cache=True, nogil=True)
 def _warp_fill(
     src: Array,
@@ -136,31 +177,16 @@ def _warp_fill(
     mask: Array,
     stats: Array,
 ) -> int:
-    """The forward warp of :mod:`.warp` (same rounding, z-buffer and tie rule) in one serial loop,
-    which at the analysis scale beats the parallel kernels' start-up; then the SSIM inputs of the
-    filled warp (``stats[..., 0:3]`` = y, y^2, x y, centred on 0.5). Returns ``|M|``."""
-    h, w = depth.shape
+    """The forward warp of :mod:`.warp` serially, which at the analysis scale beats the parallel
+    kernels' start-up: its rounding to the nearest pixel, z-buffer and tie rule (its
+    :func:`~.warp._scatter`; the projection divides by the depth where :mod:`.warp` multiplies by
+    its inverse); then the SSIM inputs of the filled warp (``stats[..., 0:3]`` = y, y^2, x y,
+    centred on 0.5). Returns ``|M|``."""
     ho, wo = cur.shape
-    warped[:] = 0.0
-    zbuf[:] = np.inf
-    for v in range(h):
-        for u in range(w):
-            z = np.float64(depth[v, u])
-            if not (z > MIN_DEPTH and z < MAX_DEPTH):
-                continue
-            x = xr[u] * z
-            y = yr[v] * z
-            zt = T[2, 0] * x + T[2, 1] * y + T[2, 2] * z + T[2, 3]
-            if not zt > MIN_DEPTH:
-                continue
-            uf = np.rint(fx * (T[0, 0] * x + T[0, 1] * y + T[0, 2] * z + T[0, 3]) / zt + cx)
-            vf = np.rint(fy * (T[1, 0] * x + T[1, 1] * y + T[1, 2] * z + T[1, 3]) / zt + cy)
-            if 0.0 <= uf < wo and 0.0 <= vf < ho:
-                tu = np.int64(uf)
-                tv = np.int64(vf)
-                if zt < zbuf[tv, tu]:
-                    zbuf[tv, tu] = zt
-                    warped[tv, tu] = src[v, u]
+    target = np.empty(depth.size, np.int64)
+    ztarget = np.empty(depth.size, np.float64)
+    _project_all(depth, xr, yr, T, fx, fy, cx, cy, ho, wo, target, ztarget)
+    _scatter(src, target, ztarget, warped, zbuf)
     count = 0
     half = np.float32(0.5)
     for v in range(ho):
