@@ -202,6 +202,14 @@ def _warp_fill(
     return count
 
 
+@njit(cache=True, nogil=True, inline="always")
+def _pixel_cost(x: float, y: float, ssim: float, alpha: float, beta: float) -> float:
+    """The paper's error at one pixel: ``alpha |x - y| + beta (1 - SSIM) / 2``, the SSIM term
+    clipped to [0, 1]."""
+    d = abs(np.float64(x) - np.float64(y))
+    return alpha * d + beta * min(max((1.0 - ssim) / 2.0, 0.0), 1.0)
+
+
 @njit(cache=True, nogil=True)
 def _cost_map(
     cur: Array,
@@ -228,10 +236,8 @@ def _cost_map(
             s = ssim_of(mu_x[v, u], y[0], e_xx[v, u], y[1], y[2], SSIM_C1, SSIM_C2)
             ssim_out[v, u] = s
             if mask[v, u]:
-                d = abs(np.float64(cur[v, u]) - np.float64(warped[v, u]))
-                dis = min(max((1.0 - s) / 2.0, 0.0), 1.0)
-                out[v, u] = alpha * d + beta * dis
-                l1 += d
+                out[v, u] = _pixel_cost(cur[v, u], warped[v, u], s, alpha, beta)
+                l1 += abs(np.float64(cur[v, u]) - np.float64(warped[v, u]))
                 s_sum += s
                 n += 1
             else:
@@ -364,6 +370,34 @@ def _warp_fill_many(
             padded[p, r + h + i] = padded[p, r + h - 1 - i]
 
 
+@njit(cache=True, nogil=True, error_model="numpy")
+def _costs(
+    cur: Array,
+    warped: Array,
+    mask: Array,
+    mu_x: Array,
+    e_xx: Array,
+    blurred: Array,
+    alpha: float,
+    beta: float,
+    out: Array,
+) -> None:
+    """:func:`_cost_map`'s ``out`` alone, of flattened maps (``blurred``: 3 values a pixel),
+    without branches: so it runs on SIMD lanes."""
+    for i in range(cur.size):
+        s = ssim_of(
+            mu_x[i],
+            blurred[3 * i],
+            e_xx[i],
+            blurred[3 * i + 1],
+            blurred[3 * i + 2],
+            SSIM_C1,
+            SSIM_C2,
+        )
+        cost = _pixel_cost(cur[i], warped[i], s, alpha, beta)
+        out[i] = cost if mask[i] else UNSEEN
+
+
 @njit(cache=True, nogil=True, parallel=True)
 def _cost_maps(
     dst_gray: Array,
@@ -375,28 +409,24 @@ def _cost_maps(
     blurred: Array,
     alpha: float,
     beta: float,
-    uncovered: float,
     out: Array,
-    ssim_out: Array,
 ) -> None:
-    """:func:`_cost_map` of every pair into ``out[p]`` (``blurred`` padded as ``_warp_fill_many``
+    """The cost map of every pair into ``out[p]`` (``blurred`` padded as ``_warp_fill_many``
     pads)."""
     h = warped.shape[1]
     r = (blurred.shape[1] - h) // 2
     for p in prange(di.shape[0]):
         d = di[p]
-        _cost_map(
-            dst_gray[d],
-            warped[p],
-            mask[p],
-            dst_mu[d],
-            dst_sq[d],
-            blurred[p, r : r + h],
+        _costs(
+            dst_gray[d].ravel(),
+            warped[p].ravel(),
+            mask[p].ravel(),
+            dst_mu[d].ravel(),
+            dst_sq[d].ravel(),
+            blurred[p, r : r + h].ravel(),
             alpha,
             beta,
-            uncovered,
-            out[p],
-            ssim_out[p],
+            out[p].ravel(),  # a view: ``out`` is C-contiguous
         )
 
 
@@ -492,9 +522,7 @@ class BatchScorer:
             blurred,
             self.alpha,
             self.beta,
-            self.uncovered,
             out,
-            np.empty((n, h, w), np.float32),
         )
         return out.reshape(n, h * w)
 
