@@ -187,18 +187,19 @@ def _warp_fill(
     ztarget = np.empty(depth.size, np.float64)
     _project_all(depth, xr, yr, T, fx, fy, cx, cy, ho, wo, target, ztarget)
     _scatter(src, target, ztarget, warped, zbuf)
+    # flat views (every array here is C-contiguous), so that the loop runs on SIMD lanes
+    x, y, z, m, st = cur.ravel(), warped.ravel(), zbuf.ravel(), mask.ravel(), stats.ravel()
     count = 0
     half = np.float32(0.5)
-    for v in range(ho):
-        for u in range(wo):
-            m = zbuf[v, u] < np.inf
-            mask[v, u] = m
-            count += m
-            a = cur[v, u] - half
-            b = (warped[v, u] if m else cur[v, u]) - half
-            stats[v, u, 0] = b
-            stats[v, u, 1] = b * b
-            stats[v, u, 2] = a * b
+    for i in range(x.size):
+        seen = z[i] < np.inf
+        m[i] = seen
+        count += seen
+        a = x[i] - half
+        b = (y[i] if seen else x[i]) - half
+        st[3 * i] = b
+        st[3 * i + 1] = b * b
+        st[3 * i + 2] = a * b
     return count
 
 
