@@ -5,13 +5,13 @@ read back with mcap's reader and checked record by record."""
 import io
 
 import pytest
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
-from mcap.records import Chunk, MessageIndex
-from mcap.stream_reader import StreamReader
+from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 from mcapcheck import check_indexes, chunks
 
-from akfs_log.sinks.mcap_copy import ChunkCopyWriter
+from akfs_log.sinks.mcap_copy import ChunkCopyWriter, ChunkHeader, data_records, record_at
 
 
 @pytest.fixture
@@ -45,10 +45,8 @@ def test_copied_chunks_and_new_messages_read_back_whole(source, tmp_path):
     with open(source, "rb") as f:
         reader = make_reader(f)
         header, summary = reader.get_header(), reader.get_summary()
-        f.seek(0)
-        records = list(StreamReader(f, emit_chunks=True).records)
     input_channel = next(c.id for c in summary.channels.values() if c.topic == "/a")
-    with open(out, "wb") as f:
+    with open(source, "rb") as f_in, open(out, "wb") as f:
         writer = ChunkCopyWriter(f, "zstd")
         writer.start(
             header.profile, "akfs-log test", summary.schemas.values(), summary.channels.values()
@@ -56,17 +54,18 @@ def test_copied_chunks_and_new_messages_read_back_whole(source, tmp_path):
         schema = writer.register_schema("note", "jsonschema", b"{}")
         notes = writer.register_channel("/note", "json", schema)
         chunk, indexes = None, []
-        for record in [*records, None]:
-            if isinstance(record, MessageIndex):
-                indexes.append(record)
+        for opcode, offset, length in [*data_records(f_in), (None, 0, 0)]:
+            if opcode == Opcode.MESSAGE_INDEX:
+                indexes.append(record_at(f_in, offset, length, MessageIndex))
                 continue
             if chunk is not None:
-                writer.copy_chunk(chunk, indexes)
-                writer.add_message(notes, chunk.message_end_time, b"{}", chunk.message_end_time)
+                writer.copy_chunk_record(f_in, *chunk, indexes)
+                end = chunk[2].message_end_time
+                writer.add_message(notes, end, b"{}", end)
                 writer.flush_chunk()
                 chunk, indexes = None, []
-            if isinstance(record, Chunk):
-                chunk = record
+            if opcode == Opcode.CHUNK:
+                chunk = (offset, length, ChunkHeader.read(f_in, offset, length))
         writer.add_message(input_channel, 5, b"early", 5, 7)  # a channel of the input
         writer.add_metadata("info", {"robot": "r1"})
         writer.add_attachment(5, 6, "calib.yaml", "text/yaml", b"fx: 1")
@@ -101,7 +100,8 @@ def test_unknown_channels_are_refused():
     with pytest.raises(ValueError, match="unknown channel 3"):
         writer.add_message(3, 0, b"", 0)
     with pytest.raises(ValueError, match="unknown channel 4"):
-        writer.copy_chunk(Chunk("", b"", 0, 0, 0, 0), [MessageIndex(4, [])])
+        header = ChunkHeader(0, 0, 0, 0, "", 49, 0)
+        writer.copy_chunk_record(io.BytesIO(), 0, 49, header, [(MessageIndex(4, []), b"")])
 
 
 def summary_of(tmp_path, **options):
@@ -131,3 +131,43 @@ def test_chunks_are_copied_only_when_the_input_allows_it(tmp_path):
     assert not _copyable(summary_of(tmp_path, use_chunking=False), "zstd", False)
     assert not _copyable(summary_of(tmp_path, repeat_channels=False), "zstd", False)
     assert not _copyable(summary_of(tmp_path, index_types=IndexType.CHUNK), "zstd", False)
+
+
+@pytest.mark.parametrize("kernel", ["copy_file_range", "EXDEV", "absent"])
+def test_a_range_is_copied_whole_with_or_without_the_kernels_copy(tmp_path, monkeypatch, kernel):
+    """``copy_range`` copies in the kernel where it can; where the kernel refuses (another file
+    system: EXDEV) or has no copy_file_range (not Linux), it copies through a buffer."""
+    import errno
+    import os
+
+    from akfs_log.sinks.mcap_copy import copy_range
+
+    data = os.urandom(3 << 20)
+    src, dst = tmp_path / "src.bin", tmp_path / "dst.bin"
+    src.write_bytes(data)
+    if kernel == "EXDEV":
+
+        def refuse(*args):
+            raise OSError(errno.EXDEV, "cross-device")
+
+        monkeypatch.setattr(os, "copy_file_range", refuse, raising=False)
+    elif kernel == "absent":
+        monkeypatch.delattr(os, "copy_file_range", raising=False)
+    with open(src, "rb") as f_in, open(dst, "wb") as f_out:
+        f_out.write(b"head")
+        copy_range(f_in, 1000, len(data) - 2000, f_out)
+        f_out.write(b"tail")  # at the end of the copied range
+    assert dst.read_bytes() == b"head" + data[1000:-1000] + b"tail"
+
+
+def test_a_range_past_the_end_of_the_file_is_an_error(tmp_path):
+    from akfs_log.sinks.mcap_copy import copy_range
+
+    src = tmp_path / "src.bin"
+    src.write_bytes(b"x" * 100)
+    with (
+        open(src, "rb") as f_in,
+        open(tmp_path / "dst.bin", "wb") as f_out,
+        pytest.raises(EOFError, match="ends inside"),
+    ):
+        copy_range(f_in, 50, 100, f_out)

@@ -523,6 +523,31 @@ def test_a_flipped_byte_is_caught_by_the_data_section_crc_where_chunks_have_none
     assert not out.exists()
 
 
+def test_a_damaged_record_length_never_lets_the_copy_skip_a_chunk(tmp_path, work):
+    """The copy walks the data section by record lengths. A message index whose length is made
+    to swallow the next chunk (no other reader uses it, and it still parses) must not make the
+    copy skip that chunk's messages silently: the walk is held to the summary's chunk index."""
+    import struct
+
+    from mcap.reader import make_reader
+
+    plain = rewrite(work, tmp_path / "plain.mcap", compression="none", chunk_crcs=False)
+    with open(plain, "rb") as f:
+        chunks = sorted(
+            make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
+        )
+    k = len(chunks) // 2
+    here, after = chunks[k], chunks[k + 1]
+    index_at = here.chunk_start_offset + here.chunk_length  # its first message index
+    end = after.chunk_start_offset + after.chunk_length + after.message_index_length
+    data = bytearray(plain.read_bytes())
+    struct.pack_into("<Q", data, index_at + 1, end - index_at - 9)
+    plain.write_bytes(bytes(data))
+    out = tmp_path / "out.mcap"
+    refused(run("process", plain, out, "--quiet"), "in the file's index but not", "damaged")
+    assert not out.exists()
+
+
 def test_allow_truncated_salvages_what_is_readable_and_says_what_was_lost(tmp_path, work):
     import json
 

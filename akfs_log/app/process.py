@@ -27,6 +27,7 @@ import logging
 import struct
 import tempfile
 import time
+import zlib
 from collections import Counter
 from collections.abc import Callable, Iterable, Iterator, Mapping
 from contextlib import contextmanager, nullcontext
@@ -498,16 +499,49 @@ def reading(path: Path) -> Iterator[None]:
         raise InputError(f"{path}: the file is damaged ({damage(exc)})") from None
 
 
-def _validate(path: Path, chunk: Any, offset: int | None) -> None:
-    """A chunk copied unchanged must be what its CRC says: a flipped byte is an input error."""
-    from mcap.stream_reader import CRCValidationError, get_chunk_data_stream
+def _validate(path: Path, stream: IO[bytes], offset: int, header: Any) -> None:
+    """A chunk copied unchanged must be what its CRC says (and decompress): a flipped byte is an
+    input error. Reads the chunk at ``offset`` from ``stream``."""
+    import zstandard
 
-    try:
-        get_chunk_data_stream(chunk, validate_crc=True)
-    except CRCValidationError as exc:
+    stream.seek(offset + header.records_at)
+    data = stream.read(header.records_length)
+    if header.compression == "zstd":
+        data = zstandard.ZstdDecompressor().decompress(data, header.uncompressed_size)
+    elif header.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(data)
+    elif header.compression:
+        raise InputError(f"{path}: the chunk at byte {offset}: unknown {header.compression!r}")
+    computed = zlib.crc32(data)
+    if header.uncompressed_crc not in (0, computed):
         raise InputError(
-            f"{path}: the chunk at byte {offset}: {damage(exc)}; the file is damaged"
-        ) from None
+            f"{path}: the chunk at byte {offset}: chunk CRC mismatch: expected "
+            f"{header.uncompressed_crc:#010x}, computed {computed:#010x}; the file is damaged"
+        )
+
+
+class _DataCrc:
+    """The running CRC of a data section, fed its byte ranges in order (on one thread)."""
+
+    def __init__(self, path: Path, stream: IO[bytes]) -> None:
+        self.path, self.stream, self.value, self.covered = path, stream, 0, 0
+
+    def upto(self, end: int) -> None:
+        self.stream.seek(self.covered)
+        while self.covered < end:
+            block = self.stream.read(min(end - self.covered, 16 << 20))
+            self.value = zlib.crc32(block, self.value)
+            self.covered += len(block)
+
+    def check(self, end: int, declared: int) -> None:
+        self.upto(end)
+        if self.value != declared:
+            raise InputError(
+                f"{self.path}: data section CRC mismatch: expected {declared:#010x}, computed "
+                f"{self.value:#010x}; the file is damaged"
+            )
 
 
 def _declared_data_crc(stream: IO[bytes]) -> int | None:
@@ -545,16 +579,19 @@ def _copy_chunks(
 ) -> None:
     """The copy pass when :func:`_copyable`: every input chunk and its message indexes are written
     unchanged, each followed by a chunk of the annotations of the frames it holds (colour log
-    time up to the chunk's end). A message outside any chunk joins the next annotation chunk."""
+    time up to the chunk's end). A message outside any chunk joins the next annotation chunk.
+
+    The input's data section is walked by record headers; a chunk's bytes are copied by the
+    kernel and read only by the CRC check, on a helper thread, where there is one to check."""
     from collections import deque
     from concurrent.futures import Future, ThreadPoolExecutor
 
-    from mcap.records import Attachment, Chunk, DataEnd, Message, MessageIndex, Metadata
-    from mcap.stream_reader import StreamReader
+    from mcap.opcode import Opcode
+    from mcap.records import Attachment, Message, MessageIndex, Metadata
 
-    from ..sinks.mcap_copy import ChunkCopyWriter
+    from ..sinks.mcap_copy import ChunkCopyWriter, ChunkHeader, data_records, record_at
 
-    checks: deque[Future[None]] = deque()  # CRC checks run beside the copy (zstd, crc32: no GIL)
+    checks: deque[Future[None]] = deque()  # the checks run beside the copy (zstd, crc32: no GIL)
 
     def check(wait: int) -> None:
         while len(checks) > wait:
@@ -562,8 +599,9 @@ def _copy_chunks(
 
     with (
         open(mcap_path, "rb") as f_in,
+        open(mcap_path, "rb") as f_check,  # the helper thread's own
         open(out, "wb") as f_out,
-        ThreadPoolExecutor(1, thread_name_prefix="akfs-crc") as crc,
+        ThreadPoolExecutor(1, thread_name_prefix="akfs-crc") as helper,
     ):
         writer = ChunkCopyWriter(f_out, MCAP_COMPRESSION[compression])
         profile = make_reader(f_in).get_header().profile
@@ -574,49 +612,68 @@ def _copy_chunks(
             summary.channels.values(),
         )
         annotator = _Annotator(writer, profile, records, spool, camera_frame, world_frame)
-        chunk: Chunk | None = None
-        indexes: list[MessageIndex] = []
+        declared = _declared_data_crc(f_in)  # most writers declare none (0)
+        data_crc = _DataCrc(mcap_path, f_check) if declared != 0 else None
+        chunk: tuple[int, int, ChunkHeader] | None = None
+        indexes: list[tuple[MessageIndex, bytes]] = []
+        # Every chunk the walk meets must be one the summary indexes, and every indexed one met:
+        # a damaged record length would otherwise copy garbage, or skip a chunk, silently.
+        indexed = {i.chunk_start_offset: i.chunk_length for i in summary.chunk_indexes}
 
         def copy_pending() -> None:
             nonlocal chunk, indexes
             if chunk is not None:
-                writer.copy_chunk(chunk, indexes)
-                annotator.until(chunk.message_end_time)
+                offset, length, header = chunk
+                writer.copy_chunk_record(f_in, offset, length, header, indexes)
+                annotator.until(header.message_end_time)
                 writer.flush_chunk()
             chunk, indexes = None, []
 
-        # The running CRC of the whole data section costs ~1 ms per frame of a raw 640x480 log
-        # on this thread; most writers declare none (0), and then there is nothing to check.
-        data_crc = _declared_data_crc(f_in) != 0
-        f_in.seek(0)
-        offsets = iter(sorted(i.chunk_start_offset for i in summary.chunk_indexes))
-        for record in StreamReader(f_in, emit_chunks=True, validate_crcs=data_crc).records:
-            if isinstance(record, MessageIndex):
-                indexes.append(record)
+        for opcode, offset, length in data_records(f_in):
+            if opcode == Opcode.MESSAGE_INDEX:
+                indexes.append(record_at(f_in, offset, length, MessageIndex))
                 continue
             copy_pending()
-            if isinstance(record, Chunk):
-                checks.append(crc.submit(_validate, mcap_path, record, next(offsets, None)))
+            if data_crc is not None:
+                checks.append(helper.submit(data_crc.upto, offset))
+            if opcode == Opcode.CHUNK:
+                if indexed.pop(offset, None) != length:
+                    raise InputError(
+                        f"{mcap_path}: the chunk at byte {offset} is not the one the file's "
+                        "index lists there; the file is damaged"
+                    )
+                header = ChunkHeader.read(f_in, offset, length)
+                if header.compression or header.uncompressed_crc:
+                    checks.append(helper.submit(_validate, mcap_path, f_check, offset, header))
                 check(wait=2)  # a damaged chunk still fails the run, a chunk or two later
-                chunk = record
-            elif isinstance(record, Message):
+                chunk = (offset, length, header)
+            elif opcode == Opcode.MESSAGE:
+                message, _ = record_at(f_in, offset, length, Message)
                 writer.add_message(
-                    record.channel_id,
-                    record.log_time,
-                    record.data,
-                    record.publish_time,
-                    record.sequence,
+                    message.channel_id,
+                    message.log_time,
+                    message.data,
+                    message.publish_time,
+                    message.sequence,
                 )
-            elif isinstance(record, Metadata):
-                if record.name != ann.METADATA_NAME:
-                    writer.add_metadata(record.name, record.metadata)
-            elif isinstance(record, Attachment):
+            elif opcode == Opcode.METADATA:
+                meta, _ = record_at(f_in, offset, length, Metadata)
+                if meta.name != ann.METADATA_NAME:
+                    writer.add_metadata(meta.name, meta.metadata)
+            elif opcode == Opcode.ATTACHMENT:
+                att, _ = record_at(f_in, offset, length, Attachment)
                 writer.add_attachment(
-                    record.create_time, record.log_time, record.name, record.media_type, record.data
+                    att.create_time, att.log_time, att.name, att.media_type, att.data
                 )
-            elif isinstance(record, DataEnd):
-                break
+            elif opcode == Opcode.DATA_END and data_crc is not None:
+                assert declared is not None
+                checks.append(helper.submit(data_crc.check, offset, declared))
             # Header, schemas and channels were written by start(); indexes are rebuilt.
+        if indexed:
+            raise InputError(
+                f"{mcap_path}: the chunk at byte {min(indexed)} is in the file's index but not "
+                "in its data section; the file is damaged"
+            )
         copy_pending()
         check(wait=0)
         annotator.until(None)

@@ -9,6 +9,10 @@ chunks of their own, between the copied ones. Records are encoded with ``mcap.re
 summary section (schemas, channels, statistics, chunk / attachment / metadata indexes, summary
 offsets, footer CRC) is laid out as ``mcap.writer.Writer`` lays it out.
 
+Copied chunks do not pass through this process where the kernel can copy them
+(``os.copy_file_range``): :func:`data_records` walks the input's data section by record headers,
+and :meth:`ChunkCopyWriter.copy_chunk_record` copies a chunk record by its byte range.
+
 It duck-types the part of ``mcap.writer.Writer`` that
 :class:`~akfs_log.sinks.mcap_frames.ProtobufChannels` and
 ``mcap_protobuf.writer.register_schema`` use (``register_schema``, ``register_channel``,
@@ -17,11 +21,17 @@ It duck-types the part of ``mcap.writer.Writer`` that
 
 from __future__ import annotations
 
+import errno
+import io
+import os
 import struct
 import zlib
 from collections import defaultdict
+from collections.abc import Iterator
+from dataclasses import dataclass
+from typing import IO
 
-from mcap.data_stream import RecordBuilder
+from mcap.data_stream import ReadDataStream, RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
@@ -42,6 +52,105 @@ from mcap.records import (
 )
 
 MAGIC = b"\x89MCAP0\r\n"  # the MCAP format's leading and trailing magic bytes
+
+
+RECORD_HEAD = 1 + 8  # a record's opcode and content length
+
+
+def data_records(stream: IO[bytes]) -> Iterator[tuple[int, int, int]]:
+    """``(opcode, offset, length)`` of each record of the data section of the MCAP in ``stream``,
+    up to and including its DataEnd record, by their headers alone (``length`` counts the whole
+    record). ``stream`` must stay where this leaves it between items; reading a record's content
+    is the caller's, at ``offset``. Raises EOFError where a record runs past the end."""
+    size = stream.seek(0, os.SEEK_END)
+    offset = len(MAGIC)
+    while True:
+        stream.seek(offset)
+        head = stream.read(RECORD_HEAD)
+        if len(head) < RECORD_HEAD:
+            raise EOFError(f"the data section ends inside a record header at byte {offset}")
+        opcode, content = struct.unpack("<BQ", head)
+        length = RECORD_HEAD + content
+        if offset + length > size:
+            raise EOFError(f"the record at byte {offset} runs past the end of the file")
+        yield opcode, offset, length
+        if opcode == Opcode.DATA_END:
+            return
+        offset += length
+
+
+def record_at(stream: IO[bytes], offset: int, length: int, kind):
+    """The record of class ``kind`` (of ``mcap.records``) at ``offset``, and its bytes."""
+    stream.seek(offset)
+    raw = stream.read(length)
+    if len(raw) < length:
+        raise EOFError(f"the file ends inside the record at byte {offset}")
+    content = ReadDataStream(io.BytesIO(raw[RECORD_HEAD:]))
+    record = kind.read(content, length - RECORD_HEAD) if kind is Message else kind.read(content)
+    return record, raw
+
+
+@dataclass(frozen=True)
+class ChunkHeader:
+    """The fields of a chunk record before its records, and where they lie in the record."""
+
+    message_start_time: int
+    message_end_time: int
+    uncompressed_size: int
+    uncompressed_crc: int
+    compression: str
+    records_at: int  # from the record's first byte
+    records_length: int
+
+    @staticmethod
+    def read(stream: IO[bytes], offset: int, length: int) -> ChunkHeader:
+        """The header of the chunk record at ``offset`` (``length`` bytes in all)."""
+        stream.seek(offset + RECORD_HEAD)
+        fixed = stream.read(8 + 8 + 8 + 4 + 4)
+        start, end, size, crc, name_length = struct.unpack("<QQQII", fixed)
+        at = RECORD_HEAD + len(fixed) + name_length + 8
+        if at > length:
+            raise ValueError(f"the chunk at byte {offset} is shorter than its header")
+        name = stream.read(name_length)
+        (records_length,) = struct.unpack("<Q", stream.read(8))
+        if at + records_length > length:
+            raise ValueError(f"the chunk at byte {offset} is shorter than its records")
+        return ChunkHeader(start, end, size, crc, name.decode(), at, records_length)
+
+
+def copy_range(source: IO[bytes], offset: int, length: int, target: IO[bytes]) -> None:
+    """Writes ``length`` bytes of ``source`` from ``offset`` at ``target``'s position (both
+    files): in the kernel (``os.copy_file_range``) where it can, else through a buffer."""
+    target.flush()
+    at = target.tell()
+    done = 0
+    if hasattr(os, "copy_file_range"):
+        try:
+            while done < length:
+                n = os.copy_file_range(
+                    source.fileno(), target.fileno(), length - done, offset + done, at + done
+                )
+                if n == 0:
+                    raise EOFError(f"the file ends inside the record at byte {offset}")
+                done += n
+        except OSError as exc:  # a file system or kernel that cannot: copied below
+            if exc.errno not in (errno.EXDEV, errno.EINVAL, errno.ENOSYS, errno.EOPNOTSUPP):
+                raise
+    source.seek(offset + done)
+    target.seek(at + done)
+    while done < length:
+        block = source.read(min(length - done, 16 << 20))
+        if not block:
+            raise EOFError(f"the file ends inside the record at byte {offset}")
+        target.write(block)
+        done += len(block)
+    target.seek(at + length)
+
+
+def _encoded(record) -> bytes:
+    builder = RecordBuilder()
+    record.write(builder)
+    return builder.end()
 
 
 def compress(data: bytes, compression: str) -> bytes:
@@ -81,12 +190,9 @@ class ChunkCopyWriter:
 
     # -- records -----------------------------------------------------------------------------
 
-    def _write(self, *records) -> tuple[int, int]:
-        """Writes records; returns (offset, length) of what was written."""
-        builder = RecordBuilder()
-        for record in records:
-            record.write(builder)
-        data = builder.end()
+    def _write(self, record) -> tuple[int, int]:
+        """Writes a record; returns (offset, length) of what was written."""
+        data = _encoded(record)
         offset = self._stream.tell()
         self._stream.write(data)
         return offset, len(data)
@@ -151,13 +257,23 @@ class ChunkCopyWriter:
 
     # -- chunks ------------------------------------------------------------------------------
 
-    def copy_chunk(self, chunk: Chunk, indexes: list[MessageIndex]) -> None:
-        """Writes an input chunk and its message index records unchanged. Its channels must have
-        been given to :meth:`start`."""
-        for index in indexes:
+    def copy_chunk_record(
+        self,
+        source: IO[bytes],
+        offset: int,
+        length: int,
+        header: ChunkHeader,
+        indexes: list[tuple[MessageIndex, bytes]],
+    ) -> None:
+        """Writes the chunk record at ``offset`` of ``source`` (``length`` bytes) and its message
+        index records (each parsed, and its bytes) unchanged. Their channels must have been given
+        to :meth:`start`."""
+        for index, _ in indexes:
             if index.channel_id not in self._channels:
                 raise ValueError(f"chunk has messages of unknown channel {index.channel_id}")
-        self._chunk(chunk, indexes)
+        chunk_offset = self._stream.tell()
+        copy_range(source, offset, length, self._stream)
+        self._indexed(chunk_offset, length, header, indexes)
 
     def flush_chunk(self) -> None:
         """Writes the messages buffered by :meth:`add_message` (if any) as one chunk."""
@@ -171,39 +287,54 @@ class ChunkCopyWriter:
             message.write(builder)
         data = builder.end()
         times = [m.log_time for m in self._pending]
+        self._pending = []
+        packed = compress(data, self._compression)
         chunk = Chunk(
             compression=self._compression,
-            data=compress(data, self._compression),
+            data=packed,
             message_start_time=min(times),
             message_end_time=max(times),
             uncompressed_crc=zlib.crc32(data),
             uncompressed_size=len(data),
         )
-        self._pending = []
-        self._chunk(chunk, [MessageIndex(channel_id=c, records=r) for c, r in offsets.items()])
-
-    def _chunk(self, chunk: Chunk, indexes: list[MessageIndex]) -> None:
         chunk_offset, chunk_length = self._write(chunk)
+        name = self._compression
+        records_at = RECORD_HEAD + 8 + 8 + 8 + 4 + 4 + len(name.encode()) + 8
+        header = ChunkHeader(
+            min(times), max(times), len(data), chunk.uncompressed_crc, name, records_at, len(packed)
+        )
+        indexes = [MessageIndex(channel_id=c, records=r) for c, r in offsets.items()]
+        self._indexed(chunk_offset, chunk_length, header, [(i, _encoded(i)) for i in indexes])
+
+    def _indexed(
+        self,
+        chunk_offset: int,
+        chunk_length: int,
+        header: ChunkHeader,
+        indexes: list[tuple[MessageIndex, bytes]],
+    ) -> None:
+        """Writes a chunk's message index records (after the chunk) and indexes the chunk."""
         index_offsets = {}
         index_start = self._stream.tell()
-        for index in indexes:
-            index_offsets[index.channel_id], _ = self._write(index)
+        for index, raw in indexes:
+            index_offsets[index.channel_id] = self._stream.tell()
+            self._stream.write(raw)
             self._counts[index.channel_id] += len(index.records)
         self._chunk_indexes.append(
             ChunkIndex(
-                message_start_time=chunk.message_start_time,
-                message_end_time=chunk.message_end_time,
+                message_start_time=header.message_start_time,
+                message_end_time=header.message_end_time,
                 chunk_start_offset=chunk_offset,
                 chunk_length=chunk_length,
                 message_index_offsets=index_offsets,
                 message_index_length=self._stream.tell() - index_start,
-                compression=chunk.compression,
-                compressed_size=len(chunk.data),
-                uncompressed_size=chunk.uncompressed_size,
+                compression=header.compression,
+                compressed_size=header.records_length,
+                uncompressed_size=header.uncompressed_size,
             )
         )
-        if any(index.records for index in indexes):
-            self._times(chunk.message_start_time, chunk.message_end_time)
+        if any(index.records for index, _ in indexes):
+            self._times(header.message_start_time, header.message_end_time)
 
     # -- other records -----------------------------------------------------------------------
 

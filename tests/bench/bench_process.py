@@ -3,7 +3,8 @@
 Run: ``python tests/bench/bench_process.py [--frames 1000] [--long 3000] [--only a,b,c,d]`` (or
 ``pytest -m bench -s tests/bench``). Prints figures; asserts nothing. Every pass runs in a fresh
 interpreter (after one warm-up run that fills numba's cache), timed from before ``import`` to
-exit, so start-up counts; peak RSS is the child's own ``VmHWM``.
+exit, so start-up counts; peak RSS is the child's own ``VmHWM``. Each run writes a new output,
+and the last one is removed and synced before the next run starts.
 
 Logs (the synthetic ``walking`` scene, ``--frames`` rendered once and repeated for longer logs):
 
@@ -21,6 +22,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import subprocess
 import sys
 import tempfile
@@ -108,6 +110,13 @@ def child(mode: str, log: Path, out: Path, threads: int = 2) -> dict:
     return json.loads(result.stdout.strip().splitlines()[-1])
 
 
+def settle(path: Path) -> None:
+    """Removes an output and writes the kernel's dirty pages out, untimed: the next run must not
+    wait for this one's writeback (which an output written over the last one's does)."""
+    path.unlink(missing_ok=True)
+    os.sync()
+
+
 def rate(r: dict) -> float:
     return r["frames"] / r["seconds"]
 
@@ -184,7 +193,9 @@ def main(frames: int = 1000, long: int = 3000, only: str = "abcd") -> dict:
             )
         for row in only:
             name, options = ROWS[row]
-            r = child(f"process {options}".strip(), logs[name], tmp / "out.mcap")
+            out = tmp / f"out-{row}.mcap"
+            r = child(f"process {options}".strip(), logs[name], out)
+            settle(out)
             one, two = decode[name]
             figures[row] = r
             print(
@@ -201,7 +212,7 @@ def main(frames: int = 1000, long: int = 3000, only: str = "abcd") -> dict:
         if long:
             logs["png"].unlink()
             make_png_log(logs["png"], repeated(base, long))
-            r = child("process", logs["png"], tmp / "out.mcap")
+            r = child("process", logs["png"], tmp / "out-long.mcap")
             a = figures.get("a", {}).get("peak_rss_mb")
             figures["long"] = r
             change = f" ({100 * (r['peak_rss_mb'] / a - 1):+.1f} % vs {frames})" if a else ""
