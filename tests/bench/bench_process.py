@@ -178,6 +178,7 @@ def main(frames: int = 1000, long: int = 3000, only: str = "abcd") -> dict:
             logs["ros2"] = make_ros2_log(tmp / "ros2", repeated(base, frames))
         small = tmp / "small.mcap"
         make_png_log(small, repeated(base[:10], 10))
+        os.sync()  # the new logs' writeback is not to slow the runs below
         sizes = ", ".join(f"{k} {v.stat().st_size / 2**20:.0f} MiB" for k, v in logs.items())
         print(f"made {frames}-frame 640x480 logs ({sizes}) in {time.perf_counter() - t:.0f} s")
         child("process", small, tmp / "warm.mcap")  # fills numba's cache: later runs load it
@@ -212,6 +213,7 @@ def main(frames: int = 1000, long: int = 3000, only: str = "abcd") -> dict:
         if long:
             logs["png"].unlink()
             make_png_log(logs["png"], repeated(base, long))
+            os.sync()
             r = child("process", logs["png"], tmp / "out-long.mcap")
             a = figures.get("a", {}).get("peak_rss_mb")
             figures["long"] = r
