@@ -12,6 +12,9 @@ Logs (the synthetic ``walking`` scene, ``--frames`` rendered once and repeated f
 * ``ros2``: a ROS 2 MCAP written by rosbags (``sensor_msgs/Image`` ``rgb8`` colour, ``16UC1``
   depth, uncompressed chunks, as ``ros2 bag record`` writes by default).
 
+Every row and decode-only pass runs ``--repeat`` times (3), in rounds; each prints its best run
+(the least disturbed by the shared machine), the median and every run.
+
 Rows: (a) ``png`` with the default strategy, (b) the same with ``--annotations-only``, (c)
 ``ros2`` with the default strategy, (d) ``png`` with ``--strategy adaptive``; each against a
 decode-only pass of its log on one thread and on two (every image decoded, nothing else).
@@ -166,7 +169,7 @@ def selector_ms(frames) -> None:
     )
 
 
-def main(frames: int = 1000, long: int = 3000, only: str = "abcd") -> dict:
+def main(frames: int = 1000, long: int = 3000, only: str = "abcd", repeat: int = 3) -> dict:
     figures: dict = {}
     with tempfile.TemporaryDirectory() as tmp:
         tmp = Path(tmp)
@@ -182,10 +185,21 @@ def main(frames: int = 1000, long: int = 3000, only: str = "abcd") -> dict:
         sizes = ", ".join(f"{k} {v.stat().st_size / 2**20:.0f} MiB" for k, v in logs.items())
         print(f"made {frames}-frame 640x480 logs ({sizes}) in {time.perf_counter() - t:.0f} s")
         child("process", small, tmp / "warm.mcap")  # fills numba's cache: later runs load it
-        decode = {}
-        for name in sorted({ROWS[r][0] for r in only}):
-            one, two = (child("decode", logs[name], tmp / "x", threads=n) for n in (1, 2))
-            decode[name] = (one, two)
+        decode: dict[str, list[tuple[dict, dict]]] = {}
+        runs: dict[str, list[dict]] = {row: [] for row in only}
+        for _ in range(repeat):  # in rounds, so that a slow spell of the machine hits every row
+            for name in sorted({ROWS[r][0] for r in only}):
+                one, two = (child("decode", logs[name], tmp / "x", threads=n) for n in (1, 2))
+                decode.setdefault(name, []).append((one, two))
+            for row in only:
+                name, options = ROWS[row]
+                out = tmp / f"out-{row}.mcap"
+                runs[row].append(child(f"process {options}".strip(), logs[name], out))
+                settle(out)
+        for name, pairs in decode.items():
+            one = min((p[0] for p in pairs), key=lambda r: r["seconds"])
+            two = min((p[1] for p in pairs), key=lambda r: r["seconds"])
+            decode[name] = [(one, two)]
             print(
                 f"decode-only {name}: {rate(one):.1f} frames/s on one thread, {rate(two):.1f} on "
                 f"two ({one['seconds']:.1f} / {two['seconds']:.1f} s; CPU {cpu_ms(one):.1f} / "
@@ -193,17 +207,19 @@ def main(frames: int = 1000, long: int = 3000, only: str = "abcd") -> dict:
                 flush=True,
             )
         for row in only:
-            name, options = ROWS[row]
-            out = tmp / f"out-{row}.mcap"
-            r = child(f"process {options}".strip(), logs[name], out)
-            settle(out)
-            one, two = decode[name]
+            name = ROWS[row][0]
+            ordered = sorted(runs[row], key=lambda r: r["seconds"])
+            r = ordered[0]
+            one, two = decode[name][0]
             figures[row] = r
+            median = rate(ordered[len(ordered) // 2])
+            every = " / ".join(f"{rate(x):.1f}" for x in runs[row])
             print(
-                f"{LABELS[row]}: {rate(r):.1f} frames/s ({r['seconds']:.1f} s wall, start-up "
-                f"included), {r['seconds'] / one['seconds']:.2f}x decode-only on one thread, "
-                f"{r['seconds'] / two['seconds']:.2f}x on two; CPU {cpu_ms(r):.1f} ms per frame; "
-                f"peak RSS {r['peak_rss_mb']:.0f} MB",
+                f"{LABELS[row]}: {rate(r):.1f} frames/s (median {median:.1f}, all {every}; "
+                f"{r['seconds']:.1f} s wall, start-up included), "
+                f"{r['seconds'] / one['seconds']:.2f}x decode-only on one thread, "
+                f"{r['seconds'] / two['seconds']:.2f}x on two; CPU "
+                f"{cpu_ms(r):.1f} ms per frame; peak RSS {r['peak_rss_mb']:.0f} MB",
                 flush=True,
             )
         selector_ms(base[:120])
@@ -230,5 +246,6 @@ if __name__ == "__main__":
     parser.add_argument("--frames", type=int, default=1000)
     parser.add_argument("--long", type=int, default=3000)
     parser.add_argument("--only", default="abcd")
+    parser.add_argument("--repeat", type=int, default=3)
     args = parser.parse_args()
-    main(args.frames, args.long, args.only.replace(",", ""))
+    main(args.frames, args.long, args.only.replace(",", ""), args.repeat)
