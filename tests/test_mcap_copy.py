@@ -11,7 +11,8 @@ from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 from mcapcheck import check_indexes, chunks
 
-from akfs_log.sinks.mcap_copy import ChunkCopyWriter, ChunkHeader, data_records, record_at
+from akfs_log.converters.mcap_records import ChunkHeader, data_records, record_at
+from akfs_log.sinks.mcap_copy import ChunkCopyWriter
 
 
 @pytest.fixture

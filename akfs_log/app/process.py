@@ -551,7 +551,7 @@ def _declared_data_crc(stream: IO[bytes]) -> int | None:
     from mcap.records import Footer
     from mcap.stream_reader import StreamReader
 
-    from ..sinks.mcap_copy import MAGIC
+    from ..converters.mcap_records import MAGIC
 
     stream.seek(-(_FOOTER_RECORD + len(MAGIC)), 2)
     footer = next(iter(StreamReader(stream, skip_magic=True).records))
@@ -589,7 +589,8 @@ def _copy_chunks(
     from mcap.opcode import Opcode
     from mcap.records import Attachment, Message, MessageIndex, Metadata
 
-    from ..sinks.mcap_copy import ChunkCopyWriter, ChunkHeader, data_records, record_at
+    from ..converters.mcap_records import ChunkHeader, data_records, record_at
+    from ..sinks.mcap_copy import ChunkCopyWriter
 
     checks: deque[Future[None]] = deque()  # the checks run beside the copy (zstd, crc32: no GIL)
 

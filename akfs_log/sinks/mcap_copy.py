@@ -22,16 +22,13 @@ It duck-types the part of ``mcap.writer.Writer`` that
 from __future__ import annotations
 
 import errno
-import io
 import os
 import struct
 import zlib
 from collections import defaultdict
-from collections.abc import Iterator
-from dataclasses import dataclass
 from typing import IO
 
-from mcap.data_stream import ReadDataStream, RecordBuilder
+from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import (
     Attachment,
@@ -51,71 +48,9 @@ from mcap.records import (
     SummaryOffset,
 )
 
-MAGIC = b"\x89MCAP0\r\n"  # the MCAP format's leading and trailing magic bytes
+from ..converters.mcap_records import MAGIC, RECORD_HEAD, ChunkHeader
 
-
-RECORD_HEAD = 1 + 8  # a record's opcode and content length
-
-
-def data_records(stream: IO[bytes]) -> Iterator[tuple[int, int, int]]:
-    """``(opcode, offset, length)`` of each record of the data section of the MCAP in ``stream``,
-    up to and including its DataEnd record, by their headers alone (``length`` counts the whole
-    record). ``stream`` must stay where this leaves it between items; reading a record's content
-    is the caller's, at ``offset``. Raises EOFError where a record runs past the end."""
-    size = stream.seek(0, os.SEEK_END)
-    offset = len(MAGIC)
-    while True:
-        stream.seek(offset)
-        head = stream.read(RECORD_HEAD)
-        if len(head) < RECORD_HEAD:
-            raise EOFError(f"the data section ends inside a record header at byte {offset}")
-        opcode, content = struct.unpack("<BQ", head)
-        length = RECORD_HEAD + content
-        if offset + length > size:
-            raise EOFError(f"the record at byte {offset} runs past the end of the file")
-        yield opcode, offset, length
-        if opcode == Opcode.DATA_END:
-            return
-        offset += length
-
-
-def record_at(stream: IO[bytes], offset: int, length: int, kind):
-    """The record of class ``kind`` (of ``mcap.records``) at ``offset``, and its bytes."""
-    stream.seek(offset)
-    raw = stream.read(length)
-    if len(raw) < length:
-        raise EOFError(f"the file ends inside the record at byte {offset}")
-    content = ReadDataStream(io.BytesIO(raw[RECORD_HEAD:]))
-    record = kind.read(content, length - RECORD_HEAD) if kind is Message else kind.read(content)
-    return record, raw
-
-
-@dataclass(frozen=True)
-class ChunkHeader:
-    """The fields of a chunk record before its records, and where they lie in the record."""
-
-    message_start_time: int
-    message_end_time: int
-    uncompressed_size: int
-    uncompressed_crc: int
-    compression: str
-    records_at: int  # from the record's first byte
-    records_length: int
-
-    @staticmethod
-    def read(stream: IO[bytes], offset: int, length: int) -> ChunkHeader:
-        """The header of the chunk record at ``offset`` (``length`` bytes in all)."""
-        stream.seek(offset + RECORD_HEAD)
-        fixed = stream.read(8 + 8 + 8 + 4 + 4)
-        start, end, size, crc, name_length = struct.unpack("<QQQII", fixed)
-        at = RECORD_HEAD + len(fixed) + name_length + 8
-        if at > length:
-            raise ValueError(f"the chunk at byte {offset} is shorter than its header")
-        name = stream.read(name_length)
-        (records_length,) = struct.unpack("<Q", stream.read(8))
-        if at + records_length > length:
-            raise ValueError(f"the chunk at byte {offset} is shorter than its records")
-        return ChunkHeader(start, end, size, crc, name.decode(), at, records_length)
+__all__ = ["MAGIC", "ChunkCopyWriter", "copy_range"]
 
 
 def copy_range(source: IO[bytes], offset: int, length: int, target: IO[bytes]) -> None:
