@@ -8,13 +8,14 @@ from typing import Any
 
 from mcap.exceptions import DecoderNotFoundError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, Schema
+from mcap.records import Channel, Message, MessageIndex, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from akfs_log.errors import InputError
 
+from .mcap_records import ChunkHeader, record_at
 from .messages import normalize_schema
 from .options import SourceOptions
 from .roslike import LogReader, RosLikeSource, TopicInfo
@@ -110,16 +111,22 @@ class McapLog(LogReader):
             )
         return out
 
-    def messages(self, topics: list[str]) -> Iterator[tuple[str, str, int, object]]:
+    def messages(
+        self, topics: list[str], sparse: bool = False
+    ) -> Iterator[tuple[str, str, int, object]]:
         if not topics:
             return
         with open(self.path, "rb") as f:
-            if self._summary is not None:
-                reader = make_reader(f, decoder_factories=self._decoders, validate_crcs=True)
-                it = reader.iter_decoded_messages(topics=topics, log_time_order=True)
-            else:
-                it = self._stream_decoded(f, set(topics))
             try:
+                it = None
+                if sparse and self._summary is not None:
+                    it = self._indexed(f, set(topics))
+                if it is None and self._summary is not None:
+                    f.seek(0)
+                    reader = make_reader(f, decoder_factories=self._decoders, validate_crcs=True)
+                    it = reader.iter_decoded_messages(topics=topics, log_time_order=True)
+                elif it is None:
+                    it = self._stream_decoded(f, set(topics))
                 for schema, channel, message, decoded in it:
                     name = schema.name if schema else ""
                     yield channel.topic, normalize_schema(name), message.log_time, decoded
@@ -136,6 +143,55 @@ class McapLog(LogReader):
                     ) from None
                 self.truncated = self.truncated or f"{self.path}: damaged ({damage(exc)})"
 
+    def _indexed(self, f, topics: set[str]):
+        """The decoded messages of ``topics`` read one by one through the message indexes, in
+        the order of ``iter_decoded_messages(log_time_order=True)``, where every chunk holding
+        them is stored uncompressed with no CRC to check (as rosbag2 records by default): the
+        poses and calibration of a raw log without reading its images. None elsewhere."""
+        summary = self._summary
+        assert summary is not None
+        wanted = {i for i, c in summary.channels.items() if c.topic in topics}
+        chunks = [c for c in summary.chunk_indexes if wanted & c.message_index_offsets.keys()]
+        if not chunks or any(c.compression for c in chunks):
+            return None
+        headers = [ChunkHeader.read(f, c.chunk_start_offset, c.chunk_length) for c in chunks]
+        if any(h.compression or h.uncompressed_crc for h in headers):
+            return None
+        found = []  # (log time, chunk offset, offset in the chunk, offset in the file)
+        for chunk, header in zip(chunks, headers, strict=True):
+            records = chunk.chunk_start_offset + header.records_at
+            for channel in wanted & chunk.message_index_offsets.keys():
+                index, _ = record_at(f, chunk.message_index_offsets[channel], MessageIndex)
+                for log_time, offset in index.records:
+                    found.append((log_time, chunk.chunk_start_offset, offset, records + offset))
+        found.sort()
+        return self._decoded_at(f, found)
+
+    def _decoded_at(self, f, found):
+        """The messages at the file offsets of ``found``, decoded."""
+        decoders: dict[int, Callable[[bytes], Any]] = {}
+        summary = self._summary
+        for log_time, *_, at in found:
+            message, _ = record_at(f, at, Message)
+            if message.log_time != log_time:
+                raise ValueError(f"the message at byte {at} is not the one its index lists")
+            channel = summary.channels[message.channel_id]
+            schema = summary.schemas.get(channel.schema_id)
+            decoder = decoders.get(channel.id)
+            if decoder is None:
+                decoder = decoders[channel.id] = self._decoder(channel, schema)
+            yield schema, channel, message, decoder(message.data)
+
+    def _decoder(self, channel, schema) -> Callable[[bytes], Any]:
+        for factory in self._decoders:
+            decoder = factory.decoder_for(channel.message_encoding, schema)
+            if decoder is not None:
+                return decoder
+        raise DecoderNotFoundError(
+            f"on {channel.topic}: {channel.message_encoding}, "
+            f"{schema.name if schema else 'no schema'}"
+        )
+
     def _stream_decoded(self, f, topics: set[str]):
         """Decoded messages of a file without a summary, in file order (up to any damage)."""
         decoders: dict[int, Callable[[bytes], Any]] = {}
@@ -147,17 +203,7 @@ class McapLog(LogReader):
                 schema = self._schemas.get(channel.schema_id)
                 decoder = decoders.get(channel.id)
                 if decoder is None:
-                    for factory in self._decoders:
-                        decoder = factory.decoder_for(channel.message_encoding, schema)
-                        if decoder is not None:
-                            break
-                    if decoder is None:
-                        raise InputError(
-                            f"{self.path}: unsupported message encoding or schema on "
-                            f"{channel.topic} ({channel.message_encoding}, "
-                            f"{schema.name if schema else 'no schema'})"
-                        )
-                    decoders[channel.id] = decoder
+                    decoder = decoders[channel.id] = self._decoder(channel, schema)
                 yield schema, channel, record, decoder(record.data)
 
 

@@ -42,9 +42,16 @@ def data_records(stream: IO[bytes]) -> Iterator[tuple[int, int, int]]:
         offset += length
 
 
-def record_at(stream: IO[bytes], offset: int, length: int, kind):
-    """The record of class ``kind`` (of ``mcap.records``) at ``offset``, and its bytes."""
+def record_at(stream: IO[bytes], offset: int, kind, length: int | None = None):
+    """The record of class ``kind`` (of ``mcap.records``) at ``offset`` (``length`` bytes long,
+    if known), and its bytes."""
     stream.seek(offset)
+    if length is None:
+        head = stream.read(RECORD_HEAD)
+        if len(head) < RECORD_HEAD:
+            raise EOFError(f"the file ends inside the record at byte {offset}")
+        length = RECORD_HEAD + struct.unpack("<xQ", head)[0]
+        stream.seek(offset)
     raw = stream.read(length)
     if len(raw) < length:
         raise EOFError(f"the file ends inside the record at byte {offset}")

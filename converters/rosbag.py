@@ -46,7 +46,9 @@ class RosbagLog(LogReader):
     def topics(self) -> list[TopicInfo]:
         return list(self._topics)
 
-    def messages(self, topics: list[str]) -> Iterator[tuple[str, str, int, object]]:
+    def messages(
+        self, topics: list[str], sparse: bool = False
+    ) -> Iterator[tuple[str, str, int, object]]:
         if not topics:
             return
         with self._open() as reader:

@@ -52,12 +52,16 @@ class LogReader:
     def topics(self) -> list[TopicInfo]:
         raise NotImplementedError
 
-    def messages(self, topics: list[str]) -> Iterator[tuple[str, str, int, object]]:
-        """``(topic, schema, log_time_ns, decoded message)`` in log-time order."""
+    def messages(
+        self, topics: list[str], sparse: bool = False
+    ) -> Iterator[tuple[str, str, int, object]]:
+        """``(topic, schema, log_time_ns, decoded message)`` in log-time order. ``sparse``: the
+        topics hold a small part of the log's bytes (poses, calibration), so a reader may fetch
+        their messages alone rather than read past the images between them."""
         raise NotImplementedError
 
     def first(self, topic: str) -> object | None:
-        for _, _, _, msg in self.messages([topic]):
+        for _, _, _, msg in self.messages([topic], sparse=True):
             return msg
         return None
 
@@ -178,7 +182,7 @@ class RosLikeSource(FrameSource):
         self.tf = TfBuffer()
         poses: list[m.PoseMsg] = []
         self._calibration_msg: m.CalibrationMsg | None = None
-        for topic, schema, log_time, msg in self.reader.messages(wanted):
+        for topic, schema, log_time, msg in self.reader.messages(wanted, sparse=True):
             where = f"{self.reader.path} {topic} at log time {log_time}"
             if schema in m.TF_SCHEMAS and topic != o.pose_topic:
                 # with a pose topic, only the static TF is used (the pose replaces the dynamic TF)

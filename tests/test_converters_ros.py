@@ -75,6 +75,38 @@ def test_rosbags_written_logs_give_back_the_frames(tmp_path, frames, kind, kw, d
         assert_same_frames(list(open_source(mcap_file)), frames, depth_tol)
 
 
+@pytest.mark.parametrize("writer", ["rosbags", "mcap-zstd"])
+def test_sparse_topics_read_alone_are_the_messages_the_mcap_reader_gives(tmp_path, frames, writer):
+    """``messages(..., sparse=True)`` fetches the messages of small topics through the message
+    indexes where the chunks are raw (as rosbags writes them), else it reads as mcap's reader
+    does: the same messages in the same order either way, decoded alike."""
+    from mcap.writer import CompressionType, Writer
+
+    path = next(rw.write_rosbag2(tmp_path / "log", frames, storage="mcap").glob("*.mcap"))
+    if writer == "mcap-zstd":  # the same messages in zstd chunks with CRCs: the reader's way
+        with open(path, "rb") as f_in, open(tmp_path / "z.mcap", "wb") as f_out:
+            out = Writer(f_out, compression=CompressionType.ZSTD, chunk_size=1 << 14)
+            out.start("ros2", "test")
+            ids = {}
+            for schema, ch, msg in make_reader(f_in).iter_messages(log_time_order=False):
+                if ch.id not in ids:
+                    sid = out.register_schema(schema.name, schema.encoding, schema.data)
+                    ids[ch.id] = out.register_channel(ch.topic, ch.message_encoding, sid)
+                out.add_message(ids[ch.id], msg.log_time, msg.data, msg.publish_time)
+            out.finish()
+        path = tmp_path / "z.mcap"
+    log = McapLog(path)
+    topics = ["/tf", "/tf_static", "/camera/color/camera_info"]
+    with open(path, "rb") as f:  # which way it reads
+        assert (log._indexed(f, set(topics)) is not None) == (writer == "rosbags")
+    sparse = list(log.messages(topics, sparse=True))
+    whole = list(log.messages(topics))
+    assert len(sparse) == len(whole) == 2 * len(frames) + 1
+    assert [(t, s, at, repr(m)) for t, s, at, m in sparse] == [
+        (t, s, at, repr(m)) for t, s, at, m in whole
+    ]
+
+
 def test_foxglove_protobuf_mcap_gives_back_the_frames(tmp_path, frames):
     path = rw.write_foxglove_mcap(tmp_path / "fox.mcap", frames)
     source = open_source(path)

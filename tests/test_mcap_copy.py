@@ -57,7 +57,7 @@ def test_copied_chunks_and_new_messages_read_back_whole(source, tmp_path):
         chunk, indexes = None, []
         for opcode, offset, length in [*data_records(f_in), (None, 0, 0)]:
             if opcode == Opcode.MESSAGE_INDEX:
-                indexes.append(record_at(f_in, offset, length, MessageIndex))
+                indexes.append(record_at(f_in, offset, MessageIndex, length))
                 continue
             if chunk is not None:
                 writer.copy_chunk_record(f_in, *chunk, indexes)

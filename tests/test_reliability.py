@@ -512,14 +512,27 @@ def test_the_data_section_crc_is_read_off_the_data_end_record(tmp_path, work):
 
 def test_a_flipped_byte_is_caught_by_the_data_section_crc_where_chunks_have_none(tmp_path, work):
     """The copy checks the data section's CRC only where the file declares one (checking it
-    costs ~1 ms per frame of a raw 640x480 log). A message index is copied as it is and read by
-    nothing else: only that CRC can tell it is damaged."""
+    costs ~1 ms per frame of a raw 640x480 log). A message's sequence number is copied as it
+    is and read by nothing else: only that CRC can tell it is damaged."""
+    from mcap.reader import make_reader
+    from mcap.records import MessageIndex
+
+    from akfs_log.converters.mcap_records import ChunkHeader, record_at
+
     plain = rewrite(
         work, tmp_path / "plain.mcap", compression="none", chunk_crcs=False, data_crc=True
     )
-    flip(plain, 1 + 8 + 2 + 4)  # the first log time in the chunk's first message index
+    with open(plain, "rb") as f:
+        chunks = make_reader(f).get_summary().chunk_indexes
+        chunk = sorted(chunks, key=lambda c: c.chunk_start_offset)[len(chunks) // 2]
+        header = ChunkHeader.read(f, chunk.chunk_start_offset, chunk.chunk_length)
+        index, _ = record_at(f, min(chunk.message_index_offsets.values()), MessageIndex)
+    message = chunk.chunk_start_offset + header.records_at + index.records[0][1]
+    data = bytearray(plain.read_bytes())
+    data[message + 1 + 8 + 2] ^= 0x01  # after the opcode, length and channel id: the sequence
+    plain.write_bytes(bytes(data))
     out = tmp_path / "out.mcap"
-    refused(run("process", plain, out, "--quiet"), "CRC", "damaged")
+    refused(run("process", plain, out, "--quiet"), "data section CRC mismatch", "damaged")
     assert not out.exists()
 
 

@@ -632,7 +632,7 @@ def _copy_chunks(
 
         for opcode, offset, length in data_records(f_in):
             if opcode == Opcode.MESSAGE_INDEX:
-                indexes.append(record_at(f_in, offset, length, MessageIndex))
+                indexes.append(record_at(f_in, offset, MessageIndex, length))
                 continue
             copy_pending()
             if data_crc is not None:
@@ -649,7 +649,7 @@ def _copy_chunks(
                 check(wait=2)  # a damaged chunk still fails the run, a chunk or two later
                 chunk = (offset, length, header)
             elif opcode == Opcode.MESSAGE:
-                message, _ = record_at(f_in, offset, length, Message)
+                message, _ = record_at(f_in, offset, Message, length)
                 writer.add_message(
                     message.channel_id,
                     message.log_time,
@@ -658,11 +658,11 @@ def _copy_chunks(
                     message.sequence,
                 )
             elif opcode == Opcode.METADATA:
-                meta, _ = record_at(f_in, offset, length, Metadata)
+                meta, _ = record_at(f_in, offset, Metadata, length)
                 if meta.name != ann.METADATA_NAME:
                     writer.add_metadata(meta.name, meta.metadata)
             elif opcode == Opcode.ATTACHMENT:
-                att, _ = record_at(f_in, offset, length, Attachment)
+                att, _ = record_at(f_in, offset, Attachment, length)
                 writer.add_attachment(
                     att.create_time, att.log_time, att.name, att.media_type, att.data
                 )
