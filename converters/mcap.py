@@ -2,10 +2,15 @@
 
 from __future__ import annotations
 
+import io
+import itertools
+import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+import lz4.frame
+import zstandard
 from mcap.exceptions import DecoderNotFoundError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, MessageIndex, Schema
@@ -15,6 +20,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from akfs_log.errors import InputError
 
+from .base import decoded_in_order
 from .mcap_records import ChunkHeader, record_at
 from .messages import normalize_schema
 from .options import SourceOptions
@@ -144,43 +150,88 @@ class McapLog(LogReader):
                 self.truncated = self.truncated or f"{self.path}: damaged ({damage(exc)})"
 
     def _indexed(self, f, topics: set[str]):
-        """The decoded messages of ``topics`` read one by one through the message indexes, in
-        the order of ``iter_decoded_messages(log_time_order=True)``, where every chunk holding
-        them is stored uncompressed with no CRC to check (as rosbag2 records by default): the
-        poses and calibration of a raw log without reading its images. None elsewhere."""
+        """The decoded messages of ``topics`` fetched through the message indexes, in the order
+        of ``iter_decoded_messages(log_time_order=True)``: the poses and calibration of a log
+        without parsing its images. A raw chunk with no CRC to check (as rosbag2 records by
+        default) is not even read: each message is read where it lies; any other chunk is read,
+        decompressed and checked, and only the wanted messages are parsed out of it. None where
+        the summary has no message indexes for them."""
         summary = self._summary
         assert summary is not None
         wanted = {i for i, c in summary.channels.items() if c.topic in topics}
         chunks = [c for c in summary.chunk_indexes if wanted & c.message_index_offsets.keys()]
-        if not chunks or any(c.compression for c in chunks):
+        if not chunks:
             return None
-        headers = [ChunkHeader.read(f, c.chunk_start_offset, c.chunk_length) for c in chunks]
-        if any(h.compression or h.uncompressed_crc for h in headers):
-            return None
-        found = []  # (log time, chunk offset, offset in the chunk, offset in the file)
-        for chunk, header in zip(chunks, headers, strict=True):
-            records = chunk.chunk_start_offset + header.records_at
+        found = []  # (log time, chunk offset, offset in the chunk's records, chunk number)
+        for number, chunk in enumerate(chunks):
             for channel in wanted & chunk.message_index_offsets.keys():
                 index, _ = record_at(f, chunk.message_index_offsets[channel], MessageIndex)
                 for log_time, offset in index.records:
-                    found.append((log_time, chunk.chunk_start_offset, offset, records + offset))
+                    found.append((log_time, chunk.chunk_start_offset, offset, number))
         found.sort()
-        return self._decoded_at(f, found)
+        return self._decoded_at(f, chunks, found)
 
-    def _decoded_at(self, f, found):
-        """The messages at the file offsets of ``found``, decoded."""
-        decoders: dict[int, Callable[[bytes], Any]] = {}
+    def _decoded_at(self, f, chunks, found):
+        """The messages that ``found`` lists (see :meth:`_indexed`), decoded; the chunks they lie
+        in are read and decompressed ahead, on both cores (zstd and crc32 release the GIL)."""
         summary = self._summary
-        for log_time, *_, at in found:
-            message, _ = record_at(f, at, Message)
-            if message.log_time != log_time:
-                raise ValueError(f"the message at byte {at} is not the one its index lists")
-            channel = summary.channels[message.channel_id]
-            schema = summary.schemas.get(channel.schema_id)
-            decoder = decoders.get(channel.id)
-            if decoder is None:
-                decoder = decoders[channel.id] = self._decoder(channel, schema)
-            yield schema, channel, message, decoder(message.data)
+        decoders: dict[int, Callable[[bytes], Any]] = {}
+        runs = [list(run) for _, run in itertools.groupby(found, key=lambda item: item[3])]
+        path = self.path
+
+        def job(number: int) -> Callable[[], tuple[int, bytes | None]]:
+            def read() -> tuple[int, bytes | None]:
+                with open(path, "rb") as g:  # this thread's own file position
+                    return self._chunk_records(g, chunks[number])
+
+            return read
+
+        headers = [ChunkHeader.read(f, c.chunk_start_offset, c.chunk_length) for c in chunks]
+        read: Iterator[tuple[int, bytes | None]]
+        if any(h.compression or h.uncompressed_crc for h in headers):
+            read = decoded_in_order(job(run[0][3]) for run in runs)
+        else:  # raw chunks without CRCs (a rosbag2 default): messages are read where they lie
+            pairs = zip(chunks, headers, strict=True)
+            places = [c.chunk_start_offset + h.records_at for c, h in pairs]
+            read = ((places[run[0][3]], None) for run in runs)
+        for run, (start, data) in zip(runs, read, strict=True):
+            for log_time, _, offset, _ in run:
+                if data is None:
+                    message, _ = record_at(f, start + offset, Message)
+                else:
+                    message, _ = record_at(io.BytesIO(data), offset, Message)
+                if message.log_time != log_time:
+                    raise ValueError(f"a message of the chunk at byte {start} is not where indexed")
+                channel = summary.channels[message.channel_id]
+                schema = summary.schemas.get(channel.schema_id)
+                decoder = decoders.get(channel.id)
+                if decoder is None:
+                    decoder = decoders[channel.id] = self._decoder(channel, schema)
+                yield schema, channel, message, decoder(message.data)
+
+    @staticmethod
+    def _chunk_records(f, chunk) -> tuple[int, bytes | None]:
+        """Where a chunk's records start in the file, and the records, decompressed and checked
+        against the chunk's CRC (None for a raw chunk without one: read them in place)."""
+        header = ChunkHeader.read(f, chunk.chunk_start_offset, chunk.chunk_length)
+        start = chunk.chunk_start_offset + header.records_at
+        if not header.compression and not header.uncompressed_crc:
+            return start, None
+        f.seek(start)
+        data = f.read(header.records_length)
+        if header.compression == "zstd":
+            data = zstandard.ZstdDecompressor().decompress(data, header.uncompressed_size)
+        elif header.compression == "lz4":
+            data = lz4.frame.decompress(data)
+        elif header.compression:
+            raise ValueError(f"unknown chunk compression {header.compression!r}")
+        computed = zlib.crc32(data)
+        if header.uncompressed_crc not in (0, computed):
+            raise ValueError(
+                f"the chunk at byte {chunk.chunk_start_offset}: chunk CRC mismatch: expected "
+                f"{header.uncompressed_crc:#010x}, computed {computed:#010x}"
+            )
+        return start, data
 
     def _decoder(self, channel, schema) -> Callable[[bytes], Any]:
         for factory in self._decoders:

@@ -78,8 +78,9 @@ def test_rosbags_written_logs_give_back_the_frames(tmp_path, frames, kind, kw, d
 @pytest.mark.parametrize("writer", ["rosbags", "mcap-zstd"])
 def test_sparse_topics_read_alone_are_the_messages_the_mcap_reader_gives(tmp_path, frames, writer):
     """``messages(..., sparse=True)`` fetches the messages of small topics through the message
-    indexes where the chunks are raw (as rosbags writes them), else it reads as mcap's reader
-    does: the same messages in the same order either way, decoded alike."""
+    indexes, in place where the chunks are raw (as rosbags writes them), out of each chunk
+    decompressed and checked where they are not: the messages mcap's reader gives, in its
+    order, decoded alike."""
     from mcap.writer import CompressionType, Writer
 
     path = next(rw.write_rosbag2(tmp_path / "log", frames, storage="mcap").glob("*.mcap"))
@@ -97,8 +98,6 @@ def test_sparse_topics_read_alone_are_the_messages_the_mcap_reader_gives(tmp_pat
         path = tmp_path / "z.mcap"
     log = McapLog(path)
     topics = ["/tf", "/tf_static", "/camera/color/camera_info"]
-    with open(path, "rb") as f:  # which way it reads
-        assert (log._indexed(f, set(topics)) is not None) == (writer == "rosbags")
     sparse = list(log.messages(topics, sparse=True))
     whole = list(log.messages(topics))
     assert len(sparse) == len(whole) == 2 * len(frames) + 1
