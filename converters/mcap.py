@@ -4,13 +4,10 @@ from __future__ import annotations
 
 import io
 import itertools
-import zlib
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-import lz4.frame
-import zstandard
 from mcap.exceptions import DecoderNotFoundError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, MessageIndex, Schema
@@ -21,7 +18,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from akfs_log.errors import InputError
 
 from .base import decoded_in_order
-from .mcap_records import ChunkHeader, record_at
+from .mcap_records import ChunkHeader, chunk_records, record_at
 from .messages import normalize_schema
 from .options import SourceOptions
 from .roslike import LogReader, RosLikeSource, TopicInfo
@@ -217,21 +214,7 @@ class McapLog(LogReader):
         start = chunk.chunk_start_offset + header.records_at
         if not header.compression and not header.uncompressed_crc:
             return start, None
-        f.seek(start)
-        data = f.read(header.records_length)
-        if header.compression == "zstd":
-            data = zstandard.ZstdDecompressor().decompress(data, header.uncompressed_size)
-        elif header.compression == "lz4":
-            data = lz4.frame.decompress(data)
-        elif header.compression:
-            raise ValueError(f"unknown chunk compression {header.compression!r}")
-        computed = zlib.crc32(data)
-        if header.uncompressed_crc not in (0, computed):
-            raise ValueError(
-                f"the chunk at byte {chunk.chunk_start_offset}: chunk CRC mismatch: expected "
-                f"{header.uncompressed_crc:#010x}, computed {computed:#010x}"
-            )
-        return start, data
+        return start, chunk_records(f, chunk.chunk_start_offset, header)
 
     def _decoder(self, channel, schema) -> Callable[[bytes], Any]:
         for factory in self._decoders:

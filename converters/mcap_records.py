@@ -7,6 +7,7 @@ from __future__ import annotations
 import io
 import os
 import struct
+import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import IO
@@ -86,3 +87,27 @@ class ChunkHeader:
         if at + records_length > length:
             raise ValueError(f"the chunk at byte {offset} is shorter than its records")
         return ChunkHeader(start, end, size, crc, name.decode(), at, records_length)
+
+
+def chunk_records(stream: IO[bytes], offset: int, header: ChunkHeader) -> bytes:
+    """The records of the chunk at ``offset`` (its ``header`` read), decompressed and checked
+    against its CRC (where it has one). Raises ValueError saying what is wrong."""
+    stream.seek(offset + header.records_at)
+    data = stream.read(header.records_length)
+    if header.compression == "zstd":
+        import zstandard
+
+        data = zstandard.ZstdDecompressor().decompress(data, header.uncompressed_size)
+    elif header.compression == "lz4":
+        import lz4.frame
+
+        data = lz4.frame.decompress(data)
+    elif header.compression:
+        raise ValueError(f"the chunk at byte {offset}: unknown compression {header.compression!r}")
+    computed = zlib.crc32(data)
+    if header.uncompressed_crc not in (0, computed):
+        raise ValueError(
+            f"the chunk at byte {offset}: chunk CRC mismatch: expected "
+            f"{header.uncompressed_crc:#010x}, computed {computed:#010x}"
+        )
+    return data

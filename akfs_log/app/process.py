@@ -502,24 +502,12 @@ def reading(path: Path) -> Iterator[None]:
 def _validate(path: Path, stream: IO[bytes], offset: int, header: Any) -> None:
     """A chunk copied unchanged must be what its CRC says (and decompress): a flipped byte is an
     input error. Reads the chunk at ``offset`` from ``stream``."""
-    import zstandard
+    from ..converters.mcap_records import chunk_records
 
-    stream.seek(offset + header.records_at)
-    data = stream.read(header.records_length)
-    if header.compression == "zstd":
-        data = zstandard.ZstdDecompressor().decompress(data, header.uncompressed_size)
-    elif header.compression == "lz4":
-        import lz4.frame
-
-        data = lz4.frame.decompress(data)
-    elif header.compression:
-        raise InputError(f"{path}: the chunk at byte {offset}: unknown {header.compression!r}")
-    computed = zlib.crc32(data)
-    if header.uncompressed_crc not in (0, computed):
-        raise InputError(
-            f"{path}: the chunk at byte {offset}: chunk CRC mismatch: expected "
-            f"{header.uncompressed_crc:#010x}, computed {computed:#010x}; the file is damaged"
-        )
+    try:
+        chunk_records(stream, offset, header)
+    except ValueError as exc:  # (zstd's and lz4's own errors are met by reading())
+        raise InputError(f"{path}: {exc}; the file is damaged") from None
 
 
 class _DataCrc:
