@@ -174,24 +174,28 @@ class McapLog(LogReader):
         summary = self._summary
         decoders: dict[int, Callable[[bytes], Any]] = {}
         runs = [list(run) for _, run in itertools.groupby(found, key=lambda item: item[3])]
+        headers = [ChunkHeader.read(f, c.chunk_start_offset, c.chunk_length) for c in chunks]
+        starts = [c.chunk_start_offset + h.records_at for c, h in zip(chunks, headers, strict=True)]
         path = self.path
 
-        def job(number: int) -> Callable[[], tuple[int, bytes | None]]:
-            def read() -> tuple[int, bytes | None]:
+        def job(number: int) -> Callable[[], bytes | None]:
+            def read() -> bytes | None:  # None: a raw chunk without a CRC, read in place
+                header = headers[number]
+                if not header.compression and not header.uncompressed_crc:
+                    return None
                 with open(path, "rb") as g:  # this thread's own file position
-                    return self._chunk_records(g, chunks[number])
+                    return chunk_records(g, chunks[number].chunk_start_offset, header)
 
             return read
 
-        headers = [ChunkHeader.read(f, c.chunk_start_offset, c.chunk_length) for c in chunks]
-        read: Iterator[tuple[int, bytes | None]]
+        jobs = [job(run[0][3]) for run in runs]
+        read: Iterator[bytes | None]
         if any(h.compression or h.uncompressed_crc for h in headers):
-            read = decoded_in_order(job(run[0][3]) for run in runs)
-        else:  # raw chunks without CRCs (a rosbag2 default): messages are read where they lie
-            pairs = zip(chunks, headers, strict=True)
-            places = [c.chunk_start_offset + h.records_at for c, h in pairs]
-            read = ((places[run[0][3]], None) for run in runs)
-        for run, (start, data) in zip(runs, read, strict=True):
+            read = decoded_in_order(jobs)
+        else:  # raw chunks without CRCs (a rosbag2 default): no chunk to read ahead
+            read = (None for _ in runs)
+        for run, data in zip(runs, read, strict=True):
+            start = starts[run[0][3]]
             for log_time, _, offset, _ in run:
                 if data is None:
                     message, _ = record_at(f, start + offset, Message)
@@ -205,16 +209,6 @@ class McapLog(LogReader):
                 if decoder is None:
                     decoder = decoders[channel.id] = self._decoder(channel, schema)
                 yield schema, channel, message, decoder(message.data)
-
-    @staticmethod
-    def _chunk_records(f, chunk) -> tuple[int, bytes | None]:
-        """Where a chunk's records start in the file, and the records, decompressed and checked
-        against the chunk's CRC (None for a raw chunk without one: read them in place)."""
-        header = ChunkHeader.read(f, chunk.chunk_start_offset, chunk.chunk_length)
-        start = chunk.chunk_start_offset + header.records_at
-        if not header.compression and not header.uncompressed_crc:
-            return start, None
-        return start, chunk_records(f, chunk.chunk_start_offset, header)
 
     def _decoder(self, channel, schema) -> Callable[[bytes], Any]:
         for factory in self._decoders:
