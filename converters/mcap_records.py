@@ -14,11 +14,14 @@ from typing import IO
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Message
+from mcap.records import Chunk, Message
 
 MAGIC = b"\x89MCAP0\r\n"  # the MCAP format's leading and trailing magic bytes
 
 RECORD_HEAD = 1 + 8  # a record's opcode and content length
+_CHUNK_FIXED = 8 + 8 + 8 + 4 + 4  # start and end time, size, CRC, compression name's length
+_FOOTER_RECORD = RECORD_HEAD + 8 + 8 + 4  # summary start, summary offset start, CRC
+_DATA_END_RECORD = RECORD_HEAD + 4  # the data section's CRC
 
 
 def data_records(stream: IO[bytes]) -> Iterator[tuple[int, int, int]]:
@@ -77,9 +80,8 @@ class ChunkHeader:
     def read(stream: IO[bytes], offset: int, length: int) -> ChunkHeader:
         """The header of the chunk record at ``offset`` (``length`` bytes in all)."""
         stream.seek(offset + RECORD_HEAD)
-        fixed = stream.read(8 + 8 + 8 + 4 + 4)
-        start, end, size, crc, name_length = struct.unpack("<QQQII", fixed)
-        at = RECORD_HEAD + len(fixed) + name_length + 8
+        start, end, size, crc, name_length = struct.unpack("<QQQII", stream.read(_CHUNK_FIXED))
+        at = RECORD_HEAD + _CHUNK_FIXED + name_length + 8
         if at > length:
             raise ValueError(f"the chunk at byte {offset} is shorter than its header")
         name = stream.read(name_length)
@@ -87,6 +89,32 @@ class ChunkHeader:
         if at + records_length > length:
             raise ValueError(f"the chunk at byte {offset} is shorter than its records")
         return ChunkHeader(start, end, size, crc, name.decode(), at, records_length)
+
+    @staticmethod
+    def of(chunk: Chunk) -> ChunkHeader:
+        """The header of ``chunk`` (an ``mcap.records.Chunk``) as it is written."""
+        at = RECORD_HEAD + _CHUNK_FIXED + len(chunk.compression.encode()) + 8
+        return ChunkHeader(
+            chunk.message_start_time,
+            chunk.message_end_time,
+            chunk.uncompressed_size,
+            chunk.uncompressed_crc,
+            chunk.compression,
+            at,
+            len(chunk.data),
+        )
+
+
+def declared_data_crc(stream: IO[bytes]) -> int | None:
+    """The data section CRC that the MCAP's DataEnd record declares (0: none), read where its
+    summary section starts, or None where no DataEnd record is found there."""
+    stream.seek(-(_FOOTER_RECORD + len(MAGIC)), os.SEEK_END)
+    opcode, _, summary_start = struct.unpack("<BQQ", stream.read(RECORD_HEAD + 8))
+    if opcode != Opcode.FOOTER or summary_start < _DATA_END_RECORD:
+        return None
+    stream.seek(summary_start - _DATA_END_RECORD)
+    opcode, length, crc = struct.unpack("<BQI", stream.read(_DATA_END_RECORD))
+    return crc if opcode == Opcode.DATA_END and length == 4 else None
 
 
 def chunk_records(stream: IO[bytes], offset: int, header: ChunkHeader) -> bytes:

@@ -495,19 +495,19 @@ def flip(path, after_chunk: int):
 
 
 def test_the_data_section_crc_is_read_off_the_data_end_record(tmp_path, work):
-    from akfs_log.app.process import _declared_data_crc
+    from akfs_log.converters.mcap_records import declared_data_crc
 
     with_crc = rewrite(work, tmp_path / "crc.mcap", compression="none", data_crc=True)
     without = rewrite(work, tmp_path / "plain.mcap", compression="none")
     with open(with_crc, "rb") as f:
-        declared = _declared_data_crc(f)
+        declared = declared_data_crc(f)
     # The Writer's running CRC covers every byte before the DataEnd record (13 bytes long),
     # which ends where the summary starts (the footer's first field).
     data = with_crc.read_bytes()
     summary_start = int.from_bytes(data[-(29 + 8) :][9:17], "little")
     assert declared == zlib.crc32(data[: summary_start - 13]) != 0
     with open(without, "rb") as f:
-        assert _declared_data_crc(f) == 0
+        assert declared_data_crc(f) == 0
 
 
 def test_a_flipped_byte_is_caught_by_the_data_section_crc_where_chunks_have_none(tmp_path, work):

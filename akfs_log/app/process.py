@@ -532,28 +532,6 @@ class _DataCrc:
             )
 
 
-def _declared_data_crc(stream: IO[bytes]) -> int | None:
-    """The data section CRC that the file's DataEnd record declares (0: none), read where a
-    summary section starts, or None where no DataEnd record is found there."""
-    from mcap.opcode import Opcode
-    from mcap.records import Footer
-    from mcap.stream_reader import StreamReader
-
-    from ..converters.mcap_records import MAGIC
-
-    stream.seek(-(_FOOTER_RECORD + len(MAGIC)), 2)
-    footer = next(iter(StreamReader(stream, skip_magic=True).records))
-    if not isinstance(footer, Footer) or footer.summary_start < _DATA_END_RECORD:
-        return None
-    stream.seek(footer.summary_start - _DATA_END_RECORD)
-    opcode, length, crc = struct.unpack("<BQI", stream.read(_DATA_END_RECORD))
-    return crc if opcode == Opcode.DATA_END and length == 4 else None
-
-
-_FOOTER_RECORD = 1 + 8 + 8 + 8 + 4  # opcode, length, summary start, summary offset start, CRC
-_DATA_END_RECORD = 1 + 8 + 4  # opcode, length, data section CRC
-
-
 def _copy_chunks(
     mcap_path: Path,
     out: Path,
@@ -577,7 +555,12 @@ def _copy_chunks(
     from mcap.opcode import Opcode
     from mcap.records import Attachment, Message, MessageIndex, Metadata
 
-    from ..converters.mcap_records import ChunkHeader, data_records, record_at
+    from ..converters.mcap_records import (
+        ChunkHeader,
+        data_records,
+        declared_data_crc,
+        record_at,
+    )
     from ..sinks.mcap_copy import ChunkCopyWriter
 
     checks: deque[Future[None]] = deque()  # the checks run beside the copy (zstd, crc32: no GIL)
@@ -601,7 +584,7 @@ def _copy_chunks(
             summary.channels.values(),
         )
         annotator = _Annotator(writer, profile, records, spool, camera_frame, world_frame)
-        declared = _declared_data_crc(f_in)  # most writers declare none (0)
+        declared = declared_data_crc(f_in)  # most writers declare none (0)
         data_crc = _DataCrc(mcap_path, f_check) if declared != 0 else None
         chunk: tuple[int, int, ChunkHeader] | None = None
         indexes: list[tuple[MessageIndex, bytes]] = []

@@ -10,8 +10,9 @@ summary section (schemas, channels, statistics, chunk / attachment / metadata in
 offsets, footer CRC) is laid out as ``mcap.writer.Writer`` lays it out.
 
 Copied chunks do not pass through this process where the kernel can copy them
-(``os.copy_file_range``): :func:`data_records` walks the input's data section by record headers,
-and :meth:`ChunkCopyWriter.copy_chunk_record` copies a chunk record by its byte range.
+(``os.copy_file_range``): :func:`~akfs_log.converters.mcap_records.data_records` walks the
+input's data section by record headers, and :meth:`ChunkCopyWriter.copy_chunk_record` copies a
+chunk record by its byte range.
 
 It duck-types the part of ``mcap.writer.Writer`` that
 :class:`~akfs_log.sinks.mcap_frames.ProtobufChannels` and
@@ -48,9 +49,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from ..converters.mcap_records import MAGIC, RECORD_HEAD, ChunkHeader
-
-__all__ = ["MAGIC", "ChunkCopyWriter", "copy_range"]
+from ..converters.mcap_records import MAGIC, ChunkHeader
 
 
 def copy_range(source: IO[bytes], offset: int, length: int, target: IO[bytes]) -> None:
@@ -233,11 +232,7 @@ class ChunkCopyWriter:
             uncompressed_size=len(data),
         )
         chunk_offset, chunk_length = self._write(chunk)
-        name = self._compression
-        records_at = RECORD_HEAD + 8 + 8 + 8 + 4 + 4 + len(name.encode()) + 8
-        header = ChunkHeader(
-            min(times), max(times), len(data), chunk.uncompressed_crc, name, records_at, len(packed)
-        )
+        header = ChunkHeader.of(chunk)
         indexes = [MessageIndex(channel_id=c, records=r) for c, r in offsets.items()]
         self._indexed(chunk_offset, chunk_length, header, [(i, _encoded(i)) for i in indexes])
 
