@@ -143,7 +143,7 @@ def select(
     return out
 
 
-# --- the offline strategy's costs (akfs_log/selection/offline.py), as plainly as possible -------
+# --- the offline strategy's costs (akfs_log/selection/offline/), as plainly as possible -------
 
 
 def pair_cost_map(key, cur, alpha=0.7, beta=0.3):

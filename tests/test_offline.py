@@ -8,7 +8,8 @@ import oracle
 import pytest
 
 from akfs_log.errors import ProcessingError
-from akfs_log.selection.offline import CostTable, _objective, _programme, plan
+from akfs_log.selection.offline.programme import _objective, _programme, plan
+from akfs_log.selection.offline.table import CostTable
 from akfs_log.selection.registry import make_selector
 from akfs_log.synthetic import render_frames
 
@@ -128,7 +129,7 @@ def test_a_wider_table_restricted_to_a_band_plans_as_a_table_of_that_band(frames
 
 
 def test_a_blurred_keyframe_costs_more_and_is_avoided_when_a_sharp_one_does_as_well():
-    from akfs_log.selection.offline import blur_costs
+    from akfs_log.selection.offline.programme import blur_costs
 
     sharp = np.full(9, 100.0)
     sharp[4] = 25.0  # a quarter as sharp as its neighbours

@@ -4,7 +4,7 @@ back instead of decoding the log a second time.
 
 A 640x480 frame is ~1 MB decoded and ~21 KB at the default 64-px analysis width; pass 2 gets
 ``analysis_frame(frame)``, on which the offline selector computes exactly what it computes on
-the full frame (``akfs_log.selection.offline.analysis_frame``). The file is on disk, not in
+the full frame (``akfs_log.selection.offline.analysis.analysis_frame``). The file is on disk, not in
 memory: memory stays flat however long the log is. Pass 1 gets the reduced frames too (they are
 made in the reading thread, once), unless the analysis needs full frames (``full``: the
 sharpness of ``blur``).
@@ -21,7 +21,7 @@ from typing import IO
 
 from ..converters import FrameSource
 from ..frames import Frame
-from ..selection.offline import analysis_frame
+from ..selection.offline.analysis import analysis_frame
 
 
 class AnalysisSpool:

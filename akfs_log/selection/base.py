@@ -1,7 +1,9 @@
-"""What every selection strategy shares: its parameters, its decisions and its interface.
+"""What every selection strategy shares: its parameters, its decisions, its interface, and the
+plan an offline strategy makes.
 
-Nothing here imports numba or OpenCV, so the command line and the specs can read the defaults
-without loading the kernels.
+It imports only the frame model, the errors and the threshold's decay modes (nothing under
+``selection/`` imports back here in a circle: an import-linter contract), and neither numba nor
+OpenCV, so the command line and the specs can read the defaults without loading the kernels.
 """
 
 from __future__ import annotations
@@ -10,7 +12,7 @@ import math
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import asdict, dataclass, field
 from enum import StrEnum
-from typing import TYPE_CHECKING, Any
+from typing import Any, Generic, Protocol, TypeVar
 
 import numpy as np
 
@@ -18,9 +20,6 @@ from ..errors import ConfigError
 from ..fields import option
 from ..frames import Frame
 from .threshold import DECAY_MODES
-
-if TYPE_CHECKING:
-    from .offline import CostTable, Plan
 
 
 @dataclass(frozen=True)
@@ -195,11 +194,33 @@ class Selector:
         return SelectionResult([decision for _, decision in self.decisions(frames)])
 
 
-class OfflineSelector(Selector):
+class Analysis(Protocol):
+    """What an offline strategy's pass over a log keeps: reusable for another budget over the
+    same frames while its band (``gap``, the longest gap it scored) is wide enough."""
+
+    gap: int
+
+
+AnalysisT = TypeVar("AnalysisT", bound=Analysis)
+
+
+@dataclass(frozen=True)
+class Plan:
+    """An offline strategy's keyframes for a whole log, and what its programme found."""
+
+    keyframes: tuple[int, ...]  # positions in the stream
+    frames: int
+    indices: tuple[int, ...]  # the keyframes' frame indices
+    price: float  # the penalty the plan was found at
+    cost: float  # total cost of the dropped frames
+    gap: int
+
+
+class OfflineSelector(Selector, Generic[AnalysisT]):
     """A strategy that sees the whole log first: :meth:`analyse` (its pass over the frames and
     its plan), then the usual ``update`` per frame replays the plan (``Strategy.offline``)."""
 
-    table: CostTable | None  # the last analysis, reusable for another budget
+    table: AnalysisT | None  # the last analysis, reusable for another budget
     plan: Plan | None
 
     def gap_for(self, frames: int | None, target: int | None) -> int:
@@ -211,7 +232,7 @@ class OfflineSelector(Selector):
         frames: Iterable[Frame],
         target: int | None = None,
         length: int | None = None,
-        table: CostTable | None = None,
+        table: AnalysisT | None = None,
         on_frame: Callable[[], None] | None = None,
     ) -> Plan:
         """The pass over ``frames`` (``length`` of them, or an upper bound) and the plan for

@@ -9,16 +9,12 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 from ..frames import Frame
-from .base import OfflineSelector, SelectionResult, SelectorConfig
+from .base import Analysis, OfflineSelector, SelectionResult, SelectorConfig
 from .registry import Params, make_selector, strategy
 
-if TYPE_CHECKING:
-    from .offline import CostTable
-
-Tables = dict[tuple[object, ...], "CostTable | None"]  # offline analyses kept for the next budget
+Tables = dict[tuple[object, ...], Analysis | None]  # offline analyses kept for the next budget
 
 
 @dataclass

@@ -64,7 +64,7 @@ STRATEGIES: Mapping[str, Strategy] = MappingProxyType(
                 "offline: the keyframes that explain every dropped frame best (the paper's "
                 "error, union coverage of the neighbouring keyframes), exactly the budget's "
                 "count; without a budget, a keyframe where it saves more than price",
-                "offline:OptimalSelector",
+                "offline.selector:OptimalSelector",
                 "price",
                 False,
                 (1e-9, 1e9),

@@ -27,7 +27,7 @@ def table(frames):
     """The band costs as ``process`` computes them with the defaults (no budget: the band is
     ``max_gap_frames`` wide, 2 x 30 pairs per frame)."""
     from akfs_log import SelectorConfig, StrategySpec
-    from akfs_log.selection.offline import CostTable
+    from akfs_log.selection.offline.table import CostTable
 
     p, c = StrategySpec().resolved(), SelectorConfig()
     return CostTable(
@@ -71,7 +71,7 @@ def beside(log: Path, frames, label: str) -> None:
 
 def main(frames: int = 300) -> None:
     import akfs_log.app  # noqa: F401  (the commands' thread settings)
-    from akfs_log.selection.offline import analysis_frame
+    from akfs_log.selection.offline.analysis import analysis_frame
 
     base = rendered(frames)
     small = [analysis_frame(f, 64) for f in base]

@@ -38,7 +38,7 @@ def tsdf_noise() -> None:
 
 def sharpness() -> None:
     from akfs_log.selection.budget import calibrate
-    from akfs_log.selection.offline import laplacian_variance
+    from akfs_log.selection.offline.analysis import laplacian_variance
     from akfs_log.synthetic import render_frames
 
     frames = [r.frame for r in render_frames("blur-turns", frames=150, size=(256, 192))]

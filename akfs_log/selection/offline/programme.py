@@ -1,0 +1,262 @@
+"""The dynamic programme over a :class:`~.table.CostTable`: the keyframes that minimise the cost
+of every dropped frame plus a price per keyframe (:func:`plan`), with the penalty searched and
+the plan completed so that a budget's count is met exactly.
+
+Imports the cost table's type and the plan (:mod:`..base`); nothing scores pixels here.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable
+
+import numpy as np
+
+from ...errors import ProcessingError
+from ...jit import njit
+from ..base import Plan
+from .table import INF, CostTable
+
+Array = np.ndarray
+
+
+def blur_costs(sharpness: Array, gap: int, weight: float) -> Array:
+    """Per frame, what choosing it as a keyframe costs for its blur: ``weight`` times how far its
+    sharpness falls below the median of the frames within ``gap`` of it (0 if sharper)."""
+    n = sharpness.size
+    cost = np.zeros(n)
+    if weight <= 0 or n == 0:
+        return cost
+    for b in range(n):
+        local = float(np.median(sharpness[max(0, b - gap) : b + gap + 1]))
+        if local > 0:
+            cost[b] = weight * max(0.0, 1.0 - sharpness[b] / local)
+    return cost
+
+
+@njit(cache=True, nogil=True)
+def _cheapest_end(cost: Array, tail: Array) -> int:
+    """The last keyframe: the position whose cost so far plus ``tail`` after it is least."""
+    end = -1
+    value = np.inf
+    for a in range(cost.size):
+        v = cost[a] + tail[a]
+        if v < value:
+            value = v
+            end = a
+    return end
+
+
+@njit(cache=True, nogil=True)
+def _programme(seg: Array, head: Array, tail: Array, gap: int, price: float) -> Array:
+    """The keyframe flags minimising total cost + price per keyframe (gaps <= ``gap``)."""
+    n = seg.shape[0]
+    best = np.full(n, np.inf)
+    back = np.full(n, -1, np.int64)
+    for b in range(n):
+        value = head[b] if b <= gap else np.inf
+        arg = -1
+        for s in range(1, min(gap, b) + 1):
+            v = best[b - s] + seg[b - s, s]
+            if v < value:
+                value = v
+                arg = b - s
+        best[b] = value + price
+        back[b] = arg
+    flags = np.zeros(n, np.bool_)
+    k = _cheapest_end(best, tail)
+    while k >= 0:
+        flags[k] = True
+        k = back[k]
+    return flags
+
+
+@njit(cache=True, nogil=True)
+def _exact(seg: Array, head: Array, tail: Array, gap: int, count: int) -> Array:
+    """The keyframe flags of least cost with exactly ``count`` keyframes (gaps <= ``gap``): the
+    programme over (frame, count), with a ``count x N`` table of back pointers."""
+    n = seg.shape[0]
+    prev = np.full(n, np.inf)
+    for b in range(min(n, gap + 1)):
+        prev[b] = head[b]
+    back = np.full((count, n), -1, np.int32)
+    for k in range(1, count):
+        cur = np.full(n, np.inf)
+        for b in range(n):
+            for s in range(1, min(gap, b) + 1):
+                v = prev[b - s] + seg[b - s, s]
+                if v < cur[b]:
+                    cur[b] = v
+                    back[k, b] = b - s
+        prev = cur
+    end = _cheapest_end(prev, tail)
+    flags = np.zeros(n, np.bool_)
+    k = count - 1
+    while end >= 0 and k >= 0:
+        flags[end] = True
+        end = back[k, end]
+        k -= 1
+    return flags
+
+
+@njit(cache=True, nogil=True)
+def _objective(flags: Array, seg: Array, head: Array, tail: Array, gap: int) -> float:
+    n = flags.size
+    last = -1
+    total = 0.0
+    for k in range(n):
+        if flags[k]:
+            if last < 0:
+                if k > gap:
+                    return np.inf
+                total += head[k]
+            else:
+                if k - last > gap:
+                    return np.inf
+                total += seg[last, k - last]
+            last = k
+    if last < 0:
+        return np.inf
+    result: float = total + tail[last]
+    return result
+
+
+@njit(cache=True, nogil=True)
+def _best_change(flags: Array, seg: Array, head: Array, tail: Array, gap: int, add: bool) -> int:
+    """The frame whose insertion (``add``) or removal raises the objective least (-1: none
+    possible), from the costs of the one or two segments it changes."""
+    n = flags.size
+    following = np.full(n, -1, np.int64)  # the next keyframe after each position
+    nxt = -1
+    for k in range(n - 1, -1, -1):
+        following[k] = nxt
+        if flags[k]:
+            nxt = k
+    best = -1
+    value = np.inf
+    a = -1  # the last keyframe before c
+    for c in range(n):
+        b = following[c]
+        delta = np.inf
+        if add and not flags[c]:
+            left = (head[c] if c <= gap else np.inf) if a < 0 else seg[a, c - a]
+            if b < 0:
+                delta = left + tail[c] - (tail[a] if a >= 0 else 0.0)
+            else:
+                delta = left + seg[c, b - c] - (head[b] if a < 0 else seg[a, b - a])
+        elif not add and flags[c] and (a >= 0 or b >= 0):
+            if b < 0:
+                delta = tail[a] - seg[a, c - a] - tail[c]
+            elif a < 0:
+                delta = (head[b] if b <= gap else np.inf) - head[min(c, gap)] - seg[c, b - c]
+            elif b - a <= gap:
+                delta = seg[a, b - a] - seg[a, c - a] - seg[c, b - c]
+        if delta < value:
+            value = delta
+            best = c
+        if flags[c]:
+            a = c
+    return best
+
+
+EXACT_LIMIT = 5_000_000  # frames x keyframes up to which a budget is solved exactly (20 MB)
+
+
+def plan(
+    table: CostTable,
+    target: int | None,
+    price: float,
+    exact_limit: int = EXACT_LIMIT,
+    gap: int | None = None,
+    blur: float = 0.0,
+) -> Plan:
+    """The plan for exactly ``target`` keyframes (the fewest the gap allows, if more), or the
+    count ``price`` gives, with no gap over ``gap`` frames (default, and at most, the table's
+    band); a keyframe blurrier than its neighbours costs up to ``blur`` more (:func:`blur_costs`).
+    The first frame is always one of them. A budget is solved exactly while frames x keyframes
+    <= ``exact_limit``; beyond, by the penalty search, completed by the cheapest changes where
+    no penalty gives the count (memory stays O(N gap))."""
+    n = table.frames
+    if n == 0:
+        return Plan((), 0, (), price, 0.0, gap or table.gap)
+    gap = min(gap or table.gap, table.gap)
+    seg, tail = np.array(table.seg[:, : gap + 1]), table.tail(gap)
+    if blur > 0:  # a keyframe ends one segment: its blur cost joins that segment's
+        if table.sharpness is None:
+            raise ProcessingError("a blur cost needs a cost table that measured sharpness")
+        extra = blur_costs(table.sharpness, gap, blur)
+        for s in range(1, gap + 1):
+            seg[: n - s, s] += extra[s:]
+    head = np.full(gap + 1, INF)
+    head[0] = 0.0  # the first frame is a keyframe, as with every strategy: all others have one
+
+    def solve(p: float) -> Array:
+        flags: Array = _programme(seg, head, tail, gap, p)
+        return flags
+
+    flags = solve(price)
+    if target is not None:
+        target = min(target, n)
+        fewer, more, price = _search(solve, target, n, price)
+        flags = fewer
+        if int(fewer.sum()) != target and n * target <= exact_limit:
+            exact = _exact(seg, head, tail, gap, target)
+            if int(exact.sum()) == target:
+                flags = exact
+        if int(flags.sum()) != target:
+            options = [_complete(f, target, seg, head, tail, gap) for f in (fewer, more)]
+            met = [f for f in options if int(f.sum()) == target] or options
+            flags = min(met, key=lambda f: _objective(f, seg, head, tail, gap))
+    keyframes = tuple(int(k) for k in np.flatnonzero(flags))
+    indices = tuple(table.indices[k] for k in keyframes)
+    cost = float(_objective(flags, seg, head, tail, gap))
+    return Plan(keyframes, n, indices, price, cost, gap)
+
+
+def _search(
+    solve: Callable[[float], Array], target: int, n: int, price: float
+) -> tuple[Array, Array, float]:
+    """The plans just below and just above ``target`` keyframes (the same plan twice when a
+    penalty gives it exactly), by bisection on the penalty in log space (the programme's count
+    falls as the penalty rises), and the penalty of the nearest."""
+    lo, hi = 1e-9, 1e3 * max(n, 1)
+    more, fewer = solve(lo), solve(hi)
+    if int(more.sum()) <= target:
+        return more, more, lo
+    if int(fewer.sum()) >= target:
+        return fewer, fewer, hi
+    for _ in range(60):
+        mid = math.sqrt(lo * hi)
+        trial = solve(mid)
+        k = int(trial.sum())
+        if k == target:
+            return trial, trial, mid
+        if k > target:
+            lo, more = mid, trial
+        else:
+            hi, fewer = mid, trial
+    return fewer, more, hi
+
+
+def _complete(flags: Array, target: int, seg: Array, head: Array, tail: Array, gap: int) -> Array:
+    """``target`` keyframes from ``flags``: the cheapest insertions (or removals) one at a time,
+    then exchanges (the cheapest removal with the best insertion) while they lower the cost."""
+    flags = flags.copy()
+    while int(flags.sum()) != target:
+        c = _best_change(flags, seg, head, tail, gap, int(flags.sum()) < target)
+        if c < 0:
+            return flags
+        flags[c] = not flags[c]
+    value = _objective(flags, seg, head, tail, gap)
+    for _ in range(4 * target):
+        trial = flags.copy()
+        out = _best_change(trial, seg, head, tail, gap, False)
+        if out < 0:
+            break
+        trial[out] = False
+        trial[_best_change(trial, seg, head, tail, gap, True)] = True
+        better = _objective(trial, seg, head, tail, gap)
+        if not better < value - 1e-12:
+            break
+        flags, value = trial, better
+    return flags

@@ -1,0 +1,170 @@
+"""The ``optimal`` strategy behind the :class:`~..base.Selector` interface: :meth:`analyse`
+streams pass 1 (:mod:`.table`) and solves the programme (:mod:`.programme`); ``update`` then
+replays the plan frame by frame, scoring each frame against the last keyframe
+(:mod:`.scoring`) so that the outputs carry the same channels as the paper's rule.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Iterable, Iterator, Sequence
+
+import numpy as np
+
+from ...errors import ConfigError, ProcessingError
+from ...frames import Frame
+from ..base import DebugImages, Decision, OfflineSelector, Plan, Reason, SelectorConfig
+from .analysis import Small, small
+from .programme import plan
+from .scoring import PairResult, PairScorer
+from .table import CostTable, OnFrame
+
+Array = np.ndarray
+SPREAD = 1.25  # with a budget, the longest gap over the mean gap (EVALUATION.md: 2 and 1.5)
+
+
+class OptimalSelector(OfflineSelector[CostTable]):
+    """The offline strategy behind the :class:`Selector` interface: :meth:`analyse` (pass 1 and
+    the programme), then the usual ``update`` per frame replays the plan."""
+
+    name = "optimal"
+
+    def __init__(
+        self,
+        config: SelectorConfig | None,
+        keep_debug: bool,
+        price: float,
+        max_gap_frames: int,
+        width: int,
+        uncovered: float,
+        blur: float,
+    ) -> None:
+        """The parameters and their defaults are in the registry (``make_selector("optimal")``):
+        ``price`` per keyframe without a budget, the longest gap ``max_gap_frames`` (without a
+        budget), the analysis ``width`` and the cost of an ``uncovered`` pixel."""
+        if not (math.isfinite(price) and price > 0):
+            raise ConfigError(f"`price` must be a number > 0, got {price!r}")
+        if not (isinstance(max_gap_frames, int) and max_gap_frames >= 1):
+            raise ConfigError(f"`max_gap_frames` must be an integer >= 1, got {max_gap_frames!r}")
+        if not (isinstance(width, int) and width >= 8):
+            raise ConfigError(f"`width` must be an integer >= 8, got {width!r}")
+        for name, value in (("uncovered", uncovered), ("blur", blur)):
+            if not (math.isfinite(value) and value >= 0):
+                raise ConfigError(f"`{name}` must be a number >= 0, got {value!r}")
+        self.blur = blur
+        self.config = config or SelectorConfig()
+        self.keep_debug = keep_debug
+        self.price, self.max_gap, self.width, self.uncovered = (
+            price,
+            max_gap_frames,
+            width,
+            uncovered,
+        )
+        self.table: CostTable | None = None
+        self.plan: Plan | None = None
+        self.reset()
+
+    def gap_for(self, frames: int | None, target: int | None) -> int:
+        """The band, the longest gap a plan may leave: ``max_gap_frames`` without a budget; with
+        one, ``SPREAD`` times the mean gap of ``target`` keyframes over ``frames``."""
+        if frames is None or target is None:
+            return self.max_gap
+        return max(2, math.ceil(SPREAD * frames / max(target, 1)))
+
+    def costs(self, frames: Iterable[Frame], gap: int, on_frame: OnFrame = None) -> CostTable:
+        c = self.config
+        return CostTable(
+            frames, gap, self.width, c.alpha, c.beta, self.uncovered, on_frame, self.blur > 0
+        )
+
+    def analyse(
+        self,
+        frames: Iterable[Frame],
+        target: int | None = None,
+        length: int | None = None,
+        table: CostTable | None = None,
+        on_frame: OnFrame = None,
+    ) -> Plan:
+        """Pass 1 over ``frames`` (``length``: their number, or an upper bound, if known) and the
+        programme; ``table`` reuses an earlier pass 1 over the same frames."""
+        gap = self.gap_for(length, target)
+        if table is None or table.gap < gap or (self.blur > 0 and table.sharpness is None):
+            table = self.costs(frames, gap, on_frame)
+        self.table = table
+        self.plan = plan(table, target, self.price, gap=gap, blur=self.blur)
+        self.reset()
+        return self.plan
+
+    # pass 2 ---------------------------------------------------------------------------------
+
+    def reset(self) -> None:
+        self._position = 0
+        self._key: tuple[int, Small] | None = None
+        self._mask: Array | None = None
+        self._chosen = set(self.plan.indices) if self.plan else set()
+        self._scorer = PairScorer(self.config.alpha, self.config.beta, self.uncovered)
+
+    @property
+    def mask(self) -> Array | None:
+        return self._mask
+
+    def decisions(self, frames: Iterable[Frame]) -> Iterator[tuple[Frame, Decision]]:
+        if self.plan is None:  # both passes over frames held in memory
+            frames = frames if isinstance(frames, Sequence) else list(frames)
+            self.analyse(frames, None, len(frames))
+        return super().decisions(frames)
+
+    def update(self, frame: Frame) -> Decision:
+        if self.plan is None:
+            raise ProcessingError("the optimal strategy needs its analysis pass first")
+        if self._position >= self.plan.frames:
+            raise ProcessingError(
+                f"the input gave more frames the second time ({self._position + 1}) than in the "
+                f"analysis pass ({self.plan.frames})"
+            )
+        selected = frame.index in self._chosen
+        self._position += 1
+        cur = small(frame, self.width)
+        nan = math.nan
+        reference = self._key[0] if self._key else None
+        result = None
+        debug = None
+        if self._key is not None:
+            cost_map = np.empty(cur.gray.shape, np.float32)
+            result = self._scorer.score(self._key[1], cur, cost_map)
+            self._mask = self._scorer.mask.copy()
+            if self.keep_debug:
+                debug = DebugImages(
+                    cur.gray, self._scorer.warped.copy(), self._scorer.ssim_map.copy(), self._mask
+                )
+        else:  # the first frame: it explains itself
+            result = PairResult(0.0, 0.0, 0.0, 1.0)
+            self._mask = np.ones(cur.gray.shape, np.bool_)
+            if self.keep_debug:
+                debug = DebugImages(cur.gray, cur.gray, np.ones_like(cur.gray), self._mask)
+        if selected:
+            self._key = (frame.index, cur)
+        p = self.plan
+        reason = (
+            (Reason.FIRST if reference is None else Reason.PLANNED) if selected else Reason.BELOW
+        )
+        return Decision(
+            frame.index,
+            frame.timestamp_ns,
+            selected,
+            reference,
+            result.cost,
+            result.photo,
+            result.ssim,
+            nan,
+            nan,
+            nan,
+            nan,
+            0.0,
+            result.mask_ratio,
+            reason,
+            f"{len(p.keyframes)} of {p.frames}, price {p.price:.3g}"
+            if reason is Reason.PLANNED
+            else "",
+            debug,
+        )
