@@ -122,7 +122,7 @@ def summary_of(tmp_path, **options):
 def test_chunks_are_copied_only_when_the_input_allows_it(tmp_path):
     from mcap.writer import IndexType
 
-    from akfs_log.app.process import _copyable
+    from akfs_log.sinks.annotated_copy import _copyable
 
     default = summary_of(tmp_path)
     assert _copyable(default, "zstd", keyframes_only=False)

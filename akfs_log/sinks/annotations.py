@@ -13,17 +13,21 @@ encoding of the log they annotate.
   keyframe pose a ``geometry_msgs/msg/PoseStamped``.
 
 Both are written through :class:`AnnotationChannels`; :func:`annotation_channels` picks one by
-the MCAP profile.
+the MCAP profile. :class:`FrameRecord` is what a run keeps of each frame's decision, and
+:class:`Annotator` writes the records' messages in log-time order as a copy of the log proceeds.
+May import the frame model and the selection's decisions.
 """
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 from google.protobuf import descriptor_pb2, descriptor_pool, message_factory
 
 from ..frames import matrix_quaternion
+from ..selection.base import Decision
 
 KEYFRAME_TOPIC = "/akfs/keyframe"
 ERROR_TOPIC = "/akfs/error"
@@ -216,3 +220,95 @@ class Ros2Annotations(AnnotationChannels):
 def annotation_channels(writer: Any, profile: str) -> AnnotationChannels:
     """CDR annotations for a ``ros2``-profile MCAP, protobuf for any other."""
     return Ros2Annotations(writer) if profile == "ros2" else ProtobufAnnotations(writer)
+
+
+NO_INDEX = -1  # a frame index or reference keyframe index that is none
+
+
+@dataclass
+class FrameRecord:
+    """What the copy needs of one frame (or of one colour message skipped before selection): its
+    log times and topics, its decision, its keyframe pose and where its mask PNG is spooled."""
+
+    frame_index: int
+    stamp_ns: int
+    rgb_topic: str | None
+    rgb_log: int
+    depth_topic: str | None
+    depth_log: int | None
+    decision: Decision | None  # None: skipped before selection
+    reason: str
+    pose: np.ndarray | None = None  # keyframes only
+    mask_at: tuple[int, int] | None = None  # (offset, length) in the mask spool
+
+
+def write_record(
+    channels: AnnotationChannels, record: FrameRecord, spool, camera_frame: str, world_frame: str
+) -> None:
+    """Writes the annotation messages of one record at its colour log time."""
+    d, at = record.decision, record.rgb_log
+    ref = (
+        NO_INDEX if d is None or d.reference_keyframe_index is None else d.reference_keyframe_index
+    )
+    flag = {
+        "frame_index": record.frame_index,
+        "timestamp": record.stamp_ns,
+        "is_keyframe": bool(d and d.is_keyframe),
+        "reference_keyframe_index": ref,
+        "reason": record.reason,
+        "rgb_log_time": record.rgb_log,
+        "depth_log_time": record.depth_log or 0,
+    }
+    channels.decision(KEYFRAME_TOPIC, "KeyframeFlag", flag, at)
+    if d is None:
+        return
+    error = {
+        "frame_index": d.frame_index,
+        "timestamp": d.timestamp_ns,
+        "error": d.error,
+        "photo_error": d.photo_error,
+        "ssim_error": d.ssim_error,
+        "mask_ratio": d.mask_ratio,
+    }
+    channels.decision(ERROR_TOPIC, "FrameError", error, at)
+    threshold = {
+        "frame_index": d.frame_index,
+        "timestamp": d.timestamp_ns,
+        "threshold": d.threshold,
+        "adaptive_threshold": d.adaptive_threshold,
+        "window_mean": d.window_mean,
+        "window_std": d.window_std,
+        "refractory": d.refractory,
+    }
+    channels.decision(THRESHOLD_TOPIC, "Threshold", threshold, at)
+    if record.mask_at is not None:
+        offset, length = record.mask_at
+        spool.seek(offset)
+        channels.mask(d.timestamp_ns, camera_frame, spool.read(length), at)
+    if d.is_keyframe and record.pose is not None:
+        channels.pose(d.timestamp_ns, world_frame, record.pose, at)
+
+
+class Annotator:
+    """Writes the annotation messages of ``records`` (sorted by colour log time) in order, as
+    far as the copy has got: what interleaves the annotations with a log's own messages."""
+
+    def __init__(
+        self,
+        writer,
+        profile: str,
+        records: list[FrameRecord],
+        spool,
+        camera_frame: str,
+        world_frame: str,
+    ) -> None:
+        self._channels = annotation_channels(writer, profile)
+        self._records = iter(records)
+        self._next = next(self._records, None)
+        self._spool, self._frames = spool, (camera_frame, world_frame)
+
+    def until(self, log_time: int | None) -> None:
+        """Every record not yet written whose colour log time is <= ``log_time`` (None: all)."""
+        while self._next is not None and (log_time is None or self._next.rgb_log <= log_time):
+            write_record(self._channels, self._next, self._spool, *self._frames)
+            self._next = next(self._records, None)

@@ -1,0 +1,173 @@
+"""The copy of an MCAP by its chunks: every input chunk and its message indexes written unchanged
+(copied in the kernel by byte range), each followed by a chunk of the annotations of the frames
+it holds, and every chunk checked (decompression, CRC) on a helper thread where it has something
+to check. :func:`~.annotated_copy.copy_annotated` chooses it where no message is to be dropped and
+the chunks are already compressed as asked.
+
+Reads records through :mod:`akfs_log.converters.mcap_records`; writes with
+:class:`~.mcap_copy.ChunkCopyWriter`.
+"""
+
+from __future__ import annotations
+
+import zlib
+from collections import deque
+from concurrent.futures import Future, ThreadPoolExecutor
+from pathlib import Path
+from typing import IO, Any
+
+from mcap.opcode import Opcode
+from mcap.reader import make_reader
+from mcap.records import Attachment, Message, MessageIndex, Metadata
+
+from .. import __version__
+from ..converters.mcap_records import (
+    ChunkHeader,
+    chunk_records,
+    data_records,
+    declared_data_crc,
+    record_at,
+)
+from ..errors import InputError
+from .annotations import METADATA_NAME, Annotator, FrameRecord
+from .mcap_copy import ChunkCopyWriter
+from .mcap_frames import MCAP_COMPRESSION
+
+
+def _validate(path: Path, stream: IO[bytes], offset: int, header: Any) -> None:
+    """A chunk copied unchanged must be what its CRC says (and decompress): a flipped byte is an
+    input error. Reads the chunk at ``offset`` from ``stream``."""
+    try:
+        chunk_records(stream, offset, header)
+    except ValueError as exc:  # (zstd's and lz4's own errors are met by reading())
+        raise InputError(f"{path}: {exc}; the file is damaged") from None
+
+
+class _DataCrc:
+    """The running CRC of a data section, fed its byte ranges in order (on one thread)."""
+
+    def __init__(self, path: Path, stream: IO[bytes]) -> None:
+        self.path, self.stream, self.value, self.covered = path, stream, 0, 0
+
+    def upto(self, end: int) -> None:
+        self.stream.seek(self.covered)
+        while self.covered < end:
+            block = self.stream.read(min(end - self.covered, 16 << 20))
+            self.value = zlib.crc32(block, self.value)
+            self.covered += len(block)
+
+    def check(self, end: int, declared: int) -> None:
+        self.upto(end)
+        if self.value != declared:
+            raise InputError(
+                f"{self.path}: data section CRC mismatch: expected {declared:#010x}, computed "
+                f"{self.value:#010x}; the file is damaged"
+            )
+
+
+def copy_chunks(
+    mcap_path: Path,
+    out: Path,
+    summary,
+    records: list[FrameRecord],
+    spool,
+    metadata: dict[str, str],
+    camera_frame: str,
+    world_frame: str,
+    compression: str,
+) -> None:
+    """The copy when the input's chunks can be kept as they are (see
+    :func:`~.annotated_copy.copy_annotated`): every input chunk and its message indexes are written
+    unchanged, each followed by a chunk of the annotations of the frames it holds (colour log
+    time up to the chunk's end). A message outside any chunk joins the next annotation chunk.
+
+    The input's data section is walked by record headers; a chunk's bytes are copied by the
+    kernel and read only by the CRC check, on a helper thread, where there is one to check."""
+    checks: deque[Future[None]] = deque()  # the checks run beside the copy (zstd, crc32: no GIL)
+
+    def check(wait: int) -> None:
+        while len(checks) > wait:
+            checks.popleft().result()
+
+    with (
+        open(mcap_path, "rb") as f_in,
+        open(mcap_path, "rb") as f_check,  # the helper thread's own
+        open(out, "wb") as f_out,
+        ThreadPoolExecutor(1, thread_name_prefix="akfs-crc") as helper,
+    ):
+        writer = ChunkCopyWriter(f_out, MCAP_COMPRESSION[compression])
+        profile = make_reader(f_in).get_header().profile
+        writer.start(
+            profile,
+            f"akfs-log {__version__}",
+            summary.schemas.values(),
+            summary.channels.values(),
+        )
+        annotator = Annotator(writer, profile, records, spool, camera_frame, world_frame)
+        declared = declared_data_crc(f_in)  # most writers declare none (0)
+        data_crc = _DataCrc(mcap_path, f_check) if declared != 0 else None
+        chunk: tuple[int, int, ChunkHeader] | None = None
+        indexes: list[tuple[MessageIndex, bytes]] = []
+        # Every chunk the walk meets must be one the summary indexes, and every indexed one met:
+        # a damaged record length would otherwise copy garbage, or skip a chunk, silently.
+        indexed = {i.chunk_start_offset: i.chunk_length for i in summary.chunk_indexes}
+
+        def copy_pending() -> None:
+            nonlocal chunk, indexes
+            if chunk is not None:
+                offset, length, header = chunk
+                writer.copy_chunk_record(f_in, offset, length, header, indexes)
+                annotator.until(header.message_end_time)
+                writer.flush_chunk()
+            chunk, indexes = None, []
+
+        for opcode, offset, length in data_records(f_in):
+            if opcode == Opcode.MESSAGE_INDEX:
+                indexes.append(record_at(f_in, offset, MessageIndex, length))
+                continue
+            copy_pending()
+            if data_crc is not None:
+                checks.append(helper.submit(data_crc.upto, offset))
+            if opcode == Opcode.CHUNK:
+                if indexed.pop(offset, None) != length:
+                    raise InputError(
+                        f"{mcap_path}: the chunk at byte {offset} is not the one the file's "
+                        "index lists there; the file is damaged"
+                    )
+                header = ChunkHeader.read(f_in, offset, length)
+                if header.compression or header.uncompressed_crc:
+                    checks.append(helper.submit(_validate, mcap_path, f_check, offset, header))
+                check(wait=2)  # a damaged chunk still fails the run, a chunk or two later
+                chunk = (offset, length, header)
+            elif opcode == Opcode.MESSAGE:
+                message, _ = record_at(f_in, offset, Message, length)
+                writer.add_message(
+                    message.channel_id,
+                    message.log_time,
+                    message.data,
+                    message.publish_time,
+                    message.sequence,
+                )
+            elif opcode == Opcode.METADATA:
+                meta, _ = record_at(f_in, offset, Metadata, length)
+                if meta.name != METADATA_NAME:
+                    writer.add_metadata(meta.name, meta.metadata)
+            elif opcode == Opcode.ATTACHMENT:
+                att, _ = record_at(f_in, offset, Attachment, length)
+                writer.add_attachment(
+                    att.create_time, att.log_time, att.name, att.media_type, att.data
+                )
+            elif opcode == Opcode.DATA_END and data_crc is not None:
+                assert declared is not None
+                checks.append(helper.submit(data_crc.check, offset, declared))
+            # Header, schemas and channels were written by start(); indexes are rebuilt.
+        if indexed:
+            raise InputError(
+                f"{mcap_path}: the chunk at byte {min(indexed)} is in the file's index but not "
+                "in its data section; the file is damaged"
+            )
+        copy_pending()
+        check(wait=0)
+        annotator.until(None)
+        writer.add_metadata(METADATA_NAME, metadata)
+        writer.finish()
