@@ -1,6 +1,10 @@
 """The ``akfs-log`` command line: parse options, build specs, call :mod:`akfs_log.app`, render.
 The only place that prints and sets exit codes (0 done, 1 processing failure, 2 bad usage or
-input). Options come from spec fields; a `field` in a library message is shown as its flag."""
+input). Options come from spec fields; a `field` in a library message is shown as its flag.
+
+May import everything below it (docs/ARCHITECTURE.md); the only module that imports click and rich,
+prints or exits.
+"""
 
 from __future__ import annotations
 

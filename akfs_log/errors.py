@@ -2,6 +2,8 @@
 
 Library code raises these with messages a user can act on; only the CLI turns them into exit
 codes (:class:`InputError` and :class:`ConfigError` -> 2, :class:`ProcessingError` -> 1).
+
+Imports nothing of akfs_log: every layer may import it.
 """
 
 from __future__ import annotations

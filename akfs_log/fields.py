@@ -1,5 +1,8 @@
 """Spec fields that document themselves: the help text a field carries is what the command line
-shows for its option, so each default and its meaning are written once, beside each other."""
+shows for its option, so each default and its meaning are written once, beside each other.
+
+May import akfs_log.errors only: every layer above may import it (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

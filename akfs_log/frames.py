@@ -7,6 +7,8 @@ Conventions (the spine of the project, see docs/ARCHITECTURE.md):
 * ``pose``: 4 x 4 ``float64`` camera-to-world transform of the camera *optical* frame
   (x right, y down, z forward).
 * ``timestamp_ns``: integer nanoseconds; ``index``: 0-based position in the stream.
+
+May import akfs_log.errors only: every layer above may import it (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

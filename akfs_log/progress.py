@@ -2,6 +2,8 @@
 
 A call reports ``begin(label, total)`` once, then ``step(...)`` per unit of work (a frame, a
 log, a strategy). The default reports nothing.
+
+May import akfs_log.errors only: every layer above may import it (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

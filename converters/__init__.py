@@ -2,6 +2,8 @@
 
 :data:`FORMATS` is the registry of input formats (how each is recognised, which options it
 takes, how it is opened); :func:`open_source` picks the format from what the path is.
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,7 @@
-"""The interface every converter implements: an iterable of Frames that knows a little more."""
+"""The interface every converter implements: an iterable of Frames that knows a little more.
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

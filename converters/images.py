@@ -1,5 +1,8 @@
 """Image sizes from their headers (PNG IHDR, JPEG SOF), read before anything is decoded, so an
-image "bomb" (a small file declaring a huge image) is refused before it costs memory."""
+image "bomb" (a small file declaring a huge image) is refused before it costs memory.
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""MCAP logs: ROS 2 (cdr) and Foxglove protobuf channels, decoded by the mcap libraries."""
+"""MCAP logs: ROS 2 (cdr) and Foxglove protobuf channels, decoded by the mcap libraries.
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

@@ -1,6 +1,9 @@
 """MCAP records read by their headers and byte ranges, for what ``mcap``'s readers do not
 offer: walking a data section without reading its chunks, a chunk's header without its records,
-one record at a known offset."""
+one record at a known offset.
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

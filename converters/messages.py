@@ -3,6 +3,8 @@
 ROS 1 and ROS 2 messages (decoded by rosbags or mcap-ros2-support) and Foxglove protobuf messages
 (decoded by mcap-protobuf-support) are mapped to the small records below by schema name, so the
 readers share topic detection, image decoding, TF and pairing.
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

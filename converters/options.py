@@ -1,4 +1,7 @@
-"""How to read an input log: one frozen spec for every format (each format takes a subset)."""
+"""How to read an input log: one frozen spec for every format (each format takes a subset).
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

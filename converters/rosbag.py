@@ -1,4 +1,7 @@
-"""ROS 1 ``.bag`` files and rosbag2 folders (sqlite3 or mcap storage), read with rosbags."""
+"""ROS 1 ``.bag`` files and rosbag2 folders (sqlite3 or mcap storage), read with rosbags.
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

@@ -1,6 +1,9 @@
 """The logic every ROS-like log shares (MCAP with ROS 2 or Foxglove schemas, ROS 1 bags, rosbag2):
 topic roles, TF or pose-topic poses, rgb/depth pairing by header stamp. A format module only
-supplies a :class:`LogReader`: the topics with their schemas and counts, and decoded messages."""
+supplies a :class:`LogReader`: the topics with their schemas and counts, and decoded messages.
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

@@ -5,6 +5,8 @@ times) or a time series (``/tf``), interpolated at lookup time (linear translati
 rotation) and never extrapolated beyond ``max_extrapolation``. A lookup chains edges through the
 tree from the target frame up to the source frame's common ancestor. Transforms are
 ``T_parent_child``: they map child-frame coordinates into the parent frame.
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

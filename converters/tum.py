@@ -6,6 +6,8 @@ lines), optional ``associations.txt``. Depth PNGs are 16-bit, value / depth_scal
 ``max_time_diff`` (TUM's associate.py: 0.02 s), each stamp used at most once. The pose at each rgb
 stamp is interpolated from the ground truth (linear translation, SLERP rotation); frames outside
 its time span or in a gap longer than ``max_gap`` get no pose and are skipped and counted.
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

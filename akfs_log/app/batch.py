@@ -4,6 +4,9 @@ Every log is one task that runs :func:`process_one` (the ``process`` code path).
 appended to ``DIR/manifest.jsonl`` as they arrive, one JSON line per log: ``input``, ``output``,
 ``status`` (ok / failed / skipped), ``frames``, ``keyframes``, ``kfcr``, ``input_bytes``,
 ``output_bytes``, ``seconds``, ``error``, plus ``input_mtime`` for ``--resume``.
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,8 @@
-"""``convert``, ``inspect`` and ``synth``: frame streams in and out, no selection."""
+"""``convert``, ``inspect`` and ``synth``: frame streams in and out, no selection.
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

@@ -1,5 +1,9 @@
 """``akfs-log eval``: strategies side by side at equal budgets, written as tables, plots and a
-Markdown report (docs/EVALUATION.md)."""
+Markdown report (docs/EVALUATION.md).
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

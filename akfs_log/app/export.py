@@ -1,5 +1,9 @@
 """``export``: the keyframes of an annotated MCAP as a TUM-layout folder, a nerfstudio dataset, a
-COLMAP text model or a CSV of the decisions (docs/OUTPUT.md, "Exports")."""
+COLMAP text model or a CSV of the decisions (docs/OUTPUT.md, "Exports").
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

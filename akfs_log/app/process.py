@@ -14,6 +14,9 @@ Two passes, so memory stays bounded however long the log is:
 2. Copy (:func:`akfs_log.sinks.annotated_copy.copy_annotated`, whose docstring states the
    guarantees): every message of that MCAP again, bytes unchanged, with the annotations at
    their frames' colour log times; or, with ``annotations_only``, the annotations alone.
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -8,6 +8,9 @@ the full frame (``akfs_log.selection.offline.analysis.analysis_frame``). The fil
 memory: memory stays flat however long the log is. Pass 1 gets the reduced frames too (they are
 made in the reading thread, once), unless the analysis needs full frames (``full``: the
 sharpness of ``blur``).
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -1,5 +1,9 @@
 """Selection as the commands run it: the selector a :class:`StrategySpec` asks for (budget
-matching included), the Rerun recorder, and ``view``."""
+matching included), the Rerun recorder, and ``view``.
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

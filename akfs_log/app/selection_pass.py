@@ -4,6 +4,9 @@ the copy can write the annotations without holding a frame in memory.
 
 Imports the selection interface, the sinks' record type and frame writer, and the app's
 prefetching; it writes no output file itself.
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -3,6 +3,9 @@ akfs-log's one-line error: route fd 2 through a pipe and drop those lines.
 
 Everything else passes through as it arrives (a progress bar's partial lines included); only a
 pending line that may still turn into ``libpng ...`` is held until its newline.
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

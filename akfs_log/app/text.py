@@ -1,4 +1,8 @@
-"""Numbers as the command line shows them: sizes in binary units, durations, ISO stamps, lists."""
+"""Numbers as the command line shows them: sizes in binary units, durations, ISO stamps, lists.
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

@@ -25,6 +25,9 @@ Metrics per sequence and strategy:
 * ``dynamic_coverage`` (synthetic scenes): the fraction of frames showing a dynamic object for
   which a keyframe within +-0.2 s also shows one.
 * ``ms_per_frame``: selector time per frame.
+
+May import synthetic, selection, converters and the frame model; matplotlib and open3d lazily
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

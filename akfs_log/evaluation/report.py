@@ -1,5 +1,9 @@
 """Writes an evaluation's results: results.csv, results.json, plots (matplotlib) and a Markdown
-report with the tables."""
+report with the tables.
+
+May import synthetic, selection, converters and the frame model; matplotlib and open3d lazily
+(docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

@@ -5,6 +5,9 @@ The paper trains reconstruction networks on the selected frames; a standard fusi
 them here. Open3D is an extra (``pip install 'akfs-log[eval]'``); without it these metrics are
 left out with a warning. Open3D 0.20's legacy ``ScalableTSDFVolume`` returned empty volumes with
 numpy 2.4 on this project's machine, so only the tensor API is used.
+
+May import synthetic, selection, converters and the frame model; matplotlib and open3d lazily
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

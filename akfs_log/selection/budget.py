@@ -1,6 +1,8 @@
 """Budget matching: a strategy's main parameter set so that it keeps a given number of keyframes.
 
 One implementation for ``process --target-kfcr``, ``batch`` and ``eval``.
+
+May import the frame model only: no files, converters, sinks or viewers (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -5,6 +5,8 @@
 * ``e_ssim``: pixels outside ``M`` of the warped image take the current image's values; SSIM map
   with a Gaussian window (sigma 1.5, truncated at 3.5 sigma: 11 taps), reflect borders
   (``d c b a | a b c d``), ``C1 = 0.01**2``, ``C2 = 0.03**2``; ``e_ssim = 1 - mean(map over M)``.
+
+May import the frame model only: no files, converters, sinks or viewers (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 ``update(frame) -> Decision`` decides online, one frame at a time; ``run(frames)`` resets and
 decides a whole sequence.
+
+May import the frame model only: no files, converters, sinks or viewers (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 
 Their names, parameters, defaults and help live in :mod:`.registry`; build them with
 :func:`~.registry.make_selector`.
+
+May import the frame model only: no files, converters, sinks or viewers (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -16,6 +16,8 @@ Decay modes (see docs/DECAY.md):
   fired, and the floor then fades by ``gamma`` per frame.
 * ``"paper"``: Eq. 7 read literally: ``theta <- gamma * theta`` right after a selection. The
   threshold is recomputed from the window on the next frame, so the decay changes nothing.
+
+May import the frame model only: no files, converters, sinks or viewers (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

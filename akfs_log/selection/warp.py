@@ -6,6 +6,8 @@ keyframe's intrinsics, moved by ``inv(pose_t) @ pose_k``, kept when in front of 
 (round half to even, as ``numpy.round``). A z-buffer resolves collisions: each target pixel takes
 the source with the smallest transformed depth; exact ties go to the earliest source pixel in
 row-major order.
+
+May import the frame model only: no files, converters, sinks or viewers (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -5,6 +5,9 @@ an MCAP again, with the ``/akfs/*`` annotation messages of each frame at its col
 :func:`write_annotations_only` writes the annotations alone. The guarantees are documented on
 :func:`copy_annotated`. Reads the input with mcap's readers and
 :mod:`akfs_log.converters.mcap_records`; the copy by chunks is :mod:`.chunk_copy`.
+
+May import selection (its decisions), converters and the frame model; rerun only lazily
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -11,6 +11,9 @@
 * Outputs get the permissions the umask gives (``mkstemp`` would make them private).
 * The folder an output is written in must exist (a missing one is an error, exit 1); an output
   folder itself is created.
+
+May import selection (its decisions), converters and the frame model; rerun only lazily
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -10,6 +10,9 @@ is, the way ``mcap convert`` does: what ``process`` copies for a bag input.
 
 Each bag connection is one channel (a ROS 1 topic recorded from two nodes has two), in the bag's
 log-time order; log and publish times are the bag's receive times.
+
+May import selection (its decisions), converters and the frame model; rerun only lazily
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

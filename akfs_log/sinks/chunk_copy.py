@@ -6,6 +6,9 @@ the chunks are already compressed as asked.
 
 Reads records through :mod:`akfs_log.converters.mcap_records`; writes with
 :class:`~.mcap_copy.ChunkCopyWriter`.
+
+May import selection (its decisions), converters and the frame model; rerun only lazily
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -18,6 +18,9 @@ It duck-types the part of ``mcap.writer.Writer`` that
 :class:`~akfs_log.sinks.mcap_frames.ProtobufChannels` and
 ``mcap_protobuf.writer.register_schema`` use (``register_schema``, ``register_channel``,
 ``add_message``).
+
+May import selection (its decisions), converters and the frame model; rerun only lazily
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -8,6 +8,9 @@ Channels (frame ids: ``world`` and ``camera_optical_frame``):
   metadata ``depth_scale`` says how many units make a metre (1000 = mm, REP 118; 5000 = TUM).
 * ``/camera/calibration`` ``foxglove.CameraCalibration`` with every rgb image.
 * ``/tf`` ``foxglove.FrameTransform`` ``world -> camera_optical_frame`` at every rgb stamp.
+
+May import selection (its decisions), converters and the frame model; rerun only lazily
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

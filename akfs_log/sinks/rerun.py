@@ -10,6 +10,9 @@ Entity paths (timelines ``frame`` = frame index and ``log_time`` = the colour me
 ``world/trajectory`` (LineStrips3D), ``world/keyframes/<index>`` (Transform3D + Pinhole frustum),
 ``world/points/<index>`` (the keyframe's coloured cloud, in world coordinates, unless turned off).
 The blueprint's 3D view leaves out the current depth and colour images.
+
+May import selection (its decisions), converters and the frame model; rerun only lazily
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

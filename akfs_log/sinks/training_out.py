@@ -8,6 +8,9 @@ Conventions (docs/OUTPUT.md, "Exports"):
   y up, z backwards): the optical-frame pose times ``diag(1, -1, -1, 1)``. Depth is a 16-bit PNG
   in millimetres (nerfstudio's default ``depth_unit_scale_factor`` of 1e-3).
 * COLMAP's ``images.txt`` holds world-to-camera rotations (``QW QX QY QZ``) and translations.
+
+May import selection (its decisions), converters and the frame model; rerun only lazily
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -1,5 +1,9 @@
 """Writes TUM RGB-D benchmark folders: ``rgb/``, ``depth/``, ``rgb.txt``, ``depth.txt``,
-``groundtruth.txt`` (three ``#`` comment lines each) and ``camera.json``."""
+``groundtruth.txt`` (three ``#`` comment lines each) and ``camera.json``.
+
+May import selection (its decisions), converters and the frame model; rerun only lazily
+(docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

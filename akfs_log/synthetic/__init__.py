@@ -1,4 +1,7 @@
-"""Synthetic RGB-D scenes with ground truth (ray-cast rooms along scripted or real trajectories)."""
+"""Synthetic RGB-D scenes with ground truth (ray-cast rooms along scripted or real trajectories).
+
+May import sinks, converters and the frame model (docs/ARCHITECTURE.md).
+"""
 
 from .scene import RenderedFrame, Renderer, Scene, kinect_camera, kinect_sigma
 from .scenes import SCENES, SUITE, build_scene

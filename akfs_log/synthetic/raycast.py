@@ -11,6 +11,8 @@ Primitive tables (float64 rows; ``obj`` is 0 for static geometry, > 0 for a dyna
 * capsules ``[x, y, z_bottom, z_top, radius, tex, tex_size, obj]`` (vertical axis, world z up)
 * room     ``[xmin, ymin, zmin, xmax, ymax, zmax]`` and ``room_tex`` ``[tex, tex_size] x 6 faces``
   (faces -x, +x, -y, +y, -z, +z).
+
+May import sinks, converters and the frame model (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -1,4 +1,7 @@
-"""Scene descriptions and the renderer that turns them into RGB-D frames with ground truth."""
+"""Scene descriptions and the renderer that turns them into RGB-D frames with ground truth.
+
+May import sinks, converters and the frame model (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

@@ -1,4 +1,7 @@
-"""The named synthetic scenes. Each builder takes the number of frames and returns a Scene."""
+"""The named synthetic scenes. Each builder takes the number of frames and returns a Scene.
+
+May import sinks, converters and the frame model (docs/ARCHITECTURE.md).
+"""
 
 from __future__ import annotations
 

@@ -2,6 +2,8 @@
 
 Only images that ship inside the wheel are used (no downloads). Each becomes a 128x128 RGB tile,
 lightly low-passed so that a tile seen from ~1 m is not aliased.
+
+May import sinks, converters and the frame model (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

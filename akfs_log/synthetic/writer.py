@@ -6,6 +6,8 @@ comment lines each; ground truth at 100 Hz on its own clock, spanning the images
 ``camera.json`` (intrinsics, depth scale) and ``truth/`` (``masks/<index>.png`` dynamic-object
 masks, ``labels.csv`` per-frame phase, ``scene.json`` the scene description). The folder is built
 beside ``out_dir`` and renamed into place, so an interrupted run leaves nothing behind.
+
+May import sinks, converters and the frame model (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

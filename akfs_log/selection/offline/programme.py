@@ -3,6 +3,8 @@ of every dropped frame plus a price per keyframe (:func:`plan`), with the penalt
 the plan completed so that a budget's count is met exactly.
 
 Imports the cost table's type and the plan (:mod:`..base`); nothing scores pixels here.
+
+May import the frame model only: no files, converters, sinks or viewers (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

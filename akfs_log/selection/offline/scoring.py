@@ -5,6 +5,8 @@ reach), pair by pair (:class:`PairScorer`, pass 2) or many pairs in one parallel
 
 The numba kernels of the offline strategy live here; they reuse the warp's scatter and the
 metrics' SSIM (:mod:`..warp`, :mod:`..metrics`) so that both strategies share one definition.
+
+May import the frame model only: no files, converters, sinks or viewers (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

@@ -2,6 +2,8 @@
 streams pass 1 (:mod:`.table`) and solves the programme (:mod:`.programme`); ``update`` then
 replays the plan frame by frame, scoring each frame against the last keyframe
 (:mod:`.scoring`) so that the outputs carry the same channels as the paper's rule.
+
+May import the frame model only: no files, converters, sinks or viewers (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations

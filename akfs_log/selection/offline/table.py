@@ -3,6 +3,8 @@ apart, the summed cost of explaining the frames between them from the two (the n
 see a pixel), kept as ``O(N gap)`` numbers while the frames stream past.
 
 Imports the pair scorers (:mod:`.scoring`) and the analysis frames; nothing of the programme.
+
+May import the frame model only: no files, converters, sinks or viewers (docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations
