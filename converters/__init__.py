@@ -50,6 +50,7 @@ def _open_rosbag(path: Path, options: SourceOptions) -> FrameSource:
 _WINDOW = frozenset({"start", "end"})  # every format takes a time range
 _ROS = _WINDOW | frozenset(
     {
+        "camera",
         "rgb_topic",
         "depth_topic",
         "camera_info_topic",

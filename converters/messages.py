@@ -14,9 +14,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import MAX_IMAGE_SIDE
 
-from .images import check_size
+from .encodings import COLOR_LAYOUTS, DEPTH_LAYOUTS, raw_color, raw_depth
+from .transports import compressed_color, compressed_depth
 
 IMAGE_SCHEMAS = {"sensor_msgs/msg/Image", "foxglove.RawImage"}
 COMPRESSED_SCHEMAS = {"sensor_msgs/msg/CompressedImage", "foxglove.CompressedImage"}
@@ -30,8 +30,8 @@ POSE_SCHEMAS = {
     "foxglove.PoseInFrame",
     "foxglove.PosesInFrame",
 }
-COLOR_ENCODINGS = {"rgb8", "bgr8", "rgba8", "bgra8", "mono8"}
-DEPTH_ENCODINGS = {"16uc1", "32fc1", "mono16"}
+COLOR_ENCODINGS = set(COLOR_LAYOUTS)
+DEPTH_ENCODINGS = set(DEPTH_LAYOUTS)
 
 
 def normalize_schema(name: str) -> str:
@@ -60,7 +60,7 @@ def _bytes(data) -> bytes:
 class ImageMsg:
     stamp_ns: int
     frame_id: str
-    encoding: str  # raw: ROS encoding, lower case; compressed: "jpeg" / "png"
+    encoding: str  # raw: ROS encoding; compressed: the format string (both lower case)
     compressed: bool
     width: int
     height: int
@@ -240,86 +240,23 @@ def as_pose(schema: str, msg) -> PoseMsg:
     raise InputError(f"not a pose schema: {schema}")
 
 
-def _imdecode(data: bytes, flags: int, where: str) -> np.ndarray | None:
-    """cv2.imdecode after the header's size is checked (no image bombs); None if unreadable."""
-    import cv2
-
-    check_size(data, where)
-    try:
-        return cv2.imdecode(np.frombuffer(data, np.uint8), flags) if data else None
-    except cv2.error:
-        return None
-
-
-def decode_color(img: ImageMsg, where: str) -> np.ndarray:
-    """HxWx3 uint8 RGB of a colour image message."""
-    import cv2  # only when images are decoded: inspect does not load OpenCV
-
+def decode_color(img: ImageMsg, where: str, reduce: int = 1) -> np.ndarray:
+    """HxWx3 uint8 RGB of a colour image message (raw: :mod:`.encodings`; compressed:
+    :mod:`.transports`, a JPEG at 1/``reduce`` of its size where ``reduce`` is 2, 4 or 8)."""
     if img.compressed:
-        array = _imdecode(img.data, cv2.IMREAD_COLOR_RGB, where)
-        if array is None:
-            raise InputError(f"{where}: compressed image ({img.encoding}) cannot be decoded")
-        return array
-    channels = {"rgb8": 3, "bgr8": 3, "rgba8": 4, "bgra8": 4, "mono8": 1}.get(img.encoding)
-    if channels is None:
-        raise InputError(
-            f"{where}: unknown colour encoding {img.encoding!r}; supported: "
-            f"{', '.join(sorted(COLOR_ENCODINGS))}"
-        )
-    array = _raw_array(img, np.uint8, channels, where)
-    if img.encoding == "rgb8":
-        return array
-    code = {
-        "bgr8": cv2.COLOR_BGR2RGB,
-        "rgba8": cv2.COLOR_RGBA2RGB,
-        "bgra8": cv2.COLOR_BGRA2RGB,
-        "mono8": cv2.COLOR_GRAY2RGB,
-    }[img.encoding]
-    return cv2.cvtColor(array, code)
+        return compressed_color(img.data, img.encoding, where, reduce)
+    return raw_color(img.data, img.encoding, img.width, img.height, img.step, img.big_endian, where)
 
 
 def decode_depth_units(
     img: ImageMsg, where: str, depth_scale: float | None = None
 ) -> tuple[np.ndarray, np.ndarray | None]:
     """``(metres, units)``: HxW float32 metres (16UC1/mono16: mm unless ``depth_scale`` says how
-    many units make a metre; 32FC1: metres) and, for 16-bit depth, the raw uint16
-    values (for lossless re-writing; None for 32FC1), from one decode."""
-    import cv2  # only when images are decoded: inspect does not load OpenCV
-
+    many units make a metre; 32FC1: metres) and, for 16-bit depth, the raw uint16 values (for
+    lossless re-writing; None for 32FC1), from one decode. Compressed: image_transport's
+    ``compressedDepth`` or a 16-bit PNG (:mod:`.transports`)."""
     if img.compressed:
-        array = _imdecode(img.data, cv2.IMREAD_UNCHANGED, where)
-        if array is None or array.ndim != 2 or array.dtype != np.uint16:
-            raise InputError(f"{where}: compressed depth must be a 16-bit single-channel PNG")
-        return array.astype(np.float32) / np.float32(depth_scale or 1000.0), array
-    if img.encoding in ("16uc1", "mono16"):
-        raw = _raw_array(img, np.dtype(">u2" if img.big_endian else "<u2"), 1, where)
-        return raw.astype(np.float32) / np.float32(depth_scale or 1000.0), raw.astype(np.uint16)
-    if img.encoding == "32fc1":
-        raw = _raw_array(img, np.dtype(">f4" if img.big_endian else "<f4"), 1, where)
-        depth = raw.astype(np.float32)
-        depth[~np.isfinite(depth)] = 0.0
-        return depth, None
-    raise InputError(
-        f"{where}: unknown depth encoding {img.encoding!r}; supported: 16UC1, 32FC1, mono16"
+        return compressed_depth(img.data, img.encoding, where, depth_scale)
+    return raw_depth(
+        img.data, img.encoding, img.width, img.height, img.step, img.big_endian, where, depth_scale
     )
-
-
-def _raw_array(img: ImageMsg, dtype, channels: int, where: str) -> np.ndarray:
-    dtype = np.dtype(dtype)
-    if not (0 < img.width <= MAX_IMAGE_SIDE and 0 < img.height <= MAX_IMAGE_SIDE):
-        raise InputError(
-            f"{where}: absurd image size {img.width}x{img.height} "
-            f"(at most {MAX_IMAGE_SIDE} per side)"
-        )
-    row = img.width * channels * dtype.itemsize
-    step = img.step or row
-    if step < row:
-        raise InputError(f"{where}: step {step} is smaller than a row of {row} bytes")
-    if len(img.data) != img.height * step:
-        raise InputError(
-            f"{where}: image data is {len(img.data)} bytes, expected height*step = "
-            f"{img.height}*{step} = {img.height * step}"
-        )
-    rows = np.frombuffer(img.data, np.uint8).reshape(img.height, step)[:, :row]
-    array = np.ascontiguousarray(rows).view(dtype).reshape(img.height, img.width, channels)
-    return array[..., 0] if channels == 1 else array

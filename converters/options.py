@@ -32,6 +32,9 @@ _RANGE = (
 class SourceOptions:
     """Options of the converters; ``None`` means the format's own default."""
 
+    camera: str | None = option(
+        None, "RGB-D camera namespace to read (ROS/MCAP), e.g. /camera/camera; inspect lists them."
+    )
     rgb_topic: str | None = option(None, "Colour image topic (ROS/MCAP).")
     depth_topic: str | None = option(None, "Depth image topic (ROS/MCAP).")
     camera_info_topic: str | None = option(None, "CameraInfo/CameraCalibration topic (ROS/MCAP).")

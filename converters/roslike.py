@@ -22,7 +22,9 @@ from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef
 
 from . import messages as m
 from .base import FrameSource, decoded_in_order
+from .cameras import Camera, ImageTopic, find_cameras, normalize_namespace
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
+from .registration import Registration
 from .tf import TfBuffer
 
 log = logging.getLogger(__name__)
@@ -69,10 +71,23 @@ class LogReader:
         return None
 
 
-def _table(candidates: list[tuple[TopicInfo, str]]) -> str:
-    return "; ".join(
-        f"{t.topic} [{t.schema}, {enc or '?'}, {t.count} msgs]" for t, enc in candidates
-    )
+def _table(candidates: list) -> str:
+    """Image topics (``ImageTopic``) or ``(TopicInfo, encoding)`` pairs as an error lists them."""
+    rows = [(c, c.encoding) if isinstance(c, ImageTopic) else c for c in candidates]
+    return "; ".join(f"{t.topic} [{t.schema}, {enc or '?'}, {t.count} msgs]" for t, enc in rows)
+
+
+def _stream_info(image: ImageTopic, calibrations: set[str]) -> str | None:
+    own = image.stream.rstrip("/") + "/camera_info"
+    return own if own in calibrations else None
+
+
+def _only(images: list[ImageTopic]) -> ImageTopic | None:
+    return images[0] if len(images) == 1 else None
+
+
+def _same_frame(rgb: ImageTopic, depth: ImageTopic) -> bool:
+    return not (rgb.frame_id and depth.frame_id) or rgb.frame_id == depth.frame_id
 
 
 class RosLikeSource(FrameSource):
@@ -89,13 +104,25 @@ class RosLikeSource(FrameSource):
         self._load_poses_and_calibration()
 
     # --- topic roles -------------------------------------------------------------------------
-    def _image_candidates(self) -> list[tuple[TopicInfo, str, m.ImageMsg | None]]:
+    def _image_topics(self) -> list[ImageTopic]:
         out = []
         for info in self._topics.values():
             if info.schema in m.IMAGE_SCHEMAS | m.COMPRESSED_SCHEMAS:
                 msg = self.reader.first(info.topic)
                 img = m.as_image(info.schema, msg) if msg is not None else None
-                out.append((info, img.encoding if img else "", img))
+                out.append(
+                    ImageTopic(
+                        info.topic,
+                        info.schema,
+                        info.count,
+                        info.rate,
+                        img.encoding if img else "",
+                        info.schema in m.COMPRESSED_SCHEMAS,
+                        img.frame_id.lstrip("/") if img else "",
+                        img.width if img else 0,
+                        img.height if img else 0,
+                    )
+                )
         return out
 
     def _roles(self) -> None:
@@ -111,65 +138,107 @@ class RosLikeSource(FrameSource):
                     f"{self.reader.path}: {flag} {topic} is not in the log; topics: "
                     f"{', '.join(sorted(self._topics))}"
                 )
-        images = self._image_candidates()
+        images = self._image_topics()
         if not images:
             listed = ", ".join(f"{t.topic} [{t.schema}]" for t in self._topics.values())
             raise RoleError(
                 f"{self.reader.path}: no image topics (sensor_msgs Image/"
                 f"CompressedImage or foxglove RawImage/CompressedImage); it has: {listed}"
             )
-
-        def is_depth(info: TopicInfo, enc: str) -> bool:
-            return enc in m.DEPTH_ENCODINGS or "depth" in info.topic.lower()
-
-        depth = [(i, e) for i, e, _ in images if is_depth(i, e)]
-        color = [
-            (i, e)
-            for i, e, _ in images
-            if not is_depth(i, e) and (e in m.COLOR_ENCODINGS or e in ("jpeg", "jpg", "png"))
-        ]
-        self.rgb = self._pick(
-            "rgb", "`rgb_topic`", o.rgb_topic, color, [(i, e) for i, e, _ in images]
-        )
-        self.depth = self._pick(
-            "depth", "`depth_topic`", o.depth_topic, depth, [(i, e) for i, e, _ in images]
-        )
-        first_rgb = next(img for i, _, img in images if i.topic == self.rgb.topic)
-        self.camera_frame = (o.camera_frame or (first_rgb.frame_id if first_rgb else "")).lstrip(
-            "/"
-        )
-        cals = [(t, "") for t in self._topics.values() if t.schema in m.CALIBRATION_SCHEMAS]
-        self.calibration: TopicInfo | None
-        if o.camera_info_topic:
-            self.calibration = self._topics[o.camera_info_topic]
-        elif o.intrinsics is not None:
-            self.calibration = None
-        elif len(cals) == 1:
-            self.calibration = cals[0][0]
-        elif cals:
-            prefix = self.rgb.topic.rsplit("/", 1)[0]
-            near = [c for c in cals if c[0].topic.rsplit("/", 1)[0] == prefix]
-            if len(near) != 1:
+        calibrations = {t.topic for t in self._topics.values() if t.schema in m.CALIBRATION_SCHEMAS}
+        self.cameras = find_cameras(images, calibrations)
+        camera = self._camera_in_use(images)
+        by_topic = {i.topic: i for i in images}
+        colors = [i for i in images if i.kind == "color"]
+        depths = [i for i in images if i.kind == "depth"]
+        rgb = by_topic.get(o.rgb_topic or "") or (camera.color if camera else _only(colors))
+        depth = by_topic.get(o.depth_topic or "") or (camera.depth if camera else _only(depths))
+        for role, flag, found, kind in (
+            ("rgb", "`rgb_topic`", rgb, "color"),
+            ("depth", "`depth_topic`", depth, "depth"),
+        ):
+            if found is None:
+                shown = [i for i in images if i.kind == kind] or images
+                what = "several" if any(i.kind == kind for i in shown) else "no"
                 raise RoleError(
-                    f"{self.reader.path}: several camera-info topics: {_table(cals)}; "
-                    "pass `camera_info_topic`"
+                    f"{self.reader.path}: {what} {role} image topics found: {_table(shown)}; "
+                    f"pass {flag}"
                 )
-            self.calibration = near[0][0]
-        else:
-            raise RoleError(
-                f"{self.reader.path}: no CameraInfo/CameraCalibration topic; pass "
-                "`intrinsics` fx,fy,cx,cy"
+        assert rgb is not None and depth is not None
+        self.rgb, self.depth = self._topics[rgb.topic], self._topics[depth.topic]
+        self.camera_frame = (o.camera_frame or rgb.frame_id).lstrip("/")
+        self.depth_frame = depth.frame_id
+        self.calibration = self._color_calibration(rgb, camera, calibrations)
+        aligned = _same_frame(rgb, depth)
+        info = None if aligned else _stream_info(depth, calibrations)
+        if not aligned and info is None:
+            if rgb.width and depth.width and (rgb.width, rgb.height) != (depth.width, depth.height):
+                raise RoleError(
+                    f"{self.reader.path}: {depth.topic} (frame {depth.frame_id!r}) is not "
+                    f"registered to the colour camera ({rgb.frame_id!r}) and has no camera info "
+                    f"({depth.stream.rstrip('/')}/camera_info) to register it with; pass an "
+                    "aligned depth topic (e.g. .../aligned_depth_to_color/image_raw) as "
+                    "`depth_topic`"
+                )
+            log.warning(
+                "%s (frame %r) has no camera info of its own: taken as registered to the colour "
+                "camera (%r)",
+                depth.topic,
+                depth.frame_id,
+                rgb.frame_id,
             )
+        self.depth_calibration = self._topics[info] if info else None
 
-    def _pick(self, role, flag, forced, candidates, all_images) -> TopicInfo:
-        if forced:
-            return self._topics[forced]
-        if len(candidates) == 1:
-            return candidates[0][0]
-        what = "several" if candidates else "no"
-        shown = candidates or all_images
+    def _camera_in_use(self, images: list[ImageTopic]) -> Camera | None:
+        """The camera ``camera`` names, or the first found (a note names the others)."""
+        o, cameras = self.options, self.cameras
+        if o.camera is not None:
+            wanted = normalize_namespace(o.camera)
+            for camera in cameras:
+                if camera.namespace == wanted:
+                    return camera
+            found = ", ".join(c.namespace for c in cameras) or "none"
+            raise RoleError(
+                f"{self.reader.path}: no RGB-D camera {wanted} in the log; cameras: {found}"
+            )
+        if not cameras:
+            return None
+        if len(cameras) > 1 and not (o.rgb_topic or o.depth_topic):
+            others = ", ".join(c.namespace for c in cameras[1:])
+            log.info(
+                "%s holds %d RGB-D cameras: using %s (%s); the others: %s (choose with `camera`)",
+                self.reader.path.name,
+                len(cameras),
+                cameras[0].namespace,
+                cameras[0].color.topic,
+                others,
+            )
+        return cameras[0]
+
+    def _color_calibration(
+        self, rgb: ImageTopic, camera: Camera | None, calibrations: set[str]
+    ) -> TopicInfo | None:
+        o = self.options
+        if o.camera_info_topic:
+            return self._topics[o.camera_info_topic]
+        if o.intrinsics is not None:
+            return None
+        if camera is not None and camera.color == rgb and camera.color_info:
+            return self._topics[camera.color_info]
+        own = _stream_info(rgb, calibrations)
+        if own:
+            return self._topics[own]
+        if len(calibrations) == 1:
+            return self._topics[next(iter(calibrations))]
+        if calibrations:
+            cals = [(self._topics[c], "") for c in sorted(calibrations)]
+            raise RoleError(
+                f"{self.reader.path}: several camera-info topics: {_table(cals)}; "
+                "pass `camera_info_topic`"
+            )
         raise RoleError(
-            f"{self.reader.path}: {what} {role} image topics found: {_table(shown)}; pass {flag}"
+            f"{self.reader.path}: no CameraInfo/CameraCalibration topic; pass "
+            "`intrinsics` fx,fy,cx,cy"
         )
 
     # --- poses and calibration (pass 1) ------------------------------------------------------
@@ -182,9 +251,12 @@ class RosLikeSource(FrameSource):
             wanted.append(o.pose_topic)
         if self.calibration is not None:
             wanted.append(self.calibration.topic)
+        if self.depth_calibration is not None:
+            wanted.append(self.depth_calibration.topic)
         self.tf = TfBuffer()
         poses: list[m.PoseMsg] = []
         self._calibration_msg: m.CalibrationMsg | None = None
+        depth_calibration: m.CalibrationMsg | None = None
         for topic, schema, log_time, msg in self.reader.messages(wanted, sparse=True):
             where = f"{self.reader.path} {topic} at log time {log_time}"
             if schema in m.TF_SCHEMAS and topic != o.pose_topic:
@@ -201,6 +273,12 @@ class RosLikeSource(FrameSource):
                 and topic == self.calibration.topic
             ):
                 self._calibration_msg = m.as_calibration(schema, msg)
+            elif (
+                depth_calibration is None
+                and self.depth_calibration
+                and topic == self.depth_calibration.topic
+            ):
+                depth_calibration = m.as_calibration(schema, msg)
         in_tf = bool(self.camera_frame) and self.camera_frame in self.tf.frames
         moving_tf = in_tf and not self.tf.is_static_chain(
             self.tf.root_of(self.camera_frame), self.camera_frame
@@ -235,6 +313,7 @@ class RosLikeSource(FrameSource):
                 self.camera_frame,
             )
         self.camera = self._camera_model()
+        self.registration = self._registration(depth_calibration)
 
     def _pose_source_from_topic(self, poses: list[m.PoseMsg]) -> None:
         o = self.options
@@ -279,6 +358,40 @@ class RosLikeSource(FrameSource):
         self.intrinsics_source = topic
         dist = tuple(c.D[:5]) if any(abs(v) > 0 for v in c.D) else None
         return CameraModel(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5], dist)
+
+    def _registration(self, c: m.CalibrationMsg | None) -> Registration | None:
+        """How depth from its own camera is registered into the colour camera (None: the
+        depth is aligned already)."""
+        if self.depth_calibration is None:
+            return None
+        topic = self.depth_calibration.topic
+        if c is None:
+            raise InputError(f"{self.reader.path}: camera-info topic {topic} has no messages")
+        if self.camera is None:
+            raise RoleError(
+                f"{self.reader.path}: {self.depth.topic} is not registered to the colour camera; "
+                "registering it needs the colour camera's info, not `intrinsics`"
+            )
+        depth_frame = (c.frame_id or self.depth_frame).lstrip("/")
+        color_frame = (self._calibration_msg.frame_id if self._calibration_msg else "") or (
+            self.camera_frame
+        )
+        color_frame = color_frame.lstrip("/")
+        T = None
+        if depth_frame in self.tf.frames and color_frame in self.tf.frames:
+            try:
+                T = self.tf.lookup(color_frame, depth_frame, c.stamp_ns)
+            except InputError:
+                T = None
+        if T is None:
+            raise InputError(
+                f"{self.reader.path}: {self.depth.topic} is in frame {depth_frame!r}, not the "
+                f"colour camera's {color_frame!r}, and the TF has no transform between the two "
+                "(usually on /tf_static) to register it with"
+            )
+        dist = tuple(c.D[:5]) if any(abs(v) > 0 for v in c.D) else None
+        depth_camera = CameraModel(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5], dist)
+        return Registration(depth_camera, self.camera, T)
 
     # --- the frame stream (pass 2) -----------------------------------------------------------
     def length(self) -> int | None:
@@ -401,6 +514,19 @@ class RosLikeSource(FrameSource):
         where_depth = f"{self.reader.path} {self.depth.topic} at log time {depth_log}"
         color = m.decode_color(rgb, where_rgb)
         metres, units = m.decode_depth_units(depth, where_depth, scale)
+        if self.registration is not None:  # depth of its own camera, into the colour camera's
+            shape = (self.registration.depth_camera.height, self.registration.depth_camera.width)
+            if metres.shape != shape:
+                raise InputError(
+                    f"{where_depth}: depth is {metres.shape[1]}x{metres.shape[0]} but its camera "
+                    f"info says {shape[1]}x{shape[0]}"
+                )
+            metres = self.registration.register(metres)
+            if units is not None:  # as depth_image_proc writes 16-bit depth: (m * scale + 0.5)
+                factor = scale or 1000.0
+                units = np.trunc(metres.astype(np.float64) * factor + 0.5).astype(np.uint16)
+                units[metres == 0] = 0
+                metres = units.astype(np.float32) / np.float32(factor)
         if metres.shape != color.shape[:2]:
             raise InputError(
                 f"{where_depth}: depth is {metres.shape[1]}x{metres.shape[0]} but colour is "

@@ -124,13 +124,13 @@ def ros_log(tmp_path, mutate):
 def test_unknown_encoding(tmp_path):
     def yuv(topic, msg, msgs, i):
         if "color" in topic:
-            msg.encoding = "yuv422"
+            msg.encoding = "nv24"
         return msg
 
     path = ros_log(tmp_path, yuv)
     described = CliRunner().invoke(main, ["inspect", str(path)])  # described, not refused
     assert described.exit_code == 0, described.output
-    for piece in ("cannot run", "no rgb image topics", "yuv422", "--rgb-topic", "/tf_static"):
+    for piece in ("cannot run", "no rgb image topics", "nv24", "--rgb-topic", "/tf_static"):
         assert piece in described.output
     fails(
         "convert",
@@ -139,7 +139,7 @@ def test_unknown_encoding(tmp_path):
         "--rgb-topic",
         "/camera/color/image_raw",
         "--quiet",
-        expect=["/camera/color/image_raw at log time", "unknown colour encoding 'yuv422'"],
+        expect=["/camera/color/image_raw at log time", "unknown colour encoding 'nv24'"],
     )
 
 
