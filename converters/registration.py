@@ -38,7 +38,9 @@ class Registration:
                 import cv2
 
                 K = np.array([[c.fx, 0, c.cx], [0, c.fy, c.cy], [0, 0, 1]], np.float64)
-                points = np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2)
+                points = (
+                    np.stack([u.ravel(), v.ravel()], axis=1).reshape(-1, 1, 2).astype(np.float64)
+                )
                 undone = cv2.undistortPoints(points, K, np.array(c.distortion, np.float64))
                 xn = undone[:, 0, 0].reshape(u.shape)
                 yn = undone[:, 0, 1].reshape(u.shape)
