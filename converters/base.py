@@ -1,4 +1,5 @@
-"""The interface every converter implements: an iterable of Frames that knows a little more.
+"""The interface every converter implements: an iterable of Frames that knows a little more;
+and what a ROS-like format module provides (:class:`LogReader`, :class:`TopicInfo`).
 
 May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
 """
@@ -7,6 +8,8 @@ from __future__ import annotations
 
 from collections import Counter, deque
 from collections.abc import Callable, Iterable, Iterator
+from dataclasses import dataclass
+from pathlib import Path
 from typing import Any, TypeVar
 
 from akfs_log.frames import Frame
@@ -89,3 +92,43 @@ class FrameSource:
         """``(frames that would be yielded, frames that would be skipped by reason)`` without
         decoding images (what ``inspect`` reports)."""
         raise NotImplementedError
+
+
+@dataclass(frozen=True)
+class TopicInfo:
+    topic: str
+    schema: str  # normalised: sensor_msgs/msg/Image, foxglove.RawImage, ...
+    count: int | None
+    start_ns: int | None = None
+    end_ns: int | None = None
+    metadata: tuple[tuple[str, str], ...] = ()
+
+    @property
+    def rate(self) -> float | None:
+        if self.count and self.count > 1 and self.start_ns is not None and self.end_ns:
+            span = (self.end_ns - self.start_ns) / 1e9
+            return (self.count - 1) / span if span > 0 else None
+        return None
+
+
+class LogReader:
+    """What a format module provides."""
+
+    path: Path
+    format_name: str
+
+    def topics(self) -> list[TopicInfo]:
+        raise NotImplementedError
+
+    def messages(
+        self, topics: list[str], sparse: bool = False
+    ) -> Iterator[tuple[str, str, int, object]]:
+        """``(topic, schema, log_time_ns, decoded message)`` in log-time order. ``sparse``: the
+        topics hold a small part of the log's bytes (poses, calibration), so a reader may fetch
+        their messages alone rather than read past the images between them."""
+        raise NotImplementedError
+
+    def first(self, topic: str) -> object | None:
+        for _, _, _, msg in self.messages([topic], sparse=True):
+            return msg
+        return None

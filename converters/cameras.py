@@ -14,10 +14,17 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
+from akfs_log.errors import RoleError
+
 from . import messages as m
+from .base import LogReader, TopicInfo
+from .options import SourceOptions
 from .transports import COLOR_CODECS, is_depth_format, parse_format
+
+log = logging.getLogger(__name__)
 
 TRANSPORTS = ("compressed", "compresseddepth", "theora", "zstd", "ffmpeg", "h264")
 _COLOR_NAMES = ("color", "colour", "rgb")
@@ -147,3 +154,194 @@ def _info(image: ImageTopic, calibrations: set[str], namespace: str | None) -> s
 
 def normalize_namespace(text: str) -> str:
     return "/" + text.strip().strip("/")
+
+
+@dataclass(frozen=True)
+class Roles:
+    """The topics a source reads, and the cameras it found."""
+
+    cameras: list[Camera]
+    rgb: TopicInfo
+    depth: TopicInfo
+    calibration: TopicInfo | None  # the colour camera's (None: the `intrinsics` option)
+    depth_calibration: TopicInfo | None  # the depth camera's own, to register the depth with
+    camera_frame: str
+    depth_frame: str
+
+
+def choose_roles(reader: LogReader, topics: dict[str, TopicInfo], options: SourceOptions) -> Roles:
+    """The colour, depth and camera-info topics of ``reader``'s log: those the options name,
+    else those of the camera ``camera`` names, else of the first camera found (a note names the
+    others). A :class:`RoleError` says what is missing or ambiguous."""
+    chooser = _Chooser(reader, topics, options)
+    chooser._roles()
+    return Roles(
+        chooser.cameras,
+        chooser.rgb,
+        chooser.depth,
+        chooser.calibration,
+        chooser.depth_calibration,
+        chooser.camera_frame,
+        chooser.depth_frame,
+    )
+
+
+class _Chooser:
+    def __init__(self, reader: LogReader, topics: dict[str, TopicInfo], options: SourceOptions):
+        self.reader, self._topics, self.options = reader, topics, options
+
+    def _image_topics(self) -> list[ImageTopic]:
+        out = []
+        for info in self._topics.values():
+            if info.schema in m.IMAGE_SCHEMAS | m.COMPRESSED_SCHEMAS:
+                msg = self.reader.first(info.topic)
+                img = m.as_image(info.schema, msg) if msg is not None else None
+                out.append(
+                    ImageTopic(
+                        info.topic,
+                        info.schema,
+                        info.count,
+                        info.rate,
+                        img.encoding if img else "",
+                        info.schema in m.COMPRESSED_SCHEMAS,
+                        img.frame_id.lstrip("/") if img else "",
+                        img.width if img else 0,
+                        img.height if img else 0,
+                    )
+                )
+        return out
+
+    def _roles(self) -> None:
+        o = self.options
+        for flag, topic in (
+            ("`rgb_topic`", o.rgb_topic),
+            ("`depth_topic`", o.depth_topic),
+            ("`camera_info_topic`", o.camera_info_topic),
+            ("`pose_topic`", o.pose_topic),
+        ):
+            if topic is not None and topic not in self._topics:
+                raise RoleError(
+                    f"{self.reader.path}: {flag} {topic} is not in the log; topics: "
+                    f"{', '.join(sorted(self._topics))}"
+                )
+        images = self._image_topics()
+        if not images:
+            listed = ", ".join(f"{t.topic} [{t.schema}]" for t in self._topics.values())
+            raise RoleError(
+                f"{self.reader.path}: no image topics (sensor_msgs Image/"
+                f"CompressedImage or foxglove RawImage/CompressedImage); it has: {listed}"
+            )
+        calibrations = {t.topic for t in self._topics.values() if t.schema in m.CALIBRATION_SCHEMAS}
+        self.cameras = find_cameras(images, calibrations)
+        camera = self._camera_in_use(images)
+        by_topic = {i.topic: i for i in images}
+        colors = [i for i in images if i.kind == "color"]
+        depths = [i for i in images if i.kind == "depth"]
+        rgb = by_topic.get(o.rgb_topic or "") or (camera.color if camera else _only(colors))
+        depth = by_topic.get(o.depth_topic or "") or (camera.depth if camera else _only(depths))
+        for role, flag, found, kind in (
+            ("rgb", "`rgb_topic`", rgb, "color"),
+            ("depth", "`depth_topic`", depth, "depth"),
+        ):
+            if found is None:
+                shown = [i for i in images if i.kind == kind] or images
+                what = "several" if any(i.kind == kind for i in shown) else "no"
+                raise RoleError(
+                    f"{self.reader.path}: {what} {role} image topics found: {_table(shown)}; "
+                    f"pass {flag}"
+                )
+        assert rgb is not None and depth is not None
+        self.rgb, self.depth = self._topics[rgb.topic], self._topics[depth.topic]
+        self.camera_frame = (o.camera_frame or rgb.frame_id).lstrip("/")
+        self.depth_frame = depth.frame_id
+        self.calibration = self._color_calibration(rgb, camera, calibrations)
+        aligned = _same_frame(rgb, depth)
+        info = None if aligned else _stream_info(depth, calibrations)
+        if not aligned and info is None:
+            if rgb.width and depth.width and (rgb.width, rgb.height) != (depth.width, depth.height):
+                raise RoleError(
+                    f"{self.reader.path}: {depth.topic} (frame {depth.frame_id!r}) is not "
+                    f"registered to the colour camera ({rgb.frame_id!r}) and has no camera info "
+                    f"({depth.stream.rstrip('/')}/camera_info) to register it with; pass an "
+                    "aligned depth topic (e.g. .../aligned_depth_to_color/image_raw) as "
+                    "`depth_topic`"
+                )
+            log.warning(
+                "%s (frame %r) has no camera info of its own: taken as registered to the colour "
+                "camera (%r)",
+                depth.topic,
+                depth.frame_id,
+                rgb.frame_id,
+            )
+        self.depth_calibration = self._topics[info] if info else None
+
+    def _camera_in_use(self, images: list[ImageTopic]) -> Camera | None:
+        """The camera ``camera`` names, or the first found (a note names the others)."""
+        o, cameras = self.options, self.cameras
+        if o.camera is not None:
+            wanted = normalize_namespace(o.camera)
+            for camera in cameras:
+                if camera.namespace == wanted:
+                    return camera
+            found = ", ".join(c.namespace for c in cameras) or "none"
+            raise RoleError(
+                f"{self.reader.path}: no RGB-D camera {wanted} in the log; cameras: {found}"
+            )
+        if not cameras:
+            return None
+        if len(cameras) > 1 and not (o.rgb_topic or o.depth_topic):
+            others = ", ".join(c.namespace for c in cameras[1:])
+            log.info(
+                "%s holds %d RGB-D cameras: using %s (%s); the others: %s (choose with `camera`)",
+                self.reader.path.name,
+                len(cameras),
+                cameras[0].namespace,
+                cameras[0].color.topic,
+                others,
+            )
+        return cameras[0]
+
+    def _color_calibration(
+        self, rgb: ImageTopic, camera: Camera | None, calibrations: set[str]
+    ) -> TopicInfo | None:
+        o = self.options
+        if o.camera_info_topic:
+            return self._topics[o.camera_info_topic]
+        if o.intrinsics is not None:
+            return None
+        if camera is not None and camera.color == rgb and camera.color_info:
+            return self._topics[camera.color_info]
+        own = _stream_info(rgb, calibrations)
+        if own:
+            return self._topics[own]
+        if len(calibrations) == 1:
+            return self._topics[next(iter(calibrations))]
+        if calibrations:
+            cals = [(self._topics[c], "") for c in sorted(calibrations)]
+            raise RoleError(
+                f"{self.reader.path}: several camera-info topics: {_table(cals)}; "
+                "pass `camera_info_topic`"
+            )
+        raise RoleError(
+            f"{self.reader.path}: no CameraInfo/CameraCalibration topic; pass "
+            "`intrinsics` fx,fy,cx,cy"
+        )
+
+
+def _table(candidates: list) -> str:
+    """Image topics (``ImageTopic``) or ``(TopicInfo, encoding)`` pairs as an error lists them."""
+    rows = [(c, c.encoding) if isinstance(c, ImageTopic) else c for c in candidates]
+    return "; ".join(f"{t.topic} [{t.schema}, {enc or '?'}, {t.count} msgs]" for t, enc in rows)
+
+
+def _stream_info(image: ImageTopic, calibrations: set[str]) -> str | None:
+    own = image.stream.rstrip("/") + "/camera_info"
+    return own if own in calibrations else None
+
+
+def _only(images: list[ImageTopic]) -> ImageTopic | None:
+    return images[0] if len(images) == 1 else None
+
+
+def _same_frame(rgb: ImageTopic, depth: ImageTopic) -> bool:
+    return not (rgb.frame_id and depth.frame_id) or rgb.frame_id == depth.frame_id

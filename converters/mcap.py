@@ -20,11 +20,11 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from akfs_log.errors import InputError
 
-from .base import decoded_in_order
+from .base import LogReader, TopicInfo, decoded_in_order
 from .mcap_records import ChunkHeader, chunk_records, record_at
 from .messages import normalize_schema
 from .options import SourceOptions
-from .roslike import LogReader, RosLikeSource, TopicInfo
+from .roslike import RosLikeSource
 
 
 def damage(exc: BaseException) -> str:

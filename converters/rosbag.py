@@ -13,9 +13,10 @@ from rosbags.typesys import Stores, get_typestore
 
 from akfs_log.errors import InputError
 
+from .base import LogReader, TopicInfo
 from .messages import normalize_schema
 from .options import SourceOptions
-from .roslike import LogReader, RosLikeSource, TopicInfo
+from .roslike import RosLikeSource
 
 
 class RosbagLog(LogReader):

@@ -12,8 +12,6 @@ import functools
 import logging
 from collections import Counter, deque
 from collections.abc import Callable, Iterator
-from dataclasses import dataclass
-from pathlib import Path
 
 import numpy as np
 
@@ -21,73 +19,14 @@ from akfs_log.errors import InputError, RoleError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef
 
 from . import messages as m
-from .base import FrameSource, decoded_in_order
-from .cameras import Camera, ImageTopic, find_cameras, normalize_namespace
+from .base import FrameSource, LogReader, decoded_in_order
+from .cameras import choose_roles
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .registration import Registration
 from .tf import TfBuffer
 
 log = logging.getLogger(__name__)
 Pair = tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]  # (log time, image): colour, depth
-
-
-@dataclass(frozen=True)
-class TopicInfo:
-    topic: str
-    schema: str  # normalised: sensor_msgs/msg/Image, foxglove.RawImage, ...
-    count: int | None
-    start_ns: int | None = None
-    end_ns: int | None = None
-    metadata: tuple[tuple[str, str], ...] = ()
-
-    @property
-    def rate(self) -> float | None:
-        if self.count and self.count > 1 and self.start_ns is not None and self.end_ns:
-            span = (self.end_ns - self.start_ns) / 1e9
-            return (self.count - 1) / span if span > 0 else None
-        return None
-
-
-class LogReader:
-    """What a format module provides."""
-
-    path: Path
-    format_name: str
-
-    def topics(self) -> list[TopicInfo]:
-        raise NotImplementedError
-
-    def messages(
-        self, topics: list[str], sparse: bool = False
-    ) -> Iterator[tuple[str, str, int, object]]:
-        """``(topic, schema, log_time_ns, decoded message)`` in log-time order. ``sparse``: the
-        topics hold a small part of the log's bytes (poses, calibration), so a reader may fetch
-        their messages alone rather than read past the images between them."""
-        raise NotImplementedError
-
-    def first(self, topic: str) -> object | None:
-        for _, _, _, msg in self.messages([topic], sparse=True):
-            return msg
-        return None
-
-
-def _table(candidates: list) -> str:
-    """Image topics (``ImageTopic``) or ``(TopicInfo, encoding)`` pairs as an error lists them."""
-    rows = [(c, c.encoding) if isinstance(c, ImageTopic) else c for c in candidates]
-    return "; ".join(f"{t.topic} [{t.schema}, {enc or '?'}, {t.count} msgs]" for t, enc in rows)
-
-
-def _stream_info(image: ImageTopic, calibrations: set[str]) -> str | None:
-    own = image.stream.rstrip("/") + "/camera_info"
-    return own if own in calibrations else None
-
-
-def _only(images: list[ImageTopic]) -> ImageTopic | None:
-    return images[0] if len(images) == 1 else None
-
-
-def _same_frame(rgb: ImageTopic, depth: ImageTopic) -> bool:
-    return not (rgb.frame_id and depth.frame_id) or rgb.frame_id == depth.frame_id
 
 
 class RosLikeSource(FrameSource):
@@ -104,142 +43,11 @@ class RosLikeSource(FrameSource):
         self._load_poses_and_calibration()
 
     # --- topic roles -------------------------------------------------------------------------
-    def _image_topics(self) -> list[ImageTopic]:
-        out = []
-        for info in self._topics.values():
-            if info.schema in m.IMAGE_SCHEMAS | m.COMPRESSED_SCHEMAS:
-                msg = self.reader.first(info.topic)
-                img = m.as_image(info.schema, msg) if msg is not None else None
-                out.append(
-                    ImageTopic(
-                        info.topic,
-                        info.schema,
-                        info.count,
-                        info.rate,
-                        img.encoding if img else "",
-                        info.schema in m.COMPRESSED_SCHEMAS,
-                        img.frame_id.lstrip("/") if img else "",
-                        img.width if img else 0,
-                        img.height if img else 0,
-                    )
-                )
-        return out
-
     def _roles(self) -> None:
-        o = self.options
-        for flag, topic in (
-            ("`rgb_topic`", o.rgb_topic),
-            ("`depth_topic`", o.depth_topic),
-            ("`camera_info_topic`", o.camera_info_topic),
-            ("`pose_topic`", o.pose_topic),
-        ):
-            if topic is not None and topic not in self._topics:
-                raise RoleError(
-                    f"{self.reader.path}: {flag} {topic} is not in the log; topics: "
-                    f"{', '.join(sorted(self._topics))}"
-                )
-        images = self._image_topics()
-        if not images:
-            listed = ", ".join(f"{t.topic} [{t.schema}]" for t in self._topics.values())
-            raise RoleError(
-                f"{self.reader.path}: no image topics (sensor_msgs Image/"
-                f"CompressedImage or foxglove RawImage/CompressedImage); it has: {listed}"
-            )
-        calibrations = {t.topic for t in self._topics.values() if t.schema in m.CALIBRATION_SCHEMAS}
-        self.cameras = find_cameras(images, calibrations)
-        camera = self._camera_in_use(images)
-        by_topic = {i.topic: i for i in images}
-        colors = [i for i in images if i.kind == "color"]
-        depths = [i for i in images if i.kind == "depth"]
-        rgb = by_topic.get(o.rgb_topic or "") or (camera.color if camera else _only(colors))
-        depth = by_topic.get(o.depth_topic or "") or (camera.depth if camera else _only(depths))
-        for role, flag, found, kind in (
-            ("rgb", "`rgb_topic`", rgb, "color"),
-            ("depth", "`depth_topic`", depth, "depth"),
-        ):
-            if found is None:
-                shown = [i for i in images if i.kind == kind] or images
-                what = "several" if any(i.kind == kind for i in shown) else "no"
-                raise RoleError(
-                    f"{self.reader.path}: {what} {role} image topics found: {_table(shown)}; "
-                    f"pass {flag}"
-                )
-        assert rgb is not None and depth is not None
-        self.rgb, self.depth = self._topics[rgb.topic], self._topics[depth.topic]
-        self.camera_frame = (o.camera_frame or rgb.frame_id).lstrip("/")
-        self.depth_frame = depth.frame_id
-        self.calibration = self._color_calibration(rgb, camera, calibrations)
-        aligned = _same_frame(rgb, depth)
-        info = None if aligned else _stream_info(depth, calibrations)
-        if not aligned and info is None:
-            if rgb.width and depth.width and (rgb.width, rgb.height) != (depth.width, depth.height):
-                raise RoleError(
-                    f"{self.reader.path}: {depth.topic} (frame {depth.frame_id!r}) is not "
-                    f"registered to the colour camera ({rgb.frame_id!r}) and has no camera info "
-                    f"({depth.stream.rstrip('/')}/camera_info) to register it with; pass an "
-                    "aligned depth topic (e.g. .../aligned_depth_to_color/image_raw) as "
-                    "`depth_topic`"
-                )
-            log.warning(
-                "%s (frame %r) has no camera info of its own: taken as registered to the colour "
-                "camera (%r)",
-                depth.topic,
-                depth.frame_id,
-                rgb.frame_id,
-            )
-        self.depth_calibration = self._topics[info] if info else None
-
-    def _camera_in_use(self, images: list[ImageTopic]) -> Camera | None:
-        """The camera ``camera`` names, or the first found (a note names the others)."""
-        o, cameras = self.options, self.cameras
-        if o.camera is not None:
-            wanted = normalize_namespace(o.camera)
-            for camera in cameras:
-                if camera.namespace == wanted:
-                    return camera
-            found = ", ".join(c.namespace for c in cameras) or "none"
-            raise RoleError(
-                f"{self.reader.path}: no RGB-D camera {wanted} in the log; cameras: {found}"
-            )
-        if not cameras:
-            return None
-        if len(cameras) > 1 and not (o.rgb_topic or o.depth_topic):
-            others = ", ".join(c.namespace for c in cameras[1:])
-            log.info(
-                "%s holds %d RGB-D cameras: using %s (%s); the others: %s (choose with `camera`)",
-                self.reader.path.name,
-                len(cameras),
-                cameras[0].namespace,
-                cameras[0].color.topic,
-                others,
-            )
-        return cameras[0]
-
-    def _color_calibration(
-        self, rgb: ImageTopic, camera: Camera | None, calibrations: set[str]
-    ) -> TopicInfo | None:
-        o = self.options
-        if o.camera_info_topic:
-            return self._topics[o.camera_info_topic]
-        if o.intrinsics is not None:
-            return None
-        if camera is not None and camera.color == rgb and camera.color_info:
-            return self._topics[camera.color_info]
-        own = _stream_info(rgb, calibrations)
-        if own:
-            return self._topics[own]
-        if len(calibrations) == 1:
-            return self._topics[next(iter(calibrations))]
-        if calibrations:
-            cals = [(self._topics[c], "") for c in sorted(calibrations)]
-            raise RoleError(
-                f"{self.reader.path}: several camera-info topics: {_table(cals)}; "
-                "pass `camera_info_topic`"
-            )
-        raise RoleError(
-            f"{self.reader.path}: no CameraInfo/CameraCalibration topic; pass "
-            "`intrinsics` fx,fy,cx,cy"
-        )
+        roles = choose_roles(self.reader, self._topics, self.options)
+        self.cameras, self.rgb, self.depth = roles.cameras, roles.rgb, roles.depth
+        self.calibration, self.depth_calibration = roles.calibration, roles.depth_calibration
+        self.camera_frame, self.depth_frame = roles.camera_frame, roles.depth_frame
 
     # --- poses and calibration (pass 1) ------------------------------------------------------
     def _load_poses_and_calibration(self) -> None:
@@ -556,6 +364,17 @@ class RosLikeSource(FrameSource):
         )
         return Frame(index, rgb.stamp_ns, color, metres, pose, camera, source)
 
+    def _registration_text(self) -> str:
+        r = self.registration
+        if r is None:
+            return "none: the depth is aligned to the colour camera"
+        d, baseline = r.depth_camera, float(np.linalg.norm(r.T_color_depth[:3, 3]))
+        info = self.depth_calibration.topic if self.depth_calibration else "?"
+        return (
+            f"{d.width}x{d.height} depth of {self.depth_frame} ({info}) registered into the "
+            f"colour camera, baseline {baseline:.4f} m"
+        )
+
     def describe(self) -> dict:
         topics = [
             {
@@ -579,6 +398,8 @@ class RosLikeSource(FrameSource):
                 "camera_info": self.calibration.topic if self.calibration else None,
                 "pose": self.options.pose_topic or "TF",
             },
+            "cameras": [c.describe() for c in self.cameras],
+            "depth_registration": self._registration_text(),
             "resolution": [cam.width, cam.height] if cam else None,
             "intrinsics": [cam.fx, cam.fy, cam.cx, cam.cy] if cam else None,
             "intrinsics_source": self.intrinsics_source,

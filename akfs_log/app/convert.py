@@ -132,6 +132,17 @@ def inspect_rows(info: dict[str, Any]) -> list[tuple[str, str]]:
                 rows.append(("start", stamp_text(info["start_ns"])))
                 rows.append(("end", stamp_text(info["end_ns"])))
             continue
+        if key == "cameras":
+            for c in value:
+                size = "x".join(str(v) for v in c["resolution"]) if c["resolution"] else "?"
+                rate = f"{c['rate_hz']:.2f} Hz" if c["rate_hz"] else "? Hz"
+                how = "aligned" if c["aligned"] else f"not aligned (depth info {c['depth_info']})"
+                text = (
+                    f"colour {c['color']}, depth {c['depth']}, info {c['color_info'] or 'none'}, "
+                    f"{size}, {rate}, {how}"
+                )
+                rows.append((f"camera {c['namespace']}", text))
+            continue
         if key == "resolution" and value:
             value = "x".join(str(v) for v in value)
         rows.append((key.replace("_", " "), value_text(value)))

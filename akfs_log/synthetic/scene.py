@@ -236,7 +236,7 @@ class Renderer:
             rgb, depth, obj = self.render_view(pose, float(t))
             if self.motion_blur and index > 0:
                 rgb = self._blurred(rgb, scene.times[index - 1], t)
-            yield self._finish(index, float(t), pose, rgb, depth, obj)
+            yield self.finish(index, float(t), pose, rgb, depth, obj)
 
     def _blurred(self, rgb: np.ndarray, t_prev: float, t: float) -> np.ndarray:
         """Average of sub-frame renders over the second half of the frame interval (shutter)."""
@@ -257,7 +257,7 @@ class Renderer:
             return bank[start : start + n].reshape(shape)
         return np.concatenate([bank[start:], bank[: n - (bank.size - start)]]).reshape(shape)
 
-    def _finish(
+    def finish(
         self,
         index: int,
         t: float,
@@ -266,6 +266,8 @@ class Renderer:
         depth: np.ndarray,
         obj: np.ndarray,
     ) -> RenderedFrame:
+        """The frame as the sensor delivers it: image and depth noise, invalid depth (out of
+        range, discontinuities), stamps; ``rgb, depth, obj`` from :meth:`render_view`."""
         rng = self.rng
         clean = depth
         if self.noise:
