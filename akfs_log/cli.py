@@ -218,7 +218,8 @@ def demo(sample: Path | None, out_dir: Path, quiet: bool, **kwargs: Any) -> None
 @force
 @quiet
 def synth(out: Path, force: bool, quiet: bool, **kwargs: Any) -> None:
-    """Render a synthetic RGB-D scene with ground truth into a TUM-layout folder OUT."""
+    """Render a synthetic RGB-D scene with ground truth into a TUM-layout folder OUT, or into a
+    camera driver's ROS log OUT.mcap / OUT.bag (--layout)."""
     from .app.convert import synth as run
 
     scene = spec(sp.SynthSpec, kwargs)

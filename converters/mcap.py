@@ -24,6 +24,7 @@ from .base import LogReader, TopicInfo, decoded_in_order
 from .mcap_records import ChunkHeader, chunk_records, record_at
 from .messages import normalize_schema
 from .options import SourceOptions
+from .ros1 import Ros1DecoderFactory
 from .roslike import RosLikeSource
 
 
@@ -42,7 +43,7 @@ class McapLog(LogReader):
         self.path = Path(path)
         self.allow_truncated = allow_truncated
         self.truncated: str | None = None
-        self._decoders = [Ros2DecoderFactory(), ProtobufDecoderFactory()]
+        self._decoders = [Ros2DecoderFactory(), ProtobufDecoderFactory(), Ros1DecoderFactory()]
         with open(self.path, "rb") as f:
             if f.read(8) != b"\x89MCAP0\r\n":
                 raise InputError(f"{self.path}: not an MCAP file (bad magic)")

@@ -12,7 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from ..converters import SourceOptions, detect_format, log_topics, open_source
-from ..errors import RoleError
+from ..errors import ConfigError, RoleError
 from ..progress import NO_PROGRESS, Progress
 from ..sinks.atomic import atomic_file, check_paths
 from .specs import KEEP, OutputOptions, SynthSpec
@@ -160,7 +160,8 @@ def topic_rows(info: dict[str, Any]) -> list[tuple[str, str, str, str]]:
 def synth(
     out: Path, spec: SynthSpec, force: bool = False, progress: Progress = NO_PROGRESS
 ) -> Written:
-    """Renders ``spec`` into a TUM-layout folder ``out`` with ground truth."""
+    """Renders ``spec`` into a TUM-layout folder ``out`` with ground truth, or (``layout``) into
+    a camera driver's ROS 2 MCAP or ROS 1 bag ``out`` with the truth beside it."""
     from ..synthetic import Renderer, build_scene, kinect_camera
     from ..synthetic.writer import write_tum_folder
 
@@ -180,7 +181,21 @@ def synth(
     )
     start = time.perf_counter()
     progress.begin(f"synth: {spec.scene}", len(scene.times))
-    write_tum_folder(renderer, out, spec.seed, force=force, progress=progress)
+    if spec.layout == "tum":
+        write_tum_folder(renderer, out, spec.seed, force=force, progress=progress)
+    else:
+        from ..synthetic.drivers import DriverLog, write_driver_log
+
+        suffix = Path(out).suffix.lower()
+        if suffix not in (".mcap", ".bag"):
+            raise ConfigError(
+                f"OUT {out} must end in .mcap (a ROS 2 MCAP) or .bag (a ROS 1 bag) for the "
+                f"{spec.layout} layout"
+            )
+        truth = Path(out).with_name(Path(out).name + ".truth")
+        check_paths({"the truth folder": truth}, [], force)
+        layout = DriverLog(spec.layout, spec.depth_encoding, spec.jpeg_quality, suffix == ".bag")
+        write_driver_log(renderer, out, layout, spec.seed, force=force, progress=progress)
     return Written(Path(out), len(scene.times), time.perf_counter() - start, {})
 
 

@@ -28,6 +28,9 @@ COMPRESSIONS = (KEEP, "zstd", "lz4", "none")
 CHUNK_SIZE = 4 << 20
 EXPORT_FORMATS = ("tum", "nerfstudio", "colmap", "csv")  # export --format (docs/OUTPUT.md)
 SUITES = ("synthetic",)
+# the layouts of `synth --layout` besides tum: akfs_log.synthetic.drivers.LAYOUTS describes each
+# (not imported here: it loads the renderer; a test holds the two equal)
+DRIVER_LAYOUTS = ("realsense", "realsense-raw", "realsense-unaligned", "usb-yuyv")
 ENGINES = ("local", "ray")
 NOT_RANGE = tuple(f.name for f in fields(SourceOptions) if f.name not in ("start", "end"))
 _GUARDS = STRATEGIES["adaptive+"].params
@@ -160,6 +163,19 @@ class SynthSpec:
     stamps: Path | None = option(
         None, "TUM file whose stamps are the frame times (trajectory scene; default 30 Hz)."
     )
+    layout: str = option(
+        "tum",
+        "tum (a TUM folder), or a camera driver's log: realsense (JPEG + compressedDepth), "
+        "realsense-raw, realsense-unaligned (depth from its own camera), usb-yuyv; OUT ending "
+        "in .mcap is ROS 2, in .bag ROS 1 (docs/SYNTHETIC.md).",
+        choices=("tum", *DRIVER_LAYOUTS),
+    )
+    depth_encoding: str = option(
+        "16UC1",
+        "compressedDepth of the realsense layout: 16UC1 or 32FC1.",
+        choices=("16UC1", "32FC1"),
+    )
+    jpeg_quality: int = option(90, "JPEG quality of the realsense layout's colour.")
 
     def __post_init__(self) -> None:
         w, h = self.width_height
@@ -171,6 +187,8 @@ class SynthSpec:
             raise ConfigError("`trajectory_dir` only applies to scene tum-fr1-xyz")
         if (self.trajectory is not None or self.stamps is not None) and self.scene != "trajectory":
             raise ConfigError("`trajectory` and `stamps` only apply to scene trajectory")
+        if not 1 <= self.jpeg_quality <= 100:
+            raise ConfigError(f"`jpeg_quality` must be within 1..100, got {self.jpeg_quality}")
 
     @property
     def width_height(self) -> tuple[int, int]:

@@ -1,0 +1,302 @@
+"""image_transport's compressed transports and cv_bridge's raw encodings: images encoded by
+``transport_oracle`` (written from image_transport_plugins' publishers and cv_bridge) from the
+renderer's truth, decoded by akfs-log's converters."""
+
+from __future__ import annotations
+
+import struct
+
+import cv2
+import numpy as np
+import pytest
+import transport_oracle as oracle
+
+from akfs_log.converters import messages as m
+from akfs_log.converters.encodings import raw_color, raw_depth
+from akfs_log.converters.transports import (
+    Format,
+    compressed_color,
+    compressed_depth,
+    parse_format,
+    rvl_decode,
+    rvl_image,
+)
+from akfs_log.errors import InputError
+from akfs_log.synthetic import render_frames
+
+
+@pytest.fixture(scope="module")
+def rendered():
+    """A rendered frame: noisy RGB and Kinect-like depth with invalid pixels (the truth)."""
+    return next(iter(render_frames("walking", frames=3, size=(160, 120)))).frame
+
+
+@pytest.fixture(scope="module")
+def vga():
+    """The same at 640x480, the size JPEG's quality is judged at (a 160x120 image's textures
+    are too fine for 8x8 blocks: PSNR 32.6 dB at quality 90 there, 36.9 here)."""
+    return next(iter(render_frames("walking", frames=1, size=(640, 480)))).frame
+
+
+def psnr(a: np.ndarray, b: np.ndarray) -> float:
+    mse = np.mean((a.astype(np.float64) - b.astype(np.float64)) ** 2)
+    return float(10 * np.log10(255.0**2 / mse)) if mse else float("inf")
+
+
+# --- RVL -------------------------------------------------------------------------------------
+
+
+def rvl_cases():
+    rng = np.random.default_rng(3)
+    sparse = rng.integers(1, 65536, (37, 53)).astype(np.uint16)
+    sparse[rng.random(sparse.shape) < 0.4] = 0
+    extremes = np.array([[0, 65535, 1, 65535, 0, 0, 0, 2, 65534, 65535]], np.uint16)
+    ramp = np.arange(0, 4096, dtype=np.uint16).reshape(64, 64)
+    return {
+        "sparse": sparse,
+        "extremes": extremes,
+        "ramp": ramp,
+        "zeros": np.zeros((5, 7), np.uint16),
+        "no zeros": np.full((3, 9), 1234, np.uint16),
+        "ends in zeros": np.array([[5, 6, 7, 0, 0, 0]], np.uint16),
+    }
+
+
+@pytest.mark.parametrize("name", list(rvl_cases()))
+def test_rvl_round_trips_exactly_through_the_reference_encoder(name):
+    image = rvl_cases()[name]
+    stream = oracle.rvl_compress(image)
+    # the oracle's own decoder agrees with its encoder (the oracle is sane) ...
+    np.testing.assert_array_equal(oracle.rvl_decompress(stream, image.size), image.ravel())
+    # ... and akfs-log's vectorised decoder gives the same pixels
+    np.testing.assert_array_equal(rvl_decode(stream, image.size).reshape(image.shape), image)
+
+
+def test_rvl_of_real_depth_round_trips_exactly(rendered):
+    mm = np.rint(rendered.depth * 1000).astype(np.uint16)
+    assert (mm == 0).any() and (mm > 0).any()
+    payload = struct.pack("<II", mm.shape[1], mm.shape[0]) + oracle.rvl_compress(mm)
+    np.testing.assert_array_equal(rvl_image(payload, "x"), mm)
+
+
+@pytest.mark.parametrize(
+    "damage, expect",
+    [
+        (lambda s: s[: len(s) // 2], "damaged"),  # cut short
+        (lambda s: s[:8] + b"\xff" * (len(s) - 8), "damaged"),  # runs that overrun the image
+    ],
+)
+def test_damaged_rvl_is_an_input_error(damage, expect):
+    image = rvl_cases()["sparse"]
+    payload = struct.pack("<II", image.shape[1], image.shape[0]) + oracle.rvl_compress(image)
+    with pytest.raises(InputError, match=expect):
+        rvl_image(payload[:8] + damage(payload[8:]), "x")
+
+
+def test_an_rvl_size_bomb_is_refused_before_decoding():
+    with pytest.raises(InputError, match="refusing"):
+        rvl_image(struct.pack("<II", 100_000, 100_000) + b"\0" * 64, "x")
+    with pytest.raises(InputError, match="damaged"):  # more pixels than 10x the bytes allow
+        rvl_image(struct.pack("<II", 4000, 4000) + b"\0" * 64, "x")
+
+
+# --- compressedDepth -------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("codec", ["png", "rvl", "png-without-codec-word"])
+def test_16uc1_compressed_depth_decodes_losslessly(rendered, codec):
+    mm = np.rint(rendered.depth * 1000).astype(np.uint16)
+    plain = codec.split("-")[0]
+    fmt, data = oracle.compressed_depth(mm, "16UC1", plain, codec_word=codec == plain)
+    assert fmt == ("16UC1; compressedDepth" + (f" {plain}" if codec == plain else ""))
+    metres, units = compressed_depth(data, fmt.lower(), "x")
+    np.testing.assert_array_equal(units, mm)
+    np.testing.assert_array_equal(metres, mm.astype(np.float32) / np.float32(1000))
+
+
+@pytest.mark.parametrize("codec", ["png", "rvl"])
+def test_32fc1_compressed_depth_is_within_the_quantisation_step(rendered, codec):
+    truth = np.where(rendered.depth > 0, rendered.depth, np.nan).astype(np.float32)
+    fmt, data = oracle.compressed_depth(truth, "32FC1", codec)
+    metres, units = compressed_depth(data, fmt.lower(), "x")
+    assert units is None
+    valid = np.isfinite(truth)
+    np.testing.assert_array_equal(metres > 0, valid)  # invalid (q = 0) stays invalid
+    a, _ = oracle.quantisation()
+    d = truth[valid].astype(np.float64)
+    # q = trunc(A / d + B) <= A / d + B, so A / (q - B) >= d: the decoded depth is at most one
+    # quantisation step (d^2 / A, to first order) farther than d, never nearer
+    step = d * d / float(a)
+    error = metres[valid].astype(np.float64) - d
+    assert np.all(error >= -1e-5 * d) and np.all(error <= 1.01 * step + 1e-6)
+    assert step.max() < 0.02  # the step is what the test tolerates: at most 2 cm at 7 m
+
+
+def test_compressed_depth_needs_its_header_and_a_known_codec(rendered):
+    mm = np.rint(rendered.depth * 1000).astype(np.uint16)
+    fmt, data = oracle.compressed_depth(mm, "16UC1", "png")
+    with pytest.raises(InputError, match="no payload"):
+        compressed_depth(data[:12], fmt.lower(), "x")
+    with pytest.raises(InputError, match="unknown compressedDepth codec"):
+        compressed_depth(data, "16uc1; compresseddepth zstd", "x")
+
+
+# --- compressed colour -----------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8"])
+def test_a_jpeg_colour_image_decodes_in_the_right_channel_order(vga, encoding):
+    rendered = vga
+    fmt, data = oracle.compressed_color(rendered.rgb, encoding, "jpeg", 90)
+    assert fmt == f"{encoding}; jpeg compressed bgr8"
+    decoded = compressed_color(data, fmt.lower(), "x")
+    assert decoded.shape == rendered.rgb.shape and decoded.dtype == np.uint8
+    assert psnr(decoded, rendered.rgb) >= 35.0
+    swapped = decoded[..., ::-1]
+    assert psnr(swapped, rendered.rgb) < psnr(decoded, rendered.rgb) - 3  # order is pinned
+
+
+def test_a_mono8_jpeg_is_its_gray_image(vga):
+    rendered = vga
+    fmt, data = oracle.compressed_color(rendered.rgb, "mono8", "jpeg", 90)
+    assert fmt == "mono8; jpeg compressed mono8"
+    decoded = compressed_color(data, fmt.lower(), "x")
+    gray = cv2.cvtColor(rendered.rgb, cv2.COLOR_RGB2GRAY)
+    assert np.array_equal(decoded[..., 0], decoded[..., 1])
+    assert psnr(decoded[..., 0], gray) >= 35.0
+
+
+@pytest.mark.parametrize("encoding", ["rgb8", "bgr8", "rgb16", "bgra16", "mono8", "mono16"])
+def test_png_colour_decodes_exactly_and_16_bits_scale_as_cv_bridge(rendered, encoding):
+    fmt, data = oracle.compressed_color(rendered.rgb, encoding, "png")
+    decoded = compressed_color(data, fmt.lower(), "x")
+    if encoding.startswith("mono"):
+        gray = cv2.cvtColor(rendered.rgb, cv2.COLOR_RGB2GRAY)
+        np.testing.assert_array_equal(decoded, np.repeat(gray[..., None], 3, axis=2))
+    else:  # 8-bit x 257 and back by cv_bridge's 255 / 65535: exact
+        np.testing.assert_array_equal(decoded, rendered.rgb)
+
+
+def test_rgb_target_and_bare_codecs(rendered):
+    # an RGB-ordered array written as it is ("... compressed rgb8"): no swap on decoding
+    ok, buf = cv2.imencode(".png", rendered.rgb)
+    assert ok
+    np.testing.assert_array_equal(
+        compressed_color(buf.tobytes(), "rgb8; png compressed rgb8", "x"), rendered.rgb
+    )
+    # a bare codec (Foxglove, old compressed_image_transport): a standard image, BGR in OpenCV
+    ok, buf = cv2.imencode(".png", cv2.cvtColor(rendered.rgb, cv2.COLOR_RGB2BGR))
+    for fmt in ("png", "PNG"):
+        np.testing.assert_array_equal(compressed_color(buf.tobytes(), fmt, "x"), rendered.rgb)
+
+
+def test_format_strings_parse_as_image_transport_writes_them():
+    F = Format
+    assert parse_format("rgb8; jpeg compressed bgr8") == F("compressed", "rgb8", "jpeg", "bgr8")
+    assert parse_format("mono16; png compressed ") == F("compressed", "mono16", "png", "")
+    rvl = F("compresseddepth", "16uc1", "rvl", "")
+    assert parse_format("16UC1; compressedDepth rvl") == rvl
+    assert parse_format("32FC1; compressedDepth").codec == "png"
+    assert parse_format("jpeg") == F("compressed", "", "jpeg", "")
+    with pytest.raises(InputError, match="unknown compressed image format"):
+        parse_format("rgb8; theora")
+
+
+def test_reduced_jpeg_decoding_is_the_image_at_that_scale(rendered):
+    fmt, data = oracle.compressed_color(rendered.rgb, "rgb8", "jpeg", 90)
+    for reduce in (2, 4, 8):
+        small = compressed_color(data, fmt, "x", reduce)
+        h, w = rendered.rgb.shape[:2]
+        assert small.shape == (-(-h // reduce), -(-w // reduce), 3)
+        area = cv2.resize(
+            rendered.rgb, (small.shape[1], small.shape[0]), interpolation=cv2.INTER_AREA
+        )
+        assert psnr(small, area) >= 28.0  # the same picture, in RGB order
+
+
+# --- raw encodings ---------------------------------------------------------------------------
+
+
+def image_msg(data: bytes, encoding: str, w: int, h: int, step: int, big: bool = False):
+    return m.ImageMsg(0, "cam", encoding, False, w, h, step, big, data)
+
+
+@pytest.mark.parametrize("encoding", ["yuv422_yuy2", "yuv422"])
+def test_yuv422_decodes_as_the_textbook_inverse(rendered, encoding):
+    h, w, _ = rendered.rgb.shape
+    data, step = oracle.raw_bytes(rendered.rgb, encoding)
+    decoded = m.decode_color(image_msg(data, encoding, w, h, step), "x")
+    packed = np.frombuffer(data, np.uint8).reshape(h, w, 2)
+    if encoding == "yuv422_yuy2":
+        y, u, v = packed[:, :, 0], packed[:, 0::2, 1], packed[:, 1::2, 1]
+    else:
+        y, u, v = packed[:, :, 1], packed[:, 0::2, 0], packed[:, 1::2, 0]
+    expected = oracle.rgb_from_yuv422(y, u, v)
+    assert np.abs(decoded.astype(int) - expected.astype(int)).max() <= 2  # rounding of 1.164 ...
+    assert psnr(decoded, rendered.rgb) >= 30.0  # what 4:2:2 chroma and 8-bit YUV keep
+
+
+def blocks(h: int = 48, w: int = 64) -> np.ndarray:
+    """Flat 16x16 blocks of distinct colours: a demosaiced interior pixel is exact."""
+    rng = np.random.default_rng(5)
+    colours = rng.integers(30, 226, (h // 16, w // 16, 3)).astype(np.uint8)
+    return np.kron(colours, np.ones((16, 16, 1), np.uint8))
+
+
+@pytest.mark.parametrize("pattern", ["rggb", "bggr", "gbrg", "grbg"])
+def test_bayer_patterns_decode_to_the_right_channels(pattern):
+    rgb = blocks()
+    h, w, _ = rgb.shape
+    encoding = f"bayer_{pattern}8"
+    data, step = oracle.raw_bytes(rgb, encoding)
+    decoded = m.decode_color(image_msg(data, encoding, w, h, step), "x")
+    interior = np.zeros((h, w), bool)
+    for by in range(0, h, 16):
+        for bx in range(0, w, 16):
+            interior[by + 3 : by + 13, bx + 3 : bx + 13] = True
+    interior[:4], interior[-4:], interior[:, :4], interior[:, -4:] = False, False, False, False
+    np.testing.assert_array_equal(decoded[interior], rgb[interior])
+
+
+@pytest.mark.parametrize(
+    "encoding", ["rgb16", "bgr16", "rgba16", "bgra16", "mono16", "8UC1", "8UC3"]
+)
+def test_16_bit_and_generic_colour_encodings(rendered, encoding):
+    h, w, _ = rendered.rgb.shape
+    data, step = oracle.raw_bytes(rendered.rgb, encoding)
+    decoded = raw_color(data, encoding.lower(), w, h, step, False, "x")
+    if encoding in ("mono16", "8UC1"):
+        gray = cv2.cvtColor(rendered.rgb, cv2.COLOR_RGB2GRAY)
+        np.testing.assert_array_equal(decoded, np.repeat(gray[..., None], 3, axis=2))
+    else:
+        np.testing.assert_array_equal(decoded, rendered.rgb)
+
+
+def test_big_endian_16_bit_colour_is_byte_swapped(rendered):
+    h, w, _ = rendered.rgb.shape
+    big = (rendered.rgb.astype(">u2") * 257).tobytes()
+    np.testing.assert_array_equal(raw_color(big, "rgb16", w, h, 6 * w, True, "x"), rendered.rgb)
+
+
+@pytest.mark.parametrize("encoding", ["16UC1", "mono16", "32FC1"])
+@pytest.mark.parametrize("big", [False, True])
+def test_raw_depth_in_either_byte_order(rendered, encoding, big):
+    h, w = rendered.depth.shape
+    order = ">" if big else "<"
+    if encoding == "32FC1":
+        data = rendered.depth.astype(order + "f4").tobytes()
+        metres, units = raw_depth(data, encoding.lower(), w, h, 4 * w, big, "x")
+        np.testing.assert_array_equal(metres, rendered.depth)
+        assert units is None
+    else:
+        mm = np.rint(rendered.depth * 1000).astype(np.uint16)
+        data = mm.astype(order + "u2").tobytes()
+        metres, units = raw_depth(data, encoding.lower(), w, h, 2 * w, big, "x")
+        np.testing.assert_array_equal(units, mm)
+
+
+def test_an_odd_width_yuyv_and_an_unknown_encoding_are_input_errors():
+    with pytest.raises(InputError, match="even width"):
+        raw_color(b"\0" * 2 * 3 * 2, "yuv422_yuy2", 3, 2, 6, False, "x")
+    with pytest.raises(InputError, match="unknown colour encoding 'nv24'"):
+        raw_color(b"\0" * 12, "nv24", 2, 2, 6, False, "x")
