@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-from akfs_log.errors import RoleError
+from akfs_log.errors import ConfigError, RoleError
 
 from . import messages as m
 from .base import LogReader, TopicInfo
@@ -284,7 +284,7 @@ class _Chooser:
                 if camera.namespace == wanted:
                     return camera
             found = ", ".join(c.namespace for c in cameras) or "none"
-            raise RoleError(
+            raise ConfigError(  # the option is wrong, not the log
                 f"{self.reader.path}: no RGB-D camera {wanted} in the log; cameras: {found}"
             )
         if not cameras:

@@ -38,7 +38,7 @@ LAYOUTS = {
     "depth as compressedDepth png",
     "realsense-raw": "realsense2_camera raw: rgb8 colour, aligned 16UC1 depth",
     "realsense-unaligned": "realsense2_camera defaults: rgb8 colour, depth/image_rect_raw from "
-    "the depth camera (15 mm baseline, its own intrinsics and size) with its camera_info",
+    "the depth camera (15 mm baseline, its own intrinsics and 16:9 size) with its camera_info",
     "usb-yuyv": "usb_cam: yuv422_yuy2 colour, with a 16UC1 depth registered to it",
 }
 BASELINE = 0.015  # m: the depth camera's optical centre, left of the colour camera's
@@ -69,10 +69,12 @@ class DriverLog:
 
 
 def depth_camera_of(color: CameraModel) -> CameraModel:
-    """The depth camera of an unaligned layout: 16:9 like a RealSense's 848x480 depth stream,
-    as tall as the colour image, with its own focal length."""
-    w, h = round(color.height * 848 / 480), color.height
-    f = 0.92 * color.fy * h / color.height
+    """The depth camera of the unaligned layout, shaped as a RealSense D435's 848x480 depth
+    stream beside its colour camera: 16:9, a wider view (it covers the colour image) and about
+    as many pixels per radian (5 % more), its principal point off the centre."""
+    h = round(color.height * 1.125)
+    w = round(h * 848 / 480)
+    f = 1.05 * color.fy
     return CameraModel(w, h, f, f, (w - 1) / 2.0 + 0.7, (h - 1) / 2.0 - 0.4)
 
 
@@ -203,7 +205,7 @@ def _messages(
     unaligned = spec.layout == "realsense-unaligned"
     depth_cam = depth_camera_of(color_cam) if unaligned else color_cam
     depth_renderer = (
-        Renderer(renderer.scene, depth_cam, seed=1 + int(renderer.rng.integers(1 << 30)))
+        Renderer(renderer.scene, depth_cam, 1 + int(renderer.rng.integers(1 << 30)), renderer.noise)
         if unaligned
         else None
     )
