@@ -32,6 +32,8 @@ Pair = tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]  # (log time, image
 class RosLikeSource(FrameSource):
     """Frames of a ROS-like log; see the module docstring."""
 
+    reduced_width: int | None = None  # frames at most this wide (the offline analysis's scale)
+
     def __init__(self, reader: LogReader, options: SourceOptions) -> None:
         self.reader = reader
         self.options = options
@@ -320,7 +322,8 @@ class RosLikeSource(FrameSource):
         """One frame's images decoded and checked (on a decoding thread)."""
         where_rgb = f"{self.reader.path} {self.rgb.topic} at log time {rgb_log}"
         where_depth = f"{self.reader.path} {self.depth.topic} at log time {depth_log}"
-        color = m.decode_color(rgb, where_rgb)
+        reduce = self._reduction(rgb)
+        color = m.decode_color(rgb, where_rgb, reduce)
         metres, units = m.decode_depth_units(depth, where_depth, scale)
         if self.registration is not None:  # depth of its own camera, into the colour camera's
             shape = (self.registration.depth_camera.height, self.registration.depth_camera.width)
@@ -335,7 +338,8 @@ class RosLikeSource(FrameSource):
                 units = np.trunc(metres.astype(np.float64) * factor + 0.5).astype(np.uint16)
                 units[metres == 0] = 0
                 metres = units.astype(np.float32) / np.float32(factor)
-        if metres.shape != color.shape[:2]:
+        full = color.shape[:2] if reduce == 1 else metres.shape  # (a reduced JPEG's, below)
+        if metres.shape != full:
             raise InputError(
                 f"{where_depth}: depth is {metres.shape[1]}x{metres.shape[0]} but colour is "
                 f"{color.shape[1]}x{color.shape[0]}; depth must be registered to the colour "
@@ -347,10 +351,13 @@ class RosLikeSource(FrameSource):
             assert self.options.intrinsics is not None
             fx, fy, cx, cy = self.options.intrinsics
             camera = self.camera = CameraModel(color.shape[1], color.shape[0], fx, fy, cx, cy)
-        if (camera.height, camera.width) != color.shape[:2]:
+        decoded = (-(-camera.height // reduce), -(-camera.width // reduce))
+        if decoded != color.shape[:2] or (
+            reduce > 1 and metres.shape != (camera.height, camera.width)
+        ):
             raise InputError(
-                f"{where_rgb}: image is {color.shape[1]}x{color.shape[0]} but the "
-                f"calibration says {camera.width}x{camera.height}"
+                f"{where_rgb}: image is {color.shape[1] * reduce}x{color.shape[0] * reduce} but "
+                f"the calibration says {camera.width}x{camera.height}"
             )
         source = SourceRef(
             rgb_log,
@@ -362,6 +369,8 @@ class RosLikeSource(FrameSource):
             depth_units=units,
             depth_scale=scale or (1000.0 if depth.encoding != "32fc1" else None),
         )
+        if self.reduced_width is not None:
+            return self._reduced(index, rgb.stamp_ns, color, metres, pose, camera, source)
         return Frame(index, rgb.stamp_ns, color, metres, pose, camera, source)
 
     def _registration_text(self) -> str:
@@ -374,6 +383,32 @@ class RosLikeSource(FrameSource):
             f"{d.width}x{d.height} depth of {self.depth_frame} ({info}) registered into the "
             f"colour camera, baseline {baseline:.4f} m"
         )
+
+    def _reduction(self, rgb: m.ImageMsg) -> int:
+        """The DCT reduction (1, 2, 4, 8) a JPEG colour image is decoded at: the largest that
+        leaves it at least :attr:`reduced_width` wide (1 without one, or for other codecs)."""
+        width, camera = self.reduced_width, self.camera
+        if width is None or camera is None or not rgb.compressed:
+            return 1
+        if "jpeg" not in rgb.encoding and "jpg" not in rgb.encoding:
+            return 1
+        return next((r for r in (8, 4, 2) if -(-camera.width // r) >= width), 1)
+
+    def _reduced(self, index, stamp, color, metres, pose, camera, source) -> Frame:
+        """The frame at :attr:`reduced_width`, reduced as the analysis reduces a full frame
+        (colour by area, depth by the nearest pixel, ``CameraModel.scaled``); it carries no
+        encoded images (what the offline analysis keeps of a frame)."""
+        import cv2
+
+        scale = min(1.0, self.reduced_width / camera.width) if self.reduced_width else 1.0
+        small = camera.scaled(scale) if scale != 1.0 else camera
+        size = (small.width, small.height)
+        if color.shape[:2] != (small.height, small.width):
+            color = cv2.resize(color, size, interpolation=cv2.INTER_AREA)
+        if metres.shape != (small.height, small.width):
+            metres = cv2.resize(metres, size, interpolation=cv2.INTER_NEAREST_EXACT)
+        source = dataclasses.replace(source, rgb_encoded=None, depth_units=None)
+        return Frame(index, stamp, color, metres, pose, small, source)
 
     def describe(self) -> dict:
         topics = [

@@ -267,3 +267,41 @@ def test_synth_cli_writes_a_driver_log_and_its_truth(tmp_path):
     assert topics[depth] == "sensor_msgs/msg/CompressedImage"
     bad = run("synth", tmp_path / "x.txt", "--layout", "realsense", "--quiet")
     assert bad.exit_code == 2 and ".mcap" in bad.output
+
+
+@pytest.mark.parametrize("name", ["realsense-raw", "realsense-unaligned"])
+def test_frames_read_at_the_analysis_scale_equal_the_analysis_of_full_frames(logs, name):
+    """Without a JPEG, reading at the analysis width is exactly the analysis's own reduction."""
+    from akfs_log.converters import open_source
+    from akfs_log.selection.offline.analysis import analysis_frame
+
+    full = [analysis_frame(f, 64) for f in open_source(logs[name])]
+    source = open_source(logs[name])
+    source.reduced_width = 64
+    reduced = list(source)
+    assert len(reduced) == len(full) == 24
+    for a, b in zip(full, reduced, strict=True):
+        assert a.camera == b.camera and b.camera.width == 64
+        np.testing.assert_array_equal(a.rgb, b.rgb)
+        np.testing.assert_array_equal(a.depth, b.depth)
+        assert vars(a.source) == vars(b.source)  # (SourceRef compares by identity)
+
+
+def test_a_jpeg_is_decoded_in_the_dct_at_the_analysis_scale(logs, monkeypatch):
+    from akfs_log.converters import messages, open_source
+    from akfs_log.selection.offline.analysis import analysis_frame
+
+    calls = []
+    decode = messages.decode_color
+    monkeypatch.setattr(messages, "decode_color", lambda *a: calls.append(a[2]) or decode(*a))
+    full = [analysis_frame(f, 64) for f in open_source(logs["realsense-16UC1"])]
+    source = open_source(logs["realsense-16UC1"])
+    source.reduced_width = 64  # 160 px wide: 1/2 leaves 80 >= 64, 1/4 would leave 40
+    calls.clear()
+    reduced = list(source)
+    assert set(calls) == {2}
+    for a, b in zip(full, reduced, strict=True):
+        assert a.camera == b.camera
+        np.testing.assert_array_equal(a.depth, b.depth)
+        mse = np.mean((a.rgb.astype(float) - b.rgb.astype(float)) ** 2)
+        assert 10 * np.log10(255**2 / mse) >= 30.0  # the same picture (PSNR ~36 dB here)
