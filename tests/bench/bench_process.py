@@ -101,10 +101,11 @@ print(json.dumps({"frames": frames, "seconds": seconds, "cpu": cpu, "peak_rss_mb
 """
 
 
-def child(mode: str, log: Path, out: Path, threads: int = 2) -> dict:
-    """One pass in a fresh interpreter; wall time includes its start-up."""
+def child(mode: str, log: Path, out: Path, threads: int = 2, code: str | None = None) -> dict:
+    """One pass in a fresh interpreter (``code``: another child script taking the same
+    arguments); wall time includes its start-up."""
     result = subprocess.run(
-        [sys.executable, "-c", CHILD, mode, str(log), str(out), str(threads)],
+        [sys.executable, "-c", code or CHILD, mode, str(log), str(out), str(threads)],
         capture_output=True,
         text=True,
     )

@@ -33,3 +33,9 @@ def test_analysis_beside_a_reading_thread():
     from bench_gil import main
 
     main()
+
+
+def test_realsense_compressed_log_throughput():
+    from bench_realsense import main
+
+    main([])
