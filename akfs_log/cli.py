@@ -281,7 +281,7 @@ def process(input_path: Path, out: Path, quiet: bool, **kwargs: Any) -> None:
 @click.argument("annotated", type=TYPES["Path"])
 @click.argument("out_dir", type=TYPES["Path"])
 @click.option("--format", "fmt", type=click.Choice(sp.EXPORT_FORMATS), default="tum", help="[tum]")
-@options(sp.SourceOptions, skip=sp.NOT_RANGE)
+@options(sp.SourceOptions, skip=sp.EXPORT_SKIPS)
 @force
 @quiet
 def export(annotated: Path, out_dir: Path, fmt: str, force: bool, quiet: bool, **kw: Any) -> None:

@@ -305,3 +305,17 @@ def test_a_jpeg_is_decoded_in_the_dct_at_the_analysis_scale(logs, monkeypatch):
         np.testing.assert_array_equal(a.depth, b.depth)
         mse = np.mean((a.rgb.astype(float) - b.rgb.astype(float)) ** 2)
         assert 10 * np.log10(255**2 / mse) >= 30.0  # the same picture (PSNR ~36 dB here)
+
+
+def test_export_reads_the_camera_process_used(tmp_path):
+    log = write(tmp_path / "two.mcap", "realsense-raw", cameras=("front", "rear"))
+    out = tmp_path / "o.mcap"
+    assert run("process", log, out, "--quiet", "--camera", "/rear/rear").exit_code == 0
+    with open(out, "rb") as f:
+        meta = next(dict(m.metadata) for m in make_reader(f).iter_metadata() if m.name == "akfs")
+    assert meta["rgb_topic"] == "/rear/rear/color/image_raw"
+    assert meta["camera_info_topic"] == "/rear/rear/color/camera_info"
+    result = run("export", out, tmp_path / "csv", "--format", "csv", "--quiet")
+    assert result.exit_code == 0 and "note:" not in result.output, result.output
+    chosen = run("export", out, tmp_path / "tum", "--quiet", "--camera", "/front/front")
+    assert chosen.exit_code == 0 and "note:" not in chosen.output, chosen.output

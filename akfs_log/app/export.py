@@ -92,7 +92,7 @@ def export_keyframes(
     check_paths({"DIR": Path(out_dir)}, [annotated], force)
     progress.begin(f"export ({fmt}): {annotated.name}")
     wanted = keyframe_records(annotated)
-    frames = open_source(annotated, source)
+    frames = open_source(annotated, _read_as_processed(annotated, source or SourceOptions()))
     n = 0
     origin = f"akfs-log export {annotated.name}"
     with atomic_dir(out_dir, force, origin) as tmp:
@@ -121,6 +121,31 @@ def export_keyframes(
             raise InputError(f"{annotated}: none of its keyframes{where} could be read back")
         writer.finish(camera)
     return n
+
+
+def _read_as_processed(annotated: Path, source: SourceOptions) -> SourceOptions:
+    """``source`` with the topics ``process`` read the frames from (its metadata), unless a
+    camera is asked for: a log with several cameras is exported from the one it processed."""
+    import dataclasses
+
+    if source.camera is not None:
+        return source
+    with open(annotated, "rb") as stream:
+        try:
+            meta = next(
+                (dict(m.metadata) for m in make_reader(stream).iter_metadata() if m.name == "akfs"),
+                {},
+            )
+        except Exception:  # damaged: open_source says what is wrong
+            return source
+    if source.rgb_topic or source.depth_topic or "rgb_topic" not in meta:
+        return source
+    return dataclasses.replace(
+        source,
+        rgb_topic=meta["rgb_topic"],
+        depth_topic=meta.get("depth_topic"),
+        camera_info_topic=source.camera_info_topic or meta.get("camera_info_topic"),
+    )
 
 
 __all__ = ["EXPORT_FORMATS", "export_keyframes", "keyframe_records"]

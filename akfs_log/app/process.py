@@ -136,6 +136,7 @@ def annotate(
         mcap_path: Path | None = None  # what pass 2 copies (none with annotations only)
         converted_path: Path | None = None  # a temporary MCAP of the input, removed at the end
         try:
+            roslike = isinstance(source, RosLikeSource)
             if isinstance(source, RosLikeSource):  # an MCAP, or a bag copied whole into one
                 if isinstance(source, McapSource):
                     mcap_path = input_path
@@ -160,6 +161,7 @@ def annotate(
                 ids = (CAMERA_FRAME, WORLD_FRAME)
             decisions = [r.decision for r in records if r.decision is not None]
             metadata = _metadata(input_path, source, selector, params, decisions, output)
+            metadata.update(_topics(source, converted_path is not None and not roslike))
             if only:
                 profile = log_profile(source, input_path)
                 write_annotations_only(
@@ -224,6 +226,21 @@ def _metadata(
     if output.annotations_only:
         metadata["annotations_only"] = "true"
     return metadata
+
+
+def _topics(source: FrameSource, converted: bool) -> dict[str, str]:
+    """The topics the frames were read from, in the output (so that ``export`` reads the same
+    camera of a log with several)."""
+    from ..converters.roslike import RosLikeSource
+
+    if converted:  # a folder written as the `convert` channels
+        return {"rgb_topic": RGB_TOPIC, "depth_topic": DEPTH_TOPIC}
+    if not isinstance(source, RosLikeSource):
+        return {}
+    topics = {"rgb_topic": source.rgb.topic, "depth_topic": source.depth.topic}
+    if source.calibration is not None:
+        topics["camera_info_topic"] = source.calibration.topic
+    return topics
 
 
 def _summary(

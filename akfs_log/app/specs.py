@@ -33,6 +33,8 @@ SUITES = ("synthetic",)
 DRIVER_LAYOUTS = ("realsense", "realsense-raw", "realsense-unaligned", "usb-yuyv")
 ENGINES = ("local", "ray")
 NOT_RANGE = tuple(f.name for f in fields(SourceOptions) if f.name not in ("start", "end"))
+# export reads an annotated MCAP: the time range, and which camera of several
+EXPORT_SKIPS = tuple(name for name in NOT_RANGE if name != "camera")
 _GUARDS = STRATEGIES["adaptive+"].params
 _COMPARED = ",".join(name for name, s in STRATEGIES.items() if s.compared)
 _BUDGET = "Keyframe budget: set the strategy's main parameter by search to"
