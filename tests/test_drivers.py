@@ -253,6 +253,8 @@ def test_every_command_reads_a_processed_ros1_bag(processed, tmp_path):
     assert result.exit_code == 0, result.output
     result = run("batch", out, "--out-dir", tmp_path / "fleet", "--quiet")
     assert result.exit_code == 0, result.output
+    result = run("eval", out, "--out", tmp_path / "eval", "--kfcr", "90", "--quiet")
+    assert result.exit_code == 0 and (tmp_path / "eval" / "results.csv").is_file(), result.output
 
 
 def test_synth_cli_writes_a_driver_log_and_its_truth(tmp_path):
