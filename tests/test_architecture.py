@@ -49,3 +49,22 @@ def test_help_and_inspect_load_none_of_them_either(tmp_path):
     )
     assert "frames" in result.stdout  # inspect printed its table
     assert result.stdout.strip().splitlines()[-1] == "[]"
+
+
+def test_every_package_of_the_tree_is_installed():
+    """pyproject lists the packages by name: a new one left out is missing from the wheel
+    (only an editable install would still find it)."""
+    import tomllib
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[1]
+    listed = set(
+        tomllib.loads((root / "pyproject.toml").read_text())["tool"]["setuptools"]["packages"]
+    )
+    found = {
+        ".".join(p.parent.relative_to(root).parts)
+        for p in (root / "akfs_log").rglob("__init__.py")
+        if "converters" not in p.parts and "samples" not in p.parts
+    }
+    found |= {"akfs_log.converters", "akfs_log.samples"}
+    assert found <= listed, sorted(found - listed)
