@@ -263,7 +263,7 @@ def inspect(input_path: Path, as_json: bool, **kwargs: Any) -> None:
 @main.command()
 @input_arg
 @out_arg
-@options(*SELECTING, sp.OutputOptions, sp.RecordingOptions)
+@options(*SELECTING, sp.OutputOptions, sp.RecordingOptions, skip=("serve_web", "host"))
 @quiet
 def process(input_path: Path, out: Path, quiet: bool, **kwargs: Any) -> None:
     """Select keyframes in INPUT and write OUT.mcap: everything INPUT had, plus /akfs/* channels
@@ -302,10 +302,16 @@ def view(input_path: Path, quiet: bool, **kw: Any) -> None:
     """Recompute the selection on INPUT and show it in Rerun (--spawn, --rrd, --serve-web)."""
     from .app.select import view as run
 
-    def serve(url: str) -> None:  # --serve-web: serve until Ctrl-C or SIGTERM
-        line("serving ", "green", f"the recording at {url} (Ctrl-C stops)")
+    def serve(url: str) -> None:  # --serve-web: serve until Ctrl-C (exit 130) or SIGTERM (143)
+        host = spec(sp.RecordingOptions, kw).host
+        reach = "this machine only" if host in ("127.0.0.1", "::1", "localhost") else host
+        line("serving ", "green", f"the recording at {url} on {reach} (Ctrl-C stops)")
         signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        signal.sigwait({signal.SIGINT, signal.SIGTERM})
+        try:
+            got = signal.sigwait({signal.SIGINT, signal.SIGTERM})
+        finally:
+            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
+        raise KeyboardInterrupt if got == signal.SIGINT else Terminated()
 
     recording, source = spec(sp.RecordingOptions, kw), spec(sp.SourceOptions, kw)
     with Bar(quiet) as bar:

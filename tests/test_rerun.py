@@ -166,3 +166,42 @@ def test_no_rerun_work_without_the_flags(tmp_path, seq):
         [sys.executable, "-c", code], capture_output=True, text=True, cwd=tmp_path, check=True
     )
     assert result.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_serve_web_listens_on_loopback_and_ctrl_c_exits_130(tmp_path):
+    """``view --serve-web`` serves on 127.0.0.1 unless --host says otherwise, says so, and a
+    Ctrl-C ends it with exit 130 and no traceback (the signal's disposition set here, so that a
+    test run started in the background sees it too)."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from akfs_log.samples import sample_path
+
+    cmd = [sys.executable, "-m", "akfs_log", "view", str(sample_path()), "--serve-web",
+           "--strategy", "uniform", "--quiet"]  # fmt: skip
+    child = subprocess.Popen(
+        cmd,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.STDOUT,
+        text=True,
+        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.default_int_handler),
+    )
+    try:
+        first = child.stdout.readline()
+        assert "serving" in first and "this machine only" in first, first
+        deadline = time.monotonic() + 20
+        listening = ""
+        while time.monotonic() < deadline and ":9090" not in listening:
+            listening = subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout
+            time.sleep(0.2)
+        ports = [ln for ln in listening.splitlines() if ":9090 " in ln or ":9876 " in ln]
+        assert ports and all("127.0.0.1:" in ln for ln in ports), ports
+        child.send_signal(signal.SIGINT)
+        out, _ = child.communicate(timeout=30)
+    finally:
+        if child.poll() is None:
+            child.kill()
+    assert child.returncode == 130, (child.returncode, out)
+    assert "Traceback" not in out and out.strip().splitlines()[-1].startswith("error: interrupted")

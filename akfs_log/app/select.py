@@ -202,6 +202,7 @@ def view(
         recording = dataclasses.replace(recording, spawn=True)
     check_paths({"`rrd`": recording.rrd}, [input_path], replaceable={"`rrd`"})
     frames = keyframes = 0
+    where = ""
     with recorder_for(recording, f"akfs-log view {Path(input_path).name}") as recorder:
         assert recorder is not None, "view needs a recording"
         selector, _ = build_selector(spec, lambda: open_source(input_path, source), True, progress)
@@ -212,7 +213,12 @@ def view(
             frames += 1
             keyframes += decision.is_keyframe
             progress.step(keyframe=decision.is_keyframe)
-        if recorder.serving and serving is not None:
-            recorder.finish()
-            serving(recorder.serving)
-    return ViewSummary(frames, keyframes, recorder.serving or recording.where)
+        recorder.finish()
+        if recorder.serve_rrd is not None and serving is not None:
+            from ..sinks.rerun import web_viewer
+
+            recorder.rec.flush()
+            with web_viewer(recorder.serve_rrd, recording.host) as url:
+                serving(url)
+            where = url
+    return ViewSummary(frames, keyframes, where if recording.serve_web else recording.where)

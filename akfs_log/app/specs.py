@@ -132,6 +132,11 @@ class RecordingOptions:
         "Serve Rerun's web viewer (http://localhost:9090, works over SSH with the ports "
         "forwarded) and keep serving until Ctrl-C.",
     )
+    host: str = option(
+        "127.0.0.1",
+        "The address --serve-web listens on: this machine only by default; 0.0.0.0 for every "
+        "interface (anyone who reaches it sees the recording).",
+    )
 
     @property
     def enabled(self) -> bool:

@@ -17,6 +17,11 @@ May import selection (its decisions), converters and the frame model; rerun only
 
 from __future__ import annotations
 
+import tempfile
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+
 import cv2
 import numpy as np
 import rerun as rr
@@ -42,7 +47,8 @@ WARPED_QUALITY = 55
 MAP_QUALITY = 60
 MAP_FACTOR = 0.5  # residual, SSIM and mask at half the recording's image scale
 DEPTH_FACTOR = 0.25  # depth (cm) at a quarter of it
-WEB_PORT = 9090  # Rerun's default web-viewer port (its gRPC server: 9876)
+WEB_PORT = 9090  # Rerun's default web-viewer port
+GRPC_PORT = 9876  # ... and its gRPC server's
 POINTS = 4800  # a keyframe's cloud: about this many pixels (every 8th each way at 640x480)
 POINT_RADIUS = 0.012  # m: reads at room scale, does not blot out the frustums
 KEYFRAME_COLOUR = (60, 200, 90)  # the frustums, as the keyframe markers of the plot
@@ -138,13 +144,13 @@ class Recorder:
         if spawn:
             rr.spawn(connect=False, recording=self.rec)
             sinks.append(rr.GrpcSink())
-        self.serving: str | None = None
+        # serve_web: the recording goes to a temporary file that the web viewer serves at the end
+        self._serve_dir = tempfile.TemporaryDirectory(prefix="akfs-view-") if serve_web else None
+        self.serve_rrd = Path(self._serve_dir.name) / "view.rrd" if self._serve_dir else None
+        if self.serve_rrd is not None:
+            sinks.append(rr.FileSink(str(self.serve_rrd)))
         if sinks:
             self.rec.set_sinks(*sinks)
-        if serve_web:  # after set_sinks, which would replace the server's sink
-            grpc = self.rec.serve_grpc(default_blueprint=blueprint())
-            rr.serve_web_viewer(web_port=WEB_PORT, open_browser=False, connect_to=grpc)
-            self.serving = f"http://localhost:{WEB_PORT}/?url={grpc}"
         self.rec.send_blueprint(blueprint())
         self.scale = scale
         self.points = points
@@ -288,5 +294,44 @@ class Recorder:
 
     def close(self) -> None:
         self.finish()
-        if self.serving is None:  # a server keeps serving until the process ends
-            self.rec.disconnect()
+        self.rec.disconnect()
+        if self._serve_dir is not None:
+            self._serve_dir.cleanup()
+
+
+@contextmanager
+def web_viewer(
+    rrd: Path, host: str, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT
+) -> Iterator[str]:
+    """Serves the recording ``rrd`` with Rerun's web viewer (the ``rerun`` command of the SDK,
+    ``--serve-web --bind host``) while the block runs; yields the address to open. The server's
+    own log lines go to a file, not the terminal."""
+    import subprocess
+    import sys
+    import time
+
+    command = [
+        sys.executable, "-m", "rerun", "--serve-web", "--bind", host,
+        "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(rrd),
+    ]  # fmt: skip
+    log = rrd.with_suffix(".log")
+    with open(log, "wb") as out:
+        child = subprocess.Popen(
+            command, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT
+        )
+    try:
+        time.sleep(0.5)
+        if child.poll() is not None:
+            said = log.read_text(errors="replace").strip().splitlines()
+            last = said[-1] if said else f"exit code {child.returncode}"
+            raise ProcessingError(f"Rerun's web viewer did not start on {host}: {last[-300:]}")
+        shown = "localhost" if host in ("127.0.0.1", "::1", "localhost") else host
+        grpc = f"rerun%2Bhttp%3A%2F%2F{shown}%3A{grpc_port}%2Fproxy"
+        yield f"http://{shown}:{web_port}/?url={grpc}"
+    finally:
+        child.terminate()
+        try:
+            child.wait(5)
+        except subprocess.TimeoutExpired:
+            child.kill()
+            child.wait()
