@@ -25,7 +25,9 @@ ROSBAG1_MAGIC = b"#ROSBAG V2.0"
 
 
 def _head(path: Path) -> bytes:
-    with open(path, "rb") as f:
+    from .base import open_regular
+
+    with open_regular(path) as f:
         return f.read(13)
 
 
@@ -134,10 +136,10 @@ def detect_format(path: Path) -> str:
     if not path.exists():
         raise InputError(f"{path}: no such file or folder")
     files = [f for f in FORMATS.values() if not f.folder]
+    head = _head(path)  # (a FIFO or a device is refused here, whatever its name)
     by_suffix = next((f.name for f in files if path.suffix in f.markers), None)
     if by_suffix is not None:
         return by_suffix
-    head = _head(path)
     by_magic = next((f.name for f in files if head.startswith(f.magic)), None)
     if by_magic is None:
         raise InputError(

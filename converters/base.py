@@ -6,15 +6,44 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 
 from __future__ import annotations
 
+import os
+import stat
 from collections import Counter, deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, TypeVar
+from typing import IO, Any, TypeVar
 
+from akfs_log.errors import InputError
 from akfs_log.frames import Frame
 
 T = TypeVar("T")
+_KINDS = {stat.S_IFIFO: "FIFO", stat.S_IFCHR: "character device", stat.S_IFBLK: "block device",
+          stat.S_IFSOCK: "socket", stat.S_IFDIR: "folder"}  # fmt: skip
+
+
+def open_regular(path: Path, where: object = None) -> IO[bytes]:
+    """``path`` opened for reading if it is a regular file (after symlinks); a FIFO, device or
+    socket is refused without blocking on it (it could wait forever, or never end: /dev/zero).
+    ``where`` names the input in the message (default: the path)."""
+    try:
+        fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
+    except FileNotFoundError:
+        raise InputError(f"{where or path}: {path} not found") from None
+    except IsADirectoryError:
+        raise InputError(f"{where or path}: {path} is a folder, not a file") from None
+    except OSError as exc:
+        raise InputError(f"{where or path}: cannot read {path}: {exc.strerror}") from None
+    mode = os.fstat(fd).st_mode
+    if not stat.S_ISREG(mode):
+        os.close(fd)
+        kind = _KINDS.get(stat.S_IFMT(mode), "special file")
+        head = f"{where}: {path}" if where is not None and str(where) != str(path) else f"{path}"
+        raise InputError(f"{head} is a {kind}, not a regular file; refusing to read it")
+    os.set_blocking(fd, True)
+    return os.fdopen(fd, "rb")
+
+
 DECODE_THREADS = 2  # PNG/JPEG decoding and zlib release the GIL: both cores decode
 
 

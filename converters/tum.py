@@ -27,7 +27,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from akfs_log.errors import InputError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_quaternions
 
-from .base import FrameSource, decoded_in_order
+from .base import FrameSource, decoded_in_order, open_regular
 from .images import check_size, header_size
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 
@@ -100,9 +100,8 @@ def iter_rows(path: Path, columns: int) -> list[tuple[int, list[str]]]:
     """``(line number, fields)`` of the data lines of a TUM text file (``#`` comments, blank
     lines, extra spaces, commas and CRLF tolerated); each row has at least ``columns`` fields."""
     try:
-        text = Path(path).read_text(encoding="utf-8", errors="strict")
-    except FileNotFoundError:
-        raise InputError(f"{path}: file not found") from None
+        with open_regular(Path(path), path) as f:
+            text = f.read().decode("utf-8", errors="strict")
     except (OSError, UnicodeDecodeError) as exc:
         raise InputError(f"{path}: cannot read: {exc}") from None
     rows = []
@@ -274,7 +273,8 @@ class TumSource(FrameSource):
             return "the intrinsics option", fx, fy, cx, cy, None, DEPTH_SCALE
         if camera_json.is_file():
             try:
-                c = json.loads(camera_json.read_text())
+                with open_regular(camera_json) as f:
+                    c = json.loads(f.read().decode())
                 dist = c.get("distortion")
                 dist = None if dist is None else tuple(float(v) for v in dist)
                 scale = float(c.get("depth_scale", DEPTH_SCALE))
@@ -359,10 +359,11 @@ class TumSource(FrameSource):
 
     def _bytes(self, relative: str, where: str) -> bytes:
         path = _safe_path(self.root, relative, where)
+        if not path.exists():
+            raise InputError(f"{where}: image {relative} not found")
         try:
-            return path.read_bytes()
-        except FileNotFoundError:
-            raise InputError(f"{where}: image {relative} not found") from None
+            with open_regular(path, where) as f:
+                return f.read()
         except OSError as exc:
             raise InputError(f"{where}: cannot read {relative}: {exc.strerror}") from None
 

@@ -261,3 +261,36 @@ def test_an_output_without_the_mcap_suffix_is_warned_about(tmp_path):
     result = CliRunner().invoke(main, ["process", str(sample_path()), str(out), "--quiet"])
     assert result.exit_code == 0 and out.exists()
     assert "does not end in .mcap" in result.output
+
+
+@pytest.mark.parametrize("target", ["groundtruth.txt", "depth.txt", "an image"])
+@pytest.mark.parametrize("kind", ["fifo", "dev-zero"])
+def test_special_files_in_a_tum_folder_are_refused_without_blocking(tmp_path, target, kind):
+    """A FIFO would block process and inspect forever; /dev/zero would fill the memory."""
+    import os
+    import shutil
+
+    from akfs_log.samples import sample_path
+
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    path = seq / target if target != "an image" else sorted((seq / "rgb").iterdir())[2]
+    path.unlink()
+    if kind == "fifo":
+        os.mkfifo(path)
+    else:
+        path.symlink_to("/dev/zero")
+    what = "FIFO" if kind == "fifo" else "character device"
+    if kind == "dev-zero" and target == "an image":  # images may not leave the folder at all
+        what = "leaves the dataset folder"
+    fails("process", str(seq), str(tmp_path / "o.mcap"), "--quiet", expect=[path.name, what])
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_a_fifo_as_the_input_log_is_refused(tmp_path):
+    import os
+
+    fifo = tmp_path / "x.mcap"
+    os.mkfifo(fifo)
+    fails("inspect", str(fifo), expect=["x.mcap is a FIFO"])
+    fails("process", str(fifo), str(tmp_path / "o.mcap"), "--quiet", expect=["FIFO"])
