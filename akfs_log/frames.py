@@ -22,6 +22,7 @@ import numpy as np
 from .errors import InputError
 
 MAX_IMAGE_SIDE = 16384
+MAX_IMAGE_PIXELS = 4096 * 4096  # larger than any RGB-D camera's (Azure Kinect: 4096x3072)
 
 
 @dataclass(frozen=True)

@@ -1,5 +1,7 @@
 """Image sizes from their headers (PNG IHDR, JPEG SOF), read before anything is decoded, so an
-image "bomb" (a small file declaring a huge image) is refused before it costs memory.
+image "bomb" (a small file declaring a huge image) is refused before it costs memory. Only PNG and
+JPEG are decoded: other formats (TIFF, BMP, WebP, ...) are refused, since their size cannot be
+checked first; so is a PNG or JPEG whose header cannot be read.
 
 May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
 """
@@ -9,9 +11,17 @@ from __future__ import annotations
 import struct
 
 from akfs_log.errors import InputError
-from akfs_log.frames import MAX_IMAGE_SIDE
+from akfs_log.frames import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+_OTHERS = (
+    (b"II*\x00", "TIFF"),
+    (b"MM\x00*", "TIFF"),
+    (b"BM", "BMP"),
+    (b"RIFF", "WebP"),
+    (b"GIF8", "GIF"),
+    (b"\x00\x00\x00\x0cjP", "JPEG 2000"),
+)
 _SOF = {0xC0, 0xC1, 0xC2, 0xC3, 0xC5, 0xC6, 0xC7, 0xC9, 0xCA, 0xCB, 0xCD, 0xCE, 0xCF}
 
 
@@ -29,6 +39,9 @@ def header_size(data: bytes) -> tuple[int, int] | None:
             if data[i] != 0xFF:
                 return None
             marker = data[i + 1]
+            if marker == 0xFF:  # a fill byte before the marker (ITU T.81 B.1.1.2)
+                i += 1
+                continue
             if marker in (0xD8, 0x01) or 0xD0 <= marker <= 0xD7:  # no length field
                 i += 2
                 continue
@@ -45,12 +58,21 @@ def check_size(data: bytes, where: str, expected: tuple[int, int] | None = None)
     or a size other than ``expected`` (width, height), before it is decoded."""
     size = header_size(data)
     if size is None:
-        return  # not PNG/JPEG, or unreadable: the decoder reports it
+        if data.startswith(PNG_MAGIC) or data.startswith(b"\xff\xd8"):
+            raise InputError(f"{where}: the image's header cannot be read; refusing to decode it")
+        kind = next((name for magic, name in _OTHERS if data.startswith(magic)), None)
+        what = f"{kind} bytes, not a PNG or JPEG image" if kind else "not a PNG or JPEG image"
+        raise InputError(
+            f"{where}: {what}; only PNG and JPEG images are read (their size is checked before "
+            "decoding)"
+        )
     width, height = size
-    if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE):
+    if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE) or (
+        width * height > MAX_IMAGE_PIXELS
+    ):
         raise InputError(
             f"{where}: the image declares {width}x{height} pixels (at most "
-            f"{MAX_IMAGE_SIDE} a side); refusing to decode it"
+            f"{MAX_IMAGE_SIDE} a side and {MAX_IMAGE_PIXELS} in all); refusing to decode it"
         )
     if expected is not None and (width, height) != expected:
         raise InputError(

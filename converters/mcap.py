@@ -21,7 +21,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from akfs_log.errors import InputError
 
 from .base import LogReader, TopicInfo, decoded_in_order
-from .mcap_records import ChunkHeader, chunk_records, record_at
+from .mcap_records import ChunkHeader, check_inflation, chunk_records, record_at
 from .messages import normalize_schema
 from .options import SourceOptions
 from .ros1 import Ros1DecoderFactory
@@ -47,6 +47,7 @@ class McapLog(LogReader):
         with open(self.path, "rb") as f:
             if f.read(8) != b"\x89MCAP0\r\n":
                 raise InputError(f"{self.path}: not an MCAP file (bad magic)")
+            check_inflation(f, self.path)  # no chunk bomb reaches a decompressor
             f.seek(0)
             try:
                 summary = make_reader(f).get_summary()

@@ -142,3 +142,71 @@ def chunk_records(stream: IO[bytes], offset: int, header: ChunkHeader) -> bytes:
             f"{header.uncompressed_crc:#010x}, computed {computed:#010x}"
         )
     return data
+
+
+MAX_CHUNK_MIB = 256  # a chunk may inflate to at most this many MiB (AKFS_MAX_CHUNK_MIB overrides)
+
+
+def max_chunk_bytes() -> int:
+    """The inflation limit of one chunk, in bytes: :data:`MAX_CHUNK_MIB`, or the environment's
+    ``AKFS_MAX_CHUNK_MIB`` (a positive number of MiB)."""
+    text = os.environ.get("AKFS_MAX_CHUNK_MIB")
+    try:
+        mib = float(text) if text else MAX_CHUNK_MIB
+    except ValueError:
+        mib = -1.0
+    if not mib > 0:
+        from akfs_log.errors import ConfigError
+
+        raise ConfigError(f"AKFS_MAX_CHUNK_MIB must be a number of MiB > 0, got {text!r}")
+    return int(mib * 2**20)
+
+
+def inflated_size(stream: IO[bytes], offset: int, header: ChunkHeader) -> int:
+    """What the chunk at ``offset`` inflates to: the size its compressed frame declares where
+    it declares one (zstd and lz4 allocate that much, whatever the chunk header says), else the
+    most its compression can give (lz4: 255x), else its header's size."""
+    if header.compression not in ("zstd", "lz4"):
+        return header.records_length
+    stream.seek(offset + header.records_at)
+    head = stream.read(min(header.records_length, 32))
+    try:
+        if header.compression == "zstd":
+            import zstandard
+
+            size = zstandard.frame_content_size(head)
+        else:
+            import lz4.frame
+
+            size = lz4.frame.get_frame_info(head)["content_size"] or -1
+    except Exception:  # not a frame: decompressing it fails, and says so
+        return header.uncompressed_size
+    if size is None or size < 0:  # not declared: zstd stops at the header's size
+        return header.uncompressed_size if header.compression == "zstd" else 255 * len(head)
+    return max(int(size), header.uncompressed_size)
+
+
+def check_inflation(stream: IO[bytes], where: object) -> None:
+    """Refuses an MCAP with a chunk that would inflate beyond :func:`max_chunk_bytes`, before
+    anything is decompressed (a small file can declare gigabytes). Walks the data section by
+    record headers only; damage past which nothing can be walked is left to the readers."""
+    from akfs_log.errors import InputError
+
+    limit = max_chunk_bytes()
+    largest = (0, 0)  # (size, offset)
+    try:
+        for opcode, offset, length in data_records(stream):
+            if opcode == Opcode.CHUNK:
+                size = inflated_size(stream, offset, ChunkHeader.read(stream, offset, length))
+                largest = max(largest, (size, offset))
+                if size > limit:
+                    break
+    except (EOFError, ValueError, struct.error):
+        pass  # the damage: the readers report it (what was walked up to it is checked)
+    size, offset = largest
+    if size > limit:
+        raise InputError(
+            f"{where}: the chunk at byte {offset} would inflate to {size / 2**20:.0f} MiB (at "
+            f"most {limit / 2**20:.0f} MiB a chunk; AKFS_MAX_CHUNK_MIB raises the limit); "
+            "refusing to decompress it"
+        )

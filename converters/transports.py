@@ -25,7 +25,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import MAX_IMAGE_SIDE
+from akfs_log.frames import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
 
 from .encodings import to_rgb8
 from .images import check_size
@@ -159,7 +159,9 @@ def rvl_image(payload: bytes, where: str) -> np.ndarray:
     if len(payload) < RVL_SIZE.size:
         raise InputError(f"{where}: RVL payload of {len(payload)} bytes has no size")
     cols, rows = RVL_SIZE.unpack_from(payload)
-    if not (0 < cols <= MAX_IMAGE_SIDE and 0 < rows <= MAX_IMAGE_SIDE):
+    if not (0 < cols <= MAX_IMAGE_SIDE and 0 < rows <= MAX_IMAGE_SIDE) or (
+        cols * rows > MAX_IMAGE_PIXELS
+    ):
         raise InputError(
             f"{where}: the RVL image declares {cols}x{rows} pixels (at most {MAX_IMAGE_SIDE} a "
             "side); refusing to decode it"

@@ -294,3 +294,107 @@ def test_a_fifo_as_the_input_log_is_refused(tmp_path):
     os.mkfifo(fifo)
     fails("inspect", str(fifo), expect=["x.mcap is a FIFO"])
     fails("process", str(fifo), str(tmp_path / "o.mcap"), "--quiet", expect=["FIFO"])
+
+
+def _limited(command: list[str], limit: int = 1 << 30):
+    """``akfs-log COMMAND`` in a child whose address space is capped at ``limit`` bytes."""
+    import resource
+    import subprocess
+    import sys
+
+    def cap():
+        resource.setrlimit(resource.RLIMIT_AS, (limit, limit))
+
+    return subprocess.run(
+        [sys.executable, "-m", "akfs_log", *command],
+        capture_output=True,
+        text=True,
+        preexec_fn=cap,
+        timeout=60,
+    )
+
+
+@pytest.mark.parametrize("declared", ["honest", "lying"])
+def test_a_zstd_chunk_bomb_is_refused_in_1_gib(tmp_path, declared):
+    """A ~150 KB MCAP whose chunk inflates to 4.5 GiB (its header saying so, or saying 1 MiB
+    while its zstd frame says 4.5 GiB: zstd allocates what the frame says)."""
+    import bombs
+
+    path = bombs.zstd_chunk_mcap(
+        tmp_path / "bomb.mcap", int(4.5 * 2**30), None if declared == "honest" else 1 << 20
+    )
+    assert path.stat().st_size < 200_000
+    for command in (["inspect", str(path)], ["process", str(path), str(tmp_path / "o.mcap")]):
+        result = _limited([*command, *(["--quiet"] if command[0] == "process" else [])])
+        out = (result.stdout + result.stderr).strip()
+        assert result.returncode == 2, out
+        assert len(out.splitlines()) == 1 and "would inflate to 4608 MiB" in out
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_the_chunk_limit_is_overridable(tmp_path, monkeypatch):
+    import bombs
+
+    path = bombs.zstd_chunk_mcap(tmp_path / "b.mcap", 8 << 20)
+    monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", "4")
+    fails("inspect", str(path), expect=["would inflate to 8 MiB", "at most 4 MiB"])
+    monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", "16")
+    result = CliRunner().invoke(main, ["inspect", str(path)])
+    assert "would inflate" not in result.output  # (it is no RGB-D log: described, not run)
+    monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", "lots")
+    fails("inspect", str(path), expect=["AKFS_MAX_CHUNK_MIB must be a number"])
+
+
+def _fill_byte_jpeg_bomb() -> bytes:
+    """A real small JPEG with one 0xFF fill byte before its SOF marker and the SOF saying
+    24000x24000 (the fill byte hid the size from a header reader that did not skip it)."""
+    import cv2
+
+    ok, buf = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
+    assert ok
+    data = bytearray(buf.tobytes())
+    sof = next(i for i in range(2, len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xC0)
+    data[sof + 5 : sof + 9] = (24000).to_bytes(2, "big") * 2
+    return bytes(data[:sof] + b"\xff" + data[sof:])
+
+
+def test_image_bombs_and_other_formats_are_refused_before_decoding():
+    from akfs_log.converters.images import check_size, header_size
+    from akfs_log.errors import InputError
+
+    bomb = _fill_byte_jpeg_bomb()
+    assert header_size(bomb) == (24000, 24000)
+    with pytest.raises(InputError, match="24000x24000"):
+        check_size(bomb, "x")
+    png = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR" + (16384).to_bytes(4, "big") * 2 + b"\x08\x02"
+    with pytest.raises(InputError, match=r"16384x16384 pixels .* 16777216 in all"):
+        check_size(png, "x")  # inside the 16384 a side, not the pixel count
+    for head, kind in ((b"II*\x00" + bytes(60), "TIFF"), (b"BM" + bytes(60), "BMP")):
+        with pytest.raises(InputError, match=f"{kind} bytes, not a PNG or JPEG"):
+            check_size(head, "x")
+    with pytest.raises(InputError, match="header cannot be read"):
+        check_size(b"\x89PNG\r\n\x1a\n", "x")
+
+
+@pytest.mark.parametrize("payload", ["jpeg-bomb", "tiff"])
+def test_a_tum_image_that_lies_is_refused_in_1_gib(tmp_path, payload):
+    import shutil
+
+    from akfs_log.samples import sample_path
+
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    target = sorted((seq / "rgb").iterdir())[1]
+    if payload == "jpeg-bomb":
+        target.write_bytes(_fill_byte_jpeg_bomb())
+    else:
+        import cv2
+
+        ok, buf = cv2.imencode(".tiff", np.zeros((120, 160, 3), np.uint8))
+        assert ok
+        target.write_bytes(buf.tobytes())
+    result = _limited(["process", str(seq), str(tmp_path / "o.mcap"), "--quiet"])
+    out = (result.stdout + result.stderr).strip()
+    assert result.returncode == 2 and len(out.splitlines()) == 1, out
+    assert target.name in out and ("24000x24000" in out or "TIFF bytes" in out), out
+    assert not (tmp_path / "o.mcap").exists()
