@@ -1,4 +1,3 @@
-# ruff: noqa
 """Issue 24's probe: what the default strategy's plans would gain from (a) a wider band (SPREAD
 times the mean gap: 1.25 today, 5, 10) and (b) the objective's per-pixel rule "the better of the
 two keyframes" (per-pixel min) instead of "the nearer in time where it sees"; judged by eval's
@@ -10,14 +9,18 @@ asserts nothing. It swaps the band-sum kernel for a plain per-pixel-min one (an 
 product's code path).
 """
 
-import sys, math, numpy as np
+import math
+import sys
+
+import numpy as np
 from numba import njit, prange
-import akfs_log.selection.offline.table as T
-from akfs_log.synthetic import render_frames
+
+import akfs_log.selection.offline.table as table_module
 from akfs_log.evaluation.metrics import prediction_errors
-from akfs_log.selection.offline.programme import plan
 from akfs_log.selection.metrics import to_gray
+from akfs_log.selection.offline.programme import plan
 from akfs_log.selection.warp import Warper
+from akfs_log.synthetic import render_frames
 
 
 @njit(cache=False, nogil=True, parallel=True)
@@ -53,7 +56,7 @@ def accumulate_min(i, before, nb, after, na, gap, uncovered, seg, tail, head):
 
 
 def best_judge(frames, keyframes, grays):
-    """pooled PSNR with each pixel from the better (lower |error|) of the two neighbours that see it."""
+    """Pooled PSNR, each pixel from the better (lower error) of the two neighbours seeing it."""
     kf = sorted(keyframes)
     kfs = set(kf)
     a, b = Warper(), Warper()
@@ -67,7 +70,7 @@ def best_judge(frames, keyframes, grays):
         )
         src.sort(key=lambda k: (abs(k - i), k))
         best = np.full(grays[i].shape, np.inf)
-        for w, k in zip((a, b), src):
+        for w, k in zip((a, b), src, strict=False):
             key = frames[k]
             w.warp(
                 grays[k], np.ascontiguousarray(key.depth), key.camera, key.pose, f.camera, f.pose
@@ -87,15 +90,15 @@ frames = [r.frame for r in R]
 phases = [r.phase for r in R]
 N = len(frames)
 grays = [to_gray(f.rgb) for f in frames]
-orig = T._accumulate
+orig = table_module._accumulate
 for rule in ("nearer", "min"):
-    T._accumulate = orig if rule == "nearer" else accumulate_min
+    table_module._accumulate = orig if rule == "nearer" else accumulate_min
     for K in (15, 8):
         uni = [round(i * N / K) for i in range(K)]
         pu, bu = prediction_errors(frames, uni)["pooled_psnr"], best_judge(frames, uni, grays)
         for spread in (1.25, 5.0, 10.0):
             gap = min(N - 1, max(2, int(np.ceil(spread * N / K))))
-            table = T.CostTable(frames, gap, 64, 0.7, 0.3, 0.25)
+            table = table_module.CostTable(frames, gap, 64, 0.7, 0.3, 0.25)
             p = plan(table, K, 0.15, gap=gap)
             kf = list(p.keyframes)
             po, bo = prediction_errors(frames, kf)["pooled_psnr"], best_judge(frames, kf, grays)
@@ -103,6 +106,7 @@ for rule in ("nearer", "min"):
             for k in kf:
                 ph[phases[k]] = ph.get(phases[k], 0) + 1
             print(
-                f"{scene} rule {rule} K={K} spread {spread}: eval {po - pu:+.2f} dB, best-judge {bo - bu:+.2f} dB; phases {ph}",
+                f"{scene} rule {rule} K={K} spread {spread}: eval {po - pu:+.2f} dB, "
+                f"best-judge {bo - bu:+.2f} dB; phases {ph}",
                 flush=True,
             )
