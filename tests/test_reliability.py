@@ -665,3 +665,70 @@ def test_a_channel_depth_scale_that_is_not_a_positive_number_is_an_input_error(t
 
         inp = rewrite(work, tmp_path / f"scale-{bad}.mcap", metadata=with_bad_scale)
         refused(run("process", inp, tmp_path / "o.mcap", "--quiet"), "depth_scale", repr(bad))
+
+
+def test_an_input_named_like_a_stale_temporary_is_never_removed(tmp_path):
+    """A dead pid in the name is not proof: the path is this run's input (and a folder must
+    hold akfs-log's marker)."""
+    import shutil
+
+    from akfs_log.samples import sample_path
+
+    dead = 3999999
+    log = tmp_path / "src.mcap"
+    assert (
+        CliRunner().invoke(main, ["convert", str(sample_path()), str(log), "--quiet"]).exit_code
+        == 0
+    )
+    named = tmp_path / f".o.mcap.akfs-tmp-{dead}-abc.mcap"
+    shutil.copy(log, named)
+    result = CliRunner().invoke(main, ["process", str(named), str(tmp_path / "o.mcap"), "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert named.is_file()  # still there, and it was read
+    folder = tmp_path / f".p.mcap.akfs-tmp-{dead}-xyz"
+    shutil.copytree(sample_path(), folder)
+    result = CliRunner().invoke(main, ["process", str(folder), str(tmp_path / "p.mcap"), "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert (folder / "rgb.txt").is_file()
+    stale = tmp_path / f".q.mcap.akfs-tmp-{dead}-old.part"  # one of ours: a file, no input
+    stale.write_bytes(b"partial")
+    foreign = tmp_path / f".q.mcap.akfs-tmp-{dead}-dir"  # a folder without the marker
+    foreign.mkdir()
+    result = CliRunner().invoke(main, ["process", str(log), str(tmp_path / "q.mcap"), "--quiet"])
+    assert result.exit_code == 0 and not stale.exists() and foreign.is_dir()
+
+
+@pytest.mark.parametrize("kind", ["fifo", "device"])
+def test_an_output_on_a_fifo_or_a_device_is_refused_even_with_force(tmp_path, kind):
+    import os
+
+    from akfs_log.samples import sample_path
+
+    node = tmp_path / "o.mcap"
+    if kind == "fifo":
+        os.mkfifo(node)
+    else:
+        node.symlink_to("/dev/null")
+    for args in (["o.mcap"], ["x.mcap", "--summary", "o.mcap"]):
+        target = [str(tmp_path / a) if a.endswith(".mcap") else a for a in args]
+        result = CliRunner().invoke(
+            main, ["process", str(sample_path()), *target, "--force", "--quiet"]
+        )
+        assert result.exit_code == 2, result.output
+        assert "not a regular file" in result.output and len(result.output.splitlines()) == 1
+    assert node.is_fifo() if kind == "fifo" else node.is_symlink()
+
+
+def test_a_second_run_does_not_replace_an_output_another_run_claimed(tmp_path):
+    from akfs_log.errors import ConfigError
+    from akfs_log.sinks.atomic import atomic_file
+
+    out = tmp_path / "o.mcap"
+    with pytest.raises(ConfigError, match="written by another run"), atomic_file(out, False) as tmp:
+        tmp.write_bytes(b"mine")
+        out.write_bytes(b"theirs")  # the other run finished first
+    assert out.read_bytes() == b"theirs"
+    assert [p.name for p in tmp_path.iterdir()] == ["o.mcap"]  # no temporary left
+    with atomic_file(out, True) as tmp:  # --force: replaced
+        tmp.write_bytes(b"mine")
+    assert out.read_bytes() == b"mine"

@@ -60,7 +60,7 @@ def convert(
                     compression = compression_of(make_reader(f).get_summary())
             except Exception:  # no readable summary (a damaged input, with allow_truncated)
                 compression = "zstd"
-    with atomic_file(out) as tmp:
+    with atomic_file(out, output.force) as tmp:
         n = write_frames(
             stream,
             tmp,

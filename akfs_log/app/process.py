@@ -132,7 +132,7 @@ def annotate(
     def select(converted: FrameMcapWriter | None = None) -> list[FrameRecord]:
         return select_frames(source, frames, selector, spool, converted, progress, observe)
 
-    with tempfile.TemporaryFile() as spool, atomic_file(out) as tmp_out:
+    with tempfile.TemporaryFile() as spool, atomic_file(out, output.force) as tmp_out:
         mcap_path: Path | None = None  # what pass 2 copies (none with annotations only)
         converted_path: Path | None = None  # a temporary MCAP of the input, removed at the end
         try:
@@ -299,7 +299,9 @@ def process(
     check_paths(outputs, [input_path], output.force, replaceable={"`rrd`"})
     with (
         recorder_for(recording, f"akfs-log process {input_path.name}") as recorder,
-        atomic_file(output.summary) if output.summary else nullcontext() as tmp_summary,
+        atomic_file(output.summary, output.force)
+        if output.summary
+        else nullcontext() as tmp_summary,
     ):
         started = time.perf_counter()
         opened = open_source(input_path, source)

@@ -8,6 +8,14 @@
   rename into place on success; on any exception (Ctrl-C and SIGTERM included) the temporary is
   removed. Temporary names carry the writer's pid, so a later run for the same output removes
   the ones a killed run left behind.
+* Temporaries left by a killed run are removed only when akfs-log can tell they are its own: the
+  name's pid is not alive, the path is no input of this run (:func:`check_paths` records them),
+  and a folder holds the :data:`MARKER` file.
+* An output is a regular file or an akfs-log folder: a FIFO, device or socket at its path is
+  refused, ``force`` or not.
+* Without ``force``, a file output is claimed at the end by a hard link, which fails if the path
+  appeared meanwhile: of two runs writing one output at once, the second fails instead of
+  replacing the first's.
 * Outputs get the permissions the umask gives (``mkstemp`` would make them private).
 * The folder an output is written in must exist (a missing one is an error, exit 1); an output
   folder itself is created.
@@ -23,6 +31,7 @@ import glob
 import os
 import re
 import shutil
+import stat
 import tempfile
 from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
@@ -30,6 +39,7 @@ from pathlib import Path
 
 from ..errors import ConfigError, ProcessingError
 
+_INPUTS: set[Path] = set()  # this process's inputs, resolved: never removed as stale temporaries
 WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
 MARKER = ".akfs-log"  # in every folder akfs-log writes; its content names the command
 TEMP = ".akfs-tmp"  # in every temporary name: .<output name>.akfs-tmp-<pid>-<random><suffix>
@@ -66,6 +76,7 @@ def check_paths(
     free = set(replaceable)
     given = {label: Path(p) for label, p in outputs.items() if p is not None}
     ins = [Path(p) for p in inputs if p is not None]
+    _INPUTS.update(_resolved(p) for p in ins)
     for label, out in given.items():
         for inp in ins:
             if _same(out, inp):
@@ -93,6 +104,13 @@ def check_paths(
 def _check_existing(label: str, out: Path, force: bool) -> None:
     if not out.exists() and not out.is_symlink():
         return
+    mode = out.stat().st_mode if out.exists() else 0
+    if out.exists() and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+        kind = "FIFO" if stat.S_ISFIFO(mode) else "device or socket"
+        raise ConfigError(
+            f"{label} {out} is a {kind}, not a regular file; akfs-log writes only files and "
+            "folders: choose another path"
+        )
     if not force:
         raise ConfigError(f"{label} {out} already exists; pass `force` to replace it")
     if out.is_dir() and not (out / MARKER).is_file():
@@ -129,8 +147,21 @@ def remove_stale(out: Path) -> None:
         return
     for entry in parent.iterdir():
         match = pattern.match(entry.name)
-        if match and not pid_alive(int(match.group(1))):
+        if match and not pid_alive(int(match.group(1))) and _own_temporary(entry):
             _remove(entry)
+
+
+def _own_temporary(entry: Path) -> bool:
+    """Whether ``entry`` (named as a temporary of a dead run) is one akfs-log can prove it made:
+    no input of this run and inside none; a file, not a link; a folder with :data:`MARKER`."""
+    real = _resolved(entry)
+    if any(real == inp or inp.is_relative_to(real) for inp in _INPUTS):
+        return False
+    if entry.is_symlink():
+        return False
+    if entry.is_dir():
+        return (entry / MARKER).is_file() or (entry / "old" / MARKER).is_file()
+    return entry.is_file()
 
 
 def pid_alive(pid: int) -> bool:
@@ -169,19 +200,40 @@ def temp_file(out: Path, suffix: str) -> Path:
 
 
 @contextmanager
-def atomic_file(out: Path) -> Iterator[Path]:
+def atomic_file(out: Path, replace: bool = True) -> Iterator[Path]:
     """Yields a temporary path in ``out``'s folder; renamed to ``out`` if the block succeeds,
-    removed if it raises (including KeyboardInterrupt)."""
+    removed if it raises (including KeyboardInterrupt). Without ``replace``, ``out`` is claimed
+    by a hard link that fails if it exists by then (another run took it meanwhile)."""
     out = Path(out)
     remove_stale(out)
     tmp = temp_file(out, ".part")
     try:
         with writing(out):
             yield tmp
-            os.replace(tmp, out)
+            if replace:
+                os.replace(tmp, out)
+            else:
+                _claim(tmp, out)
     except BaseException:
         remove_own(out)  # this one, and any other this run made for out (a signal may come
         raise  # between a temporary's creation and the code that would remove it)
+
+
+def _claim(tmp: Path, out: Path) -> None:
+    """``tmp`` becomes ``out`` only if ``out`` does not exist (a hard link, then the temporary
+    goes); where the file system has no hard links, a plain rename."""
+    try:
+        os.link(tmp, out)
+    except FileExistsError:
+        raise ConfigError(
+            f"{out} was written by another run while this one worked; pass `force` to replace it"
+        ) from None
+    except OSError as exc:
+        if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
+            raise
+        os.replace(tmp, out)
+        return
+    tmp.unlink()
 
 
 def remove_own(out: Path) -> None:
@@ -232,6 +284,7 @@ def staged_files(folder: Path) -> Iterator[Path]:
         folder.parent.mkdir(parents=True, exist_ok=True)
         remove_stale(folder)
         tmp = Path(tempfile.mkdtemp(prefix=_temp_name(folder), dir=folder.parent))
+        (tmp / MARKER).write_text("akfs-log staging\n")
     try:
         with writing(folder):
             yield tmp

@@ -305,7 +305,7 @@ def write_driver_log(
     truth_dir = out.with_name(out.name + ".truth")
     msgs = _Messages(spec.ros1)
     with (
-        atomic_file(out) as tmp,
+        atomic_file(out, force) as tmp,
         atomic_dir(truth_dir, force, f"akfs-log synth {renderer.scene.name}") as tmp_truth,
     ):
         truth = RenderedFolder(renderer, tmp_truth, seed)
