@@ -11,6 +11,7 @@ import stat
 from collections import Counter, deque
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass
+from datetime import UTC
 from pathlib import Path
 from typing import IO, Any, TypeVar
 
@@ -109,6 +110,32 @@ class FrameSource:
     def length(self) -> int | None:
         """At most this many frames will be yielded (None: unknown)."""
         return None
+
+    def pose_span(self) -> tuple[int, int] | None:
+        """The stamps (ns) the poses cover, where the source can tell (None: it cannot)."""
+        return None
+
+    def nothing_usable(self, where: object) -> InputError:
+        """The error of a run in which no frame could be used: the reasons, and where images
+        had no pose, the image stamps beside the poses' (a clock mismatch shows)."""
+        from datetime import datetime
+
+        def iso(ns: int) -> str:
+            return datetime.fromtimestamp(ns / 1e9, UTC).isoformat(timespec="seconds")
+
+        reasons = ", ".join(f"{r}: {n}" for r, n in self._skipped.most_common()) or "no frames"
+        text = f"{where}: no usable frame ({reasons})"
+        stamps = [s for _, _, s, r in self.skipped_frames if s is not None and "pose" in r]
+        span = self.pose_span()
+        if stamps and span is not None:
+            text += (
+                f"; the colour images are stamped {iso(min(stamps))} to {iso(max(stamps))}, the "
+                f"poses cover {iso(span[0])} to {iso(span[1])}: are both on the same clock "
+                "(wall time against sim time)?"
+            )
+        elif "rgb without depth" in self._skipped:
+            text += "; check `depth_topic` and `max_time_diff`"
+        return InputError(text)
 
     @property
     def skipped(self) -> Counter[str]:

@@ -207,6 +207,12 @@ class RosLikeSource(FrameSource):
     def length(self) -> int | None:
         return min(self.rgb.count or 0, self.depth.count or 0) or None
 
+    def pose_span(self) -> tuple[int, int] | None:
+        try:
+            return self.tf.span(self.world_frame, self.camera_frame)
+        except InputError:
+            return None
+
     def _depth_scale(self) -> float | None:
         if self.options.depth_scale:
             return self.options.depth_scale

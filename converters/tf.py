@@ -174,6 +174,21 @@ class TfBuffer:
             return None
         return np.linalg.inv(T_common_target) @ T_common_source
 
+    def span(self, target: str, source: str) -> tuple[int, int] | None:
+        """The stamps over which every moving edge between the two frames has data (None: all
+        static, or no overlap)."""
+        chain = self.chain(target, source)
+        moving = [
+            self._edges[f]
+            for f in chain
+            if f in self._edges and self._edges[f].parent in chain and not self._edges[f].static
+        ]
+        if not moving:
+            return None
+        first = max(e.stamps[0] for e in moving if e.stamps)
+        last = min(e.stamps[-1] for e in moving if e.stamps)
+        return (first, last) if first <= last else None
+
     def is_static_chain(self, target: str, source: str) -> bool:
         """Whether every edge between the two frames is static."""
         chain = self.chain(target, source)

@@ -398,3 +398,23 @@ def test_a_tum_image_that_lies_is_refused_in_1_gib(tmp_path, payload):
     assert result.returncode == 2 and len(out.splitlines()) == 1, out
     assert target.name in out and ("24000x24000" in out or "TIFF bytes" in out), out
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_no_usable_frame_is_an_input_error_with_the_two_clocks(tmp_path):
+    """Images stamped in wall time, TF in sim time: every frame lacks a pose; process exited 0
+    with "frames 0". Now exit 2, the reason, and both stamp spans side by side."""
+
+    def wall_clock(topic, msg, msgs, i):
+        msg.header.stamp.sec += 10**6  # 11.6 days later than the TF
+        return msg
+
+    path = ros_log(tmp_path, wall_clock)
+    text = fails(
+        "process",
+        str(path),
+        str(tmp_path / "o.mcap"),
+        "--quiet",
+        expect=["no usable frame", "no pose at image stamp: 3", "the poses cover", "same clock"],
+    )
+    assert "2023-11-26" in text and "2023-11-14" in text
+    assert not (tmp_path / "o.mcap").exists()

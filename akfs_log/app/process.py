@@ -160,6 +160,8 @@ def annotate(
                 image_topics, calibration_topic = {RGB_TOPIC, DEPTH_TOPIC}, CALIBRATION_TOPIC
                 ids = (CAMERA_FRAME, WORLD_FRAME)
             decisions = [r.decision for r in records if r.decision is not None]
+            if not decisions:
+                raise source.nothing_usable(input_path)
             metadata = _metadata(input_path, source, selector, params, decisions, output)
             metadata.update(_topics(source, converted_path is not None and not roslike))
             if only:
