@@ -56,3 +56,13 @@ def read_tf(reader, **buffer_options):
     for topic, schema, log_time, msg in reader.messages(topics):
         add_transforms(tf, topic, schema, msg, f"{reader.path} {topic} at log time {log_time}")
     return tf
+
+
+def default_signals() -> None:
+    """A child's ``preexec_fn``: SIGINT and SIGTERM at their default dispositions, whatever the
+    test run inherited (a shell's background job ignores SIGINT, and an ignored signal stays
+    ignored across exec: the child would never see the Ctrl-C the test sends)."""
+    import signal
+
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+    signal.signal(signal.SIGTERM, signal.SIG_DFL)

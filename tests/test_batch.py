@@ -173,7 +173,9 @@ def start_driver(tmp_path, workers, **popen):
         str(workers),
         "--quiet",
     ]
-    return subprocess.Popen(args, **popen)
+    from helpers import default_signals
+
+    return subprocess.Popen(args, preexec_fn=default_signals, **popen)
 
 
 def test_workers_exit_when_the_driver_is_killed(tmp_path):

@@ -274,6 +274,8 @@ def test_a_signal_mid_run_removes_every_temp_file_and_exits_with_its_code(tmp_pa
     import sys
     import time
 
+    from helpers import default_signals
+
     seq = tmp_path / "seq"
     shutil.copytree(sample_path(), seq)
     out_dir = tmp_path / "out"
@@ -293,6 +295,7 @@ def test_a_signal_mid_run_removes_every_temp_file_and_exits_with_its_code(tmp_pa
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=default_signals,
     )
     deadline = time.monotonic() + 120
     while not any(p.name.endswith(".convert.mcap") for p in out_dir.iterdir()):

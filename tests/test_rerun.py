@@ -177,6 +177,8 @@ def test_serve_web_listens_on_loopback_and_ctrl_c_exits_130(tmp_path):
     import sys
     import time
 
+    from helpers import default_signals
+
     from akfs_log.samples import sample_path
 
     cmd = [sys.executable, "-m", "akfs_log", "view", str(sample_path()), "--serve-web",
@@ -186,7 +188,7 @@ def test_serve_web_listens_on_loopback_and_ctrl_c_exits_130(tmp_path):
         stdout=subprocess.PIPE,
         stderr=subprocess.STDOUT,
         text=True,
-        preexec_fn=lambda: signal.signal(signal.SIGINT, signal.default_int_handler),
+        preexec_fn=default_signals,
     )
     try:
         first = child.stdout.readline()
@@ -205,3 +207,7 @@ def test_serve_web_listens_on_loopback_and_ctrl_c_exits_130(tmp_path):
             child.kill()
     assert child.returncode == 130, (child.returncode, out)
     assert "Traceback" not in out and out.strip().splitlines()[-1].startswith("error: interrupted")
+    deadline = time.monotonic() + 10  # and the server it started is gone with it
+    while ":9090 " in subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout:
+        assert time.monotonic() < deadline, "Rerun's server outlived akfs-log view"
+        time.sleep(0.2)

@@ -315,9 +315,13 @@ def web_viewer(
         "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(rrd),
     ]  # fmt: skip
     log = rrd.with_suffix(".log")
-    with open(log, "wb") as out:
+    with open(log, "wb") as out:  # its own process group: the SDK's wrapper starts the binary
         child = subprocess.Popen(
-            command, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT
+            command,
+            stdin=subprocess.DEVNULL,
+            stdout=out,
+            stderr=subprocess.STDOUT,
+            start_new_session=True,
         )
     try:
         time.sleep(0.5)
@@ -329,9 +333,26 @@ def web_viewer(
         grpc = f"rerun%2Bhttp%3A%2F%2F{shown}%3A{grpc_port}%2Fproxy"
         yield f"http://{shown}:{web_port}/?url={grpc}"
     finally:
-        child.terminate()
+        _stop_group(child)
+
+
+def _stop_group(child) -> None:
+    """SIGTERM to the server's process group (the wrapper and the binary it started), then
+    SIGKILL to what is left after 5 s."""
+    import os
+    import signal
+    import subprocess
+
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        try:
+            os.killpg(child.pid, sig)
+        except ProcessLookupError:
+            return
         try:
             child.wait(5)
+            os.killpg(child.pid, signal.SIGKILL)  # the binary, if the wrapper left it behind
+        except ProcessLookupError:
+            return
         except subprocess.TimeoutExpired:
-            child.kill()
-            child.wait()
+            continue
+        return
