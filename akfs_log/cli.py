@@ -297,8 +297,9 @@ def export(annotated: Path, out_dir: Path, fmt: str, force: bool, quiet: bool, *
 @main.command()
 @input_arg
 @options(*SELECTING, sp.RecordingOptions)
+@force
 @quiet
-def view(input_path: Path, quiet: bool, **kw: Any) -> None:
+def view(input_path: Path, force: bool, quiet: bool, **kw: Any) -> None:
     """Recompute the selection on INPUT and show it in Rerun (--spawn, --rrd, --serve-web)."""
     from .app.select import view as run
 
@@ -315,7 +316,7 @@ def view(input_path: Path, quiet: bool, **kw: Any) -> None:
 
     recording, source = spec(sp.RecordingOptions, kw), spec(sp.SourceOptions, kw)
     with Bar(quiet) as bar:
-        done = run(input_path, recording, source, strategy(kw), bar, serve)
+        done = run(input_path, recording, source, strategy(kw), bar, serve, force)
     say(f"recorded {done.frames} frames, {done.keyframes} keyframes to {done.where}")
 
 

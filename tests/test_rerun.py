@@ -211,3 +211,32 @@ def test_serve_web_listens_on_loopback_and_ctrl_c_exits_130(tmp_path):
     while ":9090 " in subprocess.run(["ss", "-ltn"], capture_output=True, text=True).stdout:
         assert time.monotonic() < deadline, "Rerun's server outlived akfs-log view"
         time.sleep(0.2)
+
+
+def test_the_rrd_is_written_atomically_and_replaced_only_with_force(tmp_path):
+    """An error mid-run left a partial .rrd (and --force replaced a good one with it); an
+    unrelated file at --rrd was overwritten without --force."""
+    import shutil
+
+    from click.testing import CliRunner
+
+    from akfs_log.cli import main
+    from akfs_log.samples import sample_path
+
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    rrd = tmp_path / "run.rrd"
+    rrd.write_bytes(b"someone else's file")
+    args = ["view", str(seq), "--rrd", str(rrd), "--strategy", "uniform", "--quiet"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 2 and "already exists" in result.output, result.output
+    assert rrd.read_bytes() == b"someone else's file"
+    assert CliRunner().invoke(main, [*args, "--force"]).exit_code == 0
+    good = rrd.read_bytes()
+    assert good[:4] == b"RRF2" or len(good) > 1000
+    late = sorted((seq / "rgb").iterdir())[-5]
+    late.write_bytes(late.read_bytes()[:40])  # a frame near the end cannot be decoded
+    result = CliRunner().invoke(main, [*args, "--force"])
+    assert result.exit_code == 2, result.output
+    assert rrd.read_bytes() == good  # the earlier recording, whole
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["run.rrd", "seq"]  # no partial .rrd

@@ -298,9 +298,9 @@ def process(
         )
     rrd = recording.rrd if recording is not None else None
     outputs = {"OUT": Path(output.path), "`summary`": output.summary, "`rrd`": rrd}
-    check_paths(outputs, [input_path], output.force, replaceable={"`rrd`"})
+    check_paths(outputs, [input_path], output.force)
     with (
-        recorder_for(recording, f"akfs-log process {input_path.name}") as recorder,
+        recorder_for(recording, f"akfs-log process {input_path.name}", output.force) as recorder,
         atomic_file(output.summary, output.force)
         if output.summary
         else nullcontext() as tmp_summary,

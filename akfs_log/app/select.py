@@ -10,12 +10,13 @@ from __future__ import annotations
 import dataclasses
 import logging
 from collections.abc import Callable, Iterable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, TypeVar
 
 from ..converters import SourceOptions, open_source
+from ..errors import ProcessingError
 from ..frames import Frame
 from ..progress import NO_PROGRESS, Progress
 from ..selection.base import OfflineSelector, Selector
@@ -154,28 +155,38 @@ def _offline(
 
 
 @contextmanager
-def recorder_for(recording: RecordingOptions | None, name: str) -> Iterator[Recorder | None]:
+def recorder_for(
+    recording: RecordingOptions | None, name: str, force: bool = False
+) -> Iterator[Recorder | None]:
     """The Rerun recorder ``recording`` asks for (None: no recording, Rerun not imported),
-    closed at the end."""
+    closed at the end. ``rrd`` is written atomically: under a temporary name, renamed into place
+    once the recording is complete (an error or a signal leaves no partial .rrd, and an earlier
+    one as it was); an existing one is replaced only with ``force``."""
     if recording is None or not recording.enabled:
         yield None
         return
+    from ..sinks.atomic import atomic_file
     from ..sinks.rerun import Recorder
 
     r = recording
-    recorder = Recorder(
-        str(r.rrd) if r.rrd else None,
-        r.spawn,
-        r.connect,
-        r.rrd_scale,
-        r.rrd_points,
-        name=name,
-        serve_web=r.serve_web,
-    )
-    try:
-        yield recorder
-    finally:
-        recorder.close()
+    with atomic_file(r.rrd, force) if r.rrd else nullcontext() as tmp:
+        recorder = Recorder(
+            str(tmp) if tmp else None,
+            r.spawn,
+            r.connect,
+            r.rrd_scale,
+            r.rrd_points,
+            name=name,
+            serve_web=r.serve_web,
+        )
+        try:
+            yield recorder
+        except RuntimeError as exc:  # Rerun's file writer, on a full disk or a lost folder
+            if "writer" not in str(exc).lower():
+                raise
+            raise ProcessingError(f"cannot write the recording {r.rrd}: {exc}") from None
+        finally:
+            recorder.close()
 
 
 @dataclass(frozen=True)
@@ -192,6 +203,7 @@ def view(
     strategy: StrategySpec | None = None,
     progress: Progress = NO_PROGRESS,
     serving: Callable[[str], None] | None = None,
+    force: bool = False,
 ) -> ViewSummary:
     """``akfs-log view``: the selection on ``input_path`` (the range ``source`` gives, if any),
     recorded to Rerun without writing an MCAP. With ``serve_web``, ``serving(url)`` is called
@@ -200,10 +212,10 @@ def view(
     spec = strategy or StrategySpec()
     if not recording.enabled:  # a viewer is what view is for
         recording = dataclasses.replace(recording, spawn=True)
-    check_paths({"`rrd`": recording.rrd}, [input_path], replaceable={"`rrd`"})
+    check_paths({"`rrd`": recording.rrd}, [input_path], force)
     frames = keyframes = 0
     where = ""
-    with recorder_for(recording, f"akfs-log view {Path(input_path).name}") as recorder:
+    with recorder_for(recording, f"akfs-log view {Path(input_path).name}", force) as recorder:
         assert recorder is not None, "view needs a recording"
         selector, _ = build_selector(spec, lambda: open_source(input_path, source), True, progress)
         stream = open_source(input_path, source)
