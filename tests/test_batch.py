@@ -125,7 +125,12 @@ def test_resume_processes_only_what_is_missing(tmp_path, logs):
     for line in lost:
         Path(line["output"]).unlink()
     before = {line["output"]: Path(line["output"]).stat().st_mtime_ns for line in kept}
+    # what kill -9 leaves: a temporary of a log that had finished (a dead pid in its name)
+    done = Path(kept[0]["output"])
+    left = done.with_name(f".{done.name}.akfs-tmp-3999999-x1y2.part")
+    left.write_bytes(b"partial")
     result = run("batch", logs, "--out-dir", out, "--workers", 2, "--quiet", "--resume")
+    assert not left.exists()  # removed even though its log is up to date
     assert result.exit_code == 0, result.output
     status = {line["input"]: line["status"] for line in manifest(out)[2:]}
     assert sorted(status.values()) == ["ok", "ok", "skipped", "skipped"]

@@ -23,7 +23,7 @@ from typing import Any
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
 from ..errors import ConfigError, InputError
 from ..selection.registry import StrategySpec
-from ..sinks.atomic import check_paths, pid_alive
+from ..sinks.atomic import check_paths, pid_alive, remove_stale
 from .specs import BatchOptions, OutputOptions
 
 
@@ -273,6 +273,10 @@ def run_batch(jobs: list[Job], options: BatchOptions) -> Iterator[dict]:
     previous = read_manifest(manifest) if options.resume else {}
     todo = []
     for job in jobs:
+        # what a killed earlier run left of this log's outputs (its own, provably: dead pids)
+        for path in (job.output.path, job.output.summary):
+            if path is not None:
+                remove_stale(Path(path))
         if options.resume and resumable(job, previous.get(job.input)):
             line = dict(previous[job.input], status="skipped")
             _append(manifest, line)
