@@ -201,13 +201,15 @@ def entry() -> None:
 @click.option("--sample", type=TYPES["Path"], help="TUM folder to run on (default: the sample).")
 @click.option("--out-dir", type=TYPES["Path"], default="demo-out", help="Output folder [demo-out].")
 @options(sp.SelectorConfig)
+@force
 @quiet
-def demo(sample: Path | None, out_dir: Path, quiet: bool, **kwargs: Any) -> None:
+def demo(sample: Path | None, out_dir: Path, force: bool, quiet: bool, **kwargs: Any) -> None:
     """Process the shipped sample sequence into OUT_DIR and say what to open next."""
     from .app.process import demo as run
 
     with Bar(quiet) as bar:
-        s = run(out_dir, sample, sp.StrategySpec(config=spec(sp.SelectorConfig, kwargs)), bar)
+        config = spec(sp.SelectorConfig, kwargs)
+        s = run(out_dir, sample, sp.StrategySpec(config=config), bar, force)
     table(f"akfs-log process {s.input}", s.describe())
     say(f"next: open {s.output} in Foxglove or Rerun, or `akfs-log export {s.output} DIR`")
 

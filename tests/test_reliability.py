@@ -735,3 +735,26 @@ def test_a_second_run_does_not_replace_an_output_another_run_claimed(tmp_path):
     with atomic_file(out, True) as tmp:  # --force: replaced
         tmp.write_bytes(b"mine")
     assert out.read_bytes() == b"mine"
+
+
+def test_demo_and_eval_write_into_a_foreign_folder_only_with_force(tmp_path):
+    from akfs_log.samples import sample_path
+
+    foreign = tmp_path / "mine"
+    foreign.mkdir()
+    (foreign / "summary.json").write_text("my notes")
+    result = CliRunner().invoke(main, ["demo", "--out-dir", str(foreign), "--quiet"])
+    assert result.exit_code == 2 and "did not make" in result.output, result.output
+    assert (foreign / "summary.json").read_text() == "my notes"
+    fresh = tmp_path / "demo-out"
+    assert CliRunner().invoke(main, ["demo", "--out-dir", str(fresh), "--quiet"]).exit_code == 0
+    again = CliRunner().invoke(main, ["demo", "--out-dir", str(fresh), "--quiet"])
+    assert again.exit_code == 0, again.output  # its own folder: a second demo needs no --force
+    args = ["eval", str(sample_path()), "--strategies", "uniform", "--kfcr", "90", "--quiet"]
+    result = CliRunner().invoke(main, [*args, "--out", str(foreign)])
+    assert result.exit_code == 2 and "did not make" in result.output, result.output
+    ev = tmp_path / "ev"
+    assert CliRunner().invoke(main, [*args, "--out", str(ev)]).exit_code == 0
+    (ev / "rd_old_metric.png").write_bytes(b"an earlier run's plot")
+    assert CliRunner().invoke(main, [*args, "--out", str(ev)]).exit_code == 0
+    assert not (ev / "rd_old_metric.png").exists()  # the folder holds this run's results only

@@ -17,7 +17,7 @@ from ..errors import ConfigError
 from ..evaluation.metrics import Sequence3D, evaluate_all, suite_sequences
 from ..progress import NO_PROGRESS, Progress
 from ..selection.registry import DEFAULT_STRATEGY, StrategySpec, strategy
-from ..sinks.atomic import atomic_file, check_paths, staged_files
+from ..sinks.atomic import atomic_file, check_paths, claim_folder, staged_files
 from .specs import EvalOptions
 
 SHOWN = ("sequence", "budget", "strategy", "keyframes", "pooled_psnr", "uncovered", "tsdf_fscore",
@@ -89,9 +89,13 @@ def evaluate(
     out_dir = options.out
     report = options.report or out_dir / "RESULTS.md"
     text = budget_text(budget, options.budgets)
+    claim_folder("`out`", out_dir, options.force, "akfs-log eval")
     with staged_files(out_dir) as staging:  # all files appear together, or none
         write_tables(rows, staging)
         plots = [out_dir / p.name for p in plot(rows, traces, staging)]
+        for old in out_dir.glob("rd_*.png"):  # an earlier run's plots of other metrics
+            if old not in plots:
+                old.unlink()
         with atomic_file(report) as tmp_report:
             tmp_report.write_text(markdown(rows, plots, report, command, text, DEFAULT_STRATEGY))
     return EvalReport(rows, plots, report, text)

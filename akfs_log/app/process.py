@@ -354,13 +354,16 @@ def demo(
     sample: Path | None = None,
     strategy: StrategySpec | None = None,
     progress: Progress = NO_PROGRESS,
+    force: bool = False,
 ) -> ProcessSummary:
-    """``akfs-log demo``: ``process`` on the shipped sample (or ``sample``) into ``out_dir``."""
+    """``akfs-log demo``: ``process`` on the shipped sample (or ``sample``) into ``out_dir``
+    (made for it, or an earlier demo's: a folder akfs-log did not make needs ``force``)."""
     from ..samples import sample_path
+    from ..sinks.atomic import claim_folder
 
     folder = sample or sample_path()
     check_paths({"`out_dir`": Path(out_dir)}, [folder], replaceable={"`out_dir`"})
-    Path(out_dir).mkdir(parents=True, exist_ok=True)
+    claim_folder("`out_dir`", Path(out_dir), force, "akfs-log demo")
     output = OutputOptions(
         Path(out_dir) / f"{folder.name}.annotated.mcap",
         force=True,

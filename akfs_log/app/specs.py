@@ -228,6 +228,7 @@ class EvalOptions:
         "(default: the one budget of --target-kfcr or --keyframes).",
     )
     voxel: float = option(0.01, "Voxel size (m) of the 3D metrics.")
+    force: bool = option(False, "Write into an existing OUT folder that akfs-log did not make.")
 
     def __post_init__(self) -> None:
         for value in self.budgets:

@@ -121,6 +121,23 @@ def _check_existing(label: str, out: Path, force: bool) -> None:
         )
 
 
+def claim_folder(label: str, folder: Path, force: bool, origin: str) -> None:
+    """``folder`` made (with the :data:`MARKER`) for a command that writes several files into
+    it, or reused if akfs-log made it; an existing folder akfs-log did not make needs
+    ``force`` (its other files are kept)."""
+    if folder.exists() and not folder.is_dir():
+        raise ConfigError(f"{label} {folder} is a file, not a folder; choose another path")
+    if folder.is_dir() and not (folder / MARKER).is_file() and not force:
+        raise ConfigError(
+            f"{label} {folder} is a folder akfs-log did not make (no {MARKER} in it); pass "
+            "`force` to write into it, or choose another path"
+        )
+    with writing(folder):
+        folder.mkdir(parents=True, exist_ok=True)
+        if not (folder / MARKER).is_file():
+            (folder / MARKER).write_text(origin + "\n")
+
+
 def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
@@ -290,6 +307,7 @@ def staged_files(folder: Path) -> Iterator[Path]:
             yield tmp
             folder.mkdir(exist_ok=True)  # files written with open() have umask permissions
             for entry in tmp.iterdir():
-                os.replace(entry, folder / entry.name)
+                if entry.name != MARKER:  # (the staging folder's own)
+                    os.replace(entry, folder / entry.name)
     finally:
         shutil.rmtree(tmp, ignore_errors=True)
