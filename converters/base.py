@@ -30,7 +30,8 @@ def open_regular(path: Path, where: object = None) -> IO[bytes]:
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
-        raise InputError(f"{where or path}: {path} not found") from None
+        head = f"{where}: {path}" if where is not None and str(where) != str(path) else f"{path}"
+        raise InputError(f"{head}: no such file") from None
     except IsADirectoryError:
         raise InputError(f"{where or path}: {path} is a folder, not a file") from None
     except OSError as exc:

@@ -5,6 +5,7 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, fields
 from typing import Any, TypeVar
@@ -61,6 +62,17 @@ class SourceOptions:
     end: float | None = option(None, f"Only frames up to here: {_RANGE}.", flag="--to")
 
     def __post_init__(self) -> None:
+        if self.intrinsics is not None:
+            values = tuple(self.intrinsics)
+            if len(values) != 4 or not all(
+                isinstance(v, int | float) and math.isfinite(v) for v in values
+            ):
+                given = ",".join(map(str, values))
+                raise ConfigError(f"`intrinsics` must be four numbers fx,fy,cx,cy, got {given}")
+            if not (values[0] > 0 and values[1] > 0):
+                raise ConfigError(
+                    f"`intrinsics`: fx and fy must be > 0, got {values[0]}, {values[1]}"
+                )
         scale = self.depth_scale
         if scale is not None and not depth_scale_ok(scale):
             raise ConfigError(f"`depth_scale` must be {DEPTH_SCALES}, got {scale!r}")

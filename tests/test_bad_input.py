@@ -418,3 +418,17 @@ def test_no_usable_frame_is_an_input_error_with_the_two_clocks(tmp_path):
     )
     assert "2023-11-26" in text and "2023-11-14" in text
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_bad_options_and_paths_are_one_line_with_the_right_code(tmp_path):
+    from akfs_log.samples import sample_path
+
+    sample = str(sample_path())
+    fails("process", sample, str(tmp_path / "o.mcap"), "--intrinsics", "1,2,3", "--quiet",
+          expect=["--intrinsics must be four numbers"])  # fmt: skip
+    fails("export", str(tmp_path / "missing.mcap"), str(tmp_path / "x"),
+          expect=["missing.mcap: no such file"])  # fmt: skip
+    result = CliRunner().invoke(main, ["process", sample, "/proc/o.mcap", "--quiet"])
+    assert result.exit_code == 1 and result.output.strip() == (
+        "error: cannot write /proc/o.mcap: No such file or directory"
+    )

@@ -15,7 +15,8 @@ def test_help_lists_the_commands():
     assert "demo" in result.output
 
 
-def test_demo_prints_a_selection_summary():
+def test_demo_prints_a_selection_summary(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # demo writes demo-out/ where it runs
     result = CliRunner().invoke(main, ["demo", "--quiet"])
     assert result.exit_code == 0, result.output
     assert "keyframes" in result.output and "KFCR" in result.output

@@ -89,6 +89,10 @@ def export_keyframes(
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"`format` must be one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")
     annotated = Path(annotated)
+    from ..converters.base import open_regular
+
+    with open_regular(annotated):  # a missing file or a FIFO: an input error, as for process
+        pass
     check_paths({"DIR": Path(out_dir)}, [annotated], force)
     progress.begin(f"export ({fmt}): {annotated.name}")
     wanted = keyframe_records(annotated)

@@ -208,9 +208,12 @@ def writing(out: Path) -> Iterator[None]:
 
 def temp_file(out: Path, suffix: str) -> Path:
     """A new empty temporary file beside ``out`` (the caller removes it); umask permissions."""
-    with writing(out):
-        out.parent.mkdir(parents=True, exist_ok=True)
-        fd, name = tempfile.mkstemp(prefix=_temp_name(out), suffix=suffix, dir=out.parent)
+    try:
+        with writing(out):
+            out.parent.mkdir(parents=True, exist_ok=True)
+            fd, name = tempfile.mkstemp(prefix=_temp_name(out), suffix=suffix, dir=out.parent)
+    except OSError as exc:  # any reason a file cannot be made there (/proc, a special folder)
+        raise ProcessingError(f"cannot write {out}: {exc.strerror or exc}") from None
     os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
     return Path(name)
