@@ -79,3 +79,14 @@ def check_size(data: bytes, where: str, expected: tuple[int, int] | None = None)
             f"{where}: the image is {width}x{height} but the camera model says "
             f"{expected[0]}x{expected[1]}"
         )
+
+
+def standard_codec(data: bytes) -> str | None:
+    """``"png"`` or ``"jpeg"`` when ``data`` is an 8-bit PNG or a JPEG (by its bytes, not a file
+    name or a format string): what a viewer shows as it is. None otherwise (a 16-bit PNG, other
+    bytes), where writers must re-encode the decoded image."""
+    if data.startswith(PNG_MAGIC) and len(data) > 24 and data[12:16] == b"IHDR":
+        return "png" if data[24] == 8 else None
+    if data.startswith(b"\xff\xd8"):
+        return "jpeg"
+    return None

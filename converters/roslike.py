@@ -21,9 +21,11 @@ from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef
 from . import messages as m
 from .base import FrameSource, LogReader, decoded_in_order
 from .cameras import choose_roles
+from .images import standard_codec
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .registration import Registration
 from .tf import TfBuffer
+from .transports import parse_format
 
 log = logging.getLogger(__name__)
 Pair = tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]  # (log time, image): colour, depth
@@ -371,7 +373,7 @@ class RosLikeSource(FrameSource):
             self.rgb.topic,
             self.depth.topic,
             depth_stamp_ns=depth.stamp_ns,
-            rgb_encoded=EncodedImage(rgb.data, rgb.encoding) if rgb.compressed else None,
+            rgb_encoded=_standard(rgb),
             depth_units=units,
             depth_scale=scale or (1000.0 if depth.encoding != "32fc1" else None),
         )
@@ -449,6 +451,22 @@ class RosLikeSource(FrameSource):
             "camera_frame": self.camera_frame,
             "time_range_ns": [min(starts), max(ends)] if starts and ends else None,
         }
+
+
+def _standard(rgb: m.ImageMsg) -> EncodedImage | None:
+    """A compressed colour image's bytes as a viewer would show them (an 8-bit PNG or a JPEG
+    holding BGR, i.e. a standard image), labelled by its bytes; None where they are not (an
+    RGB-ordered array, 16 bits): writers re-encode the decoded image then."""
+    if not rgb.compressed:
+        return None
+    try:
+        fmt = parse_format(rgb.encoding)
+    except InputError:
+        return None
+    codec = standard_codec(rgb.data)
+    if codec is None or fmt.target.startswith("rgb") or fmt.target.endswith("16"):
+        return None
+    return EncodedImage(rgb.data, codec)
 
 
 def add_transforms(

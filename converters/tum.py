@@ -28,7 +28,7 @@ from akfs_log.errors import InputError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_quaternions
 
 from .base import FrameSource, decoded_in_order, open_regular
-from .images import check_size, header_size
+from .images import check_size, header_size, standard_codec
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 
 log = logging.getLogger(__name__)
@@ -484,13 +484,13 @@ class TumSource(FrameSource):
             raw = cv2.remap(raw, *self._maps, cv2.INTER_NEAREST)
             rgb_bytes = None  # the original bytes no longer describe the image
         depth = raw.astype(np.float32) / np.float32(self.depth_scale)
-        fmt = "jpeg" if rgb_rel.lower().endswith((".jpg", ".jpeg")) else "png"
+        fmt = standard_codec(rgb_bytes) if rgb_bytes else None  # by the bytes, not the name
         source = SourceRef(
             rgb_log_time=rgb_ns,
             depth_log_time=depth_ns,
             rgb_file=rgb_rel,
             depth_file=depth_rel,
-            rgb_encoded=EncodedImage(rgb_bytes, fmt) if rgb_bytes else None,
+            rgb_encoded=EncodedImage(rgb_bytes, fmt) if rgb_bytes and fmt else None,
             depth_units=raw,
             depth_scale=self.depth_scale,
         )

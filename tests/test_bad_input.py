@@ -432,3 +432,27 @@ def test_bad_options_and_paths_are_one_line_with_the_right_code(tmp_path):
     assert result.exit_code == 1 and result.output.strip() == (
         "error: cannot write /proc/o.mcap: No such file or directory"
     )
+
+
+def test_jpeg_bytes_in_a_tum_png_are_labelled_by_their_bytes(tmp_path):
+    """A JPEG saved as rgb/x.png was copied to /camera/rgb labelled png."""
+    import shutil
+
+    import cv2
+    from mcap.reader import make_reader
+    from mcap_protobuf.decoder import DecoderFactory
+
+    from akfs_log.samples import sample_path
+
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    target = sorted((seq / "rgb").iterdir())[0]
+    ok, jpeg = cv2.imencode(".jpg", cv2.imread(str(target)))
+    assert ok
+    target.write_bytes(jpeg.tobytes())
+    out = tmp_path / "c.mcap"
+    assert CliRunner().invoke(main, ["convert", str(seq), str(out), "--quiet"]).exit_code == 0
+    with open(out, "rb") as f:
+        reader = make_reader(f, decoder_factories=[DecoderFactory()])
+        formats = [m.format for _, _, _, m in reader.iter_decoded_messages(topics=["/camera/rgb"])]
+    assert formats[0] == "jpeg" and set(formats[1:]) == {"png"}
