@@ -210,3 +210,36 @@ def check_inflation(stream: IO[bytes], where: object) -> None:
             f"most {limit / 2**20:.0f} MiB a chunk; AKFS_MAX_CHUNK_MIB raises the limit); "
             "refusing to decompress it"
         )
+
+
+_MESSAGE_HEAD = RECORD_HEAD + 2  # a message record's opcode, length and channel id
+
+
+def chunk_messages(stream: IO[bytes], offset: int, header: ChunkHeader) -> list[tuple[int, int]]:
+    """``(channel id, offset in the records)`` of every message in the chunk at ``offset``, in
+    order: decompressed and CRC-checked (:func:`chunk_records`) where the chunk is compressed or
+    has a CRC, else read record header by record header where it lies. Raises ValueError where a
+    record runs past the chunk."""
+    view: IO[bytes]
+    if header.compression or header.uncompressed_crc:
+        data = chunk_records(stream, offset, header)
+        view, size = io.BytesIO(data), len(data)
+        base = 0
+    else:
+        view, size, base = stream, header.records_length, offset + header.records_at
+    found = []
+    at = 0
+    while at < size:
+        view.seek(base + at)
+        head = view.read(_MESSAGE_HEAD)
+        if len(head) < RECORD_HEAD:
+            raise ValueError(f"the chunk at byte {offset} ends inside a record")
+        opcode, length = struct.unpack_from("<BQ", head)
+        if at + RECORD_HEAD + length > size:
+            raise ValueError(f"a record of the chunk at byte {offset} runs past its end")
+        if opcode == Opcode.MESSAGE:
+            if len(head) < _MESSAGE_HEAD:
+                raise ValueError(f"a message of the chunk at byte {offset} is cut short")
+            found.append((struct.unpack_from("<H", head, RECORD_HEAD)[0], at))
+        at += RECORD_HEAD + length
+    return found

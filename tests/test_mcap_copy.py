@@ -172,3 +172,35 @@ def test_a_range_past_the_end_of_the_file_is_an_error(tmp_path):
         pytest.raises(EOFError, match="ends inside"),
     ):
         copy_range(f_in, 50, 100, f_out)
+
+
+def test_a_message_index_that_lies_is_refused_not_copied(tmp_path):
+    """An index entry pointing at another message (one listed twice, one missing): copied as
+    it was, the output's statistics disagreed with its messages (169 vs 163 in a trial)."""
+    from click.testing import CliRunner
+
+    from akfs_log.cli import main
+    from akfs_log.samples import sample_path
+
+    log = tmp_path / "in.mcap"
+    assert (
+        CliRunner().invoke(main, ["convert", str(sample_path()), str(log), "--quiet"]).exit_code
+        == 0
+    )
+    data = bytearray(log.read_bytes())
+    with open(log, "rb") as f:
+        first = next(
+            (offset, length)
+            for opcode, offset, length in data_records(f)
+            if opcode == Opcode.MESSAGE_INDEX
+            and len(record_at(f, offset, MessageIndex, length)[0].records) >= 2
+        )
+    # records: uint32 byte length, then (uint64 log time, uint64 offset) pairs, after the
+    # record head (9 bytes) and the channel id (2)
+    at = first[0] + 9 + 2 + 4
+    data[at + 16 : at + 32] = data[at : at + 16]  # entry 1 becomes entry 0: listed twice
+    log.write_bytes(bytes(data))
+    result = CliRunner().invoke(main, ["process", str(log), str(tmp_path / "o.mcap"), "--quiet"])
+    assert result.exit_code == 2, result.output
+    assert "message indexes of the chunk" in result.output and "damaged" in result.output
+    assert not (tmp_path / "o.mcap").exists()

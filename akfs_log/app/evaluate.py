@@ -17,7 +17,7 @@ from ..errors import ConfigError
 from ..evaluation.metrics import Sequence3D, evaluate_all, suite_sequences
 from ..progress import NO_PROGRESS, Progress
 from ..selection.registry import DEFAULT_STRATEGY, StrategySpec, strategy
-from ..sinks.atomic import atomic_file, check_paths, claim_folder, staged_files
+from ..sinks.atomic import atomic_file, check_folder, check_paths, staged_files
 from .specs import EvalOptions
 
 SHOWN = ("sequence", "budget", "strategy", "keyframes", "pooled_psnr", "uncovered", "tsdf_fscore",
@@ -89,7 +89,7 @@ def evaluate(
     out_dir = options.out
     report = options.report or out_dir / "RESULTS.md"
     text = budget_text(budget, options.budgets)
-    claim_folder("`out`", out_dir, options.force, "akfs-log eval")
+    check_folder("`out`", out_dir, options.force)
     with staged_files(out_dir) as staging:  # all files appear together, or none
         write_tables(rows, staging)
         plots = [out_dir / p.name for p in plot(rows, traces, staging)]

@@ -364,7 +364,8 @@ def demo(
     folder = sample or sample_path()
     check_paths({"`out_dir`": Path(out_dir)}, [folder], replaceable={"`out_dir`"})
     mine = {f"{folder.name}.annotated.mcap", "summary.json"}  # an earlier demo's, before markers
-    earlier = Path(out_dir).is_dir() and {p.name for p in Path(out_dir).iterdir()} <= mine
+    names = {p.name for p in Path(out_dir).iterdir()} if Path(out_dir).is_dir() else set()
+    earlier = f"{folder.name}.annotated.mcap" in names and names <= mine
     claim_folder("`out_dir`", Path(out_dir), force or earlier, "akfs-log demo")
     output = OutputOptions(
         Path(out_dir) / f"{folder.name}.annotated.mcap",

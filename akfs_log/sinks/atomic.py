@@ -121,10 +121,10 @@ def _check_existing(label: str, out: Path, force: bool) -> None:
         )
 
 
-def claim_folder(label: str, folder: Path, force: bool, origin: str) -> None:
-    """``folder`` made (with the :data:`MARKER`) for a command that writes several files into
-    it, or reused if akfs-log made it; an existing folder akfs-log did not make needs
-    ``force`` (its other files are kept)."""
+def check_folder(label: str, folder: Path, force: bool) -> None:
+    """An output folder for a command that writes several files into it may be new, or one
+    akfs-log made (its :data:`MARKER`); an existing folder akfs-log did not make needs ``force``
+    (its other files are kept)."""
     if folder.exists() and not folder.is_dir():
         raise ConfigError(f"{label} {folder} is a file, not a folder; choose another path")
     if folder.is_dir() and not (folder / MARKER).is_file() and not force:
@@ -132,6 +132,11 @@ def claim_folder(label: str, folder: Path, force: bool, origin: str) -> None:
             f"{label} {folder} is a folder akfs-log did not make (no {MARKER} in it); pass "
             "`force` to write into it, or choose another path"
         )
+
+
+def claim_folder(label: str, folder: Path, force: bool, origin: str) -> None:
+    """:func:`check_folder`, then the folder made (with the :data:`MARKER`) if it is new."""
+    check_folder(label, folder, force)
     with writing(folder):
         folder.mkdir(parents=True, exist_ok=True)
         if not (folder / MARKER).is_file():
@@ -310,7 +315,7 @@ def staged_files(folder: Path) -> Iterator[Path]:
             yield tmp
             folder.mkdir(exist_ok=True)  # files written with open() have umask permissions
             for entry in tmp.iterdir():
-                if entry.name != MARKER:  # (the staging folder's own)
-                    os.replace(entry, folder / entry.name)
+                if entry.name != MARKER or not (folder / MARKER).is_file():
+                    os.replace(entry, folder / entry.name)  # the marker: a new folder's
     finally:
         shutil.rmtree(tmp, ignore_errors=True)

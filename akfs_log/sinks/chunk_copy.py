@@ -26,7 +26,7 @@ from mcap.records import Attachment, Message, MessageIndex, Metadata
 from .. import __version__
 from ..converters.mcap_records import (
     ChunkHeader,
-    chunk_records,
+    chunk_messages,
     data_records,
     declared_data_crc,
     record_at,
@@ -37,13 +37,23 @@ from .mcap_copy import ChunkCopyWriter
 from .mcap_frames import MCAP_COMPRESSION
 
 
-def _validate(path: Path, stream: IO[bytes], offset: int, header: Any) -> None:
-    """A chunk copied unchanged must be what its CRC says (and decompress): a flipped byte is an
-    input error. Reads the chunk at ``offset`` from ``stream``."""
+def _validate(
+    path: Path, stream: IO[bytes], offset: int, header: Any, indexes: list[MessageIndex]
+) -> None:
+    """A chunk copied unchanged must be what its CRC says (and decompress), and hold exactly the
+    messages its message indexes list (the output's statistics are counted from them): a
+    flipped byte, a duplicated or a missing index entry is an input error. Reads the chunk at
+    ``offset`` from ``stream``."""
     try:
-        chunk_records(stream, offset, header)
+        held = chunk_messages(stream, offset, header)
     except ValueError as exc:  # (zstd's and lz4's own errors are met by reading())
         raise InputError(f"{path}: {exc}; the file is damaged") from None
+    listed = sorted((i.channel_id, at) for i in indexes for _, at in i.records)
+    if listed != sorted(held):
+        raise InputError(
+            f"{path}: the message indexes of the chunk at byte {offset} list {len(listed)} "
+            f"messages, the chunk holds {len(held)} (or others); the file is damaged"
+        )
 
 
 class _DataCrc:
@@ -119,6 +129,8 @@ def copy_chunks(
             nonlocal chunk, indexes
             if chunk is not None:
                 offset, length, header = chunk
+                parsed = [index for index, _ in indexes]
+                checks.append(helper.submit(_validate, mcap_path, f_check, offset, header, parsed))
                 writer.copy_chunk_record(f_in, offset, length, header, indexes)
                 annotator.until(header.message_end_time)
                 writer.flush_chunk()
@@ -138,8 +150,6 @@ def copy_chunks(
                         "index lists there; the file is damaged"
                     )
                 header = ChunkHeader.read(f_in, offset, length)
-                if header.compression or header.uncompressed_crc:
-                    checks.append(helper.submit(_validate, mcap_path, f_check, offset, header))
                 check(wait=2)  # a damaged chunk still fails the run, a chunk or two later
                 chunk = (offset, length, header)
             elif opcode == Opcode.MESSAGE:
