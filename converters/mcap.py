@@ -49,13 +49,21 @@ class McapLog(LogReader):
                 raise InputError(f"{self.path}: not an MCAP file (bad magic)")
             check_inflation(f, self.path)  # no chunk bomb reaches a decompressor
             f.seek(0)
+            broken = None  # what is wrong with the summary section, if anything
             try:
                 summary = make_reader(f).get_summary()
-            except Exception:  # a damaged end of any kind: the records are scanned
-                summary = None
+            except Exception as exc:  # a damaged end of any kind: the records are scanned
+                summary, broken = None, damage(exc)
         self._summary = summary
         if summary is None or summary.statistics is None:
             self._scan()  # no summary (truncated or written without one): one streaming pass
+        if broken is not None and self.truncated is None:  # the data whole, its summary not
+            self.truncated = (
+                f"{self.path}: the summary section is damaged ({broken}); the messages can be "
+                "read without it"
+            )
+            if not self.allow_truncated:
+                raise InputError(self.truncated + "; pass `allow_truncated` to use them")
 
     def _scan(self) -> None:
         """Collects channels, schemas and counts by streaming the records up to any damage."""

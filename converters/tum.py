@@ -178,6 +178,12 @@ class PoseInterpolator:
         self.t = (stamps_ns - stamps_ns[0]).astype(np.float64) / 1e9
         self.t0 = int(stamps_ns[0])
         self.xyz = poses7[:, :3]
+        if np.any(np.diff(self.t) <= 0):  # distinct stamps, one time in float64 seconds
+            bad = int(np.argmax(np.diff(self.t) <= 0)) + 1
+            raise InputError(
+                f"{name}: poses {bad} and {bad + 1} are too close in time to tell apart "
+                f"({int(stamps_ns[bad] - stamps_ns[bad - 1])} ns)"
+            )
         self.slerp = Slerp(self.t, Rotation.from_quat(quats))
         self.max_gap = max_gap
 
@@ -283,6 +289,10 @@ class TumSource(FrameSource):
                 values = [float(c[k]) for k in ("fx", "fy", "cx", "cy")]
             except (ValueError, KeyError, TypeError, OverflowError, UnicodeDecodeError) as exc:
                 raise InputError(f"{camera_json}: not a valid camera file ({exc})") from None
+            except RecursionError:  # json nested beyond the interpreter's stack
+                raise InputError(
+                    f"{camera_json}: not a valid camera file (nested too deeply)"
+                ) from None
             if not depth_scale_ok(scale):
                 raise InputError(f"{camera_json}: depth_scale must be {DEPTH_SCALES}, got {scale}")
             return ("camera.json", *values, dist, scale)

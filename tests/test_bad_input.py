@@ -456,3 +456,35 @@ def test_jpeg_bytes_in_a_tum_png_are_labelled_by_their_bytes(tmp_path):
         reader = make_reader(f, decoder_factories=[DecoderFactory()])
         formats = [m.format for _, _, _, m in reader.iter_decoded_messages(topics=["/camera/rgb"])]
     assert formats[0] == "jpeg" and set(formats[1:]) == {"png"}
+
+
+def test_a_damaged_summary_is_said_by_inspect_and_process_alike(tmp_path, tum):
+    """A footer whose summary offset lies past the end: process said 'Invalid argument' (exit
+    1) while inspect described the file (exit 0)."""
+    import struct
+
+    log = tmp_path / "log.mcap"
+    assert CliRunner().invoke(main, ["convert", str(tum), str(log), "--quiet"]).exit_code == 0
+    data = bytearray(log.read_bytes())
+    footer = len(data) - 8 - 29
+    assert data[footer] == 0x02
+    struct.pack_into("<Q", data, footer + 9, len(data) * 10)
+    log.write_bytes(bytes(data))
+    for args in (["inspect", str(log)], ["process", str(log), str(tmp_path / "o.mcap"), "--quiet"]):
+        fails(*args, expect=["summary section is damaged", "--allow-truncated"])
+    out = tmp_path / "o.mcap"
+    result = CliRunner().invoke(
+        main, ["process", str(log), str(out), "--allow-truncated", "--quiet"]
+    )
+    assert result.exit_code == 0 and out.is_file(), result.output
+
+
+def test_a_camera_json_nested_too_deeply_is_an_input_error(tmp_path):
+    import shutil
+
+    from akfs_log.samples import sample_path
+
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    (seq / "camera.json").write_text("[" * 100_000 + "]" * 100_000)
+    fails("process", str(seq), str(tmp_path / "o.mcap"), "--quiet", expect=["nested too deeply"])

@@ -560,7 +560,11 @@ def test_a_damaged_record_length_never_lets_the_copy_skip_a_chunk(tmp_path, work
     struct.pack_into("<Q", data, index_at + 1, end - index_at - 9)
     plain.write_bytes(bytes(data))
     out = tmp_path / "out.mcap"
-    refused(run("process", plain, out, "--quiet"), "in the file's index but not", "damaged")
+    # refused: by the walk held to the chunk index, or first by the chunk's own message indexes
+    # no longer matching its messages (the swallowed ones are missing)
+    result = run("process", plain, out, "--quiet")
+    refused(result, "the chunk at byte", "damaged")
+    assert "in the file's index but not" in result.output or "message indexes" in result.output
     assert not out.exists()
 
 
