@@ -189,3 +189,31 @@ class LogReader:
         for _, _, _, msg in self.messages([topic], sparse=True):
             return msg
         return None
+
+
+def dct_reduction(encoding: str, width: int, wanted: int) -> int:
+    """The reduction (1, 2, 4, 8) a JPEG ``width`` pixels wide is decoded at in the DCT so that
+    it stays at least ``wanted`` wide; 1 for anything that is not a JPEG (by its ``encoding``:
+    a format string or a codec name)."""
+    if "jpeg" not in encoding and "jpg" not in encoding:
+        return 1
+    return next((r for r in (8, 4, 2) if -(-width // r) >= wanted), 1)
+
+
+def reduced_frame(index, stamp, color, metres, pose, camera, source, width: int) -> Frame:
+    """A frame at most ``width`` wide, reduced as the offline analysis reduces a full frame
+    (colour by area averaging, depth by the nearest pixel, ``CameraModel.scaled``), without its
+    encoded images (what the analysis keeps of a frame); ``color`` may come decoded smaller."""
+    import dataclasses
+
+    import cv2
+
+    scale = min(1.0, width / camera.width)
+    small = camera.scaled(scale) if scale != 1.0 else camera
+    size = (small.width, small.height)
+    if color.shape[:2] != (small.height, small.width):
+        color = cv2.resize(color, size, interpolation=cv2.INTER_AREA)
+    if metres.shape != (small.height, small.width):
+        metres = cv2.resize(metres, size, interpolation=cv2.INTER_NEAREST_EXACT)
+    source = dataclasses.replace(source, rgb_encoded=None, depth_units=None)
+    return Frame(index, stamp, color, metres, pose, small, source)

@@ -16,7 +16,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from akfs_log.errors import InputError
 from akfs_log.frames import CameraModel
+
+from .messages import CalibrationMsg
+from .tf import TfBuffer
 
 
 @dataclass
@@ -70,3 +74,36 @@ class Registration:
         np.minimum.at(out, index, zc[keep])  # the nearest surface wins
         out[~np.isfinite(out)] = 0.0
         return out.reshape(c.height, c.width).astype(np.float32)
+
+
+def registration_for(
+    info: CalibrationMsg | None,
+    topic: str,
+    depth_frame: str,
+    color_camera: CameraModel,
+    color_frame: str,
+    tf: TfBuffer,
+    where: str,
+) -> Registration:
+    """The registration of a depth camera whose first camera info (of ``topic``) is ``info``,
+    into ``color_camera`` (optical frame ``color_frame``), with the transform between the two
+    frames from ``tf``; an InputError naming both frames where the TF has none."""
+    if info is None:
+        raise InputError(f"{where}: its camera-info topic {topic} has no messages")
+    depth_frame = (info.frame_id or depth_frame).lstrip("/")
+    color_frame = color_frame.lstrip("/")
+    T = None
+    if depth_frame in tf.frames and color_frame in tf.frames:
+        try:
+            T = tf.lookup(color_frame, depth_frame, info.stamp_ns)
+        except InputError:
+            T = None
+    if T is None:
+        raise InputError(
+            f"{where} is in frame {depth_frame!r}, not the colour camera's {color_frame!r}, and "
+            "the TF has no transform between the two (usually on /tf_static) to register it with"
+        )
+    c = info
+    distortion = tuple(c.D[:5]) if any(abs(v) > 0 for v in c.D) else None
+    depth_camera = CameraModel(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5], distortion)
+    return Registration(depth_camera, color_camera, T)

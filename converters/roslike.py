@@ -19,11 +19,11 @@ from akfs_log.errors import InputError, RoleError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef
 
 from . import messages as m
-from .base import FrameSource, LogReader, decoded_in_order
+from .base import FrameSource, LogReader, dct_reduction, decoded_in_order, reduced_frame
 from .cameras import choose_roles
 from .images import standard_codec
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
-from .registration import Registration
+from .registration import Registration, registration_for
 from .tf import TfBuffer
 from .transports import parse_format
 
@@ -176,34 +176,17 @@ class RosLikeSource(FrameSource):
         depth is aligned already)."""
         if self.depth_calibration is None:
             return None
-        topic = self.depth_calibration.topic
-        if c is None:
-            raise InputError(f"{self.reader.path}: camera-info topic {topic} has no messages")
         if self.camera is None:
             raise RoleError(
                 f"{self.reader.path}: {self.depth.topic} is not registered to the colour camera; "
                 "registering it needs the colour camera's info, not `intrinsics`"
             )
-        depth_frame = (c.frame_id or self.depth_frame).lstrip("/")
-        color_frame = (self._calibration_msg.frame_id if self._calibration_msg else "") or (
-            self.camera_frame
-        )
-        color_frame = color_frame.lstrip("/")
-        T = None
-        if depth_frame in self.tf.frames and color_frame in self.tf.frames:
-            try:
-                T = self.tf.lookup(color_frame, depth_frame, c.stamp_ns)
-            except InputError:
-                T = None
-        if T is None:
-            raise InputError(
-                f"{self.reader.path}: {self.depth.topic} is in frame {depth_frame!r}, not the "
-                f"colour camera's {color_frame!r}, and the TF has no transform between the two "
-                "(usually on /tf_static) to register it with"
-            )
-        dist = tuple(c.D[:5]) if any(abs(v) > 0 for v in c.D) else None
-        depth_camera = CameraModel(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5], dist)
-        return Registration(depth_camera, self.camera, T)
+        color = self._calibration_msg.frame_id if self._calibration_msg else ""
+        where = f"{self.reader.path}: {self.depth.topic}"
+        return registration_for(
+            c, self.depth_calibration.topic, self.depth_frame, self.camera,
+            color or self.camera_frame, self.tf, where,
+        )  # fmt: skip
 
     # --- the frame stream (pass 2) -----------------------------------------------------------
     def length(self) -> int | None:
@@ -393,30 +376,15 @@ class RosLikeSource(FrameSource):
         )
 
     def _reduction(self, rgb: m.ImageMsg) -> int:
-        """The DCT reduction (1, 2, 4, 8) a JPEG colour image is decoded at: the largest that
-        leaves it at least :attr:`reduced_width` wide (1 without one, or for other codecs)."""
-        width, camera = self.reduced_width, self.camera
-        if width is None or camera is None or not rgb.compressed:
+        """The DCT reduction a JPEG colour image is decoded at (:func:`.base.dct_reduction`)."""
+        camera = self.camera
+        if self.reduced_width is None or camera is None or not rgb.compressed:
             return 1
-        if "jpeg" not in rgb.encoding and "jpg" not in rgb.encoding:
-            return 1
-        return next((r for r in (8, 4, 2) if -(-camera.width // r) >= width), 1)
+        return dct_reduction(rgb.encoding, camera.width, self.reduced_width)
 
     def _reduced(self, index, stamp, color, metres, pose, camera, source) -> Frame:
-        """The frame at :attr:`reduced_width`, reduced as the analysis reduces a full frame
-        (colour by area, depth by the nearest pixel, ``CameraModel.scaled``); it carries no
-        encoded images (what the offline analysis keeps of a frame)."""
-        import cv2
-
-        scale = min(1.0, self.reduced_width / camera.width) if self.reduced_width else 1.0
-        small = camera.scaled(scale) if scale != 1.0 else camera
-        size = (small.width, small.height)
-        if color.shape[:2] != (small.height, small.width):
-            color = cv2.resize(color, size, interpolation=cv2.INTER_AREA)
-        if metres.shape != (small.height, small.width):
-            metres = cv2.resize(metres, size, interpolation=cv2.INTER_NEAREST_EXACT)
-        source = dataclasses.replace(source, rgb_encoded=None, depth_units=None)
-        return Frame(index, stamp, color, metres, pose, small, source)
+        assert self.reduced_width is not None
+        return reduced_frame(index, stamp, color, metres, pose, camera, source, self.reduced_width)
 
     def describe(self) -> dict:
         topics = [

@@ -1,0 +1,147 @@
+"""What ``process`` records of a run: the output's ``akfs`` metadata record (docs/OUTPUT.md) and
+the summary it returns, prints and writes as JSON.
+
+May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
+rich (docs/ARCHITECTURE.md).
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from collections import Counter
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+from .. import __version__
+from ..converters import FrameSource
+from ..selection.base import Decision, Selector
+from ..sinks.mcap_frames import DEPTH_TOPIC, RGB_TOPIC
+from .specs import OutputOptions
+from .text import path_size, size_text, value_text
+
+
+@dataclass
+class ProcessSummary:
+    input: str
+    output: str
+    strategy: str
+    frames: int
+    keyframes: int
+    kfcr: float
+    skipped: dict[str, int]
+    wall_seconds: float
+    frames_per_second: float
+    input_bytes: int
+    output_bytes: int
+    keyframes_only: bool
+    annotations_only: bool = False
+    keyframes_by_reason: dict[str, int] = field(default_factory=dict)
+    keyframe_indices: list[int] = field(default_factory=list)
+    keyframe_timestamps_ns: list[int] = field(default_factory=list)
+    salvaged: str | None = None  # with allow_truncated: what could be copied of a damaged input
+
+    def as_dict(self) -> dict:
+        return asdict(self)
+
+    @property
+    def _kind(self) -> str:
+        if self.annotations_only:
+            return " (annotations only)"
+        return " (keyframes only)" if self.keyframes_only else ""
+
+    def describe(self) -> list[tuple[str, str]]:
+        """The summary in words, one (name, value) pair per line."""
+        skipped, reasons = value_text(self.skipped), self.keyframes_by_reason
+        sizes = f"input {size_text(self.input_bytes)} -> output {size_text(self.output_bytes)}"
+        return [
+            ("output", self.output), ("frames", str(self.frames)),
+            ("keyframes", f"{self.keyframes}" + (f" ({value_text(reasons)})" if reasons else "")),
+            ("KFCR", f"{self.kfcr:.1f} %"),
+            ("skipped", skipped),
+            ("wall time", f"{self.wall_seconds:.2f} s ({self.frames_per_second:.1f} frames/s)"),
+            ("sizes", sizes + self._kind),
+        ] + ([("salvaged", self.salvaged)] if self.salvaged else [])  # fmt: skip
+
+
+def run_metadata(
+    input_path: Path,
+    source: FrameSource,
+    selector: Selector,
+    params: Mapping[str, object] | None,
+    decisions: list[Decision],
+    output: OutputOptions,
+) -> dict[str, str]:
+    """The output's ``akfs`` metadata record (docs/OUTPUT.md)."""
+    keyframes = sum(d.is_keyframe for d in decisions)
+    kfcr = 100.0 * (1 - keyframes / len(decisions)) if decisions else 0.0
+    skipped = dict(source.skipped)
+    metadata = {
+        "tool": "akfs-log",
+        "version": __version__,
+        "input": input_path.name,
+        "input_format": source.format_name,
+        "strategy": selector.name,
+        "frames": str(len(decisions)),
+        "keyframes": str(keyframes),
+        "skipped": str(sum(skipped.values())),
+        "skipped_by_reason": json.dumps(skipped),
+        "kfcr": f"{kfcr:.4f}",
+        "keyframes_only": str(output.keyframes_only).lower(),
+    }
+    config = getattr(selector, "config", None)
+    if config is not None:
+        metadata.update({f"param.{k}": str(v) for k, v in config.as_dict().items()})
+    for k, v in (params or {}).items():
+        metadata[f"param.{k}"] = str(v)
+    if output.annotations_only:
+        metadata["annotations_only"] = "true"
+    return metadata
+
+
+def read_topics(source: FrameSource, converted: bool) -> dict[str, str]:
+    """The topics the frames were read from, in the output (so that ``export`` reads the same
+    camera of a log with several)."""
+    from ..converters.roslike import RosLikeSource
+
+    if converted:  # a folder written as the `convert` channels
+        return {"rgb_topic": RGB_TOPIC, "depth_topic": DEPTH_TOPIC}
+    if not isinstance(source, RosLikeSource):
+        return {}
+    topics = {"rgb_topic": source.rgb.topic, "depth_topic": source.depth.topic}
+    if source.calibration is not None:
+        topics["camera_info_topic"] = source.calibration.topic
+    return topics
+
+
+def run_summary(
+    input_path: Path,
+    out: Path,
+    written: Path,
+    output: OutputOptions,
+    source: FrameSource,
+    selector: Selector,
+    decisions: list[Decision],
+    start: float,
+) -> ProcessSummary:
+    keyframes = [d for d in decisions if d.is_keyframe]
+    seconds = time.perf_counter() - start
+    return ProcessSummary(
+        str(input_path),
+        str(out),
+        selector.name,
+        len(decisions),
+        len(keyframes),
+        100.0 * (1 - len(keyframes) / len(decisions)) if decisions else 0.0,
+        dict(source.skipped),
+        seconds,
+        len(decisions) / seconds if seconds > 0 else 0.0,
+        path_size(input_path),
+        path_size(written),
+        output.keyframes_only,
+        output.annotations_only,
+        dict(Counter(str(d.reason) for d in keyframes)),
+        [d.frame_index for d in keyframes],
+        [d.timestamp_ns for d in keyframes],
+    )
