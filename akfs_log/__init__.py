@@ -7,13 +7,7 @@ loads neither numba nor OpenCV.
 from __future__ import annotations
 
 import importlib
-from importlib.metadata import PackageNotFoundError, version
 from typing import Any
-
-try:
-    __version__ = version("akfs-log")
-except PackageNotFoundError:  # running from a source tree that is not installed
-    __version__ = "0.0.0+unknown"
 
 _LAZY = {
     "AkfsError": "errors",
@@ -36,6 +30,15 @@ _LAZY = {
 
 
 def __getattr__(name: str) -> Any:
+    if name == "__version__":  # on first use: importlib.metadata costs ~30 ms at start-up
+        from importlib.metadata import PackageNotFoundError, version
+
+        try:
+            found = version("akfs-log")
+        except PackageNotFoundError:  # running from a source tree that is not installed
+            found = "0.0.0+unknown"
+        globals()["__version__"] = found
+        return found
     if name in _LAZY:
         return getattr(importlib.import_module(f".{_LAZY[name]}", __name__), name)
     raise AttributeError(f"module {__name__!r} has no attribute {name!r}")

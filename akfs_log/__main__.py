@@ -1,5 +1,5 @@
 """``python -m akfs_log``: the command line, as the ``akfs-log`` script runs it."""
 
-from .cli import entry
+from .entry import entry
 
 entry()

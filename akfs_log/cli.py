@@ -30,7 +30,7 @@ from rich.text import Text
 from . import __version__
 from .app import specs as sp
 from .app.stderr import without_native_noise
-from .errors import AkfsError, Terminated
+from .errors import AkfsError, Terminated, check_signals, interrupt_handler
 from .progress import Progress
 
 console, stdout = Console(stderr=True), Console(width=None if sys.stdout.isatty() else 1 << 12)
@@ -110,7 +110,9 @@ class Command(click.Command):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             with without_native_noise():  # no libpng lines beside ours
-                return super().invoke(ctx)
+                result = super().invoke(ctx)
+            check_signals()  # a signal whose exception something swallowed: not a success
+            return result
         except (SystemExit, click.exceptions.Exit, click.ClickException):
             raise
         except BaseException as exc:
@@ -179,8 +181,14 @@ def main() -> None:
     root = logging.getLogger("akfs_log")  # one handler however often main runs (tests)
     root.handlers = [h for h in root.handlers if not isinstance(h, _WarningLine)] + [_WarningLine()]
     root.setLevel(logging.INFO)
+    Terminated.received = None  # (tests run many commands in one process)
     if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, Terminated.handler)
+        for sig, handler in (
+            (signal.SIGTERM, Terminated.handler),
+            (signal.SIGINT, interrupt_handler),
+        ):
+            if signal.getsignal(sig) is not signal.SIG_IGN:  # an ignored signal stays ignored
+                signal.signal(sig, handler)
 
 
 main.command_class = Command  # every command: typed errors as one line and an exit code

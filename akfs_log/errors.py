@@ -42,7 +42,24 @@ class Terminated(BaseException):
     """SIGTERM (a timeout, a service stop, a preemption): unwinds like Ctrl-C, so every
     temporary file is removed on the way; the CLI exits 143."""
 
+    received: int | None = None  # the last SIGINT (2) or SIGTERM (15) a handler raised for
+
     @classmethod
     def handler(cls, signum: int, frame: object) -> None:
-        """The SIGTERM handler that raises it."""
+        """The SIGTERM handler that raises it (and remembers it, see :func:`check_signals`)."""
+        cls.received = signum
         raise cls
+
+
+def interrupt_handler(signum: int, frame: object) -> None:
+    """The SIGINT handler: KeyboardInterrupt, remembered as :meth:`Terminated.handler` does."""
+    Terminated.received = signum
+    raise KeyboardInterrupt
+
+
+def check_signals() -> None:
+    """Raises again a signal's exception that something swallowed (an exception raised while a
+    generator closes is only printed as "ignored"): called before an output is renamed into
+    place, so that an interrupted run never ends in a complete-looking output."""
+    if Terminated.received is not None:
+        raise KeyboardInterrupt if Terminated.received == 2 else Terminated

@@ -762,3 +762,40 @@ def test_demo_and_eval_write_into_a_foreign_folder_only_with_force(tmp_path):
     (ev / "rd_old_metric.png").write_bytes(b"an earlier run's plot")
     assert CliRunner().invoke(main, [*args, "--out", str(ev)]).exit_code == 0
     assert not (ev / "rd_old_metric.png").exists()  # the folder holds this run's results only
+
+
+@pytest.mark.parametrize("sig, code", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_a_signal_at_any_moment_is_one_line_and_its_code_never_an_output(tmp_path, sig, code):
+    """A signal in the first ~0.2 s printed a traceback (exit -2) or nothing (exit -15); at
+    ~0.4 s, swallowed while a generator closed, the run went on and exited 0 with OUT written.
+    Now, whenever it comes: its exit code, at most the one line, and no output or temporary."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from helpers import default_signals
+
+    number = getattr(signal, sig)
+    # (before the interpreter reaches akfs-log's first line, ~20-40 ms, its own default applies)
+    for delay in (0.1, 0.2, 0.35, 0.5, 0.8, 1.1):
+        out = tmp_path / f"o{delay}.mcap"
+        proc = subprocess.Popen(
+            [sys.executable, "-m", "akfs_log", "process", str(sample_path()), str(out), "--quiet"],
+            stdout=subprocess.PIPE,
+            stderr=subprocess.PIPE,
+            text=True,
+            preexec_fn=default_signals,
+        )
+        time.sleep(delay)
+        proc.send_signal(number)
+        stdout, stderr = proc.communicate(timeout=60)
+        said = (stdout + stderr).strip()
+        if proc.returncode == 0:  # it finished before the signal came: a whole output
+            assert out.is_file(), said
+            continue
+        assert proc.returncode == code, (delay, proc.returncode, said)
+        assert "Traceback" not in said and "Exception ignored" not in said, said
+        assert said in ("", f"error: {'interrupted' if code == 130 else 'terminated'}"), said
+        assert not out.exists(), delay
+    assert not [p for p in tmp_path.iterdir() if ".akfs-tmp" in p.name]

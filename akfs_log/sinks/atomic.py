@@ -37,7 +37,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..errors import ConfigError, ProcessingError
+from ..errors import ConfigError, ProcessingError, check_signals
 
 _INPUTS: set[Path] = set()  # this process's inputs, resolved: never removed as stale temporaries
 WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
@@ -235,6 +235,7 @@ def atomic_file(out: Path, replace: bool = True) -> Iterator[Path]:
     try:
         with writing(out):
             yield tmp
+            check_signals()  # a swallowed Ctrl-C or SIGTERM: no output
             if replace:
                 os.replace(tmp, out)
             else:
@@ -283,6 +284,7 @@ def atomic_dir(out: Path, force: bool = False, marker: str = "akfs-log") -> Iter
         with writing(out):
             (tmp / MARKER).write_text(marker + "\n")
             yield tmp
+        check_signals()
         if out.exists():
             old = Path(tempfile.mkdtemp(prefix=_temp_name(out), dir=out.parent))
             os.replace(out, old / "old")  # out is gone only once tmp is ready to take its place
@@ -313,6 +315,7 @@ def staged_files(folder: Path) -> Iterator[Path]:
     try:
         with writing(folder):
             yield tmp
+            check_signals()
             folder.mkdir(exist_ok=True)  # files written with open() have umask permissions
             for entry in tmp.iterdir():
                 if entry.name != MARKER or not (folder / MARKER).is_file():

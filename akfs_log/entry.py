@@ -1,0 +1,27 @@
+"""The ``akfs-log`` console script: SIGINT and SIGTERM handled from its first moment (one line,
+exit 130 or 143, no traceback) while the command line is still importing, then :mod:`.cli`.
+
+May import the command line (lazily, after the handlers are set) and nothing else of akfs_log.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import threading
+
+
+def _early(signum: int, frame: object) -> None:
+    interrupted = signum == signal.SIGINT
+    os.write(2, b"error: interrupted\n" if interrupted else b"error: terminated\n")
+    os._exit(130 if interrupted else 143)
+
+
+def entry() -> None:
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup, a background job: ignored
+                signal.signal(sig, _early)
+    from .cli import entry as run  # its main() sets the handlers that unwind and clean up
+
+    run()
