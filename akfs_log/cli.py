@@ -109,6 +109,7 @@ class Command(click.Command):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
+            _unwinding_signals()
             with without_native_noise():  # no libpng lines beside ours
                 result = super().invoke(ctx)
             check_signals()  # a signal whose exception something swallowed: not a success
@@ -181,14 +182,28 @@ def main() -> None:
     root = logging.getLogger("akfs_log")  # one handler however often main runs (tests)
     root.handlers = [h for h in root.handlers if not isinstance(h, _WarningLine)] + [_WarningLine()]
     root.setLevel(logging.INFO)
+    sys.unraisablehook = _quiet_signals
+
+
+def _unwinding_signals() -> None:
+    """From here on Ctrl-C and SIGTERM raise (KeyboardInterrupt, Terminated), so that the
+    command unwinds and removes its temporaries; before (the console script's handlers, while
+    options are parsed) they exit at once with their code and one line."""
     Terminated.received = None  # (tests run many commands in one process)
-    if threading.current_thread() is threading.main_thread():
-        for sig, handler in (
-            (signal.SIGTERM, Terminated.handler),
-            (signal.SIGINT, interrupt_handler),
-        ):
-            if signal.getsignal(sig) is not signal.SIG_IGN:  # an ignored signal stays ignored
-                signal.signal(sig, handler)
+    if threading.current_thread() is not threading.main_thread():
+        return
+    for sig, handler in ((signal.SIGTERM, Terminated.handler), (signal.SIGINT, interrupt_handler)):
+        if signal.getsignal(sig) is not signal.SIG_IGN:  # an ignored signal stays ignored
+            signal.signal(sig, handler)
+
+
+def _quiet_signals(unraisable: Any) -> None:
+    """Python prints an exception it cannot raise (one in a weakref callback or a closing
+    generator) as "Exception ignored ... Traceback": for Ctrl-C and SIGTERM that is no news,
+    they are remembered and raised again (:func:`~akfs_log.errors.check_signals`)."""
+    if isinstance(unraisable.exc_value, KeyboardInterrupt | Terminated):
+        return
+    sys.__unraisablehook__(unraisable)
 
 
 main.command_class = Command  # every command: typed errors as one line and an exit code

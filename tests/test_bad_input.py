@@ -326,7 +326,8 @@ def test_a_zstd_chunk_bomb_is_refused_in_1_gib(tmp_path, declared):
     assert path.stat().st_size < 200_000
     for command in (["inspect", str(path)], ["process", str(path), str(tmp_path / "o.mcap")]):
         result = _limited([*command, *(["--quiet"] if command[0] == "process" else [])])
-        out = (result.stdout + result.stderr).strip()
+        said = (result.stdout + result.stderr).splitlines()
+        out = "\n".join(ln for ln in said if not ln.startswith("note:")).strip()
         assert result.returncode == 2, out
         assert len(out.splitlines()) == 1 and "would inflate to 4608 MiB" in out
     assert not (tmp_path / "o.mcap").exists()
@@ -394,8 +395,12 @@ def test_a_tum_image_that_lies_is_refused_in_1_gib(tmp_path, payload):
         assert ok
         target.write_bytes(buf.tobytes())
     result = _limited(["process", str(seq), str(tmp_path / "o.mcap"), "--quiet"])
-    out = (result.stdout + result.stderr).strip()
-    assert result.returncode == 2 and len(out.splitlines()) == 1, out
+    # (a first run on a fresh machine also says it compiles the kernels: a note, not an error)
+    lines = [
+        ln for ln in (result.stdout + result.stderr).splitlines() if not ln.startswith("note:")
+    ]
+    out = "\n".join(lines).strip()
+    assert result.returncode == 2 and len(lines) == 1, out
     assert target.name in out and ("24000x24000" in out or "TIFF bytes" in out), out
     assert not (tmp_path / "o.mcap").exists()
 
