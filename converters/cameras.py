@@ -106,12 +106,6 @@ def _common(a: str, b: str) -> list[str]:
     return out
 
 
-def _aligned(color: ImageTopic, depth: ImageTopic) -> bool:
-    if color.frame_id and depth.frame_id:
-        return color.frame_id.lstrip("/") == depth.frame_id.lstrip("/")
-    return True  # no frame ids to tell: taken as registered, as before (the sizes are checked)
-
-
 def _color_rank(image: ImageTopic) -> tuple[int, int, str]:
     named = any(n in image.stream.rsplit("/", 1)[-1].lower() for n in _COLOR_NAMES)
     return (0 if named else 1, 1 if image.compressed else 0, image.topic)
@@ -127,11 +121,11 @@ def find_cameras(images: list[ImageTopic], calibrations: set[str]) -> list[Camer
             break
         shared = max(len(_common(color.topic, d.topic)) for d in depths)
         near = [d for d in depths if len(_common(color.topic, d.topic)) == shared]
-        depth = min(near, key=lambda d: (not _aligned(color, d), d.compressed, d.topic))
+        depth = min(near, key=lambda d: (not _same_frame(color, d), d.compressed, d.topic))
         namespace = "/" + "/".join(_common(color.topic, depth.topic))
         if namespace in best:
             continue  # a better colour stream of this camera came first
-        aligned = _aligned(color, depth)
+        aligned = _same_frame(color, depth)
         color_info = _info(color, calibrations, namespace)
         depth_info = None if aligned else _info(depth, calibrations, None)
         best[namespace] = Camera(namespace, color, depth, color_info, depth_info, aligned)
@@ -141,11 +135,9 @@ def find_cameras(images: list[ImageTopic], calibrations: set[str]) -> list[Camer
 def _info(image: ImageTopic, calibrations: set[str], namespace: str | None) -> str | None:
     """``<stream>/camera_info`` of ``image``; else (``namespace`` given) the one calibration
     topic under the namespace, or the log's only one."""
-    own = image.stream.rstrip("/") + "/camera_info"
-    if own in calibrations:
+    own = _stream_info(image, calibrations)
+    if own is not None or namespace is None:
         return own
-    if namespace is None:
-        return None
     under = [c for c in calibrations if c.startswith(namespace.rstrip("/") + "/")]
     if len(under) == 1:
         return under[0]
@@ -173,17 +165,7 @@ def choose_roles(reader: LogReader, topics: dict[str, TopicInfo], options: Sourc
     """The colour, depth and camera-info topics of ``reader``'s log: those the options name,
     else those of the camera ``camera`` names, else of the first camera found (a note names the
     others). A :class:`RoleError` says what is missing or ambiguous."""
-    chooser = _Chooser(reader, topics, options)
-    chooser._roles()
-    return Roles(
-        chooser.cameras,
-        chooser.rgb,
-        chooser.depth,
-        chooser.calibration,
-        chooser.depth_calibration,
-        chooser.camera_frame,
-        chooser.depth_frame,
-    )
+    return _Chooser(reader, topics, options).roles()
 
 
 class _Chooser:
@@ -211,7 +193,7 @@ class _Chooser:
                 )
         return out
 
-    def _roles(self) -> None:
+    def roles(self) -> Roles:
         o = self.options
         for flag, topic in (
             ("`rgb_topic`", o.rgb_topic),
@@ -232,8 +214,8 @@ class _Chooser:
                 f"CompressedImage or foxglove RawImage/CompressedImage); it has: {listed}"
             )
         calibrations = {t.topic for t in self._topics.values() if t.schema in m.CALIBRATION_SCHEMAS}
-        self.cameras = find_cameras(images, calibrations)
-        camera = self._camera_in_use(images)
+        cameras = self.cameras = find_cameras(images, calibrations)
+        camera = self._camera_in_use()
         by_topic = {i.topic: i for i in images}
         colors = [i for i in images if i.kind == "color"]
         depths = [i for i in images if i.kind == "depth"]
@@ -251,10 +233,7 @@ class _Chooser:
                     f"pass {flag}"
                 )
         assert rgb is not None and depth is not None
-        self.rgb, self.depth = self._topics[rgb.topic], self._topics[depth.topic]
-        self.camera_frame = (o.camera_frame or rgb.frame_id).lstrip("/")
-        self.depth_frame = depth.frame_id
-        self.calibration = self._color_calibration(rgb, camera, calibrations)
+        calibration = self._color_calibration(rgb, camera, calibrations)
         aligned = _same_frame(rgb, depth)
         info = None if aligned else _stream_info(depth, calibrations)
         if not aligned and info is None:
@@ -273,9 +252,17 @@ class _Chooser:
                 depth.frame_id,
                 rgb.frame_id,
             )
-        self.depth_calibration = self._topics[info] if info else None
+        return Roles(
+            cameras,
+            self._topics[rgb.topic],
+            self._topics[depth.topic],
+            calibration,
+            self._topics[info] if info else None,
+            (o.camera_frame or rgb.frame_id).lstrip("/"),
+            depth.frame_id,
+        )
 
-    def _camera_in_use(self, images: list[ImageTopic]) -> Camera | None:
+    def _camera_in_use(self) -> Camera | None:
         """The camera ``camera`` names, or the first found (a note names the others)."""
         o, cameras = self.options, self.cameras
         if o.camera is not None:
@@ -343,5 +330,8 @@ def _only(images: list[ImageTopic]) -> ImageTopic | None:
     return images[0] if len(images) == 1 else None
 
 
-def _same_frame(rgb: ImageTopic, depth: ImageTopic) -> bool:
-    return not (rgb.frame_id and depth.frame_id) or rgb.frame_id == depth.frame_id
+def _same_frame(color: ImageTopic, depth: ImageTopic) -> bool:
+    """Whether the depth is registered to the colour camera: the same header frame_id (read
+    without a leading "/"); without frame ids to tell, taken as registered (the sizes are
+    checked when the images are decoded)."""
+    return not (color.frame_id and depth.frame_id) or color.frame_id == depth.frame_id
