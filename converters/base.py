@@ -16,7 +16,7 @@ from pathlib import Path
 from typing import IO, Any, TypeVar
 
 from akfs_log.errors import InputError
-from akfs_log.frames import Frame
+from akfs_log.frames import CameraModel, Frame
 
 T = TypeVar("T")
 _KINDS = {stat.S_IFIFO: "FIFO", stat.S_IFCHR: "character device", stat.S_IFBLK: "block device",
@@ -198,6 +198,19 @@ def dct_reduction(encoding: str, width: int, wanted: int) -> int:
     if "jpeg" not in encoding and "jpg" not in encoding:
         return 1
     return next((r for r in (8, 4, 2) if -(-width // r) >= wanted), 1)
+
+
+def whole_size(
+    decoded: tuple[int, ...], reduce: int, camera: CameraModel | None
+) -> tuple[int, ...]:
+    """The colour image's whole size (rows, columns): as decoded, or for a JPEG decoded at
+    1/``reduce`` in the DCT (ceil(size / reduce) a side) the camera's size it came from."""
+    if reduce == 1 or camera is None:
+        return decoded
+    whole = (camera.height, camera.width)
+    if decoded == tuple(-(-side // reduce) for side in whole):
+        return whole
+    return tuple(side * reduce for side in decoded)  # not the camera's: said below
 
 
 def reduced_frame(index, stamp, color, metres, pose, camera, source, width: int) -> Frame:

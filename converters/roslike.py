@@ -19,7 +19,14 @@ from akfs_log.errors import InputError, RoleError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef
 
 from . import messages as m
-from .base import FrameSource, LogReader, dct_reduction, decoded_in_order, reduced_frame
+from .base import (
+    FrameSource,
+    LogReader,
+    dct_reduction,
+    decoded_in_order,
+    reduced_frame,
+    whole_size,
+)
 from .cameras import choose_roles
 from .images import standard_codec
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
@@ -329,11 +336,11 @@ class RosLikeSource(FrameSource):
                 units = np.trunc(metres.astype(np.float64) * factor + 0.5).astype(np.uint16)
                 units[metres == 0] = 0
                 metres = units.astype(np.float32) / np.float32(factor)
-        full = color.shape[:2] if reduce == 1 else metres.shape  # (a reduced JPEG's, below)
+        full = whole_size(color.shape[:2], reduce, self.camera)
         if metres.shape != full:
             raise InputError(
                 f"{where_depth}: depth is {metres.shape[1]}x{metres.shape[0]} but colour is "
-                f"{color.shape[1]}x{color.shape[0]}; depth must be registered to the colour "
+                f"{full[1]}x{full[0]}; depth must be registered to the colour "
                 "camera: use the aligned-depth topic (e.g. "
                 ".../aligned_depth_to_color/image_raw) with `depth_topic`"
             )
@@ -342,13 +349,10 @@ class RosLikeSource(FrameSource):
             assert self.options.intrinsics is not None
             fx, fy, cx, cy = self.options.intrinsics
             camera = self.camera = CameraModel(color.shape[1], color.shape[0], fx, fy, cx, cy)
-        decoded = (-(-camera.height // reduce), -(-camera.width // reduce))
-        if decoded != color.shape[:2] or (
-            reduce > 1 and metres.shape != (camera.height, camera.width)
-        ):
+        if (camera.height, camera.width) != full:
             raise InputError(
-                f"{where_rgb}: image is {color.shape[1] * reduce}x{color.shape[0] * reduce} but "
-                f"the calibration says {camera.width}x{camera.height}"
+                f"{where_rgb}: image is {full[1]}x{full[0]} but the calibration says "
+                f"{camera.width}x{camera.height}"
             )
         source = SourceRef(
             rgb_log,
