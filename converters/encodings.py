@@ -13,6 +13,8 @@ import numpy as np
 from akfs_log.errors import InputError
 from akfs_log.frames import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
 
+from .images import fits
+
 # encoding -> (channels, bytes per channel). 8UC1 and 8UC3 carry no colour meaning in ROS; they
 # are read as mono8 and bgr8, what OpenCV-based drivers that publish them mean.
 COLOR_LAYOUTS = {
@@ -137,9 +139,7 @@ def raw_array(
 ) -> np.ndarray:
     """The ``height x width (x channels)`` array of a raw image's rows (``step`` bytes each, the
     padding after a row dropped), checked against its declared size first."""
-    if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE) or (
-        width * height > MAX_IMAGE_PIXELS
-    ):
+    if not fits(width, height):
         raise InputError(
             f"{where}: absurd image size {width}x{height} (at most {MAX_IMAGE_SIDE} per side and "
             f"{MAX_IMAGE_PIXELS} pixels)"

@@ -53,6 +53,14 @@ def header_size(data: bytes) -> tuple[int, int] | None:
     return None
 
 
+def fits(width: int, height: int) -> bool:
+    """Whether an image of ``width`` x ``height`` may be decoded: at most :data:`MAX_IMAGE_SIDE`
+    a side and :data:`MAX_IMAGE_PIXELS` in all (every decoder here asks this first)."""
+    return (
+        0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE
+    ) and width * height <= MAX_IMAGE_PIXELS
+
+
 def check_size(data: bytes, where: str, expected: tuple[int, int] | None = None) -> None:
     """Refuses an image whose header declares more than :data:`MAX_IMAGE_SIDE` pixels a side,
     or a size other than ``expected`` (width, height), before it is decoded."""
@@ -67,9 +75,7 @@ def check_size(data: bytes, where: str, expected: tuple[int, int] | None = None)
             "decoding)"
         )
     width, height = size
-    if not (0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE) or (
-        width * height > MAX_IMAGE_PIXELS
-    ):
+    if not fits(width, height):
         raise InputError(
             f"{where}: the image declares {width}x{height} pixels (at most "
             f"{MAX_IMAGE_SIDE} a side and {MAX_IMAGE_PIXELS} in all); refusing to decode it"

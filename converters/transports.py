@@ -25,10 +25,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
+from akfs_log.frames import MAX_IMAGE_SIDE
 
 from .encodings import to_rgb8
-from .images import check_size
+from .images import check_size, fits
 
 CONFIG_HEADER = struct.Struct("<iff")  # ConfigHeader: format (INV_DEPTH = 0), depthParam[2]
 RVL_SIZE = struct.Struct("<II")  # cols, rows
@@ -159,9 +159,7 @@ def rvl_image(payload: bytes, where: str) -> np.ndarray:
     if len(payload) < RVL_SIZE.size:
         raise InputError(f"{where}: RVL payload of {len(payload)} bytes has no size")
     cols, rows = RVL_SIZE.unpack_from(payload)
-    if not (0 < cols <= MAX_IMAGE_SIDE and 0 < rows <= MAX_IMAGE_SIDE) or (
-        cols * rows > MAX_IMAGE_PIXELS
-    ):
+    if not fits(cols, rows):
         raise InputError(
             f"{where}: the RVL image declares {cols}x{rows} pixels (at most {MAX_IMAGE_SIDE} a "
             "side); refusing to decode it"
