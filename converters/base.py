@@ -27,20 +27,19 @@ def open_regular(path: Path, where: object = None) -> IO[bytes]:
     """``path`` opened for reading if it is a regular file (after symlinks); a FIFO, device or
     socket is refused without blocking on it (it could wait forever, or never end: /dev/zero).
     ``where`` names the input in the message (default: the path)."""
+    head = f"{where}: {path}" if where is not None and str(where) != str(path) else f"{path}"
     try:
         fd = os.open(path, os.O_RDONLY | os.O_NONBLOCK | getattr(os, "O_CLOEXEC", 0))
     except FileNotFoundError:
-        head = f"{where}: {path}" if where is not None and str(where) != str(path) else f"{path}"
         raise InputError(f"{head}: no such file") from None
     except IsADirectoryError:
-        raise InputError(f"{where or path}: {path} is a folder, not a file") from None
+        raise InputError(f"{head} is a folder, not a file") from None
     except OSError as exc:
-        raise InputError(f"{where or path}: cannot read {path}: {exc.strerror}") from None
+        raise InputError(f"{head}: cannot read it: {exc.strerror}") from None
     mode = os.fstat(fd).st_mode
     if not stat.S_ISREG(mode):
         os.close(fd)
         kind = _KINDS.get(stat.S_IFMT(mode), "special file")
-        head = f"{where}: {path}" if where is not None and str(where) != str(path) else f"{path}"
         raise InputError(f"{head} is a {kind}, not a regular file; refusing to read it")
     os.set_blocking(fd, True)
     return os.fdopen(fd, "rb")

@@ -91,19 +91,18 @@ def compressed_color(data: bytes, text: str, where: str, reduce: int = 1) -> np.
     # first) unless its target says rgb: then the array it holds is in RGB order already.
     rgb_order = fmt.target.startswith("rgb")
     if fmt.codec in ("jpeg", "jpg"):  # always 8-bit
-        flags = cv2.IMREAD_COLOR if rgb_order else cv2.IMREAD_COLOR_RGB
-        if reduce in (2, 4, 8):
-            reduced = {2: cv2.IMREAD_REDUCED_COLOR_2, 4: cv2.IMREAD_REDUCED_COLOR_4}
-            flags = reduced.get(reduce, cv2.IMREAD_REDUCED_COLOR_8)
-            if not rgb_order:  # the reduced modes decode to BGR only
-                image = _imdecode(data, flags, where)
-                if image is None:
-                    raise InputError(f"{where}: compressed image ({text}) cannot be decoded")
-                return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+        flags = {
+            2: cv2.IMREAD_REDUCED_COLOR_2,
+            4: cv2.IMREAD_REDUCED_COLOR_4,
+            8: cv2.IMREAD_REDUCED_COLOR_8,
+        }.get(reduce)
+        swap = flags is not None and not rgb_order  # the reduced modes decode to BGR only
+        if flags is None:
+            flags = cv2.IMREAD_COLOR if rgb_order else cv2.IMREAD_COLOR_RGB
         image = _imdecode(data, flags, where)
         if image is None:
             raise InputError(f"{where}: compressed image ({text}) cannot be decoded")
-        return image
+        return cv2.cvtColor(image, cv2.COLOR_BGR2RGB) if swap else image
     image = _imdecode(data, cv2.IMREAD_UNCHANGED, where)
     if image is None or image.dtype not in (np.uint8, np.uint16):
         raise InputError(f"{where}: compressed image ({text}) cannot be decoded")
