@@ -8,6 +8,8 @@ Imports nothing of akfs_log: every layer may import it.
 
 from __future__ import annotations
 
+import signal
+
 
 class AkfsError(Exception):
     """Base class of every error akfs-log raises on purpose."""
@@ -62,4 +64,4 @@ def check_signals() -> None:
     generator closes is only printed as "ignored"): called before an output is renamed into
     place, so that an interrupted run never ends in a complete-looking output."""
     if Terminated.received is not None:
-        raise KeyboardInterrupt if Terminated.received == 2 else Terminated
+        raise KeyboardInterrupt if Terminated.received == signal.SIGINT else Terminated

@@ -84,6 +84,9 @@ class FrameSource:
 
     format_name = "unknown"
     world_frame = "world"
+    # frames at most this wide, if the reader can decode smaller (the offline analysis's scale:
+    # a JPEG in the DCT); one that cannot ignores it, and the analysis reduces full frames itself
+    reduced_width: int | None = None
     _skipped: Counter[str]  # set by _reset_skips(), which every source's __init__ calls
 
     def _reset_skips(self) -> None:

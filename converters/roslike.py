@@ -41,8 +41,6 @@ Pair = tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]  # (log time, image
 class RosLikeSource(FrameSource):
     """Frames of a ROS-like log; see the module docstring."""
 
-    reduced_width: int | None = None  # frames at most this wide (the offline analysis's scale)
-
     def __init__(self, reader: LogReader, options: SourceOptions) -> None:
         self.reader = reader
         self.options = options

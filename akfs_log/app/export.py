@@ -16,6 +16,7 @@ from mcap_protobuf.decoder import DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from ..converters import SourceOptions, open_source
+from ..converters.base import open_regular
 from ..errors import ConfigError, InputError
 from ..frames import CameraModel, Frame
 from ..progress import NO_PROGRESS, Progress
@@ -33,7 +34,7 @@ def keyframe_records(path: Path) -> dict[int, dict]:
     by_index: dict[int, dict] = {}
     seen = False
     topics = [ann.KEYFRAME_TOPIC, ann.ERROR_TOPIC, ann.THRESHOLD_TOPIC]
-    with open(path, "rb") as f:
+    with open_regular(Path(path)) as f:  # a missing file or a FIFO: an input error
         reader = make_reader(f, decoder_factories=[DecoderFactory(), Ros2DecoderFactory()])
         for _, channel, _, msg in reader.iter_decoded_messages(topics=topics):
             if channel.topic == ann.KEYFRAME_TOPIC:
@@ -89,10 +90,6 @@ def export_keyframes(
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"`format` must be one of {', '.join(EXPORT_FORMATS)}, got {fmt!r}")
     annotated = Path(annotated)
-    from ..converters.base import open_regular
-
-    with open_regular(annotated):  # a missing file or a FIFO: an input error, as for process
-        pass
     check_paths({"DIR": Path(out_dir)}, [annotated], force)
     progress.begin(f"export ({fmt}): {annotated.name}")
     wanted = keyframe_records(annotated)

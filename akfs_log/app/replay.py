@@ -71,7 +71,7 @@ class _Capture:
         spool._file.seek(0)
         spool._file.truncate()
         n = 0
-        if not spool.full and hasattr(self._source, "reduced_width"):
+        if not spool.full:
             # a log's frames come reduced (a JPEG decoded at 1/2, 1/4 or 1/8 in the DCT):
             # analysis_frame leaves them as they are
             self._source.reduced_width = spool.width

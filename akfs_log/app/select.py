@@ -229,7 +229,6 @@ def view(
         if recorder.serve_rrd is not None and serving is not None:
             from ..sinks.rerun import web_viewer
 
-            recorder.rec.flush()
             with web_viewer(recorder.serve_rrd, recording.host) as url:
                 serving(url)
             where = url
