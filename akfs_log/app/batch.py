@@ -271,12 +271,10 @@ def run_batch(jobs: list[Job], options: BatchOptions) -> Iterator[dict]:
     out_dir.mkdir(parents=True, exist_ok=True)
     manifest = out_dir / "manifest.jsonl"
     previous = read_manifest(manifest) if options.resume else {}
+    # what a killed earlier run left of the logs' outputs (its own, provably), skipped ones too
+    remove_stale(*(Path(p) for j in jobs for p in (j.output.path, j.output.summary) if p))
     todo = []
     for job in jobs:
-        # what a killed earlier run left of this log's outputs (its own, provably: dead pids)
-        for path in (job.output.path, job.output.summary):
-            if path is not None:
-                remove_stale(Path(path))
         if options.resume and resumable(job, previous.get(job.input)):
             line = dict(previous[job.input], status="skipped")
             _append(manifest, line)

@@ -161,16 +161,22 @@ def _remove(path: Path) -> None:
         path.unlink(missing_ok=True)
 
 
-def remove_stale(out: Path) -> None:
-    """Removes temporaries of ``out`` that a run which is no longer alive left behind."""
-    pattern = re.compile(re.escape(f".{out.name}{TEMP}-") + r"(\d+)-")
-    parent = out.parent if str(out.parent) else Path(".")
-    if not parent.is_dir():
-        return
-    for entry in parent.iterdir():
-        match = pattern.match(entry.name)
-        if match and not pid_alive(int(match.group(1))) and _own_temporary(entry):
-            _remove(entry)
+def remove_stale(*outs: Path) -> None:
+    """Removes temporaries of ``outs`` that a run which is no longer alive left behind; each
+    folder is listed once, however many of the outputs it holds (a batch's thousands)."""
+    by_folder: dict[Path, set[str]] = {}
+    for out in outs:
+        by_folder.setdefault(out.parent if str(out.parent) else Path("."), set()).add(out.name)
+    marker = re.compile(re.escape(TEMP) + r"-(\d+)-")
+    for parent, names in by_folder.items():
+        if not parent.is_dir():
+            continue
+        for entry in parent.iterdir():
+            found = entry.name.startswith(".") and marker.search(entry.name)
+            if not found or entry.name[1 : found.start()] not in names:
+                continue  # no temporary, or one of another output
+            if not pid_alive(int(found.group(1))) and _own_temporary(entry):
+                _remove(entry)
 
 
 def _own_temporary(entry: Path) -> bool:
