@@ -17,7 +17,13 @@ May import selection (its decisions), converters and the frame model; rerun only
 
 from __future__ import annotations
 
+import contextlib
+import os
+import signal
+import subprocess
+import sys
 import tempfile
+import time
 from collections.abc import Iterator
 from contextlib import contextmanager
 from pathlib import Path
@@ -306,10 +312,6 @@ def web_viewer(
     """Serves the recording ``rrd`` with Rerun's web viewer (the ``rerun`` command of the SDK,
     ``--serve-web --bind host``) while the block runs; yields the address to open. The server's
     own log lines go to a file, not the terminal."""
-    import subprocess
-    import sys
-    import time
-
     command = [
         sys.executable, "-m", "rerun", "--serve-web", "--bind", host,
         "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(rrd),
@@ -336,23 +338,13 @@ def web_viewer(
         _stop_group(child)
 
 
-def _stop_group(child) -> None:
-    """SIGTERM to the server's process group (the wrapper and the binary it started), then
-    SIGKILL to what is left after 5 s."""
-    import os
-    import signal
-    import subprocess
-
-    for sig in (signal.SIGTERM, signal.SIGKILL):
-        try:
-            os.killpg(child.pid, sig)
-        except ProcessLookupError:
-            return
-        try:
-            child.wait(5)
-            os.killpg(child.pid, signal.SIGKILL)  # the binary, if the wrapper left it behind
-        except ProcessLookupError:
-            return
-        except subprocess.TimeoutExpired:
-            continue
-        return
+def _stop_group(child: subprocess.Popen[bytes]) -> None:
+    """SIGTERM to the server's process group (the SDK's wrapper and the binary it starts), up
+    to 5 s for the wrapper to end, then SIGKILL to whatever of the group is left."""
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(child.pid, signal.SIGTERM)
+    with contextlib.suppress(subprocess.TimeoutExpired):
+        child.wait(5)
+    with contextlib.suppress(ProcessLookupError):
+        os.killpg(child.pid, signal.SIGKILL)
+    child.wait()
