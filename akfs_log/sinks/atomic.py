@@ -104,8 +104,8 @@ def check_paths(
 def _check_existing(label: str, out: Path, force: bool) -> None:
     if not out.exists() and not out.is_symlink():
         return
-    mode = out.stat().st_mode if out.exists() else 0
-    if out.exists() and not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
+    mode = out.stat().st_mode if out.exists() else stat.S_IFREG  # (a dangling symlink: a file)
+    if not (stat.S_ISREG(mode) or stat.S_ISDIR(mode)):
         kind = "FIFO" if stat.S_ISFIFO(mode) else "device or socket"
         raise ConfigError(
             f"{label} {out} is a {kind}, not a regular file; akfs-log writes only files and "

@@ -1,7 +1,7 @@
 """The copy of an MCAP by its chunks: every input chunk and its message indexes written unchanged
 (copied in the kernel by byte range), each followed by a chunk of the annotations of the frames
-it holds, and every chunk checked (decompression, CRC) on a helper thread where it has something
-to check. :func:`~.annotated_copy.copy_annotated` chooses it where no message is to be dropped and
+it holds, and every chunk checked on a helper thread (decompression and CRC where it has them,
+its messages against its message indexes always). :func:`~.annotated_copy.copy_annotated` chooses it where no message is to be dropped and
 the chunks are already compressed as asked.
 
 Reads records through :mod:`akfs_log.converters.mcap_records`; writes with
@@ -95,7 +95,9 @@ def copy_chunks(
     time up to the chunk's end). A message outside any chunk joins the next annotation chunk.
 
     The input's data section is walked by record headers; a chunk's bytes are copied by the
-    kernel and read only by the CRC check, on a helper thread, where there is one to check."""
+    kernel; on a helper thread, each chunk is checked against its CRC (decompressed where it is
+    compressed) and its messages against its message indexes (a raw chunk without a CRC: by its
+    records' headers alone)."""
     checks: deque[Future[None]] = deque()  # the checks run beside the copy (zstd, crc32: no GIL)
 
     def check(wait: int) -> None:
