@@ -1,8 +1,8 @@
 """The copy of an MCAP by its chunks: every input chunk and its message indexes written unchanged
 (copied in the kernel by byte range), each followed by a chunk of the annotations of the frames
 it holds, and every chunk checked on a helper thread (decompression and CRC where it has them,
-its messages against its message indexes always). :func:`~.annotated_copy.copy_annotated` chooses it where no message is to be dropped and
-the chunks are already compressed as asked.
+its messages against its message indexes always). :func:`~.annotated_copy.copy_annotated`
+chooses it where no message is to be dropped and the chunks are already compressed as asked.
 
 Reads records through :mod:`akfs_log.converters.mcap_records`; writes with
 :class:`~.mcap_copy.ChunkCopyWriter`.
