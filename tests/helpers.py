@@ -66,3 +66,29 @@ def default_signals() -> None:
 
     signal.signal(signal.SIGINT, signal.SIG_DFL)
     signal.signal(signal.SIGTERM, signal.SIG_DFL)
+
+
+def message_hashes(path) -> dict[str, list[tuple[int, str]]]:
+    """topic -> (log time, SHA-256) of every message of a log, read with the third-party reader
+    of its format: mcap for an ``.mcap`` file, rosbags for a ROS 1 bag or a rosbag2 folder."""
+    import hashlib
+    from collections import defaultdict
+    from pathlib import Path
+
+    from mcap.reader import make_reader
+    from rosbags.highlevel import AnyReader
+    from rosbags.typesys import Stores, get_typestore
+
+    path = Path(path)
+    out: dict[str, list[tuple[int, str]]] = defaultdict(list)
+    if path.is_file() and path.suffix == ".mcap":
+        with open(path, "rb") as f:
+            for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
+                out[channel.topic].append(
+                    (message.log_time, hashlib.sha256(message.data).hexdigest())
+                )
+        return out
+    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
+        for conn, log_time, raw in reader.messages():
+            out[conn.topic].append((log_time, hashlib.sha256(bytes(raw)).hexdigest()))
+    return out

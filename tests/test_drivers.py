@@ -5,15 +5,14 @@ exported depth checked against the renderer's colour-view truth beside the log."
 
 from __future__ import annotations
 
-import hashlib
 import json
-from collections import defaultdict
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import message_hashes
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
@@ -65,27 +64,13 @@ def processed(logs, tmp_path_factory):
     return out
 
 
-def input_messages(path: Path) -> dict[str, list[tuple[int, str]]]:
-    """topic -> (log time, sha256) of every message, read with rosbags or mcap."""
-    out = defaultdict(list)
-    if path.suffix == ".bag":
-        with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
-            for conn, log_time, raw in reader.messages():
-                out[conn.topic].append((log_time, hashlib.sha256(bytes(raw)).hexdigest()))
-        return out
-    with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
-            out[channel.topic].append((message.log_time, hashlib.sha256(message.data).hexdigest()))
-    return out
-
-
 def test_the_synth_layouts_and_the_writer_agree():
     assert set(DRIVER_LAYOUTS) == set(LAYOUTS)
 
 
 @pytest.mark.parametrize("name", list(CASES))
 def test_process_without_topic_flags_keeps_every_input_message(logs, processed, name):
-    before, after = input_messages(logs[name]), input_messages(processed[name])
+    before, after = message_hashes(logs[name]), message_hashes(processed[name])
     assert before and all(after[topic] == items for topic, items in before.items())
     assert any(t.startswith("/akfs/") for t in after)
     with open(processed[name], "rb") as f:
@@ -246,8 +231,8 @@ def test_every_command_reads_a_processed_ros1_bag(processed, tmp_path):
     result = run("process", out, again, "--quiet")
     assert result.exit_code == 0, result.output
     assert (
-        input_messages(again)["/camera/camera/color/image_raw/compressed"]
-        == (input_messages(out)["/camera/camera/color/image_raw/compressed"])
+        message_hashes(again)["/camera/camera/color/image_raw/compressed"]
+        == (message_hashes(out)["/camera/camera/color/image_raw/compressed"])
     )
     result = run("convert", out, tmp_path / "c.mcap", "--quiet")
     assert result.exit_code == 0, result.output

@@ -1,12 +1,11 @@
 """``--annotations-only`` (no copy) and ``--from/--to`` (a time range) on process, export, batch."""
 
-import hashlib
 import json
-from collections import defaultdict
 
 import pytest
 import roswriters as rw
 from click.testing import CliRunner
+from helpers import message_hashes
 from mcap.reader import make_reader
 
 from akfs_log.cli import main
@@ -39,22 +38,6 @@ def run(*args):
     return result
 
 
-def messages(path):
-    """topic -> (log time, sha256) of every message: rosbags reads a bag, mcap an MCAP."""
-    out = defaultdict(list)
-    if path.suffix == ".bag":
-        from rosbags.highlevel import AnyReader
-
-        with AnyReader([path]) as reader:
-            for conn, log_time, raw in reader.messages():
-                out[conn.topic].append((log_time, hashlib.sha256(bytes(raw)).digest()))
-        return out
-    with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
-            out[channel.topic].append((message.log_time, hashlib.sha256(message.data).digest()))
-    return out
-
-
 def header_and_metadata(path):
     with open(path, "rb") as f:
         reader = make_reader(f)
@@ -67,7 +50,7 @@ def test_annotations_only_holds_exactly_the_annotations_of_the_full_output(tmp_p
     full, only = tmp_path / "full.mcap", tmp_path / "only.mcap"
     run("process", inp, full, "--quiet", "--keyframes", "5")
     run("process", inp, only, "--quiet", "--keyframes", "5", "--annotations-only")
-    got, expected = messages(only), messages(full)
+    got, expected = message_hashes(only), message_hashes(full)
     assert set(got) == AKFS
     for topic in AKFS:  # same messages, same log times (the input's colour images'), same bytes
         assert got[topic] == expected[topic], topic
@@ -76,7 +59,7 @@ def test_annotations_only_holds_exactly_the_annotations_of_the_full_output(tmp_p
     assert meta["akfs"]["annotations_only"] == "true" and meta["akfs"]["keyframes"] == "5"
     assert only.stat().st_size < full.stat().st_size / 5
     rgb_times = (
-        [t for t, _ in messages(inp)[open_source(inp).rgb.topic]]
+        [t for t, _ in message_hashes(inp)[open_source(inp).rgb.topic]]
         if kind
         in (
             "ros2-mcap",
@@ -126,7 +109,7 @@ def test_a_range_annotates_only_its_frames_and_keeps_the_whole_log(tmp_path, log
     first = all_stamps.index(inside[0])  # indices are the whole log's, as in a run without it
     assert [f.frame_index for f in got] == list(range(first, first + len(inside)))
     assert got[0].is_keyframe  # the range's first frame starts the selection
-    before, after = messages(inp), messages(out)
+    before, after = message_hashes(inp), message_hashes(out)
     for topic, items in before.items():
         assert after[topic] == items  # without --keyframes-only nothing of the log is dropped
     # absolute stamps select the same frames
@@ -143,7 +126,7 @@ def test_keyframes_only_with_a_range_keeps_only_the_range_keyframes_images(tmp_p
     kept = [f.rgb_log_time for f in flags(out) if f.is_keyframe]
     assert len(kept) == 4
     source = open_source(inp)
-    after, before = messages(out), messages(inp)
+    after, before = message_hashes(out), message_hashes(inp)
     assert [t for t, _ in after[source.rgb.topic]] == kept
     assert after["/tf"] == before["/tf"]  # messages other than the images are all kept
 
@@ -166,7 +149,7 @@ def test_batch_takes_a_range_and_annotations_only(tmp_path, logs):
     line = json.loads((tmp_path / "b" / "manifest.jsonl").read_text().splitlines()[-1])
     assert line["status"] == "ok"
     out = tmp_path / "b" / "fox.mcap"
-    assert set(messages(out)) == AKFS
+    assert set(message_hashes(out)) == AKFS
     t0 = stamps(logs["foxglove"])[0]
     assert all(f.timestamp - t0 <= 0.5e9 for f in flags(out))
 

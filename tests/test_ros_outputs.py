@@ -1,15 +1,14 @@
 """Bag inputs are kept whole (every message's bytes), and a ROS 2 output is pure CDR that rosbags
 reads back from the schemas embedded in the file."""
 
-import hashlib
 from collections import Counter, defaultdict
 from pathlib import Path
 
 import pytest
 import roswriters as rw
 from click.testing import CliRunner
+from helpers import message_hashes
 from mcap.reader import make_reader
-from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
 from akfs_log.cli import main
@@ -35,23 +34,6 @@ def bags(tmp_path_factory, frames):
     }
 
 
-def bag_messages(path: Path) -> dict[str, list[tuple[int, str]]]:
-    """topic -> (log time, sha256) of every message, read with rosbags (the writer's library)."""
-    out = defaultdict(list)
-    with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
-        for conn, log_time, raw in reader.messages():
-            out[conn.topic].append((log_time, hashlib.sha256(bytes(raw)).hexdigest()))
-    return out
-
-
-def mcap_messages(path: Path) -> dict[str, list[tuple[int, str]]]:
-    out = defaultdict(list)
-    with open(path, "rb") as f:
-        for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
-            out[channel.topic].append((message.log_time, hashlib.sha256(message.data).hexdigest()))
-    return out
-
-
 def process(inp: Path, out: Path, *args: str) -> None:
     result = CliRunner().invoke(main, ["process", str(inp), str(out), "--quiet", *args])
     assert result.exit_code == 0, result.output
@@ -61,7 +43,7 @@ def process(inp: Path, out: Path, *args: str) -> None:
 def test_every_message_of_a_bag_input_is_kept_byte_for_byte(tmp_path, bags, kind):
     inp, out = bags[kind], tmp_path / "out.mcap"
     process(inp, out)
-    before, after = bag_messages(inp), mcap_messages(out)
+    before, after = message_hashes(inp), message_hashes(out)
     assert set(before) <= set(after)
     for topic, items in before.items():
         assert after[topic] == items, topic  # same count, log times and SHA-256, in order
@@ -87,7 +69,7 @@ def test_keyframes_only_on_a_bag_drops_exactly_the_non_keyframe_images(tmp_path,
     inp, out = bags[kind], tmp_path / "out.mcap"
     process(inp, out, "--keyframes-only", "--keyframes", "6")
     source = open_source(inp)
-    before, after = bag_messages(inp), mcap_messages(out)
+    before, after = message_hashes(inp), message_hashes(out)
     counts = Counter({t: len(v) for t, v in after.items()})
     for topic in (source.rgb.topic, source.depth.topic, source.calibration.topic):
         assert counts[topic] == 6, topic
@@ -132,7 +114,7 @@ def test_the_real_tf_example_bags_copy_whole(tmp_path, shared_data):
         out = tmp_path / f"{inp.name}.mcap"
         with open(out, "wb") as stream:
             count = write_bag_mcap(inp, stream, "zstd", 1 << 20)
-        before, after = bag_messages(inp), mcap_messages(out)
+        before, after = message_hashes(inp), message_hashes(out)
         assert after == before and count == 518
         with open(out, "rb") as f:
             summary = make_reader(f).get_summary()
