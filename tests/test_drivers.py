@@ -306,3 +306,21 @@ def test_export_reads_the_camera_process_used(tmp_path):
     assert result.exit_code == 0 and "note:" not in result.output, result.output
     chosen = run("export", out, tmp_path / "tum", "--quiet", "--camera", "/front/front")
     assert chosen.exit_code == 0 and "note:" not in chosen.output, chosen.output
+
+
+def test_the_truth_folder_never_lands_on_an_input(tmp_path):
+    """The truth folder beside OUT is an output too: refused on the trajectory it renders along,
+    --force or not (it was checked against no input)."""
+    import akfs_log.synthetic as synthetic
+
+    trajectory = tmp_path / "x.mcap.truth"
+    source = Path(synthetic.__file__).parent / "trajectories" / "freiburg1_xyz-groundtruth.txt"
+    trajectory.write_bytes(source.read_bytes())
+    args = ["synth", tmp_path / "x.mcap", "--scene", "trajectory", "--trajectory", trajectory,
+            "--frames", "3", "--size", "32x24", "--layout", "realsense", "--quiet",
+            "--force"]  # fmt: skip
+    result = run(*args)
+    assert result.exit_code == 2 and "the truth folder" in result.output, result.output
+    assert "is the input" in result.output
+    assert trajectory.read_bytes() == source.read_bytes()
+    assert not (tmp_path / "x.mcap").exists()

@@ -165,7 +165,8 @@ def synth(
     from ..synthetic import Renderer, build_scene, kinect_camera
     from ..synthetic.writer import write_tum_folder
 
-    check_paths({"OUT": Path(out)}, [spec.trajectory_dir, spec.trajectory, spec.stamps], force)
+    inputs = [spec.trajectory_dir, spec.trajectory, spec.stamps]
+    check_paths({"OUT": Path(out)}, inputs, force)
     options: dict[str, Path | None] = {}
     if spec.scene == "tum-fr1-xyz":
         options = {"trajectory_dir": spec.trajectory_dir}
@@ -193,7 +194,7 @@ def synth(
                 f"{spec.layout} layout"
             )
         truth = Path(out).with_name(Path(out).name + ".truth")
-        check_paths({"the truth folder": truth}, [], force)
+        check_paths({"OUT": Path(out), "the truth folder": truth}, inputs, force)
         layout = DriverLog(spec.layout, spec.depth_encoding, spec.jpeg_quality, suffix == ".bag")
         write_driver_log(renderer, out, layout, spec.seed, force=force, progress=progress)
     return Written(Path(out), len(scene.times), time.perf_counter() - start, {})
