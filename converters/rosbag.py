@@ -5,18 +5,23 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 
 from __future__ import annotations
 
+import struct
 from collections.abc import Iterator
 from pathlib import Path
+from typing import TypeVar
 
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.typesys import Stores, get_typestore
 
 from akfs_log.errors import InputError
 
-from .base import LogReader, TopicInfo
+from . import bag_records, mcap_records
+from .base import LogReader, TopicInfo, open_regular
 from .messages import normalize_schema
 from .options import SourceOptions
 from .roslike import RosLikeSource
+
+T = TypeVar("T")
 
 
 class RosbagLog(LogReader):
@@ -24,6 +29,7 @@ class RosbagLog(LogReader):
         self.path = Path(path)
         self.format_name = "rosbag1" if self.path.suffix == ".bag" else "rosbag2"
         self._typestore = get_typestore(Stores.ROS2_HUMBLE)
+        self._check_inflation()
         try:
             with self._open() as reader:
                 self._topics = []
@@ -41,8 +47,19 @@ class RosbagLog(LogReader):
                             reader.end_time,
                         )
                     )
-        except AnyReaderError as exc:
-            raise InputError(f"{self.path}: not a readable ROS bag ({exc})") from None
+        except _DAMAGE as exc:
+            raise InputError(f"{self.path}: not a readable ROS bag ({_said(exc)})") from None
+
+    def _check_inflation(self) -> None:
+        """Refuses a chunk that inflates beyond the limit before rosbags decompresses it whole:
+        a ROS 1 bag's chunks, or those of a rosbag2 folder's MCAP files."""
+        if self.path.is_dir():
+            for part in sorted(self.path.glob("*.mcap")):
+                with open_regular(part, self.path) as f:
+                    mcap_records.check_inflation(f, part)
+        else:
+            with open_regular(self.path) as f:
+                bag_records.check_inflation(f, self.path)
 
     def _open(self) -> AnyReader:
         return AnyReader([self.path], default_typestore=self._typestore)
@@ -57,7 +74,7 @@ class RosbagLog(LogReader):
             return
         with self._open() as reader:
             conns = [c for c in reader.connections if c.topic in set(topics)]
-            for conn, log_time, raw in reader.messages(connections=conns):
+            for conn, log_time, raw in _guarded(reader.messages(connections=conns), self.path):
                 try:
                     msg = reader.deserialize(raw, conn.msgtype)
                 except Exception as exc:  # rosbags raises several types for bad payloads
@@ -71,3 +88,22 @@ class RosbagLog(LogReader):
 class RosbagSource(RosLikeSource):
     def __init__(self, path: str | Path, options: SourceOptions | None = None) -> None:
         super().__init__(RosbagLog(Path(path)), options or SourceOptions())
+
+
+# What rosbags raises for a damaged bag: its own errors, and (for lengths that disagree with
+# what follows them) AssertionError, struct.error, KeyError or IndexError from its parsers.
+_DAMAGE = (AnyReaderError, AssertionError, struct.error, KeyError, IndexError, EOFError, ValueError)
+
+
+def _said(exc: BaseException) -> str:
+    if isinstance(exc, AnyReaderError | ValueError) and str(exc):
+        return str(exc)
+    return f"a record's lengths disagree with its contents: {type(exc).__name__}"
+
+
+def _guarded(items: Iterator[T], path: Path) -> Iterator[T]:
+    """``items``, with rosbags' errors for damage met while reading turned into InputError."""
+    try:
+        yield from items
+    except _DAMAGE as exc:
+        raise InputError(f"{path}: the bag is damaged ({_said(exc)})") from None

@@ -333,6 +333,45 @@ def test_a_zstd_chunk_bomb_is_refused_in_1_gib(tmp_path, declared):
     assert not (tmp_path / "o.mcap").exists()
 
 
+def test_a_bz2_chunk_bomb_in_a_ros1_bag_is_refused_in_1_gib(tmp_path):
+    """A real RGB-D bag of ~1 MB whose bz2 chunk inflates to 4.5 GiB (more bz2 streams after its
+    own: rosbags would inflate them all in one call), its header declaring the true size."""
+    import bombs
+
+    frames = [r.frame for r in render_frames("walking", frames=4, size=(32, 24), seed=1)]
+    path = bombs.bz2_chunk_bag(tmp_path / "bomb.bag", frames, int(4.5 * 2**30))
+    assert path.stat().st_size < 2_000_000
+    for command in (["inspect", str(path)], ["process", str(path), str(tmp_path / "o.mcap")]):
+        result = _limited([*command, *(["--quiet"] if command[0] == "process" else [])])
+        said = (result.stdout + result.stderr).splitlines()
+        out = "\n".join(ln for ln in said if not ln.startswith("note:")).strip()
+        assert result.returncode == 2, out
+        assert len(out.splitlines()) == 1, out
+        assert "inflates to more than 256 MiB (bz2" in out, out
+    assert not (tmp_path / "o.mcap").exists()
+
+
+@pytest.mark.parametrize("op", [0x05, 0x04])  # a chunk, an index data record
+@pytest.mark.parametrize("delta", [12, -12])
+def test_bag_data_lengths_that_lie_are_one_line_and_exit_2(tmp_path, op, delta):
+    """rosbags asserts on them: "unexpected AssertionError (a bug)", exit 1, it was."""
+    import struct
+
+    import bombs
+
+    frames = [r.frame for r in render_frames("walking", frames=4, size=(32, 24), seed=1)]
+    data = bytearray(rw.write_rosbag1(tmp_path / "in.bag", frames).read_bytes())
+    _, _, at, length = next(
+        r for r in bombs._bag_records(bytes(data)) if r[1][b"op"] == bytes([op])
+    )
+    struct.pack_into("<I", data, at - 4, length + delta)
+    bag = tmp_path / "lying.bag"
+    bag.write_bytes(bytes(data))
+    text = fails("process", str(bag), str(tmp_path / "o.mcap"), "--quiet", expect=[str(bag)])
+    assert "lengths disagree" in text or "damaged" in text or "not a readable ROS bag" in text
+    assert not (tmp_path / "o.mcap").exists()
+
+
 def test_the_chunk_limit_is_overridable(tmp_path, monkeypatch):
     import bombs
 
