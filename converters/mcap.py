@@ -5,6 +5,7 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 
 from __future__ import annotations
 
+import contextlib
 import io
 import itertools
 from collections.abc import Callable, Iterator
@@ -36,6 +37,25 @@ def damage(exc: BaseException) -> str:
     return str(exc) or type(exc).__name__
 
 
+class _Ros2Decoders(Ros2DecoderFactory):
+    """mcap-ros2-support's decoders, with a ``ros2msg`` schema its parser cannot read refused as
+    bad input in one line (the parser prints a line of its own on stderr first: kept off it)."""
+
+    def __init__(self, where: object) -> None:
+        super().__init__()
+        self.where = where
+
+    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Any:
+        try:
+            with contextlib.redirect_stderr(io.StringIO()):
+                return super().decoder_for(message_encoding, schema)
+        except Exception as exc:  # the vendored rosidl parser raises many kinds
+            name = schema.name if schema is not None else "?"
+            raise InputError(
+                f"{self.where}: ros2msg schema {name!r} cannot be parsed ({exc})"
+            ) from None
+
+
 class McapLog(LogReader):
     format_name = "mcap"
 
@@ -43,7 +63,11 @@ class McapLog(LogReader):
         self.path = Path(path)
         self.allow_truncated = allow_truncated
         self.truncated: str | None = None
-        self._decoders = [Ros2DecoderFactory(), ProtobufDecoderFactory(), Ros1DecoderFactory()]
+        self._decoders = [
+            _Ros2Decoders(self.path),
+            ProtobufDecoderFactory(),
+            Ros1DecoderFactory(self.path),
+        ]
         with open(self.path, "rb") as f:
             if f.read(8) != b"\x89MCAP0\r\n":
                 raise InputError(f"{self.path}: not an MCAP file (bad magic)")

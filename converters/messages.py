@@ -9,14 +9,19 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 
 from __future__ import annotations
 
+import functools
+from collections.abc import Callable
 from dataclasses import dataclass
+from typing import TypeVar
 
 import numpy as np
 
 from akfs_log.errors import InputError
+from akfs_log.frames import EncodedImage
 
 from .encodings import COLOR_LAYOUTS, DEPTH_LAYOUTS, raw_color, raw_depth
-from .transports import compressed_color, compressed_depth
+from .images import standard_codec
+from .transports import compressed_color, compressed_depth, parse_format
 
 IMAGE_SCHEMAS = {"sensor_msgs/msg/Image", "foxglove.RawImage"}
 COMPRESSED_SCHEMAS = {"sensor_msgs/msg/CompressedImage", "foxglove.CompressedImage"}
@@ -98,6 +103,27 @@ class PoseMsg:
     rotation: tuple[float, float, float, float]
 
 
+R = TypeVar("R")
+
+
+def _fields_required(convert: Callable[[str, object], R]) -> Callable[[str, object], R]:
+    """``convert`` with a message that lacks a field its schema's name promises (a schema whose
+    definition is empty or another type's) refused as bad input, naming the field."""
+
+    @functools.wraps(convert)
+    def checked(schema: str, msg) -> R:
+        try:
+            return convert(schema, msg)
+        except (AttributeError, TypeError) as exc:
+            name = getattr(exc, "name", None)
+            what = f"no field {name!r}" if name else f"a field of the wrong type ({exc})"
+            raise InputError(
+                f"a {schema} message has {what}: its schema does not define a {schema}"
+            ) from None
+
+    return checked
+
+
 def _header(msg) -> tuple[int, str]:
     return stamp_ns(msg.header.stamp), msg.header.frame_id
 
@@ -110,6 +136,7 @@ def _xyzw(q) -> tuple[float, float, float, float]:
     return float(q.x), float(q.y), float(q.z), float(q.w)
 
 
+@_fields_required
 def as_image(schema: str, msg) -> ImageMsg:
     if schema == "sensor_msgs/msg/Image":
         stamp, frame = _header(msg)
@@ -154,6 +181,7 @@ def as_image(schema: str, msg) -> ImageMsg:
     raise InputError(f"not an image schema: {schema}")
 
 
+@_fields_required
 def as_calibration(schema: str, msg) -> CalibrationMsg:
     if schema == "sensor_msgs/msg/CameraInfo":
         stamp, frame = _header(msg)
@@ -181,6 +209,7 @@ def as_calibration(schema: str, msg) -> CalibrationMsg:
     )
 
 
+@_fields_required
 def as_transforms(schema: str, msg) -> list[TransformMsg]:
     if schema == "tf2_msgs/msg/TFMessage":
         return [
@@ -206,6 +235,7 @@ def as_transforms(schema: str, msg) -> list[TransformMsg]:
     ]
 
 
+@_fields_required
 def as_pose(schema: str, msg) -> PoseMsg:
     if schema == "geometry_msgs/msg/PoseStamped":
         stamp, frame = _header(msg)
@@ -260,3 +290,19 @@ def decode_depth_units(
     return raw_depth(
         img.data, img.encoding, img.width, img.height, img.step, img.big_endian, where, depth_scale
     )
+
+
+def standard_image(rgb: ImageMsg) -> EncodedImage | None:
+    """A compressed colour image's bytes as a viewer would show them (an 8-bit PNG or a JPEG
+    holding BGR, i.e. a standard image), labelled by its bytes; None where they are not (an
+    RGB-ordered array, 16 bits): writers re-encode the decoded image then."""
+    if not rgb.compressed:
+        return None
+    try:
+        fmt = parse_format(rgb.encoding)
+    except InputError:
+        return None
+    codec = standard_codec(rgb.data)
+    if codec is None or fmt.target.startswith("rgb") or fmt.target.endswith("16"):
+        return None
+    return EncodedImage(rgb.data, codec)

@@ -18,8 +18,9 @@ from akfs_log.errors import InputError
 class Ros1DecoderFactory(DecoderFactory):
     """An mcap decoder factory for ``ros1`` channels: one rosbags typestore per schema."""
 
-    def __init__(self) -> None:
+    def __init__(self, where: object = "") -> None:
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
+        self.where = where
 
     def decoder_for(
         self, message_encoding: str, schema: Schema | None
@@ -28,11 +29,11 @@ class Ros1DecoderFactory(DecoderFactory):
             return None
         decoder = self._decoders.get(schema.id)
         if decoder is None:
-            decoder = self._decoders[schema.id] = _decoder(schema)
+            decoder = self._decoders[schema.id] = _decoder(schema, self.where)
         return decoder
 
 
-def _decoder(schema: Schema) -> Callable[[bytes], Any]:
+def _decoder(schema: Schema, where: object) -> Callable[[bytes], Any]:
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     try:
@@ -40,7 +41,8 @@ def _decoder(schema: Schema) -> Callable[[bytes], Any]:
         store = get_typestore(Stores.EMPTY)
         store.register(types)
     except Exception as exc:  # rosbags' parser raises its own errors for a bad definition
-        raise InputError(f"ros1msg schema {schema.name!r} cannot be parsed ({exc})") from None
+        head = f"{where}: " if where else ""
+        raise InputError(f"{head}ros1msg schema {schema.name!r} cannot be parsed ({exc})") from None
     name = next(iter(types))  # the schema's own type comes first
 
     def decode(data: bytes) -> Any:

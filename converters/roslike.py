@@ -16,7 +16,7 @@ from collections.abc import Callable, Iterator
 import numpy as np
 
 from akfs_log.errors import InputError, RoleError
-from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef
+from akfs_log.frames import CameraModel, Frame, SourceRef
 
 from . import messages as m
 from .base import (
@@ -28,11 +28,9 @@ from .base import (
     whole_size,
 )
 from .cameras import choose_roles
-from .images import standard_codec
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .registration import Registration, registration_for
 from .tf import TfBuffer
-from .transports import parse_format
 
 log = logging.getLogger(__name__)
 Pair = tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]  # (log time, image): colour, depth
@@ -89,13 +87,13 @@ class RosLikeSource(FrameSource):
                 and self.calibration
                 and topic == self.calibration.topic
             ):
-                self._calibration_msg = m.as_calibration(schema, msg)
+                self._calibration_msg = _calibration(schema, msg, where)
             elif (
                 depth_calibration is None
                 and self.depth_calibration
                 and topic == self.depth_calibration.topic
             ):
-                depth_calibration = m.as_calibration(schema, msg)
+                depth_calibration = _calibration(schema, msg, where)
         in_tf = bool(self.camera_frame) and self.camera_frame in self.tf.frames
         moving_tf = in_tf and not self.tf.is_static_chain(
             self.tf.root_of(self.camera_frame), self.camera_frame
@@ -232,7 +230,12 @@ class RosLikeSource(FrameSource):
         last_rgb: int | None = None
         topics = [self.rgb.topic, self.depth.topic]
         for topic, schema, log_time, msg in self.reader.messages(topics):
-            img = m.as_image(schema, msg)
+            try:
+                img = m.as_image(schema, msg)
+            except InputError as exc:
+                raise InputError(
+                    f"{self.reader.path} {topic} at log time {log_time}: {exc}"
+                ) from None
             previous = last_rgb if topic == self.rgb.topic else last_depth
             if previous is not None and img.stamp_ns <= previous:
                 kind = "duplicate" if img.stamp_ns == previous else "earlier"
@@ -358,7 +361,7 @@ class RosLikeSource(FrameSource):
             self.rgb.topic,
             self.depth.topic,
             depth_stamp_ns=depth.stamp_ns,
-            rgb_encoded=_standard(rgb),
+            rgb_encoded=m.standard_image(rgb),
             depth_units=units,
             depth_scale=scale or (1000.0 if depth.encoding != "32fc1" else None),
         )
@@ -423,20 +426,11 @@ class RosLikeSource(FrameSource):
         }
 
 
-def _standard(rgb: m.ImageMsg) -> EncodedImage | None:
-    """A compressed colour image's bytes as a viewer would show them (an 8-bit PNG or a JPEG
-    holding BGR, i.e. a standard image), labelled by its bytes; None where they are not (an
-    RGB-ordered array, 16 bits): writers re-encode the decoded image then."""
-    if not rgb.compressed:
-        return None
+def _calibration(schema: str, msg, where: str) -> m.CalibrationMsg:
     try:
-        fmt = parse_format(rgb.encoding)
-    except InputError:
-        return None
-    codec = standard_codec(rgb.data)
-    if codec is None or fmt.target.startswith("rgb") or fmt.target.endswith("16"):
-        return None
-    return EncodedImage(rgb.data, codec)
+        return m.as_calibration(schema, msg)
+    except InputError as exc:
+        raise InputError(f"{where}: {exc}") from None
 
 
 def add_transforms(
