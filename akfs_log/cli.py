@@ -27,7 +27,7 @@ from rich.console import Console
 from rich.table import Table
 from rich.text import Text
 
-from . import __version__
+from . import __version__, errors
 from .app import specs as sp
 from .app.stderr import without_native_noise
 from .errors import AkfsError, Terminated, check_signals, interrupt_handler
@@ -148,11 +148,20 @@ class Bar(rp.Progress, Progress):
 
 
 class _WarningLine(logging.Handler):
-    """Library warnings as one yellow ``warning:`` line on stderr, notes (INFO) as ``note:``."""
+    """Library warnings as one yellow ``warning:`` line on stderr, notes (INFO) as ``note:``;
+    each once per command (a source opened for each pass says the same again)."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.said: set[tuple[int, str]] = set()
 
     def emit(self, record: logging.LogRecord) -> None:
+        text = user_text(record.getMessage())
+        if (record.levelno, text) in self.said:
+            return
+        self.said.add((record.levelno, text))
         head = ("warning: ", "yellow") if record.levelno >= logging.WARNING else ("note: ", "cyan")
-        line(*head, user_text(record.getMessage()))
+        line(*head, text)
 
 
 def say(text: str) -> None:
@@ -210,13 +219,14 @@ main.command_class = Command  # every command: typed errors as one line and an e
 
 
 def entry() -> None:
-    """The console script: ``main``; after a signal, exit at once (before native threads end)."""
+    """The console script: ``main``; after a signal, or where a native library would wait
+    forever at exit (:data:`.errors.STUCK`), exit at once (before native threads end)."""
     try:
         main()
     except SystemExit as exc:
-        if exc.code in (130, 143):
+        if exc.code in (130, 143) or errors.STUCK:
             sys.stdout.flush(), sys.stderr.flush()
-            os._exit(exc.code)
+            os._exit(exc.code if isinstance(exc.code, int) else 1)
         raise
 
 
@@ -380,6 +390,8 @@ def batch(inputs: tuple[str, ...], quiet: bool, **kwargs: Any) -> None:
             bar.step()
             style = {"ok": "green", "skipped": "cyan", "failed": "red"}[r["status"]]
             line(f"{r['status']:>7} ", style, tally.add(r))
+            for said in r.get("warnings") or []:
+                line("warning: ", "yellow", user_text(f"{r['input']}: {said}"))
     say(tally.summary())
     for r in tally.failed:
         line("failed: ", "bold red", f"{r['input']}: {r['error']}")

@@ -17,7 +17,15 @@ def _early(signum: int, frame: object) -> None:
     os._exit(130 if interrupted else 143)
 
 
+# OpenCV's own logger prints "[ WARN ]" lines beside akfs-log's one line: off, unless the user
+# asks for them. (Rerun's Rust log is filtered by the CLI's stderr filter instead: with RUST_LOG
+# off, Rerun 0.41's flush waits forever once its file writer has died of a full disk.)
+QUIET_NATIVE_LOGS = {"OPENCV_LOG_LEVEL": "OFF"}
+
+
 def entry() -> None:
+    for name, value in QUIET_NATIVE_LOGS.items():
+        os.environ.setdefault(name, value)
     if threading.current_thread() is threading.main_thread():
         for sig in (signal.SIGINT, signal.SIGTERM):
             if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup, a background job: ignored

@@ -40,6 +40,11 @@ class ProcessingError(AkfsError, RuntimeError):
     exit_code = 1
 
 
+# Native objects whose finalizers would wait forever (a Rerun recording whose file writer died):
+# kept alive here, and the console script ends with os._exit once the command has said why.
+STUCK: list[object] = []
+
+
 class Terminated(BaseException):
     """SIGTERM (a timeout, a service stop, a preemption): unwinds like Ctrl-C, so every
     temporary file is removed on the way; the CLI exits 143."""

@@ -405,6 +405,49 @@ def test_a_full_disk_or_a_read_only_folder_is_one_line_and_exit_1(
     assert sorted(p.name for p in small_disk.iterdir()) == filler
 
 
+@pytest.mark.parametrize("room", ["none", "some"])
+def test_a_full_disk_under_the_recording_is_one_line_exit_1_and_no_output(
+    tmp_path, work, small_disk, room
+):
+    """--rrd on a full disk: Rerun printed five lines of its own, then "unexpected RuntimeError:
+    File-writer thread shut down prematurely"; OUT stayed, and in some runs Rerun's flush (then
+    its shutdown at exit) waited forever for its dead writer."""
+    import subprocess
+    import sys
+
+    from helpers import default_signals
+
+    if room == "none":
+        (small_disk / "filler").write_bytes(bytes(250 << 10))
+    out = tmp_path / "o.mcap"
+    for _ in range(3):  # the writer's end is racy: its flush ended, timed out or never ended
+        result = subprocess.run(
+            [
+                sys.executable,
+                "-m",
+                "akfs_log",
+                "process",
+                str(work),
+                str(out),
+                "--rrd",
+                str(small_disk / "o.rrd"),
+                "--quiet",
+            ],
+            capture_output=True,
+            text=True,
+            timeout=60,
+            preexec_fn=default_signals,
+        )
+        said = [ln for ln in result.stderr.splitlines() if not ln.startswith("note:")]
+        assert result.returncode == 1, result.stderr
+        assert said == [f"error: cannot write the recording {small_disk / 'o.rrd'}: No space "
+                        "left on device"], result.stderr  # fmt: skip
+        assert not out.exists()
+        assert sorted(p.name for p in small_disk.iterdir()) == (
+            ["filler"] if room == "none" else []
+        )
+
+
 def test_native_library_noise_does_not_reach_the_user(tmp_path):
     """libpng used to print its own 'libpng error:' line before ours."""
     import subprocess
@@ -438,17 +481,26 @@ def test_native_library_noise_does_not_reach_the_user(tmp_path):
 
 
 def test_the_noise_filter_passes_everything_else_through_as_it_comes():
-    from akfs_log.app.stderr import _keep
+    from akfs_log.app.stderr import _Filter
 
     r, w = os.pipe()
-    pending = _keep(b"frame 3/10\r", w, b"")  # a progress bar's partial line goes at once
-    pending = _keep(b"libpng warning: iCCP: known incorrect sRGB profile\nlib", w, pending)
-    assert pending == b"lib"  # may still be libpng: held
-    pending = _keep(b"rary ok\nlibpng error: IDAT: CRC error\nend", w, pending)
-    assert pending == b""
+    lines = _Filter(w)
+    lines.feed(b"frame 3/10\r")  # a progress bar's partial line goes at once
+    lines.feed(b"libpng warning: iCCP: known incorrect sRGB profile\nlib")
+    assert lines.pending == b"lib"  # may still be libpng: held
+    lines.feed(b"rary ok\nlibpng error: IDAT: CRC error\nCorrupt JPEG data: 2 extraneous ")
+    lines.feed(b"bytes before marker 0xd9\nPremature end of JPEG file\nend")
+    assert lines.pending == b""
+    lines.close()
     os.close(w)
     with os.fdopen(r, "rb") as f:
-        assert f.read() == b"frame 3/10\rlibrary ok\nend"
+        assert f.read().decode().split("\n") == [
+            "frame 3/10\rlibrary ok",
+            "warning: a JPEG image is damaged (libjpeg: Corrupt JPEG data: 2 extraneous bytes "
+            "before marker 0xd9); it was decoded as far as it goes, and later damaged JPEG "
+            "images are not reported",
+            "end",
+        ]
 
 
 @pytest.mark.parametrize("how", [["--compression", "lz4"], ["--keyframes-only"], ["again"]])

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import glob
 import json
+import logging
 import os
 import time
 from collections.abc import Iterable, Iterator
@@ -21,7 +22,7 @@ from pathlib import Path
 from typing import Any
 
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
-from ..errors import ConfigError, InputError
+from ..errors import AkfsError, ConfigError, InputError
 from ..selection.registry import StrategySpec
 from ..sinks.atomic import check_paths, pid_alive, remove_stale
 from .specs import BatchOptions, OutputOptions
@@ -115,6 +116,8 @@ def process_one(job: Job) -> dict:
     size, mtime = input_signature(Path(job.input))
     out = Path(job.output.path)
     line = {"input": job.input, "output": str(out), "input_bytes": size, "input_mtime": mtime}
+    warned = _Warnings()
+    logging.getLogger("akfs_log").addHandler(warned)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
         summary = process(Path(job.input), job.output, job.source, job.strategy)
@@ -133,10 +136,35 @@ def process_one(job: Job) -> dict:
             keyframes=0,
             kfcr=None,
             output_bytes=0,
-            error=f"{type(exc).__name__}: {exc}",
+            error=_said(exc, job.input),
         )
+    finally:
+        logging.getLogger("akfs_log").removeHandler(warned)
+    line["warnings"] = warned.lines
     line["seconds"] = round(time.perf_counter() - start, 3)
     return line
+
+
+class _Warnings(logging.Handler):
+    """The warnings of one log, each once, for its manifest line (a worker prints nothing)."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.WARNING)
+        self.lines: list[str] = []
+
+    def emit(self, record: logging.LogRecord) -> None:
+        text = record.getMessage()
+        if text not in self.lines:
+            self.lines.append(text)
+
+
+def _said(exc: Exception, log: str) -> str:
+    """What failed, as ``process`` would say it (without the log's path in front: the manifest
+    line names it); an exception nobody mapped is called what it is."""
+    if not isinstance(exc, AkfsError):
+        return f"unexpected {type(exc).__name__}: {exc} (a bug)"
+    text = str(exc)
+    return text[len(log) + 2 :] if text.startswith(f"{log}: ") else text
 
 
 def read_manifest(path: Path) -> dict[str, dict]:

@@ -28,6 +28,7 @@ import time
 from collections.abc import Callable, Iterable, Mapping
 from contextlib import nullcontext
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from ..converters import FrameSource, SourceOptions, open_source
 from ..frames import Frame
@@ -49,6 +50,9 @@ from .select import build_selector, recorder_for
 from .selection_pass import Observer, select_frames
 from .specs import KEEP, OutputOptions, RecordingOptions
 from .summary import ProcessSummary, read_topics, run_metadata, run_summary
+
+if TYPE_CHECKING:
+    from ..sinks.rerun import Recorder  # imports rerun: only with a recording
 
 
 def annotate(
@@ -197,7 +201,7 @@ def process(
                 params,
                 progress,
                 recorder.log if recorder is not None else None,
-                lambda _, s: _write_summary(tmp_summary, s),
+                lambda _, s: _finish(recorder, tmp_summary, s),
                 started,
                 spool.replay() if spool is not None and captured else None,
             )
@@ -218,9 +222,13 @@ def _analysis_spool(spec: StrategySpec, source: FrameSource, recording: bool):
     return AnalysisSpool(int(params["width"]), full=float(params.get("blur", 0)) > 0)
 
 
-def _write_summary(path: Path | None, summary: ProcessSummary) -> None:
-    if path is not None:
-        path.write_text(json.dumps(summary.as_dict(), indent=2) + "\n")
+def _finish(recorder: Recorder | None, summary_path: Path | None, summary: ProcessSummary) -> None:
+    """What must succeed before OUT is renamed into place: the recording's last bytes (a full
+    disk may show only then) and the summary."""
+    if recorder is not None:
+        recorder.close()
+    if summary_path is not None:
+        summary_path.write_text(json.dumps(summary.as_dict(), indent=2) + "\n")
 
 
 def demo(

@@ -180,13 +180,17 @@ def recorder_for(
             serve_web=r.serve_web,
         )
         try:
-            yield recorder
+            try:
+                yield recorder
+            finally:
+                recorder.close()  # the file's last bytes: a full disk may show only here
+        except ProcessingError as exc:  # the recorder's: "cannot write the recording: ..."
+            said = str(exc).replace("the recording", f"the recording {r.rrd}", 1)
+            raise ProcessingError(said) from None
         except RuntimeError as exc:  # Rerun's file writer, on a full disk or a lost folder
-            if "writer" not in str(exc).lower():
+            if "writ" not in str(exc).lower():  # "File-writer ...", "Failed to write: ..."
                 raise
             raise ProcessingError(f"cannot write the recording {r.rrd}: {exc}") from None
-        finally:
-            recorder.close()
 
 
 @dataclass(frozen=True)

@@ -1,8 +1,14 @@
-"""Native libraries (libpng inside OpenCV) print their own lines on file descriptor 2, beside
-akfs-log's one-line error: route fd 2 through a pipe and drop those lines.
+"""Native libraries (libpng and libjpeg inside OpenCV, Rerun's Rust log) print their own lines
+on file descriptor 2, beside akfs-log's one-line error: route fd 2 through a pipe and filter
+those lines.
 
-Everything else passes through as it arrives (a progress bar's partial lines included); only a
-pending line that may still turn into ``libpng ...`` is held until its newline.
+libpng's lines go: akfs-log reports an image it cannot decode itself, with the file or topic and
+log time. So do the Rerun SDK's log lines (``<time>Z ERROR re_...: ...``: its file writer on a
+full disk, whose failure akfs-log reports in its own words), unless ``RUST_LOG`` asks for them.
+libjpeg's warnings (an image that decodes, but is damaged) become one ``warning:`` line for the
+whole run, whatever the count. Everything else passes through as it arrives (a progress bar's
+partial lines included); only a pending line that may still turn into one of those is held
+until its newline.
 
 May import evaluation, synthetic, sinks, selection, converters and the frame model; never click or
 rich (docs/ARCHITECTURE.md).
@@ -11,29 +17,72 @@ rich (docs/ARCHITECTURE.md).
 from __future__ import annotations
 
 import os
+import re
 import sys
 import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-NOISE = (b"libpng warning: ", b"libpng error: ")
+DROPPED = (b"libpng warning: ", b"libpng error: ")
+# libjpeg(-turbo)'s warnings (jerror.h, JWRN_*): the image was decoded, with damage
+JPEG_WARNINGS = (
+    b"Corrupt JPEG data",
+    b"Premature end of JPEG file",
+    b"Invalid SOS parameters for sequential JPEG",
+    b"Inconsistent progression sequence",
+    b"Unknown Adobe color transform code",
+    b"Warning: unknown JFIF revision number",
+    b"Application transferred too many scanlines",
+)
+_HELD = DROPPED + JPEG_WARNINGS
+# a line of Rerun's Rust log, once its colours are taken out: time stamp, level, a re_ module
+_RERUN_LOG = re.compile(rb"\d{4}-\d\d-\d\dT[0-9:.]+Z\s+(ERROR|WARN|INFO|DEBUG|TRACE)\s+re_")
+_COLOURS = re.compile(rb"\x1b\[[0-9;]*m")
 
 
-def _keep(data: bytes, out: int, pending: bytes) -> bytes:
-    """Writes the lines of ``pending + data`` that are not noise to ``out``; returns what must
-    wait for more."""
-    pending += data
-    kept = []
-    while (nl := pending.find(b"\n")) >= 0:
-        line, pending = pending[: nl + 1], pending[nl + 1 :]
-        if not line.startswith(NOISE):
-            kept.append(line)
-    if pending and not any(p.startswith(pending[: len(p)]) for p in NOISE):
-        kept.append(pending)
-        pending = b""
-    if kept:
-        os.write(out, b"".join(kept))
-    return pending
+class _Filter:
+    """The lines written to fd 2, filtered (see the module's docstring)."""
+
+    def __init__(self, out: int, rerun_log: bool = False) -> None:
+        self.out = out
+        self.pending = b""
+        self.jpeg_warned = False
+        self.rerun_log = rerun_log  # Rerun's log lines pass (the user set RUST_LOG)
+
+    def feed(self, data: bytes) -> None:
+        """Writes the lines of what is pending and ``data`` that pass; keeps what must wait."""
+        pending = self.pending + data
+        kept = []
+        while (nl := pending.find(b"\n")) >= 0:
+            line, pending = pending[: nl + 1], pending[nl + 1 :]
+            kept.extend(self._passed(line))
+        if pending and not any(p.startswith(pending[: len(p)]) for p in _HELD):
+            kept.append(pending)
+            pending = b""
+        self.pending = pending
+        if kept:
+            os.write(self.out, b"".join(kept))
+
+    def close(self) -> None:
+        if self.pending:
+            os.write(self.out, self.pending)
+            self.pending = b""
+
+    def _passed(self, line: bytes) -> list[bytes]:
+        if line.startswith(DROPPED) or (
+            not self.rerun_log and _RERUN_LOG.match(_COLOURS.sub(b"", line))
+        ):
+            return []
+        if line.startswith(JPEG_WARNINGS):
+            if self.jpeg_warned:
+                return []
+            self.jpeg_warned = True
+            said = line.strip().decode("ascii", "replace")
+            return [
+                f"warning: a JPEG image is damaged (libjpeg: {said}); it was decoded as far as "
+                "it goes, and later damaged JPEG images are not reported\n".encode()
+            ]
+        return [line]
 
 
 @contextmanager
@@ -52,11 +101,10 @@ def without_native_noise() -> Iterator[None]:
     os.close(write)
 
     def pump() -> None:
-        pending = b""
+        lines = _Filter(saved, rerun_log="RUST_LOG" in os.environ)
         while data := os.read(read, 65536):
-            pending = _keep(data, saved, pending)
-        if pending:
-            os.write(saved, pending)
+            lines.feed(data)
+        lines.close()
         os.close(read)
 
     thread = threading.Thread(target=pump, name="akfs-stderr", daemon=True)

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import signal
 import subprocess
 import sys
@@ -33,7 +34,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from ..errors import ConfigError, ProcessingError
+from ..errors import STUCK, ConfigError, ProcessingError, check_signals
 from ..frames import Frame
 from ..selection.base import Decision, dissimilarity, residual_map
 
@@ -118,6 +119,34 @@ def blueprint() -> rrb.Blueprint:
     )
 
 
+FLUSH_WAIT_S = 1.0  # how long one wait for Rerun's flush lasts (see Recorder._flush)
+
+
+def unwritable(path: Path) -> str | None:
+    """Why ``path``'s folder takes no more bytes (Rerun's file writer says only that it stopped;
+    its own log line, with the reason, is kept off the terminal): the error of writing 1 MiB
+    beside it, or None where that works."""
+    probe = path.with_name(path.name + ".probe")
+    try:
+        with open(probe, "wb") as f:
+            f.write(bytes(1 << 20))
+            f.flush()
+            os.fsync(f.fileno())
+    except OSError as exc:
+        return exc.strerror or str(exc)
+    finally:
+        with contextlib.suppress(OSError):
+            probe.unlink()
+    return None
+
+
+def application_id(name: str) -> str:
+    """``name`` as a Rerun application ID: Rerun takes ASCII letters, digits, space, ``_``, ``-``
+    and ``:`` (an input named ``run.1`` would otherwise be renamed, with a warning on stderr,
+    to an ID with a hash appended)."""
+    return re.sub(r"[^A-Za-z0-9 _:-]", "-", name)
+
+
 class Recorder:
     """Logs frames and decisions to a Rerun recording stream."""
 
@@ -141,7 +170,9 @@ class Recorder:
             )
         if not 0 < scale <= 1:
             raise ConfigError(f"`rrd_scale` must be in (0, 1], got {scale}")
-        self.rec = rr.RecordingStream(name)
+        self._closed = False
+        self._files = [Path(rrd)] if rrd else []  # what a full disk can stop (the serve file too)
+        self.rec = rr.RecordingStream(application_id(name))
         sinks: list[rr.FileSink | rr.GrpcSink] = []
         if rrd:
             sinks.append(rr.FileSink(str(rrd)))
@@ -155,6 +186,7 @@ class Recorder:
         self.serve_rrd = Path(self._serve_dir.name) / "view.rrd" if self._serve_dir else None
         if self.serve_rrd is not None:
             sinks.append(rr.FileSink(str(self.serve_rrd)))
+            self._files.append(self.serve_rrd)
         if sinks:
             self.rec.set_sinks(*sinks)
         self.rec.send_blueprint(blueprint())
@@ -296,10 +328,38 @@ class Recorder:
                 static=True,
             )
             self._trajectory = []
-        self.rec.flush()
+        self._flush()
+
+    def _flush(self) -> None:
+        """Waits until every message logged has reached the sinks, a second at a time: Rerun's
+        flush holds the main thread (no signal handler runs meanwhile), and once its file
+        writer has died of a full disk, Rerun 0.41 never ends a flush, a disconnect or its
+        shutdown at exit. Between waits a signal ends the run, and a file that takes no more
+        bytes ends it with the reason (ProcessingError)."""
+        while True:
+            try:
+                self.rec.flush(timeout_sec=FLUSH_WAIT_S)
+                return
+            except RuntimeError as exc:
+                stopped = "timed out" not in str(exc).lower()  # else: still writing, or stuck
+                said = str(exc)
+            check_signals()
+            why = next(filter(None, map(unwritable, self._files)), None)
+            if why or stopped:
+                raise ProcessingError(f"cannot write the recording: {why or said}")
 
     def close(self) -> None:
-        self.finish()
+        """Finishes the recording and flushes its sinks (once; later calls do nothing). Where
+        that fails, Rerun is not asked to disconnect or shut down (it would wait forever)."""
+        if self._closed:
+            return
+        self._closed = True
+        try:
+            self.finish()
+        except BaseException:
+            rr.unregister_shutdown()
+            STUCK.append(self.rec)  # its finalizer would wait for the dead writer forever
+            raise
         self.rec.disconnect()
         if self._serve_dir is not None:
             self._serve_dir.cleanup()

@@ -1,0 +1,136 @@
+"""What reaches a user's terminal: one line per error and each warning once, with nothing that
+native libraries (libjpeg, libpng, Rerun's Rust log) or vendored parsers print on their own.
+
+These run ``akfs-log`` as a child, so that lines written to file descriptor 2 by C and Rust code
+are seen as a user sees them (an in-process runner sees only Python's)."""
+
+import json
+import shutil
+import subprocess
+import sys
+
+import cv2
+import pytest
+from helpers import default_signals
+from mcap.writer import Writer
+
+from akfs_log.samples import sample_path
+
+
+def akfs(*args, timeout=120):
+    return subprocess.run(
+        [sys.executable, "-m", "akfs_log", *map(str, args)],
+        capture_output=True,
+        text=True,
+        timeout=timeout,
+        preexec_fn=default_signals,
+    )
+
+
+def lines(text: str) -> list[str]:
+    """stderr's lines, without numba's one-time cache note (a first run on a fresh machine)."""
+    return [ln for ln in text.splitlines() if ln.strip() and not ln.startswith("note:")]
+
+
+@pytest.fixture
+def seq(tmp_path):
+    root = tmp_path / "seq"
+    shutil.copytree(sample_path(), root)
+    return root
+
+
+def test_damaged_jpegs_give_one_warning_for_the_whole_run(seq, tmp_path):
+    """libjpeg printed "Corrupt JPEG data: ..." for each damaged image, on each pass."""
+    for png in sorted((seq / "rgb").iterdir())[5:9]:
+        ok, jpeg = cv2.imencode(".jpg", cv2.imread(str(png)))
+        assert ok
+        data = jpeg.tobytes()
+        png.write_bytes(data[:-2] + b"\0\0\0" + data[-2:])  # extraneous bytes before EOI
+    result = akfs("process", seq, tmp_path / "o.mcap", "--quiet")
+    assert result.returncode == 0, result.stderr
+    assert lines(result.stderr) == [
+        "warning: a JPEG image is damaged (libjpeg: Corrupt JPEG data: 2 extraneous bytes before "
+        "marker 0xd9); it was decoded as far as it goes, and later damaged JPEG images are not "
+        "reported"
+    ]
+
+
+def _mcap(path, schema: bytes):
+    with open(path, "wb") as f:
+        w = Writer(f)
+        w.start()
+        for topic in ("/camera/color/image_raw", "/camera/depth/image_raw"):
+            sid = w.register_schema("sensor_msgs/msg/Image", "ros2msg", schema)
+            cid = w.register_channel(topic, "cdr", sid)
+            w.add_message(cid, 1, b"\0" * 64, 1)
+        w.finish()
+    return path
+
+
+@pytest.mark.parametrize(
+    "schema, said",
+    [
+        (
+            b"std_msgs/Header header\nfoo[bar] width\n",
+            "ros2msg schema 'sensor_msgs/msg/Image' cannot be parsed (the size of array type",
+        ),  # mcap_ros2's vendored parser printed "Error processing 'foo[bar] width' ..." first
+        (
+            b"",
+            "/camera/color/image_raw: a sensor_msgs/msg/Image message has no field 'header': its "
+            "schema does not define a sensor_msgs/msg/Image",
+        ),  # was "unexpected AttributeError (a bug)", exit 1
+    ],
+)
+def test_a_schema_that_cannot_work_is_one_line_and_exit_2(tmp_path, schema, said):
+    path = _mcap(tmp_path / "in.mcap", schema)
+    for command in (["inspect", path], ["process", path, tmp_path / "o.mcap", "--quiet"]):
+        result = akfs(*command)
+        assert result.returncode == 2, result.stderr
+        assert len(lines(result.stderr)) == 1, result.stderr
+        assert lines(result.stderr)[0].startswith(f"error: {path}"), result.stderr
+        assert said in result.stderr
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_an_input_named_with_dots_records_without_rerun_warnings(seq, tmp_path):
+    """Rerun warned in colour ("Application ID requires migration") for the dot in the name."""
+    named = tmp_path / "run.2024.01"
+    seq.rename(named)
+    result = akfs("process", named, tmp_path / "o.mcap", "--rrd", tmp_path / "o.rrd", "--quiet")
+    assert result.returncode == 0, result.stderr
+    assert lines(result.stderr) == [], result.stderr
+    assert (tmp_path / "o.rrd").stat().st_size > 0
+
+
+def test_a_warning_is_said_once_however_often_the_source_is_opened(seq, tmp_path):
+    """The default-intrinsics warning was printed three times: once per opening of the folder."""
+    (seq / "camera.json").unlink()
+    result = akfs("process", seq, tmp_path / "o.mcap", "--quiet")
+    assert result.returncode == 0, result.stderr
+    said = lines(result.stderr)
+    assert len(said) == 1 and said[0].startswith("warning: ") and "intrinsics" in said[0], said
+
+
+def test_batch_says_each_warning_with_its_log_and_no_exception_names(seq, tmp_path):
+    fleet = tmp_path / "fleet"
+    fleet.mkdir()
+    (seq / "camera.json").unlink()
+    shutil.move(seq, fleet / "noinfo")
+    (fleet / "junk.mcap").write_bytes(b"junk")
+    _mcap(fleet / "empty.mcap", b"")
+    result = akfs("batch", fleet, "--out-dir", tmp_path / "out", "--workers", "1", "--quiet")
+    assert result.returncode == 1
+    said = result.stdout + result.stderr
+    assert "Error:" not in said and "RoleError" not in said and "InputError" not in said, said
+    warned = [ln for ln in said.splitlines() if ln.startswith("warning: ")]
+    assert warned == [
+        f"warning: {fleet / 'noinfo'}: noinfo: unknown dataset, using the ROS default intrinsics "
+        "525, 525, 319.5, 239.5; pass --intrinsics fx,fy,cx,cy if they are wrong"
+    ], said
+    manifest = {
+        json.loads(x)["input"]: json.loads(x)
+        for x in (tmp_path / "out" / "manifest.jsonl").read_text().splitlines()
+    }
+    assert manifest[str(fleet / "junk.mcap")]["error"] == "not an MCAP file (bad magic)"
+    assert manifest[str(fleet / "noinfo")]["warnings"][0].startswith("noinfo: unknown dataset")
+    assert "no field 'header'" in manifest[str(fleet / "empty.mcap")]["error"]
