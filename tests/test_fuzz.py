@@ -1,8 +1,12 @@
-"""A seeded mutation fuzzer over a small MCAP and a small TUM folder.
+"""A seeded mutation fuzzer over small MCAPs, a ROS 1 bag, a rosbag2 sqlite3 log and a TUM
+folder: byte mutations (flips, cuts, inserts, a chunk again) and the semantic ones of
+``mutants.py`` (damage behind fixed CRCs and indexes, nasty lengths and summary fields, bag
+header fields, sqlite blobs, PNGs that lie).
 
 Each mutant goes through ``inspect`` and ``process``. Each run must end with exit 0, 1 or 2
 within a timeout, print no traceback and no "unexpected" (an exception nobody mapped), leave no
-file behind when it fails, and an exit-0 output must read back with every CRC checked.
+file behind when it fails, and an exit-0 output must be a valid MCAP: every record readable
+with every CRC checked, its indexes and statistics true to its messages (``mcapcheck``).
 
 The default run takes ``FUZZ_DEFAULT`` mutants (under a minute); ``pytest -m fuzz -s`` takes
 ``FUZZ_FULL`` and prints the counts.
@@ -14,11 +18,15 @@ import shutil
 import signal
 import time
 
+import mcapcheck
+import mutants
 import pytest
+import roswriters as rw
 from click.testing import CliRunner
 from mcap.reader import make_reader
 
 from akfs_log.cli import main
+from akfs_log.synthetic import render_frames
 
 FUZZ_DEFAULT, FUZZ_FULL = 150, 1000
 TIMEOUT_S = 60
@@ -55,7 +63,10 @@ def corpus(tmp_path_factory):
                 ),
             )
         )
-    return tum, mcaps
+    frames = [r.frame for r in render_frames("walking", frames=12, size=(80, 60), seed=3)]
+    bag = rw.write_rosbag1(root / "in.bag", frames)
+    sqlite = rw.write_rosbag2(root / "ros2", frames, storage="sqlite3")
+    return tum, mcaps, bag, sqlite
 
 
 def mutate_bytes(
@@ -138,22 +149,50 @@ def checked_run(args, out_dir):
     return result.exit_code, result.output, bool(hung)
 
 
+FAMILIES = ["mcap bytes", "mcap bytes", "tum", "mcap rewritten", "mcap fields", "bag", "sqlite"]
+
+
+def make_mutant(corpus, case, k: int, rng: random.Random):
+    """Mutant ``k`` in folder ``case``: (what was done, the input path)."""
+    tum, mcaps, bag, sqlite = corpus
+    family = FAMILIES[k % len(FAMILIES)]
+    source, chunks = mcaps[(k // len(FAMILIES)) % 2]
+    if family == "tum":
+        inp = case / "seq"
+        if rng.random() < 0.3:  # a valid PNG that lies
+            shutil.copytree(tum, inp)
+            folder = inp / rng.choice(["rgb", "depth"])
+            return mutants.lying_png(rng.choice(sorted(folder.iterdir())), rng), inp
+        return mutate_folder(tum, inp, rng), inp
+    if family == "sqlite":
+        inp = case / "ros2"
+        shutil.copytree(sqlite, inp)
+        return mutants.sqlite_blob(next(inp.glob("*.db3")), rng), inp
+    if family == "bag":
+        what, data = mutants.bag_fields(bag.read_bytes(), rng)
+        inp = case / "in.bag"
+    elif family == "mcap rewritten":
+        what, data = mutants.rewrite_mcap(source.read_bytes(), rng)
+        inp = case / "in.mcap"
+    elif family == "mcap fields":
+        what, data = mutants.mcap_fields(source.read_bytes(), rng)
+        inp = case / "in.mcap"
+    else:
+        kind, data = mutate_bytes(source.read_bytes(), rng, chunks)
+        what, inp = f"mcap: {kind}", case / "in.mcap"
+    inp.write_bytes(data)
+    return what, inp
+
+
 def fuzz(corpus, tmp_path, count: int) -> collections.Counter:
-    tum, mcaps = corpus
     rng = random.Random(SEED)
     counts: collections.Counter = collections.Counter()
     problems = []
     for k in range(count):
         case = tmp_path / f"m{k}"
         case.mkdir()
-        if k % 3 == 2:
-            what = mutate_folder(tum, case / "seq", rng)
-            inp = case / "seq"
-        else:
-            source, chunks = mcaps[k % 3]
-            kind, data = mutate_bytes(source.read_bytes(), rng, chunks)
-            what, inp = f"mcap: {kind}", case / "in.mcap"
-            inp.write_bytes(data)
+        what, inp = make_mutant(corpus, case, k, rng)
+        family = FAMILIES[k % len(FAMILIES)]
         out_dir = case / "out"
         out_dir.mkdir()
         for command in ("inspect", "process"):
@@ -161,15 +200,17 @@ def fuzz(corpus, tmp_path, count: int) -> collections.Counter:
                 [out_dir / "o.mcap", "--quiet"] if command == "process" else []
             )
             code, text, hung = checked_run(args, out_dir)
-            counts[f"{command} exit {code}"] += 1
-            if hung or code not in (0, 1, 2) or "Traceback" in text or "unexpected" in text:
+            counts[f"{family}: {command} exit {code}"] += 1
+            left = sorted(p.name for p in out_dir.iterdir())
+            if hung or code not in (0, 1, 2) or "Traceback" in text or "error: unexpected" in text:
                 problems.append((k, what, command, code, hung, text.strip()[-300:]))
-            elif code != 0 and list(out_dir.iterdir()):
-                problems.append((k, what, command, code, "left files", list(out_dir.iterdir())))
+            elif left != (["o.mcap"] if command == "process" and code == 0 else []):
+                problems.append((k, what, command, code, "left files", left))
             elif command == "process" and code == 0:
-                with open(out_dir / "o.mcap", "rb") as f:  # every CRC checked
-                    for _ in make_reader(f, validate_crcs=True).iter_messages():
-                        pass
+                try:  # every record, every CRC; indexes and statistics true to the messages
+                    mcapcheck.check_indexes(out_dir / "o.mcap")
+                except Exception as exc:
+                    problems.append((k, what, command, code, "invalid output", repr(exc)))
         shutil.rmtree(case)
     assert not problems, "\n".join(map(str, problems[:10]))
     return counts
@@ -188,5 +229,5 @@ def test_fuzz_full(corpus, tmp_path):
     counts = fuzz(corpus, tmp_path, FUZZ_FULL)
     print(
         f"\n{FUZZ_FULL} mutants in {time.perf_counter() - start:.0f} s: {dict(counts)}; "
-        "0 tracebacks, 0 hangs, 0 outputs failing CRC validation, 0 files left behind"
+        "0 tracebacks, 0 unexpected, 0 hangs, 0 invalid outputs, 0 files left behind"
     )
