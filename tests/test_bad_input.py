@@ -372,6 +372,17 @@ def test_bag_data_lengths_that_lie_are_one_line_and_exit_2(tmp_path, op, delta):
     assert not (tmp_path / "o.mcap").exists()
 
 
+def test_a_chunk_header_declaring_2_to_the_40_bytes_is_refused_not_copied(tmp_path):
+    """Its 1 MiB of records were copied under the header's 2^40: the Python reader read the
+    output, `rerun mcap convert` said it "ended in the middle of a record"."""
+    import bombs
+
+    path = bombs.zstd_chunk_mcap(tmp_path / "lies.mcap", 1 << 20, declared=1 << 40)
+    for command in (["inspect", str(path)], ["process", str(path), str(tmp_path / "o.mcap")]):
+        fails(*command, expect=["would inflate to 1048576 MiB", "refusing to decompress it"])
+    assert not (tmp_path / "o.mcap").exists()
+
+
 def test_the_chunk_limit_is_overridable(tmp_path, monkeypatch):
     import bombs
 
