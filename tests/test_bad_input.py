@@ -534,6 +534,21 @@ def test_a_damaged_summary_is_said_by_inspect_and_process_alike(tmp_path, tum):
     assert result.exit_code == 0 and out.is_file(), result.output
 
 
+def test_ground_truth_stamps_equal_in_float64_seconds_are_an_input_error(copy):
+    """Poses are interpolated on float64 seconds since the first: past 2^53 ns (104 days) two
+    stamps 1 ns apart are one time there (numpy raised ValueError, shown as a bug)."""
+    root = copy()
+    gt = root / "groundtruth.txt"
+    rows = [ln for ln in gt.read_text().splitlines() if ln and not ln.startswith("#")]
+    first, pose = rows[0].split()[0], " ".join(rows[0].split()[1:])
+    assert first == "1699999999.9537"  # + 200 days: 1.728e16 ns since the first, a multiple of 4
+    later = ["1717279999.953700000 " + pose, "1717279999.953700001 " + pose]  # 1 ns apart
+    gt.write_text("\n".join([*rows, *later]) + "\n")
+    fails(
+        "inspect", str(root), expect=["groundtruth.txt", "too close in time to tell apart (1 ns)"]
+    )
+
+
 def test_a_camera_json_nested_too_deeply_is_an_input_error(tmp_path):
     import shutil
 
