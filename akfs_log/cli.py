@@ -174,7 +174,12 @@ def table(title: str, rows: list[tuple], header: tuple[str, ...] | None = None) 
               box.SQUARE, show_header=header is not None)  # fmt: skip
     for row in rows:
         t.add_row(*[Text(f"{v:.4g}" if isinstance(v, float) else user_text(str(v))) for v in row])
-    stdout.print(*([title] if plain else []), t, sep="\n")
+    if not plain:
+        stdout.print(t)
+        return
+    with stdout.capture() as captured:  # columns aligned, but no line padded past its text
+        stdout.print(title, t, sep="\n")
+    sys.stdout.write("".join(ln.rstrip() + "\n" for ln in captured.get().splitlines()))
 
 
 quiet = click.option("--quiet", is_flag=True, help="No progress bar.")

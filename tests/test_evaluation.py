@@ -4,6 +4,7 @@ import dataclasses
 import itertools
 import math
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -234,6 +235,10 @@ def test_eval_end_to_end_on_two_short_scenes(tmp_path):
     report = (out / "RESULTS.md").read_text()
     assert "## walking" in report and "rd_pooled_psnr.png" in report
     assert "## Wins against `uniform`" in report
+    import re  # the commentary link works from wherever the report lies (it was "EVALUATION.md")
+
+    link = re.search(r"\[EVALUATION\.md\]\(([^)]+)\)", report).group(1)
+    assert (out / link).resolve() == (Path(__file__).parents[1] / "docs/EVALUATION.md").resolve()
 
 
 def _open3d_or_skip():

@@ -300,6 +300,15 @@ def test_export_round_trip(tmp_path, tum_folder):
         np.testing.assert_allclose(f.depth, o.depth, atol=0.5 / 5000)
         np.testing.assert_allclose(f.pose, o.pose, atol=1e-6)
         assert f.camera == o.camera
+
+    # associations.txt pairs each colour image with its depth map, as TUM's associate.py does
+    def rows(name):
+        text = (tmp_path / "kf" / name).read_text().splitlines()
+        return [ln.split() for ln in text if ln and not ln.startswith("#")]
+
+    pairs = [[*c, *d] for c, d in zip(rows("rgb.txt"), rows("depth.txt"), strict=True)]
+    assert rows("associations.txt") == pairs and len(pairs) == len(exported)
+    assert all(p[1] == f"rgb/{p[0]}.png" and p[3] == f"depth/{p[2]}.png" for p in pairs)
     # the exported folder processes again: every frame of it differs from its predecessor
     again = tmp_path / "again.mcap"
     assert run("process", tmp_path / "kf", again, "--quiet").exit_code == 0

@@ -54,7 +54,7 @@ class _Tum:
     """The TUM-layout writer behind the export writers' ``add(frame, record)`` interface."""
 
     def __init__(self, root: Path, origin: str) -> None:
-        self.writer = TumWriter(root, origin)
+        self.writer = TumWriter(root, origin, associations=True)
 
     def add(self, frame: Frame, record: dict) -> None:
         src = frame.source

@@ -1,5 +1,6 @@
 """Writes TUM RGB-D benchmark folders: ``rgb/``, ``depth/``, ``rgb.txt``, ``depth.txt``,
-``groundtruth.txt`` (three ``#`` comment lines each) and ``camera.json``.
+``groundtruth.txt`` (three ``#`` comment lines each), ``camera.json`` and, where asked (the
+export), ``associations.txt`` (one colour-depth pair a line, as TUM's associate.py writes it).
 
 May import selection (its decisions), converters and the frame model; rerun only lazily
 (docs/ARCHITECTURE.md).
@@ -50,13 +51,19 @@ def write_png(path: Path, image: np.ndarray) -> None:
 class TumWriter:
     """Collects images into ``root`` and the lists in memory; :meth:`finish` writes the lists."""
 
-    def __init__(self, root: Path, origin: str) -> None:
+    def __init__(self, root: Path, origin: str, associations: bool = False) -> None:
         self.root = Path(root)
+        self.associations = associations  # also associations.txt (TUM's associate.py output)
         (self.root / "rgb").mkdir(parents=True, exist_ok=True)
         (self.root / "depth").mkdir(parents=True, exist_ok=True)
         header = f"# file: '{origin}'\n"
         self.rgb_lines = ["# color images\n", header, "# timestamp filename\n"]
         self.depth_lines = ["# depth maps\n", header, "# timestamp filename\n"]
+        self.pair_lines = [
+            "# colour and depth pairs\n",
+            header,
+            "# rgb_timestamp rgb_filename depth_timestamp depth_filename\n",
+        ]
         self.gt_lines = [
             "# ground truth trajectory\n",
             header,
@@ -75,6 +82,9 @@ class TumWriter:
         write_png(self.root / "depth" / f"{depth_stamp}.png", depth16)
         self.rgb_lines.append(f"{rgb_stamp} rgb/{rgb_stamp}.png\n")
         self.depth_lines.append(f"{depth_stamp} depth/{depth_stamp}.png\n")
+        self.pair_lines.append(
+            f"{rgb_stamp} rgb/{rgb_stamp}.png {depth_stamp} depth/{depth_stamp}.png\n"
+        )
 
     def add_pose(self, line: str) -> None:
         self.gt_lines.append(line)
@@ -83,6 +93,8 @@ class TumWriter:
         (self.root / "rgb.txt").write_text("".join(self.rgb_lines))
         (self.root / "depth.txt").write_text("".join(self.depth_lines))
         (self.root / "groundtruth.txt").write_text("".join(self.gt_lines))
+        if self.associations:
+            (self.root / "associations.txt").write_text("".join(self.pair_lines))
         info = {
             "width": camera.width,
             "height": camera.height,
