@@ -102,3 +102,15 @@ def test_the_summary_breaks_keyframes_down_by_reason(tmp_path):
     assert reasons.get("max-gap", 0) > 0
     shown = ", ".join(f"{k}: {v}" for k, v in reasons.items())
     assert f"{data['keyframes']} ({shown})" in result.output
+
+
+def test_piped_tables_are_not_padded_past_their_text(tmp_path):
+    """inspect's rows were padded to the widest one (~300 characters a line through a pipe)."""
+    from akfs_log.samples import sample_path
+
+    result = CliRunner().invoke(main, ["inspect", str(sample_path())])
+    assert result.exit_code == 0, result.output
+    rows = result.output.splitlines()
+    assert len(rows) > 5 and all(row == row.rstrip() for row in rows), rows
+    assert rows[1].split() == ["format", "tum"]  # the columns still line up
+    assert len({row.index(row.split()[1]) for row in rows[1:5]}) == 1  # format path size pairs
