@@ -558,3 +558,24 @@ def test_a_camera_json_nested_too_deeply_is_an_input_error(tmp_path):
     shutil.copytree(sample_path(), seq)
     (seq / "camera.json").write_text("[" * 100_000 + "]" * 100_000)
     fails("process", str(seq), str(tmp_path / "o.mcap"), "--quiet", expect=["nested too deeply"])
+
+
+def test_exporting_an_annotations_only_file_says_so_and_a_budget_past_the_frames_too(tum, tmp_path):
+    """export said "no image topics ...; it has: " with nothing after it; --keyframes 500 on a
+    short log warned "keeps 5 keyframes at fewest"."""
+    ann = tmp_path / "ann.mcap"
+    result = CliRunner().invoke(
+        main, ["process", str(tum), str(ann), "--annotations-only", "--quiet"]
+    )
+    assert result.exit_code == 0, result.output
+    fails("export", str(ann), str(tmp_path / "x"),
+          expect=["is an annotations-only output", "export from an output of process without "
+                  "--annotations-only"])  # fmt: skip
+    result = CliRunner().invoke(
+        main, ["process", str(tum), str(tmp_path / "k.mcap"), "--keyframes", "500", "--quiet"]
+    )
+    assert result.exit_code == 0
+    assert (
+        "warning: a budget of 500 keyframes is more than the log's 5 frames: optimal keeps all 5"
+        in result.output
+    )

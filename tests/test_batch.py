@@ -235,3 +235,26 @@ def test_ctrl_c_to_the_driver_keeps_the_manifest_lines_of_the_logs_that_finished
     for line in lines:  # each listed output is whole
         with open(line["output"], "rb") as f:
             assert make_reader(f).get_summary().statistics.message_count > 0
+
+
+def test_a_failed_log_leaves_no_empty_folder_and_a_name_clash_names_both_inputs(tmp_path):
+    from akfs_log.samples import sample_path
+
+    fleet = tmp_path / "fleet"
+    (fleet / "sub").mkdir(parents=True)
+    (fleet / "sub" / "bad.mcap").write_bytes(b"junk")
+    shutil.copytree(sample_path(), fleet / "good")
+    out = tmp_path / "out"
+    result = run("batch", fleet, "--out-dir", out, "--workers", "1", "--quiet")
+    assert result.exit_code == 1, result.output
+    assert sorted(p.relative_to(out).as_posix() for p in out.rglob("*")) == [
+        "good.mcap",
+        "manifest.jsonl",
+    ]  # the failed log's sub/ folder was left behind, empty
+    (fleet / "good.mcap").write_bytes(b"")  # a file and a folder that map to one output
+    result = run("batch", fleet / "good", fleet / "good.mcap", "--out-dir", out, "--quiet")
+    assert result.exit_code == 2
+    assert result.output.strip() == (
+        f"error: {fleet / 'good'} and {fleet / 'good.mcap'} would both be written to "
+        f"{out / 'good.mcap'}; give them distinct names (or process them in separate batches)"
+    )

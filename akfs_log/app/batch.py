@@ -11,6 +11,7 @@ rich (docs/ARCHITECTURE.md).
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import json
 import logging
@@ -80,8 +81,15 @@ def output_paths(logs: list[Path], out_dir: Path) -> list[Path]:
         if Path(os.path.abspath(out)) in set(logs) or out.resolve() in {p.resolve() for p in logs}:
             raise ConfigError(f"{out} would overwrite an input; choose another `out_dir`")
         outs.append(out)
-    if len(set(outs)) != len(outs):
-        raise ConfigError("two inputs map to the same output name; give them distinct names")
+    by_out: dict[Path, list[Path]] = {}
+    for log, out in zip(logs, outs, strict=True):
+        by_out.setdefault(out, []).append(log)
+    for out, same in by_out.items():
+        if len(same) > 1:
+            raise ConfigError(
+                f"{' and '.join(map(str, same))} would both be written to {out}; give them "
+                "distinct names (or process them in separate batches)"
+            )
     return outs
 
 
@@ -143,6 +151,16 @@ def process_one(job: Job) -> dict:
     line["warnings"] = warned.lines
     line["seconds"] = round(time.perf_counter() - start, 3)
     return line
+
+
+def _remove_empty_folders(out: Path, out_dir: Path) -> None:
+    """The folders between ``out`` and ``out_dir`` that a failed log left empty, deepest first
+    (run once the workers are done: none can be writing into one then)."""
+    folder = out.parent
+    while folder != out_dir and out_dir in folder.parents:
+        with contextlib.suppress(OSError):  # not empty: another log's output is in it
+            folder.rmdir()
+        folder = folder.parent
 
 
 class _Warnings(logging.Handler):
@@ -315,9 +333,16 @@ def run_batch(jobs: list[Job], options: BatchOptions) -> Iterator[dict]:
             stream = run_ray(todo, workers, options.ray_address)
         else:
             stream = run_local(todo, workers)
-        for line in stream:
-            _append(manifest, line)
-            yield line
+        failed = []
+        try:
+            for line in stream:
+                _append(manifest, line)
+                if line["status"] == "failed":
+                    failed.append(Path(line["output"]))
+                yield line
+        finally:
+            for out in failed:
+                _remove_empty_folders(out, out_dir)
 
 
 class Tally:

@@ -139,6 +139,12 @@ def _read_as_processed(annotated: Path, source: SourceOptions) -> SourceOptions:
             )
         except Exception:  # damaged: open_source says what is wrong
             return source
+    if meta.get("annotations_only") == "true":
+        raise InputError(
+            f"{annotated} is an annotations-only output (process --annotations-only): it holds "
+            "the decisions but no images; export from an output of process without "
+            "--annotations-only"
+        )
     if source.rgb_topic or source.depth_topic or "rgb_topic" not in meta:
         return source
     return dataclasses.replace(

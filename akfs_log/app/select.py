@@ -143,7 +143,15 @@ def _offline(
             progress.begin(f"analyse ({spec.name}, wider band)", plan.frames)
         frames = prefetch(open_frames()) if again else ()
         plan = analyse(frames, target, plan.frames, table, progress.step)
-    if target is not None and len(plan.keyframes) != target:
+    if target is not None and target > plan.frames:
+        log.warning(
+            "a budget of %d keyframes is more than the log's %d frames: %s keeps all %d",
+            target,
+            plan.frames,
+            spec.name,
+            len(plan.keyframes),
+        )
+    elif target is not None and len(plan.keyframes) != target:
         log.warning(
             "%s keeps %d keyframes at fewest with gaps of at most %d frames, not %d",
             spec.name,
