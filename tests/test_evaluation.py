@@ -235,10 +235,18 @@ def test_eval_end_to_end_on_two_short_scenes(tmp_path):
     report = (out / "RESULTS.md").read_text()
     assert "## walking" in report and "rd_pooled_psnr.png" in report
     assert "## Wins against `uniform`" in report
-    import re  # the commentary link works from wherever the report lies (it was "EVALUATION.md")
+    # the commentary: a link that works from wherever the report lies (it was "EVALUATION.md",
+    # broken outside docs/) where akfs-log runs from a checkout; from a wheel, where to find it
+    import re
 
-    link = re.search(r"\[EVALUATION\.md\]\(([^)]+)\)", report).group(1)
-    assert (out / link).resolve() == (Path(__file__).parents[1] / "docs/EVALUATION.md").resolve()
+    import akfs_log.evaluation.report as module
+
+    docs = Path(module.__file__).resolve().parents[2] / "docs" / "EVALUATION.md"
+    if docs.is_file():
+        link = re.search(r"\[EVALUATION\.md\]\(([^)]+)\)", report).group(1)
+        assert (out / link).resolve() == docs
+    else:
+        assert "Commentary: docs/EVALUATION.md in the akfs-log repository." in report
 
 
 def _open3d_or_skip():
