@@ -17,7 +17,7 @@ from __future__ import annotations
 import logging
 from dataclasses import dataclass
 
-from akfs_log.errors import ConfigError, InputError, RoleError
+from akfs_log.errors import ConfigError, RoleError
 
 from . import messages as m
 from .base import LogReader, TopicInfo
@@ -177,10 +177,8 @@ class _Chooser:
         for info in self._topics.values():
             if info.schema in m.IMAGE_SCHEMAS | m.COMPRESSED_SCHEMAS:
                 msg = self.reader.first(info.topic)
-                try:
-                    img = m.as_image(info.schema, msg) if msg is not None else None
-                except InputError as exc:
-                    raise InputError(f"{self.reader.path} {info.topic}: {exc}") from None
+                where = f"{self.reader.path} {info.topic}"
+                img = m.as_image(info.schema, msg, where) if msg is not None else None
                 out.append(
                     ImageTopic(
                         info.topic,

@@ -106,19 +106,24 @@ class PoseMsg:
 R = TypeVar("R")
 
 
-def _fields_required(convert: Callable[[str, object], R]) -> Callable[[str, object], R]:
-    """``convert`` with a message that lacks a field its schema's name promises (a schema whose
-    definition is empty or another type's) refused as bad input, naming the field."""
+def _converter(convert: Callable[[str, object], R]) -> Callable[..., R]:
+    """``convert(schema, msg)`` as ``convert(schema, msg, where=None)``: a message that lacks a
+    field its schema's name promises (a schema whose definition is empty or another type's) is
+    refused as bad input, naming the field, and every refusal starts with ``where`` (the file,
+    topic and log time) where given."""
 
     @functools.wraps(convert)
-    def checked(schema: str, msg) -> R:
+    def checked(schema: str, msg, where: str | None = None) -> R:
+        head = f"{where}: " if where else ""
         try:
             return convert(schema, msg)
+        except InputError as exc:
+            raise InputError(f"{head}{exc}") from None
         except (AttributeError, TypeError) as exc:
             name = getattr(exc, "name", None)
             what = f"no field {name!r}" if name else f"a field of the wrong type ({exc})"
             raise InputError(
-                f"a {schema} message has {what}: its schema does not define a {schema}"
+                f"{head}a {schema} message has {what}: its schema does not define a {schema}"
             ) from None
 
     return checked
@@ -136,7 +141,7 @@ def _xyzw(q) -> tuple[float, float, float, float]:
     return float(q.x), float(q.y), float(q.z), float(q.w)
 
 
-@_fields_required
+@_converter
 def as_image(schema: str, msg) -> ImageMsg:
     if schema == "sensor_msgs/msg/Image":
         stamp, frame = _header(msg)
@@ -181,7 +186,7 @@ def as_image(schema: str, msg) -> ImageMsg:
     raise InputError(f"not an image schema: {schema}")
 
 
-@_fields_required
+@_converter
 def as_calibration(schema: str, msg) -> CalibrationMsg:
     if schema == "sensor_msgs/msg/CameraInfo":
         stamp, frame = _header(msg)
@@ -209,7 +214,7 @@ def as_calibration(schema: str, msg) -> CalibrationMsg:
     )
 
 
-@_fields_required
+@_converter
 def as_transforms(schema: str, msg) -> list[TransformMsg]:
     if schema == "tf2_msgs/msg/TFMessage":
         return [
@@ -235,7 +240,7 @@ def as_transforms(schema: str, msg) -> list[TransformMsg]:
     ]
 
 
-@_fields_required
+@_converter
 def as_pose(schema: str, msg) -> PoseMsg:
     if schema == "geometry_msgs/msg/PoseStamped":
         stamp, frame = _header(msg)

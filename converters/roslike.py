@@ -78,22 +78,19 @@ class RosLikeSource(FrameSource):
                 # with a pose topic, only the static TF is used (the pose replaces the dynamic TF)
                 add_transforms(self.tf, topic, schema, msg, where, static_only=bool(o.pose_topic))
             elif topic == o.pose_topic:
-                try:
-                    poses.append(m.as_pose(schema, msg))
-                except InputError as exc:
-                    raise InputError(f"{where}: {exc}") from None
+                poses.append(m.as_pose(schema, msg, where))
             elif (
                 self._calibration_msg is None
                 and self.calibration
                 and topic == self.calibration.topic
             ):
-                self._calibration_msg = _calibration(schema, msg, where)
+                self._calibration_msg = m.as_calibration(schema, msg, where)
             elif (
                 depth_calibration is None
                 and self.depth_calibration
                 and topic == self.depth_calibration.topic
             ):
-                depth_calibration = _calibration(schema, msg, where)
+                depth_calibration = m.as_calibration(schema, msg, where)
         in_tf = bool(self.camera_frame) and self.camera_frame in self.tf.frames
         moving_tf = in_tf and not self.tf.is_static_chain(
             self.tf.root_of(self.camera_frame), self.camera_frame
@@ -230,12 +227,7 @@ class RosLikeSource(FrameSource):
         last_rgb: int | None = None
         topics = [self.rgb.topic, self.depth.topic]
         for topic, schema, log_time, msg in self.reader.messages(topics):
-            try:
-                img = m.as_image(schema, msg)
-            except InputError as exc:
-                raise InputError(
-                    f"{self.reader.path} {topic} at log time {log_time}: {exc}"
-                ) from None
+            img = m.as_image(schema, msg, f"{self.reader.path} {topic} at log time {log_time}")
             previous = last_rgb if topic == self.rgb.topic else last_depth
             if previous is not None and img.stamp_ns <= previous:
                 kind = "duplicate" if img.stamp_ns == previous else "earlier"
@@ -426,13 +418,6 @@ class RosLikeSource(FrameSource):
         }
 
 
-def _calibration(schema: str, msg, where: str) -> m.CalibrationMsg:
-    try:
-        return m.as_calibration(schema, msg)
-    except InputError as exc:
-        raise InputError(f"{where}: {exc}") from None
-
-
 def add_transforms(
     tf: TfBuffer, topic: str, schema: str, msg, where: str, static_only: bool = False
 ) -> None:
@@ -440,5 +425,5 @@ def add_transforms(
     static = topic.endswith("tf_static")
     if static_only and not static:
         return
-    for t in m.as_transforms(schema, msg):
+    for t in m.as_transforms(schema, msg, where):
         tf.add(t.parent, t.child, t.stamp_ns, t.translation, t.rotation, static=static, where=where)
