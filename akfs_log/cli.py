@@ -93,15 +93,10 @@ def user_text(message: str) -> str:
 
 
 def failure(exc: BaseException) -> tuple[str, int]:
-    """The one line and the exit code of what ended a command: akfs-log's typed errors their own
-    code, an OS error 1, Ctrl-C 130, SIGTERM 143; anything else is a bug (exit 1)."""
-    if isinstance(exc, AkfsError):
-        return user_text(str(exc)), exc.exit_code
-    if isinstance(exc, KeyboardInterrupt | Terminated):
-        return ("interrupted", 130) if isinstance(exc, KeyboardInterrupt) else ("terminated", 143)
-    if isinstance(exc, OSError):
-        return (f"{exc.filename}: " if exc.filename else "") + str(exc.strerror or exc), 1
-    return f"unexpected {type(exc).__name__}: {exc} (a bug; AKFS_DEBUG=1 shows where)", 1
+    """The one line and the exit code of what ended a command (:func:`.errors.described`), each
+    `field` in it shown as this command's flag."""
+    text, code = errors.described(exc, "; AKFS_DEBUG=1 shows where")
+    return (user_text(text) if isinstance(exc, AkfsError) else text), code
 
 
 class Command(click.Command):

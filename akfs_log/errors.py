@@ -70,3 +70,17 @@ def check_signals() -> None:
     place, so that an interrupted run never ends in a complete-looking output."""
     if Terminated.received is not None:
         raise KeyboardInterrupt if Terminated.received == signal.SIGINT else Terminated
+
+
+def described(exc: BaseException, debug_hint: str = "") -> tuple[str, int]:
+    """What ended a command, in one line, and its exit code: akfs-log's typed errors their own
+    message and code, an OS error its file and reason (1), Ctrl-C 130, SIGTERM 143; anything
+    else is a bug (1; ``debug_hint`` says how to see where). The CLI prints it; ``batch``
+    writes it in a log's manifest line."""
+    if isinstance(exc, AkfsError):
+        return str(exc), exc.exit_code
+    if isinstance(exc, KeyboardInterrupt | Terminated):
+        return ("interrupted", 130) if isinstance(exc, KeyboardInterrupt) else ("terminated", 143)
+    if isinstance(exc, OSError):
+        return (f"{exc.filename}: " if exc.filename else "") + str(exc.strerror or exc), 1
+    return f"unexpected {type(exc).__name__}: {exc} (a bug{debug_hint})", 1

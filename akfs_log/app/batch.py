@@ -23,7 +23,7 @@ from pathlib import Path
 from typing import Any
 
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
-from ..errors import AkfsError, ConfigError, InputError
+from ..errors import ConfigError, InputError, described
 from ..selection.registry import StrategySpec
 from ..sinks.atomic import check_paths, pid_alive, remove_stale
 from .specs import BatchOptions, OutputOptions
@@ -177,11 +177,9 @@ class _Warnings(logging.Handler):
 
 
 def _said(exc: Exception, log: str) -> str:
-    """What failed, as ``process`` would say it (without the log's path in front: the manifest
-    line names it); an exception nobody mapped is called what it is."""
-    if not isinstance(exc, AkfsError):
-        return f"unexpected {type(exc).__name__}: {exc} (a bug)"
-    text = str(exc)
+    """What failed, as ``process`` would say it (:func:`.errors.described`), without the log's
+    path in front: the manifest line names it."""
+    text, _ = described(exc)
     return text[len(log) + 2 :] if text.startswith(f"{log}: ") else text
 
 
