@@ -55,21 +55,56 @@ def zstd_chunk_mcap(path: Path, inflated: int, declared: int | None = None) -> P
     return path
 
 
-def _bag_records(data: bytes):
-    """``(offset, header fields, data offset, data length)`` of each top-level record of a ROS 1
-    bag, read here by the format (wiki.ros.org/Bags/Format/2.0), apart from the code under test."""
+def bag_records(data: bytes):
+    """``(offset, fields, data offset, data length)`` of each top-level record of a ROS 1 bag,
+    read here by the format (wiki.ros.org/Bags/Format/2.0), apart from the code under test;
+    ``fields`` maps each header field's name to ``(offset of its value, its size)``."""
     at = len(b"#ROSBAG V2.0\n")
-    while at < len(data):
+    while at + 4 <= len(data):
         (header_len,) = struct.unpack_from("<I", data, at)
         fields, pos = {}, at + 4
-        while pos < at + 4 + header_len:
+        while pos + 4 <= min(at + 4 + header_len, len(data)):
             (n,) = struct.unpack_from("<I", data, pos)
-            name, _, value = data[pos + 4 : pos + 4 + n].partition(b"=")
-            fields[name] = value
+            name = bytes(data[pos + 4 : pos + 4 + n]).partition(b"=")[0]
+            fields[name] = (pos + 4 + len(name) + 1, n - len(name) - 1)
             pos += 4 + n
+        if pos + 4 > len(data):
+            return
         (data_len,) = struct.unpack_from("<I", data, pos)
         yield at, fields, pos + 4, data_len
         at = pos + 4 + data_len
+
+
+def field(data: bytes, fields: dict, name: bytes) -> bytes:
+    """The value of header field ``name`` (``fields`` as :func:`bag_records` gives them)."""
+    at, size = fields[name]
+    return bytes(data[at : at + size])
+
+
+def fill_byte_jpeg() -> bytes:
+    """A real small JPEG with one 0xFF fill byte before its SOF marker and the SOF saying
+    24000x24000 (the fill byte hid the size from a header reader that did not skip it)."""
+    import cv2
+    import numpy as np
+
+    ok, buf = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
+    assert ok
+    data = bytearray(buf.tobytes())
+    sof = next(i for i in range(2, len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xC0)
+    data[sof + 5 : sof + 9] = (24000).to_bytes(2, "big") * 2
+    return bytes(data[:sof] + b"\xff" + data[sof:])
+
+
+def damage_jpegs(images: list[Path]) -> None:
+    """Each image re-encoded as a JPEG with extraneous bytes before its EOI marker: it decodes,
+    and libjpeg warns "Corrupt JPEG data" on stderr."""
+    import cv2
+
+    for path in images:
+        ok, jpeg = cv2.imencode(".jpg", cv2.imread(str(path)))
+        assert ok
+        data = jpeg.tobytes()
+        path.write_bytes(data[:-2] + b"\0\0\0" + data[-2:])
 
 
 def bz2_chunk_bag(path: Path, frames, inflated: int) -> Path:
@@ -88,8 +123,8 @@ def bz2_chunk_bag(path: Path, frames, inflated: int) -> Path:
     with writer:
         rw.write_all(writer, msgs, rw.robot_messages(frames, msgs))
     data = path.read_bytes()
-    records = list(_bag_records(data))
-    chunk = next(r for r in records if r[1][b"op"] == b"\x05")
+    records = list(bag_records(data))
+    chunk = next(r for r in records if field(data, r[1], b"op") == b"\x05")
     _, _, chunk_data, chunk_len = chunk
     block = 64 << 20
     zeros = bz2.compress(bytes(block), 9)
@@ -98,10 +133,10 @@ def bz2_chunk_bag(path: Path, frames, inflated: int) -> Path:
     out += struct.pack("<I", chunk_len + len(extra))
     out += data[chunk_data : chunk_data + chunk_len] + extra
     out += data[chunk_data + chunk_len :]
-    head_at, head_fields, _, _ = records[0]
-    assert head_fields[b"op"] == b"\x03"
-    index_pos = struct.unpack("<Q", head_fields[b"index_pos"])[0] + len(extra)
-    field = out.index(b"index_pos=", head_at) + len(b"index_pos=")
-    out[field : field + 8] = struct.pack("<Q", index_pos)
+    _, head, _, _ = records[0]
+    assert field(data, head, b"op") == b"\x03"
+    at, _ = head[b"index_pos"]  # before the chunk: where it was
+    index_pos = struct.unpack("<Q", field(data, head, b"index_pos"))[0] + len(extra)
+    out[at : at + 8] = struct.pack("<Q", index_pos)
     path.write_bytes(bytes(out))
     return path

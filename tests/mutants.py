@@ -21,6 +21,7 @@ from pathlib import Path
 
 import cv2
 import numpy as np
+from bombs import bag_records
 from mcap.reader import make_reader
 from mcap.writer import CompressionType, Writer
 
@@ -138,37 +139,20 @@ def mcap_fields(data: bytes, rng: random.Random) -> tuple[str, bytes]:
     return f"fields: summary record {opcode:#x} at {sat}, byte {field - sat}", bytes(data)
 
 
-def _bag_records(data: bytes):
-    at = len(b"#ROSBAG V2.0\n")
-    while at + 4 <= len(data):
-        (header_len,) = struct.unpack_from("<I", data, at)
-        fields, pos = [], at + 4
-        while pos + 4 <= min(at + 4 + header_len, len(data)):
-            (n,) = struct.unpack_from("<I", data, pos)
-            name = bytes(data[pos + 4 : pos + 4 + n]).partition(b"=")[0]
-            fields.append((name, pos + 4 + len(name) + 1, n - len(name) - 1))
-            pos += 4 + n
-        if pos + 4 > len(data):
-            return
-        (data_len,) = struct.unpack_from("<I", data, pos)
-        yield at, fields, pos, data_len
-        at = pos + 4 + data_len
-
-
 def bag_fields(data: bytes, rng: random.Random) -> tuple[str, bytes]:
     """A ROS 1 bag with a record's header or data length, or a numeric header field (index
     position, counts, chunk position, sizes, the op code), set to a nasty value."""
     data = bytearray(data)
-    at, fields, data_len_at, data_len = rng.choice(list(_bag_records(bytes(data))))
+    at, fields, data_at, data_len = rng.choice(list(bag_records(bytes(data))))
     kind = rng.choice(["header length", "data length", "field", "field"])
     if kind == "header length":
         (old,) = struct.unpack_from("<I", data, at)
         struct.pack_into("<I", data, at, nasty(rng, old, 32))
         return f"bag: header length at {at}", bytes(data)
     if kind == "data length":
-        struct.pack_into("<I", data, data_len_at, nasty(rng, data_len, 32))
+        struct.pack_into("<I", data, data_at - 4, nasty(rng, data_len, 32))
         return f"bag: data length at {at}", bytes(data)
-    name, value_at, size = rng.choice(fields)
+    name, (value_at, size) = rng.choice(list(fields.items()))
     if size in (1, 4, 8):
         fmt = {1: "<B", 4: "<I", 8: "<Q"}[size]
         (old,) = struct.unpack_from(fmt, data, value_at)

@@ -362,7 +362,7 @@ def test_bag_data_lengths_that_lie_are_one_line_and_exit_2(tmp_path, op, delta):
     frames = [r.frame for r in render_frames("walking", frames=4, size=(32, 24), seed=1)]
     data = bytearray(rw.write_rosbag1(tmp_path / "in.bag", frames).read_bytes())
     _, _, at, length = next(
-        r for r in bombs._bag_records(bytes(data)) if r[1][b"op"] == bytes([op])
+        r for r in bombs.bag_records(data) if bombs.field(data, r[1], b"op") == bytes([op])
     )
     struct.pack_into("<I", data, at - 4, length + delta)
     bag = tmp_path / "lying.bag"
@@ -396,24 +396,13 @@ def test_the_chunk_limit_is_overridable(tmp_path, monkeypatch):
     fails("inspect", str(path), expect=["AKFS_MAX_CHUNK_MIB must be a number"])
 
 
-def _fill_byte_jpeg_bomb() -> bytes:
-    """A real small JPEG with one 0xFF fill byte before its SOF marker and the SOF saying
-    24000x24000 (the fill byte hid the size from a header reader that did not skip it)."""
-    import cv2
-
-    ok, buf = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
-    assert ok
-    data = bytearray(buf.tobytes())
-    sof = next(i for i in range(2, len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xC0)
-    data[sof + 5 : sof + 9] = (24000).to_bytes(2, "big") * 2
-    return bytes(data[:sof] + b"\xff" + data[sof:])
-
-
 def test_image_bombs_and_other_formats_are_refused_before_decoding():
+    import bombs
+
     from akfs_log.converters.images import check_size, header_size
     from akfs_log.errors import InputError
 
-    bomb = _fill_byte_jpeg_bomb()
+    bomb = bombs.fill_byte_jpeg()
     assert header_size(bomb) == (24000, 24000)
     with pytest.raises(InputError, match="24000x24000"):
         check_size(bomb, "x")
@@ -431,13 +420,15 @@ def test_image_bombs_and_other_formats_are_refused_before_decoding():
 def test_a_tum_image_that_lies_is_refused_in_1_gib(tmp_path, payload):
     import shutil
 
+    import bombs
+
     from akfs_log.samples import sample_path
 
     seq = tmp_path / "seq"
     shutil.copytree(sample_path(), seq)
     target = sorted((seq / "rgb").iterdir())[1]
     if payload == "jpeg-bomb":
-        target.write_bytes(_fill_byte_jpeg_bomb())
+        target.write_bytes(bombs.fill_byte_jpeg())
     else:
         import cv2
 

@@ -9,7 +9,7 @@ import shutil
 import subprocess
 import sys
 
-import cv2
+import bombs
 import pytest
 from helpers import default_signals
 from mcap.writer import Writer
@@ -41,11 +41,7 @@ def seq(tmp_path):
 
 def test_damaged_jpegs_give_one_warning_for_the_whole_run(seq, tmp_path):
     """libjpeg printed "Corrupt JPEG data: ..." for each damaged image, on each pass."""
-    for png in sorted((seq / "rgb").iterdir())[5:9]:
-        ok, jpeg = cv2.imencode(".jpg", cv2.imread(str(png)))
-        assert ok
-        data = jpeg.tobytes()
-        png.write_bytes(data[:-2] + b"\0\0\0" + data[-2:])  # extraneous bytes before EOI
+    bombs.damage_jpegs(sorted((seq / "rgb").iterdir())[5:9])
     result = akfs("process", seq, tmp_path / "o.mcap", "--quiet")
     assert result.returncode == 0, result.stderr
     assert lines(result.stderr) == [

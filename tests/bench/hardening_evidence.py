@@ -25,8 +25,6 @@ HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 import bombs  # noqa: E402
-import cv2  # noqa: E402
-import numpy as np  # noqa: E402
 
 from akfs_log.samples import sample_path  # noqa: E402
 from akfs_log.synthetic import render_frames  # noqa: E402
@@ -78,14 +76,6 @@ def png_bomb(path: Path, side: int = 16384) -> None:
     )
 
 
-def fill_byte_jpeg() -> bytes:
-    _, buf = cv2.imencode(".jpg", np.zeros((8, 8, 3), np.uint8))
-    data = bytearray(buf.tobytes())
-    sof = next(i for i in range(2, len(data) - 1) if data[i] == 0xFF and data[i + 1] == 0xC0)
-    data[sof + 5 : sof + 9] = (24000).to_bytes(2, "big") * 2
-    return bytes(data[:sof] + b"\xff" + data[sof:])
-
-
 def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="akfs-evidence-"))
     rows = []
@@ -113,7 +103,7 @@ def main() -> None:
     case(1, "16384^2 PNG (805 MB inflated)", "test_image_bombs_and_other_formats_are_refused_"
          "before_decoding", ["process", s, out, "--quiet"], limit=GIB)  # fmt: skip
     s = seq("jpeg-bomb")
-    sorted((s / "rgb").iterdir())[1].write_bytes(fill_byte_jpeg())
+    sorted((s / "rgb").iterdir())[1].write_bytes(bombs.fill_byte_jpeg())
     case(2, "fill byte before SOF, 24000^2", "test_a_tum_image_that_lies_is_refused_in_1_gib",
          ["process", s, out, "--quiet"], limit=GIB)  # fmt: skip
     s = seq("fifo")
@@ -174,10 +164,7 @@ def main() -> None:
     case(12, "footer summary_start past EOF", "test_a_damaged_summary_is_said_by_inspect_and_"
          "process_alike", ["process", tmp / "footer.mcap", out, "--quiet"])  # fmt: skip
     s = seq("jpeg-damaged")
-    for png in sorted((s / "rgb").iterdir())[5:9]:
-        _, jpeg = cv2.imencode(".jpg", cv2.imread(str(png)))
-        raw = jpeg.tobytes()
-        png.write_bytes(raw[:-2] + b"\0\0\0" + raw[-2:])
+    bombs.damage_jpegs(sorted((s / "rgb").iterdir())[5:9])
     case(13, "4 damaged JPEGs, 2 passes", "test_damaged_jpegs_give_one_warning_for_the_whole_run",
          ["process", s, out, "--quiet", "--force"])  # fmt: skip
     dotted = seq("run.2024.01")
