@@ -111,13 +111,23 @@ def inflated_size(stream: IO[bytes], at: int, length: int, compression: str, lim
     return total
 
 
+# The bags this process has checked, by file identity and limit: a command opens its input more
+# than once (an online strategy reads it twice), and the check inflates every bz2 chunk.
+_PASSED: set[tuple[int, ...]] = set()
+
+
 def check_inflation(stream: IO[bytes], where: object) -> None:
     """Refuses a bag with a chunk that inflates beyond :func:`max_chunk_bytes` (a 2.5 MB bag
-    can inflate to gigabytes), before rosbags decompresses anything. Damage that stops the walk
-    is left to rosbags, which reports it."""
+    can inflate to gigabytes), before rosbags decompresses anything; once per file and limit
+    (a file changed since is checked again). Damage that stops the walk is left to rosbags,
+    which reports it."""
     from akfs_log.errors import InputError
 
     limit = max_chunk_bytes()
+    st = os.fstat(stream.fileno())
+    identity = (st.st_dev, st.st_ino, st.st_size, st.st_mtime_ns, limit)
+    if identity in _PASSED:
+        return
     stream.seek(0)
     if stream.read(len(MAGIC)) != MAGIC:
         return  # not a v2.0 bag: rosbags says so
@@ -131,9 +141,11 @@ def check_inflation(stream: IO[bytes], where: object) -> None:
                     break
     except (ValueError, struct.error, UnicodeDecodeError):
         pass  # the damage: rosbags reports it (what was walked up to it is checked)
-    if refused is not None:
-        raise InputError(
-            f"{where}: the chunk at byte {refused[0]} inflates to more than "
-            f"{limit / 2**20:.0f} MiB ({refused[1]}; at most {limit / 2**20:.0f} MiB a chunk, "
-            "AKFS_MAX_CHUNK_MIB raises the limit); refusing to decompress it"
-        )
+    if refused is None:
+        _PASSED.add(identity)
+        return
+    raise InputError(
+        f"{where}: the chunk at byte {refused[0]} inflates to more than "
+        f"{limit / 2**20:.0f} MiB ({refused[1]}; at most {limit / 2**20:.0f} MiB a chunk, "
+        "AKFS_MAX_CHUNK_MIB raises the limit); refusing to decompress it"
+    )

@@ -383,6 +383,38 @@ def test_a_chunk_header_declaring_2_to_the_40_bytes_is_refused_not_copied(tmp_pa
     assert not (tmp_path / "o.mcap").exists()
 
 
+def test_a_bag_is_checked_for_inflation_once_per_file_and_limit(tmp_path, monkeypatch):
+    """The check inflates every bz2 chunk (4 s for a 53 MiB bag): an online strategy opens the
+    bag twice and paid it twice. A changed file or limit is checked again."""
+    import os
+
+    from rosbags.rosbag1 import Writer
+
+    from akfs_log.converters import bag_records
+    from akfs_log.converters.rosbag import RosbagLog
+
+    frames = [r.frame for r in render_frames("walking", frames=3, size=(32, 24), seed=1)]
+    msgs = rw._Msgs(Stores.ROS1_NOETIC)
+    writer = Writer(tmp_path / "z.bag")
+    writer.set_compression(Writer.CompressionFormat.BZ2)
+    with writer:
+        rw.write_all(writer, msgs, rw.robot_messages(frames, msgs))
+    counted = []
+    real = bag_records.inflated_size
+    monkeypatch.setattr(bag_records, "inflated_size", lambda *a: counted.append(a[3]) or real(*a))
+    RosbagLog(tmp_path / "z.bag")
+    chunks = len(counted)
+    assert chunks >= 1 and set(counted) == {"bz2"}
+    RosbagLog(tmp_path / "z.bag")
+    assert len(counted) == chunks  # the same file: not inflated again
+    os.utime(tmp_path / "z.bag", ns=(1, 1))
+    RosbagLog(tmp_path / "z.bag")
+    assert len(counted) == 2 * chunks  # changed (its mtime): checked again
+    monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", "100")
+    RosbagLog(tmp_path / "z.bag")
+    assert len(counted) == 3 * chunks  # another limit: checked again
+
+
 def test_the_chunk_limit_is_overridable(tmp_path, monkeypatch):
     import bombs
 
