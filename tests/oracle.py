@@ -196,6 +196,28 @@ def band_costs(frames, gap, uncovered=0.25, **params):
     return seg, head, tail
 
 
+def frame_costs(frames, keyframes, uncovered=0.25, **params):
+    """Per frame, the cost a plan with these keyframe positions counts for it (band_costs' rule):
+    0 at a keyframe; between keyframes a and b, the nearer one wherever it sees (the earlier on a
+    tie), then the other; after the last keyframe, that one alone."""
+    out = []
+    for i, frame in enumerate(frames):
+        before = [k for k in keyframes if k <= i][-1]
+        after = [k for k in keyframes if k > i]
+        if before == i:
+            out.append(0.0)
+            continue
+        c1, m1 = pair_cost_map(frames[before], frame, **params)
+        if not after:
+            out.append(np.where(m1, c1, uncovered).mean())
+            continue
+        c2, m2 = pair_cost_map(frames[after[0]], frame, **params)
+        if i - before > after[0] - i:  # the later one is nearer
+            (c1, m1), (c2, m2) = (c2, m2), (c1, m1)
+        out.append(np.where(m1, c1, np.where(m2, c2, uncovered)).mean())
+    return np.array(out)
+
+
 def objective(keyframes, seg, head, tail, gap):
     """Total cost of the dropped frames for a sorted keyframe list (inf if a gap is too long)."""
     if not keyframes or keyframes[0] > gap:

@@ -98,6 +98,36 @@ def test_selector_replays_its_plan(frames):
         assert 0 <= d.error <= 0.25 and 0 <= d.mask_ratio <= 1
 
 
+def test_each_frame_is_given_the_cost_the_plan_counted_and_each_keyframe_its_saving(frames):
+    """What ``optimal`` records of its plan (docs/RERUN.md): every frame's cost once settled, as
+    the oracle scores it, summing to the plan's cost; and per keyframe what dropping it alone
+    would add to the oracle's objective."""
+    selector = make_selector("optimal", max_gap_frames=5)
+    result = selector.run(frames)
+    chosen = list(selector.plan.keyframes)
+    settled = [c for d in result.decisions for c in d.costs]
+    assert [c.frame_index for c in settled] == [f.index for f in frames]  # each once, in order
+    got = np.array([c.cost for c in settled])
+    expected = oracle.frame_costs(frames, chosen)
+    np.testing.assert_allclose(got, expected, rtol=0, atol=3e-7)  # 100x the gap seen (3e-9)
+    assert got.sum() == pytest.approx(selector.plan.cost, abs=1e-9)
+    seg, head, tail = oracle.band_costs(frames, 5)
+    savings = [d.saving for d in result.decisions if d.is_keyframe]
+    assert len(savings) == len(chosen) and savings[0].previous is None
+    assert savings[0].cost_without == np.inf  # the first frame: every plan keeps it
+    for c, saving in zip(chosen[1:], savings[1:], strict=True):
+        rest = [k for k in chosen if k != c]
+        added = oracle.objective(rest, seg, head, tail, 5) - oracle.objective(
+            chosen, seg, head, tail, 5
+        )
+        if np.isfinite(added):
+            assert saving.saving == pytest.approx(added, abs=1e-6)
+            assert saving.saving > selector.price  # without a budget: kept where it pays
+        else:
+            assert saving.cost_without == np.inf
+    assert any(np.isfinite(s.saving) for s in savings)
+
+
 def test_exact_budget_on_a_rendered_sequence(frames):
     selector = make_selector("optimal")
     table = None

@@ -98,6 +98,7 @@ def annotations(path):
             "/akfs/threshold",
             "/akfs/mask",
             "/akfs/keyframe_pose",
+            "/akfs/plan",
         ]
         for _, channel, message, decoded in reader.iter_decoded_messages(topics=topics):
             out[channel.topic].append((message.log_time, decoded))
@@ -134,6 +135,24 @@ def test_mcap_input_is_kept_whole_and_annotated_with_the_decisions(request, tmp_
     np.testing.assert_allclose([t.threshold for t in thresholds], [d.threshold for d in expected])
     assert len(got["/akfs/mask"]) == len(expected)
     assert len(got["/akfs/keyframe_pose"]) == sum(d.is_keyframe for d in expected)
+    # the default (offline) strategy's plan: every frame's cost, each keyframe's saving
+    plan = [m for _, m in got["/akfs/plan"]]
+    assert [t for t, _ in got["/akfs/plan"]] == [t for t, _ in before[rgb_topic]]
+    cost = {c.frame_index: c.cost for d in expected for c in d.costs}
+    assert [m.frame_index for m in plan] == list(cost)
+    np.testing.assert_allclose([m.cost for m in plan], list(cost.values()), rtol=1e-12)
+    keys = [d.frame_index for d in expected if d.is_keyframe]
+    for m in plan:
+        assert m.is_keyframe == (m.frame_index in keys)
+        before_it = [k for k in keys if k < m.frame_index]
+        after_it = [k for k in keys if k > m.frame_index]
+        assert m.previous_keyframe_index == (before_it[-1] if before_it else -1)
+        assert m.next_keyframe_index == (after_it[0] if after_it else -1)
+    savings = [d.saving for d in expected if d.is_keyframe]
+    kept = [m for m in plan if m.is_keyframe]
+    assert [m.saving for m in kept] == [s.saving for s in savings]
+    assert [m.cost_without for m in kept] == [s.cost_without for s in savings]
+    assert all(np.isnan(m.saving) for m in plan if not m.is_keyframe)
     meta = metadata(out)["akfs"]
     assert meta["frames"] == str(len(expected)) and meta["param.theta0"] == "0.05"
     assert float(meta["kfcr"]) == pytest.approx(

@@ -11,9 +11,11 @@ from mcap.reader import make_reader
 from akfs_log.cli import main
 from akfs_log.converters import SourceOptions, open_source
 from akfs_log.errors import ConfigError
+from akfs_log.samples import sample_path
 from akfs_log.synthetic import render_frames
 
 AKFS = {"/akfs/keyframe", "/akfs/error", "/akfs/threshold", "/akfs/mask", "/akfs/keyframe_pose"}
+AKFS_PLAN = AKFS | {"/akfs/plan"}  # the default strategy (offline) adds its plan
 
 
 @pytest.fixture(scope="module")
@@ -51,8 +53,8 @@ def test_annotations_only_holds_exactly_the_annotations_of_the_full_output(tmp_p
     run("process", inp, full, "--quiet", "--keyframes", "5")
     run("process", inp, only, "--quiet", "--keyframes", "5", "--annotations-only")
     got, expected = message_hashes(only), message_hashes(full)
-    assert set(got) == AKFS
-    for topic in AKFS:  # same messages, same log times (the input's colour images'), same bytes
+    assert set(got) == AKFS_PLAN
+    for topic in AKFS_PLAN:  # same messages, same log times (the colour images'), same bytes
         assert got[topic] == expected[topic], topic
     profile, meta = header_and_metadata(only)
     assert profile == header_and_metadata(full)[0]
@@ -174,3 +176,28 @@ def test_an_empty_range_is_an_input_error(tmp_path, logs):
     assert result.exit_code == 2, result.output
     assert "Traceback" not in result.output
     assert not (tmp_path / "o.mcap").exists()
+
+
+@pytest.mark.parametrize("kind", ["foxglove", "ros1", "tum"])
+def test_inspect_counts_the_frames_of_the_range_and_refuses_an_empty_one(tmp_path, logs, kind):
+    """``inspect --from/--to`` reports what ``process`` with the same range would select, and an
+    empty range is the same one-line input error, exit 2."""
+    if kind == "tum":
+        inp = sample_path()
+        all_stamps = [f.timestamp_ns for f in open_source(inp)]
+    else:
+        inp = logs[kind]
+        all_stamps = stamps(inp)
+    t0 = all_stamps[0]
+    inside = [t for t in all_stamps if 0.4e9 <= t - t0 <= 0.9e9]
+    assert 5 < len(inside) < len(all_stamps) - 10
+    info = json.loads(run("inspect", inp, "--json", "--from", "0.4", "--to", "0.9").output)
+    assert info["frames"] == len(inside) and info["range"] == "from 0.4 s to 0.9 s"
+    whole = json.loads(run("inspect", inp, "--json").output)
+    assert whole["frames"] == len(all_stamps) and "range" not in whole
+    assert whole["start_ns"] <= t0 and whole["end_ns"] >= all_stamps[-1]  # a folder's too
+    rows = run("inspect", inp).output
+    assert all(f" {name} " in rows for name in ("duration", "start", "end"))
+    empty = CliRunner().invoke(main, ["inspect", str(inp), "--from", "100"])
+    assert empty.exit_code == 2
+    assert empty.output.count("\n") == 1 and "no frame in the time range --from 100" in empty.output

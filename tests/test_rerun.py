@@ -240,3 +240,49 @@ def test_the_rrd_is_written_atomically_and_replaced_only_with_force(tmp_path):
     assert result.exit_code == 2, result.output
     assert rrd.read_bytes() == good  # the earlier recording, whole
     assert sorted(p.name for p in tmp_path.iterdir()) == ["run.rrd", "seq"]  # no partial .rrd
+
+
+SAMPLE = Path(__file__).resolve().parents[1] / "samples" / "walking_160x120"
+
+
+def test_the_default_strategy_records_the_plan_it_minimised(tmp_path):
+    """``view`` with the default strategy (``optimal``) records what its plan minimised: every
+    frame's cost (0 at a keyframe), summing stretch by stretch to the cost table's and in all to
+    the plan's cost; at each keyframe what keeping it saved, and the price it was weighed with."""
+    from itertools import pairwise
+
+    from akfs_log.selection.registry import make_selector
+
+    rrd = tmp_path / "x.rrd"
+    result = CliRunner().invoke(main, ["view", str(SAMPLE), "--rrd", str(rrd)])
+    assert result.exit_code == 0, result.output
+    frames = list(open_source(SAMPLE))
+    selector = make_selector("optimal")
+    plan = selector.analyse(frames, None, len(frames))
+    data = read_rrd(rrd)
+    cost = dict(series(data["/metrics/plan_cost"]))
+    index = [f.index for f in frames]
+    assert sorted(cost) == index  # every frame, once
+    assert [cost[k] for k in plan.indices] == [0.0] * len(plan.indices)
+    ends = [*plan.keyframes, len(frames)]
+    for a, b in pairwise(ends):
+        stretch = sum(cost[index[i]] for i in range(a + 1, b))
+        table = selector.table.seg[a, b - a] if b < len(frames) else selector.table.tail()[a]
+        assert stretch == pytest.approx(table, rel=1e-9, abs=1e-12)
+    assert sum(cost.values()) == pytest.approx(plan.cost, rel=1e-9)
+    assert plan.cost > 0 and len(plan.indices) >= 5
+    saving = series(data["/metrics/saving"])
+    expected = [
+        (k, without - with_it)
+        for k, (with_it, without) in zip(plan.indices, plan.savings, strict=True)
+        if np.isfinite(without)
+    ]
+    assert [k for k, _ in saving] == [k for k, _ in expected] and len(expected) >= 3
+    np.testing.assert_allclose([v for _, v in saving], [v for _, v in expected], rtol=1e-9)
+    assert all(v > plan.price for _, v in saving)  # without a budget: kept where it pays
+    assert series(data["/metrics/price"]) == [(k, plan.price) for k in plan.indices]
+    events = sorted(data["/events/keyframes"]["TextLog:text"])
+    assert [f for f, _ in events] == list(plan.indices)
+    assert "the first frame" in str(events[0][1])
+    assert all("saves" in str(t) or "required" in str(t) for _, t in events[1:])
+    assert "/metrics/threshold" not in data or not series(data["/metrics/threshold"])

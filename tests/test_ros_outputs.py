@@ -17,6 +17,7 @@ from akfs_log.sinks.bag_mcap import write_bag_mcap
 from akfs_log.synthetic import render_frames
 
 AKFS = ("/akfs/keyframe", "/akfs/error", "/akfs/threshold", "/akfs/mask", "/akfs/keyframe_pose")
+AKFS_PLAN = (*AKFS, "/akfs/plan")  # the default strategy (offline) adds its plan
 
 
 @pytest.fixture(scope="module")
@@ -47,7 +48,7 @@ def test_every_message_of_a_bag_input_is_kept_byte_for_byte(tmp_path, bags, kind
     assert set(before) <= set(after)
     for topic, items in before.items():
         assert after[topic] == items, topic  # same count, log times and SHA-256, in order
-    assert set(after) - set(before) == set(AKFS)
+    assert set(after) - set(before) == set(AKFS_PLAN)
     with open(out, "rb") as f:
         reader = make_reader(f)
         profile = reader.get_header().profile
@@ -90,7 +91,7 @@ def test_a_ros2_output_is_pure_cdr_that_rosbags_reads_from_the_embedded_schemas(
         for schema in summary.schemas.values():
             assert schema.encoding == "ros2msg"
             store.register(get_types_from_msg(schema.data.decode(), schema.name))
-        for schema, channel, message in reader.iter_messages(topics=list(AKFS)):
+        for schema, channel, message in reader.iter_messages(topics=list(AKFS_PLAN)):
             decoded[channel.topic].append(store.deserialize_cdr(message.data, schema.name))
     types = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
     assert types["/akfs/keyframe_pose"] == "geometry_msgs/msg/PoseStamped"
@@ -102,6 +103,12 @@ def test_a_ros2_output_is_pure_cdr_that_rosbags_reads_from_the_embedded_schemas(
     assert len(decoded["/akfs/keyframe_pose"]) == len(keyframes)
     assert decoded["/akfs/mask"][0].format == "png"
     assert [e.frame_index for e in decoded["/akfs/error"]] == list(range(30))
+    assert types["/akfs/plan"] == "akfs_msgs/msg/PlanCost"  # read back with rosbags, by rosbags
+    plan = decoded["/akfs/plan"]
+    assert [p.frame_index for p in plan] == list(range(30))
+    assert [p.frame_index for p in plan if p.is_keyframe] == keyframes
+    assert all(p.cost == 0 for p in plan if p.is_keyframe)  # (here every frame is one)
+    assert plan[0].cost_without == float("inf") and plan[0].previous_keyframe_index == -1
     pose = decoded["/akfs/keyframe_pose"][0].pose
     q = pose.orientation
     assert abs(q.x**2 + q.y**2 + q.z**2 + q.w**2 - 1) < 1e-9

@@ -35,6 +35,7 @@ from ..frames import Frame
 from ..progress import NO_PROGRESS, Progress
 from ..selection.base import Selector
 from ..selection.registry import StrategySpec
+from ..selection.registry import strategy as registered
 from ..sinks.annotated_copy import copy_annotated, log_profile, reading, write_annotations_only
 from ..sinks.annotations import FrameRecord
 from ..sinks.atomic import atomic_file, check_paths, temp_file
@@ -178,7 +179,12 @@ def process(
     outputs = {"OUT": Path(output.path), "`summary`": output.summary, "`rrd`": rrd}
     check_paths(outputs, [input_path], output.force)
     with (
-        recorder_for(recording, f"akfs-log process {input_path.name}", output.force) as recorder,
+        recorder_for(
+            recording,
+            f"akfs-log process {input_path.name}",
+            output.force,
+            registered(strategy.name).offline,
+        ) as recorder,
         atomic_file(output.summary, output.force)
         if output.summary
         else nullcontext() as tmp_summary,
@@ -213,7 +219,6 @@ def _analysis_spool(spec: StrategySpec, source: FrameSource, recording: bool):
     input (a folder is converted from full frames in pass 2) and no recording (it shows full
     frames)."""
     from ..converters.roslike import RosLikeSource
-    from ..selection.registry import strategy as registered
     from .replay import AnalysisSpool
 
     if recording or not registered(spec.name).offline or not isinstance(source, RosLikeSource):

@@ -22,6 +22,7 @@ from ..progress import NO_PROGRESS, Progress
 from ..selection.base import OfflineSelector, Selector
 from ..selection.budget import calibrate, tolerance
 from ..selection.registry import StrategySpec, make_selector, strategy
+from ..selection.registry import strategy as registered
 from ..sinks.atomic import check_paths
 from .specs import RecordingOptions
 
@@ -164,7 +165,7 @@ def _offline(
 
 @contextmanager
 def recorder_for(
-    recording: RecordingOptions | None, name: str, force: bool = False
+    recording: RecordingOptions | None, name: str, force: bool = False, plan: bool = False
 ) -> Iterator[Recorder | None]:
     """The Rerun recorder ``recording`` asks for (None: no recording, Rerun not imported),
     closed at the end. ``rrd`` is written atomically: under a temporary name, renamed into place
@@ -186,6 +187,7 @@ def recorder_for(
             r.rrd_points,
             name=name,
             serve_web=r.serve_web,
+            plan=plan,
         )
         try:
             try:
@@ -227,7 +229,8 @@ def view(
     check_paths({"`rrd`": recording.rrd}, [input_path], force)
     frames = keyframes = 0
     where = ""
-    with recorder_for(recording, f"akfs-log view {Path(input_path).name}", force) as recorder:
+    name = f"akfs-log view {Path(input_path).name}"
+    with recorder_for(recording, name, force, registered(spec.name).offline) as recorder:
         assert recorder is not None, "view needs a recording"
         selector, _ = build_selector(spec, lambda: open_source(input_path, source), True, progress)
         stream = open_source(input_path, source)
@@ -239,7 +242,7 @@ def view(
             progress.step(keyframe=decision.is_keyframe)
         recorder.finish()
         if recorder.serve_rrd is not None and serving is not None:
-            from ..sinks.rerun import web_viewer
+            from ..sinks.rerun_web import web_viewer
 
             with web_viewer(recorder.serve_rrd, recording.host) as url:
                 serving(url)

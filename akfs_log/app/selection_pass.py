@@ -24,7 +24,7 @@ from ..errors import ProcessingError
 from ..frames import Frame
 from ..jit import numba
 from ..progress import Progress
-from ..selection.base import Decision, Selector
+from ..selection.base import Decision, OfflineSelector, Selector
 from ..sinks.annotations import NO_INDEX, FrameRecord
 from ..sinks.mcap_frames import DEPTH_TOPIC, RGB_TOPIC, FrameMcapWriter
 from .select import prefetch
@@ -64,6 +64,8 @@ def select_frames(
     ahead in one helper thread and mask PNGs encoded in another, so that both overlap with the
     selector."""
     records: list[FrameRecord] = []
+    # an offline plan's dropped frames whose cost their next keyframe settles
+    unsettled: dict[int, FrameRecord] | None = {} if isinstance(selector, OfflineSelector) else None
     pending: deque[tuple[FrameRecord, Future[bytes]]] = deque()  # oldest first
 
     def spool_done(wait: bool) -> None:
@@ -84,6 +86,8 @@ def select_frames(
                     converted.write(frame)
                 record = _frame_record(frame, decision, converted is not None)
                 records.append(record)
+                if unsettled is not None:
+                    _settle(unsettled, record, decision)
                 if observe is not None:
                     observe(frame, decision, record.rgb_log)
                 mask = selector.mask
@@ -111,6 +115,17 @@ def select_frames(
         )
     records.sort(key=lambda r: r.rgb_log)
     return records
+
+
+def _settle(unsettled: dict[int, FrameRecord], record: FrameRecord, d: Decision) -> None:
+    """The plan costs ``d`` settles go to their frames' records; ``record`` waits for its own if
+    ``d`` does not settle it."""
+    unsettled[d.frame_index] = record
+    after = d.frame_index if d.is_keyframe else None
+    for item in d.costs:
+        settled = unsettled.pop(item.frame_index, None)
+        if settled is not None:
+            settled.settle(item.cost, after if item.frame_index != d.frame_index else None)
 
 
 def _frame_record(frame, decision: Decision, converted: bool) -> FrameRecord:

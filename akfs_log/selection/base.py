@@ -110,6 +110,47 @@ def dissimilarity(ssim_map: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
+class FrameCost:
+    """What an offline plan counted for one frame: the mean over its pixels of the error of
+    explaining it from its keyframes (the nearer in time where both see a pixel, the other where
+    only it does, ``uncovered`` where neither does), 0 for a keyframe. A dropped frame's cost is
+    known once its next keyframe is: it is settled by that keyframe's decision (after the last
+    keyframe, by the frame's own)."""
+
+    frame_index: int
+    cost: float
+
+
+@dataclass(frozen=True)
+class KeyframeSaving:
+    """What keeping one keyframe of a plan saved: the summed cost of the frames between its
+    neighbouring keyframes with it and without it (``inf`` where it cannot go: the first frame,
+    or a gap longer than the plan allows)."""
+
+    previous: int | None  # frame index of the keyframe before it (None: it is the first)
+    next: int | None  # ... after it (None: it is the last)
+    cost_with: float
+    cost_without: float
+    price: float  # the penalty per keyframe the plan was found at
+
+    @property
+    def saving(self) -> float:
+        return self.cost_without - self.cost_with
+
+    def text(self) -> str:
+        """What keeping the keyframe saved, in words."""
+        if self.previous is None:
+            return "the first frame: every plan keeps it"
+        stretch = f"frames {self.previous}-{'end' if self.next is None else self.next}"
+        if not math.isfinite(self.cost_without):
+            return f"required: without it {stretch} would be a longer gap than the plan allows"
+        return (
+            f"saves {self.saving:.4g} ({stretch} cost {self.cost_with:.4g} with it, "
+            f"{self.cost_without:.4g} without; price {self.price:.3g})"
+        )
+
+
+@dataclass(frozen=True)
 class Decision:
     """One frame's selection decision and every figure that went into it."""
 
@@ -129,6 +170,10 @@ class Decision:
     reason: Reason
     detail: str = ""  # the figures behind the reason, e.g. "0.47 < 0.5" for low-overlap
     debug: DebugImages | None = field(default=None, compare=False, repr=False)
+    # an offline plan's figures (empty for the other strategies): the frames whose plan cost this
+    # decision settles, and for a keyframe what keeping it saved
+    costs: tuple[FrameCost, ...] = ()
+    saving: KeyframeSaving | None = None
 
     @property
     def reason_text(self) -> str:
@@ -214,6 +259,9 @@ class Plan:
     price: float  # the penalty the plan was found at
     cost: float  # total cost of the dropped frames
     gap: int
+    # per keyframe, the programme's cost of the frames between its neighbours with it and without
+    # it (inf: it cannot go), see KeyframeSaving
+    savings: tuple[tuple[float, float], ...] = ()
 
 
 class OfflineSelector(Selector, Generic[AnalysisT]):

@@ -2,15 +2,15 @@
 encoding of the log they annotate.
 
 * Protobuf (Foxglove-schema, ROS 1 and TUM inputs): messages ``akfs.KeyframeFlag``,
-  ``akfs.FrameError`` and ``akfs.Threshold`` are built from a FileDescriptorProto here (no
-  generated code, no protoc) and written with self-describing FileDescriptorSet schemas like
-  every other protobuf channel; the mask is a ``foxglove.CompressedImage``, the keyframe pose a
-  ``foxglove.PoseInFrame``.
+  ``akfs.FrameError``, ``akfs.Threshold`` and (an offline plan's) ``akfs.PlanCost`` are built
+  from a FileDescriptorProto here (no generated code, no protoc) and written with
+  self-describing FileDescriptorSet schemas like every other protobuf channel; the mask is a
+  ``foxglove.CompressedImage``, the keyframe pose a ``foxglove.PoseInFrame``.
 * ROS 2 (a ``ros2``-profile MCAP or a rosbag2 input): CDR with ``ros2msg`` schemas, so that the
-  output stays one serialization format as rosbag2 requires. The three decision messages are
-  ``akfs_msgs/msg/KeyframeFlag``, ``FrameError``, ``Threshold`` with the same fields (their
-  definitions: :data:`ROS2_DEFINITIONS`); the mask is a ``sensor_msgs/msg/CompressedImage``, the
-  keyframe pose a ``geometry_msgs/msg/PoseStamped``.
+  output stays one serialization format as rosbag2 requires. The decision messages are
+  ``akfs_msgs/msg/KeyframeFlag``, ``FrameError``, ``Threshold``, ``PlanCost`` with the same
+  fields (their definitions: :data:`ROS2_DEFINITIONS`); the mask is a
+  ``sensor_msgs/msg/CompressedImage``, the keyframe pose a ``geometry_msgs/msg/PoseStamped``.
 
 Both are written through :class:`AnnotationChannels`; :func:`annotation_channels` picks one by
 the MCAP profile. :class:`FrameRecord` is what a run keeps of each frame's decision, and
@@ -34,6 +34,7 @@ ERROR_TOPIC = "/akfs/error"
 THRESHOLD_TOPIC = "/akfs/threshold"
 MASK_TOPIC = "/akfs/mask"
 POSE_TOPIC = "/akfs/keyframe_pose"
+PLAN_TOPIC = "/akfs/plan"
 TOPIC_PREFIX = "/akfs/"
 METADATA_NAME = "akfs"
 
@@ -65,6 +66,18 @@ _FIELDS = {
         ("window_std", _F.TYPE_DOUBLE),
         ("refractory", _F.TYPE_DOUBLE),
     ],
+    "PlanCost": [
+        ("frame_index", _F.TYPE_INT64),
+        ("timestamp", _F.TYPE_INT64),
+        ("is_keyframe", _F.TYPE_BOOL),
+        ("cost", _F.TYPE_DOUBLE),
+        ("previous_keyframe_index", _F.TYPE_INT64),
+        ("next_keyframe_index", _F.TYPE_INT64),
+        ("cost_with", _F.TYPE_DOUBLE),
+        ("cost_without", _F.TYPE_DOUBLE),
+        ("saving", _F.TYPE_DOUBLE),
+        ("price", _F.TYPE_DOUBLE),
+    ],
 }
 
 
@@ -88,6 +101,7 @@ _CLASSES = _build()
 KeyframeFlag = _CLASSES["KeyframeFlag"]
 FrameError = _CLASSES["FrameError"]
 Threshold = _CLASSES["Threshold"]
+PlanCost = _CLASSES["PlanCost"]
 
 _ROS2_TYPES = {_F.TYPE_INT64: "int64", _F.TYPE_DOUBLE: "float64", _F.TYPE_BOOL: "bool"}
 _ROS2_TYPES[_F.TYPE_STRING] = "string"
@@ -107,7 +121,7 @@ class AnnotationChannels:
         self.writer = writer
 
     def decision(self, topic: str, name: str, fields: dict[str, Any], log_time: int) -> None:
-        """One of the three decision messages (``name`` a key of ``_FIELDS``)."""
+        """One of the decision messages (``name`` a key of ``_FIELDS``)."""
         raise NotImplementedError
 
     def mask(self, stamp_ns: int, frame_id: str, png: bytes, log_time: int) -> None:
@@ -240,6 +254,13 @@ class FrameRecord:
     reason: str
     pose: np.ndarray | None = None  # keyframes only
     mask_at: tuple[int, int] | None = None  # (offset, length) in the mask spool
+    # an offline plan's cost of the frame, once settled, and the keyframe after it (dropped frames)
+    plan_cost: float | None = None
+    next_keyframe: int = NO_INDEX
+
+    def settle(self, cost: float, next_keyframe: int | None) -> None:
+        self.plan_cost = cost
+        self.next_keyframe = NO_INDEX if next_keyframe is None else next_keyframe
 
 
 def write_record(
@@ -287,6 +308,29 @@ def write_record(
         channels.mask(d.timestamp_ns, camera_frame, spool.read(length), at)
     if d.is_keyframe and record.pose is not None:
         channels.pose(d.timestamp_ns, world_frame, record.pose, at)
+    if record.plan_cost is not None:
+        channels.decision(PLAN_TOPIC, "PlanCost", _plan_fields(record, d), at)
+
+
+def _plan_fields(record: FrameRecord, d: Decision) -> dict[str, Any]:
+    """An offline plan's message of one frame: its cost, the keyframes around it, and for a
+    keyframe what keeping it saved (NaN for a dropped frame; inf where the keyframe is required)."""
+    nan = float("nan")
+    s = d.saving
+    previous = d.reference_keyframe_index if s is None else s.previous
+    after = record.next_keyframe if s is None else s.next
+    return {
+        "frame_index": d.frame_index,
+        "timestamp": d.timestamp_ns,
+        "is_keyframe": d.is_keyframe,
+        "cost": record.plan_cost,
+        "previous_keyframe_index": NO_INDEX if previous is None else previous,
+        "next_keyframe_index": NO_INDEX if after is None else after,
+        "cost_with": nan if s is None else s.cost_with,
+        "cost_without": nan if s is None else s.cost_without,
+        "saving": nan if s is None else s.saving,
+        "price": nan if s is None else s.price,
+    }
 
 
 class Annotator:

@@ -20,13 +20,8 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import signal
-import subprocess
 import sys
 import tempfile
-import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from pathlib import Path
 
 import cv2
@@ -54,8 +49,6 @@ WARPED_QUALITY = 55
 MAP_QUALITY = 60
 MAP_FACTOR = 0.5  # residual, SSIM and mask at half the recording's image scale
 DEPTH_FACTOR = 0.25  # depth (cm) at a quarter of it
-WEB_PORT = 9090  # Rerun's default web-viewer port
-GRPC_PORT = 9876  # ... and its gRPC server's
 POINTS = 4800  # a keyframe's cloud: about this many pixels (every 8th each way at 640x480)
 POINT_RADIUS = 0.012  # m: reads at room scale, does not blot out the frustums
 KEYFRAME_COLOUR = (60, 200, 90)  # the frustums, as the keyframe markers of the plot
@@ -64,7 +57,6 @@ KEYFRAME_COLOUR = (60, 200, 90)  # the frustums, as the keyframe markers of the 
 def has_display() -> bool:
     """Whether a native viewer can open a window here (macOS and Windows always can)."""
     import os
-    import sys
 
     if not sys.platform.startswith("linux"):
         return True
@@ -89,9 +81,44 @@ def _to8(gray: np.ndarray) -> np.ndarray:
     return np.clip(gray * 255.0 + 0.5, 0, 255).astype(np.uint8)
 
 
-def blueprint() -> rrb.Blueprint:
+def _event(d: Decision) -> str:
+    """The event log's line for a keyframe: why, and the figures behind it."""
+    said = f"keyframe {d.frame_index}: {d.reason_text}, error {d.error:.4f}"
+    if d.saving is not None:
+        return f"{said}; {d.saving.text()}, mask {d.mask_ratio:.2f}"
+    return f"{said}, threshold {d.threshold:.4f}, mask {d.mask_ratio:.2f}"
+
+
+def blueprint(plan: bool = False, top: float | None = None) -> rrb.Blueprint:
+    """The layout: 3D scene | images over the decision's plot. That plot is the error against
+    the threshold for the paper's rule, and for an offline ``plan`` what the plan minimised: the
+    cost of every frame, and what each keyframe saved against the price of one (from 0 to
+    ``top``, once known: the price line would sit on the plot's edge)."""
     # The 3D view leaves out the depth image: under the camera's pinhole Rerun would draw it as a
     # dense cloud coloured by depth that hides the scene; the keyframes' clouds show it instead.
+    if plan:
+        plots: list[rrb.View] = [
+            rrb.TimeSeriesView(
+                name="plan: cost of each frame",
+                origin="metrics",
+                contents=["metrics/plan_cost", "metrics/keyframe_cost"],
+            ),
+            rrb.TimeSeriesView(
+                name="plan: what each keyframe saved",
+                origin="metrics",
+                contents=["metrics/saving", "metrics/price"],
+                axis_y=rrb.ScalarAxis(range=(0.0, top)) if top else None,
+                plot_legend=rrb.PlotLegend(corner=rrb.Corner2D.RightBottom),
+            ),
+        ]
+    else:
+        plots = [
+            rrb.TimeSeriesView(
+                name="error vs threshold",
+                origin="metrics",
+                contents=["metrics/error", "metrics/threshold", "metrics/keyframe"],
+            )
+        ]
     return rrb.Blueprint(
         rrb.Horizontal(
             rrb.Spatial3DView(
@@ -106,12 +133,8 @@ def blueprint() -> rrb.Blueprint:
                     rrb.Spatial2DView(name="residual |I_t - I^_k|", origin="debug/residual"),
                     rrb.Spatial2DView(name="valid mask M", origin="debug/mask"),
                 ),
-                rrb.TimeSeriesView(
-                    name="error vs threshold",
-                    origin="metrics",
-                    contents=["metrics/error", "metrics/threshold", "metrics/keyframe"],
-                ),
-                row_shares=[3, 2],
+                *plots,
+                row_shares=[3, *([1] * len(plots) if plan else [2])],
             ),
             column_shares=[2, 3],
         ),
@@ -159,7 +182,9 @@ class Recorder:
         points: bool,
         name: str,
         serve_web: bool = False,
+        plan: bool = False,
     ) -> None:
+        """``plan``: the strategy is offline (its plot shows the plan, not a threshold)."""
         if not (rrd or spawn or connect or serve_web):
             raise ConfigError("a recording needs `rrd` PATH, `spawn`, `connect` or `serve_web`")
         if spawn and not has_display():
@@ -189,7 +214,7 @@ class Recorder:
             self._files.append(self.serve_rrd)
         if sinks:
             self.rec.set_sinks(*sinks)
-        self.rec.send_blueprint(blueprint())
+        self.rec.send_blueprint(blueprint(plan))
         self.scale = scale
         self.points = points
         self._trajectory: list[np.ndarray] = []
@@ -200,6 +225,20 @@ class Recorder:
         )
         self.rec.log("metrics/error", rr.SeriesLines(names="error e_t"), static=True)
         self.rec.log("metrics/threshold", rr.SeriesLines(names="threshold θ"), static=True)
+        self.rec.log("metrics/plan_cost", rr.SeriesLines(names="plan cost"), static=True)
+        self.rec.log(
+            "metrics/keyframe_cost",
+            rr.SeriesPoints(markers="diamond", marker_sizes=6, names="keyframe"),
+            static=True,
+        )
+        self.rec.log(
+            "metrics/saving",
+            rr.SeriesPoints(markers="diamond", marker_sizes=6, names="saved by keeping it"),
+            static=True,
+        )
+        self.rec.log("metrics/price", rr.SeriesLines(names="price of a keyframe"), static=True)
+        self._log_times: dict[int, int] = {}  # frames whose plan cost is still to come
+        self._offline, self._top = plan, 0.0  # the plan's largest finite saving or price
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
     def _small(self, image: np.ndarray, nearest: bool = False, factor: float = 1.0) -> np.ndarray:
@@ -212,10 +251,37 @@ class Recorder:
             image, size, interpolation=cv2.INTER_NEAREST if nearest else cv2.INTER_AREA
         )
 
+    def _at(self, index: int, log_time_ns: int) -> None:
+        self.rec.set_time("frame", sequence=index)
+        self.rec.set_time("log_time", timestamp=np.datetime64(log_time_ns, "ns"))
+
+    def _plan(self, decision: Decision, log_time_ns: int) -> None:
+        """An offline plan's figures: each frame's cost at that frame once it is settled (a
+        dropped frame's by its next keyframe: logged back at the frame's own time), and at a
+        keyframe what keeping it saved."""
+        if not decision.costs:
+            self._log_times[decision.frame_index] = log_time_ns
+            return
+        rec = self.rec
+        for item in decision.costs:
+            self._at(item.frame_index, self._log_times.pop(item.frame_index, log_time_ns))
+            rec.log("metrics/plan_cost", rr.Scalars(item.cost))
+            if item.frame_index == decision.frame_index and decision.is_keyframe:
+                rec.log("metrics/keyframe_cost", rr.Scalars(item.cost))
+        self._at(decision.frame_index, log_time_ns)
+        saving = decision.saving
+        if saving is not None:
+            rec.log("metrics/price", rr.Scalars(saving.price))
+            self._top = max(self._top, saving.price)
+            if np.isfinite(saving.saving):
+                rec.log("metrics/saving", rr.Scalars(saving.saving))
+                self._top = max(self._top, saving.saving)
+
     def log(self, frame: Frame, decision: Decision, log_time_ns: int | None = None) -> None:
         rec = self.rec
-        rec.set_time("frame", sequence=frame.index)
-        rec.set_time("log_time", timestamp=np.datetime64(log_time_ns or frame.timestamp_ns, "ns"))
+        at = log_time_ns or frame.timestamp_ns
+        self._plan(decision, at)
+        self._at(frame.index, at)
         cam = frame.camera.scaled(self.scale)
         pose = frame.pose
         rec.log(
@@ -279,15 +345,7 @@ class Recorder:
         self._trajectory.append(pose[:3, 3].copy())
         if decision.is_keyframe:
             rec.log("metrics/keyframe", rr.Scalars(decision.error))
-            rec.log(
-                "events/keyframes",
-                rr.TextLog(
-                    f"keyframe {decision.frame_index}: {decision.reason_text}, "
-                    f"error {decision.error:.4f}, "
-                    f"threshold {decision.threshold:.4f}, mask {decision.mask_ratio:.2f}",
-                    level=rr.TextLogLevel.INFO,
-                ),
-            )
+            rec.log("events/keyframes", rr.TextLog(_event(decision), level=rr.TextLogLevel.INFO))
             path = f"world/keyframes/{decision.frame_index}"
             rec.log(
                 path,
@@ -320,7 +378,11 @@ class Recorder:
         )
 
     def finish(self) -> None:
-        """Logs what needs the whole run (the trajectory line) and flushes; once."""
+        """Logs what needs the whole run (the trajectory line, the savings plot's range) and
+        flushes; once."""
+        if self._offline and self._top > 0:
+            self.rec.send_blueprint(blueprint(True, 1.15 * self._top))
+            self._top = 0.0
         if self._trajectory:
             self.rec.log(
                 "world/trajectory",
@@ -363,48 +425,3 @@ class Recorder:
         self.rec.disconnect()
         if self._serve_dir is not None:
             self._serve_dir.cleanup()
-
-
-@contextmanager
-def web_viewer(
-    rrd: Path, host: str, web_port: int = WEB_PORT, grpc_port: int = GRPC_PORT
-) -> Iterator[str]:
-    """Serves the recording ``rrd`` with Rerun's web viewer (the ``rerun`` command of the SDK,
-    ``--serve-web --bind host``) while the block runs; yields the address to open. The server's
-    own log lines go to a file, not the terminal."""
-    command = [
-        sys.executable, "-m", "rerun", "--serve-web", "--bind", host,
-        "--web-viewer-port", str(web_port), "--port", str(grpc_port), str(rrd),
-    ]  # fmt: skip
-    log = rrd.with_suffix(".log")
-    with open(log, "wb") as out:  # its own process group: the SDK's wrapper starts the binary
-        child = subprocess.Popen(
-            command,
-            stdin=subprocess.DEVNULL,
-            stdout=out,
-            stderr=subprocess.STDOUT,
-            start_new_session=True,
-        )
-    try:
-        time.sleep(0.5)
-        if child.poll() is not None:
-            said = log.read_text(errors="replace").strip().splitlines()
-            last = said[-1] if said else f"exit code {child.returncode}"
-            raise ProcessingError(f"Rerun's web viewer did not start on {host}: {last[-300:]}")
-        shown = "localhost" if host in ("127.0.0.1", "::1", "localhost") else host
-        grpc = f"rerun%2Bhttp%3A%2F%2F{shown}%3A{grpc_port}%2Fproxy"
-        yield f"http://{shown}:{web_port}/?url={grpc}"
-    finally:
-        _stop_group(child)
-
-
-def _stop_group(child: subprocess.Popen[bytes]) -> None:
-    """SIGTERM to the server's process group (the SDK's wrapper and the binary it starts), up
-    to 5 s for the wrapper to end, then SIGKILL to whatever of the group is left."""
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(child.pid, signal.SIGTERM)
-    with contextlib.suppress(subprocess.TimeoutExpired):
-        child.wait(5)
-    with contextlib.suppress(ProcessLookupError):
-        os.killpg(child.pid, signal.SIGKILL)
-    child.wait()

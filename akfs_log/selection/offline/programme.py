@@ -212,7 +212,30 @@ def plan(
     keyframes = tuple(int(k) for k in np.flatnonzero(flags))
     indices = tuple(table.indices[k] for k in keyframes)
     cost = float(_objective(flags, seg, head, tail, gap))
-    return Plan(keyframes, n, indices, price, cost, gap)
+    return Plan(keyframes, n, indices, price, cost, gap, savings(keyframes, seg, head, tail, gap))
+
+
+def savings(
+    keyframes: tuple[int, ...], seg: Array, head: Array, tail: Array, gap: int
+) -> tuple[tuple[float, float], ...]:
+    """Per keyframe ``c`` (positions, sorted), the cost of the frames between its neighbours ``a``
+    and ``b`` with it (``seg[a, c - a] + seg[c, b - c]``, or ``head``/``tail`` at an end) and
+    without it (``seg[a, b - a]``; ``inf`` for the first frame, which every plan keeps, and where
+    ``b - a`` passes ``gap``)."""
+    out = []
+    for i, c in enumerate(keyframes):
+        a = keyframes[i - 1] if i > 0 else None
+        b = keyframes[i + 1] if i + 1 < len(keyframes) else None
+        left = head[c] if a is None else seg[a, c - a]
+        right = tail[c] if b is None else seg[c, b - c]
+        if a is None:
+            without = INF
+        elif b is None:
+            without = tail[a]
+        else:
+            without = seg[a, b - a] if b - a <= gap else INF
+        out.append((float(left + right), float(without)))
+    return tuple(out)
 
 
 def _search(

@@ -15,7 +15,16 @@ import numpy as np
 
 from ...errors import ConfigError, ProcessingError
 from ...frames import Frame
-from ..base import DebugImages, Decision, OfflineSelector, Plan, Reason, SelectorConfig
+from ..base import (
+    DebugImages,
+    Decision,
+    FrameCost,
+    KeyframeSaving,
+    OfflineSelector,
+    Plan,
+    Reason,
+    SelectorConfig,
+)
 from .analysis import Small, small
 from .programme import plan
 from .scoring import PairResult, PairScorer
@@ -101,10 +110,15 @@ class OptimalSelector(OfflineSelector[CostTable]):
 
     def reset(self) -> None:
         self._position = 0
-        self._key: tuple[int, Small] | None = None
+        self._key: tuple[int, int, Small] | None = None  # position, frame index, analysis frame
         self._mask: Array | None = None
         self._chosen = set(self.plan.indices) if self.plan else set()
         self._scorer = PairScorer(self.config.alpha, self.config.beta, self.uncovered)
+        self._back = PairScorer(self.config.alpha, self.config.beta, self.uncovered)
+        self._ordinal = 0  # keyframes replayed so far
+        # the dropped frames since the last keyframe: position, frame index, analysis frame, and
+        # its cost map from that keyframe (their plan costs need the next keyframe too)
+        self._stretch: list[tuple[int, int, Small, Array]] = []
 
     @property
     def mask(self) -> Array | None:
@@ -125,15 +139,16 @@ class OptimalSelector(OfflineSelector[CostTable]):
                 f"analysis pass ({self.plan.frames})"
             )
         selected = frame.index in self._chosen
+        position = self._position
         self._position += 1
         cur = small(frame, self.width)
         nan = math.nan
-        reference = self._key[0] if self._key else None
+        reference = self._key[1] if self._key else None
         result = None
         debug = None
+        cost_map = np.empty(cur.gray.shape, np.float32)
         if self._key is not None:
-            cost_map = np.empty(cur.gray.shape, np.float32)
-            result = self._scorer.score(self._key[1], cur, cost_map)
+            result = self._scorer.score(self._key[2], cur, cost_map)
             self._mask = self._scorer.mask.copy()
             if self.keep_debug:
                 debug = DebugImages(
@@ -144,8 +159,16 @@ class OptimalSelector(OfflineSelector[CostTable]):
             self._mask = np.ones(cur.gray.shape, np.bool_)
             if self.keep_debug:
                 debug = DebugImages(cur.gray, cur.gray, np.ones_like(cur.gray), self._mask)
+        costs: tuple[FrameCost, ...] = ()
+        saving = None
         if selected:
-            self._key = (frame.index, cur)
+            costs = (*self._settle(position, cur), FrameCost(frame.index, 0.0))
+            saving = self._saving(frame.index)
+            self._key = (position, frame.index, cur)
+        elif self.plan is not None and self.plan.keyframes and position > self.plan.keyframes[-1]:
+            costs = (FrameCost(frame.index, result.cost),)  # after the last keyframe: its alone
+        else:
+            self._stretch.append((position, frame.index, cur, cost_map))
         p = self.plan
         reason = (
             (Reason.FIRST if reference is None else Reason.PLANNED) if selected else Reason.BELOW
@@ -169,4 +192,41 @@ class OptimalSelector(OfflineSelector[CostTable]):
             if reason is Reason.PLANNED
             else "",
             debug,
+            costs,
+            saving,
+        )
+
+    def _settle(self, position: int, key: Small) -> list[FrameCost]:
+        """The plan costs of the dropped frames since the last keyframe, now that ``key`` (at
+        ``position``) is the next one: each pixel explained by the nearer of the two in time (the
+        earlier on a tie) where it sees it, by the other where only that one does, and costing
+        ``uncovered`` where neither does (pass 1's rule, :mod:`.table`)."""
+        out = []
+        if self._key is not None:
+            start = self._key[0]
+            after = np.empty_like(self._stretch[0][3]) if self._stretch else None
+            for at, index, frame, before in self._stretch:
+                assert after is not None
+                self._back.score(key, frame, after)
+                near, far = (before, after) if at - start <= position - at else (after, before)
+                explained = np.where(near >= 0, near, np.where(far >= 0, far, self.uncovered))
+                out.append(FrameCost(index, float(explained.mean(dtype=np.float64))))
+        self._stretch = []
+        return out
+
+    def _saving(self, index: int) -> KeyframeSaving | None:
+        """What keeping the plan's next keyframe (frame ``index``) saved, by the programme."""
+        p = self.plan
+        assert p is not None
+        i = self._ordinal
+        self._ordinal += 1
+        if i >= len(p.savings) or p.indices[i] != index:
+            return None
+        with_it, without = p.savings[i]
+        return KeyframeSaving(
+            p.indices[i - 1] if i > 0 else None,
+            p.indices[i + 1] if i + 1 < len(p.indices) else None,
+            with_it,
+            without,
+            p.price,
         )
