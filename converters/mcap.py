@@ -8,13 +8,14 @@ from __future__ import annotations
 import contextlib
 import io
 import itertools
+import struct
 from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
-from mcap.exceptions import DecoderNotFoundError
+from mcap.exceptions import DecoderNotFoundError, McapError
 from mcap.reader import make_reader
-from mcap.records import Channel, Message, MessageIndex, Schema
+from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
@@ -22,7 +23,13 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from akfs_log.errors import InputError
 
 from .base import LogReader, TopicInfo, decoded_in_order
-from .mcap_records import ChunkHeader, check_inflation, chunk_records, record_at
+from .mcap_records import (
+    ChunkHeader,
+    check_inflation,
+    chunk_records,
+    message_index_at,
+    record_at,
+)
 from .messages import normalize_schema
 from .options import SourceOptions
 from .ros1 import Ros1DecoderFactory
@@ -123,6 +130,8 @@ class McapLog(LogReader):
         if self._summary is not None and self._summary.statistics is not None:
             s, stats = self._summary, self._summary.statistics
             counts = stats.channel_message_counts
+            spans = self._spans()
+            whole = (stats.message_start_time, stats.message_end_time)
             for cid, ch in s.channels.items():
                 schema = s.schemas.get(ch.schema_id)
                 out.append(
@@ -130,8 +139,7 @@ class McapLog(LogReader):
                         ch.topic,
                         normalize_schema(schema.name if schema else ""),
                         counts.get(cid, 0),
-                        stats.message_start_time,
-                        stats.message_end_time,
+                        *(spans.get(cid, whole) if spans is not None else whole),
                         tuple(ch.metadata.items()),
                     )
                 )
@@ -150,6 +158,30 @@ class McapLog(LogReader):
                 )
             )
         return out
+
+    def _spans(self) -> dict[int, tuple[int, int]] | None:
+        """Each channel's first and last log time, from the message indexes (no chunk is read);
+        None where they cannot tell (a chunk without them, or a damaged one): each topic's rate
+        is then over the whole log's span."""
+        summary = self._summary
+        assert summary is not None
+        spans: dict[int, tuple[int, int]] = {}
+        try:
+            with open(self.path, "rb") as f:
+                for chunk in summary.chunk_indexes:
+                    if not chunk.message_index_offsets:
+                        return None
+                    for channel, offset in chunk.message_index_offsets.items():
+                        index = message_index_at(f, offset, chunk.message_index_length)
+                        if not index.records:
+                            continue
+                        times = [t for t, _ in index.records]
+                        lo, hi = min(times), max(times)
+                        first, last = spans.get(channel, (lo, hi))
+                        spans[channel] = (min(first, lo), max(last, hi))
+        except (EOFError, ValueError, struct.error, McapError):  # a damaged index tells nothing
+            return None
+        return spans
 
     def messages(
         self, topics: list[str], sparse: bool = False
@@ -199,7 +231,8 @@ class McapLog(LogReader):
         found = []  # (log time, chunk offset, offset in the chunk's records, chunk number)
         for number, chunk in enumerate(chunks):
             for channel in wanted & chunk.message_index_offsets.keys():
-                index, _ = record_at(f, chunk.message_index_offsets[channel], MessageIndex)
+                offset = chunk.message_index_offsets[channel]
+                index = message_index_at(f, offset, chunk.message_index_length)
                 for log_time, offset in index.records:
                     found.append((log_time, chunk.chunk_start_offset, offset, number))
         found.sort()
@@ -270,6 +303,16 @@ class McapLog(LogReader):
                 if decoder is None:
                     decoder = decoders[channel.id] = self._decoder(channel, schema)
                 yield schema, channel, record, decoder(record.data)
+
+
+def topic_spans(path: Path) -> dict[str, tuple[int, int]] | None:
+    """Each topic's first and last log time in the MCAP at ``path`` (a rosbag2 folder's file);
+    None where the file cannot tell."""
+    try:
+        topics = McapLog(path).topics()
+    except InputError:
+        return None
+    return {t.topic: (t.start_ns, t.end_ns) for t in topics if t.start_ns is not None and t.end_ns}
 
 
 class McapSource(RosLikeSource):

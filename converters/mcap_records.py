@@ -17,7 +17,7 @@ from typing import IO
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Chunk, Message
+from mcap.records import Chunk, Message, MessageIndex
 
 MAGIC = b"\x89MCAP0\r\n"  # the MCAP format's leading and trailing magic bytes
 
@@ -65,6 +65,25 @@ def record_at(stream: IO[bytes], offset: int, kind, length: int | None = None):
     content = ReadDataStream(io.BytesIO(raw[RECORD_HEAD:]))
     record = kind.read(content, length - RECORD_HEAD) if kind is Message else kind.read(content)
     return record, raw
+
+
+def message_index_at(stream: IO[bytes], offset: int, limit: int) -> MessageIndex:
+    """The message index record at ``offset``, refused (EOFError) if it says it is longer than
+    ``limit`` bytes (its chunk index's ``message_index_length``): never a read of a lied size."""
+    stream.seek(offset)
+    head = stream.read(RECORD_HEAD)
+    if len(head) < RECORD_HEAD:
+        raise EOFError(f"the file ends inside the message index at byte {offset}")
+    opcode, content = struct.unpack("<BQ", head)
+    if opcode != Opcode.MESSAGE_INDEX:
+        raise EOFError(f"the chunk index points at byte {offset}, which holds no message index")
+    if RECORD_HEAD + content > limit:
+        raise EOFError(
+            f"the message index at byte {offset} says it is {RECORD_HEAD + content} bytes long, "
+            f"more than its chunk's {limit}"
+        )
+    record, _ = record_at(stream, offset, MessageIndex, RECORD_HEAD + content)
+    return record
 
 
 @dataclass(frozen=True)

@@ -5,6 +5,8 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 
 from __future__ import annotations
 
+import contextlib
+import sqlite3
 import struct
 from collections.abc import Iterator
 from pathlib import Path
@@ -17,6 +19,7 @@ from akfs_log.errors import InputError
 
 from . import bag_records, mcap_records
 from .base import LogReader, TopicInfo, open_regular
+from .mcap import topic_spans
 from .messages import normalize_schema
 from .options import SourceOptions
 from .roslike import RosLikeSource
@@ -36,6 +39,8 @@ class RosbagLog(LogReader):
                 by_topic: dict[str, list] = {}
                 for c in reader.connections:
                     by_topic.setdefault(c.topic, []).append(c)
+                spans = self._spans(reader)
+                whole = (reader.start_time, reader.end_time)
                 for topic, conns in by_topic.items():
                     count = sum(c.msgcount for c in conns)
                     self._topics.append(
@@ -43,12 +48,37 @@ class RosbagLog(LogReader):
                             topic,
                             normalize_schema(conns[0].msgtype),
                             count,
-                            reader.start_time,
-                            reader.end_time,
+                            *spans.get(topic, whole),
                         )
                     )
         except _DAMAGE as exc:
             raise InputError(f"{self.path}: not a readable ROS bag ({_said(exc)})") from None
+
+    def _spans(self, reader: AnyReader) -> dict[str, tuple[int, int]]:
+        """Each topic's first and last log time, from what indexes the bag has: a ROS 1 bag's
+        index records (rosbags reads them on opening), the ``messages`` table of a rosbag2
+        folder's sqlite3 files, the message indexes of its MCAP files. A topic missing here (no
+        index to tell) gets the whole bag's span."""
+        spans: dict[str, tuple[int, int]] = {}
+
+        def add(topic: str, first: int, last: int) -> None:
+            lo, hi = spans.get(topic, (first, last))
+            spans[topic] = (min(lo, first), max(hi, last))
+
+        if not self.path.is_dir():
+            for bag in reader.readers:
+                for c in bag.connections:
+                    times = bag.indexes.get(c.id)  # type: ignore[union-attr]
+                    if times:
+                        add(c.topic, times[0].time, times[-1].time)
+            return spans
+        for part in sorted(self.path.glob("*.db3")):
+            for topic, first, last in _sqlite_spans(part):
+                add(topic, first, last)
+        for part in sorted(self.path.glob("*.mcap")):
+            for topic, (first, last) in (topic_spans(part) or {}).items():
+                add(topic, first, last)
+        return spans
 
     def _check_inflation(self) -> None:
         """Refuses a chunk that inflates beyond the limit before rosbags decompresses it whole:
@@ -83,6 +113,23 @@ class RosbagLog(LogReader):
                         f"decode {conn.msgtype} ({exc})"
                     ) from None
                 yield conn.topic, normalize_schema(conn.msgtype), log_time, msg
+
+
+def _sqlite_spans(path: Path) -> list[tuple[str, int, int]]:
+    """(topic, first, last log time) of a rosbag2 sqlite3 file, opened read-only and immutable
+    (nothing is written beside it); none where it cannot tell."""
+    query = (
+        "SELECT topics.name, MIN(messages.timestamp), MAX(messages.timestamp) FROM messages "
+        "JOIN topics ON messages.topic_id = topics.id GROUP BY topics.name"
+    )
+    try:
+        with contextlib.closing(
+            sqlite3.connect(f"{path.resolve().as_uri()}?mode=ro&immutable=1", uri=True)
+        ) as db:
+            rows = db.execute(query).fetchall()
+    except sqlite3.Error:
+        return []
+    return [(str(t), int(a), int(b)) for t, a, b in rows if a is not None and b is not None]
 
 
 class RosbagSource(RosLikeSource):

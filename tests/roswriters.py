@@ -113,9 +113,11 @@ def robot_messages(
     rgb_encoding="rgb8",
     compressed=False,
     depth_offset_ns=3_000_000,
+    tf_after_s=0,
 ):
     """(topic, msgtype, log_time, message) of a camera on a robot: colour, aligned depth, camera
-    info, /tf (map -> base_link at every image and between) and /tf_static."""
+    info, /tf (map -> base_link at every image and between, and once a second for ``tf_after_s``
+    seconds after the last: a robot that records on once its camera stops) and /tf_static."""
     out = []
     t0 = frames[0].timestamp_ns
     static = [
@@ -164,6 +166,11 @@ def robot_messages(
                 msgs.info(ns, CAMERA, f.camera),
             )
         )
+    last = frames[-1]
+    for k in range(1, int(tf_after_s) + 1):
+        ns = last.timestamp_ns + k * 1_000_000_000
+        base = last.pose @ np.linalg.inv(chain)
+        out.append(("/tf", "tf2_msgs/msg/TFMessage", ns, msgs.tf([(ns, "map", "base_link", base)])))
     return sorted(out, key=lambda item: item[2])
 
 

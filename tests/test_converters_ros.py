@@ -237,6 +237,32 @@ def test_ros1_and_ros2_tf_example_bags_agree(shared_data):
         np.testing.assert_allclose(a, b, atol=1e-12)
 
 
+@pytest.mark.parametrize("kind", ["rosbag2-mcap", "mcap", "rosbag2-sqlite3", "ros1"])
+def test_each_topic_rate_is_over_its_own_span(tmp_path, kind):
+    """A 30 Hz camera in a log whose /tf runs on for 30 s: inspect gives 30 Hz (not 0.97 Hz, the
+    images over the whole log's span)."""
+    frames = [r.frame for r in render_frames("walking", frames=30, size=(32, 24), seed=1)]
+    if kind == "ros1":
+        path = rw.write_rosbag1(tmp_path / "log.bag", frames, tf_after_s=30)
+    else:
+        storage = "sqlite3" if kind == "rosbag2-sqlite3" else "mcap"
+        path = rw.write_rosbag2(tmp_path / "log", frames, storage, tf_after_s=30)
+        if kind == "mcap":
+            path = next(path.glob("*.mcap"))
+    result = CliRunner().invoke(main, ["inspect", str(path), "--json"])
+    assert result.exit_code == 0, result.output
+    topics = {t["topic"]: t for t in json.loads(result.output)["topics"]}
+    span = (frames[-1].timestamp_ns - frames[0].timestamp_ns) / 1e9  # the images' own
+    image = topics["/camera/color/image_raw"]
+    assert image["count"] == 30
+    assert image["rate_hz"] == pytest.approx(29 / span, rel=1e-9)
+    assert image["rate_hz"] == pytest.approx(30.0, rel=1e-3)
+    tf_span = span + 30  # /tf: from the first frame to 30 s after the last
+    assert topics["/tf"]["rate_hz"] == pytest.approx((30 + 30 - 1) / tf_span, rel=1e-6)
+    rows = CliRunner().invoke(main, ["inspect", str(path)]).output
+    assert "30.00 Hz" in rows
+
+
 def test_nav2_has_no_image_topics_and_inspect_says_so(shared_data):
     """inspect describes a log process cannot use: every topic with its type, count and rate,
     the duration, and what is missing; no dict reprs, no None."""

@@ -612,11 +612,14 @@ def test_a_damaged_record_length_never_lets_the_copy_skip_a_chunk(tmp_path, work
     struct.pack_into("<Q", data, index_at + 1, end - index_at - 9)
     plain.write_bytes(bytes(data))
     out = tmp_path / "out.mcap"
-    # refused: by the walk held to the chunk index, or first by the chunk's own message indexes
-    # no longer matching its messages (the swallowed ones are missing)
+    # refused: by the reader, the index longer than its chunk index allows; else by the walk
+    # held to the chunk index, or by the chunk's own message indexes no longer matching its
+    # messages (the swallowed ones are missing)
     result = run("process", plain, out, "--quiet")
-    refused(result, "the chunk at byte", "damaged")
-    assert "in the file's index but not" in result.output or "message indexes" in result.output
+    refused(result, "damaged")
+    said = result.output
+    assert f"the message index at byte {index_at} says it is {end - index_at} bytes long" in said
+
     assert not out.exists()
 
 
