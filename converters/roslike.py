@@ -268,22 +268,15 @@ class RosLikeSource(FrameSource):
             yield rgb_item, depth_item
 
     def preview(self) -> tuple[int, Counter]:
+        """What ``process`` would yield and skip, in the range asked for (an empty one is a
+        ConfigError, as for ``process``), without decoding an image."""
         self._reset_skips()
-        n = 0
-        for (_, rgb), _ in self.pairs():
-            if self.tf.lookup(self.world_frame, self.camera_frame, rgb.stamp_ns) is None:
-                self._skip("no pose at image stamp")
-            else:
-                n += 1
+        n = sum(1 for _ in self._windowed())
         return n, Counter(self._skipped)
 
-    def __iter__(self) -> Iterator[Frame]:
-        """Messages are read and paired here, the images decoded on both cores, in order."""
-        return decoded_in_order(self._frame_jobs())
-
-    def _frame_jobs(self) -> Iterator[Callable[[], Frame]]:
-        self._reset_skips()
-        scale = self._depth_scale()
+    def _windowed(self) -> Iterator[tuple[int, Pair, np.ndarray]]:
+        """``(index, pair, pose)`` of each colour and depth pair in the range with a pose; those
+        in it without one are skipped (:class:`~.options.Window`)."""
 
         def stamp_of(pair: Pair) -> int:
             return pair[0][1].stamp_ns
@@ -296,8 +289,16 @@ class RosLikeSource(FrameSource):
             self._skip(reason, self.rgb.topic, pair[0][0], stamp_of(pair))
 
         window = Window(self.options.start, self.options.end)
-        frames = window.frames(self.pairs(), stamp_of, pose_of, skip, self.reader.path)
-        for index, ((rgb_log, rgb), (depth_log, depth)), pose in frames:
+        return window.frames(self.pairs(), stamp_of, pose_of, skip, self.reader.path)
+
+    def __iter__(self) -> Iterator[Frame]:
+        """Messages are read and paired here, the images decoded on both cores, in order."""
+        return decoded_in_order(self._frame_jobs())
+
+    def _frame_jobs(self) -> Iterator[Callable[[], Frame]]:
+        self._reset_skips()
+        scale = self._depth_scale()
+        for index, ((rgb_log, rgb), (depth_log, depth)), pose in self._windowed():
             yield functools.partial(self._frame, index, pose, scale, rgb_log, rgb, depth_log, depth)
 
     def _frame(

@@ -97,9 +97,14 @@ def inspect_log(input_path: Path, source: SourceOptions | None = None) -> dict[s
         info.update(_topics_info(reader.topics()))
     described = stream.describe()
     described.pop("topics", None)
-    described.pop("time_range_ns", None)
+    span = described.pop("time_range_ns", None)
+    if "start_ns" not in info and span:  # a folder: its colour images' stamps
+        info["start_ns"], info["end_ns"] = span
     info.update({k: v for k, v in described.items() if k not in info})
     frames, skipped = stream.preview()
+    if source.start is not None or source.end is not None:  # what frames and skipped count
+        ends = (("from", source.start), ("to", source.end))
+        info["range"] = " ".join(f"{word} {value:g} s" for word, value in ends if value is not None)
     info["frames"], info["skipped"] = frames, dict(skipped)
     info["process"] = "ready" if frames else "no frame to select from"
     return info
