@@ -18,11 +18,9 @@ import logging
 import os
 from collections import Counter
 from collections.abc import Callable, Iterator
-from decimal import Decimal, InvalidOperation
 from pathlib import Path
 
 import numpy as np
-from scipy.spatial.transform import Rotation, Slerp
 
 from akfs_log.errors import InputError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_quaternions
@@ -30,6 +28,7 @@ from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_qu
 from .base import FrameSource, decoded_in_order, open_regular
 from .images import check_size, header_size, standard_codec
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
+from .tum_lists import MAX_GAP, PoseInterpolator, associate, parse_stamp, read_list
 
 log = logging.getLogger(__name__)
 
@@ -47,8 +46,8 @@ PRESETS = {
     ),
 }
 ROS_DEFAULT = (525.0, 525.0, 319.5, 239.5, None)
+PRESET_SIZE = (640, 480)  # the image size of every preset and of the ROS default
 DEPTH_SCALE = 5000.0
-MAX_GAP = 0.1  # s: a longer hole in the ground truth is not interpolated across
 
 # Bonn RGB-D Dynamic: the ground truth is the pose of the mocap marker body; the camera pose is
 # T_ros^-1 @ T_gt @ T_ros @ T_m (from the dataset's documentation)
@@ -79,133 +78,6 @@ def bonn_marker_to_sensor() -> np.ndarray:
 def bonn_camera_pose(marker_pose: np.ndarray, t_m: np.ndarray | None = None) -> np.ndarray:
     t_m = bonn_marker_to_sensor() if t_m is None else t_m
     return np.linalg.inv(BONN_T_ROS) @ marker_pose @ BONN_T_ROS @ t_m
-
-
-MAX_STAMP_S = 2**63 // 10**9 - 1  # what int64 nanoseconds hold (year 2262)
-
-
-def parse_stamp(text: str) -> int:
-    """A decimal seconds stamp as integer nanoseconds, without float rounding; a ValueError for
-    anything else (``nan``, ``inf``, ``1e999999999``, negative or beyond int64 nanoseconds)."""
-    try:
-        value = Decimal(text)
-        if not value.is_finite() or not 0 <= value <= MAX_STAMP_S:
-            raise ValueError(f"not a timestamp in 0..{MAX_STAMP_S} s: {text!r}")
-        return int((value * 1_000_000_000).to_integral_value())
-    except (InvalidOperation, ArithmeticError):
-        raise ValueError(f"not a timestamp: {text!r}") from None
-
-
-def iter_rows(path: Path, columns: int) -> list[tuple[int, list[str]]]:
-    """``(line number, fields)`` of the data lines of a TUM text file (``#`` comments, blank
-    lines, extra spaces, commas and CRLF tolerated); each row has at least ``columns`` fields."""
-    try:
-        with open_regular(Path(path), path) as f:
-            text = f.read().decode("utf-8", errors="strict")
-    except (OSError, UnicodeDecodeError) as exc:
-        raise InputError(f"{path}: cannot read: {exc}") from None
-    rows = []
-    for number, line in enumerate(text.splitlines(), start=1):
-        line = line.strip()
-        if not line or line.startswith("#"):
-            continue
-        fields = line.replace(",", " ").split()
-        if len(fields) < columns:
-            raise InputError(f"{path}:{number}: expected {columns} fields, got {len(fields)}")
-        rows.append((number, fields))
-    return rows
-
-
-def read_list(path: Path, columns: int) -> list[tuple[int, int, list[str]]]:
-    """Rows ``(line number, stamp ns, fields after the stamp)`` of a TUM text file."""
-    rows = []
-    for number, fields in iter_rows(path, columns):
-        try:
-            stamp = parse_stamp(fields[0])
-        except ValueError as exc:
-            raise InputError(f"{path}:{number}: {exc}") from None
-        rows.append((number, stamp, fields[1:]))
-    return rows
-
-
-def associate(a: list[int], b: list[int], max_diff_ns: int) -> list[tuple[int, int]]:
-    """Index pairs ``(i, j)`` matching stamps of ``a`` and ``b`` within ``max_diff_ns``: the
-    closest pairs first, each stamp used at most once (as TUM's associate.py); sorted by ``i``."""
-    b_arr = np.asarray(b, dtype=np.int64)
-    order = np.argsort(b_arr, kind="stable")
-    sorted_b = b_arr[order]
-    candidates = []
-    for i, t in enumerate(a):
-        lo = np.searchsorted(sorted_b, t - max_diff_ns, side="left")
-        hi = np.searchsorted(sorted_b, t + max_diff_ns, side="right")
-        for k in range(lo, hi):
-            candidates.append((abs(int(sorted_b[k]) - t), i, int(order[k])))
-    candidates.sort()
-    used_a, used_b, pairs = set(), set(), []
-    for _, i, j in candidates:
-        if i not in used_a and j not in used_b:
-            used_a.add(i)
-            used_b.add(j)
-            pairs.append((i, j))
-    return sorted(pairs)
-
-
-class PoseInterpolator:
-    """Camera-to-world pose at any stamp from TUM ground-truth rows (ns stamps)."""
-
-    def __init__(
-        self,
-        stamps_ns: np.ndarray,
-        poses7: np.ndarray,
-        max_gap: float = MAX_GAP,
-        name: str = "groundtruth.txt",
-    ) -> None:
-        if len(stamps_ns) < 2:
-            raise InputError(f"{name}: needs at least two poses to interpolate")
-        if np.any(np.diff(stamps_ns) <= 0):
-            bad = int(np.argmax(np.diff(stamps_ns) <= 0)) + 1
-            raise InputError(f"{name}: timestamps are not strictly increasing at pose {bad + 1}")
-        if not np.all(np.isfinite(poses7)):
-            raise InputError(
-                f"{name}: pose {int(np.argmax(~np.isfinite(poses7).all(1))) + 1} "
-                "has NaN or infinite values"
-            )
-        try:
-            quats = unit_quaternions(poses7[:, 3:7])
-        except ValueError as exc:
-            raise InputError(f"{name}: {exc}") from None
-        self._ns = np.asarray(stamps_ns, dtype=np.int64)
-        self.t = (stamps_ns - stamps_ns[0]).astype(np.float64) / 1e9
-        self.t0 = int(stamps_ns[0])
-        self.xyz = poses7[:, :3]
-        if np.any(np.diff(self.t) <= 0):  # distinct stamps, one time in float64 seconds
-            bad = int(np.argmax(np.diff(self.t) <= 0)) + 1
-            raise InputError(
-                f"{name}: poses {bad} and {bad + 1} are too close in time to tell apart "
-                f"({int(stamps_ns[bad] - stamps_ns[bad - 1])} ns)"
-            )
-        self.slerp = Slerp(self.t, Rotation.from_quat(quats))
-        self.max_gap = max_gap
-
-    def __call__(self, stamp_ns: int) -> tuple[np.ndarray | None, str | None]:
-        """``(pose, None)`` or ``(None, reason)`` when the stamp cannot be interpolated."""
-        t = (stamp_ns - self.t0) / 1e9
-        if t < self.t[0] or t > self.t[-1]:
-            return None, "outside ground truth"
-        k = int(np.searchsorted(self.t, t, side="right"))
-        if k > 0 and self._ns[k - 1] == stamp_ns:  # a sample at this very stamp: no gap rule
-            pose = np.eye(4)
-            pose[:3, :3] = self.slerp([self.t[k - 1]]).as_matrix()[0]
-            pose[:3, 3] = self.xyz[k - 1]
-            return pose, None
-        k = min(max(k, 1), len(self.t) - 1)
-        if self.t[k] - self.t[k - 1] > self.max_gap:
-            return None, "ground-truth gap"
-        a = (t - self.t[k - 1]) / (self.t[k] - self.t[k - 1])
-        pose = np.eye(4)
-        pose[:3, :3] = self.slerp([t]).as_matrix()[0]
-        pose[:3, 3] = (1 - a) * self.xyz[k - 1] + a * self.xyz[k]
-        return pose, None
 
 
 def _safe_path(root: Path, relative: str, where: str) -> Path:
@@ -247,6 +119,8 @@ class TumSource(FrameSource):
         self.depth_scale = float(o.depth_scale or scale)
         self._fxy = (fx, fy, cx, cy, dist)
         self._pairs = self._associate()
+        if self._camera_source.startswith(("preset", "ROS default")):
+            self._fit_to_images()
         gt_path = self.root / "groundtruth.txt"
         gt_rows = read_list(gt_path, 8)
         stamps = np.array([s for _, s, _ in gt_rows], dtype=np.int64)
@@ -299,12 +173,40 @@ class TumSource(FrameSource):
         for key, (fx, fy, cx, cy, dist) in PRESETS.items():
             if key in name:
                 return f"preset {key}", fx, fy, cx, cy, dist, DEPTH_SCALE
-        log.warning(
-            "%s: unknown dataset, using the ROS default intrinsics 525, 525, 319.5, "
-            "239.5; pass `intrinsics` fx,fy,cx,cy if they are wrong",
-            name,
-        )
-        return "ROS default", *ROS_DEFAULT, DEPTH_SCALE
+        return "ROS default", *ROS_DEFAULT, DEPTH_SCALE  # said once fitted (_fit_to_images)
+
+    def _fit_to_images(self) -> None:
+        """A preset (and the ROS default) is a 640x480 camera: for images of another size with
+        the same aspect ratio (a dataset resized), its intrinsics scaled to them, and said so;
+        for another aspect ratio, an InputError (no scaling makes it that camera). The ROS
+        default is a guess, said with what it became."""
+        rel = self._pairs[0][1]
+        size = header_size(self._bytes(rel, str(self.root / "rgb.txt")))
+        (w0, h0), what = PRESET_SIZE, self._camera_source
+        scaled = ""
+        if size is not None and size != PRESET_SIZE:
+            w, h = size
+            if w * h0 != h * w0:
+                raise InputError(
+                    f"{self.root}: the {what} intrinsics are of a {w0}x{h0} camera and {rel} is "
+                    f"{w}x{h}, another aspect ratio; pass `intrinsics` fx,fy,cx,cy or add a "
+                    "camera.json"
+                )
+            fx, fy, cx, cy, dist = self._fxy
+            c = CameraModel(w0, h0, fx, fy, cx, cy, None).scaled(w / w0)
+            self._fxy = (c.fx, c.fy, c.cx, c.cy, dist)
+            self._camera_source = f"{what}, scaled from {w0}x{h0} to {w}x{h}"
+            values = ", ".join(f"{v:.6g}" for v in self._fxy[:4])
+            scaled = f" of a {w0}x{h0} camera, scaled to the {w}x{h} images: {values}"
+        name = self.root.resolve().name
+        if what == "ROS default":
+            log.warning(
+                "%s: unknown dataset, using the ROS default intrinsics 525, 525, 319.5, 239.5%s; "
+                "pass `intrinsics` fx,fy,cx,cy if they are wrong",
+                name, scaled,
+            )  # fmt: skip
+        elif scaled:
+            log.warning("%s: the %s intrinsics are those%s", name, what, scaled)
 
     def _associate(self) -> list[tuple[int, str, int, str]]:
         assoc = self.root / "associations.txt"
@@ -353,9 +255,11 @@ class TumSource(FrameSource):
 
     def describe(self) -> dict:
         fx, fy, cx, cy, dist = self._fxy
+        stamps = [p[0] for p in self._pairs] + [stamp for stamp, _ in self._unmatched]
         return {
             "format": "tum",
             "path": str(self.root),
+            "time_range_ns": [min(stamps), max(stamps)] if stamps else None,
             "pairs": len(self._pairs),
             "unmatched_rgb": len(self._unmatched),
             "intrinsics": [fx, fy, cx, cy],
@@ -416,8 +320,9 @@ class TumSource(FrameSource):
         return CameraModel(w, h, fx, fy, cx, cy, tuple(dist) if dist is not None else None)
 
     def preview(self) -> tuple[int, Counter[str]]:
-        """What ``process`` would yield and skip; the first pair's files are checked as
-        ``process`` checks them (inside the folder, readable, sizes by their headers)."""
+        """What ``process`` would yield and skip in the range asked for (an empty one is a
+        ConfigError, as for ``process``); the first pair's files are checked as ``process``
+        checks them (inside the folder, readable, sizes by their headers)."""
         _, rgb_rel, _, depth_rel = self._pairs[0]
         sizes = set()
         for rel, listed in ((rgb_rel, "rgb.txt"), (depth_rel, "depth.txt")):
@@ -430,15 +335,19 @@ class TumSource(FrameSource):
                 "be registered to the colour camera"
             )
         skipped: Counter[str] = Counter()
-        if self._unmatched:
-            skipped["rgb without depth"] = len(self._unmatched)
-        n = 0
-        for rgb_ns, *_ in self._pairs:
-            _, reason = self._poses(rgb_ns)
-            if reason:
-                skipped[reason] += 1
-            else:
-                n += 1
+        window = Window(*self.window)
+
+        def pose_of(pair: tuple[int, str, int, str]) -> tuple[np.ndarray | None, str]:
+            pose, reason = self._poses(pair[0])
+            return pose, reason or "no pose"
+
+        def skip(_: object, reason: str) -> None:
+            skipped[reason] += 1
+
+        n = sum(1 for _ in window.frames(self._pairs, lambda p: p[0], pose_of, skip, self.root))
+        unmatched = sum(window.place(stamp) == 0 for stamp, _ in self._unmatched)
+        if unmatched:
+            skipped["rgb without depth"] = unmatched
         return n, skipped
 
     def __iter__(self) -> Iterator[Frame]:

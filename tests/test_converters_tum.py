@@ -16,9 +16,9 @@ from akfs_log.converters.tum import (
     BONN_T_ROS,
     PRESETS,
     TumSource,
-    associate,
     bonn_marker_to_sensor,
 )
+from akfs_log.converters.tum_lists import associate
 
 
 @pytest.fixture(scope="module")
@@ -91,9 +91,11 @@ def test_pose_interpolation_is_linear_and_slerp(tmp_path, synth_folder):
 
 def test_presets_by_folder_name_and_overrides(tmp_path, synth_folder, caplog):
     fr1 = copy_as(synth_folder, tmp_path / "rgbd_dataset_freiburg1_xyz")
-    cam = next(iter(TumSource(fr1))).camera
-    assert (cam.fx, cam.fy, cam.cx, cam.cy) == PRESETS["freiburg1"][:4]
-    assert cam.distortion == PRESETS["freiburg1"][4]
+    with caplog.at_level(logging.WARNING):
+        cam = next(iter(TumSource(fr1))).camera
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == pytest.approx(at_64x48(PRESETS["freiburg1"]))
+    assert cam.distortion == PRESETS["freiburg1"][4]  # of normalised coordinates: any size
+    assert "freiburg1 intrinsics are those of a 640x480 camera, scaled to the 64x48" in caplog.text
     cam = next(iter(open_source(fr1, intrinsics=(100.0, 101.0, 30.0, 20.0)))).camera
     assert (cam.fx, cam.fy, cam.cx, cam.cy) == (100.0, 101.0, 30.0, 20.0)
     halved = next(iter(open_source(fr1, depth_scale=10000.0)))
@@ -102,8 +104,33 @@ def test_presets_by_folder_name_and_overrides(tmp_path, synth_folder, caplog):
     unknown = copy_as(synth_folder, tmp_path / "my_sequence")
     with caplog.at_level(logging.WARNING):
         cam = next(iter(TumSource(unknown))).camera
-    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (525.0, 525.0, 319.5, 239.5)
+    assert (cam.fx, cam.fy, cam.cx, cam.cy) == (52.5, 52.5, 31.5, 23.5)  # the centre of 64x48
     assert "ROS default" in caplog.text
+
+
+def at_64x48(preset):
+    """A 640x480 preset's fx, fy, cx, cy for images a tenth the size: pixel centres map as
+    ``u' = (u + 0.5) s - 0.5`` (cv2.resize)."""
+    fx, fy, cx, cy, _ = preset
+    return fx / 10, fy / 10, (cx + 0.5) / 10 - 0.5, (cy + 0.5) / 10 - 0.5
+
+
+def test_a_preset_of_another_aspect_ratio_is_refused(tmp_path, synth_folder):
+    """A 640x480 preset cannot describe 64x40 images (a crop, or another camera): process
+    refuses, with what to do, and --intrinsics runs it."""
+    fr3 = copy_as(synth_folder, tmp_path / "rgbd_dataset_freiburg3_walking")
+    for sub in ("rgb", "depth"):
+        for image in (fr3 / sub).iterdir():
+            cv2.imwrite(str(image), cv2.imread(str(image), cv2.IMREAD_UNCHANGED)[4:44])
+    result = CliRunner().invoke(main, ["inspect", str(fr3)])
+    assert result.exit_code == 2
+    assert result.output.startswith(f"error: {fr3}: the preset freiburg3 intrinsics are of a ")
+    assert "640x480 camera and rgb/" in result.output and "is 64x40, another aspect ratio" in (
+        result.output
+    )
+    assert "pass --intrinsics fx,fy,cx,cy or add a camera.json" in result.output
+    cam = next(iter(open_source(fr3, intrinsics=(50.0, 50.0, 32.0, 20.0)))).camera
+    assert (cam.width, cam.height, cam.cx) == (64, 40, 32.0)
 
 
 def test_bonn_folders_get_the_marker_to_camera_correction(tmp_path, synth_folder):
@@ -116,7 +143,7 @@ def test_bonn_folders_get_the_marker_to_camera_correction(tmp_path, synth_folder
     bonn = copy_as(synth_folder, tmp_path / "rgbd_bonn_balloon")
     plain = list(open_source(bonn, bonn_correction=False))
     corrected = list(open_source(bonn))
-    assert next(iter(corrected)).camera.fx == PRESETS["rgbd_bonn"][0]
+    assert next(iter(corrected)).camera.fx == pytest.approx(PRESETS["rgbd_bonn"][0] / 10)
     for p, c in zip(plain, corrected, strict=True):
         np.testing.assert_allclose(
             c.pose, np.linalg.inv(BONN_T_ROS) @ p.pose @ BONN_T_ROS @ t_m, atol=1e-12
@@ -130,7 +157,8 @@ def test_undistort_uses_the_published_coefficients(tmp_path, synth_folder):
     raw = next(iter(open_source(fr1)))
     und = next(iter(open_source(fr1, undistort=True)))
     assert und.camera.distortion is None
-    fx, fy, cx, cy, dist = PRESETS["freiburg1"]
+    fx, fy, cx, cy = at_64x48(PRESETS["freiburg1"])
+    dist = PRESETS["freiburg1"][4]
     K = np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1.0]])
     expected = cv2.undistort(raw.rgb, K, np.array(dist))
     diff = np.abs(und.rgb.astype(int) - expected.astype(int))

@@ -121,7 +121,8 @@ def test_batch_says_each_warning_with_its_log_and_no_exception_names(seq, tmp_pa
     warned = [ln for ln in said.splitlines() if ln.startswith("warning: ")]
     assert warned == [
         f"warning: {fleet / 'noinfo'}: noinfo: unknown dataset, using the ROS default intrinsics "
-        "525, 525, 319.5, 239.5; pass --intrinsics fx,fy,cx,cy if they are wrong"
+        "525, 525, 319.5, 239.5 of a 640x480 camera, scaled to the 160x120 images: 131.25, "
+        "131.25, 79.5, 59.5; pass --intrinsics fx,fy,cx,cy if they are wrong"
     ], said
     manifest = {
         json.loads(x)["input"]: json.loads(x)
