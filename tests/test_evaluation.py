@@ -255,7 +255,43 @@ def _open3d_or_skip():
     if open3d() is None:
         if os.environ.get("AKFS_REQUIRE_OPEN3D"):
             pytest.fail("open3d is required here (AKFS_REQUIRE_OPEN3D) but cannot be imported")
-        pytest.skip("open3d cannot be imported (pip install 'akfs-log[eval]'; it needs libusb)")
+        from akfs_log.evaluation.tsdf import missing
+
+        try:
+            import open3d
+        except ImportError as exc:
+            pytest.skip(f"TSDF metric: {missing(exc)}")
+
+
+def test_eval_says_which_system_library_open3d_misses(tmp_path):
+    """Open3D's wheel loads libusb-1.0 at import; without it, eval leaves the TSDF metric out and
+    says the library and the system package, not to install the extra that is installed. The
+    stand-in open3d raises what the wheel raised on this machine with libusb-1.0.so.0 moved
+    away (the ImportError of its native module's dlopen)."""
+    import subprocess
+    import sys
+
+    from akfs_log.samples import sample_path
+
+    fake = tmp_path / "site" / "open3d"
+    fake.mkdir(parents=True)
+    (fake / "__init__.py").write_text(
+        "raise ImportError('libusb-1.0.so.0: cannot open shared object file: "
+        "No such file or directory')\n"
+    )
+    env = {**os.environ, "PYTHONPATH": str(tmp_path / "site")}
+    out = str(tmp_path / "r")
+    command = [sys.executable, "-m", "akfs_log", "eval", str(sample_path()), "--strategies",
+               "uniform", "--target-kfcr", "90", "--out", out, "--quiet"]  # fmt: skip
+    result = subprocess.run(command, capture_output=True, text=True, env=env, timeout=300)
+    assert result.returncode == 0, result.stderr
+    warned = [ln for ln in result.stderr.splitlines() if ln.startswith("warning:")]
+    assert warned == [
+        "warning: TSDF metrics left out: open3d is installed but the system library "
+        "libusb-1.0.so.0 is missing: install the system package libusb-1.0-0 "
+        "(apt-get install libusb-1.0-0)"
+    ], result.stderr
+    assert "pip install" not in result.stderr
 
 
 def test_tsdf_of_every_frame_matches_the_truth_better_than_of_one(walking):
