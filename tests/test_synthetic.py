@@ -3,6 +3,8 @@
 import hashlib
 import json
 import math
+import os
+import shutil
 from pathlib import Path
 
 import cv2
@@ -101,6 +103,20 @@ def test_same_seed_gives_byte_identical_output(tmp_path):
     )
     assert digest(a) == digest(b)
     assert digest(a) != digest(c)
+
+
+def test_the_shipped_sample_regenerates_byte_for_byte(tmp_path):
+    """README: `bash samples/regenerate.sh` rewrites the shipped sample byte-identical (its
+    ground truth had 6 decimals where synth writes 9)."""
+    import subprocess
+    import sys
+
+    samples = Path(__file__).resolve().parents[1] / "samples"
+    shutil.copytree(samples, tmp_path / "samples", ignore=shutil.ignore_patterns("__pycache__"))
+    env = {**os.environ, "PATH": f"{Path(sys.executable).parent}{os.pathsep}{os.environ['PATH']}"}
+    script = tmp_path / "samples" / "regenerate.sh"
+    subprocess.run(["bash", str(script)], check=True, env=env, capture_output=True, timeout=300)
+    assert digest(tmp_path / "samples" / "walking_160x120") == digest(samples / "walking_160x120")
 
 
 def test_existing_output_needs_force_and_bad_size_is_a_usage_error(tmp_path):
