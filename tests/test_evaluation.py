@@ -4,6 +4,7 @@ import dataclasses
 import itertools
 import math
 import os
+import re
 from pathlib import Path
 
 import numpy as np
@@ -237,7 +238,6 @@ def test_eval_end_to_end_on_two_short_scenes(tmp_path):
     assert "## Wins against `uniform`" in report
     # the commentary: a link that works from wherever the report lies (it was "EVALUATION.md",
     # broken outside docs/) where akfs-log runs from a checkout; from a wheel, where to find it
-    import re
 
     import akfs_log.evaluation.report as module
 
@@ -354,3 +354,59 @@ def test_open3d_beside_numba_prints_no_threading_warning():
     assert result.returncode == 0, result.stderr
     assert "Warning" not in result.stderr, result.stderr
     assert result.stdout.split() in (["omp"], ["workqueue"])  # workqueue: no libgomp there
+
+
+def test_beats_is_better_by_more_than_a_tie_in_the_metric_s_direction():
+    from akfs_log.evaluation.report import TIE, beats
+
+    assert beats(30.0, 29.0, high=True) and not beats(29.0, 30.0, high=True)  # PSNR: higher
+    assert beats(0.01, 0.02, high=False) and not beats(0.02, 0.01, high=False)  # L1: lower
+    assert not beats(1.0 + TIE / 2, 1.0, high=True) and not beats(1.0, 1.0 + TIE / 2, high=False)
+    assert beats(1.0 + 2 * TIE, 1.0, high=True) and beats(1.0, 1.0 + 2 * TIE, high=False)
+
+
+def test_the_win_counts_readme_quotes_are_those_of_the_committed_suite_run():
+    """README and EVALUATION.md: at KFCR 90 and 95 optimal beats uniform on pooled PSNR in 18 of
+    the 20 (sequence, budget) pairs and on the TSDF F-score in 11, counted by ``wins`` from the
+    suite's committed results (docs/results/results.csv, written by eval)."""
+    import csv
+
+    from akfs_log.evaluation.report import HEADLINE, wins
+
+    root = Path(__file__).resolve().parents[1]
+    with open(root / "docs" / "results" / "results.csv") as f:
+        rows = [
+            {k: (v == "True" if k == "reachable" else _number(v)) for k, v in r.items()}
+            for r in csv.DictReader(f)
+        ]
+    counted = {}
+    for metric in ("pooled_psnr", "tsdf_fscore"):
+        got = wins(rows, metric, HEADLINE[metric][1])
+        won = [got[(budget, "optimal")] for budget in ("KFCR 90", "KFCR 95")]
+        counted[metric] = (sum(w for w, _ in won), sum(n for _, n in won))
+    assert counted == {"pooled_psnr": (18, 20), "tsdf_fscore": (11, 20)}
+    readme = (root / "README.md").read_text()
+    said = re.search(r"PSNR in (\d+) of the (\d+) .*?only in (\d+)", readme, re.S)
+    assert said is not None
+    assert said.groups() == ("18", "20", "11")
+
+
+def _number(text: str):
+    try:
+        return float(text)
+    except ValueError:
+        return text
+
+
+@pytest.mark.parametrize(("n", "target"), [(10, 3), (100, 7), (45, 4), (31, 30), (50, 5)])
+def test_uniform_meets_a_budget_at_exactly_the_frames_its_step_names(n, target):
+    """The baseline every budget is judged against: ``target`` keyframes over ``n`` frames, the
+    m-th at the first frame at or after ``m n / target`` (a fractional step where it must be)."""
+    from helpers import make_frame
+
+    rgb, depth = np.full((4, 4, 3), 128, np.uint8), np.ones((4, 4))
+    frames = [make_frame(i, rgb, depth, np.eye(4)) for i in range(n)]
+    calibrated = calibrate("uniform", frames, target)
+    expected = [math.ceil(m * n / target - 1e-9) for m in range(target)]
+    assert calibrated.result.keyframe_indices == expected
+    assert calibrated.params["n"] == pytest.approx(n / target, rel=1e-15)

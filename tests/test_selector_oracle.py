@@ -38,6 +38,40 @@ def test_rendered_sequences_match_oracle(scene):
     assert result.keyframes >= 1
 
 
+def halved(frame):
+    """``frame`` at half size as ``--scale 0.5`` sees it, done plainly: colour as the mean of each
+    2x2 block rounded half up (OpenCV's INTER_AREA at an exact factor of 2), depth the pixel that
+    INTER_NEAREST_EXACT picks (the lower right of each block), the camera's pixel centres moved
+    as ``u' = (u + 0.5) / 2 - 0.5``."""
+    import dataclasses
+
+    h, w = frame.depth.shape
+    blocks = frame.rgb.reshape(h // 2, 2, w // 2, 2, 3).astype(np.int64).sum(axis=(1, 3))
+    c = frame.camera
+    camera = dataclasses.replace(
+        c, width=w // 2, height=h // 2, fx=c.fx / 2, fy=c.fy / 2,
+        cx=(c.cx + 0.5) / 2 - 0.5, cy=(c.cy + 0.5) / 2 - 0.5,
+    )  # fmt: skip
+    rgb = ((blocks + 2) // 4).astype(np.uint8)
+    return dataclasses.replace(frame, rgb=rgb, depth=frame.depth[1::2, 1::2], camera=camera)
+
+
+def test_scale_half_is_the_oracle_on_frames_of_half_the_size():
+    """``--scale 0.5`` runs the paper's math on frames halved: decision for decision the oracle's
+    on frames halved by hand."""
+    frames = [r.frame for r in render_frames("walking", frames=45, size=(160, 120), seed=3)]
+    expected = oracle.select([halved(f) for f in frames])
+    result = AdaptiveSelector(SelectorConfig(scale=0.5)).run(frames)
+    assert [d.is_keyframe for d in result.decisions] == [e["keyframe"] for e in expected]
+    for got, exp in zip(result.decisions, expected, strict=True):
+        assert got.error == pytest.approx(exp["error"], abs=TOL)
+        assert got.mask_ratio == pytest.approx(exp["mask_ratio"], abs=1e-9)
+    full = AdaptiveSelector(SelectorConfig()).run(frames)
+    assert [d.error for d in full.decisions] != pytest.approx(
+        [e["error"] for e in expected], abs=TOL
+    )
+
+
 def test_rendered_sequence_matches_oracle_in_paper_mode():
     frames = [r.frame for r in render_frames("walking", frames=40, size=(128, 96), seed=1)]
     assert_matches_oracle(frames, decay_mode="paper", theta0=0.03)

@@ -71,3 +71,30 @@ def test_zbuffer_keeps_the_nearest_surface():
     warped, _ = warp_image(img, depth, CAM, np.eye(4), CAM, pose_from(translation=(0.1, 0, 0)))
     shift_near = round(CAM.fx * 0.1 / 1.0)  # 5 px
     np.testing.assert_array_equal(warped[:, 20 - shift_near : 30 - shift_near], 1.0)
+
+
+def test_zbuffer_keeps_the_nearest_surface_written_first():
+    """The mirror of the test above: moving left slides the near strip right, over wall pixels
+    that come after it in source order, so a z-buffer that let the last write win would show
+    the wall there."""
+    img = np.zeros((H, W), np.float32)
+    depth = np.full((H, W), 4.0, np.float32)
+    img[:, 20:30] = 1.0
+    depth[:, 20:30] = 1.0
+    warped, _ = warp_image(img, depth, CAM, np.eye(4), CAM, pose_from(translation=(-0.1, 0, 0)))
+    np.testing.assert_array_equal(warped[:, 25:35], 1.0)  # the strip, 5 px to the right
+    assert not warped[:, 36:].any()  # the wall, 1 px to the right (0 on it)
+
+
+def test_exact_depth_ties_go_to_the_earliest_source_pixel():
+    """The documented tie rule. Half the focal length, the same pose, a flat wall: every target
+    pixel receives a 2x2 block of source pixels at exactly the same depth (the identity moves
+    z by nothing), and takes the first of them in row-major order, the block's top left."""
+    img = np.arange(H * W, dtype=np.float32).reshape(H, W) / (H * W)
+    depth = np.full((H, W), 2.0, np.float32)
+    half = CameraModel(
+        W // 2, H // 2, CAM.fx / 2, CAM.fy / 2, (CAM.cx + 0.5) / 2 - 0.5, (CAM.cy + 0.5) / 2 - 0.5
+    )
+    warped, mask = warp_image(img, depth, CAM, np.eye(4), half, np.eye(4))
+    assert mask.all()
+    np.testing.assert_array_equal(warped, img[0::2, 0::2])
