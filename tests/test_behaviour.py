@@ -31,12 +31,30 @@ def test_keyframes_appear_when_the_doors_open_and_the_camera_moves():
     assert len(after) >= 3
 
 
-def test_objects_entering_the_view_trigger_keyframes():
-    rendered, result = select("walking", 120)
-    kf = set(result.keyframe_indices)
-    visible = [i for i, r in enumerate(rendered) if r.dynamic_mask.mean() > 0.01]
-    assert visible, "the scene should show walkers"
-    assert kf & set(visible)
+def test_people_crossing_a_still_camera_s_view_are_what_triggers_its_keyframes():
+    """The walking scene seen from a camera held still at its first pose: with nobody in the
+    room only the first frame is kept; with the people crossing, keyframes come where they fill
+    the view (the first large one enters near frame 115) and nowhere else. Rendering is
+    deterministic for a seed, so the frames are exact."""
+    import dataclasses
+
+    from akfs_log.synthetic import Renderer, build_scene, kinect_camera
+    from akfs_log.synthetic.scenes import _furniture
+
+    scene = build_scene("walking", 150)
+    start = scene.pose_at(0.0)
+    still = dataclasses.replace(scene, pose_at=lambda t: start)
+    nobody = dataclasses.replace(still, geometry_at=lambda t: _furniture())
+    runs = {}
+    for name, s in (("people", still), ("nobody", nobody)):
+        rendered = list(Renderer(s, kinect_camera(160, 120), seed=0))
+        runs[name] = rendered, AdaptiveSelector().run(r.frame for r in rendered)
+    assert runs["nobody"][1].keyframe_indices == [0]
+    rendered, result = runs["people"]
+    assert result.keyframe_indices == [0, 120, 149]
+    for k in result.keyframe_indices[1:]:
+        assert rendered[k].dynamic_mask.mean() > 0.1  # people fill a tenth of the view
+        assert result.decisions[k].error > SelectorConfig().theta0
 
 
 def test_scale_option_runs_on_downscaled_frames():

@@ -8,7 +8,7 @@ import oracle
 import pytest
 
 from akfs_log.errors import ProcessingError
-from akfs_log.selection.offline.programme import _objective, _programme, plan
+from akfs_log.selection.offline.programme import _programme, plan
 from akfs_log.selection.offline.table import CostTable
 from akfs_log.selection.registry import make_selector
 from akfs_log.synthetic import render_frames
@@ -29,15 +29,20 @@ def frames():
     return [r.frame for r in render_frames("fast-rotation", frames=11, size=(64, 48), seed=2)]
 
 
+# float32 cost maps summed in float64 against the oracle's float64 throughout: the largest gap
+# seen is 6.5e-9 (a band cost sums ~10 frames' means); the tolerance is a hundred times that
+BAND_TOL = 6.5e-7
+
+
 @pytest.mark.parametrize("uncovered", [0.25, 0.6])
 def test_band_costs_match_oracle(frames, uncovered):
     gap = 4
     table = CostTable(frames, gap, 64, 0.7, 0.3, uncovered)
     seg, head, tail = oracle.band_costs(frames, gap, uncovered)
     assert table.frames == len(frames)
-    np.testing.assert_allclose(table.seg, seg, atol=1e-4)
-    np.testing.assert_allclose(table.head, head, atol=1e-4)
-    np.testing.assert_allclose(table.tail(), tail, atol=1e-4)
+    np.testing.assert_allclose(table.seg, seg, rtol=0, atol=BAND_TOL)
+    np.testing.assert_allclose(table.head, head, rtol=0, atol=BAND_TOL)
+    np.testing.assert_allclose(table.tail(), tail, rtol=0, atol=BAND_TOL)
     assert seg[0, 4] > seg[0, 2] > 0  # a longer gap leaves more to explain
 
 
@@ -57,7 +62,8 @@ def random_table(seed, n=10, gap=4):
 def test_programme_is_the_brute_force_optimum(seed, price):
     seg, head, tail, gap = random_table(seed)
     flags = _programme(seg, head, tail, gap, price)
-    got = _objective(flags, seg, head, tail, gap) + price * flags.sum()
+    chosen = [int(k) for k in np.flatnonzero(flags)]
+    got = oracle.objective(chosen, seg, head, tail, gap) + price * len(chosen)
     expected, _ = oracle.best_keyframes(len(seg), seg, head, tail, gap, price=price)
     assert got == pytest.approx(expected, abs=1e-9)
 
@@ -208,7 +214,7 @@ def test_band_costs_match_oracle_when_the_camera_model_changes(frames, change):
     gap = 4
     table = CostTable(changed, gap, 64, 0.7, 0.3, 0.25)
     seg, head, tail = oracle.band_costs(changed, gap, 0.25)
-    np.testing.assert_allclose(table.seg, seg, atol=1e-4)
-    np.testing.assert_allclose(table.head, head, atol=1e-4)
-    np.testing.assert_allclose(table.tail(), tail, atol=1e-4)
+    np.testing.assert_allclose(table.seg, seg, rtol=0, atol=BAND_TOL)
+    np.testing.assert_allclose(table.head, head, rtol=0, atol=BAND_TOL)
+    np.testing.assert_allclose(table.tail(), tail, rtol=0, atol=BAND_TOL)
     assert not np.allclose(seg, CostTable(frames, gap, 64, 0.7, 0.3, 0.25).seg, atol=1e-4)
