@@ -347,7 +347,7 @@ def test_outputs_honour_the_umask(tmp_path, work):
 @pytest.fixture
 def small_disk(tmp_path):
     """A 256 KiB tmpfs: a real full disk (needs root and mount(2); skipped where not
-    permitted)."""
+    permitted, except under AKFS_REQUIRE_FULL_DISK, which .ci/run sets)."""
     import subprocess
 
     mnt = tmp_path / "disk"
@@ -358,7 +358,10 @@ def small_disk(tmp_path):
         text=True,
     )
     if mounted.returncode != 0:
-        pytest.skip(f"cannot mount a small tmpfs here: {mounted.stderr.strip()}")
+        said = f"cannot mount a small tmpfs here: {mounted.stderr.strip()}"
+        if os.environ.get("AKFS_REQUIRE_FULL_DISK"):  # .ci/run (as root): never skipped there
+            pytest.fail(f"the full-disk tests are required here (AKFS_REQUIRE_FULL_DISK): {said}")
+        pytest.skip(said)
     yield mnt
     subprocess.run(["umount", str(mnt)], check=True)
 
