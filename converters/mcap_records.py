@@ -139,6 +139,16 @@ def declared_data_crc(stream: IO[bytes]) -> int | None:
     return crc if opcode == Opcode.DATA_END and length == 4 else None
 
 
+def _check_size(offset: int, header: ChunkHeader, size: int) -> None:
+    """A ValueError where a chunk's records are not the size its header declares (a copy would
+    carry the lie into its own chunk index)."""
+    if size != header.uncompressed_size:
+        raise ValueError(
+            f"the chunk at byte {offset} declares {header.uncompressed_size} bytes of records "
+            f"and holds {size}"
+        )
+
+
 def chunk_records(stream: IO[bytes], offset: int, header: ChunkHeader) -> bytes:
     """The records of the chunk at ``offset`` (its ``header`` read), decompressed and checked
     against its CRC (where it has one). Raises ValueError saying what is wrong."""
@@ -154,6 +164,7 @@ def chunk_records(stream: IO[bytes], offset: int, header: ChunkHeader) -> bytes:
         data = lz4.frame.decompress(data)
     elif header.compression:
         raise ValueError(f"the chunk at byte {offset}: unknown compression {header.compression!r}")
+    _check_size(offset, header, len(data))
     computed = zlib.crc32(data)
     if header.uncompressed_crc not in (0, computed):
         raise ValueError(
@@ -246,6 +257,7 @@ def chunk_messages(stream: IO[bytes], offset: int, header: ChunkHeader) -> list[
         base = 0
     else:
         view, size, base = stream, header.records_length, offset + header.records_at
+        _check_size(offset, header, size)
     found = []
     at = 0
     while at < size:

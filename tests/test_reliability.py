@@ -857,3 +857,31 @@ def test_a_signal_at_any_moment_is_one_line_and_its_code_never_an_output(tmp_pat
         assert said in ("", f"error: {'interrupted' if code == 130 else 'terminated'}"), said
         assert not out.exists(), delay
     assert not [p for p in tmp_path.iterdir() if ".akfs-tmp" in p.name]
+
+
+@pytest.mark.parametrize("crcs", [False, True])
+def test_a_chunk_that_lies_about_its_size_is_refused_not_copied(tmp_path, work, crcs):
+    """Found by the fuzzer once mcapcheck checked every chunk-index field: a chunk whose header
+    declares one byte fewer records than it holds was copied, exit 0, and the output's chunk
+    index repeated the lie. The chunk is damaged: one line, exit 2, no output."""
+    import struct
+
+    from mcap.reader import make_reader
+
+    plain = rewrite(work, tmp_path / "plain.mcap", compression="none", chunk_crcs=crcs)
+    with open(plain, "rb") as f:
+        chunks = sorted(
+            make_reader(f).get_summary().chunk_indexes, key=lambda c: c.chunk_start_offset
+        )
+    at = chunks[len(chunks) // 2].chunk_start_offset
+    data = bytearray(plain.read_bytes())
+    size_at = at + 9 + 16  # opcode, length, then message start and end times
+    (size,) = struct.unpack_from("<Q", data, size_at)
+    struct.pack_into("<Q", data, size_at, size - 1)
+    plain.write_bytes(bytes(data))
+    out = tmp_path / "out.mcap"
+    refused(
+        run("process", plain, out, "--quiet"),
+        f"the chunk at byte {at} declares {size - 1} bytes of records and holds {size}",
+    )
+    assert not out.exists()
