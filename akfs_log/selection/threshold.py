@@ -83,7 +83,7 @@ class MomentumThreshold:
             var = math.fsum((e - mean) ** 2 for e in self._errors) / self.window
             std = math.sqrt(var)
             return max(self.theta0, mean + self.k * std), mean, std
-        f = min(self._t / self.window, 1.0)
+        f = self._t / self.window  # <= 1: fewer than W errors means t <= W
         return self.theta0 * f + self.theta_init * (1.0 - f), math.nan, math.nan
 
     def step(self, error: float, force: bool = False) -> tuple[bool, ThresholdState]:
