@@ -368,17 +368,13 @@ def test_beats_is_better_by_more_than_a_tie_in_the_metric_s_direction():
 def test_the_win_counts_readme_quotes_are_those_of_the_committed_suite_run():
     """README and EVALUATION.md: at KFCR 90 and 95 optimal beats uniform on pooled PSNR in 18 of
     the 20 (sequence, budget) pairs and on the TSDF F-score in 11, counted by ``wins`` from the
-    suite's committed results (docs/results/results.csv, written by eval)."""
-    import csv
+    suite's committed results (docs/results/results.json, written by eval)."""
+    import json
 
     from akfs_log.evaluation.report import HEADLINE, wins
 
     root = Path(__file__).resolve().parents[1]
-    with open(root / "docs" / "results" / "results.csv") as f:
-        rows = [
-            {k: (v == "True" if k == "reachable" else _number(v)) for k, v in r.items()}
-            for r in csv.DictReader(f)
-        ]
+    rows = json.loads((root / "docs" / "results" / "results.json").read_text())
     counted = {}
     for metric in ("pooled_psnr", "tsdf_fscore"):
         got = wins(rows, metric, HEADLINE[metric][1])
@@ -391,11 +387,36 @@ def test_the_win_counts_readme_quotes_are_those_of_the_committed_suite_run():
     assert said.groups() == ("18", "20", "11")
 
 
-def _number(text: str):
-    try:
-        return float(text)
-    except ValueError:
-        return text
+def test_results_md_lists_every_loss_the_committed_rows_give():
+    """RESULTS.md's "does not beat uniform" list is what ``_losses`` makes of the committed rows,
+    line for line: each (sequence, budget, metric) where the default is not better, or
+    unreachable."""
+    import json
+
+    from akfs_log.evaluation.report import _losses
+
+    root = Path(__file__).resolve().parents[1]
+    rows = json.loads((root / "docs" / "results" / "results.json").read_text())
+    got = _losses(rows, "optimal")
+    text = (root / "docs" / "RESULTS.md").read_text().splitlines()
+    start = text.index("Where `optimal` (the default) does not beat `uniform`:")
+    assert got == text[start : start + len(got)] and text[start + len(got) - 1] == ""
+    assert len(got) > 40 and "- fast-rotation, KFCR 95, pooled dropped-frame PSNR (dB): " in (
+        "\n".join(got)
+    )
+    from akfs_log.evaluation.report import HEADLINE
+
+    def row(strategy, better):  # better (or worse) than the other on every headline metric
+        values = {m: float(better == high) for m, (_, high) in HEADLINE.items()}
+        return {"sequence": "s", "budget": "b", "strategy": strategy, "reachable": True,
+                "keyframes": 3, **values}  # fmt: skip
+
+    assert _losses([row("optimal", True), row("uniform", False)], "optimal")[2:] == [
+        "- nowhere",
+        "",
+    ]
+    lost = _losses([row("optimal", False), row("uniform", True)], "optimal")
+    assert len(lost) == 2 + len(HEADLINE) + 1
 
 
 @pytest.mark.parametrize(("n", "target"), [(10, 3), (100, 7), (45, 4), (31, 30), (50, 5)])
@@ -410,3 +431,51 @@ def test_uniform_meets_a_budget_at_exactly_the_frames_its_step_names(n, target):
     expected = [math.ceil(m * n / target - 1e-9) for m in range(target)]
     assert calibrated.result.keyframe_indices == expected
     assert calibrated.params["n"] == pytest.approx(n / target, rel=1e-15)
+
+
+def test_the_budget_tolerance_is_one_percent_of_the_frames_at_least_one():
+    from akfs_log.selection.budget import tolerance
+
+    assert [tolerance(n) for n in (1, 99, 100, 199, 250, 1000)] == [1, 1, 1, 1, 2, 10]
+
+
+def test_an_offline_budget_uses_the_given_config_and_band_and_keeps_one_table_per_params():
+    """``calibrate`` of an offline strategy: the selector's config as given (not the default),
+    the band of the budget (1.25x the mean gap, not max_gap_frames), and a table kept per set of
+    parameters (other than the price) for the next budget, never another's."""
+    from akfs_log.selection.budget import calibrate
+    from akfs_log.selection.registry import make_selector
+
+    frames = [r.frame for r in render_frames("walking", frames=40, size=(64, 48), seed=2)]
+    config = SelectorConfig(alpha=0.2, beta=0.8)
+    tables: dict = {}
+    got = calibrate("optimal", frames, 2, config, tables=tables)
+    direct = make_selector("optimal", config)
+    direct.analyse(frames, 2, len(frames))
+    expected = direct.run(frames)
+    assert got.result.keyframe_indices == expected.keyframe_indices
+    assert [d.error for d in got.result.decisions] == [d.error for d in expected.decisions]
+    default = calibrate("optimal", frames, 2).result
+    assert [d.error for d in default.decisions] != [d.error for d in expected.decisions]
+    (table,) = tables.values()
+    assert table is not None and table.gap == math.ceil(1.25 * 40 / 2) == 25  # not 30
+    narrow = calibrate("optimal", frames, 2, config, params={"width": 32}, tables=tables)
+    alone = calibrate("optimal", frames, 2, config, params={"width": 32})
+    assert len(tables) == 2
+    assert [d.error for d in narrow.result.decisions] == [d.error for d in alone.result.decisions]
+
+
+def test_losses_skip_what_cannot_be_compared_and_say_what_was_unreachable():
+    from akfs_log.evaluation.report import HEADLINE, _losses
+
+    def row(strategy, value, reachable=True):
+        return {"sequence": "s", "budget": "b", "strategy": strategy, "reachable": reachable,
+                "keyframes": 3, **dict.fromkeys(HEADLINE, value)}  # fmt: skip
+
+    assert _losses([row("optimal", math.nan), row("uniform", 1.0)], "optimal")[2:] == [
+        "- nowhere",
+        "",
+    ]
+    lines = _losses([row("optimal", 1.0, reachable=False), row("uniform", 1.0)], "optimal")
+    assert len(lines) == 2 + len(HEADLINE) + 1
+    assert all(line.endswith(" (unreachable: 3 keyframes)") for line in lines[2:-1])
