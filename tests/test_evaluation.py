@@ -463,6 +463,38 @@ def test_an_offline_budget_uses_the_given_config_and_band_and_keeps_one_table_pe
     alone = calibrate("optimal", frames, 2, config, params={"width": 32})
     assert len(tables) == 2
     assert [d.error for d in narrow.result.decisions] == [d.error for d in alone.result.decisions]
+    assert [d.error for d in narrow.result.decisions] != [d.error for d in got.result.decisions]
+
+
+def test_an_offline_budget_says_its_price_and_time_and_reuses_only_its_own_frames_analysis():
+    """What ``calibrate`` of an offline strategy reports (the plan's price, one run, the time it
+    took, no debug images) and which analysis it reuses: the one of the same frames at any
+    price, never another log's."""
+    import time
+
+    from akfs_log.selection.budget import calibrate
+
+    frames = [r.frame for r in render_frames("walking", frames=40, size=(64, 48), seed=2)]
+    other = [r.frame for r in render_frames("fast-rotation", frames=40, size=(64, 48), seed=3)]
+    tables: dict = {}
+    start = time.perf_counter()
+    first = calibrate("optimal", frames, 3, tables=tables)
+    took = time.perf_counter() - start
+    direct = make_selector("optimal")
+    assert first.params == {"price": direct.analyse(frames, 3, len(frames)).price}
+    assert first.runs == 1 and 0 < first.seconds <= took and first.keyframes == 3
+    assert all(d.debug is None for d in first.result.decisions)
+    ((key, table),) = tables.items()
+    again = calibrate("optimal", frames, 5, params={"price": 0.5}, tables=tables)
+    assert list(tables) == [key] and tables[key] is table  # reused: its band (17) covers 10
+    assert again.result.keyframe_indices == calibrate("optimal", frames, 5).result.keyframe_indices
+    theirs = calibrate("optimal", other, 3, tables=tables)
+    assert len(tables) == 2
+    assert [d.error for d in theirs.result.decisions] == [
+        d.error for d in calibrate("optimal", other, 3).result.decisions
+    ]
+    free = calibrate("optimal", frames, None)
+    assert free.params == {} and free.runs == 1
 
 
 def test_losses_skip_what_cannot_be_compared_and_say_what_was_unreachable():
@@ -479,3 +511,31 @@ def test_losses_skip_what_cannot_be_compared_and_say_what_was_unreachable():
     lines = _losses([row("optimal", 1.0, reachable=False), row("uniform", 1.0)], "optimal")
     assert len(lines) == 2 + len(HEADLINE) + 1
     assert all(line.endswith(" (unreachable: 3 keyframes)") for line in lines[2:-1])
+
+
+def test_the_tables_are_strict_json_and_the_csv_s_columns_in_a_new_nested_folder(tmp_path):
+    """results.json is strict JSON (``jq`` and JavaScript refuse NaN): numpy scalars become
+    numbers and a NaN or infinite figure null, nested params too; results.csv has exactly the
+    columns of COLUMNS, extra fields left out."""
+    import csv
+    import json
+
+    from akfs_log.evaluation.metrics import COLUMNS
+    from akfs_log.evaluation.report import write_tables
+
+    row = dict.fromkeys(COLUMNS, 1) | {"sequence": "s", "strategy": "optimal", "extra": "x"}
+    row |= {"kfcr": np.float32(90.5), "keyframes": np.int64(7), "chamfer": math.inf}
+    row |= {"dynamic_coverage": math.nan, "params": {"price": np.float64(0.25), "n": math.nan}}
+    out = tmp_path / "new" / "results"
+    write_tables([row], out)
+    text = (out / "results.json").read_text()
+    (got,) = json.loads(text, parse_constant=lambda c: pytest.fail(f"{c} in results.json"))
+    assert got["kfcr"] == 90.5 and got["keyframes"] == 7 and type(got["keyframes"]) is int
+    assert got["chamfer"] is None and got["dynamic_coverage"] is None
+    assert got["params"] == {"price": 0.25, "n": None} and got["extra"] == "x"
+    assert text.startswith('[\n  {\n    "sequence": "s",') and text.endswith("}\n]\n")
+    with open(out / "results.csv", newline="") as f:
+        lines = f.read().split("\r\n")  # the csv module's line ends, untranslated
+    assert lines[0].split(",") == list(COLUMNS) and len(lines) == 3 and lines[2] == ""
+    (read,) = csv.DictReader(lines[:2])
+    assert read["kfcr"] == "90.5" and read["strategy"] == "optimal"

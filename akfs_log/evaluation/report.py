@@ -16,6 +16,8 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import TypeGuard
 
+import numpy as np
+
 from .metrics import COLUMNS
 
 # metric -> True when higher is better
@@ -43,16 +45,28 @@ def _fmt(value) -> str:
 
 
 def write_tables(rows: list[dict], out: Path) -> None:
+    """results.csv (the columns of :data:`COLUMNS`) and results.json (every field, strict JSON:
+    a NaN or infinite figure is ``null``, which jq, JavaScript and pandas all read) in ``out``."""
     out.mkdir(parents=True, exist_ok=True)
     with open(out / "results.csv", "w", newline="") as f:
         writer = csv.DictWriter(f, fieldnames=COLUMNS, extrasaction="ignore")
         writer.writeheader()
         writer.writerows(rows)
-    (out / "results.json").write_text(json.dumps(rows, indent=2, default=_json_default) + "\n")
+    text = json.dumps(_strict(rows), indent=2, allow_nan=False)
+    (out / "results.json").write_text(text + "\n")
 
 
-def _json_default(value):
-    return str(value)
+def _strict(value: object) -> object:
+    """``value`` as strict JSON holds it: numpy scalars as numbers, non-finite floats as None."""
+    if isinstance(value, dict):
+        return {k: _strict(v) for k, v in value.items()}
+    if isinstance(value, list | tuple):
+        return [_strict(v) for v in value]
+    if isinstance(value, np.generic):
+        value = value.item()
+    if isinstance(value, float) and not math.isfinite(value):
+        return None
+    return value
 
 
 TABLE = ("strategy", "keyframes", "kfcr", "pooled_psnr", "dropped_l1_full", "uncovered",
