@@ -53,7 +53,8 @@ def evaluate(
     """Evaluates ``options.strategies`` on ``inputs`` (and the suite) at ``budget``'s keyframe
     count (and paper parameters) and writes results.csv, results.json, plots and the report
     (default OUT/RESULTS.md). ``command`` is quoted in the report as the way to regenerate it."""
-    from ..evaluation.report import markdown, plot, write_tables
+    from ..evaluation.plots import plot
+    from ..evaluation.report import markdown, write_tables
 
     if not inputs and not options.suite:
         raise ConfigError("give INPUT logs or `suite` synthetic")

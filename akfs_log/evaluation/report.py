@@ -1,5 +1,5 @@
-"""Writes an evaluation's results: results.csv, results.json, plots (matplotlib) and a Markdown
-report with the tables.
+"""Writes an evaluation's results: results.csv, results.json and a Markdown report with the
+tables and the win counts (the plots: plots.py).
 
 May import synthetic, selection, converters and the frame model; matplotlib and open3d lazily
 (docs/ARCHITECTURE.md).
@@ -84,7 +84,7 @@ BASELINE = "uniform"
 TIE = 1e-9
 
 
-def _finite(value: object) -> TypeGuard[float]:
+def finite(value: object) -> TypeGuard[float]:
     return isinstance(value, int | float) and math.isfinite(value)
 
 
@@ -105,69 +105,12 @@ def wins(rows: list[dict], metric: str, high: bool) -> dict[tuple[str, str], tup
         if r["strategy"] == BASELINE or b is None or not (r["reachable"] and b["reachable"]):
             continue
         mine, theirs = r.get(metric), b.get(metric)
-        if not _finite(mine) or not _finite(theirs):
+        if not finite(mine) or not finite(theirs):
             continue
         count = out[(r["budget"], r["strategy"])]
         count[1] += 1
         count[0] += beats(mine, theirs, high)
     return {k: (v[0], v[1]) for k, v in out.items()}
-
-
-def plot(rows: list[dict], traces: dict, out: Path) -> list[Path]:
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    files = []
-    sequences = list(dict.fromkeys(r["sequence"] for r in rows))
-    strategies = list(dict.fromkeys(r["strategy"] for r in rows))
-    cols = min(4, len(sequences))
-    grid_rows = math.ceil(len(sequences) / cols)
-    for metric, (label, _) in HEADLINE.items():
-        if not any(_finite(r.get(metric)) for r in rows):
-            continue
-        fig, axes = plt.subplots(
-            grid_rows, cols, figsize=(3.2 * cols, 2.6 * grid_rows), squeeze=False
-        )
-        for ax, seq in zip(axes.flat, sequences, strict=False):
-            for strategy in strategies:
-                points = sorted(
-                    (r["kfcr"], r[metric])
-                    for r in rows
-                    if r["sequence"] == seq and r["strategy"] == strategy
-                    and r["reachable"] and _finite(r.get(metric))
-                )  # fmt: skip
-                if points:
-                    ax.plot(*zip(*points, strict=True), marker="o", ms=3, lw=1, label=strategy)
-            ax.set_title(seq, fontsize=9)
-            ax.set_xlabel("KFCR (%)", fontsize=8)
-            ax.tick_params(labelsize=7)
-        for ax in list(axes.flat)[len(sequences) :]:
-            ax.axis("off")
-        axes.flat[0].legend(fontsize=6)
-        fig.suptitle(label, fontsize=10)
-        fig.tight_layout()
-        path = out / f"rd_{metric}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        files.append(path)
-    for name, trace in traces.items():
-        fig, ax = plt.subplots(figsize=(7, 2.6))
-        idx = [t[0] for t in trace]
-        ax.plot(idx, [t[1] for t in trace], label="error e_t", lw=1)
-        ax.plot(idx, [t[2] for t in trace], label="threshold θ", lw=1)
-        kf = [t[0] for t in trace if t[3]]
-        ax.vlines(kf, 0, 0.02, colors="k", lw=1, label="keyframes")
-        ax.set_xlabel("frame")
-        ax.set_title(f"{name}: adaptive at the first budget", fontsize=9)
-        ax.legend(fontsize=7)
-        fig.tight_layout()
-        path = out / f"trace_{name}.png"
-        fig.savefig(path, dpi=100)
-        plt.close(fig)
-        files.append(path)
-    return files
 
 
 def _row(values) -> str:
@@ -240,7 +183,7 @@ def _losses(rows: list[dict], default: str) -> list[str]:
             if r["strategy"] != default or b is None:
                 continue
             mine, theirs = r.get(metric), b.get(metric)
-            if not _finite(mine) or not _finite(theirs):
+            if not finite(mine) or not finite(theirs):
                 continue
             better = beats(mine, theirs, high)
             if not better or not r["reachable"]:

@@ -40,7 +40,7 @@ def tolerance(frames: int) -> int:
 def _run(
     name: str, frames: Sequence[Frame], config: SelectorConfig, params: Params
 ) -> tuple[SelectionResult, float]:
-    selector = make_selector(name, config, **dict(params))
+    selector = make_selector(name, config, False, **dict(params))
     start = time.perf_counter()
     result = selector.run(frames)
     return result, time.perf_counter() - start
@@ -107,7 +107,7 @@ def _offline(
     params: dict[str, float | int | None],
     tables: Tables | None,
 ) -> Calibrated:
-    selector = make_selector(name, config, **params)
+    selector = make_selector(name, config, False, **params)
     assert isinstance(selector, OfflineSelector)
     key = (name, id(frames), tuple(sorted((k, v) for k, v in params.items() if k != "price")))
     cached = tables.get(key) if tables is not None else None

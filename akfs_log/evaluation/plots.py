@@ -1,0 +1,71 @@
+"""The evaluation's plots (matplotlib, imported lazily): rate-distortion curves of the headline
+metrics per sequence and the adaptive threshold's trace.
+
+Drawing only: what the plots show is decided in report.py. Not mutation-tested (docs/TESTING.md):
+a colour, a size or a label changed is not a bug a test should pin; the files are checked to be
+written and the figures are looked at.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+from .report import HEADLINE, finite
+
+
+def plot(rows: list[dict], traces: dict, out: Path) -> list[Path]:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    files = []
+    sequences = list(dict.fromkeys(r["sequence"] for r in rows))
+    strategies = list(dict.fromkeys(r["strategy"] for r in rows))
+    cols = min(4, len(sequences))
+    grid_rows = math.ceil(len(sequences) / cols)
+    for metric, (label, _) in HEADLINE.items():
+        if not any(finite(r.get(metric)) for r in rows):
+            continue
+        fig, axes = plt.subplots(
+            grid_rows, cols, figsize=(3.2 * cols, 2.6 * grid_rows), squeeze=False
+        )
+        for ax, seq in zip(axes.flat, sequences, strict=False):
+            for strategy in strategies:
+                points = sorted(
+                    (r["kfcr"], r[metric])
+                    for r in rows
+                    if r["sequence"] == seq and r["strategy"] == strategy
+                    and r["reachable"] and finite(r.get(metric))
+                )  # fmt: skip
+                if points:
+                    ax.plot(*zip(*points, strict=True), marker="o", ms=3, lw=1, label=strategy)
+            ax.set_title(seq, fontsize=9)
+            ax.set_xlabel("KFCR (%)", fontsize=8)
+            ax.tick_params(labelsize=7)
+        for ax in list(axes.flat)[len(sequences) :]:
+            ax.axis("off")
+        axes.flat[0].legend(fontsize=6)
+        fig.suptitle(label, fontsize=10)
+        fig.tight_layout()
+        path = out / f"rd_{metric}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        files.append(path)
+    for name, trace in traces.items():
+        fig, ax = plt.subplots(figsize=(7, 2.6))
+        idx = [t[0] for t in trace]
+        ax.plot(idx, [t[1] for t in trace], label="error e_t", lw=1)
+        ax.plot(idx, [t[2] for t in trace], label="threshold θ", lw=1)
+        kf = [t[0] for t in trace if t[3]]
+        ax.vlines(kf, 0, 0.02, colors="k", lw=1, label="keyframes")
+        ax.set_xlabel("frame")
+        ax.set_title(f"{name}: adaptive at the first budget", fontsize=9)
+        ax.legend(fontsize=7)
+        fig.tight_layout()
+        path = out / f"trace_{name}.png"
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        files.append(path)
+    return files
