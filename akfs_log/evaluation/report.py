@@ -175,8 +175,8 @@ def markdown(
 def _losses(rows: list[dict], default: str) -> list[str]:
     """Every sequence and budget where ``default`` does not beat uniform, and by how much."""
     base = {(r["sequence"], r["budget"]): r for r in rows if r["strategy"] == BASELINE}
-    lines = [f"Where `{default}` (the default) does not beat `{BASELINE}`:", ""]
-    found = False
+    head = [f"Where `{default}` (the default) does not beat `{BASELINE}`:", ""]
+    lines = list(head)
     for metric, (label, high) in HEADLINE.items():
         for r in rows:
             b = base.get((r["sequence"], r["budget"]))
@@ -190,8 +190,7 @@ def _losses(rows: list[dict], default: str) -> list[str]:
                 why = "" if r["reachable"] else f" (unreachable: {r['keyframes']} keyframes)"
                 lines.append(f"- {r['sequence']}, {r['budget']}, {label}: {_fmt(mine)} vs "
                              f"{_fmt(theirs)} ({_fmt(mine - theirs)}){why}")  # fmt: skip
-                found = True
-    if not found:
+    if lines == head:
         lines.append("- nowhere")
     return [*lines, ""]
 
