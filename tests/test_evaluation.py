@@ -559,3 +559,27 @@ def test_results_md_is_what_markdown_makes_of_the_committed_rows():
     assert len(plots) == 15 and all(p.is_file() for p in plots)
     assert any("(unreachable)" in line for line in text.splitlines())
     assert markdown(rows, plots, report, command[1], command[2], "optimal") == text
+
+
+def test_the_report_of_a_partial_run_shows_what_it_has(monkeypatch, tmp_path):
+    """A run without uniform has no win table, one without the default no loss list; a sequence
+    missing a budget still shows the next; one strategy alone is a table of one row; outside a
+    checkout the commentary says where EVALUATION.md is."""
+    from akfs_log.evaluation import report as module
+
+    def row(seq, budget, strategy):
+        return {**dict.fromkeys(module.TABLE, 1.0), "sequence": seq, "budget": budget,
+                "strategy": strategy, "target": 3, "frames": 30, "reachable": True}  # fmt: skip
+
+    rows = [row("b", "KFCR 80", "adaptive"), row("b", "KFCR 90", "adaptive")]
+    rows.append(row("a", "KFCR 90", "adaptive"))
+    monkeypatch.setattr(module, "__file__", str(tmp_path / "site" / "evaluation" / "report.py"))
+    text = module.markdown(rows, [], tmp_path / "R.md", "cmd", "KFCR 80, 90 %", "optimal")
+    assert "## Wins" not in text and "does not beat" not in text
+    assert "Commentary: docs/EVALUATION.md in the akfs-log repository. Every" in text
+    assert "## a\n\nKFCR 90 (3 keyframes of 30):\n\n| strategy |" in text
+    assert text.count("(3 keyframes of 30):") == 3 and text.count("| adaptive | 1 |") == 3
+    rows += [row("b", "KFCR 80", "uniform"), row("b", "KFCR 90", "uniform")]
+    text = module.markdown(rows, [], tmp_path / "R.md", "cmd", "KFCR 80, 90 %", "optimal")
+    assert "## Wins against `uniform`" in text and "does not beat" not in text
+    assert "does not beat" in module.markdown(rows, [], tmp_path / "R.md", "c", "t", "adaptive")
