@@ -583,3 +583,22 @@ def test_the_report_of_a_partial_run_shows_what_it_has(monkeypatch, tmp_path):
     text = module.markdown(rows, [], tmp_path / "R.md", "cmd", "KFCR 80, 90 %", "optimal")
     assert "## Wins against `uniform`" in text and "does not beat" not in text
     assert "does not beat" in module.markdown(rows, [], tmp_path / "R.md", "c", "t", "adaptive")
+
+
+def test_wins_count_only_pairs_both_reached_with_both_figures_finite():
+    from akfs_log.evaluation.report import _fmt, wins
+
+    def row(seq, strategy, value, reachable=True):
+        return {"sequence": seq, "budget": "b", "strategy": strategy, "reachable": reachable,
+                "m": value}  # fmt: skip
+
+    rows = [row("s1", "uniform", 1.0), row("s1", "optimal", 2.0)]  # a win
+    rows += [row("s2", "uniform", 1.0), row("s2", "optimal", math.nan)]  # not comparable
+    rows += [row("s3", "uniform", math.inf), row("s3", "optimal", 0.5)]  # nor this
+    rows += [row("s4", "uniform", 1.0, reachable=False), row("s4", "optimal", 3.0)]  # nor this
+    rows += [row("s5", "uniform", 2.0), row("s5", "optimal", 1.0)]  # a loss
+    rows += [row("s6", "optimal", 9.0)]  # no uniform to compare with
+    assert wins(rows, "m", True) == {("b", "optimal"): (1, 2)}
+    assert wins(rows, "m", False) == {("b", "optimal"): (1, 2)}
+    assert [_fmt(v) for v in (math.inf, -math.inf, math.nan, 0.123456, 3, "x")] == [
+        "inf", "-inf", "–", "0.1235", "3", "x"]  # fmt: skip

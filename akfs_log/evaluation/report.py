@@ -39,7 +39,7 @@ def _fmt(value) -> str:
         if math.isnan(value):
             return "–"
         if math.isinf(value):
-            return "inf"
+            return "inf" if value > 0 else "-inf"
         return f"{value:.4g}"
     return str(value)
 
