@@ -602,3 +602,17 @@ def test_wins_count_only_pairs_both_reached_with_both_figures_finite():
     assert wins(rows, "m", False) == {("b", "optimal"): (1, 2)}
     assert [_fmt(v) for v in (math.inf, -math.inf, math.nan, 0.123456, 3, "x")] == [
         "inf", "-inf", "–", "0.1235", "3", "x"]  # fmt: skip
+
+
+@pytest.mark.parametrize("target", [None, 4])
+def test_an_online_budget_runs_the_given_config(target):
+    """``calibrate`` of a threshold strategy runs the selector's config as given, with or without
+    a budget to match (not the default config, whose keyframes differ here)."""
+    frames = [r.frame for r in render_frames("walking", frames=40, size=(64, 48), seed=2)]
+    config = SelectorConfig(alpha=0.0, beta=1.0)
+    got = calibrate("adaptive", frames, target, config)
+    default = calibrate("adaptive", frames, target)
+    params = dict(got.params)
+    expected = make_selector("adaptive", config, **params).run(frames)
+    assert [d.error for d in got.result.decisions] == [d.error for d in expected.decisions]
+    assert [d.error for d in got.result.decisions] != [d.error for d in default.result.decisions]
