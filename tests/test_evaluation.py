@@ -616,3 +616,13 @@ def test_an_online_budget_runs_the_given_config(target):
     expected = make_selector("adaptive", config, **params).run(frames)
     assert [d.error for d in got.result.decisions] == [d.error for d in expected.decisions]
     assert [d.error for d in got.result.decisions] != [d.error for d in default.result.decisions]
+
+
+def test_an_unreachable_budget_stops_after_sixteen_runs_at_the_closest_count():
+    """A still camera gives adaptive 3 keyframes at most (first reached at theta0 = 2^-8),
+    so 10 is out of reach: bisection gives up after its 16 runs (``max_runs``) and returns the
+    closest count it saw, which the evaluation then marks unreachable."""
+    frames = [r.frame for r in render_frames("static", frames=30, size=(64, 48), seed=2)]
+    got = calibrate("adaptive", frames, 10)
+    assert (got.runs, got.keyframes) == (16, 3) and got.params == {"theta0": 2.0**-8}
+    assert calibrate("adaptive", frames, 10, max_runs=3).runs == 3
