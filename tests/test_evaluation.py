@@ -363,6 +363,7 @@ def test_beats_is_better_by_more_than_a_tie_in_the_metric_s_direction():
     assert beats(0.01, 0.02, high=False) and not beats(0.02, 0.01, high=False)  # L1: lower
     assert not beats(1.0 + TIE / 2, 1.0, high=True) and not beats(1.0, 1.0 + TIE / 2, high=False)
     assert beats(1.0 + 2 * TIE, 1.0, high=True) and beats(1.0, 1.0 + 2 * TIE, high=False)
+    assert not beats(TIE, 0.0, high=True) and not beats(0.0, TIE, high=False)  # TIE itself ties
 
 
 def test_the_win_counts_readme_quotes_are_those_of_the_committed_suite_run():
