@@ -609,9 +609,19 @@ def test_wins_count_only_pairs_both_reached_with_both_figures_finite():
 def test_an_online_budget_runs_the_given_config(target):
     """``calibrate`` of a threshold strategy runs the selector's config as given, with or without
     a budget to match (not the default config, whose keyframes differ here)."""
+    import time
+
     frames = [r.frame for r in render_frames("walking", frames=40, size=(64, 48), seed=2)]
     config = SelectorConfig(alpha=0.0, beta=1.0)
+    start = time.perf_counter()
     got = calibrate("adaptive", frames, target, config)
+    took = time.perf_counter() - start
+    assert got.strategy == "adaptive" and 0 < got.seconds <= took
+    if target is None:  # the defaults, run once
+        assert (got.runs, got.params) == (1, {})
+    else:
+        assert list(got.params) == ["theta0"] and 1 <= got.runs <= 16
+    assert all(d.debug is None for d in got.result.decisions)  # none kept: no memory for them
     default = calibrate("adaptive", frames, target)
     params = dict(got.params)
     expected = make_selector("adaptive", config, **params).run(frames)
