@@ -420,7 +420,9 @@ def test_results_md_lists_every_loss_the_committed_rows_give():
     assert len(lost) == 2 + len(HEADLINE) + 1
 
 
-@pytest.mark.parametrize(("n", "target"), [(10, 3), (100, 7), (45, 4), (31, 30), (50, 5)])
+@pytest.mark.parametrize(
+    ("n", "target"), [(10, 3), (100, 7), (45, 4), (31, 30), (50, 5), (10, 1), (4, 9)]
+)
 def test_uniform_meets_a_budget_at_exactly_the_frames_its_step_names(n, target):
     """The baseline every budget is judged against: ``target`` keyframes over ``n`` frames, the
     m-th at the first frame at or after ``m n / target`` (a fractional step where it must be)."""
@@ -430,8 +432,12 @@ def test_uniform_meets_a_budget_at_exactly_the_frames_its_step_names(n, target):
     frames = [make_frame(i, rgb, depth, np.eye(4)) for i in range(n)]
     calibrated = calibrate("uniform", frames, target)
     expected = [math.ceil(m * n / target - 1e-9) for m in range(target)]
+    if target > n:  # a budget of more than the frames: every frame
+        expected = list(range(n))
     assert calibrated.result.keyframe_indices == expected
-    assert calibrated.params["n"] == pytest.approx(n / target, rel=1e-15)
+    step = calibrated.params["n"]
+    assert step == pytest.approx(max(1, n / target), rel=1e-15)
+    assert type(step) is (int if step == int(step) else float)  # "n": 5 in the tables, not 5.0
 
 
 def test_the_budget_tolerance_is_one_percent_of_the_frames_at_least_one():
