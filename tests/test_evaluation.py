@@ -438,6 +438,7 @@ def test_uniform_meets_a_budget_at_exactly_the_frames_its_step_names(n, target):
     step = calibrated.params["n"]
     assert step == pytest.approx(max(1, n / target), rel=1e-15)
     assert type(step) is (int if step == int(step) else float)  # "n": 5 in the tables, not 5.0
+    assert calibrated.runs == 1
 
 
 def test_the_budget_tolerance_is_one_percent_of_the_frames_at_least_one():
@@ -643,3 +644,14 @@ def test_an_unreachable_budget_stops_after_sixteen_runs_at_the_closest_count():
     got = calibrate("adaptive", frames, 10)
     assert (got.runs, got.keyframes) == (16, 3) and got.params == {"theta0": 2.0**-8}
     assert calibrate("adaptive", frames, 10, max_runs=3).runs == 3
+
+
+def test_bisection_halves_a_positive_range_in_log_space_and_one_from_zero_linearly():
+    """The first value tried is the middle of the search range: the geometric mean where the
+    range is positive (interval's dt: 1e-3 to 3600 s, so 1.9 s, not 1800 s), the plain mean
+    where it starts at zero (theta0: 0 to 1)."""
+    frames = [r.frame for r in render_frames("walking", frames=20, size=(64, 48), seed=2)]
+    assert calibrate("interval", frames, 5, max_runs=1).params == {
+        "dt": pytest.approx(math.sqrt(1e-3 * 3600.0), rel=1e-12)
+    }
+    assert calibrate("adaptive", frames, 5, max_runs=1).params == {"theta0": 0.5}
