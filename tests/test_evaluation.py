@@ -655,3 +655,29 @@ def test_bisection_halves_a_positive_range_in_log_space_and_one_from_zero_linear
         "dt": pytest.approx(math.sqrt(1e-3 * 3600.0), rel=1e-12)
     }
     assert calibrate("adaptive", frames, 5, max_runs=1).params == {"theta0": 0.5}
+
+
+def test_bisection_stops_at_the_first_count_within_tolerance(monkeypatch):
+    """Budget matching takes the first count within 1 % of the frames (at least one keyframe),
+    a gap of exactly the tolerance included, and otherwise moves theta0 up for fewer keyframes."""
+    from types import SimpleNamespace
+
+    from akfs_log.selection import budget
+
+    def fake(counts):
+        tried = []
+
+        def run(name, frames, config, params):
+            tried.append(params["theta0"])
+            return SimpleNamespace(keyframes=counts[len(tried) - 1]), 0.001
+
+        return tried, run
+
+    tried, run = fake([51])
+    monkeypatch.setattr(budget, "_run", run)
+    got = budget.calibrate("adaptive", [None] * 100, 50)  # tolerance 1: 51 will do
+    assert (tried, got.runs, got.keyframes) == ([0.5], 1, 51)
+    tried, run = fake([60, 40, 52, 49])
+    monkeypatch.setattr(budget, "_run", run)
+    got = budget.calibrate("adaptive", [None] * 100, 50)
+    assert tried == [0.5, 0.75, 0.625, 0.6875] and (got.runs, got.keyframes) == (4, 49)
