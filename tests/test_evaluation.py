@@ -549,15 +549,19 @@ def test_the_tables_are_strict_json_and_the_csv_s_columns_in_a_new_nested_folder
     assert read["kfcr"] == "90.5" and read["strategy"] == "optimal"
 
 
-def test_results_md_is_what_markdown_makes_of_the_committed_rows():
+def test_results_md_is_what_markdown_makes_of_the_committed_rows(monkeypatch):
     """docs/RESULTS.md, byte for byte, from docs/results/results.json (written by the same eval
     run): the win table, the losses, every sequence's tables, unreachable counts and the links.
     results.json has null where the run had NaN; the report shows both as a dash."""
     import json
 
+    from akfs_log.evaluation import report as module
     from akfs_log.evaluation.report import markdown
 
     root = Path(__file__).resolve().parents[1]
+    # as run from this checkout, where the commentary links docs/EVALUATION.md (installed
+    # elsewhere, as in CI, it names the file instead)
+    monkeypatch.setattr(module, "__file__", str(root / "akfs_log" / "evaluation" / "report.py"))
     rows = json.loads((root / "docs" / "results" / "results.json").read_text())
     rows = [{k: math.nan if v is None else v for k, v in r.items()} for r in rows]
     report = root / "docs" / "RESULTS.md"
