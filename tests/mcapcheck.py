@@ -14,6 +14,8 @@ from mcap.reader import make_reader
 from mcap.records import Chunk, MessageIndex
 from mcap.stream_reader import StreamReader
 
+MAGIC = b"\x89MCAP0\r\n"  # the file's closing bytes (MCAP spec)
+
 
 def chunks(path):
     """Every chunk record of a file, in file order, read with mcap's stream reader."""
@@ -127,3 +129,39 @@ def check_indexes(path):
     assert stats.metadata_count == len(kinds["Metadata"])
     with open(path, "rb") as f:  # every record, CRCs checked (chunks and the footer's summary CRC)
         assert sum(1 for _ in StreamReader(f, validate_crcs=True).records) > 0
+        _check_summary_offsets(f)
+
+
+def _check_summary_offsets(f):
+    """The footer (a record of 20 bytes before the closing magic, its summary CRC true) points at
+    the summary section and at its summary offsets, which come last and name each group of
+    records of one opcode in the summary by its start and length, in order (mutation testing
+    found none of this read)."""
+    size = f.seek(0, 2)
+    footer_at = size - len(MAGIC) - (9 + 20)
+    f.seek(footer_at)
+    op, length, summary_start, offsets_start, crc = struct.unpack("<BQQQI", f.read(29))
+    assert (op, length) == (Opcode.FOOTER, 20)
+    # summary_crc: the summary section and the footer up to this field (0: none given)
+    f.seek(summary_start or footer_at)
+    covered = f.read(footer_at + 25 - (summary_start or footer_at))
+    assert crc in (0, zlib.crc32(covered)), "the footer's summary CRC is wrong"
+    groups, offsets, at = [], [], summary_start
+    while summary_start and at < footer_at:
+        f.seek(at)
+        op, length = struct.unpack("<BQ", f.read(9))
+        if op == Opcode.SUMMARY_OFFSET:
+            assert offsets or at == offsets_start, "summary_offset_start is not the first offset"
+            offsets.append(struct.unpack("<BQQ", f.read(17)))
+        else:
+            assert not offsets, "a summary record after the summary offsets"
+            if groups and groups[-1][0] == op:
+                groups[-1][2] += 9 + length
+            else:
+                groups.append([op, at, 9 + length])
+        at += 9 + length
+    assert at == footer_at or not summary_start, "the summary does not end at the footer"
+    # a group with no records has an offset of length 0, as mcap's own Writer writes it
+    assert [tuple(g) for g in groups] == [o for o in offsets if o[2]], (groups, offsets)
+    assert all(summary_start <= o[1] <= offsets_start for o in offsets if not o[2])
+    assert offsets or offsets_start == 0
