@@ -10,11 +10,9 @@ import lz4.frame
 import zstandard
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.reader import make_reader
+from mcap.reader import FOOTER_SIZE, make_reader
 from mcap.records import Chunk, MessageIndex
-from mcap.stream_reader import StreamReader
-
-MAGIC = b"\x89MCAP0\r\n"  # the file's closing bytes (MCAP spec)
+from mcap.stream_reader import MAGIC_SIZE, StreamReader
 
 
 def chunks(path):
@@ -127,7 +125,7 @@ def check_indexes(path):
     assert stats.channel_count == len(kinds["Channel"]) == len(summary.channels)
     assert stats.attachment_count == len(kinds["Attachment"])
     assert stats.metadata_count == len(kinds["Metadata"])
-    with open(path, "rb") as f:  # every record, CRCs checked (chunks and the footer's summary CRC)
+    with open(path, "rb") as f:  # every record, chunk CRCs checked (the summary CRC: below)
         assert sum(1 for _ in StreamReader(f, validate_crcs=True).records) > 0
         _check_summary_offsets(f)
 
@@ -138,7 +136,7 @@ def _check_summary_offsets(f):
     records of one opcode in the summary by its start and length, in order (mutation testing
     found none of this read)."""
     size = f.seek(0, 2)
-    footer_at = size - len(MAGIC) - (9 + 20)
+    footer_at = size - MAGIC_SIZE - FOOTER_SIZE
     f.seek(footer_at)
     op, length, summary_start, offsets_start, crc = struct.unpack("<BQQQI", f.read(29))
     assert (op, length) == (Opcode.FOOTER, 20)
