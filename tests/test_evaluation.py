@@ -34,6 +34,19 @@ def walking():
     return [r.frame for r in rendered], [bool(r.dynamic_mask.any()) for r in rendered]
 
 
+@pytest.fixture(scope="module")
+def walking40():
+    """A short walking sequence for the budget tests (40 frames of 64x48)."""
+    return [r.frame for r in render_frames("walking", frames=40, size=(64, 48), seed=2)]
+
+
+def row(strategy, figures=(), *, sequence="s", budget="b", reachable=True, **columns):
+    """One row of eval's tables: a strategy's ``figures`` (metric: value) on a sequence at a
+    budget, and any other ``columns``."""
+    return {**dict(figures), **columns, "sequence": sequence, "budget": budget,
+            "strategy": strategy, "reachable": reachable}  # fmt: skip
+
+
 def plane_frame(index, z=2.0, back=0.0, size=(40, 30)):
     """A camera looking at a flat wall ``z`` m ahead, standing ``back`` m further back."""
     w, h = size
@@ -407,16 +420,15 @@ def test_results_md_lists_every_loss_the_committed_rows_give():
     )
     from akfs_log.evaluation.report import HEADLINE
 
-    def row(strategy, better):  # better (or worse) than the other on every headline metric
-        values = {m: float(better == high) for m, (_, high) in HEADLINE.items()}
-        return {"sequence": "s", "budget": "b", "strategy": strategy, "reachable": True,
-                "keyframes": 3, **values}  # fmt: skip
+    def scored(strategy, better):  # better (or worse) than the other on every headline metric
+        figures = {m: float(better == high) for m, (_, high) in HEADLINE.items()}
+        return row(strategy, figures, keyframes=3)
 
-    assert _losses([row("optimal", True), row("uniform", False)], "optimal")[2:] == [
+    assert _losses([scored("optimal", True), scored("uniform", False)], "optimal")[2:] == [
         "- nowhere",
         "",
     ]
-    lost = _losses([row("optimal", False), row("uniform", True)], "optimal")
+    lost = _losses([scored("optimal", False), scored("uniform", True)], "optimal")
     assert len(lost) == 2 + len(HEADLINE) + 1
 
 
@@ -447,14 +459,16 @@ def test_the_budget_tolerance_is_one_percent_of_the_frames_at_least_one():
     assert [tolerance(n) for n in (1, 99, 100, 199, 250, 1000)] == [1, 1, 1, 1, 2, 10]
 
 
-def test_an_offline_budget_uses_the_given_config_and_band_and_keeps_one_table_per_params():
+def test_an_offline_budget_uses_the_given_config_and_band_and_keeps_one_table_per_params(
+    walking40,
+):
     """``calibrate`` of an offline strategy: the selector's config as given (not the default),
     the band of the budget (1.25x the mean gap, not max_gap_frames), and a table kept per set of
     parameters (other than the price) for the next budget, never another's."""
     from akfs_log.selection.budget import calibrate
     from akfs_log.selection.registry import make_selector
 
-    frames = [r.frame for r in render_frames("walking", frames=40, size=(64, 48), seed=2)]
+    frames = walking40
     config = SelectorConfig(alpha=0.2, beta=0.8)
     tables: dict = {}
     got = calibrate("optimal", frames, 2, config, tables=tables)
@@ -474,7 +488,9 @@ def test_an_offline_budget_uses_the_given_config_and_band_and_keeps_one_table_pe
     assert [d.error for d in narrow.result.decisions] != [d.error for d in got.result.decisions]
 
 
-def test_an_offline_budget_says_its_price_and_time_and_reuses_only_its_own_frames_analysis():
+def test_an_offline_budget_says_its_price_and_time_and_reuses_only_its_own_frames_analysis(
+    walking40,
+):
     """What ``calibrate`` of an offline strategy reports (the plan's price, one run, the time it
     took, no debug images) and which analysis it reuses: the one of the same frames at any
     price, never another log's."""
@@ -482,7 +498,7 @@ def test_an_offline_budget_says_its_price_and_time_and_reuses_only_its_own_frame
 
     from akfs_log.selection.budget import calibrate
 
-    frames = [r.frame for r in render_frames("walking", frames=40, size=(64, 48), seed=2)]
+    frames = walking40
     other = [r.frame for r in render_frames("fast-rotation", frames=40, size=(64, 48), seed=3)]
     tables: dict = {}
     start = time.perf_counter()
@@ -508,15 +524,14 @@ def test_an_offline_budget_says_its_price_and_time_and_reuses_only_its_own_frame
 def test_losses_skip_what_cannot_be_compared_and_say_what_was_unreachable():
     from akfs_log.evaluation.report import HEADLINE, _losses
 
-    def row(strategy, value, reachable=True):
-        return {"sequence": "s", "budget": "b", "strategy": strategy, "reachable": reachable,
-                "keyframes": 3, **dict.fromkeys(HEADLINE, value)}  # fmt: skip
+    def every(strategy, value, reachable=True):  # the same value on every headline metric
+        return row(strategy, dict.fromkeys(HEADLINE, value), reachable=reachable, keyframes=3)
 
-    assert _losses([row("optimal", math.nan), row("uniform", 1.0)], "optimal")[2:] == [
+    assert _losses([every("optimal", math.nan), every("uniform", 1.0)], "optimal")[2:] == [
         "- nowhere",
         "",
     ]
-    lines = _losses([row("optimal", 1.0, reachable=False), row("uniform", 1.0)], "optimal")
+    lines = _losses([every("optimal", 1.0, reachable=False), every("uniform", 1.0)], "optimal")
     assert len(lines) == 2 + len(HEADLINE) + 1
     assert all(line.endswith(" (unreachable: 3 keyframes)") for line in lines[2:-1])
 
@@ -579,19 +594,19 @@ def test_the_report_of_a_partial_run_shows_what_it_has(monkeypatch, tmp_path):
     checkout the commentary says where EVALUATION.md is."""
     from akfs_log.evaluation import report as module
 
-    def row(seq, budget, strategy):
-        return {**dict.fromkeys(module.TABLE, 1.0), "sequence": seq, "budget": budget,
-                "strategy": strategy, "target": 3, "frames": 30, "reachable": True}  # fmt: skip
+    def ones(seq, budget, strategy):  # 1.0 in every column, 3 keyframes of 30
+        figures = dict.fromkeys(module.TABLE, 1.0)
+        return row(strategy, figures, sequence=seq, budget=budget, target=3, frames=30)
 
-    rows = [row("b", "KFCR 80", "adaptive"), row("b", "KFCR 90", "adaptive")]
-    rows.append(row("a", "KFCR 90", "adaptive"))
+    rows = [ones("b", "KFCR 80", "adaptive"), ones("b", "KFCR 90", "adaptive")]
+    rows.append(ones("a", "KFCR 90", "adaptive"))
     monkeypatch.setattr(module, "__file__", str(tmp_path / "site" / "evaluation" / "report.py"))
     text = module.markdown(rows, [], tmp_path / "R.md", "cmd", "KFCR 80, 90 %", "optimal")
     assert "## Wins" not in text and "does not beat" not in text
     assert "Commentary: docs/EVALUATION.md in the akfs-log repository. Every" in text
     assert "## a\n\nKFCR 90 (3 keyframes of 30):\n\n| strategy |" in text
     assert text.count("(3 keyframes of 30):") == 3 and text.count("| adaptive | 1 |") == 3
-    rows += [row("b", "KFCR 80", "uniform"), row("b", "KFCR 90", "uniform")]
+    rows += [ones("b", "KFCR 80", "uniform"), ones("b", "KFCR 90", "uniform")]
     text = module.markdown(rows, [], tmp_path / "R.md", "cmd", "KFCR 80, 90 %", "optimal")
     assert "## Wins against `uniform`" in text and "does not beat" not in text
     assert "does not beat" in module.markdown(rows, [], tmp_path / "R.md", "c", "t", "adaptive")
@@ -600,16 +615,15 @@ def test_the_report_of_a_partial_run_shows_what_it_has(monkeypatch, tmp_path):
 def test_wins_count_only_pairs_both_reached_with_both_figures_finite():
     from akfs_log.evaluation.report import _fmt, wins
 
-    def row(seq, strategy, value, reachable=True):
-        return {"sequence": seq, "budget": "b", "strategy": strategy, "reachable": reachable,
-                "m": value}  # fmt: skip
+    def m(seq, strategy, value, reachable=True):  # one metric, "m"
+        return row(strategy, {"m": value}, sequence=seq, reachable=reachable)
 
-    rows = [row("s1", "uniform", 1.0), row("s1", "optimal", 2.0)]  # a win
-    rows += [row("s2", "uniform", 1.0), row("s2", "optimal", math.nan)]  # not comparable
-    rows += [row("s3", "uniform", math.inf), row("s3", "optimal", 0.5)]  # nor this
-    rows += [row("s4", "uniform", 1.0, reachable=False), row("s4", "optimal", 3.0)]  # nor this
-    rows += [row("s5", "uniform", 2.0), row("s5", "optimal", 1.0)]  # a loss
-    rows += [row("s6", "optimal", 9.0)]  # no uniform to compare with
+    rows = [m("s1", "uniform", 1.0), m("s1", "optimal", 2.0)]  # a win
+    rows += [m("s2", "uniform", 1.0), m("s2", "optimal", math.nan)]  # not comparable
+    rows += [m("s3", "uniform", math.inf), m("s3", "optimal", 0.5)]  # nor this
+    rows += [m("s4", "uniform", 1.0, reachable=False), m("s4", "optimal", 3.0)]  # nor this
+    rows += [m("s5", "uniform", 2.0), m("s5", "optimal", 1.0)]  # a loss
+    rows += [m("s6", "optimal", 9.0)]  # no uniform to compare with
     assert wins(rows, "m", True) == {("b", "optimal"): (1, 2)}
     assert wins(rows, "m", False) == {("b", "optimal"): (1, 2)}
     assert [_fmt(v) for v in (math.inf, -math.inf, math.nan, 0.123456, 3, "x")] == [
@@ -617,12 +631,12 @@ def test_wins_count_only_pairs_both_reached_with_both_figures_finite():
 
 
 @pytest.mark.parametrize("target", [None, 4])
-def test_an_online_budget_runs_the_given_config(target):
+def test_an_online_budget_runs_the_given_config(walking40, target):
     """``calibrate`` of a threshold strategy runs the selector's config as given, with or without
     a budget to match (not the default config, whose keyframes differ here)."""
     import time
 
-    frames = [r.frame for r in render_frames("walking", frames=40, size=(64, 48), seed=2)]
+    frames = walking40
     config = SelectorConfig(alpha=0.0, beta=1.0)
     start = time.perf_counter()
     got = calibrate("adaptive", frames, target, config)
