@@ -117,7 +117,9 @@ def check_indexes(path):
             elif name in ("Attachment", "Metadata"):
                 kinds[name].add(len(kinds[name]))
     stats = summary.statistics
-    assert (stats.message_start_time, stats.message_end_time) == (min(times), max(times))
+    # a log without messages: 0 and 0, as mcap's Writer leaves them
+    expected_times = (min(times), max(times)) if times else (0, 0)
+    assert (stats.message_start_time, stats.message_end_time) == expected_times
     assert dict(counts) == dict(read) == dict(stats.channel_message_counts)
     assert stats.message_count == sum(read.values())
     assert stats.chunk_count == len(summary.chunk_indexes) == len(chunks(path))

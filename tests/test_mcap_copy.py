@@ -134,10 +134,14 @@ def test_chunks_are_copied_only_when_the_input_allows_it(tmp_path):
     assert not _copyable(summary_of(tmp_path, index_types=IndexType.CHUNK), "zstd", False)
 
 
-@pytest.mark.parametrize("kernel", ["copy_file_range", "EXDEV", "absent"])
+@pytest.mark.parametrize(
+    "kernel", ["copy_file_range", "EXDEV", "absent", "short", "short then EXDEV"]
+)
 def test_a_range_is_copied_whole_with_or_without_the_kernels_copy(tmp_path, monkeypatch, kernel):
     """``copy_range`` copies in the kernel where it can; where the kernel refuses (another file
-    system: EXDEV) or has no copy_file_range (not Linux), it copies through a buffer."""
+    system: EXDEV) or has no copy_file_range (not Linux), it copies through a buffer. The kernel
+    may copy less than asked ("short": 1000 bytes the first time, as a signal or a file system
+    may make it), and refuse after it copied some: the rest is copied from where it stopped."""
     import errno
     import os
 
@@ -146,12 +150,20 @@ def test_a_range_is_copied_whole_with_or_without_the_kernels_copy(tmp_path, monk
     data = os.urandom(3 << 20)
     src, dst = tmp_path / "src.bin", tmp_path / "dst.bin"
     src.write_bytes(data)
-    if kernel == "EXDEV":
+    if kernel in ("EXDEV", "short", "short then EXDEV"):
+        real, calls = getattr(os, "copy_file_range", None), []
 
-        def refuse(*args):
-            raise OSError(errno.EXDEV, "cross-device")
+        def kernel_copy(fd_in, fd_out, count, offset_src, offset_dst):
+            calls.append(count)
+            if kernel == "EXDEV" or (kernel == "short then EXDEV" and len(calls) > 1):
+                raise OSError(errno.EXDEV, "cross-device")
+            if real is None:
+                pytest.skip("no os.copy_file_range on this system")
+            if len(calls) == 1:
+                count = min(count, 1000)
+            return real(fd_in, fd_out, count, offset_src, offset_dst)
 
-        monkeypatch.setattr(os, "copy_file_range", refuse, raising=False)
+        monkeypatch.setattr(os, "copy_file_range", kernel_copy, raising=False)
     elif kernel == "absent":
         monkeypatch.delattr(os, "copy_file_range", raising=False)
     with open(src, "rb") as f_in, open(dst, "wb") as f_out:
@@ -159,6 +171,8 @@ def test_a_range_is_copied_whole_with_or_without_the_kernels_copy(tmp_path, monk
         copy_range(f_in, 1000, len(data) - 2000, f_out)
         f_out.write(b"tail")  # at the end of the copied range
     assert dst.read_bytes() == b"head" + data[1000:-1000] + b"tail"
+    if kernel == "short":  # asked for what was left each time
+        assert calls == [len(data) - 2000, len(data) - 3000]
 
 
 def test_a_range_past_the_end_of_the_file_is_an_error(tmp_path):
@@ -204,3 +218,74 @@ def test_a_message_index_that_lies_is_refused_not_copied(tmp_path):
     assert result.exit_code == 2, result.output
     assert "message indexes of the chunk" in result.output and "damaged" in result.output
     assert not (tmp_path / "o.mcap").exists()
+
+
+def test_new_schemas_and_channels_are_numbered_after_the_input_s():
+    """Schema ids from 1 (0 means no schema), channel ids from 0, as mcap's Writer numbers them;
+    after the input's own ids where the writer copies an input."""
+    from mcap.records import Channel, Schema
+
+    writer = ChunkCopyWriter(io.BytesIO(), "")
+    writer.start("", "test")
+    assert [writer.register_schema("s", "jsonschema", b"{}") for _ in range(2)] == [1, 2]
+    assert [writer.register_channel("/c", "json", 1) for _ in range(2)] == [0, 1]
+
+    copy = ChunkCopyWriter(io.BytesIO(), "")
+    schemas = [Schema(id=i, name="s", encoding="jsonschema", data=b"{}") for i in (2, 5)]
+    channels = [
+        Channel(id=i, topic="/c", message_encoding="json", schema_id=2, metadata={}) for i in (0, 7)
+    ]
+    copy.start("", "test", schemas, channels)
+    assert copy.register_schema("s", "jsonschema", b"{}") == 6
+    assert copy.register_channel("/c", "json", 6) == 8
+
+
+def _statistics(path):
+    with open(path, "rb") as f:
+        return make_reader(f).get_summary().statistics
+
+
+def test_an_empty_log_has_the_summary_mcap_s_writer_gives_one(tmp_path):
+    ours, theirs = tmp_path / "ours.mcap", tmp_path / "theirs.mcap"
+    with open(ours, "wb") as f:
+        writer = ChunkCopyWriter(f, "zstd")
+        writer.start("p", "lib")
+        writer.finish()
+    with open(theirs, "wb") as f:
+        writer = Writer(f)
+        writer.start("p", "lib")
+        writer.finish()
+    check_indexes(ours)
+    assert _statistics(ours) == _statistics(theirs)
+    assert (_statistics(ours).message_start_time, _statistics(ours).message_end_time) == (0, 0)
+
+
+@pytest.mark.parametrize("compression", ["", "zstd", "lz4"])
+def test_new_chunks_are_written_in_the_compression_asked_for(tmp_path, compression):
+    """Two chunks of new messages (one at log time 0, the statistics' start), sequence 0 unless
+    given, in each compression an output may have; read back by mcap's reader."""
+    out = tmp_path / "out.mcap"
+    with open(out, "wb") as f:
+        writer = ChunkCopyWriter(f, compression)
+        writer.start("p", "lib")
+        channel = writer.register_channel("/c", "json", writer.register_schema("s", "js", b"{}"))
+        writer.add_message(channel, 0, b"a", 1)
+        writer.add_message(channel, 20, b"b", 21, 3)
+        writer.flush_chunk()
+        writer.add_message(channel, 10, b"c", 11)
+        writer.finish()
+    check_indexes(out)
+    assert [c.compression for c in chunks(out)] == [compression] * 2
+    assert messages(out) == [
+        ("/c", 0, 1, 0, b"a"),
+        ("/c", 10, 11, 0, b"c"),
+        ("/c", 20, 21, 3, b"b"),
+    ]
+    assert (_statistics(out).message_start_time, _statistics(out).message_end_time) == (0, 20)
+
+
+def test_an_unknown_compression_is_named():
+    from akfs_log.sinks.mcap_copy import compress
+
+    with pytest.raises(ValueError, match="unknown chunk compression 'bz2'"):
+        compress(b"x", "bz2")
