@@ -2,12 +2,11 @@
 # Mutation testing of the core modules (pyproject's [tool.mutmut] only_mutate) with mutmut 3:
 # every mutant is run against the tests that reach its function; `mutmut results` lists the
 # survivors, `mutmut show NAME` one of them. docs/TESTING.md has the last run's summary.
-# akfs_log/converters and akfs_log/samples are symlinks, which mutmut's copy does not follow:
-# they are made inside mutants/ first, so that the mutated converters are the ones imported.
+# akfs_log/samples is a symlink, which mutmut's copy does not follow: it is made inside mutants/
+# first (akfs_log/converters, the other, is a source path of its own in pyproject).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 rm -rf mutants
 mkdir -p mutants/akfs_log
-ln -s ../converters mutants/akfs_log/converters
 ln -s ../samples mutants/akfs_log/samples
 exec mutmut run "$@"
