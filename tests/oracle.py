@@ -243,3 +243,28 @@ def best_keyframes(n, seg, head, tail, gap, count=None, price=0.0, first=False):
             value = objective(list(chosen), seg, head, tail, gap) + price * k
             best = min(best, (value, chosen))
     return best
+
+
+def laplacian_variance(gray_image):
+    """Sharpness of a gray image: the variance of its 4-neighbour Laplacian (the 3x3 kernel
+    0 1 0 / 1 -4 1 / 0 1 0), the border mirrored without repeating the edge pixel."""
+    g = np.pad(np.asarray(gray_image, np.float64), 1, mode="reflect")
+    lap = g[:-2, 1:-1] + g[2:, 1:-1] + g[1:-1, :-2] + g[1:-1, 2:] - 4 * g[1:-1, 1:-1]
+    return float(lap.var())
+
+
+def blur_costs(sharpness, gap, weight):
+    """Per frame: ``weight`` times how far its sharpness falls below the median sharpness of the
+    frames at most ``gap`` away (itself included); nothing if sharper, if that median is 0 or if
+    the weight is not positive."""
+    n = len(sharpness)
+    costs = []
+    for b in range(n):
+        window = sorted(float(sharpness[j]) for j in range(n) if abs(j - b) <= gap)
+        half = len(window) // 2
+        local = window[half] if len(window) % 2 else (window[half - 1] + window[half]) / 2
+        cost = 0.0
+        if weight > 0 and local > 0 and sharpness[b] < local:
+            cost = weight * (1 - sharpness[b] / local)
+        costs.append(cost)
+    return np.array(costs)

@@ -169,6 +169,14 @@ def test_fixed_threshold_selects_exactly_where_the_error_exceeds_theta0(walking)
     decisions = make_selector("fixed-threshold", theta0=0.08).run(frames).decisions
     assert all(d.threshold == 0.08 for d in decisions[1:])
     assert all(d.is_keyframe == (d.error > 0.08) for d in decisions[1:])
+    # no window, no refractory level: the decision's other figures say so
+    assert all(d.adaptive_threshold == 0.08 and d.refractory == 0.0 for d in decisions[1:])
+    assert all(math.isnan(d.window_mean) and math.isnan(d.window_std) for d in decisions[1:])
+    from akfs_log.selection.strategies import _FixedThreshold
+
+    rule = _FixedThreshold(0.08)
+    assert [rule.step(e)[0] for e in (0.08, 0.0800001, 0.0)] == [False, True, False]
+    assert rule.step(0.0, force=True)[0]
 
 
 def test_adaptive_plus_guards():

@@ -184,6 +184,47 @@ def test_a_blurred_keyframe_costs_more_and_is_avoided_when_a_sharp_one_does_as_w
     assert plan(table, 2, 1.0, blur=1.0).keyframes != (0, 4)
 
 
+@pytest.mark.parametrize(("gap", "weight"), [(2, 1.5), (1, 0.3), (20, 1.0), (3, 0.0), (3, -1.0)])
+def test_blur_costs_are_the_oracle_s(gap, weight):
+    """Each frame's blur cost against its neighbours' median, on sharpness values below 1 (a
+    dark, soft log) and a stretch of zeros (a median of 0 costs nothing); a weight of 0 or less
+    costs nothing at all."""
+    from akfs_log.selection.offline.programme import blur_costs
+
+    rng = np.random.default_rng(gap)
+    sharpness = rng.uniform(0.0, 0.9, 15)
+    sharpness[9:14] = 0.0
+    got = blur_costs(sharpness, gap, weight)
+    np.testing.assert_allclose(got, oracle.blur_costs(sharpness, gap, weight), rtol=1e-12)
+    assert (got > 0).any() == (weight > 0)
+    assert blur_costs(np.array([]), gap, weight).size == 0
+
+
+def _gray_frame(gray):
+    from helpers import make_frame
+
+    rgb = np.repeat(gray[:, :, None], 3, axis=2)
+    return make_frame(0, rgb, np.ones(gray.shape), np.eye(4))
+
+
+def test_sharpness_is_the_laplacian_variance_of_the_gray_image_at_most_320_wide():
+    """The oracle's Laplacian on a gray image; one 640 wide is measured at 320 (its 2x2 blocks
+    are constant here, so the area resize is exact)."""
+    from akfs_log.selection.offline.analysis import laplacian_variance
+
+    rng = np.random.default_rng(7)
+    gray = rng.integers(0, 256, (48, 64)).astype(np.uint8)
+    got = laplacian_variance(_gray_frame(gray))
+    assert got == pytest.approx(oracle.laplacian_variance(gray), rel=1e-6)
+    blocks = rng.integers(0, 256, (240, 320)).astype(np.uint8)
+    wide = np.repeat(np.repeat(blocks, 2, axis=0), 2, axis=1)
+    got = laplacian_variance(_gray_frame(wide))
+    assert got == pytest.approx(oracle.laplacian_variance(blocks), rel=1e-6)
+    assert laplacian_variance(_gray_frame(wide), width=640) == pytest.approx(
+        oracle.laplacian_variance(wide), rel=1e-6
+    )
+
+
 def test_sharpness_is_measured_only_for_a_blur_cost(frames):
     plain = make_selector("optimal")
     plain.analyse(frames, 5, len(frames))
