@@ -2,6 +2,7 @@
 exact budgets."""
 
 import itertools
+import warnings
 
 import numpy as np
 import oracle
@@ -194,7 +195,9 @@ def test_blur_costs_are_the_oracle_s(gap, weight):
     rng = np.random.default_rng(gap)
     sharpness = rng.uniform(0.0, 0.9, 15)
     sharpness[9:14] = 0.0
-    got = blur_costs(sharpness, gap, weight)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no division by a median of 0, not even with a warning
+        got = blur_costs(sharpness, gap, weight)
     np.testing.assert_allclose(got, oracle.blur_costs(sharpness, gap, weight), rtol=1e-12)
     assert (got > 0).any() == (weight > 0)
     assert blur_costs(np.array([]), gap, weight).size == 0
@@ -208,19 +211,19 @@ def _gray_frame(gray):
 
 
 def test_sharpness_is_the_laplacian_variance_of_the_gray_image_at_most_320_wide():
-    """The oracle's Laplacian on a gray image; one 640 wide is measured at 320 (its 2x2 blocks
-    are constant here, so the area resize is exact)."""
+    """The oracle's Laplacian on a gray image; one 960 wide is measured at 320, averaged over
+    3x3 blocks (an area resize, not a sample of every third pixel: 9x the variance here)."""
     from akfs_log.selection.offline.analysis import laplacian_variance
 
     rng = np.random.default_rng(7)
     gray = rng.integers(0, 256, (48, 64)).astype(np.uint8)
     got = laplacian_variance(_gray_frame(gray))
     assert got == pytest.approx(oracle.laplacian_variance(gray), rel=1e-6)
-    blocks = rng.integers(0, 256, (240, 320)).astype(np.uint8)
-    wide = np.repeat(np.repeat(blocks, 2, axis=0), 2, axis=1)
+    wide = rng.integers(0, 256, (720, 960)).astype(np.uint8)
+    means = np.round(wide.reshape(240, 3, 320, 3).mean(axis=(1, 3)))  # never a half: k / 9
     got = laplacian_variance(_gray_frame(wide))
-    assert got == pytest.approx(oracle.laplacian_variance(blocks), rel=1e-6)
-    assert laplacian_variance(_gray_frame(wide), width=640) == pytest.approx(
+    assert got == pytest.approx(oracle.laplacian_variance(means), rel=1e-6)
+    assert laplacian_variance(_gray_frame(wide), width=960) == pytest.approx(
         oracle.laplacian_variance(wide), rel=1e-6
     )
 
