@@ -1,0 +1,103 @@
+"""The MCAP reader's record parsing (``converters/mcap_records.py``) on records written by mcap's
+own Writer and RecordBuilder, and on chunks damaged byte by byte: what it finds and, where the
+bytes lie, the error that says so."""
+
+import io
+import struct
+import zlib
+
+import pytest
+import zstandard
+from mcap.data_stream import RecordBuilder
+from mcap.opcode import Opcode
+from mcap.records import Message
+from mcap.writer import CompressionType, Writer
+from mcapcheck import chunks
+
+from akfs_log.converters.mcap_records import (
+    ChunkHeader,
+    chunk_messages,
+    chunk_records,
+    data_records,
+)
+
+
+@pytest.mark.parametrize("compression", [CompressionType.NONE, CompressionType.ZSTD, "lz4"])
+def test_the_header_of_a_chunk_is_the_one_read_from_its_bytes(tmp_path, compression):
+    """``ChunkHeader.of`` (what the copy writer indexes a chunk by) is what ``ChunkHeader.read``
+    finds in the record mcap's Writer wrote, field by field."""
+    if compression == "lz4":
+        compression = CompressionType.LZ4
+    path = tmp_path / "c.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f, chunk_size=200, compression=compression)
+        writer.start()
+        channel = writer.register_channel("/a", "json", writer.register_schema("s", "js", b"{}"))
+        for i in range(20):
+            writer.add_message(channel, 10 + i, b"x" * (5 + i), 10 + i)
+        writer.finish()
+    with open(path, "rb") as f:
+        read = [
+            ChunkHeader.read(f, offset, length)
+            for opcode, offset, length in data_records(f)
+            if opcode == Opcode.CHUNK
+        ]
+    written = [ChunkHeader.of(chunk) for chunk in chunks(path)]
+    assert len(written) > 2 and written == read
+    assert all(h.uncompressed_crc != 0 for h in read)  # mcap's Writer gives every chunk a CRC
+
+
+def _message(channel_id: int, log_time: int, data: bytes) -> bytes:
+    builder = RecordBuilder()
+    Message(channel_id=channel_id, sequence=1, log_time=log_time, publish_time=log_time,
+            data=data).write(builder)  # fmt: skip
+    return builder.end()
+
+
+def _chunk(records: bytes, how: str) -> tuple[io.BytesIO, ChunkHeader]:
+    """A chunk's records as a stream and header: "raw" (no compression, no CRC: read where
+    they lie), "crc" (no compression, a CRC: read whole and checked) or "zstd"."""
+    crc = zlib.crc32(records) if how != "raw" else 0
+    data = zstandard.compress(records) if how == "zstd" else records
+    header = ChunkHeader(0, 0, len(records), crc, "zstd" if how == "zstd" else "", 0, len(data))
+    return io.BytesIO(data), header
+
+
+@pytest.mark.parametrize("how", ["raw", "crc", "zstd"])
+def test_chunk_messages_finds_each_message_s_channel_and_offset(how):
+    first, second = _message(40000, 1, b"abc"), _message(3, 2, b"")  # a channel id past 2^15
+    other = struct.pack("<BQ", 0x7F, 4) + b"\0" * 4  # a record of an opcode it does not know
+    stream, header = _chunk(first + other + second, how)
+    assert chunk_messages(stream, 0, header) == [
+        (40000, 0),
+        (3, len(first) + len(other)),
+    ]
+
+
+@pytest.mark.parametrize("how", ["raw", "crc", "zstd"])
+@pytest.mark.parametrize(
+    ("tail", "error"),
+    [
+        (b"\x05\0\0\0", "ends inside a record"),  # 4 bytes: not even a record header
+        (struct.pack("<BQ", Opcode.MESSAGE, 3) + b"\0\0", "runs past its end"),  # by 1 byte
+        (struct.pack("<BQ", Opcode.MESSAGE, 2**64 - 1), "runs past its end"),
+        (struct.pack("<BQ", Opcode.MESSAGE, 1) + b"\0", "is cut short"),  # no room for a channel
+    ],
+)
+def test_a_chunk_whose_records_lie_says_where(how, tail, error):
+    """After a whole message, a record that is cut short or claims to run past the chunk: the
+    error names the chunk and what is wrong, whether the chunk is read where it lies or
+    inflated first."""
+    stream, header = _chunk(_message(1, 1, b"ok") + tail, how)
+    with pytest.raises(ValueError, match=f"chunk at byte 0 {error}"):
+        chunk_messages(stream, 0, header)
+
+
+def test_a_zstd_chunk_without_a_declared_size_inflates_to_its_header_s():
+    """A zstd frame need not say its content size (a streaming compressor's does not): the
+    chunk header's uncompressed size bounds it."""
+    records = _message(1, 1, b"data" * 100)
+    frame = zstandard.ZstdCompressor(write_content_size=False).compress(records)
+    assert zstandard.frame_content_size(frame) == -1
+    header = ChunkHeader(0, 0, len(records), zlib.crc32(records), "zstd", 0, len(frame))
+    assert chunk_records(io.BytesIO(frame), 0, header) == records
