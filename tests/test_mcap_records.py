@@ -2,6 +2,7 @@
 own Writer and RecordBuilder, and on chunks damaged byte by byte: what it finds and, where the
 bytes lie, the error that says so."""
 
+import dataclasses
 import io
 import struct
 import zlib
@@ -54,16 +55,22 @@ def _message(channel_id: int, log_time: int, data: bytes) -> bytes:
     return builder.end()
 
 
+HOW = ["raw", "crc", "zstd", "lz4"]
+
+
 def _chunk(records: bytes, how: str) -> tuple[io.BytesIO, ChunkHeader]:
     """A chunk's records as a stream and header: "raw" (no compression, no CRC: read where
-    they lie), "crc" (no compression, a CRC: read whole and checked) or "zstd"."""
+    they lie), "crc" (no compression, a CRC: read whole and checked), "zstd" or "lz4"."""
+    import lz4.frame
+
     crc = zlib.crc32(records) if how != "raw" else 0
-    data = zstandard.compress(records) if how == "zstd" else records
-    header = ChunkHeader(0, 0, len(records), crc, "zstd" if how == "zstd" else "", 0, len(data))
-    return io.BytesIO(data), header
+    compress = {"zstd": zstandard.compress, "lz4": lz4.frame.compress}.get(how, bytes)
+    data = compress(records)
+    compression = how if how in ("zstd", "lz4") else ""
+    return io.BytesIO(data), ChunkHeader(0, 0, len(records), crc, compression, 0, len(data))
 
 
-@pytest.mark.parametrize("how", ["raw", "crc", "zstd"])
+@pytest.mark.parametrize("how", HOW)
 def test_chunk_messages_finds_each_message_s_channel_and_offset(how):
     first, second = _message(40000, 1, b"abc"), _message(3, 2, b"")  # a channel id past 2^15
     other = struct.pack("<BQ", 0x7F, 4) + b"\0" * 4  # a record of an opcode it does not know
@@ -74,7 +81,7 @@ def test_chunk_messages_finds_each_message_s_channel_and_offset(how):
     ]
 
 
-@pytest.mark.parametrize("how", ["raw", "crc", "zstd"])
+@pytest.mark.parametrize("how", HOW)
 @pytest.mark.parametrize(
     ("tail", "error"),
     [
@@ -101,3 +108,9 @@ def test_a_zstd_chunk_without_a_declared_size_inflates_to_its_header_s():
     assert zstandard.frame_content_size(frame) == -1
     header = ChunkHeader(0, 0, len(records), zlib.crc32(records), "zstd", 0, len(frame))
     assert chunk_records(io.BytesIO(frame), 0, header) == records
+
+
+def test_a_chunk_of_an_unknown_compression_is_named():
+    stream, header = _chunk(_message(1, 1, b"ok"), "crc")
+    with pytest.raises(ValueError, match="chunk at byte 0: unknown compression 'bz2'"):
+        chunk_records(stream, 0, dataclasses.replace(header, compression="bz2"))
