@@ -180,12 +180,6 @@ class Decision:
         """``reason`` or ``reason (detail)``: what the annotated MCAP writes."""
         return f"{self.reason} ({self.detail})" if self.detail else str(self.reason)
 
-    def as_dict(self) -> dict[str, Any]:
-        out = asdict(self)
-        out.pop("debug")
-        out["reason"] = str(self.reason)
-        return out
-
 
 @dataclass
 class SelectionResult:
