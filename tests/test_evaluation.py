@@ -155,6 +155,34 @@ def test_ablations_equal_the_core_with_their_weights(walking, name, config):
     assert [d.error for d in got] == [d.error for d in want]
 
 
+def test_the_paper_s_family_searches_theta0_in_0_1_each_with_its_selector_and_settings():
+    """The paper's rule, its guarded variant and its ablations: a budget sets theta0 (fewer
+    keyframes as it grows), searched in [0, 1]; the ablations fix their weights and are left out
+    of eval's default list."""
+    paper = {name: s for name, s in STRATEGIES.items() if s.adaptive}
+    assert {name: s.factory for name, s in paper.items()} == {
+        "adaptive": "selector:AdaptiveSelector",
+        "adaptive+": "strategies:AdaptivePlusSelector",
+        "photo-only": "selector:AdaptiveSelector",
+        "ssim-only": "selector:AdaptiveSelector",
+        "no-warp": "strategies:NoWarpSelector",
+        "fixed-threshold": "strategies:FixedThresholdSelector",
+    }
+    assert all(s.name == name and s.help for name, s in paper.items())
+    assert {(s.main, s.increasing, s.search, s.offline) for s in paper.values()} == {
+        ("theta0", False, (0.0, 1.0), False)
+    }
+    assert [name for name, s in paper.items() if s.compared] == ["adaptive", "adaptive+"]
+    assert paper["photo-only"].config == {"alpha": 1.0, "beta": 0.0}
+    assert paper["ssim-only"].config == {"alpha": 0.0, "beta": 1.0}
+    assert paper["adaptive+"].params == {
+        "min_overlap": 0.5,
+        "max_gap_s": 3.0,
+        "max_gap_frames": None,
+    }
+    assert paper["adaptive"].params == paper["adaptive"].config == {}
+
+
 def test_no_warp_equals_the_core_on_frames_whose_poses_are_all_the_same(walking):
     frames, _ = walking
     still = [dataclasses.replace(f, pose=frames[0].pose) for f in frames]

@@ -126,3 +126,23 @@ def test_oracle_warp_agrees_on_nan_and_out_of_range_depth():
     frames = [make_frame(0, rgb, depth, np.eye(4)), make_frame(1, rgb, depth, np.eye(4))]
     result = assert_matches_oracle(frames)
     assert result.decisions[1].mask_ratio == pytest.approx((h - 3) / h)
+
+
+def test_the_blurs_get_one_helper_thread_where_there_are_two_cores_or_more(monkeypatch):
+    """SSIM's blurs are split with one worker thread on a machine of 2 cores or more, none on
+    one core or where the count is unknown."""
+    import os
+    import threading
+
+    from akfs_log.selection import metrics
+
+    for cores in (1, None):
+        monkeypatch.setattr(os, "cpu_count", lambda cores=cores: cores)
+        assert metrics._make_pool() is None
+    monkeypatch.setattr(os, "cpu_count", lambda: 2)
+    pool = metrics._make_pool()
+    try:
+        name = pool.submit(lambda: threading.current_thread().name).result()
+        assert name.startswith("akfs-blur") and pool._max_workers == 1
+    finally:
+        pool.shutdown()
