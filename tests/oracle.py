@@ -268,3 +268,38 @@ def blur_costs(sharpness, gap, weight):
             cost = weight * (1 - sharpness[b] / local)
         costs.append(cost)
     return np.array(costs)
+
+
+def complete(flags, target, seg, head, tail, gap, moves=True):
+    """The programme's completion of a plan to ``target`` keyframes, step by step: toggle the
+    frame whose insertion (too few) or removal (too many) leaves the least cost, the earliest on
+    a tie, until the count is met or no toggle leaves a finite cost; then, at most 4 x target
+    times, move one keyframe: the removal that leaves the least cost, then the best insertion,
+    kept only if it lowers the cost by more than 1e-12 (none if not ``moves``)."""
+    n = len(flags)
+    chosen = {int(k) for k in np.flatnonzero(flags)}
+
+    def cost(keys):
+        return objective(sorted(keys), seg, head, tail, gap)
+
+    def best(keys, add):
+        options = [c for c in range(n) if (c not in keys) == add and (add or len(keys) > 1)]
+        values = [cost(keys ^ {c}) for c in options]
+        finite = [(v, c) for v, c in zip(values, options, strict=True) if np.isfinite(v)]
+        return min(finite)[1] if finite else -1
+
+    while len(chosen) != target:
+        c = best(chosen, len(chosen) < target)
+        if c < 0:
+            return sorted(chosen)
+        chosen ^= {c}
+    for _ in range(4 * target if moves else 0):
+        out = best(chosen, False)
+        if out < 0:
+            break
+        trial = chosen - {out}
+        trial.add(best(trial, True))
+        if not cost(trial) < cost(chosen) - 1e-12:
+            break
+        chosen = trial
+    return sorted(chosen)

@@ -91,6 +91,27 @@ def test_every_feasible_budget_is_met_exactly(seed, exact_limit):
     assert optimal == feasible if exact_limit else optimal >= feasible // 2
 
 
+def test_completing_a_plan_to_a_count_is_the_oracle_s_step_by_step():
+    """Where no penalty gives the count, a plan of the programme is completed by single
+    insertions or removals, then keyframe moves while they lower the cost: the oracle's steps
+    exactly, from plans of every count the programme makes on these tables, to every count."""
+    from akfs_log.selection.offline.programme import _complete
+
+    moved = cases = 0
+    for seed in range(8):
+        seg, head, tail, gap = random_table(seed, n=12, gap=5)
+        starts = {}
+        for price in np.geomspace(1e-3, 30, 25):
+            flags = _programme(seg, head, tail, gap, price)
+            starts.setdefault(int(flags.sum()), flags)
+        for flags, target in itertools.product(starts.values(), range(1, len(seg) + 1)):
+            got = [int(k) for k in np.flatnonzero(_complete(flags, target, seg, head, tail, gap))]
+            assert got == oracle.complete(flags, target, seg, head, tail, gap), (seed, target)
+            moved += got != oracle.complete(flags, target, seg, head, tail, gap, moves=False)
+            cases += 1
+    assert cases > 300 and moved > 20  # the moves changed plans: tested, not only insertions
+
+
 def test_selector_replays_its_plan(frames):
     selector = make_selector("optimal", max_gap_frames=5)
     result = selector.run(frames)
