@@ -130,9 +130,12 @@ class ChunkHeader:
 def declared_data_crc(stream: IO[bytes]) -> int | None:
     """The data section CRC that the MCAP's DataEnd record declares (0: none), read where its
     summary section starts, or None where no DataEnd record is found there."""
+    size = stream.seek(0, os.SEEK_END)
+    if size < len(MAGIC) + _FOOTER_RECORD + len(MAGIC):
+        return None
     stream.seek(-(_FOOTER_RECORD + len(MAGIC)), os.SEEK_END)
     opcode, _, summary_start = struct.unpack("<BQQ", stream.read(RECORD_HEAD + 8))
-    if opcode != Opcode.FOOTER or summary_start < _DATA_END_RECORD:
+    if opcode != Opcode.FOOTER or not _DATA_END_RECORD <= summary_start <= size:
         return None
     stream.seek(summary_start - _DATA_END_RECORD)
     opcode, length, crc = struct.unpack("<BQI", stream.read(_DATA_END_RECORD))

@@ -16,10 +16,12 @@ from mcap.writer import CompressionType, Writer
 from mcapcheck import chunks
 
 from akfs_log.converters.mcap_records import (
+    MAGIC,
     ChunkHeader,
     chunk_messages,
     chunk_records,
     data_records,
+    declared_data_crc,
 )
 
 
@@ -114,3 +116,59 @@ def test_a_chunk_of_an_unknown_compression_is_named():
     stream, header = _chunk(_message(1, 1, b"ok"), "crc")
     with pytest.raises(ValueError, match="chunk at byte 0: unknown compression 'bz2'"):
         chunk_records(stream, 0, dataclasses.replace(header, compression="bz2"))
+
+
+def test_a_chunk_read_where_it_lies_reads_its_record_heads_only():
+    """An uncompressed chunk without a CRC is walked in the file, record head by record head:
+    a few bytes a message, not the rest of the file each time."""
+
+    class Counting(io.BytesIO):
+        read_bytes = 0
+
+        def read(self, size=-1):
+            data = super().read(size)
+            Counting.read_bytes += len(data)
+            return data
+
+    records = b"".join(_message(1, t, b"x" * 1000) for t in range(50))
+    header = ChunkHeader(0, 0, len(records), 0, "", 0, len(records))
+    stream = Counting(records + b"\0" * (1 << 20))  # the rest of a file after the chunk
+    assert len(chunk_messages(stream, 0, header)) == 50
+    assert Counting.read_bytes <= 50 * 11
+
+
+def test_a_chunk_with_a_crc_is_checked_and_one_compressed_is_inflated_even_without():
+    records = _message(1, 1, b"data") + _message(2, 2, b"more")
+    damaged = records[:-1] + b"?"  # a byte of the last message's data
+    header = ChunkHeader(0, 0, len(records), zlib.crc32(records), "", 0, len(records))
+    with pytest.raises(ValueError, match="chunk CRC mismatch"):
+        chunk_messages(io.BytesIO(damaged), 0, header)
+    frame = zstandard.compress(records)
+    header = ChunkHeader(0, 0, len(records), 0, "zstd", 0, len(frame))
+    assert chunk_messages(io.BytesIO(frame), 0, header) == [(1, 0), (2, len(records) // 2)]
+
+
+def _data_end_and_footer(crc: int, *, opcode: int = Opcode.DATA_END, length: int = 4) -> bytes:
+    """The end of an MCAP: a DataEnd record (or what stands in its place), the footer pointing
+    just after it as the summary's start, the magic."""
+    data_end = struct.pack("<BQI", opcode, length, crc)
+    summary_start = len(MAGIC) + len(data_end)
+    footer = struct.pack("<BQQQI", Opcode.FOOTER, 20, summary_start, 0, 0)
+    return MAGIC + data_end + footer + MAGIC
+
+
+def test_the_declared_data_crc_is_read_off_the_data_end_the_footer_points_after():
+    assert declared_data_crc(io.BytesIO(_data_end_and_footer(0xDEADBEEF))) == 0xDEADBEEF
+    for lie in (
+        {"opcode": 0x7F},  # not a DataEnd record where the summary starts
+        {"length": 5},  # a DataEnd of another length
+    ):
+        assert declared_data_crc(io.BytesIO(_data_end_and_footer(0xDEADBEEF, **lie))) is None
+    damaged = bytearray(_data_end_and_footer(0xDEADBEEF))
+    damaged[-len(MAGIC) - 29] = 0x7F  # the footer's opcode
+    assert declared_data_crc(io.BytesIO(bytes(damaged))) is None
+    for summary_start in (10**6, 2**64 - 1):  # past the end of the file: nothing there
+        damaged = bytearray(_data_end_and_footer(0xDEADBEEF))
+        damaged[-len(MAGIC) - 20 : -len(MAGIC) - 12] = struct.pack("<Q", summary_start)
+        assert declared_data_crc(io.BytesIO(bytes(damaged))) is None
+    assert declared_data_crc(io.BytesIO(MAGIC + b"\0" * 20)) is None  # too short for a footer
