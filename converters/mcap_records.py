@@ -215,7 +215,10 @@ def inflated_size(stream: IO[bytes], offset: int, header: ChunkHeader) -> int:
     except Exception:  # not a frame: decompressing it fails, and says so
         return header.uncompressed_size
     if size is None or size < 0:  # not declared: zstd stops at the header's size
-        return header.uncompressed_size if header.compression == "zstd" else 255 * len(head)
+        if header.compression == "zstd":
+            return header.uncompressed_size
+        # lz4 inflates what comes: a byte of a match's length adds at most 255 bytes
+        return max(255 * header.records_length, header.uncompressed_size)
     return max(int(size), header.uncompressed_size)
 
 

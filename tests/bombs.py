@@ -17,6 +17,18 @@ def _string(text: str) -> bytes:
     return struct.pack("<I", len(data)) + data
 
 
+def _message_head(inflated: int) -> bytes:
+    """The head of a message record that fills ``inflated`` bytes of chunk records."""
+    return struct.pack("<BQHIQQ", 0x05, 22 + (inflated - 31), 1, 0, 1, 1)  # 31: its header
+
+
+def _zeros(write, count: int) -> None:
+    block = bytes(1 << 20)
+    while count > 0:
+        write(block[: min(count, len(block))])
+        count -= len(block)
+
+
 def zstd_chunk_mcap(path: Path, inflated: int, declared: int | None = None) -> Path:
     """An MCAP (no summary) whose one zstd chunk holds a message of ``inflated`` zero bytes (its
     frame says so), the chunk header declaring ``declared`` (default: the truth)."""
@@ -24,18 +36,29 @@ def zstd_chunk_mcap(path: Path, inflated: int, declared: int | None = None) -> P
 
     import zstandard
 
-    message_head = struct.pack("<BQHIQQ", 0x05, 22 + (inflated - 31), 1, 0, 1, 1)  # 31: its header
-    payload = inflated - len(message_head)
+    message_head = _message_head(inflated)
     packed = io.BytesIO()
     compressor = zstandard.ZstdCompressor(level=1)
     with compressor.stream_writer(packed, size=inflated, closefd=False) as writer:
         writer.write(message_head)
-        block = bytes(1 << 20)
-        left = payload
-        while left > 0:
-            writer.write(block[: min(left, len(block))])
-            left -= len(block)
-    records = packed.getvalue()
+        _zeros(writer.write, inflated - len(message_head))
+    return _chunk_mcap(path, "zstd", packed.getvalue(), inflated if declared is None else declared)
+
+
+def lz4_chunk_mcap(path: Path, inflated: int, store_size: bool) -> Path:
+    """The same with an lz4 chunk, its frame saying its size or not (``store_size``)."""
+    import lz4.frame
+
+    message_head = _message_head(inflated)
+    compressor = lz4.frame.LZ4FrameCompressor()
+    # a source size given to begin() is stored in the frame header; 0 stores none
+    parts = [compressor.begin(inflated if store_size else 0), compressor.compress(message_head)]
+    _zeros(lambda block: parts.append(compressor.compress(block)), inflated - len(message_head))
+    parts.append(compressor.flush())
+    return _chunk_mcap(path, "lz4", b"".join(parts), inflated)
+
+
+def _chunk_mcap(path: Path, compression: str, records: bytes, size: int) -> Path:
     header = _record(0x01, _string("") + _string("bomb"))
     schema = _record(
         0x03, struct.pack("<H", 1) + _string("x") + _string("jsonschema") + _string("{}")
@@ -43,11 +66,10 @@ def zstd_chunk_mcap(path: Path, inflated: int, declared: int | None = None) -> P
     channel = _record(
         0x04, struct.pack("<HH", 1, 1) + _string("/bomb") + _string("json") + struct.pack("<I", 0)
     )
-    size = inflated if declared is None else declared
     chunk = _record(
         0x06,
-        struct.pack("<QQQI", 1, 1, size, 0) + _string("zstd") + struct.pack("<Q", len(records))
-        + records,
+        struct.pack("<QQQI", 1, 1, size, 0) + _string(compression)
+        + struct.pack("<Q", len(records)) + records,
     )  # fmt: skip
     data_end = _record(0x0F, struct.pack("<I", 0))
     footer = _record(0x02, struct.pack("<QQI", 0, 0, 0))

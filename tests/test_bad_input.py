@@ -1,6 +1,7 @@
 """Every bad input of the converters issue: one line naming the file and the line number or the
 topic and log time, exit code 2, no traceback."""
 
+import re
 import shutil
 
 import numpy as np
@@ -369,6 +370,24 @@ def test_bag_data_lengths_that_lie_are_one_line_and_exit_2(tmp_path, op, delta):
     bag.write_bytes(bytes(data))
     text = fails("process", str(bag), str(tmp_path / "o.mcap"), "--quiet", expect=[str(bag)])
     assert "lengths disagree" in text or "damaged" in text or "not a readable ROS bag" in text
+    assert not (tmp_path / "o.mcap").exists()
+
+
+@pytest.mark.parametrize("store_size", [True, False])
+def test_an_lz4_chunk_bomb_is_refused_in_1_gib(tmp_path, store_size):
+    """A 2.5 MB MCAP whose lz4 chunk inflates to 600 MiB, its frame saying so or not (lz4 then
+    inflates what comes: at most 255x its compressed size, the bound taken then). Before, an
+    lz4 frame that said no size was bounded by 255x its first 32 bytes: 8 KB, and inflated."""
+    import bombs
+
+    path = bombs.lz4_chunk_mcap(tmp_path / "bomb.mcap", 600 << 20, store_size)
+    assert path.stat().st_size < 3_000_000
+    result = _limited(["process", str(path), str(tmp_path / "o.mcap"), "--quiet"])
+    said = (result.stdout + result.stderr).splitlines()
+    out = "\n".join(ln for ln in said if not ln.startswith("note:")).strip()
+    assert result.returncode == 2 and len(out.splitlines()) == 1, out
+    assert re.search(r"would inflate to (\d+) MiB", out), out
+    assert int(re.search(r"would inflate to (\d+) MiB", out)[1]) >= 600
     assert not (tmp_path / "o.mcap").exists()
 
 

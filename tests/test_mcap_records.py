@@ -11,7 +11,7 @@ import pytest
 import zstandard
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
-from mcap.records import Message
+from mcap.records import Message, MessageIndex
 from mcap.writer import CompressionType, Writer
 from mcapcheck import chunks
 
@@ -22,6 +22,8 @@ from akfs_log.converters.mcap_records import (
     chunk_records,
     data_records,
     declared_data_crc,
+    inflated_size,
+    message_index_at,
 )
 
 
@@ -118,23 +120,27 @@ def test_a_chunk_of_an_unknown_compression_is_named():
         chunk_records(stream, 0, dataclasses.replace(header, compression="bz2"))
 
 
+class Counting(io.BytesIO):
+    """A stream that counts the bytes read from it."""
+
+    def __init__(self, data: bytes) -> None:
+        super().__init__(data)
+        self.read_bytes = 0
+
+    def read(self, size=-1):
+        data = super().read(size)
+        self.read_bytes += len(data)
+        return data
+
+
 def test_a_chunk_read_where_it_lies_reads_its_record_heads_only():
     """An uncompressed chunk without a CRC is walked in the file, record head by record head:
     a few bytes a message, not the rest of the file each time."""
-
-    class Counting(io.BytesIO):
-        read_bytes = 0
-
-        def read(self, size=-1):
-            data = super().read(size)
-            Counting.read_bytes += len(data)
-            return data
-
     records = b"".join(_message(1, t, b"x" * 1000) for t in range(50))
     header = ChunkHeader(0, 0, len(records), 0, "", 0, len(records))
     stream = Counting(records + b"\0" * (1 << 20))  # the rest of a file after the chunk
     assert len(chunk_messages(stream, 0, header)) == 50
-    assert Counting.read_bytes <= 50 * 11
+    assert stream.read_bytes <= 50 * 11
 
 
 def test_a_chunk_with_a_crc_is_checked_and_one_compressed_is_inflated_even_without():
@@ -172,3 +178,50 @@ def test_the_declared_data_crc_is_read_off_the_data_end_the_footer_points_after(
         damaged[-len(MAGIC) - 20 : -len(MAGIC) - 12] = struct.pack("<Q", summary_start)
         assert declared_data_crc(io.BytesIO(bytes(damaged))) is None
     assert declared_data_crc(io.BytesIO(MAGIC + b"\0" * 20)) is None  # too short for a footer
+
+
+def test_what_a_chunk_inflates_to_is_what_its_frame_says_else_the_most_it_can_give():
+    """Read off the frame's first 32 bytes, before anything is inflated: zstd and lz4 allocate
+    what their frame declares whatever the chunk header says; a zstd frame that declares
+    nothing stops at the header's size; lz4 then inflates what comes (at most 255x)."""
+    import lz4.frame
+
+    records = b"\0" * 100_000
+
+    def size(compression, data, declared):
+        stream = Counting(b"x" * 7 + data)  # the chunk's records at byte 7 of the record
+        header = ChunkHeader(0, 0, declared, 0, compression, 7, len(data))
+        got = inflated_size(stream, 0, header)
+        assert stream.read_bytes <= 32
+        return got
+
+    assert size("zstd", zstandard.compress(records), 10) == 100_000
+    assert size("zstd", zstandard.compress(records), 200_000) == 200_000
+    quiet = zstandard.ZstdCompressor(write_content_size=False).compress(records)
+    assert size("zstd", quiet, 5000) == 5000
+    assert size("lz4", lz4.frame.compress(records, store_size=True), 10) == 100_000
+    quiet = lz4.frame.compress(records, store_size=False)
+    assert size("lz4", quiet, 10) == 255 * len(quiet) >= 100_000
+    assert size("zstd", b"not a frame" * 10, 77) == 77  # inflating it fails, and says so
+    assert size("", records, 5) == 100_000  # no compression: the records as they lie
+
+
+def test_a_message_index_is_read_only_within_its_chunk_s_limit():
+    """The limit is its chunk index's ``message_index_length``: an index of exactly that many
+    bytes is read, a longer one (or one of 2^64 bytes) refused before its bytes are read."""
+    index = MessageIndex(channel_id=3, records=[(1, 0), (2, 40)])
+    builder = RecordBuilder()
+    index.write(builder)
+    raw = builder.end()
+    stream = io.BytesIO(b"pad" + raw)
+    got = message_index_at(stream, 3, len(raw))
+    assert (got.channel_id, got.records) == (3, [(1, 0), (2, 40)])
+    with pytest.raises(EOFError, match=f"{len(raw)} bytes long, more than its chunk's 30"):
+        message_index_at(stream, 3, 30)
+    huge = struct.pack("<BQ", Opcode.MESSAGE_INDEX, 2**64 - 1)
+    with pytest.raises(EOFError, match="more than its chunk's 100"):
+        message_index_at(io.BytesIO(huge), 0, 100)
+    with pytest.raises(EOFError, match="the file ends inside the message index at byte 3"):
+        message_index_at(io.BytesIO(b"pad\x07\0"), 3, 100)
+    with pytest.raises(EOFError, match="points at byte 0, which holds no message index"):
+        message_index_at(io.BytesIO(_message(1, 1, b"")), 0, 100)
