@@ -621,3 +621,25 @@ def test_exporting_an_annotations_only_file_says_so_and_a_budget_past_the_frames
         "warning: a budget of 500 keyframes is more than the log's 5 frames: optimal keeps all 5"
         in result.output
     )
+
+
+def test_a_data_end_record_of_the_wrong_length_is_damage_said_plainly(tmp_path):
+    """The DataEnd record before the summary, its length 5 instead of 4: the copy found no
+    declared CRC and stopped on an assertion ("damaged (AssertionError)")."""
+    import struct
+
+    from akfs_log.samples import sample_path
+
+    log = tmp_path / "in.mcap"
+    assert (
+        CliRunner().invoke(main, ["convert", str(sample_path()), str(log), "--quiet"]).exit_code
+        == 0
+    )
+    data = bytearray(log.read_bytes())
+    summary_start = struct.unpack_from("<Q", data, len(data) - 8 - 29 + 9)[0]
+    assert data[summary_start - 13] == 0x0F  # DataEnd: opcode, uint64 length 4, uint32 CRC
+    struct.pack_into("<Q", data, summary_start - 12, 5)
+    log.write_bytes(bytes(data))
+    fails("process", str(log), str(tmp_path / "o.mcap"), "--quiet",
+          expect=["no DataEnd record ends the data section", "damaged"])  # fmt: skip
+    assert not (tmp_path / "o.mcap").exists()

@@ -120,6 +120,11 @@ def copy_chunks(
         )
         annotator = Annotator(writer, profile, records, spool, camera_frame, world_frame)
         declared = declared_data_crc(f_in)  # most writers declare none (0)
+        if declared is None:
+            raise InputError(
+                f"{mcap_path}: no DataEnd record ends the data section where the footer says the "
+                "summary starts; the file is damaged"
+            )
         data_crc = _DataCrc(mcap_path, f_check) if declared != 0 else None
         chunk: tuple[int, int, ChunkHeader] | None = None
         indexes: list[tuple[MessageIndex, bytes]] = []
@@ -173,7 +178,6 @@ def copy_chunks(
                     att.create_time, att.log_time, att.name, att.media_type, att.data
                 )
             elif opcode == Opcode.DATA_END and data_crc is not None:
-                assert declared is not None
                 checks.append(helper.submit(data_crc.check, offset, declared))
             # Header, schemas and channels were written by start(); indexes are rebuilt.
         if indexed:
