@@ -130,12 +130,13 @@ class ChunkHeader:
 def declared_data_crc(stream: IO[bytes]) -> int | None:
     """The data section CRC that the MCAP's DataEnd record declares (0: none), read where its
     summary section starts, or None where no DataEnd record is found there."""
-    size = stream.seek(0, os.SEEK_END)
-    if size < len(MAGIC) + _FOOTER_RECORD + len(MAGIC):
+    footer_at = stream.seek(0, os.SEEK_END) - _FOOTER_RECORD - len(MAGIC)
+    if footer_at < 0:
         return None
-    stream.seek(-(_FOOTER_RECORD + len(MAGIC)), os.SEEK_END)
+    stream.seek(footer_at)
     opcode, _, summary_start = struct.unpack("<BQQ", stream.read(RECORD_HEAD + 8))
-    if opcode != Opcode.FOOTER or not _DATA_END_RECORD <= summary_start <= size:
+    # the summary (empty or not) lies between the DataEnd record and the footer
+    if opcode != Opcode.FOOTER or not _DATA_END_RECORD <= summary_start <= footer_at:
         return None
     stream.seek(summary_start - _DATA_END_RECORD)
     opcode, length, crc = struct.unpack("<BQI", stream.read(_DATA_END_RECORD))

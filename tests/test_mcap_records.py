@@ -164,6 +164,8 @@ def _data_end_and_footer(crc: int, *, opcode: int = Opcode.DATA_END, length: int
 
 
 def test_the_declared_data_crc_is_read_off_the_data_end_the_footer_points_after():
+    """The DataEnd record ends where the summary starts (here an empty summary: the footer's
+    place); anything else there, or a footer pointing past itself, is no declared CRC."""
     assert declared_data_crc(io.BytesIO(_data_end_and_footer(0xDEADBEEF))) == 0xDEADBEEF
     for lie in (
         {"opcode": 0x7F},  # not a DataEnd record where the summary starts
@@ -177,7 +179,7 @@ def test_the_declared_data_crc_is_read_off_the_data_end_the_footer_points_after(
         damaged = bytearray(_data_end_and_footer(0xDEADBEEF))
         damaged[-len(MAGIC) - 20 : -len(MAGIC) - 12] = struct.pack("<Q", summary_start)
         assert declared_data_crc(io.BytesIO(bytes(damaged))) is None
-    assert declared_data_crc(io.BytesIO(MAGIC + b"\0" * 20)) is None  # too short for a footer
+    assert declared_data_crc(io.BytesIO(b"\0" * 36)) is None  # too short for a footer
 
 
 def test_what_a_chunk_inflates_to_is_what_its_frame_says_else_the_most_it_can_give():
