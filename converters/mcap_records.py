@@ -243,10 +243,16 @@ def check_inflation(stream: IO[bytes], where: object) -> None:
     size, offset = largest
     if size > limit:
         raise InputError(
-            f"{where}: the chunk at byte {offset} would inflate to {size / 2**20:.0f} MiB (at "
-            f"most {limit / 2**20:.0f} MiB a chunk; AKFS_MAX_CHUNK_MIB raises the limit); "
+            f"{where}: the chunk at byte {offset} would inflate to {_mib(size)} MiB (at most "
+            f"{_mib(limit)} MiB a chunk; AKFS_MAX_CHUNK_MIB raises the limit); "
             "refusing to decompress it"
         )
+
+
+def _mib(size: int) -> str:
+    """``size`` bytes in MiB, to the MiB from 10 MiB up, else to two figures (0.25)."""
+    mib = size / 2**20
+    return f"{mib:.0f}" if mib >= 10 else f"{mib:.2g}"
 
 
 _MESSAGE_HEAD = RECORD_HEAD + 2  # a message record's opcode, length and channel id

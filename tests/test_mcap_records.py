@@ -200,7 +200,7 @@ def test_what_a_chunk_inflates_to_is_what_its_frame_says_else_the_most_it_can_gi
     assert size("zstd", zstandard.compress(records), 10) == 100_000
     assert size("zstd", zstandard.compress(records), 200_000) == 200_000
     quiet = zstandard.ZstdCompressor(write_content_size=False).compress(records)
-    assert size("zstd", quiet, 5000) == 5000
+    assert size("zstd", quiet, 1000) == 1000 < 255 * len(quiet)  # not lz4's bound
     assert size("lz4", lz4.frame.compress(records, store_size=True), 10) == 100_000
     quiet = lz4.frame.compress(records, store_size=False)
     assert size("lz4", quiet, 10) == 255 * len(quiet) >= 100_000
@@ -227,3 +227,35 @@ def test_a_message_index_is_read_only_within_its_chunk_s_limit():
         message_index_at(io.BytesIO(b"pad\x07\0"), 3, 100)
     with pytest.raises(EOFError, match="points at byte 0, which holds no message index"):
         message_index_at(io.BytesIO(_message(1, 1, b"")), 0, 100)
+
+
+def _uncompressed_chunk(size: int) -> bytes:
+    """A chunk record of ``size`` bytes of records (zeros: no record is read here)."""
+    body = struct.pack("<QQQII", 0, 0, size, 0, 0) + struct.pack("<Q", size) + bytes(size)
+    return struct.pack("<BQ", Opcode.CHUNK, len(body)) + body
+
+
+def test_a_chunk_may_inflate_to_the_limit_and_not_a_byte_more(monkeypatch):
+    """At most the limit a chunk (AKFS_MAX_CHUNK_MIB): one of exactly the limit passes, and the
+    walk goes on past it to the next, which is refused by its offset."""
+    from akfs_log.converters.mcap_records import check_inflation
+    from akfs_log.errors import InputError
+
+    monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", "0.25")
+    limit = 1 << 18
+    data_end = struct.pack("<BQI", Opcode.DATA_END, 4, 0)
+    first = MAGIC + _uncompressed_chunk(limit)
+    check_inflation(io.BytesIO(first + data_end), "ok.mcap")
+    with pytest.raises(InputError) as raised:
+        check_inflation(io.BytesIO(first + _uncompressed_chunk(limit + 1) + data_end), "x.mcap")
+    assert str(raised.value) == (
+        f"x.mcap: the chunk at byte {len(first)} would inflate to 0.25 MiB (at most 0.25 MiB a "
+        "chunk; AKFS_MAX_CHUNK_MIB raises the limit); refusing to decompress it"
+    )
+
+
+def test_sizes_in_messages_are_in_mib_to_the_mib_or_to_two_figures_below_10():
+    from akfs_log.converters.mcap_records import _mib
+
+    assert [_mib(n) for n in (4608 << 20, 10 << 20, 8 << 20, 1 << 18, 3 << 17)] == [
+        "4608", "10", "8", "0.25", "0.38"]  # fmt: skip
