@@ -52,6 +52,7 @@ def data_records(stream: IO[bytes]) -> Iterator[tuple[int, int, int]]:
 def record_at(stream: IO[bytes], offset: int, kind, length: int | None = None):
     """The record of class ``kind`` (of ``mcap.records``) at ``offset`` (``length`` bytes long,
     if known), and its bytes."""
+    end = stream.seek(0, os.SEEK_END)
     stream.seek(offset)
     if length is None:
         head = stream.read(RECORD_HEAD)
@@ -59,9 +60,9 @@ def record_at(stream: IO[bytes], offset: int, kind, length: int | None = None):
             raise EOFError(f"the file ends inside the record at byte {offset}")
         length = RECORD_HEAD + struct.unpack("<xQ", head)[0]
         stream.seek(offset)
-    raw = stream.read(length)
-    if len(raw) < length:
+    if length > end - offset:  # never a read of a lied size (2^40 bytes: a MemoryError)
         raise EOFError(f"the file ends inside the record at byte {offset}")
+    raw = stream.read(length)
     content = ReadDataStream(io.BytesIO(raw[RECORD_HEAD:]))
     record = kind.read(content, length - RECORD_HEAD) if kind is Message else kind.read(content)
     return record, raw

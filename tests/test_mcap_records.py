@@ -259,3 +259,49 @@ def test_sizes_in_messages_are_in_mib_to_the_mib_or_to_two_figures_below_10():
 
     assert [_mib(n) for n in (4608 << 20, 10 << 20, 8 << 20, 1 << 18, 3 << 17)] == [
         "4608", "10", "8", "0.25", "0.38"]  # fmt: skip
+
+
+@pytest.mark.parametrize(
+    ("text", "limit"),
+    [(None, 256 << 20), ("", 256 << 20), ("0.25", 1 << 18), ("4", 4 << 20), ("1e-6", 1)],
+)
+def test_the_chunk_limit_is_a_positive_number_of_mib(monkeypatch, text, limit):
+    from akfs_log.converters.mcap_records import max_chunk_bytes
+
+    if text is None:
+        monkeypatch.delenv("AKFS_MAX_CHUNK_MIB", raising=False)
+    else:
+        monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", text)
+    assert max_chunk_bytes() == limit
+
+
+@pytest.mark.parametrize("text", ["0", "-3", "lots", "nan"])
+def test_a_chunk_limit_that_is_no_positive_number_is_refused(monkeypatch, text):
+    from akfs_log.converters.mcap_records import max_chunk_bytes
+    from akfs_log.errors import ConfigError
+
+    monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", text)
+    with pytest.raises(
+        ConfigError, match=f"AKFS_MAX_CHUNK_MIB must be a number of MiB > 0, got '{text}'"
+    ):
+        max_chunk_bytes()
+
+
+def test_the_data_section_walk_and_record_reads_say_where_the_file_ends():
+    from akfs_log.converters.mcap_records import record_at
+
+    message = _message(1, 5, b"abc")
+    walk = MAGIC + message + struct.pack("<BQI", Opcode.DATA_END, 4, 0)
+    assert [(op, at, n) for op, at, n in data_records(io.BytesIO(walk))] == [
+        (Opcode.MESSAGE, 8, len(message)),
+        (Opcode.DATA_END, 8 + len(message), 13),
+    ]
+    with pytest.raises(EOFError, match="runs past the end of the file"):
+        list(data_records(io.BytesIO(walk[:-1])))  # the DataEnd one byte short
+    with pytest.raises(EOFError, match=f"ends inside a record header at byte {8 + len(message)}"):
+        list(data_records(io.BytesIO(MAGIC + message + b"\x0f\x04")))
+    got, raw = record_at(io.BytesIO(b"pad" + message), 3, Message)
+    assert (got.channel_id, got.log_time, got.data, raw) == (1, 5, b"abc", message)
+    for cut in (b"pad\x05\x01", b"pad" + message[:-1], b"pad\x05" + b"\xff" * 8):
+        with pytest.raises(EOFError, match="the file ends inside the record at byte 3"):
+            record_at(io.BytesIO(cut), 3, Message)
