@@ -298,6 +298,8 @@ def test_the_data_section_walk_and_record_reads_say_where_the_file_ends():
     ]
     with pytest.raises(EOFError, match="runs past the end of the file"):
         list(data_records(io.BytesIO(walk[:-1])))  # the DataEnd one byte short
+    with pytest.raises(EOFError, match="the record at byte 8 runs past the end of the file"):
+        list(data_records(io.BytesIO(MAGIC + b"\x05" + b"\xff" * 8 + bytes(100))))  # 2^64 - 1
     with pytest.raises(EOFError, match=f"ends inside a record header at byte {8 + len(message)}"):
         list(data_records(io.BytesIO(MAGIC + message + b"\x0f\x04")))
     got, raw = record_at(io.BytesIO(b"pad" + message), 3, Message)
