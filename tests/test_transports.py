@@ -300,3 +300,35 @@ def test_an_odd_width_yuyv_and_an_unknown_encoding_are_input_errors():
         raw_color(b"\0" * 2 * 3 * 2, "yuv422_yuy2", 3, 2, 6, False, "x")
     with pytest.raises(InputError, match="unknown colour encoding 'nv24'"):
         raw_color(b"\0" * 12, "nv24", 2, 2, 6, False, "x")
+
+
+def test_a_compressed_colour_image_is_kept_as_it_came_where_a_viewer_shows_it_so():
+    """``standard_image``: the message's own bytes (an 8-bit PNG, or a JPEG of BGR: what a
+    viewer shows) passed on unchanged, labelled by their bytes; None where a writer must encode
+    the decoded image again (a raw image, an RGB-ordered or 16-bit target, bytes of no standard
+    codec, a format string it cannot read)."""
+    import cv2
+
+    from akfs_log.converters.messages import ImageMsg, standard_image
+    from akfs_log.frames import EncodedImage
+
+    bgr = np.random.default_rng(3).integers(0, 256, (8, 10, 3), dtype=np.uint8)
+    jpeg = cv2.imencode(".jpg", bgr)[1].tobytes()
+    png = cv2.imencode(".png", bgr)[1].tobytes()
+
+    def msg(fmt, data, compressed=True):
+        return ImageMsg(0, "cam", fmt, compressed, 0, 0, 0, False, data)
+
+    kept = standard_image(msg("rgb8; jpeg compressed bgr8", jpeg))
+    assert isinstance(kept, EncodedImage) and (kept.data, kept.encoding) == (jpeg, "jpeg")
+    kept = standard_image(msg("bgr8; png compressed bgr8", png))
+    assert (kept.data, kept.encoding) == (png, "png")
+    assert standard_image(msg("jpeg", jpeg)).encoding == "jpeg"  # a bare codec (Foxglove)
+    for fmt, data, compressed in [
+        ("rgb8", bgr.tobytes(), False),
+        ("rgb8; jpeg compressed rgb8", jpeg, True),
+        ("bgr16; png compressed bgr16", png, True),
+        ("bgr8; jpeg compressed bgr8", b"not an image", True),
+        ("bgr8; weird", jpeg, True),
+    ]:
+        assert standard_image(msg(fmt, data, compressed)) is None, fmt
