@@ -332,3 +332,25 @@ def test_a_compressed_colour_image_is_kept_as_it_came_where_a_viewer_shows_it_so
         ("bgr8; weird", jpeg, True),
     ]:
         assert standard_image(msg(fmt, data, compressed)) is None, fmt
+
+
+def test_a_depth_message_is_decoded_with_its_rows_byte_order_and_depth_scale():
+    """``decode_depth_units`` passes a message's layout (row step, byte order) and the depth
+    scale to the raw and the compressed decoders alike, and names the message in an error."""
+    from akfs_log.converters.messages import ImageMsg, decode_depth_units
+
+    units = np.array([[1000, 2000, 3000], [4000, 0, 9000]], np.uint16)
+    padded = np.zeros((2, 8), np.uint8)  # 3 pixels of 2 bytes and 2 bytes of padding a row
+    padded[:, :6] = units.astype(">u2").view(np.uint8)
+    raw = ImageMsg(0, "cam", "16uc1", False, 3, 2, 8, True, padded.tobytes())
+    metres, got = decode_depth_units(raw, "here", depth_scale=4000.0)
+    np.testing.assert_array_equal(got, units)
+    np.testing.assert_allclose(metres[0], [0.25, 0.5, 0.75], rtol=1e-6)
+    fmt, data = oracle.compressed_depth(units)
+    packed = ImageMsg(0, "cam", fmt.lower(), True, 0, 0, 0, False, data)
+    metres, got = decode_depth_units(packed, "here", depth_scale=4000.0)
+    np.testing.assert_array_equal(got, units)
+    np.testing.assert_allclose(metres[0], [0.25, 0.5, 0.75], rtol=1e-6)
+    damaged = ImageMsg(0, "cam", fmt.lower(), True, 0, 0, 0, False, data[:20])
+    with pytest.raises(InputError, match=r"^/depth at log time 7: "):
+        decode_depth_units(damaged, "/depth at log time 7")
