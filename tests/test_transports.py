@@ -354,3 +354,26 @@ def test_a_depth_message_is_decoded_with_its_rows_byte_order_and_depth_scale():
     damaged = ImageMsg(0, "cam", fmt.lower(), True, 0, 0, 0, False, data[:20])
     with pytest.raises(InputError, match=r"^/depth at log time 7: "):
         decode_depth_units(damaged, "/depth at log time 7")
+
+
+def test_a_colour_message_is_decoded_with_its_rows_byte_order_and_reduction():
+    """``decode_color`` passes a message's layout (size, row step, byte order) to the raw
+    decoder and the reduction to the compressed one, and names the message in an error."""
+    from akfs_log.converters.messages import ImageMsg, decode_color
+
+    rgb = np.array([[[65280, 256, 0], [0, 65535, 32768]]], np.uint16)  # 1 row, 2 pixels
+    padded = np.zeros((1, 16), np.uint8)  # 12 bytes of pixels, 4 of padding
+    padded[:, :12] = rgb.astype(">u2").view(np.uint8).reshape(1, 12)
+    raw = ImageMsg(0, "cam", "rgb16", False, 2, 1, 16, True, padded.tobytes())
+    np.testing.assert_allclose(decode_color(raw, "here"), rgb / 257.0, atol=1)
+    bgr = np.random.default_rng(4).integers(0, 256, (32, 48, 3), dtype=np.uint8)
+    jpeg = cv2.imencode(".jpg", bgr)[1].tobytes()
+    packed = ImageMsg(0, "cam", "bgr8; jpeg compressed bgr8", True, 0, 0, 0, False, jpeg)
+    assert decode_color(packed, "here").shape == (32, 48, 3)
+    assert decode_color(packed, "here", reduce=2).shape == (16, 24, 3)
+    for bad in (
+        ImageMsg(0, "cam", "bgr8; jpeg compressed bgr8", True, 0, 0, 0, False, jpeg[:30]),
+        ImageMsg(0, "cam", "rgb16", False, 2, 1, 16, True, padded.tobytes()[:10]),
+    ):
+        with pytest.raises(InputError, match=r"^/rgb at log time 7: "):
+            decode_color(bad, "/rgb at log time 7")
