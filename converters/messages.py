@@ -49,11 +49,10 @@ def normalize_schema(name: str) -> str:
 
 
 def stamp_ns(stamp) -> int:
-    """ns of a ROS ``Time`` (sec/nanosec, ROS 1 secs/nsecs) or a protobuf ``Timestamp``."""
+    """ns of a ROS ``Time`` (sec/nanosec: rosbags decodes ROS 1's secs/nsecs to these names
+    too) or a protobuf ``Timestamp`` (seconds/nanos)."""
     if hasattr(stamp, "nanosec"):
         return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
-    if hasattr(stamp, "nsecs"):
-        return int(stamp.secs) * 1_000_000_000 + int(stamp.nsecs)
     return int(stamp.seconds) * 1_000_000_000 + int(stamp.nanos)
 
 
