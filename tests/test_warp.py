@@ -98,3 +98,16 @@ def test_exact_depth_ties_go_to_the_earliest_source_pixel():
     warped, mask = warp_image(img, depth, CAM, np.eye(4), half, np.eye(4))
     assert mask.all()
     np.testing.assert_array_equal(warped, img[0::2, 0::2])
+
+
+def test_the_warp_writes_float32_images_and_compares_depths_in_float64():
+    """The warped keyframe is float32, like the gray frames SSIM compares it with (float64
+    would double the buffers and compile the kernels a second time); the z-buffer is float64."""
+    from akfs_log.selection.warp import Warper
+
+    cam = CameraModel(fx=20.0, fy=20.0, cx=8.0, cy=6.0, width=16, height=12)
+    src = textured_rgb(12, 16)[..., 0].astype(np.float32) / 255
+    warper = Warper()
+    warper.warp(src, np.full((12, 16), 2.0, np.float32), cam, np.eye(4), cam, np.eye(4))
+    assert warper.warped.dtype == np.float32 and warper.zbuf.dtype == np.float64
+    np.testing.assert_array_equal(warper.warped[warper.mask], src[warper.mask])
