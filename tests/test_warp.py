@@ -111,3 +111,23 @@ def test_the_warp_writes_float32_images_and_compares_depths_in_float64():
     warper.warp(src, np.full((12, 16), 2.0, np.float32), cam, np.eye(4), cam, np.eye(4))
     assert warper.warped.dtype == np.float32 and warper.zbuf.dtype == np.float64
     np.testing.assert_array_equal(warper.warped[warper.mask], src[warper.mask])
+
+
+def test_the_warp_reuses_its_buffers_for_frames_of_one_size():
+    """Its results are overwritten by the next warp of the same size (no allocation a frame),
+    and made anew for another size."""
+    from akfs_log.selection.warp import Warper
+
+    cam = CameraModel(fx=20.0, fy=20.0, cx=8.0, cy=6.0, width=16, height=12)
+    src, depth = np.zeros((12, 16), np.float32), np.full((12, 16), 2.0, np.float32)
+    warper = Warper()
+    warper.warp(src, depth, cam, np.eye(4), cam, np.eye(4))
+    first = (warper.warped, warper.zbuf, warper.mask)
+    warper.warp(src + 1, depth, cam, np.eye(4), cam, np.eye(4))
+    assert all(
+        a is b for a, b in zip(first, (warper.warped, warper.zbuf, warper.mask), strict=True)
+    )
+    assert warper.warped.max() == 1.0
+    small = CameraModel(fx=10.0, fy=10.0, cx=4.0, cy=3.0, width=8, height=6)
+    warper.warp(src[:6, :8], depth[:6, :8], small, np.eye(4), small, np.eye(4))
+    assert warper.warped.shape == (6, 8) and warper.warped is not first[0]
