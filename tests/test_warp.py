@@ -131,3 +131,21 @@ def test_the_warp_reuses_its_buffers_for_frames_of_one_size():
     small = CameraModel(fx=10.0, fy=10.0, cx=4.0, cy=3.0, width=8, height=6)
     warper.warp(src[:6, :8], depth[:6, :8], small, np.eye(4), small, np.eye(4))
     assert warper.warped.shape == (6, 8) and warper.warped is not first[0]
+
+
+def test_a_warper_warps_with_each_keyframe_camera_s_own_rays():
+    """A log whose camera changes: the same Warper, after a warp with one camera, warps with
+    another as a new Warper does (its ray tables are kept per camera model)."""
+    from akfs_log.selection.warp import Warper
+
+    a = CameraModel(fx=20.0, fy=20.0, cx=8.0, cy=6.0, width=16, height=12)
+    b = CameraModel(fx=26.0, fy=26.0, cx=7.5, cy=6.5, width=16, height=12)
+    src = textured_rgb(12, 16)[..., 0].astype(np.float32) / 255
+    depth, pose = np.full((12, 16), 2.0, np.float32), pose_from(translation=(0.05, 0.0, 0.0))
+    reused = Warper()
+    for cam in (a, b):
+        reused.warp(src, depth, cam, np.eye(4), a, pose)
+        fresh = Warper()
+        fresh.warp(src, depth, cam, np.eye(4), a, pose)
+        np.testing.assert_array_equal(reused.warped, fresh.warped)
+        np.testing.assert_array_equal(reused.mask, fresh.mask)
