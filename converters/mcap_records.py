@@ -25,6 +25,7 @@ RECORD_HEAD = 1 + 8  # a record's opcode and content length
 _CHUNK_FIXED = 8 + 8 + 8 + 4 + 4  # start and end time, size, CRC, compression name's length
 _FOOTER_RECORD = RECORD_HEAD + 8 + 8 + 4  # summary start, summary offset start, CRC
 _DATA_END_RECORD = RECORD_HEAD + 4  # the data section's CRC
+_LARGE_READ = 1 << 20  # bytes: a longer record is checked against the file before it is read
 
 
 def data_records(stream: IO[bytes]) -> Iterator[tuple[int, int, int]]:
@@ -52,7 +53,6 @@ def data_records(stream: IO[bytes]) -> Iterator[tuple[int, int, int]]:
 def record_at(stream: IO[bytes], offset: int, kind, length: int | None = None):
     """The record of class ``kind`` (of ``mcap.records``) at ``offset`` (``length`` bytes long,
     if known), and its bytes."""
-    end = stream.seek(0, os.SEEK_END)
     stream.seek(offset)
     if length is None:
         head = stream.read(RECORD_HEAD)
@@ -60,9 +60,15 @@ def record_at(stream: IO[bytes], offset: int, kind, length: int | None = None):
             raise EOFError(f"the file ends inside the record at byte {offset}")
         length = RECORD_HEAD + struct.unpack("<xQ", head)[0]
         stream.seek(offset)
-    if length > end - offset:  # never a read of a lied size (2^40 bytes: a MemoryError)
-        raise EOFError(f"the file ends inside the record at byte {offset}")
+    # a large read is checked against the file first (a read of 2^40 bytes: a MemoryError); a
+    # small one after, not to drop a buffered reader's buffer for every small record
+    if length > _LARGE_READ:
+        if length > stream.seek(0, os.SEEK_END) - offset:
+            raise EOFError(f"the file ends inside the record at byte {offset}")
+        stream.seek(offset)
     raw = stream.read(length)
+    if len(raw) < length:
+        raise EOFError(f"the file ends inside the record at byte {offset}")
     content = ReadDataStream(io.BytesIO(raw[RECORD_HEAD:]))
     record = kind.read(content, length - RECORD_HEAD) if kind is Message else kind.read(content)
     return record, raw
