@@ -118,3 +118,61 @@ def test_float64_depth_is_converted_and_camera_validated():
         CameraModel(8, 6, 0.0, 5.0, 3.5, 2.5)
     with pytest.raises(InputError, match="16384"):
         CameraModel(20000, 6, 5.0, 5.0, 3.5, 2.5)
+
+
+def test_the_residual_the_viewer_shows_is_the_l1_on_the_mask_and_0_off_it():
+    from akfs_log.selection.base import residual_map
+
+    rng = np.random.default_rng(3)
+    current = rng.random((4, 5), dtype=np.float32)
+    warped = rng.random((4, 5), dtype=np.float32)
+    mask = rng.random((4, 5)) < 0.6
+    got = residual_map(current, warped, mask)
+    assert got.dtype == np.float32
+    for v in range(4):
+        for u in range(5):
+            want = abs(float(current[v, u]) - float(warped[v, u])) if mask[v, u] else 0.0
+            assert got[v, u] == pytest.approx(want, abs=1e-7)
+
+
+def test_the_dissimilarity_the_viewer_shows_is_half_of_1_minus_ssim_within_0_1():
+    from akfs_log.selection.base import dissimilarity
+
+    ssim = np.array([-1.5, -1.0, 0.0, 0.5, 1.0, 1.2], np.float32)
+    got = dissimilarity(ssim)
+    assert got.dtype == np.float32
+    assert got.tolist() == [1.0, 1.0, 0.5, 0.25, 0.0, 0.0]
+
+
+def test_a_keyframe_s_saving_is_said_in_words_for_each_kind_of_keyframe():
+    from akfs_log.selection.base import KeyframeSaving
+
+    first = KeyframeSaving(None, 9, 0.0, np.inf, 0.15)
+    assert first.text() == "the first frame: every plan keeps it"
+    required = KeyframeSaving(3, 40, 1.0, np.inf, 0.15)
+    assert required.text() == (
+        "required: without it frames 3-40 would be a longer gap than the plan allows"
+    )
+    last = KeyframeSaving(12, None, 0.5, 2.25, 0.15)
+    assert last.saving == 1.75
+    assert last.text() == "saves 1.75 (frames 12-end cost 0.5 with it, 2.25 without; price 0.15)"
+    middle = KeyframeSaving(12, 20, 0.123456, 1.0, 0.0123)
+    assert middle.text() == (
+        "saves 0.8765 (frames 12-20 cost 0.1235 with it, 1 without; price 0.0123)"
+    )
+
+
+@pytest.mark.parametrize("tau_t, tau_r, scale", [(0, 15, 1), (0.3, 0, 1), (0.3, 15, 0)])
+def test_the_pose_rule_refuses_a_threshold_or_scale_of_0(tau_t, tau_r, scale):
+    from akfs_log.errors import ConfigError
+    from akfs_log.selection.strategies import PoseSelector
+
+    with pytest.raises(ConfigError, match="pose: `tau_t` \\(m\\), `tau_r` \\(deg\\) and"):
+        PoseSelector(tau_t, tau_r, scale)
+
+
+def test_the_pose_rule_takes_thresholds_below_1():
+    from akfs_log.selection.strategies import PoseSelector
+
+    selector = PoseSelector(0.05, 0.5, 0.5)
+    assert (selector.tau_t, selector.tau_r, selector.scale) == (0.05, 0.5, 0.5)
