@@ -176,3 +176,78 @@ def test_the_pose_rule_takes_thresholds_below_1():
 
     selector = PoseSelector(0.05, 0.5, 0.5)
     assert (selector.tau_t, selector.tau_r, selector.scale) == (0.05, 0.5, 0.5)
+
+
+def _posed(index, timestamp_ns, translation=(0.0, 0.0, 0.0), yaw_deg=0.0):
+    pose = np.eye(4)
+    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
+    pose[:2, :2] = [[c, -s], [s, c]]
+    pose[:3, 3] = translation
+    return Frame(index, timestamp_ns, np.zeros((6, 8, 3), np.uint8), np.ones((6, 8)), pose, CAM)
+
+
+def test_the_pose_rule_selects_strictly_past_its_thresholds_times_scale():
+    from akfs_log.frames import rotation_angle
+    from akfs_log.selection.strategies import PoseSelector
+
+    turn = _posed(1, 1, yaw_deg=15.0)
+    angle = np.degrees(rotation_angle(turn.pose[:3, :3]))
+    exact = PoseSelector(tau_t=0.5, tau_r=angle, scale=1.0)
+    exact.update(_posed(0, 0))
+    at_turn = exact.update(turn)
+    assert not at_turn.is_keyframe  # a turn of exactly the threshold is not past it
+    assert at_turn.error == 0.0  # the distance moved
+    at_move = exact.update(_posed(2, 2, translation=(0.3, 0.4, 0.0)))  # 0.5 m from frame 0
+    assert not at_move.is_keyframe
+    assert at_move.error == 0.5
+    past = exact.update(_posed(3, 3, translation=(0.3, 0.4, 1e-6), yaw_deg=15.0))
+    assert past.is_keyframe and past.reference_keyframe_index == 0
+    assert past.detail == f"0.50 m, {angle:.1f} deg"  # said where it selects
+    scaled = PoseSelector(tau_t=10.0, tau_r=10.0, scale=2.0)  # 20 deg
+    scaled.update(_posed(0, 0))
+    assert not scaled.update(_posed(1, 1, yaw_deg=15.0)).is_keyframe
+    assert scaled.update(_posed(2, 2, yaw_deg=21.0)).is_keyframe
+
+
+def test_the_interval_rule_selects_at_dt_of_log_time_to_the_nanosecond():
+    from akfs_log.selection.strategies import IntervalSelector
+
+    every_10_s = IntervalSelector(10.0)
+    every_10_s.update(_posed(0, 0))
+    half = every_10_s.update(_posed(1, 5_000_000_000))
+    assert not half.is_keyframe and half.error == 5.0
+    due = every_10_s.update(_posed(2, 10_000_000_000))
+    assert due.is_keyframe and due.error == 10.0 and due.reference_keyframe_index == 0
+    assert due.detail == "10.00 s"
+    every_s = IntervalSelector(1.0)
+    every_s.update(_posed(0, 0))
+    assert not every_s.update(_posed(1, 900_000_000)).is_keyframe
+    assert every_s.update(_posed(2, 999_999_999)).is_keyframe  # a stamp 1 ns early counts
+
+
+def test_the_interval_rule_refuses_a_dt_of_0():
+    from akfs_log.errors import ConfigError
+    from akfs_log.selection.strategies import IntervalSelector
+
+    with pytest.raises(ConfigError, match="interval: `dt` must be > 0 s, got 0"):
+        IntervalSelector(0.0)
+
+
+def test_adaptive_plus_refuses_a_min_overlap_of_1():
+    from akfs_log.errors import ConfigError
+    from akfs_log.selection.strategies import AdaptivePlusSelector
+
+    with pytest.raises(ConfigError, match=r"`min_overlap` must be in \[0, 1\), got 1"):
+        AdaptivePlusSelector(None, False, 1.0)
+    assert AdaptivePlusSelector(None, False, 0.0).min_overlap == 0.0
+
+
+def test_a_strategy_spec_builds_its_strategy_with_its_config_parameters_and_debug():
+    from akfs_log.selection.registry import StrategySpec
+
+    config = SelectorConfig(theta0=0.07)
+    built = StrategySpec("adaptive", {}, config).build(keep_debug=True)
+    assert built.config == config and built.keep_debug is True
+    assert StrategySpec("adaptive").build().keep_debug is False
+    assert StrategySpec("uniform", {"n": 7}).build().n == 7
+    assert StrategySpec("uniform", {"n": 7}).build(n=3).n == 3  # a calibrated value wins
