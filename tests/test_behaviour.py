@@ -251,3 +251,60 @@ def test_a_strategy_spec_builds_its_strategy_with_its_config_parameters_and_debu
     assert StrategySpec("adaptive").build().keep_debug is False
     assert StrategySpec("uniform", {"n": 7}).build().n == 7
     assert StrategySpec("uniform", {"n": 7}).build(n=3).n == 3  # a calibrated value wins
+
+
+def _flat(index, timestamp_ns, tx=0.0, valid_columns=8):
+    """A frame of a grey plane 1 m away (no error to see), moved ``tx`` m sideways (5 px at
+    fx = 5 is 1 m: 0.4 m moves the view 2 of its 8 columns); depth in its first columns."""
+    frame = _posed(index, timestamp_ns, translation=(tx, 0.0, 0.0))
+    depth = np.zeros((6, 8), np.float32)
+    depth[:, :valid_columns] = 1.0
+    return Frame(index, timestamp_ns, frame.rgb, depth, frame.pose, CAM)
+
+
+def _plus(frames, min_overlap=0.0, max_gap_s=None, max_gap_frames=None):
+    from akfs_log.selection.strategies import AdaptivePlusSelector
+
+    selector = AdaptivePlusSelector(None, False, min_overlap, max_gap_s, max_gap_frames)
+    return [selector.update(f) for f in frames]
+
+
+def test_adaptive_plus_forces_a_keyframe_every_max_gap_frames():
+    decisions = _plus([_flat(i, i) for i in range(12)], max_gap_frames=5)
+    assert [d.frame_index for d in decisions if d.is_keyframe] == [0, 5, 10]
+    assert {d.reason.value for d in decisions[1:] if d.is_keyframe} == {"max-gap"}
+    assert decisions[5].detail == "5 frames"
+
+
+def test_adaptive_plus_forces_a_keyframe_at_max_gap_s_of_log_time():
+    quarter = 250_000_000
+    decisions = _plus([_flat(i, i * quarter) for i in range(10)], max_gap_s=1.0)
+    assert [d.frame_index for d in decisions if d.is_keyframe] == [0, 4, 8]
+    assert decisions[4].reason.value == "max-gap" and decisions[4].detail == "1.0 s"
+
+
+def test_adaptive_plus_forces_a_keyframe_below_min_overlap_not_at_it():
+    two_columns = [_flat(0, 0), _flat(1, 1, tx=0.4)]  # 6 of 8 columns still seen: 0.75
+    at = _plus(two_columns, min_overlap=0.75)[1]
+    assert at.mask_ratio == 0.75 and not at.is_keyframe
+    below = _plus(two_columns, min_overlap=0.76)[1]
+    assert below.is_keyframe and below.reason.value == "low-overlap"
+    assert below.detail == "0.75 < 0.76"
+
+
+def test_adaptive_plus_measures_overlap_against_each_keyframe_s_own_depth():
+    # keyframe 1 has depth in half its columns: a view seeing all of them overlaps it fully
+    frames = [_flat(0, 0), _flat(1, 1, valid_columns=4), _flat(2, 2, valid_columns=4)]
+    decisions = _plus(frames, min_overlap=0.6, max_gap_frames=1)
+    assert decisions[2].mask_ratio == 0.5
+    assert [d.reason.value for d in decisions] == ["first", "max-gap", "max-gap"]
+
+
+def test_the_overlap_rule_takes_tau_in_0_1():
+    from akfs_log.errors import ConfigError
+    from akfs_log.selection.strategies import OverlapSelector
+
+    for tau in (0.0, 1.5):
+        with pytest.raises(ConfigError, match=f"overlap: `tau` must be in \\(0, 1\\], got {tau}"):
+            OverlapSelector(tau)
+    assert OverlapSelector(1.0).tau == 1.0
