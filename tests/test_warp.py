@@ -149,3 +149,11 @@ def test_a_warper_warps_with_each_keyframe_camera_s_own_rays():
         fresh.warp(src, depth, cam, np.eye(4), a, pose)
         np.testing.assert_array_equal(reused.warped, fresh.warped)
         np.testing.assert_array_equal(reused.mask, fresh.mask)
+
+
+def test_an_image_and_depth_of_different_shapes_are_refused_not_read_past():
+    from akfs_log.selection.warp import Warper
+
+    cam = CameraModel(8, 6, 5.0, 5.0, 3.5, 2.5)
+    with pytest.raises(ValueError, match=r"image \(6, 8\) and depth \(12, 16\) differ in shape"):
+        Warper().warp(np.zeros((6, 8)), np.ones((12, 16)), cam, np.eye(4), cam, np.eye(4))

@@ -160,6 +160,8 @@ class Warper:
         The results are in ``self.warped`` (0 where invalid), ``self.mask`` and ``self.zbuf``;
         they are overwritten by the next call.
         """
+        if src.shape != depth.shape:  # the kernels index one by the other, unchecked
+            raise ValueError(f"image {src.shape} and depth {depth.shape} differ in shape")
         self._buffers((cam_cur.height, cam_cur.width), depth.size)
         xr, yr = self._ray_tables(cam_key)
         T = relative_transform(pose_key, pose_cur)
