@@ -308,3 +308,48 @@ def test_the_overlap_rule_takes_tau_in_0_1():
         with pytest.raises(ConfigError, match=f"overlap: `tau` must be in \\(0, 1\\], got {tau}"):
             OverlapSelector(tau)
     assert OverlapSelector(1.0).tau == 1.0
+
+
+def test_the_overlap_rule_measures_the_keyframe_s_share_the_view_still_sees():
+    from akfs_log.selection.strategies import OverlapSelector
+
+    rule = OverlapSelector(0.75)
+    decisions = [rule.update(f) for f in (_flat(0, 0), _flat(1, 1, tx=0.4))]
+    assert decisions[1].error == decisions[1].mask_ratio == 0.75  # 6 of 8 columns
+    assert not decisions[1].is_keyframe  # at tau, not below it
+    below = OverlapSelector(0.76)
+    moved = [below.update(f) for f in (_flat(0, 0), _flat(1, 1, tx=0.4))][1]
+    assert moved.is_keyframe and moved.reason.value == "overlap" and moved.detail == "0.75 < 0.76"
+    # a keyframe with depth in one pixel: that pixel seen is all of it
+    one = np.zeros((6, 8), np.float32)
+    one[2, 3] = 1.0
+    frames = [_flat(0, 0), _flat(1, 1)]
+    frames[0] = Frame(0, 0, frames[0].rgb, one, frames[0].pose, CAM)
+    rule = OverlapSelector(0.6)
+    seen = [rule.update(f) for f in frames][1]
+    assert seen.error == 1.0 and seen.mask_ratio == 1.0 and not seen.is_keyframe
+
+
+def test_the_overlap_rule_selects_a_view_that_sees_nothing_of_the_keyframe():
+    from akfs_log.selection.strategies import OverlapSelector
+
+    rule = OverlapSelector(0.6)
+    lost = [rule.update(f) for f in (_flat(0, 0), _flat(1, 1, tx=100.0))][1]
+    assert lost.is_keyframe and lost.reason.value == "no-overlap" and lost.detail == ""
+    assert lost.error == 0.0
+
+
+def test_the_overlap_rule_follows_a_keyframe_of_another_size():
+    from akfs_log.selection.strategies import OverlapSelector
+
+    big = CameraModel(16, 12, 10.0, 10.0, 7.5, 5.5)  # CAM's view at twice the pixels
+
+    def sized(index):
+        f = _flat(index, index)
+        rgb, depth = np.zeros((12, 16, 3), np.uint8), np.ones((12, 16), np.float32)
+        return Frame(index, index, rgb, depth, f.pose, big)
+
+    rule = OverlapSelector(0.6)
+    decisions = [rule.update(f) for f in (_flat(0, 0), sized(1), sized(2))]
+    assert decisions[1].is_keyframe and decisions[1].error == 0.25  # 48 of 192 pixels
+    assert decisions[2].error == 1.0 and not decisions[2].is_keyframe
