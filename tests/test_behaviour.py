@@ -353,3 +353,13 @@ def test_the_overlap_rule_follows_a_keyframe_of_another_size():
     decisions = [rule.update(f) for f in (_flat(0, 0), sized(1), sized(2))]
     assert decisions[1].is_keyframe and decisions[1].error == 0.25  # 48 of 192 pixels
     assert decisions[2].error == 1.0 and not decisions[2].is_keyframe
+
+
+def test_the_measured_share_of_a_depth_image_is_its_pixels_strictly_in_range():
+    from akfs_log.selection.strategies import covisible_base
+    from akfs_log.selection.warp import MAX_DEPTH, MIN_DEPTH
+
+    edges = np.array([[0.0, MIN_DEPTH, 0.5], [MAX_DEPTH, 2e4, np.nan]], np.float32)
+    assert covisible_base(edges) == 1 / 6  # only 0.5 m is measured
+    assert covisible_base(np.zeros((2, 3), np.float32)) == 1 / 6  # at least one pixel
+    assert covisible_base(np.ones((2, 4), np.float32)) == 1.0

@@ -166,8 +166,7 @@ class OverlapSelector(_Simple):
 
 def covisible_base(depth: np.ndarray) -> float:
     """The fraction of pixels with a usable depth (the warp's valid range), at least one pixel."""
-    with np.errstate(invalid="ignore"):
-        valid = int(np.count_nonzero((depth > MIN_DEPTH) & (depth < MAX_DEPTH)))
+    valid = int(np.count_nonzero((depth > MIN_DEPTH) & (depth < MAX_DEPTH)))  # NaN: neither
     return max(valid, 1) / depth.size
 
 
