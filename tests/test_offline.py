@@ -1,6 +1,7 @@
 """The offline strategy (``optimal``) against the oracle: its band costs, its programme and its
 exact budgets."""
 
+import dataclasses
 import itertools
 import warnings
 
@@ -283,3 +284,16 @@ def test_band_costs_match_oracle_when_the_camera_model_changes(frames, change):
     np.testing.assert_allclose(table.head, head, rtol=0, atol=BAND_TOL)
     np.testing.assert_allclose(table.tail(), tail, rtol=0, atol=BAND_TOL)
     assert not np.allclose(seg, CostTable(frames, gap, 64, 0.7, 0.3, 0.25).seg, atol=1e-4)
+
+
+def test_a_frame_already_at_the_analysis_width_is_kept_as_it_is(frames):
+    from akfs_log.frames import CameraModel
+    from akfs_log.selection.offline.analysis import analysis_frame
+
+    f = frames[0]
+    odd = CameraModel(64, 48, 50.0, 50.0, 0.1, 23.5)  # (0.1 + 0.5) - 0.5 is not 0.1 in floats
+    f = dataclasses.replace(f, camera=odd)
+    kept = analysis_frame(f, 64)
+    assert kept.camera == odd and kept.rgb is f.rgb and kept.depth is f.depth
+    reduced = analysis_frame(f, 32)
+    assert reduced.camera == odd.scaled(0.5) and reduced.rgb.shape == (24, 32, 3)
