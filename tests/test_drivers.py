@@ -281,7 +281,12 @@ def test_a_jpeg_is_decoded_in_the_dct_at_the_analysis_scale(logs, monkeypatch):
     calls = []
     decode = messages.decode_color
     monkeypatch.setattr(messages, "decode_color", lambda *a: calls.append(a[2]) or decode(*a))
-    full = [analysis_frame(f, 64) for f in open_source(logs["realsense-16UC1"])]
+    originals = list(open_source(logs["realsense-16UC1"]))
+    assert all(f.source.rgb_encoded is not None for f in originals)  # the JPEG's own bytes
+    assert all(f.source.depth_units is not None for f in originals)
+    full = [analysis_frame(f, 64) for f in originals]
+    # what pass 2 keeps of a frame: a few KB, not its encoded image or its 16-bit depth
+    assert all(a.source.rgb_encoded is None and a.source.depth_units is None for a in full)
     source = open_source(logs["realsense-16UC1"])
     source.reduced_width = 64  # 160 px wide: 1/2 leaves 80 >= 64, 1/4 would leave 40
     calls.clear()
