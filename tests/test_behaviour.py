@@ -363,3 +363,13 @@ def test_the_measured_share_of_a_depth_image_is_its_pixels_strictly_in_range():
     assert covisible_base(edges) == 1 / 6  # only 0.5 m is measured
     assert covisible_base(np.zeros((2, 3), np.float32)) == 1 / 6  # at least one pixel
     assert covisible_base(np.ones((2, 4), np.float32)) == 1.0
+
+
+def test_the_selector_s_mask_is_the_last_update_s_valid_pixels():
+    selector = AdaptiveSelector()
+    first = selector.update(_flat(0, 0))
+    assert first.mask_ratio == 1.0 and selector.mask.dtype == np.bool_ and selector.mask.all()
+    moved = selector.update(_flat(1, 1, tx=0.4))  # 6 of 8 columns still seen
+    assert moved.mask_ratio == 0.75
+    assert selector.mask.shape == (6, 8) and selector.mask.sum() == 36
+    assert selector.mask.sum(axis=0).tolist() in ([6] * 6 + [0] * 2, [0] * 2 + [6] * 6)
