@@ -373,3 +373,41 @@ def test_the_selector_s_mask_is_the_last_update_s_valid_pixels():
     assert moved.mask_ratio == 0.75
     assert selector.mask.shape == (6, 8) and selector.mask.sum() == 36
     assert selector.mask.sum(axis=0).tolist() in ([6] * 6 + [0] * 2, [0] * 2 + [6] * 6)
+
+
+@pytest.mark.parametrize(
+    "change, message",
+    [
+        ({"alpha": -0.1}, "`alpha` must be a finite number >= 0, got -0.1"),
+        ({"beta": float("nan")}, "`beta` must be a finite number >= 0, got nan"),
+        ({"k": float("inf")}, "`k` must be a finite number >= 0, got inf"),
+        ({"theta0": "0.05"}, "`theta0` must be a finite number >= 0, got '0.05'"),
+        ({"theta_init": -1}, "`theta_init` must be a finite number >= 0, got -1"),
+        ({"alpha": 1.5}, "`alpha` must be in [0, 1], got 1.5"),
+        ({"beta": 1.01}, "`beta` must be in [0, 1], got 1.01"),
+        (
+            {"alpha": 0.0, "beta": 0.0},
+            "`alpha` and `beta` cannot both be 0: the error would always be 0",
+        ),
+        ({"window": 0}, "`window` must be an integer >= 1, got 0"),
+        ({"window": 2.0}, "`window` must be an integer >= 1, got 2.0"),
+        ({"decay": 0.0}, "`decay` must be in (0, 1], got 0.0"),
+        ({"decay": 1.01}, "`decay` must be in (0, 1], got 1.01"),
+        ({"decay_mode": "x"}, "`decay_mode` must be one of refractory, paper, got 'x'"),
+        ({"scale": 0.0}, "`scale` must be in (0, 1], got 0.0"),
+        ({"scale": 1.5}, "`scale` must be in (0, 1], got 1.5"),
+    ],
+)
+def test_the_paper_s_parameters_are_refused_out_of_range_with_their_name(change, message):
+    from akfs_log.errors import ConfigError
+
+    with pytest.raises(ConfigError) as refused:
+        SelectorConfig(**change)
+    assert str(refused.value) == message
+
+
+def test_the_paper_s_parameters_are_taken_at_the_ends_of_their_ranges():
+    edges = {"alpha": 1.0, "beta": 0.0, "k": 0.0, "theta0": 0.0, "theta_init": 0.0}
+    assert SelectorConfig(**edges, window=1, decay=1.0, scale=1.0).alpha == 1.0
+    assert SelectorConfig(alpha=0.0, beta=1.0, decay=1e-9, scale=1e-3).beta == 1.0
+    assert SelectorConfig(decay_mode="paper").decay_mode == "paper"
