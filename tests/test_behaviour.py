@@ -411,3 +411,141 @@ def test_the_paper_s_parameters_are_taken_at_the_ends_of_their_ranges():
     assert SelectorConfig(**edges, window=1, decay=1.0, scale=1.0).alpha == 1.0
     assert SelectorConfig(alpha=0.0, beta=1.0, decay=1e-9, scale=1e-3).beta == 1.0
     assert SelectorConfig(decay_mode="paper").decay_mode == "paper"
+
+
+def test_an_unknown_strategy_is_refused_with_the_names_there_are():
+    from akfs_log.errors import ConfigError
+    from akfs_log.selection.registry import strategy
+
+    with pytest.raises(ConfigError) as refused:
+        strategy("nope")
+    assert str(refused.value) == (
+        "unknown strategy 'nope'; choose one of adaptive, adaptive+, optimal, uniform, interval, "
+        "pose, overlap, photo-only, ssim-only, no-warp, fixed-threshold"
+    )
+    assert strategy("pose").factory == "strategies:PoseSelector"
+
+
+def test_a_strategy_s_parameters_are_its_defaults_with_what_was_given():
+    from akfs_log.errors import ConfigError
+    from akfs_log.selection.registry import resolve_params
+
+    assert resolve_params("uniform", {}) == {"n": 10}
+    assert resolve_params("uniform", {"n": 3, "tau": None}) == {"n": 3}  # None: not given
+    assert resolve_params("adaptive+", {"max_gap_frames": 7}) == {
+        "min_overlap": 0.5,
+        "max_gap_s": 3.0,
+        "max_gap_frames": 7,
+    }
+    assert resolve_params("adaptive+", {}) == {"min_overlap": 0.5, "max_gap_s": 3.0}
+    assert resolve_params("photo-only", {"theta0": 0.1}) == {"theta0": 0.1}
+    for name, params, message in [
+        (
+            "uniform",
+            {"tau": 0.5},
+            "`tau` does not apply to strategy uniform (a parameter of overlap)",
+        ),
+        ("uniform", {"theta0": 0.1}, "`theta0` does not apply to strategy uniform"),
+        ("pose", {"n": 2, "zz": 1}, "`n` does not apply to strategy pose (a parameter of uniform)"),
+        (
+            "adaptive",
+            {"max_gap_frames": 3},
+            "`max_gap_frames` does not apply to strategy adaptive (a parameter of adaptive+, "
+            "optimal)",
+        ),
+    ]:
+        with pytest.raises(ConfigError) as refused:
+            resolve_params(name, params)
+        assert str(refused.value) == message
+
+
+def test_make_selector_builds_each_kind_with_its_config_and_parameters():
+    from akfs_log.selection.offline.selector import OptimalSelector
+    from akfs_log.selection.registry import make_selector
+    from akfs_log.selection.strategies import FixedThresholdSelector, UniformSelector
+
+    config = SelectorConfig(alpha=0.4, beta=0.6, theta0=0.2)
+    offline = make_selector("optimal", config, True, price=0.5)
+    assert isinstance(offline, OptimalSelector) and offline.keep_debug is True
+    assert offline.config == config and offline.price == 0.5
+    assert make_selector("optimal").config == SelectorConfig()
+    plain = make_selector("uniform", config, n=4)
+    assert type(plain) is UniformSelector and plain.n == 4
+    ablation = make_selector("photo-only", config, True, theta0=0.3)
+    assert ablation.name == "photo-only" and ablation.keep_debug is True
+    assert ablation.config == SelectorConfig(alpha=1.0, beta=0.0, theta0=0.3)  # its own weights
+    fixed = make_selector("fixed-threshold")
+    assert type(fixed) is FixedThresholdSelector and fixed.name == "fixed-threshold"
+    assert fixed.config == SelectorConfig() and fixed.keep_debug is False
+    plus = make_selector("adaptive+", config, min_overlap=0.25)
+    assert (plus.min_overlap, plus.max_gap_s, plus.max_gap_frames) == (0.25, 3.0, None)
+    assert plus.config == config and plus.name == "adaptive+"
+
+
+@pytest.mark.parametrize(
+    "fields, message",
+    [
+        ({"keyframes": 5, "target_kfcr": 90.0}, "`target_kfcr` and `keyframes` are alternatives"),
+        ({"keyframes": 0}, "`keyframes` must be >= 1, got 0"),
+        ({"target_kfcr": 100.0}, "`target_kfcr` must be in [0, 100), got 100.0"),
+        ({"target_kfcr": -1.0}, "`target_kfcr` must be in [0, 100), got -1.0"),
+        ({"name": "uniform", "params": {"tau": 0.5}}, "`tau` does not apply to strategy uniform"),
+    ],
+)
+def test_a_strategy_spec_refuses_a_budget_it_cannot_mean(fields, message):
+    from akfs_log.errors import ConfigError
+    from akfs_log.selection.registry import StrategySpec
+
+    with pytest.raises(ConfigError) as refused:
+        StrategySpec(**fields)
+    assert str(refused.value).startswith(message)
+
+
+def test_a_strategy_spec_s_budget_is_a_keyframe_count():
+    from akfs_log.selection.registry import StrategySpec
+
+    assert StrategySpec().target(100) is None and not StrategySpec().has_budget
+    assert StrategySpec(keyframes=1).target(100) == 1 and StrategySpec(keyframes=1).has_budget
+    assert (
+        StrategySpec(target_kfcr=0.0).target(30) == 30 and StrategySpec(target_kfcr=0.0).has_budget
+    )
+    assert StrategySpec(target_kfcr=90.0).target(100) == 10
+    assert StrategySpec(target_kfcr=60.0).target(7) == 3  # 2.8 rounds to 3
+    assert StrategySpec(target_kfcr=99.9).target(100) == 1  # at least one
+    spec = StrategySpec("uniform", {"n": 4})
+    assert spec.resolved() == {"n": 4} and spec.params == {"n": 4}
+
+
+def test_uniform_keeps_every_n_th_frame_a_fraction_too():
+    from akfs_log.errors import ConfigError
+    from akfs_log.selection.strategies import UniformSelector
+
+    frames = [_flat(i, i) for i in range(11)]
+    whole = UniformSelector(3.0)
+    assert type(whole.n) is int and whole.n == 3
+    decisions = whole.run(frames).decisions
+    assert [d.frame_index for d in decisions if d.is_keyframe] == [0, 3, 6, 9]
+    assert decisions[3].detail == "3 frames" and decisions[3].reason.value == "every-n"
+    assert decisions[3].reference_keyframe_index == 0 and decisions[4].reference_keyframe_index == 3
+    assert decisions[4].reason.value == "below-threshold" and decisions[4].detail == ""
+    first = decisions[0]
+    assert (first.reason.value, first.reference_keyframe_index, first.detail) == ("first", None, "")
+    assert (first.mask_ratio, first.error, first.refractory) == (1.0, 0.0, 0.0)
+    assert np.isnan(decisions[4].error) and np.isnan(decisions[4].threshold)
+    fraction = UniformSelector(2.5)
+    picked = [d.frame_index for d in fraction.run(frames).decisions if d.is_keyframe]
+    assert picked == [0, 3, 5, 8, 10] and fraction.n == 2.5  # the multiples of 2.5, rounded up
+    again = [d.frame_index for d in fraction.run(frames).decisions if d.is_keyframe]
+    assert again == picked  # a run starts afresh
+    with pytest.raises(ConfigError, match=r"uniform: `n` must be >= 1, got 0\.5"):
+        UniformSelector(0.5)
+    assert UniformSelector(1).run(frames[:3]).keyframe_indices == [0, 1, 2]
+    # a step a billionth of a frame off a whole number selects as the whole number (2 x n - 1e-9
+    # is exactly 2.0 here: the tolerance is inclusive)
+    assert UniformSelector(1.0000000005).run(frames[:4]).keyframe_indices == [0, 1, 2, 3]
+
+
+def test_the_paper_s_rule_selects_a_view_that_sees_nothing_of_the_keyframe():
+    lost = AdaptiveSelector().run([_flat(0, 0), _flat(1, 1, tx=100.0)]).decisions[1]
+    assert lost.is_keyframe and lost.reason.value == "no-overlap" and lost.detail == ""
+    assert lost.mask_ratio == 0.0

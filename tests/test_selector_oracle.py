@@ -146,3 +146,59 @@ def test_the_blurs_get_one_helper_thread_where_there_are_two_cores_or_more(monke
         assert name.startswith("akfs-blur") and pool._max_workers == 1
     finally:
         pool.shutdown()
+
+
+def test_the_debug_images_are_the_oracle_s_warp_and_ssim_map():
+    frames = [r.frame for r in render_frames("walking", frames=6, size=(64, 48), seed=1)]
+    result = AdaptiveSelector(keep_debug=True).run(frames)
+    first = result.decisions[0].debug
+    g0 = oracle.gray(frames[0].rgb)
+    np.testing.assert_allclose(first.current, g0, atol=1e-6)
+    np.testing.assert_array_equal(first.warped, first.current)  # the first frame is its own key
+    assert first.mask.dtype == np.bool_ and first.mask.all()
+    assert first.ssim_map.dtype == np.float32 and (first.ssim_map == 1.0).all()
+    key = frames[0]
+    for frame, decision in zip(frames[1:], result.decisions[1:], strict=True):
+        debug = decision.debug
+        g = oracle.gray(frame.rgb)
+        warped, mask = oracle.warp(
+            oracle.gray(key.rgb),
+            key.depth,
+            oracle.k_of(key.camera),
+            key.pose,
+            oracle.k_of(frame.camera),
+            frame.pose,
+            g.shape,
+        )
+        assert debug.mask.dtype == np.bool_ and debug.warped.dtype == np.float32
+        np.testing.assert_array_equal(debug.mask, mask)
+        np.testing.assert_allclose(debug.warped, warped, atol=1e-6)
+        np.testing.assert_allclose(debug.current, g, atol=1e-6)
+        assert debug.ssim_map.dtype == np.float32
+        filled = np.where(mask, warped, g)
+        np.testing.assert_allclose(debug.ssim_map, oracle.ssim_map(g, filled), atol=TOL)
+        if decision.is_keyframe:
+            key = frame
+
+
+def test_the_first_decision_says_what_a_first_frame_is():
+    frame = make_frame(7, textured_rgb(48, 64), np.ones((48, 64)), pose_from(), timestamp_ns=123)
+    d = AdaptiveSelector().update(frame)
+    assert (d.frame_index, d.timestamp_ns, d.is_keyframe, d.reference_keyframe_index) == (
+        7,
+        123,
+        True,
+        None,
+    )
+    assert (d.error, d.photo_error, d.ssim_error, d.refractory, d.mask_ratio) == (0, 0, 0, 0, 1)
+    for value in (d.threshold, d.adaptive_threshold, d.window_mean, d.window_std):
+        assert isinstance(value, float) and math.isnan(value)
+    assert d.reason.value == "first" and d.detail == "" and d.debug is None
+
+
+def test_a_later_decision_says_its_frame_s_time_and_no_detail_of_its_own():
+    frames = [r.frame for r in render_frames("fast-rotation", frames=12, size=(64, 48), seed=1)]
+    decisions = AdaptiveSelector().run(frames).decisions
+    assert [d.timestamp_ns for d in decisions] == [f.timestamp_ns for f in frames]
+    assert {d.reason.value for d in decisions[1:]} == {"error>threshold", "below-threshold"}
+    assert all(d.detail == "" for d in decisions)
