@@ -129,12 +129,13 @@ def _masked_errors(
     c2: float,
     ssim_map: Array,
 ) -> tuple[float, float, int]:
-    """Returns (sum |x - y| over M, sum SSIM over M, |M|); fills ``ssim_map`` when it is 2-D.
+    """Returns (sum |x - y| over M, sum SSIM over M, |M|); fills ``ssim_map`` when it is the
+    image's size (pass an empty one for none).
 
     Each row is summed by one thread and the rows are added in order afterwards, so the result
     does not depend on the number of threads (a batch worker gets fewer than ``process``)."""
     h, w = cur.shape
-    want_map = ssim_map.shape[0] == h
+    want_map = ssim_map.shape[0] == h and ssim_map.shape[1] == w  # never written past its end
     l1_rows = np.zeros(h)
     s_rows = np.zeros(h)
     n_rows = np.zeros(h, np.int64)
