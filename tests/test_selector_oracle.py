@@ -1,6 +1,7 @@
 """The fast path against the slow float64 oracle (tests/oracle.py)."""
 
 import math
+import os
 
 import numpy as np
 import oracle
@@ -202,3 +203,43 @@ def test_a_later_decision_says_its_frame_s_time_and_no_detail_of_its_own():
     assert [d.timestamp_ns for d in decisions] == [f.timestamp_ns for f in frames]
     assert {d.reason.value for d in decisions[1:]} == {"error>threshold", "below-threshold"}
     assert all(d.detail == "" for d in decisions)
+
+
+def _error_inputs(h, w, seed):
+    rng = np.random.default_rng(seed)
+    cur = rng.random((h, w)).astype(np.float32)
+    warped = np.clip(cur + rng.normal(0, 0.1, (h, w)), 0, 1).astype(np.float32)
+    mask = rng.random((h, w)) < 0.7
+    return cur, np.where(mask, warped, 0).astype(np.float32), mask
+
+
+def test_the_errors_are_the_oracle_s_with_or_without_the_helper_thread(monkeypatch):
+    from akfs_log.selection import metrics
+
+    blurs = []
+    blur = metrics.ssim_blur
+    monkeypatch.setattr(metrics, "ssim_blur", lambda *a: blurs.append(1) or blur(*a))
+    computer = metrics.ErrorComputer()
+    for h, w, seed in [(48, 64, 0), (48, 64, 1), (30, 40, 2), (48, 64, 3)]:  # a size changes
+        cur, warped, mask = _error_inputs(h, w, seed)
+        want = oracle.errors(cur.astype(np.float64), warped.astype(np.float64), mask)
+        for pool in (metrics._pool, None):  # None: a one-core machine, no helper thread
+            monkeypatch.setattr(metrics, "_pool", pool)
+            blurs.clear()
+            assert computer.errors(cur, warped, mask) == pytest.approx(want, abs=TOL)
+            assert len(blurs) == 5  # each of the five SSIM blurs once
+    assert metrics._make_pool() is not None or (os.cpu_count() or 1) < 2
+
+
+def test_the_error_buffers_are_float32_and_kept_for_one_image_size():
+    from akfs_log.selection import metrics
+
+    computer = metrics.ErrorComputer()
+    computer.errors(*_error_inputs(48, 64, 0))
+    scratch = computer._s
+    buffers = [v for v in vars(scratch).values() if isinstance(v, np.ndarray)]
+    assert len(buffers) == 11 and all(b.dtype == np.float32 for b in buffers)
+    computer.errors(*_error_inputs(48, 64, 1))
+    assert computer._s is scratch  # the same size: nothing allocated
+    computer.errors(*_error_inputs(30, 40, 1))
+    assert computer._s is not scratch and computer._s.shape == (30, 40)
