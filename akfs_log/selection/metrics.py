@@ -268,21 +268,6 @@ class ErrorComputer:
         if n > 0:
             return l1 / n, 1.0 - ssim_sum / n
         # Empty mask: the paper's means are taken over the whole image instead. The warped image is
-        # 0 everywhere, and the filled image equals the current one, so SSIM is 1 everywhere.
-        if ssim_map is None:
-            out_map = np.empty(cur.shape, np.float32)
-            _masked_errors(
-                cur,
-                s.filled,
-                np.ones_like(mask),
-                s.mu_x,
-                s.mu_y,
-                s.e_xx,
-                s.e_yy,
-                s.e_xy,
-                SSIM_C1,
-                SSIM_C2,
-                out_map,
-            )
-        photo = _sum_abs_diff(cur, warped) / cur.size
-        return photo, 1.0 - float(np.mean(out_map, dtype=np.float64))
+        # 0 everywhere and the filled image is the current one, whose SSIM with itself is 1 at
+        # every pixel (the map written above says so): the SSIM error is 0.
+        return _sum_abs_diff(cur, warped) / cur.size, 0.0
