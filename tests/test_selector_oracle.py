@@ -243,3 +243,20 @@ def test_the_error_buffers_are_float32_and_kept_for_one_image_size():
     assert computer._s is scratch  # the same size: nothing allocated
     computer.errors(*_error_inputs(30, 40, 1))
     assert computer._s is not scratch and computer._s.shape == (30, 40)
+
+
+@pytest.mark.parametrize("seen", [0, 1, 2, 48 * 64])
+def test_the_errors_over_a_mask_of_none_one_or_all_pixels_are_the_oracle_s(seen):
+    from akfs_log.selection.metrics import ErrorComputer
+
+    cur, warped, _ = _error_inputs(48, 64, 5)
+    mask = np.zeros(cur.size, bool)
+    mask[np.random.default_rng(6).permutation(cur.size)[:seen]] = True
+    mask = mask.reshape(cur.shape)
+    warped = np.where(mask, warped, 0).astype(np.float32)
+    want = oracle.errors(cur.astype(np.float64), warped.astype(np.float64), mask)
+    ssim_map = np.full(cur.shape, np.nan, np.float32)
+    assert ErrorComputer().errors(cur, warped, mask) == pytest.approx(want, abs=TOL)
+    assert ErrorComputer().errors(cur, warped, mask, ssim_map) == pytest.approx(want, abs=TOL)
+    filled = np.where(mask, warped, cur)
+    np.testing.assert_allclose(ssim_map, oracle.ssim_map(cur, filled), atol=TOL)
