@@ -3,6 +3,7 @@ exact budgets."""
 
 import dataclasses
 import itertools
+import math
 import warnings
 
 import numpy as np
@@ -297,3 +298,49 @@ def test_a_frame_already_at_the_analysis_width_is_kept_as_it_is(frames):
     assert kept.camera == odd and kept.rgb is f.rgb and kept.depth is f.depth
     reduced = analysis_frame(f, 32)
     assert reduced.camera == odd.scaled(0.5) and reduced.rgb.shape == (24, 32, 3)
+
+
+def _stepped(n, steps):
+    """A programme whose keyframe count falls as the penalty rises: ``steps`` are (penalty,
+    count) pairs, the count from that penalty on (the first from 0). Records every penalty."""
+    calls = []
+
+    def solve(price):
+        calls.append(price)
+        k = [count for at, count in steps if price >= at][-1]
+        flags = np.zeros(n, bool)
+        flags[:k] = True
+        return flags
+
+    return solve, calls
+
+
+def test_the_penalty_search_brackets_a_count_it_cannot_meet_in_sixty_halvings():
+    from akfs_log.selection.offline.programme import _search
+
+    solve, calls = _stepped(10, [(0.0, 7), (0.01, 3)])
+    fewer, more, price = _search(solve, 5, 10, 0.15)
+    assert (int(fewer.sum()), int(more.sum())) == (3, 7)
+    assert calls[:3] == [1e-9, 1e4, math.sqrt(1e-9 * 1e4)]  # the range, its geometric middle
+    assert len(calls) == 2 + 60
+    assert price == min(c for c in calls if c >= 0.01) and price == pytest.approx(0.01, rel=1e-12)
+
+
+def test_the_penalty_search_stops_at_a_penalty_that_meets_the_count():
+    from akfs_log.selection.offline.programme import _search
+
+    solve, calls = _stepped(10, [(0.0, 7), (0.01, 5), (1.0, 3)])
+    fewer, more, price = _search(solve, 5, 10, 0.15)
+    assert fewer is more and int(fewer.sum()) == 5
+    assert price == calls[-1] and 0.01 <= price < 1.0
+
+
+def test_the_penalty_search_takes_an_end_of_its_range_that_meets_the_count():
+    from akfs_log.selection.offline.programme import _search
+
+    solve, calls = _stepped(1, [(0.0, 1)])  # one frame: one keyframe at any penalty
+    fewer, more, price = _search(solve, 1, 1, 0.15)
+    assert calls == [1e-9, 1e3] and price == 1e-9 and fewer is more and int(more.sum()) == 1
+    solve, calls = _stepped(10, [(0.0, 7), (1e4, 4)])  # 4 only at the top of the range
+    fewer, more, price = _search(solve, 4, 10, 0.15)
+    assert calls == [1e-9, 1e4] and price == 1e4 and fewer is more and int(fewer.sum()) == 4
