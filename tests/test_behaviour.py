@@ -540,9 +540,9 @@ def test_uniform_keeps_every_n_th_frame_a_fraction_too():
     with pytest.raises(ConfigError, match=r"uniform: `n` must be >= 1, got 0\.5"):
         UniformSelector(0.5)
     assert UniformSelector(1).run(frames[:3]).keyframe_indices == [0, 1, 2]
-    # a step a billionth of a frame off a whole number selects as the whole number (2 x n - 1e-9
-    # is exactly 2.0 here: the tolerance is inclusive)
-    assert UniformSelector(1.0000000005).run(frames[:4]).keyframe_indices == [0, 1, 2, 3]
+    # frame m x n to a billionth of a frame: 2 x n - 1e-9 is exactly 2.0 here (the tolerance is
+    # inclusive), 3 x n - 1e-9 is past 3
+    assert UniformSelector(1.0000000005).run(frames[:4]).keyframe_indices == [0, 1, 2]
 
 
 def test_the_paper_s_rule_selects_a_view_that_sees_nothing_of_the_keyframe():
