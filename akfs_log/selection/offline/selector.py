@@ -131,12 +131,13 @@ class OptimalSelector(OfflineSelector[CostTable]):
         return super().decisions(frames)
 
     def update(self, frame: Frame) -> Decision:
-        if self.plan is None:
+        p = self.plan
+        if p is None:
             raise ProcessingError("the optimal strategy needs its analysis pass first")
-        if self._position >= self.plan.frames:
+        if self._position >= p.frames:
             raise ProcessingError(
                 f"the input gave more frames the second time ({self._position + 1}) than in the "
-                f"analysis pass ({self.plan.frames})"
+                f"analysis pass ({p.frames})"
             )
         selected = frame.index in self._chosen
         position = self._position
@@ -144,7 +145,6 @@ class OptimalSelector(OfflineSelector[CostTable]):
         cur = small(frame, self.width)
         nan = math.nan
         reference = self._key[1] if self._key else None
-        result = None
         debug = None
         cost_map = np.empty(cur.gray.shape, np.float32)
         if self._key is not None:
@@ -165,11 +165,10 @@ class OptimalSelector(OfflineSelector[CostTable]):
             costs = (*self._settle(position, cur), FrameCost(frame.index, 0.0))
             saving = self._saving(frame.index)
             self._key = (position, frame.index, cur)
-        elif self.plan is not None and self.plan.keyframes and position > self.plan.keyframes[-1]:
+        elif p.keyframes and position > p.keyframes[-1]:
             costs = (FrameCost(frame.index, result.cost),)  # after the last keyframe: its alone
         else:
             self._stretch.append((position, frame.index, cur, cost_map))
-        p = self.plan
         reason = (
             (Reason.FIRST if reference is None else Reason.PLANNED) if selected else Reason.BELOW
         )
