@@ -344,3 +344,19 @@ def test_the_penalty_search_takes_an_end_of_its_range_that_meets_the_count():
     solve, calls = _stepped(10, [(0.0, 7), (1e4, 4)])  # 4 only at the top of the range
     fewer, more, price = _search(solve, 4, 10, 0.15)
     assert calls == [1e-9, 1e4] and price == 1e4 and fewer is more and int(fewer.sum()) == 4
+
+
+def test_the_second_pass_refuses_frames_its_analysis_did_not_see(frames):
+    selector = make_selector("optimal")
+    with pytest.raises(ProcessingError) as refused:
+        selector.update(frames[0])
+    assert str(refused.value) == "the optimal strategy needs its analysis pass first"
+    selector.analyse(frames[:3])
+    selector.reset()
+    for f in frames[:3]:
+        selector.update(f)
+    with pytest.raises(ProcessingError) as refused:
+        selector.update(frames[3])
+    assert str(refused.value) == (
+        "the input gave more frames the second time (4) than in the analysis pass (3)"
+    )
