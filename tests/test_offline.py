@@ -360,3 +360,44 @@ def test_the_second_pass_refuses_frames_its_analysis_did_not_see(frames):
     assert str(refused.value) == (
         "the input gave more frames the second time (4) than in the analysis pass (3)"
     )
+
+
+def test_each_decision_of_the_plan_has_the_oracle_s_figures_and_debug_images(frames):
+    selector = make_selector("optimal", keep_debug=True, max_gap_frames=5)
+    result = selector.run(frames)
+    plan = selector.plan
+    chosen = plan.keyframes
+    first = result.decisions[0]
+    assert (first.error, first.photo_error, first.ssim_error, first.mask_ratio) == (0, 0, 0, 1)
+    assert first.detail == "" and first.reference_keyframe_index is None
+    np.testing.assert_array_equal(first.debug.warped, first.debug.current)
+    assert first.debug.mask.dtype == np.bool_ and first.debug.mask.all()
+    assert (first.debug.ssim_map == 1.0).all()
+    for i, (frame, d) in enumerate(zip(frames, result.decisions, strict=True)):
+        assert d.frame_index == frame.index and d.timestamp_ns == frame.timestamp_ns
+        for value in (d.threshold, d.adaptive_threshold, d.window_mean, d.window_std):
+            assert math.isnan(value)
+        assert d.refractory == 0.0
+        if i == 0:
+            continue
+        key = max(k for k in chosen if k < i)
+        cost, mask = oracle.pair_cost_map(frames[key], frame)
+        g, k = oracle.gray(frame.rgb), frames[key]
+        K, K_key = oracle.k_of(frame.camera), oracle.k_of(k.camera)
+        warped, _ = oracle.warp(oracle.gray(k.rgb), k.depth, K_key, k.pose, K, frame.pose, g.shape)
+        filled = np.where(mask, warped, g)
+        ssim = oracle.ssim_map(g, filled)
+        assert d.error == pytest.approx(np.where(mask, cost, 0.25).mean(), abs=1e-6)
+        assert d.photo_error == pytest.approx(np.abs(g - warped)[mask].mean(), abs=1e-6)
+        assert d.ssim_error == pytest.approx(1 - ssim[mask].mean(), abs=1e-5)
+        assert d.mask_ratio == mask.mean()
+        np.testing.assert_array_equal(d.debug.mask, mask)
+        np.testing.assert_allclose(d.debug.warped, warped, atol=1e-6)
+        np.testing.assert_allclose(d.debug.current, g, atol=1e-6)
+        # float32 blurs: the largest gap seen at a pixel is 1.2e-5 (the means' are below 1e-6)
+        np.testing.assert_allclose(d.debug.ssim_map, ssim, atol=1e-4)
+        planned = f"{len(chosen)} of {plan.frames}, price {plan.price:.3g}"
+        assert d.detail == (planned if d.is_keyframe else "")
+    plain = make_selector("optimal", max_gap_frames=5).run(frames).decisions
+    assert all(d.debug is None for d in plain)
+    assert [d.error for d in plain] == [d.error for d in result.decisions]
