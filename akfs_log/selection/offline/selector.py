@@ -146,7 +146,7 @@ class OptimalSelector(OfflineSelector[CostTable]):
         nan = math.nan
         reference = self._key[1] if self._key else None
         debug = None
-        cost_map = np.empty(cur.gray.shape, np.float32)
+        cost_map = np.empty_like(cur.gray)  # float32, as the analysis frames are
         if self._key is not None:
             result = self._scorer.score(self._key[2], cur, cost_map)
             self._mask = self._scorer.mask.copy()
