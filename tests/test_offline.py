@@ -401,3 +401,34 @@ def test_each_decision_of_the_plan_has_the_oracle_s_figures_and_debug_images(fra
     plain = make_selector("optimal", max_gap_frames=5).run(frames).decisions
     assert all(d.debug is None for d in plain)
     assert [d.error for d in plain] == [d.error for d in result.decisions]
+
+
+def test_band_costs_match_oracle_past_the_table_s_first_64_rows_and_at_narrower_width():
+    """70 frames: the table grows past its first 64 rows while they stream; each frame counted
+    once (progress), its own index kept; the tail at a narrower gap than the table's."""
+    long = [r.frame for r in render_frames("slow-pan", frames=70, size=(24, 18), seed=4)]
+    calls = []
+    table = CostTable(long, 2, 64, 0.7, 0.3, 0.25, on_frame=lambda: calls.append(1))
+    seg, head, tail = oracle.band_costs(long, 2)
+    assert table.frames == 70 == len(calls) and table.indices == [f.index for f in long]
+    assert table.seg.shape == (70, 3) and table.sharpness is None
+    np.testing.assert_allclose(table.seg, seg, rtol=0, atol=BAND_TOL)
+    np.testing.assert_allclose(table.head, head, rtol=0, atol=BAND_TOL)
+    np.testing.assert_allclose(table.tail(), tail, rtol=0, atol=BAND_TOL)
+    one = oracle.band_costs(long, 1)[2]
+    np.testing.assert_allclose(table.tail(1), one, rtol=0, atol=BAND_TOL)  # a narrower gap
+    np.testing.assert_allclose(table.tail(5), tail, rtol=0, atol=BAND_TOL)  # at most its own
+
+
+def test_band_costs_at_an_analysis_width_below_the_frames_are_the_oracle_s_of_reduced_frames(
+    frames,
+):
+    from akfs_log.selection.offline.analysis import analysis_frame
+
+    table = CostTable(frames, 3, 32, 0.7, 0.3, 0.25)
+    reduced = [analysis_frame(f, 32) for f in frames]
+    assert reduced[0].camera.width == 32
+    seg, head, tail = oracle.band_costs(reduced, 3)
+    np.testing.assert_allclose(table.seg, seg, rtol=0, atol=BAND_TOL)
+    np.testing.assert_allclose(table.head, head, rtol=0, atol=BAND_TOL)
+    np.testing.assert_allclose(table.tail(), tail, rtol=0, atol=BAND_TOL)
