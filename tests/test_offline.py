@@ -432,3 +432,37 @@ def test_band_costs_at_an_analysis_width_below_the_frames_are_the_oracle_s_of_re
     np.testing.assert_allclose(table.seg, seg, rtol=0, atol=BAND_TOL)
     np.testing.assert_allclose(table.head, head, rtol=0, atol=BAND_TOL)
     np.testing.assert_allclose(table.tail(), tail, rtol=0, atol=BAND_TOL)
+
+
+def test_each_keyframe_s_saving_is_what_the_objective_loses_without_it():
+    from akfs_log.selection.offline.programme import savings
+
+    rng = np.random.default_rng(11)
+    checked = finite = 0
+    for seed in range(6):
+        seg, head, tail, gap = random_table(seed, n=10, gap=4)
+        for _ in range(20):
+            rest = sorted(rng.choice(np.arange(1, 10), rng.integers(1, 6), replace=False))
+            chosen = [0, *(int(k) for k in rest)]
+            total = oracle.objective(chosen, seg, head, tail, gap)
+            if not np.isfinite(total):
+                continue
+            got = savings(tuple(chosen), seg, head, tail, gap)
+            assert len(got) == len(chosen)
+            for i, (c, (with_it, without)) in enumerate(zip(chosen, got, strict=True)):
+                a = chosen[i - 1] if i else None
+                b = chosen[i + 1] if i + 1 < len(chosen) else None
+                left = head[c] if a is None else seg[a, c - a]
+                right = tail[c] if b is None else seg[c, b - c]
+                assert with_it == left + right
+                others = [k for k in chosen if k != c]
+                lost = oracle.objective(others, seg, head, tail, gap) - total
+                if i == 0:
+                    assert without == np.inf  # the first frame: every plan keeps it
+                elif np.isfinite(lost):
+                    assert without - with_it == pytest.approx(lost, abs=1e-12)
+                    finite += 1
+                else:
+                    assert without == np.inf
+                checked += 1
+    assert checked > 200 and finite > 50
