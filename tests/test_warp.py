@@ -157,3 +157,16 @@ def test_an_image_and_depth_of_different_shapes_are_refused_not_read_past():
     cam = CameraModel(8, 6, 5.0, 5.0, 3.5, 2.5)
     with pytest.raises(ValueError, match=r"image \(6, 8\) and depth \(12, 16\) differ in shape"):
         Warper().warp(np.zeros((6, 8)), np.ones((12, 16)), cam, np.eye(4), cam, np.eye(4))
+
+
+def test_relative_transforms_are_the_inverse_of_the_current_pose_times_the_keyframe_s():
+    from akfs_log.selection.warp import relative_transform, relative_transforms
+
+    rng = np.random.default_rng(4)
+    keys = np.stack([pose_from(rng.normal(0, 1, 3), rng.normal(0, 2, 3)) for _ in range(5)])
+    curs = np.stack([pose_from(rng.normal(0, 1, 3), rng.normal(0, 2, 3)) for _ in range(5)])
+    got = relative_transforms(keys, curs)
+    want = np.linalg.inv(curs) @ keys
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+    assert (got[:, 3] == [0.0, 0.0, 0.0, 1.0]).all()  # rigid: exactly
+    np.testing.assert_array_equal(relative_transform(keys[2], curs[2]), got[2])
