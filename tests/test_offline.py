@@ -466,3 +466,43 @@ def test_each_keyframe_s_saving_is_what_the_objective_loses_without_it():
                     assert without == np.inf
                 checked += 1
     assert checked > 200 and finite > 50
+
+
+def test_settled_costs_are_the_oracle_s_where_a_keyframe_explains_a_pixel_at_no_cost():
+    """A black plane seen sliding sideways (3 of 8 columns a frame): wherever a keyframe sees a
+    pixel its cost is exactly 0, which must still count as explained (not fall to the other
+    keyframe or to ``uncovered``); frame indices from 100, so positions and indices differ."""
+    from helpers import make_frame
+
+    from akfs_log.frames import CameraModel
+
+    cam = CameraModel(8, 6, 5.0, 5.0, 3.5, 2.5)
+    frames = []
+    for i in range(7):
+        pose = np.eye(4)
+        pose[0, 3] = 0.6 * i
+        rgb, depth = np.zeros((6, 8, 3), np.uint8), np.ones((6, 8))
+        frames.append(make_frame(100 + i, rgb, depth, pose, cam, timestamp_ns=i))
+    for target in (2, 3):
+        selector = make_selector("optimal", max_gap_frames=6)
+        selector.analyse(frames, target)
+        selector.reset()
+        decisions = [selector.update(f) for f in frames]
+        chosen = list(selector.plan.keyframes)
+        settled = sorted((c.frame_index, c.cost) for d in decisions for c in d.costs)
+        assert [i for i, _ in settled] == [f.index for f in frames]
+        expected = oracle.frame_costs(frames, chosen)
+        np.testing.assert_allclose([c for _, c in settled], expected, rtol=0, atol=1e-9)
+        assert any(0 < c < 0.25 for c in expected)  # frames part seen at no cost, part not
+
+
+def test_settled_costs_count_positions_in_the_stream_not_frame_indices(frames):
+    """A log read from part-way (frame indices from 100): the nearer keyframe of a dropped frame
+    is the nearer in the stream."""
+    later = [dataclasses.replace(f, index=f.index + 100) for f in frames]
+    selector = make_selector("optimal", max_gap_frames=5)
+    result = selector.run(later)
+    chosen = list(selector.plan.keyframes)
+    assert result.keyframe_indices == [100 + k for k in chosen]
+    got = [c.cost for d in result.decisions for c in d.costs]
+    np.testing.assert_allclose(got, oracle.frame_costs(frames, chosen), rtol=0, atol=3e-7)
