@@ -372,7 +372,8 @@ def test_each_decision_of_the_plan_has_the_oracle_s_figures_and_debug_images(fra
     assert first.detail == "" and first.reference_keyframe_index is None
     np.testing.assert_array_equal(first.debug.warped, first.debug.current)
     assert first.debug.mask.dtype == np.bool_ and first.debug.mask.all()
-    assert (first.debug.ssim_map == 1.0).all()
+    assert first.debug.ssim_map.shape == (48, 64) and (first.debug.ssim_map == 1.0).all()
+    assert all(d.saving is None for d in result.decisions if not d.is_keyframe)
     for i, (frame, d) in enumerate(zip(frames, result.decisions, strict=True)):
         assert d.frame_index == frame.index and d.timestamp_ns == frame.timestamp_ns
         for value in (d.threshold, d.adaptive_threshold, d.window_mean, d.window_std):
@@ -506,3 +507,20 @@ def test_settled_costs_count_positions_in_the_stream_not_frame_indices(frames):
     assert result.keyframe_indices == [100 + k for k in chosen]
     got = [c.cost for d in result.decisions for c in d.costs]
     np.testing.assert_allclose(got, oracle.frame_costs(frames, chosen), rtol=0, atol=3e-7)
+
+
+def test_a_second_pass_that_differs_from_the_first_is_given_no_saving_it_did_not_earn(frames):
+    selector = make_selector("optimal", max_gap_frames=5)
+    chosen = list(selector.analyse(frames).keyframes)
+    assert len(chosen) >= 3
+    dropped = [f for i, f in enumerate(frames) if i != chosen[1]]  # a keyframe missing
+    selector.reset()
+    keys = [d for d in (selector.update(f) for f in dropped) if d.is_keyframe]
+    assert keys[0].saving is not None and keys[1].frame_index == frames[chosen[2]].index
+    assert keys[1].saving is None  # the plan's second keyframe was not this one
+    j = next(i for i in range(chosen[1], len(frames)) if i not in chosen)
+    repeated = [*frames[:j], frames[chosen[1]], *frames[j + 1 :]]  # a keyframe given twice
+    selector.reset()
+    keys = [d for d in (selector.update(f) for f in repeated) if d.is_keyframe]
+    assert len(keys) == len(chosen) + 1  # one more than the plan has savings for
+    assert keys[1].saving is not None and keys[2].saving is None and keys[-1].saving is None
