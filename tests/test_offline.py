@@ -399,6 +399,12 @@ def test_each_decision_of_the_plan_has_the_oracle_s_figures_and_debug_images(fra
         np.testing.assert_allclose(d.debug.ssim_map, ssim, atol=1e-4)
         planned = f"{len(chosen)} of {plan.frames}, price {plan.price:.3g}"
         assert d.detail == (planned if d.is_keyframe else "")
+    idx = plan.indices
+    for k, saving in enumerate(d.saving for d in result.decisions if d.is_keyframe):
+        assert saving.previous == (idx[k - 1] if k else None)
+        assert saving.next == (idx[k + 1] if k + 1 < len(idx) else None)
+        assert (saving.cost_with, saving.cost_without) == plan.savings[k]
+        assert saving.price == plan.price
     plain = make_selector("optimal", max_gap_frames=5).run(frames).decisions
     assert all(d.debug is None for d in plain)
     assert [d.error for d in plain] == [d.error for d in result.decisions]
