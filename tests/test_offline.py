@@ -397,6 +397,7 @@ def test_each_decision_of_the_plan_has_the_oracle_s_figures_and_debug_images(fra
         np.testing.assert_allclose(d.debug.current, g, atol=1e-6)
         # float32 blurs: the largest gap seen at a pixel is 1.2e-5 (the means' are below 1e-6)
         np.testing.assert_allclose(d.debug.ssim_map, ssim, atol=1e-4)
+        assert d.debug.ssim_map.dtype == d.debug.warped.dtype == np.float32
         planned = f"{len(chosen)} of {plan.frames}, price {plan.price:.3g}"
         assert d.detail == (planned if d.is_keyframe else "")
     idx = plan.indices
