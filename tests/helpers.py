@@ -92,3 +92,18 @@ def message_hashes(path) -> dict[str, list[tuple[int, str]]]:
         for conn, log_time, raw in reader.messages():
             out[conn.topic].append((log_time, hashlib.sha256(bytes(raw)).hexdigest()))
     return out
+
+
+FLAT_CAMERA = CameraModel(8, 6, 5.0, 5.0, 3.5, 2.5)  # 5 px at fx = 5: 1 m at 1 m away
+
+
+def flat_frame(index, timestamp_ns, pose=None, valid_columns=8, depth=None) -> Frame:
+    """A black plane 1 m away (nothing for an error to see) in an 8x6 view, seen from ``pose``
+    (a sideways move of 0.4 m shifts it 2 of its 8 columns), with depth in its first
+    ``valid_columns`` columns, or ``depth``."""
+    if depth is None:
+        depth = np.zeros((6, 8))
+        depth[:, :valid_columns] = 1.0
+    rgb = np.zeros((6, 8, 3), np.uint8)
+    pose = np.eye(4) if pose is None else pose
+    return make_frame(index, rgb, depth, pose, FLAT_CAMERA, timestamp_ns)

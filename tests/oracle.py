@@ -50,6 +50,12 @@ def warp(img_k, depth_k, K_k, pose_k, K_t, pose_t, shape_t):
     return warped.reshape(ht, wt), mask.reshape(ht, wt)
 
 
+def warp_frame(key, cur):
+    """Frame ``key``'s gray image warped into frame ``cur``'s view, and the mask it reaches."""
+    K_key, K_cur = k_of(key.camera), k_of(cur.camera)
+    return warp(gray(key.rgb), key.depth, K_key, key.pose, K_cur, cur.pose, cur.depth.shape)
+
+
 def ssim_map(x, y):
     f = lambda a: gaussian_filter(a, sigma=1.5, truncate=3.5, mode="reflect")  # noqa: E731
     mx, my = f(x), f(y)
@@ -87,7 +93,7 @@ def select(
     for t, frame in enumerate(frames, start=1):
         g = gray(frame.rgb)
         if t == 1:
-            key = (frame, g)
+            key = frame
             out.append(
                 {
                     "index": frame.index,
@@ -102,10 +108,7 @@ def select(
                 }
             )
             continue
-        kf, kg = key
-        warped, mask = warp(
-            kg, kf.depth, k_of(kf.camera), kf.pose, k_of(frame.camera), frame.pose, g.shape
-        )
+        warped, mask = warp_frame(key, frame)
         photo, ssim = errors(g, warped, mask)
         e = alpha * photo + beta * ssim
         history.append(e)
@@ -129,7 +132,7 @@ def select(
             {
                 "index": frame.index,
                 "keyframe": bool(selected),
-                "reference": kf.index,
+                "reference": key.index,
                 "error": e,
                 "photo": photo,
                 "ssim": ssim,
@@ -139,7 +142,7 @@ def select(
             }
         )
         if selected:
-            key = (frame, g)
+            key = frame
     return out
 
 
@@ -149,9 +152,8 @@ def select(
 def pair_cost_map(key, cur, alpha=0.7, beta=0.3):
     """Per-pixel cost of explaining frame ``cur`` from frame ``key`` (both at analysis size), and
     the mask of the pixels ``key`` explains."""
-    g_key, g_cur = gray(key.rgb), gray(cur.rgb)
-    warped, mask = warp(g_key, key.depth, k_of(key.camera), key.pose, k_of(cur.camera), cur.pose,
-                        g_cur.shape)  # fmt: skip
+    g_cur = gray(cur.rgb)
+    warped, mask = warp_frame(key, cur)
     filled = np.where(mask, warped, g_cur)
     dissimilarity = np.clip((1.0 - ssim_map(g_cur, filled)) / 2.0, 0.0, 1.0)
     return alpha * np.abs(g_cur - warped) + beta * dissimilarity, mask

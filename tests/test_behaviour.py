@@ -2,6 +2,7 @@
 
 import numpy as np
 import pytest
+from helpers import flat_frame, make_frame, pose_from
 
 from akfs_log import AdaptiveSelector, CameraModel, Frame, InputError, SelectorConfig
 from akfs_log.synthetic import render_frames
@@ -179,11 +180,7 @@ def test_the_pose_rule_takes_thresholds_below_1():
 
 
 def _posed(index, timestamp_ns, translation=(0.0, 0.0, 0.0), yaw_deg=0.0):
-    pose = np.eye(4)
-    c, s = np.cos(np.radians(yaw_deg)), np.sin(np.radians(yaw_deg))
-    pose[:2, :2] = [[c, -s], [s, c]]
-    pose[:3, 3] = translation
-    return Frame(index, timestamp_ns, np.zeros((6, 8, 3), np.uint8), np.ones((6, 8)), pose, CAM)
+    return flat_frame(index, timestamp_ns, pose_from((0.0, 0.0, np.radians(yaw_deg)), translation))
 
 
 def test_the_pose_rule_selects_strictly_past_its_thresholds_times_scale():
@@ -254,12 +251,8 @@ def test_a_strategy_spec_builds_its_strategy_with_its_config_parameters_and_debu
 
 
 def _flat(index, timestamp_ns, tx=0.0, valid_columns=8):
-    """A frame of a grey plane 1 m away (no error to see), moved ``tx`` m sideways (5 px at
-    fx = 5 is 1 m: 0.4 m moves the view 2 of its 8 columns); depth in its first columns."""
-    frame = _posed(index, timestamp_ns, translation=(tx, 0.0, 0.0))
-    depth = np.zeros((6, 8), np.float32)
-    depth[:, :valid_columns] = 1.0
-    return Frame(index, timestamp_ns, frame.rgb, depth, frame.pose, CAM)
+    """:func:`helpers.flat_frame` moved ``tx`` m sideways (0.4 m: 2 of its 8 columns)."""
+    return flat_frame(index, timestamp_ns, pose_from(translation=(tx, 0.0, 0.0)), valid_columns)
 
 
 def _plus(frames, min_overlap=0.0, max_gap_s=None, max_gap_frames=None):
@@ -323,10 +316,8 @@ def test_the_overlap_rule_measures_the_keyframe_s_share_the_view_still_sees():
     # a keyframe with depth in one pixel: that pixel seen is all of it
     one = np.zeros((6, 8), np.float32)
     one[2, 3] = 1.0
-    frames = [_flat(0, 0), _flat(1, 1)]
-    frames[0] = Frame(0, 0, frames[0].rgb, one, frames[0].pose, CAM)
     rule = OverlapSelector(0.6)
-    seen = [rule.update(f) for f in frames][1]
+    seen = [rule.update(f) for f in (flat_frame(0, 0, depth=one), _flat(1, 1))][1]
     assert seen.error == 1.0 and seen.mask_ratio == 1.0 and not seen.is_keyframe
 
 
@@ -345,9 +336,8 @@ def test_the_overlap_rule_follows_a_keyframe_of_another_size():
     big = CameraModel(16, 12, 10.0, 10.0, 7.5, 5.5)  # CAM's view at twice the pixels
 
     def sized(index):
-        f = _flat(index, index)
-        rgb, depth = np.zeros((12, 16, 3), np.uint8), np.ones((12, 16), np.float32)
-        return Frame(index, index, rgb, depth, f.pose, big)
+        rgb, depth = np.zeros((12, 16, 3), np.uint8), np.ones((12, 16))
+        return make_frame(index, rgb, depth, np.eye(4), big, timestamp_ns=index)
 
     rule = OverlapSelector(0.6)
     decisions = [rule.update(f) for f in (_flat(0, 0), sized(1), sized(2))]

@@ -268,8 +268,6 @@ def test_band_costs_match_oracle_when_the_camera_model_changes(frames, change):
     """A log whose camera changes part-way, from frame 6 on (fx, fy 3 % larger; or 64x40
     images, another aspect ratio, so other analysis frame sizes): pass 1 scores such windows
     pair by pair, and still matches the oracle."""
-    import dataclasses
-
     if change == "zoom":
         c = frames[0].camera
         zoomed = dataclasses.replace(c, fx=c.fx * 1.03, fy=c.fy * 1.03)
@@ -383,9 +381,8 @@ def test_each_decision_of_the_plan_has_the_oracle_s_figures_and_debug_images(fra
             continue
         key = max(k for k in chosen if k < i)
         cost, mask = oracle.pair_cost_map(frames[key], frame)
-        g, k = oracle.gray(frame.rgb), frames[key]
-        K, K_key = oracle.k_of(frame.camera), oracle.k_of(k.camera)
-        warped, _ = oracle.warp(oracle.gray(k.rgb), k.depth, K_key, k.pose, K, frame.pose, g.shape)
+        g = oracle.gray(frame.rgb)
+        warped, _ = oracle.warp_frame(frames[key], frame)
         filled = np.where(mask, warped, g)
         ssim = oracle.ssim_map(g, filled)
         assert d.error == pytest.approx(np.where(mask, cost, 0.25).mean(), abs=1e-6)
@@ -411,7 +408,7 @@ def test_each_decision_of_the_plan_has_the_oracle_s_figures_and_debug_images(fra
     assert [d.error for d in plain] == [d.error for d in result.decisions]
 
 
-def test_band_costs_match_oracle_past_the_table_s_first_64_rows_and_at_narrower_width():
+def test_band_costs_match_oracle_past_the_table_s_first_64_rows():
     """70 frames: the table grows past its first 64 rows while they stream; each frame counted
     once (progress), its own index kept; the tail at a narrower gap than the table's."""
     long = [r.frame for r in render_frames("slow-pan", frames=70, size=(24, 18), seed=4)]
@@ -480,17 +477,9 @@ def test_settled_costs_are_the_oracle_s_where_a_keyframe_explains_a_pixel_at_no_
     """A black plane seen sliding sideways (3 of 8 columns a frame): wherever a keyframe sees a
     pixel its cost is exactly 0, which must still count as explained (not fall to the other
     keyframe or to ``uncovered``); frame indices from 100, so positions and indices differ."""
-    from helpers import make_frame
+    from helpers import flat_frame, pose_from
 
-    from akfs_log.frames import CameraModel
-
-    cam = CameraModel(8, 6, 5.0, 5.0, 3.5, 2.5)
-    frames = []
-    for i in range(7):
-        pose = np.eye(4)
-        pose[0, 3] = 0.6 * i
-        rgb, depth = np.zeros((6, 8, 3), np.uint8), np.ones((6, 8))
-        frames.append(make_frame(100 + i, rgb, depth, pose, cam, timestamp_ns=i))
+    frames = [flat_frame(100 + i, i, pose_from(translation=(0.6 * i, 0, 0))) for i in range(7)]
     for target in (2, 3):
         selector = make_selector("optimal", max_gap_frames=6)
         selector.analyse(frames, target)

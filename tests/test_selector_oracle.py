@@ -162,15 +162,7 @@ def test_the_debug_images_are_the_oracle_s_warp_and_ssim_map():
     for frame, decision in zip(frames[1:], result.decisions[1:], strict=True):
         debug = decision.debug
         g = oracle.gray(frame.rgb)
-        warped, mask = oracle.warp(
-            oracle.gray(key.rgb),
-            key.depth,
-            oracle.k_of(key.camera),
-            key.pose,
-            oracle.k_of(frame.camera),
-            frame.pose,
-            g.shape,
-        )
+        warped, mask = oracle.warp_frame(key, frame)
         assert debug.mask.dtype == np.bool_ and debug.warped.dtype == np.float32
         np.testing.assert_array_equal(debug.mask, mask)
         np.testing.assert_allclose(debug.warped, warped, atol=1e-6)
