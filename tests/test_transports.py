@@ -221,6 +221,11 @@ def image_msg(data: bytes, encoding: str, w: int, h: int, step: int, big: bool =
     return m.ImageMsg(0, "cam", encoding, False, w, h, step, big, data)
 
 
+def compressed_msg(fmt: str, data: bytes):
+    """A sensor_msgs/CompressedImage as the readers hand it on (no size: the bytes carry it)."""
+    return m.ImageMsg(0, "cam", fmt, True, 0, 0, 0, False, data)
+
+
 @pytest.mark.parametrize("encoding", ["yuv422_yuy2", "yuv422"])
 def test_yuv422_decodes_as_the_textbook_inverse(rendered, encoding):
     h, w, _ = rendered.rgb.shape
@@ -307,51 +312,46 @@ def test_a_compressed_colour_image_is_kept_as_it_came_where_a_viewer_shows_it_so
     viewer shows) passed on unchanged, labelled by their bytes; None where a writer must encode
     the decoded image again (a raw image, an RGB-ordered or 16-bit target, bytes of no standard
     codec, a format string it cannot read)."""
-    import cv2
-
-    from akfs_log.converters.messages import ImageMsg, standard_image
+    from akfs_log.converters.messages import standard_image
     from akfs_log.frames import EncodedImage
 
     bgr = np.random.default_rng(3).integers(0, 256, (8, 10, 3), dtype=np.uint8)
     jpeg = cv2.imencode(".jpg", bgr)[1].tobytes()
     png = cv2.imencode(".png", bgr)[1].tobytes()
 
-    def msg(fmt, data, compressed=True):
-        return ImageMsg(0, "cam", fmt, compressed, 0, 0, 0, False, data)
-
-    kept = standard_image(msg("rgb8; jpeg compressed bgr8", jpeg))
+    kept = standard_image(compressed_msg("rgb8; jpeg compressed bgr8", jpeg))
     assert isinstance(kept, EncodedImage) and (kept.data, kept.encoding) == (jpeg, "jpeg")
-    kept = standard_image(msg("bgr8; png compressed bgr8", png))
+    kept = standard_image(compressed_msg("bgr8; png compressed bgr8", png))
     assert (kept.data, kept.encoding) == (png, "png")
-    assert standard_image(msg("jpeg", jpeg)).encoding == "jpeg"  # a bare codec (Foxglove)
-    for fmt, data, compressed in [
-        ("rgb8", bgr.tobytes(), False),
-        ("rgb8; jpeg compressed rgb8", jpeg, True),
-        ("bgr16; png compressed bgr16", png, True),
-        ("bgr8; jpeg compressed bgr8", b"not an image", True),
-        ("bgr8; weird", jpeg, True),
+    assert standard_image(compressed_msg("jpeg", jpeg)).encoding == "jpeg"  # bare codec (Foxglove)
+    assert standard_image(image_msg(bgr.tobytes(), "rgb8", 10, 8, 30)) is None  # raw
+    for fmt, data in [
+        ("rgb8; jpeg compressed rgb8", jpeg),
+        ("bgr16; png compressed bgr16", png),
+        ("bgr8; jpeg compressed bgr8", b"not an image"),
+        ("bgr8; weird", jpeg),
     ]:
-        assert standard_image(msg(fmt, data, compressed)) is None, fmt
+        assert standard_image(compressed_msg(fmt, data)) is None, fmt
 
 
 def test_a_depth_message_is_decoded_with_its_rows_byte_order_and_depth_scale():
     """``decode_depth_units`` passes a message's layout (row step, byte order) and the depth
     scale to the raw and the compressed decoders alike, and names the message in an error."""
-    from akfs_log.converters.messages import ImageMsg, decode_depth_units
+    from akfs_log.converters.messages import decode_depth_units
 
     units = np.array([[1000, 2000, 3000], [4000, 0, 9000]], np.uint16)
     padded = np.zeros((2, 8), np.uint8)  # 3 pixels of 2 bytes and 2 bytes of padding a row
     padded[:, :6] = units.astype(">u2").view(np.uint8)
-    raw = ImageMsg(0, "cam", "16uc1", False, 3, 2, 8, True, padded.tobytes())
+    raw = image_msg(padded.tobytes(), "16uc1", 3, 2, 8, big=True)
     metres, got = decode_depth_units(raw, "here", depth_scale=4000.0)
     np.testing.assert_array_equal(got, units)
     np.testing.assert_allclose(metres[0], [0.25, 0.5, 0.75], rtol=1e-6)
     fmt, data = oracle.compressed_depth(units)
-    packed = ImageMsg(0, "cam", fmt.lower(), True, 0, 0, 0, False, data)
+    packed = compressed_msg(fmt.lower(), data)
     metres, got = decode_depth_units(packed, "here", depth_scale=4000.0)
     np.testing.assert_array_equal(got, units)
     np.testing.assert_allclose(metres[0], [0.25, 0.5, 0.75], rtol=1e-6)
-    damaged = ImageMsg(0, "cam", fmt.lower(), True, 0, 0, 0, False, data[:20])
+    damaged = compressed_msg(fmt.lower(), data[:20])
     with pytest.raises(InputError, match=r"^/depth at log time 7: "):
         decode_depth_units(damaged, "/depth at log time 7")
 
@@ -359,21 +359,21 @@ def test_a_depth_message_is_decoded_with_its_rows_byte_order_and_depth_scale():
 def test_a_colour_message_is_decoded_with_its_rows_byte_order_and_reduction():
     """``decode_color`` passes a message's layout (size, row step, byte order) to the raw
     decoder and the reduction to the compressed one, and names the message in an error."""
-    from akfs_log.converters.messages import ImageMsg, decode_color
+    from akfs_log.converters.messages import decode_color
 
     rgb = np.array([[[65280, 256, 0], [0, 65535, 32768]]], np.uint16)  # 1 row, 2 pixels
     padded = np.zeros((1, 16), np.uint8)  # 12 bytes of pixels, 4 of padding
     padded[:, :12] = rgb.astype(">u2").view(np.uint8).reshape(1, 12)
-    raw = ImageMsg(0, "cam", "rgb16", False, 2, 1, 16, True, padded.tobytes())
+    raw = image_msg(padded.tobytes(), "rgb16", 2, 1, 16, big=True)
     np.testing.assert_allclose(decode_color(raw, "here"), rgb / 257.0, atol=1)
     bgr = np.random.default_rng(4).integers(0, 256, (32, 48, 3), dtype=np.uint8)
     jpeg = cv2.imencode(".jpg", bgr)[1].tobytes()
-    packed = ImageMsg(0, "cam", "bgr8; jpeg compressed bgr8", True, 0, 0, 0, False, jpeg)
+    packed = compressed_msg("bgr8; jpeg compressed bgr8", jpeg)
     assert decode_color(packed, "here").shape == (32, 48, 3)
     assert decode_color(packed, "here", reduce=2).shape == (16, 24, 3)
     for bad in (
-        ImageMsg(0, "cam", "bgr8; jpeg compressed bgr8", True, 0, 0, 0, False, jpeg[:30]),
-        ImageMsg(0, "cam", "rgb16", False, 2, 1, 16, True, padded.tobytes()[:10]),
+        compressed_msg("bgr8; jpeg compressed bgr8", jpeg[:30]),
+        image_msg(padded.tobytes()[:10], "rgb16", 2, 1, 16, big=True),
     ):
         with pytest.raises(InputError, match=r"^/rgb at log time 7: "):
             decode_color(bad, "/rgb at log time 7")
