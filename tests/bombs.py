@@ -8,7 +8,7 @@ from pathlib import Path
 MAGIC = b"\x89MCAP0\r\n"
 
 
-def _record(opcode: int, body: bytes) -> bytes:
+def record(opcode: int, body: bytes) -> bytes:
     return struct.pack("<BQ", opcode, len(body)) + body
 
 
@@ -59,20 +59,20 @@ def lz4_chunk_mcap(path: Path, inflated: int, store_size: bool) -> Path:
 
 
 def _chunk_mcap(path: Path, compression: str, records: bytes, size: int) -> Path:
-    header = _record(0x01, _string("") + _string("bomb"))
-    schema = _record(
+    header = record(0x01, _string("") + _string("bomb"))
+    schema = record(
         0x03, struct.pack("<H", 1) + _string("x") + _string("jsonschema") + _string("{}")
     )
-    channel = _record(
+    channel = record(
         0x04, struct.pack("<HH", 1, 1) + _string("/bomb") + _string("json") + struct.pack("<I", 0)
     )
-    chunk = _record(
+    chunk = record(
         0x06,
         struct.pack("<QQQI", 1, 1, size, 0) + _string(compression)
         + struct.pack("<Q", len(records)) + records,
     )  # fmt: skip
-    data_end = _record(0x0F, struct.pack("<I", 0))
-    footer = _record(0x02, struct.pack("<QQI", 0, 0, 0))
+    data_end = record(0x0F, struct.pack("<I", 0))
+    footer = record(0x02, struct.pack("<QQI", 0, 0, 0))
     path.write_bytes(MAGIC + header + schema + channel + chunk + data_end + footer + MAGIC)
     return path
 

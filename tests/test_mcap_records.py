@@ -9,6 +9,7 @@ import zlib
 
 import pytest
 import zstandard
+from bombs import record
 from mcap.data_stream import RecordBuilder
 from mcap.opcode import Opcode
 from mcap.records import Message, MessageIndex
@@ -232,7 +233,10 @@ def test_a_message_index_is_read_only_within_its_chunk_s_limit():
 def _uncompressed_chunk(size: int) -> bytes:
     """A chunk record of ``size`` bytes of records (zeros: no record is read here)."""
     body = struct.pack("<QQQII", 0, 0, size, 0, 0) + struct.pack("<Q", size) + bytes(size)
-    return struct.pack("<BQ", Opcode.CHUNK, len(body)) + body
+    return record(Opcode.CHUNK, body)
+
+
+DATA_END = record(Opcode.DATA_END, struct.pack("<I", 0))  # a DataEnd of no data CRC
 
 
 def test_a_chunk_may_inflate_to_the_limit_and_not_a_byte_more(monkeypatch):
@@ -243,11 +247,10 @@ def test_a_chunk_may_inflate_to_the_limit_and_not_a_byte_more(monkeypatch):
 
     monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", "0.25")
     limit = 1 << 18
-    data_end = struct.pack("<BQI", Opcode.DATA_END, 4, 0)
     first = MAGIC + _uncompressed_chunk(limit)
-    check_inflation(io.BytesIO(first + data_end), "ok.mcap")
+    check_inflation(io.BytesIO(first + DATA_END), "ok.mcap")
     with pytest.raises(InputError) as raised:
-        check_inflation(io.BytesIO(first + _uncompressed_chunk(limit + 1) + data_end), "x.mcap")
+        check_inflation(io.BytesIO(first + _uncompressed_chunk(limit + 1) + DATA_END), "x.mcap")
     assert str(raised.value) == (
         f"x.mcap: the chunk at byte {len(first)} would inflate to 0.25 MiB (at most 0.25 MiB a "
         "chunk; AKFS_MAX_CHUNK_MIB raises the limit); refusing to decompress it"
@@ -291,7 +294,7 @@ def test_the_data_section_walk_and_record_reads_say_where_the_file_ends():
     from akfs_log.converters.mcap_records import record_at
 
     message = _message(1, 5, b"abc")
-    walk = MAGIC + message + struct.pack("<BQI", Opcode.DATA_END, 4, 0)
+    walk = MAGIC + message + DATA_END
     assert [(op, at, n) for op, at, n in data_records(io.BytesIO(walk))] == [
         (Opcode.MESSAGE, 8, len(message)),
         (Opcode.DATA_END, 8 + len(message), 13),
