@@ -11,6 +11,7 @@ import oracle
 import pytest
 
 from akfs_log.errors import ProcessingError
+from akfs_log.selection.base import Plan
 from akfs_log.selection.offline.programme import _programme, plan
 from akfs_log.selection.offline.table import CostTable
 from akfs_log.selection.registry import make_selector
@@ -317,7 +318,7 @@ def test_the_penalty_search_brackets_a_count_it_cannot_meet_in_sixty_halvings():
     from akfs_log.selection.offline.programme import _search
 
     solve, calls = _stepped(10, [(0.0, 7), (0.01, 3)])
-    fewer, more, price = _search(solve, 5, 10, 0.15)
+    fewer, more, price = _search(solve, 5, 10)
     assert (int(fewer.sum()), int(more.sum())) == (3, 7)
     assert calls[:3] == [1e-9, 1e4, math.sqrt(1e-9 * 1e4)]  # the range, its geometric middle
     assert len(calls) == 2 + 60
@@ -328,7 +329,7 @@ def test_the_penalty_search_stops_at_a_penalty_that_meets_the_count():
     from akfs_log.selection.offline.programme import _search
 
     solve, calls = _stepped(10, [(0.0, 7), (0.01, 5), (1.0, 3)])
-    fewer, more, price = _search(solve, 5, 10, 0.15)
+    fewer, more, price = _search(solve, 5, 10)
     assert fewer is more and int(fewer.sum()) == 5
     assert price == calls[-1] and 0.01 <= price < 1.0
 
@@ -337,10 +338,10 @@ def test_the_penalty_search_takes_an_end_of_its_range_that_meets_the_count():
     from akfs_log.selection.offline.programme import _search
 
     solve, calls = _stepped(1, [(0.0, 1)])  # one frame: one keyframe at any penalty
-    fewer, more, price = _search(solve, 1, 1, 0.15)
+    fewer, more, price = _search(solve, 1, 1)
     assert calls == [1e-9, 1e3] and price == 1e-9 and fewer is more and int(more.sum()) == 1
     solve, calls = _stepped(10, [(0.0, 7), (1e4, 4)])  # 4 only at the top of the range
-    fewer, more, price = _search(solve, 4, 10, 0.15)
+    fewer, more, price = _search(solve, 4, 10)
     assert calls == [1e-9, 1e4] and price == 1e4 and fewer is more and int(fewer.sum()) == 4
 
 
@@ -520,3 +521,279 @@ def test_a_second_pass_that_differs_from_the_first_is_given_no_saving_it_did_not
     keys = [d for d in (selector.update(f) for f in repeated) if d.is_keyframe]
     assert len(keys) == len(chosen) + 1  # one more than the plan has savings for
     assert keys[1].saving is not None and keys[2].saving is None and keys[-1].saving is None
+
+
+def _first_keyframe_head(head, gap):
+    """The head ``plan`` uses: the first frame is always a keyframe, so no other may start."""
+    forced = np.full(gap + 1, np.inf)
+    forced[0] = head[0]
+    return forced
+
+
+@pytest.mark.parametrize("seed", range(4))
+def test_a_plan_is_the_brute_force_optimum_with_every_field_filled(seed):
+    """Every count to past the frames (more than there are: all of them), and no count at a
+    price: the oracle's least-cost keyframes holding frame 0, at its cost, the frames' own
+    indices (from 100 here), the band, the price, and each keyframe's saving."""
+    from akfs_log.selection.offline.programme import savings
+
+    seg, head, tail, gap = random_table(seed)
+    n = len(seg)
+    table = Table(seg, head, tail, gap)
+    table.indices = [100 + 3 * k for k in range(n)]
+    first = _first_keyframe_head(head, gap)
+    for count in range(1, n + 3):
+        expected, chosen = oracle.best_keyframes(
+            n, seg, first, tail, gap, min(count, n), first=True
+        )
+        got = plan(table, count, 1.0)
+        if not np.isfinite(expected):  # fewer than the gap allows: more, tested above
+            continue
+        assert (got.keyframes, got.frames, got.gap) == (chosen, n, gap), count
+        assert got.indices == tuple(100 + 3 * k for k in chosen)
+        assert got.cost == pytest.approx(expected, abs=1e-12)
+        assert got.savings == savings(chosen, seg, first, tail, gap)
+    for price in (0.05, 0.5, 3.0):
+        expected, chosen = oracle.best_keyframes(n, seg, first, tail, gap, price=price)
+        got = plan(table, None, price)
+        assert (got.keyframes, got.price) == (chosen, price)
+        assert got.cost + price * len(chosen) == pytest.approx(expected, abs=1e-12)
+
+
+def test_a_plan_of_no_frames_is_empty_at_its_band():
+    empty = Table(np.zeros((0, 5)), np.zeros(5), np.zeros(0), 4)
+    assert plan(empty, 3, 2.5) == plan(empty, None, 2.5) == Plan((), 0, (), 2.5, 0.0, 4)
+    assert plan(empty, 3, 2.5, gap=2).gap == 2
+
+
+def test_a_budget_s_plan_is_at_a_penalty_that_gives_its_count_or_just_gives_fewer():
+    """The plan's price is the penalty its programme was solved at: solving at it again gives
+    the plan itself (a penalty met the count, or the count is below the fewest the gap allows),
+    or, where no penalty gives the count, the plan just below it that was completed."""
+    itself = below = 0
+    for seed in range(5):
+        seg, head, tail, gap = random_table(seed)
+        first = _first_keyframe_head(head, gap)
+        for count in range(2, len(seg)):
+            got = plan(Table(seg, head, tail, gap), count, 1.0, exact_limit=0)
+            again = tuple(
+                int(k) for k in np.flatnonzero(_programme(seg, first, tail, gap, got.price))
+            )
+            if again == got.keyframes:
+                itself += 1
+            else:
+                assert len(again) < count == len(got.keyframes), (seed, count)
+                below += 1
+    assert itself > 10 and below > 3
+
+
+def test_a_budget_is_solved_exactly_up_to_the_limit_and_completed_beyond():
+    """Where the penalty search and its completion miss the optimum, a limit of exactly frames
+    x keyframes still solves the budget exactly; one less completes the closer of the two
+    plans either side of the count (the oracle's completion of each, the cheaper taken)."""
+    from akfs_log.selection.offline.programme import _search
+
+    boundary = 0
+    for seed in range(8):
+        seg, head, tail, gap = random_table(seed, n=12, gap=5)
+        n, table = len(seg), Table(seg, head, tail, gap)
+        first = _first_keyframe_head(head, gap)
+        for count in range(2, n):
+            expected, chosen = oracle.best_keyframes(n, seg, first, tail, gap, count, first=True)
+            if not np.isfinite(expected):
+                continue
+            assert plan(table, count, 1.0, exact_limit=n * count).keyframes == chosen
+
+            def solve(p, seg=seg, first=first, tail=tail, gap=gap):
+                return _programme(seg, first, tail, gap, p)
+
+            fewer, more, _ = _search(solve, count, n)
+            if int(fewer.sum()) == count:
+                continue  # a penalty gives the count: no completion
+            options = [oracle.complete(f, count, seg, first, tail, gap) for f in (fewer, more)]
+            options = [o for o in options if len(o) == count] or options
+            best = min(options, key=lambda o: oracle.objective(o, seg, first, tail, gap))
+            got = plan(table, count, 1.0, exact_limit=n * count - 1)
+            assert list(got.keyframes) == best, (seed, count)
+            boundary += tuple(best) != chosen
+    assert boundary > 3  # the limit changed the plan: both sides of it tested
+
+
+@pytest.mark.parametrize("weight", [0.4, 2.0])
+def test_a_plan_with_a_blur_cost_is_the_optimum_of_the_blurred_band_costs(weight):
+    """A keyframe's blur cost joins the segment it ends (the first frame's, which every plan
+    keeps, none): the brute force over the band costs so raised, its cost and keyframes."""
+    from akfs_log.selection.offline.programme import blur_costs
+
+    rng = np.random.default_rng(5)
+    for seed in range(4):
+        seg, head, tail, gap = random_table(seed)
+        n, original = len(seg), seg.copy()
+        table = Table(seg, head, tail, gap)
+        table.sharpness = rng.uniform(10.0, 100.0, n)
+        extra = oracle.blur_costs(table.sharpness, gap, weight)
+        blurred = seg.copy()
+        for a, s in itertools.product(range(n), range(1, gap + 1)):
+            if a + s < n:
+                blurred[a, s] += extra[a + s]
+        first = _first_keyframe_head(head, gap)
+        for count in range(2, n):
+            expected, chosen = oracle.best_keyframes(
+                n, blurred, first, tail, gap, count, first=True
+            )
+            if not np.isfinite(expected):
+                continue
+            got = plan(table, count, 1.0, blur=weight)
+            assert got.keyframes == chosen and got.cost == pytest.approx(expected, abs=1e-12)
+        assert np.array_equal(table.seg, original)  # the table's own costs untouched
+        np.testing.assert_allclose(blur_costs(table.sharpness, gap, weight), extra, rtol=1e-12)
+
+
+def _optimal(**changes):
+    """An ``OptimalSelector`` built directly (its own checks, not the registry's)."""
+    from akfs_log.selection.offline.selector import OptimalSelector
+
+    params = {"config": None, "keep_debug": False, "price": 1.0, "max_gap_frames": 5}
+    params |= {"width": 64, "uncovered": 0.25, "blur": 0.0, **changes}
+    return OptimalSelector(**params)
+
+
+@pytest.mark.parametrize(
+    ("name", "value", "message"),
+    [
+        ("price", 0.0, "`price` must be a number > 0, got 0.0"),
+        ("price", -1.0, "`price` must be a number > 0, got -1.0"),
+        ("price", math.nan, "`price` must be a number > 0, got nan"),
+        ("price", math.inf, "`price` must be a number > 0, got inf"),
+        ("max_gap_frames", 0, "`max_gap_frames` must be an integer >= 1, got 0"),
+        ("max_gap_frames", 2.0, "`max_gap_frames` must be an integer >= 1, got 2.0"),
+        ("width", 7, "`width` must be an integer >= 8, got 7"),
+        ("width", 64.0, "`width` must be an integer >= 8, got 64.0"),
+        ("uncovered", -0.01, "`uncovered` must be a number >= 0, got -0.01"),
+        ("uncovered", math.inf, "`uncovered` must be a number >= 0, got inf"),
+        ("blur", -1.0, "`blur` must be a number >= 0, got -1.0"),
+        ("blur", math.nan, "`blur` must be a number >= 0, got nan"),
+    ],
+)
+def test_each_bad_optimal_parameter_is_refused_by_name(name, value, message):
+    from akfs_log.errors import ConfigError
+
+    with pytest.raises(ConfigError) as raised:
+        _optimal(**{name: value})
+    assert str(raised.value) == message
+
+
+def test_optimal_parameters_at_their_bounds_are_kept_as_given():
+    from akfs_log.selection.base import SelectorConfig
+
+    s = _optimal(price=1e-300, max_gap_frames=1, width=8, uncovered=0.0, blur=0.0)
+    assert (s.price, s.max_gap, s.width, s.uncovered, s.blur) == (1e-300, 1, 8, 0.0, 0.0)
+    assert s.config == SelectorConfig() and s.keep_debug is False
+    assert s.table is None and s.plan is None and s.mask is None
+    config = SelectorConfig(alpha=0.5, beta=0.5)
+    s = _optimal(config=config, keep_debug=True, uncovered=0.6, blur=0.3)
+    assert (s.config, s.keep_debug, s.uncovered, s.blur) == (config, True, 0.6, 0.3)
+
+
+@pytest.mark.parametrize(
+    ("frames", "target", "gap"),
+    [(None, 5, 7), (100, None, 7), (100, 10, 13), (100, 7, 18), (100, 0, 125), (3, 10, 2)],
+)
+def test_the_band_is_the_longest_gap_without_a_budget_and_a_spread_of_the_mean_gap_with_one(
+    frames, target, gap
+):
+    assert _optimal(max_gap_frames=7).gap_for(frames, target) == gap
+
+
+def test_pass_one_scores_with_the_strategy_s_weights_width_and_uncovered_cost(frames):
+    from akfs_log.selection.base import SelectorConfig
+
+    config = SelectorConfig(alpha=0.4, beta=0.6)
+    s = _optimal(config=config, width=32, uncovered=0.6)
+    calls = []
+    table = s.costs(frames, 3, lambda: calls.append(1))
+    direct = CostTable(frames, 3, 32, 0.4, 0.6, 0.6)
+    assert len(calls) == len(frames) and table.gap == 3 and table.sharpness is None
+    np.testing.assert_array_equal(table.seg, direct.seg)
+    np.testing.assert_array_equal(table.tail(), direct.tail())
+    sharp = _optimal(blur=0.5).costs(frames, 3)
+    assert sharp.sharpness is not None and len(sharp.sharpness) == len(frames)
+
+
+def test_an_analysis_reuses_a_table_wide_enough_and_measured_enough_and_replans_it(frames):
+    s = _optimal(max_gap_frames=4)
+    calls = []
+    first = s.analyse(frames, None, len(frames), on_frame=lambda: calls.append(1))
+    wide = s.table
+    assert len(calls) == len(frames) and wide.gap == 4
+    assert first == plan(wide, None, 1.0, gap=4)
+    budget = s.analyse(frames, 6, len(frames), table=wide)  # gap_for(11, 6) = 3 <= 4: reused
+    assert s.table is wide and budget == s.plan == plan(wide, 6, 1.0, gap=3)
+    assert s._position == 0 and s._chosen == set(budget.indices)  # reset for pass 2
+    s.analyse(frames, 2, len(frames), table=wide)  # gap_for(11, 2) = 7 > 4: scored again
+    assert s.table is not wide and s.table.gap == 7
+    blurred = _optimal(max_gap_frames=4, blur=0.5)
+    blurred.analyse(frames, None, len(frames), table=wide)  # no sharpness measured: again
+    assert blurred.table is not wide and blurred.table.sharpness is not None
+    assert blurred.plan == plan(blurred.table, None, 1.0, gap=4, blur=0.5)
+
+
+def test_a_second_run_over_a_stream_repeats_the_first(frames):
+    """Pass 2 starts afresh on every run; frames that are no list are held for both passes."""
+    s = _optimal(max_gap_frames=4)
+    first = s.run(iter(frames))  # a plan made from an iterator's frames
+    assert s.plan is not None and s.plan.frames == len(frames)
+    second = s.run(frames)
+    assert first.decisions == second.decisions
+    assert [d.costs for d in first.decisions] == [d.costs for d in second.decisions]
+
+
+def test_a_plan_in_a_band_narrower_than_its_table_s_leaves_no_longer_gap_at_the_end(frames):
+    """A table scored for gaps of 8 planned for gaps of 3 (a budget's band): at a price that
+    wants few keyframes the last still lies within 3 frames of the end, as the table of that
+    band plans it."""
+    wide = CostTable(frames, 8, 64, 0.7, 0.3, 0.25)
+    narrow = CostTable(frames, 3, 64, 0.7, 0.3, 0.25)
+    got = plan(wide, None, 50.0, gap=3)
+    assert got == plan(narrow, None, 50.0)
+    assert got.keyframes[-1] >= len(frames) - 1 - 3
+    assert max(np.diff(got.keyframes)) <= 3
+    assert len(plan(wide, None, 50.0).keyframes) < len(got.keyframes)  # as the wide band would not
+
+
+def test_a_blur_cost_without_measured_sharpness_is_refused_by_what_it_needs():
+    table = Table(*random_table(0))
+    table.sharpness = None
+    with pytest.raises(ProcessingError) as raised:
+        plan(table, 3, 1.0, blur=0.5)
+    assert str(raised.value) == "a blur cost needs a cost table that measured sharpness"
+
+
+def test_of_two_completions_the_one_that_meets_the_count_is_taken_even_if_dearer(monkeypatch):
+    """The completion of the plan above the count can stop short of it (each removal would
+    leave too long a gap); the plan is then the completion from below, which meets the count,
+    however much cheaper the other."""
+    from akfs_log.selection.offline import programme
+
+    complete = programme._complete
+
+    def stuck_above(flags, target, *costs):
+        return complete(flags, target, *costs) if flags.sum() < target else flags.copy()
+
+    monkeypatch.setattr(programme, "_complete", stuck_above)
+    seg, head, tail, gap = random_table(1)
+    table = Table(seg, head, tail, gap)
+    first = _first_keyframe_head(head, gap)
+
+    def solve(p):
+        return _programme(seg, first, tail, gap, p)
+
+    taken = 0
+    for count in range(3, len(seg)):
+        got = plan(table, count, 1.0, exact_limit=0)
+        assert len(got.keyframes) == count
+        fewer, more, _ = programme._search(solve, count, len(seg))
+        if int(fewer.sum()) != count:
+            cheaper = oracle.objective(list(np.flatnonzero(more)), seg, first, tail, gap)
+            taken += cheaper < got.cost
+    assert taken > 0

@@ -199,7 +199,7 @@ def plan(
     flags = solve(price)
     if target is not None:
         target = min(target, n)
-        fewer, more, price = _search(solve, target, n, price)
+        fewer, more, price = _search(solve, target, n)
         flags = fewer
         if int(fewer.sum()) != target and n * target <= exact_limit:
             exact = _exact(seg, head, tail, gap, target)
@@ -238,9 +238,7 @@ def savings(
     return tuple(out)
 
 
-def _search(
-    solve: Callable[[float], Array], target: int, n: int, price: float
-) -> tuple[Array, Array, float]:
+def _search(solve: Callable[[float], Array], target: int, n: int) -> tuple[Array, Array, float]:
     """The plans just below and just above ``target`` keyframes (the same plan twice when a
     penalty gives it exactly), by bisection on the penalty in log space (the programme's count
     falls as the penalty rises), and the penalty of the nearest."""
