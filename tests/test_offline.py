@@ -521,6 +521,10 @@ def test_a_second_pass_that_differs_from_the_first_is_given_no_saving_it_did_not
     keys = [d for d in (selector.update(f) for f in repeated) if d.is_keyframe]
     assert len(keys) == len(chosen) + 1  # one more than the plan has savings for
     assert keys[1].saving is not None and keys[2].saving is None and keys[-1].saving is None
+    selector.reset()  # a second pass without the first frame: none is a keyframe till the next
+    later = [selector.update(f) for f in frames[1:]]
+    assert [d.is_keyframe for d in later] == [i in chosen for i in range(1, len(frames))]
+    assert later[0].reference_keyframe_index is None and not later[0].costs
 
 
 def _first_keyframe_head(head, gap):
@@ -727,6 +731,8 @@ def test_an_analysis_reuses_a_table_wide_enough_and_measured_enough_and_replans_
     wide = s.table
     assert len(calls) == len(frames) and wide.gap == 4
     assert first == plan(wide, None, 1.0, gap=4)
+    s.analyse(frames, None, len(frames), table=wide)  # a band of exactly the table's: reused
+    assert s.table is wide
     budget = s.analyse(frames, 6, len(frames), table=wide)  # gap_for(11, 6) = 3 <= 4: reused
     assert s.table is wide and budget == s.plan == plan(wide, 6, 1.0, gap=3)
     assert s._position == 0 and s._chosen == set(budget.indices)  # reset for pass 2
@@ -742,7 +748,8 @@ def test_a_second_run_over_a_stream_repeats_the_first(frames):
     """Pass 2 starts afresh on every run; frames that are no list are held for both passes."""
     s = _optimal(max_gap_frames=4)
     first = s.run(iter(frames))  # a plan made from an iterator's frames
-    assert s.plan is not None and s.plan.frames == len(frames)
+    assert s.plan == plan(s.table, None, 1.0, gap=4)  # at its price: no budget
+    assert 1 < len(first.keyframe_indices) < len(frames) == s.plan.frames
     second = s.run(frames)
     assert first.decisions == second.decisions
     assert [d.costs for d in first.decisions] == [d.costs for d in second.decisions]
