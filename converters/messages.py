@@ -56,10 +56,6 @@ def stamp_ns(stamp) -> int:
     return int(stamp.seconds) * 1_000_000_000 + int(stamp.nanos)
 
 
-def _bytes(data) -> bytes:
-    return data.tobytes() if isinstance(data, np.ndarray) else bytes(data)
-
-
 @dataclass(frozen=True)
 class ImageMsg:
     stamp_ns: int
@@ -153,7 +149,7 @@ def as_image(schema: str, msg) -> ImageMsg:
             int(msg.height),
             int(msg.step),
             bool(msg.is_bigendian),
-            _bytes(msg.data),
+            bytes(msg.data),
         )
     if schema == "foxglove.RawImage":
         return ImageMsg(
@@ -165,11 +161,11 @@ def as_image(schema: str, msg) -> ImageMsg:
             int(msg.height),
             int(msg.step),
             False,
-            _bytes(msg.data),
+            bytes(msg.data),
         )
     if schema == "sensor_msgs/msg/CompressedImage":
         stamp, frame = _header(msg)
-        return ImageMsg(stamp, frame, msg.format.lower(), True, 0, 0, 0, False, _bytes(msg.data))
+        return ImageMsg(stamp, frame, msg.format.lower(), True, 0, 0, 0, False, bytes(msg.data))
     if schema == "foxglove.CompressedImage":
         return ImageMsg(
             stamp_ns(msg.timestamp),
@@ -180,7 +176,7 @@ def as_image(schema: str, msg) -> ImageMsg:
             0,
             0,
             False,
-            _bytes(msg.data),
+            bytes(msg.data),
         )
     raise InputError(f"not an image schema: {schema}")
 

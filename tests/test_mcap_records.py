@@ -310,3 +310,79 @@ def test_the_data_section_walk_and_record_reads_say_where_the_file_ends():
     for cut in (b"pad\x05\x01", b"pad" + message[:-1], b"pad\x05" + b"\xff" * 8):
         with pytest.raises(EOFError, match="the file ends inside the record at byte 3"):
             record_at(io.BytesIO(cut), 3, Message)
+
+
+def _chunk_record(records: bytes, compression: str = "", records_length: int | None = None):
+    """A chunk record (times 1 and 2, size 7, CRC 0) whose records are ``records``, saying it
+    holds ``records_length`` bytes of them (by default, as many as it does)."""
+    name = compression.encode()
+    size = len(records) if records_length is None else records_length
+    body = struct.pack("<QQQII", 1, 2, 7, 0, len(name)) + name + struct.pack("<Q", size)
+    return record(Opcode.CHUNK, body + records)
+
+
+def test_a_chunk_header_is_read_up_to_its_records_and_refused_where_its_lengths_lie():
+    """``ChunkHeader.read`` of a chunk with records, and of one with none (its header ends where
+    the record does); a chunk whose name or records length runs past the record is refused
+    (ValueError, which the readers report as a damaged file), its offset named."""
+    for records, compression in ((b"abc", "zstd"), (b"", "")):
+        chunk = _chunk_record(records, compression)
+        at = 9 + 32 + len(compression) + 8
+        got = ChunkHeader.read(io.BytesIO(b"pad" + chunk), 3, len(chunk))
+        assert got == ChunkHeader(1, 2, 7, 0, compression, at, len(records))
+        assert at + len(records) == len(chunk)
+    chunk = _chunk_record(b"abc", "zstd")
+    for length, error in ((9 + 32 + 4 + 7, "header"), (9 + 32 + 4 + 8 + 2, "records")):
+        with pytest.raises(ValueError) as raised:  # the record cut short of either
+            ChunkHeader.read(io.BytesIO(b"pad" + chunk), 3, length)
+        assert str(raised.value) == f"the chunk at byte 3 is shorter than its {error}"
+    for lie in (4, 2**63, 2**64 - 1):  # one byte past its end, and sizes a signed read negates
+        chunk = _chunk_record(b"abc", "zstd", records_length=lie)
+        with pytest.raises(ValueError, match=r"^the chunk at byte 3 is shorter than its records$"):
+            ChunkHeader.read(io.BytesIO(b"pad" + chunk), 3, len(chunk))
+
+
+class _Watched(io.BytesIO):
+    """A stream that notes each read's size and each seek to the end."""
+
+    def __init__(self, data: bytes) -> None:
+        super().__init__(data)
+        self.reads: list[int] = []
+        self.ends = 0
+
+    def read(self, size: int | None = -1) -> bytes:
+        self.reads.append(-1 if size is None else size)
+        return super().read(size)
+
+    def seek(self, offset: int, whence: int = io.SEEK_SET) -> int:
+        self.ends += whence == io.SEEK_END
+        return super().seek(offset, whence)
+
+
+def test_a_large_record_is_checked_against_the_file_before_it_is_read_and_a_small_one_is_not():
+    """Past ``_LARGE_READ`` bytes a record's length is checked against the file's end before
+    the read (a read of what a lying length says could take the machine's memory on a real
+    file): one that fits is read whole, one a byte longer than the file refused with no read
+    of its length. At exactly ``_LARGE_READ`` it is read at once, the stream never sought to
+    its end (a buffered reader would drop its buffer for every record)."""
+    from akfs_log.converters.mcap_records import _LARGE_READ, record_at
+
+    for data_length in (_LARGE_READ + 1 - 9 - 22, _LARGE_READ + 100):
+        message = _message(1, 5, b"x" * (data_length))
+        stream = _Watched(b"pad" + message)
+        got, raw = record_at(stream, 3, Message)
+        assert (got.log_time, raw, stream.ends) == (5, message, 1)
+        cut = _Watched(b"pad" + message[:-1])
+        with pytest.raises(EOFError, match=r"^the file ends inside the record at byte 3$"):
+            record_at(cut, 3, Message)
+        assert (cut.reads, cut.ends) == ([9], 1)  # its head, then no read of its length
+        lie = _Watched(b"pad" + message)
+        with pytest.raises(EOFError, match=r"^the file ends inside the record at byte 3$"):
+            record_at(lie, 3, Message, len(message) + 1)  # a length the caller was told
+        assert (lie.reads, lie.ends) == ([], 1)
+    message = _message(1, 5, b"x" * (_LARGE_READ - 9 - 22))
+    assert len(message) == _LARGE_READ
+    stream = _Watched(b"pad" + message[:-1])
+    with pytest.raises(EOFError, match=r"^the file ends inside the record at byte 3$"):
+        record_at(stream, 3, Message)
+    assert stream.ends == 0 and max(stream.reads) == _LARGE_READ
