@@ -409,21 +409,33 @@ def test_each_decision_of_the_plan_has_the_oracle_s_figures_and_debug_images(fra
     assert [d.error for d in plain] == [d.error for d in result.decisions]
 
 
-def test_band_costs_match_oracle_past_the_table_s_first_64_rows():
-    """70 frames: the table grows past its first 64 rows while they stream; each frame counted
-    once (progress), its own index kept; the tail at a narrower gap than the table's."""
-    long = [r.frame for r in render_frames("slow-pan", frames=70, size=(24, 18), seed=4)]
+def test_band_costs_match_oracle_past_the_table_s_first_64_and_128_rows():
+    """140 frames: the table grows twice (past 64 rows and 128) while they stream; each frame
+    counted once (progress), its own index kept; the tail at a narrower gap than the table's."""
+    long = [r.frame for r in render_frames("slow-pan", frames=140, size=(24, 18), seed=4)]
     calls = []
     table = CostTable(long, 2, 64, 0.7, 0.3, 0.25, on_frame=lambda: calls.append(1))
     seg, head, tail = oracle.band_costs(long, 2)
-    assert table.frames == 70 == len(calls) and table.indices == [f.index for f in long]
-    assert table.seg.shape == (70, 3) and table.sharpness is None
+    assert table.frames == 140 == len(calls) and table.indices == [f.index for f in long]
+    assert table.seg.shape == (140, 3) and table.sharpness is None
     np.testing.assert_allclose(table.seg, seg, rtol=0, atol=BAND_TOL)
     np.testing.assert_allclose(table.head, head, rtol=0, atol=BAND_TOL)
     np.testing.assert_allclose(table.tail(), tail, rtol=0, atol=BAND_TOL)
     one = oracle.band_costs(long, 1)[2]
     np.testing.assert_allclose(table.tail(1), one, rtol=0, atol=BAND_TOL)  # a narrower gap
     np.testing.assert_allclose(table.tail(5), tail, rtol=0, atol=BAND_TOL)  # at most its own
+
+
+def test_a_table_of_no_more_frames_than_its_band_costs_every_end_and_none_of_its_seg(frames):
+    """As many frames as the band plus one, and fewer: every frame may be the last keyframe,
+    the first frame's tail (all the others) included."""
+    for count in (5, 3, 1):
+        table = CostTable(frames[:count], 4, 64, 0.7, 0.3, 0.25)
+        seg, head, tail = oracle.band_costs(frames[:count], 4)
+        assert np.isfinite(table.tail()).all() and table.tail()[-1] == 0.0
+        np.testing.assert_allclose(table.tail(), tail, rtol=0, atol=BAND_TOL)
+        np.testing.assert_allclose(table.seg, seg, rtol=0, atol=BAND_TOL)
+        np.testing.assert_allclose(table.head, head, rtol=0, atol=BAND_TOL)
 
 
 def test_band_costs_at_an_analysis_width_below_the_frames_are_the_oracle_s_of_reduced_frames(
