@@ -816,3 +816,34 @@ def test_of_two_completions_the_one_that_meets_the_count_is_taken_even_if_dearer
             cheaper = oracle.objective(list(np.flatnonzero(more)), seg, first, tail, gap)
             taken += cheaper < got.cost
     assert taken > 0
+
+
+def test_a_batch_of_pairs_scores_each_pair_as_the_pair_scorer_does(frames):
+    """``BatchScorer.maps`` (pass 1's one parallel call a frame) against ``PairScorer.score``
+    (pass 2's pair by pair) for batches of one, two and three pairs, and in a window whose
+    frames have two camera models (scored pair by pair): float32 maps, one per pair, in order,
+    equal to the last bit (the batch pads each pair's SSIM inputs as the blur's border would)."""
+    from akfs_log.selection.offline.analysis import small
+    from akfs_log.selection.offline.scoring import BatchScorer, FrameWindow, PairScorer
+
+    c = frames[0].camera
+    zoomed = dataclasses.replace(c, fx=c.fx * 1.03, fy=c.fy * 1.03)
+    mixed = [*frames[:2], dataclasses.replace(frames[2], camera=zoomed), frames[3]]
+    for stream in (frames[:4], mixed):
+        smalls = [small(f, 64) for f in stream]
+        window = FrameWindow(4)
+        for n, f in enumerate(smalls):
+            window.put(n, f)
+        assert window.mixed == (stream is mixed)
+        batch = BatchScorer(0.7, 0.3, 0.25)
+        try:
+            for pairs in ([(0, 1)], [(1, 0), (3, 2)], [(0, 3), (2, 1), (1, 2)]):
+                maps = batch.maps(window, pairs)
+                assert len(maps) == len(pairs)
+                for (i, j), got in zip(pairs, maps, strict=True):
+                    expected = np.empty(smalls[j].gray.shape, np.float32)
+                    PairScorer(0.7, 0.3, 0.25).score(smalls[i], smalls[j], expected)
+                    assert got.dtype == np.float32 and got.shape == (expected.size,)
+                    np.testing.assert_array_equal(got, expected.ravel())
+        finally:
+            batch.close()

@@ -1,5 +1,6 @@
 """The fast path against the slow float64 oracle (tests/oracle.py)."""
 
+import dataclasses
 import math
 import os
 
@@ -252,3 +253,24 @@ def test_the_errors_over_a_mask_of_none_one_or_all_pixels_are_the_oracle_s(seen)
     assert ErrorComputer().errors(cur, warped, mask, ssim_map) == pytest.approx(want, abs=TOL)
     filled = np.where(mask, warped, cur)
     np.testing.assert_allclose(ssim_map, oracle.ssim_map(cur, filled), atol=TOL)
+
+
+def test_a_prepared_frame_is_float32_and_contiguous_whatever_its_depth_came_as():
+    """``prepare``: the gray image and the depth the kernels read, float32 and C-contiguous,
+    from a float64 depth (which the frame makes float32) and a strided float32 one (which it
+    keeps as it is), at full scale and reduced."""
+    from akfs_log.selection.selector import prepare
+
+    rng = np.random.default_rng(2)
+    rgb = rng.integers(0, 256, (12, 16, 3), dtype=np.uint8)
+    strided = rng.uniform(0.5, 4.0, (12, 32)).astype(np.float32)[:, ::2]
+    for depth in (rng.uniform(0.5, 4.0, (12, 16)), strided):
+        frame = dataclasses.replace(make_frame(0, rgb, np.ones((12, 16)), np.eye(4)), depth=depth)
+        assert frame.depth.flags.c_contiguous == (depth is not strided)
+        for scale in (1.0, 0.5):
+            p = prepare(frame, scale)
+            assert p.gray.dtype == p.depth.dtype == np.float32
+            assert p.gray.flags.c_contiguous and p.depth.flags.c_contiguous
+            assert p.depth.shape == p.gray.shape == (round(12 * scale), round(16 * scale))
+            if scale == 1.0:
+                np.testing.assert_array_equal(p.depth, depth.astype(np.float32))

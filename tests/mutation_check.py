@@ -1,0 +1,111 @@
+"""Check mutants against chosen tests, many in one process: the hand runs of docs/TESTING.md.
+
+    python tests/mutation_check.py --tests tests/test_offline.py -k plan \\
+        "akfs_log.selection.offline.programme.x_plan__mutmut_*"
+
+Run from the repository after ``bash tests/mutation.sh`` (or ``mutmut run``) has made
+``mutants/``; the tests are copied into it first. Each mutant named by the globs is activated
+with mutmut's own switch (its trampolines read it on every call) and the tests run in-process
+with ``-x``: a killed mutant costs well under a second instead of a new interpreter and numba's
+start. A mutant that crashes the process (numba kernels do not check bounds: a table grown too
+little is written past its end) counts as killed and the rest go on in a new process. Every
+process first runs the tests with no mutant active, which must pass. Prints one line a mutant
+(``killed``/``survived``/``crashed``, its name, seconds) and exits 1 if any survived.
+"""
+
+from __future__ import annotations
+
+import argparse
+import fnmatch
+import re
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+ROOT = Path(__file__).resolve().parent.parent
+MUTANTS = ROOT / "mutants"
+_DEF = re.compile(r"^\s*def (x[_ǁ]\w*?__mutmut_\d+)\(", re.M)  # x_f__mutmut_3, xǁCǁm__mutmut_3
+TIMEOUT_S = 300  # a mutant that loops is stopped here (killed, as mutmut counts a timeout)
+
+
+def mutant_names() -> list[str]:
+    """Every mutant in ``mutants/``, named as mutmut names it (module.function__mutmut_N)."""
+    names = []
+    for path in sorted((MUTANTS / "akfs_log").rglob("*.py")):
+        module = ".".join(path.relative_to(MUTANTS).with_suffix("").parts)
+        names += [f"{module}.{m}" for m in _DEF.findall(path.read_text(encoding="utf-8"))]
+    return names
+
+
+def child(tests: list[str], expr: str, names: list[str]) -> None:
+    """Runs in ``mutants/``: the control, then each mutant; one line each on stdout."""
+    sys.path.insert(0, str(MUTANTS))
+    sys.path.insert(0, str(MUTANTS / "tests"))
+    import pytest
+    from mutmut.mutation.trampoline import set_mutant_under_test
+
+    def expired(*_):
+        raise TimeoutError("the mutant ran past its time")
+
+    signal.signal(signal.SIGALRM, expired)
+    args = ["-q", "-x", "-p", "no:cacheprovider", "--no-header", *tests, "-k", expr]
+    for name in ["", *names]:
+        set_mutant_under_test(name)
+        start = time.monotonic()
+        signal.alarm(TIMEOUT_S)
+        try:
+            code = int(pytest.main(args))
+        except TimeoutError:
+            code = 1
+        signal.alarm(0)
+        if not name:
+            if code != 0:
+                sys.exit(f"the tests fail with no mutant active (pytest exit {code})")
+            continue
+        print(f"{'survived' if code == 0 else 'killed'} {name} {time.monotonic() - start:.1f}s",
+              file=sys.__stdout__, flush=True)  # fmt: skip
+
+
+def main() -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("globs", nargs="+", help="mutant names or globs")
+    parser.add_argument("--tests", required=True, help="test files, comma separated")
+    parser.add_argument("-k", default="not bench", help="pytest's -k expression")
+    parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
+    a = parser.parse_args()
+    tests = a.tests.split(",")
+    if a.child:
+        child(tests, a.k, a.globs)
+        return 0
+    if not MUTANTS.is_dir():
+        sys.exit("no mutants/ here: run `bash tests/mutation.sh` first")
+    known = mutant_names()
+    todo = [n for n in known if any(fnmatch.fnmatchcase(n, g) for g in a.globs)]
+    if not todo:
+        sys.exit(f"no mutant matches {' '.join(a.globs)}")
+    for test in ROOT.glob("tests/*.py"):
+        shutil.copy(test, MUTANTS / "tests" / test.name)
+    survived = 0
+    while todo:
+        command = [sys.executable, __file__, "--child", "--tests", a.tests, "-k", a.k, *todo]
+        with subprocess.Popen(
+            command, cwd=MUTANTS, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True
+        ) as run:
+            assert run.stdout is not None
+            for line in run.stdout:
+                if line.split(" ", 2)[1:2] == [todo[0]]:
+                    print(line, end="", flush=True)
+                    survived += line.startswith("survived")
+                    todo.pop(0)
+        if todo:  # the child stopped before the end: a crash (a signal), or its control failed
+            if run.returncode >= 0:
+                sys.exit(f"the tests fail with no mutant active (exit {run.returncode})")
+            print(f"crashed {todo.pop(0)} (signal {-run.returncode}: killed)", flush=True)
+    return 1 if survived else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
