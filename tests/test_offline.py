@@ -847,3 +847,29 @@ def test_a_batch_of_pairs_scores_each_pair_as_the_pair_scorer_does(frames):
                     np.testing.assert_array_equal(got, expected.ravel())
         finally:
             batch.close()
+
+
+def test_the_pair_scorer_keeps_its_buffers_for_one_size_and_its_mask_is_a_boolean_image(frames):
+    """Pass 2 scores a pair a frame into buffers it keeps while the size does not change (made
+    anew for another size); the valid mask it hands the optimal strategy, which shows it, is a
+    boolean image as the adaptive strategy's."""
+    from akfs_log.selection.offline.analysis import small
+    from akfs_log.selection.offline.scoring import PairScorer
+
+    smalls = [small(f, 64) for f in frames[:3]]
+    scorer = PairScorer(0.7, 0.3, 0.25)
+    out = np.empty(smalls[1].gray.shape, np.float32)
+    scorer.score(smalls[0], smalls[1], out)
+    kept = [scorer.warped, scorer.mask, scorer.ssim_map]
+    scorer.score(smalls[1], smalls[2], out)
+    now = [scorer.warped, scorer.mask, scorer.ssim_map]
+    assert all(a is b for a, b in zip(kept, now, strict=True))  # the same arrays
+    assert scorer.mask.dtype == np.bool_ and scorer.warped.dtype == np.float32
+    reduced = small(frames[0], 32)
+    scorer.score(reduced, reduced, np.empty(reduced.gray.shape, np.float32))
+    assert scorer.warped is not kept[0] and scorer.mask.shape == reduced.gray.shape
+    selector = make_selector("optimal", max_gap_frames=4)
+    selector.analyse(frames)
+    for f in frames[:3]:
+        selector.update(f)
+        assert selector.mask.dtype == np.bool_ and selector.mask.shape == smalls[0].gray.shape
