@@ -873,3 +873,26 @@ def test_the_pair_scorer_keeps_its_buffers_for_one_size_and_its_mask_is_a_boolea
     for f in frames[:3]:
         selector.update(f)
         assert selector.mask.dtype == np.bool_ and selector.mask.shape == smalls[0].gray.shape
+
+
+def test_a_pair_s_cost_is_the_float64_mean_of_its_map_and_one_that_sees_nothing_is_nan():
+    """``PairScorer.score``: the cost is the mean, summed in float64, of the map with
+    ``uncovered`` where the keyframe does not reach (float32 sums are ~1e-8 off); the photometric
+    and SSIM errors of a pair that shares no pixel are NaN, its cost ``uncovered``."""
+    from akfs_log.selection.offline.analysis import small
+    from akfs_log.selection.offline.scoring import UNSEEN, PairScorer
+
+    rendered = [r.frame for r in render_frames("fast-rotation", frames=4, size=(64, 48), seed=5)]
+    key, cur = small(rendered[0], 64), small(rendered[3], 64)
+    out = np.empty(cur.gray.shape, np.float32)
+    got = PairScorer(0.7, 0.3, 0.4).score(key, cur, out)
+    assert 0 < (out == UNSEEN).sum() < out.size  # some pixels out of the keyframe's view
+    explained = np.where(out == UNSEEN, 0.4, out.astype(np.float64))
+    assert got.cost == pytest.approx(explained.mean(), rel=0, abs=1e-12)
+    assert got.mask_ratio == pytest.approx((out != UNSEEN).mean(), abs=1e-12)
+    pose = key.pose.copy()
+    pose[:3, 3] = [0.0, 0.0, -1000.0]  # a keyframe far behind the current camera: nothing seen
+    got = PairScorer(0.7, 0.3, 0.4).score(dataclasses.replace(key, pose=pose), cur, out)
+    assert (out == UNSEEN).all() and got.mask_ratio == 0.0
+    assert got.cost == pytest.approx(0.4, rel=0, abs=1e-12)
+    assert math.isnan(got.photo) and math.isnan(got.ssim)

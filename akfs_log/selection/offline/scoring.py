@@ -129,7 +129,6 @@ def _cost_map(
     blurred: Array,
     alpha: float,
     beta: float,
-    uncovered: float,
     out: Array,
     ssim_out: Array,
 ) -> tuple[float, float, int]:
@@ -217,7 +216,6 @@ class PairScorer:
             ssim_blur(self._stats),
             self.alpha,
             self.beta,
-            self.uncovered,
             out,
             self.ssim_map,
         )
