@@ -28,7 +28,15 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parent.parent
 MUTANTS = ROOT / "mutants"
 _DEF = re.compile(r"^\s*def (x[_ǁ]\w*?__mutmut_\d+)\(", re.M)  # x_f__mutmut_3, xǁCǁm__mutmut_3
-TIMEOUT_S = 300  # a mutant that loops is stopped here (killed, as mutmut counts a timeout)
+# a mutant that loops is stopped after this many times the tests' own time with no mutant (at
+# least MIN_TIMEOUT_S): killed, as mutmut counts a timeout
+TIMEOUT_FACTOR = 5
+MIN_TIMEOUT_S = 20
+
+
+class _Expired(BaseException):
+    """A mutant ran past its time (not an OSError, as TimeoutError is: code under test
+    that catches OSError must not swallow it)."""
 
 
 def mutant_names() -> list[str]:
@@ -48,22 +56,24 @@ def child(tests: list[str], expr: str, names: list[str]) -> None:
     from mutmut.mutation.trampoline import set_mutant_under_test
 
     def expired(*_):
-        raise TimeoutError("the mutant ran past its time")
+        raise _Expired
 
     signal.signal(signal.SIGALRM, expired)
     args = ["-q", "-x", "-p", "no:cacheprovider", "--no-header", *tests, "-k", expr]
+    limit = 3600  # the control's own: its imports and numba's cache load included
     for name in ["", *names]:
         set_mutant_under_test(name)
         start = time.monotonic()
-        signal.alarm(TIMEOUT_S)
+        signal.alarm(limit)
         try:
             code = int(pytest.main(args))
-        except TimeoutError:
+        except _Expired:
             code = 1
         signal.alarm(0)
         if not name:
             if code != 0:
                 sys.exit(f"the tests fail with no mutant active (pytest exit {code})")
+            limit = max(MIN_TIMEOUT_S, round(TIMEOUT_FACTOR * (time.monotonic() - start)))
             continue
         print(f"{'survived' if code == 0 else 'killed'} {name} {time.monotonic() - start:.1f}s",
               file=sys.__stdout__, flush=True)  # fmt: skip

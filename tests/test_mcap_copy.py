@@ -175,17 +175,27 @@ def test_a_range_is_copied_whole_with_or_without_the_kernels_copy(tmp_path, monk
         assert calls == [len(data) - 2000, len(data) - 3000]
 
 
-def test_a_range_past_the_end_of_the_file_is_an_error(tmp_path):
+@pytest.mark.parametrize("kernel", [True, False])
+def test_a_range_past_the_end_of_the_file_is_an_error(tmp_path, monkeypatch, kernel):
+    """In the kernel's copy and through the buffer (no copy_file_range) alike, the error names
+    the record's offset."""
+    import os
+
     from akfs_log.sinks.mcap_copy import copy_range
 
+    if not kernel:
+        monkeypatch.delattr(os, "copy_file_range", raising=False)
+    elif not hasattr(os, "copy_file_range"):
+        pytest.skip("no os.copy_file_range on this system")
     src = tmp_path / "src.bin"
     src.write_bytes(b"x" * 100)
     with (
         open(src, "rb") as f_in,
         open(tmp_path / "dst.bin", "wb") as f_out,
-        pytest.raises(EOFError, match="ends inside"),
+        pytest.raises(EOFError) as raised,
     ):
         copy_range(f_in, 50, 100, f_out)
+    assert str(raised.value) == "the file ends inside the record at byte 50"
 
 
 def test_a_message_index_that_lies_is_refused_not_copied(tmp_path):
