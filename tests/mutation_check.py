@@ -3,20 +3,23 @@
     python tests/mutation_check.py --tests tests/test_offline.py -k plan \\
         "akfs_log.selection.offline.programme.x_plan__mutmut_*"
 
-Run from the repository after ``bash tests/mutation.sh`` (or ``mutmut run``) has made
-``mutants/``; the tests are copied into it first. Each mutant named by the globs is activated
-with mutmut's own switch (its trampolines read it on every call) and the tests run in-process
-with ``-x``: a killed mutant costs well under a second instead of a new interpreter and numba's
-start. A mutant that crashes the process (numba kernels do not check bounds: a table grown too
-little is written past its end) counts as killed and the rest go on in a new process. Every
-process first runs the tests with no mutant active, which must pass. Prints one line a mutant
-(``killed``/``survived``/``crashed``, its name, seconds) and exits 1 if any survived.
+Run from the repository after ``bash tests/mutation.sh`` has made ``mutants/``, or give
+``--generate`` to make it with mutmut's own generation steps and none of its test runs
+(seconds, not the minutes of its stats pass); the tests are copied into it first. Each mutant
+the globs name is activated with mutmut's own switch (its trampolines read it on every call)
+and the tests run in-process with ``-x``: a killed mutant costs well under a second instead of
+a new interpreter and numba's start. A mutant that crashes the process (numba kernels do not
+check bounds: a table grown too little is written past its end) counts as killed, and the rest
+go on in a new process; so does one that runs past ``TIMEOUT_FACTOR`` times the tests' own time.
+Every process first runs the tests with no mutant active, which must pass. Prints one line a
+mutant (``killed``/``survived``/``crashed``, its name, seconds); exits 1 if any survived.
 """
 
 from __future__ import annotations
 
 import argparse
 import fnmatch
+import os
 import re
 import shutil
 import signal
@@ -46,6 +49,27 @@ def mutant_names() -> list[str]:
         module = ".".join(path.relative_to(MUTANTS).with_suffix("").parts)
         names += [f"{module}.{m}" for m in _DEF.findall(path.read_text(encoding="utf-8"))]
     return names
+
+
+def generate() -> None:
+    """``mutants/`` afresh from the code as it is, as ``mutmut run`` makes it before it tests
+    (mutmut 3's own steps; ``tests/mutation.sh``'s samples link first)."""
+    from mutmut.__main__ import create_mutants, store_lines_covered_by_tests
+    from mutmut.configuration import config
+    from mutmut.mutation.trampoline import set_mutant_under_test
+    from mutmut.utils.file_utils import copy_also_copy_files, copy_src_dir, setup_source_paths
+
+    shutil.rmtree(MUTANTS, ignore_errors=True)
+    (MUTANTS / "akfs_log").mkdir(parents=True)
+    (MUTANTS / "akfs_log" / "samples").symlink_to("../samples")
+    set_mutant_under_test("mutant_generation")
+    config()
+    copy_src_dir()
+    copy_also_copy_files()
+    setup_source_paths()
+    store_lines_covered_by_tests()
+    create_mutants(2)
+    set_mutant_under_test("")
 
 
 def child(tests: list[str], expr: str, names: list[str]) -> None:
@@ -84,14 +108,18 @@ def main() -> int:
     parser.add_argument("globs", nargs="+", help="mutant names or globs")
     parser.add_argument("--tests", required=True, help="test files, comma separated")
     parser.add_argument("-k", default="not bench", help="pytest's -k expression")
+    parser.add_argument("--generate", action="store_true", help="make mutants/ afresh first")
     parser.add_argument("--child", action="store_true", help=argparse.SUPPRESS)
     a = parser.parse_args()
     tests = a.tests.split(",")
     if a.child:
         child(tests, a.k, a.globs)
         return 0
+    if a.generate:
+        os.chdir(ROOT)
+        generate()
     if not MUTANTS.is_dir():
-        sys.exit("no mutants/ here: run `bash tests/mutation.sh` first")
+        sys.exit("no mutants/ here: give --generate, or run `bash tests/mutation.sh` first")
     known = mutant_names()
     todo = [n for n in known if any(fnmatch.fnmatchcase(n, g) for g in a.globs)]
     if not todo:
