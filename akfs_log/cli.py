@@ -114,6 +114,9 @@ class Command(click.Command):
         except BaseException as exc:
             if os.environ.get("AKFS_DEBUG") and not isinstance(exc, AkfsError):
                 raise
+            if Terminated.received is not None:  # whatever the signal's exception turned into
+                # (numba interrupted mid-compile raises "no compiled object yet" instead)
+                exc = KeyboardInterrupt() if Terminated.received == signal.SIGINT else Terminated()
             text, code = failure(exc)
             line("error: ", "bold red", text)  # one line, never wrapped; text, not markup
             ctx.exit(code)

@@ -4,6 +4,7 @@ import subprocess
 import sys
 from pathlib import Path
 
+import pytest
 from click.testing import CliRunner
 
 from akfs_log.cli import main
@@ -114,3 +115,34 @@ def test_piped_tables_are_not_padded_past_their_text(tmp_path):
     assert len(rows) > 5 and all(row == row.rstrip() for row in rows), rows
     assert rows[1].split() == ["format", "tum"]  # the columns still line up
     assert len({row.index(row.split()[1]) for row in rows[1:5]}) == 1  # format path size pairs
+
+
+@pytest.mark.parametrize(
+    ("sig", "code", "said"), [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "terminated")]
+)
+def test_an_error_that_a_signal_turned_into_ends_as_the_signal(monkeypatch, sig, code, said):
+    """A signal's exception can surface as another: Ctrl-C while numba compiles a kernel came
+    out as "unexpected RuntimeError: no compiled object yet for <Library '_project_all'>", exit
+    1 (2 of 3 tries at 1.7 s into `process` with no kernel cache). After a signal, whatever ends
+    the command, it ends as that signal: its line and code. Without one, the error is the error."""
+    import signal
+
+    import click
+
+    from akfs_log.cli import Command
+    from akfs_log.errors import Terminated
+
+    monkeypatch.setattr(Terminated, "received", None)
+    raised = {"signal": True}
+
+    @click.command(cls=Command)
+    def compiling():
+        if raised["signal"]:
+            Terminated.received = getattr(signal, sig)  # as the handlers record it
+        raise RuntimeError("no compiled object yet for <Library '_project_all'>")
+
+    result = CliRunner().invoke(compiling, [])
+    assert (result.exit_code, result.output) == (code, f"error: {said}\n")
+    raised["signal"] = False
+    result = CliRunner().invoke(compiling, [])
+    assert result.exit_code == 1 and "unexpected RuntimeError: no compiled object" in result.output
