@@ -30,7 +30,7 @@ from rich.text import Text
 from . import __version__, errors
 from .app import specs as sp
 from .app.stderr import without_native_noise
-from .errors import AkfsError, Terminated, check_signals, interrupt_handler
+from .errors import AkfsError, Terminated, check_signals, interrupt_handler, received_signal
 from .progress import Progress
 
 console, stdout = Console(stderr=True), Console(width=None if sys.stdout.isatty() else 1 << 12)
@@ -114,10 +114,9 @@ class Command(click.Command):
         except BaseException as exc:
             if os.environ.get("AKFS_DEBUG") and not isinstance(exc, AkfsError):
                 raise
-            if Terminated.received is not None:  # whatever the signal's exception turned into
-                # (numba interrupted mid-compile raises "no compiled object yet" instead)
-                exc = KeyboardInterrupt() if Terminated.received == signal.SIGINT else Terminated()
-            text, code = failure(exc)
+            # after a signal, its own end whatever its exception turned into (numba interrupted
+            # mid-compile raises "no compiled object yet" instead)
+            text, code = failure(received_signal() or exc)
             line("error: ", "bold red", text)  # one line, never wrapped; text, not markup
             ctx.exit(code)
 

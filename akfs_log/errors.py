@@ -64,12 +64,21 @@ def interrupt_handler(signum: int, frame: object) -> None:
     raise KeyboardInterrupt
 
 
+def received_signal() -> BaseException | None:
+    """The exception of the last signal a handler raised for (KeyboardInterrupt or
+    :class:`Terminated`), or None if none came."""
+    if Terminated.received is None:
+        return None
+    return KeyboardInterrupt() if Terminated.received == signal.SIGINT else Terminated()
+
+
 def check_signals() -> None:
     """Raises again a signal's exception that something swallowed (an exception raised while a
     generator closes is only printed as "ignored"): called before an output is renamed into
     place, so that an interrupted run never ends in a complete-looking output."""
-    if Terminated.received is not None:
-        raise KeyboardInterrupt if Terminated.received == signal.SIGINT else Terminated
+    exc = received_signal()
+    if exc is not None:
+        raise exc
 
 
 def described(exc: BaseException, debug_hint: str = "") -> tuple[str, int]:
