@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from helpers import flat_frame, make_frame, pose_from
+from helpers import FLAT_CAMERA, flat_frame, make_frame, pose_from
 
 from akfs_log import AdaptiveSelector, CameraModel, Frame, InputError, SelectorConfig
 from akfs_log.synthetic import render_frames
@@ -81,7 +81,7 @@ def test_kfcr():
     assert result.kfcr == pytest.approx(100 * (1 - 1 / 20))
 
 
-CAM = CameraModel(8, 6, 5.0, 5.0, 3.5, 2.5)
+CAM = FLAT_CAMERA
 
 
 @pytest.mark.parametrize(

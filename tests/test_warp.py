@@ -2,7 +2,7 @@
 
 import numpy as np
 import pytest
-from helpers import pose_from, textured_rgb, warp_image
+from helpers import FLAT_CAMERA, pose_from, textured_rgb, warp_image
 
 from akfs_log import CameraModel
 
@@ -154,9 +154,9 @@ def test_a_warper_warps_with_each_keyframe_camera_s_own_rays():
 def test_an_image_and_depth_of_different_shapes_are_refused_not_read_past():
     from akfs_log.selection.warp import Warper
 
-    cam = CameraModel(8, 6, 5.0, 5.0, 3.5, 2.5)
+    cam, pose = FLAT_CAMERA, np.eye(4)
     with pytest.raises(ValueError, match=r"image \(6, 8\) and depth \(12, 16\) differ in shape"):
-        Warper().warp(np.zeros((6, 8)), np.ones((12, 16)), cam, np.eye(4), cam, np.eye(4))
+        Warper().warp(np.zeros((6, 8)), np.ones((12, 16)), cam, pose, cam, pose)
 
 
 def test_relative_transforms_are_the_inverse_of_the_current_pose_times_the_keyframe_s():
