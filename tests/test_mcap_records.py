@@ -230,10 +230,21 @@ def test_a_message_index_is_read_only_within_its_chunk_s_limit():
         message_index_at(io.BytesIO(_message(1, 1, b"")), 0, 100)
 
 
+def _chunk_record(
+    records: bytes, compression: str = "", records_length: int | None = None, size: int = 7
+) -> bytes:
+    """A chunk record (times 1 and 2, inflating to ``size`` bytes, CRC 0) whose records are
+    ``records``, saying it holds ``records_length`` bytes of them (by default, as many as it
+    does)."""
+    name = compression.encode()
+    length = len(records) if records_length is None else records_length
+    body = struct.pack("<QQQII", 1, 2, size, 0, len(name)) + name + struct.pack("<Q", length)
+    return record(Opcode.CHUNK, body + records)
+
+
 def _uncompressed_chunk(size: int) -> bytes:
     """A chunk record of ``size`` bytes of records (zeros: no record is read here)."""
-    body = struct.pack("<QQQII", 0, 0, size, 0, 0) + struct.pack("<Q", size) + bytes(size)
-    return record(Opcode.CHUNK, body)
+    return _chunk_record(bytes(size), size=size)
 
 
 DATA_END = record(Opcode.DATA_END, struct.pack("<I", 0))  # a DataEnd of no data CRC
@@ -310,15 +321,6 @@ def test_the_data_section_walk_and_record_reads_say_where_the_file_ends():
     for cut in (b"pad\x05\x01", b"pad" + message[:-1], b"pad\x05" + b"\xff" * 8):
         with pytest.raises(EOFError, match="the file ends inside the record at byte 3"):
             record_at(io.BytesIO(cut), 3, Message)
-
-
-def _chunk_record(records: bytes, compression: str = "", records_length: int | None = None):
-    """A chunk record (times 1 and 2, size 7, CRC 0) whose records are ``records``, saying it
-    holds ``records_length`` bytes of them (by default, as many as it does)."""
-    name = compression.encode()
-    size = len(records) if records_length is None else records_length
-    body = struct.pack("<QQQII", 1, 2, 7, 0, len(name)) + name + struct.pack("<Q", size)
-    return record(Opcode.CHUNK, body + records)
 
 
 def test_a_chunk_header_is_read_up_to_its_records_and_refused_where_its_lengths_lie():
