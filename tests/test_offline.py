@@ -546,6 +546,11 @@ def _first_keyframe_head(head, gap):
     return forced
 
 
+def _solver(seg, first, tail, gap):
+    """The programme at a penalty, as ``plan`` hands it to the penalty search."""
+    return lambda price: _programme(seg, first, tail, gap, price)
+
+
 @pytest.mark.parametrize("seed", range(4))
 def test_a_plan_is_the_brute_force_optimum_with_every_field_filled(seed):
     """Every count to past the frames (more than there are: all of them), and no count at a
@@ -619,11 +624,7 @@ def test_a_budget_is_solved_exactly_up_to_the_limit_and_completed_beyond():
             if not np.isfinite(expected):
                 continue
             assert plan(table, count, 1.0, exact_limit=n * count).keyframes == chosen
-
-            def solve(p, seg=seg, first=first, tail=tail, gap=gap):
-                return _programme(seg, first, tail, gap, p)
-
-            fewer, more, _ = _search(solve, count, n)
+            fewer, more, _ = _search(_solver(seg, first, tail, gap), count, n)
             if int(fewer.sum()) == count:
                 continue  # a penalty gives the count: no completion
             options = [oracle.complete(f, count, seg, first, tail, gap) for f in (fewer, more)]
@@ -803,10 +804,7 @@ def test_of_two_completions_the_one_that_meets_the_count_is_taken_even_if_dearer
     seg, head, tail, gap = random_table(1)
     table = Table(seg, head, tail, gap)
     first = _first_keyframe_head(head, gap)
-
-    def solve(p):
-        return _programme(seg, first, tail, gap, p)
-
+    solve = _solver(seg, first, tail, gap)
     taken = 0
     for count in range(3, len(seg)):
         got = plan(table, count, 1.0, exact_limit=0)
