@@ -4,15 +4,18 @@ Metrics per sequence and strategy:
 
 * ``kfcr`` = 100 (1 - keyframes / frames).
 * Dropped-frame prediction: every non-keyframe is predicted by warping its nearest preceding and
-  following keyframes into it (depth and poses of the log): each pixel from the keyframe nearer in
-  time that sees it (the earlier on a tie), else from the other one; ``dropped_l1``
-  (mean |I - I^| on gray [0, 1]) and ``dropped_psnr`` (dB, peak 1) over the covered pixels,
-  ``uncovered`` the fraction no keyframe explains. Means over dropped frames; ``*_worst5`` the
-  worst 5 % (95th percentile of L1 and uncovered, 5th of PSNR).
+  following keyframes into it (depth and poses of the log): each pixel from whichever of the two
+  predicts it better where both see it (the per-pixel minimum of the two errors: which one is
+  nearer in time does not matter to someone who trains on the kept frames), else from the one
+  that sees it; ``dropped_l1`` (mean |I - I^| on gray [0, 1]) and ``dropped_psnr`` (dB, peak 1)
+  over the covered pixels, ``uncovered`` the fraction no keyframe explains. Means over dropped
+  frames; ``*_worst5`` the worst 5 % (95th percentile of L1 and uncovered, 5th of PSNR).
 * The same prediction with the uncovered pixels filled from the temporally nearest keyframe as it
   is (what a viewer of the kept frames sees there): ``pooled_psnr`` (one MSE over every pixel of
   every dropped frame, then the log: near-static frames cannot dominate it) and
-  ``dropped_l1_full`` (mean L1 over every pixel of every dropped frame).
+  ``dropped_l1_full`` (mean L1 over every pixel of every dropped frame), the headline metrics;
+  ``pooled_psnr_nearer`` and ``dropped_l1_full_nearer`` the same with each pixel from the
+  keyframe nearer in time that sees it (the earlier on a tie), the judge before issue 35.
 * Reconstruction (:mod:`.tsdf`, with Open3D): the kept frames' depth TSDF-fused at 2 cm against
   the scene's true surface (the renderer's noise-free depth of every frame) or, for logs without
   truth, the all-frames fusion: ``tsdf_accuracy``, ``tsdf_completeness``, ``tsdf_chamfer`` (m) and
@@ -23,7 +26,8 @@ Metrics per sequence and strategy:
   |n . n'| to the nearest neighbour, both directions, normals from the depth maps),
   ``coverage`` (fraction of the all-frames voxels the keyframes observe). scipy's cKDTree.
 * ``dynamic_coverage`` (synthetic scenes): the fraction of frames showing a dynamic object for
-  which a keyframe within +-0.2 s also shows one.
+  which a keyframe within +-0.2 s also shows one; ``keyframe_phases`` the keyframes each phase of
+  the scene holds (parked, slow, fast, a person crossing, ...).
 * ``ms_per_frame``: selector time per frame.
 
 May import synthetic, selection, converters and the frame model; matplotlib and open3d lazily
@@ -32,7 +36,9 @@ May import synthetic, selection, converters and the frame model; matplotlib and 
 
 from __future__ import annotations
 
+import bisect
 import math
+from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
@@ -60,6 +66,8 @@ COLUMNS = (
     "dropped_psnr",
     "pooled_psnr",
     "dropped_l1_full",
+    "pooled_psnr_nearer",
+    "dropped_l1_full_nearer",
     "uncovered",
     "tsdf_accuracy",
     "tsdf_completeness",
@@ -72,6 +80,7 @@ COLUMNS = (
     "normal_consistency",
     "coverage",
     "dynamic_coverage",
+    "keyframe_phases",
     "ms_per_frame",
 )
 
@@ -79,30 +88,36 @@ COLUMNS = (
 # --- metrics ------------------------------------------------------------------------------------
 
 
+def _neighbours(kf: Sequence[int], i: int) -> list[int]:
+    """The nearest keyframe positions before and after ``i``, the nearer in time first (the
+    earlier on a tie)."""
+    at = bisect.bisect_left(kf, i)
+    sources = ([kf[at - 1]] if at > 0 else []) + ([kf[at]] if at < len(kf) else [])
+    return sorted(sources, key=lambda k: (abs(k - i), k))
+
+
 def prediction_errors(
     frames: Sequence[Frame], keyframes: Sequence[int], grays: Sequence[np.ndarray] | None = None
 ) -> dict:
-    """Dropped-frame prediction from the nearest keyframes on each side (see module doc)."""
+    """Dropped-frame prediction from the nearest keyframes on each side (see module doc): each
+    pixel from the better of the two where both see it, and (``*_nearer``) from the nearer in
+    time."""
     grays = grays or [to_gray(f.rgb) for f in frames]
     positions = {f.index: i for i, f in enumerate(frames)}
     kf = sorted(positions[k] for k in keyframes)
     kf_set = set(kf)
-    a, b = Warper(), Warper()
+    warpers = (Warper(), Warper())
     l1s, psnrs, uncovered = [], [], []
-    full_sq = full_abs = 0.0
+    sq = {"best": 0.0, "nearer": 0.0}
+    ab = {"best": 0.0, "nearer": 0.0}
     full_pixels = 0
     for i, frame in enumerate(frames):
         if i in kf_set:
             continue
-        before = [k for k in kf if k < i]
-        after = [k for k in kf if k > i]
-        sources = ([before[-1]] if before else []) + ([after[0]] if after else [])
-        sources.sort(key=lambda k: (abs(k - i), k))  # the nearer in time first (earlier on a tie)
-        nearest = sources[0]
-        warped = np.zeros(grays[i].shape, np.float32)
-        covered = np.zeros(grays[i].shape, bool)
-        # the nearer keyframe in time explains what it sees, the other one the rest
-        for warper, k in zip((a, b), sources, strict=False):
+        sources = _neighbours(kf, i)
+        # per source, |warped - I| where it sees the pixel, inf elsewhere
+        errors = []
+        for warper, k in zip(warpers, sources, strict=False):
             key = frames[k]
             warper.warp(
                 grays[k],
@@ -112,36 +127,50 @@ def prediction_errors(
                 frame.camera,
                 frame.pose,
             )
-            new = warper.mask & ~covered
-            warped[new] = warper.warped[new]
-            covered |= warper.mask
+            errors.append(np.where(warper.mask, np.abs(warper.warped - grays[i]), np.inf))
+        best = np.minimum.reduce(errors)
+        nearer = (
+            errors[0]
+            if len(errors) == 1
+            else np.where(np.isfinite(errors[0]), errors[0], errors[1])
+        )
+        covered = np.isfinite(best)
         uncovered.append(1.0 - covered.mean())
-        full = np.where(covered, warped, grays[nearest]) - grays[i]
-        full_sq += float(np.sum(full.astype(np.float64) ** 2))
-        full_abs += float(np.sum(np.abs(full), dtype=np.float64))
-        full_pixels += full.size
+        fill = np.abs(grays[sources[0]] - grays[i])  # what a viewer of the kept frames sees there
+        for rule, err in (("best", best), ("nearer", nearer)):
+            full = np.where(covered, err, fill).astype(np.float64)
+            sq[rule] += float(np.sum(full**2))
+            ab[rule] += float(np.sum(full))
+        full_pixels += best.size
         if covered.any():
-            diff = grays[i][covered] - warped[covered]
-            l1s.append(float(np.abs(diff).mean()))
-            mse = float(np.mean(diff.astype(np.float64) ** 2))
-            psnrs.append(10 * math.log10(1.0 / max(mse, 1e-12)))
+            diff = best[covered].astype(np.float64)
+            l1s.append(float(diff.mean()))
+            psnrs.append(10 * math.log10(1.0 / max(float(np.mean(diff**2)), 1e-12)))
     if not uncovered:  # every frame kept
         return {
             "dropped_l1": 0.0,
             "dropped_psnr": math.inf,
             "pooled_psnr": math.inf,
             "dropped_l1_full": 0.0,
+            "pooled_psnr_nearer": math.inf,
+            "dropped_l1_full_nearer": 0.0,
             "uncovered": 0.0,
             "dropped_l1_worst5": 0.0,
             "dropped_psnr_worst5": math.inf,
             "uncovered_worst5": 0.0,
         }
     nan = math.nan
+
+    def pooled(total: float) -> float:
+        return 10 * math.log10(1.0 / max(total / full_pixels, 1e-12))
+
     return {
         "dropped_l1": float(np.mean(l1s)) if l1s else nan,
         "dropped_psnr": float(np.mean(psnrs)) if psnrs else nan,
-        "pooled_psnr": 10 * math.log10(1.0 / max(full_sq / full_pixels, 1e-12)),
-        "dropped_l1_full": full_abs / full_pixels,
+        "pooled_psnr": pooled(sq["best"]),
+        "dropped_l1_full": ab["best"] / full_pixels,
+        "pooled_psnr_nearer": pooled(sq["nearer"]),
+        "dropped_l1_full_nearer": ab["nearer"] / full_pixels,
         "uncovered": float(np.mean(uncovered)),
         "dropped_l1_worst5": float(np.percentile(l1s, 95)) if l1s else nan,
         "dropped_psnr_worst5": float(np.percentile(psnrs, 5)) if psnrs else nan,
@@ -259,6 +288,16 @@ def dynamic_coverage(
     return covered / len(shown)
 
 
+def keyframe_phases(phases: Sequence[str] | None, positions: Sequence[int]) -> str:
+    """How many keyframes each phase holds, against its frames, in the order the phases first
+    come: ``"static 1/30, slow 7/57"`` ("" without phases)."""
+    if phases is None:
+        return ""
+    frames = Counter(phases)
+    kept = Counter(phases[k] for k in positions)
+    return ", ".join(f"{phase} {kept[phase]}/{count}" for phase, count in frames.items())
+
+
 class Sequence3D:
     """Per-sequence data shared by every strategy's evaluation (computed once)."""
 
@@ -270,10 +309,12 @@ class Sequence3D:
         voxel: float = 0.01,
         truth: np.ndarray | None = None,
         tsdf: bool = True,
+        phases: Sequence[str] | None = None,
     ) -> None:
         self.name = name
         self.frames = list(frames)
         self.dynamic = dynamic
+        self.phases = phases  # per frame, its phase (synthetic scenes): where keyframes land
         self.voxel = voxel
         self.grays = [to_gray(f.rgb) for f in self.frames]
         self.parts = [frame_points(f) for f in self.frames]
@@ -311,6 +352,7 @@ class Sequence3D:
             surface = tsdf_module.surface_metrics(points, self.fused_all)
         row["tsdf_fscore_all"] = surface["fscore"]
         row["dynamic_coverage"] = dynamic_coverage(self.frames, keyframes, self.dynamic)
+        row["keyframe_phases"] = keyframe_phases(self.phases, [positions[k] for k in keyframes])
         row["ms_per_frame"] = 1000 * calibrated.seconds / max(result.frames, 1)
         row["params"] = calibrated.params
         return row
@@ -355,6 +397,7 @@ def suite_sequences(
             [bool(r.dynamic_mask.any()) for r in rendered],
             voxel,
             truth_points(rendered),
+            phases=[r.phase for r in rendered],
         )
 
 

@@ -69,12 +69,14 @@ def _strict(value: object) -> object:
     return value
 
 
-TABLE = ("strategy", "keyframes", "kfcr", "pooled_psnr", "dropped_l1_full", "uncovered",
-         "tsdf_fscore", "tsdf_chamfer", "tsdf_fscore_all", "dropped_psnr", "chamfer", "coverage",
-         "dynamic_coverage", "ms_per_frame")  # fmt: skip  # the report's columns (the CSV has all)
+TABLE = ("strategy", "keyframes", "kfcr", "pooled_psnr", "pooled_psnr_nearer",
+         "dropped_l1_full", "uncovered", "tsdf_fscore", "tsdf_chamfer", "tsdf_fscore_all",
+         "dropped_psnr", "chamfer", "coverage", "dynamic_coverage", "keyframe_phases",
+         "ms_per_frame")  # fmt: skip  # the report's columns (the CSV has all)
 # what the win counts and the rate-distortion plots show: metric -> (label, higher is better)
 HEADLINE = {
     "pooled_psnr": ("pooled dropped-frame PSNR (dB)", True),
+    "pooled_psnr_nearer": ("the same, each pixel from the nearer keyframe in time", True),
     "tsdf_fscore": ("TSDF F-score at 2 cm", True),
     "dropped_l1_full": ("dropped-frame L1, uncovered counted", False),
     "uncovered": ("uncovered fraction", False),

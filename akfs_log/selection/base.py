@@ -106,7 +106,8 @@ def residual_map(current: np.ndarray, warped: np.ndarray, mask: np.ndarray) -> n
 
 
 def dissimilarity(ssim_map: np.ndarray) -> np.ndarray:
-    return np.clip((1.0 - ssim_map) / 2.0, 0.0, 1.0).astype(np.float32)
+    out: np.ndarray = np.clip((1.0 - ssim_map) / 2.0, 0.0, 1.0).astype(np.float32)
+    return out
 
 
 @dataclass(frozen=True)
@@ -265,8 +266,9 @@ class OfflineSelector(Selector, Generic[AnalysisT]):
     table: AnalysisT | None  # the last analysis, reusable for another budget
     plan: Plan | None
 
-    def gap_for(self, frames: int | None, target: int | None) -> int:
-        """The longest gap a plan for ``target`` keyframes over ``frames`` may leave."""
+    def serves(self, table: AnalysisT | None, frames: int | None, target: int | None) -> bool:
+        """Whether ``table`` (an earlier analysis of the same frames) can plan ``target``
+        keyframes over ``frames`` without a new pass."""
         raise NotImplementedError
 
     def analyse(

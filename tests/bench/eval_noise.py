@@ -1,11 +1,14 @@
 """How noisy the suite's metrics are, and how sharp the kept frames are (figures for
 docs/EVALUATION.md; prints, asserts nothing).
 
-Run: ``python tests/bench/eval_noise.py`` (needs ``akfs-log[eval]``), about two minutes.
+Run: ``python tests/bench/eval_noise.py`` (needs ``akfs-log[eval]``), about five minutes.
 
 * TSDF F-score noise: uniform selection shifted by 0..n/K-1 frames (equally good choices) on
   ``static``, ``lights`` and ``corridor``, at KFCR 90 and 95: the mean, std and range of its
   F-score. Differences between strategies below that are not a result.
+* Pooled PSNR noise: the same shifted uniform selections on every suite scene, at KFCR 90 and 95,
+  under both judges (each pixel from the better neighbouring keyframe, and from the nearer in
+  time): the std and range of pooled dropped-frame PSNR over the offsets.
 * Sharpness on ``blur-turns``: the variance of the Laplacian of the keyframes each strategy keeps,
   as the mean percentile among all frames of the sequence.
 """
@@ -36,6 +39,32 @@ def tsdf_noise() -> None:
                   f"range {np.ptp(scores):.4f}", flush=True)  # fmt: skip
 
 
+def psnr_noise() -> None:
+    from akfs_log.evaluation.metrics import SUITE_FRAMES, SUITE_SIZE, prediction_errors
+    from akfs_log.synthetic import SCENES, SUITE, render_frames
+
+    for scene in SUITE:
+        try:
+            n = min(SUITE_FRAMES, SCENES[scene][1])
+            frames = [r.frame for r in render_frames(scene, frames=n, size=SUITE_SIZE)]
+        except Exception as exc:  # e.g. tum-fr1-xyz without its trajectory files
+            print(f"{scene}: not rendered ({exc})")
+            continue
+        for kfcr in (90, 95):
+            count = round(n * (100 - kfcr) / 100)
+            step = n / count
+            best, nearer = [], []
+            for offset in range(int(step)):
+                kept = sorted({min(n - 1, int(np.ceil(i * step)) + offset) for i in range(count)})
+                m = prediction_errors(frames, kept)
+                best.append(m["pooled_psnr"])
+                nearer.append(m["pooled_psnr_nearer"])
+            print(f"{scene}, KFCR {kfcr} ({count} keyframes), uniform over {len(best)} offsets: "
+                  f"pooled PSNR std {np.std(best):.2f} range {np.ptp(best):.2f} dB; "
+                  f"nearer judge std {np.std(nearer):.2f} range {np.ptp(nearer):.2f} dB",
+                  flush=True)  # fmt: skip
+
+
 def sharpness() -> None:
     from akfs_log.selection.budget import calibrate
     from akfs_log.selection.offline.analysis import laplacian_variance
@@ -52,5 +81,6 @@ def sharpness() -> None:
 
 
 if __name__ == "__main__":
+    psnr_noise()
     tsdf_noise()
     sharpness()
