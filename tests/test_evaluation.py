@@ -8,6 +8,7 @@ import re
 from pathlib import Path
 
 import numpy as np
+import oracle
 import pytest
 from click.testing import CliRunner
 
@@ -106,6 +107,68 @@ def test_prediction_of_a_static_view_from_itself_is_exact():
     m = prediction_errors(frames, [0])
     assert m["dropped_l1"] == pytest.approx(0.0, abs=1e-7) and m["uncovered"] == 0
     assert math.isinf(m["dropped_psnr"]) or m["dropped_psnr"] > 100
+
+
+def _judged(frames, keyframes):
+    """The dropped-frame prediction written out with the oracle's warp, both rules: each pixel
+    from the better of the two neighbouring keyframes that see it, or from the nearer in time
+    that sees it; a pixel neither sees from the nearer keyframe as it is. Returns the pooled
+    PSNR and L1 of each rule and each frame's per-pixel better error."""
+    grays = [oracle.gray(f.rgb) for f in frames]
+    sq = {"best": 0.0, "nearer": 0.0}
+    ab = {"best": 0.0, "nearer": 0.0}
+    pixels = 0
+    for i, frame in enumerate(frames):
+        if i in keyframes:
+            continue
+        before = [k for k in keyframes if k < i]
+        after = [k for k in keyframes if k > i]
+        sources = ([before[-1]] if before else []) + ([after[0]] if after else [])
+        nearest = min(sources, key=lambda k: (abs(k - i), k))
+        errors = {}
+        for k in sources:
+            warped, mask = oracle.warp_frame(frames[k], frame)
+            errors[k] = np.where(mask, np.abs(warped - grays[i]), np.nan)
+        fill = np.abs(grays[nearest] - grays[i])
+        stack = np.stack(list(errors.values()))
+        seen = ~np.isnan(stack)
+        best = np.where(seen.any(0), np.nanmin(np.where(seen, stack, np.inf), axis=0), fill)
+        other = [errors[k] for k in sources if k != nearest]
+        nearer = errors[nearest]
+        if other:
+            nearer = np.where(np.isnan(nearer), other[0], nearer)
+        nearer = np.where(np.isnan(nearer), fill, nearer)
+        for rule, err in (("best", best), ("nearer", nearer)):
+            sq[rule] += float(np.sum(err**2))
+            ab[rule] += float(np.sum(err))
+        pixels += best.size
+    psnr = {rule: 10 * math.log10(pixels / sq[rule]) for rule in sq}
+    return psnr, {rule: ab[rule] / pixels for rule in ab}
+
+
+@pytest.mark.parametrize("keyframes", [[0, 5, 11], [0, 1, 9], [3]])
+def test_the_judge_takes_each_pixel_from_the_better_keyframe_and_the_nearer_column_in_time(
+    walking, keyframes
+):
+    frames = walking[0][:12]
+    psnr, l1 = _judged(frames, keyframes)
+    m = prediction_errors(frames, keyframes)
+    assert m["pooled_psnr"] == pytest.approx(psnr["best"], abs=2e-4)
+    assert m["dropped_l1_full"] == pytest.approx(l1["best"], rel=1e-4)
+    assert m["pooled_psnr_nearer"] == pytest.approx(psnr["nearer"], abs=2e-4)
+    assert m["dropped_l1_full_nearer"] == pytest.approx(l1["nearer"], rel=1e-4)
+    if len(keyframes) > 1:  # two keyframes around a frame: the better one is strictly better
+        assert m["pooled_psnr"] > m["pooled_psnr_nearer"] + 0.01
+    else:  # one keyframe: the rules agree
+        assert m["pooled_psnr"] == m["pooled_psnr_nearer"]
+
+
+def test_keyframes_per_phase_count_against_the_phase_s_frames():
+    from akfs_log.evaluation.metrics import keyframe_phases
+
+    phases = ["static"] * 4 + ["fast"] * 3 + ["static"] * 2
+    assert keyframe_phases(phases, [0, 4, 6]) == "static 1/6, fast 2/3"
+    assert keyframe_phases(None, [0]) == ""
 
 
 def test_dynamic_coverage_counts_frames_with_a_dynamic_keyframe_nearby():
@@ -499,7 +562,7 @@ def test_an_offline_budget_uses_the_given_config_and_band_and_keeps_one_table_pe
     walking40,
 ):
     """``calibrate`` of an offline strategy: the selector's config as given (not the default),
-    the band of the budget (1.25x the mean gap, not max_gap_frames), and a table kept per set of
+    the band of the budget (5x the mean gap, not max_gap_frames), and a table kept per set of
     parameters (other than the price) for the next budget, never another's."""
     from akfs_log.selection.budget import calibrate
     from akfs_log.selection.registry import make_selector
@@ -516,7 +579,7 @@ def test_an_offline_budget_uses_the_given_config_and_band_and_keeps_one_table_pe
     default = calibrate("optimal", frames, 2).result
     assert [d.error for d in default.decisions] != [d.error for d in expected.decisions]
     (table,) = tables.values()
-    assert table is not None and table.gap == math.ceil(1.25 * 40 / 2) == 25  # not 30
+    assert table is not None and table.gap == table.near == math.ceil(5 * 40 / 2) == 100  # not 30
     narrow = calibrate("optimal", frames, 2, config, params={"width": 32}, tables=tables)
     alone = calibrate("optimal", frames, 2, config, params={"width": 32})
     assert len(tables) == 2
