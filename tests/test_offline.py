@@ -50,6 +50,29 @@ def test_band_costs_match_oracle(frames, uncovered):
     assert seg[0, 4] > seg[0, 2] > 0  # a longer gap leaves more to explain
 
 
+@pytest.fixture(scope="module")
+def long_frames():
+    # a still start, then a turn: long segments are cheap at the start only
+    return [r.frame for r in render_frames("stop-and-go", frames=40, size=(64, 48), seed=1)]
+
+
+def test_a_band_longer_than_its_near_part_is_the_oracle_s_coarse_band_calibrated(long_frames):
+    """Segments up to ``near`` frames exactly as before; longer ones scored on frames four
+    times smaller and scaled, per start, by the ratio of the two scales' costs of the segment of
+    ``near`` frames (the oracle reduces the frames its own way: block means, centre pixels)."""
+    gap, near = 12, 4
+    table = CostTable(long_frames, gap, 64, 0.7, 0.3, 0.25, near=near)
+    seg, head, tail, scale = oracle.band_costs(long_frames, gap, 0.25, near=near)
+    assert (table.gap, table.near) == (gap, near)
+    np.testing.assert_allclose(table.scale, scale, rtol=1e-5)
+    np.testing.assert_allclose(table.seg, seg, rtol=1e-6, atol=BAND_TOL)
+    np.testing.assert_allclose(table.head, head, rtol=0, atol=BAND_TOL)
+    np.testing.assert_allclose(table.tail(), tail, rtol=1e-6, atol=BAND_TOL)
+    exact = CostTable(long_frames, near, 64, 0.7, 0.3, 0.25)  # the near part is that table's
+    np.testing.assert_array_equal(table.seg[:, : near + 1], exact.seg)
+    assert np.ptp(scale) > 0.05  # the scales' ratio changes along the log: per start, not one
+
+
 def random_table(seed, n=10, gap=4):
     rng = np.random.default_rng(seed)
     seg = np.cumsum(rng.uniform(0, 1, (n, gap + 1)), axis=1)
@@ -713,13 +736,23 @@ def test_optimal_parameters_at_their_bounds_are_kept_as_given():
 
 
 @pytest.mark.parametrize(
-    ("frames", "target", "gap"),
-    [(None, 5, 7), (100, None, 7), (100, 10, 13), (100, 7, 18), (100, 0, 125), (3, 10, 2)],
+    ("frames", "target", "gap", "near"),
+    [
+        (None, 5, 7, 7),
+        (100, None, 7, 7),
+        (100, 10, 50, 50),
+        (100, 7, 72, 72),
+        (100, 0, 500, 500),
+        (3, 10, 2, 2),
+    ],
 )
 def test_the_band_is_the_longest_gap_without_a_budget_and_a_spread_of_the_mean_gap_with_one(
-    frames, target, gap
+    frames, target, gap, near
 ):
-    assert _optimal(max_gap_frames=7).gap_for(frames, target) == gap
+    """With a budget the band is 5 mean gaps, without one ``max_gap_frames``: all of it scored at
+    the analysis scale."""
+    s = _optimal(max_gap_frames=7)
+    assert (s.gap_for(frames, target), s.near_for(frames, target)) == (gap, near)
 
 
 def test_pass_one_scores_with_the_strategy_s_weights_width_and_uncovered_cost(frames):
@@ -742,15 +775,20 @@ def test_an_analysis_reuses_a_table_wide_enough_and_measured_enough_and_replans_
     calls = []
     first = s.analyse(frames, None, len(frames), on_frame=lambda: calls.append(1))
     wide = s.table
-    assert len(calls) == len(frames) and wide.gap == 4
+    assert len(calls) == len(frames) and (wide.gap, wide.near) == (4, 4)
     assert first == plan(wide, None, 1.0, gap=4)
     s.analyse(frames, None, len(frames), table=wide)  # a band of exactly the table's: reused
     assert s.table is wide
-    budget = s.analyse(frames, 6, len(frames), table=wide)  # gap_for(11, 6) = 3 <= 4: reused
-    assert s.table is wide and budget == s.plan == plan(wide, 6, 1.0, gap=3)
+    budget = s.analyse(frames, 6, len(frames), table=wide)  # gap_for(11, 6) = 10 > 4: again
+    table = s.table
+    assert table is not wide and (table.gap, table.near) == (10, 10)
+    assert budget == s.plan == plan(table, 6, 1.0, gap=10)
     assert s._position == 0 and s._chosen == set(budget.indices)  # reset for pass 2
-    s.analyse(frames, 2, len(frames), table=wide)  # gap_for(11, 2) = 7 > 4: scored again
-    assert s.table is not wide and s.table.gap == 7
+    more = s.analyse(frames, 8, len(frames), table=table)  # band 7 <= 10, exact 7 <= 10: reused
+    assert s.table is table and more == plan(table, 8, 1.0, gap=7)
+    coarse = s.costs(frames, 10, near=2)  # long enough, but too little of it exact for 6
+    s.analyse(frames, 6, len(frames), table=coarse)
+    assert s.table is not coarse and (s.table.gap, s.table.near) == (10, 10)
     blurred = _optimal(max_gap_frames=4, blur=0.5)
     blurred.analyse(frames, None, len(frames), table=wide)  # no sharpness measured: again
     assert blurred.table is not wide and blurred.table.sharpness is not None

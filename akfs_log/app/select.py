@@ -139,7 +139,7 @@ def _offline(
     if target is not None and (len(plan.keyframes) != target or length != plan.frames):
         # the count was not known ahead: plan again, reading again only if the band must widen
         table = selector.table
-        again = table is None or table.gap < selector.gap_for(plan.frames, target)
+        again = not selector.serves(table, plan.frames, target)
         if again:
             progress.begin(f"analyse ({spec.name}, wider band)", plan.frames)
         frames = prefetch(open_frames()) if again else ()

@@ -31,7 +31,11 @@ from .scoring import PairResult, PairScorer
 from .table import CostTable, OnFrame
 
 Array = np.ndarray
-SPREAD = 1.25  # with a budget, the longest gap over the mean gap (EVALUATION.md: 2 and 1.5)
+# with a budget, the longest gap over the mean gap, and of it the longest scored at the analysis
+# scale (longer segments are scored at a quarter of it: table.py). The whole band is exact:
+# every coarser split measured lost to uniform beyond the noise (EVALUATION.md, "The band")
+SPREAD = 5.0
+NEAR_SPREAD = SPREAD
 
 
 class OptimalSelector(OfflineSelector[CostTable]):
@@ -78,14 +82,42 @@ class OptimalSelector(OfflineSelector[CostTable]):
     def gap_for(self, frames: int | None, target: int | None) -> int:
         """The band, the longest gap a plan may leave: ``max_gap_frames`` without a budget; with
         one, ``SPREAD`` times the mean gap of ``target`` keyframes over ``frames``."""
+        return self._spread(frames, target, SPREAD)
+
+    def near_for(self, frames: int | None, target: int | None) -> int:
+        """The longest gap scored at the analysis scale: the whole band without a budget; with
+        one, ``NEAR_SPREAD`` times the mean gap."""
+        return self._spread(frames, target, NEAR_SPREAD)
+
+    def _spread(self, frames: int | None, target: int | None, spread: float) -> int:
         if frames is None or target is None:
             return self.max_gap
-        return max(2, math.ceil(SPREAD * frames / max(target, 1)))
+        return max(2, math.ceil(spread * frames / max(target, 1)))
 
-    def costs(self, frames: Iterable[Frame], gap: int, on_frame: OnFrame = None) -> CostTable:
+    def costs(
+        self, frames: Iterable[Frame], gap: int, on_frame: OnFrame = None, near: int | None = None
+    ) -> CostTable:
         c = self.config
         return CostTable(
-            frames, gap, self.width, c.alpha, c.beta, self.uncovered, on_frame, self.blur > 0
+            frames,
+            gap,
+            self.width,
+            c.alpha,
+            c.beta,
+            self.uncovered,
+            on_frame,
+            self.blur > 0,
+            near,
+        )
+
+    def serves(self, table: CostTable | None, frames: int | None, target: int | None) -> bool:
+        """Whether ``table`` (an earlier pass 1 over the same frames) has the band this budget
+        needs: as long, as much of it exact, and sharpness where blur is priced."""
+        return (
+            table is not None
+            and table.gap >= self.gap_for(frames, target)
+            and table.near >= self.near_for(frames, target)
+            and not (self.blur > 0 and table.sharpness is None)
         )
 
     def analyse(
@@ -99,8 +131,8 @@ class OptimalSelector(OfflineSelector[CostTable]):
         """Pass 1 over ``frames`` (``length``: their number, or an upper bound, if known) and the
         programme; ``table`` reuses an earlier pass 1 over the same frames."""
         gap = self.gap_for(length, target)
-        if table is None or table.gap < gap or (self.blur > 0 and table.sharpness is None):
-            table = self.costs(frames, gap, on_frame)
+        if table is None or not self.serves(table, length, target):
+            table = self.costs(frames, gap, on_frame, self.near_for(length, target))
         self.table = table
         self.plan = plan(table, target, self.price, gap=gap, blur=self.blur)
         self.reset()
@@ -162,7 +194,7 @@ class OptimalSelector(OfflineSelector[CostTable]):
         costs: tuple[FrameCost, ...] = ()
         saving = None
         if selected:
-            costs = (*self._settle(position, cur), FrameCost(frame.index, 0.0))
+            costs = (*self._settle(cur), FrameCost(frame.index, 0.0))
             saving = self._saving(frame.index)
             self._key = (position, frame.index, cur)
         elif p.keyframes and position > p.keyframes[-1]:
@@ -195,20 +227,21 @@ class OptimalSelector(OfflineSelector[CostTable]):
             saving,
         )
 
-    def _settle(self, position: int, key: Small) -> list[FrameCost]:
-        """The plan costs of the dropped frames since the last keyframe, now that ``key`` (at
-        ``position``) is the next one: each pixel explained by the nearer of the two in time (the
-        earlier on a tie) where it sees it, by the other where only that one does, and costing
-        ``uncovered`` where neither does (pass 1's rule, :mod:`.table`)."""
+    def _settle(self, key: Small) -> list[FrameCost]:
+        """The plan costs of the dropped frames since the last keyframe, now that ``key`` is the
+        next one: each pixel explained by the better of the two where both
+        see it, by the one that sees it where only one does, and costing ``uncovered`` where
+        neither does (pass 1's rule, :mod:`.table`, at the analysis scale: a stretch longer than
+        the table's near band was planned from its coarser scores)."""
         out = []
         if self._key is not None:
-            start = self._key[0]
             after = np.empty_like(self._stretch[0][3]) if self._stretch else None
-            for at, index, frame, before in self._stretch:
+            for _, index, frame, before in self._stretch:
                 assert after is not None
                 self._back.score(key, frame, after)
-                near, far = (before, after) if at - start <= position - at else (after, before)
-                explained = np.where(near >= 0, near, np.where(far >= 0, far, self.uncovered))
+                both = np.where(before >= 0, before, np.inf)
+                both = np.minimum(both, np.where(after >= 0, after, np.inf))
+                explained = np.where(np.isfinite(both), both, self.uncovered)
                 out.append(FrameCost(index, float(explained.mean(dtype=np.float64))))
         self._stretch = []
         return out
