@@ -380,3 +380,55 @@ def complete(flags, target, seg, head, tail, gap, moves=True):
             break
         chosen = trial
     return sorted(chosen)
+
+
+def plan_frame_costs(maps, n, keyframes, gap, uncovered=0.25):
+    """Per frame, its cost under a plan with these sorted keyframe positions, from pair maps
+    ``maps[key, frame]`` (0 at a keyframe, :func:`better` between two, :func:`alone` after the
+    last); None if a gap, or the frames after the last keyframe, pass ``gap``."""
+    if keyframes[0] != 0 or n - 1 - keyframes[-1] > gap:
+        return None
+    if any(b - a > gap for a, b in pairwise(keyframes)):
+        return None
+    out = np.zeros(n)
+    for i in range(n):
+        before = [k for k in keyframes if k <= i][-1]
+        after = [k for k in keyframes if k > i]
+        if before == i:
+            continue
+        if after:
+            out[i] = better(maps[before, i], maps[after[0], i], uncovered)
+        else:
+            out[i] = alone(maps[before, i], uncovered)
+    return out
+
+
+def pair_maps(frames, gap, **params):
+    """Every pair cost map ``maps[key, frame]`` of frames at most ``gap`` apart."""
+    n = len(frames)
+    return {
+        (j, i): pair_cost_map(frames[j], frames[i], **params)
+        for i in range(n)
+        for j in range(max(0, i - gap), min(n, i + gap + 1))
+        if i != j
+    }
+
+
+def fewest_keyframes(frames, bound, gap, uncovered=0.25):
+    """Brute force over every keyframe subset holding frame 0: the fewest keyframes with which
+    no frame costs more than ``bound``, and of those the least total cost. Returns the
+    keyframes and their per-frame costs."""
+    from itertools import combinations
+
+    n = len(frames)
+    maps = pair_maps(frames, gap)
+    for size in range(1, n + 1):
+        best = (np.inf, None, None)
+        for rest in combinations(range(1, n), size - 1):
+            keyframes = (0, *rest)
+            costs = plan_frame_costs(maps, n, keyframes, gap, uncovered)
+            if costs is not None and costs.max() <= bound and costs.sum() < best[0]:
+                best = (costs.sum(), keyframes, costs)
+        if best[1] is not None:
+            return best[1], best[2]
+    raise AssertionError("every frame a keyframe always meets a bound >= 0")

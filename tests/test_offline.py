@@ -10,8 +10,8 @@ import numpy as np
 import oracle
 import pytest
 
-from akfs_log.errors import ProcessingError
-from akfs_log.selection.base import Plan
+from akfs_log.errors import ConfigError, ProcessingError
+from akfs_log.selection.base import Plan, Reason
 from akfs_log.selection.offline.programme import _programme, plan
 from akfs_log.selection.offline.table import CostTable
 from akfs_log.selection.registry import make_selector
@@ -19,12 +19,13 @@ from akfs_log.synthetic import render_frames
 
 
 class Table:  # the arrays plan() reads, filled by hand
-    def __init__(self, seg, head, tail, gap):
+    def __init__(self, seg, head, tail, gap, worst=None):
         self.seg, self.head, self._tail, self.gap, self.frames = seg, head, tail, gap, len(seg)
+        self.worst = np.zeros_like(seg) if worst is None else worst
         self.indices = list(range(len(seg)))
 
-    def tail(self, gap=None):
-        return self._tail
+    def tail(self, gap=None, worst=False):
+        return np.where(np.isfinite(self._tail), 0.0, np.inf) if worst else self._tail
 
 
 @pytest.fixture(scope="module")
@@ -419,7 +420,10 @@ def test_each_decision_of_the_plan_has_the_oracle_s_figures_and_debug_images(fra
         # float32 blurs: the largest gap seen at a pixel is 1.2e-5 (the means' are below 1e-6)
         np.testing.assert_allclose(d.debug.ssim_map, ssim, atol=1e-4)
         assert d.debug.ssim_map.dtype == d.debug.warped.dtype == np.float32
-        planned = f"{len(chosen)} of {plan.frames}, price {plan.price:.3g}"
+        planned = (
+            f"{len(chosen)} of {plan.frames}, price {plan.price:.3g}, frame cost worst "
+            f"{plan.worst:.3g} mean {plan.mean:.3g}"
+        )
         assert d.detail == (planned if d.is_keyframe else "")
     idx = plan.indices
     for k, saving in enumerate(d.saving for d in result.decisions if d.is_keyframe):
@@ -606,7 +610,7 @@ def test_a_plan_is_the_brute_force_optimum_with_every_field_filled(seed):
 
 def test_a_plan_of_no_frames_is_empty_at_its_band():
     empty = Table(np.zeros((0, 5)), np.zeros(5), np.zeros(0), 4)
-    assert plan(empty, 3, 2.5) == plan(empty, None, 2.5) == Plan((), 0, (), 2.5, 0.0, 4)
+    assert plan(empty, 3, 2.5) == plan(empty, None, 2.5) == Plan((), 0, (), 2.5, 0.0, 4, (), 0, 0)
     assert plan(empty, 3, 2.5, gap=2).gap == 2
 
 
@@ -932,3 +936,74 @@ def test_a_pair_s_cost_is_the_float64_mean_of_its_map_and_one_that_sees_nothing_
     assert (out == UNSEEN).all() and got.mask_ratio == 0.0
     assert got.cost == pytest.approx(0.4, rel=0, abs=1e-12)
     assert math.isnan(got.photo) and math.isnan(got.ssim)
+
+
+@pytest.fixture(scope="module")
+def short_go():
+    """Ten frames of stop-and-go at the analysis width: a parked start, then motion."""
+    return [r.frame for r in render_frames("stop-and-go", frames=60, size=(64, 48), seed=0)][22:32]
+
+
+def _bounds(frames, gap):
+    """Three bounds well between the oracle's frame costs (none on a knife's edge)."""
+    maps = oracle.pair_maps(frames, gap)
+    n = len(frames)
+    costs = sorted(
+        {
+            round(oracle.better(maps[a, i], maps[a + s, i], 0.25), 9)
+            for a in range(n)
+            for s in range(2, gap + 1)
+            if a + s < n
+            for i in range(a + 1, a + s)
+        }
+    )
+    return [(costs[k] + costs[k + 1]) / 2 for k in (len(costs) // 5, len(costs) // 2, -3)]
+
+
+def test_a_bounded_plan_is_the_fewest_keyframes_that_meet_the_bound_by_brute_force(short_go):
+    """``bounded``: the fewest keyframes with which no frame costs more than the bound, of
+    those the cheapest, against every subset of a ten-frame log scored by the oracle."""
+    from akfs_log.selection.offline.programme import bounded
+
+    gap = 4
+    table = CostTable(short_go, gap, 64, 0.7, 0.3, 0.25)
+    for bound in _bounds(short_go, gap):
+        chosen, costs = oracle.fewest_keyframes(short_go, bound, gap)
+        got = bounded(table, bound)
+        assert got.keyframes == chosen and got.bound == bound and got.price == 0.0
+        dropped = [c for k, c in enumerate(costs) if k not in chosen]
+        assert got.worst == pytest.approx(max(dropped), abs=BAND_TOL) and got.worst <= bound
+        assert got.mean == pytest.approx(np.mean(dropped), abs=BAND_TOL)
+        assert got.cost == pytest.approx(costs.sum(), abs=BAND_TOL)
+    assert bounded(table, 0.0).keyframes == tuple(range(len(short_go)))  # only all frames
+    assert len(bounded(table, 10.0).keyframes) == math.ceil((len(short_go) - 1) / gap)
+    with pytest.raises(ProcessingError, match="a bound on a frame's cost must be a number >= 0"):
+        bounded(table, -1.0)
+
+
+@pytest.mark.parametrize("scene", ["stop-and-go", "walking", "elevator"])
+def test_a_bounded_plan_meets_its_bound_on_every_dropped_frame_by_the_oracle(scene):
+    from akfs_log.selection.offline.analysis import analysis_frame
+
+    # rendered at the suite's size and reduced as pass 1 reduces them (a 64x48 render is noisier)
+    rendered = render_frames(scene, frames=40, size=(256, 192), seed=0)
+    frames = [analysis_frame(r.frame, 64) for r in rendered]
+    selector = _optimal(max_frame_error=0.06, max_gap_frames=12)
+    result = selector.run(frames)
+    chosen = sorted(f.index for f, d in zip(frames, result.decisions, strict=True) if d.is_keyframe)
+    costs = oracle.frame_costs(frames, chosen)
+    dropped = np.delete(costs, chosen)
+    assert dropped.max() <= 0.06 + 1e-6
+    assert selector.plan.worst == pytest.approx(dropped.max(), abs=BAND_TOL)
+    assert 1 < len(chosen) < len(frames)  # the bound, not the band, set the count
+    planned = [d for d in result.decisions if d.reason is Reason.PLANNED]
+    assert planned and planned[0].detail.startswith(f"{len(chosen)} of 40, bound 0.06, frame cost")
+
+
+def test_a_bound_and_a_budget_are_alternatives():
+    from akfs_log.selection.registry import StrategySpec
+
+    with pytest.raises(ConfigError, match="`max_frame_error` and a keyframe budget"):
+        StrategySpec("optimal", {"max_frame_error": 0.05}, keyframes=4)
+    with pytest.raises(ConfigError, match="`max_frame_error` must be a number >= 0"):
+        _optimal(max_frame_error=-0.1)

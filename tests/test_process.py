@@ -462,3 +462,35 @@ def test_an_uncompressed_input_stays_uncompressed_by_default(tmp_path, ros2_mcap
     zstd = tmp_path / "zstd.mcap"
     assert run("process", ros2_mcap, zstd, "--quiet", "--compression", "zstd").exit_code == 0
     assert {c.compression for c in chunks(zstd)} == {"zstd"}
+
+
+def test_a_bound_on_a_frame_s_error_sets_the_count_and_is_said_and_recorded(tmp_path):
+    """``--max-frame-error``: the fewest keyframes with which no dropped frame's predicted error
+    passes the bound; the summary (words and JSON), the metadata and each planned keyframe's
+    reason say the plan's worst and mean frame cost. With a budget it is exit 2, one line."""
+    sample = Path(__file__).resolve().parents[1] / "samples" / "walking_160x120"
+    out, summary = tmp_path / "out.mcap", tmp_path / "summary.json"
+    result = run("process", sample, out, "--max-frame-error", "0.05", "--summary", summary)
+    assert result.exit_code == 0, result.output
+    cost = json.loads(summary.read_text())["frame_cost"]
+    assert 0 < cost["mean"] <= cost["worst"] <= 0.05 and cost["bound"] == 0.05
+    assert f"frame cost  worst {cost['worst']:.4g}, mean {cost['mean']:.4g} (at most 0.05" in (
+        result.output
+    )
+    meta = metadata(out)["akfs"]
+    assert float(meta["param.worst_frame_cost"]) == pytest.approx(cost["worst"], rel=1e-12)
+    assert float(meta["param.max_frame_error"]) == 0.05
+    looser = run("process", sample, tmp_path / "b.mcap", "--max-frame-error", "0.07")
+    assert looser.exit_code == 0
+    counts = [int(m["keyframes"]) for m in (meta, metadata(tmp_path / "b.mcap")["akfs"])]
+    assert counts[0] > counts[1] > 1  # a looser bound, fewer keyframes
+    reasons = [m.reason for _, m in annotations(out)["/akfs/keyframe"] if "planned" in m.reason]
+    assert reasons and all("bound 0.05, frame cost worst" in r for r in reasons)
+    both = run(
+        "process", sample, tmp_path / "c.mcap", "--max-frame-error", "0.05", "--keyframes", "5"
+    )
+    assert both.exit_code == 2 and not (tmp_path / "c.mcap").exists()
+    assert both.output.strip().splitlines() == [
+        "error: --max-frame-error and a keyframe budget (--keyframes, --target-kfcr) are "
+        "alternatives: the bound sets the count; give one"
+    ]

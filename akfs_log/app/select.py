@@ -160,7 +160,8 @@ def _offline(
             plan.gap,
             target,
         )
-    return selector, {**params, "price": plan.price, "max_gap_frames": plan.gap}
+    figures = {"worst_frame_cost": plan.worst, "mean_frame_cost": plan.mean}
+    return selector, {**params, "price": plan.price, "max_gap_frames": plan.gap, **figures}
 
 
 @contextmanager

@@ -67,10 +67,16 @@ class StrategyOptions:
         "optimal, without a budget: the cost one keyframe must save (summed per-frame error) "
         f"[{STRATEGIES['optimal'].params['price']}].",
     )
+    max_frame_error: float | None = option(
+        None,
+        "optimal, instead of a budget: keep the fewest keyframes with which no dropped frame's "
+        "predicted error (the paper's error per pixel, each pixel from the better of its two "
+        "keyframes) exceeds this.",
+    )
     target_kfcr: float | None = option(None, f"{_BUDGET} drop this percentage of frames.")
     keyframes: int | None = option(None, f"{_BUDGET} keep this many keyframes.")
 
-    GUARDS = ("min_overlap", "max_gap_s", "max_gap_frames", "price")  # the strategies' own
+    GUARDS = ("min_overlap", "max_gap_s", "max_gap_frames", "price", "max_frame_error")
 
     def spec(self, config: SelectorConfig) -> StrategySpec:
         params = {k: v for k in self.GUARDS if (v := getattr(self, k)) is not None}

@@ -8,6 +8,7 @@ rich (docs/ARCHITECTURE.md).
 from __future__ import annotations
 
 import json
+import math
 import time
 from collections import Counter
 from collections.abc import Mapping
@@ -16,7 +17,7 @@ from pathlib import Path
 
 from .. import __version__
 from ..converters import FrameSource
-from ..selection.base import Decision, Selector
+from ..selection.base import Decision, Plan, Selector
 from ..sinks.mcap_frames import DEPTH_TOPIC, RGB_TOPIC
 from .specs import OutputOptions
 from .text import path_size, size_text, value_text
@@ -41,6 +42,8 @@ class ProcessSummary:
     keyframe_indices: list[int] = field(default_factory=list)
     keyframe_timestamps_ns: list[int] = field(default_factory=list)
     salvaged: str | None = None  # with allow_truncated: what could be copied of a damaged input
+    # an offline plan's predicted cost of a dropped frame: the worst, the mean, the bound asked
+    frame_cost: dict[str, float | None] | None = None
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -62,7 +65,14 @@ class ProcessSummary:
             ("skipped", skipped),
             ("wall time", f"{self.wall_seconds:.2f} s ({self.frames_per_second:.1f} frames/s)"),
             ("sizes", sizes + self._kind),
-        ] + ([("salvaged", self.salvaged)] if self.salvaged else [])  # fmt: skip
+        ] + ([("salvaged", self.salvaged)] if self.salvaged else []) + self._cost()  # fmt: skip
+
+    def _cost(self) -> list[tuple[str, str]]:
+        c = self.frame_cost
+        if c is None or c["worst"] is None or c["mean"] is None:
+            return []
+        bound = "" if c["bound"] is None else f" (at most {c['bound']:.4g} asked)"
+        return [("frame cost", f"worst {c['worst']:.4g}, mean {c['mean']:.4g}{bound}")]
 
 
 def run_metadata(
@@ -144,4 +154,15 @@ def run_summary(
         dict(Counter(str(d.reason) for d in keyframes)),
         [d.frame_index for d in keyframes],
         [d.timestamp_ns for d in keyframes],
+        frame_cost=plan_cost(selector),
     )
+
+
+def plan_cost(selector: Selector) -> dict[str, float | None] | None:
+    """An offline strategy's predicted cost of a dropped frame: ``worst``, ``mean`` and the
+    ``bound`` it was asked (None for a strategy without a plan)."""
+    plan = getattr(selector, "plan", None)
+    if not isinstance(plan, Plan):
+        return None
+    finite = lambda x: x if math.isfinite(x) else None  # noqa: E731
+    return {"worst": finite(plan.worst), "mean": finite(plan.mean), "bound": plan.bound}

@@ -257,6 +257,18 @@ class Plan:
     # per keyframe, the programme's cost of the frames between its neighbours with it and without
     # it (inf: it cannot go), see KeyframeSaving
     savings: tuple[tuple[float, float], ...] = ()
+    worst: float = math.nan  # the costliest dropped frame's cost (0 if none is dropped)
+    mean: float = math.nan  # the mean cost of a dropped frame (0 if none is dropped)
+    bound: float | None = None  # the most a dropped frame may cost, if the plan was asked one
+
+    def describe(self) -> str:
+        """The plan in a few words (a planned keyframe's detail): its count, what it was found
+        at, and what its dropped frames cost."""
+        found = f"price {self.price:.3g}" if self.bound is None else f"bound {self.bound:.3g}"
+        return (
+            f"{len(self.keyframes)} of {self.frames}, {found}, frame cost worst "
+            f"{self.worst:.3g} mean {self.mean:.3g}"
+        )
 
 
 class OfflineSelector(Selector, Generic[AnalysisT]):

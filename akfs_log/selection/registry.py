@@ -69,10 +69,18 @@ STRATEGIES: Mapping[str, Strategy] = MappingProxyType(
                 False,
                 (1e-9, 1e9),
                 # price: the summed per-frame cost one keyframe must save (EVALUATION.md);
-                # max_gap_frames: 1 s at 30 Hz (with a budget: 1.25 x the mean gap); width: the
+                # max_gap_frames: 1 s at 30 Hz (with a budget: 5 x the mean gap); width: the
                 # analysis width (px); uncovered: the cost of a pixel no keyframe explains;
-                # blur: the most a keyframe blurrier than its neighbours costs
-                {"price": 0.15, "max_gap_frames": 30, "width": 64, "uncovered": 0.25, "blur": 0.0},
+                # blur: the most a keyframe blurrier than its neighbours costs; max_frame_error:
+                # instead of a budget, the most a dropped frame may cost (0: no such bound)
+                {
+                    "price": 0.15,
+                    "max_gap_frames": 30,
+                    "width": 64,
+                    "uncovered": 0.25,
+                    "blur": 0.0,
+                    "max_frame_error": 0.0,
+                },
                 offline=True,
             ),
             Strategy(
@@ -211,6 +219,11 @@ class StrategySpec:
             raise ConfigError(f"`keyframes` must be >= 1, got {self.keyframes}")
         if self.target_kfcr is not None and not 0 <= self.target_kfcr < 100:
             raise ConfigError(f"`target_kfcr` must be in [0, 100), got {self.target_kfcr}")
+        if self.params.get("max_frame_error") and self.has_budget:
+            raise ConfigError(
+                "`max_frame_error` and a keyframe budget (`keyframes`, `target_kfcr`) are "
+                "alternatives: the bound sets the count; give one"
+            )
 
     @property
     def has_budget(self) -> bool:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import math
 from collections.abc import Callable
+from itertools import pairwise
 
 import numpy as np
 
@@ -161,6 +162,64 @@ def _best_change(flags: Array, seg: Array, head: Array, tail: Array, gap: int, a
     return best
 
 
+@njit(cache=True, nogil=True)
+def _fewest(
+    seg: Array, worst: Array, tail: Array, tail_worst: Array, gap: int, bound: float
+) -> Array:
+    """The keyframe flags of the fewest keyframes (the first frame one of them) with which no
+    dropped frame costs more than ``bound`` (gaps <= ``gap``): a shortest path over the band,
+    ordered by (count, total cost); on a tie the earliest predecessor, and the earliest last
+    keyframe. Two neighbouring keyframes leave no frame between them, so a path always
+    exists."""
+    n = seg.shape[0]
+    none = n + 1
+    count = np.full(n, none, np.int64)
+    cost = np.full(n, np.inf)
+    back = np.full(n, -1, np.int64)
+    if n == 0:
+        return np.zeros(0, np.bool_)
+    count[0], cost[0] = 1, 0.0
+    for b in range(1, n):
+        for s in range(min(gap, b), 0, -1):  # the earliest predecessor first: it wins ties
+            a = b - s
+            if count[a] == none or not worst[a, s] <= bound:
+                continue
+            c, v = count[a] + 1, cost[a] + seg[a, s]
+            if c < count[b] or (c == count[b] and v < cost[b]):
+                count[b], cost[b], back[b] = c, v, a
+    end = -1
+    for a in range(n):
+        if count[a] == none or not tail_worst[a] <= bound:
+            continue
+        v = cost[a] + tail[a]
+        if (
+            end < 0
+            or count[a] < count[end]
+            or (count[a] == count[end] and v < cost[end] + tail[end])
+        ):
+            end = a
+    flags = np.zeros(n, np.bool_)
+    while end >= 0:
+        flags[end] = True
+        end = back[end]
+    return flags
+
+
+def figures(keyframes: tuple[int, ...], table: CostTable, gap: int) -> tuple[float, float]:
+    """The costliest and the mean dropped frame of a plan with these keyframe positions (0, 0
+    if it drops none; from the table, without blur costs)."""
+    n = table.frames
+    dropped = n - len(keyframes)
+    if not keyframes or dropped == 0:
+        return 0.0, 0.0
+    total = float(table.tail(gap)[keyframes[-1]])
+    worst = float(table.tail(gap, worst=True)[keyframes[-1]])
+    for a, b in pairwise(keyframes):
+        total += float(table.seg[a, b - a])
+        worst = max(worst, float(table.worst[a, b - a]))
+    return worst, total / dropped
+
+
 EXACT_LIMIT = 5_000_000  # frames x keyframes up to which a budget is solved exactly (20 MB)
 
 
@@ -180,17 +239,9 @@ def plan(
     no penalty gives the count (memory stays O(N gap))."""
     n = table.frames
     if n == 0:
-        return Plan((), 0, (), price, 0.0, gap or table.gap)
+        return Plan((), 0, (), price, 0.0, gap or table.gap, (), 0.0, 0.0)
     gap = min(gap or table.gap, table.gap)
-    seg, tail = np.array(table.seg[:, : gap + 1]), table.tail(gap)
-    if blur > 0:  # a keyframe ends one segment: its blur cost joins that segment's
-        if table.sharpness is None:
-            raise ProcessingError("a blur cost needs a cost table that measured sharpness")
-        extra = blur_costs(table.sharpness, gap, blur)
-        for s in range(1, gap + 1):
-            seg[: n - s, s] += extra[s:]
-    head = np.full(gap + 1, INF)
-    head[0] = 0.0  # the first frame is a keyframe, as with every strategy: all others have one
+    seg, head, tail = _arrays(table, gap, blur)
 
     def solve(p: float) -> Array:
         flags: Array = _programme(seg, head, tail, gap, p)
@@ -209,10 +260,68 @@ def plan(
             options = [_complete(f, target, seg, head, tail, gap) for f in (fewer, more)]
             met = [f for f in options if int(f.sum()) == target] or options
             flags = min(met, key=lambda f: _objective(f, seg, head, tail, gap))
+    return _plan_of(flags, table, seg, head, tail, gap, price)
+
+
+def _plan_of(
+    flags: Array,
+    table: CostTable,
+    seg: Array,
+    head: Array,
+    tail: Array,
+    gap: int,
+    price: float,
+    bound: float | None = None,
+) -> Plan:
     keyframes = tuple(int(k) for k in np.flatnonzero(flags))
     indices = tuple(table.indices[k] for k in keyframes)
     cost = float(_objective(flags, seg, head, tail, gap))
-    return Plan(keyframes, n, indices, price, cost, gap, savings(keyframes, seg, head, tail, gap))
+    worst, mean = figures(keyframes, table, gap)
+    return Plan(
+        keyframes,
+        table.frames,
+        indices,
+        price,
+        cost,
+        gap,
+        savings(keyframes, seg, head, tail, gap),
+        worst,
+        mean,
+        bound,
+    )
+
+
+def bounded(table: CostTable, bound: float, gap: int | None = None, blur: float = 0.0) -> Plan:
+    """The plan with the fewest keyframes such that no dropped frame costs more than ``bound``
+    (the objective's cost of a frame: the mean over its pixels of the better of its two
+    keyframes' errors), of those the least total cost (:func:`_fewest`); gaps of at most
+    ``gap`` frames (default, and at most, the table's band). Its price is 0: no penalty was
+    searched."""
+    if not (math.isfinite(bound) and bound >= 0):
+        raise ProcessingError(f"a bound on a frame's cost must be a number >= 0, got {bound!r}")
+    n = table.frames
+    gap = min(gap or table.gap, table.gap)
+    if n == 0:
+        return Plan((), 0, (), 0.0, 0.0, gap, (), 0.0, 0.0, bound)
+    seg, head, tail = _arrays(table, gap, blur)
+    worst = np.array(table.worst[:, : gap + 1])
+    flags = _fewest(seg, worst, tail, table.tail(gap, worst=True), gap, bound)
+    return _plan_of(flags, table, seg, head, tail, gap, 0.0, bound)
+
+
+def _arrays(table: CostTable, gap: int, blur: float) -> tuple[Array, Array, Array]:
+    """The programme's ``seg`` (with each keyframe's blur cost), ``head`` and ``tail``."""
+    n = table.frames
+    seg, tail = np.array(table.seg[:, : gap + 1]), table.tail(gap)
+    if blur > 0:  # a keyframe ends one segment: its blur cost joins that segment's
+        if table.sharpness is None:
+            raise ProcessingError("a blur cost needs a cost table that measured sharpness")
+        extra = blur_costs(table.sharpness, gap, blur)
+        for s in range(1, gap + 1):
+            seg[: n - s, s] += extra[s:]
+    head = np.full(gap + 1, INF)
+    head[0] = 0.0  # the first frame is a keyframe, as with every strategy: all others have one
+    return seg, head, tail
 
 
 def savings(

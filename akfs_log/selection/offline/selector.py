@@ -26,7 +26,7 @@ from ..base import (
     SelectorConfig,
 )
 from .analysis import Small, small
-from .programme import plan
+from .programme import bounded, plan
 from .scoring import PairResult, PairScorer
 from .table import CostTable, OnFrame
 
@@ -53,20 +53,26 @@ class OptimalSelector(OfflineSelector[CostTable]):
         width: int,
         uncovered: float,
         blur: float,
+        max_frame_error: float = 0.0,
     ) -> None:
         """The parameters and their defaults are in the registry (``make_selector("optimal")``):
         ``price`` per keyframe without a budget, the longest gap ``max_gap_frames`` (without a
-        budget), the analysis ``width`` and the cost of an ``uncovered`` pixel."""
+        budget), the analysis ``width``, the cost of an ``uncovered`` pixel, and
+        ``max_frame_error``: instead of a budget, the most a dropped frame may cost (0: none)."""
         if not (math.isfinite(price) and price > 0):
             raise ConfigError(f"`price` must be a number > 0, got {price!r}")
         if not (isinstance(max_gap_frames, int) and max_gap_frames >= 1):
             raise ConfigError(f"`max_gap_frames` must be an integer >= 1, got {max_gap_frames!r}")
         if not (isinstance(width, int) and width >= 8):
             raise ConfigError(f"`width` must be an integer >= 8, got {width!r}")
-        for name, value in (("uncovered", uncovered), ("blur", blur)):
+        for name, value in (
+            ("uncovered", uncovered),
+            ("blur", blur),
+            ("max_frame_error", max_frame_error),
+        ):
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"`{name}` must be a number >= 0, got {value!r}")
-        self.blur = blur
+        self.blur, self.max_frame_error = blur, max_frame_error
         self.config = config or SelectorConfig()
         self.keep_debug = keep_debug
         self.price, self.max_gap, self.width, self.uncovered = (
@@ -134,7 +140,14 @@ class OptimalSelector(OfflineSelector[CostTable]):
         if table is None or not self.serves(table, length, target):
             table = self.costs(frames, gap, on_frame, self.near_for(length, target))
         self.table = table
-        self.plan = plan(table, target, self.price, gap=gap, blur=self.blur)
+        if self.max_frame_error > 0:
+            if target is not None:
+                raise ConfigError(
+                    "`max_frame_error` and a keyframe budget are alternatives: give one"
+                )
+            self.plan = bounded(table, self.max_frame_error, gap=gap, blur=self.blur)
+        else:
+            self.plan = plan(table, target, self.price, gap=gap, blur=self.blur)
         self.reset()
         return self.plan
 
@@ -219,9 +232,7 @@ class OptimalSelector(OfflineSelector[CostTable]):
             0.0,
             result.mask_ratio,
             reason,
-            f"{len(p.keyframes)} of {p.frames}, price {p.price:.3g}"
-            if reason is Reason.PLANNED
-            else "",
+            p.describe() if reason is Reason.PLANNED else "",
             debug,
             costs,
             saving,

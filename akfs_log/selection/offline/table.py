@@ -78,6 +78,7 @@ def _accumulate(
     uncovered: float,
     weight: float,
     seg: Array,
+    worst: Array,
     tail: Array,
     head: Array,
 ) -> None:
@@ -85,7 +86,8 @@ def _accumulate(
     ``i - g``, ``after[h-1]`` from ``i + h`` (``UNSEEN`` where that frame does not explain it):
     ``seg[a, s]`` gains, for ``a = i - g`` and ``shortest <= s = g + h <= gap``, the mean over
     the pixels of the better of the two frames' costs (:func:`_better`); ``tail[a, g]`` and
-    ``head[b]`` the one-sided means (the ends of the log); each times ``weight``.
+    ``head[b]`` the one-sided means (the ends of the log); each times ``weight``. ``worst[a, s]``
+    keeps the largest of the means ``seg[a, s]`` gained (the segment's worst frame).
 
     Each ``g`` writes its own row ``a``: the loop over it is parallel, and every sum is taken in
     one order whatever the threads (the cost maps are float32, their sums float64)."""
@@ -100,7 +102,9 @@ def _accumulate(
             total = 0.0
             for k in range(p):
                 total += _better(b_map[k], a_map[k], uncovered)
-            seg[a, g + h] += weight * total / p
+            cost = weight * total / p
+            seg[a, g + h] += cost
+            worst[a, g + h] = max(worst[a, g + h], cost)
     for h in range(1, na + 1):
         if i + h <= gap:
             head[i + h] += weight * _alone(after[h - 1], uncovered) / p
@@ -128,6 +132,7 @@ class _Band:
         self.window = FrameWindow(gap + 1)  # frames n - gap .. n: the keys and every pending one
         self.pending: deque[_Pending] = deque()
         self.seg = np.zeros((64, gap + 1))
+        self.worst = np.zeros((64, gap + 1))
         self.tail = np.zeros((64, gap + 1))
         self.head = np.zeros(gap + 1)
         self.n = 0
@@ -140,6 +145,7 @@ class _Band:
         n, gap, pending = self.n, self.gap, self.pending
         if n == self.seg.shape[0]:  # grow by doubling: O(N gap) numbers in all
             self.seg = np.concatenate([self.seg, np.zeros_like(self.seg)])
+            self.worst = np.concatenate([self.worst, np.zeros_like(self.worst)])
             self.tail = np.concatenate([self.tail, np.zeros_like(self.tail)])
         shape = (gap, cur.gray.size)
         before = np.empty(shape, np.float32)
@@ -164,7 +170,8 @@ class _Band:
     def close(self) -> None:
         while self.pending:
             self._finish(self.pending.popleft())
-        self.seg, self.tail = self.seg[: self.n], self.tail[: self.n]
+        self.seg, self.worst = self.seg[: self.n], self.worst[: self.n]
+        self.tail = self.tail[: self.n]
 
     def weight(self, i: int, own: float | None) -> float:
         """Frame ``i``'s weight: the reference band's probe over this band's (``own``), where
@@ -196,6 +203,7 @@ class _Band:
             self.uncovered,
             weight,
             self.seg,
+            self.worst,
             self.tail,
             self.head,
         )
@@ -208,7 +216,8 @@ class CostTable:
     """Pass 1: the band costs of a sequence, computed as the frames arrive.
 
     ``seg[a, s]``: summed cost of the frames strictly between keyframes ``a`` and ``a + s``
-    (``1 <= s <= gap``), each pixel explained by the better of the two (:func:`_better`);
+    (``1 <= s <= gap``), each pixel explained by the better of the two (:func:`_better`), and
+    ``worst[a, s]`` the cost of the costliest of them (0 where there are none);
     ``head[b]``: of the frames before a first keyframe ``b`` (``b <= near``); ``tail(a)``: of
     the frames after a last keyframe ``a``. Positions count frames of the stream from 0.
 
@@ -258,19 +267,23 @@ class CostTable:
         self.sharpness: Array | None = np.array(sharp) if sharpness else None  # for `blur`
         self.head = bands[0].head
         self.seg = np.zeros((n, gap + 1))
+        self.worst = np.zeros((n, gap + 1))  # the costliest frame of each segment
         self._tail = np.zeros((n, gap + 1))
         self.seg[:, : near + 1] = bands[0].seg
+        self.worst[:, : near + 1] = bands[0].worst
         self._tail[:, : near + 1] = bands[0].tail
         self.scale = np.array(bands[-1].weights)  # per frame, its far band's weight
         if len(bands) > 1:
             self.seg[:, near + 1 :] = bands[1].seg[:, near + 1 :]
+            self.worst[:, near + 1 :] = bands[1].worst[:, near + 1 :]
             self._tail[:, near + 1 :] = bands[1].tail[:, near + 1 :]
 
-    def tail(self, gap: int | None = None) -> Array:
+    def tail(self, gap: int | None = None, worst: bool = False) -> Array:
         """The cost of the frames after each possible last keyframe (inf beyond ``gap``, by
-        default the table's)."""
+        default the table's); with ``worst``, of the costliest of them (0 for the last frame)."""
         n = self.frames
         out = np.full(n, INF)
         for a in range(max(0, n - 1 - min(gap or self.gap, self.gap)), n):
-            out[a] = float(self._tail[a, 1 : n - a].sum())
+            after = self._tail[a, 1 : n - a]
+            out[a] = float(after.max(initial=0.0) if worst else after.sum())
         return out
