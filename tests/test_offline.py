@@ -22,6 +22,7 @@ class Table:  # the arrays plan() reads, filled by hand
     def __init__(self, seg, head, tail, gap, worst=None):
         self.seg, self.head, self._tail, self.gap, self.frames = seg, head, tail, gap, len(seg)
         self.worst = np.zeros_like(seg) if worst is None else worst
+        self.head_worst = np.zeros_like(head)
         self.indices = list(range(len(seg)))
 
     def tail(self, gap=None, worst=False):
@@ -1007,3 +1008,24 @@ def test_a_bound_and_a_budget_are_alternatives():
         StrategySpec("optimal", {"max_frame_error": 0.05}, keyframes=4)
     with pytest.raises(ConfigError, match="`max_frame_error` must be a number >= 0"):
         _optimal(max_frame_error=-0.1)
+
+
+def test_a_selection_s_worst_and_mean_frame_cost_count_the_frames_before_its_first_keyframe(
+    short_go,
+):
+    from akfs_log.selection.offline.programme import figures
+
+    gap = 4
+    table = CostTable(short_go, gap, 64, 0.7, 0.3, 0.25)
+    maps = oracle.pair_maps(short_go, gap)
+    chosen = (2, 5, 8)
+    costs = [oracle.alone(maps[2, 0], 0.25), oracle.alone(maps[2, 1], 0.25)]
+    costs += [oracle.better(maps[a, i], maps[b, i], 0.25) for a, b in ((2, 5), (5, 8))
+              for i in range(a + 1, b)]  # fmt: skip
+    costs.append(oracle.alone(maps[8, 9], 0.25))
+    worst, mean = figures(chosen, table)
+    assert worst == pytest.approx(max(costs), abs=BAND_TOL)
+    assert mean == pytest.approx(np.mean(costs), abs=BAND_TOL)
+    assert figures(tuple(range(10)), table) == (0.0, 0.0)
+    assert all(math.isnan(x) for x in figures((0, 6), table))  # a gap past the band
+    assert all(math.isnan(x) for x in figures((5, 9), table))  # a first keyframe past it

@@ -28,6 +28,10 @@ Metrics per sequence and strategy:
 * ``dynamic_coverage`` (synthetic scenes): the fraction of frames showing a dynamic object for
   which a keyframe within +-0.2 s also shows one; ``keyframe_phases`` the keyframes each phase of
   the scene holds (parked, slow, fast, a person crossing, ...).
+* ``worst_frame_cost``, ``mean_frame_cost``: the dropped frames' predicted cost under the default
+  strategy's objective (the paper's error per pixel at its analysis scale, each pixel from the
+  better of the two keyframes), from its table; on its rows ``uniform_keyframes_at_worst``, how
+  many keyframes uniform needs for a worst frame no costlier (``--max-frame-error``'s question).
 * ``ms_per_frame``: selector time per frame.
 
 May import synthetic, selection, converters and the frame model; matplotlib and open3d lazily
@@ -47,9 +51,12 @@ from scipy.spatial import cKDTree
 
 from ..frames import Frame
 from ..progress import NO_PROGRESS, Progress
+from ..selection.base import SelectorConfig
 from ..selection.budget import Calibrated, Tables, calibrate
 from ..selection.metrics import to_gray
-from ..selection.registry import StrategySpec
+from ..selection.offline.programme import figures
+from ..selection.offline.table import CostTable
+from ..selection.registry import DEFAULT_STRATEGY, StrategySpec
 from ..selection.warp import Warper
 from . import tsdf as tsdf_module
 
@@ -81,6 +88,9 @@ COLUMNS = (
     "coverage",
     "dynamic_coverage",
     "keyframe_phases",
+    "worst_frame_cost",
+    "mean_frame_cost",
+    "uniform_keyframes_at_worst",
     "ms_per_frame",
 )
 
@@ -401,6 +411,41 @@ def suite_sequences(
         )
 
 
+def frame_cost_columns(
+    seq: Sequence3D, kept: list[tuple[dict, list[int]]], tables: Tables, config: SelectorConfig
+) -> None:
+    """Each row's ``worst_frame_cost`` and ``mean_frame_cost``: its dropped frames' predicted
+    cost under the default strategy's objective (from that strategy's table of this sequence;
+    NaN without one, or where a gap passes its band); on the default strategy's rows
+    ``uniform_keyframes_at_worst``: the fewest keyframes with which uniform's worst frame costs
+    no more than the row's (searched over every count the band can score)."""
+    table = next((t for k, t in tables.items() if k[0] == DEFAULT_STRATEGY and t is not None), None)
+    positions = {f.index: i for i, f in enumerate(seq.frames)}
+    for row, keyframes in kept:
+        worst, mean = math.nan, math.nan
+        if isinstance(table, CostTable):
+            worst, mean = figures(sorted(positions[k] for k in keyframes), table)
+        row["worst_frame_cost"], row["mean_frame_cost"] = worst, mean
+        if row["strategy"] == DEFAULT_STRATEGY and isinstance(table, CostTable):
+            row["uniform_keyframes_at_worst"] = _uniform_count_at(seq, table, worst, config)
+
+
+def _uniform_count_at(
+    seq: Sequence3D, table: CostTable, worst: float, config: SelectorConfig
+) -> int | None:
+    """The fewest keyframes (1 to all) with which uniform's worst frame costs at most ``worst``
+    on ``table``; None if ``worst`` is NaN."""
+    if math.isnan(worst):
+        return None
+    positions = {f.index: i for i, f in enumerate(seq.frames)}
+    for count in range(1, len(seq.frames) + 1):
+        kept = calibrate("uniform", seq.frames, count, config).result.keyframe_indices
+        theirs, _ = figures(sorted(positions[k] for k in kept), table)
+        if theirs <= worst:  # NaN (a gap past the band) never meets it
+            return len(kept)
+    return len(seq.frames)
+
+
 def budget_label(budget: StrategySpec) -> str:
     if budget.target_kfcr is not None:
         return f"KFCR {budget.target_kfcr:g}"
@@ -432,6 +477,7 @@ def evaluate_all(
         seq_rows = []
         for budget in ordered:
             target = budget.target(n)
+            kept = []
             for name in strategies:
                 calibrated = calibrate(name, seq.frames, target, budget.config, tables=tables)
                 row = seq.evaluate(calibrated)
@@ -439,12 +485,14 @@ def evaluate_all(
                 row["target"] = target
                 row["reachable"] = target is None or abs(row["keyframes"] - target) <= 1
                 seq_rows.append(row)
+                kept.append((row, calibrated.result.keyframe_indices))
                 if name == "adaptive" and budget is budgets[0]:
                     traces[seq.name] = [
                         (d.frame_index, d.error, d.threshold, d.is_keyframe)
                         for d in calibrated.result.decisions
                     ]
                 progress.step(label=f"eval {seq.name} {row['budget']}: {name}")
+            frame_cost_columns(seq, kept, tables, budget.config)
         labels = [budget_label(b) for b in budgets]
         rows += sorted(seq_rows, key=lambda r: labels.index(r["budget"]))  # stable: strategies
     return rows, traces

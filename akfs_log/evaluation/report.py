@@ -35,6 +35,8 @@ BETTER_HIGH = {
 
 
 def _fmt(value) -> str:
+    if value is None:
+        return "–"
     if isinstance(value, float):
         if math.isnan(value):
             return "–"
@@ -69,10 +71,11 @@ def _strict(value: object) -> object:
     return value
 
 
+# the report's columns (the CSV has all)
 TABLE = ("strategy", "keyframes", "kfcr", "pooled_psnr", "pooled_psnr_nearer",
          "dropped_l1_full", "uncovered", "tsdf_fscore", "tsdf_chamfer", "tsdf_fscore_all",
          "dropped_psnr", "chamfer", "coverage", "dynamic_coverage", "keyframe_phases",
-         "ms_per_frame")  # fmt: skip  # the report's columns (the CSV has all)
+         "worst_frame_cost", "uniform_keyframes_at_worst", "ms_per_frame")  # fmt: skip
 # what the win counts and the rate-distortion plots show: metric -> (label, higher is better)
 HEADLINE = {
     "pooled_psnr": ("pooled dropped-frame PSNR (dB)", True),

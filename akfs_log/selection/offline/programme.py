@@ -10,7 +10,7 @@ May import the frame model only: no files, converters, sinks or viewers (docs/AR
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from itertools import pairwise
 
 import numpy as np
@@ -205,18 +205,27 @@ def _fewest(
     return flags
 
 
-def figures(keyframes: tuple[int, ...], table: CostTable, gap: int) -> tuple[float, float]:
-    """The costliest and the mean dropped frame of a plan with these keyframe positions (0, 0
-    if it drops none; from the table, without blur costs)."""
+def figures(
+    keyframes: Sequence[int], table: CostTable, gap: int | None = None
+) -> tuple[float, float]:
+    """The costliest and the mean dropped frame of a selection with these sorted keyframe
+    positions, from the table (without blur costs): 0, 0 if it drops none; NaN, NaN where its
+    first keyframe, a gap or its last frames pass what the table scored (``gap``, by default
+    the table's band)."""
     n = table.frames
+    gap = min(gap or table.gap, table.gap)
     dropped = n - len(keyframes)
     if not keyframes or dropped == 0:
-        return 0.0, 0.0
-    total = float(table.tail(gap)[keyframes[-1]])
-    worst = float(table.tail(gap, worst=True)[keyframes[-1]])
-    for a, b in pairwise(keyframes):
-        total += float(table.seg[a, b - a])
-        worst = max(worst, float(table.worst[a, b - a]))
+        return (0.0, 0.0) if dropped == 0 else (math.nan, math.nan)
+    first, last = keyframes[0], keyframes[-1]
+    steps = [b - a for a, b in pairwise(keyframes)]
+    if first >= table.head.size or n - 1 - last > gap or any(s > gap for s in steps):
+        return math.nan, math.nan
+    total = float(table.head[first] + table.tail(gap)[last])
+    worst = max(float(table.head_worst[first]), float(table.tail(gap, worst=True)[last]))
+    for a, s in zip(keyframes, steps, strict=False):
+        total += float(table.seg[a, s])
+        worst = max(worst, float(table.worst[a, s]))
     return worst, total / dropped
 
 

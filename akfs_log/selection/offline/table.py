@@ -81,13 +81,15 @@ def _accumulate(
     worst: Array,
     tail: Array,
     head: Array,
+    head_worst: Array,
 ) -> None:
     """Frame ``i``'s share of the band costs. ``before[g-1]`` is its cost map from frame
     ``i - g``, ``after[h-1]`` from ``i + h`` (``UNSEEN`` where that frame does not explain it):
     ``seg[a, s]`` gains, for ``a = i - g`` and ``shortest <= s = g + h <= gap``, the mean over
     the pixels of the better of the two frames' costs (:func:`_better`); ``tail[a, g]`` and
     ``head[b]`` the one-sided means (the ends of the log); each times ``weight``. ``worst[a, s]``
-    keeps the largest of the means ``seg[a, s]`` gained (the segment's worst frame).
+    keeps the largest of the means ``seg[a, s]`` gained (the segment's worst frame), and
+    ``head_worst[b]`` of those ``head[b]`` gained.
 
     Each ``g`` writes its own row ``a``: the loop over it is parallel, and every sum is taken in
     one order whatever the threads (the cost maps are float32, their sums float64)."""
@@ -107,7 +109,9 @@ def _accumulate(
             worst[a, g + h] = max(worst[a, g + h], cost)
     for h in range(1, na + 1):
         if i + h <= gap:
-            head[i + h] += weight * _alone(after[h - 1], uncovered) / p
+            cost = weight * _alone(after[h - 1], uncovered) / p
+            head[i + h] += cost
+            head_worst[i + h] = max(head_worst[i + h], cost)
 
 
 class _Band:
@@ -135,6 +139,7 @@ class _Band:
         self.worst = np.zeros((64, gap + 1))
         self.tail = np.zeros((64, gap + 1))
         self.head = np.zeros(gap + 1)
+        self.head_worst = np.zeros(gap + 1)
         self.n = 0
         self.probe, self.reference = probe, reference
         self.probes: dict[int, float] = {}
@@ -206,6 +211,7 @@ class _Band:
             self.worst,
             self.tail,
             self.head,
+            self.head_worst,
         )
 
 
@@ -218,7 +224,8 @@ class CostTable:
     ``seg[a, s]``: summed cost of the frames strictly between keyframes ``a`` and ``a + s``
     (``1 <= s <= gap``), each pixel explained by the better of the two (:func:`_better`), and
     ``worst[a, s]`` the cost of the costliest of them (0 where there are none);
-    ``head[b]``: of the frames before a first keyframe ``b`` (``b <= near``); ``tail(a)``: of
+    ``head[b]``: of the frames before a first keyframe ``b`` (``b <= near``; ``head_worst[b]``
+    the costliest of them); ``tail(a)``: of
     the frames after a last keyframe ``a``. Positions count frames of the stream from 0.
 
     Segments up to ``near`` frames are scored exactly at the analysis ``width``; longer ones
@@ -265,7 +272,7 @@ class CostTable:
             band.close()
         n = self.frames = bands[0].n
         self.sharpness: Array | None = np.array(sharp) if sharpness else None  # for `blur`
-        self.head = bands[0].head
+        self.head, self.head_worst = bands[0].head, bands[0].head_worst
         self.seg = np.zeros((n, gap + 1))
         self.worst = np.zeros((n, gap + 1))  # the costliest frame of each segment
         self._tail = np.zeros((n, gap + 1))
