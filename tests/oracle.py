@@ -152,52 +152,11 @@ def select(
 def pair_cost_map(key, cur, alpha=0.7, beta=0.3):
     """Per-pixel cost of explaining frame ``cur`` from frame ``key`` (both at analysis size), and
     the mask of the pixels ``key`` explains."""
-    return view_cost_map(view(key), view(cur), alpha, beta)
-
-
-class View:
-    """What a cost map needs of a frame: its gray image (float64), depth, camera and pose."""
-
-    def __init__(self, gray_image, depth, camera, pose):
-        self.gray, self.depth, self.camera, self.pose = gray_image, depth, camera, pose
-
-
-def view(frame):
-    return View(gray(frame.rgb), frame.depth, frame.camera, frame.pose)
-
-
-def coarse_view(frame, factor):
-    """``frame`` (at the analysis size, ``factor`` dividing it) ``factor`` times smaller, as the
-    far band sees it: each gray pixel the mean of its ``factor x factor`` block, each depth
-    pixel the one whose centre is nearest the reduced pixel's centre (``factor v + factor / 2``,
-    OpenCV's INTER_NEAREST_EXACT), the intrinsics mapped with pixel centres
-    (``u' = (u + 0.5) / factor - 0.5``)."""
-    from types import SimpleNamespace
-
-    g = gray(frame.rgb)
-    h, w = g.shape[0] // factor, g.shape[1] // factor
-    blocks = g[: h * factor, : w * factor].reshape(h, factor, w, factor).mean(axis=(1, 3))
-    centre = factor // 2
-    depth = frame.depth[centre::factor, centre::factor][:h, :w]
-    c = frame.camera
-    camera = SimpleNamespace(
-        width=w,
-        height=h,
-        fx=c.fx / factor,
-        fy=c.fy / factor,
-        cx=(c.cx + 0.5) / factor - 0.5,
-        cy=(c.cy + 0.5) / factor - 0.5,
-    )
-    return View(blocks, depth, camera, frame.pose)
-
-
-def view_cost_map(key, cur, alpha=0.7, beta=0.3):
-    """:func:`pair_cost_map` of two views."""
-    K_key, K_cur = k_of(key.camera), k_of(cur.camera)
-    warped, mask = warp(key.gray, key.depth, K_key, key.pose, K_cur, cur.pose, cur.depth.shape)
-    filled = np.where(mask, warped, cur.gray)
-    dissimilarity = np.clip((1.0 - ssim_map(cur.gray, filled)) / 2.0, 0.0, 1.0)
-    return alpha * np.abs(cur.gray - warped) + beta * dissimilarity, mask
+    g_cur = gray(cur.rgb)
+    warped, mask = warp_frame(key, cur)
+    filled = np.where(mask, warped, g_cur)
+    dissimilarity = np.clip((1.0 - ssim_map(g_cur, filled)) / 2.0, 0.0, 1.0)
+    return alpha * np.abs(g_cur - warped) + beta * dissimilarity, mask
 
 
 def better(first, second, uncovered):
@@ -215,64 +174,37 @@ def alone(first, uncovered):
     return np.where(m, c, uncovered).mean()
 
 
-def band_costs(frames, gap, uncovered=0.25, near=None, coarse=4, **params):
+def band_costs(frames, gap, uncovered=0.25, free=None, grid=1, **params):
     """seg[a, s]: summed cost of the frames strictly between keyframes a and a + s, each by
-    :func:`better`; head[b]: of the frames before a first keyframe b (b <= near); tail[a]: of the
+    :func:`better`; head[b]: of the frames before a first keyframe b (b <= gap); tail[a]: of the
     frames after a last keyframe a (inf if more than gap follow).
 
-    Segments of at most ``near`` frames (all, by default) are scored at the frames' size; longer
-    ones from the ``coarse`` times smaller views, each frame's cost times its scale: the ratio of
-    its two costs (fine over coarse) explained by the frames ``near // 2`` before and after it
-    (the last frame's where that pair is not in the log or a cost is 0; 1 before any), also for
-    the frames more than ``near`` after a last keyframe. Returns seg, head, tail and the
-    scales."""
+    A segment (or head, or tail) longer than ``free`` frames (all, by default) is allowed only
+    between frames whose positions are multiples of ``grid``: inf otherwise."""
     n = len(frames)
-    near = gap if near is None else min(near, gap)
-    fine, far = {}, {}
-    small = [coarse_view(f, coarse) for f in frames] if gap > near else None
-    for i in range(n):
-        for j in range(max(0, i - gap), min(n, i + gap + 1)):
-            if i != j and abs(i - j) <= near:
-                fine[j, i] = pair_cost_map(frames[j], frames[i], **params)
-            if i != j and small is not None:
-                far[j, i] = view_cost_map(small[j], small[i], **params)
+    free = gap if free is None else free
+    maps = pair_maps(frames, gap, **params)
 
-    def between(maps, a, b):
-        return sum(better(maps[a, i], maps[b, i], uncovered) for i in range(a + 1, b))
-
-    scale = np.ones(n)
-    last, m = 1.0, max(1, near // 2)
-    for i in range(n):
-        if small is not None and i - m >= 0 and i + m < n:
-            x = better(fine[i - m, i], fine[i + m, i], uncovered)
-            y = better(far[i - m, i], far[i + m, i], uncovered)
-            if x > 0 and y > 0:
-                last = x / y
-        scale[i] = last
-
-    def long(a, b):
-        return sum(scale[i] * better(far[a, i], far[b, i], uncovered) for i in range(a + 1, b))
+    def allowed(length, *ends):
+        return length <= free or all(e % grid == 0 for e in ends)
 
     seg = np.zeros((n, gap + 1))
     for a in range(n):
         for s in range(1, gap + 1):
             b = a + s
             if b < n:
-                seg[a, s] = between(fine, a, b) if s <= near else long(a, b)
-    head = np.zeros(near + 1)
-    for b in range(min(n, near + 1)):
-        head[b] = sum(alone(fine[b, i], uncovered) for i in range(b))
+                seg[a, s] = (
+                    sum(better(maps[a, i], maps[b, i], uncovered) for i in range(a + 1, b))
+                    if allowed(s, a, b)
+                    else np.inf
+                )
+    head = np.zeros(gap + 1)
+    for b in range(min(n, gap + 1)):
+        head[b] = sum(alone(maps[b, i], uncovered) for i in range(b)) if allowed(b, b) else np.inf
     tail = np.full(n, np.inf)
     for a in range(n):
-        if n - 1 - a <= gap:
-            tail[a] = sum(
-                alone(fine[a, i], uncovered)
-                if i - a <= near
-                else scale[i] * alone(far[a, i], uncovered)
-                for i in range(a + 1, n)
-            )
-    if gap > near:
-        return seg, head, tail, scale
+        if n - 1 - a <= gap and allowed(n - 1 - a, a):
+            tail[a] = sum(alone(maps[a, i], uncovered) for i in range(a + 1, n))
     return seg, head, tail
 
 

@@ -579,7 +579,8 @@ def test_an_offline_budget_uses_the_given_config_and_band_and_keeps_one_table_pe
     default = calibrate("optimal", frames, 2).result
     assert [d.error for d in default.decisions] != [d.error for d in expected.decisions]
     (table,) = tables.values()
-    assert table is not None and table.gap == table.near == math.ceil(5 * 40 / 2) == 100  # not 30
+    assert table is not None and table.gap == math.ceil(5 * 40 / 2) == 100  # not 30
+    assert (table.free, table.grid) == (math.ceil(1.25 * 40 / 2), math.ceil(0.25 * 40 / 2))
     narrow = calibrate("optimal", frames, 2, config, params={"width": 32}, tables=tables)
     alone = calibrate("optimal", frames, 2, config, params={"width": 32})
     assert len(tables) == 2
@@ -608,9 +609,12 @@ def test_an_offline_budget_says_its_price_and_time_and_reuses_only_its_own_frame
     assert first.runs == 1 and 0 < first.seconds <= took and first.keyframes == 3
     assert all(d.debug is None for d in first.result.decisions)
     ((key, table),) = tables.items()
-    again = calibrate("optimal", frames, 5, params={"price": 0.5}, tables=tables)
-    assert list(tables) == [key] and tables[key] is table  # reused: its band (17) covers 10
-    assert again.result.keyframe_indices == calibrate("optimal", frames, 5).result.keyframe_indices
+    again = calibrate("optimal", frames, 3, params={"price": 0.5}, tables=tables)
+    assert list(tables) == [key] and tables[key] is table  # reused: the price is not the table's
+    assert again.result.keyframe_indices == first.result.keyframe_indices
+    more = calibrate("optimal", frames, 5, tables=tables)  # its grid (2) is not on 3's (4)
+    assert list(tables) == [key] and tables[key] is not table
+    assert more.result.keyframe_indices == calibrate("optimal", frames, 5).result.keyframe_indices
     theirs = calibrate("optimal", other, 3, tables=tables)
     assert len(tables) == 2
     assert [d.error for d in theirs.result.decisions] == [

@@ -58,21 +58,40 @@ def long_frames():
     return [r.frame for r in render_frames("stop-and-go", frames=40, size=(64, 48), seed=1)]
 
 
-def test_a_band_longer_than_its_near_part_is_the_oracle_s_coarse_band_calibrated(long_frames):
-    """Segments up to ``near`` frames exactly as before; longer ones scored on frames four
-    times smaller and scaled, per start, by the ratio of the two scales' costs of the segment of
-    ``near`` frames (the oracle reduces the frames its own way: block means, centre pixels)."""
-    gap, near = 12, 4
-    table = CostTable(long_frames, gap, 64, 0.7, 0.3, 0.25, near=near)
-    seg, head, tail, scale = oracle.band_costs(long_frames, gap, 0.25, near=near)
-    assert (table.gap, table.near) == (gap, near)
-    np.testing.assert_allclose(table.scale, scale, rtol=1e-5)
-    np.testing.assert_allclose(table.seg, seg, rtol=1e-6, atol=BAND_TOL)
-    np.testing.assert_allclose(table.head, head, rtol=0, atol=BAND_TOL)
-    np.testing.assert_allclose(table.tail(), tail, rtol=1e-6, atol=BAND_TOL)
-    exact = CostTable(long_frames, near, 64, 0.7, 0.3, 0.25)  # the near part is that table's
-    np.testing.assert_array_equal(table.seg[:, : near + 1], exact.seg)
-    assert np.ptp(scale) > 0.05  # the scales' ratio changes along the log: per start, not one
+def test_segments_past_free_join_frames_of_the_grid_and_are_scored_exactly(long_frames):
+    """Segments up to ``free`` frames anywhere; longer ones (and tails, and heads) only between
+    positions on the grid, ``inf`` elsewhere; every finite figure the oracle's from all pairs'
+    maps; and the pairs further than ``free`` apart scored only from frames of the grid."""
+    import akfs_log.selection.offline.scoring as scoring
+
+    gap, free, grid = 12, 4, 3
+    scored = []
+    maps = scoring.BatchScorer.maps
+
+    def counting(self, window, pairs):
+        scored.append(len(pairs))
+        return maps(self, window, pairs)
+
+    scoring.BatchScorer.maps = counting
+    try:
+        table = CostTable(long_frames, gap, 64, 0.7, 0.3, 0.25, free=free, grid=grid)
+    finally:
+        scoring.BatchScorer.maps = maps
+    seg, head, tail = oracle.band_costs(long_frames, gap, 0.25, free=free, grid=grid)
+    assert (table.gap, table.free, table.grid) == (gap, free, grid)
+    for got, expected in ((table.seg, seg), (table.head, head), (table.tail(), tail)):
+        np.testing.assert_array_equal(np.isinf(got), np.isinf(expected))
+        finite = np.isfinite(expected)
+        np.testing.assert_allclose(got[finite], expected[finite], rtol=1e-7, atol=BAND_TOL)
+    assert np.isinf(seg[1, 6]) and np.isfinite(seg[3, 9]) and np.isfinite(seg[1, 4])
+    pairs = oracle.pair_maps(long_frames, gap)
+    worst = max(oracle.better(pairs[3, i], pairs[12, i], 0.25) for i in range(4, 12))
+    assert table.worst[3, 9] == pytest.approx(worst, abs=BAND_TOL)
+    n = len(long_frames)
+    full = sum(min(k, gap) for k in range(n)) * 2  # every pair at most gap apart, both ways
+    near = sum(min(k, free) for k in range(n)) * 2
+    far = sum(1 for t in range(n) for k in range(max(0, t - gap), t - free) if k % grid == 0) * 2
+    assert sum(scored) == near + far and far <= (full - near) / grid + 2 * gap  # a third
 
 
 def random_table(seed, n=10, gap=4):
@@ -741,23 +760,24 @@ def test_optimal_parameters_at_their_bounds_are_kept_as_given():
 
 
 @pytest.mark.parametrize(
-    ("frames", "target", "gap", "near"),
+    ("frames", "target", "gap", "free", "grid"),
     [
-        (None, 5, 7, 7),
-        (100, None, 7, 7),
-        (100, 10, 50, 50),
-        (100, 7, 72, 72),
-        (100, 0, 500, 500),
-        (3, 10, 2, 2),
+        (None, 5, 7, 7, 1),
+        (100, None, 7, 7, 1),
+        (100, 10, 50, 13, 3),
+        (100, 7, 72, 18, 4),
+        (100, 0, 500, 125, 25),
+        (3, 10, 2, 2, 1),
     ],
 )
 def test_the_band_is_the_longest_gap_without_a_budget_and_a_spread_of_the_mean_gap_with_one(
-    frames, target, gap, near
+    frames, target, gap, free, grid
 ):
-    """With a budget the band is 5 mean gaps, without one ``max_gap_frames``: all of it scored at
-    the analysis scale."""
+    """With a budget the band is 5 mean gaps, segments up to 1.25 of them free and the longer
+    ones on a grid of a quarter mean gap; without one, ``max_gap_frames``, all of it free."""
     s = _optimal(max_gap_frames=7)
-    assert (s.gap_for(frames, target), s.near_for(frames, target)) == (gap, near)
+    assert s.gap_for(frames, target) == gap
+    assert (s.free_for(frames, target), s.grid_for(frames, target)) == (free, grid)
 
 
 def test_pass_one_scores_with_the_strategy_s_weights_width_and_uncovered_cost(frames):
@@ -780,20 +800,20 @@ def test_an_analysis_reuses_a_table_wide_enough_and_measured_enough_and_replans_
     calls = []
     first = s.analyse(frames, None, len(frames), on_frame=lambda: calls.append(1))
     wide = s.table
-    assert len(calls) == len(frames) and (wide.gap, wide.near) == (4, 4)
+    assert len(calls) == len(frames) and (wide.gap, wide.free, wide.grid) == (4, 4, 1)
     assert first == plan(wide, None, 1.0, gap=4)
     s.analyse(frames, None, len(frames), table=wide)  # a band of exactly the table's: reused
     assert s.table is wide
     budget = s.analyse(frames, 6, len(frames), table=wide)  # gap_for(11, 6) = 10 > 4: again
     table = s.table
-    assert table is not wide and (table.gap, table.near) == (10, 10)
+    assert table is not wide and (table.gap, table.free, table.grid) == (10, 3, 1)
     assert budget == s.plan == plan(table, 6, 1.0, gap=10)
     assert s._position == 0 and s._chosen == set(budget.indices)  # reset for pass 2
-    more = s.analyse(frames, 8, len(frames), table=table)  # band 7 <= 10, exact 7 <= 10: reused
+    more = s.analyse(frames, 8, len(frames), table=table)  # band 7, free 2, grid 1: reused
     assert s.table is table and more == plan(table, 8, 1.0, gap=7)
-    coarse = s.costs(frames, 10, near=2)  # long enough, but too little of it exact for 6
-    s.analyse(frames, 6, len(frames), table=coarse)
-    assert s.table is not coarse and (s.table.gap, s.table.near) == (10, 10)
+    gridded = s.costs(frames, 10, free=3, grid=2)  # long enough, but its grid lacks frames
+    s.analyse(frames, 6, len(frames), table=gridded)
+    assert s.table is not gridded and (s.table.free, s.table.grid) == (3, 1)
     blurred = _optimal(max_gap_frames=4, blur=0.5)
     blurred.analyse(frames, None, len(frames), table=wide)  # no sharpness measured: again
     assert blurred.table is not wide and blurred.table.sharpness is not None

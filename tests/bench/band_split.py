@@ -1,12 +1,12 @@
-"""What scoring the band's long segments coarser costs in plan quality (docs/EVALUATION.md, "The
-band"): for each split of the band, the default strategy against uniform at the same count on
-every suite scene at KFCR 90 and 95, pooled PSNR under the judge (and under the nearer-in-time
-rule), with the keyframes per phase; then the median and worst scene per split.
+"""What restricting the band's long segments to a grid costs in plan quality (docs/EVALUATION.md,
+"The band"): for each band, the default strategy against uniform at the same count on every
+suite scene at KFCR 90 and 95, pooled PSNR under the judge (and under the nearer-in-time rule),
+with the keyframes per phase; then the median and worst scene per band.
 
-Run: ``python tests/bench/band_split.py [SPREAD:NEAR_SPREAD:COARSE ...]`` (default ``5:5:4
-5:1.25:4 5:1.25:2 5:2.5:4``; ``5:5:4`` is the default, the whole band exact), about a minute a
-split. It sets the module constants ``NEAR_SPREAD`` and ``COARSE`` for the run. Prints figures,
-asserts nothing.
+Run: ``python tests/bench/band_split.py [SPREAD:FREE_SPREAD:GRID_SPREAD ...]`` (in mean gaps;
+default ``5:5:0 5:1.25:0.25 5:1.25:0.4``: every pair scored, the default, a coarser grid), about
+a minute a band. It sets the selector's module constants for the run (``GRID_SPREAD`` 0: a grid
+of every frame). Prints figures, asserts nothing.
 """
 
 from __future__ import annotations
@@ -15,7 +15,6 @@ import statistics
 import sys
 
 import akfs_log.selection.offline.selector as selector_module
-import akfs_log.selection.offline.table as table_module
 from akfs_log.evaluation.metrics import SUITE_FRAMES, SUITE_SIZE, keyframe_phases, prediction_errors
 from akfs_log.selection.budget import calibrate
 from akfs_log.synthetic import SCENES, SUITE, render_frames
@@ -34,9 +33,9 @@ def main(splits: list[str]) -> None:
                 frames, calibrate("uniform", frames, count).result.keyframe_indices
             )
             for split in splits:
-                spread, near, coarse = split.split(":")
-                selector_module.SPREAD, selector_module.NEAR_SPREAD = float(spread), float(near)
-                table_module.COARSE = int(coarse)
+                spread, free, grid = (float(x) for x in split.split(":"))
+                selector_module.SPREAD, selector_module.FREE_SPREAD = spread, free
+                selector_module.GRID_SPREAD = grid
                 kept = calibrate("optimal", frames, count).result.keyframe_indices
                 mine = prediction_errors(frames, kept)
                 gain = mine["pooled_psnr"] - uniform["pooled_psnr"]
@@ -52,4 +51,4 @@ def main(splits: list[str]) -> None:
 
 
 if __name__ == "__main__":
-    main(sys.argv[1:] or ["5:5:4", "5:1.25:4", "5:1.25:2", "5:2.5:4"])
+    main(sys.argv[1:] or ["5:5:0", "5:1.25:0.25", "5:1.25:0.4"])

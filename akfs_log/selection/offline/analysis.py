@@ -61,21 +61,9 @@ def analysis_frame(frame: Frame, width: int) -> Frame:
     return dataclasses.replace(frame, rgb=rgb, depth=depth, camera=camera, source=source)
 
 
-def _with_blurs(gray: Array, depth: Array, pose: Array, camera: CameraModel) -> Small:
-    centred = gray - np.float32(0.5)
-    return Small(gray, depth, pose, camera, ssim_blur(centred), ssim_blur(centred * centred))
-
-
 def small(frame: Frame, width: int) -> Small:
     p = prepare(frame, analysis_scale(frame.camera, width))
-    return _with_blurs(p.gray, p.depth, p.pose, p.camera)
-
-
-def coarser(f: Small, factor: int) -> Small:
-    """``f`` reduced ``factor`` times more (what the far band scores): the gray image by area
-    averaging, the depth by the nearest pixel, as :func:`small` reduces a frame."""
-    camera = f.camera.scaled(1.0 / factor)
-    size = (camera.width, camera.height)
-    gray = cv2.resize(f.gray, size, interpolation=cv2.INTER_AREA)
-    depth = cv2.resize(f.depth, size, interpolation=cv2.INTER_NEAREST_EXACT)
-    return _with_blurs(gray, depth, f.pose, camera)
+    centred = p.gray - np.float32(0.5)
+    return Small(
+        p.gray, p.depth, p.pose, p.camera, ssim_blur(centred), ssim_blur(centred * centred)
+    )

@@ -31,11 +31,12 @@ from .scoring import PairResult, PairScorer
 from .table import CostTable, OnFrame
 
 Array = np.ndarray
-# with a budget, the longest gap over the mean gap, and of it the longest scored at the analysis
-# scale (longer segments are scored at a quarter of it: table.py). The whole band is exact:
-# every coarser split measured lost to uniform beyond the noise (EVALUATION.md, "The band")
+# with a budget: the longest gap, in mean gaps; segments longer than FREE_SPREAD mean gaps start
+# and end only on a grid of one frame in GRID_SPREAD mean gaps, so that the far pairs are scored
+# from those frames alone (table.py). EVALUATION.md, "The band", has the measurements
 SPREAD = 5.0
-NEAR_SPREAD = SPREAD
+FREE_SPREAD = 1.25
+GRID_SPREAD = 0.25  # one frame in this many mean gaps
 
 
 class OptimalSelector(OfflineSelector[CostTable]):
@@ -90,10 +91,18 @@ class OptimalSelector(OfflineSelector[CostTable]):
         one, ``SPREAD`` times the mean gap of ``target`` keyframes over ``frames``."""
         return self._spread(frames, target, SPREAD)
 
-    def near_for(self, frames: int | None, target: int | None) -> int:
-        """The longest gap scored at the analysis scale: the whole band without a budget; with
-        one, ``NEAR_SPREAD`` times the mean gap."""
-        return self._spread(frames, target, NEAR_SPREAD)
+    def free_for(self, frames: int | None, target: int | None) -> int:
+        """The longest segment that may start and end at any frame: the whole band without a
+        budget; with one, ``FREE_SPREAD`` times the mean gap (longer ones join frames of the
+        grid, :meth:`grid_for`)."""
+        return self._spread(frames, target, FREE_SPREAD)
+
+    def grid_for(self, frames: int | None, target: int | None) -> int:
+        """The grid that segments longer than :meth:`free_for` join: every frame without a
+        budget; with one, one frame in ``GRID_SPREAD`` mean gaps."""
+        if frames is None or target is None:
+            return 1
+        return max(1, math.ceil(GRID_SPREAD * frames / max(target, 1)))
 
     def _spread(self, frames: int | None, target: int | None, spread: float) -> int:
         if frames is None or target is None:
@@ -101,7 +110,12 @@ class OptimalSelector(OfflineSelector[CostTable]):
         return max(2, math.ceil(spread * frames / max(target, 1)))
 
     def costs(
-        self, frames: Iterable[Frame], gap: int, on_frame: OnFrame = None, near: int | None = None
+        self,
+        frames: Iterable[Frame],
+        gap: int,
+        on_frame: OnFrame = None,
+        free: int | None = None,
+        grid: int = 1,
     ) -> CostTable:
         c = self.config
         return CostTable(
@@ -113,16 +127,19 @@ class OptimalSelector(OfflineSelector[CostTable]):
             self.uncovered,
             on_frame,
             self.blur > 0,
-            near,
+            free,
+            grid,
         )
 
     def serves(self, table: CostTable | None, frames: int | None, target: int | None) -> bool:
-        """Whether ``table`` (an earlier pass 1 over the same frames) has the band this budget
-        needs: as long, as much of it exact, and sharpness where blur is priced."""
+        """Whether ``table`` (an earlier pass 1 over the same frames) holds every segment this
+        budget's own table would: as long a band, as long free segments, the longer ones on a
+        grid that has this budget's frames, and sharpness where blur is priced."""
         return (
             table is not None
             and table.gap >= self.gap_for(frames, target)
-            and table.near >= self.near_for(frames, target)
+            and table.free >= min(self.free_for(frames, target), table.gap)
+            and (table.free >= table.gap or self.grid_for(frames, target) % table.grid == 0)
             and not (self.blur > 0 and table.sharpness is None)
         )
 
@@ -138,7 +155,8 @@ class OptimalSelector(OfflineSelector[CostTable]):
         programme; ``table`` reuses an earlier pass 1 over the same frames."""
         gap = self.gap_for(length, target)
         if table is None or not self.serves(table, length, target):
-            table = self.costs(frames, gap, on_frame, self.near_for(length, target))
+            free, grid = self.free_for(length, target), self.grid_for(length, target)
+            table = self.costs(frames, gap, on_frame, free, grid)
         self.table = table
         if self.max_frame_error > 0:
             if target is not None:
@@ -242,8 +260,7 @@ class OptimalSelector(OfflineSelector[CostTable]):
         """The plan costs of the dropped frames since the last keyframe, now that ``key`` is the
         next one: each pixel explained by the better of the two where both
         see it, by the one that sees it where only one does, and costing ``uncovered`` where
-        neither does (pass 1's rule, :mod:`.table`, at the analysis scale: a stretch longer than
-        the table's near band was planned from its coarser scores)."""
+        neither does (pass 1's rule, :mod:`.table`)."""
         out = []
         if self._key is not None:
             after = np.empty_like(self._stretch[0][3]) if self._stretch else None

@@ -1,7 +1,7 @@
 """Pass 1's banded cost table (:class:`CostTable`): for every pair of frames at most ``gap``
 apart, the summed cost of explaining the frames between them from the two (each pixel from the
-better of the two), kept as ``O(N gap)`` numbers while the frames stream past; long segments
-scored at a coarser scale.
+better of the two) and the costliest of those frames, kept as ``O(N gap)`` numbers while the
+frames stream past; segments longer than ``free`` only between frames of a grid.
 
 Imports the pair scorers (:mod:`.scoring`) and the analysis frames; nothing of the programme.
 
@@ -18,7 +18,7 @@ import numpy as np
 
 from ...frames import Frame
 from ...jit import njit, prange
-from .analysis import Small, coarser, laplacian_variance, small
+from .analysis import Small, laplacian_variance, small
 from .scoring import BatchScorer, FrameWindow
 
 Array = np.ndarray
@@ -46,15 +46,6 @@ def _better(x: float, y: float, uncovered: float) -> float:
     return m if m < inf else uncovered
 
 
-@njit(cache=True, nogil=True, fastmath={"reassoc"})
-def _between(before: Array, after: Array, uncovered: float) -> float:
-    """The mean cost of a frame explained by two keyframes (:func:`_better` at each pixel)."""
-    total = 0.0
-    for k in range(before.size):
-        total += _better(before[k], after[k], uncovered)
-    return total / before.size
-
-
 @njit(cache=True, nogil=True, inline="always", fastmath={"reassoc"})
 def _alone(cost_map: Array, uncovered: float) -> float:
     """The summed cost of a frame explained by one keyframe alone."""
@@ -74,9 +65,9 @@ def _accumulate(
     after: Array,
     na: int,
     gap: int,
-    shortest: int,
+    free: int,
+    grid: int,
     uncovered: float,
-    weight: float,
     seg: Array,
     worst: Array,
     tail: Array,
@@ -85,11 +76,14 @@ def _accumulate(
 ) -> None:
     """Frame ``i``'s share of the band costs. ``before[g-1]`` is its cost map from frame
     ``i - g``, ``after[h-1]`` from ``i + h`` (``UNSEEN`` where that frame does not explain it):
-    ``seg[a, s]`` gains, for ``a = i - g`` and ``shortest <= s = g + h <= gap``, the mean over
-    the pixels of the better of the two frames' costs (:func:`_better`); ``tail[a, g]`` and
-    ``head[b]`` the one-sided means (the ends of the log); each times ``weight``. ``worst[a, s]``
-    keeps the largest of the means ``seg[a, s]`` gained (the segment's worst frame), and
-    ``head_worst[b]`` of those ``head[b]`` gained.
+    ``seg[a, s]`` gains, for ``a = i - g`` and ``s = g + h <= gap``, the mean over the pixels of
+    the better of the two frames' costs (:func:`_better`), and ``worst[a, s]`` keeps the
+    largest of those means (the segment's costliest frame); ``tail[a, g]`` and ``head[b]`` are
+    the one-sided means (the ends of the log), ``head_worst[b]`` the largest of the latter.
+
+    A segment longer than ``free`` frames counts only between frames on the ``grid`` (positions
+    a multiple of it): only their maps are scored that far (:meth:`_Band.scored`); a tail that
+    cannot be reached that way is ``inf`` (the other segments are marked by :meth:`_Band.close`).
 
     Each ``g`` writes its own row ``a``: the loop over it is parallel, and every sum is taken in
     one order whatever the threads (the cost maps are float32, their sums float64)."""
@@ -98,40 +92,37 @@ def _accumulate(
         g = t // 2 + 1 if t % 2 == 0 else nb - t // 2
         a = i - g
         b_map = before[g - 1]
-        tail[a, g] = weight * _alone(b_map, uncovered) / p
-        for h in range(max(1, shortest - g), min(na, gap - g) + 1):
+        on_grid = a % grid == 0
+        if g <= free or on_grid:
+            tail[a, g] = _alone(b_map, uncovered) / p
+        else:
+            tail[a, g] = np.inf  # a last keyframe off the grid reaches no further than free
+        for h in range(1, min(na, gap - g) + 1):
+            if g + h > free and not (on_grid and (i + h) % grid == 0):
+                continue
             a_map = after[h - 1]
             total = 0.0
             for k in range(p):
                 total += _better(b_map[k], a_map[k], uncovered)
-            cost = weight * total / p
+            cost = total / p
             seg[a, g + h] += cost
             worst[a, g + h] = max(worst[a, g + h], cost)
     for h in range(1, na + 1):
-        if i + h <= gap:
-            cost = weight * _alone(after[h - 1], uncovered) / p
+        if i + h <= gap and (h <= free or (i + h) % grid == 0):
+            cost = _alone(after[h - 1], uncovered) / p
             head[i + h] += cost
             head_worst[i + h] = max(head_worst[i + h], cost)
 
 
 class _Band:
-    """The band costs at one scale, as the frames arrive (:meth:`push`): every pair of frames at
-    most ``gap`` apart scored, and the segments of ``shortest`` to ``gap`` frames summed.
-
-    Each frame's cost explained by the keyframes ``probe`` frames before and after it is kept
-    (``probes``); a band given a ``reference`` (the finer band's) weights each frame's share by
-    the reference's probe over its own (:meth:`weight`)."""
+    """The band costs as the frames arrive (:meth:`push`): the pairs of frames at most ``gap``
+    apart that a segment may need (:meth:`scored`), and each segment's sum and costliest
+    frame."""
 
     def __init__(
-        self,
-        gap: int,
-        shortest: int,
-        scorer: BatchScorer,
-        uncovered: float,
-        probe: int,
-        reference: _Band | None = None,
+        self, gap: int, free: int, grid: int, scorer: BatchScorer, uncovered: float
     ) -> None:
-        self.gap, self.shortest, self.uncovered = gap, shortest, uncovered
+        self.gap, self.free, self.grid, self.uncovered = gap, free, grid, uncovered
         self.scorer = scorer
         self.window = FrameWindow(gap + 1)  # frames n - gap .. n: the keys and every pending one
         self.pending: deque[_Pending] = deque()
@@ -141,10 +132,11 @@ class _Band:
         self.head = np.zeros(gap + 1)
         self.head_worst = np.zeros(gap + 1)
         self.n = 0
-        self.probe, self.reference = probe, reference
-        self.probes: dict[int, float] = {}
-        self.weights: list[float] = []  # per frame, in stream order
-        self._last = 1.0
+
+    def scored(self, distance: int, key: int) -> bool:
+        """Whether the pair of a frame and the keyframe at position ``key``, ``distance``
+        frames from it, is scored: within ``free`` frames always, further only from the grid."""
+        return distance <= self.free or key % self.grid == 0
 
     def push(self, cur: Small) -> None:
         n, gap, pending = self.n, self.gap, self.pending
@@ -156,17 +148,20 @@ class _Band:
         before = np.empty(shape, np.float32)
         after = np.empty(shape, np.float32)
         # one batch: the keys n - g (g = 1 .. K) explaining cur, and cur explaining each earlier
-        # frame j still pending (all in the window: n - j <= gap)
+        # frame j still pending (all in the window: n - j <= gap), each where it is scored
         keys = min(n, gap)
-        at = self.window.put(n, cur)
-        pairs = [((n - g) % self.window.size, at) for g in range(1, keys + 1)]
-        pairs += [(at, j % self.window.size) for j, *_ in pending]
+        at, size = self.window.put(n, cur), self.window.size
+        wanted = [g for g in range(1, keys + 1) if self.scored(g, n - g)]
+        later = [item for item in pending if self.scored(n - item[0], n)]
+        pairs = [((n - g) % size, at) for g in wanted] + [(at, j % size) for j, *_ in later]
         if pairs:
             maps = self.scorer.maps(self.window, pairs)
-            before[:keys] = maps[:keys]
-            for (_, _, _, a_maps, na), row in zip(pending, maps[keys:], strict=True):
-                a_maps[na[0]] = row
-                na[0] += 1
+            for g, row in zip(wanted, maps[: len(wanted)], strict=True):
+                before[g - 1] = row
+            for (j, _, _, a_maps, _), row in zip(later, maps[len(wanted) :], strict=True):
+                a_maps[n - j - 1] = row
+        for item in pending:
+            item[4][0] += 1  # one more frame after it (scored or not)
         pending.append((n, before, keys, after, [0]))
         while pending and pending[0][4][0] == gap:
             self._finish(pending.popleft())
@@ -177,26 +172,20 @@ class _Band:
             self._finish(self.pending.popleft())
         self.seg, self.worst = self.seg[: self.n], self.worst[: self.n]
         self.tail = self.tail[: self.n]
-
-    def weight(self, i: int, own: float | None) -> float:
-        """Frame ``i``'s weight: the reference band's probe over this band's (``own``), where
-        both measured one above 0; else the last frame's (1 before any)."""
-        if self.reference is None:
-            return 1.0
-        theirs = self.reference.probes.pop(i, None)  # read once: the dict stays small
-        if own is not None and theirs is not None and own > 0 and theirs > 0:
-            self._last = theirs / own
-        return self._last
+        if self.free < self.gap:  # segments past free that do not join two frames of the grid
+            starts = np.arange(self.n)[:, None]
+            lengths = np.arange(self.gap + 1)[None, :]
+            ends = starts + lengths
+            off = (lengths > self.free) & (ends < self.n)
+            off &= (starts % self.grid != 0) | (ends % self.grid != 0)
+            self.seg[off] = np.inf
+            self.worst[off] = np.inf
+            firsts = np.arange(self.gap + 1)
+            unreached = (firsts > self.free) & (firsts % self.grid != 0)
+            self.head[unreached] = self.head_worst[unreached] = np.inf
 
     def _finish(self, item: _Pending) -> None:
         i, before, nb, after, na = item
-        m = self.probe
-        own = None
-        if nb >= m and na[0] >= m:
-            own = _between(before[m - 1], after[m - 1], self.uncovered)
-            self.probes[i] = own
-        weight = self.weight(i, own)
-        self.weights.append(weight)
         _accumulate(
             i,
             before,
@@ -204,9 +193,9 @@ class _Band:
             after,
             na[0],
             self.gap,
-            self.shortest,
+            self.free,
+            self.grid,
             self.uncovered,
-            weight,
             self.seg,
             self.worst,
             self.tail,
@@ -215,24 +204,20 @@ class _Band:
         )
 
 
-COARSE = 4  # the far band's frames are this many times narrower than the analysis frames
-
-
 class CostTable:
     """Pass 1: the band costs of a sequence, computed as the frames arrive.
 
     ``seg[a, s]``: summed cost of the frames strictly between keyframes ``a`` and ``a + s``
     (``1 <= s <= gap``), each pixel explained by the better of the two (:func:`_better`), and
-    ``worst[a, s]`` the cost of the costliest of them (0 where there are none);
-    ``head[b]``: of the frames before a first keyframe ``b`` (``b <= near``; ``head_worst[b]``
-    the costliest of them); ``tail(a)``: of
-    the frames after a last keyframe ``a``. Positions count frames of the stream from 0.
+    ``worst[a, s]`` the cost of the costliest of them (0 where there are none); ``head[b]``: of
+    the frames before a first keyframe ``b`` (``head_worst[b]`` the costliest of them);
+    ``tail(a)``: of the frames after a last keyframe ``a``. Positions count frames of the stream
+    from 0.
 
-    Segments up to ``near`` frames are scored exactly at the analysis ``width``; longer ones
-    (the far band, up to ``gap``) on frames ``COARSE`` times narrower, each frame's share times
-    its ``scale``: the ratio of its cost at the two scales, explained by the keyframes
-    ``near // 2`` frames either side of it (both bands score that pair), or the last frame's
-    where that pair is not in the log or either cost is 0."""
+    Segments of up to ``free`` frames (all, by default) may start and end anywhere; longer ones
+    only at positions that are a multiple of ``grid`` (``inf`` elsewhere), so that the pairs
+    further than ``free`` apart are scored only from those frames: a long band at a fraction of
+    its cost, every score exact."""
 
     def __init__(
         self,
@@ -244,15 +229,15 @@ class CostTable:
         uncovered: float,
         on_frame: OnFrame = None,
         sharpness: bool = False,
-        near: int | None = None,
+        free: int | None = None,
+        grid: int = 1,
     ) -> None:
-        near = gap if near is None else max(1, min(near, gap))
-        self.gap, self.near, self.uncovered = gap, near, uncovered
+        if not (isinstance(grid, int) and grid >= 1):
+            raise ValueError(f"grid must be an integer >= 1, got {grid!r}")
+        free = gap if free is None else max(1, min(free, gap))
+        self.gap, self.free, self.grid, self.uncovered = gap, free, grid, uncovered
         scorer = BatchScorer(alpha, beta, uncovered)
-        probe = max(1, near // 2)
-        bands = [_Band(near, 1, scorer, uncovered, probe)]
-        if gap > near:
-            bands.append(_Band(gap, near, scorer, uncovered, probe, bands[0]))
+        band = _Band(gap, free, grid, scorer, uncovered)
         self.indices: list[int] = []  # the frames' own indices, in stream order
         sharp: list[float] = []  # variance of the Laplacian at <= 320 px wide, if asked for
         try:
@@ -260,30 +245,16 @@ class CostTable:
                 self.indices.append(frame.index)
                 if sharpness:
                     sharp.append(laplacian_variance(frame))
-                cur = small(frame, width)
-                bands[0].push(cur)
-                if len(bands) > 1:
-                    bands[1].push(coarser(cur, COARSE))
+                band.push(small(frame, width))
                 if on_frame is not None:
                     on_frame()
         finally:
             scorer.close()
-        for band in bands:
-            band.close()
-        n = self.frames = bands[0].n
+        band.close()
+        self.frames = band.n
         self.sharpness: Array | None = np.array(sharp) if sharpness else None  # for `blur`
-        self.head, self.head_worst = bands[0].head, bands[0].head_worst
-        self.seg = np.zeros((n, gap + 1))
-        self.worst = np.zeros((n, gap + 1))  # the costliest frame of each segment
-        self._tail = np.zeros((n, gap + 1))
-        self.seg[:, : near + 1] = bands[0].seg
-        self.worst[:, : near + 1] = bands[0].worst
-        self._tail[:, : near + 1] = bands[0].tail
-        self.scale = np.array(bands[-1].weights)  # per frame, its far band's weight
-        if len(bands) > 1:
-            self.seg[:, near + 1 :] = bands[1].seg[:, near + 1 :]
-            self.worst[:, near + 1 :] = bands[1].worst[:, near + 1 :]
-            self._tail[:, near + 1 :] = bands[1].tail[:, near + 1 :]
+        self.seg, self.worst, self._tail = band.seg, band.worst, band.tail
+        self.head, self.head_worst = band.head, band.head_worst
 
     def tail(self, gap: int | None = None, worst: bool = False) -> Array:
         """The cost of the frames after each possible last keyframe (inf beyond ``gap``, by
