@@ -11,7 +11,6 @@ May import the frame model only: no files, converters, sinks or viewers (docs/AR
 from __future__ import annotations
 
 import math
-from collections import deque
 from collections.abc import Callable, Iterable
 
 import numpy as np
@@ -24,9 +23,6 @@ from .scoring import BatchScorer, FrameWindow
 Array = np.ndarray
 INF = math.inf
 OnFrame = Callable[[], None] | None  # called once per analysed frame (progress)
-# a frame whose band is still open: (position, its cost maps from the keys before it, how many,
-# its cost maps as key of the frames after it, how many so far)
-_Pending = tuple[int, "Array", int, "Array", list[int]]
 
 
 @njit(cache=True, nogil=True, inline="always")
@@ -57,75 +53,90 @@ def _alone(cost_map: Array, uncovered: float) -> float:
 
 # reassociation lets LLVM sum the pixels on SIMD lanes: one fixed order for a build, whatever
 # the threads (the float64 sums then differ from a serial sum's by a few ulps)
+@njit(cache=True, nogil=True, fastmath={"reassoc"})
+def _pair_mean(before: Array, after: Array, uncovered: float) -> float:
+    """The mean cost of a frame explained by two keyframes' maps (:func:`_better`)."""
+    total = 0.0
+    for k in range(before.size):
+        total += _better(before[k], after[k], uncovered)
+    return total / before.size
+
+
 @njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
-def _accumulate(
-    i: int,
-    before: Array,
-    nb: int,
+def _segments(
+    n: int,
+    ring: Array,
+    rows: Array,
+    sizes: Array,
     after: Array,
-    na: int,
+    after_rows: Array,
     gap: int,
     free: int,
     grid: int,
     uncovered: float,
     seg: Array,
     worst: Array,
-    tail: Array,
-    head: Array,
-    head_worst: Array,
 ) -> None:
-    """Frame ``i``'s share of the band costs. ``before[g-1]`` is its cost map from frame
-    ``i - g``, ``after[h-1]`` from ``i + h`` (``UNSEEN`` where that frame does not explain it):
-    ``seg[a, s]`` gains, for ``a = i - g`` and ``s = g + h <= gap``, the mean over the pixels of
-    the better of the two frames' costs (:func:`_better`), and ``worst[a, s]`` keeps the
-    largest of those means (the segment's costliest frame); ``tail[a, g]`` and ``head[b]`` are
-    the one-sided means (the ends of the log), ``head_worst[b]`` the largest of the latter.
+    """The segments that end at frame ``n``, now that its maps are in: ``seg[a, s]`` (``s = n -
+    a``, 2 to ``gap``) the sum over the frames ``j`` between of the mean better cost of
+    ``a -> j`` (frame ``j``'s maps from its keys: ``ring[j % slots, rows[j % slots, j - a]]``,
+    ``sizes[j % slots]`` pixels) and ``n -> j`` (``after[after_rows[n - j]]``), ``worst[a, s]``
+    the largest of those means.
+    A segment longer than ``free`` whose ends are not both on the ``grid`` is ``inf`` (its far
+    maps were never scored: :meth:`_Band.scored`). Every ``s`` writes its own entry: the loop
+    over them is parallel, each sum taken in frame order whatever the threads."""
+    slots = ring.shape[0]
+    longest = min(n, gap)
+    count = longest - 1
+    for t in prange(count):  # s = 2, longest, 3, longest - 1, ...: balanced halves
+        s = t // 2 + 2 if t % 2 == 0 else longest - t // 2
+        a = n - s
+        if s > free and not (a % grid == 0 and n % grid == 0):
+            seg[a, s] = np.inf
+            worst[a, s] = np.inf
+            continue
+        total = 0.0
+        most = 0.0
+        for j in range(a + 1, n):
+            slot = j % slots
+            p = sizes[slot]  # frame j's pixels (a log's camera model can change)
+            key_map = ring[slot, rows[slot, j - a], :p]
+            cost = _pair_mean(key_map, after[after_rows[n - j], :p], uncovered)
+            total += cost
+            most = max(most, cost)
+        seg[a, s] = total
+        worst[a, s] = most
 
-    A segment longer than ``free`` frames counts only between frames on the ``grid`` (positions
-    a multiple of it): only their maps are scored that far (:meth:`_Band.scored`); a tail that
-    cannot be reached that way is ``inf`` (the other segments are marked by :meth:`_Band.close`).
 
-    Each ``g`` writes its own row ``a``: the loop over it is parallel, and every sum is taken in
-    one order whatever the threads (the cost maps are float32, their sums float64)."""
-    p = before.shape[1]
-    for t in prange(nb):  # g = 1, nb, 2, nb - 1, ...: both halves of the range get as much work
-        g = t // 2 + 1 if t % 2 == 0 else nb - t // 2
-        a = i - g
-        b_map = before[g - 1]
-        on_grid = a % grid == 0
-        if g <= free or on_grid:
-            tail[a, g] = _alone(b_map, uncovered) / p
-        else:
-            tail[a, g] = np.inf  # a last keyframe off the grid reaches no further than free
-        for h in range(1, min(na, gap - g) + 1):
-            if g + h > free and not (on_grid and (i + h) % grid == 0):
-                continue
-            a_map = after[h - 1]
-            total = 0.0
-            for k in range(p):
-                total += _better(b_map[k], a_map[k], uncovered)
-            cost = total / p
-            seg[a, g + h] += cost
-            worst[a, g + h] = max(worst[a, g + h], cost)
-    for h in range(1, na + 1):
-        if i + h <= gap and (h <= free or (i + h) % grid == 0):
-            cost = _alone(after[h - 1], uncovered) / p
-            head[i + h] += cost
-            head_worst[i + h] = max(head_worst[i + h], cost)
+@njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
+def _alone_means(maps: Array, sizes: Array, uncovered: float, out: Array) -> None:
+    """Each map's mean cost (its first ``sizes[r]`` pixels) with its keyframe alone
+    (:func:`_alone`), into ``out``."""
+    for r in prange(maps.shape[0]):
+        p = sizes[r]
+        out[r] = _alone(maps[r, :p], uncovered) / p
 
 
 class _Band:
     """The band costs as the frames arrive (:meth:`push`): the pairs of frames at most ``gap``
-    apart that a segment may need (:meth:`scored`), and each segment's sum and costliest
-    frame."""
+    apart that a segment may need (:meth:`scored`), and each segment's sum and costliest frame,
+    complete when its last frame arrives.
+
+    It keeps each of the last ``gap`` frames' maps from its keys (only those scored: a ring of
+    ``gap + 1`` slots of at most ``free + (gap - free) // grid + 1`` maps): memory flat in the
+    log's length."""
 
     def __init__(
         self, gap: int, free: int, grid: int, scorer: BatchScorer, uncovered: float
     ) -> None:
         self.gap, self.free, self.grid, self.uncovered = gap, free, grid, uncovered
         self.scorer = scorer
-        self.window = FrameWindow(gap + 1)  # frames n - gap .. n: the keys and every pending one
-        self.pending: deque[_Pending] = deque()
+        self.window = FrameWindow(gap + 1)  # frames n - gap .. n: the keys of the new frame
+        self.slots = gap + 1
+        self.most = free + (gap - free) // grid + 1  # the most keys one frame is scored from
+        self.ring = np.empty((self.slots, self.most, 0), np.float32)  # widened by push
+        self.rows = np.full((self.slots, gap + 1), -1, np.int64)  # slot, distance -> its row
+        self.sizes = np.zeros(self.slots, np.int64)  # each slot's frame's pixels
         self.seg = np.zeros((64, gap + 1))
         self.worst = np.zeros((64, gap + 1))
         self.tail = np.zeros((64, gap + 1))
@@ -139,69 +150,93 @@ class _Band:
         return distance <= self.free or key % self.grid == 0
 
     def push(self, cur: Small) -> None:
-        n, gap, pending = self.n, self.gap, self.pending
+        n, gap = self.n, self.gap
         if n == self.seg.shape[0]:  # grow by doubling: O(N gap) numbers in all
             self.seg = np.concatenate([self.seg, np.zeros_like(self.seg)])
             self.worst = np.concatenate([self.worst, np.zeros_like(self.worst)])
             self.tail = np.concatenate([self.tail, np.zeros_like(self.tail)])
-        shape = (gap, cur.gray.size)
-        before = np.empty(shape, np.float32)
-        after = np.empty(shape, np.float32)
-        # one batch: the keys n - g (g = 1 .. K) explaining cur, and cur explaining each earlier
-        # frame j still pending (all in the window: n - j <= gap), each where it is scored
+        pixels = cur.gray.size
+        if self.ring.shape[2] < pixels:  # the first frame, or a camera of more pixels
+            wider = np.empty((self.slots, self.most, pixels), np.float32)
+            wider[:, :, : self.ring.shape[2]] = self.ring
+            self.ring = wider
+        # one batch: the keys n - g explaining cur, and cur explaining each earlier frame
+        # n - h, each pair where it is scored
         keys = min(n, gap)
         at, size = self.window.put(n, cur), self.window.size
         wanted = [g for g in range(1, keys + 1) if self.scored(g, n - g)]
-        later = [item for item in pending if self.scored(n - item[0], n)]
-        pairs = [((n - g) % size, at) for g in wanted] + [(at, j % size) for j, *_ in later]
-        if pairs:
+        later = [h for h in range(1, keys + 1) if self.scored(h, n)]
+        pairs = [((n - g) % size, at) for g in wanted] + [(at, (n - h) % size) for h in later]
+        slot = n % self.slots
+        self.rows[slot] = -1
+        self.sizes[slot] = pixels
+        distances = np.arange(1, keys + 1)
+        self.tail[n - distances, distances] = np.inf  # frame n after a last keyframe n - g, if
+        if pairs:  # that map is scored (below)
             maps = self.scorer.maps(self.window, pairs)
-            for g, row in zip(wanted, maps[: len(wanted)], strict=True):
-                before[g - 1] = row
-            for (j, _, _, a_maps, _), row in zip(later, maps[len(wanted) :], strict=True):
-                a_maps[n - j - 1] = row
-        for item in pending:
-            item[4][0] += 1  # one more frame after it (scored or not)
-        pending.append((n, before, keys, after, [0]))
-        while pending and pending[0][4][0] == gap:
-            self._finish(pending.popleft())
+            self._keep(n, slot, wanted, np.asarray(maps[: len(wanted)]))
+            if later:
+                after, after_sizes = self._stack(maps[len(wanted) :])
+                after_rows = np.full(gap + 1, -1, np.int64)
+                after_rows[later] = np.arange(len(later))
+                _segments(
+                    n,
+                    self.ring,
+                    self.rows,
+                    self.sizes,
+                    after,
+                    after_rows,
+                    gap,
+                    self.free,
+                    self.grid,
+                    self.uncovered,
+                    self.seg,
+                    self.worst,
+                )
+                if n <= gap:  # the frames before n, were it the first keyframe
+                    self._head(n, after, after_sizes, after_rows)
         self.n += 1
 
+    def _keep(self, n: int, slot: int, wanted: list[int], before: Array) -> None:
+        """Frame ``n``'s maps from its keys ``n - g`` into its slot, and its tails."""
+        if not wanted:
+            return
+        self.ring[slot, : len(wanted), : before.shape[1]] = before
+        self.rows[slot, wanted] = np.arange(len(wanted))
+        means = np.empty(len(wanted))
+        sizes = np.full(len(wanted), before.shape[1], np.int64)
+        _alone_means(before, sizes, self.uncovered, means)
+        self.tail[n - np.array(wanted), wanted] = means
+
+    def _stack(self, maps: Array | list[Array]) -> tuple[Array, Array]:
+        """The maps of one frame explaining earlier ones as one array (rows as wide as the
+        widest, each with its own size where a camera changed)."""
+        if isinstance(maps, np.ndarray):
+            return maps, np.full(len(maps), maps.shape[1], np.int64)
+        sizes = np.array([m.size for m in maps], np.int64)
+        stacked = np.zeros((len(maps), int(sizes.max())), np.float32)
+        for r, m in enumerate(maps):
+            stacked[r, : m.size] = m
+        return stacked, sizes
+
+    def _head(self, b: int, after: Array, sizes: Array, after_rows: Array) -> None:
+        """``head[b]``: frames ``0 .. b - 1`` (``after[after_rows[b - i]]``, ``sizes`` pixels)
+        from ``b`` alone, were it the first keyframe (inf where those maps are not all
+        scored)."""
+        if not self.scored(b, b):
+            self.head[b] = self.head_worst[b] = np.inf
+            return
+        order = after_rows[b - np.arange(b)]  # frame 0 first, as the sums run
+        means = np.empty(b)
+        _alone_means(after[order], sizes[order], self.uncovered, means)
+        total = 0.0
+        for mean in means:  # in frame order, as every band sum is taken
+            total += float(mean)
+        self.head[b], self.head_worst[b] = total, float(means.max())
+
     def close(self) -> None:
-        while self.pending:
-            self._finish(self.pending.popleft())
         self.seg, self.worst = self.seg[: self.n], self.worst[: self.n]
         self.tail = self.tail[: self.n]
-        if self.free < self.gap:  # segments past free that do not join two frames of the grid
-            starts = np.arange(self.n)[:, None]
-            lengths = np.arange(self.gap + 1)[None, :]
-            ends = starts + lengths
-            off = (lengths > self.free) & (ends < self.n)
-            off &= (starts % self.grid != 0) | (ends % self.grid != 0)
-            self.seg[off] = np.inf
-            self.worst[off] = np.inf
-            firsts = np.arange(self.gap + 1)
-            unreached = (firsts > self.free) & (firsts % self.grid != 0)
-            self.head[unreached] = self.head_worst[unreached] = np.inf
-
-    def _finish(self, item: _Pending) -> None:
-        i, before, nb, after, na = item
-        _accumulate(
-            i,
-            before,
-            nb,
-            after,
-            na[0],
-            self.gap,
-            self.free,
-            self.grid,
-            self.uncovered,
-            self.seg,
-            self.worst,
-            self.tail,
-            self.head,
-            self.head_worst,
-        )
 
 
 class CostTable:
