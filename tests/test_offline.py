@@ -1049,3 +1049,6 @@ def test_a_selection_s_worst_and_mean_frame_cost_count_the_frames_before_its_fir
     assert figures(tuple(range(10)), table) == (0.0, 0.0)
     assert all(math.isnan(x) for x in figures((0, 6), table))  # a gap past the band
     assert all(math.isnan(x) for x in figures((5, 9), table))  # a first keyframe past it
+    gridded = CostTable(short_go, gap, 64, 0.7, 0.3, 0.25, free=2, grid=2)
+    assert all(math.isnan(x) for x in figures((0, 3, 6, 9), gridded))  # off its grid
+    assert figures((0, 4, 8, 9), gridded) == pytest.approx(figures((0, 4, 8, 9), table))

@@ -1,7 +1,8 @@
 """How noisy the suite's metrics are, and how sharp the kept frames are (figures for
 docs/EVALUATION.md; prints, asserts nothing).
 
-Run: ``python tests/bench/eval_noise.py`` (needs ``akfs-log[eval]``), about five minutes.
+Run: ``python tests/bench/eval_noise.py`` (needs ``akfs-log[eval]``), about five minutes;
+``python tests/bench/eval_noise.py SCENE ...``: only the TSDF noise of those scenes.
 
 * TSDF F-score noise: uniform selection shifted by 0..n/K-1 frames (equally good choices) on
   ``static``, ``lights`` and ``corridor``, at KFCR 90 and 95: the mean, std and range of its
@@ -18,12 +19,12 @@ from __future__ import annotations
 import numpy as np
 
 
-def tsdf_noise() -> None:
+def tsdf_noise(scenes=(("static", 90), ("lights", 120), ("corridor", 150))) -> None:
     from akfs_log.evaluation import tsdf
     from akfs_log.evaluation.metrics import truth_points
     from akfs_log.synthetic import render_frames
 
-    for scene, n in (("static", 90), ("lights", 120), ("corridor", 150)):
+    for scene, n in scenes:
         rendered = list(render_frames(scene, frames=n, size=(256, 192)))
         frames = [r.frame for r in rendered]
         truth = tsdf.Reference(truth_points(rendered))
@@ -81,6 +82,11 @@ def sharpness() -> None:
 
 
 if __name__ == "__main__":
+    import sys
+
+    if sys.argv[1:]:  # only the TSDF noise of the scenes named (150 frames each)
+        tsdf_noise([(name, 150) for name in sys.argv[1:]])
+        sys.exit()
     psnr_noise()
     tsdf_noise()
     sharpness()

@@ -211,7 +211,7 @@ def figures(
     """The costliest and the mean dropped frame of a selection with these sorted keyframe
     positions, from the table (without blur costs): 0, 0 if it drops none; NaN, NaN where its
     first keyframe, a gap or its last frames pass what the table scored (``gap``, by default
-    the table's band)."""
+    the table's band, and off the table's grid past its free length)."""
     n = table.frames
     gap = min(gap or table.gap, table.gap)
     dropped = n - len(keyframes)
@@ -226,6 +226,8 @@ def figures(
     for a, s in zip(keyframes, steps, strict=False):
         total += float(table.seg[a, s])
         worst = max(worst, float(table.worst[a, s]))
+    if not math.isfinite(total):  # a segment the table did not score (off its grid)
+        return math.nan, math.nan
     return worst, total / dropped
 
 
