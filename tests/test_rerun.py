@@ -286,3 +286,24 @@ def test_the_default_strategy_records_the_plan_it_minimised(tmp_path):
     assert "the first frame" in str(events[0][1])
     assert all("saves" in str(t) or "required" in str(t) for _, t in events[1:])
     assert "/metrics/threshold" not in data or not series(data["/metrics/threshold"])
+
+
+def test_a_bounded_plan_says_its_bound_and_its_worst_and_mean_frame_in_the_recording(tmp_path):
+    """``view --max-frame-error``: each planned keyframe's event names the bound and the plan's
+    worst and mean dropped frame, the same figures the plan reports; no frame's recorded plan
+    cost passes the bound."""
+    from akfs_log.selection.registry import make_selector
+
+    rrd = tmp_path / "b.rrd"
+    args = ["view", str(SAMPLE), "--rrd", str(rrd), "--max-frame-error", "0.05"]
+    result = CliRunner().invoke(main, args)
+    assert result.exit_code == 0, result.output
+    frames = list(open_source(SAMPLE))
+    plan = make_selector("optimal", max_frame_error=0.05).analyse(frames, None, len(frames))
+    data = read_rrd(rrd)
+    events = sorted(data["/events/keyframes"]["TextLog:text"])
+    assert [f for f, _ in events] == list(plan.indices)
+    said = f"bound 0.05, frame cost worst {plan.worst:.3g} mean {plan.mean:.3g}"
+    assert all(said in str(t) for _, t in events[1:]) and len(events) > 2
+    costs = [v for _, v in series(data["/metrics/plan_cost"])]
+    assert max(costs) <= 0.05 + 1e-6 and max(costs) == pytest.approx(plan.worst, abs=1e-6)
