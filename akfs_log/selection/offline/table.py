@@ -15,6 +15,7 @@ from collections.abc import Callable, Iterable
 
 import numpy as np
 
+from ...errors import ProcessingError
 from ...frames import Frame
 from ...jit import njit, prange
 from .analysis import Small, laplacian_variance, small
@@ -170,9 +171,10 @@ class _Band:
         slot = n % self.slots
         self.rows[slot] = -1
         self.sizes[slot] = pixels
+        # frame n after a last keyframe n - g: inf unless that map is scored (in _keep)
         distances = np.arange(1, keys + 1)
-        self.tail[n - distances, distances] = np.inf  # frame n after a last keyframe n - g, if
-        if pairs:  # that map is scored (below)
+        self.tail[n - distances, distances] = np.inf
+        if pairs:
             maps = self.scorer.maps(self.window, pairs)
             self._keep(n, slot, wanted, np.asarray(maps[: len(wanted)]))
             if later:
@@ -268,7 +270,7 @@ class CostTable:
         grid: int = 1,
     ) -> None:
         if not (isinstance(grid, int) and grid >= 1):
-            raise ValueError(f"grid must be an integer >= 1, got {grid!r}")
+            raise ProcessingError(f"a cost table's grid must be an integer >= 1, got {grid!r}")
         free = gap if free is None else max(1, min(free, gap))
         self.gap, self.free, self.grid, self.uncovered = gap, free, grid, uncovered
         scorer = BatchScorer(alpha, beta, uncovered)
