@@ -184,11 +184,52 @@ def write_all(writer, msgs: _Msgs, items) -> None:
 
 
 def write_rosbag2(path: Path, frames, storage: str = "mcap", **kw) -> Path:
+    """A rosbag2 as Jazzy's recorder writes it (metadata version 9, definitions stored);
+    ``storage="humble"`` rewrites an sqlite3 one into what Humble's writes (below)."""
     msgs = _Msgs(Stores.ROS2_HUMBLE)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     with Ros2Writer(path, version=9, storage_plugin=plugin) as writer:
         write_all(writer, msgs, robot_messages(frames, msgs, **kw))
+    if storage == "humble":
+        _as_humble(path)
     return path
+
+
+def _as_humble(path: Path) -> None:
+    """Humble's rosbag2_storage_default_plugins: sqlite3 schema version 3 (``topics`` without
+    ``type_description_hash``, no ``message_definitions`` table) and metadata.yaml version 5
+    without type hashes: the bag holds no message definition at all."""
+    import sqlite3
+
+    from ruamel.yaml import YAML
+
+    (db,) = path.glob("*.db3")
+    conn = sqlite3.connect(db)
+    conn.executescript(
+        """
+        DROP TABLE message_definitions;
+        CREATE TABLE topics3(id INTEGER PRIMARY KEY, name TEXT NOT NULL, type TEXT NOT NULL,
+          serialization_format TEXT NOT NULL, offered_qos_profiles TEXT NOT NULL);
+        INSERT INTO topics3 SELECT id, name, type, serialization_format, offered_qos_profiles
+          FROM topics;
+        DROP TABLE topics;
+        ALTER TABLE topics3 RENAME TO topics;
+        UPDATE schema SET schema_version = 3, ros_distro = 'humble';
+        """
+    )
+    conn.commit()
+    conn.close()
+    yaml = YAML(typ="safe")
+    meta_path = path / "metadata.yaml"
+    meta = yaml.load(meta_path.read_text())
+    info = meta["rosbag2_bagfile_information"]
+    info["version"] = 5
+    info.pop("ros_distro", None)
+    info.pop("custom_data", None)
+    for topic in info["topics_with_message_count"]:
+        topic["topic_metadata"].pop("type_description_hash", None)
+    with open(meta_path, "w") as f:
+        yaml.dump(meta, f)
 
 
 def write_rosbag1(path: Path, frames, **kw) -> Path:

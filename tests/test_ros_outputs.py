@@ -31,6 +31,8 @@ def bags(tmp_path_factory, frames):
     return {
         "ros1": rw.write_rosbag1(root / "in.bag", frames),
         "rosbag2-sqlite3": rw.write_rosbag2(root / "sqlite", frames, storage="sqlite3"),
+        # Humble's recorder: sqlite3 storage and no message definitions in the bag
+        "rosbag2-humble": rw.write_rosbag2(root / "humble", frames, storage="humble"),
         "rosbag2-mcap": rw.write_rosbag2(root / "mcapbag", frames, storage="mcap"),
     }
 
@@ -77,6 +79,32 @@ def test_keyframes_only_on_a_bag_drops_exactly_the_non_keyframe_images(tmp_path,
         assert set(after[topic]) <= set(before[topic])
     for topic in ("/tf", "/tf_static"):
         assert after[topic] == before[topic]
+
+
+@pytest.mark.parametrize("kind", ["ros1", "rosbag2-sqlite3", "rosbag2-humble", "rosbag2-mcap"])
+def test_every_command_reads_the_output_of_each_storage_kind(tmp_path, bags, kind):
+    """The output carries a definition for every schema, also where the bag stored none, so
+    each command (and any other MCAP reader) decodes it again."""
+    run = CliRunner().invoke
+    out = tmp_path / "out.mcap"
+    process(bags[kind], out)
+    with open(out, "rb") as f:
+        schemas = make_reader(f).get_summary().schemas.values()
+    assert all(s.data.strip() for s in schemas), [s.name for s in schemas if not s.data.strip()]
+    info = run(main, ["inspect", str(out), "--json"])
+    assert info.exit_code == 0, info.output
+    for fmt in ("tum", "nerfstudio", "colmap", "csv"):
+        result = run(main, ["export", str(out), str(tmp_path / fmt), "--format", fmt, "--quiet"])
+        assert result.exit_code == 0, (fmt, result.output)
+    rows = (tmp_path / "csv" / "keyframes.csv").read_text().splitlines()
+    assert len(rows) - 1 == len(list((tmp_path / "tum" / "rgb").iterdir())) > 0
+    result = run(main, ["view", str(out), "--rrd", str(tmp_path / "v.rrd"), "--quiet"])
+    assert result.exit_code == 0 and (tmp_path / "v.rrd").stat().st_size > 0, result.output
+    again = tmp_path / "again.mcap"
+    process(out, again)
+    before, after = message_hashes(bags[kind]), message_hashes(again)
+    for topic, items in before.items():
+        assert after[topic] == items, topic
 
 
 def test_a_ros2_output_is_pure_cdr_that_rosbags_reads_from_the_embedded_schemas(tmp_path, bags):

@@ -32,10 +32,29 @@ def _ros1_name(msgtype: str) -> str:
     return f"{package}/{name}" if name else msgtype
 
 
-def _channel(writer: Writer, schemas: dict[tuple, int], conn: Any, ros1: bool) -> int:
+def _definition(conn: Any, typestore: Any, ros1: bool) -> tuple[str, bool]:
+    """The connection's message definition and whether it is IDL. A rosbag2 written before Iron
+    (sqlite3 storage, no ``type_description_hash``) stores none: the schema then carries the one
+    rosbags generates from its type store, so that every reader of the output (this tool's
+    ``inspect``/``export``/``view``, Foxglove, ``ros2 bag``) can decode the messages."""
     definition = conn.msgdef
     text = definition.data if definition is not None else ""
     is_idl = definition is not None and getattr(definition.format, "name", "") == "IDL"
+    if not text and not ros1:
+        from rosbags.typesys import TypesysError
+
+        try:
+            text = typestore.generate_msgdef(conn.msgtype, ros_version=2)[0]
+        except TypesysError:  # a type the store does not know: the bag's (empty) one stays
+            return "", False
+        is_idl = False
+    return text, is_idl
+
+
+def _channel(
+    writer: Writer, schemas: dict[tuple, int], conn: Any, typestore: Any, ros1: bool
+) -> int:
+    text, is_idl = _definition(conn, typestore, ros1)
     if ros1:
         key = (_ros1_name(conn.msgtype), "ros1msg", text)
     else:
@@ -73,7 +92,7 @@ def write_bag_mcap(path: Path, stream: IO[bytes], compression: str, chunk_size: 
     try:
         with AnyReader([Path(path)], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as bag:
             for conn in bag.connections:
-                channels[conn.id] = _channel(writer, schemas, conn, ros1)
+                channels[conn.id] = _channel(writer, schemas, conn, bag.typestore, ros1)
             for conn, log_time, raw in bag.messages():
                 writer.add_message(channels[conn.id], log_time, bytes(raw), log_time)
                 count += 1
