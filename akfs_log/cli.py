@@ -10,12 +10,9 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import logging
 import os
 import re
-import signal
 import sys
-import threading
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
@@ -28,9 +25,10 @@ from rich.table import Table
 from rich.text import Text
 
 from . import __version__, errors
+from . import signals as plumbing
 from .app import specs as sp
 from .app.stderr import without_native_noise
-from .errors import AkfsError, Terminated, check_signals, interrupt_handler, received_signal
+from .errors import AkfsError, check_signals, received_signal
 from .progress import Progress
 
 console, stdout = Console(stderr=True), Console(width=None if sys.stdout.isatty() else 1 << 12)
@@ -104,13 +102,17 @@ class Command(click.Command):
 
     def invoke(self, ctx: click.Context) -> Any:
         try:
-            _unwinding_signals()
+            plumbing.unwinding_signals()
             with without_native_noise():  # no libpng lines beside ours
                 result = super().invoke(ctx)
             check_signals()  # a signal whose exception something swallowed: not a success
+            sys.stdout.flush()  # (a closed pipe shows here, not at exit)
             return result
         except (SystemExit, click.exceptions.Exit, click.ClickException):
             raise
+        except BrokenPipeError:  # the reader of our stdout has gone (| head): quietly, as Unix
+            plumbing.stdout_closed()
+            ctx.exit(plumbing.CLOSED_PIPE_EXIT)
         except BaseException as exc:
             if os.environ.get("AKFS_DEBUG") and not isinstance(exc, AkfsError):
                 raise
@@ -144,21 +146,8 @@ class Bar(rp.Progress, Progress):
         self.update(self.task, advance=steps, kf=self.kf, description=label)
 
 
-class _WarningLine(logging.Handler):
-    """Library warnings as one yellow ``warning:`` line on stderr, notes (INFO) as ``note:``;
-    each once per command (a source opened for each pass says the same again)."""
-
-    def __init__(self) -> None:
-        super().__init__()
-        self.said: set[tuple[int, str]] = set()
-
-    def emit(self, record: logging.LogRecord) -> None:
-        text = user_text(record.getMessage())
-        if (record.levelno, text) in self.said:
-            return
-        self.said.add((record.levelno, text))
-        head = ("warning: ", "yellow") if record.levelno >= logging.WARNING else ("note: ", "cyan")
-        line(*head, text)
+def _log_line(kind: str, text: str) -> None:
+    line(f"{kind}: ", "yellow" if kind == "warning" else "cyan", text)
 
 
 def say(text: str) -> None:
@@ -190,46 +179,11 @@ out_arg = click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
 @click.version_option(__version__, prog_name="akfs-log")
 def main() -> None:
     """Compress and explain RGB-D robot logs by adaptive keyframe selection."""
-    root = logging.getLogger("akfs_log")  # one handler however often main runs (tests)
-    root.handlers = [h for h in root.handlers if not isinstance(h, _WarningLine)] + [_WarningLine()]
-    root.setLevel(logging.INFO)
-    sys.unraisablehook = _quiet_signals
-
-
-def _unwinding_signals() -> None:
-    """From here on Ctrl-C and SIGTERM raise (KeyboardInterrupt, Terminated), so that the
-    command unwinds and removes its temporaries; before (the console script's handlers, while
-    options are parsed) they exit at once with their code and one line."""
-    Terminated.received = None  # (tests run many commands in one process)
-    if threading.current_thread() is not threading.main_thread():
-        return
-    for sig, handler in ((signal.SIGTERM, Terminated.handler), (signal.SIGINT, interrupt_handler)):
-        if signal.getsignal(sig) is not signal.SIG_IGN:  # an ignored signal stays ignored
-            signal.signal(sig, handler)
-
-
-def _quiet_signals(unraisable: Any) -> None:
-    """Python prints an exception it cannot raise (one in a weakref callback or a closing
-    generator) as "Exception ignored ... Traceback": for Ctrl-C and SIGTERM that is no news,
-    they are remembered and raised again (:func:`~akfs_log.errors.check_signals`)."""
-    if isinstance(unraisable.exc_value, KeyboardInterrupt | Terminated):
-        return
-    sys.__unraisablehook__(unraisable)
+    plumbing.install_log_lines(plumbing.OnceEach(_log_line, user_text))
+    sys.unraisablehook = plumbing.quiet_signals
 
 
 main.command_class = Command  # every command: typed errors as one line and an exit code
-
-
-def entry() -> None:
-    """The console script: ``main``; after a signal, or where a native library would wait
-    forever at exit (:data:`.errors.STUCK`), exit at once (before native threads end)."""
-    try:
-        main()
-    except SystemExit as exc:
-        if exc.code in (130, 143) or errors.STUCK:
-            sys.stdout.flush(), sys.stderr.flush()
-            os._exit(exc.code if isinstance(exc.code, int) else 1)
-        raise
 
 
 @main.command()
@@ -344,12 +298,7 @@ def view(input_path: Path, force: bool, quiet: bool, **kw: Any) -> None:
         host = spec(sp.RecordingOptions, kw).host
         reach = "this machine only" if host in ("127.0.0.1", "::1", "localhost") else host
         line("serving ", "green", f"the recording at {url} on {reach} (Ctrl-C stops)")
-        signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
-        try:
-            got = signal.sigwait({signal.SIGINT, signal.SIGTERM})
-        finally:
-            signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
-        raise KeyboardInterrupt if got == signal.SIGINT else Terminated()
+        plumbing.until_stopped()
 
     recording, source = spec(sp.RecordingOptions, kw), spec(sp.SourceOptions, kw)
     with Bar(quiet) as bar:

@@ -1,13 +1,16 @@
 """The ``akfs-log`` console script: SIGINT and SIGTERM handled from its first moment (one line,
-exit 130 or 143, no traceback) while the command line is still importing, then :mod:`.cli`.
+exit 130 or 143, no traceback) while the command line is still importing, then :mod:`.cli`;
+after a signal, or where a native library would wait forever at exit, the process ends at once.
 
-May import the command line (lazily, after the handlers are set) and nothing else of akfs_log.
+May import the command line and :mod:`.errors` (lazily, after the handlers are set) and nothing
+else of akfs_log; :mod:`.signals` holds the plumbing of a running command.
 """
 
 from __future__ import annotations
 
 import os
 import signal
+import sys
 import threading
 
 
@@ -30,6 +33,15 @@ def entry() -> None:
         for sig in (signal.SIGINT, signal.SIGTERM):
             if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup, a background job: ignored
                 signal.signal(sig, _early)
-    from .cli import entry as run  # its main() sets the handlers that unwind and clean up
+    from .cli import main  # it sets the handlers that unwind and clean up
+    from .errors import STUCK
 
-    run()
+    try:
+        main()
+    except SystemExit as exc:
+        # after a signal, or where a native library would wait forever at exit (STUCK): at once,
+        # before native threads end
+        if exc.code in (130, 143) or STUCK:
+            sys.stdout.flush(), sys.stderr.flush()
+            os._exit(exc.code if isinstance(exc.code, int) else 1)
+        raise

@@ -309,6 +309,24 @@ def test_a_signal_mid_run_removes_every_temp_file_and_exits_with_its_code(tmp_pa
     assert list(out_dir.iterdir()) == []
 
 
+@pytest.mark.parametrize("extra", [[], ["--json"]])
+def test_a_closed_pipe_ends_quietly_as_unix_tools_do(extra):
+    """``akfs-log inspect X | head -1`` used to end in "error: Broken pipe" and exit 1: now no
+    line and SIGPIPE's exit code, 141. The read end is closed before the command writes."""
+    import subprocess
+    import sys
+
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "akfs_log", "inspect", str(sample_path()), *extra],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+    proc.stdout.close()
+    stderr = proc.stderr.read()
+    assert proc.wait(timeout=120) == 141 and stderr == "", stderr
+
+
 def test_a_later_run_removes_the_temp_files_of_a_killed_one(tmp_path, work):
     """kill -9 leaves temporaries behind; the next run for the same output removes them."""
     out = tmp_path / "o.mcap"
