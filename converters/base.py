@@ -148,8 +148,8 @@ class FrameSource:
         return {"format": self.format_name}
 
     def preview(self) -> tuple[int, Counter[str]]:
-        """``(frames that would be yielded, frames that would be skipped by reason)`` without
-        decoding images (what ``inspect`` reports)."""
+        """``(frames that would be yielded, frames that would be skipped by reason)``, decoding
+        at most the first frame to check it as ``process`` would (what ``inspect`` reports)."""
         raise NotImplementedError
 
 

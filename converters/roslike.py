@@ -226,8 +226,15 @@ class RosLikeSource(FrameSource):
         last_depth: int | None = None
         last_rgb: int | None = None
         topics = [self.rgb.topic, self.depth.topic]
+        self._stamps = {topic: [0, 0, 0] for topic in topics}  # first, last, count
         for topic, schema, log_time, msg in self.reader.messages(topics):
             img = m.as_image(schema, msg, f"{self.reader.path} {topic} at log time {log_time}")
+            seen = self._stamps[topic]
+            seen[0], seen[1], seen[2] = (
+                seen[0] if seen[2] else img.stamp_ns,
+                img.stamp_ns,
+                seen[2] + 1,
+            )
             previous = last_rgb if topic == self.rgb.topic else last_depth
             if previous is not None and img.stamp_ns <= previous:
                 kind = "duplicate" if img.stamp_ns == previous else "earlier"
@@ -269,10 +276,24 @@ class RosLikeSource(FrameSource):
 
     def preview(self) -> tuple[int, Counter]:
         """What ``process`` would yield and skip, in the range asked for (an empty one is a
-        ConfigError, as for ``process``), without decoding an image."""
+        ConfigError, as for ``process``); the first frame is decoded and checked as ``process``
+        checks every frame (sizes, registration, calibration), the others are only counted."""
         self._reset_skips()
-        n = sum(1 for _ in self._windowed())
+        n, scale = 0, self._depth_scale()
+        for index, ((rgb_log, rgb), (depth_log, depth)), pose in self._windowed():
+            if n == 0:
+                self._frame(index, pose, scale, rgb_log, rgb, depth_log, depth)
+            n += 1
         return n, Counter(self._skipped)
+
+    def stamp_rates(self) -> dict[str, float]:
+        """The rate of the colour and depth topics by their header stamps, over what the last
+        pass read (log times bunch where a recorder buffers: they tell the rate badly)."""
+        return {
+            topic: (count - 1) * 1e9 / (last - first)
+            for topic, (first, last, count) in getattr(self, "_stamps", {}).items()
+            if count > 1 and last > first
+        }
 
     def _windowed(self) -> Iterator[tuple[int, Pair, np.ndarray]]:
         """``(index, pair, pose)`` of each colour and depth pair in the range with a pose; those

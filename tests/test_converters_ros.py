@@ -263,6 +263,51 @@ def test_each_topic_rate_is_over_its_own_span(tmp_path, kind):
     assert "30.00 Hz" in rows
 
 
+def test_image_rates_are_by_their_stamps_not_by_when_they_were_logged(tmp_path):
+    """A recorder that logs late (log times spread to twice the stamps' span, as a buffering
+    RealSense recorder's bunch): the camera is 30 Hz by its stamps, and inspect says so; a topic
+    without stamps read (/tf) keeps its log-time rate."""
+    frames = [r.frame for r in render_frames("walking", frames=30, size=(32, 24), seed=1)]
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    t0 = frames[0].timestamp_ns
+    items = [(t, ty, t0 + 2 * (log - t0), m) for t, ty, log, m in rw.robot_messages(frames, msgs)]
+    path = tmp_path / "late"
+    with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        rw.write_all(writer, msgs, items)
+    result = CliRunner().invoke(main, ["inspect", str(path), "--json"])
+    assert result.exit_code == 0, result.output
+    info = json.loads(result.output)
+    topics = {t["topic"]: t for t in info["topics"]}
+    span = (frames[-1].timestamp_ns - t0) / 1e9
+    assert topics["/camera/color/image_raw"]["rate_hz"] == pytest.approx(29 / span, abs=0.01)
+    assert topics["/camera/aligned_depth_to_color/image_raw"]["rate_hz"] == pytest.approx(
+        29 / span, abs=0.01
+    )
+    assert info["cameras"][0]["rate_hz"] == pytest.approx(29 / span, abs=0.01)
+    assert topics["/tf"]["rate_hz"] < 20  # by log time: about half
+
+
+def test_inspect_runs_the_checks_process_runs_before_it_says_ready(tmp_path, frames):
+    """Depth of another size than colour and no depth camera info to register it with: process
+    refuses at the first frame, and inspect now says the same instead of "ready"."""
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    items = []
+    for topic, ty, log, msg in rw.robot_messages(frames, msgs):
+        if topic == "/camera/aligned_depth_to_color/image_raw":
+            mm = np.frombuffer(msg.data.tobytes(), np.uint16).reshape(msg.height, msg.width)
+            ns = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            msg = msgs.image(ns, msg.header.frame_id, mm[::2, ::2], "16UC1")
+        items.append((topic, ty, log, msg))
+    path = tmp_path / "unaligned"
+    with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        rw.write_all(writer, msgs, items)
+    inspected = CliRunner().invoke(main, ["inspect", str(path)])
+    processed = CliRunner().invoke(main, ["process", str(path), str(tmp_path / "o.mcap")])
+    assert processed.exit_code == 2 and "depth is 32x24 but colour is 64x48" in processed.output
+    assert inspected.exit_code == 2 and "ready" not in inspected.output
+    assert "depth is 32x24 but colour is 64x48" in inspected.output
+
+
 def test_nav2_has_no_image_topics_and_inspect_says_so(shared_data):
     """inspect describes a log process cannot use: every topic with its type, count and rate,
     the duration, and what is missing; no dict reprs, no None."""

@@ -107,6 +107,11 @@ def inspect_log(input_path: Path, source: SourceOptions | None = None) -> dict[s
         info["range"] = " ".join(f"{word} {value:g} s" for word, value in ends if value is not None)
     info["frames"], info["skipped"] = frames, dict(skipped)
     info["process"] = "ready" if frames else "no frame to select from"
+    rates = stream.stamp_rates() if hasattr(stream, "stamp_rates") else {}
+    for row in info.get("topics", []):  # the images' own stamps, not the times they were logged
+        row["rate_hz"] = rates.get(row["topic"], row["rate_hz"])
+    for row in info.get("cameras", []):
+        row["rate_hz"] = round(rates[row["color"]], 2) if row["color"] in rates else row["rate_hz"]
     return info
 
 
