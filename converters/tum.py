@@ -102,7 +102,7 @@ class TumSource(FrameSource):
     format_name = "tum"
 
     def __init__(self, path: str | Path, options: SourceOptions | None = None) -> None:
-        o = options or SourceOptions()
+        o = self.options = options or SourceOptions()
         self.root = Path(path)
         if not ((self.root / "rgb.txt").is_file() or (self.root / "associations.txt").is_file()):
             raise InputError(f"{self.root}: not a TUM folder (no rgb.txt)")

@@ -114,6 +114,8 @@ def robot_messages(
     compressed=False,
     depth_offset_ns=3_000_000,
     tf_after_s=0,
+    depth_per_metre=1000,
+    info_topic="/camera/color/camera_info",
 ):
     """(topic, msgtype, log_time, message) of a camera on a robot: colour, aligned depth, camera
     info, /tf (map -> base_link at every image and between, and once a second for ``tf_after_s``
@@ -151,7 +153,7 @@ def robot_messages(
             )
         dns = ns + depth_offset_ns
         if depth_encoding == "16UC1":
-            mm = np.rint(f.depth * 1000).astype(np.uint16)
+            mm = np.rint(f.depth * depth_per_metre).astype(np.uint16)
             depth = msgs.image(dns, CAMERA, mm, "16UC1")
         else:
             depth = msgs.image(dns, CAMERA, f.depth.astype(np.float32), "32FC1")
@@ -160,7 +162,7 @@ def robot_messages(
         )
         out.append(
             (
-                "/camera/color/camera_info",
+                info_topic,
                 "sensor_msgs/msg/CameraInfo",
                 ns + 600,
                 msgs.info(ns, CAMERA, f.camera),

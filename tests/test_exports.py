@@ -106,3 +106,100 @@ def test_csv_has_one_row_per_keyframe_with_its_decision(annotated, tmp_path):
         np.testing.assert_allclose([float(r[k]) for k in ("tx", "ty", "tz")], frame.pose[:3, 3],
                                    atol=1e-8)  # fmt: skip
         assert float(r["error"]) >= 0 or r is rows[0]
+
+
+def _log_in_tenths_of_a_millimetre(path, frames, far=False):
+    """A D405-like ROS 2 log: 16-bit depth at 10000 units per metre, the calibration on /calib
+    beside a second camera's (so that a command must be told which); ``far``: a quarter of
+    each depth image at 20 m."""
+    import roswriters as rw
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Ros2Writer
+    from rosbags.typesys import Stores
+
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    items = []
+    for topic, ty, log, msg in rw.robot_messages(
+        frames, msgs, depth_per_metre=1000 if far else 10000, info_topic="/calib"
+    ):
+        items.append((topic, ty, log, msg))
+        if topic == "/calib":
+            items.append(("/other/camera_info", ty, log + 1, msg))
+    with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        rw.write_all(writer, msgs, items)
+    return path
+
+
+def test_the_depth_scale_and_roles_process_was_given_travel_to_export_and_view(tmp_path):
+    """``process --depth-scale 10000`` read a D405's depth right, but ``export`` read the output
+    at 1000 units per metre (28.476 m for 2.848 m) and ``view`` asked for the calibration topic
+    again: both now read the output as process read its input (its metadata record)."""
+    import dataclasses
+
+    from akfs_log.synthetic import render_frames
+
+    rendered = [r.frame for r in render_frames("walking", frames=12, size=(64, 48), seed=3)]
+    # (16 bits at 10000 per metre end at 6.5535 m: farther is no depth, as on a D405)
+    frames = [dataclasses.replace(f, depth=np.where(f.depth < 6.5, f.depth, 0)) for f in rendered]
+    log = _log_in_tenths_of_a_millimetre(tmp_path / "d405", frames)
+    out = tmp_path / "out.mcap"
+    asked = run("process", log, out, "--keyframes", "4", "--quiet")
+    assert asked.exit_code == 2 and "/calib" in asked.output and "/other" in asked.output
+    flags = ("--depth-scale", "10000", "--camera-info-topic", "/calib")
+    assert run("process", log, out, "--keyframes", "4", "--quiet", *flags).exit_code == 0
+    by_stamp = {f.timestamp_ns: f.depth for f in frames}
+    for fmt in ("tum", "nerfstudio"):
+        result = run("export", out, tmp_path / fmt, "--format", fmt, "--quiet")
+        assert result.exit_code == 0, result.output
+    tum = tmp_path / "tum"
+    text = (tum / "associations.txt").read_text().splitlines()
+    rows = [ln.split() for ln in text if not ln.startswith("#")]
+    assert len(rows) == 4
+    for rgb_t, _, _, depth_file in rows:
+        png = cv2.imread(str(tum / depth_file), cv2.IMREAD_UNCHANGED) / 5000.0
+        truth = by_stamp[round(float(rgb_t) * 1e6) * 1000]
+        assert np.abs(png - truth).max() < 1e-3
+    nerf = json.loads((tmp_path / "nerfstudio" / "transforms.json").read_text())
+    for f in nerf["frames"]:
+        png = cv2.imread(str(tmp_path / "nerfstudio" / f["depth_file_path"]), -1) / 1000.0
+        assert np.abs(png - by_stamp[f["akfs_timestamp_ns"]]).max() < 1e-3
+    viewed = run("view", out, "--rrd", tmp_path / "v.rrd", "--quiet")
+    assert viewed.exit_code == 0, viewed.output
+    # the user's own flags still win over the record
+    wrong = run("export", out, tmp_path / "x", "--format", "nerfstudio", "--depth-scale", "1000")
+    assert wrong.exit_code == 0, wrong.output
+    f = json.loads((tmp_path / "x" / "transforms.json").read_text())["frames"][0]
+    png = cv2.imread(str(tmp_path / "x" / f["depth_file_path"]), -1) / 1000.0
+    truth = by_stamp[f["akfs_timestamp_ns"]]
+    seen = (truth > 0) & (png > 0)
+    assert np.median(png[seen] / truth[seen]) == pytest.approx(10, rel=1e-3)
+
+
+def test_depth_beyond_what_tum_holds_is_counted_and_written_as_no_depth(tmp_path):
+    """TUM's 16-bit depth at 5000 per metre ends at 13.107 m: farther pixels were clipped to
+    13.107 m without a word; now they are 0 (no depth) and counted, nerfstudio's (65.5 m)
+    keeps them."""
+    import dataclasses
+
+    from akfs_log.synthetic import render_frames
+
+    frames = [r.frame for r in render_frames("walking", frames=8, size=(64, 48), seed=3)]
+    far = []
+    for f in frames:
+        depth = f.depth.copy()
+        depth[:24, :32] = 20.0
+        far.append(dataclasses.replace(f, depth=depth))
+    log = _log_in_tenths_of_a_millimetre(tmp_path / "far", far, far=True)
+    out = tmp_path / "out.mcap"
+    args = ("--keyframes", "3", "--quiet", "--camera-info-topic", "/calib")
+    assert run("process", log, out, *args).exit_code == 0
+    result = run("export", out, tmp_path / "tum", "--quiet")
+    assert result.exit_code == 0
+    assert "warning: 2304 depth pixels in 3 keyframes lie beyond 13.107 m" in result.output
+    for png in (tmp_path / "tum" / "depth").iterdir():
+        depth = cv2.imread(str(png), cv2.IMREAD_UNCHANGED)
+        assert (depth[:24, :32] == 0).all() and (depth[24:] > 0).any()
+    result = run("export", out, tmp_path / "nerf", "--format", "nerfstudio", "--quiet")
+    assert result.exit_code == 0 and "warning" not in result.output
+    for png in (tmp_path / "nerf" / "depth").iterdir():
+        assert (cv2.imread(str(png), cv2.IMREAD_UNCHANGED)[:24, :32] == 20000).all()

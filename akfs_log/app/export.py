@@ -7,10 +7,10 @@ rich (docs/ARCHITECTURE.md).
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Callable
 from pathlib import Path
 
-import numpy as np
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
@@ -23,7 +23,8 @@ from ..progress import NO_PROGRESS, Progress
 from ..sinks import annotations as ann
 from ..sinks.atomic import atomic_dir, check_paths
 from ..sinks.training_out import ColmapWriter, CsvWriter, ExportWriter, NerfstudioWriter
-from ..sinks.tum_out import DEPTH_FACTOR, TumWriter, pose_line_of, stamp_text
+from ..sinks.tum_out import DEPTH_FACTOR, DepthUnits, TumWriter, pose_line_of, stamp_text
+from .reread import read_as_processed
 from .specs import EXPORT_FORMATS
 
 
@@ -55,20 +56,21 @@ class _Tum:
 
     def __init__(self, root: Path, origin: str) -> None:
         self.writer = TumWriter(root, origin, associations=True)
+        self.depth_units = DepthUnits(DEPTH_FACTOR)
 
     def add(self, frame: Frame, record: dict) -> None:
         src = frame.source
         assert src is not None
         encoded = src.rgb_encoded
         rgb = encoded.data if encoded and encoded.encoding == "png" else None
-        depth16 = np.clip(np.rint(np.nan_to_num(frame.depth) * DEPTH_FACTOR), 0, 65535)
+        depth16 = self.depth_units(frame.depth)
         depth_stamp = src.depth_stamp_ns or src.depth_log_time or frame.timestamp_ns
         rgb_t = stamp_text(frame.timestamp_ns / 1e9)
         self.writer.add(
             rgb_t,
             rgb if rgb else frame.rgb,
             stamp_text(depth_stamp / 1e9),
-            depth16.astype(np.uint16),
+            depth16,
         )
         self.writer.add_pose(pose_line_of(rgb_t, frame.pose))  # at the image's own stamp
 
@@ -93,7 +95,7 @@ def export_keyframes(
     check_paths({"DIR": Path(out_dir)}, [annotated], force)
     progress.begin(f"export ({fmt}): {annotated.name}")
     wanted = keyframe_records(annotated)
-    frames = open_source(annotated, _read_as_processed(annotated, source or SourceOptions()))
+    frames = open_source(annotated, read_as_processed(annotated, source or SourceOptions()))
     n = 0
     origin = f"akfs-log export {annotated.name}"
     with atomic_dir(out_dir, force, origin) as tmp:
@@ -121,38 +123,11 @@ def export_keyframes(
             )
             raise InputError(f"{annotated}: none of its keyframes{where} could be read back")
         writer.finish(camera)
+        units = getattr(writer, "depth_units", None)
+        said = units.report(fmt) if units is not None else None
+        if said:
+            logging.getLogger("akfs_log").warning("%s", said)
     return n
-
-
-def _read_as_processed(annotated: Path, source: SourceOptions) -> SourceOptions:
-    """``source`` with the topics ``process`` read the frames from (its metadata), unless a
-    camera is asked for: a log with several cameras is exported from the one it processed."""
-    import dataclasses
-
-    if source.camera is not None:
-        return source
-    with open(annotated, "rb") as stream:
-        try:
-            meta = next(
-                (dict(m.metadata) for m in make_reader(stream).iter_metadata() if m.name == "akfs"),
-                {},
-            )
-        except Exception:  # damaged: open_source says what is wrong
-            return source
-    if meta.get("annotations_only") == "true":
-        raise InputError(
-            f"{annotated} is an annotations-only output (process --annotations-only): it holds "
-            "the decisions but no images; export from an output of process without "
-            "--annotations-only"
-        )
-    if source.rgb_topic or source.depth_topic or "rgb_topic" not in meta:
-        return source
-    return dataclasses.replace(
-        source,
-        rgb_topic=meta["rgb_topic"],
-        depth_topic=meta.get("depth_topic"),
-        camera_info_topic=source.camera_info_topic or meta.get("camera_info_topic"),
-    )
 
 
 __all__ = ["EXPORT_FORMATS", "export_keyframes", "keyframe_records"]

@@ -47,10 +47,11 @@ from ..sinks.mcap_frames import (
     WORLD_FRAME,
     FrameMcapWriter,
 )
+from .reread import read_as_processed, recorded_reading
 from .select import build_selector, recorder_for
 from .selection_pass import Observer, select_frames
 from .specs import KEEP, OutputOptions, RecordingOptions
-from .summary import ProcessSummary, read_topics, run_metadata, run_summary
+from .summary import ProcessSummary, run_metadata, run_summary
 
 if TYPE_CHECKING:
     from ..sinks.rerun import Recorder  # imports rerun: only with a recording
@@ -122,7 +123,7 @@ def annotate(
             if not decisions:
                 raise source.nothing_usable(input_path)
             metadata = run_metadata(input_path, source, selector, params, decisions, output)
-            metadata.update(read_topics(source, converted_path is not None and not roslike))
+            metadata.update(recorded_reading(source, converted_path is not None and not roslike))
             if only:
                 profile = log_profile(source, input_path)
                 write_annotations_only(
@@ -168,7 +169,7 @@ def process(
     annotated MCAP (and the summary JSON, the Rerun recording) that ``output`` and ``recording``
     ask for."""
     input_path = Path(input_path)
-    source = source or SourceOptions()
+    source = read_as_processed(input_path, source or SourceOptions())  # an output, again
     strategy = strategy or StrategySpec()
     if Path(output.path).suffix.lower() != ".mcap":
         logging.getLogger("akfs_log").warning(

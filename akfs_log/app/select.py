@@ -24,6 +24,7 @@ from ..selection.budget import calibrate, tolerance
 from ..selection.registry import StrategySpec, make_selector, strategy
 from ..selection.registry import strategy as registered
 from ..sinks.atomic import check_paths
+from .reread import read_as_processed
 from .specs import RecordingOptions
 
 if TYPE_CHECKING:
@@ -223,7 +224,7 @@ def view(
     """``akfs-log view``: the selection on ``input_path`` (the range ``source`` gives, if any),
     recorded to Rerun without writing an MCAP. With ``serve_web``, ``serving(url)`` is called
     once everything is recorded, while the web viewer still serves it (it may block)."""
-    source = source or SourceOptions()
+    source = read_as_processed(Path(input_path), source or SourceOptions())  # roles of an output
     spec = strategy or StrategySpec()
     if not recording.enabled:  # a viewer is what view is for
         recording = dataclasses.replace(recording, spawn=True)

@@ -33,8 +33,9 @@ SUITES = ("synthetic",)
 DRIVER_LAYOUTS = ("realsense", "realsense-raw", "realsense-unaligned", "usb-yuyv")
 ENGINES = ("local", "ray")
 NOT_RANGE = tuple(f.name for f in fields(SourceOptions) if f.name not in ("start", "end"))
-# export reads an annotated MCAP: the time range, and which camera of several
-EXPORT_SKIPS = tuple(name for name in NOT_RANGE if name != "camera")
+# export reads an annotated MCAP: the time range, which camera of several, and the units of its
+# 16-bit depth (where process was told them, its record says them: docs/OUTPUT.md)
+EXPORT_SKIPS = tuple(name for name in NOT_RANGE if name not in ("camera", "depth_scale"))
 _GUARDS = STRATEGIES["adaptive+"].params
 _COMPARED = ",".join(name for name, s in STRATEGIES.items() if s.compared)
 _BUDGET = "Keyframe budget: set the strategy's main parameter by search to"

@@ -18,7 +18,6 @@ from pathlib import Path
 from .. import __version__
 from ..converters import FrameSource
 from ..selection.base import Decision, Plan, Selector
-from ..sinks.mcap_frames import DEPTH_TOPIC, RGB_TOPIC
 from .specs import OutputOptions
 from .text import path_size, size_text, value_text
 
@@ -108,21 +107,6 @@ def run_metadata(
     if output.annotations_only:
         metadata["annotations_only"] = "true"
     return metadata
-
-
-def read_topics(source: FrameSource, converted: bool) -> dict[str, str]:
-    """The topics the frames were read from, in the output (so that ``export`` reads the same
-    camera of a log with several)."""
-    from ..converters.roslike import RosLikeSource
-
-    if converted:  # a folder written as the `convert` channels
-        return {"rgb_topic": RGB_TOPIC, "depth_topic": DEPTH_TOPIC}
-    if not isinstance(source, RosLikeSource):
-        return {}
-    topics = {"rgb_topic": source.rgb.topic, "depth_topic": source.depth.topic}
-    if source.calibration is not None:
-        topics["camera_info_topic"] = source.calibration.topic
-    return topics
 
 
 def run_summary(

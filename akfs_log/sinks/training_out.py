@@ -24,7 +24,7 @@ import cv2
 import numpy as np
 
 from ..frames import CameraModel, Frame, matrix_quaternion
-from .tum_out import write_png
+from .tum_out import DepthUnits, write_png
 
 OPENGL_FROM_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
 MM = 1000.0  # nerfstudio depth PNG units per metre
@@ -54,13 +54,13 @@ class NerfstudioWriter:
         (self.root / "images").mkdir(parents=True, exist_ok=True)
         (self.root / "depth").mkdir(parents=True, exist_ok=True)
         self.frames: list[dict] = []
+        self.depth_units = DepthUnits(MM)
 
     def add(self, frame: Frame, record: dict) -> None:
         name = f"frame_{len(self.frames) + 1:05d}"
         data, ext = image_bytes(frame)
         (self.root / "images" / f"{name}.{ext}").write_bytes(data)
-        depth_mm = np.clip(np.rint(np.nan_to_num(frame.depth) * MM), 0, 65535).astype(np.uint16)
-        write_png(self.root / "depth" / f"{name}.png", depth_mm)
+        write_png(self.root / "depth" / f"{name}.png", self.depth_units(frame.depth))
         self.frames.append(
             {
                 "file_path": f"images/{name}.{ext}",

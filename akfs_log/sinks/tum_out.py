@@ -20,6 +20,34 @@ from ..frames import CameraModel, matrix_quaternion
 DEPTH_FACTOR = 5000.0
 
 
+class DepthUnits:
+    """Metres as 16-bit depth at ``per_metre`` units (TUM 5000, nerfstudio 1000), counting what
+    16 bits cannot hold (beyond 65535 / per_metre: 13.107 m for TUM): such a pixel is written 0,
+    no depth, as every reader of these formats takes it, never clipped to a wrong distance."""
+
+    def __init__(self, per_metre: float) -> None:
+        self.per_metre, self.beyond, self.frames_beyond = per_metre, 0, 0
+
+    def __call__(self, metres: np.ndarray) -> np.ndarray:
+        units = np.rint(np.nan_to_num(metres, nan=0.0, posinf=0.0, neginf=0.0) * self.per_metre)
+        too_far = units > 65535
+        if too_far.any():
+            self.beyond += int(np.count_nonzero(too_far))
+            self.frames_beyond += 1
+            units[too_far] = 0
+        return np.clip(units, 0, 65535).astype(np.uint16)
+
+    def report(self, what: str) -> str | None:
+        """The warning a user needs, or None when everything fitted."""
+        if not self.beyond:
+            return None
+        return (
+            f"{self.beyond} depth pixels in {self.frames_beyond} keyframes lie beyond "
+            f"{65535 / self.per_metre:.3f} m, the farthest {what}'s 16-bit depth at "
+            f"{self.per_metre:g} per metre holds: written as 0 (no depth)"
+        )
+
+
 def stamp_text(seconds: float) -> str:
     """Seconds with exactly six decimals, from whole microseconds (as the TUM lists write them)."""
     micros = round(seconds * 1e6)
