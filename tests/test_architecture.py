@@ -48,7 +48,10 @@ def test_help_and_inspect_load_none_of_them_either(tmp_path):
         cwd=tmp_path,
     )
     assert "frames" in result.stdout  # inspect printed its table
-    assert result.stdout.strip().splitlines()[-1] == "[]"
+    loaded = {name.split(".")[0] for name in eval(result.stdout.strip().splitlines()[-1])}
+    # inspect decodes a log's first frame, as process checks it (OpenCV: its images' codec);
+    # nothing else heavy
+    assert loaded <= {"cv2"}, loaded
 
 
 def test_every_package_of_the_tree_is_installed():

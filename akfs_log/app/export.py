@@ -95,7 +95,9 @@ def export_keyframes(
     check_paths({"DIR": Path(out_dir)}, [annotated], force)
     progress.begin(f"export ({fmt}): {annotated.name}")
     wanted = keyframe_records(annotated)
-    frames = open_source(annotated, read_as_processed(annotated, source or SourceOptions()))
+    frames = open_source(
+        annotated, read_as_processed(annotated, source or SourceOptions(), "export")
+    )
     n = 0
     origin = f"akfs-log export {annotated.name}"
     with atomic_dir(out_dir, force, origin) as tmp:

@@ -169,7 +169,7 @@ def process(
     annotated MCAP (and the summary JSON, the Rerun recording) that ``output`` and ``recording``
     ask for."""
     input_path = Path(input_path)
-    source = read_as_processed(input_path, source or SourceOptions())  # an output, again
+    source = read_as_processed(input_path, source or SourceOptions(), "process")  # an output, again
     strategy = strategy or StrategySpec()
     if Path(output.path).suffix.lower() != ".mcap":
         logging.getLogger("akfs_log").warning(

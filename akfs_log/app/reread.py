@@ -69,18 +69,19 @@ def processed_metadata(path: Path) -> dict[str, str] | None:
     return None
 
 
-def read_as_processed(path: Path, source: SourceOptions, images: bool = True) -> SourceOptions:
+def read_as_processed(path: Path, source: SourceOptions, command: str) -> SourceOptions:
     """``source`` completed from the output's record: the topics ``process`` read the frames
     from (unless a camera or a topic is asked for: a log with several cameras is read from the
-    one it processed) and every recorded option the user did not set. ``images``: the command
-    needs the images (an annotations-only output has none: refused)."""
+    one it processed) and every recorded option the user did not set. ``command`` reads the
+    images (an annotations-only output has none: refused)."""
     meta = processed_metadata(Path(path)) if Path(path).is_file() else None
     if not meta:
         return source
-    if images and meta.get("annotations_only") == "true":
+    if meta.get("annotations_only") == "true":
         raise InputError(
             f"{path} is an annotations-only output (process --annotations-only): it holds "
-            "the decisions but no images; use an output of process without --annotations-only"
+            f"the decisions but no images; {command} from an output of process without "
+            "--annotations-only"
         )
     defaults = SourceOptions()
     filled: dict[str, Any] = {}

@@ -224,7 +224,9 @@ def view(
     """``akfs-log view``: the selection on ``input_path`` (the range ``source`` gives, if any),
     recorded to Rerun without writing an MCAP. With ``serve_web``, ``serving(url)`` is called
     once everything is recorded, while the web viewer still serves it (it may block)."""
-    source = read_as_processed(Path(input_path), source or SourceOptions())  # roles of an output
+    source = read_as_processed(
+        Path(input_path), source or SourceOptions(), "view"
+    )  # roles of an output
     spec = strategy or StrategySpec()
     if not recording.enabled:  # a viewer is what view is for
         recording = dataclasses.replace(recording, spawn=True)
