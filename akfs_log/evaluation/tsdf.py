@@ -13,13 +13,13 @@ May import synthetic, selection, converters and the frame model; matplotlib and 
 from __future__ import annotations
 
 import logging
-import re
 from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .. import optional
 from ..frames import Frame
 
 log = logging.getLogger("akfs_log")
@@ -33,45 +33,19 @@ CAP = 0.1  # m: distances are capped here (5x the threshold; far misses cost the
 _warned = False
 
 
-# the system packages (Debian, Ubuntu) of the shared libraries Open3D's wheel loads at import
-SYSTEM_PACKAGES = {
-    "libusb-1.0.so.0": "libusb-1.0-0",
-    "libGL.so.1": "libgl1",
-    "libgomp.so.1": "libgomp1",
-}
-
-
 def missing(exc: ImportError) -> str:
-    """Why ``import open3d`` failed, and what to do, in words: the package, or a shared library
-    its wheel needs (then the system package that brings it: installing the extra again would
-    not help)."""
-    said = str(exc)
-    if isinstance(exc, ModuleNotFoundError) and exc.name == "open3d":
-        return "open3d is not installed; pip install 'akfs-log[eval]'"
-    found = re.search(r"([\w.+-]+\.so[\w.]*): cannot open shared object file", said)
-    if found:
-        library = found.group(1)
-        package = SYSTEM_PACKAGES.get(library)
-        how = (
-            f"install the system package {package} (apt-get install {package})"
-            if package
-            else "install the system package that provides it"
-        )
-        return f"open3d is installed but the system library {library} is missing: {how}"
-    return f"open3d cannot be imported ({said})"
+    """Why ``import open3d`` failed, and what to do (:func:`akfs_log.optional.missing`)."""
+    return optional.missing(exc, "eval")
 
 
 def open3d() -> Any | None:
     """The ``open3d`` module, or None (warned about once, with what is missing) when it cannot
     be imported."""
     global _warned
-    try:
-        import open3d as o3d
-    except ImportError as exc:  # absent, or its native libraries are (libusb, libGL ...)
-        if not _warned:
-            log.warning("TSDF metrics left out: %s", missing(exc))
-            _warned = True
-        return None
+    o3d, why = optional.open3d("eval")
+    if o3d is None and not _warned:
+        log.warning("TSDF metrics left out: %s", why)
+        _warned = True
     return o3d
 
 
