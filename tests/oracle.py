@@ -250,8 +250,18 @@ def best_keyframes(n, seg, head, tail, gap, count=None, price=0.0, first=False):
             if first and chosen[0] != 0:
                 continue
             value = objective(list(chosen), seg, head, tail, gap) + price * k
-            best = min(best, (value, chosen))
+            if (value, programme_order(chosen)) < (best[0], programme_order(best[1])):
+                best = (value, chosen)
     return best
+
+
+def programme_order(chosen):
+    """The programme's tie rule as an order on keyframe tuples (least first): the earlier last
+    keyframe; then, from the end back, the later keyframe before it, and none before any
+    (a plan that starts there beats one that goes on further back)."""
+    if not chosen:
+        return (np.inf,)
+    return (chosen[-1], *(-k for k in reversed(chosen[:-1])))
 
 
 def laplacian_variance(gray_image):
@@ -364,3 +374,32 @@ def fewest_keyframes(frames, bound, gap, uncovered=0.25):
         if best[1] is not None:
             return best[1], best[2]
     raise AssertionError("every frame a keyframe always meets a bound >= 0")
+
+
+def register_depth(depth, depth_cam, color_cam, T_color_depth):
+    """depth_image_proc's register.cpp, vectorised: each valid depth pixel back-projected with
+    the depth camera, moved into the colour camera (``T_color_depth``), projected with C++'s
+    ``int(x + 0.5)`` (toward zero) and kept where it is the nearest surface of its colour pixel;
+    0 where nothing lands."""
+    h, w = depth.shape
+    v, u = np.mgrid[0:h, 0:w]
+    z = depth.astype(np.float64)
+    ok = np.isfinite(z) & (z > 0)
+    u, v, z = u[ok], v[ok], z[ok]
+    points = np.stack(
+        [(u - depth_cam.cx) * z / depth_cam.fx, (v - depth_cam.cy) * z / depth_cam.fy, z, 0 * z + 1]
+    )
+    x, y, zc, _ = T_color_depth @ points
+    front = zc > 0
+    x, y, zc = x[front], y[front], zc[front]
+    uc = np.trunc(color_cam.fx * x / zc + color_cam.cx + 0.5).astype(np.int64)
+    vc = np.trunc(color_cam.fy * y / zc + color_cam.cy + 0.5).astype(np.int64)
+    inside = (uc >= 0) & (uc < color_cam.width) & (vc >= 0) & (vc < color_cam.height)
+    index, zc = vc[inside] * color_cam.width + uc[inside], zc[inside]
+    order = np.lexsort((zc, index))  # by pixel, then nearest first
+    index, zc = index[order], zc[order]
+    first = np.ones(index.size, bool)
+    first[1:] = index[1:] != index[:-1]
+    out = np.zeros(color_cam.width * color_cam.height)
+    out[index[first]] = zc[first]
+    return out.reshape(color_cam.height, color_cam.width).astype(np.float32)

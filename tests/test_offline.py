@@ -116,6 +116,31 @@ def test_programme_is_the_brute_force_optimum(seed, price):
     assert got == pytest.approx(expected, abs=1e-9)
 
 
+def test_between_equal_cost_plans_the_programme_keeps_its_stated_tie_rule():
+    """A stretch of zero-cost frames (a parked robot) offers many optimal plans; the programme
+    picks the one its docstring states, the oracle's ``programme_order`` agrees, and the
+    keyframes are pinned: the earliest last keyframe, then the latest predecessor, and a
+    keyframe that can open the plan does so. (The audit's injected change of this rule passed
+    every other test.)"""
+    from akfs_log.selection.offline.programme import _exact
+
+    n, gap = 8, 3
+    seg = np.zeros((n, gap + 1))  # every dropped frame free: only the price and the gaps count
+    head = np.zeros(n)
+    tail = np.full(n, np.inf)
+    tail[n - 1 - gap :] = 0.0  # the last keyframe within gap of the end
+    flags = _programme(seg, head, tail, gap, 1.0)
+    chosen = tuple(int(k) for k in np.flatnonzero(flags))
+    value, expected = oracle.best_keyframes(n, seg, head, tail, gap, price=1.0)
+    # of the 2-keyframe plans (0, 4), (1, 4), (2, 5), (3, 7) ...: the earliest last keyframe,
+    # 4, and the latest predecessor of it, 3
+    assert value == 2.0 and chosen == expected == (3, 4)
+    exact = _exact(seg, head, tail, gap, 3)
+    chosen = tuple(int(k) for k in np.flatnonzero(exact))
+    _, expected = oracle.best_keyframes(n, seg, head, tail, gap, count=3)
+    assert chosen == expected == (2, 3, 4)
+
+
 @pytest.mark.parametrize("seed", range(5))
 @pytest.mark.parametrize("exact_limit", [10**6, 0])  # exact programme, penalty search
 def test_every_feasible_budget_is_met_exactly(seed, exact_limit):

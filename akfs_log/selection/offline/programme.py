@@ -52,7 +52,14 @@ def _cheapest_end(cost: Array, tail: Array) -> int:
 
 @njit(cache=True, nogil=True)
 def _programme(seg: Array, head: Array, tail: Array, gap: int, price: float) -> Array:
-    """The keyframe flags minimising total cost + price per keyframe (gaps <= ``gap``)."""
+    """The keyframe flags minimising total cost + price per keyframe (gaps <= ``gap``).
+
+    Ties (plans of exactly equal cost, as a parked stretch of zero-cost frames gives): the last
+    keyframe is the earliest of equal totals (:func:`_cheapest_end`); going back from it, a
+    keyframe that can open the plan (``head``) does so rather than follow an equal-cost
+    predecessor, and among equal-cost predecessors the latest (nearest) is kept. In other
+    words, of the optimal plans the least by (last keyframe, then each earlier keyframe from
+    the end, the later first, none before all): tests/oracle.py's ``programme_order``."""
     n = seg.shape[0]
     best = np.full(n, np.inf)
     back = np.full(n, -1, np.int64)
@@ -77,7 +84,8 @@ def _programme(seg: Array, head: Array, tail: Array, gap: int, price: float) -> 
 @njit(cache=True, nogil=True)
 def _exact(seg: Array, head: Array, tail: Array, gap: int, count: int) -> Array:
     """The keyframe flags of least cost with exactly ``count`` keyframes (gaps <= ``gap``): the
-    programme over (frame, count), with a ``count x N`` table of back pointers."""
+    programme over (frame, count), with a ``count x N`` table of back pointers. Ties as in
+    :func:`_programme`: the earliest last keyframe, then the latest equal-cost predecessor."""
     n = seg.shape[0]
     prev = np.full(n, np.inf)
     for b in range(min(n, gap + 1)):
