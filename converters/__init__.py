@@ -22,6 +22,7 @@ from .options import SourceOptions
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROSBAG1_MAGIC = b"#ROSBAG V2.0"
+SQLITE_MAGIC = b"SQLite format"  # (of "SQLite format 3\0": the 13 bytes _head reads)
 
 
 def _head(path: Path) -> bytes:
@@ -62,6 +63,7 @@ _ROS = _WINDOW | frozenset(
         "max_time_diff",
         "depth_scale",
         "intrinsics",
+        "poses",
     }
 )
 
@@ -98,7 +100,8 @@ FORMATS: Mapping[str, InputFormat] = MappingProxyType(
                 ("rgb.txt", "associations.txt"),
                 b"",
                 _WINDOW
-                | {"intrinsics", "depth_scale", "max_time_diff", "undistort", "bonn_correction"},
+                | {"intrinsics", "depth_scale", "max_time_diff", "undistort", "bonn_correction"}
+                | {"poses"},
                 _open_tum,
             ),
             InputFormat("rosbag2", "rosbag2", True, ("metadata.yaml",), b"", _ROS, _open_rosbag),
@@ -112,6 +115,10 @@ FORMATS: Mapping[str, InputFormat] = MappingProxyType(
                 _open_mcap,
             ),
             InputFormat("rosbag1", "rosbag1", False, (".bag",), ROSBAG1_MAGIC, _ROS, _open_rosbag),
+            # a rosbag2 sqlite3 storage file without its folder: what librealsense 2.58+ records
+            InputFormat(
+                "rosbag2-db3", "rosbag2 .db3", False, (".db3",), SQLITE_MAGIC, _ROS, _open_rosbag
+            ),
         )
     }
 )
@@ -143,7 +150,8 @@ def detect_format(path: Path) -> str:
     by_magic = next((f.name for f in files if head.startswith(f.magic)), None)
     if by_magic is None:
         raise InputError(
-            f"{path}: unknown input format (expected a TUM folder, .mcap, .bag or a rosbag2 folder)"
+            f"{path}: unknown input format (expected a TUM folder, .mcap, .bag, a rosbag2 "
+            "folder or its .db3)"
         )
     return by_magic
 

@@ -161,6 +161,23 @@ class Roles:
     depth_frame: str
 
 
+def image_topic(reader: LogReader, info: TopicInfo) -> ImageTopic:
+    """An image topic as its first message describes it."""
+    msg = reader.first(info.topic)
+    img = m.as_image(info.schema, msg, f"{reader.path} {info.topic}") if msg is not None else None
+    return ImageTopic(
+        info.topic,
+        info.schema,
+        info.count,
+        info.rate,
+        img.encoding if img else "",
+        info.schema in m.COMPRESSED_SCHEMAS,
+        img.frame_id.lstrip("/") if img else "",
+        img.width if img else 0,
+        img.height if img else 0,
+    )
+
+
 def choose_roles(reader: LogReader, topics: dict[str, TopicInfo], options: SourceOptions) -> Roles:
     """The colour, depth and camera-info topics of ``reader``'s log: those the options name,
     else those of the camera ``camera`` names, else of the first camera found (a note names the
@@ -173,26 +190,11 @@ class _Chooser:
         self.reader, self._topics, self.options = reader, topics, options
 
     def _image_topics(self) -> list[ImageTopic]:
-        out = []
-        for info in self._topics.values():
-            if info.schema in m.IMAGE_SCHEMAS | m.COMPRESSED_SCHEMAS:
-                msg = self.reader.first(info.topic)
-                where = f"{self.reader.path} {info.topic}"
-                img = m.as_image(info.schema, msg, where) if msg is not None else None
-                out.append(
-                    ImageTopic(
-                        info.topic,
-                        info.schema,
-                        info.count,
-                        info.rate,
-                        img.encoding if img else "",
-                        info.schema in m.COMPRESSED_SCHEMAS,
-                        img.frame_id.lstrip("/") if img else "",
-                        img.width if img else 0,
-                        img.height if img else 0,
-                    )
-                )
-        return out
+        return [
+            image_topic(self.reader, info)
+            for info in self._topics.values()
+            if info.schema in m.IMAGE_SCHEMAS | m.COMPRESSED_SCHEMAS
+        ]
 
     def roles(self) -> Roles:
         o = self.options

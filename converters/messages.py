@@ -17,7 +17,7 @@ from typing import TypeVar
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import EncodedImage
+from akfs_log.frames import CameraModel, EncodedImage
 
 from .encodings import COLOR_LAYOUTS, DEPTH_LAYOUTS, raw_color, raw_depth
 from .images import standard_codec
@@ -78,6 +78,13 @@ class CalibrationMsg:
     K: tuple[float, ...]
     D: tuple[float, ...]
     distortion_model: str
+
+
+def camera_of(info: CalibrationMsg) -> CameraModel:
+    """The pinhole camera (with its distortion, if any) of a camera info."""
+    distortion = tuple(info.D[:5]) if any(abs(v) > 0 for v in info.D) else None
+    K = info.K
+    return CameraModel(info.width, info.height, K[0], K[4], K[2], K[5], distortion)
 
 
 @dataclass(frozen=True)

@@ -44,6 +44,13 @@ class SourceOptions:
     camera_frame: str | None = option(
         None, "TF camera frame (default: the image header's frame_id)."
     )
+    poses: str | None = option(
+        None,
+        "'odometry': estimate the camera poses by RGB-D odometry (extra [odometry]) instead of "
+        "reading them; without it, the log's own (TF, a pose topic, groundtruth.txt), "
+        "estimated when it has none.",
+        choices=("odometry",),
+    )
     max_time_diff: float = option(MAX_TIME_DIFF, "Max rgb/depth stamp difference in seconds.")
     intrinsics: tuple[float, float, float, float] | None = option(
         None, "fx,fy,cx,cy overriding the log's or the dataset's intrinsics."

@@ -19,7 +19,7 @@ import numpy as np
 from akfs_log.errors import InputError
 from akfs_log.frames import CameraModel
 
-from .messages import CalibrationMsg
+from .messages import CalibrationMsg, camera_of
 from .tf import TfBuffer
 
 
@@ -103,7 +103,4 @@ def registration_for(
             f"{where} is in frame {depth_frame!r}, not the colour camera's {color_frame!r}, and "
             "the TF has no transform between the two (usually on /tf_static) to register it with"
         )
-    c = info
-    distortion = tuple(c.D[:5]) if any(abs(v) > 0 for v in c.D) else None
-    depth_camera = CameraModel(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5], distortion)
-    return Registration(depth_camera, color_camera, T)
+    return Registration(camera_of(info), color_camera, T)

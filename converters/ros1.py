@@ -15,12 +15,36 @@ from mcap.records import Schema
 from akfs_log.errors import InputError
 
 
+def deserialize_ros1(store: Any, data: bytes | memoryview, typename: str) -> tuple[Any, int]:
+    """``(message, trailing bytes)``: a ROS 1 message decoded as roscpp and rospy decode it,
+    field by field, ignoring bytes after the last field (librealsense's recorder appends 4 to
+    every Image, where rosbags' own check refuses them); a message shorter than its type is an
+    error (struct.error, ValueError) as before."""
+    msgdef = store.get_msgdef(typename)
+    message, pos = msgdef.deserialize_ros1(data, 0, msgdef.cls, store)
+    if pos > len(data):
+        raise ValueError(f"{typename} needs {pos} bytes, the message has {len(data)}")
+    return message, len(data) - pos
+
+
+class Trailing:
+    """How many messages of each topic carried bytes after their last field."""
+
+    def __init__(self) -> None:
+        self.by_topic: dict[str, int] = {}
+
+    def add(self, topic: str, extra: int) -> None:
+        if extra:
+            self.by_topic[topic] = self.by_topic.get(topic, 0) + 1
+
+
 class Ros1DecoderFactory(DecoderFactory):
     """An mcap decoder factory for ``ros1`` channels: one rosbags typestore per schema."""
 
     def __init__(self, where: object = "") -> None:
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
         self.where = where
+        self.trailing = Trailing()
 
     def decoder_for(
         self, message_encoding: str, schema: Schema | None
@@ -29,11 +53,11 @@ class Ros1DecoderFactory(DecoderFactory):
             return None
         decoder = self._decoders.get(schema.id)
         if decoder is None:
-            decoder = self._decoders[schema.id] = _decoder(schema, self.where)
+            decoder = self._decoders[schema.id] = _decoder(schema, self.where, self.trailing)
         return decoder
 
 
-def _decoder(schema: Schema, where: object) -> Callable[[bytes], Any]:
+def _decoder(schema: Schema, where: object, trailing: Trailing) -> Callable[[bytes], Any]:
     from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 
     try:
@@ -46,6 +70,8 @@ def _decoder(schema: Schema, where: object) -> Callable[[bytes], Any]:
     name = next(iter(types))  # the schema's own type comes first
 
     def decode(data: bytes) -> Any:
-        return store.deserialize_ros1(data, name)
+        message, extra = deserialize_ros1(store, data, name)
+        trailing.add(schema.name, extra)
+        return message
 
     return decode

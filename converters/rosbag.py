@@ -6,6 +6,7 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 from __future__ import annotations
 
 import contextlib
+import logging
 import sqlite3
 import struct
 from collections.abc import Iterator
@@ -22,15 +23,27 @@ from .base import LogReader, TopicInfo, open_regular
 from .mcap import topic_spans
 from .messages import normalize_schema
 from .options import SourceOptions
+from .ros1 import Trailing, deserialize_ros1
 from .roslike import RosLikeSource
+
+log = logging.getLogger(__name__)
 
 T = TypeVar("T")
 
 
 class RosbagLog(LogReader):
+    """A ROS 1 bag, a rosbag2 folder, or a rosbag2 storage file on its own (``.db3``, as
+    librealsense 2.58+ records: no metadata.yaml beside it)."""
+
     def __init__(self, path: Path) -> None:
         self.path = Path(path)
         self.format_name = "rosbag1" if self.path.suffix == ".bag" else "rosbag2"
+        self.trailing = Trailing()
+        if not self.path.is_dir() and self.path.suffix not in (".bag", ".db3"):
+            raise InputError(
+                f"{self.path}: an sqlite3 file; a rosbag2 storage file is read by its name: "
+                "give it the .db3 suffix (or open its folder, with metadata.yaml)"
+            )
         self._typestore = get_typestore(Stores.ROS2_HUMBLE)
         self._check_inflation()
         try:
@@ -65,6 +78,10 @@ class RosbagLog(LogReader):
             lo, hi = spans.get(topic, (first, last))
             spans[topic] = (min(lo, first), max(hi, last))
 
+        if self.path.suffix == ".db3":
+            for topic, first, last in _sqlite_spans(self.path):
+                add(topic, first, last)
+            return spans
         if not self.path.is_dir():
             for bag in reader.readers:
                 for c in bag.connections:
@@ -87,6 +104,8 @@ class RosbagLog(LogReader):
             for part in sorted(self.path.glob("*.mcap")):
                 with open_regular(part, self.path) as f:
                     mcap_records.check_inflation(f, part)
+        elif self.path.suffix == ".db3":  # sqlite3 stores messages uncompressed
+            open_regular(self.path).close()
         else:
             with open_regular(self.path) as f:
                 bag_records.check_inflation(f, self.path)
@@ -104,15 +123,31 @@ class RosbagLog(LogReader):
             return
         with self._open() as reader:
             conns = [c for c in reader.connections if c.topic in set(topics)]
+            ros1 = self.format_name == "rosbag1"
             for conn, log_time, raw in _guarded(reader.messages(connections=conns), self.path):
                 try:
-                    msg = reader.deserialize(raw, conn.msgtype)
+                    if ros1:
+                        msg, extra = deserialize_ros1(reader.typestore, raw, conn.msgtype)
+                        self._trailing(conn.topic, extra)
+                    else:
+                        msg = reader.deserialize(raw, conn.msgtype)
                 except Exception as exc:  # rosbags raises several types for bad payloads
                     raise InputError(
                         f"{self.path} {conn.topic} at log time {log_time}: cannot "
                         f"decode {conn.msgtype} ({exc})"
                     ) from None
                 yield conn.topic, normalize_schema(conn.msgtype), log_time, msg
+
+    def _trailing(self, topic: str, extra: int) -> None:
+        if extra and topic not in self.trailing.by_topic:
+            log.info(
+                "%s: %s messages carry %d bytes after their last field (librealsense's recorder "
+                "writes the depth units there): ignored, as ROS's own readers ignore them",
+                self.path.name,
+                topic,
+                extra,
+            )
+        self.trailing.add(topic, extra)
 
 
 def _sqlite_spans(path: Path) -> list[tuple[str, int, int]]:

@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import functools
 import logging
-from collections import Counter, deque
+from collections import Counter
 from collections.abc import Callable, Iterator
 
 import numpy as np
@@ -19,6 +19,7 @@ from akfs_log.errors import InputError, RoleError
 from akfs_log.frames import CameraModel, Frame, SourceRef
 
 from . import messages as m
+from . import realsense as rs
 from .base import (
     FrameSource,
     LogReader,
@@ -28,12 +29,14 @@ from .base import (
     whole_size,
 )
 from .cameras import choose_roles
+from .odometry import stream_key, with_estimated_poses
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
+from .pairing import Pair, pair_images, rates
 from .registration import Registration, registration_for
-from .tf import TfBuffer
+from .tf import TfBuffer, add_transforms
 
 log = logging.getLogger(__name__)
-Pair = tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]  # (log time, image): colour, depth
+IDENTITY = np.eye(4)
 
 
 class RosLikeSource(FrameSource):
@@ -51,7 +54,14 @@ class RosLikeSource(FrameSource):
 
     # --- topic roles -------------------------------------------------------------------------
     def _roles(self) -> None:
-        roles = choose_roles(self.reader, self._topics, self.options)
+        o = self.options
+        self.realsense = rs.find_layout(self._topics)
+        if self.realsense is not None and not rs.layout_agrees(self.realsense, o):
+            self.realsense = None  # the options name other topics: read as any log
+        if self.realsense is not None:  # a RealSense SDK recording (librealsense's recorder)
+            roles = rs.realsense_roles(self.reader, self._topics, self.realsense)
+        else:
+            roles = choose_roles(self.reader, self._topics, o)
         self.cameras, self.rgb, self.depth = roles.cameras, roles.rgb, roles.depth
         self.calibration, self.depth_calibration = roles.calibration, roles.depth_calibration
         self.camera_frame, self.depth_frame = roles.camera_frame, roles.depth_frame
@@ -68,13 +78,23 @@ class RosLikeSource(FrameSource):
             wanted.append(self.calibration.topic)
         if self.depth_calibration is not None:
             wanted.append(self.depth_calibration.topic)
+        layout = self.realsense
+        if layout is not None:
+            extras = (layout.color.extrinsic, layout.depth.extrinsic, layout.depth_units)
+            wanted += [t for t in extras if t is not None]
+        self._extrinsics: dict[str, np.ndarray] = {}
+        self._depth_units: float | None = None
         self.tf = TfBuffer()
         poses: list[m.PoseMsg] = []
         self._calibration_msg: m.CalibrationMsg | None = None
         depth_calibration: m.CalibrationMsg | None = None
         for topic, schema, log_time, msg in self.reader.messages(wanted, sparse=True):
             where = f"{self.reader.path} {topic} at log time {log_time}"
-            if schema in m.TF_SCHEMAS and topic != o.pose_topic:
+            if layout is not None and topic in (layout.color.extrinsic, layout.depth.extrinsic):
+                self._extrinsics.setdefault(topic, rs.extrinsic_matrix(msg, where))
+            elif layout is not None and topic == layout.depth_units:
+                self._depth_units = self._depth_units or rs.depth_units(msg, where)
+            elif schema in m.TF_SCHEMAS and topic != o.pose_topic:
                 # with a pose topic, only the static TF is used (the pose replaces the dynamic TF)
                 add_transforms(self.tf, topic, schema, msg, where, static_only=bool(o.pose_topic))
             elif topic == o.pose_topic:
@@ -95,37 +115,64 @@ class RosLikeSource(FrameSource):
         moving_tf = in_tf and not self.tf.is_static_chain(
             self.tf.root_of(self.camera_frame), self.camera_frame
         )
-        if o.pose_topic:
+        self.estimated = False
+        if o.poses == "odometry":
+            self._estimate("asked for (`poses` odometry)")
+        elif o.pose_topic:
             self._pose_source_from_topic(poses)
         elif len(pose_topics) == 1 and not moving_tf:
             # the camera hangs off a static TF tree only: the one pose topic moves it
             self.options = dataclasses.replace(o, pose_topic=pose_topics[0].topic)
             self._load_poses_and_calibration()
             return
-        elif in_tf:
+        elif moving_tf:
             self.world_frame = (o.world_frame or self.tf.root_of(self.camera_frame)).lstrip("/")
             self.tf.chain(self.world_frame, self.camera_frame)  # raises when not connected
             self.pose_source = (
                 f"TF {' -> '.join(self.tf.chain(self.world_frame, self.camera_frame))}"
             )
-        else:
-            hint = (
-                f"pose topics: {', '.join(t.topic for t in pose_topics)}; pass `pose_topic`"
+        elif pose_topics or self.tf.moves:  # a trajectory the camera is not connected to
+            found = (
+                f"pose topics: {', '.join(t.topic for t in pose_topics)}"
                 if pose_topics
-                else "no pose topic either"
+                else "the TF moves other frames"
             )
             raise RoleError(
-                f"{self.reader.path}: the camera frame {self.camera_frame!r} is not in "
-                f"the TF tree ({hint}); pass `camera_frame` or `pose_topic`"
+                f"{self.reader.path}: the camera frame {self.camera_frame!r} is not in the "
+                f"moving TF tree ({found}); pass `camera_frame` or `pose_topic`, or `poses` "
+                "odometry to estimate the poses"
             )
-        if not self.camera_frame.endswith("optical_frame"):
+        elif in_tf:  # a static TF tree is no trajectory
+            root = self.tf.root_of(self.camera_frame)
+            chain = " -> ".join(self.tf.chain(root, self.camera_frame))
+            self._estimate(f"the TF {chain} is static: no trajectory")
+        elif self.realsense is not None:
+            self._estimate("a RealSense SDK recording holds no trajectory")
+        else:
+            self._estimate(f"the camera frame {self.camera_frame!r} is in no TF or pose topic")
+        if not (self.estimated or self.realsense or self.camera_frame.endswith("optical_frame")):
             log.warning(
                 "camera frame %r is not an optical frame (REP 103: z forward, x right, "
                 "y down); poses are taken as given",
                 self.camera_frame,
             )
         self.camera = self._camera_model()
-        self.registration = self._registration(depth_calibration)
+        if layout is not None:
+            assert self.camera is not None, "a RealSense recording's roles need its camera info"
+            where = f"{self.reader.path}: {self.depth.topic}"
+            self.registration: Registration | None = rs.realsense_registration(
+                depth_calibration, self.camera, self._extrinsics, layout, where
+            )
+        else:
+            self.registration = self._registration(depth_calibration)
+
+    def _estimate(self, why: str) -> None:
+        """Poses from RGB-D odometry (:mod:`.odometry`), the first camera the world."""
+        self.estimated = True
+        self.world_frame = "odometry"
+        self.pose_source = f"estimated by RGB-D odometry ({why})"
+        if self.options.poses != "odometry":
+            log.info("%s: %s; the poses are estimated by RGB-D odometry", self.reader.path, why)
 
     def _pose_source_from_topic(self, poses: list[m.PoseMsg]) -> None:
         o = self.options
@@ -168,8 +215,7 @@ class RosLikeSource(FrameSource):
         if c is None:
             raise InputError(f"{self.reader.path}: camera-info topic {topic} has no messages")
         self.intrinsics_source = topic
-        dist = tuple(c.D[:5]) if any(abs(v) > 0 for v in c.D) else None
-        return CameraModel(c.width, c.height, c.K[0], c.K[4], c.K[2], c.K[5], dist)
+        return m.camera_of(c)
 
     def _registration(self, c: m.CalibrationMsg | None) -> Registration | None:
         """How depth from its own camera is registered into the colour camera (None: the
@@ -193,6 +239,8 @@ class RosLikeSource(FrameSource):
         return min(self.rgb.count or 0, self.depth.count or 0) or None
 
     def pose_span(self) -> tuple[int, int] | None:
+        if self.estimated:
+            return None
         try:
             return self.tf.span(self.world_frame, self.camera_frame)
         except InputError:
@@ -201,6 +249,8 @@ class RosLikeSource(FrameSource):
     def _depth_scale(self) -> float | None:
         if self.options.depth_scale:
             return self.options.depth_scale
+        if self._depth_units is not None:  # a RealSense recording's Depth_Units option
+            return rs.units_scale(self._depth_units)
         meta = dict(self.depth.metadata)
         if "depth_scale" not in meta:
             return None
@@ -217,62 +267,15 @@ class RosLikeSource(FrameSource):
         return scale
 
     def pairs(self) -> Iterator[Pair]:
-        """``((rgb log time, rgb), (depth log time, depth))`` pairs by header stamp: nearest within
-        ``max_time_diff``, each message used once. Bounded memory: a pending message is decided
-        as soon as no later message can match it better."""
-        max_diff = round(self.options.max_time_diff * 1e9)
-        rgb_pending: deque = deque()
-        depth_pending: deque = deque()
-        last_depth: int | None = None
-        last_rgb: int | None = None
+        """``((rgb log time, rgb), (depth log time, depth))`` pairs by header stamp
+        (:func:`.pairing.pair_images`); each topic's stamps counted for its rate."""
         topics = [self.rgb.topic, self.depth.topic]
         self._stamps = {topic: [0, 0, 0] for topic in topics}  # first, last, count
-        for topic, schema, log_time, msg in self.reader.messages(topics):
-            img = m.as_image(schema, msg, f"{self.reader.path} {topic} at log time {log_time}")
-            seen = self._stamps[topic]
-            seen[0], seen[1], seen[2] = (
-                seen[0] if seen[2] else img.stamp_ns,
-                img.stamp_ns,
-                seen[2] + 1,
-            )
-            previous = last_rgb if topic == self.rgb.topic else last_depth
-            if previous is not None and img.stamp_ns <= previous:
-                kind = "duplicate" if img.stamp_ns == previous else "earlier"
-                raise InputError(
-                    f"{self.reader.path} {topic} at log time {log_time}: header stamp "
-                    f"{img.stamp_ns} is {kind} than the previous image's ({previous})"
-                )
-            if topic == self.rgb.topic:
-                last_rgb = img.stamp_ns
-                rgb_pending.append((log_time, img))
-            else:
-                last_depth = img.stamp_ns
-                depth_pending.append((log_time, img))
-            yield from self._match(rgb_pending, depth_pending, max_diff, last_depth, final=False)
-        yield from self._match(rgb_pending, depth_pending, max_diff, last_depth, final=True)
-
-    def _match(self, rgb_pending, depth_pending, max_diff, last_depth, final):
-        while rgb_pending:
-            _, rgb = rgb_pending[0]
-            if not final and (last_depth is None or last_depth <= rgb.stamp_ns + max_diff):
-                return  # a better depth may still come
-            while depth_pending and depth_pending[0][1].stamp_ns < rgb.stamp_ns - max_diff:
-                depth_pending.popleft()
-                self._skip("depth without rgb")
-            best = None
-            for k, (_, d) in enumerate(depth_pending):
-                diff = abs(d.stamp_ns - rgb.stamp_ns)
-                if diff <= max_diff and (best is None or diff < best[0]):
-                    best = (diff, k)
-                if d.stamp_ns > rgb.stamp_ns + max_diff:
-                    break
-            rgb_item = rgb_pending.popleft()
-            if best is None:
-                self._skip("rgb without depth", self.rgb.topic, rgb_item[0], rgb.stamp_ns)
-                continue
-            depth_item = depth_pending[best[1]]
-            del depth_pending[best[1]]
-            yield rgb_item, depth_item
+        images = rs.stamped_images(self.reader, topics, self.realsense)
+        max_diff = round(self.options.max_time_diff * 1e9)
+        return pair_images(
+            images, self.rgb.topic, max_diff, self._skip, self.reader.path, self._stamps
+        )
 
     def preview(self) -> tuple[int, Counter]:
         """What ``process`` would yield and skip, in the range asked for (an empty one is a
@@ -289,11 +292,7 @@ class RosLikeSource(FrameSource):
     def stamp_rates(self) -> dict[str, float]:
         """The rate of the colour and depth topics by their header stamps, over what the last
         pass read (log times bunch where a recorder buffers: they tell the rate badly)."""
-        return {
-            topic: (count - 1) * 1e9 / (last - first)
-            for topic, (first, last, count) in getattr(self, "_stamps", {}).items()
-            if count > 1 and last > first
-        }
+        return rates(getattr(self, "_stamps", {}))
 
     def _windowed(self) -> Iterator[tuple[int, Pair, np.ndarray]]:
         """``(index, pair, pose)`` of each colour and depth pair in the range with a pose; those
@@ -303,6 +302,8 @@ class RosLikeSource(FrameSource):
             return pair[0][1].stamp_ns
 
         def pose_of(pair: Pair) -> tuple[np.ndarray | None, str]:
+            if self.estimated:  # (a placeholder: the odometry puts the pose in)
+                return IDENTITY, ""
             found = self.tf.lookup(self.world_frame, self.camera_frame, stamp_of(pair))
             return found, "no pose at image stamp"
 
@@ -314,7 +315,15 @@ class RosLikeSource(FrameSource):
 
     def __iter__(self) -> Iterator[Frame]:
         """Messages are read and paired here, the images decoded on both cores, in order."""
-        return decoded_in_order(self._frame_jobs())
+        frames = decoded_in_order(self._frame_jobs())
+        if not self.estimated:
+            return frames
+        o = self.options
+        key = stream_key(
+            self.reader.path, self.rgb.topic, self.depth.topic, self._depth_scale(), o.start,
+            o.end, o.max_time_diff, o.intrinsics, self.reduced_width,
+        )  # fmt: skip
+        return with_estimated_poses(frames, key)
 
     def _frame_jobs(self) -> Iterator[Callable[[], Frame]]:
         self._reset_skips()
@@ -348,8 +357,11 @@ class RosLikeSource(FrameSource):
             metres = self.registration.register(metres)
             if units is not None:  # as depth_image_proc writes 16-bit depth: (m * scale + 0.5)
                 factor = scale or 1000.0
-                units = np.trunc(metres.astype(np.float64) * factor + 0.5).astype(np.uint16)
-                units[metres == 0] = 0
+                steps = np.trunc(metres.astype(np.float64) * factor + 0.5)
+                # a point farther from the colour camera than 16 bits hold at this scale (6.55 m
+                # at a D405's 0.1 mm) is no depth there, not a wrapped-around near one
+                steps[(metres == 0) | (steps > 65535)] = 0
+                units = steps.astype(np.uint16)
                 metres = units.astype(np.float32) / np.float32(factor)
         full = whole_size(color.shape[:2], reduce, self.camera)
         if metres.shape != full:
@@ -426,7 +438,7 @@ class RosLikeSource(FrameSource):
                 "rgb": self.rgb.topic,
                 "depth": self.depth.topic,
                 "camera_info": self.calibration.topic if self.calibration else None,
-                "pose": self.options.pose_topic or "TF",
+                "pose": "odometry" if self.estimated else self.options.pose_topic or "TF",
             },
             "cameras": [c.describe() for c in self.cameras],
             "depth_registration": self._registration_text(),
@@ -438,14 +450,3 @@ class RosLikeSource(FrameSource):
             "camera_frame": self.camera_frame,
             "time_range_ns": [min(starts), max(ends)] if starts and ends else None,
         }
-
-
-def add_transforms(
-    tf: TfBuffer, topic: str, schema: str, msg, where: str, static_only: bool = False
-) -> None:
-    """Adds a TF message's transforms (``/tf_static`` topics are static)."""
-    static = topic.endswith("tf_static")
-    if static_only and not static:
-        return
-    for t in m.as_transforms(schema, msg, where):
-        tf.add(t.parent, t.child, t.stamp_ns, t.translation, t.rotation, static=static, where=where)

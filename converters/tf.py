@@ -19,6 +19,8 @@ import numpy as np
 from akfs_log.errors import InputError
 from akfs_log.frames import quaternion_matrix, slerp, unit_quaternions
 
+from .messages import as_transforms
+
 
 def matrix(translation, quaternion_xyzw) -> np.ndarray:
     """4x4 transform from a translation and a unit quaternion (x, y, z, w)."""
@@ -189,6 +191,11 @@ class TfBuffer:
         last = min(e.stamps[-1] for e in moving if e.stamps)
         return (first, last) if first <= last else None
 
+    @property
+    def moves(self) -> bool:
+        """Whether any transform of the log changes over time (not /tf_static only)."""
+        return any(not edge.static for edge in self._edges.values())
+
     def is_static_chain(self, target: str, source: str) -> bool:
         """Whether every edge between the two frames is static."""
         chain = self.chain(target, source)
@@ -197,3 +204,14 @@ class TfBuffer:
             for f in chain
             if f in self._edges and self._edges[f].parent in chain
         )
+
+
+def add_transforms(
+    tf: TfBuffer, topic: str, schema: str, msg: object, where: str, static_only: bool = False
+) -> None:
+    """Adds a TF message's transforms (``/tf_static`` topics are static)."""
+    static = topic.endswith("tf_static")
+    if static_only and not static:
+        return
+    for t in as_transforms(schema, msg, where):
+        tf.add(t.parent, t.child, t.stamp_ns, t.translation, t.rotation, static=static, where=where)

@@ -304,3 +304,132 @@ def write_foxglove_mcap(path: Path, frames) -> Path:
             )
         writer.finish()
     return path
+
+
+def write_realsense(
+    path: Path, color, depth, units, color_k, depth_k, rotation, translation
+) -> Path:
+    """A RealSense SDK recording written the way librealsense's recorder lays it out
+    (src/media/ros/ros_file_format.h, ros_writer.cpp; and the files pyrealsense2 2.57 and 2.59
+    wrote): ``.bag`` the ROS 1 generation (raw Image with 4 bytes after each, Transform
+    extrinsics, Float32 options), ``.db3`` the rosbag2 one of 2.58+ (sqlite3 without
+    metadata.yaml; image_transport's png and compressedDepth codecs, String info, extrinsics
+    and options). Arguments as tests/realsense_recorder.py takes them."""
+    import shutil
+    import struct
+
+    from transport_oracle import compressed_depth
+
+    ros1 = Path(path).suffix == ".bag"
+    msgs = _Msgs(Stores.ROS1_NOETIC if ros1 else Stores.ROS2_HUMBLE)
+    ts = msgs.ts
+    if ros1:
+        ts.register(
+            get_types_from_msg(
+                "uint32 fps\nstring encoding\nbool is_recommended", "realsense_msgs/msg/StreamInfo"
+            )
+        )
+    t = ts.types
+    Float32, String, UInt32 = (
+        t["std_msgs/msg/Float32"],
+        t["std_msgs/msg/String"],
+        t["std_msgs/msg/UInt32"],
+    )
+    items = [("/file_version", "std_msgs/msg/UInt32", 0, UInt32(data=4))]
+    E_depth = np.eye(4)
+    E_color = np.eye(4)
+    E_color[:3, :3], E_color[:3, 3] = rotation, translation
+    streams = (
+        ("/device_0/sensor_0/Depth_0", depth, depth_k, "mono16", "Z16", E_depth),
+        ("/device_0/sensor_1/Color_0", color, color_k, "rgb8", "RGB8", E_color),
+    )
+    for prefix, images, k, encoding, rs_encoding, E in streams:
+        h, w = images.shape[1:3]
+        cam = type("K", (), dict(zip(("fx", "fy", "cx", "cy"), k, strict=True), width=w, height=h))
+        if ros1:
+            info = msgs.info(0, "", cam)
+            info.distortion_model = "None"
+            items += [
+                (f"{prefix}/info", "realsense_msgs/msg/StreamInfo", 1,
+                 t["realsense_msgs/msg/StreamInfo"](
+                     fps=30, encoding=encoding, is_recommended=False)),
+                (f"{prefix}/info/camera_info", "sensor_msgs/msg/CameraInfo", 1, info),
+            ]  # fmt: skip
+            q = quat(E)
+            transform = msgs.Tr(
+                translation=msgs.V3(x=E[0, 3], y=E[1, 3], z=E[2, 3]),
+                rotation=msgs.Q(x=q[0], y=q[1], z=q[2], w=q[3]),
+            )
+            items.append((f"{prefix}/tf/1", "geometry_msgs/msg/Transform", 1, transform))
+        else:
+            fx, fy, cx, cy = k
+            text = f"width={w};height={h};fx={fx:g};ppx={cx:g};fy={fy:g};ppy={cy:g};model=None"
+            rotation_text = ",".join(f"{v:.6f}" for v in E[:3, :3].T.ravel())  # column-major
+            translation_text = ",".join(f"{v:.6f}" for v in E[:3, 3])
+            items += [
+                (f"{prefix}/info", "std_msgs/msg/String", 0,
+                 String(data=f"encoding={rs_encoding};fps=30")),
+                (f"{prefix}/camera_info", "std_msgs/msg/String", 0, String(data=text)),
+                (f"{prefix}/tf/ref_1", "std_msgs/msg/String", 0,
+                 String(data=f"rotation={rotation_text};translation={translation_text}")),
+            ]  # fmt: skip
+    option = "/device_0/sensor_0/option/Depth_Units/value"
+    items.append(
+        (option, "std_msgs/msg/Float32", 1, Float32(data=units))
+        if ros1
+        else (option, "std_msgs/msg/String", 0, String(data=f"{units:.6f}"))
+    )
+    for number in range(len(color)):
+        device_ms = 1000.0 + number * 1000.0 / 30  # the device clock
+        device_ns = round(device_ms * 1e6)
+        for prefix, images, k, encoding, _, _ in streams:
+            # the recorder's clock, which 2.58+ stamps the headers with: it writes as frames
+            # come, here each colour frame nearer the next depth frame than its own
+            log_ns = 1_000_000 + number * 33_000_000 + (25_000_000 if encoding == "rgb8" else 0)
+            image = images[number]
+            h, w = image.shape[:2]
+            cam = type(
+                "K", (), dict(zip(("fx", "fy", "cx", "cy"), k, strict=True), width=w, height=h)
+            )
+            if ros1:
+                raw = bytes(msgs.serialize(msgs.image(device_ns, "1", image, encoding)))
+                extra = struct.pack("<f", units if encoding == "mono16" else 0.0)
+                items.append((f"{prefix}/image/data", "sensor_msgs/msg/Image", log_ns, raw + extra))
+                continue
+            frame = prefix.rsplit("/", 1)[1].split("_")[0]  # Depth, Color
+            header = msgs.header(log_ns, frame)
+            if encoding == "mono16":
+                fmt, data = compressed_depth(image, "16UC1", depth_max=65.535)
+                topic = f"{prefix}/image/data/compressedDepth"
+            else:
+                ok, buf = cv2.imencode(".png", cv2.cvtColor(image, cv2.COLOR_RGB2BGR))
+                assert ok
+                fmt, data, topic = (
+                    "rgb8; png compressed bgr8",
+                    buf.tobytes(),
+                    f"{prefix}/image/data/compressed",
+                )
+            message = msgs.Compressed(header=header, format=fmt, data=np.frombuffer(data, np.uint8))
+            items.append((topic, "sensor_msgs/msg/CompressedImage", log_ns, message))
+            metadata = (
+                f"Frame number={number};timestamp_domain=Hardware Clock;system_time=0.000000;"
+                f"timestamp={device_ms:.6f};"
+            )
+            items.append((f"{prefix}/image/metadata", "std_msgs/msg/String", log_ns,
+                          String(data=metadata)))  # fmt: skip
+            items.append(
+                (f"{prefix}/image/camera_info", "sensor_msgs/msg/CameraInfo", log_ns,
+                 msgs.info(log_ns, frame, cam))
+            )  # fmt: skip
+    items.sort(key=lambda item: item[2])  # (stable: a metadata String after its image)
+    if ros1:
+        with Ros1Writer(path) as writer:
+            write_all(writer, msgs, items)
+        return path
+    folder = Path(path).with_suffix(".bagdir")
+    with Ros2Writer(folder, version=9, storage_plugin=StoragePlugin.SQLITE3) as writer:
+        write_all(writer, msgs, items)
+    (db,) = folder.glob("*.db3")
+    shutil.move(db, path)  # the storage file alone, as 2.58+ records it
+    shutil.rmtree(folder)
+    return path

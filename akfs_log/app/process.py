@@ -51,7 +51,7 @@ from .reread import read_as_processed, recorded_reading
 from .select import build_selector, recorder_for
 from .selection_pass import Observer, select_frames
 from .specs import KEEP, OutputOptions, RecordingOptions
-from .summary import ProcessSummary, run_metadata, run_summary
+from .summary import ProcessSummary, estimated_poses, run_metadata, run_summary
 
 if TYPE_CHECKING:
     from ..sinks.rerun import Recorder  # imports rerun: only with a recording
@@ -192,6 +192,8 @@ def process(
     ):
         started = time.perf_counter()
         opened = open_source(input_path, source)
+        if recorder is not None and estimated_poses(opened):
+            recorder.note("poses", f"poses {estimated_poses(opened)}")
         with _analysis_spool(strategy, opened, recorder is not None) as spool:
             opens = iter([spool.capture(opened)] if spool is not None else [])
 

@@ -23,6 +23,7 @@ from ..sinks.mcap_frames import DEPTH_TOPIC, RGB_TOPIC
 # not the time range (a later command picks its own) and not --allow-truncated (the output is
 # whole)
 RECORDED = (
+    "poses",
     "pose_topic",
     "world_frame",
     "camera_frame",

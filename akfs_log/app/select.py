@@ -26,6 +26,7 @@ from ..selection.registry import strategy as registered
 from ..sinks.atomic import check_paths
 from .reread import read_as_processed
 from .specs import RecordingOptions
+from .summary import estimated_poses
 
 if TYPE_CHECKING:
     from ..sinks.rerun import Recorder
@@ -238,6 +239,8 @@ def view(
         assert recorder is not None, "view needs a recording"
         selector, _ = build_selector(spec, lambda: open_source(input_path, source), True, progress)
         stream = open_source(input_path, source)
+        if estimated_poses(stream):
+            recorder.note("poses", f"poses {estimated_poses(stream)}")
         progress.begin(f"view: {Path(input_path).name}", stream.length())
         for frame, decision in selector.decisions(stream):
             recorder.log(frame, decision, frame.source.rgb_log_time if frame.source else None)

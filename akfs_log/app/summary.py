@@ -43,6 +43,7 @@ class ProcessSummary:
     salvaged: str | None = None  # with allow_truncated: what could be copied of a damaged input
     # an offline plan's predicted cost of a dropped frame: the worst, the mean, the bound asked
     frame_cost: dict[str, float | None] | None = None
+    poses: str | None = None  # where the poses were estimated: how (RGB-D odometry)
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -64,7 +65,9 @@ class ProcessSummary:
             ("skipped", skipped),
             ("wall time", f"{self.wall_seconds:.2f} s ({self.frames_per_second:.1f} frames/s)"),
             ("sizes", sizes + self._kind),
-        ] + ([("salvaged", self.salvaged)] if self.salvaged else []) + self._cost()  # fmt: skip
+        ] + ([("salvaged", self.salvaged)] if self.salvaged else []) + self._cost() + (
+            [("poses", self.poses)] if self.poses else []
+        )  # fmt: skip
 
     def _cost(self) -> list[tuple[str, str]]:
         c = self.frame_cost
@@ -106,6 +109,8 @@ def run_metadata(
         metadata[f"param.{k}"] = str(v)
     if output.annotations_only:
         metadata["annotations_only"] = "true"
+    if estimated_poses(source):
+        metadata["poses_estimated"] = str(estimated_poses(source))
     return metadata
 
 
@@ -139,7 +144,13 @@ def run_summary(
         [d.frame_index for d in keyframes],
         [d.timestamp_ns for d in keyframes],
         frame_cost=plan_cost(selector),
+        poses=estimated_poses(source),
     )
+
+
+def estimated_poses(source: FrameSource) -> str | None:
+    """How the poses were estimated, where the log had none (None: read from the log)."""
+    return getattr(source, "pose_source", None) if getattr(source, "estimated", False) else None
 
 
 def plan_cost(selector: Selector) -> dict[str, float | None] | None:

@@ -241,6 +241,11 @@ class Recorder:
         self._offline, self._top = plan, 0.0  # the plan's largest finite saving or price
         self.rec.log("world", rr.ViewCoordinates.RIGHT_HAND_Z_UP, static=True)
 
+    def note(self, name: str, text: str) -> None:
+        """A line the viewer shows beside the recording (``notes/<name>``), as where the poses
+        came from when the log had none."""
+        self.rec.log(f"notes/{name}", rr.TextDocument(text), static=True)
+
     def _small(self, image: np.ndarray, nearest: bool = False, factor: float = 1.0) -> np.ndarray:
         scale = self.scale * factor
         if scale == 1.0:
