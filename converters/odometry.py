@@ -229,6 +229,11 @@ class Odometry:
         o3d = self.o3d
         image = self._image(color, metres)
         odometry = o3d.t.pipelines.odometry
+        # one thread: Open3D's parallel sums differ from run to run in their last bits, which
+        # a tracker amplifies (0.17 m apart on the sample after 120 frames); alone it repeats
+        # itself exactly, so that export, view and a second process see the poses process did
+        threads = o3d.utility.get_max_threads()
+        o3d.utility.set_max_threads(1)
         try:
             result = odometry.rgbd_odometry_multi_scale(
                 image,
@@ -243,6 +248,8 @@ class Odometry:
             )
         except RuntimeError:  # "Singular 6x6 linear system": nothing to align on
             return None
+        finally:
+            o3d.utility.set_max_threads(threads)
         T = result.transformation.numpy()
         if not (np.isfinite(T).all() and result.fitness >= MIN_FITNESS):
             return None

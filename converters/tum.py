@@ -27,10 +27,12 @@ from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_qu
 
 from .base import FrameSource, decoded_in_order, open_regular
 from .images import check_size, header_size, standard_codec
+from .odometry import stream_key, with_estimated_poses
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .tum_lists import MAX_GAP, PoseInterpolator, associate, parse_stamp, read_list
 
 log = logging.getLogger(__name__)
+IDENTITY = np.eye(4)
 
 # name fragment -> (fx, fy, cx, cy, distortion k1 k2 p1 p2 k3), from the datasets' documentation
 PRESETS = {
@@ -96,6 +98,11 @@ def _safe_path(root: Path, relative: str, where: str) -> Path:
     return path
 
 
+def _placeholder(stamp: int) -> tuple[np.ndarray | None, str | None]:
+    """Every frame's pose before the odometry sets it."""
+    return IDENTITY, None
+
+
 class TumSource(FrameSource):
     """Frames of a TUM/Bonn-layout folder."""
 
@@ -122,6 +129,19 @@ class TumSource(FrameSource):
         if self._camera_source.startswith(("preset", "ROS default")):
             self._fit_to_images()
         gt_path = self.root / "groundtruth.txt"
+        self.estimated = o.poses == "odometry" or not (gt_path.exists() or gt_path.is_symlink())
+        if self.estimated:  # a handheld capture: its poses from RGB-D odometry
+            if o.poses != "odometry":
+                log.info("%s has no groundtruth.txt: the poses are estimated by RGB-D odometry",
+                         self.root)  # fmt: skip
+            self.pose_source = "estimated by RGB-D odometry" + (
+                "" if o.poses == "odometry" else " (no groundtruth.txt)"
+            )
+            self.bonn = False
+            self._poses: Callable[[int], tuple[np.ndarray | None, str | None]] = _placeholder
+            self._reset_skips()
+            return
+        self.pose_source = "groundtruth.txt (linear translation + SLERP)"
         gt_rows = read_list(gt_path, 8)
         stamps = np.array([s for _, s, _ in gt_rows], dtype=np.int64)
         values = []
@@ -267,7 +287,7 @@ class TumSource(FrameSource):
             "undistort": self.undistort,
             "intrinsics_source": self._camera_source,
             "depth_scale": self.depth_scale,
-            "pose_source": "groundtruth.txt (linear translation + SLERP)"
+            "pose_source": self.pose_source
             + (" with the Bonn marker-to-camera correction" if self.bonn else ""),
         }
 
@@ -352,7 +372,11 @@ class TumSource(FrameSource):
 
     def __iter__(self) -> Iterator[Frame]:
         """Files are listed here, read and decoded on both cores, yielded in order."""
-        return decoded_in_order(self._frame_jobs())
+        frames = decoded_in_order(self._frame_jobs())
+        if not self.estimated:
+            return frames
+        key = stream_key(self.root, self.window, self.depth_scale, self._fxy, self.undistort)
+        return with_estimated_poses(frames, key)
 
     def _frame_jobs(self) -> Iterator[Callable[[], Frame]]:
         self._reset_skips()

@@ -55,3 +55,42 @@ def test_a_panning_camera_is_tracked_within_2_cm_and_1_degree_over_a_second():
     # a second pass over the same stream gets the same poses
     again = [f.pose for f in with_estimated_poses(iter(placeholders), ("slow-pan", 90))]
     assert all(np.array_equal(a, b) for a, b in zip(estimated, again, strict=True))
+
+
+def test_a_tum_folder_without_groundtruth_is_processed_with_estimated_poses(tmp_path):
+    """A handheld capture: colour and depth, no poses. inspect, process and export run on the
+    estimated poses and say so, and a second process estimates the very same poses (Open3D on
+    one thread: its parallel sums differed in their last bits, 17 cm apart after 120 frames).
+    How well: the sample (160x120, a person walking past an almost still camera) is tracked at
+    5.0 cm and 1.2 degrees a second, no better than standing still (4.2 cm, 0.97 degrees):
+    docs/EVALUATION.md, "Estimated poses", says why."""
+    import shutil
+    import subprocess
+    import sys
+
+    from click.testing import CliRunner
+
+    from akfs_log.cli import main
+    from akfs_log.converters import open_source
+    from akfs_log.samples import sample_path
+
+    _odometry_or_skip()
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    (seq / "groundtruth.txt").unlink()
+    info = CliRunner().invoke(main, ["inspect", str(seq)])
+    assert info.exit_code == 0 and "estimated by RGB-D odometry" in info.output, info.output
+    estimated = np.array([f.pose for f in open_source(seq)])
+    code = (
+        "import sys, numpy as np\nfrom akfs_log.converters import open_source\n"
+        "np.save(sys.argv[2], np.array([f.pose for f in open_source(sys.argv[1])]))"
+    )
+    subprocess.run([sys.executable, "-c", code, str(seq), str(tmp_path / "p.npy")], check=True)
+    np.testing.assert_array_equal(np.load(tmp_path / "p.npy"), estimated)
+    assert np.abs(estimated[-1] - np.eye(4)).max() > 1e-3  # it did move them
+    out = tmp_path / "o.mcap"
+    result = CliRunner().invoke(main, ["process", str(seq), str(out), "--keyframes", "8"])
+    assert result.exit_code == 0 and "estimated by RGB-D odometry" in result.output, result.output
+    exported = CliRunner().invoke(main, ["export", str(out), str(tmp_path / "tum"), "--quiet"])
+    assert exported.exit_code == 0, exported.output
+    assert len((tmp_path / "tum" / "groundtruth.txt").read_text().splitlines()) == 3 + 8
