@@ -31,6 +31,7 @@ from akfs_log.frames import CameraModel, Frame
 log = logging.getLogger(__name__)
 
 WIDTH = 320  # px the frames are tracked at (at most)
+BRIGHTNESS = 110.0  # the mean 8-bit value each image is scaled to before it is tracked
 DEPTH_MAX = 6.0  # m: farther depth is not used
 NEW_REFERENCE_M = 0.10  # a new reference once the camera moved this far from it ...
 NEW_REFERENCE_DEG = 5.0  # ... or turned this much, or it is this many frames old:
@@ -41,6 +42,7 @@ NEW_REFERENCE_FRAMES = 10  # (what moves in the scene moves on from an old refer
 MIN_FITNESS = 0.15
 REFERENCE_FITNESS = 0.35
 ITERATIONS = (20, 10, 5)  # per pyramid level, coarse to fine
+COARSEST = 64  # px: the narrowest pyramid level
 # a pixel agrees with a motion when it lands within the depth noise of a structured-light or
 # stereo camera (AGREE_M + AGREE_M_PER_M2 z^2: 1.5 cm at 1 m, 9 cm at 4 m) of the reference's
 # surface and within AGREE_SHADE of its colour (mean of R, G, B in [0, 1]); it moved when it
@@ -94,7 +96,10 @@ class Odometry:
         )
         self.K, self.K_np = o3d.core.Tensor(K, o3d.core.float64), K
         odometry = o3d.t.pipelines.odometry
-        self.criteria = [odometry.OdometryConvergenceCriteria(n) for n in ITERATIONS]
+        # as many pyramid levels as keep the coarsest at least COARSEST px wide (a 160 px image
+        # tracks on two: on three its coarsest, 40 px, misleads the finer ones)
+        levels = max(1, min(len(ITERATIONS), int(math.log2(self.size[0] / COARSEST)) + 1))
+        self.criteria = [odometry.OdometryConvergenceCriteria(n) for n in ITERATIONS[-levels:]]
         self.method = odometry.Method.Hybrid
         self.reference: Tracked | None = None
         self.previous: Tracked | None = None
@@ -109,7 +114,11 @@ class Odometry:
         if self.scale != 1.0:
             metres = cv2.resize(metres, self.size, interpolation=cv2.INTER_NEAREST)
         metres[(metres < 0) | (metres > DEPTH_MAX)] = 0
-        return np.ascontiguousarray(color.astype(np.float32) / 255.0), metres
+        # each image at the same mean brightness: a light that changes (or auto exposure) is
+        # no motion to the photometric term
+        color = color.astype(np.float32)
+        color *= np.float32(BRIGHTNESS / max(float(color.mean()), 1.0))
+        return np.ascontiguousarray(np.clip(color, 0, 255) / np.float32(255.0)), metres
 
     def _image(self, color: np.ndarray, metres: np.ndarray) -> object:
         o3d = self.o3d

@@ -61,9 +61,9 @@ def test_a_tum_folder_without_groundtruth_is_processed_with_estimated_poses(tmp_
     """A handheld capture: colour and depth, no poses. inspect, process and export run on the
     estimated poses and say so, and a second process estimates the very same poses (Open3D on
     one thread: its parallel sums differed in their last bits, 17 cm apart after 120 frames).
-    How well: the sample (160x120, a person walking past an almost still camera) is tracked at
-    5.0 cm and 1.2 degrees a second, no better than standing still (4.2 cm, 0.97 degrees):
-    docs/EVALUATION.md, "Estimated poses", says why."""
+    How well: the sample (160x120, a person walking past a slowly moving camera) is tracked at
+    4.2 cm and 0.94 degrees a second, about what standing still would score (4.2 cm, 0.97
+    degrees): docs/EVALUATION.md, "Estimated poses", has the suite's figures."""
     import shutil
     import subprocess
     import sys
