@@ -220,6 +220,7 @@ class _Chooser:
         cameras = self.cameras = find_cameras(images, calibrations)
         camera = self._camera_in_use()
         by_topic = {i.topic: i for i in images}
+        self._asked_images_fit(by_topic)
         colors = [i for i in images if i.kind == "color"]
         depths = [i for i in images if i.kind == "depth"]
         rgb = by_topic.get(o.rgb_topic or "") or (camera.color if camera else _only(colors))
@@ -264,6 +265,31 @@ class _Chooser:
             (o.camera_frame or rgb.frame_id).lstrip("/"),
             depth.frame_id,
         )
+
+    def _asked_images_fit(self, by_topic: dict[str, ImageTopic]) -> None:
+        """A topic the options name for colour or depth that cannot be that: what it is, and
+        why (not "pass `rgb_topic`" again for the flag just passed)."""
+        o = self.options
+        for flag, topic, kind in (
+            ("`rgb_topic`", o.rgb_topic, "color"),
+            ("`depth_topic`", o.depth_topic, "depth"),
+        ):
+            if topic is None:
+                continue
+            image = by_topic.get(topic)
+            if image is None:
+                schema = self._topics[topic].schema
+                raise RoleError(
+                    f"{self.reader.path}: {flag} {topic} is a {schema} topic, not an image "
+                    "(sensor_msgs Image/CompressedImage or foxglove RawImage/CompressedImage)"
+                )
+            if image.kind is not None and image.kind != kind:
+                held = "colour" if image.kind == "color" else "depth"
+                wanted = "colour" if kind == "color" else "depth"
+                raise RoleError(
+                    f"{self.reader.path}: {flag} {topic} holds {held} images "
+                    f"({image.encoding or '?'}), not {wanted}"
+                )
 
     def _camera_in_use(self) -> Camera | None:
         """The camera ``camera`` names, or the first found (a note names the others)."""

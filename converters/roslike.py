@@ -150,7 +150,7 @@ class RosLikeSource(FrameSource):
             self._estimate("a RealSense SDK recording holds no trajectory")
         else:
             self._estimate(f"the camera frame {self.camera_frame!r} is in no TF or pose topic")
-        if not (self.estimated or self.realsense or self.camera_frame.endswith("optical_frame")):
+        if not (self.estimated or self.realsense or self._optical()):
             log.warning(
                 "camera frame %r is not an optical frame (REP 103: z forward, x right, "
                 "y down); poses are taken as given",
@@ -165,6 +165,14 @@ class RosLikeSource(FrameSource):
             )
         else:
             self.registration = self._registration(depth_calibration)
+
+    def _optical(self) -> bool:
+        """Whether the camera frame is an optical one: named so (REP 103), or the frame of a
+        Foxglove CameraCalibration, which that schema defines as the optical frame."""
+        c, info = self._calibration_msg, self.calibration
+        foxglove = info is not None and info.schema == "foxglove.CameraCalibration"
+        own = c is not None and c.frame_id.lstrip("/") == self.camera_frame
+        return self.camera_frame.endswith("optical_frame") or (foxglove and own)
 
     def _estimate(self, why: str) -> None:
         """Poses from RGB-D odometry (:mod:`.odometry`), the first camera the world."""

@@ -241,7 +241,7 @@ def write_rosbag1(path: Path, frames, **kw) -> Path:
     return path
 
 
-def write_foxglove_mcap(path: Path, frames) -> Path:
+def write_foxglove_mcap(path: Path, frames, frame: str = "cam_optical_frame") -> Path:
     """A Foxglove-schema MCAP written by mcap-protobuf-support's own Writer."""
     from foxglove_schemas_protobuf.CameraCalibration_pb2 import CameraCalibration
     from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
@@ -259,7 +259,7 @@ def write_foxglove_mcap(path: Path, frames) -> Path:
             ns = fr.timestamp_ns
             q = quat(fr.pose)
             tf = FrameTransform(
-                timestamp=ts(ns), parent_frame_id="world", child_frame_id="cam_optical_frame"
+                timestamp=ts(ns), parent_frame_id="world", child_frame_id=frame
             )
             tf.translation.x, tf.translation.y, tf.translation.z = fr.pose[:3, 3]
             tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = q
@@ -269,7 +269,7 @@ def write_foxglove_mcap(path: Path, frames) -> Path:
             writer.write_message(
                 "/cam/color",
                 CompressedImage(
-                    timestamp=ts(ns), frame_id="cam_optical_frame", data=buf.tobytes(), format="png"
+                    timestamp=ts(ns), frame_id=frame, data=buf.tobytes(), format="png"
                 ),
                 ns,
                 ns,
@@ -279,7 +279,7 @@ def write_foxglove_mcap(path: Path, frames) -> Path:
                 "/cam/depth",
                 RawImage(
                     timestamp=ts(ns + 2_000_000),
-                    frame_id="cam_optical_frame",
+                    frame_id=frame,
                     width=w,
                     height=h,
                     encoding="32FC1",
@@ -294,7 +294,7 @@ def write_foxglove_mcap(path: Path, frames) -> Path:
                 "/cam/calibration",
                 CameraCalibration(
                     timestamp=ts(ns),
-                    frame_id="cam_optical_frame",
+                    frame_id=frame,
                     width=c.width,
                     height=c.height,
                     K=[c.fx, 0, c.cx, 0, c.fy, c.cy, 0, 0, 1],

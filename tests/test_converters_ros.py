@@ -118,6 +118,31 @@ def test_foxglove_protobuf_mcap_gives_back_the_frames(tmp_path, frames):
     assert_same_frames(list(source), frames, 0.0)
 
 
+def test_a_foxglove_calibrations_frame_is_optical_by_its_definition(tmp_path, frames):
+    """The Foxglove SDK names its frames "camera_optical"; CameraCalibration defines its
+    frame_id as the optical frame, so no REP 103 warning for it (there was one)."""
+    path = rw.write_foxglove_mcap(tmp_path / "fox.mcap", frames, frame="camera_optical")
+    result = CliRunner().invoke(main, ["process", str(path), str(tmp_path / "o.mcap"), "--quiet"])
+    assert result.exit_code == 0, result.output
+    assert "REP 103" not in result.output and "warning" not in result.output, result.output
+
+
+def test_a_topic_named_for_a_role_it_cannot_fill_is_said_to_be_what_it_is(tmp_path, frames):
+    """--rgb-topic naming the depth topic, or the calibration: the error says what the topic
+    is and why it cannot be colour, not "pass --rgb-topic" again."""
+    path = rw.write_foxglove_mcap(tmp_path / "fox.mcap", frames)
+    for flag, topic, said in (
+        ("--rgb-topic", "/cam/calibration", "is a foxglove.CameraCalibration topic, not an image"),
+        ("--rgb-topic", "/cam/depth", "holds depth images (32fc1), not colour"),
+        ("--depth-topic", "/cam/color", "holds colour images (png), not depth"),
+    ):
+        result = CliRunner().invoke(
+            main, ["process", str(path), str(tmp_path / "o.mcap"), flag, topic]
+        )
+        assert result.exit_code == 2, result.output
+        assert said in result.output and f"pass {flag}" not in result.output, result.output
+
+
 def test_pose_topic_of_a_body_is_composed_with_static_tf(tmp_path, frames):
     """Odometry of base_link plus /tf_static base_link -> camera gives the camera pose."""
     msgs = rw._Msgs(Stores.ROS2_HUMBLE)
