@@ -258,9 +258,7 @@ def write_foxglove_mcap(path: Path, frames, frame: str = "cam_optical_frame") ->
         for fr in frames:
             ns = fr.timestamp_ns
             q = quat(fr.pose)
-            tf = FrameTransform(
-                timestamp=ts(ns), parent_frame_id="world", child_frame_id=frame
-            )
+            tf = FrameTransform(timestamp=ts(ns), parent_frame_id="world", child_frame_id=frame)
             tf.translation.x, tf.translation.y, tf.translation.z = fr.pose[:3, 3]
             tf.rotation.x, tf.rotation.y, tf.rotation.z, tf.rotation.w = q
             writer.write_message("/tf", tf, ns, ns)
@@ -268,9 +266,7 @@ def write_foxglove_mcap(path: Path, frames, frame: str = "cam_optical_frame") ->
             assert ok
             writer.write_message(
                 "/cam/color",
-                CompressedImage(
-                    timestamp=ts(ns), frame_id=frame, data=buf.tobytes(), format="png"
-                ),
+                CompressedImage(timestamp=ts(ns), frame_id=frame, data=buf.tobytes(), format="png"),
                 ns,
                 ns,
             )
