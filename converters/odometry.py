@@ -26,9 +26,10 @@ import numpy as np
 
 from akfs_log import optional
 from akfs_log.errors import ConfigError
-from akfs_log.frames import CameraModel, Frame
+from akfs_log.frames import CameraModel, Frame, rotation_angle
 
 log = logging.getLogger(__name__)
+PLACEHOLDER = np.eye(4)  # a frame's pose until the odometry sets it
 
 WIDTH = 320  # px the frames are tracked at (at most)
 BRIGHTNESS = 110.0  # the mean 8-bit value each image is scaled to before it is tracked
@@ -64,11 +65,6 @@ class Tracked:
     number: int  # the frame's place in the stream
     color: np.ndarray  # HxWx3 float32 in [0, 1], at the tracking scale
     metres: np.ndarray  # HxW float32, 0 where invalid
-
-
-def _angle_deg(transform: np.ndarray) -> float:
-    cos = (np.trace(transform[:3, :3]) - 1) / 2
-    return math.degrees(math.acos(max(-1.0, min(1.0, cos))))
 
 
 class Odometry:
@@ -290,7 +286,7 @@ class Odometry:
             new_reference
             or current.number - ref.number >= NEW_REFERENCE_FRAMES
             or np.linalg.norm(moved[:3, 3]) > NEW_REFERENCE_M
-            or _angle_deg(moved) > NEW_REFERENCE_DEG
+            or math.degrees(rotation_angle(moved[:3, :3])) > NEW_REFERENCE_DEG
         ):
             self.reference = current
         self.previous = current

@@ -32,7 +32,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from akfs_log.errors import InputError, RoleError
-from akfs_log.frames import CameraModel
+from akfs_log.frames import CameraModel, quaternion_matrix
 
 from .base import LogReader, TopicInfo
 from .cameras import Camera, Roles, image_topic
@@ -109,6 +109,11 @@ def layout_agrees(layout: Layout, options: SourceOptions) -> bool:
     return all(asked is None or asked.rstrip("/") == topic for asked, topic in own)
 
 
+def _fields(text: str) -> dict[str, str]:
+    """The ``key=value;key=value`` fields of a 2.58+ String message (extrinsics, metadata)."""
+    return dict(part.split("=", 1) for part in text.split(";") if "=" in part)
+
+
 def extrinsic_matrix(msg: object, where: str) -> np.ndarray:
     """The 4x4 ``E`` of a stream's ``tf/<ref>`` message: ``p_stream = E p_reference``."""
     if hasattr(msg, "rotation") and hasattr(msg, "translation"):  # geometry_msgs/Transform
@@ -117,19 +122,10 @@ def extrinsic_matrix(msg: object, where: str) -> np.ndarray:
         norm = float(np.linalg.norm(quat))
         if not (math.isfinite(norm) and abs(norm - 1) < 1e-3):
             raise InputError(f"{where}: the extrinsic's quaternion is not a unit quaternion")
-        x, y, z, w = quat / norm
-        rotation = np.array(
-            [
-                [1 - 2 * (y * y + z * z), 2 * (x * y - z * w), 2 * (x * z + y * w)],
-                [2 * (x * y + z * w), 1 - 2 * (x * x + z * z), 2 * (y * z - x * w)],
-                [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)],
-            ]
-        )
+        rotation = quaternion_matrix(quat / norm)
         translation = np.array([t.x, t.y, t.z], np.float64)
     else:  # std_msgs/String, 2.58+
-        fields = dict(
-            part.split("=", 1) for part in str(getattr(msg, "data", "")).split(";") if "=" in part
-        )
+        fields = _fields(str(getattr(msg, "data", "")))
         try:
             r = [float(v) for v in fields["rotation"].split(",")]
             translation = np.array([float(v) for v in fields["translation"].split(",")])
@@ -182,7 +178,7 @@ def metadata_stamp(msg: object, where: str) -> int | None:
     text = getattr(msg, "data", None)
     if not isinstance(text, str):
         return None
-    fields = dict(part.split("=", 1) for part in text.split(";") if "=" in part)
+    fields = _fields(text)
     try:
         ms = float(fields["timestamp"])
     except (KeyError, ValueError):

@@ -29,14 +29,13 @@ from .base import (
     whole_size,
 )
 from .cameras import choose_roles
-from .odometry import stream_key, with_estimated_poses
+from .odometry import PLACEHOLDER, stream_key, with_estimated_poses
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .pairing import Pair, pair_images, rates
 from .registration import Registration, registration_for
 from .tf import TfBuffer, add_transforms
 
 log = logging.getLogger(__name__)
-IDENTITY = np.eye(4)
 
 
 class RosLikeSource(FrameSource):
@@ -311,7 +310,7 @@ class RosLikeSource(FrameSource):
 
         def pose_of(pair: Pair) -> tuple[np.ndarray | None, str]:
             if self.estimated:  # (a placeholder: the odometry puts the pose in)
-                return IDENTITY, ""
+                return PLACEHOLDER, ""
             found = self.tf.lookup(self.world_frame, self.camera_frame, stamp_of(pair))
             return found, "no pose at image stamp"
 

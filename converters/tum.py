@@ -27,12 +27,11 @@ from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_qu
 
 from .base import FrameSource, decoded_in_order, open_regular
 from .images import check_size, header_size, standard_codec
-from .odometry import stream_key, with_estimated_poses
+from .odometry import PLACEHOLDER, stream_key, with_estimated_poses
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .tum_lists import MAX_GAP, PoseInterpolator, associate, parse_stamp, read_list
 
 log = logging.getLogger(__name__)
-IDENTITY = np.eye(4)
 
 # name fragment -> (fx, fy, cx, cy, distortion k1 k2 p1 p2 k3), from the datasets' documentation
 PRESETS = {
@@ -100,7 +99,7 @@ def _safe_path(root: Path, relative: str, where: str) -> Path:
 
 def _placeholder(stamp: int) -> tuple[np.ndarray | None, str | None]:
     """Every frame's pose before the odometry sets it."""
-    return IDENTITY, None
+    return PLACEHOLDER, None
 
 
 class TumSource(FrameSource):

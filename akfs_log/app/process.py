@@ -192,8 +192,8 @@ def process(
     ):
         started = time.perf_counter()
         opened = open_source(input_path, source)
-        if recorder is not None and estimated_poses(opened):
-            recorder.note("poses", f"poses {estimated_poses(opened)}")
+        if recorder is not None and (poses := estimated_poses(opened)):
+            recorder.note("poses", f"poses {poses}")
         with _analysis_spool(strategy, opened, recorder is not None) as spool:
             opens = iter([spool.capture(opened)] if spool is not None else [])
 

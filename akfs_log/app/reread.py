@@ -33,7 +33,6 @@ RECORDED = (
     "undistort",
     "bonn_correction",
 )
-TOPICS = ("rgb_topic", "depth_topic", "camera_info_topic")
 
 
 def recorded_reading(source: FrameSource, converted: bool) -> dict[str, str]:

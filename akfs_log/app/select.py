@@ -225,9 +225,8 @@ def view(
     """``akfs-log view``: the selection on ``input_path`` (the range ``source`` gives, if any),
     recorded to Rerun without writing an MCAP. With ``serve_web``, ``serving(url)`` is called
     once everything is recorded, while the web viewer still serves it (it may block)."""
-    source = read_as_processed(
-        Path(input_path), source or SourceOptions(), "view"
-    )  # roles of an output
+    # an output of process: read as process read its input
+    source = read_as_processed(Path(input_path), source or SourceOptions(), "view")
     spec = strategy or StrategySpec()
     if not recording.enabled:  # a viewer is what view is for
         recording = dataclasses.replace(recording, spawn=True)
@@ -239,8 +238,8 @@ def view(
         assert recorder is not None, "view needs a recording"
         selector, _ = build_selector(spec, lambda: open_source(input_path, source), True, progress)
         stream = open_source(input_path, source)
-        if estimated_poses(stream):
-            recorder.note("poses", f"poses {estimated_poses(stream)}")
+        if poses := estimated_poses(stream):
+            recorder.note("poses", f"poses {poses}")
         progress.begin(f"view: {Path(input_path).name}", stream.length())
         for frame, decision in selector.decisions(stream):
             recorder.log(frame, decision, frame.source.rgb_log_time if frame.source else None)

@@ -109,8 +109,8 @@ def run_metadata(
         metadata[f"param.{k}"] = str(v)
     if output.annotations_only:
         metadata["annotations_only"] = "true"
-    if estimated_poses(source):
-        metadata["poses_estimated"] = str(estimated_poses(source))
+    if poses := estimated_poses(source):
+        metadata["poses_estimated"] = poses
     return metadata
 
 

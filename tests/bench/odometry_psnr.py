@@ -10,10 +10,9 @@ five minutes for the ten scenes on two cores.
 
 from __future__ import annotations
 
-import dataclasses
 import sys
 
-import numpy as np
+from odometry_rpe import tracked_suite  # (this folder: the same scenes, tracked the same way)
 
 
 def keyframes_of(frames, kfcr: float) -> list[int]:
@@ -25,18 +24,11 @@ def keyframes_of(frames, kfcr: float) -> list[int]:
 
 
 def main(names: list[str]) -> None:
-    from akfs_log.converters.odometry import with_estimated_poses
-    from akfs_log.evaluation.metrics import SUITE_FRAMES, SUITE_SIZE, prediction_errors
-    from akfs_log.synthetic import SCENES, SUITE, render_frames
+    from akfs_log.evaluation.metrics import prediction_errors
 
     print("| scene | KFCR | true poses (dB) | estimated poses (dB) | loss (dB) |")
     print("| --- | --- | --- | --- | --- |")
-    for name in names or SUITE:
-        n = min(SUITE_FRAMES, SCENES[name][1])
-        truth = [r.frame for r in render_frames(name, frames=n, size=SUITE_SIZE)]
-        first = np.linalg.inv(truth[0].pose)
-        truth = [dataclasses.replace(f, pose=first @ f.pose) for f in truth]  # as estimated
-        estimated = list(with_estimated_poses(iter(truth), (name, n)))
+    for name, truth, estimated, _ in tracked_suite(names):
         for kfcr in (90.0, 95.0):
             judged = []
             for frames in (truth, estimated):
