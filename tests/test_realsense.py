@@ -23,6 +23,7 @@ import numpy as np
 import pytest
 import roswriters as rw
 from click.testing import CliRunner
+from helpers import message_hashes
 from oracle import register_depth
 
 from akfs_log.cli import main
@@ -165,11 +166,21 @@ def test_every_command_reads_a_realsense_recording_with_no_flags(tmp_path, fed, 
     out = tmp_path / "out.mcap"
     processed = run("process", log, out, "--keyframes", "4", "--quiet")
     assert processed.exit_code == 0, processed.output
-    for fmt in ("tum", "nerfstudio"):
+    for fmt in ("tum", "nerfstudio", "colmap", "csv"):
         result = run("export", out, tmp_path / fmt, "--format", fmt, "--quiet")
         assert result.exit_code == 0, (fmt, result.output)
     viewed = run("view", log, "--rrd", tmp_path / "v.rrd", "--quiet", "--keyframes", "4")
     assert viewed.exit_code == 0 and (tmp_path / "v.rrd").stat().st_size > 0, viewed.output
+    # the output, read back by every command as the recording was
+    again = json.loads(run("inspect", out, "--json").stdout)
+    assert again["process"] == "ready" and again["frames"] == FRAMES
+    assert again["roles"] == described["roles"] and again["pose_source"] == described["pose_source"]
+    viewed = run("view", out, "--rrd", tmp_path / "o.rrd", "--quiet", "--keyframes", "4")
+    assert viewed.exit_code == 0 and (tmp_path / "o.rrd").stat().st_size > 0, viewed.output
+    twice = tmp_path / "twice.mcap"
+    assert run("process", out, twice, "--keyframes", "4", "--quiet").exit_code == 0
+    before, after = message_hashes(log), message_hashes(twice)
+    assert all(after[topic] == items for topic, items in before.items())  # byte for byte
 
     # what came out against what was fed: the TUM export (5000 per metre) and nerfstudio (mm)
     T = recorded_extrinsic(log)  # the fed one, at the precision the recorder kept
