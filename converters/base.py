@@ -87,6 +87,9 @@ class FrameSource:
     # frames at most this wide, if the reader can decode smaller (the offline analysis's scale:
     # a JPEG in the DCT); one that cannot ignores it, and the analysis reduces full frames itself
     reduced_width: int | None = None
+    # only the frames with these colour log times are wanted (export: the keyframes); a reader
+    # may leave the others out, undecoded (None: every frame)
+    wanted_rgb_log_times: frozenset[int] | None = None
     _skipped: Counter[str]  # set by _reset_skips(), which every source's __init__ calls
 
     def _reset_skips(self) -> None:

@@ -23,10 +23,11 @@ from . import messages as m
 from .base import LogReader, TopicInfo
 from .options import SourceOptions
 from .transports import COLOR_CODECS, is_depth_format, parse_format
+from .video import video_format
 
 log = logging.getLogger(__name__)
 
-TRANSPORTS = ("compressed", "compresseddepth", "theora", "zstd", "ffmpeg", "h264")
+TRANSPORTS = ("compressed", "compresseddepth", "theora", "zstd", "ffmpeg", "h264", "foxglove")
 _COLOR_NAMES = ("color", "colour", "rgb")
 
 
@@ -57,6 +58,8 @@ class ImageTopic:
     def kind(self) -> str | None:
         """``"color"``, ``"depth"`` or None (an image akfs-log does not read as either)."""
         named_depth = "depth" in self.topic.lower()
+        if self.schema in m.VIDEO_SCHEMAS:  # colour only: depth is never video-coded here
+            return "color" if video_format(self.encoding) and not named_depth else None
         if self.compressed:
             if is_depth_format(self.encoding):
                 return "depth"
@@ -171,7 +174,7 @@ def image_topic(reader: LogReader, info: TopicInfo) -> ImageTopic:
         info.count,
         info.rate,
         img.encoding if img else "",
-        info.schema in m.COMPRESSED_SCHEMAS,
+        info.schema in m.COMPRESSED_SCHEMAS | m.VIDEO_SCHEMAS,
         img.frame_id.lstrip("/") if img else "",
         img.width if img else 0,
         img.height if img else 0,
@@ -193,7 +196,7 @@ class _Chooser:
         return [
             image_topic(self.reader, info)
             for info in self._topics.values()
-            if info.schema in m.IMAGE_SCHEMAS | m.COMPRESSED_SCHEMAS
+            if info.schema in m.IMAGE_SCHEMAS | m.COMPRESSED_SCHEMAS | m.VIDEO_SCHEMAS
         ]
 
     def roles(self) -> Roles:
@@ -213,8 +216,9 @@ class _Chooser:
         if not images:
             listed = ", ".join(f"{t.topic} [{t.schema}]" for t in self._topics.values())
             raise RoleError(
-                f"{self.reader.path}: no image topics (sensor_msgs Image/"
-                f"CompressedImage or foxglove RawImage/CompressedImage); it has: {listed}"
+                f"{self.reader.path}: no image topics (sensor_msgs Image/CompressedImage, "
+                "foxglove RawImage/CompressedImage/CompressedVideo, ffmpeg_image_transport "
+                f"FFMPEGPacket); it has: {listed}"
             )
         calibrations = {t.topic for t in self._topics.values() if t.schema in m.CALIBRATION_SCHEMAS}
         cameras = self.cameras = find_cameras(images, calibrations)
@@ -281,7 +285,8 @@ class _Chooser:
                 schema = self._topics[topic].schema
                 raise RoleError(
                     f"{self.reader.path}: {flag} {topic} is a {schema} topic, not an image "
-                    "(sensor_msgs Image/CompressedImage or foxglove RawImage/CompressedImage)"
+                    "(sensor_msgs Image/CompressedImage, foxglove RawImage/CompressedImage/"
+                    "CompressedVideo, ffmpeg_image_transport FFMPEGPacket)"
                 )
             if image.kind is not None and image.kind != kind:
                 held = "colour" if image.kind == "color" else "depth"

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import functools
 from collections.abc import Callable
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import TypeVar
 
 import numpy as np
@@ -25,6 +25,11 @@ from .transports import compressed_color, compressed_depth, parse_format
 
 IMAGE_SCHEMAS = {"sensor_msgs/msg/Image", "foxglove.RawImage"}
 COMPRESSED_SCHEMAS = {"sensor_msgs/msg/CompressedImage", "foxglove.CompressedImage"}
+VIDEO_SCHEMAS = {  # one access unit a message (:mod:`.video` decodes them)
+    "foxglove.CompressedVideo",
+    "foxglove_msgs/msg/CompressedVideo",
+    "ffmpeg_image_transport_msgs/msg/FFMPEGPacket",
+}
 CALIBRATION_SCHEMAS = {"sensor_msgs/msg/CameraInfo", "foxglove.CameraCalibration"}
 TF_SCHEMAS = {"tf2_msgs/msg/TFMessage", "foxglove.FrameTransform", "foxglove.FrameTransforms"}
 POSE_SCHEMAS = {
@@ -67,6 +72,9 @@ class ImageMsg:
     step: int
     big_endian: bool
     data: bytes
+    video: bool = False  # one access unit of a video stream (``encoding``: its format)
+    # a video frame's decoded HxWx3 RGB, once :func:`.video.decoded_stream` has decoded it
+    pixels: np.ndarray | None = field(default=None, compare=False, repr=False)
 
 
 @dataclass(frozen=True)
@@ -185,6 +193,17 @@ def as_image(schema: str, msg) -> ImageMsg:
             False,
             bytes(msg.data),
         )
+    if schema in ("foxglove.CompressedVideo", "foxglove_msgs/msg/CompressedVideo"):
+        return ImageMsg(
+            stamp_ns(msg.timestamp), msg.frame_id, msg.format.lower(), True, 0, 0, 0, False,
+            bytes(msg.data), video=True,
+        )  # fmt: skip
+    if schema == "ffmpeg_image_transport_msgs/msg/FFMPEGPacket":
+        stamp, frame = _header(msg)
+        return ImageMsg(
+            stamp, frame, msg.encoding.lower(), True, int(msg.width), int(msg.height), 0, False,
+            bytes(msg.data), video=True,
+        )  # fmt: skip
     raise InputError(f"not an image schema: {schema}")
 
 
@@ -280,6 +299,9 @@ def as_pose(schema: str, msg) -> PoseMsg:
 def decode_color(img: ImageMsg, where: str, reduce: int = 1) -> np.ndarray:
     """HxWx3 uint8 RGB of a colour image message (raw: :mod:`.encodings`; compressed:
     :mod:`.transports`, a JPEG at 1/``reduce`` of its size where ``reduce`` is 2, 4 or 8)."""
+    if img.video:
+        assert img.pixels is not None, "video frames are decoded in the stream (video.py)"
+        return img.pixels
     if img.compressed:
         return compressed_color(img.data, img.encoding, where, reduce)
     return raw_color(img.data, img.encoding, img.width, img.height, img.step, img.big_endian, where)
@@ -303,7 +325,7 @@ def standard_image(rgb: ImageMsg) -> EncodedImage | None:
     """A compressed colour image's bytes as a viewer would show them (an 8-bit PNG or a JPEG
     holding BGR, i.e. a standard image), labelled by its bytes; None where they are not (an
     RGB-ordered array, 16 bits): writers re-encode the decoded image then."""
-    if not rgb.compressed:
+    if not rgb.compressed or rgb.video:
         return None
     try:
         fmt = parse_format(rgb.encoding)

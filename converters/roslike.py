@@ -34,6 +34,7 @@ from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .pairing import Pair, pair_images, rates
 from .registration import Registration, registration_for
 from .tf import TfBuffer, add_transforms
+from .video import decoded_stream
 
 log = logging.getLogger(__name__)
 
@@ -279,6 +280,12 @@ class RosLikeSource(FrameSource):
         topics = [self.rgb.topic, self.depth.topic]
         self._stamps = {topic: [0, 0, 0] for topic in topics}  # first, last, count
         images = rs.stamped_images(self.reader, topics, self.realsense)
+        if self.rgb.schema in m.VIDEO_SCHEMAS:  # decoded here, in order (a chain of frames)
+            wanted = self._wanted()
+            images = decoded_stream(
+                images, self.rgb.topic, self.reader.path, self._skip,
+                None if wanted is None else wanted.__contains__,
+            )  # fmt: skip
         max_diff = round(self.options.max_time_diff * 1e9)
         return pair_images(
             images, self.rgb.topic, max_diff, self._skip, self.reader.path, self._stamps
@@ -332,10 +339,17 @@ class RosLikeSource(FrameSource):
         )  # fmt: skip
         return with_estimated_poses(frames, key)
 
+    def _wanted(self) -> frozenset[int] | None:
+        """The colour log times of the frames to decode (None: all; the odometry needs all)."""
+        return None if self.estimated else self.wanted_rgb_log_times
+
     def _frame_jobs(self) -> Iterator[Callable[[], Frame]]:
         self._reset_skips()
         scale = self._depth_scale()
+        wanted = self._wanted()
         for index, ((rgb_log, rgb), (depth_log, depth)), pose in self._windowed():
+            if wanted is not None and rgb_log not in wanted:
+                continue
             yield functools.partial(self._frame, index, pose, scale, rgb_log, rgb, depth_log, depth)
 
     def _frame(

@@ -98,6 +98,7 @@ def export_keyframes(
     frames = open_source(
         annotated, read_as_processed(annotated, source or SourceOptions(), "export")
     )
+    frames.wanted_rgb_log_times = frozenset(wanted)  # the others are not decoded
     n = 0
     origin = f"akfs-log export {annotated.name}"
     with atomic_dir(out_dir, force, origin) as tmp:

@@ -30,7 +30,8 @@ EXPORT_FORMATS = ("tum", "nerfstudio", "colmap", "csv")  # export --format (docs
 SUITES = ("synthetic",)
 # the layouts of `synth --layout` besides tum: akfs_log.synthetic.drivers.LAYOUTS describes each
 # (not imported here: it loads the renderer; a test holds the two equal)
-DRIVER_LAYOUTS = ("realsense", "realsense-raw", "realsense-unaligned", "usb-yuyv")
+DRIVER_LAYOUTS = ("realsense", "realsense-raw", "realsense-unaligned", "usb-yuyv", "ros2-h264",
+                  "ros2-ffmpeg", "foxglove-h264", "foxglove-h265")  # fmt: skip
 ENGINES = ("local", "ray")
 NOT_RANGE = tuple(f.name for f in fields(SourceOptions) if f.name not in ("start", "end"))
 # export reads an annotated MCAP: the time range, which camera of several, and the units of its
@@ -180,8 +181,9 @@ class SynthSpec:
     layout: str = option(
         "tum",
         "tum (a TUM folder), or a camera driver's log: realsense (JPEG + compressedDepth), "
-        "realsense-raw, realsense-unaligned (depth from its own camera), usb-yuyv; OUT ending "
-        "in .mcap is ROS 2, in .bag ROS 1 (docs/SYNTHETIC.md).",
+        "realsense-raw, realsense-unaligned (depth from its own camera), usb-yuyv, video-coded "
+        "colour: ros2-h264, ros2-ffmpeg, foxglove-h264, foxglove-h265 (the Foxglove SDK); OUT "
+        "ending in .mcap is ROS 2, in .bag ROS 1 (docs/SYNTHETIC.md).",
         choices=("tum", *DRIVER_LAYOUTS),
     )
     depth_encoding: str = option(

@@ -31,6 +31,8 @@ from ..frames import CameraModel, matrix_quaternion
 from ..progress import NO_PROGRESS, Progress
 from ..sinks.atomic import atomic_dir, atomic_file
 from .scene import Renderer
+from .video import LAYOUTS as VIDEO_LAYOUTS
+from .video import VideoEncoder, millimetres, register_video_types, write_foxglove_log
 from .writer import RenderedFolder
 
 LAYOUTS = {
@@ -40,6 +42,7 @@ LAYOUTS = {
     "realsense-unaligned": "realsense2_camera defaults: rgb8 colour, depth/image_rect_raw from "
     "the depth camera (15 mm baseline, its own intrinsics and 16:9 size) with its camera_info",
     "usb-yuyv": "usb_cam: yuv422_yuy2 colour, with a 16UC1 depth registered to it",
+    **VIDEO_LAYOUTS,
 }
 BASELINE = 0.015  # m: the depth camera's optical centre, left of the colour camera's
 DEPTH_MAX, DEPTH_QUANTIZATION = 10.0, 100.0  # compressed_depth_image_transport's defaults
@@ -99,10 +102,6 @@ def compressed_depth(depth_m: np.ndarray, encoding: str) -> bytes:
     return struct.pack("<iff", 0, a, b) + png.tobytes()
 
 
-def millimetres(depth_m: np.ndarray) -> np.ndarray:
-    return np.clip(np.rint(depth_m.astype(np.float64) * 1000.0), 0, 65535).astype(np.uint16)
-
-
 class _Messages:
     """Builds the messages with a rosbags typestore (ROS 2 Humble or ROS 1 Noetic)."""
 
@@ -117,7 +116,9 @@ class _Messages:
                     "geometry_msgs/TransformStamped[] transforms", "tf2_msgs/msg/TFMessage"
                 )
             )
+        register_video_types(self.ts)
         self.t = self.ts.types
+        self.encoders: dict[str, VideoEncoder] = {}  # a video layout's, by camera
 
     def header(self, ns: int, frame: str):
         stamp = self.t["builtin_interfaces/msg/Time"](sec=ns // 10**9, nanosec=ns % 10**9)
@@ -258,6 +259,13 @@ def _camera(spec, msgs, name, f, ns, dns, depth_m, color_cam, depth_cam):
         return
     color_info = msgs.info(ns, color_frame, color_cam)
     yield f"{base}/color/camera_info", "sensor_msgs/msg/CameraInfo", ns + 600, color_info
+    if spec.layout in ("ros2-h264", "ros2-ffmpeg"):
+        yield _video(spec, msgs, name, f, ns, color_frame, base)
+        depth = msgs.image(dns, color_frame, millimetres(depth_m), "16UC1", 2 * f.rgb.shape[1])
+        yield f"{base}/aligned_depth_to_color/image_raw", "sensor_msgs/msg/Image", dns + 500, depth
+        topic = f"{base}/aligned_depth_to_color/camera_info"
+        yield topic, "sensor_msgs/msg/CameraInfo", dns + 600, msgs.info(dns, color_frame, color_cam)
+        return
     if spec.layout == "realsense":
         bgr = cv2.cvtColor(f.rgb, cv2.COLOR_RGB2BGR)
         ok, jpeg = cv2.imencode(".jpg", bgr, [cv2.IMWRITE_JPEG_QUALITY, spec.jpeg_quality])
@@ -291,6 +299,27 @@ def _camera(spec, msgs, name, f, ns, dns, depth_m, color_cam, depth_cam):
     yield f"{base}/depth/camera_info", "sensor_msgs/msg/CameraInfo", dns + 600, info
 
 
+def _video(spec, msgs, name, f, ns, color_frame, base):
+    """One frame's H.264 access unit as foxglove_compressed_video_transport publishes it
+    (``<base>/foxglove``), or as ffmpeg_image_transport does (``<base>/ffmpeg``)."""
+    h, w = f.rgb.shape[:2]
+    encoder = msgs.encoders.setdefault(name, VideoEncoder("h264", w, h))
+    ((data, key),) = encoder.encode(f.rgb)  # zero latency: this frame's access unit
+    payload = np.frombuffer(data, np.uint8)
+    topic = f"{base}/color/image_raw"
+    if spec.layout == "ros2-h264":
+        stamp = msgs.header(ns, color_frame).stamp
+        msg = msgs.t["foxglove_msgs/msg/CompressedVideo"](
+            timestamp=stamp, frame_id=color_frame, data=payload, format="h264"
+        )
+        return f"{topic}/foxglove", "foxglove_msgs/msg/CompressedVideo", ns + 500, msg
+    msg = msgs.t["ffmpeg_image_transport_msgs/msg/FFMPEGPacket"](
+        header=msgs.header(ns, color_frame), width=w, height=h, encoding="libx264",
+        pts=f.index, flags=1 if key else 0, is_bigendian=False, data=payload,
+    )  # fmt: skip
+    return f"{topic}/ffmpeg", "ffmpeg_image_transport_msgs/msg/FFMPEGPacket", ns + 500, msg
+
+
 def write_driver_log(
     renderer: Renderer,
     out: Path,
@@ -310,7 +339,11 @@ def write_driver_log(
     ):
         truth = RenderedFolder(renderer, tmp_truth, seed)
         items = _messages(renderer, spec, msgs, truth, progress)
-        if spec.ros1:
+        if spec.layout.startswith("foxglove-"):
+            if spec.ros1:
+                raise ConfigError(f"the {spec.layout} layout is an MCAP: OUT must end in .mcap")
+            write_foxglove_log(renderer, tmp, spec.layout.split("-")[1], truth, progress)
+        elif spec.ros1:
             _write_bag(tmp, msgs, items)
         else:
             _write_mcap(tmp, msgs, items)
