@@ -22,6 +22,8 @@ from __future__ import annotations
 import dataclasses
 import heapq
 import logging
+import re
+from collections import deque
 from collections.abc import Callable, Iterable, Iterator
 from typing import Any
 
@@ -107,14 +109,45 @@ def is_keyframe(codec: str, data: bytes) -> bool:
     return False
 
 
+class DamagedPacketError(InputError):
+    """A packet the decoder refuses: the stream goes on at its next keyframe."""
+
+
+class _FFmpegLog(logging.Handler):
+    """FFmpeg's messages (PyAV forwards them to the ``libav`` logger): the last few kept, to
+    say why a packet was refused, and never printed as they come."""
+
+    def __init__(self) -> None:
+        super().__init__(logging.ERROR)
+        self.recent: deque[str] = deque(maxlen=8)
+
+    def emit(self, record: logging.LogRecord) -> None:
+        self.recent.append(record.getMessage())
+
+
+_LOG = _FFmpegLog()
+
+
+def _listen() -> None:
+    import av.logging
+
+    libav = logging.getLogger("libav")
+    if _LOG not in libav.handlers:
+        libav.addHandler(_LOG)
+        libav.propagate = False
+    av.logging.set_level(av.logging.ERROR)
+
+
 class VideoDecoder:
     """One stream's decoder: packets in, ``(pts, HxWx3 uint8 RGB, corrupt)`` out, in the order
-    the decoder gives them (presentation order); a packet it refuses raises InputError."""
+    the decoder gives them (presentation order). A packet it refuses raises
+    :class:`DamagedPacketError`; a stream that declares a picture beyond the image limits,
+    InputError."""
 
     def __init__(self, codec: str, where: str) -> None:
         import av
 
-        av.logging.set_level(None)  # its messages are ours to say, once (decoded_stream)
+        _listen()
         self.codec, self.where = codec, where
         for name in DECODERS[codec]:
             try:
@@ -134,14 +167,28 @@ class VideoDecoder:
         packet = None if data is None else av.Packet(data)
         if packet is not None:
             packet.pts = pts
+        _LOG.recent.clear()
         try:
             frames = self._ctx.decode(packet)
         except av.error.FFmpegError as exc:
-            raise InputError(f"the {self.codec} decoder refuses it ({exc.strerror})") from None
+            said = list(_LOG.recent)
+            for line in said:
+                size = re.search(r"Picture size (\d+)x(\d+) (is invalid|exceeds)", line)
+                if size:
+                    raise InputError(
+                        f"{self.where}: the {self.codec} stream declares a {size[1]}x{size[2]} "
+                        f"picture, more than the image limit ({MAX_IMAGE_PIXELS} pixels); "
+                        "refusing to decode it"
+                    ) from None
+            why = said[-1] if said else exc.strerror
+            raise DamagedPacketError(f"the {self.codec} decoder refuses it ({why})") from None
         out = []
         for frame in frames:
             if frame.width * frame.height > MAX_IMAGE_PIXELS:
-                raise InputError(f"{self.where}: a {frame.width}x{frame.height} video frame")
+                raise InputError(
+                    f"{self.where}: a {frame.width}x{frame.height} video frame is beyond the "
+                    f"image limit ({MAX_IMAGE_PIXELS} pixels)"
+                )
             rgb = frame.to_ndarray(format="rgb24")
             out.append((int(frame.pts), rgb, bool(frame.is_corrupt)))
         return out
@@ -167,7 +214,7 @@ def decoded_stream(
     decoded are ``skip``-ped with their reason. ``wanted(log time)``: only these frames are
     needed (the others pass undecoded, ``pixels`` None). A video stream's frames come out in
     their presentation order, within :data:`REORDER` messages of where they were."""
-    decoder = _Decoding(topic, where, skip, wanted)
+    decoder = VideoFrames(topic, where, skip, wanted)
     for item in images:
         if item[0] != topic:
             yield from decoder.ready()
@@ -179,9 +226,10 @@ def decoded_stream(
     yield from decoder.ready(final=True)
 
 
-class _Decoding:
-    """:func:`decoded_stream`'s state: the decoder, the messages waiting for their frame, and a
-    small heap that puts what is done in stamp order."""
+class VideoFrames:
+    """One video topic's messages in (:meth:`add`), decoded frames out (:meth:`ready`, then
+    :meth:`finish`): the decoder, the messages waiting for their frame, and a small heap that
+    puts what is done in stamp order (:func:`decoded_stream`; ``--keyframes-only``'s copy)."""
 
     def __init__(self, topic: str, where: object, skip: Skip, wanted) -> None:
         self.topic, self.where, self._skip, self.wanted = topic, where, skip, wanted
@@ -241,7 +289,7 @@ class _Decoding:
             self.pending[pts] = (log_time, msg)
         try:
             frames = self.decoder.decode(msg.data, pts)
-        except InputError as exc:
+        except DamagedPacketError as exc:
             self._damage(log_time, str(exc))
             self._lost(pts)
             return

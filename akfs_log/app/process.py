@@ -31,6 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..converters import FrameSource, SourceOptions, open_source
+from ..converters.messages import VIDEO_SCHEMAS
 from ..frames import Frame
 from ..progress import NO_PROGRESS, Progress
 from ..selection.base import Selector
@@ -94,6 +95,7 @@ def annotate(
 
     with tempfile.TemporaryFile() as spool, atomic_file(out, output.force) as tmp_out:
         mcap_path: Path | None = None  # what pass 2 copies (none with annotations only)
+        video_topic: str | None = None  # a video-coded colour topic (re-encoded if dropped)
         converted_path: Path | None = None  # a temporary MCAP of the input, removed at the end
         try:
             roslike = isinstance(source, RosLikeSource)
@@ -106,6 +108,8 @@ def annotate(
                         write_bag_mcap(input_path, stream, compression, chunk_size)
                 records = select()
                 image_topics = {source.rgb.topic, source.depth.topic}
+                if source.rgb.schema in VIDEO_SCHEMAS:
+                    video_topic = source.rgb.topic
                 calibration_topic = source.calibration.topic if source.calibration else None
                 ids = (source.camera_frame, source.world_frame)
             else:  # a folder of images: its frames are written as the `convert` channels
@@ -144,11 +148,17 @@ def annotate(
                     chunk_size,
                     output.keyframes_only,
                     salvage=isinstance(source, McapSource) and source.log.truncated is not None,
+                    video_topic=video_topic,
                 )
             result = run_summary(
                 input_path, out, tmp_out, output, source, selector, decisions, start
             )
             result.salvaged = metadata.get("salvaged")
+            if video_topic is not None and output.keyframes_only:
+                result.reencoded = (
+                    f"{video_topic}: the kept frames of the video as lossless PNG images (a "
+                    "video's frames do not decode without those dropped)"
+                )
             if before_rename is not None:
                 before_rename(tmp_out, result)
         finally:

@@ -44,6 +44,7 @@ class ProcessSummary:
     # an offline plan's predicted cost of a dropped frame: the worst, the mean, the bound asked
     frame_cost: dict[str, float | None] | None = None
     poses: str | None = None  # where the poses were estimated: how (RGB-D odometry)
+    reencoded: str | None = None  # keyframes only, video colour: what became of its frames
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -58,16 +59,19 @@ class ProcessSummary:
         """The summary in words, one (name, value) pair per line."""
         skipped, reasons = value_text(self.skipped), self.keyframes_by_reason
         sizes = f"input {size_text(self.input_bytes)} -> output {size_text(self.output_bytes)}"
+        sizes += self._kind
+        if self.reencoded and self.output_bytes > self.input_bytes:
+            sizes += ", larger than the input: its video frames are kept as lossless images"
         return [
             ("output", self.output), ("frames", str(self.frames)),
             ("keyframes", f"{self.keyframes}" + (f" ({value_text(reasons)})" if reasons else "")),
             ("KFCR", f"{self.kfcr:.1f} %"),
             ("skipped", skipped),
             ("wall time", f"{self.wall_seconds:.2f} s ({self.frames_per_second:.1f} frames/s)"),
-            ("sizes", sizes + self._kind),
+            ("sizes", sizes),
         ] + ([("salvaged", self.salvaged)] if self.salvaged else []) + self._cost() + (
             [("poses", self.poses)] if self.poses else []
-        )  # fmt: skip
+        ) + ([("re-encoded", self.reencoded)] if self.reencoded else [])  # fmt: skip
 
     def _cost(self) -> list[tuple[str, str]]:
         c = self.frame_cost

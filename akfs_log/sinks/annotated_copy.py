@@ -32,6 +32,7 @@ from ..converters.mcap import damage
 from ..errors import AkfsError, InputError
 from .annotations import METADATA_NAME, TOPIC_PREFIX, Annotator, FrameRecord
 from .chunk_copy import copy_chunks
+from .kept_video import KeptVideo
 from .mcap_frames import COMPRESSION, MCAP_COMPRESSION, compression_of
 
 
@@ -48,6 +49,7 @@ def copy_annotated(
     chunk_size: int,
     keyframes_only: bool = False,
     salvage: bool = False,
+    video_topic: str | None = None,
 ) -> None:
     """Writes ``out``: the whole of the MCAP ``mcap_path`` with the annotations of ``records``
     (sorted by colour log time; their mask PNGs in ``spool``) and the ``akfs`` ``metadata``.
@@ -59,7 +61,9 @@ def copy_annotated(
       attachment; only earlier ``/akfs/*`` channels and ``akfs`` metadata are left out
       (re-processing replaces them). With ``keyframes_only``, the messages of ``image_topics``
       and the camera infos on ``calibration_topic`` of every frame that is not a keyframe are
-      left out, nothing else.
+      left out, nothing else; a video-coded colour topic (``video_topic``) is the one whose
+      messages change: its kept frames are re-encoded as PNG images on the same topic
+      (:mod:`.kept_video`), since its messages do not decode without those left out.
     * Each annotation message is written at its frame's colour log time, in log-time order with
       the input's messages (``frames``: the camera and world frame ids they name).
     * Damage is an :class:`InputError`: chunk CRCs (and a data section CRC the file declares)
@@ -93,6 +97,7 @@ def copy_annotated(
                 chunks,
                 chunk_size,
                 salvage,
+                video_topic if keyframes_only else None,
             )
 
 
@@ -160,6 +165,7 @@ def _copy_messages(
     compression: str,
     chunk_size: int,
     salvage: bool = False,
+    video_topic: str | None = None,
 ) -> None:
     keep = set()  # (topic, log time) of the image messages of keyframes
     drop_stamps = set()
@@ -194,10 +200,17 @@ def _copy_messages(
             )
 
         annotator = Annotator(writer, header.profile, records, spool, camera_frame, world_frame)
+        video = None
+        if video_topic is not None:
+            kept = {log_time for topic, log_time in keep if topic == video_topic}
+            video = KeptVideo(writer, video_topic, kept, mcap_path)
         for schema, channel, message in reader.iter_messages(log_time_order=True):
             if channel.topic.startswith(TOPIC_PREFIX):
                 continue
             annotator.until(message.log_time)
+            if video is not None and channel.topic == video_topic:
+                video.add(schema, channel, message)
+                continue
             if keyframes_only:
                 if channel.topic in image_topics and (channel.topic, message.log_time) not in keep:
                     continue
@@ -217,8 +230,12 @@ def _copy_messages(
         summary = reader.get_summary()  # channels that had no message: kept all the same
         schemas, channels = (summary.schemas, summary.channels) if summary else ({}, {})
         for channel in channels.values():
+            if channel.topic == video_topic:
+                continue  # its frames are images now
             if channel.id not in channel_ids and not channel.topic.startswith(TOPIC_PREFIX):
                 register(schemas.get(channel.schema_id), channel)
+        if video is not None:
+            video.finish()
         annotator.until(None)
         if salvage:
             metadata["salvaged"] = reader.lost or "the whole file was readable"

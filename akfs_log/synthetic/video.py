@@ -96,7 +96,13 @@ def _stamp(ns: int):
 
 def write_foxglove_log(renderer, path: Path, codec: str, truth, progress) -> None:
     """The Foxglove SDK layout into ``path`` (a new file); ``truth`` gets every rendered frame."""
-    import foxglove
+    try:
+        import foxglove
+    except ImportError:
+        raise ConfigError(
+            "the foxglove-* layouts are written by the Foxglove SDK, which is not installed; "
+            "pip install 'akfs-log[video-synth]'"
+        ) from None
     from foxglove.channels import (
         CameraCalibrationChannel,
         CompressedVideoChannel,

@@ -1,0 +1,321 @@
+"""Video-coded colour (issue 37): logs written by the Foxglove SDK (foxglove.CompressedVideo,
+H.264 and H.265 from libx264/libx265 through PyAV) and rosbag2 MCAPs with
+foxglove_msgs/msg/CompressedVideo and ffmpeg_image_transport's FFMPEGPacket, processed with no
+topic flags. The judge of every decoded image is PyAV's own decode of the input, read here with
+mcap's decoders and a fresh decoder, in order; the keyframes-only output is read back with PyAV
+and with OpenCV (an independent PNG reader)."""
+
+from __future__ import annotations
+
+import json
+from fractions import Fraction
+from pathlib import Path
+
+import av
+import cv2
+import numpy as np
+import pytest
+from click.testing import CliRunner
+from helpers import message_hashes
+from mcap.reader import make_reader
+from mcap.writer import Writer
+from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
+from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
+
+from akfs_log.cli import main
+from akfs_log.converters import video
+from akfs_log.synthetic import Renderer, build_scene, kinect_camera
+from akfs_log.synthetic.drivers import DriverLog, write_driver_log
+
+LAYOUTS = ("foxglove-h264", "foxglove-h265", "ros2-h264", "ros2-ffmpeg")
+VIDEO_TOPIC = {
+    "foxglove-h264": "/cam/color/video",
+    "foxglove-h265": "/cam/color/video",
+    "ros2-h264": "/camera/camera/color/image_raw/foxglove",
+    "ros2-ffmpeg": "/camera/camera/color/image_raw/ffmpeg",
+}
+FRAMES = 45  # three GOPs of video.KEYINT 15
+DECODER = {"h264": "h264", "h265": "hevc", "libx264": "h264"}
+
+
+def run(*args):
+    return CliRunner().invoke(main, [str(a) for a in args])
+
+
+def write(path: Path, layout: str) -> Path:
+    renderer = Renderer(build_scene("walking", FRAMES), kinect_camera(160, 120), seed=3)
+    return write_driver_log(renderer, path, DriverLog(layout), 0)
+
+
+@pytest.fixture(scope="module")
+def logs(tmp_path_factory):
+    root = tmp_path_factory.mktemp("video")
+    return {layout: write(root / f"{layout}.mcap", layout) for layout in LAYOUTS}
+
+
+def _messages(path: Path, topic: str):
+    """``(log time, decoded message)`` of ``topic``, with mcap's own decoders."""
+    factories = [ProtobufDecoderFactory(), Ros2DecoderFactory()]
+    with open(path, "rb") as f:
+        reader = make_reader(f, decoder_factories=factories)
+        for _, _, message, decoded in reader.iter_decoded_messages(topics=[topic]):
+            yield message.log_time, decoded
+
+
+def _stamp(msg) -> int:
+    t = msg.header.stamp if hasattr(msg, "header") else msg.timestamp
+    if hasattr(t, "nanosec"):
+        return t.sec * 10**9 + t.nanosec
+    return t.seconds * 10**9 + t.nanos
+
+
+def pyav_decode(path: Path, topic: str) -> dict[int, np.ndarray]:
+    """stamp (ns) -> RGB of each frame a fresh PyAV decoder gives, fed every packet in order (the
+    packets it refuses, before the first keyframe say, give nothing)."""
+    decoder = None
+    out: dict[int, np.ndarray] = {}
+    stamps: dict[int, int] = {}
+    for i, (_, msg) in enumerate(_messages(path, topic)):
+        fmt = (msg.format if hasattr(msg, "format") else msg.encoding).lower()
+        if decoder is None:
+            decoder = av.CodecContext.create(DECODER[fmt], "r")
+        packet = av.Packet(bytes(msg.data))
+        packet.pts = i
+        stamps[i] = _stamp(msg)
+        try:
+            frames = decoder.decode(packet)
+        except av.error.InvalidDataError:
+            continue
+        for frame in frames:
+            out[stamps[frame.pts]] = frame.to_ndarray(format="rgb24")
+    for frame in decoder.decode(None):
+        out[stamps[frame.pts]] = frame.to_ndarray(format="rgb24")
+    return out
+
+
+def exported_rgb(folder: Path) -> dict[int, np.ndarray]:
+    out = {}
+    for line in (folder / "rgb.txt").read_text().splitlines():
+        if line.startswith("#"):
+            continue
+        stamp, name = line.split()
+        image = cv2.cvtColor(cv2.imread(str(folder / name)), cv2.COLOR_BGR2RGB)
+        out[round(float(stamp) * 1e6)] = image
+    return out
+
+
+def assert_equal_to_pyav(folder: Path, reference: dict[int, np.ndarray], tolerance: int = 1):
+    by_us = {round(stamp / 1e3): rgb for stamp, rgb in reference.items()}
+    exported = exported_rgb(folder)
+    assert exported
+    for stamp, rgb in exported.items():
+        diff = np.abs(rgb.astype(int) - by_us[stamp].astype(int))
+        assert diff.max() <= tolerance, (stamp, diff.max())
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_process_with_no_flags_keeps_every_message_and_exports_pyav_decode(logs, layout, tmp_path):
+    src, out = logs[layout], tmp_path / "out.mcap"
+    result = run("process", src, out, "--summary", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["frames"] == FRAMES and summary["skipped"] == {}
+    before, after = message_hashes(src), message_hashes(out)
+    for topic, hashes in before.items():
+        assert after[topic] == hashes, topic
+    result = run("export", out, tmp_path / "tum")
+    assert result.exit_code == 0, result.output
+    reference = pyav_decode(src, VIDEO_TOPIC[layout])
+    assert len(reference) == FRAMES
+    assert_equal_to_pyav(tmp_path / "tum", reference)
+    assert len(exported_rgb(tmp_path / "tum")) == summary["keyframes"]
+
+
+def rewrite(src: Path, dst: Path, topic: str, change) -> Path:
+    """``src`` written again with mcap's writer, ``change(index, data)`` of each message of
+    ``topic`` (None: left out)."""
+    with open(src, "rb") as f_in, open(dst, "wb") as f_out:
+        reader = make_reader(f_in)
+        writer = Writer(f_out)
+        writer.start(reader.get_header().profile, "test")
+        schemas: dict[int, int] = {}
+        channels: dict[int, int] = {}
+        index = 0
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            if schema.id not in schemas:
+                schemas[schema.id] = writer.register_schema(
+                    schema.name, schema.encoding, schema.data
+                )
+            if channel.id not in channels:
+                channels[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, schemas[schema.id]
+                )
+            data = message.data
+            if channel.topic == topic:
+                data = change(index, data)
+                index += 1
+                if data is None:
+                    continue
+            writer.add_message(channels[channel.id], message.log_time, data, message.publish_time)
+        writer.finish()
+    return dst
+
+
+def _with_video_data(data: bytes, payload: bytes) -> bytes:
+    from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
+
+    msg = CompressedVideo()
+    msg.ParseFromString(data)
+    msg.data = payload
+    return msg.SerializeToString()
+
+
+def test_a_stream_that_starts_mid_gop_skips_and_counts_the_frames_before_its_keyframe(
+    logs, tmp_path
+):
+    src = rewrite(
+        logs["foxglove-h264"], tmp_path / "mid.mcap", "/cam/color/video",
+        lambda i, data: None if i < 5 else data,
+    )  # fmt: skip
+    out = tmp_path / "out.mcap"
+    result = run("process", src, out, "--summary", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    skipped = json.loads((tmp_path / "s.json").read_text())["skipped"]
+    # frames 5..14 come before the keyframe at 15; their depth images have no colour then
+    assert skipped[video.BEFORE_KEYFRAME] == 10
+    assert skipped["depth without rgb"] == 15
+    assert message_hashes(out)["/cam/color/video"] == message_hashes(src)["/cam/color/video"]
+    assert run("export", out, tmp_path / "tum").exit_code == 0
+    assert_equal_to_pyav(tmp_path / "tum", pyav_decode(src, "/cam/color/video"))
+
+
+@pytest.mark.parametrize("damage", ["truncated", "garbage"])
+def test_a_damaged_packet_is_one_warning_and_the_frames_it_breaks_are_counted(
+    logs, tmp_path, damage, capfd
+):
+    from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
+
+    def change(i: int, data: bytes) -> bytes:
+        if i != 20:
+            return data
+        msg = CompressedVideo()
+        msg.ParseFromString(data)
+        payload = msg.data[: len(msg.data) // 3] if damage == "truncated" else bytes(range(256))
+        return _with_video_data(data, b"\x00\x00\x00\x01" + payload[4:])
+
+    src = rewrite(logs["foxglove-h264"], tmp_path / "bad.mcap", "/cam/color/video", change)
+    out = tmp_path / "out.mcap"
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "akfs_log", "process", str(src), str(out), "--summary",
+         str(tmp_path / "s.json")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "next keyframe" in lines[0], done.stderr
+    skipped = json.loads((tmp_path / "s.json").read_text())["skipped"]
+    assert 1 <= skipped[video.DAMAGED] <= 10  # frames 20..29: the next keyframe is 30
+    assert run("export", out, tmp_path / "tum").exit_code == 0
+    assert_equal_to_pyav(tmp_path / "tum", pyav_decode(src, "/cam/color/video"))
+
+
+@pytest.mark.parametrize("layout", LAYOUTS)
+def test_keyframes_only_colour_decodes_alone_to_the_input_decode(logs, layout, tmp_path):
+    src, out = logs[layout], tmp_path / "kept.mcap"
+    result = run("process", src, out, "--keyframes-only", "--summary", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert "lossless PNG" in summary["reencoded"]
+    reference = pyav_decode(src, VIDEO_TOPIC[layout])
+    kept = list(_messages(out, VIDEO_TOPIC[layout]))
+    assert len(kept) == summary["keyframes"]
+    assert sorted(_stamp(m) for _, m in kept) == sorted(summary["keyframe_timestamps_ns"])
+    for _, msg in kept:
+        data = bytes(msg.data)
+        fresh = av.CodecContext.create("png", "r")  # a decoder that sees only this message
+        (frame,) = fresh.decode(av.Packet(data))
+        with_pyav = frame.to_ndarray(format="rgb24")
+        with_opencv = cv2.cvtColor(cv2.imdecode(np.frombuffer(data, np.uint8), 1), 4)
+        for image in (with_pyav, with_opencv):
+            diff = np.abs(image.astype(int) - reference[_stamp(msg)].astype(int))
+            assert diff.max() <= 2
+    assert run("process", out, tmp_path / "again.mcap").exit_code == 0  # readable again
+
+
+def _exp_golomb_sps(width_mbs: int, height_mbs: int) -> bytes:
+    """A baseline-profile H.264 SPS NAL unit declaring ``width_mbs`` x ``height_mbs``
+    macroblocks (ITU-T H.264 7.3.2.1.1, written bit by bit)."""
+    bits: list[str] = []
+
+    def u(n: int, v: int) -> None:
+        bits.append(format(v, f"0{n}b"))
+
+    def ue(v: int) -> None:
+        v += 1
+        u(v.bit_length() - 1, 0)
+        u(v.bit_length(), v)
+
+    u(8, 66), u(8, 0), u(8, 30), ue(0), ue(0), ue(2), ue(1), u(1, 0)
+    ue(width_mbs - 1), ue(height_mbs - 1), u(1, 1), u(1, 1), u(1, 0), u(1, 0), u(1, 1)
+    text = "".join(bits)
+    text += "0" * (-len(text) % 8)
+    return b"\x00\x00\x00\x01\x67" + bytes(int(text[i : i + 8], 2) for i in range(0, len(text), 8))
+
+
+def test_a_stream_that_declares_a_huge_picture_is_refused(logs, tmp_path):
+    bomb = _exp_golomb_sps(1875, 1875)  # 30000 x 30000
+
+    def change(i: int, data: bytes) -> bytes:
+        from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
+
+        msg = CompressedVideo()
+        msg.ParseFromString(data)
+        if i % 15:
+            return data
+        start = msg.data.index(b"\x00\x00\x00\x01\x67")  # the keyframe's own SPS, replaced
+        end = msg.data.index(b"\x00\x00\x00\x01", start + 4)
+        return _with_video_data(data, msg.data[:start] + bomb + msg.data[end:])
+
+    src = rewrite(logs["foxglove-h264"], tmp_path / "bomb.mcap", "/cam/color/video", change)
+    result = run("process", src, tmp_path / "out.mcap")
+    assert result.exit_code == 2, result.output
+    assert "30000x30000" in result.output and "image limit" in result.output
+    assert not (tmp_path / "out.mcap").exists()
+
+
+@pytest.mark.parametrize(
+    "codec, encoder", [("h264", "libx264"), ("h265", "libx265"), ("vp9", "libvpx-vp9"),
+                       ("av1", "libsvtav1")],
+)  # fmt: skip
+def test_keyframes_are_told_by_the_bitstream_as_the_encoder_flags_them(codec, encoder):
+    try:
+        ctx = av.CodecContext.create(encoder, "w")
+    except Exception:
+        pytest.skip(f"{encoder} is not in this PyAV build")
+    ctx.width, ctx.height, ctx.pix_fmt = 128, 96, "yuv420p"
+    ctx.time_base = Fraction(1, 30)
+    ctx.options = {"g": "7", "bf": "0"} if codec != "h265" else {
+        "x265-params": "keyint=7:bframes=0:log-level=none"}  # fmt: skip
+    rng = np.random.default_rng(1)
+    packets = []
+    for i in range(30):
+        frame = av.VideoFrame.from_ndarray(
+            rng.integers(0, 255, (96, 128, 3), dtype=np.uint8), format="rgb24"
+        )
+        frame.pts = i
+        packets += ctx.encode(frame)
+    packets += ctx.encode(None)
+    flags = [bool(p.is_keyframe) for p in packets]
+    assert sum(flags) >= 4
+    assert [video.is_keyframe(codec, bytes(p)) for p in packets] == flags
+
+
+def test_video_formats_by_name():
+    assert video.video_format("h264") == "h264"
+    assert video.video_format("libx264") == "h264"
+    assert video.video_format("hevc_nvenc") == "h265"
+    assert video.video_format("h265;yuv420p;bgr8;rgb8") == "h265"
+    assert video.video_format("mjpeg") is None
