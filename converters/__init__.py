@@ -54,6 +54,7 @@ _WINDOW = frozenset({"start", "end"})  # every format takes a time range
 _ROS = _WINDOW | frozenset(
     {
         "camera",
+        "registration",
         "rgb_topic",
         "depth_topic",
         "camera_info_topic",

@@ -51,6 +51,13 @@ class SourceOptions:
         "estimated when it has none.",
         choices=("odometry",),
     )
+    registration: str = option(
+        "footprint",
+        "Depth from its own camera into the colour camera: 'footprint' fills each depth pixel's "
+        "footprint as librealsense's rs2::align does (no holes where depth is coarser); "
+        "'point' one colour pixel per depth pixel, as depth_image_proc's register node.",
+        choices=("footprint", "point"),
+    )
     max_time_diff: float = option(MAX_TIME_DIFF, "Max rgb/depth stamp difference in seconds.")
     intrinsics: tuple[float, float, float, float] | None = option(
         None, "fx,fy,cx,cy overriding the log's or the dataset's intrinsics."

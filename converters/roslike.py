@@ -165,6 +165,8 @@ class RosLikeSource(FrameSource):
             )
         else:
             self.registration = self._registration(depth_calibration)
+        if self.registration is not None:
+            self.registration.footprint = o.registration != "point"
 
     def _optical(self) -> bool:
         """Whether the camera frame is an optical one: named so (REP 103), or the frame of a

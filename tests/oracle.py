@@ -403,3 +403,100 @@ def register_depth(depth, depth_cam, color_cam, T_color_depth):
     out = np.zeros(color_cam.width * color_cam.height)
     out[index[first]] = zc[first]
     return out.reshape(color_cam.height, color_cam.width).astype(np.float32)
+
+
+def align_depth(depth, depth_cam, color_cam, T_color_depth):
+    """librealsense's align.cpp (``align_images`` with ``align_z_to_other``'s transfer), a loop
+    over the depth pixels as the C++ is, in float32: the pixel's corners (x - 0.5, y - 0.5) and
+    (x + 0.5, y + 0.5) deprojected at its depth (rs2_deproject_pixel_to_point, no distortion),
+    transformed (rs2_transform_point_to_point: rotation column-major) and projected
+    (rs2_project_point_to_pixel), each ``static_cast<int>(p + 0.5f)``; skipped if x0 < 0, y0 < 0,
+    x1 >= width or y1 >= height; the rectangle gets the depth where it is 0 or larger. Two
+    changes, as converters/registration.py documents: a point behind the colour camera is
+    skipped (the C++ would divide by a negative z), and the depth written (and z-buffered) is
+    the pixel centre's z in the colour camera (the C++ copies the depth camera's)."""
+    f = np.float32
+    R = np.asarray(T_color_depth, np.float64)[:3, :3]
+    rot = [f(v) for v in R.T.ravel()]  # column-major, as rs2_extrinsics holds it
+    tr = [f(v) for v in np.asarray(T_color_depth)[:3, 3]]
+    dfx, dfy, dcx, dcy = (f(v) for v in (depth_cam.fx, depth_cam.fy, depth_cam.cx, depth_cam.cy))
+    cfx, cfy, ccx, ccy = (f(v) for v in (color_cam.fx, color_cam.fy, color_cam.cx, color_cam.cy))
+    out = np.zeros((color_cam.height, color_cam.width), np.float32)
+
+    def corner(px, py, z):
+        x, y = (px - dcx) / dfx, (py - dcy) / dfy
+        p = (z * x, z * y, z)
+        o = [rot[k] * p[0] + rot[k + 3] * p[1] + rot[k + 6] * p[2] + tr[k] for k in range(3)]
+        if not o[2] > 0:
+            return None
+        return int(o[0] / o[2] * cfx + ccx + f(0.5)), int(o[1] / o[2] * cfy + ccy + f(0.5))
+
+    def centre_z(px, py, z):
+        x, y = (px - dcx) / dfx, (py - dcy) / dfy
+        return rot[2] * (z * x) + rot[5] * (z * y) + rot[8] * z + tr[2]
+
+    h, w = depth.shape
+    for dy in range(h):
+        for dx in range(w):
+            z = f(depth[dy, dx])
+            if not (np.isfinite(z) and z > 0):
+                continue
+            a = corner(f(dx) - f(0.5), f(dy) - f(0.5), z)
+            b = corner(f(dx) + f(0.5), f(dy) + f(0.5), z)
+            zc = centre_z(f(dx), f(dy), z)
+            if a is None or b is None or not zc > 0:
+                continue
+            (x0, y0), (x1, y1) = a, b
+            if x0 < 0 or y0 < 0 or x1 >= color_cam.width or y1 >= color_cam.height:
+                continue
+            for y in range(y0, y1 + 1):
+                for x in range(x0, x1 + 1):
+                    if out[y, x] == 0 or zc < out[y, x]:
+                        out[y, x] = zc
+    return out
+
+
+def align_depth_fast(depth, depth_cam, color_cam, T_color_depth):
+    """:func:`align_depth` vectorised for large images (tested equal to the loop): the corners
+    as there, in float32, then every rectangle spelled out pixel by pixel (np.repeat) and the
+    nearest depth kept per colour pixel by sorting, as :func:`register_depth` keeps it."""
+    f = np.float32
+    h, w = depth.shape
+    v, u = np.mgrid[0:h, 0:w]
+    z = depth.astype(np.float32)
+    ok = np.isfinite(z) & (z > 0)
+    u, v, z = u[ok].astype(f), v[ok].astype(f), z[ok]
+    R = np.asarray(T_color_depth, np.float64)[:3, :3].astype(f)
+    tr = np.asarray(T_color_depth, np.float64)[:3, 3].astype(f)
+    d, c = depth_cam, color_cam
+
+    def corner(px, py):
+        x, y = (px - f(d.cx)) / f(d.fx), (py - f(d.cy)) / f(d.fy)
+        p = (z * x, z * y, z)
+        o = [R[k, 0] * p[0] + R[k, 1] * p[1] + R[k, 2] * p[2] + tr[k] for k in range(3)]
+        with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+            cu = np.trunc(o[0] / o[2] * f(c.fx) + f(c.cx) + f(0.5))
+            cv = np.trunc(o[1] / o[2] * f(c.fy) + f(c.cy) + f(0.5))
+        return cu, cv, o[2] > 0
+
+    x0, y0, front0 = corner(u - f(0.5), v - f(0.5))
+    x1, y1, front1 = corner(u + f(0.5), v + f(0.5))
+    xc, yc = (u - f(d.cx)) / f(d.fx), (v - f(d.cy)) / f(d.fy)
+    zc = R[2, 0] * (z * xc) + R[2, 1] * (z * yc) + R[2, 2] * z + tr[2]  # the centre's, colour z
+    keep = front0 & front1 & (zc > 0) & (x0 >= 0) & (y0 >= 0) & (x1 < c.width) & (y1 < c.height)
+    x0, y0, x1, y1 = (a[keep].astype(np.int64) for a in (x0, y0, x1, y1))
+    z = zc[keep]
+    wide, tall = np.maximum(x1 - x0 + 1, 0), np.maximum(y1 - y0 + 1, 0)
+    n = wide * tall
+    owner = np.repeat(np.arange(n.size), n)  # each rectangle's pixels, row by row
+    k = np.arange(owner.size) - np.repeat(np.cumsum(n) - n, n)
+    xs = x0[owner] + k % np.maximum(wide[owner], 1)
+    ys = y0[owner] + k // np.maximum(wide[owner], 1)
+    index, zs = ys * c.width + xs, z[owner]
+    order = np.lexsort((zs, index))
+    index, zs = index[order], zs[order]
+    first = np.ones(index.size, bool)
+    first[1:] = index[1:] != index[:-1]
+    out = np.zeros(c.width * c.height, np.float32)
+    out[index[first]] = zs[first]
+    return out.reshape(c.height, c.width)

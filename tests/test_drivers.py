@@ -157,7 +157,7 @@ def test_registration_matches_a_pixel_loop_written_from_depth_image_proc():
             ur, vr = int(30.0 * p[0] / p[2] + 15.5 + 0.5), int(30.0 * p[1] / p[2] + 11.5 + 0.5)
             if 0 <= ur < 32 and 0 <= vr < 24 and (expected[vr, ur] == 0 or expected[vr, ur] > p[2]):
                 expected[vr, ur] = p[2]
-    got = Registration(depth_cam, color_cam, T).register(depth)
+    got = Registration(depth_cam, color_cam, T, footprint=False).register(depth)
     np.testing.assert_allclose(got, expected.astype(np.float32), rtol=1e-6)
     assert (got > 0).sum() > 300
 

@@ -24,7 +24,7 @@ import pytest
 import roswriters as rw
 from click.testing import CliRunner
 from helpers import message_hashes
-from oracle import register_depth
+from oracle import align_depth_fast as align_depth
 
 from akfs_log.cli import main
 from akfs_log.frames import CameraModel
@@ -202,9 +202,10 @@ def test_every_command_reads_a_realsense_recording_with_no_flags(tmp_path, fed, 
         np.testing.assert_array_equal(colour, fed["color"][index])  # byte for byte
         steps = _z16(fed["metres"][index], units)
         # the fed steps in metres as a reader of 16-bit depth makes them (float32, "steps per
-        # metre" 1 / units), registered by the oracle with the extrinsic fed to the recorder
+        # metre" 1 / units), registered by the oracle (align.cpp's footprint, the default) with
+        # the extrinsic fed to the recorder
         metres = steps.astype(np.float32) / np.float32(round(1 / units))
-        expected = register_depth(metres, DEPTH, COLOR, T)
+        expected = align_depth(metres, DEPTH, COLOR, T)
         # in the colour camera a point may lie farther than 16 bits hold at these units: none
         expected[np.trunc(expected.astype(np.float64) * round(1 / units) + 0.5) > 65535] = 0
         got = cv2.imread(str(tum / depth_file), cv2.IMREAD_UNCHANGED) / 5000.0

@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 import roswriters as rw
 from click.testing import CliRunner
-from oracle import register_depth
+from oracle import align_depth, register_depth
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores
@@ -145,28 +145,35 @@ def exported_depths(out, tmp_path, name):
     return [cv2.imread(str(folder / row[3]), cv2.IMREAD_UNCHANGED) / 5000.0 for row in rows]
 
 
-def test_depth_is_registered_through_the_logs_own_tf_as_the_oracle_registers_it(tmp_path):
+@pytest.mark.parametrize(
+    "registration, oracle", [("footprint", align_depth), ("point", register_depth)]
+)
+def test_depth_is_registered_through_the_logs_own_tf_as_the_oracle_registers_it(
+    tmp_path, registration, oracle
+):
     """The colour and depth optical frames are turned (about 3.6 degrees) and shifted (3 cm)
-    apart on /tf_static; the depth comes out as the oracle (register.cpp's loop) registers the
-    fed depth with the transform from the colour frame to the depth frame. With the inverse
-    (the audit's injected bug) the depth lands elsewhere and this fails."""
+    apart on /tf_static; the depth comes out as the oracle (align.cpp's footprint, the default;
+    register.cpp's point per pixel with ``--registration point``) registers the fed depth with
+    the transform from the colour frame to the depth frame. With the inverse (the audit's
+    injected bug) the depth lands elsewhere and this fails."""
     log = tmp_path / "log"
     fed = write_log(log)["front"]
     out = tmp_path / "out.mcap"
     result = run(
-        "process", log, out, "--strategy", "uniform", "--keyframes", str(FRAMES), "--quiet"
-    )
+        "process", log, out, "--strategy", "uniform", "--keyframes", str(FRAMES), "--quiet",
+        "--registration", registration,
+    )  # fmt: skip
     assert result.exit_code == 0, result.output
     got = exported_depths(out, tmp_path, "front")
     assert len(got) == FRAMES
     for depth, mm in zip(got, fed["depth"], strict=True):
         metres = mm.astype(np.float32) / np.float32(1000.0)
-        expected = register_depth(metres, DEPTH, COLOR, fed["T"])
+        expected = oracle(metres, DEPTH, COLOR, fed["T"])
         assert (expected > 0).mean() > 0.5
         np.testing.assert_array_equal(depth > 0, expected > 0)
         assert np.abs(depth - expected)[expected > 0].max() <= 1e-3
-        wrong = register_depth(metres, DEPTH, COLOR, np.linalg.inv(fed["T"]))
-        assert ((wrong > 0) != (expected > 0)).mean() > 0.01  # the test can tell
+        wrong = oracle(metres, DEPTH, COLOR, np.linalg.inv(fed["T"]))
+        assert (np.abs(wrong - expected) > 1e-3).mean() > 0.01  # the test can tell
 
 
 @pytest.mark.parametrize("camera", ["/front", "/rear"])
@@ -185,9 +192,7 @@ def test_each_of_two_unaligned_cameras_is_read_with_its_own_depth(tmp_path, came
     args = ("--strategy", "uniform", "--keyframes", str(FRAMES), "--quiet", "--camera", camera)
     assert run("process", log, out, *args).exit_code == 0
     for depth, mm in zip(exported_depths(out, tmp_path, camera), fed["depth"], strict=True):
-        expected = register_depth(
-            mm.astype(np.float32) / np.float32(1000.0), DEPTH, COLOR, fed["T"]
-        )
+        expected = align_depth(mm.astype(np.float32) / np.float32(1000.0), DEPTH, COLOR, fed["T"])
         np.testing.assert_array_equal(depth > 0, expected > 0)
 
 
@@ -206,3 +211,54 @@ def test_a_static_only_tf_tree_is_no_trajectory_and_the_poses_are_estimated(tmp_
     result = run("process", log, tmp_path / "o.mcap", "--quiet")
     assert result.exit_code == 0, result.output
     assert "poses" in result.output and "estimated by RGB-D odometry" in result.output
+
+
+@pytest.mark.parametrize("scene", ["slow-pan", "walking", "static"])
+def test_lower_resolution_depth_covers_the_colour_image_with_its_footprint(scene):
+    """256x192 depth of its own camera (15 mm to the left, turned 1 degree) into 320x240 colour,
+    noise-free: the footprint covers >= 95 % of the colour pixels that see a surface, the
+    median error is <= 1 cm and the result equals align.cpp's loop; one colour pixel per depth
+    pixel (``registration`` point) cannot cover more than (256 * 192) / (320 * 240) = 64 %."""
+    from akfs_log.converters.registration import Registration
+    from akfs_log.synthetic import kinect_camera
+
+    color_cam = kinect_camera(320, 240)
+    depth_cam = kinect_camera(256, 192)
+    T = np.eye(4)  # depth -> colour
+    T[:3, :3] = Rotation.from_rotvec([0.0, np.radians(1.0), 0.0]).as_matrix()
+    T[:3, 3] = (-0.015, 0.0, 0.0)
+    renderer = Renderer(build_scene(scene, 12), color_cam, noise=False)
+    depth_renderer = Renderer(renderer.scene, depth_cam, noise=False)
+    for item in list(renderer)[::4]:
+        f = item.frame
+        t = float(renderer.scene.times[f.index])
+        pose = f.pose @ T  # the depth camera in the world: world <- colour <- depth
+        view = depth_renderer.render_view(pose, t)
+        depth = depth_renderer.finish(f.index, t, pose, *view).frame.depth
+        footprint = Registration(depth_cam, color_cam, T).register(depth)
+        points = Registration(depth_cam, color_cam, T, footprint=False).register(depth)
+        seen = f.depth > 0
+        covered = seen & (footprint > 0)
+        coverage = covered.sum() / seen.sum()
+        error = np.abs(footprint - f.depth)[covered]
+        assert coverage >= 0.95, coverage
+        assert float(np.median(error)) <= 0.01, np.median(error)
+        assert (seen & (points > 0)).sum() / seen.sum() <= 0.64
+        np.testing.assert_array_equal(footprint, align_depth(depth, depth_cam, color_cam, T))
+
+
+def test_the_vectorised_align_oracle_is_the_loop():
+    """tests/oracle.py's align_depth_fast (for 848x480 recordings) against its loop."""
+    from oracle import align_depth_fast
+
+    rng = np.random.default_rng(4)
+    depth_cam = CameraModel(50, 40, 44.0, 45.0, 24.3, 19.8)
+    color_cam = CameraModel(64, 48, 60.0, 61.0, 31.7, 23.2)
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_rotvec([0.02, -0.04, 0.01]).as_matrix()
+    T[:3, 3] = (0.035, 0.002, -0.001)
+    depth = rng.uniform(0.3, 4.0, (40, 50)).astype(np.float32)
+    depth[rng.random(depth.shape) < 0.15] = 0
+    expected = align_depth(depth, depth_cam, color_cam, T)
+    assert (expected > 0).mean() > 0.8
+    np.testing.assert_array_equal(align_depth_fast(depth, depth_cam, color_cam, T), expected)

@@ -30,6 +30,7 @@ RECORDED = (
     "max_time_diff",
     "intrinsics",
     "depth_scale",
+    "registration",
     "undistort",
     "bonn_correction",
 )
