@@ -25,8 +25,35 @@ def _early(signum: int, frame: object) -> None:
 # off, Rerun 0.41's flush waits forever once its file writer has died of a full disk.)
 QUIET_NATIVE_LOGS = {"OPENCV_LOG_LEVEL": "OFF"}
 
+# glibc's malloc gives every buffer above its mmap threshold (128 KiB, rising with what is freed)
+# pages of its own and returns the heap's top above its trim threshold: a frame's images, chunks
+# and arrays (0.3-4 MiB each, made and freed a thousand times) then cost page faults, 4.4 s of
+# system time of 14 s on the 1000-frame video log. Kept instead (docs/PERFORMANCE.md, "Memory
+# allocation"); a MALLOC_* variable the user sets wins. (M_* numbers from glibc's malloc.h.)
+MALLOC_OPTIONS = {
+    "MALLOC_MMAP_THRESHOLD_": (-3, 64 << 20),  # M_MMAP_THRESHOLD
+    "MALLOC_TRIM_THRESHOLD_": (-1, 512 << 20),  # M_TRIM_THRESHOLD
+}
+
+
+def tune_malloc() -> bool:
+    """Sets :data:`MALLOC_OPTIONS` with glibc's ``mallopt`` (False where there is no glibc)."""
+    if not sys.platform.startswith("linux"):
+        return False
+    import ctypes
+
+    try:
+        mallopt = ctypes.CDLL(None).mallopt
+    except (OSError, AttributeError):  # musl and other C libraries: no mallopt
+        return False
+    for variable, (option, value) in MALLOC_OPTIONS.items():
+        if variable not in os.environ:
+            mallopt(ctypes.c_int(option), ctypes.c_int(value))
+    return True
+
 
 def entry() -> None:
+    tune_malloc()
     for name, value in QUIET_NATIVE_LOGS.items():
         os.environ.setdefault(name, value)
     if threading.current_thread() is threading.main_thread():

@@ -25,6 +25,7 @@ from akfs_log.errors import InputError
 from .base import LogReader, TopicInfo, decoded_in_order
 from .mcap_records import (
     ChunkHeader,
+    VerifiedChunks,
     check_inflation,
     chunk_records,
     message_index_at,
@@ -69,6 +70,8 @@ class McapLog(LogReader):
     def __init__(self, path: Path, allow_truncated: bool = False) -> None:
         self.path = Path(path)
         self.allow_truncated = allow_truncated
+        self.verified = VerifiedChunks()  # the chunks read so far: the copy need not inflate them
+        self._chunks_in_order: bool | None = None
         self.truncated: str | None = None
         self._decoders = [
             _Ros2Decoders(self.path),
@@ -191,7 +194,7 @@ class McapLog(LogReader):
         with open(self.path, "rb") as f:
             try:
                 it = None
-                if sparse and self._summary is not None:
+                if self._summary is not None and (sparse or self._in_order()):
                     it = self._indexed(f, set(topics))
                 if it is None and self._summary is not None:
                     f.seek(0)
@@ -214,6 +217,18 @@ class McapLog(LogReader):
                         self.truncated or f"{self.path}: the file is damaged ({damage(exc)})"
                     ) from None
                 self.truncated = self.truncated or f"{self.path}: damaged ({damage(exc)})"
+
+    def _in_order(self) -> bool:
+        """Whether the chunks follow one another in log time (every writer's default): then a
+        log-time-ordered read takes each chunk whole, once, and :meth:`_indexed` reads them
+        ahead on both cores, where mcap's reader inflates them one by one on its own thread."""
+        if self._chunks_in_order is None:
+            assert self._summary is not None
+            chunks = sorted(self._summary.chunk_indexes, key=lambda c: c.chunk_start_offset)
+            self._chunks_in_order = all(
+                b.message_start_time >= a.message_end_time for a, b in itertools.pairwise(chunks)
+            )
+        return self._chunks_in_order
 
     def _indexed(self, f, topics: set[str]):
         """The decoded messages of ``topics`` fetched through the message indexes, in the order
@@ -254,7 +269,8 @@ class McapLog(LogReader):
                 if not header.compression and not header.uncompressed_crc:
                     return None
                 with open(path, "rb") as g:  # this thread's own file position
-                    return chunk_records(g, chunks[number].chunk_start_offset, header)
+                    offset = chunks[number].chunk_start_offset
+                    return chunk_records(g, offset, header, self.verified)
 
             return read
 

@@ -10,6 +10,7 @@ from __future__ import annotations
 import io
 import os
 import struct
+import threading
 import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
@@ -160,11 +161,42 @@ def _check_size(offset: int, header: ChunkHeader, size: int) -> None:
         )
 
 
-def chunk_records(stream: IO[bytes], offset: int, header: ChunkHeader) -> bytes:
+class VerifiedChunks:
+    """What a reading pass has checked of each chunk it decompressed, so that a later pass over
+    the same file need not decompress it again: by chunk offset, the CRC-32 of its bytes as
+    stored and a digest of the messages it holds (channel, offset in the records). Thread-safe;
+    about 60 bytes a chunk."""
+
+    def __init__(self) -> None:
+        self._seen: dict[int, tuple[int, bytes]] = {}
+        self._lock = threading.Lock()
+
+    def add(self, offset: int, stored: bytes, held: list[tuple[int, int]]) -> None:
+        entry = (zlib.crc32(stored), held_digest(held))
+        with self._lock:
+            self._seen[offset] = entry
+
+    def get(self, offset: int) -> tuple[int, bytes] | None:
+        with self._lock:
+            return self._seen.get(offset)
+
+
+def held_digest(held: list[tuple[int, int]]) -> bytes:
+    """A digest of a chunk's messages, ``(channel id, offset)`` in any order."""
+    import hashlib
+
+    packed = struct.pack(f"<{2 * len(held)}Q", *(v for pair in sorted(held) for v in pair))
+    return hashlib.blake2b(packed, digest_size=16).digest()
+
+
+def chunk_records(
+    stream: IO[bytes], offset: int, header: ChunkHeader, verified: VerifiedChunks | None = None
+) -> bytes:
     """The records of the chunk at ``offset`` (its ``header`` read), decompressed and checked
-    against its CRC (where it has one). Raises ValueError saying what is wrong."""
+    against its CRC (where it has one); ``verified`` records what was checked. Raises
+    ValueError saying what is wrong."""
     stream.seek(offset + header.records_at)
-    data = stream.read(header.records_length)
+    stored = data = stream.read(header.records_length)
     if header.compression == "zstd":
         import zstandard
 
@@ -182,6 +214,8 @@ def chunk_records(stream: IO[bytes], offset: int, header: ChunkHeader) -> bytes:
             f"the chunk at byte {offset}: chunk CRC mismatch: expected "
             f"{header.uncompressed_crc:#010x}, computed {computed:#010x}"
         )
+    if verified is not None:
+        verified.add(offset, stored, _messages_in(io.BytesIO(data), len(data), 0, offset))
     return data
 
 
@@ -278,6 +312,12 @@ def chunk_messages(stream: IO[bytes], offset: int, header: ChunkHeader) -> list[
     else:
         view, size, base = stream, header.records_length, offset + header.records_at
         _check_size(offset, header, size)
+    return _messages_in(view, size, base, offset)
+
+
+def _messages_in(view: IO[bytes], size: int, base: int, offset: int) -> list[tuple[int, int]]:
+    """``(channel id, offset)`` of the messages in the ``size`` bytes of records at ``base`` of
+    ``view`` (the chunk at ``offset``'s)."""
     found = []
     at = 0
     while at < size:

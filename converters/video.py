@@ -244,6 +244,7 @@ class VideoFrames:
         self.done: list[tuple[int, int, int, ImageMsg]] = []  # (stamp, pts, log time, msg)
         self.pts = 0
         self.fed: dict[int, int] = {}  # pts -> log time of the packets fed lately
+        self.passing = 0  # undecoded messages in ``done``
 
     def add(self, log_time: int, msg: ImageMsg) -> None:
         codec = video_format(msg.encoding)
@@ -278,6 +279,9 @@ class VideoFrames:
         self._feed(pts, log_time, msg, keep=needed)
 
     def _pass(self, pts: int, log_time: int, msg: ImageMsg) -> None:
+        """An undecoded message: on to the heap, which holds it until :data:`REORDER` later
+        messages are in (in decoding order a B-frame's stamp comes after a later frame's)."""
+        self.passing += 1
         heapq.heappush(self.done, (msg.stamp_ns, pts, log_time, msg))
 
     def _feed(self, pts: int, log_time: int, msg: ImageMsg, keep: bool) -> None:
@@ -335,12 +339,15 @@ class VideoFrames:
 
     def ready(self, final: bool = False) -> Iterator[tuple[str, int, ImageMsg]]:
         """What is done, in stamp order: all of it once no waiting message can come before."""
-        first_waiting = min(self.pending) if self.pending else None
+        waiting = min((m.stamp_ns for _, m in self.pending.values()), default=None)
         while self.done:
             stamp, _, log_time, msg = self.done[0]
-            if not final and first_waiting is not None and len(self.done) <= REORDER:
-                waiting_stamp = self.pending[first_waiting][1].stamp_ns
-                if waiting_stamp < stamp:
-                    return
+            if not final and len(self.done) <= REORDER:
+                if waiting is not None and waiting < stamp:
+                    return  # a frame still in the decoder comes first
+                if self.passing:
+                    return  # a message left undecoded may be followed by one that goes first
             heapq.heappop(self.done)
+            if msg.pixels is None:
+                self.passing -= 1
             yield self.topic, log_time, msg

@@ -299,3 +299,56 @@ def test_an_unknown_compression_is_named():
 
     with pytest.raises(ValueError, match="unknown chunk compression 'bz2'"):
         compress(b"x", "bz2")
+
+
+def _copy(src, out, verified):
+    from akfs_log.sinks.chunk_copy import copy_chunks
+
+    with open(src, "rb") as f:
+        summary = make_reader(f).get_summary()
+    copy_chunks(src, out, summary, [], io.BytesIO(), {"k": "v"}, "cam", "world", "zstd", verified)
+
+
+def _read_all(path):
+    """Every chunk decompressed and checked as pass 1's reader reads them (chunk_records with
+    the log's VerifiedChunks: converters/mcap.py)."""
+    from akfs_log.converters.mcap_records import VerifiedChunks, chunk_records
+
+    verified = VerifiedChunks()
+    with open(path, "rb") as f:
+        for index in make_reader(f).get_summary().chunk_indexes:
+            offset = index.chunk_start_offset
+            chunk_records(f, offset, ChunkHeader.read(f, offset, index.chunk_length), verified)
+    return verified
+
+
+def test_chunks_read_in_pass_1_are_checked_by_their_stored_bytes_not_inflated_again(
+    source, tmp_path, monkeypatch
+):
+    """What pass 1 decompressed and CRC-checked, pass 2 checks by the CRC-32 of the stored
+    bytes and the digest of the messages: the same output, without a second inflation."""
+    import akfs_log.sinks.chunk_copy as chunk_copy
+
+    verified = _read_all(source)
+    _copy(source, tmp_path / "plain.mcap", None)
+
+    def inflate(*_):
+        raise AssertionError("a verified chunk was decompressed again")
+
+    monkeypatch.setattr(chunk_copy, "chunk_messages", inflate)
+    _copy(source, tmp_path / "fast.mcap", verified)
+    assert (tmp_path / "fast.mcap").read_bytes() == (tmp_path / "plain.mcap").read_bytes()
+
+
+def test_a_chunk_that_changed_after_pass_1_read_it_is_refused(source, tmp_path):
+    from akfs_log.errors import InputError
+
+    verified = _read_all(source)
+    data = bytearray(source.read_bytes())
+    with open(source, "rb") as f:
+        first = next(offset for op, offset, _ in data_records(f) if op == Opcode.CHUNK)
+        header = ChunkHeader.read(f, first, len(data) - first)
+    data[first + header.records_at + 5] ^= 0x40  # a stored byte of the first chunk
+    source.write_bytes(bytes(data))
+    with pytest.raises(InputError, match="changed since it was read"):
+        _copy(source, tmp_path / "out.mcap", verified)

@@ -319,3 +319,30 @@ def test_video_formats_by_name():
     assert video.video_format("hevc_nvenc") == "h265"
     assert video.video_format("h265;yuv420p;bgr8;rgb8") == "h265"
     assert video.video_format("mjpeg") is None
+
+
+def test_a_stream_with_b_frames_is_read_in_presentation_order(tmp_path):
+    """libx264 with two B-frames: the messages come in decoding order (a B-frame after the
+    P-frame it leans on), each stamped with its own presentation time, as a B-frame stream in a
+    Foxglove log must be; every frame is read, paired and exported as PyAV decodes it."""
+    from akfs_log.synthetic.video import write_foxglove_log
+    from akfs_log.synthetic.writer import RenderedFolder
+
+    renderer = Renderer(build_scene("walking", 30), kinect_camera(160, 120), seed=5)
+    src = tmp_path / "b.mcap"
+    truth = RenderedFolder(renderer, tmp_path / "truth", 0)
+
+    class Quiet:
+        def step(self, n: int = 1) -> None:
+            pass
+
+    write_foxglove_log(renderer, src, "h264", truth, Quiet(), bframes=2)
+    stamps = [_stamp(m) for _, m in _messages(src, "/cam/color/video")]
+    assert stamps != sorted(stamps)  # decoding order is not presentation order
+    out = tmp_path / "out.mcap"
+    result = run("process", src, out, "--summary", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["frames"] == 30 and summary["skipped"] == {}
+    assert run("export", out, tmp_path / "tum").exit_code == 0
+    assert_equal_to_pyav(tmp_path / "tum", pyav_decode(src, "/cam/color/video"))

@@ -149,6 +149,7 @@ def annotate(
                     output.keyframes_only,
                     salvage=isinstance(source, McapSource) and source.log.truncated is not None,
                     video_topic=video_topic,
+                    verified=source.log.verified if isinstance(source, McapSource) else None,
                 )
             result = run_summary(
                 input_path, out, tmp_out, output, source, selector, decisions, start

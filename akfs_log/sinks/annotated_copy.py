@@ -29,6 +29,7 @@ from .. import __version__
 from ..converters import FrameSource
 from ..converters import messages as m
 from ..converters.mcap import damage
+from ..converters.mcap_records import VerifiedChunks
 from ..errors import AkfsError, InputError
 from .annotations import METADATA_NAME, TOPIC_PREFIX, Annotator, FrameRecord
 from .chunk_copy import copy_chunks
@@ -50,6 +51,7 @@ def copy_annotated(
     keyframes_only: bool = False,
     salvage: bool = False,
     video_topic: str | None = None,
+    verified: VerifiedChunks | None = None,
 ) -> None:
     """Writes ``out``: the whole of the MCAP ``mcap_path`` with the annotations of ``records``
     (sorted by colour log time; their mask PNGs in ``spool``) and the ``akfs`` ``metadata``.
@@ -76,13 +78,16 @@ def copy_annotated(
     Where nothing is to be dropped and the chunks are already compressed as asked
     (``compression``; None: as they are), the chunks are copied unchanged by byte range
     (:func:`~.chunk_copy.copy_chunks`, ~20x cheaper than re-compressing images); otherwise
-    message by message in log-time order, into chunks of ``chunk_size`` bytes."""
+    message by message in log-time order, into chunks of ``chunk_size`` bytes; ``verified``:
+    what pass 1 checked of the chunks it read (those are not decompressed again)."""
     with open(mcap_path, "rb") as stream, reading(mcap_path):
         summary = None if salvage else make_reader(stream).get_summary()
     chunks = compression_of(summary) if compression is None else compression  # of new chunks
     with reading(mcap_path):
         if _copyable(summary, compression, keyframes_only):
-            copy_chunks(mcap_path, out, summary, records, spool, metadata, *frames, chunks)
+            copy_chunks(
+                mcap_path, out, summary, records, spool, metadata, *frames, chunks, verified
+            )
         else:
             _copy_messages(
                 mcap_path,

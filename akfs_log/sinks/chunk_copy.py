@@ -13,6 +13,7 @@ May import selection (its decisions), converters and the frame model; rerun only
 
 from __future__ import annotations
 
+import threading
 import zlib
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
@@ -26,9 +27,11 @@ from mcap.records import Attachment, Message, MessageIndex, Metadata
 from .. import __version__
 from ..converters.mcap_records import (
     ChunkHeader,
+    VerifiedChunks,
     chunk_messages,
     data_records,
     declared_data_crc,
+    held_digest,
     record_at,
 )
 from ..errors import InputError
@@ -36,19 +39,65 @@ from .annotations import METADATA_NAME, Annotator, FrameRecord
 from .mcap_copy import ChunkCopyWriter
 from .mcap_frames import MCAP_COMPRESSION
 
+CHECK_THREADS = 2  # chunks decompressed and CRC-checked at once (zstd and crc32 free the GIL)
+
+
+class _ThreadStreams:
+    """One read handle of ``path`` per checking thread (a shared one would be seeked by two)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._local = threading.local()
+        self._all: list[IO[bytes]] = []
+        self._lock = threading.Lock()
+
+    def get(self) -> IO[bytes]:
+        stream = getattr(self._local, "stream", None)
+        if stream is None:
+            stream = self._local.stream = open(self.path, "rb")  # noqa: SIM115 (closed on exit)
+            with self._lock:
+                self._all.append(stream)
+        return stream
+
+    def __enter__(self) -> _ThreadStreams:
+        return self
+
+    def __exit__(self, *_: object) -> None:
+        for stream in self._all:
+            stream.close()
+
 
 def _validate(
-    path: Path, stream: IO[bytes], offset: int, header: Any, indexes: list[MessageIndex]
+    path: Path,
+    streams: _ThreadStreams,
+    offset: int,
+    header: Any,
+    indexes: list[MessageIndex],
+    verified: VerifiedChunks | None = None,
 ) -> None:
     """A chunk copied unchanged must be what its CRC says (and decompress), and hold exactly the
     messages its message indexes list (the output's statistics are counted from them): a
     flipped byte, a duplicated or a missing index entry is an input error. Reads the chunk at
-    ``offset`` from ``stream``."""
+    ``offset`` with this thread's stream of ``streams``; one that ``verified`` holds (pass 1
+    decompressed it and checked its CRC) is checked by the CRC-32 of its stored bytes and the
+    digest of its messages instead of being decompressed again."""
+    listed = sorted((i.channel_id, at) for i in indexes for _, at in i.records)
+    seen = verified.get(offset) if verified is not None else None
+    if seen is not None:  # decompressed and checked when it was read: its stored bytes again
+        stream = streams.get()
+        stream.seek(offset + header.records_at)
+        if zlib.crc32(stream.read(header.records_length)) != seen[0]:
+            raise InputError(f"{path}: the chunk at byte {offset} changed since it was read")
+        if held_digest(listed) != seen[1]:
+            raise InputError(
+                f"{path}: the message indexes of the chunk at byte {offset} do not list the "
+                "messages it holds; the file is damaged"
+            )
+        return
     try:
-        held = chunk_messages(stream, offset, header)
+        held = chunk_messages(streams.get(), offset, header)
     except ValueError as exc:  # (zstd's and lz4's own errors are met by reading())
         raise InputError(f"{path}: {exc}; the file is damaged") from None
-    listed = sorted((i.channel_id, at) for i in indexes for _, at in i.records)
     if listed != sorted(held):
         raise InputError(
             f"{path}: the message indexes of the chunk at byte {offset} list {len(listed)} "
@@ -88,6 +137,7 @@ def copy_chunks(
     camera_frame: str,
     world_frame: str,
     compression: str,
+    verified: VerifiedChunks | None = None,
 ) -> None:
     """The copy when the input's chunks can be kept as they are (see
     :func:`~.annotated_copy.copy_annotated`): every input chunk and its message indexes are written
@@ -104,11 +154,14 @@ def copy_chunks(
         while len(checks) > wait:
             checks.popleft().result()
 
+    streams = _ThreadStreams(mcap_path)  # each checking thread reads with its own
     with (
         open(mcap_path, "rb") as f_in,
-        open(mcap_path, "rb") as f_check,  # the helper thread's own
+        open(mcap_path, "rb") as f_check,  # the data section CRC's (one thread, in order)
         open(out, "wb") as f_out,
         ThreadPoolExecutor(1, thread_name_prefix="akfs-crc") as helper,
+        ThreadPoolExecutor(CHECK_THREADS, thread_name_prefix="akfs-chunk") as checkers,
+        streams,
     ):
         writer = ChunkCopyWriter(f_out, MCAP_COMPRESSION[compression])
         profile = make_reader(f_in).get_header().profile
@@ -137,7 +190,9 @@ def copy_chunks(
             if chunk is not None:
                 offset, length, header = chunk
                 parsed = [index for index, _ in indexes]
-                checks.append(helper.submit(_validate, mcap_path, f_check, offset, header, parsed))
+                checks.append(
+                    checkers.submit(_validate, mcap_path, streams, offset, header, parsed, verified)
+                )
                 writer.copy_chunk_record(f_in, offset, length, header, indexes)
                 annotator.until(header.message_end_time)
                 writer.flush_chunk()
@@ -157,7 +212,7 @@ def copy_chunks(
                         "index lists there; the file is damaged"
                     )
                 header = ChunkHeader.read(f_in, offset, length)
-                check(wait=2)  # a damaged chunk still fails the run, a chunk or two later
+                check(wait=2 * CHECK_THREADS)  # a damaged chunk still fails the run, a few later
                 chunk = (offset, length, header)
             elif opcode == Opcode.MESSAGE:
                 message, _ = record_at(f_in, offset, Message, length)

@@ -304,7 +304,7 @@ def _video(spec, msgs, name, f, ns, color_frame, base):
     (``<base>/foxglove``), or as ffmpeg_image_transport does (``<base>/ffmpeg``)."""
     h, w = f.rgb.shape[:2]
     encoder = msgs.encoders.setdefault(name, VideoEncoder("h264", w, h))
-    ((data, key),) = encoder.encode(f.rgb)  # zero latency: this frame's access unit
+    ((data, key, _),) = encoder.encode(f.rgb)  # zero latency: this frame's access unit
     payload = np.frombuffer(data, np.uint8)
     topic = f"{base}/color/image_raw"
     if spec.layout == "ros2-h264":

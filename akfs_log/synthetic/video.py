@@ -50,9 +50,13 @@ uint8[] data
 
 
 class VideoEncoder:
-    """Frames in, access units out (one a frame: no B-frames, nothing held back)."""
+    """Frames in, access units out: one a frame, at once (``bframes`` > 0: in decoding order,
+    held back by the encoder, as a B-frame stream is; for the tests)."""
 
-    def __init__(self, codec: str, width: int, height: int, keyint: int = KEYINT, crf: int = 18):
+    def __init__(
+        self, codec: str, width: int, height: int, keyint: int = KEYINT, crf: int = 18,
+        bframes: int = 0,
+    ):  # fmt: skip
         import av
 
         if width % 2 or height % 2:
@@ -63,24 +67,27 @@ class VideoEncoder:
         self._ctx = ctx
         self._ctx.time_base = Fraction(1, 30)
         if codec == "h264":
-            self._ctx.options = {"bf": "0", "g": str(keyint), "preset": "veryfast",
-                                 "crf": str(crf), "tune": "zerolatency"}  # fmt: skip
+            self._ctx.options = {"bf": str(bframes), "g": str(keyint), "preset": "veryfast",
+                                 "crf": str(crf)}  # fmt: skip
+            extra = {"x264-params": "b-adapt=0"} if bframes else {"tune": "zerolatency"}
+            self._ctx.options = {**self._ctx.options, **extra}  # b-adapt 0: always B-frames
         else:
             params = f"bframes=0:keyint={keyint}:min-keyint={keyint}:log-level=none"
             self._ctx.options = {"preset": "ultrafast", "crf": str(crf), "x265-params": params}
         self._pts = 0
 
-    def encode(self, rgb: np.ndarray) -> list[tuple[bytes, bool]]:
-        """``(access unit, keyframe)`` of the frames ``rgb`` completes (usually itself)."""
+    def encode(self, rgb: np.ndarray) -> list[tuple[bytes, bool, int]]:
+        """``(access unit, keyframe, frame number)`` of what ``rgb`` completes (itself, without
+        B-frames)."""
         import av
 
         frame = av.VideoFrame.from_ndarray(np.ascontiguousarray(rgb), format="rgb24")
         frame.pts = self._pts
         self._pts += 1
-        return [(bytes(p), bool(p.is_keyframe)) for p in self._ctx.encode(frame)]
+        return [(bytes(p), bool(p.is_keyframe), int(p.pts)) for p in self._ctx.encode(frame)]
 
-    def flush(self) -> list[tuple[bytes, bool]]:
-        return [(bytes(p), bool(p.is_keyframe)) for p in self._ctx.encode(None)]
+    def flush(self) -> list[tuple[bytes, bool, int]]:
+        return [(bytes(p), bool(p.is_keyframe), int(p.pts)) for p in self._ctx.encode(None)]
 
 
 def millimetres(depth_m: np.ndarray) -> np.ndarray:
@@ -94,8 +101,9 @@ def _stamp(ns: int):
     return Timestamp(sec=ns // 10**9, nsec=ns % 10**9)
 
 
-def write_foxglove_log(renderer, path: Path, codec: str, truth, progress) -> None:
-    """The Foxglove SDK layout into ``path`` (a new file); ``truth`` gets every rendered frame."""
+def write_foxglove_log(renderer, path: Path, codec: str, truth, progress, bframes: int = 0) -> None:
+    """The Foxglove SDK layout into ``path`` (a new file); ``truth`` gets every rendered frame.
+    Each access unit is logged when the encoder gives it, stamped with its own frame's time."""
     try:
         import foxglove
     except ImportError:
@@ -121,7 +129,7 @@ def write_foxglove_log(renderer, path: Path, codec: str, truth, progress) -> Non
 
     cam = renderer.camera
     ctx = foxglove.Context()  # channels of this file alone, not the SDK's global context
-    encoder = VideoEncoder(codec, cam.width, cam.height)
+    encoder = VideoEncoder(codec, cam.width, cam.height, bframes=bframes)
     frame_id = "camera_optical"  # a CameraCalibration's frame: the optical frame by definition
     with foxglove.open_mcap(path, allow_overwrite=True, context=ctx) as writer:
         video = CompressedVideoChannel("/cam/color/video", context=ctx)
@@ -130,7 +138,7 @@ def write_foxglove_log(renderer, path: Path, codec: str, truth, progress) -> Non
         tf = FrameTransformsChannel("/tf", context=ctx)
         k = [cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1]
         p = [cam.fx, 0, cam.cx, 0, 0, cam.fy, cam.cy, 0, 0, 0, 1, 0]
-        stamps: list[int] = []
+        stamps: dict[int, int] = {}  # frame number -> stamp, until its access unit is out
         for item in renderer:
             f = item.frame
             ns = f.timestamp_ns
@@ -151,13 +159,13 @@ def write_foxglove_log(renderer, path: Path, codec: str, truth, progress) -> Non
                 ),
                 log_time=ns + 100,
             )  # fmt: skip
-            stamps.append(ns)
-            for data, _ in encoder.encode(f.rgb):
-                at = stamps.pop(0)
+            stamps[f.index] = ns
+            for data, _, number in encoder.encode(f.rgb):
+                at = stamps.pop(number)
                 video.log(
                     CompressedVideo(timestamp=_stamp(at), frame_id=frame_id, data=data,
                                     format=codec),
-                    log_time=at + 500,
+                    log_time=ns + 500,  # when the encoder gave it
                 )  # fmt: skip
             dns = round(item.depth_time * 1e9)
             mm = millimetres(f.depth)
@@ -169,11 +177,11 @@ def write_foxglove_log(renderer, path: Path, codec: str, truth, progress) -> Non
                 log_time=dns + 500,
             )  # fmt: skip
             progress.step()
-        for data, _ in encoder.flush():
-            at = stamps.pop(0)
+        for data, _, number in encoder.flush():
+            at = stamps.pop(number)
             video.log(
                 CompressedVideo(timestamp=_stamp(at), frame_id=frame_id, data=data, format=codec),
-                log_time=at + 500,
+                log_time=ns + 600 + number,
             )
         writer.close()
 
