@@ -29,6 +29,7 @@ from .base import (
     whole_size,
 )
 from .cameras import choose_roles
+from .described import describe
 from .odometry import PLACEHOLDER, stream_key, with_estimated_poses
 from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .pairing import Pair, pair_images, rates
@@ -418,17 +419,6 @@ class RosLikeSource(FrameSource):
             return self._reduced(index, rgb.stamp_ns, color, metres, pose, camera, source)
         return Frame(index, rgb.stamp_ns, color, metres, pose, camera, source)
 
-    def _registration_text(self) -> str:
-        r = self.registration
-        if r is None:
-            return "none: the depth is aligned to the colour camera"
-        d, baseline = r.depth_camera, float(np.linalg.norm(r.T_color_depth[:3, 3]))
-        info = self.depth_calibration.topic if self.depth_calibration else "?"
-        return (
-            f"{d.width}x{d.height} depth of {self.depth_frame} ({info}) registered into the "
-            f"colour camera, baseline {baseline:.4f} m"
-        )
-
     def _reduction(self, rgb: m.ImageMsg) -> int:
         """The DCT reduction a JPEG colour image is decoded at (:func:`.base.dct_reduction`)."""
         camera = self.camera
@@ -441,35 +431,4 @@ class RosLikeSource(FrameSource):
         return reduced_frame(index, stamp, color, metres, pose, camera, source, self.reduced_width)
 
     def describe(self) -> dict:
-        topics = [
-            {
-                "topic": t.topic,
-                "schema": t.schema,
-                "count": t.count,
-                "rate_hz": round(t.rate, 2) if t.rate else None,
-            }
-            for t in self._topics.values()
-        ]
-        starts = [t.start_ns for t in self._topics.values() if t.start_ns is not None]
-        ends = [t.end_ns for t in self._topics.values() if t.end_ns is not None]
-        cam = self.camera
-        return {
-            "format": self.format_name,
-            "path": str(self.reader.path),
-            "topics": topics,
-            "roles": {
-                "rgb": self.rgb.topic,
-                "depth": self.depth.topic,
-                "camera_info": self.calibration.topic if self.calibration else None,
-                "pose": "odometry" if self.estimated else self.options.pose_topic or "TF",
-            },
-            "cameras": [c.describe() for c in self.cameras],
-            "depth_registration": self._registration_text(),
-            "resolution": [cam.width, cam.height] if cam else None,
-            "intrinsics": [cam.fx, cam.fy, cam.cx, cam.cy] if cam else None,
-            "intrinsics_source": self.intrinsics_source,
-            "pose_source": self.pose_source,
-            "world_frame": self.world_frame,
-            "camera_frame": self.camera_frame,
-            "time_range_ns": [min(starts), max(ends)] if starts and ends else None,
-        }
+        return describe(self)

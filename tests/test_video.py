@@ -55,7 +55,9 @@ def logs(tmp_path_factory):
 
 def _messages(path: Path, topic: str):
     """``(log time, decoded message)`` of ``topic``, with mcap's own decoders."""
-    factories = [ProtobufDecoderFactory(), Ros2DecoderFactory()]
+    from akfs_log.converters.ros1 import Ros1DecoderFactory  # (a ROS 1 bag's MCAP copy)
+
+    factories = [ProtobufDecoderFactory(), Ros2DecoderFactory(), Ros1DecoderFactory()]
     with open(path, "rb") as f:
         reader = make_reader(f, decoder_factories=factories)
         for _, _, message, decoded in reader.iter_decoded_messages(topics=[topic]):
@@ -346,3 +348,19 @@ def test_a_stream_with_b_frames_is_read_in_presentation_order(tmp_path):
     assert summary["frames"] == 30 and summary["skipped"] == {}
     assert run("export", out, tmp_path / "tum").exit_code == 0
     assert_equal_to_pyav(tmp_path / "tum", pyav_decode(src, "/cam/color/video"))
+
+
+def test_a_ros1_bag_of_foxglove_compressed_video_is_read_too(tmp_path):
+    """foxglove_msgs/CompressedVideo in a ROS 1 bag (rosbags' writer): processed with no flags,
+    copied whole into a ros1 MCAP, exported as PyAV decodes the copied messages."""
+    renderer = Renderer(build_scene("walking", 30), kinect_camera(160, 120), seed=2)
+    src = write_driver_log(renderer, tmp_path / "v.bag", DriverLog("ros2-h264", ros1=True), 0)
+    out = tmp_path / "out.mcap"
+    result = run("process", src, out, "--summary", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["frames"] == 30 and summary["skipped"] == {}
+    topic = VIDEO_TOPIC["ros2-h264"]
+    assert len(message_hashes(out)[topic]) == len(message_hashes(src)[topic]) == 30
+    assert run("export", out, tmp_path / "tum").exit_code == 0
+    assert_equal_to_pyav(tmp_path / "tum", pyav_decode(out, topic))

@@ -80,6 +80,11 @@ CHILD = r"""
 import json, os, sys, time
 start = time.perf_counter()
 mode, log, out, threads = sys.argv[1], sys.argv[2], sys.argv[3], int(sys.argv[4])
+try:  # as the akfs-log script starts (its malloc settings)
+    from akfs_log.entry import tune_malloc
+    tune_malloc()
+except ImportError:  # an older tree, before/after
+    pass
 if mode == "decode":
     from akfs_log.converters import open_source
     from akfs_log.converters import base
