@@ -39,3 +39,9 @@ def test_realsense_compressed_log_throughput():
     from bench_realsense import main
 
     main([])
+
+
+def test_video_log_throughput():
+    from bench_video import main
+
+    main([])
