@@ -55,25 +55,33 @@ def summary(name: str, runs: list[dict]) -> str:
     )
 
 
-def main(argv: list[str] | None = None) -> None:
+def prepared_log(
+    argv: list[str] | None, name: str, make, what: str
+) -> tuple[argparse.Namespace, Path, Path]:
+    """``(arguments, the log, the output path)``: ``--frames``, ``--repeat``, ``--log`` parsed,
+    and the log made by ``make(path, frames)`` unless it exists (what it is: ``what``)."""
     parser = argparse.ArgumentParser()
     parser.add_argument("--frames", type=int, default=1000)
     parser.add_argument("--repeat", type=int, default=3)
     parser.add_argument("--log", type=Path, default=None, help="reuse (or keep) the log here")
     args = parser.parse_args(argv)
-    tmp = Path(tempfile.mkdtemp(prefix="akfs-bench-rs-"))
-    log = args.log or tmp / "realsense.mcap"
+    tmp = Path(tempfile.mkdtemp(prefix=f"akfs-bench-{Path(name).stem}-"))
+    log = args.log or tmp / name
     if not log.exists():
         start = time.perf_counter()
-        make_log(log, args.frames)
+        make(log, args.frames)
         size = log.stat().st_size / 2**20
         print(
-            f"made {args.frames}-frame 640x480 RealSense log ({size:.0f} MiB) in "
+            f"made {args.frames}-frame 640x480 {what} ({size:.0f} MiB) in "
             f"{time.perf_counter() - start:.0f} s",
             flush=True,
         )
     os.sync()
-    out = tmp / "out.mcap"
+    return args, log, tmp / "out.mcap"
+
+
+def main(argv: list[str] | None = None) -> None:
+    args, log, out = prepared_log(argv, "realsense.mcap", make_log, "RealSense log")
     rows: dict[str, list[dict]] = {
         "decode-only, one thread": [],
         "decode-only, two threads": [],

@@ -17,16 +17,12 @@ Target of issue 37: ``process`` >= 100 frames/s on the project's 2-core machine.
 
 from __future__ import annotations
 
-import argparse
-import os
 import sys
-import tempfile
-import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_process import child, settle
-from bench_realsense import summary
+from bench_realsense import prepared_log, summary
 
 
 def make_log(path: Path, frames: int) -> Path:
@@ -38,24 +34,7 @@ def make_log(path: Path, frames: int) -> Path:
 
 
 def main(argv: list[str] | None = None) -> None:
-    parser = argparse.ArgumentParser()
-    parser.add_argument("--frames", type=int, default=1000)
-    parser.add_argument("--repeat", type=int, default=3)
-    parser.add_argument("--log", type=Path, default=None, help="reuse (or keep) the log here")
-    args = parser.parse_args(argv)
-    tmp = Path(tempfile.mkdtemp(prefix="akfs-bench-video-"))
-    log = args.log or tmp / "video.mcap"
-    if not log.exists():
-        start = time.perf_counter()
-        make_log(log, args.frames)
-        size = log.stat().st_size / 2**20
-        print(
-            f"made {args.frames}-frame 640x480 H.264 log ({size:.0f} MiB) in "
-            f"{time.perf_counter() - start:.0f} s",
-            flush=True,
-        )
-    os.sync()
-    out = tmp / "out.mcap"
+    args, log, out = prepared_log(argv, "video.mcap", make_log, "H.264 log")
     rows: dict[str, list[dict]] = {"decode-only, two threads": [], "process, default strategy": []}
     child("process", log, out)  # warm-up: numba's cache, the page cache
     settle(out)
