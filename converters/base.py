@@ -127,7 +127,10 @@ class FrameSource:
         from datetime import datetime
 
         def iso(ns: int) -> str:
-            return datetime.fromtimestamp(ns / 1e9, UTC).isoformat(timespec="seconds")
+            try:
+                return datetime.fromtimestamp(ns / 1e9, UTC).isoformat(timespec="seconds")
+            except (ValueError, OverflowError, OSError):  # beyond the years a datetime holds
+                return f"{ns} ns"
 
         reasons = ", ".join(f"{r}: {n}" for r, n in self._skipped.most_common()) or "no frames"
         text = f"{where}: no usable frame ({reasons})"

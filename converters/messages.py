@@ -10,6 +10,7 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass, field
 from typing import TypeVar
@@ -89,7 +90,16 @@ class CalibrationMsg:
 
 
 def camera_of(info: CalibrationMsg) -> CameraModel:
-    """The pinhole camera (with its distortion, if any) of a camera info."""
+    """The pinhole camera (with its distortion, if any) of a camera info; distortion
+    coefficients that no model has as many of (1 to 3), or that are not finite, are bad input."""
+    if not all(math.isfinite(v) for v in (*info.D, *info.K)):
+        raise InputError(f"the camera info of frame {info.frame_id!r} has a NaN or infinite K or D")
+    if any(abs(v) > 0 for v in info.D) and len(info.D) < 4:
+        raise InputError(
+            f"the camera info of frame {info.frame_id!r} has {len(info.D)} distortion "
+            f"coefficients ({info.distortion_model or 'no model'}); plumb_bob has 5 (k1 k2 p1 p2 "
+            "k3), equidistant 4, rational_polynomial 8"
+        )
     distortion = tuple(info.D[:5]) if any(abs(v) > 0 for v in info.D) else None
     K = info.K
     return CameraModel(info.width, info.height, K[0], K[4], K[2], K[5], distortion)

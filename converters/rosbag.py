@@ -6,6 +6,7 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 from __future__ import annotations
 
 import contextlib
+import importlib
 import logging
 import sqlite3
 import struct
@@ -13,6 +14,7 @@ from collections.abc import Iterator
 from pathlib import Path
 from typing import TypeVar
 
+import zstandard
 from rosbags.highlevel import AnyReader, AnyReaderError
 from rosbags.typesys import Stores, get_typestore
 
@@ -174,10 +176,27 @@ class RosbagSource(RosLikeSource):
 
 # What rosbags raises for a damaged bag: its own errors, and (for lengths that disagree with
 # what follows them) AssertionError, struct.error, KeyError or IndexError from its parsers.
-_DAMAGE = (AnyReaderError, AssertionError, struct.error, KeyError, IndexError, EOFError, ValueError)
+def _zstd_errors() -> tuple[type[BaseException], ...]:
+    """The zstd errors rosbags may raise (a file-compressed storage file that is not zstd):
+    zstandard's, and the standard library's zstd (backports.zstd before Python 3.14)."""
+    found: list[type[BaseException]] = [zstandard.ZstdError]
+    for module in ("compression.zstd", "backports.zstd"):
+        try:
+            found.append(importlib.import_module(module).ZstdError)
+        except (ImportError, AttributeError):
+            continue
+    return tuple(found)
+
+
+_ZSTD = _zstd_errors()
+_DAMAGE: tuple[type[BaseException], ...] = (
+    AnyReaderError, AssertionError, struct.error, KeyError, IndexError, EOFError, ValueError, *_ZSTD
+)  # fmt: skip
 
 
 def _said(exc: BaseException) -> str:
+    if isinstance(exc, _ZSTD):
+        return f"a storage file does not decompress as the zstd its metadata says ({exc})"
     if isinstance(exc, AnyReaderError | ValueError) and str(exc):
         return str(exc)
     return f"a record's lengths disagree with its contents: {type(exc).__name__}"

@@ -12,14 +12,17 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 from __future__ import annotations
 
 import bisect
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import quaternion_matrix, slerp, unit_quaternions
+from akfs_log.frames import QUATERNION_TOLERANCE, quaternion_matrix, slerp, unit_quaternions
 
 from .messages import as_transforms
+
+MAX_DEPTH = 1000  # frames in one chain at most, as tf2's BufferCore MAX_GRAPH_DEPTH
 
 
 def matrix(translation, quaternion_xyzw) -> np.ndarray:
@@ -35,32 +38,46 @@ def matrix(translation, quaternion_xyzw) -> np.ndarray:
 
 @dataclass
 class _Edge:
+    """One ``parent -> child`` edge: a static transform, or a time series sorted (lazily: a
+    message may list thousands of transforms in any order) by stamp, the last one added winning
+    a repeated stamp."""
+
     parent: str
     static: bool = False
     stamps: list[int] = field(default_factory=list)
     translations: list[np.ndarray] = field(default_factory=list)
     quaternions: list[np.ndarray] = field(default_factory=list)
+    _sorted: bool = True
+    _static_matrix: np.ndarray | None = None
 
     def add(self, stamp: int, translation, quaternion) -> None:
         if self.stamps and stamp <= self.stamps[-1]:
-            if stamp == self.stamps[-1]:
+            if stamp == self.stamps[-1] and self._sorted:
                 self.translations[-1], self.quaternions[-1] = translation, quaternion
                 return
-            k = bisect.bisect_left(self.stamps, stamp)
-            if k < len(self.stamps) and self.stamps[k] == stamp:
-                self.translations[k], self.quaternions[k] = translation, quaternion
-                return
-            self.stamps.insert(k, stamp)
-            self.translations.insert(k, translation)
-            self.quaternions.insert(k, quaternion)
-            return
+            self._sorted = False  # sorted once, before the next lookup: n log n, not n^2
         self.stamps.append(stamp)
         self.translations.append(translation)
         self.quaternions.append(quaternion)
 
+    def settle(self) -> None:
+        """Sorts the series by stamp (stable: of a repeated stamp the last added is kept)."""
+        if self._sorted:
+            return
+        order = sorted(range(len(self.stamps)), key=self.stamps.__getitem__)
+        keep = [i for n, i in enumerate(order)
+                if n + 1 == len(order) or self.stamps[order[n + 1]] != self.stamps[i]]  # fmt: skip
+        self.stamps = [self.stamps[i] for i in keep]
+        self.translations = [self.translations[i] for i in keep]
+        self.quaternions = [self.quaternions[i] for i in keep]
+        self._sorted = True
+
     def at(self, stamp: int, max_gap: int, max_extrapolation: int) -> np.ndarray | None:
         if self.static:
-            return matrix(self.translations[-1], self.quaternions[-1])
+            if self._static_matrix is None:
+                self._static_matrix = matrix(self.translations[-1], self.quaternions[-1])
+            return self._static_matrix
+        self.settle()
         stamps = self.stamps
         k = bisect.bisect_left(stamps, stamp)
         if k < len(stamps) and stamps[k] == stamp:
@@ -88,6 +105,7 @@ class TfBuffer:
 
     def __init__(self, max_gap: float = 1.0, max_extrapolation: float = 0.05) -> None:
         self._edges: dict[str, _Edge] = {}  # child -> edge to its parent
+        self._paths: dict[tuple[str, str], tuple[list[str], list[str]]] = {}  # _up_to_common
         self.max_gap = round(max_gap * 1e9)
         self.max_extrapolation = round(max_extrapolation * 1e9)
 
@@ -102,13 +120,18 @@ class TfBuffer:
         where: str = "",
     ) -> None:
         parent, child = parent.lstrip("/"), child.lstrip("/")
-        try:
-            matrix(translation, quaternion)  # validates
-        except ValueError as exc:
-            raise InputError(f"{where}: transform {parent} -> {child}: {exc}") from None
+        values = (*translation, *quaternion)
+        if len(values) != 7 or not all(math.isfinite(v) for v in values):
+            raise InputError(f"{where}: transform {parent} -> {child}: NaN or infinite transform")
+        norm = math.sqrt(sum(v * v for v in quaternion))
+        if not abs(norm - 1.0) <= QUATERNION_TOLERANCE:  # as unit_quaternions checks, cheaply
+            raise InputError(
+                f"{where}: transform {parent} -> {child}: quaternion norm {norm:.4f} is far from 1"
+            )
         edge = self._edges.get(child)
         if edge is None or edge.parent != parent:
             edge = self._edges[child] = _Edge(parent, static)
+            self._paths.clear()  # the tree changed
         if static:
             edge.static = True
             edge.stamps, edge.translations, edge.quaternions = (
@@ -116,6 +139,7 @@ class TfBuffer:
                 [translation],
                 [quaternion],
             )
+            edge._static_matrix = None
         else:
             edge.add(stamp_ns, np.asarray(translation, float), np.asarray(quaternion, float))
 
@@ -128,12 +152,20 @@ class TfBuffer:
         return edge.parent if edge else None
 
     def path_to_root(self, frame: str) -> list[str]:
+        """``frame`` and its ancestors up to the root; an InputError for a loop, or for a chain
+        deeper than :data:`MAX_DEPTH` frames."""
         frame = frame.lstrip("/")
-        path = [frame]
+        path, seen = [frame], {frame}
         while (parent := self.parent(path[-1])) is not None:
-            if parent in path:
+            if parent in seen:
                 raise InputError(f"TF tree has a loop through {parent!r}")
+            if len(path) >= MAX_DEPTH:
+                raise InputError(
+                    f"TF chain above {frame!r} is deeper than {MAX_DEPTH} frames (tf2's own "
+                    "limit); no robot's is: the TF is not one akfs-log can use"
+                )
             path.append(parent)
+            seen.add(parent)
         return path
 
     def root_of(self, frame: str) -> str:
@@ -141,15 +173,21 @@ class TfBuffer:
 
     def _up_to_common(self, target: str, source: str) -> tuple[list[str], list[str]]:
         """The frames from each end up to (not including) their nearest common ancestor."""
+        found = self._paths.get((target, source))
+        if found is not None:
+            return found
         up_source = self.path_to_root(source)
         up_target = self.path_to_root(target)
-        common = next((f for f in up_source if f in up_target), None)
+        at_target = {f: i for i, f in enumerate(up_target)}
+        common = next((f for f in up_source if f in at_target), None)
         if common is None:
             raise InputError(
                 f"TF has no connection between {target!r} and {source!r} "
                 f"(roots {up_target[-1]!r} and {up_source[-1]!r})"
             )
-        return up_target[: up_target.index(common)], [*up_source[: up_source.index(common)], common]
+        found = up_target[: at_target[common]], [*up_source[: up_source.index(common)], common]
+        self._paths[(target, source)] = found
+        return found
 
     def chain(self, target: str, source: str) -> list[str]:
         """Frames from ``target`` down to ``source`` (inclusive), or an InputError."""
@@ -179,12 +217,14 @@ class TfBuffer:
     def span(self, target: str, source: str) -> tuple[int, int] | None:
         """The stamps over which every moving edge between the two frames has data (None: all
         static, or no overlap)."""
-        chain = self.chain(target, source)
+        chain = set(self.chain(target, source))
         moving = [
             self._edges[f]
             for f in chain
             if f in self._edges and self._edges[f].parent in chain and not self._edges[f].static
         ]
+        for edge in moving:
+            edge.settle()
         if not moving:
             return None
         first = max(e.stamps[0] for e in moving if e.stamps)
@@ -198,7 +238,7 @@ class TfBuffer:
 
     def is_static_chain(self, target: str, source: str) -> bool:
         """Whether every edge between the two frames is static."""
-        chain = self.chain(target, source)
+        chain = set(self.chain(target, source))
         return all(
             self._edges[f].static
             for f in chain

@@ -6,6 +6,7 @@ import os
 import shutil
 import zlib
 
+import numpy as np
 import pytest
 from click.testing import CliRunner
 
@@ -903,3 +904,129 @@ def test_a_chunk_that_lies_about_its_size_is_refused_not_copied(tmp_path, work, 
         f"the chunk at byte {at} declares {size - 1} bytes of records and holds {size}",
     )
     assert not out.exists()
+
+
+def test_tf_out_of_order_is_sorted_once_and_the_last_of_a_repeated_stamp_wins():
+    """250k transforms in one /tf message with decreasing stamps took 112 s (an insertion
+    each); now appended and sorted once before the next lookup: the same answers as in order."""
+    import numpy as np
+
+    from akfs_log.converters.tf import TfBuffer
+
+    forward, backward = TfBuffer(), TfBuffer()
+    stamps = list(range(0, 200_000 * 1000, 1000))
+    for buffer, order in ((forward, stamps), (backward, stamps[::-1])):
+        for s in order:
+            buffer.add("map", "cam", s, (s * 1e-9, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))
+    backward.add("map", "cam", 5000, (7.0, 0.0, 0.0), (0.0, 0.0, 0.0, 1.0))  # again: it wins
+    for s in (0, 1500, 5000, 123_456_789, stamps[-1]):
+        a, b = forward.lookup("map", "cam", s), backward.lookup("map", "cam", s)
+        if s == 5000:
+            assert b[0, 3] == 7.0
+        else:
+            np.testing.assert_array_equal(a, b)
+
+
+def test_a_tf_chain_deeper_than_tf2_allows_is_refused_in_one_line(tmp_path):
+    """A static chain of 2,000 frames above the camera took 9 s (10,000: 81 s): the chain walk
+    was quadratic. Now linear, and a chain deeper than tf2's MAX_GRAPH_DEPTH (1000) is bad input,
+    said in one line."""
+    import numpy as np
+    import roswriters as rw
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Ros2Writer
+    from rosbags.typesys import Stores
+
+    from akfs_log.synthetic import Renderer, build_scene, kinect_camera
+
+    frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    items = rw.robot_messages(frames, msgs)
+    t0 = frames[0].timestamp_ns
+    deep = [(t0, "base_link" if i == 0 else f"d{i - 1}", f"d{i}", np.eye(4)) for i in range(2000)]
+    deep.append((t0, "d1999", "camera_link", rw.T_BASE_LINK))  # camera_link hangs below it
+    items.insert(1, ("/tf_static", "tf2_msgs/msg/TFMessage", t0 - 500, msgs.tf(deep)))
+    bag = tmp_path / "deep"
+    with Ros2Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        rw.write_all(writer, msgs, items)
+    result = run("process", bag, tmp_path / "out.mcap")
+    refused(result, "deeper than 1000 frames")
+
+
+def _small_rosbag2(path):
+    import roswriters as rw
+
+    from akfs_log.synthetic import Renderer, build_scene, kinect_camera
+
+    frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
+    return rw.write_rosbag2(path, frames)
+
+
+def test_a_file_compressed_bag_whose_file_is_not_zstd_is_bad_input(tmp_path):
+    """compression_mode file on a storage file that is not zstd: "unexpected ZstdError ... (a
+    bug)", exit 1; it is a damaged bag."""
+    bag = _small_rosbag2(tmp_path / "bag")
+    (storage,) = bag.glob("*.mcap")
+    storage.rename(storage.with_name(storage.name + ".zstd"))
+    meta = bag / "metadata.yaml"
+    text = meta.read_text().replace("compression_mode: ''", "compression_mode: file")
+    text = text.replace("compression_format: ''", "compression_format: zstd")
+    meta.write_text(text.replace(f"- {storage.name}\n", f"- {storage.name}.zstd\n"))
+    for command in ("inspect", "process"):
+        args = [command, bag] + ([tmp_path / "out.mcap"] if command == "process" else [])
+        refused(run(*args), "does not decompress as the zstd its metadata says")
+    assert not (tmp_path / "out.mcap").exists()
+
+
+def test_a_start_time_past_the_years_a_date_holds_is_shown_not_a_crash(tmp_path):
+    """starting_time 2^70 ns with an empty topic: "year 39381 is out of range", exit 1."""
+    bag = _small_rosbag2(tmp_path / "bag")
+    meta = bag / "metadata.yaml"
+    text = meta.read_text()
+    start = text.split("starting_time:\n    nanoseconds_since_epoch: ")[1].split("\n")[0]
+    text = text.replace(f"nanoseconds_since_epoch: {start}", f"nanoseconds_since_epoch: {2**70}")
+    empty = (
+        "  - message_count: 0\n    topic_metadata:\n      name: /empty\n"
+        "      offered_qos_profiles: []\n      serialization_format: cdr\n"
+        "      type: std_msgs/msg/String\n      type_description_hash: ''\n"
+    )
+    meta.write_text(
+        text.replace("  topics_with_message_count:\n", "  topics_with_message_count:\n" + empty)
+    )
+    result = run("inspect", bag)
+    assert "unexpected" not in result.output and "Traceback" not in result.output, result.output
+    assert result.exit_code in (0, 2), result.output
+
+
+@pytest.mark.parametrize("coefficients", [1, 3])
+def test_depth_camera_info_with_too_few_distortion_coefficients_is_bad_input(
+    tmp_path, coefficients
+):
+    """A depth camera info whose D has 1 or 3 entries: a multi-line OpenCV assertion, exit 1."""
+    from mcap.reader import make_reader
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Ros2Writer
+    from rosbags.typesys import Stores, get_typestore
+
+    from akfs_log.synthetic import Renderer, build_scene, kinect_camera
+    from akfs_log.synthetic.drivers import DriverLog, write_driver_log
+
+    renderer = Renderer(build_scene("static", 4), kinect_camera(64, 48))
+    log = write_driver_log(renderer, tmp_path / "u.mcap", DriverLog("realsense-unaligned"), 0)
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    bag = tmp_path / "bag"
+    with open(log, "rb") as f, Ros2Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as w:
+        reader = make_reader(f)
+        summary = reader.get_summary()
+        conns = {}
+        for _, channel, message in reader.iter_messages(log_time_order=True):
+            typ = summary.schemas[channel.schema_id].name
+            data = message.data
+            if channel.topic.endswith("depth/camera_info"):
+                info = store.deserialize_cdr(data, typ)
+                info.d = np.full(coefficients, 0.01)
+                data = bytes(store.serialize_cdr(info, typ))
+            if channel.topic not in conns:
+                conns[channel.topic] = w.add_connection(channel.topic, typ, typestore=store)
+            w.write(conns[channel.topic], message.log_time, data)
+    refused(run("process", bag, tmp_path / "out.mcap"), f"has {coefficients} distortion")

@@ -40,7 +40,10 @@ def duration_text(seconds: float) -> str:
 
 def stamp_text(ns: int) -> str:
     """An epoch stamp in ns as ISO 8601 UTC with milliseconds."""
-    when = datetime.fromtimestamp(ns / 1e9, tz=UTC)
+    try:
+        when = datetime.fromtimestamp(ns / 1e9, tz=UTC)
+    except (ValueError, OverflowError, OSError):  # beyond the years a datetime holds
+        return f"{ns} ns (no date)"
     return when.isoformat(timespec="milliseconds").replace("+00:00", "Z")
 
 
