@@ -94,6 +94,7 @@ def failure(exc: BaseException) -> tuple[str, int]:
     """The one line and the exit code of what ended a command (:func:`.errors.described`), each
     `field` in it shown as this command's flag."""
     text, code = errors.described(exc, "; AKFS_DEBUG=1 shows where")
+    text = " ".join(text.split())  # one line, whatever a library's message spans (YAML's do)
     return (user_text(text) if isinstance(exc, AkfsError) else text), code
 
 

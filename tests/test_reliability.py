@@ -1030,3 +1030,24 @@ def test_depth_camera_info_with_too_few_distortion_coefficients_is_bad_input(
                 conns[channel.topic] = w.add_connection(channel.topic, typ, typestore=store)
             w.write(conns[channel.topic], message.log_time, data)
     refused(run("process", bag, tmp_path / "out.mcap"), f"has {coefficients} distortion")
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        lambda text: "rosbag2_bagfile_information:\n  version: 9\n   bad: [\n",
+        lambda text: text.replace(
+            "offered_qos_profiles: []",
+            'offered_qos_profiles: "- !!python/object: x\\n  - {{{ garbage"',
+            1,
+        ),
+    ],
+    ids=["invalid-metadata", "garbage-qos"],
+)
+def test_a_yaml_error_in_a_bag_s_metadata_is_one_line(tmp_path, change):
+    """An invalid metadata.yaml or garbage in offered_qos_profiles: YAML's message spans four
+    lines (the line, a caret under the column); said in one."""
+    bag = _small_rosbag2(tmp_path / "bag")
+    meta = bag / "metadata.yaml"
+    meta.write_text(change(meta.read_text()))
+    refused(run("inspect", bag), "not a readable ROS bag", "YAML")
