@@ -14,6 +14,7 @@ import os
 import signal
 import sys
 import threading
+import warnings
 from collections.abc import Callable
 from typing import Any
 
@@ -90,3 +91,9 @@ def install_log_lines(handler: OnceEach) -> None:
     root = logging.getLogger("akfs_log")
     root.handlers = [h for h in root.handlers if not isinstance(h, OnceEach)] + [handler]
     root.setLevel(logging.INFO)
+    warnings.showwarning = _warning_line  # numpy's RuntimeWarnings too: a line, not source code
+
+
+def _warning_line(message, category, filename, lineno, file=None, line=None) -> None:
+    """A Python warning as one ``warning:`` line (once), without the source line Python shows."""
+    logging.getLogger("akfs_log").warning("%s: %s", category.__name__, message)

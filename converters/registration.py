@@ -37,6 +37,8 @@ from akfs_log.frames import CameraModel
 from .messages import CalibrationMsg, camera_of
 from .tf import TfBuffer
 
+MAX_BASELINE = 10.0  # m between the depth and the colour camera, at most
+
 
 @dataclass
 class Registration:
@@ -50,6 +52,18 @@ class Registration:
     _rays: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     _corners: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
     _centre: tuple[np.ndarray, np.ndarray] | None = field(default=None, repr=False)
+
+    def __post_init__(self) -> None:
+        T = np.asarray(self.T_color_depth, np.float64)
+        with np.errstate(over="ignore"):
+            baseline = float(np.linalg.norm(T[:3, 3])) if np.isfinite(T).all() else np.inf
+        if not baseline <= MAX_BASELINE:
+            far = f"{baseline:.3g} m" if np.isfinite(baseline) else "farther than a float holds"
+            raise InputError(
+                f"the depth camera is {far} from the colour camera by its transform; no RGB-D "
+                f"camera's two are more than {MAX_BASELINE:g} m apart: check the TF between "
+                "their optical frames"
+            )
 
     def rays(self) -> tuple[np.ndarray, np.ndarray]:
         """Per depth pixel, the normalised image coordinates (x/z, y/z) of its ray."""

@@ -208,11 +208,12 @@ class TfBuffer:
         """``T_target_source`` at ``stamp_ns`` (maps source coordinates into target), or None
         when a time-varying edge on the way has no data near that stamp."""
         up_target, up_source = self._up_to_common(target.lstrip("/"), source.lstrip("/"))
-        T_common_source = self._to_ancestor(up_source[:-1], stamp_ns)
-        T_common_target = self._to_ancestor(up_target, stamp_ns)
-        if T_common_source is None or T_common_target is None:
-            return None
-        return np.linalg.inv(T_common_target) @ T_common_source
+        with np.errstate(over="ignore", invalid="ignore"):  # a huge transform: checked by users
+            T_common_source = self._to_ancestor(up_source[:-1], stamp_ns)
+            T_common_target = self._to_ancestor(up_target, stamp_ns)
+            if T_common_source is None or T_common_target is None:
+                return None
+            return np.linalg.inv(T_common_target) @ T_common_source
 
     def span(self, target: str, source: str) -> tuple[int, int] | None:
         """The stamps over which every moving edge between the two frames has data (None: all

@@ -998,11 +998,9 @@ def test_a_start_time_past_the_years_a_date_holds_is_shown_not_a_crash(tmp_path)
     assert result.exit_code in (0, 2), result.output
 
 
-@pytest.mark.parametrize("coefficients", [1, 3])
-def test_depth_camera_info_with_too_few_distortion_coefficients_is_bad_input(
-    tmp_path, coefficients
-):
-    """A depth camera info whose D has 1 or 3 entries: a multi-line OpenCV assertion, exit 1."""
+def _unaligned_with(tmp_path, change):
+    """A realsense-unaligned log (depth from its own camera) written again as a rosbag2, each
+    message through ``change(topic, message)`` (deserialised with rosbags)."""
     from mcap.reader import make_reader
     from rosbags.rosbag2 import StoragePlugin
     from rosbags.rosbag2 import Writer as Ros2Writer
@@ -1021,14 +1019,25 @@ def test_depth_camera_info_with_too_few_distortion_coefficients_is_bad_input(
         conns = {}
         for _, channel, message in reader.iter_messages(log_time_order=True):
             typ = summary.schemas[channel.schema_id].name
-            data = message.data
-            if channel.topic.endswith("depth/camera_info"):
-                info = store.deserialize_cdr(data, typ)
-                info.d = np.full(coefficients, 0.01)
-                data = bytes(store.serialize_cdr(info, typ))
+            msg = store.deserialize_cdr(message.data, typ)
+            change(channel.topic, msg)
             if channel.topic not in conns:
                 conns[channel.topic] = w.add_connection(channel.topic, typ, typestore=store)
-            w.write(conns[channel.topic], message.log_time, data)
+            w.write(conns[channel.topic], message.log_time, bytes(store.serialize_cdr(msg, typ)))
+    return bag
+
+
+@pytest.mark.parametrize("coefficients", [1, 3])
+def test_depth_camera_info_with_too_few_distortion_coefficients_is_bad_input(
+    tmp_path, coefficients
+):
+    """A depth camera info whose D has 1 or 3 entries: a multi-line OpenCV assertion, exit 1."""
+
+    def change(topic, msg):
+        if topic.endswith("depth/camera_info"):
+            msg.d = np.full(coefficients, 0.01)
+
+    bag = _unaligned_with(tmp_path, change)
     refused(run("process", bag, tmp_path / "out.mcap"), f"has {coefficients} distortion")
 
 
@@ -1051,3 +1060,17 @@ def test_a_yaml_error_in_a_bag_s_metadata_is_one_line(tmp_path, change):
     meta = bag / "metadata.yaml"
     meta.write_text(change(meta.read_text()))
     refused(run("inspect", bag), "not a readable ROS bag", "YAML")
+
+
+def test_a_depth_camera_1e200_m_from_the_colour_camera_is_bad_input_not_warnings(tmp_path):
+    """A depth camera TF translation of 1e200: ~8 numpy RuntimeWarning lines with source code,
+    every registered depth pixel lost and nothing said. Now one line, exit 2."""
+
+    def change(topic, msg):
+        if topic == "/tf_static":
+            for t in msg.transforms:
+                if t.child_frame_id.endswith("depth_optical_frame"):
+                    t.transform.translation.x = 1e200
+
+    bag = _unaligned_with(tmp_path, change)
+    refused(run("process", bag, tmp_path / "out.mcap"), "from the colour camera by its transform")
