@@ -1074,3 +1074,26 @@ def test_a_depth_camera_1e200_m_from_the_colour_camera_is_bad_input_not_warnings
 
     bag = _unaligned_with(tmp_path, change)
     refused(run("process", bag, tmp_path / "out.mcap"), "from the colour camera by its transform")
+
+
+@pytest.mark.parametrize("made", ["folder", "file"])
+def test_a_folder_output_made_by_another_run_meanwhile_is_not_replaced(tmp_path, made):
+    """Two exports into one new DIR at once, without --force: both exited 0 and one replaced
+    the other's folder. Now the second to finish fails with the claim error, the first's stays."""
+    from akfs_log.errors import ConfigError
+    from akfs_log.sinks.atomic import MARKER, atomic_dir
+
+    out = tmp_path / "DIR"
+    with pytest.raises(ConfigError, match="written by another run"), atomic_dir(out) as tmp:
+        (tmp / "mine.txt").write_text("this run")
+        if made == "folder":  # the other run's, finished first
+            out.mkdir()
+            (out / MARKER).write_text("akfs-log export\n")
+            (out / "theirs.txt").write_text("the other run")
+        else:
+            out.write_text("a file")
+    if made == "folder":
+        assert sorted(p.name for p in out.iterdir()) == sorted([MARKER, "theirs.txt"])
+    else:
+        assert out.read_text() == "a file"
+    assert [p.name for p in tmp_path.iterdir()] == ["DIR"]  # no temporary left

@@ -251,15 +251,20 @@ def atomic_file(out: Path, replace: bool = True) -> Iterator[Path]:
         raise  # between a temporary's creation and the code that would remove it)
 
 
+def _taken(out: Path) -> ConfigError:
+    """The claim error: ``out`` appeared while this run wrote it."""
+    return ConfigError(
+        f"{out} was written by another run while this one worked; pass `force` to replace it"
+    )
+
+
 def _claim(tmp: Path, out: Path) -> None:
     """``tmp`` becomes ``out`` only if ``out`` does not exist (a hard link, then the temporary
     goes); where the file system has no hard links, a plain rename."""
     try:
         os.link(tmp, out)
     except FileExistsError:
-        raise ConfigError(
-            f"{out} was written by another run while this one worked; pass `force` to replace it"
-        ) from None
+        raise _taken(out) from None
     except OSError as exc:
         if exc.errno not in (errno.EPERM, errno.EOPNOTSUPP, errno.EXDEV, errno.EMLINK):
             raise
@@ -291,6 +296,8 @@ def atomic_dir(out: Path, force: bool = False, marker: str = "akfs-log") -> Iter
             (tmp / MARKER).write_text(marker + "\n")
             yield tmp
         check_signals()
+        if out.exists() and not force:  # it was not there when this run began: another run's
+            raise _taken(out)
         if out.exists():
             old = Path(tempfile.mkdtemp(prefix=_temp_name(out), dir=out.parent))
             os.replace(out, old / "old")  # out is gone only once tmp is ready to take its place
@@ -301,7 +308,12 @@ def atomic_dir(out: Path, force: bool = False, marker: str = "akfs-log") -> Iter
                 raise
             shutil.rmtree(old, ignore_errors=True)
         else:
-            os.replace(tmp, out)
+            try:
+                os.rename(tmp, out)  # onto a folder made meanwhile (not empty: ours hold the
+            except OSError as exc:  # marker) rename(2) fails: the claim of a file's hard link
+                if exc.errno in (errno.ENOTEMPTY, errno.EEXIST):
+                    raise _taken(out) from None
+                raise
     except BaseException:
         shutil.rmtree(tmp, ignore_errors=True)
         raise
