@@ -1097,3 +1097,32 @@ def test_a_folder_output_made_by_another_run_meanwhile_is_not_replaced(tmp_path,
     else:
         assert out.read_text() == "a file"
     assert [p.name for p in tmp_path.iterdir()] == ["DIR"]  # no temporary left
+
+
+@pytest.mark.parametrize("linked", ["storage", "groundtruth"])
+def test_an_output_never_replaces_what_a_link_inside_an_input_points_to(tmp_path, linked):
+    """OUT the file a bag's storage file or a TUM folder's groundtruth.txt links to: process,
+    convert and --summary exited 0 with --force and replaced the input's data."""
+    import shutil
+
+    if linked == "storage":
+        bag = _small_rosbag2(tmp_path / "bag")
+        (storage,) = bag.glob("*.mcap")
+        target = tmp_path / "elsewhere.mcap"
+        shutil.move(storage, target)
+        storage.symlink_to(target)
+        source = bag
+    else:
+        source = tmp_path / "seq"
+        shutil.copytree(sample_path(), source)
+        target = tmp_path / "elsewhere.txt"
+        shutil.move(source / "groundtruth.txt", target)
+        (source / "groundtruth.txt").symlink_to(target)
+    before = digest(target)
+    for args in (
+        ("process", source, target, "--force"),
+        ("convert", source, target, "--force"),
+        ("process", source, tmp_path / "o.mcap", "--force", "--summary", target),
+    ):
+        refused(run(*args), "is the input")
+        assert digest(target) == before

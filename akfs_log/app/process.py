@@ -182,14 +182,14 @@ def process(
     input_path = Path(input_path)
     source = read_as_processed(input_path, source or SourceOptions(), "process")  # an output, again
     strategy = strategy or StrategySpec()
+    rrd = recording.rrd if recording is not None else None
+    outputs = {"OUT": Path(output.path), "`summary`": output.summary, "`rrd`": rrd}
+    check_paths(outputs, [input_path], output.force)  # (a refusal is then the only line)
     if Path(output.path).suffix.lower() != ".mcap":
         logging.getLogger("akfs_log").warning(
             "OUT %s does not end in .mcap: Foxglove, Rerun and `akfs-log` tell MCAP files by it",
             output.path,
         )
-    rrd = recording.rrd if recording is not None else None
-    outputs = {"OUT": Path(output.path), "`summary`": output.summary, "`rrd`": rrd}
-    check_paths(outputs, [input_path], output.force)
     with (
         recorder_for(
             recording,

@@ -63,6 +63,28 @@ def _inside(inner: Path, outer: Path) -> bool:
     return inner != outer and inner.is_relative_to(outer)
 
 
+MAX_WALK = 200_000  # entries of an input folder looked at for symlinks at most
+
+
+def _linked_from(folder: Path) -> list[Path]:
+    """What the symlinks inside an input folder point to (a bag's storage file, a TUM folder's
+    groundtruth.txt): inputs too, which no output may land on, whatever ``force`` says."""
+    found: list[Path] = []
+    stack, seen = [folder], 0
+    while stack and seen < MAX_WALK:
+        try:
+            entries = list(os.scandir(stack.pop()))
+        except OSError:
+            continue
+        for entry in entries:
+            seen += 1
+            if entry.is_symlink():
+                found.append(_resolved(Path(entry.path)))
+            elif entry.is_dir(follow_symlinks=False):
+                stack.append(Path(entry.path))
+    return found
+
+
 def check_paths(
     outputs: Mapping[str, Path | None],
     inputs: Iterable[Path | str | None],
@@ -76,6 +98,7 @@ def check_paths(
     free = set(replaceable)
     given = {label: Path(p) for label, p in outputs.items() if p is not None}
     ins = [Path(p) for p in inputs if p is not None]
+    ins += [target for p in ins if p.is_dir() for target in _linked_from(p)]
     _INPUTS.update(_resolved(p) for p in ins)
     for label, out in given.items():
         for inp in ins:
