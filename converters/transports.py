@@ -170,6 +170,10 @@ def rvl_image(payload: bytes, where: str) -> np.ndarray:
             f"{where}: the RVL image declares {cols}x{rows} pixels in {len(stream)} bytes; "
             "the data is damaged"
         )
+    # a valid stream needs at most 8 nibbles a pixel (a run pair of 0 zeros and 1 non-zero, 2
+    # nibbles, and a 6-nibble delta): what follows is padding the reference decoder never reads,
+    # and decoding it (a 16 MiB pad: 2 GB of nibble arrays) would only cost memory
+    stream = stream[: 4 * rows * cols + 8]
     try:
         return rvl_decode(stream, rows * cols).reshape(rows, cols)
     except ValueError as exc:
@@ -188,7 +192,7 @@ def rvl_decode(stream: bytes, pixels: int) -> np.ndarray:
     usable = len(stream) - len(stream) % 4
     words = np.frombuffer(stream[:usable], "<u4")
     shifts = np.arange(28, -1, -4, dtype=np.uint32)
-    nibbles = ((words[:, None] >> shifts) & 0xF).astype(np.int64).ravel()
+    nibbles = ((words[:, None] >> shifts) & 0xF).astype(np.uint8).ravel()
     last = (nibbles & 0x8) == 0  # the final nibble of a value
     ends = np.flatnonzero(last)
     if ends.size == 0:
@@ -198,7 +202,8 @@ def rvl_decode(stream: bytes, pixels: int) -> np.ndarray:
         raise ValueError("a value longer than 11 nibbles")
     group = np.repeat(np.arange(ends.size), ends - starts + 1)
     position = np.arange(ends[-1] + 1) - starts[group]
-    values = np.add.reduceat((nibbles[: ends[-1] + 1] & 0x7) << (3 * position), starts)
+    bits = (nibbles[: ends[-1] + 1] & 0x7).astype(np.int64)
+    values = np.add.reduceat(bits << (3 * position), starts)
     values_list = values.tolist()
     lengths: list[int] = []  # alternating zero and non-zero run lengths
     deltas: list[int] = []  # indices into values of each run of non-zeros

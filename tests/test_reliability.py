@@ -1126,3 +1126,27 @@ def test_an_output_never_replaces_what_a_link_inside_an_input_points_to(tmp_path
     ):
         refused(run(*args), "is the input")
         assert digest(target) == before
+
+
+def test_an_rvl_stream_padded_with_zeros_decodes_in_bounded_memory():
+    """An honest 160x120 size and a valid RVL stream padded with 16 MiB of zeros (< 600 KB on
+    disk once compressed): 604 MB to 2 GB. The padding is not decoded: the same image, and the
+    decoder's peak allocation stays small."""
+    import tracemalloc
+
+    from transport_oracle import rvl_compress
+
+    from akfs_log.converters.transports import RVL_SIZE, rvl_image
+
+    rng = np.random.default_rng(3)
+    depth = rng.integers(500, 5000, (120, 160)).astype(np.uint16)
+    depth[rng.random(depth.shape) < 0.2] = 0
+    honest = RVL_SIZE.pack(160, 120) + rvl_compress(depth)
+    tracemalloc.start()
+    try:
+        got = rvl_image(honest + bytes(16 << 20), "test")
+        _, peak = tracemalloc.get_traced_memory()
+    finally:
+        tracemalloc.stop()
+    np.testing.assert_array_equal(got, depth)
+    assert peak < 64 << 20, peak  # the padded bytes themselves are 16 MiB
