@@ -281,6 +281,14 @@ def check_inflation(stream: IO[bytes], where: object) -> None:
                     break
     except (EOFError, ValueError, struct.error):
         pass  # the damage: the readers report it (what was walked up to it is checked)
+    # the chunks the summary indexes, which the indexed readers go to directly: a wrong record
+    # length before one of them ends the walk above early, never this check
+    for offset, length in _indexed_chunks(stream):
+        try:
+            size = inflated_size(stream, offset, ChunkHeader.read(stream, offset, length))
+        except (EOFError, ValueError, struct.error):
+            continue  # not a chunk where the index says: the readers report it
+        largest = max(largest, (size, offset))
     size, offset = largest
     if size > limit:
         raise InputError(
@@ -288,6 +296,21 @@ def check_inflation(stream: IO[bytes], where: object) -> None:
             f"{_mib(limit)} MiB a chunk; AKFS_MAX_CHUNK_MIB raises the limit); "
             "refusing to decompress it"
         )
+
+
+def _indexed_chunks(stream: IO[bytes]) -> list[tuple[int, int]]:
+    """``(offset, length)`` of every chunk the summary's chunk indexes list (none where the file
+    has no readable summary); the summary's records are read, nothing is decompressed."""
+    from mcap.reader import make_reader
+
+    try:
+        stream.seek(0)
+        summary = make_reader(stream).get_summary()
+    except Exception:  # no summary, or a damaged one: the data section's walk is all there is
+        return []
+    if summary is None:
+        return []
+    return [(i.chunk_start_offset, i.chunk_length) for i in summary.chunk_indexes]
 
 
 def _mib(size: int) -> str:

@@ -162,3 +162,47 @@ def bz2_chunk_bag(path: Path, frames, inflated: int) -> Path:
     out[at : at + 8] = struct.pack("<Q", index_pos)
     path.write_bytes(bytes(out))
     return path
+
+
+def indexed_zstd_bomb(path: Path, inflated: int) -> Path:
+    """An MCAP with a summary whose zstd chunk inflates to ``inflated`` bytes, and a channel
+    record before it whose topic was lengthened with its record length left stale: a walk of
+    the data section by record lengths stumbles before the chunk; the summary's chunk index,
+    which indexed readers go by, points at it."""
+    import io
+
+    import zstandard
+
+    packed = io.BytesIO()
+    with zstandard.ZstdCompressor(level=1).stream_writer(
+        packed, size=inflated, closefd=False
+    ) as writer:
+        writer.write(_message_head(inflated))
+        _zeros(writer.write, inflated - len(_message_head(inflated)))
+    records = packed.getvalue()
+    header = record(0x01, _string("") + _string("bomb"))
+    schema = record(
+        0x03, struct.pack("<H", 1) + _string("x") + _string("jsonschema") + _string("{}")
+    )
+    body = struct.pack("<HH", 1, 1) + _string("/bomb") + _string("json") + struct.pack("<I", 0)
+    stale = struct.pack("<HH", 1, 1) + _string("/bomb/lengthened") + _string("json")
+    stale += struct.pack("<I", 0)
+    channel = struct.pack("<BQ", 0x04, len(body)) + stale  # the length of the shorter topic
+    chunk_at = len(MAGIC) + len(header) + len(schema) + len(channel)
+    chunk = record(
+        0x06,
+        struct.pack("<QQQI", 1, 1, inflated, 0) + _string("zstd")
+        + struct.pack("<Q", len(records)) + records,
+    )  # fmt: skip
+    data_end = record(0x0F, struct.pack("<I", 0))
+    summary_at = chunk_at + len(chunk) + len(data_end)
+    index = record(
+        0x08,
+        struct.pack("<QQQQ", 1, 1, chunk_at, len(chunk)) + struct.pack("<I", 0)
+        + struct.pack("<Q", 0) + _string("zstd") + struct.pack("<QQ", len(records), inflated),
+    )  # fmt: skip
+    footer = record(0x02, struct.pack("<QQI", summary_at, 0, 0))
+    path.write_bytes(
+        MAGIC + header + schema + channel + chunk + data_end + schema + index + footer + MAGIC
+    )
+    return path

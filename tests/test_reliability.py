@@ -1150,3 +1150,17 @@ def test_an_rvl_stream_padded_with_zeros_decodes_in_bounded_memory():
         tracemalloc.stop()
     np.testing.assert_array_equal(got, depth)
     assert peak < 64 << 20, peak  # the padded bytes themselves are 16 MiB
+
+
+def test_a_stale_record_length_before_a_chunk_does_not_skip_the_inflation_check(tmp_path):
+    """A lengthened topic with its record length left stale ended the walk of the data section
+    before the chunk, so its check never ran: inspect exit 0 at 6.2 GB. The summary's chunk
+    index is checked too (the indexed readers go by it); and export checks before it reads."""
+    import bombs
+
+    path = bombs.indexed_zstd_bomb(tmp_path / "stale.mcap", 4 << 30)
+    assert path.stat().st_size < 200_000
+    for args in (("inspect", path), ("process", path, tmp_path / "o.mcap"),
+                 ("export", path, tmp_path / "dir")):  # fmt: skip
+        refused(run(*args), "would inflate to 4096 MiB")
+    assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "dir").exists()

@@ -17,6 +17,7 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from ..converters import SourceOptions, open_source
 from ..converters.base import open_regular
+from ..converters.mcap_records import check_inflation
 from ..errors import ConfigError, InputError
 from ..frames import CameraModel, Frame
 from ..progress import NO_PROGRESS, Progress
@@ -36,6 +37,8 @@ def keyframe_records(path: Path) -> dict[int, dict]:
     seen = False
     topics = [ann.KEYFRAME_TOPIC, ann.ERROR_TOPIC, ann.THRESHOLD_TOPIC]
     with open_regular(Path(path)) as f:  # a missing file or a FIFO: an input error
+        check_inflation(f, path)  # before mcap's reader inflates a chunk (a bomb: 1.6 GB)
+        f.seek(0)
         reader = make_reader(f, decoder_factories=[DecoderFactory(), Ros2DecoderFactory()])
         for _, channel, _, msg in reader.iter_decoded_messages(topics=topics):
             if channel.topic == ann.KEYFRAME_TOPIC:
