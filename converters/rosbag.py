@@ -8,8 +8,10 @@ from __future__ import annotations
 import contextlib
 import importlib
 import logging
+import shutil
 import sqlite3
 import struct
+import weakref
 from collections.abc import Iterator
 from pathlib import Path
 from typing import TypeVar
@@ -20,7 +22,7 @@ from rosbags.typesys import Stores, get_typestore
 
 from akfs_log.errors import InputError
 
-from . import bag_records, mcap_records
+from . import bag_files, bag_records
 from .base import LogReader, TopicInfo, open_regular
 from .mcap import topic_spans
 from .messages import normalize_schema
@@ -101,11 +103,13 @@ class RosbagLog(LogReader):
 
     def _check_inflation(self) -> None:
         """Refuses a chunk that inflates beyond the limit before rosbags decompresses it whole:
-        a ROS 1 bag's chunks, or those of a rosbag2 folder's MCAP files."""
+        a ROS 1 bag's chunks, or those of a rosbag2 folder's storage files whatever their names
+        (a file-compressed one is inflated by :mod:`.bag_files`, with limits, for rosbags)."""
+        self._readable = self.path
         if self.path.is_dir():
-            for part in sorted(self.path.glob("*.mcap")):
-                with open_regular(part, self.path) as f:
-                    mcap_records.check_inflation(f, part)
+            self._readable = bag_files.check_folder(self.path)
+            if self._readable != self.path:  # an inflated copy: gone with this reader
+                weakref.finalize(self, shutil.rmtree, self._readable, True)
         elif self.path.suffix == ".db3":  # sqlite3 stores messages uncompressed
             open_regular(self.path).close()
         else:
@@ -113,7 +117,7 @@ class RosbagLog(LogReader):
                 bag_records.check_inflation(f, self.path)
 
     def _open(self) -> AnyReader:
-        return AnyReader([self.path], default_typestore=self._typestore)
+        return AnyReader([self._readable], default_typestore=self._typestore)
 
     def topics(self) -> list[TopicInfo]:
         return list(self._topics)

@@ -1164,3 +1164,80 @@ def test_a_stale_record_length_before_a_chunk_does_not_skip_the_inflation_check(
                  ("export", path, tmp_path / "dir")):  # fmt: skip
         refused(run(*args), "would inflate to 4096 MiB")
     assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "dir").exists()
+
+
+def _file_compressed_bag(path, storage="mcap"):
+    """A rosbag2 as ``ros2 bag record --compression-mode file`` writes it (rosbags' writer)."""
+    import roswriters as rw
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
+    from rosbags.rosbag2 import Writer as Ros2Writer
+    from rosbags.typesys import Stores
+
+    from akfs_log.synthetic import Renderer, build_scene, kinect_camera
+
+    frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
+    writer = Ros2Writer(path, version=9, storage_plugin=plugin)
+    writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
+    with writer:
+        rw.write_all(writer, msgs, rw.robot_messages(frames, msgs))
+    return path
+
+
+def _inflated_folders():
+    """The inflated copies there are, once every reader of this process is let go."""
+    import gc
+    import tempfile
+    from pathlib import Path
+
+    gc.collect()
+    return sorted(Path(tempfile.gettempdir()).glob("akfs-inflated-*"))
+
+
+@pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
+def test_a_file_compressed_bag_is_inflated_for_the_run_and_the_copy_removed(tmp_path, storage):
+    bag = _file_compressed_bag(tmp_path / "bag", storage)
+    before = _inflated_folders()
+    result = run("process", bag, tmp_path / "out.mcap", "--summary", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    assert '"frames": 4' in (tmp_path / "s.json").read_text()
+    assert _inflated_folders() == before
+
+
+def test_a_zstd_bomb_as_a_file_compressed_storage_file_is_refused_within_its_limit(
+    tmp_path, monkeypatch
+):
+    """A ~100 KB zstd file as a file-compressed bag's storage file (named bag_0.dat) that
+    inflates to 6 GiB: rosbags inflated it whole into TMPDIR (8 GiB of disk). Now inflated as a
+    stream up to the limit (here AKFS_MAX_CHUNK_MIB 64), then refused; the copy is gone."""
+    import zstandard
+
+    monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", "64")
+    bag = _file_compressed_bag(tmp_path / "bag")
+    (storage,) = [p for p in bag.iterdir() if p.name != "metadata.yaml"]
+    bomb = bag / "bag_0.dat"
+    with open(bomb, "wb") as f, zstandard.ZstdCompressor(level=1).stream_writer(f) as w:
+        zeros = bytes(1 << 20)
+        for _ in range(6 << 10):  # 6 GiB of zeros
+            w.write(zeros)
+    assert bomb.stat().st_size < 400_000
+    storage.unlink()
+    meta = bag / "metadata.yaml"
+    meta.write_text(meta.read_text().replace(f"- {storage.name}", "- bag_0.dat"))
+    before = _inflated_folders()
+    refused(run("inspect", bag), "inflates to more than 64 MiB")
+    assert _inflated_folders() == before
+
+
+def test_an_mcap_chunk_bomb_as_a_storage_file_of_any_name_is_refused(tmp_path):
+    """A chunk bomb as bag_0.dat: the check looked only at files named *.mcap."""
+    import bombs
+
+    bag = _small_rosbag2(tmp_path / "bag")
+    (storage,) = bag.glob("*.mcap")
+    storage.unlink()
+    bombs.zstd_chunk_mcap(bag / "bag_0.dat", int(4.5 * 2**30))
+    meta = bag / "metadata.yaml"
+    meta.write_text(meta.read_text().replace(f"- {storage.name}", "- bag_0.dat"))
+    refused(run("inspect", bag), "would inflate to 4608 MiB")

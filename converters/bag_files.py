@@ -1,0 +1,134 @@
+"""A rosbag2 folder's storage files, whatever their names, checked before rosbags opens them; a
+file-compressed one (``compression_mode: file``) inflated here, as a stream with limits, into a
+private folder rosbags then reads as an uncompressed bag.
+
+rosbags inflates a file-compressed bag's storage files whole into the temp folder (a 256 KB bag:
+8 GB of disk for 40 s), and looks only at what metadata.yaml names: so the names are not
+trusted, every regular file is looked at by its first bytes (an MCAP's chunks are checked for
+inflation), and a zstd file is inflated at most to :func:`inflation_limit` bytes. The private
+folder is ``akfs-inflated-<pid>-*`` in the temp folder, removed when the log is closed, at exit,
+or by the next run (a killed run's, once its pid is gone).
+
+May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
+"""
+
+from __future__ import annotations
+
+import atexit
+import os
+import re
+import shutil
+import tempfile
+from pathlib import Path
+
+from akfs_log.errors import InputError, ProcessingError
+
+from . import mcap_records
+from .base import open_regular
+
+ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
+MCAP_MAGIC = b"\x89MCAP"
+RATIO = 100  # a storage file may inflate to 100 times its size (sensor data: 1.5-5)
+PREFIX = "akfs-inflated-"
+MAX_FILES = 10_000  # files of a bag folder looked at
+
+
+def inflation_limit(stored: int) -> int:
+    """The most a storage file of ``stored`` bytes may inflate to: :data:`RATIO` times, and at
+    least the chunk limit (AKFS_MAX_CHUNK_MIB)."""
+    return max(mcap_records.max_chunk_bytes(), RATIO * stored)
+
+
+def storage_files(folder: Path) -> list[Path]:
+    """Every regular file of a rosbag2 folder but its metadata.yaml (a symlink: its target's)."""
+    found = []
+    for entry in sorted(folder.iterdir())[:MAX_FILES]:
+        if entry.name != "metadata.yaml" and entry.is_file():
+            found.append(entry)
+    return found
+
+
+def check_folder(folder: Path) -> Path:
+    """Checks every storage file of ``folder`` (MCAP chunks for inflation); returns the folder
+    rosbags should read: ``folder`` itself, or for a file-compressed bag an inflated copy."""
+    compressed = []
+    for part in storage_files(folder):
+        with open_regular(part, folder) as f:
+            head = f.read(8)
+            if head.startswith(MCAP_MAGIC):
+                f.seek(0)
+                mcap_records.check_inflation(f, part)
+            elif head.startswith(ZSTD_MAGIC):
+                compressed.append(part)
+    meta = folder / "metadata.yaml"
+    text = meta.read_text(errors="replace") if meta.is_file() else ""
+    if not compressed or not re.search(r"compression_mode:\s*['\"]?file", text):
+        return folder
+    return _inflated_copy(folder, compressed, text)
+
+
+def _inflated_copy(folder: Path, compressed: list[Path], metadata: str) -> Path:
+    import zstandard
+
+    remove_stale()
+    copy = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{os.getpid()}-"))
+    atexit.register(shutil.rmtree, copy, True)
+    try:
+        for part in storage_files(folder):
+            target = copy / part.name
+            if part not in compressed:
+                os.symlink(part.resolve(), target)
+                continue
+            limit = inflation_limit(part.stat().st_size)
+            with open_regular(part, folder) as src, open(target, "wb") as out:
+                reader = zstandard.ZstdDecompressor().stream_reader(src, read_across_frames=True)
+                written = 0
+                while block := reader.read(1 << 20):
+                    written += len(block)
+                    if written > limit:
+                        raise InputError(
+                            f"{part}: the file-compressed storage file inflates to more than "
+                            f"{limit >> 20} MiB ({RATIO} times its size, or AKFS_MAX_CHUNK_MIB); "
+                            "refusing to inflate it further"
+                        )
+                    out.write(block)
+            with open(target, "rb") as f:
+                if f.read(8).startswith(MCAP_MAGIC):
+                    f.seek(0)
+                    mcap_records.check_inflation(f, part)
+        text = re.sub(r"compression_mode:\s*\S+", "compression_mode: ''", metadata, count=1)
+        (copy / "metadata.yaml").write_text(text)
+    except zstandard.ZstdError as exc:
+        shutil.rmtree(copy, ignore_errors=True)
+        raise InputError(
+            f"{folder}: a storage file does not decompress as the zstd its metadata says ({exc})"
+        ) from None
+    except OSError as exc:
+        shutil.rmtree(copy, ignore_errors=True)
+        raise ProcessingError(
+            f"cannot inflate {folder}'s file-compressed storage into {copy.parent}: "
+            f"{exc.strerror or exc} (TMPDIR chooses the folder)"
+        ) from None
+    except BaseException:
+        shutil.rmtree(copy, ignore_errors=True)
+        raise
+    return copy
+
+
+def remove_stale() -> None:
+    """Removes the inflated copies of runs that are gone (killed before they could)."""
+    for entry in Path(tempfile.gettempdir()).glob(f"{PREFIX}*"):
+        found = re.match(rf"{PREFIX}(\d+)-", entry.name)
+        if found is None or int(found[1]) == os.getpid() or _alive(int(found[1])):
+            continue
+        shutil.rmtree(entry, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
