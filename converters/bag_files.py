@@ -48,9 +48,12 @@ def storage_files(folder: Path) -> list[Path]:
     return found
 
 
-def check_folder(folder: Path) -> Path:
+def check_folder(folder: Path) -> tuple[Path, bool]:
     """Checks every storage file of ``folder`` (MCAP chunks for inflation); returns the folder
-    rosbags should read: ``folder`` itself, or for a file-compressed bag an inflated copy."""
+    rosbags should read (``folder`` itself, or for a file-compressed bag an inflated copy) and
+    whether its messages are zstd-compressed one by one (``compression_mode: message``): then
+    the folder is a copy that says they are not, and :func:`inflate_message` inflates each
+    payload with the limit (rosbags would inflate a 6 GB frame in one allocation)."""
     compressed = []
     for part in storage_files(folder):
         with open_regular(part, folder) as f:
@@ -62,9 +65,31 @@ def check_folder(folder: Path) -> Path:
                 compressed.append(part)
     meta = folder / "metadata.yaml"
     text = meta.read_text(errors="replace") if meta.is_file() else ""
+    if re.search(r"compression_mode:\s*['\"]?message", text):
+        return _inflated_copy(folder, [], text), True
     if not compressed or not re.search(r"compression_mode:\s*['\"]?file", text):
-        return folder
-    return _inflated_copy(folder, compressed, text)
+        return folder, False
+    return _inflated_copy(folder, compressed, text), False
+
+
+def inflate_message(data: bytes, where: str) -> bytes:
+    """One zstd-compressed message payload, inflated as a stream to at most the chunk limit."""
+    import io
+
+    import zstandard
+
+    limit = mcap_records.max_chunk_bytes()
+    try:
+        reader = zstandard.ZstdDecompressor().stream_reader(io.BytesIO(data))
+        out = reader.read(limit + 1)
+    except zstandard.ZstdError as exc:
+        raise InputError(f"{where}: a message does not decompress as zstd ({exc})") from None
+    if len(out) > limit:
+        raise InputError(
+            f"{where}: a zstd-compressed message inflates to more than {limit >> 20} MiB "
+            "(AKFS_MAX_CHUNK_MIB raises the limit); refusing to inflate it"
+        )
+    return out
 
 
 def _inflated_copy(folder: Path, compressed: list[Path], metadata: str) -> Path:

@@ -105,9 +105,9 @@ class RosbagLog(LogReader):
         """Refuses a chunk that inflates beyond the limit before rosbags decompresses it whole:
         a ROS 1 bag's chunks, or those of a rosbag2 folder's storage files whatever their names
         (a file-compressed one is inflated by :mod:`.bag_files`, with limits, for rosbags)."""
-        self._readable = self.path
+        self._readable, self._message_compressed = self.path, False
         if self.path.is_dir():
-            self._readable = bag_files.check_folder(self.path)
+            self._readable, self._message_compressed = bag_files.check_folder(self.path)
             if self._readable != self.path:  # an inflated copy: gone with this reader
                 weakref.finalize(self, shutil.rmtree, self._readable, True)
         elif self.path.suffix == ".db3":  # sqlite3 stores messages uncompressed
@@ -131,6 +131,9 @@ class RosbagLog(LogReader):
             conns = [c for c in reader.connections if c.topic in set(topics)]
             ros1 = self.format_name == "rosbag1"
             for conn, log_time, raw in _guarded(reader.messages(connections=conns), self.path):
+                if self._message_compressed:
+                    where = f"{self.path} {conn.topic} at log time {log_time}"
+                    raw = bag_files.inflate_message(bytes(raw), where)
                 try:
                     if ros1:
                         msg, extra = deserialize_ros1(reader.typestore, raw, conn.msgtype)

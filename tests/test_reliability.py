@@ -1166,8 +1166,9 @@ def test_a_stale_record_length_before_a_chunk_does_not_skip_the_inflation_check(
     assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "dir").exists()
 
 
-def _file_compressed_bag(path, storage="mcap"):
-    """A rosbag2 as ``ros2 bag record --compression-mode file`` writes it (rosbags' writer)."""
+def _file_compressed_bag(path, storage="mcap", mode="file"):
+    """A rosbag2 as ``ros2 bag record --compression-mode file`` (or ``message``) writes it
+    (rosbags' writer)."""
     import roswriters as rw
     from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
     from rosbags.rosbag2 import Writer as Ros2Writer
@@ -1179,7 +1180,8 @@ def _file_compressed_bag(path, storage="mcap"):
     msgs = rw._Msgs(Stores.ROS2_HUMBLE)
     plugin = StoragePlugin.MCAP if storage == "mcap" else StoragePlugin.SQLITE3
     writer = Ros2Writer(path, version=9, storage_plugin=plugin)
-    writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
+    modes = {"file": CompressionMode.FILE, "message": CompressionMode.MESSAGE}
+    writer.set_compression(modes[mode], CompressionFormat.ZSTD)
     with writer:
         rw.write_all(writer, msgs, rw.robot_messages(frames, msgs))
     return path
@@ -1241,3 +1243,24 @@ def test_an_mcap_chunk_bomb_as_a_storage_file_of_any_name_is_refused(tmp_path):
     meta = bag / "metadata.yaml"
     meta.write_text(meta.read_text().replace(f"- {storage.name}", "- bag_0.dat"))
     refused(run("inspect", bag), "would inflate to 4608 MiB")
+
+
+def test_a_message_compressed_bag_reads_and_a_zstd_bomb_message_is_refused(tmp_path, monkeypatch):
+    """One message-compressed zstd payload of a ~100 KB bag that inflates to 1 GiB (6.2 GB in
+    the trial): rosbags inflated it in one allocation. Each payload is inflated by akfs-log as a
+    stream to the limit (AKFS_MAX_CHUNK_MIB, 64 here)."""
+    import sqlite3
+
+    import zstandard
+
+    bag = _file_compressed_bag(tmp_path / "bag", "sqlite3", mode="message")
+    result = run("process", bag, tmp_path / "out.mcap", "--summary", tmp_path / "s.json")
+    assert result.exit_code == 0, result.output
+    assert '"frames": 4' in (tmp_path / "s.json").read_text()
+    monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", "64")
+    packed = zstandard.ZstdCompressor(level=1).compress(bytes(1 << 30))
+    (db,) = bag.glob("*.db3")
+    with sqlite3.connect(db) as con:
+        (topic_id,) = con.execute("SELECT id FROM topics WHERE name = '/tf'").fetchone()
+        con.execute("UPDATE messages SET data = ? WHERE topic_id = ?", (packed, topic_id))
+    refused(run("inspect", bag), "inflates to more than 64 MiB")
