@@ -19,6 +19,7 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 
 from __future__ import annotations
 
+import math
 import struct
 from dataclasses import dataclass
 
@@ -131,6 +132,13 @@ def compressed_depth(
     if len(data) <= CONFIG_HEADER.size:
         raise InputError(f"{where}: compressedDepth data of {len(data)} bytes has no payload")
     _, quant_a, quant_b = CONFIG_HEADER.unpack_from(data)
+    if fmt.encoding == "32fc1" and not (math.isfinite(quant_a) and quant_a > 0
+                                        and math.isfinite(quant_b)):  # fmt: skip
+        raise InputError(
+            f"{where}: compressedDepth 32FC1 with depthQuantA {quant_a:g}, depthQuantB "
+            f"{quant_b:g}: its inverse depth cannot be undone (compressed_depth_image_transport "
+            "writes A = q (q + 1) > 0; 16UC1 data labelled 32FC1 has A = B = 0)"
+        )
     payload = data[CONFIG_HEADER.size :]
     if fmt.codec == "png":
         q = _imdecode(payload, cv2.IMREAD_UNCHANGED, where)

@@ -1264,3 +1264,18 @@ def test_a_message_compressed_bag_reads_and_a_zstd_bomb_message_is_refused(tmp_p
         (topic_id,) = con.execute("SELECT id FROM topics WHERE name = '/tf'").fetchone()
         con.execute("UPDATE messages SET data = ? WHERE topic_id = ?", (packed, topic_id))
     refused(run("inspect", bag), "inflates to more than 64 MiB")
+
+
+@pytest.mark.parametrize("quant_a", [0.0, float("nan"), float("inf"), -5.0])
+def test_compressed_depth_32fc1_that_cannot_be_inverted_is_bad_input(quant_a):
+    """depthQuantA 0, NaN or inf (or 16UC1 data labelled 32FC1: A = B = 0) made all depth
+    invalid and every frame a keyframe, without a word. Decided: bad input, naming A and B."""
+    import cv2
+
+    from akfs_log.converters.transports import CONFIG_HEADER, compressed_depth
+    from akfs_log.errors import InputError
+
+    _, png = cv2.imencode(".png", np.full((4, 4), 1000, np.uint16))
+    data = CONFIG_HEADER.pack(0, quant_a, 0.0) + png.tobytes()
+    with pytest.raises(InputError, match="depthQuantA"):
+        compressed_depth(data, "32FC1; compressedDepth png", "test")
