@@ -12,6 +12,7 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 from __future__ import annotations
 
 import bisect
+import logging
 import math
 from dataclasses import dataclass, field
 
@@ -21,6 +22,8 @@ from akfs_log.errors import InputError
 from akfs_log.frames import QUATERNION_TOLERANCE, quaternion_matrix, slerp, unit_quaternions
 
 from .messages import as_transforms
+
+log = logging.getLogger(__name__)
 
 MAX_DEPTH = 1000  # frames in one chain at most, as tf2's BufferCore MAX_GRAPH_DEPTH
 
@@ -106,6 +109,7 @@ class TfBuffer:
     def __init__(self, max_gap: float = 1.0, max_extrapolation: float = 0.05) -> None:
         self._edges: dict[str, _Edge] = {}  # child -> edge to its parent
         self._paths: dict[tuple[str, str], tuple[list[str], list[str]]] = {}  # _up_to_common
+        self._ignored: set[tuple[str, str]] = set()  # transforms tf2 would ignore, said once
         self.max_gap = round(max_gap * 1e9)
         self.max_extrapolation = round(max_extrapolation * 1e9)
 
@@ -120,6 +124,14 @@ class TfBuffer:
         where: str = "",
     ) -> None:
         parent, child = parent.lstrip("/"), child.lstrip("/")
+        if parent == child or not parent or not child:  # as tf2 does (TF_SELF_TRANSFORM, ...)
+            if (parent, child) not in self._ignored:
+                self._ignored.add((parent, child))
+                log.warning(
+                    "%s: the transform %r -> %r is ignored, as tf2 ignores it (%s)",
+                    where, parent, child, "a frame to itself" if parent == child else "no frame",
+                )  # fmt: skip
+            return
         values = (*translation, *quaternion)
         if len(values) != 7 or not all(math.isfinite(v) for v in values):
             raise InputError(f"{where}: transform {parent} -> {child}: NaN or infinite transform")

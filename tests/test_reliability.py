@@ -1279,3 +1279,29 @@ def test_compressed_depth_32fc1_that_cannot_be_inverted_is_bad_input(quant_a):
     data = CONFIG_HEADER.pack(0, quant_a, 0.0) + png.tobytes()
     with pytest.raises(InputError, match="depthQuantA"):
         compressed_depth(data, "32FC1; compressedDepth png", "test")
+
+
+def test_a_transform_of_a_frame_to_itself_is_ignored_as_tf2_ignores_it(tmp_path):
+    """A map -> map transform refused the whole log, naming no file. tf2 ignores it
+    (TF_SELF_TRANSFORM): so does akfs-log, with one warning naming the file."""
+    import roswriters as rw
+    from rosbags.rosbag2 import StoragePlugin
+    from rosbags.rosbag2 import Writer as Ros2Writer
+    from rosbags.typesys import Stores
+
+    from akfs_log.synthetic import Renderer, build_scene, kinect_camera
+
+    frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    items = rw.robot_messages(frames, msgs)
+    t0 = frames[0].timestamp_ns
+    for k in range(3):  # said once however often it comes
+        selfie = msgs.tf([(t0 + k, "map", "map", np.eye(4))])
+        items.insert(1, ("/tf", "tf2_msgs/msg/TFMessage", t0 + k, selfie))
+    bag = tmp_path / "bag"
+    with Ros2Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        rw.write_all(writer, msgs, sorted(items, key=lambda i: i[2]))
+    result = run("process", bag, tmp_path / "out.mcap", "--quiet")
+    assert result.exit_code == 0, result.output
+    said = [ln for ln in result.output.splitlines() if ln.startswith("warning:")]
+    assert len(said) == 1 and "'map' -> 'map' is ignored" in said[0] and str(bag) in said[0]
