@@ -28,6 +28,7 @@ from . import __version__, errors
 from . import signals as plumbing
 from .app import specs as sp
 from .app.stderr import without_native_noise
+from .app.text import printable
 from .errors import AkfsError, check_signals, received_signal
 from .progress import Progress
 
@@ -125,6 +126,7 @@ class Command(click.Command):
 
 
 def line(head: str, style: str, text: str = "") -> None:
+    text = printable(text)  # a topic name's escape codes or newlines: shown, not obeyed
     console.print(Text.assemble((head, style), text), soft_wrap=True, highlight=False)
 
 
@@ -152,7 +154,7 @@ def _log_line(kind: str, text: str) -> None:
 
 
 def say(text: str) -> None:
-    stdout.print(text, highlight=False, soft_wrap=True)
+    stdout.print(printable(text), highlight=False, soft_wrap=True)
 
 
 def table(title: str, rows: list[tuple], header: tuple[str, ...] | None = None) -> None:
@@ -160,7 +162,12 @@ def table(title: str, rows: list[tuple], header: tuple[str, ...] | None = None) 
     t = Table(*(header or ("", "")), title=None if plain else title, box=None if plain else
               box.SQUARE, show_header=header is not None)  # fmt: skip
     for row in rows:
-        t.add_row(*[Text(f"{v:.4g}" if isinstance(v, float) else user_text(str(v))) for v in row])
+        t.add_row(
+            *[
+                Text(f"{v:.4g}" if isinstance(v, float) else user_text(printable(str(v))))
+                for v in row
+            ]
+        )
     if not plain:
         stdout.print(t)
         return

@@ -1305,3 +1305,22 @@ def test_a_transform_of_a_frame_to_itself_is_ignored_as_tf2_ignores_it(tmp_path)
     assert result.exit_code == 0, result.output
     said = [ln for ln in result.output.splitlines() if ln.startswith("warning:")]
     assert len(said) == 1 and "'map' -> 'map' is ignored" in said[0] and str(bag) in said[0]
+
+
+def test_topic_names_with_escape_codes_or_newlines_are_shown_not_obeyed(tmp_path):
+    """inspect printed topic names as they were: a topic could colour the terminal or fake an
+    ``error:`` line. Decided: control characters are shown escaped (\\x1b, \\n)."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "ansi.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f)
+        writer.start("x", "test")
+        schema = writer.register_schema("raw", "jsonschema", b"{}")
+        channel = writer.register_channel("/evil\x1b[31mred\nerror: fake", "json", schema)
+        writer.add_message(channel, 1, b"{}", 1)
+        writer.finish()
+    result = run("inspect", path)
+    assert "\x1b" not in result.output
+    assert not any(ln.startswith("error: fake") for ln in result.output.splitlines())
+    assert "/evil\\x1b[31mred\\nerror: fake" in result.output
