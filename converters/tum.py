@@ -170,7 +170,9 @@ class TumSource(FrameSource):
         if override is not None:
             fx, fy, cx, cy = override
             return "the intrinsics option", fx, fy, cx, cy, None, DEPTH_SCALE
-        if camera_json.is_file():
+        # anything named camera.json is read: a symlink loop, a dangling link or a folder is an
+        # error saying so, not a file quietly left out (then the defaults would be used)
+        if camera_json.is_file() or camera_json.is_symlink() or camera_json.exists():
             try:
                 with open_regular(camera_json) as f:
                     c = json.loads(f.read().decode())

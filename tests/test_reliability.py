@@ -1324,3 +1324,19 @@ def test_topic_names_with_escape_codes_or_newlines_are_shown_not_obeyed(tmp_path
     assert "\x1b" not in result.output
     assert not any(ln.startswith("error: fake") for ln in result.output.splitlines())
     assert "/evil\\x1b[31mred\\nerror: fake" in result.output
+
+
+@pytest.mark.parametrize("kind", ["loop", "dangling", "folder"])
+def test_a_camera_json_that_cannot_be_read_is_an_error_not_ignored(tmp_path, kind):
+    """A camera.json that is a symlink loop was silently ignored (the default intrinsics used)."""
+    seq = tmp_path / "seq"
+    shutil.copytree(sample_path(), seq)
+    camera = seq / "camera.json"
+    camera.unlink()
+    if kind == "loop":
+        camera.symlink_to(camera)
+    elif kind == "dangling":
+        camera.symlink_to(tmp_path / "nowhere.json")
+    else:
+        camera.mkdir()
+    refused(run("inspect", seq), "camera.json")
