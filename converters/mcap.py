@@ -45,6 +45,15 @@ def damage(exc: BaseException) -> str:
     return str(exc) or type(exc).__name__
 
 
+def not_utf8(path: Path, exc: UnicodeDecodeError) -> InputError:
+    """A record's string (a topic, a schema, a metadata name) that is not UTF-8, as every MCAP
+    string must be: the file is unreadable, and ``allow_truncated`` would not help."""
+    return InputError(
+        f"{path}: a string of a record (a topic, schema or metadata name) is not UTF-8, as the "
+        f"MCAP format requires ({exc.reason} at its byte {exc.start}); the file cannot be read"
+    )
+
+
 class _Ros2Decoders(Ros2DecoderFactory):
     """mcap-ros2-support's decoders, with a ``ros2msg`` schema its parser cannot read refused as
     bad input in one line (the parser prints a line of its own on stderr first: kept off it)."""
@@ -86,6 +95,8 @@ class McapLog(LogReader):
             broken = None  # what is wrong with the summary section, if anything
             try:
                 summary = make_reader(f).get_summary()
+            except UnicodeDecodeError as exc:
+                raise not_utf8(self.path, exc) from None
             except Exception as exc:  # a damaged end of any kind: the records are scanned
                 summary, broken = None, damage(exc)
         self._summary = summary
@@ -120,6 +131,8 @@ class McapLog(LogReader):
                         c[0] += 1
                         c[1] = min(c[1], record.log_time)
                         c[2] = max(c[2], record.log_time)
+        except UnicodeDecodeError as exc:  # no salvage would help: said as what it is
+            raise not_utf8(self.path, exc) from None
         except Exception as exc:  # any damage ends the scan; what is lost is said
             self.truncated = (
                 f"{self.path}: the file is damaged or truncated ({damage(exc)}); {read} "

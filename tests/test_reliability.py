@@ -1340,3 +1340,22 @@ def test_a_camera_json_that_cannot_be_read_is_an_error_not_ignored(tmp_path, kin
     else:
         camera.mkdir()
     refused(run("inspect", seq), "camera.json")
+
+
+@pytest.mark.parametrize("summary", [True, False])
+def test_a_topic_that_is_not_utf8_is_said_as_such_not_as_truncation(tmp_path, summary):
+    """A non-UTF-8 MCAP topic was called "damaged ... pass --allow-truncated" (which cannot
+    help). Decided: said as what it is, exit 2."""
+    from mcap.writer import Writer
+
+    path = tmp_path / "latin1.mcap"
+    with open(path, "wb") as f:
+        writer = Writer(f, use_summary_offsets=summary, use_statistics=summary)
+        writer.start("x", "test")
+        schema = writer.register_schema("raw", "jsonschema", b"{}")
+        channel = writer.register_channel("/caf\u00e9", "json", schema)
+        writer.add_message(channel, 1, b"{}", 1)
+        writer.finish()
+    # as many bytes, not UTF-8: the records' lengths stay right (their CRCs: none written)
+    path.write_bytes(path.read_bytes().replace("/caf\u00e9".encode(), b"/caf\xe9\xe9"))
+    refused(run("inspect", path), "is not UTF-8")
