@@ -13,6 +13,7 @@ from collections.abc import Callable, Iterator
 from pathlib import Path
 from typing import Any
 
+from mcap.decoder import DecoderFactory as McapDecoderFactory
 from mcap.exceptions import DecoderNotFoundError, McapError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
@@ -31,7 +32,7 @@ from .mcap_records import (
     message_index_at,
     record_at,
 )
-from .messages import normalize_schema
+from .messages import check_transform_count, normalize_schema
 from .options import SourceOptions
 from .ros1 import Ros1DecoderFactory
 from .roslike import RosLikeSource
@@ -71,6 +72,35 @@ class _Ros2Decoders(Ros2DecoderFactory):
             raise InputError(
                 f"{self.where}: ros2msg schema {name!r} cannot be parsed ({exc})"
             ) from None
+
+
+def _counted(decoder, encoding: str, schema, where: str) -> Callable[[bytes], Any]:
+    """``decoder``, for a ROS TF schema checking first how many transforms a message declares
+    (:func:`.messages.check_transform_count`)."""
+    name = normalize_schema(schema.name) if schema is not None else ""
+    if name != "tf2_msgs/msg/TFMessage" or encoding not in ("cdr", "ros1"):
+        return decoder
+
+    def decode(data: bytes) -> Any:
+        check_transform_count(bytes(data[:8]), encoding, where)
+        return decoder(data)
+
+    return decode
+
+
+class _Counting(McapDecoderFactory):
+    """A decoder factory whose TF decoders check the transform count first (mcap's reader
+    decodes with the factories it is given)."""
+
+    def __init__(self, factory: Any, where: object) -> None:
+        super().__init__()
+        self.factory, self.where = factory, where
+
+    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Any:
+        decoder = self.factory.decoder_for(message_encoding, schema)
+        if decoder is None:
+            return None
+        return _counted(decoder, message_encoding, schema, f"{self.where}")
 
 
 class McapLog(LogReader):
@@ -211,7 +241,8 @@ class McapLog(LogReader):
                     it = self._indexed(f, set(topics))
                 if it is None and self._summary is not None:
                     f.seek(0)
-                    reader = make_reader(f, decoder_factories=self._decoders, validate_crcs=True)
+                    factories = [_Counting(d, self.path) for d in self._decoders]
+                    reader = make_reader(f, decoder_factories=factories, validate_crcs=True)
                     it = reader.iter_decoded_messages(topics=topics, log_time_order=True)
                 elif it is None:
                     it = self._stream_decoded(f, set(topics))
@@ -313,7 +344,8 @@ class McapLog(LogReader):
         for factory in self._decoders:
             decoder = factory.decoder_for(channel.message_encoding, schema)
             if decoder is not None:
-                return decoder
+                where = f"{self.path} {channel.topic}"
+                return _counted(decoder, channel.message_encoding, schema, where)
         raise DecoderNotFoundError(
             f"on {channel.topic}: {channel.message_encoding}, "
             f"{schema.name if schema else 'no schema'}"

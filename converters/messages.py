@@ -245,6 +245,26 @@ def as_calibration(schema: str, msg) -> CalibrationMsg:
     )
 
 
+MAX_TRANSFORMS = 10_000  # in one TF message at most (robots publish tens; a whole tree, hundreds)
+
+
+def check_transform_count(data: bytes, encoding: str, where: object) -> None:
+    """Refuses a ``tf2_msgs/TFMessage`` whose serialised array declares more than
+    :data:`MAX_TRANSFORMS` transforms, before it is deserialised into Python objects (250,000
+    in one message took 600 MB and more). ``encoding``: ``cdr`` (its 4-byte encapsulation, then
+    the array's uint32 length) or ``ros1`` (the length first)."""
+    at = 4 if encoding == "cdr" else 0
+    if len(data) < at + 4:
+        return  # too short to say: the deserialiser reports it
+    little = encoding != "cdr" or data[1] in (1, 3)  # CDR_LE, PL_CDR_LE
+    count = int.from_bytes(data[at : at + 4], "little" if little else "big")
+    if count > MAX_TRANSFORMS:
+        raise InputError(
+            f"{where}: a TF message declares {count} transforms (at most {MAX_TRANSFORMS} in "
+            "one: robots publish tens); refusing to read it"
+        )
+
+
 @_converter
 def as_transforms(schema: str, msg) -> list[TransformMsg]:
     if schema == "tf2_msgs/msg/TFMessage":

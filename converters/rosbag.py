@@ -25,7 +25,7 @@ from akfs_log.errors import InputError
 from . import bag_files, bag_records
 from .base import LogReader, TopicInfo, open_regular
 from .mcap import topic_spans
-from .messages import normalize_schema
+from .messages import check_transform_count, normalize_schema
 from .options import SourceOptions
 from .ros1 import Trailing, deserialize_ros1
 from .roslike import RosLikeSource
@@ -134,6 +134,9 @@ class RosbagLog(LogReader):
                 if self._message_compressed:
                     where = f"{self.path} {conn.topic} at log time {log_time}"
                     raw = bag_files.inflate_message(bytes(raw), where)
+                if normalize_schema(conn.msgtype) == "tf2_msgs/msg/TFMessage":
+                    where = f"{self.path} {conn.topic} at log time {log_time}"
+                    check_transform_count(bytes(raw[:8]), "ros1" if ros1 else "cdr", where)
                 try:
                     if ros1:
                         msg, extra = deserialize_ros1(reader.typestore, raw, conn.msgtype)

@@ -927,30 +927,53 @@ def test_tf_out_of_order_is_sorted_once_and_the_last_of_a_repeated_stamp_wins():
             np.testing.assert_array_equal(a, b)
 
 
-def test_a_tf_chain_deeper_than_tf2_allows_is_refused_in_one_line(tmp_path):
-    """A static chain of 2,000 frames above the camera took 9 s (10,000: 81 s): the chain walk
-    was quadratic. Now linear, and a chain deeper than tf2's MAX_GRAPH_DEPTH (1000) is bad input,
-    said in one line."""
-    import numpy as np
+def _tf_bag(path, frames, extra):
+    """A robot's rosbag2 (roswriters) with the ``extra`` messages (topic, type, log time, msg
+    built from rosbags' typestore ``msgs``) added: ``extra(msgs, t0)``."""
     import roswriters as rw
     from rosbags.rosbag2 import StoragePlugin
     from rosbags.rosbag2 import Writer as Ros2Writer
     from rosbags.typesys import Stores
 
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    items = rw.robot_messages(frames, msgs) + extra(msgs, frames[0].timestamp_ns)
+    with Ros2Writer(path, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
+        rw.write_all(writer, msgs, sorted(items, key=lambda item: item[2]))
+    return path
+
+
+def write_deep_tf(path, frames, depth):
+    """Static frames d0 .. d<depth - 1> between base_link and camera_link."""
+    import roswriters as rw
+
+    def extra(msgs, t0):
+        deep = [(t0, "base_link" if i == 0 else f"d{i - 1}", f"d{i}", np.eye(4))
+                for i in range(depth)]  # fmt: skip
+        deep.append((t0, f"d{depth - 1}", "camera_link", rw.T_BASE_LINK))  # below them all
+        return [("/tf_static", "tf2_msgs/msg/TFMessage", t0 - 500, msgs.tf(deep))]
+
+    return _tf_bag(path, frames, extra)
+
+
+def write_tf_burst(path, frames, n):
+    """One /tf message of ``n`` transforms of another frame with decreasing stamps."""
+
+    def extra(msgs, t0):
+        burst = [(t0 + (n - k) * 1000, "map", "other", np.eye(4)) for k in range(n)]
+        return [("/tf", "tf2_msgs/msg/TFMessage", t0 - 400, msgs.tf(burst))]
+
+    return _tf_bag(path, frames, extra)
+
+
+def test_a_tf_chain_deeper_than_tf2_allows_is_refused_in_one_line(tmp_path):
+    """A static chain of 2,000 frames above the camera took 9 s (10,000: 81 s): the chain walk
+    was quadratic. Now linear, and a chain deeper than tf2's MAX_GRAPH_DEPTH (1000) is bad input,
+    said in one line."""
     from akfs_log.synthetic import Renderer, build_scene, kinect_camera
 
     frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
-    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
-    items = rw.robot_messages(frames, msgs)
-    t0 = frames[0].timestamp_ns
-    deep = [(t0, "base_link" if i == 0 else f"d{i - 1}", f"d{i}", np.eye(4)) for i in range(2000)]
-    deep.append((t0, "d1999", "camera_link", rw.T_BASE_LINK))  # camera_link hangs below it
-    items.insert(1, ("/tf_static", "tf2_msgs/msg/TFMessage", t0 - 500, msgs.tf(deep)))
-    bag = tmp_path / "deep"
-    with Ros2Writer(bag, version=9, storage_plugin=StoragePlugin.MCAP) as writer:
-        rw.write_all(writer, msgs, items)
-    result = run("process", bag, tmp_path / "out.mcap")
-    refused(result, "deeper than 1000 frames")
+    bag = write_deep_tf(tmp_path / "deep", frames, 2000)
+    refused(run("process", bag, tmp_path / "out.mcap"), "deeper than 1000 frames")
 
 
 def _small_rosbag2(path):
@@ -1359,3 +1382,18 @@ def test_a_topic_that_is_not_utf8_is_said_as_such_not_as_truncation(tmp_path, su
     # as many bytes, not UTF-8: the records' lengths stay right (their CRCs: none written)
     path.write_bytes(path.read_bytes().replace("/caf\u00e9".encode(), b"/caf\xe9\xe9"))
     refused(run("inspect", path), "is not UTF-8")
+
+
+@pytest.mark.parametrize("container", ["rosbag2", "mcap"])
+def test_a_tf_message_of_a_quarter_million_transforms_is_refused_before_it_is_parsed(
+    tmp_path, container
+):
+    """250k transforms in one /tf message: 112 s, and under a 1 GiB limit a MemoryError
+    ("unexpected ... a bug", exit 1) once it was parsed into Python objects. Decided: more than
+    10,000 transforms in one message is bad input, refused by the array length it declares."""
+    from akfs_log.synthetic import Renderer, build_scene, kinect_camera
+
+    frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
+    bag = write_tf_burst(tmp_path / "burst", frames, 20_000)
+    source = bag if container == "rosbag2" else next(bag.glob("*.mcap"))
+    refused(run("inspect", source), "declares 20000 transforms")
