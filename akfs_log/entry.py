@@ -71,4 +71,26 @@ def entry() -> None:
         if exc.code in (130, 143) or STUCK:
             sys.stdout.flush(), sys.stderr.flush()
             os._exit(exc.code if isinstance(exc.code, int) else 1)
+        if exc.code in (0, None):
+            _finished()
         raise
+
+
+def _finished() -> None:
+    """A command that succeeded ends here: its outputs are in place and said. Python's own
+    shutdown (which gives SIGINT and SIGTERM back to the system's default, then tears modules
+    down) would leave a window in which a signal kills the process, exit 130 or 143 without a
+    line and the finished output left in place; so the signals are ignored from here, the
+    atexit functions run, and the process ends at once."""
+    import atexit
+
+    if threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(sig, signal.SIG_IGN)
+    try:
+        sys.stdout.flush()
+        sys.stderr.flush()
+    except (BrokenPipeError, OSError):  # a reader of stdout that has gone: as before, quietly
+        pass
+    atexit._run_exitfuncs()
+    os._exit(0)

@@ -1397,3 +1397,28 @@ def test_a_tf_message_of_a_quarter_million_transforms_is_refused_before_it_is_pa
     bag = write_tf_burst(tmp_path / "burst", frames, 20_000)
     source = bag if container == "rosbag2" else next(bag.glob("*.mcap"))
     refused(run("inspect", source), "declares 20000 transforms")
+
+
+def test_a_signal_after_a_command_succeeded_neither_kills_it_nor_hides_its_output(tmp_path):
+    """A signal near the end of export or convert: exit 130/143 without a line, the finished
+    output left in place (10 of 74 sweep runs): Python's shutdown gives the signals back to the
+    system's default before it tears modules down. A command that succeeded now ignores them
+    from then on, runs the atexit functions and ends: here a signal sent from one of them."""
+    import subprocess
+    import sys
+
+    code = (
+        "import atexit, os, signal, sys\n"
+        "from akfs_log import entry\n"
+        "atexit.register(lambda: os.kill(os.getpid(), signal.SIGTERM))\n"
+        "atexit.register(lambda: os.kill(os.getpid(), signal.SIGINT))\n"
+        "print('wrote it')\n"
+        "entry._finished()\n"
+    )
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert done.returncode == 0 and done.stdout == "wrote it\n" and done.stderr == "", done
+    with_default = subprocess.run(  # the same without it: the process dies of the signal
+        [sys.executable, "-c", code.replace("entry._finished()\n", "")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert with_default.returncode != 0

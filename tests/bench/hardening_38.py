@@ -5,8 +5,7 @@ input) printed in a table. Every case is also a test in tests/test_reliability.p
 
     python tests/bench/hardening_38.py
 
-The defects not fixed yet (8: signals during batch; 9: a signal near the end of export and
-convert) are not here.
+Not here yet: 8 (signals during batch) and the signal loop under load.
 """
 
 from __future__ import annotations
@@ -115,8 +114,8 @@ def main() -> None:
              "refused_in_one_line", ["process", bag, d / "o.mcap"], bag)  # fmt: skip
     bag = d / "decreasing"
     t.write_tf_burst(bag, frames, 250_000)
-    case(6, "250k transforms, decreasing stamps", "test_tf_out_of_order_is_sorted_once_and_the_"
-         "last_of_a_repeated_stamp_wins", ["process", bag, d / "o2.mcap"], bag)  # fmt: skip
+    case(6, "250k transforms, decreasing stamps", "test_a_tf_message_of_a_quarter_million_"
+         "transforms_is_refused_before_it_is_parsed", ["process", bag, d / "o2.mcap"], bag)  # fmt: skip
     # 7: an output through a link inside the input
     d = fresh("link")
     seq = d / "seq"
@@ -173,6 +172,34 @@ def main() -> None:
     bag = t._unaligned_with(fresh("far"), far)
     case(13, "depth TF translation 1e200", "test_a_depth_camera_1e200_m_from_the_colour_camera_"
          "is_bad_input_not_warnings", ["process", bag, d / "o3.mcap"], bag)  # fmt: skip
+    # 9: a signal near the end of export (the finished output must not outlive an exit 130/143)
+    d = fresh("late")
+    annotated = d / "a.mcap"
+    subprocess.run([sys.executable, "-m", "akfs_log", "process", sample_path(), annotated,
+                    "--quiet"], check=True, capture_output=True)  # fmt: skip
+    import random
+    import signal
+    import time
+
+    rng, wrong, runs = random.Random(9), [], 30
+    for _ in range(runs):
+        out = d / "DIR"
+        shutil.rmtree(out, ignore_errors=True)
+        child = subprocess.Popen([sys.executable, "-m", "akfs_log", "export", annotated, out],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)  # fmt: skip
+        at = rng.uniform(0.5, 1.5)
+        time.sleep(at)
+        child.send_signal(rng.choice([signal.SIGINT, signal.SIGTERM]))
+        err = child.stderr.read().decode() if child.stderr else ""
+        code, lines = child.wait(), [ln for ln in err.splitlines() if ln.strip()]
+        if not ((code in (130, 143) and len(lines) == 1 and not out.exists())
+                or (code == 0 and out.exists() and not lines)):  # fmt: skip
+            wrong.append(f"{at:.2f} s: exit {code}, output {out.exists()}, {len(lines)} lines")
+    said = f"{runs - len(wrong)} of {runs} right" + (f"; {wrong}" if wrong else "")
+    rows.append((9, f"export, a signal at 0.5-1.5 s ({runs} runs)", "test_a_signal_after_a_"
+                 "command_succeeded_neither_kills_it_nor_hides_its_output", "-", 0, 0, "-", "-",
+                 said))  # fmt: skip
+    print(f"  9 late signals: {said}", flush=True)
     print()
     print("| # | case | test | exit | s | peak RSS MB | input | left behind | first stderr line |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
