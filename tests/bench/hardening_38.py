@@ -115,7 +115,8 @@ def main() -> None:
     bag = d / "decreasing"
     t.write_tf_burst(bag, frames, 250_000)
     case(6, "250k transforms, decreasing stamps", "test_a_tf_message_of_a_quarter_million_"
-         "transforms_is_refused_before_it_is_parsed", ["process", bag, d / "o2.mcap"], bag)  # fmt: skip
+         "transforms_is_refused_before_it_is_parsed", ["process", bag, d / "o2.mcap"],
+         bag)  # fmt: skip
     # 7: an output through a link inside the input
     d = fresh("link")
     seq = d / "seq"
