@@ -1,7 +1,7 @@
 """Issue 38's reproducers (the second outside trial), run as a user runs them: each a child
 ``akfs-log`` under a 1 GiB address-space limit, its exit code, wall time, peak RSS, first stderr
 line, whether the input is unchanged and what it left behind (temp folder and beside the
-input) printed in a table. Every case is also a test in tests/test_reliability.py (named).
+input) printed in a table. Every case is also a test in tests/test_hostile_logs.py (named).
 
     python tests/bench/hardening_38.py
 
@@ -25,7 +25,7 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import bombs  # noqa: E402
-import test_reliability as t  # noqa: E402
+import test_hostile_logs as t  # noqa: E402
 from hardening_evidence import GIB, run  # noqa: E402
 
 from akfs_log.samples import sample_path  # noqa: E402
