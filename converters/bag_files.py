@@ -24,7 +24,7 @@ from pathlib import Path
 from akfs_log.errors import InputError, ProcessingError
 
 from . import mcap_records
-from .base import open_regular
+from .base import open_regular, pid_alive
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 MCAP_MAGIC = b"\x89MCAP"
@@ -144,16 +144,6 @@ def remove_stale() -> None:
     """Removes the inflated copies of runs that are gone (killed before they could)."""
     for entry in Path(tempfile.gettempdir()).glob(f"{PREFIX}*"):
         found = re.match(rf"{PREFIX}(\d+)-", entry.name)
-        if found is None or int(found[1]) == os.getpid() or _alive(int(found[1])):
+        if found is None or pid_alive(int(found[1])):
             continue
         shutil.rmtree(entry, ignore_errors=True)
-
-
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True

@@ -23,9 +23,10 @@ from pathlib import Path
 from typing import Any
 
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
+from ..converters.base import pid_alive
 from ..errors import ConfigError, InputError, described
 from ..selection.registry import StrategySpec
-from ..sinks.atomic import check_paths, pid_alive, remove_stale
+from ..sinks.atomic import check_paths, remove_stale
 from .specs import BatchOptions, OutputOptions
 
 

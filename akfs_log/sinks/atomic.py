@@ -37,6 +37,7 @@ from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
+from ..converters.base import pid_alive
 from ..errors import ConfigError, ProcessingError, check_signals
 
 _INPUTS: set[Path] = set()  # this process's inputs, resolved: never removed as stale temporaries
@@ -213,19 +214,6 @@ def _own_temporary(entry: Path) -> bool:
     if entry.is_dir():
         return (entry / MARKER).is_file() or (entry / "old" / MARKER).is_file()
     return entry.is_file()
-
-
-def pid_alive(pid: int) -> bool:
-    """Whether a process with this pid exists (this one included)."""
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
 
 
 @contextmanager
