@@ -100,7 +100,25 @@ class _Counting(McapDecoderFactory):
         decoder = self.factory.decoder_for(message_encoding, schema)
         if decoder is None:
             return None
-        return _counted(decoder, message_encoding, schema, f"{self.where}")
+        return _counted(decoder, message_encoding, schema, str(self.where))
+
+
+def decoder_factories(where: object) -> list[McapDecoderFactory]:
+    """The decoders of every message encoding akfs-log reads in an MCAP (ROS 2 CDR, protobuf,
+    ROS 1), a TF message's transforms counted before it is parsed (:class:`_Counting`)."""
+    plain = (_Ros2Decoders(where), ProtobufDecoderFactory(), Ros1DecoderFactory(where))
+    return [_Counting(factory, where) for factory in plain]
+
+
+def decoder_of(factories: list[McapDecoderFactory], channel, schema) -> Callable[[bytes], Any]:
+    """The decoder of ``channel``'s messages, from the first of ``factories`` that has one."""
+    for factory in factories:
+        decoder = factory.decoder_for(channel.message_encoding, schema)
+        if decoder is not None:
+            return decoder
+    raise DecoderNotFoundError(
+        f"on {channel.topic}: {channel.message_encoding}, {schema.name if schema else 'no schema'}"
+    )
 
 
 class McapLog(LogReader):
@@ -112,23 +130,20 @@ class McapLog(LogReader):
         self.verified = VerifiedChunks()  # the chunks read so far: the copy need not inflate them
         self._chunks_in_order: bool | None = None
         self.truncated: str | None = None
-        self._decoders = [
-            _Ros2Decoders(self.path),
-            ProtobufDecoderFactory(),
-            Ros1DecoderFactory(self.path),
-        ]
+        self._decoders = decoder_factories(self.path)
         with open(self.path, "rb") as f:
             if f.read(8) != b"\x89MCAP0\r\n":
                 raise InputError(f"{self.path}: not an MCAP file (bad magic)")
-            check_inflation(f, self.path)  # no chunk bomb reaches a decompressor
-            f.seek(0)
             broken = None  # what is wrong with the summary section, if anything
-            try:
+            f.seek(0)
+            try:  # (the summary's records: nothing is decompressed)
                 summary = make_reader(f).get_summary()
             except UnicodeDecodeError as exc:
                 raise not_utf8(self.path, exc) from None
             except Exception as exc:  # a damaged end of any kind: the records are scanned
                 summary, broken = None, damage(exc)
+            indexed = summary.chunk_indexes if summary is not None else []
+            check_inflation(f, self.path, indexed)  # no chunk bomb reaches a decompressor
         self._summary = summary
         if summary is None or summary.statistics is None:
             self._scan()  # no summary (truncated or written without one): one streaming pass
@@ -241,8 +256,7 @@ class McapLog(LogReader):
                     it = self._indexed(f, set(topics))
                 if it is None and self._summary is not None:
                     f.seek(0)
-                    factories = [_Counting(d, self.path) for d in self._decoders]
-                    reader = make_reader(f, decoder_factories=factories, validate_crcs=True)
+                    reader = make_reader(f, decoder_factories=self._decoders, validate_crcs=True)
                     it = reader.iter_decoded_messages(topics=topics, log_time_order=True)
                 elif it is None:
                     it = self._stream_decoded(f, set(topics))
@@ -341,15 +355,7 @@ class McapLog(LogReader):
                 yield schema, channel, message, decoder(message.data)
 
     def _decoder(self, channel, schema) -> Callable[[bytes], Any]:
-        for factory in self._decoders:
-            decoder = factory.decoder_for(channel.message_encoding, schema)
-            if decoder is not None:
-                where = f"{self.path} {channel.topic}"
-                return _counted(decoder, channel.message_encoding, schema, where)
-        raise DecoderNotFoundError(
-            f"on {channel.topic}: {channel.message_encoding}, "
-            f"{schema.name if schema else 'no schema'}"
-        )
+        return decoder_of(self._decoders, channel, schema)
 
     def _stream_decoded(self, f, topics: set[str]):
         """Decoded messages of a file without a summary, in file order (up to any damage)."""

@@ -18,7 +18,7 @@ from typing import IO
 
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
-from mcap.records import Chunk, Message, MessageIndex
+from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
 
 MAGIC = b"\x89MCAP0\r\n"  # the MCAP format's leading and trailing magic bytes
 
@@ -264,26 +264,37 @@ def inflated_size(stream: IO[bytes], offset: int, header: ChunkHeader) -> int:
     return max(int(size), header.uncompressed_size)
 
 
-def check_inflation(stream: IO[bytes], where: object) -> None:
+def check_inflation(
+    stream: IO[bytes], where: object, chunk_indexes: list[ChunkIndex] | None = None
+) -> None:
     """Refuses an MCAP with a chunk that would inflate beyond :func:`max_chunk_bytes`, before
     anything is decompressed (a small file can declare gigabytes). Walks the data section by
-    record headers only; damage past which nothing can be walked is left to the readers."""
+    record headers only; damage past which nothing can be walked is left to the readers. The
+    chunks the summary indexes (``chunk_indexes``, read from ``stream`` where not given) are
+    checked too."""
     from akfs_log.errors import InputError
 
     limit = max_chunk_bytes()
     largest = (0, 0)  # (size, offset)
+    walked = set()
     try:
         for opcode, offset, length in data_records(stream):
             if opcode == Opcode.CHUNK:
                 size = inflated_size(stream, offset, ChunkHeader.read(stream, offset, length))
                 largest = max(largest, (size, offset))
+                walked.add(offset)
                 if size > limit:
                     break
     except (EOFError, ValueError, struct.error):
         pass  # the damage: the readers report it (what was walked up to it is checked)
     # the chunks the summary indexes, which the indexed readers go to directly: a wrong record
     # length before one of them ends the walk above early, never this check
-    for offset, length in _indexed_chunks(stream):
+    if chunk_indexes is None:
+        chunk_indexes = _chunk_indexes(stream)
+    for index in chunk_indexes:
+        offset, length = index.chunk_start_offset, index.chunk_length
+        if offset in walked:
+            continue
         try:
             size = inflated_size(stream, offset, ChunkHeader.read(stream, offset, length))
         except (EOFError, ValueError, struct.error):
@@ -298,9 +309,9 @@ def check_inflation(stream: IO[bytes], where: object) -> None:
         )
 
 
-def _indexed_chunks(stream: IO[bytes]) -> list[tuple[int, int]]:
-    """``(offset, length)`` of every chunk the summary's chunk indexes list (none where the file
-    has no readable summary); the summary's records are read, nothing is decompressed."""
+def _chunk_indexes(stream: IO[bytes]) -> list[ChunkIndex]:
+    """The summary's chunk indexes (none where the file has no readable summary); the summary's
+    records are read, nothing is decompressed."""
     from mcap.reader import make_reader
 
     try:
@@ -308,9 +319,7 @@ def _indexed_chunks(stream: IO[bytes]) -> list[tuple[int, int]]:
         summary = make_reader(stream).get_summary()
     except Exception:  # no summary, or a damaged one: the data section's walk is all there is
         return []
-    if summary is None:
-        return []
-    return [(i.chunk_start_offset, i.chunk_length) for i in summary.chunk_indexes]
+    return list(summary.chunk_indexes) if summary is not None else []
 
 
 def _mib(size: int) -> str:

@@ -22,13 +22,11 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Channel, Header, Message, Metadata, Schema
 from mcap.stream_reader import StreamReader
 from mcap.writer import Writer
-from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
-from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from .. import __version__
 from ..converters import FrameSource
 from ..converters import messages as m
-from ..converters.mcap import damage
+from ..converters.mcap import damage, decoder_factories, decoder_of
 from ..converters.mcap_records import VerifiedChunks
 from ..errors import AkfsError, InputError
 from .annotations import METADATA_NAME, TOPIC_PREFIX, Annotator, FrameRecord
@@ -141,8 +139,8 @@ class _CalibrationStamps:
     """Header stamps of camera-info messages, decoded only for ``keyframes_only`` (ROS 2 CDR and
     protobuf with their mcap decoders; ROS 1 read off the leading header)."""
 
-    def __init__(self) -> None:
-        self._factories = [Ros2DecoderFactory(), ProtobufDecoderFactory()]
+    def __init__(self, where: object) -> None:
+        self._factories = decoder_factories(where)
         self._decoders: dict[int, Callable[[bytes], Any]] = {}
 
     def stamp(self, schema: Any, channel: Any, data: bytes) -> int:
@@ -151,8 +149,7 @@ class _CalibrationStamps:
             return secs * 1_000_000_000 + nsecs
         decoder = self._decoders.get(channel.id)
         if decoder is None:
-            found = (f.decoder_for(channel.message_encoding, schema) for f in self._factories)
-            decoder = self._decoders[channel.id] = next(d for d in found if d is not None)
+            decoder = self._decoders[channel.id] = decoder_of(self._factories, channel, schema)
         return m.as_calibration(m.normalize_schema(schema.name), decoder(data)).stamp_ns
 
 
@@ -183,7 +180,7 @@ def _copy_messages(
             keep_stamps.add(r.stamp_ns)
         else:
             drop_stamps.add(r.stamp_ns)
-    calibration = _CalibrationStamps()
+    calibration = _CalibrationStamps(mcap_path)
     with open(mcap_path, "rb") as f_in, open(out, "wb") as f_out:
         reader: Any = _Salvaged(f_in) if salvage else make_reader(f_in, validate_crcs=True)
         writer = Writer(f_out, chunk_size=chunk_size, compression=COMPRESSION[compression])

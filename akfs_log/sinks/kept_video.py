@@ -18,6 +18,7 @@ import cv2
 import numpy as np
 
 from ..converters import messages as m
+from ..converters.mcap import decoder_factories, decoder_of
 from ..converters.video import VideoFrames
 from ..errors import ProcessingError
 from .mcap_frames import ProtobufChannels, timestamp
@@ -35,6 +36,7 @@ class KeptVideo:
     def __init__(self, writer: Any, topic: str, keep: set[int], where: object) -> None:
         self.writer, self.topic, self.keep = writer, topic, keep
         self._frames = VideoFrames(topic, where, _ignore, keep.__contains__)
+        self._factories = decoder_factories(where)
         self._decoders: dict[int, Any] = {}
         self._channel: int | None = None
         self._encoding = ""
@@ -45,7 +47,7 @@ class KeptVideo:
     def add(self, schema: Any, channel: Any, message: Any) -> None:
         decode = self._decoders.get(channel.id)
         if decode is None:
-            decode = self._decoders[channel.id] = _decoder(schema, channel)
+            decode = self._decoders[channel.id] = decoder_of(self._factories, channel, schema)
             self._encoding = channel.message_encoding
         image = m.as_image(m.normalize_schema(schema.name), decode(message.data))
         self._frames.add(message.log_time, image)
@@ -113,16 +115,3 @@ class KeptVideo:
 
 def _ignore(*_: object) -> None:
     """Frames pass 1 skipped are not kept: nothing to count again."""
-
-
-def _decoder(schema: Any, channel: Any) -> Any:
-    from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
-    from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
-
-    from ..converters.ros1 import Ros1DecoderFactory
-
-    for factory in (Ros2DecoderFactory(), ProtobufDecoderFactory(), Ros1DecoderFactory()):
-        decode = factory.decoder_for(channel.message_encoding, schema)
-        if decode is not None:
-            return decode
-    raise ProcessingError(f"{channel.topic}: no decoder for {channel.message_encoding} messages")
