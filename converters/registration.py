@@ -81,18 +81,8 @@ class Registration:
     def register_footprint(self, depth: np.ndarray) -> np.ndarray:
         """:meth:`register` as align.cpp does (see the module docstring)."""
         if self._corners is None:  # the (H+1) x (W+1) pixel corners' rays, shared by neighbours
-            c = self.depth_camera
-            half = np.float32(0.5)
-            u, v = np.meshgrid(
-                np.arange(c.width + 1, dtype=np.float32) - half,
-                np.arange(c.height + 1, dtype=np.float32) - half,
-            )
-            if c.distortion is not None and any(c.distortion):
-                xn, yn = _normalised(c, u.astype(np.float64), v.astype(np.float64))
-            else:  # rs2_deproject_pixel_to_point, in float32
-                f32 = np.float32
-                xn, yn = (u - f32(c.cx)) / f32(c.fx), (v - f32(c.cy)) / f32(c.fy)
-            self._corners = (xn.astype(np.float32), yn.astype(np.float32))
+            d = self.depth_camera
+            self._corners = _rays32(d, d.width + 1, d.height + 1, -0.5)
         xn, yn = self._corners
         z = np.nan_to_num(depth.astype(np.float32), nan=0.0, posinf=0.0, neginf=0.0)
         rows, cols = np.nonzero(z > 0)
@@ -130,14 +120,8 @@ class Registration:
     def _centre_z(self, rows, cols, z, R, t) -> np.ndarray:
         """The z in the colour camera of each depth pixel's centre, in float32."""
         if self._centre is None:
-            c = self.depth_camera
-            if c.distortion is not None and any(c.distortion):
-                xn, yn = self.rays()
-            else:  # rs2_deproject_pixel_to_point, in float32
-                f32 = np.float32
-                u, v = np.meshgrid(np.arange(c.width, dtype=f32), np.arange(c.height, dtype=f32))
-                xn, yn = (u - f32(c.cx)) / f32(c.fx), (v - f32(c.cy)) / f32(c.fy)
-            self._centre = (xn.astype(np.float32), yn.astype(np.float32))
+            d = self.depth_camera
+            self._centre = _rays32(d, d.width, d.height, 0.0)
         xn, yn = self._centre
         return R[2, 0] * (xn[rows, cols] * z) + R[2, 1] * (yn[rows, cols] * z) + R[2, 2] * z + t[2]
 
@@ -174,6 +158,23 @@ def _normalised(c: CameraModel, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarra
         undone = cv2.undistortPoints(points, K, np.array(c.distortion, np.float64))
         return undone[:, 0, 0].reshape(u.shape), undone[:, 0, 1].reshape(u.shape)
     return (u - c.cx) / c.fx, (v - c.cy) / c.fy
+
+
+def _rays32(
+    c: CameraModel, columns: int, rows: int, offset: float
+) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`_normalised` at the pixel positions ``(u + offset, v + offset)`` (``u`` up to
+    ``columns``, ``v`` to ``rows``), in float32 as rs2_deproject_pixel_to_point computes them
+    (a distortion is undone by OpenCV, in float64)."""
+    f32 = np.float32
+    u, v = np.meshgrid(
+        np.arange(columns, dtype=f32) + f32(offset), np.arange(rows, dtype=f32) + f32(offset)
+    )
+    if c.distortion is not None and any(c.distortion):
+        xn, yn = _normalised(c, u.astype(np.float64), v.astype(np.float64))
+    else:
+        xn, yn = (u - f32(c.cx)) / f32(c.fx), (v - f32(c.cy)) / f32(c.fy)
+    return xn.astype(f32), yn.astype(f32)
 
 
 def registration_for(
