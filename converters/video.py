@@ -40,6 +40,7 @@ log = logging.getLogger(__name__)
 DECODERS = {"h264": ("h264",), "h265": ("hevc",), "vp9": ("libvpx-vp9", "vp9"),
             "av1": ("libdav1d", "libaom-av1", "av1")}  # fmt: skip
 REORDER = 16  # the most frames a decoder may hold back (H.264's and H.265's DPB)
+GOP_BYTES = 64 << 20  # packets held undecoded at most, waiting for a wanted frame of their GOP
 BEFORE_KEYFRAME = "video frame before the stream's first keyframe"
 DAMAGED = "video frame damaged, or after damage until the next keyframe"
 
@@ -234,12 +235,12 @@ class VideoFrames:
     def __init__(self, topic: str, where: object, skip: Skip, wanted) -> None:
         self.topic, self.where, self._skip, self.wanted = topic, where, skip, wanted
         self.decoder: VideoDecoder | None = None
-        self.codec: str | None = None
         self.started = False  # a keyframe was seen
         self.broken = False  # damage since the last keyframe
         self.said = False
         self.fresh = False  # the decoder must forget its references before the next packet
         self.gop: list[tuple[int, int, ImageMsg]] = []  # (pts, log time, msg) not yet fed
+        self.gop_bytes = 0  # their packets' bytes (held to GOP_BYTES)
         self.pending: dict[int, tuple[int, ImageMsg]] = {}  # fed, waiting for their frame
         self.done: list[tuple[int, int, int, ImageMsg]] = []  # (stamp, pts, log time, msg)
         self.pts = 0
@@ -254,7 +255,6 @@ class VideoFrames:
                 f"{msg.encoding!r} is none of {', '.join(DECODERS)}"
             )
         if self.decoder is None:
-            self.codec = codec
             self.decoder = VideoDecoder(codec, f"{self.where} {self.topic}")
         pts, self.pts = self.pts, self.pts + 1
         key = is_keyframe(codec, msg.data)
@@ -264,19 +264,28 @@ class VideoFrames:
         if key:
             self.started, self.broken = True, False
             if self.wanted is not None:  # a later wanted frame decodes from here
-                self.gop, self.fresh = [], True
+                self.gop, self.gop_bytes, self.fresh = [], 0, True
         needed = self.wanted is None or self.wanted(log_time)
         if not needed and not self.pending:  # nothing waits for the decoder: not decoded
             self.gop.append((pts, log_time, msg))
+            self.gop_bytes += len(msg.data)
             self._pass(pts, log_time, msg)
+            if self.gop_bytes > GOP_BYTES:  # a long GOP: decoded as it goes, not held
+                self._catch_up()
             return
+        self._catch_up()
+        self._feed(pts, log_time, msg, keep=needed)
+
+    def _catch_up(self) -> None:
+        """The decoder fed the stretch since its last packet (from the GOP's keyframe, its
+        references forgotten first), quietly."""
+        assert self.decoder is not None
         if self.fresh:
             self.decoder.reset()
             self.fresh = False
-        for early in self.gop:  # the stretch since the decoder's last packet, quietly
+        for early in self.gop:
             self._feed(*early, keep=False)
-        self.gop = []
-        self._feed(pts, log_time, msg, keep=needed)
+        self.gop, self.gop_bytes = [], 0
 
     def _pass(self, pts: int, log_time: int, msg: ImageMsg) -> None:
         """An undecoded message: on to the heap, which holds it until :data:`REORDER` later

@@ -364,3 +364,28 @@ def test_a_ros1_bag_of_foxglove_compressed_video_is_read_too(tmp_path):
     assert len(message_hashes(out)[topic]) == len(message_hashes(src)[topic]) == 30
     assert run("export", out, tmp_path / "tum").exit_code == 0
     assert_equal_to_pyav(tmp_path / "tum", pyav_decode(out, topic))
+
+
+def test_packets_waiting_for_a_wanted_frame_are_held_in_bounded_memory(logs, monkeypatch):
+    """export's reading holds the undecoded packets since a GOP's keyframe until a wanted frame
+    of that GOP comes; one long GOP would hold a whole log. Past GOP_BYTES they are decoded as
+    they come instead; the wanted frame is still PyAV's own decode."""
+    from akfs_log.converters import messages as m
+
+    monkeypatch.setattr(video, "GOP_BYTES", 4000)
+    src = logs["foxglove-h264"]
+    reference = pyav_decode(src, "/cam/color/video")
+    packets = [(t, m.as_image("foxglove.CompressedVideo", msg)) for t, msg in
+               _messages(src, "/cam/color/video")]  # fmt: skip
+    wanted = {packets[13][0], packets[44][0]}  # late in their GOPs (keyframes at 0, 15, 30)
+    frames = video.VideoFrames("/cam/color/video", src, lambda *_: None, wanted.__contains__)
+    largest, out = max(len(p.data) for _, p in packets), {}
+    for log_time, packet in packets:
+        frames.add(log_time, packet)
+        assert frames.gop_bytes <= video.GOP_BYTES + largest
+        out.update((t, img) for _, t, img in frames.ready() if img.pixels is not None)
+    frames.finish()
+    out.update((t, img) for _, t, img in frames.ready(final=True) if img.pixels is not None)
+    assert set(out) == wanted
+    for img in out.values():
+        np.testing.assert_array_equal(img.pixels, reference[img.stamp_ns])
