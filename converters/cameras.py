@@ -29,6 +29,10 @@ log = logging.getLogger(__name__)
 
 TRANSPORTS = ("compressed", "compresseddepth", "theora", "zstd", "ffmpeg", "h264", "foxglove")
 _COLOR_NAMES = ("color", "colour", "rgb")
+IMAGE_TYPES = (  # what an image topic can be, as the errors list them
+    "sensor_msgs Image/CompressedImage, foxglove RawImage/CompressedImage/CompressedVideo, "
+    "ffmpeg_image_transport FFMPEGPacket"
+)
 
 
 @dataclass(frozen=True)
@@ -216,9 +220,7 @@ class _Chooser:
         if not images:
             listed = ", ".join(f"{t.topic} [{t.schema}]" for t in self._topics.values())
             raise RoleError(
-                f"{self.reader.path}: no image topics (sensor_msgs Image/CompressedImage, "
-                "foxglove RawImage/CompressedImage/CompressedVideo, ffmpeg_image_transport "
-                f"FFMPEGPacket); it has: {listed}"
+                f"{self.reader.path}: no image topics ({IMAGE_TYPES}); it has: {listed}"
             )
         calibrations = {t.topic for t in self._topics.values() if t.schema in m.CALIBRATION_SCHEMAS}
         cameras = self.cameras = find_cameras(images, calibrations)
@@ -285,8 +287,7 @@ class _Chooser:
                 schema = self._topics[topic].schema
                 raise RoleError(
                     f"{self.reader.path}: {flag} {topic} is a {schema} topic, not an image "
-                    "(sensor_msgs Image/CompressedImage, foxglove RawImage/CompressedImage/"
-                    "CompressedVideo, ffmpeg_image_transport FFMPEGPacket)"
+                    f"({IMAGE_TYPES})"
                 )
             if image.kind is not None and image.kind != kind:
                 held = "colour" if image.kind == "color" else "depth"
