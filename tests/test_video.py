@@ -389,3 +389,21 @@ def test_packets_waiting_for_a_wanted_frame_are_held_in_bounded_memory(logs, mon
     assert set(out) == wanted
     for img in out.values():
         np.testing.assert_array_equal(img.pixels, reference[img.stamp_ns])
+
+
+def test_every_command_runs_on_a_video_log_and_on_its_output(logs, tmp_path):
+    src, out = logs["foxglove-h264"], tmp_path / "out.mcap"
+    assert run("inspect", src).exit_code == 0
+    assert run("process", src, out).exit_code == 0
+    for target in (src, out):
+        assert run("inspect", target).exit_code == 0
+        result = run("view", target, "--rrd", tmp_path / f"{target.stem}.rrd")
+        assert result.exit_code == 0, result.output
+    for fmt in ("tum", "nerfstudio", "colmap", "csv"):
+        result = run("export", out, tmp_path / fmt, "--format", fmt)
+        assert result.exit_code == 0, result.output
+    assert run("process", out, tmp_path / "again.mcap").exit_code == 0
+    assert (
+        message_hashes(tmp_path / "again.mcap")["/cam/color/video"]
+        == message_hashes(src)["/cam/color/video"]
+    )
