@@ -343,14 +343,17 @@ def batch(inputs: tuple[str, ...], quiet: bool, **kwargs: Any) -> None:
     how, chosen = spec(sp.BatchOptions, kwargs), strategy(kwargs)
     jobs = plan(inputs, Path(how.out_dir or "."), spec(sp.SourceOptions, kwargs), chosen, **kwargs)
     tally = Tally(Path(how.out_dir or ".") / "manifest.jsonl")
+
+    def report(r: dict) -> None:
+        bar.step()
+        style = {"ok": "green", "skipped": "cyan", "failed": "red"}[r["status"]]
+        line(f"{r['status']:>7} ", style, tally.add(r))
+        for said in r.get("warnings") or []:
+            line("warning: ", "yellow", user_text(f"{r['input']}: {said}"))
+
     with Bar(quiet) as bar:
         bar.begin(f"batch ({how.engine})", len(jobs))
-        for r in run_batch(jobs, how):
-            bar.step()
-            style = {"ok": "green", "skipped": "cyan", "failed": "red"}[r["status"]]
-            line(f"{r['status']:>7} ", style, tally.add(r))
-            for said in r.get("warnings") or []:
-                line("warning: ", "yellow", user_text(f"{r['input']}: {said}"))
+        run_batch(jobs, how, report)
     say(tally.summary())
     for r in tally.failed:
         line("failed: ", "bold red", f"{r['input']}: {r['error']}")

@@ -15,7 +15,8 @@ import signal
 import sys
 import threading
 import warnings
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
 from typing import Any
 
 from .errors import Terminated, interrupt_handler
@@ -34,6 +35,20 @@ def unwinding_signals() -> None:
     for sig, handler in ((signal.SIGTERM, Terminated.handler), (signal.SIGINT, interrupt_handler)):
         if signal.getsignal(sig) is not signal.SIG_IGN:  # an ignored signal stays ignored
             signal.signal(sig, handler)
+
+
+@contextmanager
+def held_signals() -> Iterator[None]:
+    """SIGINT and SIGTERM wait (blocked) until the block is done, then arrive: for a few steps
+    that must happen together (an output moved into place and its manifest line)."""
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, before)
 
 
 def until_stopped() -> None:

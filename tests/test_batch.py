@@ -258,3 +258,143 @@ def test_a_failed_log_leaves_no_empty_folder_and_a_name_clash_names_both_inputs(
         f"error: {fleet / 'good'} and {fleet / 'good.mcap'} would both be written to "
         f"{out / 'good.mcap'}; give them distinct names (or process them in separate batches)"
     )
+
+
+def _children(pid):
+    import subprocess
+
+    found = subprocess.run(["pgrep", "-P", str(pid)], capture_output=True, text=True)
+    return [int(p) for p in found.stdout.split()]
+
+
+def _alive(pids):
+    return [
+        p
+        for p in pids
+        if Path(f"/proc/{p}").exists() and Path(f"/proc/{p}/stat").read_text().split()[2] != "Z"
+    ]
+
+
+def _wait_for(condition, driver, seconds=120):
+    import time
+
+    deadline = time.monotonic() + seconds
+    while not condition():
+        assert driver.poll() is None and time.monotonic() < deadline, driver.communicate()
+        time.sleep(0.02)
+
+
+def _announced(out):
+    """The outputs in ``out``, and those its manifest lists (each ok and whole)."""
+    listed = set()
+    if (out / "manifest.jsonl").exists():
+        for line in manifest(out):
+            assert line["status"] == "ok", line
+            with open(line["output"], "rb") as f:
+                assert make_reader(f).get_summary().statistics.message_count > 0
+            listed.add(Path(line["output"]))
+    present = {p for p in out.rglob("*") if p.name != "manifest.jsonl"} if out.exists() else set()
+    return present, listed
+
+
+@pytest.mark.parametrize(
+    ("signame", "when"),
+    [("SIGINT", "workers starting"), ("SIGTERM", "workers starting"), ("SIGINT", "first log done")],
+)
+def test_a_signal_to_the_process_group_stops_batch_with_one_line_and_nothing_unannounced(
+    tmp_path, signame, when
+):
+    """Ctrl-C in a terminal reaches the driver and every worker (the foreground process group):
+    the workers used to print a KeyboardInterrupt traceback each while importing, and the pool's
+    thread an InvalidStateError; workers went on to finish logs after the driver had stopped
+    (outputs without manifest lines), and a run stopped early left an empty --out-dir."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "out"
+    driver = start_driver(
+        tmp_path,
+        2,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        start_new_session=True,
+    )
+    if when == "workers starting":  # the resource tracker and two workers exist, importing
+        _wait_for(lambda: len(_children(driver.pid)) >= 3, driver)
+    else:
+        _wait_for(lambda: (out / "manifest.jsonl").exists(), driver)
+    workers = _children(driver.pid)
+    os.killpg(driver.pid, getattr(signal, signame))
+    start = time.monotonic()
+    _, stderr = driver.communicate(timeout=60)
+    assert time.monotonic() - start < 5
+    assert driver.returncode == (130 if signame == "SIGINT" else 143), stderr
+    said = [x for x in stderr.splitlines() if not x.startswith("     ok ")]
+    assert said == [f"error: {'interrupted' if signame == 'SIGINT' else 'terminated'}"], stderr
+    present, listed = _announced(out)
+    assert present == listed
+    if when == "workers starting":
+        assert not out.exists()  # made by this run, and nothing came of it
+    time.sleep(3)  # no worker goes on to write a late output
+    assert _announced(out) == (present, listed)
+    assert not _alive(workers)
+
+
+def test_a_signal_to_the_driver_alone_kills_its_workers_and_no_late_output_appears(tmp_path):
+    import signal
+    import subprocess
+    import time
+
+    out = tmp_path / "out"
+    driver = start_driver(tmp_path, 2, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    _wait_for(lambda: (out / "manifest.jsonl").exists(), driver)
+    workers = _children(driver.pid)
+    driver.send_signal(signal.SIGINT)
+    _, stderr = driver.communicate(timeout=60)
+    assert driver.returncode == 130 and "Traceback" not in stderr, stderr
+    present, listed = _announced(out)
+    assert present == listed and 1 <= len(listed) < 4
+    time.sleep(4)  # the other worker was half-way through a log: it must not finish it
+    assert _announced(out) == (present, listed)
+    assert not _alive(workers)
+
+
+def test_a_worker_killed_by_the_kernel_fails_its_log_only(tmp_path):
+    """What the OOM killer does to a worker: its log is failed, with the reason; the worker is
+    replaced and the other logs are done (one dead worker used to break the whole pool)."""
+    import os
+    import signal
+    import subprocess
+    import time
+
+    driver = start_driver(tmp_path, 2, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+
+    def workers():  # not multiprocessing's resource tracker
+        return [
+            p
+            for p in _children(driver.pid)
+            if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()
+        ]
+
+    _wait_for(lambda: len(workers()) == 2, driver)
+    time.sleep(1)  # each has its first log (they are handed out at once)
+    os.kill(workers()[0], signal.SIGKILL)
+    _, stderr = driver.communicate(timeout=180)
+    assert driver.returncode == 1, stderr
+    lines = manifest(tmp_path / "out")
+    status = sorted(line["status"] for line in lines)
+    assert status == ["failed", "ok", "ok", "ok"], lines
+    (failed,) = [line for line in lines if line["status"] == "failed"]
+    assert failed["error"] == "its worker process was killed by SIGKILL (out of memory?)"
+    assert "Traceback" not in stderr
+    present, listed = _announced_ok(tmp_path / "out")
+    assert present == listed and len(listed) == 3
+
+
+def _announced_ok(out):
+    listed = {Path(x["output"]) for x in manifest(out) if x["status"] == "ok"}
+    present = {p for p in out.rglob("*") if p.name != "manifest.jsonl"}
+    return present, listed

@@ -12,12 +12,13 @@ rich (docs/ARCHITECTURE.md).
 from __future__ import annotations
 
 import contextlib
+import dataclasses
 import glob
 import json
 import logging
 import os
 import time
-from collections.abc import Iterable, Iterator
+from collections.abc import Callable, Generator, Iterable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -26,8 +27,13 @@ from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
 from ..converters.base import pid_alive
 from ..errors import ConfigError, InputError, described
 from ..selection.registry import StrategySpec
-from ..sinks.atomic import check_paths, remove_stale
+from ..signals import held_signals
+from ..sinks.atomic import check_paths, commit, remove_stale, staging_folder
 from .specs import BatchOptions, OutputOptions
+from .workers import Pool, WorkerLost
+
+# (index of the job, its manifest line or how its worker was lost) as logs finish
+Outcomes = Generator[tuple[int, dict | WorkerLost], None, None]
 
 
 @dataclass(frozen=True)
@@ -154,16 +160,6 @@ def process_one(job: Job) -> dict:
     return line
 
 
-def _remove_empty_folders(out: Path, out_dir: Path) -> None:
-    """The folders between ``out`` and ``out_dir`` that a failed log left empty, deepest first
-    (run once the workers are done: none can be writing into one then)."""
-    folder = out.parent
-    while folder != out_dir and out_dir in folder.parents:
-        with contextlib.suppress(OSError):  # not empty: another log's output is in it
-            folder.rmdir()
-        folder = folder.parent
-
-
 class _Warnings(logging.Handler):
     """The warnings of one log, each once, for its manifest line (a worker prints nothing)."""
 
@@ -238,27 +234,16 @@ def _ray_task(job: Job, driver: int | None) -> dict:
     return process_one(job)
 
 
-def run_local(jobs: list[Job], workers: int) -> Iterable[dict]:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
+def run_local(jobs: list[Job], workers: int) -> Outcomes:
+    """``(index, manifest line)`` as logs finish on a pool of ``workers`` processes, killed when
+    the generator ends however it ends."""
     threads = max(1, (os.cpu_count() or 1) // max(workers, 1))
-    context = multiprocessing.get_context("spawn")  # no forked numba/OpenMP state
-    with ProcessPoolExecutor(
-        workers, mp_context=context, initializer=_worker_init, initargs=(threads, os.getpid())
-    ) as pool:
-        futures = [pool.submit(process_one, job) for job in jobs]
-        try:
-            for future in as_completed(futures):
-                yield future.result()
-        except BaseException:
-            for f in futures:
-                f.cancel()
-            pool.shutdown(wait=False, cancel_futures=True)
-            raise
+    yield from Pool(workers, _worker_init, (threads, os.getpid())).run(process_one, jobs)
 
 
-def run_ray(jobs: list[Job], workers: int | None, address: str | None) -> Iterable[dict]:
+def run_ray(jobs: list[Job], workers: int | None, address: str | None) -> Outcomes:
+    """As :func:`run_local`, one Ray task a log; unfinished tasks are cancelled (their workers
+    killed) when the generator ends."""
     os.environ.setdefault("RAY_USAGE_STATS_ENABLED", "0")
     try:
         import ray
@@ -275,16 +260,22 @@ def run_ray(jobs: list[Job], workers: int | None, address: str | None) -> Iterab
         started = True
     remote = ray.remote(num_cpus=1)(_ray_task)
     driver = os.getpid() if started and not address else None  # a Ray of our own, here
-    pending = [remote.remote(job, driver) for job in jobs]
+    refs = [remote.remote(job, driver) for job in jobs]
+    index = {ref: i for i, ref in enumerate(refs)}
+    pending = list(refs)
     try:
         while pending:
             done, pending = ray.wait(pending, num_returns=1)
-            yield ray.get(done[0])
-    except BaseException:
+            try:
+                outcome: dict | WorkerLost = ray.get(done[0])
+            except Exception as exc:  # the task's worker died (Ray says how)
+                outcome = WorkerLost(f"its Ray task failed: {' '.join(str(exc).split())}")
+            yield index[done[0]], outcome
+    finally:
         for ref in pending:
             ray.cancel(ref, force=True)
-        raise
-    finally:
+        if pending:  # cancelled tasks end before the staging folder goes (bounded wait)
+            ray.wait(pending, num_returns=len(pending), timeout=5)
         if started:
             ray.shutdown()
 
@@ -309,39 +300,92 @@ def plan(
     ]
 
 
-def run_batch(jobs: list[Job], options: BatchOptions) -> Iterator[dict]:
-    """Runs ``jobs``; yields each log's manifest line as it is appended (``resume``: logs done
-    before come back as ``skipped``)."""
+def run_batch(jobs: list[Job], options: BatchOptions, report: Callable[[dict], None]) -> None:
+    """Runs ``jobs``, calling ``report`` with each log's manifest line once it is appended
+    (``resume``: logs done before come back as ``skipped``).
+
+    Workers write into a private staging folder inside ``out_dir``; the driver moves an output
+    to its place and appends its line with SIGINT and SIGTERM held, so that every output in
+    place has its line. However the run ends (Ctrl-C, SIGTERM, an error), the workers are
+    killed first, then the staging folder goes: nothing unfinished or unannounced remains, and
+    folders this run made that stayed empty go too."""
     out_dir = Path(options.out_dir or ".")
+    made = [p for p in (out_dir, *out_dir.parents) if not p.exists()]
     out_dir.mkdir(parents=True, exist_ok=True)
     manifest = out_dir / "manifest.jsonl"
     previous = read_manifest(manifest) if options.resume else {}
     # what a killed earlier run left of the logs' outputs (its own, provably), skipped ones too
     remove_stale(*(Path(p) for j in jobs for p in (j.output.path, j.output.summary) if p))
-    todo = []
+    try:
+        with staging_folder(out_dir, "batch") as staging:
+            _run(jobs, options, report, manifest, previous, staging)
+    finally:
+        for folder in made:  # deepest first; one that holds anything stays
+            with contextlib.suppress(OSError):
+                folder.rmdir()
+
+
+def _run(
+    jobs: list[Job],
+    options: BatchOptions,
+    report: Callable[[dict], None],
+    manifest: Path,
+    previous: dict[str, dict],
+    staging: Path,
+) -> None:
+    out_dir = Path(options.out_dir or ".")
+    todo: list[Job] = []
     for job in jobs:
         if options.resume and resumable(job, previous.get(job.input)):
             line = dict(previous[job.input], status="skipped")
             _append(manifest, line)
-            yield line
+            report(line)
         else:
             todo.append(job)
+    if not todo:
+        return
+    staged = [
+        dataclasses.replace(
+            job,
+            output=dataclasses.replace(
+                job.output, path=staging / job.output.path.relative_to(out_dir)
+            ),
+        )
+        for job in todo
+    ]
     workers = options.workers or os.cpu_count() or 1
-    if todo:
-        if options.engine == "ray":
-            stream = run_ray(todo, workers, options.ray_address)
-        else:
-            stream = run_local(todo, workers)
-        failed = []
-        try:
-            for line in stream:
+    if options.engine == "ray":
+        stream = run_ray(staged, workers, options.ray_address)
+    else:
+        stream = run_local(staged, workers)
+    with contextlib.closing(stream):
+        for index, outcome in stream:
+            job = todo[index]
+            line = outcome if isinstance(outcome, dict) else _lost_line(job, outcome)
+            line["output"] = str(job.output.path)
+            with held_signals():  # an output in place and its line: both or neither
+                if line["status"] == "ok":
+                    commit(staged[index].output.path, job.output.path)
                 _append(manifest, line)
-                if line["status"] == "failed":
-                    failed.append(Path(line["output"]))
-                yield line
-        finally:
-            for out in failed:
-                _remove_empty_folders(out, out_dir)
+            report(line)
+
+
+def _lost_line(job: Job, lost: WorkerLost) -> dict:
+    """The manifest line of a log whose worker ended before it did."""
+    size, mtime = input_signature(Path(job.input))
+    return {
+        "input": job.input,
+        "input_bytes": size,
+        "input_mtime": mtime,
+        "status": "failed",
+        "frames": 0,
+        "keyframes": 0,
+        "kfcr": None,
+        "output_bytes": 0,
+        "error": str(lost),
+        "warnings": [],
+        "seconds": None,
+    }
 
 
 class Tally:
@@ -354,8 +398,10 @@ class Tally:
     def add(self, line: dict) -> str:
         """Counts a manifest line; returns it as ``input: what happened``."""
         self.lines.append(line)
+        if line.get("error"):
+            return f"{line['input']}: {line['error']}"
         done = f"{line['frames']} frames, {line['keyframes']} keyframes, {line['seconds']:.1f} s"
-        return f"{line['input']}: {line.get('error') or done}"
+        return f"{line['input']}: {done}"
 
     @property
     def failed(self) -> list[dict]:

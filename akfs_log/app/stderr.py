@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import os
 import re
+import select
 import sys
 import threading
 from collections.abc import Iterator
@@ -100,10 +101,22 @@ def without_native_noise() -> Iterator[None]:
     os.dup2(write, fd)
     os.close(write)
 
+    stop_read, stop = os.pipe()
+
     def pump() -> None:
         lines = _Filter(saved, rerun_log="RUST_LOG" in os.environ)
-        while data := os.read(read, 65536):
-            lines.feed(data)
+        while True:
+            ready, _, _ = select.select([read, stop_read], [], [])
+            if read in ready:
+                if not (data := os.read(read, 65536)):
+                    break  # every writer gone
+                lines.feed(data)
+            else:  # stopped: what is buffered is the last of ours, then the end (children,
+                # batch's workers and multiprocessing's resource tracker, hold the pipe open:
+                # no end of file would come)
+                while select.select([read], [], [], 0)[0] and (data := os.read(read, 65536)):
+                    lines.feed(data)
+                break
         lines.close()
         os.close(read)
 
@@ -113,6 +126,9 @@ def without_native_noise() -> Iterator[None]:
         yield
     finally:
         sys.stderr.flush()
-        os.dup2(saved, fd)  # the pipe's last writer is gone: the pump sees the end
+        os.dup2(saved, fd)
+        os.write(stop, b"x")  # (the pump may have seen the end already: nothing else wrote)
         thread.join(timeout=5)
+        os.close(stop)
+        os.close(stop_read)
         os.close(saved)

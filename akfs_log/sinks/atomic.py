@@ -331,6 +331,38 @@ def atomic_dir(out: Path, force: bool = False, marker: str = "akfs-log") -> Iter
 
 
 @contextmanager
+def staging_folder(folder: Path, name: str) -> Iterator[Path]:
+    """Yields a new private folder inside ``folder`` (with :data:`MARKER`), for outputs that
+    others write and that are moved out one by one (:func:`commit`); it goes, with whatever is
+    left in it, however the block ends, and one a dead run left goes at the next start."""
+    folder = Path(folder)
+    with writing(folder):
+        remove_stale(folder / name)
+        tmp = Path(tempfile.mkdtemp(prefix=_temp_name(folder / name), dir=folder))
+        (tmp / MARKER).write_text("akfs-log staging\n")
+    try:
+        yield tmp
+    finally:
+        shutil.rmtree(tmp, ignore_errors=True)
+
+
+def commit(staged: Path, out: Path) -> None:
+    """Moves the finished file ``staged`` to ``out`` in one step (replacing it); across file
+    systems (``out``'s folder a mount point) by a copy that is itself atomic."""
+    with writing(out):
+        out.parent.mkdir(parents=True, exist_ok=True)
+        try:
+            os.replace(staged, out)
+            return
+        except OSError as exc:
+            if exc.errno != errno.EXDEV:
+                raise
+    with atomic_file(out) as tmp:
+        shutil.copyfile(staged, tmp)
+    staged.unlink()
+
+
+@contextmanager
 def staged_files(folder: Path) -> Iterator[Path]:
     """Yields a temporary folder beside ``folder``; the files written into it are moved into
     ``folder`` (created if needed, other files in it kept) when the block succeeds, and dropped
