@@ -69,7 +69,8 @@ class RosbagLog(LogReader):
                         )
                     )
         except _DAMAGE as exc:
-            raise InputError(f"{self.path}: not a readable ROS bag ({_said(exc)})") from None
+            said = _said(exc).replace(str(self._readable), str(self.path))  # not a temporary
+            raise InputError(f"{self.path}: not a readable ROS bag ({said})") from None
 
     def _spans(self, reader: AnyReader) -> dict[str, tuple[int, int]]:
         """Each topic's first and last log time, from what indexes the bag has: a ROS 1 bag's

@@ -18,6 +18,7 @@ import shutil
 import signal
 import time
 
+import hostile_mutants as hostile
 import mcapcheck
 import mutants
 import pytest
@@ -66,7 +67,7 @@ def corpus(tmp_path_factory):
     frames = [r.frame for r in render_frames("walking", frames=12, size=(80, 60), seed=3)]
     bag = rw.write_rosbag1(root / "in.bag", frames)
     sqlite = rw.write_rosbag2(root / "ros2", frames, storage="sqlite3")
-    return tum, mcaps, bag, sqlite
+    return tum, mcaps, bag, sqlite, frames[:4]
 
 
 def mutate_bytes(
@@ -150,13 +151,17 @@ def checked_run(args, out_dir):
 
 
 FAMILIES = ["mcap bytes", "mcap bytes", "tum", "mcap rewritten", "mcap fields", "bag", "sqlite"]
+FAMILIES += ["mcap stale", *hostile.FOLDER_KINDS]  # the second outside trial's kinds
 
 
 def make_mutant(corpus, case, k: int, rng: random.Random):
     """Mutant ``k`` in folder ``case``: (what was done, the input path)."""
-    tum, mcaps, bag, sqlite = corpus
+    tum, mcaps, bag, sqlite, frames = corpus
     family = FAMILIES[k % len(FAMILIES)]
     source, chunks = mcaps[(k // len(FAMILIES)) % 2]
+    if family in hostile.FOLDER_KINDS:
+        inp = case / "bag"
+        return hostile.FOLDER_KINDS[family](inp, frames, rng), inp
     if family == "tum":
         inp = case / "seq"
         if rng.random() < 0.3:  # a valid PNG that lies
@@ -177,6 +182,9 @@ def make_mutant(corpus, case, k: int, rng: random.Random):
     elif family == "mcap fields":
         what, data = mutants.mcap_fields(source.read_bytes(), rng)
         inp = case / "in.mcap"
+    elif family == "mcap stale":
+        what, data = hostile.stale_length(source.read_bytes(), rng)
+        inp = case / "in.mcap"
     else:
         kind, data = mutate_bytes(source.read_bytes(), rng, chunks)
         what, inp = f"mcap: {kind}", case / "in.mcap"
@@ -184,7 +192,8 @@ def make_mutant(corpus, case, k: int, rng: random.Random):
     return what, inp
 
 
-def fuzz(corpus, tmp_path, count: int) -> collections.Counter:
+def fuzz(corpus, tmp_path, count: int, monkeypatch) -> collections.Counter:
+    monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", str(hostile.LIMIT_MIB))  # bombs of megabytes
     rng = random.Random(SEED)
     counts: collections.Counter = collections.Counter()
     problems = []
@@ -216,17 +225,17 @@ def fuzz(corpus, tmp_path, count: int) -> collections.Counter:
     return counts
 
 
-def test_fuzz_default(corpus, tmp_path):
+def test_fuzz_default(corpus, tmp_path, monkeypatch):
     start = time.perf_counter()
-    counts = fuzz(corpus, tmp_path, FUZZ_DEFAULT)
+    counts = fuzz(corpus, tmp_path, FUZZ_DEFAULT, monkeypatch)
     assert sum(counts.values()) == 2 * FUZZ_DEFAULT
     print(f"{FUZZ_DEFAULT} mutants in {time.perf_counter() - start:.0f} s: {dict(counts)}")
 
 
 @pytest.mark.fuzz
-def test_fuzz_full(corpus, tmp_path):
+def test_fuzz_full(corpus, tmp_path, monkeypatch):
     start = time.perf_counter()
-    counts = fuzz(corpus, tmp_path, FUZZ_FULL)
+    counts = fuzz(corpus, tmp_path, FUZZ_FULL, monkeypatch)
     print(
         f"\n{FUZZ_FULL} mutants in {time.perf_counter() - start:.0f} s: {dict(counts)}; "
         "0 tracebacks, 0 unexpected, 0 hangs, 0 invalid outputs, 0 files left behind"

@@ -530,3 +530,19 @@ def test_a_signal_after_a_command_succeeded_neither_kills_it_nor_hides_its_outpu
         capture_output=True, text=True,
     )  # fmt: skip
     assert with_default.returncode != 0
+
+
+def test_a_file_compressed_storage_file_that_inflates_to_garbage_is_named_as_the_input(tmp_path):
+    """Found by the fuzzer's new kinds: the error named the inflated copy in TMPDIR
+    (``Cannot open database /tmp/akfs-inflated-.../bag.db3.zstd``), a path gone by then."""
+    import tempfile
+
+    import zstandard
+
+    bag = _file_compressed_bag(tmp_path / "bag", "sqlite3")
+    (storage,) = bag.glob("*.zstd")
+    storage.write_bytes(zstandard.ZstdCompressor().compress(b"not a database" * 1000))
+    result = run("inspect", bag)
+    assert result.exit_code == 2, result.output
+    assert f"{bag}: not a readable ROS bag" in result.output
+    assert tempfile.gettempdir() + "/akfs-inflated" not in result.output, result.output
