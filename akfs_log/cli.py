@@ -123,6 +123,8 @@ class Command(click.Command):
             text, code = failure(received_signal() or exc)
             line("error: ", "bold red", text)  # one line, never wrapped; text, not markup
             ctx.exit(code)
+        finally:
+            plumbing.command_ended()
 
 
 def line(head: str, style: str, text: str = "") -> None:

@@ -35,20 +35,65 @@ def unwinding_signals() -> None:
     for sig, handler in ((signal.SIGTERM, Terminated.handler), (signal.SIGINT, interrupt_handler)):
         if signal.getsignal(sig) is not signal.SIG_IGN:  # an ignored signal stays ignored
             signal.signal(sig, handler)
+    _COMMAND.set()
+
+
+_NOTED: list[int] = []  # signals that came while they were held or deferred
+_COMMAND = threading.Event()  # set while a CLI command runs with the unwinding handlers
+
+
+def _note(signum: int, frame: object) -> None:
+    _NOTED.append(signum)
+
+
+def _noting(sig: int) -> bool:
+    """Installs :func:`_note` for ``sig`` unless it is ignored; whether it did."""
+    if signal.getsignal(sig) in (signal.SIG_IGN, None):
+        return False
+    signal.signal(sig, _note)
+    return True
 
 
 @contextmanager
 def held_signals() -> Iterator[None]:
-    """SIGINT and SIGTERM wait (blocked) until the block is done, then arrive: for a few steps
-    that must happen together (an output moved into place and its manifest line)."""
+    """SIGINT and SIGTERM are noted, not raised, while the block runs (a few steps that must
+    happen together: an output moved into place and its manifest line); one that came is
+    raised after it, by the handler that was there. (A Python handler, not a signal mask: a
+    mask is per thread, and the kernel hands a process's signal to any thread not masking it.)"""
     if threading.current_thread() is not threading.main_thread():
         yield
         return
-    before = signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+    before: dict[int, Any] = {sig: signal.getsignal(sig) for sig in (signal.SIGINT, signal.SIGTERM)}
+    held = [sig for sig in before if _noting(sig)]
+    mark = len(_NOTED)
     try:
         yield
     finally:
-        signal.pthread_sigmask(signal.SIG_SETMASK, before)
+        for sig in held:
+            signal.signal(sig, before[sig])
+        came = _NOTED[mark:]
+        del _NOTED[mark:]
+        handler = before.get(came[0]) if came else None
+        if callable(handler):
+            handler(came[0], None)
+
+
+def defer_signals() -> None:
+    """From here to the command's end SIGINT and SIGTERM are noted, not raised: called as a
+    command's outputs go into place, its last step. A signal then would end a finished command
+    as interrupted (exit 130/143 with the output in place); it is too late, the command ends as
+    it succeeded. Only inside a CLI command (a library caller's handlers are its own)."""
+    if _COMMAND.is_set() and threading.current_thread() is threading.main_thread():
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            _noting(sig)
+
+
+def command_ended() -> None:
+    """The end of deferring (what was noted is dropped). The noting handlers stay until the
+    next command installs its own, or the console script ignores both signals at its end
+    (entry._finished): put back now, a signal in between would end a finished command."""
+    _COMMAND.clear()
+    _NOTED.clear()
 
 
 def until_stopped() -> None:

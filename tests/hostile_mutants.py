@@ -167,15 +167,18 @@ def stale_length(data: bytes, rng: random.Random) -> tuple[str, bytes]:
     return f"mcap stale length: {name} {what}", bytes(out)
 
 
-def rvl_padded(bag: Path, frames, rng: random.Random) -> str:
+def rvl_padded(
+    bag: Path, frames, rng: random.Random, what: str | None = None, pad: int | None = None
+) -> str:
     """A rosbag2 whose depth is compressedDepth RVL (image_transport's encoding, from the
-    oracle), one or every image padded with zeros or noise, its size header lying, or its
-    stream cut."""
+    oracle), one or every image padded with ``pad`` zeros or noise, its size header lying, or
+    its stream cut (``what``; chosen by ``rng`` where not given)."""
     from transport_oracle import compressed_depth
 
-    what = rng.choice(["zero padding", "noise padding", "size lies", "cut", "every image padded"])
+    kinds = ["zero padding", "noise padding", "size lies", "cut", "every image padded"]
+    what = what or rng.choice(kinds)
     size = rng.choice([(0, 0), (1, 1 << 20), (1 << 16, 1 << 16), (64, 47), (65, 48)])
-    pad = rng.choice([1 << 10, 1 << 20, 4 << 20])
+    pad = pad or rng.choice([1 << 10, 1 << 20, 4 << 20])
 
     def payload(depth_mm: np.ndarray, first: bool) -> tuple[str, bytes]:
         fmt, data = compressed_depth(depth_mm, codec="rvl")

@@ -197,7 +197,7 @@ def test_workers_exit_when_the_driver_is_killed(tmp_path):
         return [int(p) for p in found.stdout.split()]
 
     deadline = time.monotonic() + 60
-    while len(children()) < 3:  # the resource tracker and two workers
+    while len(children()) < 2:  # two workers
         assert driver.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)
     workers = children()
@@ -322,8 +322,8 @@ def test_a_signal_to_the_process_group_stops_batch_with_one_line_and_nothing_una
         text=True,
         start_new_session=True,
     )
-    if when == "workers starting":  # the resource tracker and two workers exist, importing
-        _wait_for(lambda: len(_children(driver.pid)) >= 3, driver)
+    if when == "workers starting":  # two workers exist, importing
+        _wait_for(lambda: len(_children(driver.pid)) >= 2, driver)
     else:
         _wait_for(lambda: (out / "manifest.jsonl").exists(), driver)
     workers = _children(driver.pid)
@@ -372,16 +372,9 @@ def test_a_worker_killed_by_the_kernel_fails_its_log_only(tmp_path):
 
     driver = start_driver(tmp_path, 2, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
-    def workers():  # not multiprocessing's resource tracker
-        return [
-            p
-            for p in _children(driver.pid)
-            if b"spawn_main" in Path(f"/proc/{p}/cmdline").read_bytes()
-        ]
-
-    _wait_for(lambda: len(workers()) == 2, driver)
+    _wait_for(lambda: len(_children(driver.pid)) == 2, driver)
     time.sleep(1)  # each has its first log (they are handed out at once)
-    os.kill(workers()[0], signal.SIGKILL)
+    os.kill(_children(driver.pid)[0], signal.SIGKILL)
     _, stderr = driver.communicate(timeout=180)
     assert driver.returncode == 1, stderr
     lines = manifest(tmp_path / "out")

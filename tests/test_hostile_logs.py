@@ -546,3 +546,40 @@ def test_a_file_compressed_storage_file_that_inflates_to_garbage_is_named_as_the
     assert result.exit_code == 2, result.output
     assert f"{bag}: not a readable ROS bag" in result.output
     assert tempfile.gettempdir() + "/akfs-inflated" not in result.output, result.output
+
+
+@pytest.mark.parametrize("command", ["export", "convert", "process"])
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_just_after_the_output_went_into_place_is_too_late(
+    tmp_path, monkeypatch, command, sig
+):
+    """Found by the stress loop (tests/test_stress.py): ``export`` with SIGTERM at 0.56 s under
+    load exited 143 with its finished folder in place: the signal came between the rename and
+    the command's end. From the rename on a signal is noted and dropped: exit 0, the output
+    whole (a signal before the rename still leaves nothing, tests/test_reliability.py)."""
+    import os
+    import signal
+
+    from akfs_log.sinks import atomic
+
+    real = {name: getattr(os, name) for name in ("replace", "rename", "link")}
+
+    def then_signal(name):
+        def moved(src, dst, *args, **kw):
+            real[name](src, dst, *args, **kw)
+            if not str(os.path.basename(dst)).startswith("."):  # the output, not a temporary
+                signal.raise_signal(getattr(signal, sig))
+
+        return moved
+
+    annotated = tmp_path / "a.mcap"
+    assert run("process", sample_path(), annotated, "--quiet").exit_code == 0
+    out = tmp_path / ("DIR" if command == "export" else "out.mcap")
+    source = annotated if command == "export" else sample_path()
+    for name in real:
+        monkeypatch.setattr(atomic.os, name, then_signal(name))
+    result = run(command, source, out, "--quiet")
+    monkeypatch.undo()
+    assert result.exit_code == 0, result.output
+    assert out.exists()
+    assert not [p for p in tmp_path.iterdir() if ".akfs-tmp" in p.name]

@@ -5,17 +5,20 @@ Why not :class:`concurrent.futures.ProcessPoolExecutor`: a Ctrl-C to the termina
 group reached its workers while they imported (a traceback each), the pool's own thread raised
 ``InvalidStateError`` on futures cancelled meanwhile, workers went on to finish (and rename into
 place) logs the driver had given up on, and one worker killed by the kernel (out of memory)
-broke every other log of the batch. Here the workers are born ignoring SIGINT and SIGTERM (the
-driver decides: it kills them), and a worker that dies is its job's failure, not the pool's.
+broke every other log of the batch. Here each worker is a fresh interpreter in a process group
+of its own (a terminal's Ctrl-C, ``timeout``'s or systemd's SIGTERM reach only the driver),
+the driver kills the workers when it stops, and a worker that dies fails its own job only.
 
 Imports nothing of akfs_log (the job function is handed in); never click or rich.
 """
 
 from __future__ import annotations
 
-import contextlib
-import multiprocessing
+import pickle
 import signal
+import socket
+import subprocess
+import sys
 from collections import deque
 from collections.abc import Callable, Iterator, Sequence
 from dataclasses import dataclass
@@ -36,14 +39,18 @@ class WorkerLost:
 
 @dataclass
 class _Worker:
-    process: Any  # multiprocessing's SpawnProcess
+    process: subprocess.Popen
     conn: Connection
     job: int | None = None  # the index of the job it runs
 
 
-def _serve(conn: Connection, target: Callable, init: Callable, initargs: tuple) -> None:
-    """A worker's life: ``init(*initargs)``, then one job after another until the driver sends
-    None or goes away."""
+def serve(fd: int) -> None:
+    """A worker's life (``python -c``, see :meth:`Pool._start`): the driver's ``sys.path``,
+    then ``(target, init, initargs)``, ``init(*initargs)``, then one job after another until
+    the driver sends None or goes away."""
+    conn = Connection(fd)
+    sys.path[:] = conn.recv()  # before anything is unpickled: the driver's modules, found
+    target, init, initargs = conn.recv()
     init(*initargs)
     while True:
         try:
@@ -58,25 +65,6 @@ def _serve(conn: Connection, target: Callable, init: Callable, initargs: tuple) 
             conn.send((False, f"{type(exc).__name__}: {exc}"))
 
 
-@contextlib.contextmanager
-def _born_ignoring_signals() -> Iterator[None]:
-    """A child started in this block ignores SIGINT and SIGTERM from its first instruction (an
-    ignored signal stays ignored across exec, and Python then installs no handler of its own);
-    a signal that arrives for the driver meanwhile waits (blocked) and is delivered after."""
-    from multiprocessing import resource_tracker
-
-    resource_tracker.ensure_running()  # its launch unblocks SIGINT and SIGTERM: before, not in
-    both = {signal.SIGINT, signal.SIGTERM}
-    blocked = signal.pthread_sigmask(signal.SIG_BLOCK, both)
-    handlers = {sig: signal.signal(sig, signal.SIG_IGN) for sig in both}
-    try:
-        yield
-    finally:
-        for sig, handler in handlers.items():  # a blocked signal is not discarded by SIG_IGN
-            signal.signal(sig, handler)  # on Linux: it is pending, for the handler restored here
-        signal.pthread_sigmask(signal.SIG_SETMASK, blocked)
-
-
 def lost(exitcode: int | None) -> WorkerLost:
     """How a worker ended, in words."""
     if exitcode is not None and exitcode < 0:
@@ -87,21 +75,26 @@ def lost(exitcode: int | None) -> WorkerLost:
 
 
 class Pool:
-    """``count`` spawned worker processes running ``target`` on jobs (each must pickle)."""
+    """``count`` worker processes running ``target`` on jobs (each must pickle)."""
 
     def __init__(self, count: int, init: Callable, initargs: tuple = ()) -> None:
         self.count, self.init, self.initargs = count, init, initargs
-        self.context = multiprocessing.get_context("spawn")  # no forked numba/OpenMP state
         self.workers: list[_Worker] = []
 
     def _start(self, target: Callable) -> _Worker:
-        here, there = self.context.Pipe()
-        args = (there, target, self.init, self.initargs)
-        process = self.context.Process(target=_serve, args=args, name="akfs-batch-worker")
-        with _born_ignoring_signals():
-            process.start()
+        here, there = socket.socketpair()
+        code = f"from {__name__} import serve; serve({there.fileno()})"
+        process = subprocess.Popen(
+            [sys.executable, "-c", code],
+            stdin=subprocess.DEVNULL,
+            pass_fds=(there.fileno(),),
+            process_group=0,  # its own: a signal to the driver's group does not reach it
+        )
         there.close()
-        worker = _Worker(process, here)
+        conn = Connection(here.detach())
+        conn.send(list(sys.path))
+        conn.send((target, self.init, self.initargs))
+        worker = _Worker(process, conn)
         self.workers.append(worker)
         return worker
 
@@ -115,9 +108,9 @@ class Pool:
                 self._give(self._start(target), jobs, todo)
             while any(w.job is not None for w in self.workers):
                 busy = [w for w in self.workers if w.job is not None]
-                ready = set(wait([w.conn for w in busy] + [w.process.sentinel for w in busy]))
+                ready = set(wait([w.conn for w in busy]))  # a result, or the end of a worker
                 for worker in busy:
-                    if worker.conn not in ready and worker.process.sentinel not in ready:
+                    if worker.conn not in ready:
                         continue
                     index, outcome = worker.job, self._outcome(worker)
                     assert index is not None
@@ -132,13 +125,10 @@ class Pool:
     @staticmethod
     def _outcome(worker: _Worker) -> Any:
         try:
-            if worker.conn.poll():
-                ok, value = worker.conn.recv()
-                return value if ok else WorkerLost(f"its worker failed: {value}")
-        except (EOFError, OSError):
-            pass
-        worker.process.join()
-        return lost(worker.process.exitcode)
+            ok, value = worker.conn.recv()
+            return value if ok else WorkerLost(f"its worker failed: {value}")
+        except (EOFError, OSError, pickle.UnpicklingError):  # it ended (half a result at most)
+            return lost(worker.process.wait())
 
     @staticmethod
     def _give(worker: _Worker, jobs: Sequence[Any], todo: deque[int]) -> None:
@@ -154,9 +144,9 @@ class Pool:
         """Every worker killed (they ignore SIGINT and SIGTERM) and reaped; what one was writing
         stays a temporary of a dead process (:func:`~akfs_log.sinks.atomic.remove_stale`)."""
         for worker in self.workers:
-            if worker.process.is_alive():
+            if worker.process.poll() is None:
                 worker.process.kill()
         for worker in self.workers:
-            worker.process.join()
+            worker.process.wait()
             worker.conn.close()
         self.workers.clear()

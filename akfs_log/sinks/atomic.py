@@ -39,6 +39,7 @@ from pathlib import Path
 
 from ..converters.base import pid_alive
 from ..errors import ConfigError, ProcessingError, check_signals
+from ..signals import defer_signals
 
 _INPUTS: set[Path] = set()  # this process's inputs, resolved: never removed as stale temporaries
 WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
@@ -253,6 +254,7 @@ def atomic_file(out: Path, replace: bool = True) -> Iterator[Path]:
         with writing(out):
             yield tmp
             check_signals()  # a swallowed Ctrl-C or SIGTERM: no output
+            defer_signals()  # from here a signal is too late (signals.defer_signals)
             if replace:
                 os.replace(tmp, out)
             else:
@@ -307,6 +309,7 @@ def atomic_dir(out: Path, force: bool = False, marker: str = "akfs-log") -> Iter
             (tmp / MARKER).write_text(marker + "\n")
             yield tmp
         check_signals()
+        defer_signals()
         if out.exists() and not force:  # it was not there when this run began: another run's
             raise _taken(out)
         if out.exists():
@@ -377,6 +380,7 @@ def staged_files(folder: Path) -> Iterator[Path]:
         with writing(folder):
             yield tmp
             check_signals()
+            defer_signals()
             folder.mkdir(exist_ok=True)  # files written with open() have umask permissions
             for entry in tmp.iterdir():
                 if entry.name != MARKER or not (folder / MARKER).is_file():

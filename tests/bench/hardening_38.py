@@ -5,17 +5,23 @@ input) printed in a table. Every case is also a test in tests/test_hostile_logs.
 
     python tests/bench/hardening_38.py
 
-Not here yet: 8 (signals during batch) and the signal loop under load.
+Disk: the peak bytes, sampled every 20 ms, of what appeared in TMPDIR (akfs-*) and in the
+case's own folder while the command ran (the inflated copy of a file-compressed bag, outputs,
+temporaries). The signal loop under load is ``pytest -m stress -s`` (tests/test_stress.py).
 """
 
 from __future__ import annotations
 
+import contextlib
 import hashlib
+import os
 import shutil
+import signal
 import sqlite3
 import subprocess
 import sys
 import tempfile
+import threading
 from pathlib import Path
 
 import numpy as np
@@ -43,20 +49,57 @@ def temp_entries() -> set[str]:
     return {p.name for p in Path(tempfile.gettempdir()).iterdir() if p.name.startswith("akfs")}
 
 
+def _bytes_in(roots: list[Path]) -> int:
+    total = 0
+    for root in roots:
+        for folder, _, files in os.walk(root):
+            for name in files:
+                with contextlib.suppress(OSError):
+                    total += os.lstat(os.path.join(folder, name)).st_blocks * 512
+    return total
+
+
+class DiskPeak:
+    """The peak of the bytes new in ``folder`` and in TMPDIR's akfs-* entries, while running."""
+
+    def __init__(self, folder: Path) -> None:
+        self.folder, self.peak, self.done = folder, 0, threading.Event()
+        self.base = _bytes_in([folder])
+        self.temps = temp_entries()
+        self.thread = threading.Thread(target=self._sample, daemon=True)
+
+    def _sample(self) -> None:
+        tmp = Path(tempfile.gettempdir())
+        while not self.done.wait(0.02):
+            new = [tmp / n for n in temp_entries() - self.temps]
+            now = _bytes_in([self.folder]) - self.base + _bytes_in(new)
+            self.peak = max(self.peak, now)
+
+    def __enter__(self) -> DiskPeak:
+        self.thread.start()
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.done.set()
+        self.thread.join()
+
+
 def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="akfs-evidence-38-"))
     rows = []
 
     def case(item, name, test, args, watched, **kw):
         before, temps, beside = digest(watched), temp_entries(), set(watched.parent.iterdir())
-        code, s, mb, first = run(args, limit=GIB, **kw)
+        with DiskPeak(watched.parent) as disk:
+            code, s, mb, first = run(args, limit=GIB, **kw)
         left = sorted(temp_entries() - temps) + sorted(
             p.name for p in set(watched.parent.iterdir()) - beside
         )
         kept = "unchanged" if digest(watched) == before else "CHANGED"
+        mb = f"{mb:.0f} / {disk.peak / 1e6:.1f}"
         rows.append((item, name, test, code, s, mb, kept, left or "-", first))
-        print(f"{item:>3} {name}: exit {code}, {s:.1f} s, {mb:.0f} MB, input {kept}, left "
-              f"{left or 'nothing'}: {first}", flush=True)  # fmt: skip
+        print(f"{item:>3} {name}: exit {code}, {s:.1f} s, {mb} MB RSS / disk, input {kept}, "
+              f"left {left or 'nothing'}: {first}", flush=True)  # fmt: skip
 
     def fresh(name: str) -> Path:
         folder = tmp / name
@@ -117,6 +160,18 @@ def main() -> None:
     case(6, "250k transforms, decreasing stamps", "test_a_tf_message_of_a_quarter_million_"
          "transforms_is_refused_before_it_is_parsed", ["process", bag, d / "o2.mcap"],
          bag)  # fmt: skip
+    # 5: RVL depth of an honest size, every image padded with 16 MiB of zeros (documented:
+    # decoded as far as the stream reaches, the padding never inflated: a normal run, exit 0)
+    import random
+
+    import hostile_mutants
+
+    d = fresh("rvl")
+    bag = d / "rvl"
+    hostile_mutants.rvl_padded(bag, frames, random.Random(5), "every image padded", 16 << 20)
+    case(5, "RVL images padded with 16 MiB of zeros", "test_an_rvl_stream_padded_with_zeros_"
+         "decodes_in_bounded_memory", ["process", bag, d / "o.mcap"], bag)  # fmt: skip
+    (d / "o.mcap").unlink(missing_ok=True)
     # 7: an output through a link inside the input
     d = fresh("link")
     seq = d / "seq"
@@ -137,7 +192,8 @@ def main() -> None:
     codes = [p.wait() for p in both]
     said = [p.stderr.read().decode().strip() for p in both if p.stderr]
     rows.append((10, "two exports into one new DIR", "test_a_folder_output_made_by_another_run_"
-                 "meanwhile_is_not_replaced", codes, 0, 0, "-", "-", " | ".join(said)))  # fmt: skip
+                 "meanwhile_is_not_replaced", codes, 0, "-", "-", "-",
+                 " | ".join(said)))  # fmt: skip
     print(f" 10 two exports at once: exit codes {codes}: {said}", flush=True)
     # 11, 12, 13: bad input said as a bug, several lines, warnings
     d = fresh("bad")
@@ -149,6 +205,24 @@ def main() -> None:
         bag = t._small_rosbag2(d / name.split()[0])
         (bag / "metadata.yaml").write_text(change((bag / "metadata.yaml").read_text()))
         case(12, name, "test_a_yaml_error_in_a_bag_s_metadata_is_one_line", ["inspect", bag], bag)
+    bag = t._small_rosbag2(d / "starting")
+    meta = bag / "metadata.yaml"
+    text = meta.read_text()
+    start = text.split("starting_time:\n    nanoseconds_since_epoch: ")[1].split("\n")[0]
+    meta.write_text(text.replace(f"nanoseconds_since_epoch: {start}",
+                                 f"nanoseconds_since_epoch: {2**70}"))  # fmt: skip
+    case(11, "starting_time 2^70", "test_a_start_time_past_the_years_a_date_holds_is_shown_not_"
+         "a_crash", ["inspect", bag], bag)  # fmt: skip
+    bag = t._small_rosbag2(d / "notzstd")
+    (storage,) = bag.glob("*.mcap")
+    storage.rename(storage.with_name(storage.name + ".zstd"))
+    text = (bag / "metadata.yaml").read_text()
+    text = text.replace("compression_mode: ''", "compression_mode: file")
+    text = text.replace("compression_format: ''", "compression_format: zstd")
+    (bag / "metadata.yaml").write_text(text.replace(f"- {storage.name}\n",
+                                                    f"- {storage.name}.zstd\n"))  # fmt: skip
+    case(11, "file mode on a storage file that is not zstd", "test_a_file_compressed_bag_whose_"
+         "file_is_not_zstd_is_bad_input", ["process", bag, d / "o4.mcap"], bag)  # fmt: skip
     for coefficients in (1, 3):
 
         def fewer(topic, msg, n=coefficients):
@@ -179,7 +253,6 @@ def main() -> None:
     subprocess.run([sys.executable, "-m", "akfs_log", "process", sample_path(), annotated,
                     "--quiet"], check=True, capture_output=True)  # fmt: skip
     import random
-    import signal
     import time
 
     rng, wrong, runs = random.Random(9), [], 30
@@ -198,16 +271,86 @@ def main() -> None:
             wrong.append(f"{at:.2f} s: exit {code}, output {out.exists()}, {len(lines)} lines")
     said = f"{runs - len(wrong)} of {runs} right" + (f"; {wrong}" if wrong else "")
     rows.append((9, f"export, a signal at 0.5-1.5 s ({runs} runs)", "test_a_signal_after_a_"
-                 "command_succeeded_neither_kills_it_nor_hides_its_output", "-", 0, 0, "-", "-",
+                 "command_succeeded_neither_kills_it_nor_hides_its_output", "-", 0, "-", "-", "-",
                  said))  # fmt: skip
     print(f"  9 late signals: {said}", flush=True)
+    # 8: a signal to batch's process group (a terminal's Ctrl-C, timeout's SIGTERM)
+    moments = ("workers starting", "first log done")
+    for sig, when in [(s, w) for w in moments for s in (signal.SIGINT, signal.SIGTERM)]:
+        rows.append(batch_signal(fresh(f"batch-{sig.name}-{when[0]}"), sig, when))
+        print(f"  8 {rows[-1][1]}: {rows[-1][3:]}", flush=True)
     print()
-    print("| # | case | test | exit | s | peak RSS MB | input | left behind | first stderr line |")
+    print("| # | case | test | exit | s | peak MB: RSS / disk | input | left behind | first "
+          "stderr line |")  # fmt: skip
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
     for item, name, test, code, s, mb, kept, left, first in rows:
-        print(f"| {item} | {name} | `{test}` | {code} | {s:.1f} | {mb:.0f} | {kept} | {left} | "
+        print(f"| {item} | {name} | `{test}` | {code} | {s:.1f} | {mb} | {kept} | {left} | "
               f"{first} |")  # fmt: skip
     shutil.rmtree(tmp, ignore_errors=True)
+
+
+def batch_signal(d: Path, sig: signal.Signals, when: str) -> tuple:
+    """``batch`` of four sample copies, two workers, under the 1 GiB limit; ``sig`` to its
+    process group once its workers exist or once the first log is done."""
+    import json
+    import resource
+    import time
+
+    logs = d / "logs"
+    for i in range(4):
+        shutil.copytree(sample_path(), logs / f"seq{i}")
+    before, temps, out = digest(logs), temp_entries(), d / "out"
+
+    def limited():
+        signal.signal(signal.SIGINT, signal.SIG_DFL)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        resource.setrlimit(resource.RLIMIT_AS, (GIB, GIB))
+
+    args = ["batch", logs, "--out-dir", out, "--workers", "2", "--quiet"]
+    start = time.perf_counter()
+    with DiskPeak(d) as disk:
+        child = subprocess.Popen([sys.executable, "-m", "akfs_log", *map(str, args)],
+                                 stdout=subprocess.DEVNULL, stderr=subprocess.PIPE,
+                                 preexec_fn=limited, start_new_session=True)  # fmt: skip
+        while True:
+            kids = subprocess.run(["pgrep", "-P", str(child.pid)], capture_output=True,
+                                  text=True).stdout.split()  # fmt: skip
+            ready = (
+                len(kids) >= 2 if when == "workers starting" else (out / "manifest.jsonl").exists()
+            )
+            if ready or child.poll() is not None:
+                break
+            time.sleep(0.02)
+        os.killpg(child.pid, sig)
+        sent = time.perf_counter()
+        _, status, usage = os.wait4(child.pid, 0)
+        took = time.perf_counter() - sent
+        err = child.stderr.read().decode() if child.stderr else ""
+        time.sleep(3)  # a late output would appear now
+    code = os.waitstatus_to_exitcode(status)
+    said = [x for x in err.splitlines() if x.strip() and not x.startswith("     ok ")]
+    listed = set()
+    if (out / "manifest.jsonl").exists():
+        listed = {
+            json.loads(x)["output"] for x in (out / "manifest.jsonl").read_text().splitlines()
+        }
+    present = {str(p) for p in out.rglob("*.mcap")} if out.exists() else set()
+    left = (
+        sorted(temp_entries() - temps)
+        + sorted(p.name for p in out.iterdir() if p.name.startswith("."))
+        if out.exists()
+        else sorted(temp_entries() - temps)
+    )
+    left += [f"unlisted {Path(p).name}" for p in sorted(present - listed)]
+    kept = "unchanged" if digest(logs) == before else "CHANGED"
+    mb = f"{usage.ru_maxrss / 1024:.0f} / {disk.peak / 1e6:.1f}"
+    first = (said[0] if said else "(nothing)") + (
+        f" (+{len(said) - 1} more)" if len(said) > 1 else ""
+    )
+    name = (f"batch, {sig.name} to its group ({when}; exit {took:.2f} s after; "
+            f"{len(listed)} listed outputs)")  # fmt: skip
+    test = "test_a_signal_to_the_process_group_stops_batch_with_one_line_and_nothing_unannounced"
+    return (8, name, test, code, time.perf_counter() - start, mb, kept, left or "-", first)
 
 
 if __name__ == "__main__":
