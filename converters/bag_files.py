@@ -21,7 +21,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from akfs_log.errors import InputError, ProcessingError
+from akfs_log.errors import ConfigError, InputError, ProcessingError
 
 from . import mcap_records
 from .base import open_regular, pid_alive
@@ -96,6 +96,12 @@ def _inflated_copy(folder: Path, compressed: list[Path], metadata: str) -> Path:
     import zstandard
 
     remove_stale()
+    temp = Path(tempfile.gettempdir()).resolve()
+    if temp.is_relative_to(folder.resolve()):
+        raise ConfigError(
+            f"{folder}: its file-compressed storage would be inflated into TMPDIR ({temp}), "
+            "which is inside the bag; set TMPDIR to a folder outside it"
+        )
     copy = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{os.getpid()}-"))
     atexit.register(shutil.rmtree, copy, True)
     try:

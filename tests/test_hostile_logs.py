@@ -583,3 +583,59 @@ def test_a_signal_just_after_the_output_went_into_place_is_too_late(
     assert result.exit_code == 0, result.output
     assert out.exists()
     assert not [p for p in tmp_path.iterdir() if ".akfs-tmp" in p.name]
+
+
+def test_a_file_compressed_bag_is_not_inflated_into_a_tmpdir_inside_it(tmp_path, monkeypatch):
+    import tempfile
+
+    bag = _file_compressed_bag(tmp_path / "bag")
+    inside = bag / "tmp"
+    inside.mkdir()
+    monkeypatch.setattr(tempfile, "tempdir", str(inside))
+    refused(run("inspect", bag), "which is inside the bag; set TMPDIR to a folder outside it")
+    assert list(inside.iterdir()) == []
+
+
+def test_ctrl_c_while_a_file_compressed_bag_is_read_removes_its_inflated_copy_at_once(tmp_path):
+    """The console script ends a signalled command with os._exit (no atexit function runs): the
+    copy still goes at once, with its reader as the interrupt unwinds (the last session's note
+    feared it would stay until the next run; measured, it does not)."""
+    import os
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    import roswriters as rw
+    from rosbags.rosbag2 import CompressionFormat, CompressionMode, StoragePlugin
+    from rosbags.rosbag2 import Writer as Ros2Writer
+    from rosbags.typesys import Stores
+
+    from akfs_log.synthetic import render_frames
+
+    frames = [r.frame for r in render_frames("walking", frames=90, size=(160, 120), seed=1)]
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    writer = Ros2Writer(tmp_path / "bag", version=9, storage_plugin=StoragePlugin.MCAP)
+    writer.set_compression(CompressionMode.FILE, CompressionFormat.ZSTD)
+    with writer:
+        rw.write_all(writer, msgs, rw.robot_messages(frames, msgs))
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    from helpers import default_signals
+
+    for _attempt in range(5):
+        child = subprocess.Popen(
+            [sys.executable, "-m", "akfs_log", "process", tmp_path / "bag", tmp_path / "o.mcap"],
+            stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+            env=dict(os.environ, TMPDIR=str(temp)), preexec_fn=default_signals,
+        )  # fmt: skip
+        while not list(temp.glob("akfs-inflated-*")) and child.poll() is None:
+            time.sleep(0.01)
+        time.sleep(0.3)  # reading it
+        child.send_signal(signal.SIGINT)
+        _, stderr = child.communicate(timeout=30)
+        if child.returncode == 130:
+            break
+        (tmp_path / "o.mcap").unlink(missing_ok=True)
+    assert child.returncode == 130 and stderr.strip() == "error: interrupted", stderr
+    assert list(temp.glob("akfs-inflated-*")) == []
