@@ -83,7 +83,7 @@ def test_200_interrupted_runs_under_load_each_end_within_5_s_with_one_line(tmp_p
         while interrupted < wanted:
             args = rng.choice(commands)
             sig = rng.choice([signal.SIGINT, signal.SIGTERM])
-            delay = rng.uniform(0.05, 2.0)
+            delay = rng.uniform(0.15, 2.0)  # (before ~0.1 s: Python's own start-up, see below)
             outcome = _interrupted_run(args, sig, delay)
             if outcome == "":
                 outcome = _unannounced(tmp_path, batch=args[0] == "batch")
