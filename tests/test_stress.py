@@ -99,7 +99,13 @@ def test_200_interrupted_runs_under_load_each_end_within_5_s_with_one_line(tmp_p
             busy.kill()
             busy.wait()
     print(f"\n{interrupted} interrupted runs, {finished} finished first, {len(wrong)} wrong")
+    if EXIT_TIMES:
+        times = sorted(EXIT_TIMES)
+        print(f"signal to exit: median {times[len(times) // 2]:.2f} s, max {times[-1]:.2f} s")
     assert not wrong, "\n".join(wrong)
+
+
+EXIT_TIMES: list[float] = []  # seconds from the signal to the exit, of the interrupted runs
 
 
 def _interrupted_run(args: list[str], sig: signal.Signals, delay: float) -> str | None:
@@ -131,6 +137,7 @@ def _interrupted_run(args: list[str], sig: signal.Signals, delay: float) -> str 
     said = [x for x in said if not x.startswith(("     ok ", "note: "))]  # batch's log lines
     if child.returncode == 0 and not said:
         return None  # the signal came as it ended: a success (its output tested elsewhere)
+    EXIT_TIMES.append(took)
     code, line = SAID[sig]
     if child.returncode != code or said != [line]:
         return f"exit {child.returncode} after {took:.1f} s, said {said}"
