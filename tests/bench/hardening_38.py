@@ -88,12 +88,13 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="akfs-evidence-38-"))
     rows = []
 
-    def case(item, name, test, args, watched, **kw):
+    def case(item, name, test, args, watched, output=None, **kw):
         before, temps, beside = digest(watched), temp_entries(), set(watched.parent.iterdir())
         with DiskPeak(watched.parent) as disk:
             code, s, mb, first = run(args, limit=GIB, **kw)
+        made = {str(output)} if code == 0 and output else set()  # the run's own, it succeeded
         left = sorted(temp_entries() - temps) + sorted(
-            p.name for p in set(watched.parent.iterdir()) - beside
+            p.name for p in set(watched.parent.iterdir()) - beside if str(p) not in made
         )
         kept = "unchanged" if digest(watched) == before else "CHANGED"
         mb = f"{mb:.0f} / {disk.peak / 1e6:.1f}"
@@ -169,8 +170,9 @@ def main() -> None:
     d = fresh("rvl")
     bag = d / "rvl"
     hostile_mutants.rvl_padded(bag, frames, random.Random(5), "every image padded", 16 << 20)
+    out = d / "o.mcap"
     case(5, "RVL images padded with 16 MiB of zeros", "test_an_rvl_stream_padded_with_zeros_"
-         "decodes_in_bounded_memory", ["process", bag, d / "o.mcap"], bag)  # fmt: skip
+         "decodes_in_bounded_memory", ["process", bag, out], bag, out)  # fmt: skip
     (d / "o.mcap").unlink(missing_ok=True)
     # 7: an output through a link inside the input
     d = fresh("link")
