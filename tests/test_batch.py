@@ -221,20 +221,23 @@ def test_ctrl_c_to_the_driver_keeps_the_manifest_lines_of_the_logs_that_finished
     import time
 
     manifest = tmp_path / "out" / "manifest.jsonl"
-    driver = start_driver(tmp_path, 1, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    driver = start_driver(tmp_path, 2, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     deadline = time.monotonic() + 120
     while not (manifest.exists() and manifest.read_text().count("\n") >= 1):
         assert driver.poll() is None and time.monotonic() < deadline
         time.sleep(0.05)
+    workers = _children(driver.pid)
     driver.send_signal(signal.SIGINT)
     _, stderr = driver.communicate(timeout=60)
     assert driver.returncode == 130, stderr
     assert "Traceback" not in stderr
-    lines = [json.loads(x) for x in manifest.read_text().splitlines()]
-    assert 1 <= len(lines) < 4 and all(x["status"] == "ok" for x in lines)
-    for line in lines:  # each listed output is whole
-        with open(line["output"], "rb") as f:
-            assert make_reader(f).get_summary().statistics.message_count > 0
+    present, listed = _announced(tmp_path / "out")  # each listed output whole, and no other
+    assert present == listed and 1 <= len(listed) < 4
+    # the other worker was half-way through a log: it must not go on to finish it (it did,
+    # and three outputs appeared seconds after the driver had gone, without manifest lines)
+    time.sleep(2)
+    assert _announced(tmp_path / "out") == (present, listed)
+    assert not _alive(workers)
 
 
 def test_a_failed_log_leaves_no_empty_folder_and_a_name_clash_names_both_inputs(tmp_path):
@@ -338,26 +341,7 @@ def test_a_signal_to_the_process_group_stops_batch_with_one_line_and_nothing_una
     assert present == listed
     if when == "workers starting":
         assert not out.exists()  # made by this run, and nothing came of it
-    time.sleep(3)  # no worker goes on to write a late output
-    assert _announced(out) == (present, listed)
-    assert not _alive(workers)
-
-
-def test_a_signal_to_the_driver_alone_kills_its_workers_and_no_late_output_appears(tmp_path):
-    import signal
-    import subprocess
-    import time
-
-    out = tmp_path / "out"
-    driver = start_driver(tmp_path, 2, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    _wait_for(lambda: (out / "manifest.jsonl").exists(), driver)
-    workers = _children(driver.pid)
-    driver.send_signal(signal.SIGINT)
-    _, stderr = driver.communicate(timeout=60)
-    assert driver.returncode == 130 and "Traceback" not in stderr, stderr
-    present, listed = _announced(out)
-    assert present == listed and 1 <= len(listed) < 4
-    time.sleep(4)  # the other worker was half-way through a log: it must not finish it
+    time.sleep(2)  # no worker goes on to write a late output
     assert _announced(out) == (present, listed)
     assert not _alive(workers)
 

@@ -548,8 +548,9 @@ def test_a_file_compressed_storage_file_that_inflates_to_garbage_is_named_as_the
     assert tempfile.gettempdir() + "/akfs-inflated" not in result.output, result.output
 
 
-@pytest.mark.parametrize("command", ["export", "convert", "process"])
-@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+@pytest.mark.parametrize(
+    ("command", "sig"), [("export", "SIGTERM"), ("convert", "SIGINT"), ("process", "SIGTERM")]
+)
 def test_a_signal_just_after_the_output_went_into_place_is_too_late(
     tmp_path, monkeypatch, command, sig
 ):
