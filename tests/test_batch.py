@@ -375,3 +375,23 @@ def _announced_ok(out):
     listed = {Path(x["output"]) for x in manifest(out) if x["status"] == "ok"}
     present = {p for p in out.rglob("*") if p.name != "manifest.jsonl"}
     return present, listed
+
+
+def test_an_output_that_cannot_be_put_in_place_fails_its_log_only(tmp_path):
+    """Outputs are moved into place by the driver now: one that cannot be (a file where its
+    folder should be) is that log's failure, not the end of the batch."""
+    from akfs_log.samples import sample_path
+
+    fleet = tmp_path / "fleet"
+    shutil.copytree(sample_path(), fleet / "sub" / "seq")
+    shutil.copytree(sample_path(), fleet / "top")
+    out = tmp_path / "out"
+    out.mkdir()
+    (out / "sub").write_text("a file where the output's folder should be")
+    result = run("batch", fleet, "--out-dir", out, "--workers", "1", "--quiet")
+    assert result.exit_code == 1, result.output
+    status = {Path(x["input"]).name: (x["status"], x["error"]) for x in manifest(out)}
+    assert status["top"] == ("ok", None)
+    assert status["seq"][0] == "failed"
+    assert status["seq"][1].startswith(f"cannot write {out / 'sub' / 'seq.mcap'}: "), status
+    assert sorted(p.name for p in out.iterdir()) == ["manifest.jsonl", "sub", "top.mcap"]

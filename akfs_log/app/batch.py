@@ -25,7 +25,7 @@ from typing import Any
 
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
 from ..converters.base import pid_alive
-from ..errors import ConfigError, InputError, described
+from ..errors import ConfigError, InputError, ProcessingError, described
 from ..selection.registry import StrategySpec
 from ..signals import held_signals
 from ..sinks.atomic import check_paths, commit, remove_stale, staging_folder
@@ -365,7 +365,13 @@ def _run(
             line["output"] = str(job.output.path)
             with held_signals():  # an output in place and its line: both or neither
                 if line["status"] == "ok":
-                    commit(staged[index].output.path, job.output.path)
+                    try:
+                        commit(staged[index].output.path, job.output.path)
+                    except (ProcessingError, OSError) as exc:  # a full disk, a file where
+                        said = str(exc) if isinstance(exc, ProcessingError) else exc.strerror
+                        if isinstance(exc, OSError):  # its folder should be: this log fails
+                            said = f"cannot write {job.output.path}: {said or exc}"
+                        line.update(status="failed", error=said)
                 _append(manifest, line)
             report(line)
 
