@@ -395,3 +395,38 @@ def test_an_output_that_cannot_be_put_in_place_fails_its_log_only(tmp_path):
     assert status["seq"][0] == "failed"
     assert status["seq"][1].startswith(f"cannot write {out / 'sub' / 'seq.mcap'}: "), status
     assert sorted(p.name for p in out.iterdir()) == ["manifest.jsonl", "sub", "top.mcap"]
+
+
+def test_an_output_committed_across_file_systems_leaves_ctrl_c_working(tmp_path, monkeypatch):
+    """The driver's commit across file systems (EXDEV) copied through atomic_file, which defers
+    SIGINT/SIGTERM for the rest of the command (its last step): every later Ctrl-C of the batch
+    would have been dropped. It copies to a temporary and renames, signals as they were."""
+    import errno
+    import os
+    import signal
+
+    from akfs_log import signals
+    from akfs_log.sinks import atomic
+
+    staged, out = tmp_path / "staging" / "a.mcap", tmp_path / "out" / "a.mcap"
+    staged.parent.mkdir()
+    staged.write_bytes(b"finished output")
+    real = os.replace
+
+    def across(src, dst):
+        if Path(src) == staged:
+            raise OSError(errno.EXDEV, "Invalid cross-device link")
+        real(src, dst)
+
+    monkeypatch.setattr(atomic.os, "replace", across)
+    signals.unwinding_signals()  # as inside a command of the CLI
+    try:
+        before = signal.getsignal(signal.SIGINT)
+        atomic.commit(staged, out)
+        assert signal.getsignal(signal.SIGINT) is before
+    finally:
+        signals.command_ended()
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+    assert out.read_bytes() == b"finished output" and not staged.exists()
+    assert sorted(p.name for p in out.parent.iterdir()) == ["a.mcap"]  # no temporary left

@@ -367,11 +367,8 @@ def _run(
                 if line["status"] == "ok":
                     try:
                         commit(staged[index].output.path, job.output.path)
-                    except (ProcessingError, OSError) as exc:  # a full disk, a file where
-                        said = str(exc) if isinstance(exc, ProcessingError) else exc.strerror
-                        if isinstance(exc, OSError):  # its folder should be: this log fails
-                            said = f"cannot write {job.output.path}: {said or exc}"
-                        line.update(status="failed", error=said)
+                    except ProcessingError as exc:  # a full disk, a file where its folder
+                        line.update(status="failed", error=str(exc))  # should be: it fails
                 _append(manifest, line)
             report(line)
 

@@ -351,8 +351,11 @@ def staging_folder(folder: Path, name: str) -> Iterator[Path]:
 
 def commit(staged: Path, out: Path) -> None:
     """Moves the finished file ``staged`` to ``out`` in one step (replacing it); across file
-    systems (``out``'s folder a mount point) by a copy that is itself atomic."""
-    with writing(out):
+    systems (``out``'s folder a mount point) by a copy to a temporary beside ``out``, renamed.
+    Not :func:`atomic_file`: that defers signals for the rest of the command (its last step),
+    and a batch commits one output after another. Any reason it cannot be done (a full disk, a
+    file where the folder should be) is a ProcessingError that names ``out``."""
+    try:
         out.parent.mkdir(parents=True, exist_ok=True)
         try:
             os.replace(staged, out)
@@ -360,9 +363,15 @@ def commit(staged: Path, out: Path) -> None:
         except OSError as exc:
             if exc.errno != errno.EXDEV:
                 raise
-    with atomic_file(out) as tmp:
-        shutil.copyfile(staged, tmp)
-    staged.unlink()
+        tmp = temp_file(out, ".part")
+        try:
+            shutil.copyfile(staged, tmp)
+            os.replace(tmp, out)
+        finally:
+            tmp.unlink(missing_ok=True)
+        staged.unlink()
+    except OSError as exc:
+        raise ProcessingError(f"cannot write {out}: {exc.strerror or exc}") from None
 
 
 @contextmanager
