@@ -191,27 +191,15 @@ def test_workers_exit_when_the_driver_is_killed(tmp_path):
     import time
 
     driver = start_driver(tmp_path, 2, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-
-    def children():
-        found = subprocess.run(["pgrep", "-P", str(driver.pid)], capture_output=True, text=True)
-        return [int(p) for p in found.stdout.split()]
-
-    deadline = time.monotonic() + 60
-    while len(children()) < 2:  # two workers
-        assert driver.poll() is None and time.monotonic() < deadline
-        time.sleep(0.05)
-    workers = children()
+    _wait_for(lambda: len(_children(driver.pid)) >= 2, driver)  # two workers
+    workers = _children(driver.pid)
     driver.send_signal(signal.SIGKILL)
     driver.wait()
     deadline = time.monotonic() + 15
     alive = workers
     while alive and time.monotonic() < deadline:
         time.sleep(0.1)
-        alive = [
-            p
-            for p in workers
-            if Path(f"/proc/{p}").exists() and Path(f"/proc/{p}/stat").read_text().split()[2] != "Z"
-        ]
+        alive = _alive(workers)
     assert not alive, f"workers still running after the driver died: {alive}"
 
 

@@ -123,14 +123,25 @@ def is_complete_mcap(path: Path) -> bool:
         return False
 
 
+# a failed log's manifest fields (beside its error)
+FAILED = {"status": "failed", "frames": 0, "keyframes": 0, "kfcr": None, "output_bytes": 0}
+
+
+def _first_fields(job: Job) -> dict:
+    """The fields a log's manifest line starts with: its input (size and mtime, for
+    ``--resume``) and its output."""
+    size, mtime = input_signature(Path(job.input))
+    return {"input": job.input, "output": str(job.output.path), "input_bytes": size,
+            "input_mtime": mtime}  # fmt: skip
+
+
 def process_one(job: Job) -> dict:
     """One log through the ``process`` code path; never raises for a bad log (it is reported)."""
     from .process import process
 
     start = time.perf_counter()
-    size, mtime = input_signature(Path(job.input))
     out = Path(job.output.path)
-    line = {"input": job.input, "output": str(out), "input_bytes": size, "input_mtime": mtime}
+    line = _first_fields(job)
     warned = _Warnings()
     logging.getLogger("akfs_log").addHandler(warned)
     try:
@@ -145,14 +156,7 @@ def process_one(job: Job) -> dict:
             error=None,
         )
     except Exception as exc:
-        line.update(
-            status="failed",
-            frames=0,
-            keyframes=0,
-            kfcr=None,
-            output_bytes=0,
-            error=_said(exc, job.input),
-        )
+        line.update(FAILED, error=_said(exc, job.input))
     finally:
         logging.getLogger("akfs_log").removeHandler(warned)
     line["warnings"] = warned.lines
@@ -318,7 +322,7 @@ def run_batch(jobs: list[Job], options: BatchOptions, report: Callable[[dict], N
     remove_stale(*(Path(p) for j in jobs for p in (j.output.path, j.output.summary) if p))
     try:
         with staging_folder(out_dir, "batch") as staging:
-            _run(jobs, options, report, manifest, previous, staging)
+            _run(jobs, options, report, manifest, previous, staging, out_dir)
     finally:
         for folder in made:  # deepest first; one that holds anything stays
             with contextlib.suppress(OSError):
@@ -332,8 +336,8 @@ def _run(
     manifest: Path,
     previous: dict[str, dict],
     staging: Path,
+    out_dir: Path,
 ) -> None:
-    out_dir = Path(options.out_dir or ".")
     todo: list[Job] = []
     for job in jobs:
         if options.resume and resumable(job, previous.get(job.input)):
@@ -368,27 +372,14 @@ def _run(
                     try:
                         commit(staged[index].output.path, job.output.path)
                     except ProcessingError as exc:  # a full disk, a file where its folder
-                        line.update(status="failed", error=str(exc))  # should be: it fails
+                        line.update(FAILED, error=str(exc))  # should be: this log fails
                 _append(manifest, line)
             report(line)
 
 
 def _lost_line(job: Job, lost: WorkerLost) -> dict:
     """The manifest line of a log whose worker ended before it did."""
-    size, mtime = input_signature(Path(job.input))
-    return {
-        "input": job.input,
-        "input_bytes": size,
-        "input_mtime": mtime,
-        "status": "failed",
-        "frames": 0,
-        "keyframes": 0,
-        "kfcr": None,
-        "output_bytes": 0,
-        "error": str(lost),
-        "warnings": [],
-        "seconds": None,
-    }
+    return {**_first_fields(job), **FAILED, "error": str(lost), "warnings": [], "seconds": None}
 
 
 class Tally:

@@ -141,8 +141,9 @@ class Pool:
         self.workers.remove(worker)
 
     def stop(self) -> None:
-        """Every worker killed (they ignore SIGINT and SIGTERM) and reaped; what one was writing
-        stays a temporary of a dead process (:func:`~akfs_log.sinks.atomic.remove_stale`)."""
+        """Every worker killed (SIGKILL: in their own process group, no signal of the driver's
+        reaches them) and reaped; what one was writing stays in the staging folder, or a
+        temporary of a dead process (:func:`~akfs_log.sinks.atomic.remove_stale`)."""
         for worker in self.workers:
             if worker.process.poll() is None:
                 worker.process.kill()
