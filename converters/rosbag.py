@@ -132,12 +132,14 @@ class RosbagLog(LogReader):
             conns = [c for c in reader.connections if c.topic in set(topics)]
             ros1 = self.format_name == "rosbag1"
             for conn, log_time, raw in _guarded(reader.messages(connections=conns), self.path):
-                if self._message_compressed:
+                schema = normalize_schema(conn.msgtype)
+                tf = schema == "tf2_msgs/msg/TFMessage"
+                if self._message_compressed or tf:  # (the message's place: built when needed)
                     where = f"{self.path} {conn.topic} at log time {log_time}"
-                    raw = bag_files.inflate_message(bytes(raw), where)
-                if normalize_schema(conn.msgtype) == "tf2_msgs/msg/TFMessage":
-                    where = f"{self.path} {conn.topic} at log time {log_time}"
-                    check_transform_count(bytes(raw[:8]), "ros1" if ros1 else "cdr", where)
+                    if self._message_compressed:
+                        raw = bag_files.inflate_message(bytes(raw), where)
+                    if tf:
+                        check_transform_count(bytes(raw[:8]), "ros1" if ros1 else "cdr", where)
                 try:
                     if ros1:
                         msg, extra = deserialize_ros1(reader.typestore, raw, conn.msgtype)
@@ -149,7 +151,7 @@ class RosbagLog(LogReader):
                         f"{self.path} {conn.topic} at log time {log_time}: cannot "
                         f"decode {conn.msgtype} ({exc})"
                     ) from None
-                yield conn.topic, normalize_schema(conn.msgtype), log_time, msg
+                yield conn.topic, schema, log_time, msg
 
     def _trailing(self, topic: str, extra: int) -> None:
         if extra and topic not in self.trailing.by_topic:
