@@ -11,7 +11,6 @@ import io
 import os
 import struct
 import threading
-import zlib
 from collections.abc import Iterator
 from dataclasses import dataclass
 from typing import IO
@@ -19,6 +18,11 @@ from typing import IO
 from mcap.data_stream import ReadDataStream
 from mcap.opcode import Opcode
 from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
+
+# zlib's CRC-32 (the same values), 7x faster: zlib-ng's folding with carry-less multiplies runs
+# at ~25 GB/s here, the zlib 1.2.13 that CPython links at 3.5; it releases the GIL as zlib's does.
+# Every chunk's records are checked once or twice a run (tests/bench/bench_crc32.py).
+from zlib_ng.zlib_ng import crc32
 
 MAGIC = b"\x89MCAP0\r\n"  # the MCAP format's leading and trailing magic bytes
 
@@ -172,7 +176,7 @@ class VerifiedChunks:
         self._lock = threading.Lock()
 
     def add(self, offset: int, stored: bytes, held: list[tuple[int, int]]) -> None:
-        entry = (zlib.crc32(stored), held_digest(held))
+        entry = (crc32(stored), held_digest(held))
         with self._lock:
             self._seen[offset] = entry
 
@@ -208,7 +212,7 @@ def chunk_records(
     elif header.compression:
         raise ValueError(f"the chunk at byte {offset}: unknown compression {header.compression!r}")
     _check_size(offset, header, len(data))
-    computed = zlib.crc32(data)
+    computed = crc32(data)
     if header.uncompressed_crc not in (0, computed):
         raise ValueError(
             f"the chunk at byte {offset}: chunk CRC mismatch: expected "

@@ -21,6 +21,7 @@ from akfs_log.converters.mcap_records import (
     ChunkHeader,
     chunk_messages,
     chunk_records,
+    crc32,
     data_records,
     declared_data_crc,
     inflated_size,
@@ -153,6 +154,21 @@ def test_a_chunk_with_a_crc_is_checked_and_one_compressed_is_inflated_even_witho
     frame = zstandard.compress(records)
     header = ChunkHeader(0, 0, len(records), 0, "zstd", 0, len(frame))
     assert chunk_messages(io.BytesIO(frame), 0, header) == [(1, 0), (2, len(records) // 2)]
+
+
+@pytest.mark.parametrize("size", [0, 1, 15, 16, 63, 64, 65, 4095, 1 << 20, (4 << 20) + 7])
+def test_the_chunk_crc_is_zlib_s_at_every_length_and_split(size):
+    """The CRC-32 that checks chunks and writes the copy's (zlib-ng's) is zlib's: what mcap's
+    writers put in a file, at lengths around its SIMD folding widths and on unaligned views, in
+    one call and fed in pieces."""
+    import numpy as np
+
+    data = np.random.default_rng(size).integers(0, 256, size + 3, dtype=np.uint8).tobytes()
+    view = memoryview(data)[3:]  # an unaligned start
+    assert crc32(view) == zlib.crc32(view)
+    assert crc32(view, 0x12345678) == zlib.crc32(view, 0x12345678)
+    cut = size // 3
+    assert crc32(view[cut:], crc32(view[:cut])) == zlib.crc32(view)
 
 
 def _data_end_and_footer(crc: int, *, opcode: int = Opcode.DATA_END, length: int = 4) -> bytes:

@@ -14,7 +14,6 @@ May import selection (its decisions), converters and the frame model; rerun only
 from __future__ import annotations
 
 import threading
-import zlib
 from collections import deque
 from concurrent.futures import Future, ThreadPoolExecutor
 from pathlib import Path
@@ -29,6 +28,7 @@ from ..converters.mcap_records import (
     ChunkHeader,
     VerifiedChunks,
     chunk_messages,
+    crc32,
     data_records,
     declared_data_crc,
     held_digest,
@@ -86,7 +86,7 @@ def _validate(
     if seen is not None:  # decompressed and checked when it was read: its stored bytes again
         stream = streams.get()
         stream.seek(offset + header.records_at)
-        if zlib.crc32(stream.read(header.records_length)) != seen[0]:
+        if crc32(stream.read(header.records_length)) != seen[0]:
             raise InputError(f"{path}: the chunk at byte {offset} changed since it was read")
         if held_digest(listed) != seen[1]:
             raise InputError(
@@ -115,7 +115,7 @@ class _DataCrc:
         self.stream.seek(self.covered)
         while self.covered < end:
             block = self.stream.read(min(end - self.covered, 16 << 20))
-            self.value = zlib.crc32(block, self.value)
+            self.value = crc32(block, self.value)
             self.covered += len(block)
 
     def check(self, end: int, declared: int) -> None:

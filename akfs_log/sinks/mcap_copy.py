@@ -28,7 +28,6 @@ from __future__ import annotations
 import errno
 import os
 import struct
-import zlib
 from collections import defaultdict
 from typing import IO
 
@@ -52,7 +51,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from ..converters.mcap_records import MAGIC, ChunkHeader
+from ..converters.mcap_records import MAGIC, ChunkHeader, crc32
 
 
 def copy_range(source: IO[bytes], offset: int, length: int, target: IO[bytes]) -> None:
@@ -231,7 +230,7 @@ class ChunkCopyWriter:
             data=packed,
             message_start_time=min(times),
             message_end_time=max(times),
-            uncompressed_crc=zlib.crc32(data),
+            uncompressed_crc=crc32(data),
             uncompressed_size=len(data),
         )
         chunk_offset, chunk_length = self._write(chunk)
@@ -341,8 +340,8 @@ class ChunkCopyWriter:
             offset.write(builder)
         summary = builder.end()
         # The footer's CRC covers the summary section and the footer up to its own CRC field.
-        crc = zlib.crc32(summary)
-        crc = zlib.crc32(
+        crc = crc32(summary)
+        crc = crc32(
             struct.pack("<BQQQ", Opcode.FOOTER, 8 + 8 + 4, summary_start, summary_offset_start), crc
         )
         self._stream.write(summary)
