@@ -10,6 +10,7 @@ from __future__ import annotations
 
 import logging
 import os
+import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -20,6 +21,26 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp tbb workqueue")
 
 import numba
+
+
+def _arraymath_without_scipy_linalg() -> None:
+    """Imports ``numba.np.arraymath`` (which numba imports at its first dispatch) while
+    ``scipy.linalg`` cannot be imported: at its import it imports ``scipy.linalg`` only to note
+    whether ``np.correlate`` and ``np.convolve`` may call BLAS, which no akfs-log kernel does, and
+    that import is 0.15-0.2 s of every run's start-up (docs/PERFORMANCE.md). A kernel that uses
+    ``np.dot`` or ``np.linalg`` still gets BLAS: numba imports ``scipy.linalg`` when it compiles
+    one. For the moment of that import a thread that imported ``scipy.linalg`` would fail; the
+    only thread akfs-log may run by then is the CLI's stderr filter, which imports nothing."""
+    if "scipy.linalg" in sys.modules or "numba.np.arraymath" in sys.modules:
+        return
+    sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # import raises ImportError
+    try:
+        import numba.np.arraymath  # noqa: F401
+    finally:
+        del sys.modules["scipy.linalg"]
+
+
+_arraymath_without_scipy_linalg()
 
 F = TypeVar("F", bound=Callable[..., Any])
 prange: type[range] = numba.prange  # range in Python, a parallel loop in a kernel

@@ -71,3 +71,24 @@ def test_every_package_of_the_tree_is_installed():
     }
     found |= {"akfs_log.converters", "akfs_log.samples"}
     assert found <= listed, sorted(found - listed)
+
+
+def test_a_kernel_s_first_dispatch_does_not_import_scipy_linalg_and_blas_still_works():
+    """numba imports ``scipy.linalg`` at its first dispatch only to learn whether
+    ``np.correlate`` may call BLAS (0.15-0.2 s of each run's start-up); ``akfs_log.jit`` spares
+    that import. A process of akfs-log's kernels on a sample then has no ``scipy.linalg``, and a
+    kernel that needs BLAS (``np.dot``) still compiles and is right: numba imports it then."""
+    code = (
+        "import sys, numpy as np\n"
+        "from akfs_log.jit import njit\n"
+        "from akfs_log.selection.metrics import to_gray\n"
+        "to_gray(np.zeros((8, 8, 3), np.uint8))\n"
+        "before = 'scipy.linalg' in sys.modules\n"
+        "dot = njit()(lambda a, b: np.dot(a, b))\n"
+        "a = np.arange(12.0).reshape(3, 4)\n"
+        "assert np.array_equal(dot(a, a.T), a @ a.T)\n"
+        "print(before, 'scipy.linalg' in sys.modules)"
+    )
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
+    assert result.returncode == 0, result.stderr
+    assert result.stdout.split() == ["False", "True"]
