@@ -106,13 +106,23 @@ print(json.dumps({"frames": frames, "seconds": seconds, "cpu": cpu, "peak_rss_mb
 """
 
 
-def child(mode: str, log: Path, out: Path, threads: int = 2, code: str | None = None) -> dict:
+def child(
+    mode: str,
+    log: Path,
+    out: Path,
+    threads: int = 2,
+    code: str | None = None,
+    tree: Path | None = None,
+) -> dict:
     """One pass in a fresh interpreter (``code``: another child script taking the same
-    arguments); wall time includes its start-up."""
+    arguments; ``tree``: another checkout's akfs-log, first on its path); wall time includes its
+    start-up."""
+    env = None if tree is None else {**os.environ, "PYTHONPATH": str(tree)}
     result = subprocess.run(
         [sys.executable, "-c", code or CHILD, mode, str(log), str(out), str(threads)],
         capture_output=True,
         text=True,
+        env=env,
     )
     if result.returncode != 0:
         raise RuntimeError(f"{mode} on {log}: {result.stderr.strip()[-2000:]}")
