@@ -23,7 +23,8 @@ start-up counts); each tree runs every kind once to fill its numba cache first. 
 in rounds (a slow spell of the shared VM hits every row), each tree's right after the other's;
 every row prints its best run, the median and every run, CPU (user + system of every thread)
 per frame, and the ratio to decode-only (best to best, median to median). Then start-up:
-``process`` on a 10-frame 640x480 log, five runs a tree.
+``process`` on a 10-frame 640x480 log, five runs a tree, and the floor any start-up with numba
+kernels has (:func:`startup_floor`).
 """
 
 from __future__ import annotations
@@ -90,6 +91,47 @@ def make_logs(folder: Path, kinds: list[str], frames: int) -> dict[str, Path]:
     return logs
 
 
+FLOOR = r"""
+import sys, time
+start = time.perf_counter()
+import numpy
+numpy_done = time.perf_counter()
+import akfs_log.jit  # numba, as akfs-log imports it
+numba_done = time.perf_counter()
+sys.path.insert(0, sys.argv[1])
+import trivial
+trivial.one(1)
+print(numpy_done - start, numba_done - numpy_done, time.perf_counter() - numba_done)
+"""
+
+
+def startup_floor(folder: Path, runs: int = 5) -> None:
+    """What any start-up with numba kernels costs before akfs-log's own work: the interpreter,
+    numpy, numba imported as ``akfs_log.jit`` does, and one trivial cached kernel's first
+    dispatch (numba's target context, its cache), each in a fresh interpreter."""
+    import subprocess
+
+    (folder / "trivial.py").write_text(
+        "from akfs_log.jit import njit\n\n@njit(cache=True)\ndef one(x):\n    return x + 1\n"
+    )
+    subprocess.run([sys.executable, "-c", FLOOR, str(folder)], check=True, capture_output=True)
+    parts = []
+    for _ in range(runs):
+        start = time.perf_counter()
+        done = subprocess.run(
+            [sys.executable, "-c", FLOOR, str(folder)], check=True, capture_output=True, text=True
+        )
+        parts.append([*map(float, done.stdout.split()), time.perf_counter() - start])
+    names = ("numpy", "numba", "first cached dispatch", "the whole interpreter")
+    for i, name in enumerate(names):
+        values = [p[i] for p in parts]
+        every = " / ".join(f"{v:.3f}" for v in values)
+        print(
+            f"start-up floor, {name}: {min(values):.3f} s best, median "
+            f"{statistics.median(values):.3f} (every run {every})"
+        )
+
+
 def figures(runs: list[dict]) -> tuple[float, float, str]:
     rates = [rate(r) for r in runs]
     return max(rates), statistics.median(rates), " / ".join(f"{x:.1f}" for x in rates)
@@ -121,6 +163,7 @@ def main(argv: list[str] | None = None) -> None:
                             child(mode, logs[kind], out, tree=tree)
                         )
                         settle(out)
+        startup_floor(Path(tmp))
         startup = {
             name: [child("process", logs["small"], out, tree=tree)["seconds"] for _ in range(5)]
             for name, tree in trees.items()
