@@ -164,10 +164,10 @@ def main(argv: list[str] | None = None) -> None:
                         )
                         settle(out)
         startup_floor(Path(tmp))
-        startup = {
-            name: [child("process", logs["small"], out, tree=tree)["seconds"] for _ in range(5)]
-            for name, tree in trees.items()
-        }
+        startup: dict[str, list[float]] = {name: [] for name in trees}
+        for _ in range(5):  # interleaved, as the rows are
+            for name, tree in trees.items():
+                startup[name].append(child("process", logs["small"], out, tree=tree)["seconds"])
     table = [
         "| log | tree | row | frames/s: best / median (every run) | CPU per frame (median) "
         "| ratio to decode-only: best / median |",

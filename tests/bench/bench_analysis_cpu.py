@@ -1,0 +1,76 @@
+"""The CPU the default strategy's analysis (pass 1, no budget: the band is ``max_gap_frames``
+wide) costs a 640x480 frame, with nothing to decode: the floor of what ``process`` adds to a
+decode-only pass (issue 39), and how it scales with the analysis ``width`` and the band.
+
+Run: ``python tests/bench/bench_analysis_cpu.py [--frames 300] [--runs 3]``. Each setting runs in
+a fresh process on one numba thread (what ``process`` gives the analysis beside its decoders)
+over the walking scene cycled (``bench_offline.stream``), held in memory; CPU is user + system of
+every thread of the process during the analysis (the SSIM blur's helper thread included). Prints
+best / median / every run; asserts nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+SETTINGS = [  # (width, max_gap_frames); the first is the default
+    (64, 30),
+    (48, 30),
+    (32, 30),
+    (64, 20),
+    (64, 15),
+]
+
+
+def child(frames: int, width: int, gap: int) -> None:
+    sys.path.insert(0, str(Path(__file__).resolve().parent))
+    from bench_offline import stream
+
+    from akfs_log.selection.registry import make_selector
+
+    held = list(stream(frames))
+    make_selector("optimal", width=width, max_gap_frames=gap).analyse(held[:40], None, 40)
+    selector = make_selector("optimal", width=width, max_gap_frames=gap)
+    cpu, wall = sum(os.times()[:2]), time.perf_counter()
+    selector.analyse(iter(held), None, frames)
+    cpu, wall = sum(os.times()[:2]) - cpu, time.perf_counter() - wall
+    print(json.dumps({"cpu": cpu / frames * 1000, "wall": wall / frames * 1000}))
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--frames", type=int, default=300)
+    parser.add_argument("--runs", type=int, default=3)
+    parser.add_argument("--child", nargs=2, type=int, default=None)
+    args = parser.parse_args()
+    if args.child:
+        child(args.frames, *args.child)
+        return
+    env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
+    runs: dict[tuple[int, int], list[dict]] = {s: [] for s in SETTINGS}
+    for _ in range(args.runs):  # in rounds: a slow spell of the VM hits every setting
+        for width, gap in SETTINGS:
+            command = [sys.executable, __file__, "--frames", str(args.frames)]
+            command += ["--child", str(width), str(gap)]
+            done = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
+            runs[(width, gap)].append(json.loads(done.stdout.strip().splitlines()[-1]))
+    for (width, gap), got in runs.items():
+        cpu = [r["cpu"] for r in got]
+        wall = [r["wall"] for r in got]
+        every = " / ".join(f"{x:.2f}" for x in cpu)
+        print(
+            f"width {width}, max_gap_frames {gap}: CPU {min(cpu):.2f} ms a frame best, median "
+            f"{statistics.median(cpu):.2f} (every run {every}); wall median "
+            f"{statistics.median(wall):.2f} ms"
+        )
+
+
+if __name__ == "__main__":
+    main()
