@@ -20,6 +20,9 @@ import sys
 import time
 from pathlib import Path
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_process import spread
+
 SETTINGS = [  # (width, max_gap_frames); the first is the default
     (64, 30),
     (48, 30),
@@ -62,14 +65,9 @@ def main() -> None:
             done = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
             runs[(width, gap)].append(json.loads(done.stdout.strip().splitlines()[-1]))
     for (width, gap), got in runs.items():
-        cpu = [r["cpu"] for r in got]
-        wall = [r["wall"] for r in got]
-        every = " / ".join(f"{x:.2f}" for x in cpu)
-        print(
-            f"width {width}, max_gap_frames {gap}: CPU {min(cpu):.2f} ms a frame best, median "
-            f"{statistics.median(cpu):.2f} (every run {every}); wall median "
-            f"{statistics.median(wall):.2f} ms"
-        )
+        cpu = spread([r["cpu"] for r in got], " ms")
+        wall = statistics.median(r["wall"] for r in got)
+        print(f"width {width}, max_gap_frames {gap}: CPU a frame {cpu}; wall median {wall:.2f} ms")
 
 
 if __name__ == "__main__":

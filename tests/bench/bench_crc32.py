@@ -10,11 +10,11 @@ from __future__ import annotations
 
 import argparse
 import os
-import statistics
 import threading
 import time
 import zlib
 
+from bench_process import spread
 from zlib_ng import zlib_ng
 
 
@@ -39,11 +39,7 @@ def main(repeat: int) -> None:
         for threads in (1, 2):
             for name, crc in (("zlib", zlib.crc32), ("zlib-ng", zlib_ng.crc32)):
                 runs = [rate(crc, data, threads, calls) for _ in range(repeat)]
-                every = " / ".join(f"{r:.1f}" for r in runs)
-                print(
-                    f"{mib} MiB, {threads} thread(s), {name}: {max(runs):.1f} GB/s best, median "
-                    f"{statistics.median(runs):.1f} (all {every})"
-                )
+                print(f"{mib} MiB, {threads} thread(s), {name}: {spread(runs, ' GB/s', 1, max)}")
 
 
 if __name__ == "__main__":

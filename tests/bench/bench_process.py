@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import os
+import statistics
 import subprocess
 import sys
 import tempfile
@@ -138,6 +139,16 @@ def settle(path: Path) -> None:
 
 def rate(r: dict) -> float:
     return r["frames"] / r["seconds"]
+
+
+def spread(values: list[float], unit: str = "", digits: int = 2, best=min) -> str:
+    """``values`` as the benchmarks print them: the best (``min`` or ``max``), the median, every
+    run in order."""
+    every = " / ".join(f"{v:.{digits}f}" for v in values)
+    return (
+        f"{best(values):.{digits}f}{unit} best, median {statistics.median(values):.{digits}f}"
+        f" (every run {every})"
+    )
 
 
 def cpu_ms(r: dict) -> float:

@@ -46,6 +46,7 @@ from bench_process import (
     rendered,
     repeated,
     settle,
+    spread,
 )
 
 HERE = Path(__file__).resolve().parents[2]
@@ -124,12 +125,7 @@ def startup_floor(folder: Path, runs: int = 5) -> None:
         parts.append([*map(float, done.stdout.split()), time.perf_counter() - start])
     names = ("numpy", "numba", "first cached dispatch", "the whole interpreter")
     for i, name in enumerate(names):
-        values = [p[i] for p in parts]
-        every = " / ".join(f"{v:.3f}" for v in values)
-        print(
-            f"start-up floor, {name}: {min(values):.3f} s best, median "
-            f"{statistics.median(values):.3f} (every run {every})"
-        )
+        print(f"start-up floor, {name}: {spread([p[i] for p in parts], ' s', 3)}")
 
 
 def figures(runs: list[dict]) -> tuple[float, float, str]:
@@ -190,11 +186,7 @@ def main(argv: list[str] | None = None) -> None:
                 )
     print("\n".join(table))
     for name, seconds in startup.items():
-        every = " / ".join(f"{s:.2f}" for s in seconds)
-        print(
-            f"start-up ({name}): process on a 10-frame 640x480 log {min(seconds):.2f} s best, "
-            f"median {statistics.median(seconds):.2f} (every run {every})"
-        )
+        print(f"start-up ({name}): process on a 10-frame 640x480 log {spread(seconds, ' s')}")
 
 
 if __name__ == "__main__":
