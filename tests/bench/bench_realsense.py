@@ -18,7 +18,9 @@ Target of issue 23: (a) >= 100 frames/s on the project's 2-core machine.
 from __future__ import annotations
 
 import argparse
+import atexit
 import os
+import shutil
 import statistics
 import sys
 import tempfile
@@ -66,6 +68,7 @@ def prepared_log(
     parser.add_argument("--log", type=Path, default=None, help="reuse (or keep) the log here")
     args = parser.parse_args(argv)
     tmp = Path(tempfile.mkdtemp(prefix=f"akfs-bench-{Path(name).stem}-"))
+    atexit.register(shutil.rmtree, tmp, True)  # its output, and the log unless --log kept it
     log = args.log or tmp / name
     if not log.exists():
         start = time.perf_counter()
