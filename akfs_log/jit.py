@@ -36,6 +36,8 @@ def _arraymath_without_scipy_linalg() -> None:
     sys.modules["scipy.linalg"] = None  # type: ignore[assignment]  # import raises ImportError
     try:
         import numba.np.arraymath  # noqa: F401
+    except ImportError:  # a numba that needs scipy.linalg there: imported at first dispatch
+        pass
     finally:
         del sys.modules["scipy.linalg"]
 
