@@ -1,5 +1,6 @@
 """Camera poses for a log that holds none (a RealSense SDK recording, a handheld capture): RGB-D
-odometry with Open3D's multi-scale tensor odometry (``o3d.t.pipelines.odometry``), an extra
+odometry with Open3D's multi-scale tensor odometry (``o3d.t.pipelines.odometry``, driven level by
+level by :mod:`.rgbd_align` so that it repeats itself exactly), an extra
 (``pip install 'akfs-log[odometry]'``).
 
 Each frame is tracked against the last *reference* frame (frame to keyframe: drift grows with
@@ -27,6 +28,8 @@ import numpy as np
 from akfs_log import optional
 from akfs_log.errors import ConfigError
 from akfs_log.frames import CameraModel, Frame, rotation_angle
+
+from . import rgbd_align
 
 log = logging.getLogger(__name__)
 PLACEHOLDER = np.eye(4)  # a frame's pose until the odometry sets it
@@ -58,9 +61,9 @@ LOST_SHARE = 0.5  # ... and is tried only where the first explains less than thi
 
 @dataclass
 class Tracked:
-    """What the odometry kept of one frame: its image pyramid input and its pose."""
+    """What the odometry kept of one frame: its image pyramid and its pose."""
 
-    image: object  # o3d.t.geometry.RGBDImage
+    levels: list[rgbd_align.Level]  # coarsest first
     pose: np.ndarray
     number: int  # the frame's place in the stream
     color: np.ndarray  # HxWx3 float32 in [0, 1], at the tracking scale
@@ -96,7 +99,7 @@ class Odometry:
         # tracks on two: on three its coarsest, 40 px, misleads the finer ones)
         levels = max(1, min(len(ITERATIONS), int(math.log2(self.size[0] / COARSEST)) + 1))
         self.criteria = [odometry.OdometryConvergenceCriteria(n) for n in ITERATIONS[-levels:]]
-        self.method = odometry.Method.Hybrid
+        self.params = odometry.OdometryLossParams()
         self.reference: Tracked | None = None
         self.previous: Tracked | None = None
         self.velocity = np.eye(4)  # the last frame-to-frame motion, T_previous_current
@@ -116,10 +119,9 @@ class Odometry:
         color *= np.float32(BRIGHTNESS / max(float(color.mean()), 1.0))
         return np.ascontiguousarray(np.clip(color, 0, 255) / np.float32(255.0)), metres
 
-    def _image(self, color: np.ndarray, metres: np.ndarray) -> object:
-        o3d = self.o3d
-        return o3d.t.geometry.RGBDImage(
-            o3d.t.geometry.Image(color), o3d.t.geometry.Image(np.ascontiguousarray(metres))
+    def _pyramid(self, color: np.ndarray, metres: np.ndarray) -> list[rgbd_align.Level]:
+        return rgbd_align.pyramid(
+            self.o3d, color, metres, self.K_np, len(self.criteria), DEPTH_MAX, self.params
         )
 
     def _agreement(
@@ -232,40 +234,29 @@ class Odometry:
     ) -> tuple[np.ndarray, float] | None:
         """Open3D's multi-scale odometry of one frame against ``target`` from ``guess``."""
         o3d = self.o3d
-        image = self._image(color, metres)
-        odometry = o3d.t.pipelines.odometry
         # one thread: Open3D's parallel sums differ from run to run in their last bits, which
         # a tracker amplifies (0.17 m apart on the sample after 120 frames); alone it repeats
         # itself exactly, so that export, view and a second process see the poses process did
         threads = o3d.utility.get_max_threads()
         o3d.utility.set_max_threads(1)
         try:
-            result = odometry.rgbd_odometry_multi_scale(
-                image,
-                target.image,
-                self.K,
-                o3d.core.Tensor(guess, o3d.core.float64),
-                1.0,
-                DEPTH_MAX,
-                self.criteria,
-                self.method,
-                odometry.OdometryLossParams(),
+            T, fitness = rgbd_align.align(
+                o3d, self._pyramid(color, metres), target.levels, guess, self.criteria, self.params
             )
         except RuntimeError:  # "Singular 6x6 linear system": nothing to align on
             return None
         finally:
             o3d.utility.set_max_threads(threads)
-        T = result.transformation.numpy()
-        if not (np.isfinite(T).all() and result.fitness >= MIN_FITNESS):
+        if not (np.isfinite(T).all() and fitness >= MIN_FITNESS):
             return None
-        return T, float(result.fitness)
+        return T, fitness
 
     def add(self, rgb: np.ndarray, depth: np.ndarray) -> np.ndarray:
         """The pose (camera to world) of the next frame."""
         color, metres = self._scaled(rgb, depth)
-        image = self._image(color, metres)
+        levels = self._pyramid(color, metres)
         if self.previous is None or self.reference is None:
-            self.reference = self.previous = Tracked(image, np.eye(4), 0, color, metres)
+            self.reference = self.previous = Tracked(levels, np.eye(4), 0, color, metres)
             return np.eye(4)
         ref, prev = self.reference, self.previous
         predicted = prev.pose @ self.velocity
@@ -281,7 +272,7 @@ class Odometry:
             new_reference = True
         self.velocity = np.linalg.inv(prev.pose) @ pose
         moved = np.linalg.inv(ref.pose) @ pose
-        current = Tracked(image, pose, prev.number + 1, color, metres)
+        current = Tracked(levels, pose, prev.number + 1, color, metres)
         if (
             new_reference
             or current.number - ref.number >= NEW_REFERENCE_FRAMES

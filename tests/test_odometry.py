@@ -94,3 +94,112 @@ def test_a_tum_folder_without_groundtruth_is_processed_with_estimated_poses(tmp_
     exported = CliRunner().invoke(main, ["export", str(out), str(tmp_path / "tum"), "--quiet"])
     assert exported.exit_code == 0, exported.output
     assert len((tmp_path / "tum" / "groundtruth.txt").read_text().splitlines()) == 3 + 8
+
+
+def _slow_pyrdown_depth(depth, diff):
+    """Open3D's PyrDownDepth kernel (ImageImpl.h), pixel by pixel: the oracle of the NumPy one."""
+    taps = np.array([0.375, 0.25, 0.0625], np.float32)
+    rows, cols = depth.shape
+    out = np.empty((rows // 2, cols // 2), np.float32)
+    for y in range(rows // 2):
+        for x in range(cols // 2):
+            centre = depth[2 * y, 2 * x]
+            v_sum, w_sum = np.float32(0), np.float32(0)
+            for yk in range(max(0, 2 * y - 2), min(rows - 1, 2 * y + 2) + 1):
+                for xk in range(max(0, 2 * x - 2), min(cols - 1, 2 * x + 2) + 1):
+                    v = depth[yk, xk]
+                    if abs(v - centre) < np.float32(diff):  # False for NaN on either side
+                        w = taps[abs(xk - 2 * x)] * taps[abs(yk - 2 * y)]
+                        v_sum = np.float32(v_sum + w * v)
+                        w_sum = np.float32(w_sum + w)
+            out[y, x] = np.nan if w_sum == 0 else v_sum / w_sum
+    return out
+
+
+def test_the_depth_pyramid_is_open3d_s_pyrdown_depth_to_the_bit():
+    from akfs_log.converters.rgbd_align import pyrdown_depth
+
+    rng = np.random.default_rng(3)
+    frame = next(iter(render_frames("walking", frames=1, size=(64, 48)))).frame
+    depth = frame.depth.astype(np.float32)
+    depth[rng.random(depth.shape) < 0.1] = np.nan  # holes, as the clipped depth has
+    depth[:, 20:23] += 0.5  # an edge within the window: the neighbours past diff are left out
+    for shape in ((48, 64), (47, 63)):  # odd sizes drop the last row and column
+        d = depth[: shape[0], : shape[1]]
+        np.testing.assert_array_equal(pyrdown_depth(d, 0.14), _slow_pyrdown_depth(d, 0.14))
+
+
+def _pair(size):
+    from akfs_log.converters.odometry import Odometry
+
+    frames = [r.frame for r in render_frames("slow-pan", frames=4, size=size)]
+    odometry = Odometry(frames[0].camera)
+    (c0, m0), (c1, m1) = (odometry._scaled(f.rgb, f.depth) for f in (frames[0], frames[3]))
+    return odometry, (c0, m0), (c1, m1)
+
+
+@pytest.mark.parametrize("size", [(160, 120), (640, 480)])  # two pyramid levels; three
+def test_the_alignment_is_open3d_s_multi_scale_hybrid_odometry(size):
+    """rgbd_align drives Open3D's levels itself (Open3D's own pyramid blur gives another result
+    by where malloc put the image). On one level (no pyramid) it is rgbd_odometry_multi_scale
+    to the bit, early exits and all; one iteration a level, within the blur's last bits; at the
+    tracker's iterations, within 0.2 mm: an iteration that moves a pixel across the depth
+    outlier bound changes the next one's inliers, so those last bits grow (both are runs of
+    Open3D's solver, from pyramids an ulp apart). The intensity pyramid is within an ulp."""
+    _odometry_or_skip()
+    from akfs_log.converters import rgbd_align
+    from akfs_log.converters.odometry import DEPTH_MAX
+
+    odometry, (c0, m0), (c1, m1) = _pair(size)
+    o3d = odometry.o3d
+    assert len(odometry.criteria) == (2 if size[0] == 160 else 3)
+    image, solver = o3d.t.geometry, o3d.t.pipelines.odometry
+    rgbd = [image.RGBDImage(image.Image(c), image.Image(m)) for c, m in ((c1, m1), (c0, m0))]
+    one = [solver.OdometryConvergenceCriteria(1)] * len(odometry.criteria)
+    o3d.utility.set_max_threads(1)
+    try:
+        for criteria, atol in (
+            ([solver.OdometryConvergenceCriteria(20)], 1e-15),
+            (one, 1e-7),
+            (odometry.criteria, 2e-4),
+        ):
+            theirs = solver.rgbd_odometry_multi_scale(
+                *rgbd, odometry.K, o3d.core.Tensor(np.eye(4)), 1.0, DEPTH_MAX, criteria,
+                solver.Method.Hybrid, odometry.params,
+            )  # fmt: skip
+            n = len(criteria)
+            levels = [rgbd_align.pyramid(o3d, c, m, odometry.K_np, n, DEPTH_MAX, odometry.params)
+                      for c, m in ((c1, m1), (c0, m0))]  # fmt: skip
+            T, fitness = rgbd_align.align(o3d, *levels, np.eye(4), criteria, odometry.params)
+            assert np.abs(T - np.eye(4)).max() > 1e-3  # the camera did pan
+            np.testing.assert_allclose(T, theirs.transformation.numpy(), rtol=0, atol=atol)
+            assert abs(fitness - theirs.fitness) <= (0 if atol < 1e-6 else 1e-3)
+    finally:
+        o3d.utility.set_max_threads(0)
+    gray = image.Image(c0).rgb_to_gray()
+    mine = rgbd_align.pyrdown_intensity(o3d, gray.as_tensor().numpy()[..., 0]).as_tensor()
+    np.testing.assert_allclose(mine.numpy(), gray.pyrdown().as_tensor().numpy(), atol=2.4e-7)
+
+
+def test_the_alignment_repeats_itself_wherever_malloc_puts_the_images():
+    """Open3D 0.20's PyrDown (IPP's Gaussian) gave two results by the output's address mod 32;
+    the alignment here, with the heap stirred between calls, gives one."""
+    _odometry_or_skip()
+    from akfs_log.converters import rgbd_align
+    from akfs_log.converters.odometry import DEPTH_MAX
+
+    odometry, (c0, m0), (c1, m1) = _pair((160, 120))
+    o3d, n = odometry.o3d, len(odometry.criteria)
+    rng = np.random.default_rng(0)
+    results, stir = set(), []
+    o3d.utility.set_max_threads(1)
+    try:
+        for _ in range(12):
+            stir.append(np.empty(int(rng.integers(1, 40000)), np.uint8))
+            levels = [rgbd_align.pyramid(o3d, c, m, odometry.K_np, n, DEPTH_MAX, odometry.params)
+                      for c, m in ((c1, m1), (c0, m0))]  # fmt: skip
+            T, _ = rgbd_align.align(o3d, *levels, np.eye(4), odometry.criteria, odometry.params)
+            results.add(T.tobytes())
+    finally:
+        o3d.utility.set_max_threads(0)
+    assert len(results) == 1
