@@ -44,6 +44,12 @@ class ProcessingError(AkfsError, RuntimeError):
 # kept alive here, and the console script ends with os._exit once the command has said why.
 STUCK: list[object] = []
 
+# Temporary folders a converter made for a log (a file-compressed bag's inflated copy): atexit
+# removes them, and their reader when it is collected; a command that a signal ends goes by
+# os._exit while the interrupt's traceback still holds that reader, so the console script
+# removes these first.
+TEMPORARIES: set[str] = set()
+
 
 class Terminated(BaseException):
     """SIGTERM (a timeout, a service stop, a preemption): unwinds like Ctrl-C, so every

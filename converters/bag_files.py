@@ -6,8 +6,9 @@ rosbags inflates a file-compressed bag's storage files whole into the temp folde
 8 GB of disk for 40 s), and looks only at what metadata.yaml names: so the names are not
 trusted, every regular file is looked at by its first bytes (an MCAP's chunks are checked for
 inflation), and a zstd file is inflated at most to :func:`inflation_limit` bytes. The private
-folder is ``akfs-inflated-<pid>-*`` in the temp folder, removed when the log is closed, at exit,
-or by the next run (a killed run's, once its pid is gone).
+folder is ``akfs-inflated-<pid>-*`` in the temp folder, removed when the log is closed, at exit
+(after a signal too: :data:`akfs_log.errors.TEMPORARIES`), or by the next run (a killed run's,
+once its pid is gone).
 
 May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
 """
@@ -21,7 +22,7 @@ import shutil
 import tempfile
 from pathlib import Path
 
-from akfs_log.errors import ConfigError, InputError, ProcessingError
+from akfs_log.errors import TEMPORARIES, ConfigError, InputError, ProcessingError
 
 from . import mcap_records
 from .base import open_regular, pid_alive
@@ -104,6 +105,7 @@ def _inflated_copy(folder: Path, compressed: list[Path], metadata: str) -> Path:
         )
     copy = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{os.getpid()}-"))
     atexit.register(shutil.rmtree, copy, True)
+    TEMPORARIES.add(str(copy))  # (and before the console script's os._exit after a signal)
     try:
         for part in storage_files(folder):
             target = copy / part.name

@@ -598,9 +598,9 @@ def test_a_file_compressed_bag_is_not_inflated_into_a_tmpdir_inside_it(tmp_path,
 
 
 def test_ctrl_c_while_a_file_compressed_bag_is_read_removes_its_inflated_copy_at_once(tmp_path):
-    """The console script ends a signalled command with os._exit (no atexit function runs): the
-    copy still goes at once, with its reader as the interrupt unwinds (the last session's note
-    feared it would stay until the next run; measured, it does not)."""
+    """The console script ends a signalled command with os._exit (no atexit function runs), while
+    the interrupt's traceback may still hold the copy's reader (in CI it did, one run in three):
+    the copy goes at once all the same, removed by the console script before it exits."""
     import os
     import signal
     import subprocess
