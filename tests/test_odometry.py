@@ -62,7 +62,7 @@ def test_a_tum_folder_without_groundtruth_is_processed_with_estimated_poses(tmp_
     estimated poses and say so, and a second process estimates the very same poses (Open3D on
     one thread: its parallel sums differed in their last bits, 17 cm apart after 120 frames).
     How well: the sample (160x120, a person walking past a slowly moving camera) is tracked at
-    4.2 cm and 0.94 degrees a second, about what standing still would score (4.2 cm, 0.97
+    4.2 cm and 0.95 degrees a second, about what standing still would score (4.2 cm, 0.97
     degrees): docs/EVALUATION.md, "Estimated poses", has the suite's figures."""
     import shutil
     import subprocess
