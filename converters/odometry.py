@@ -93,7 +93,7 @@ class Odometry:
                 [0, 0, 1],
             ]
         )
-        self.K, self.K_np = o3d.core.Tensor(K, o3d.core.float64), K
+        self.K = K  # at the tracking scale
         odometry = o3d.t.pipelines.odometry
         # as many pyramid levels as keep the coarsest at least COARSEST px wide (a 160 px image
         # tracks on two: on three its coarsest, 40 px, misleads the finer ones)
@@ -121,7 +121,7 @@ class Odometry:
 
     def _pyramid(self, color: np.ndarray, metres: np.ndarray) -> list[rgbd_align.Level]:
         return rgbd_align.pyramid(
-            self.o3d, color, metres, self.K_np, len(self.criteria), DEPTH_MAX, self.params
+            self.o3d, color, metres, self.K, len(self.criteria), DEPTH_MAX, self.params
         )
 
     def _agreement(
@@ -131,7 +131,7 @@ class Odometry:
         target's surface or on another colour (what moved between the two, as a person walking,
         or what ``T`` gets wrong), and how many land on the target's surface and colour."""
         h, w = metres.shape
-        K = self.K_np
+        K = self.K
         v, u = np.mgrid[0:h, 0:w]
         z = metres
         x = (u - K[0, 2]) / K[0, 0] * z
@@ -202,7 +202,7 @@ class Odometry:
         if dt is None or dc is None or len(kt) < 8 or len(kc) < 8:
             return None
         matches = cv2.BFMatcher(cv2.NORM_HAMMING, crossCheck=True).match(dt, dc)
-        K = self.K_np
+        K = self.K
         objects, images = [], []
         for m in matches:
             u, v = kt[m.queryIdx].pt

@@ -130,12 +130,24 @@ def test_the_depth_pyramid_is_open3d_s_pyrdown_depth_to_the_bit():
 
 
 def _pair(size):
+    """The odometry of a slow pan and two of its frames at its tracking scale, as (source,
+    target): each (colour, metres)."""
     from akfs_log.converters.odometry import Odometry
 
     frames = [r.frame for r in render_frames("slow-pan", frames=4, size=size)]
     odometry = Odometry(frames[0].camera)
-    (c0, m0), (c1, m1) = (odometry._scaled(f.rgb, f.depth) for f in (frames[0], frames[3]))
-    return odometry, (c0, m0), (c1, m1)
+    return odometry, tuple(odometry._scaled(f.rgb, f.depth) for f in (frames[3], frames[0]))
+
+
+def _aligned(odometry, pair, criteria):
+    """rgbd_align's ``(T_target_source, fitness)`` of ``pair`` from the identity."""
+    from akfs_log.converters import rgbd_align
+    from akfs_log.converters.odometry import DEPTH_MAX
+
+    o3d, n = odometry.o3d, len(criteria)
+    levels = [rgbd_align.pyramid(o3d, c, m, odometry.K, n, DEPTH_MAX, odometry.params)
+              for c, m in pair]  # fmt: skip
+    return rgbd_align.align(o3d, *levels, np.eye(4), criteria, odometry.params)
 
 
 @pytest.mark.parametrize("size", [(160, 120), (640, 480)])  # two pyramid levels; three
@@ -150,11 +162,12 @@ def test_the_alignment_is_open3d_s_multi_scale_hybrid_odometry(size):
     from akfs_log.converters import rgbd_align
     from akfs_log.converters.odometry import DEPTH_MAX
 
-    odometry, (c0, m0), (c1, m1) = _pair(size)
+    odometry, pair = _pair(size)
     o3d = odometry.o3d
     assert len(odometry.criteria) == (2 if size[0] == 160 else 3)
     image, solver = o3d.t.geometry, o3d.t.pipelines.odometry
-    rgbd = [image.RGBDImage(image.Image(c), image.Image(m)) for c, m in ((c1, m1), (c0, m0))]
+    rgbd = [image.RGBDImage(image.Image(c), image.Image(m)) for c, m in pair]
+    K = o3d.core.Tensor(odometry.K)
     one = [solver.OdometryConvergenceCriteria(1)] * len(odometry.criteria)
     o3d.utility.set_max_threads(1)
     try:
@@ -164,19 +177,16 @@ def test_the_alignment_is_open3d_s_multi_scale_hybrid_odometry(size):
             (odometry.criteria, 2e-4),
         ):
             theirs = solver.rgbd_odometry_multi_scale(
-                *rgbd, odometry.K, o3d.core.Tensor(np.eye(4)), 1.0, DEPTH_MAX, criteria,
+                *rgbd, K, o3d.core.Tensor(np.eye(4)), 1.0, DEPTH_MAX, criteria,
                 solver.Method.Hybrid, odometry.params,
             )  # fmt: skip
-            n = len(criteria)
-            levels = [rgbd_align.pyramid(o3d, c, m, odometry.K_np, n, DEPTH_MAX, odometry.params)
-                      for c, m in ((c1, m1), (c0, m0))]  # fmt: skip
-            T, fitness = rgbd_align.align(o3d, *levels, np.eye(4), criteria, odometry.params)
+            T, fitness = _aligned(odometry, pair, criteria)
             assert np.abs(T - np.eye(4)).max() > 1e-3  # the camera did pan
             np.testing.assert_allclose(T, theirs.transformation.numpy(), rtol=0, atol=atol)
             assert abs(fitness - theirs.fitness) <= (0 if atol < 1e-6 else 1e-3)
     finally:
         o3d.utility.set_max_threads(0)
-    gray = image.Image(c0).rgb_to_gray()
+    gray = image.Image(pair[1][0]).rgb_to_gray()
     mine = rgbd_align.pyrdown_intensity(o3d, gray.as_tensor().numpy()[..., 0]).as_tensor()
     np.testing.assert_allclose(mine.numpy(), gray.pyrdown().as_tensor().numpy(), atol=2.4e-7)
 
@@ -185,21 +195,15 @@ def test_the_alignment_repeats_itself_wherever_malloc_puts_the_images():
     """Open3D 0.20's PyrDown (IPP's Gaussian) gave two results by the output's address mod 32;
     the alignment here, with the heap stirred between calls, gives one."""
     _odometry_or_skip()
-    from akfs_log.converters import rgbd_align
-    from akfs_log.converters.odometry import DEPTH_MAX
-
-    odometry, (c0, m0), (c1, m1) = _pair((160, 120))
-    o3d, n = odometry.o3d, len(odometry.criteria)
+    odometry, pair = _pair((160, 120))
     rng = np.random.default_rng(0)
     results, stir = set(), []
-    o3d.utility.set_max_threads(1)
+    odometry.o3d.utility.set_max_threads(1)
     try:
         for _ in range(12):
             stir.append(np.empty(int(rng.integers(1, 40000)), np.uint8))
-            levels = [rgbd_align.pyramid(o3d, c, m, odometry.K_np, n, DEPTH_MAX, odometry.params)
-                      for c, m in ((c1, m1), (c0, m0))]  # fmt: skip
-            T, _ = rgbd_align.align(o3d, *levels, np.eye(4), odometry.criteria, odometry.params)
+            T, _ = _aligned(odometry, pair, odometry.criteria)
             results.add(T.tobytes())
     finally:
-        o3d.utility.set_max_threads(0)
+        odometry.o3d.utility.set_max_threads(0)
     assert len(results) == 1
