@@ -95,6 +95,17 @@ class Geometry:
     spheres: list[np.ndarray] = field(default_factory=list)
     capsules: list[np.ndarray] = field(default_factory=list)
 
+    def objects(self) -> dict[int, list[tuple[float, ...]]]:
+        """Each dynamic object's primitives (``obj`` > 0, the last column of every table), as
+        rows: what :meth:`Scene.moving_objects` compares over time."""
+        out: dict[int, list[tuple[float, ...]]] = {}
+        for rows in (self.boxes, self.spheres, self.capsules):
+            for row in rows:
+                obj = int(row[-1])
+                if obj > 0:
+                    out.setdefault(obj, []).append(tuple(float(x) for x in row))
+        return out
+
     def tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         def table(rows, cols):
             return np.array(rows, dtype=np.float64).reshape(len(rows), cols)
@@ -132,6 +143,16 @@ class Scene:
     world_from_room: np.ndarray = field(default_factory=lambda: np.eye(4))
     motion_blur: bool = False  # the scene is rendered with motion blur whatever the renderer says
 
+    def moving_objects(self, t: float) -> frozenset[int]:
+        """The dynamic objects that move at ``t``: whose primitives differ half a frame before
+        or after (a door standing closed, or open, is not moving; one that appears is)."""
+        half = 0.5 / FPS
+        now = self.geometry_at(t).objects()
+        before, after = self.geometry_at(t - half).objects(), self.geometry_at(t + half).objects()
+        return frozenset(
+            k for k, rows in now.items() if before.get(k) != rows or after.get(k) != rows
+        )
+
     def room_table(self) -> tuple[np.ndarray, np.ndarray]:
         tex = np.array([[texture_id(n), s] for n, s in self.room_textures], dtype=np.float64)
         return np.array(self.room, dtype=np.float64), tex
@@ -143,10 +164,11 @@ class RenderedFrame:
 
     frame: Frame
     depth_png: np.ndarray  # uint16 depth image (value / 5000 = metres, 0 = invalid)
-    dynamic_mask: np.ndarray  # bool, pixels of moving objects
+    dynamic_mask: np.ndarray  # bool, pixels of dynamic objects (ones that move at some time)
     phase: str
     clean_depth: np.ndarray  # float32 true depth before noise and invalidation (inf = no hit)
     depth_time: float  # seconds, the depth image's own stamp
+    moving_mask: np.ndarray  # bool, pixels of the dynamic objects that move at this instant
 
 
 class Renderer:
@@ -288,7 +310,9 @@ class Renderer:
         depth_time = round((stamp + float(rng.uniform(-0.008, 0.008))) * 1e6) / 1e6
         # stamps are whole microseconds, as the TUM text files write them
         frame = Frame(index, round(stamp * 1e6) * 1000, rgb8, depth_m, pose, self.camera)
-        return RenderedFrame(frame, depth16, obj > 0, self.scene.phase_at(t), clean, depth_time)
+        moving = np.isin(obj, np.array(sorted(self.scene.moving_objects(t)), np.int32))
+        phase = self.scene.phase_at(t)
+        return RenderedFrame(frame, depth16, obj > 0, phase, clean, depth_time, moving)
 
 
 def _discontinuities(depth: np.ndarray) -> np.ndarray:
