@@ -159,14 +159,22 @@ def pair_cost_map(key, cur, alpha=0.7, beta=0.3):
     return alpha * np.abs(g_cur - warped) + beta * dissimilarity, mask
 
 
-def better(first, second, uncovered):
+def better(first, second, uncovered, change=np.inf, hold=0.0, distance=0.0):
     """The mean cost of a frame explained by two keyframes' cost maps ``(cost, mask)``: each pixel
     the lower of the two where both see it, the one that sees it where one does, ``uncovered``
-    where neither does."""
+    where neither does; except the changed region (both see the pixel, their costs differ by more
+    than ``change``), taken from one keyframe as a whole (the lower sum over it), and ``hold`` x
+    ``distance`` (frames to the nearer keyframe) for each pixel of that region."""
     (c1, m1), (c2, m2) = first, second
-    return np.where(
-        m1 & m2, np.minimum(c1, c2), np.where(m1, c1, np.where(m2, c2, uncovered))
-    ).mean()
+    per_pixel = np.where(m1 & m2, np.minimum(c1, c2), np.where(m1, c1, np.where(m2, c2, uncovered)))
+    changed = m1 & m2 & (np.abs(c1 - c2) > change)
+    total = 0.0
+    for v in range(per_pixel.shape[0]):
+        for u in range(per_pixel.shape[1]):
+            if not changed[v, u]:
+                total += float(per_pixel[v, u])
+    whole = min(float(c1[changed].sum()), float(c2[changed].sum()))
+    return (total + whole + hold * distance * int(changed.sum())) / per_pixel.size
 
 
 def alone(first, uncovered):
@@ -174,7 +182,7 @@ def alone(first, uncovered):
     return np.where(m, c, uncovered).mean()
 
 
-def band_costs(frames, gap, uncovered=0.25, free=None, grid=1, **params):
+def band_costs(frames, gap, uncovered=0.25, free=None, grid=1, change=np.inf, hold=0.0, **params):
     """seg[a, s]: summed cost of the frames strictly between keyframes a and a + s, each by
     :func:`better`; head[b]: of the frames before a first keyframe b (b <= gap); tail[a]: of the
     frames after a last keyframe a (inf if more than gap follow).
@@ -194,7 +202,10 @@ def band_costs(frames, gap, uncovered=0.25, free=None, grid=1, **params):
             b = a + s
             if b < n:
                 seg[a, s] = (
-                    sum(better(maps[a, i], maps[b, i], uncovered) for i in range(a + 1, b))
+                    sum(
+                        better(maps[a, i], maps[b, i], uncovered, change, hold, min(i - a, b - i))
+                        for i in range(a + 1, b)
+                    )
                     if allowed(s, a, b)
                     else np.inf
                 )

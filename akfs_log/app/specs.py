@@ -75,10 +75,23 @@ class StrategyOptions:
         "predicted error (the paper's error per pixel, each pixel from the better of its two "
         "keyframes) exceeds this.",
     )
+    change: float | None = option(
+        None,
+        "optimal: where a dropped frame's two keyframes disagree about a pixel by more than this "
+        "(the scene changed between them: a door, a person), that region is explained by one "
+        "keyframe as a whole, not a mosaic of both [inf: every pixel from the better; 0.1 keeps "
+        "more of what moves, docs/EVALUATION.md].",
+    )
+    hold: float | None = option(
+        None,
+        "optimal, with --change: what each pixel of a dropped frame's changed region costs per "
+        "frame to its nearer keyframe (spreads keyframes through motion) [0].",
+    )
     target_kfcr: float | None = option(None, f"{_BUDGET} drop this percentage of frames.")
     keyframes: int | None = option(None, f"{_BUDGET} keep this many keyframes.")
 
-    GUARDS = ("min_overlap", "max_gap_s", "max_gap_frames", "price", "max_frame_error")
+    GUARDS = ("min_overlap", "max_gap_s", "max_gap_frames", "price", "max_frame_error", "change",
+              "hold")  # fmt: skip
 
     def spec(self, config: SelectorConfig) -> StrategySpec:
         params = {k: v for k in self.GUARDS if (v := getattr(self, k)) is not None}

@@ -113,13 +113,17 @@ def dissimilarity(ssim_map: np.ndarray) -> np.ndarray:
 @dataclass(frozen=True)
 class FrameCost:
     """What an offline plan counted for one frame: the mean over its pixels of the error of
-    explaining it from its keyframes (the nearer in time where both see a pixel, the other where
-    only it does, ``uncovered`` where neither does), 0 for a keyframe. A dropped frame's cost is
-    known once its next keyframe is: it is settled by that keyframe's decision (after the last
-    keyframe, by the frame's own)."""
+    explaining it from its keyframes (each pixel from the better of the two where both see it,
+    the one that sees it where only one does, ``uncovered`` where neither does; the changed
+    region from one of them as a whole), 0 for a keyframe; and ``change``, the fraction of its
+    pixels in that changed region (where its two keyframes disagree about the scene: what the
+    plan saw moving). A dropped frame's cost is known once its next keyframe is: it is settled
+    by that keyframe's decision (after the last keyframe, by the frame's own)."""
 
     frame_index: int
     cost: float
+    change: float = 0.0
+    region: np.ndarray | None = field(default=None, compare=False, repr=False)  # analysis scale
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import dataclasses
 import importlib
+import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
 from types import MappingProxyType
@@ -72,7 +73,9 @@ STRATEGIES: Mapping[str, Strategy] = MappingProxyType(
                 # max_gap_frames: 1 s at 30 Hz (with a budget: 5 x the mean gap); width: the
                 # analysis width (px); uncovered: the cost of a pixel no keyframe explains;
                 # blur: the most a keyframe blurrier than its neighbours costs; max_frame_error:
-                # instead of a budget, the most a dropped frame may cost (0: no such bound)
+                # instead of a budget, the most a dropped frame may cost (0: no such bound);
+                # change: a pixel whose two keyframes' costs differ by more is in the changed
+                # region, explained by one keyframe as a whole (EVALUATION.md)
                 {
                     "price": 0.15,
                     "max_gap_frames": 30,
@@ -80,6 +83,8 @@ STRATEGIES: Mapping[str, Strategy] = MappingProxyType(
                     "uncovered": 0.25,
                     "blur": 0.0,
                     "max_frame_error": 0.0,
+                    "change": math.inf,
+                    "hold": 0.0,
                 },
                 offline=True,
             ),

@@ -28,7 +28,7 @@ from ..base import (
 from .analysis import Small, small
 from .programme import bounded, plan
 from .scoring import PairResult, PairScorer
-from .table import CostTable, OnFrame
+from .table import CostTable, OnFrame, explained
 
 Array = np.ndarray
 # with a budget: the longest gap, in mean gaps; segments longer than FREE_SPREAD mean gaps start
@@ -55,11 +55,15 @@ class OptimalSelector(OfflineSelector[CostTable]):
         uncovered: float,
         blur: float,
         max_frame_error: float = 0.0,
+        change: float = math.inf,
+        hold: float = 0.0,
     ) -> None:
         """The parameters and their defaults are in the registry (``make_selector("optimal")``):
         ``price`` per keyframe without a budget, the longest gap ``max_gap_frames`` (without a
         budget), the analysis ``width``, the cost of an ``uncovered`` pixel, and
-        ``max_frame_error``: instead of a budget, the most a dropped frame may cost (0: none)."""
+        ``max_frame_error``: instead of a budget, the most a dropped frame may cost (0: none);
+        ``change``: how much two keyframes' costs of a pixel may differ before the pixel is
+        part of the changed region, explained by one of them as a whole (:func:`.explained`)."""
         if not (math.isfinite(price) and price > 0):
             raise ConfigError(f"`price` must be a number > 0, got {price!r}")
         if not (isinstance(max_gap_frames, int) and max_gap_frames >= 1):
@@ -73,7 +77,12 @@ class OptimalSelector(OfflineSelector[CostTable]):
         ):
             if not (math.isfinite(value) and value >= 0):
                 raise ConfigError(f"`{name}` must be a number >= 0, got {value!r}")
-        self.blur, self.max_frame_error = blur, max_frame_error
+        if not (change > 0):  # inf allowed: no changed region, each pixel from the better
+            raise ConfigError(f"`change` must be a number > 0, got {change!r}")
+        if not (math.isfinite(hold) and hold >= 0):
+            raise ConfigError(f"`hold` must be a number >= 0, got {hold!r}")
+        self.blur, self.max_frame_error, self.change = blur, max_frame_error, change
+        self.hold = hold
         self.config = config or SelectorConfig()
         self.keep_debug = keep_debug
         self.price, self.max_gap, self.width, self.uncovered = (
@@ -129,6 +138,8 @@ class OptimalSelector(OfflineSelector[CostTable]):
             self.blur > 0,
             free,
             grid,
+            self.change,
+            self.hold,
         )
 
     def serves(self, table: CostTable | None, frames: int | None, target: int | None) -> bool:
@@ -141,6 +152,8 @@ class OptimalSelector(OfflineSelector[CostTable]):
             and table.free >= min(self.free_for(frames, target), table.gap)
             and (table.free >= table.gap or self.grid_for(frames, target) % table.grid == 0)
             and not (self.blur > 0 and table.sharpness is None)
+            and table.change == self.change
+            and table.hold == self.hold
         )
 
     def analyse(
@@ -258,19 +271,21 @@ class OptimalSelector(OfflineSelector[CostTable]):
 
     def _settle(self, key: Small) -> list[FrameCost]:
         """The plan costs of the dropped frames since the last keyframe, now that ``key`` is the
-        next one: each pixel explained by the better of the two where both
-        see it, by the one that sees it where only one does, and costing ``uncovered`` where
-        neither does (pass 1's rule, :mod:`.table`)."""
+        next one, by pass 1's rule (:func:`.explained`): each pixel from the better of the two
+        where both see it, from the one that sees it where only one does, ``uncovered`` where
+        neither does, and the changed region from one of them as a whole."""
         out = []
         if self._key is not None:
             after = np.empty_like(self._stretch[0][3]) if self._stretch else None
-            for _, index, frame, before in self._stretch:
+            end = self._position - 1  # the new keyframe's position
+            for position, index, frame, before in self._stretch:
                 assert after is not None
                 self._back.score(key, frame, after)
-                both = np.where(before >= 0, before, np.inf)
-                both = np.minimum(both, np.where(after >= 0, after, np.inf))
-                explained = np.where(np.isfinite(both), both, self.uncovered)
-                out.append(FrameCost(index, float(explained.mean(dtype=np.float64))))
+                distance = float(min(position - self._key[0], end - position))
+                cost, region = explained(
+                    before, after, self.uncovered, self.change, self.hold, distance
+                )
+                out.append(FrameCost(index, cost, float(region.mean()), region))
         self._stretch = []
         return out
 

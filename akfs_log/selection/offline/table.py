@@ -56,11 +56,74 @@ def _alone(cost_map: Array, uncovered: float) -> float:
 # the threads (the float64 sums then differ from a serial sum's by a few ulps)
 @njit(cache=True, nogil=True, fastmath={"reassoc"})
 def _pair_mean(before: Array, after: Array, uncovered: float) -> float:
-    """The mean cost of a frame explained by two keyframes' maps (:func:`_better`)."""
+    """The mean cost of a frame explained by two keyframes' maps (:func:`_better`): the mosaic
+    rule, without a changed region."""
     total = 0.0
     for k in range(before.size):
         total += _better(before[k], after[k], uncovered)
     return total / before.size
+
+
+@njit(cache=True, nogil=True, fastmath={"reassoc"})
+def _changed_mean(
+    before: Array, after: Array, uncovered: float, change: float, hold: float, distance: float
+) -> float:
+    """The mean cost of a frame explained by two keyframes' maps: each pixel by :func:`_better`,
+    except the changed region (both keyframes see the pixel and their costs differ by more than
+    ``change``: the scene changed between them there), which one keyframe explains as a whole,
+    the cheaper over it; plus ``hold`` times the frame's ``distance`` (in frames) to its nearer
+    keyframe times the fraction of its pixels in the changed region (:func:`explained`, without
+    branches)."""
+    total = 0.0
+    first = 0.0
+    second = 0.0
+    moved = 0.0
+    for k in range(before.size):
+        x, y = before[k], after[k]
+        changed = (x >= 0.0) & (y >= 0.0) & (abs(x - y) > change)
+        cost = _better(x, y, uncovered)
+        total += 0.0 if changed else cost
+        first += x if changed else 0.0
+        second += y if changed else 0.0
+        moved += 1.0 if changed else 0.0
+    return (total + min(first, second) + hold * distance * moved) / before.size
+
+
+def changed_region(before: Array, after: Array, change: float) -> Array:
+    """Where two keyframes' cost maps of one frame (``UNSEEN`` < 0 where a keyframe does not
+    reach) disagree: both see the pixel and their costs differ by more than ``change``. A view
+    change leaves the two agreeing on what both see; a change of the scene between them (a door
+    that opened, a person who walked on) does not."""
+    region: Array = (before >= 0) & (after >= 0) & (np.abs(before - after) > change)
+    return region
+
+
+def explained(
+    before: Array,
+    after: Array,
+    uncovered: float,
+    change: float,
+    hold: float = 0.0,
+    distance: float = 0.0,
+) -> tuple[float, Array]:
+    """The mean cost of a frame between two keyframes, as pass 1 counts it (:func:`_pair_mean`):
+    each pixel from the better of the two where both see it, from the one that sees it where only
+    one does, ``uncovered`` where neither does; but the changed region (:func:`changed_region`)
+    from one keyframe as a whole, whichever explains it at the lower summed cost: two keyframes
+    either side of a half-open door do not make a half-open door. Plus what holding a changed
+    state costs: ``hold`` per frame of ``distance`` to the nearer keyframe for each pixel of the
+    changed region (zero on static content: the photometric error of a moving thing stops
+    growing once it has moved by its own size, so without it a crossing keeps no more keyframes
+    however long it lasts). Returns the mean and the changed region."""
+    region = changed_region(before, after, change)
+    inf = np.float32(np.inf)
+    best = np.minimum(np.where(before >= 0, before, inf), np.where(after >= 0, after, inf))
+    per_pixel = np.where(np.isfinite(best), best, np.float32(uncovered)).astype(np.float64)
+    whole = min(
+        float(before[region].sum(dtype=np.float64)), float(after[region].sum(dtype=np.float64))
+    )
+    total = float(per_pixel[~region].sum()) + whole + hold * distance * np.count_nonzero(region)
+    return total / before.size, region
 
 
 @njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
@@ -75,6 +138,8 @@ def _segments(
     free: int,
     grid: int,
     uncovered: float,
+    change: float,
+    hold: float,
     seg: Array,
     worst: Array,
 ) -> None:
@@ -87,6 +152,7 @@ def _segments(
     maps were never scored: :meth:`_Band.scored`). Every ``s`` writes its own entry: the loop
     over them is parallel, each sum taken in frame order whatever the threads."""
     slots = ring.shape[0]
+    mosaic = not change < np.inf
     longest = min(n, gap)
     count = longest - 1
     for t in prange(count):  # s = 2, longest, 3, longest - 1, ...: balanced halves
@@ -102,7 +168,12 @@ def _segments(
             slot = j % slots
             p = sizes[slot]  # frame j's pixels (a log's camera model can change)
             key_map = ring[slot, rows[slot, j - a], :p]
-            cost = _pair_mean(key_map, after[after_rows[n - j], :p], uncovered)
+            other = after[after_rows[n - j], :p]
+            if mosaic:  # one test a segment's frame, not a pixel's: the rule off costs nothing
+                cost = _pair_mean(key_map, other, uncovered)
+            else:
+                distance = float(min(j - a, n - j))
+                cost = _changed_mean(key_map, other, uncovered, change, hold, distance)
             total += cost
             most = max(most, cost)
         seg[a, s] = total
@@ -128,9 +199,17 @@ class _Band:
     log's length."""
 
     def __init__(
-        self, gap: int, free: int, grid: int, scorer: BatchScorer, uncovered: float
+        self,
+        gap: int,
+        free: int,
+        grid: int,
+        scorer: BatchScorer,
+        uncovered: float,
+        change: float,
+        hold: float,
     ) -> None:
         self.gap, self.free, self.grid, self.uncovered = gap, free, grid, uncovered
+        self.change, self.hold = change, hold
         self.scorer = scorer
         self.window = FrameWindow(gap + 1)  # frames n - gap .. n: the keys of the new frame
         self.slots = gap + 1
@@ -192,6 +271,8 @@ class _Band:
                     self.free,
                     self.grid,
                     self.uncovered,
+                    self.change,
+                    self.hold,
                     self.seg,
                     self.worst,
                 )
@@ -268,13 +349,17 @@ class CostTable:
         sharpness: bool = False,
         free: int | None = None,
         grid: int = 1,
+        change: float = INF,
+        hold: float = 0.0,
     ) -> None:
         if not (isinstance(grid, int) and grid >= 1):
             raise ProcessingError(f"a cost table's grid must be an integer >= 1, got {grid!r}")
         free = gap if free is None else max(1, min(free, gap))
         self.gap, self.free, self.grid, self.uncovered = gap, free, grid, uncovered
+        self.change = change  # the changed region's bound (:func:`explained`; inf: none)
+        self.hold = hold  # what a changed pixel costs per frame to its nearer keyframe
         scorer = BatchScorer(alpha, beta, uncovered)
-        band = _Band(gap, free, grid, scorer, uncovered)
+        band = _Band(gap, free, grid, scorer, uncovered, change, hold)
         self.indices: list[int] = []  # the frames' own indices, in stream order
         sharp: list[float] = []  # variance of the Laplacian at <= 320 px wide, if asked for
         try:
