@@ -8,6 +8,7 @@ rich (docs/ARCHITECTURE.md).
 from __future__ import annotations
 
 import dataclasses
+import logging
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,8 +21,9 @@ from ..selection.registry import DEFAULT_STRATEGY, StrategySpec, strategy
 from ..sinks.atomic import atomic_file, check_folder, check_paths, staged_files
 from .specs import EvalOptions
 
+log = logging.getLogger("akfs_log")
 SHOWN = ("sequence", "budget", "strategy", "keyframes", "pooled_psnr", "uncovered", "tsdf_fscore",
-         "dynamic_coverage", "ms_per_frame")  # fmt: skip  # the columns eval prints
+         "dynamic_coverage", "dynamic_gap", "ms_per_frame")  # fmt: skip  # the columns eval prints
 
 
 @dataclass(frozen=True)
@@ -74,6 +76,13 @@ def evaluate(
     check_paths(outputs, inputs, replaceable=outputs)
     budget = budget or StrategySpec()
     source = source or SourceOptions()
+
+    if inputs:
+        log.warning(
+            "dynamic_coverage, dynamic_gap and dynamic_psnr need a synthetic scene (its masks of "
+            "what moves): left empty for %s",
+            ", ".join(Path(p).name for p in inputs),
+        )
 
     def sequences() -> Iterator[Sequence3D]:
         for path in inputs:

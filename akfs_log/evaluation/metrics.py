@@ -46,6 +46,7 @@ from collections import Counter
 from collections.abc import Iterable, Sequence
 from dataclasses import dataclass, field
 
+import cv2
 import numpy as np
 from scipy.spatial import cKDTree
 
@@ -54,9 +55,11 @@ from ..progress import NO_PROGRESS, Progress
 from ..selection.base import SelectorConfig
 from ..selection.budget import Calibrated, Tables, calibrate
 from ..selection.metrics import to_gray
+from ..selection.offline.analysis import Small, small
 from ..selection.offline.programme import figures
-from ..selection.offline.table import CostTable
-from ..selection.registry import DEFAULT_STRATEGY, StrategySpec
+from ..selection.offline.scoring import PairScorer
+from ..selection.offline.table import CostTable, changed_region
+from ..selection.registry import DEFAULT_STRATEGY, STRATEGIES, StrategySpec
 from ..selection.warp import Warper
 from . import tsdf as tsdf_module
 
@@ -87,6 +90,8 @@ COLUMNS = (
     "normal_consistency",
     "coverage",
     "dynamic_coverage",
+    "dynamic_gap",
+    "dynamic_psnr",
     "keyframe_phases",
     "worst_frame_cost",
     "mean_frame_cost",
@@ -106,13 +111,75 @@ def _neighbours(kf: Sequence[int], i: int) -> list[int]:
     return sorted(sources, key=lambda k: (abs(k - i), k))
 
 
+class ChangedRegions:
+    """The changed region of a dropped frame between two keyframes, found as the default
+    strategy's objective finds it (:func:`~..selection.offline.table.changed_region`: its pair
+    scorer's cost maps at its analysis width, the pixels both keyframes see and on whose cost
+    they disagree by more than ``change``), at the frame's full size (each analysis pixel a
+    block). The judge and the objective are one rule: both take that region from one keyframe
+    as a whole."""
+
+    def __init__(self, frames: Sequence[Frame], width: int, change: float) -> None:
+        self.frames, self.width, self.change = frames, width, change
+        config = SelectorConfig()
+        self._scorer = PairScorer(config.alpha, config.beta, 0.0)
+        self._small: dict[int, Small] = {}
+
+    def _at(self, i: int) -> Small:
+        if i not in self._small:
+            self._small[i] = small(self.frames[i], self.width)
+        return self._small[i]
+
+    def region(self, before: int, i: int, after: int) -> np.ndarray:
+        if not math.isfinite(self.change):
+            return np.zeros((self.frames[i].camera.height, self.frames[i].camera.width), bool)
+        cur = self._at(i)
+        maps = []
+        for k in (before, after):
+            out = np.empty_like(cur.gray)
+            self._scorer.score(self._at(k), cur, out)
+            maps.append(out)
+        coarse = changed_region(maps[0], maps[1], self.change).astype(np.uint8)
+        c = self.frames[i].camera
+        return cv2.resize(coarse, (c.width, c.height), interpolation=cv2.INTER_NEAREST) > 0
+
+
+def default_changed_regions(frames: Sequence[Frame]) -> ChangedRegions:
+    """The judge's changed regions at the default strategy's analysis width and ``change``."""
+    params = STRATEGIES[DEFAULT_STRATEGY].params
+    return ChangedRegions(frames, int(params["width"] or 64), float(params["change"] or math.inf))
+
+
+def _whole(errors: dict[int, np.ndarray], fills: dict[int, np.ndarray], where: np.ndarray):
+    """The per-pixel errors over ``where`` of the keyframe that explains that region best as a
+    whole (least summed square error; where its warp does not reach, itself as it is), and that
+    keyframe; ``None, None`` for an empty region."""
+    if not where.any():
+        return None, None
+    best, chosen, least = None, None, math.inf
+    for k, err in errors.items():
+        pred = np.where(np.isfinite(err[where]), err[where], fills[k][where]).astype(np.float64)
+        sse = float(np.sum(pred**2))
+        if sse < least:
+            best, chosen, least = pred, k, sse
+    return best, chosen
+
+
 def prediction_errors(
-    frames: Sequence[Frame], keyframes: Sequence[int], grays: Sequence[np.ndarray] | None = None
+    frames: Sequence[Frame],
+    keyframes: Sequence[int],
+    grays: Sequence[np.ndarray] | None = None,
+    moving: Sequence[np.ndarray] | None = None,
+    regions: ChangedRegions | None = None,
 ) -> dict:
     """Dropped-frame prediction from the nearest keyframes on each side (see module doc): each
-    pixel from the better of the two where both see it, and (``*_nearer``) from the nearer in
-    time."""
+    pixel from the better of the two where both see it, but the changed region (``regions``, by
+    default the default strategy's: :class:`ChangedRegions`) from one of them as a whole; and
+    (``*_nearer``) each pixel from the nearer in time. With ``moving`` (per frame, the pixels of
+    objects that move), ``dynamic_psnr``: each dropped frame's moving pixels from one keyframe
+    as a whole, the better of its two neighbours over them, pooled."""
     grays = grays or [to_gray(f.rgb) for f in frames]
+    regions = regions or default_changed_regions(frames)
     positions = {f.index: i for i, f in enumerate(frames)}
     kf = sorted(positions[k] for k in keyframes)
     kf_set = set(kf)
@@ -121,12 +188,13 @@ def prediction_errors(
     sq = {"best": 0.0, "nearer": 0.0}
     ab = {"best": 0.0, "nearer": 0.0}
     full_pixels = 0
+    moving_sq, moving_pixels = 0.0, 0
     for i, frame in enumerate(frames):
         if i in kf_set:
             continue
         sources = _neighbours(kf, i)
         # per source, |warped - I| where it sees the pixel, inf elsewhere
-        errors = []
+        errors: dict[int, np.ndarray] = {}
         for warper, k in zip(warpers, sources, strict=False):
             key = frames[k]
             warper.warp(
@@ -137,25 +205,41 @@ def prediction_errors(
                 frame.camera,
                 frame.pose,
             )
-            errors.append(np.where(warper.mask, np.abs(warper.warped - grays[i]), np.inf))
-        best = np.minimum.reduce(errors)
+            errors[k] = np.where(warper.mask, np.abs(warper.warped - grays[i]), np.inf)
+        fills = {k: np.abs(grays[k] - grays[i]) for k in sources}  # a keyframe as it is
+        first = errors[sources[0]]
+        best = np.minimum.reduce(list(errors.values()))
         nearer = (
-            errors[0]
-            if len(errors) == 1
-            else np.where(np.isfinite(errors[0]), errors[0], errors[1])
+            first if len(sources) == 1 else np.where(np.isfinite(first), first, errors[sources[1]])
         )
         covered = np.isfinite(best)
         uncovered.append(1.0 - covered.mean())
-        fill = np.abs(grays[sources[0]] - grays[i])  # what a viewer of the kept frames sees there
-        for rule, err in (("best", best), ("nearer", nearer)):
-            full = np.where(covered, err, fill).astype(np.float64)
+        fill = fills[sources[0]]  # what a viewer of the kept frames sees there: the nearest
+        judged = np.where(covered, best, fill).astype(np.float64)
+        if len(sources) == 2:
+            changed = regions.region(min(sources), i, max(sources))
+            whole, _ = _whole(errors, fills, changed)
+            if whole is not None:
+                judged[changed] = whole
+        for rule, full in (("best", judged), ("nearer", np.where(covered, nearer, fill))):
+            full = full.astype(np.float64)
             sq[rule] += float(np.sum(full**2))
             ab[rule] += float(np.sum(full))
         full_pixels += best.size
         if covered.any():
-            diff = best[covered].astype(np.float64)
+            diff = judged[covered]
             l1s.append(float(diff.mean()))
             psnrs.append(10 * math.log10(1.0 / max(float(np.mean(diff**2)), 1e-12)))
+        if moving is not None:
+            whole, _ = _whole(errors, fills, moving[i])
+            if whole is not None:
+                moving_sq += float(np.sum(whole**2))
+                moving_pixels += whole.size
+    dynamic = math.nan
+    if moving is not None and moving_pixels:
+        dynamic = 10 * math.log10(1.0 / max(moving_sq / moving_pixels, 1e-12))
+    elif moving is not None and any(m.any() for m in moving):
+        dynamic = math.inf  # every frame showing one kept
     if not uncovered:  # every frame kept
         return {
             "dropped_l1": 0.0,
@@ -168,6 +252,7 @@ def prediction_errors(
             "dropped_l1_worst5": 0.0,
             "dropped_psnr_worst5": math.inf,
             "uncovered_worst5": 0.0,
+            "dynamic_psnr": dynamic,
         }
     nan = math.nan
 
@@ -185,6 +270,7 @@ def prediction_errors(
         "dropped_l1_worst5": float(np.percentile(l1s, 95)) if l1s else nan,
         "dropped_psnr_worst5": float(np.percentile(psnrs, 5)) if psnrs else nan,
         "uncovered_worst5": float(np.percentile(uncovered, 95)),
+        "dynamic_psnr": dynamic,
     }
 
 
@@ -278,24 +364,48 @@ def cloud_metrics(
     }
 
 
+def _shown(
+    frames: Sequence[Frame], keyframes: Sequence[int], dynamic: Sequence[bool]
+) -> tuple[np.ndarray, np.ndarray]:
+    """The stamps (s) of the frames that show a moving object, and of the keyframes that do."""
+    stamps = np.array([f.timestamp_ns for f in frames]) / 1e9
+    positions = {f.index: i for i, f in enumerate(frames)}
+    kf_dynamic = np.array([stamps[positions[k]] for k in keyframes if dynamic[positions[k]]])
+    return stamps[np.asarray(dynamic, bool)], kf_dynamic
+
+
 def dynamic_coverage(
     frames: Sequence[Frame],
     keyframes: Sequence[int],
     dynamic: Sequence[bool] | None,
     window_s: float = 0.2,
 ) -> float:
+    """The fraction of the frames showing a moving object with a keyframe within ``window_s``
+    that shows one (NaN without such frames)."""
     if dynamic is None:
         return math.nan
-    stamps = np.array([f.timestamp_ns for f in frames]) / 1e9
-    positions = {f.index: i for i, f in enumerate(frames)}
-    kf_dynamic = np.array([stamps[positions[k]] for k in keyframes if dynamic[positions[k]]])
-    shown = [i for i, d in enumerate(dynamic) if d]
-    if not shown:
+    shown, kf_dynamic = _shown(frames, keyframes, dynamic)
+    if not shown.size:
         return math.nan
-    covered = sum(
-        1 for i in shown if kf_dynamic.size and np.min(np.abs(kf_dynamic - stamps[i])) <= window_s
-    )
-    return covered / len(shown)
+    if not kf_dynamic.size:
+        return 0.0
+    near = np.min(np.abs(kf_dynamic[None, :] - shown[:, None]), axis=1)
+    return float(np.mean(near <= window_s))
+
+
+def dynamic_gap(
+    frames: Sequence[Frame], keyframes: Sequence[int], dynamic: Sequence[bool] | None
+) -> float:
+    """The mean over the frames showing a moving object of the time (s) to the nearest keyframe
+    that shows one (inf where no keyframe does; NaN without such frames)."""
+    if dynamic is None:
+        return math.nan
+    shown, kf_dynamic = _shown(frames, keyframes, dynamic)
+    if not shown.size:
+        return math.nan
+    if not kf_dynamic.size:
+        return math.inf
+    return float(np.mean(np.min(np.abs(kf_dynamic[None, :] - shown[:, None]), axis=1)))
 
 
 def keyframe_phases(phases: Sequence[str] | None, positions: Sequence[int]) -> str:
@@ -315,7 +425,7 @@ class Sequence3D:
         self,
         name: str,
         frames: Sequence[Frame],
-        dynamic: Sequence[bool] | None = None,
+        moving: Sequence[np.ndarray] | None = None,
         voxel: float = 0.01,
         truth: np.ndarray | None = None,
         tsdf: bool = True,
@@ -323,10 +433,12 @@ class Sequence3D:
     ) -> None:
         self.name = name
         self.frames = list(frames)
-        self.dynamic = dynamic
+        self.moving = moving  # per frame, the pixels of objects that move (synthetic scenes)
+        self.dynamic = None if moving is None else [bool(m.any()) for m in moving]
         self.phases = phases  # per frame, its phase (synthetic scenes): where keyframes land
         self.voxel = voxel
         self.grays = [to_gray(f.rgb) for f in self.frames]
+        self.regions = default_changed_regions(self.frames)  # its analysis frames kept
         self.parts = [frame_points(f) for f in self.frames]
         self.cloud = build_cloud(self.parts, voxel)
         self.tsdf = tsdf and tsdf_module.open3d() is not None
@@ -349,7 +461,7 @@ class Sequence3D:
             "keyframes": result.keyframes,
             "kfcr": result.kfcr,
         }
-        row.update(prediction_errors(self.frames, keyframes, self.grays))
+        row.update(prediction_errors(self.frames, keyframes, self.grays, self.moving, self.regions))
         row.update(
             cloud_metrics(self.cloud, self.parts, [positions[k] for k in keyframes], self.voxel)
         )
@@ -362,6 +474,7 @@ class Sequence3D:
             surface = tsdf_module.surface_metrics(points, self.fused_all)
         row["tsdf_fscore_all"] = surface["fscore"]
         row["dynamic_coverage"] = dynamic_coverage(self.frames, keyframes, self.dynamic)
+        row["dynamic_gap"] = dynamic_gap(self.frames, keyframes, self.dynamic)
         row["keyframe_phases"] = keyframe_phases(self.phases, [positions[k] for k in keyframes])
         row["ms_per_frame"] = 1000 * calibrated.seconds / max(result.frames, 1)
         row["params"] = calibrated.params
@@ -404,7 +517,7 @@ def suite_sequences(
         yield Sequence3D(
             name,
             [r.frame for r in rendered],
-            [bool(r.dynamic_mask.any()) for r in rendered],
+            [r.moving_mask for r in rendered],
             voxel,
             truth_points(rendered),
             phases=[r.phase for r in rendered],

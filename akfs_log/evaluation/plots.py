@@ -21,13 +21,14 @@ def plot(rows: list[dict], traces: dict, out: Path) -> list[Path]:
     import matplotlib.pyplot as plt
 
     files = []
-    sequences = list(dict.fromkeys(r["sequence"] for r in rows))
     strategies = list(dict.fromkeys(r["strategy"] for r in rows))
-    cols = min(4, len(sequences))
-    grid_rows = math.ceil(len(sequences) / cols)
     for metric, (label, _) in HEADLINE.items():
-        if not any(finite(r.get(metric)) for r in rows):
+        # a panel for each sequence the metric applies to (dynamic ones only for what moves)
+        sequences = list(dict.fromkeys(r["sequence"] for r in rows if finite(r.get(metric))))
+        if not sequences:
             continue
+        cols = min(4, len(sequences))
+        grid_rows = math.ceil(len(sequences) / cols)
         fig, axes = plt.subplots(
             grid_rows, cols, figsize=(3.2 * cols, 2.6 * grid_rows), squeeze=False
         )
@@ -46,7 +47,7 @@ def plot(rows: list[dict], traces: dict, out: Path) -> list[Path]:
             ax.tick_params(labelsize=7)
         for ax in list(axes.flat)[len(sequences) :]:
             ax.axis("off")
-        axes.flat[0].legend(fontsize=6)
+        axes.flat[0].legend(fontsize=6)  # every panel has lines: its sequence has figures
         fig.suptitle(label, fontsize=10)
         fig.tight_layout()
         path = out / f"rd_{metric}.png"

@@ -31,6 +31,8 @@ BETTER_HIGH = {
     "normal_consistency": True,
     "coverage": True,
     "dynamic_coverage": True,
+    "dynamic_gap": False,
+    "dynamic_psnr": True,
 }
 
 
@@ -74,7 +76,8 @@ def _strict(value: object) -> object:
 # the report's columns (the CSV has all)
 TABLE = ("strategy", "keyframes", "kfcr", "pooled_psnr", "pooled_psnr_nearer",
          "dropped_l1_full", "uncovered", "tsdf_fscore", "tsdf_chamfer", "tsdf_fscore_all",
-         "dropped_psnr", "chamfer", "coverage", "dynamic_coverage", "keyframe_phases",
+         "dropped_psnr", "chamfer", "coverage", "dynamic_coverage", "dynamic_gap", "dynamic_psnr",
+         "keyframe_phases",
          "worst_frame_cost", "uniform_keyframes_at_worst", "ms_per_frame")  # fmt: skip
 # what the win counts and the rate-distortion plots show: metric -> (label, higher is better)
 HEADLINE = {
@@ -84,6 +87,8 @@ HEADLINE = {
     "dropped_l1_full": ("dropped-frame L1, uncovered counted", False),
     "uncovered": ("uncovered fraction", False),
     "dynamic_coverage": ("dynamic coverage", True),
+    "dynamic_gap": ("time to a keyframe showing what moves (s)", False),
+    "dynamic_psnr": ("moving objects' PSNR, one keyframe a region (dB)", True),
 }
 BASELINE = "uniform"
 TIE = 1e-9
