@@ -87,7 +87,7 @@ def select_frames(
                 record = _frame_record(frame, decision, converted is not None)
                 records.append(record)
                 if unsettled is not None:
-                    _settle(unsettled, record, decision)
+                    _settle(unsettled, record, decision, spool)
                 if observe is not None:
                     observe(frame, decision, record.rgb_log)
                 mask = selector.mask
@@ -117,15 +117,22 @@ def select_frames(
     return records
 
 
-def _settle(unsettled: dict[int, FrameRecord], record: FrameRecord, d: Decision) -> None:
-    """The plan costs ``d`` settles go to their frames' records; ``record`` waits for its own if
-    ``d`` does not settle it."""
+def _settle(
+    unsettled: dict[int, FrameRecord], record: FrameRecord, d: Decision, spool: IO[bytes]
+) -> None:
+    """The plan costs ``d`` settles go to their frames' records, each changed region's mask PNG
+    to ``spool``; ``record`` waits for its own if ``d`` does not settle it."""
     unsettled[d.frame_index] = record
     after = d.frame_index if d.is_keyframe else None
     for item in d.costs:
         settled = unsettled.pop(item.frame_index, None)
-        if settled is not None:
-            settled.settle(item.cost, after if item.frame_index != d.frame_index else None)
+        if settled is None:
+            continue
+        settled.settle(item.cost, after if item.frame_index != d.frame_index else None, item.change)
+        if item.region is not None and item.region.any():
+            png = _mask_png(item.region)
+            settled.change_at = (spool.tell(), len(png))
+            spool.write(png)
 
 
 def _frame_record(frame, decision: Decision, converted: bool) -> FrameRecord:

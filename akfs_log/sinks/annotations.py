@@ -33,6 +33,7 @@ KEYFRAME_TOPIC = "/akfs/keyframe"
 ERROR_TOPIC = "/akfs/error"
 THRESHOLD_TOPIC = "/akfs/threshold"
 MASK_TOPIC = "/akfs/mask"
+CHANGE_TOPIC = "/akfs/change_mask"  # an offline plan's changed region of a dropped frame
 POSE_TOPIC = "/akfs/keyframe_pose"
 PLAN_TOPIC = "/akfs/plan"
 TOPIC_PREFIX = "/akfs/"
@@ -77,6 +78,7 @@ _FIELDS = {
         ("cost_without", _F.TYPE_DOUBLE),
         ("saving", _F.TYPE_DOUBLE),
         ("price", _F.TYPE_DOUBLE),
+        ("change", _F.TYPE_DOUBLE),
     ],
 }
 
@@ -124,7 +126,10 @@ class AnnotationChannels:
         """One of the decision messages (``name`` a key of ``_FIELDS``)."""
         raise NotImplementedError
 
-    def mask(self, stamp_ns: int, frame_id: str, png: bytes, log_time: int) -> None:
+    def mask(
+        self, stamp_ns: int, frame_id: str, png: bytes, log_time: int, topic: str = MASK_TOPIC
+    ) -> None:
+        """A mask PNG on ``topic`` (the valid mask, or an offline plan's changed region)."""
         raise NotImplementedError
 
     def pose(self, stamp_ns: int, frame_id: str, pose: np.ndarray, log_time: int) -> None:
@@ -147,7 +152,9 @@ class ProtobufAnnotations(AnnotationChannels):
     def decision(self, topic: str, name: str, fields: dict[str, Any], log_time: int) -> None:
         self._channels.write(topic, _CLASSES[name](**fields), log_time)
 
-    def mask(self, stamp_ns: int, frame_id: str, png: bytes, log_time: int) -> None:
+    def mask(
+        self, stamp_ns: int, frame_id: str, png: bytes, log_time: int, topic: str = MASK_TOPIC
+    ) -> None:
         from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 
         from .mcap_frames import timestamp
@@ -155,7 +162,7 @@ class ProtobufAnnotations(AnnotationChannels):
         msg = CompressedImage(
             timestamp=timestamp(stamp_ns), frame_id=frame_id, data=png, format="png"
         )
-        self._channels.write(MASK_TOPIC, msg, log_time)
+        self._channels.write(topic, msg, log_time)
 
     def pose(self, stamp_ns: int, frame_id: str, pose: np.ndarray, log_time: int) -> None:
         from foxglove_schemas_protobuf.PoseInFrame_pb2 import PoseInFrame
@@ -210,13 +217,15 @@ class Ros2Annotations(AnnotationChannels):
         typename = f"{ROS2_PACKAGE}/msg/{name}"
         self._write(topic, typename, self._store.types[typename](**fields), log_time)
 
-    def mask(self, stamp_ns: int, frame_id: str, png: bytes, log_time: int) -> None:
+    def mask(
+        self, stamp_ns: int, frame_id: str, png: bytes, log_time: int, topic: str = MASK_TOPIC
+    ) -> None:
         msg = self._store.types[ROS2_MASK](
             header=self._header(stamp_ns, frame_id),
             format="png",
             data=np.frombuffer(png, np.uint8),
         )
-        self._write(MASK_TOPIC, ROS2_MASK, msg, log_time)
+        self._write(topic, ROS2_MASK, msg, log_time)
 
     def pose(self, stamp_ns: int, frame_id: str, pose: np.ndarray, log_time: int) -> None:
         t = self._store.types
@@ -254,13 +263,17 @@ class FrameRecord:
     reason: str
     pose: np.ndarray | None = None  # keyframes only
     mask_at: tuple[int, int] | None = None  # (offset, length) in the mask spool
-    # an offline plan's cost of the frame, once settled, and the keyframe after it (dropped frames)
+    # an offline plan's cost of the frame, once settled, and the keyframe after it (dropped frames);
+    # the fraction of it in its changed region, and where that region's mask PNG is spooled
     plan_cost: float | None = None
     next_keyframe: int = NO_INDEX
+    change: float = 0.0
+    change_at: tuple[int, int] | None = None
 
-    def settle(self, cost: float, next_keyframe: int | None) -> None:
+    def settle(self, cost: float, next_keyframe: int | None, change: float = 0.0) -> None:
         self.plan_cost = cost
         self.next_keyframe = NO_INDEX if next_keyframe is None else next_keyframe
+        self.change = change
 
 
 def write_record(
@@ -302,10 +315,11 @@ def write_record(
         "refractory": d.refractory,
     }
     channels.decision(THRESHOLD_TOPIC, "Threshold", threshold, at)
-    if record.mask_at is not None:
-        offset, length = record.mask_at
-        spool.seek(offset)
-        channels.mask(d.timestamp_ns, camera_frame, spool.read(length), at)
+    for topic, place in ((MASK_TOPIC, record.mask_at), (CHANGE_TOPIC, record.change_at)):
+        if place is not None:
+            offset, length = place
+            spool.seek(offset)
+            channels.mask(d.timestamp_ns, camera_frame, spool.read(length), at, topic)
     if d.is_keyframe and record.pose is not None:
         channels.pose(d.timestamp_ns, world_frame, record.pose, at)
     if record.plan_cost is not None:
@@ -330,6 +344,7 @@ def _plan_fields(record: FrameRecord, d: Decision) -> dict[str, Any]:
         "cost_without": nan if s is None else s.cost_without,
         "saving": nan if s is None else s.saving,
         "price": nan if s is None else s.price,
+        "change": record.change,
     }
 
 

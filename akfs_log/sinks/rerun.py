@@ -6,7 +6,8 @@ so that selection without it costs nothing.
 Entity paths (timelines ``frame`` = frame index and ``log_time`` = the colour message's log time):
 ``world/camera`` (Transform3D + Pinhole), ``world/camera/rgb`` (JPEG), ``world/camera/depth``
 (16-bit PNG depth, cm), ``debug/warped``, ``debug/residual``, ``debug/ssim`` (JPEG),
-``debug/mask`` (PNG), ``metrics/*`` (Scalars), ``events/keyframes`` (TextLog),
+``debug/mask`` (PNG), ``debug/change`` (an offline plan's changed region of a dropped frame, at
+the analysis scale, PNG), ``metrics/*`` (Scalars), ``events/keyframes`` (TextLog),
 ``world/trajectory`` (LineStrips3D), ``world/keyframes/<index>`` (Transform3D + Pinhole frustum),
 ``world/points/<index>`` (the keyframe's coloured cloud, in world coordinates, unless turned off).
 The blueprint's 3D view leaves out the current depth and colour images.
@@ -101,7 +102,7 @@ def blueprint(plan: bool = False, top: float | None = None) -> rrb.Blueprint:
             rrb.TimeSeriesView(
                 name="plan: cost of each frame",
                 origin="metrics",
-                contents=["metrics/plan_cost", "metrics/keyframe_cost"],
+                contents=["metrics/plan_cost", "metrics/keyframe_cost", "metrics/change"],
             ),
             rrb.TimeSeriesView(
                 name="plan: what each keyframe saved",
@@ -132,6 +133,11 @@ def blueprint(plan: bool = False, top: float | None = None) -> rrb.Blueprint:
                     rrb.Spatial2DView(name="warped keyframe", origin="debug/warped"),
                     rrb.Spatial2DView(name="residual |I_t - I^_k|", origin="debug/residual"),
                     rrb.Spatial2DView(name="valid mask M", origin="debug/mask"),
+                    *(
+                        [rrb.Spatial2DView(name="changed region (plan)", origin="debug/change")]
+                        if plan
+                        else []
+                    ),
                 ),
                 *plots,
                 row_shares=[3, *([1] * len(plots) if plan else [2])],
@@ -226,6 +232,7 @@ class Recorder:
         self.rec.log("metrics/error", rr.SeriesLines(names="error e_t"), static=True)
         self.rec.log("metrics/threshold", rr.SeriesLines(names="threshold θ"), static=True)
         self.rec.log("metrics/plan_cost", rr.SeriesLines(names="plan cost"), static=True)
+        self.rec.log("metrics/change", rr.SeriesLines(names="changed fraction (plan)"), static=True)
         self.rec.log(
             "metrics/keyframe_cost",
             rr.SeriesPoints(markers="diamond", marker_sizes=6, names="keyframe"),
@@ -261,9 +268,9 @@ class Recorder:
         self.rec.set_time("log_time", timestamp=np.datetime64(log_time_ns, "ns"))
 
     def _plan(self, decision: Decision, log_time_ns: int) -> None:
-        """An offline plan's figures: each frame's cost at that frame once it is settled (a
-        dropped frame's by its next keyframe: logged back at the frame's own time), and at a
-        keyframe what keeping it saved."""
+        """An offline plan's figures: each frame's cost and changed fraction at that frame once
+        it is settled (a dropped frame's by its next keyframe: logged back at the frame's own
+        time) with its changed region, and at a keyframe what keeping it saved."""
         if not decision.costs:
             self._log_times[decision.frame_index] = log_time_ns
             return
@@ -271,6 +278,10 @@ class Recorder:
         for item in decision.costs:
             self._at(item.frame_index, self._log_times.pop(item.frame_index, log_time_ns))
             rec.log("metrics/plan_cost", rr.Scalars(item.cost))
+            rec.log("metrics/change", rr.Scalars(item.change))
+            if item.region is not None:  # where its two keyframes disagree about the scene
+                png = _png(item.region.view(np.uint8) * 255)
+                rec.log("debug/change", rr.EncodedImage(contents=png, media_type="image/png"))
             if item.frame_index == decision.frame_index and decision.is_keyframe:
                 rec.log("metrics/keyframe_cost", rr.Scalars(item.cost))
         self._at(decision.frame_index, log_time_ns)
