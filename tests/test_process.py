@@ -99,6 +99,7 @@ def annotations(path):
             "/akfs/mask",
             "/akfs/keyframe_pose",
             "/akfs/plan",
+            "/akfs/change_mask",
         ]
         for _, channel, message, decoded in reader.iter_decoded_messages(topics=topics):
             out[channel.topic].append((message.log_time, decoded))
