@@ -177,9 +177,13 @@ def better(first, second, uncovered, change=np.inf, hold=0.0, distance=0.0):
     return (total + whole + hold * distance * int(changed.sum())) / per_pixel.size
 
 
-def alone(first, uncovered):
+def alone(first, uncovered, change=np.inf, hold=0.0, distance=0.0):
+    """The mean cost of a frame explained by one keyframe: its cost where it sees a pixel,
+    ``uncovered`` elsewhere; plus ``hold`` x ``distance`` for each pixel it sees but misses by
+    more than ``change``."""
     c, m = first
-    return np.where(m, c, uncovered).mean()
+    missed = int((m & (c > change)).sum())
+    return (np.where(m, c, uncovered).sum() + hold * distance * missed) / c.size
 
 
 def band_costs(frames, gap, uncovered=0.25, free=None, grid=1, change=np.inf, hold=0.0, **params):
@@ -211,11 +215,17 @@ def band_costs(frames, gap, uncovered=0.25, free=None, grid=1, change=np.inf, ho
                 )
     head = np.zeros(gap + 1)
     for b in range(min(n, gap + 1)):
-        head[b] = sum(alone(maps[b, i], uncovered) for i in range(b)) if allowed(b, b) else np.inf
+        head[b] = (
+            sum(alone(maps[b, i], uncovered, change, hold, b - i) for i in range(b))
+            if allowed(b, b)
+            else np.inf
+        )
     tail = np.full(n, np.inf)
     for a in range(n):
         if n - 1 - a <= gap and allowed(n - 1 - a, a):
-            tail[a] = sum(alone(maps[a, i], uncovered) for i in range(a + 1, n))
+            tail[a] = sum(
+                alone(maps[a, i], uncovered, change, hold, i - a) for i in range(a + 1, n)
+            )
     return seg, head, tail
 
 

@@ -115,14 +115,16 @@ def test_band_costs_with_the_rule_match_the_oracle_and_only_ever_rise(doors):
     mosaic = CostTable(doors, gap, W, 0.7, 0.3, 0.25)
     assert np.all(ruled.seg >= mosaic.seg - BAND_TOL)  # a region from one keyframe, never less
     assert np.any(ruled.seg > mosaic.seg + 1e-3)  # the doors moved: some segments cost more
-    np.testing.assert_array_equal(ruled.head, mosaic.head)  # one keyframe: nothing to mosaic
+    # one keyframe: no mosaic, but what it misses is held as a changed state
+    assert np.all(ruled.head >= mosaic.head - BAND_TOL)
+    assert np.all(ruled.tail() >= mosaic.tail() - BAND_TOL)
 
 
 def test_the_second_pass_settles_each_dropped_frame_at_the_rule_s_cost_with_its_region(doors):
     from akfs_log.selection.registry import make_selector
 
     selector = make_selector("optimal", change=0.1, hold=0.01)
-    plan = selector.analyse(doors, 3, len(doors))
+    plan = selector.analyse(doors, 2, len(doors))
     costs = {}
     for _, d in selector.decisions(doors):
         costs.update({c.frame_index: c for c in d.costs})
@@ -138,6 +140,11 @@ def test_the_second_pass_settles_each_dropped_frame_at_the_rule_s_cost_with_its_
             assert got.region is not None and got.change == pytest.approx(got.region.mean())
             total += got.cost
         assert total == pytest.approx(seg[a, b - a], abs=1e-5)
+    last = keys[-1]  # after the last keyframe: that one alone, its misses held
+    assert last < len(doors) - 1  # there is a tail to check
+    for i in range(last + 1, len(doors)):
+        want = oracle.alone(maps_[last, i], 0.25, 0.1, 0.01, i - last)
+        assert costs[doors[i].index].cost == pytest.approx(want, abs=1e-6)
     assert any(c.change > 0 for c in costs.values())  # the doors were seen moving
 
 

@@ -28,7 +28,7 @@ from ..base import (
 from .analysis import Small, small
 from .programme import bounded, plan
 from .scoring import PairResult, PairScorer
-from .table import CostTable, OnFrame, explained
+from .table import CostTable, OnFrame, alone_cost, explained
 
 Array = np.ndarray
 # with a budget: the longest gap, in mean gaps; segments longer than FREE_SPREAD mean gaps start
@@ -241,8 +241,16 @@ class OptimalSelector(OfflineSelector[CostTable]):
             costs = (*self._settle(cur), FrameCost(frame.index, 0.0))
             saving = self._saving(frame.index)
             self._key = (position, frame.index, cur)
-        elif p.keyframes and position > p.keyframes[-1]:
-            costs = (FrameCost(frame.index, result.cost),)  # after the last keyframe: its alone
+        elif p.keyframes and position > p.keyframes[-1]:  # after the last keyframe: its alone
+            assert self._key is not None
+            if math.isinf(self.change):  # no changed region: the pair's own figure
+                costs = (FrameCost(frame.index, result.cost),)
+            else:
+                distance = float(position - self._key[0])
+                cost, region = alone_cost(
+                    cost_map, self.uncovered, self.change, self.hold, distance
+                )
+                costs = (FrameCost(frame.index, cost, float(region.mean()), region),)
         else:
             self._stretch.append((position, frame.index, cur, cost_map))
         reason = (

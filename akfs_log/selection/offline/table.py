@@ -181,12 +181,41 @@ def _segments(
 
 
 @njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
-def _alone_means(maps: Array, sizes: Array, uncovered: float, out: Array) -> None:
+def _alone_means(
+    maps: Array,
+    sizes: Array,
+    uncovered: float,
+    change: float,
+    hold: float,
+    distances: Array,
+    out: Array,
+) -> None:
     """Each map's mean cost (its first ``sizes[r]`` pixels) with its keyframe alone
-    (:func:`_alone`), into ``out``."""
+    (:func:`_alone`), into ``out``; with a ``change`` bound, plus ``hold`` times its frame's
+    distance to the keyframe (``distances[r]``) for each pixel the keyframe sees but misses by
+    more than ``change`` (:func:`alone_cost`)."""
     for r in prange(maps.shape[0]):
         p = sizes[r]
-        out[r] = _alone(maps[r, :p], uncovered) / p
+        total = _alone(maps[r, :p], uncovered)
+        if change < np.inf:
+            moved = 0.0
+            for k in range(p):
+                moved += 1.0 if maps[r, k] > change else 0.0
+            total += hold * distances[r] * moved
+        out[r] = total / p
+
+
+def alone_cost(
+    cost_map: Array, uncovered: float, change: float, hold: float = 0.0, distance: float = 0.0
+) -> tuple[float, Array]:
+    """The mean cost of a frame explained by one keyframe alone (before the first keyframe or
+    after the last: :func:`_alone_means`), and its changed region: with no second keyframe to
+    tell a change of the scene from one of the view, every pixel the keyframe sees but misses by
+    more than ``change``, held at ``hold`` per frame of ``distance`` (so that what moves after
+    the last keyframe is not free to leave unkept)."""
+    region: Array = cost_map > change  # UNSEEN (< 0) is never in it
+    total = float(np.where(cost_map >= 0, cost_map, np.float32(uncovered)).sum(dtype=np.float64))
+    return (total + hold * distance * np.count_nonzero(region)) / cost_map.size, region
 
 
 class _Band:
@@ -288,7 +317,8 @@ class _Band:
         self.rows[slot, wanted] = np.arange(len(wanted))
         means = np.empty(len(wanted))
         sizes = np.full(len(wanted), before.shape[1], np.int64)
-        _alone_means(before, sizes, self.uncovered, means)
+        distances = np.array(wanted, np.float64)  # frame n is g frames after its key n - g
+        _alone_means(before, sizes, self.uncovered, self.change, self.hold, distances, means)
         self.tail[n - np.array(wanted), wanted] = means
 
     def _stack(self, maps: Array | list[Array]) -> tuple[Array, Array]:
@@ -311,7 +341,10 @@ class _Band:
             return
         order = after_rows[b - np.arange(b)]  # frame 0 first, as the sums run
         means = np.empty(b)
-        _alone_means(after[order], sizes[order], self.uncovered, means)
+        distances = (b - np.arange(b)).astype(np.float64)
+        _alone_means(
+            after[order], sizes[order], self.uncovered, self.change, self.hold, distances, means
+        )
         total = 0.0
         for mean in means:  # in frame order, as every band sum is taken
             total += float(mean)
