@@ -331,6 +331,8 @@ def eval_command(inputs: tuple[Path, ...], quiet: bool, **kwargs: Any) -> None:
         done = evaluate(list(inputs), what, budget, spec(sp.SourceOptions, kwargs), command, bar)
     table(f"akfs-log eval ({done.budget})", [tuple(r[c] for c in SHOWN) for r in done.rows], SHOWN)
     say(f"wrote {what.out}/results.csv, results.json, {len(done.plots)} plots, {done.report}")
+    for note in done.notes:
+        _log_line("note", note)
 
 
 @main.command()

@@ -32,7 +32,7 @@ from akfs_log.synthetic import render_frames
 @pytest.fixture(scope="module")
 def walking():
     rendered = list(render_frames("walking", frames=60, size=(96, 72), seed=1))
-    return [r.frame for r in rendered], [bool(r.dynamic_mask.any()) for r in rendered]
+    return [r.frame for r in rendered], [r.moving_mask for r in rendered]
 
 
 @pytest.fixture(scope="module")
@@ -404,6 +404,9 @@ def test_eval_says_which_system_library_open3d_misses(tmp_path):
         "(apt-get install libusb-1.0-0)"
     ], result.stderr
     assert "pip install" not in result.stderr
+    # a log has no masks of what moves: said once the figures are written, not as a warning
+    assert result.stderr.count("note: dynamic_coverage, dynamic_gap and dynamic_psnr need a "
+                                "synthetic scene") == 1  # fmt: skip
 
 
 def test_tsdf_of_every_frame_matches_the_truth_better_than_of_one(walking):

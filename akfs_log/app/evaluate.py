@@ -8,7 +8,6 @@ rich (docs/ARCHITECTURE.md).
 from __future__ import annotations
 
 import dataclasses
-import logging
 from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -21,7 +20,6 @@ from ..selection.registry import DEFAULT_STRATEGY, StrategySpec, strategy
 from ..sinks.atomic import atomic_file, check_folder, check_paths, staged_files
 from .specs import EvalOptions
 
-log = logging.getLogger("akfs_log")
 SHOWN = ("sequence", "budget", "strategy", "keyframes", "pooled_psnr", "uncovered", "tsdf_fscore",
          "dynamic_coverage", "dynamic_gap", "ms_per_frame")  # fmt: skip  # the columns eval prints
 
@@ -32,6 +30,7 @@ class EvalReport:
     plots: list[Path]
     report: Path
     budget: str  # in words
+    notes: tuple[str, ...] = ()  # what a user should know of the figures (said after them)
 
 
 def budget_text(budget: StrategySpec, kfcrs: Sequence[float] = ()) -> str:
@@ -77,13 +76,6 @@ def evaluate(
     budget = budget or StrategySpec()
     source = source or SourceOptions()
 
-    if inputs:
-        log.warning(
-            "dynamic_coverage, dynamic_gap and dynamic_psnr need a synthetic scene (its masks of "
-            "what moves): left empty for %s",
-            ", ".join(Path(p).name for p in inputs),
-        )
-
     def sequences() -> Iterator[Sequence3D]:
         for path in inputs:
             yield Sequence3D(Path(path).name, list(open_source(path, source)), None, options.voxel)
@@ -108,4 +100,11 @@ def evaluate(
                 old.unlink()
         with atomic_file(report) as tmp_report:
             tmp_report.write_text(markdown(rows, plots, report, command, text, DEFAULT_STRATEGY))
-    return EvalReport(rows, plots, report, text)
+    notes: tuple[str, ...] = ()
+    if inputs:
+        names = ", ".join(Path(p).name for p in inputs)
+        notes = (
+            f"dynamic_coverage, dynamic_gap and dynamic_psnr need a synthetic scene (its masks of "
+            f"what moves): left empty for {names}",
+        )
+    return EvalReport(rows, plots, report, text, notes)
