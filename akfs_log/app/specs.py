@@ -57,7 +57,9 @@ class StrategyOptions:
         None, f"adaptive+: keyframe below this co-visible fraction [{_GUARDS['min_overlap']}]."
     )
     max_gap_s: float | None = option(
-        None, f"adaptive+: keyframe after this many seconds [{_GUARDS['max_gap_s']}]."
+        None,
+        f"adaptive+: keyframe after this many seconds [{_GUARDS['max_gap_s']}]; optimal: the "
+        "longest gap it plans, budget or not (for fusing depth: docs/EVALUATION.md) [none].",
     )
     max_gap_frames: int | None = option(
         None,

@@ -75,7 +75,9 @@ STRATEGIES: Mapping[str, Strategy] = MappingProxyType(
                 # blur: the most a keyframe blurrier than its neighbours costs; max_frame_error:
                 # instead of a budget, the most a dropped frame may cost (0: no such bound);
                 # change: a pixel whose two keyframes' costs differ by more is in the changed
-                # region, explained by one keyframe as a whole (EVALUATION.md)
+                # region, explained by one keyframe as a whole, and hold what each of its pixels
+                # costs per frame to the nearer keyframe (EVALUATION.md, "What moves");
+                # max_gap_s: the longest gap in seconds, budget or not (for fusing depth)
                 {
                     "price": 0.15,
                     "max_gap_frames": 30,
@@ -85,6 +87,7 @@ STRATEGIES: Mapping[str, Strategy] = MappingProxyType(
                     "max_frame_error": 0.0,
                     "change": math.inf,
                     "hold": 0.0,
+                    "max_gap_s": math.inf,
                 },
                 offline=True,
             ),

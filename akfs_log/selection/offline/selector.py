@@ -57,13 +57,17 @@ class OptimalSelector(OfflineSelector[CostTable]):
         max_frame_error: float = 0.0,
         change: float = math.inf,
         hold: float = 0.0,
+        max_gap_s: float = math.inf,
     ) -> None:
         """The parameters and their defaults are in the registry (``make_selector("optimal")``):
         ``price`` per keyframe without a budget, the longest gap ``max_gap_frames`` (without a
         budget), the analysis ``width``, the cost of an ``uncovered`` pixel, and
         ``max_frame_error``: instead of a budget, the most a dropped frame may cost (0: none);
         ``change``: how much two keyframes' costs of a pixel may differ before the pixel is
-        part of the changed region, explained by one of them as a whole (:func:`.explained`)."""
+        part of the changed region, explained by one of them as a whole (:func:`.explained`);
+        ``hold``: what each changed pixel costs per frame to the nearer keyframe; ``max_gap_s``:
+        the longest gap in seconds, budget or not (for fusing depth: no long still stretch
+        stands on one depth map)."""
         if not (math.isfinite(price) and price > 0):
             raise ConfigError(f"`price` must be a number > 0, got {price!r}")
         if not (isinstance(max_gap_frames, int) and max_gap_frames >= 1):
@@ -81,8 +85,10 @@ class OptimalSelector(OfflineSelector[CostTable]):
             raise ConfigError(f"`change` must be a number > 0, got {change!r}")
         if not (math.isfinite(hold) and hold >= 0):
             raise ConfigError(f"`hold` must be a number >= 0, got {hold!r}")
+        if not (max_gap_s > 0):  # inf allowed: the band alone bounds a gap
+            raise ConfigError(f"`max_gap_s` must be a number > 0, got {max_gap_s!r}")
         self.blur, self.max_frame_error, self.change = blur, max_frame_error, change
-        self.hold = hold
+        self.hold, self.max_gap_s = hold, max_gap_s
         self.config = config or SelectorConfig()
         self.keep_debug = keep_debug
         self.price, self.max_gap, self.width, self.uncovered = (
@@ -171,6 +177,7 @@ class OptimalSelector(OfflineSelector[CostTable]):
             free, grid = self.free_for(length, target), self.grid_for(length, target)
             table = self.costs(frames, gap, on_frame, free, grid)
         self.table = table
+        gap = min(gap, table.frames_within(self.max_gap_s))
         if self.max_frame_error > 0:
             if target is not None:
                 raise ConfigError(

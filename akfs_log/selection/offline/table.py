@@ -85,7 +85,8 @@ def _changed_mean(
         total += 0.0 if changed else cost
         first += x if changed else 0.0
         second += y if changed else 0.0
-        moved += 1.0 if changed else 0.0
+        missed = ((x >= 0.0) | (y >= 0.0)) & (cost > change)  # covered, still badly explained
+        moved += 1.0 if changed | missed else 0.0
     return (total + min(first, second) + hold * distance * moved) / before.size
 
 
@@ -122,7 +123,9 @@ def explained(
     whole = min(
         float(before[region].sum(dtype=np.float64)), float(after[region].sum(dtype=np.float64))
     )
-    total = float(per_pixel[~region].sum()) + whole + hold * distance * np.count_nonzero(region)
+    covered = (before >= 0) | (after >= 0)
+    held = region | (covered & (per_pixel > change))  # changed, or covered but still missed
+    total = float(per_pixel[~region].sum()) + whole + hold * distance * np.count_nonzero(held)
     return total / before.size, region
 
 
@@ -394,10 +397,12 @@ class CostTable:
         scorer = BatchScorer(alpha, beta, uncovered)
         band = _Band(gap, free, grid, scorer, uncovered, change, hold)
         self.indices: list[int] = []  # the frames' own indices, in stream order
+        self.stamps: list[int] = []  # and their stamps (ns)
         sharp: list[float] = []  # variance of the Laplacian at <= 320 px wide, if asked for
         try:
             for frame in frames:
                 self.indices.append(frame.index)
+                self.stamps.append(frame.timestamp_ns)
                 if sharpness:
                     sharp.append(laplacian_variance(frame))
                 band.push(small(frame, width))
@@ -410,6 +415,15 @@ class CostTable:
         self.sharpness: Array | None = np.array(sharp) if sharpness else None  # for `blur`
         self.seg, self.worst, self._tail = band.seg, band.worst, band.tail
         self.head, self.head_worst = band.head, band.head_worst
+
+    def frames_within(self, seconds: float) -> int:
+        """How many frames of this sequence's mean frame interval fit in ``seconds`` (at least
+        1; the whole table without stamps that advance)."""
+        span = (self.stamps[-1] - self.stamps[0]) / 1e9 if len(self.stamps) > 1 else 0.0
+        if not (span > 0 and math.isfinite(seconds)):
+            return max(self.frames, 1)
+        # a thousandth of a frame: stamps are whole microseconds, 0.5 s at 30 Hz is 15 frames
+        return max(1, math.floor(seconds * (self.frames - 1) / span + 1e-3))
 
     def tail(self, gap: int | None = None, worst: bool = False) -> Array:
         """The cost of the frames after each possible last keyframe (inf beyond ``gap``, by
