@@ -164,7 +164,8 @@ def better(first, second, uncovered, change=np.inf, hold=0.0, distance=0.0):
     the lower of the two where both see it, the one that sees it where one does, ``uncovered``
     where neither does; except the changed region (both see the pixel, their costs differ by more
     than ``change``), taken from one keyframe as a whole (the lower sum over it), and ``hold`` x
-    ``distance`` (frames to the nearer keyframe) for each pixel of that region."""
+    ``distance`` (frames to the nearer keyframe) for each pixel held: in that region, or seen by
+    a keyframe and still explained at a cost above ``change``."""
     (c1, m1), (c2, m2) = first, second
     per_pixel = np.where(m1 & m2, np.minimum(c1, c2), np.where(m1, c1, np.where(m2, c2, uncovered)))
     changed = m1 & m2 & (np.abs(c1 - c2) > change)
@@ -174,7 +175,8 @@ def better(first, second, uncovered, change=np.inf, hold=0.0, distance=0.0):
             if not changed[v, u]:
                 total += float(per_pixel[v, u])
     whole = min(float(c1[changed].sum()), float(c2[changed].sum()))
-    return (total + whole + hold * distance * int(changed.sum())) / per_pixel.size
+    held = changed | ((m1 | m2) & (per_pixel > change))
+    return (total + whole + hold * distance * int(held.sum())) / per_pixel.size
 
 
 def alone(first, uncovered, change=np.inf, hold=0.0, distance=0.0):
@@ -229,7 +231,7 @@ def band_costs(frames, gap, uncovered=0.25, free=None, grid=1, change=np.inf, ho
     return seg, head, tail
 
 
-def frame_costs(frames, keyframes, uncovered=0.25, **params):
+def frame_costs(frames, keyframes, uncovered=0.25, change=np.inf, hold=0.0, **params):
     """Per frame, the cost a plan with these keyframe positions counts for it at the frames' size
     (band_costs' rule): 0 at a keyframe; between keyframes a and b, :func:`better` of the two;
     after the last keyframe, that one alone."""
@@ -242,9 +244,11 @@ def frame_costs(frames, keyframes, uncovered=0.25, **params):
             continue
         first = pair_cost_map(frames[before], frame, **params)
         if not after:
-            out.append(alone(first, uncovered))
+            out.append(alone(first, uncovered, change, hold, i - before))
             continue
-        out.append(better(first, pair_cost_map(frames[after[0]], frame, **params), uncovered))
+        second = pair_cost_map(frames[after[0]], frame, **params)
+        distance = min(i - before, after[0] - i)
+        out.append(better(first, second, uncovered, change, hold, distance))
     return np.array(out)
 
 
@@ -345,7 +349,7 @@ def complete(flags, target, seg, head, tail, gap, moves=True):
     return sorted(chosen)
 
 
-def plan_frame_costs(maps, n, keyframes, gap, uncovered=0.25):
+def plan_frame_costs(maps, n, keyframes, gap, uncovered=0.25, change=np.inf, hold=0.0):
     """Per frame, its cost under a plan with these sorted keyframe positions, from pair maps
     ``maps[key, frame]`` (0 at a keyframe, :func:`better` between two, :func:`alone` after the
     last); None if a gap, or the frames after the last keyframe, pass ``gap``."""
@@ -360,9 +364,10 @@ def plan_frame_costs(maps, n, keyframes, gap, uncovered=0.25):
         if before == i:
             continue
         if after:
-            out[i] = better(maps[before, i], maps[after[0], i], uncovered)
+            distance = min(i - before, after[0] - i)
+            out[i] = better(maps[before, i], maps[after[0], i], uncovered, change, hold, distance)
         else:
-            out[i] = alone(maps[before, i], uncovered)
+            out[i] = alone(maps[before, i], uncovered, change, hold, i - before)
     return out
 
 
@@ -377,7 +382,7 @@ def pair_maps(frames, gap, **params):
     }
 
 
-def fewest_keyframes(frames, bound, gap, uncovered=0.25):
+def fewest_keyframes(frames, bound, gap, uncovered=0.25, change=np.inf, hold=0.0):
     """Brute force over every keyframe subset holding frame 0: the fewest keyframes with which
     no frame costs more than ``bound``, and of those the least total cost. Returns the
     keyframes and their per-frame costs."""
@@ -389,7 +394,7 @@ def fewest_keyframes(frames, bound, gap, uncovered=0.25):
         best = (np.inf, None, None)
         for rest in combinations(range(1, n), size - 1):
             keyframes = (0, *rest)
-            costs = plan_frame_costs(maps, n, keyframes, gap, uncovered)
+            costs = plan_frame_costs(maps, n, keyframes, gap, uncovered, change, hold)
             if costs is not None and costs.max() <= bound and costs.sum() < best[0]:
                 best = (costs.sum(), keyframes, costs)
         if best[1] is not None:

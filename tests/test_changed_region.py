@@ -87,12 +87,18 @@ def test_a_static_view_change_is_still_explained_pixel_by_pixel():
     assert mosaic < min(np.where(c_a >= 0, c_a, 0.25).mean(), np.where(c_b >= 0, c_b, 0.25).mean())
 
 
-def test_holding_a_changed_state_costs_its_region_times_the_distance_to_the_nearer_keyframe():
-    before, half, after = wall(0, door=(8, 32)), wall(1, door=(16, 40)), wall(2, door=(24, 48))
+def test_holding_a_changed_state_costs_its_pixels_times_the_distance_to_the_nearer_keyframe():
+    # the door slides on, and a second one stands in the middle frame alone (neither keyframe
+    # shows it: both miss it alike, so it is no disagreement, but a state they do not keep)
+    before, after = wall(0, door=(8, 32)), wall(2, door=(24, 48))
+    half = wall(1, door=(16, 40))
+    half.rgb[:, 52:60] = 20
     c_a, c_b = maps(before, half, after)
     base, region = explained(c_a, c_b, 0.25, 0.1)
     held, _ = explained(c_a, c_b, 0.25, 0.1, hold=0.02, distance=3.0)
-    assert held == pytest.approx(base + 0.02 * 3.0 * region.mean())
+    missed = ~region & (np.minimum(c_a, c_b) > 0.1)  # both see every pixel here
+    assert missed[:, 53:59].all() and not region[:, 53:59].any()
+    assert held == pytest.approx(base + 0.02 * 3.0 * (region.mean() + missed.mean()))
 
 
 @pytest.fixture(scope="module")

@@ -14,7 +14,7 @@ from akfs_log.errors import ConfigError, ProcessingError
 from akfs_log.selection.base import Plan, Reason
 from akfs_log.selection.offline.programme import _programme, plan
 from akfs_log.selection.offline.table import CostTable
-from akfs_log.selection.registry import make_selector
+from akfs_log.selection.registry import STRATEGIES, make_selector
 from akfs_log.synthetic import render_frames
 
 
@@ -34,6 +34,10 @@ def frames():
     # 64 px wide: the default analysis width, so pass 1 works on the frames as they are
     return [r.frame for r in render_frames("fast-rotation", frames=11, size=(64, 48), seed=2)]
 
+
+# the default strategy's changed-region rule, for the oracle where a test runs the strategy as
+# it comes (CostTable and the oracle alone default to the mosaic: no changed region)
+RULE = {k: STRATEGIES["optimal"].params[k] for k in ("change", "hold")}
 
 # float32 cost maps summed in float64 against the oracle's float64 throughout: the largest gap
 # seen is 6.5e-9 (a band cost sums ~10 frames' means); the tolerance is a hundred times that
@@ -208,10 +212,10 @@ def test_each_frame_is_given_the_cost_the_plan_counted_and_each_keyframe_its_sav
     settled = [c for d in result.decisions for c in d.costs]
     assert [c.frame_index for c in settled] == [f.index for f in frames]  # each once, in order
     got = np.array([c.cost for c in settled])
-    expected = oracle.frame_costs(frames, chosen)
+    expected = oracle.frame_costs(frames, chosen, **RULE)
     np.testing.assert_allclose(got, expected, rtol=0, atol=3e-7)  # 100x the gap seen (3e-9)
     assert got.sum() == pytest.approx(selector.plan.cost, abs=1e-9)
-    seg, head, tail = oracle.band_costs(frames, 5)
+    seg, head, tail = oracle.band_costs(frames, 5, **RULE)
     savings = [d.saving for d in result.decisions if d.is_keyframe]
     assert len(savings) == len(chosen) and savings[0].previous is None
     assert savings[0].cost_without == np.inf  # the first frame: every plan keeps it
@@ -587,7 +591,7 @@ def test_settled_costs_count_positions_in_the_stream_not_frame_indices(frames):
     chosen = list(selector.plan.keyframes)
     assert result.keyframe_indices == [100 + k for k in chosen]
     got = [c.cost for d in result.decisions for c in d.costs]
-    np.testing.assert_allclose(got, oracle.frame_costs(frames, chosen), rtol=0, atol=3e-7)
+    np.testing.assert_allclose(got, oracle.frame_costs(frames, chosen, **RULE), rtol=0, atol=3e-7)
 
 
 def test_a_second_pass_that_differs_from_the_first_is_given_no_saving_it_did_not_earn(frames):
@@ -990,13 +994,19 @@ def short_go():
     return [r.frame for r in render_frames("stop-and-go", frames=60, size=(64, 48), seed=0)][22:32]
 
 
-def _bounds(frames, gap):
+def _bounds(frames, gap, rule=None):
     """Three bounds well between the oracle's frame costs (none on a knife's edge)."""
     maps = oracle.pair_maps(frames, gap)
     n = len(frames)
+    rule = rule or {}
     costs = sorted(
         {
-            round(oracle.better(maps[a, i], maps[a + s, i], 0.25), 9)
+            round(
+                oracle.better(
+                    maps[a, i], maps[a + s, i], 0.25, **rule, distance=min(i - a, a + s - i)
+                ),
+                9,
+            )
             for a in range(n)
             for s in range(2, gap + 1)
             if a + s < n
@@ -1006,15 +1016,17 @@ def _bounds(frames, gap):
     return [(costs[k] + costs[k + 1]) / 2 for k in (len(costs) // 5, len(costs) // 2, -3)]
 
 
-def test_a_bounded_plan_is_the_fewest_keyframes_that_meet_the_bound_by_brute_force(short_go):
+@pytest.mark.parametrize("rule", [{}, RULE], ids=["mosaic", "default rule"])
+def test_a_bounded_plan_is_the_fewest_keyframes_that_meet_the_bound_by_brute_force(short_go, rule):
     """``bounded``: the fewest keyframes with which no frame costs more than the bound, of
-    those the cheapest, against every subset of a ten-frame log scored by the oracle."""
+    those the cheapest, against every subset of a ten-frame log scored by the oracle (with the
+    mosaic rule, and with the default's changed region and hold)."""
     from akfs_log.selection.offline.programme import bounded
 
     gap = 4
-    table = CostTable(short_go, gap, 64, 0.7, 0.3, 0.25)
-    for bound in _bounds(short_go, gap):
-        chosen, costs = oracle.fewest_keyframes(short_go, bound, gap)
+    table = CostTable(short_go, gap, 64, 0.7, 0.3, 0.25, **rule)
+    for bound in _bounds(short_go, gap, rule):
+        chosen, costs = oracle.fewest_keyframes(short_go, bound, gap, **rule)
         got = bounded(table, bound)
         assert got.keyframes == chosen and got.bound == bound and got.price == 0.0
         dropped = [c for k, c in enumerate(costs) if k not in chosen]
@@ -1034,10 +1046,10 @@ def test_a_bounded_plan_meets_its_bound_on_every_dropped_frame_by_the_oracle(sce
     # rendered at the suite's size and reduced as pass 1 reduces them (a 64x48 render is noisier)
     rendered = render_frames(scene, frames=40, size=(256, 192), seed=0)
     frames = [analysis_frame(r.frame, 64) for r in rendered]
-    selector = _optimal(max_frame_error=0.06, max_gap_frames=12)
+    selector = _optimal(max_frame_error=0.06, max_gap_frames=12, **RULE)
     result = selector.run(frames)
     chosen = sorted(f.index for f, d in zip(frames, result.decisions, strict=True) if d.is_keyframe)
-    costs = oracle.frame_costs(frames, chosen)
+    costs = oracle.frame_costs(frames, chosen, **RULE)
     dropped = np.delete(costs, chosen)
     assert dropped.max() <= 0.06 + 1e-6
     assert selector.plan.worst == pytest.approx(dropped.max(), abs=BAND_TOL)

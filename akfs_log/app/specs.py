@@ -81,13 +81,14 @@ class StrategyOptions:
         None,
         "optimal: where a dropped frame's two keyframes disagree about a pixel by more than this "
         "(the scene changed between them: a door, a person), that region is explained by one "
-        "keyframe as a whole, not a mosaic of both [inf: every pixel from the better; 0.1 keeps "
-        "more of what moves, docs/EVALUATION.md].",
+        "keyframe as a whole, not a mosaic of both (inf: every pixel from the better) "
+        f"[{STRATEGIES['optimal'].params['change']}].",
     )
     hold: float | None = option(
         None,
         "optimal, with --change: what each pixel of a dropped frame's changed region costs per "
-        "frame to its nearer keyframe (spreads keyframes through motion) [0].",
+        "frame to its nearer keyframe, and each it still misses (spreads keyframes through "
+        f"motion) [{STRATEGIES['optimal'].params['hold']}].",
     )
     target_kfcr: float | None = option(None, f"{_BUDGET} drop this percentage of frames.")
     keyframes: int | None = option(None, f"{_BUDGET} keep this many keyframes.")

@@ -177,7 +177,8 @@ class OptimalSelector(OfflineSelector[CostTable]):
             free, grid = self.free_for(length, target), self.grid_for(length, target)
             table = self.costs(frames, gap, on_frame, free, grid)
         self.table = table
-        gap = min(gap, table.frames_within(self.max_gap_s))
+        if math.isfinite(self.max_gap_s):
+            gap = min(gap, table.frames_within(self.max_gap_s))
         if self.max_frame_error > 0:
             if target is not None:
                 raise ConfigError(
