@@ -154,6 +154,27 @@ def test_the_second_pass_settles_each_dropped_frame_at_the_rule_s_cost_with_its_
     assert any(c.change > 0 for c in costs.values())  # the doors were seen moving
 
 
+@pytest.mark.parametrize("count", [15, 8])  # KFCR 90 and 95
+def test_parked_with_nothing_moving_one_keyframe_parked_with_a_person_keyframes_on_the_person(
+    count,
+):
+    """stop-and-go: parked for 30 frames with nothing moving, later stopped while a person
+    crosses. The default keeps one keyframe of the first stretch and at least as many of the
+    crossing as every n-th frame (the mosaic rule kept one)."""
+    from akfs_log.selection.budget import calibrate
+
+    rendered = list(render_frames("stop-and-go", frames=150, size=(128, 96), seed=0))
+    frames, phases = [r.frame for r in rendered], [r.phase for r in rendered]
+
+    def held(name, **params):
+        kept = calibrate(name, frames, count, params=params).result.keyframe_indices
+        return sum(phases[k] == "static" for k in kept), sum(phases[k] == "dynamic" for k in kept)
+
+    parked, crossing = held("optimal")
+    assert parked == 1
+    assert crossing >= held("uniform")[1] > held("optimal", change=math.inf, hold=0.0)[1]
+
+
 # --- what eval measures of what moves --------------------------------------------------------
 
 
@@ -171,7 +192,7 @@ def test_dynamic_gap_and_coverage_are_the_brute_force_mean_and_fraction():
     assert dynamic_gap(frames, keyframes, moving) == pytest.approx(sum(near) / len(near))
     inside = sum(d <= 0.2 + 1e-9 for d in near) / len(near)
     assert dynamic_coverage(frames, keyframes, moving) == pytest.approx(inside)
-    assert dynamic_gap(frames, [0, 9], moving) == math.inf  # no kept frame shows one
+    assert dynamic_gap(frames, [0, 9], moving) == pytest.approx(0.9)  # none kept: the span
     assert math.isnan(dynamic_gap(frames, [0], [False] * 10))
     assert math.isnan(dynamic_gap(frames, [0], None))
 

@@ -15,7 +15,8 @@ from akfs_log.samples import sample_path
 from akfs_log.synthetic import render_frames
 
 AKFS = {"/akfs/keyframe", "/akfs/error", "/akfs/threshold", "/akfs/mask", "/akfs/keyframe_pose"}
-AKFS_PLAN = AKFS | {"/akfs/plan"}  # the default strategy (offline) adds its plan
+# the default strategy (offline) adds its plan, and the changed regions it saw (walking people)
+AKFS_PLAN = AKFS | {"/akfs/plan", "/akfs/change_mask"}
 
 
 @pytest.fixture(scope="module")

@@ -397,14 +397,15 @@ def dynamic_gap(
     frames: Sequence[Frame], keyframes: Sequence[int], dynamic: Sequence[bool] | None
 ) -> float:
     """The mean over the frames showing a moving object of the time (s) to the nearest keyframe
-    that shows one (inf where no keyframe does; NaN without such frames)."""
+    that shows one; where no keyframe does, the log's span, the most it can be (NaN without
+    such frames)."""
     if dynamic is None:
         return math.nan
     shown, kf_dynamic = _shown(frames, keyframes, dynamic)
     if not shown.size:
         return math.nan
     if not kf_dynamic.size:
-        return math.inf
+        return (frames[-1].timestamp_ns - frames[0].timestamp_ns) / 1e9
     return float(np.mean(np.min(np.abs(kf_dynamic[None, :] - shown[:, None]), axis=1)))
 
 
