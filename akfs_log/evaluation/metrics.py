@@ -364,14 +364,20 @@ def cloud_metrics(
     }
 
 
-def _shown(
-    frames: Sequence[Frame], keyframes: Sequence[int], dynamic: Sequence[bool]
-) -> tuple[np.ndarray, np.ndarray]:
-    """The stamps (s) of the frames that show a moving object, and of the keyframes that do."""
+def _nearest(
+    frames: Sequence[Frame], keyframes: Sequence[int], dynamic: Sequence[bool] | None
+) -> np.ndarray | None:
+    """For each frame showing a moving object, the time (s) to the nearest keyframe that shows
+    one (inf where none does); None without such frames or without ``dynamic``."""
+    if dynamic is None or not any(dynamic):
+        return None
     stamps = np.array([f.timestamp_ns for f in frames]) / 1e9
     positions = {f.index: i for i, f in enumerate(frames)}
-    kf_dynamic = np.array([stamps[positions[k]] for k in keyframes if dynamic[positions[k]]])
-    return stamps[np.asarray(dynamic, bool)], kf_dynamic
+    kept = np.array([stamps[positions[k]] for k in keyframes if dynamic[positions[k]]])
+    shown = stamps[np.asarray(dynamic, bool)]
+    if not kept.size:
+        return np.full(shown.size, np.inf)
+    return np.min(np.abs(kept[None, :] - shown[:, None]), axis=1)
 
 
 def dynamic_coverage(
@@ -382,15 +388,8 @@ def dynamic_coverage(
 ) -> float:
     """The fraction of the frames showing a moving object with a keyframe within ``window_s``
     that shows one (NaN without such frames)."""
-    if dynamic is None:
-        return math.nan
-    shown, kf_dynamic = _shown(frames, keyframes, dynamic)
-    if not shown.size:
-        return math.nan
-    if not kf_dynamic.size:
-        return 0.0
-    near = np.min(np.abs(kf_dynamic[None, :] - shown[:, None]), axis=1)
-    return float(np.mean(near <= window_s))
+    near = _nearest(frames, keyframes, dynamic)
+    return math.nan if near is None else float(np.mean(near <= window_s))
 
 
 def dynamic_gap(
@@ -399,14 +398,11 @@ def dynamic_gap(
     """The mean over the frames showing a moving object of the time (s) to the nearest keyframe
     that shows one; where no keyframe does, the log's span, the most it can be (NaN without
     such frames)."""
-    if dynamic is None:
+    near = _nearest(frames, keyframes, dynamic)
+    if near is None:
         return math.nan
-    shown, kf_dynamic = _shown(frames, keyframes, dynamic)
-    if not shown.size:
-        return math.nan
-    if not kf_dynamic.size:
-        return (frames[-1].timestamp_ns - frames[0].timestamp_ns) / 1e9
-    return float(np.mean(np.min(np.abs(kf_dynamic[None, :] - shown[:, None]), axis=1)))
+    span = (frames[-1].timestamp_ns - frames[0].timestamp_ns) / 1e9
+    return float(np.mean(np.minimum(near, span)))
 
 
 def keyframe_phases(phases: Sequence[str] | None, positions: Sequence[int]) -> str:
