@@ -484,9 +484,9 @@ def test_beats_is_better_by_more_than_a_tie_in_the_metric_s_direction():
 
 
 def test_the_win_counts_readme_quotes_are_those_of_the_committed_suite_run():
-    """README and EVALUATION.md: at KFCR 90 and 95 optimal beats uniform on pooled PSNR in 20 of
-    the 20 (sequence, budget) pairs and on the TSDF F-score in 12, counted by ``wins`` from the
-    suite's committed results (docs/results/results.json, written by eval)."""
+    """README: at KFCR 90 and 95 optimal beats uniform on pooled PSNR in 20 of the 20 (sequence,
+    budget) pairs and on the TSDF F-score in 10, counted by ``wins`` from the suite's committed
+    results (docs/results/results.json, written by eval)."""
     import json
 
     from akfs_log.evaluation.report import HEADLINE, wins
@@ -498,11 +498,11 @@ def test_the_win_counts_readme_quotes_are_those_of_the_committed_suite_run():
         got = wins(rows, metric, HEADLINE[metric][1])
         won = [got[(budget, "optimal")] for budget in ("KFCR 90", "KFCR 95")]
         counted[metric] = (sum(w for w, _ in won), sum(n for _, n in won))
-    assert counted == {"pooled_psnr": (20, 20), "tsdf_fscore": (12, 20)}
+    assert counted == {"pooled_psnr": (20, 20), "tsdf_fscore": (10, 20)}
     readme = (root / "README.md").read_text()
-    said = re.search(r"PSNR in (\d+) of the (\d+) .*?only in (\d+)", readme, re.S)
+    said = re.search(r"PSNR in (\d+) of the (\d+) .*?\((\d+) wins of (\d+)\)", readme, re.S)
     assert said is not None
-    assert said.groups() == ("20", "20", "12")
+    assert said.groups() == ("20", "20", "10", "20")
 
 
 def test_results_md_lists_every_loss_the_committed_rows_give():

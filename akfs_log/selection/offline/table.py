@@ -72,8 +72,8 @@ def _changed_mean(
     except the changed region (both keyframes see the pixel and their costs differ by more than
     ``change``: the scene changed between them there), which one keyframe explains as a whole,
     the cheaper over it; plus ``hold`` times the frame's ``distance`` (in frames) to its nearer
-    keyframe times the fraction of its pixels in the changed region (:func:`explained`, without
-    branches)."""
+    keyframe times the fraction of its pixels held: in the changed region, or seen by a keyframe
+    and still explained at a cost above ``change`` (:func:`explained`, without branches)."""
     total = 0.0
     first = 0.0
     second = 0.0
@@ -107,15 +107,17 @@ def explained(
     hold: float = 0.0,
     distance: float = 0.0,
 ) -> tuple[float, Array]:
-    """The mean cost of a frame between two keyframes, as pass 1 counts it (:func:`_pair_mean`):
+    """The mean cost of a frame between two keyframes, as pass 1 counts it (:func:`_changed_mean`):
     each pixel from the better of the two where both see it, from the one that sees it where only
     one does, ``uncovered`` where neither does; but the changed region (:func:`changed_region`)
     from one keyframe as a whole, whichever explains it at the lower summed cost: two keyframes
-    either side of a half-open door do not make a half-open door. Plus what holding a changed
-    state costs: ``hold`` per frame of ``distance`` to the nearer keyframe for each pixel of the
-    changed region (zero on static content: the photometric error of a moving thing stops
-    growing once it has moved by its own size, so without it a crossing keeps no more keyframes
-    however long it lasts). Returns the mean and the changed region."""
+    either side of a half-open door do not make a half-open door. Plus what holding a state the
+    keyframes do not keep costs: ``hold`` per frame of ``distance`` to the nearer keyframe for
+    each pixel of the changed region, and each one a keyframe sees but that is still explained
+    at a cost above ``change`` (a person where neither keyframe shows one). Zero on static
+    content; without it, since the photometric error of a moving thing stops growing once it
+    has moved by its own size, a crossing would keep no more keyframes however long it lasts.
+    Returns the mean and the changed region."""
     region = changed_region(before, after, change)
     inf = np.float32(np.inf)
     best = np.minimum(np.where(before >= 0, before, inf), np.where(after >= 0, after, inf))
