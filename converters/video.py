@@ -162,9 +162,13 @@ class VideoDecoder:
         self._ctx.thread_type = "NONE"  # frames come out at once, in order, deterministically
 
     def decode(self, data: bytes | None, pts: int = 0) -> list[tuple[int, np.ndarray, bool]]:
-        """The frames ``data`` completes (None: flush what the decoder holds back)."""
+        """The frames ``data`` completes (None: flush what the decoder holds back). An empty
+        packet is refused as damage: to FFmpeg it is the end of the stream, after which the
+        decoder refuses every packet ("End of file")."""
         import av
 
+        if data is not None and not len(data):
+            raise DamagedPacketError("an empty packet (0 bytes)")
         packet = None if data is None else av.Packet(data)
         if packet is not None:
             packet.pts = pts
@@ -342,7 +346,10 @@ class VideoFrames:
 
     def finish(self) -> None:
         if self.decoder is not None and (self.pending or self.wanted is None):
-            self._frames(self.decoder.decode(None))
+            try:
+                self._frames(self.decoder.decode(None))
+            except DamagedPacketError as exc:  # what it held back is lost, not the log
+                self._damage(max(self.fed.values(), default=-1), str(exc))
         for pts in sorted(self.pending):
             self._lost(pts)
 

@@ -224,6 +224,63 @@ def test_a_damaged_packet_is_one_warning_and_the_frames_it_breaks_are_counted(
     assert_equal_to_pyav(tmp_path / "tum", pyav_decode(src, "/cam/color/video"))
 
 
+@pytest.mark.parametrize("empty", ["one", "every other"])
+def test_an_empty_packet_skips_to_the_next_keyframe_and_the_log_goes_on(logs, tmp_path, empty):
+    """A zero-length video packet (one, or every other one from packet 21 on) is damage like
+    any other, not the decoder's end of stream: one warning naming the file, topic and log time,
+    the frames up to the next keyframe skipped and counted, the rest decoded as PyAV decodes
+    them, exit 0. (An empty packet flushed the decoder for good: every later packet was refused
+    with "End of file", and the flush at the end raised it as the log's error, exit 2.)"""
+
+    def change(i: int, data: bytes) -> bytes:
+        hit = i == 20 if empty == "one" else i >= 21 and i % 2 == 1
+        return _with_video_data(data, b"") if hit else data
+
+    src = rewrite(logs["foxglove-h264"], tmp_path / "empty.mcap", "/cam/color/video", change)
+    out = tmp_path / "out.mcap"
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "akfs_log", "process", str(src), str(out), "--summary",
+         str(tmp_path / "s.json")],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "next keyframe" in lines[0], done.stderr
+    assert str(src) in lines[0] and "/cam/color/video" in lines[0] and "log time" in lines[0]
+    assert "empty packet" in lines[0]
+    skipped = json.loads((tmp_path / "s.json").read_text())["skipped"]
+    if empty == "one":
+        assert skipped[video.DAMAGED] == 10  # frames 20..29: the next keyframe is 30
+    else:  # 21..29 and 31..44 (30 is a keyframe and whole): 9 + 14
+        assert skipped[video.DAMAGED] == 23
+    assert run("export", out, tmp_path / "tum").exit_code == 0
+    decoded = exported_rgb(tmp_path / "tum")
+    assert len(decoded) > 0
+    assert_equal_to_pyav(tmp_path / "tum", pyav_decode(logs["foxglove-h264"], "/cam/color/video"))
+
+
+def test_a_flush_the_decoder_refuses_at_the_end_loses_its_frames_not_the_log(logs, monkeypatch):
+    """The decoder's flush at the end of a stream (what it held back) refused: the log is still
+    read, whatever the decoder held is counted as damaged (here nothing: one thread and no
+    B-frames give every frame out at once), not raised as the log's error."""
+    from akfs_log.converters import open_source
+
+    real = video.VideoDecoder.decode
+
+    def refusing(self, data, pts=0):
+        if data is None:
+            raise video.DamagedPacketError("the h264 decoder refuses it (End of file)")
+        return real(self, data, pts)
+
+    monkeypatch.setattr(video.VideoDecoder, "decode", refusing)
+    source = open_source(logs["foxglove-h264"])
+    frames = list(source)
+    assert len(frames) == FRAMES and source.skipped[video.DAMAGED] == 0
+
+
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_keyframes_only_colour_decodes_alone_to_the_input_decode(logs, layout, tmp_path):
     src, out = logs[layout], tmp_path / "kept.mcap"
