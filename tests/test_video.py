@@ -281,6 +281,34 @@ def test_a_flush_the_decoder_refuses_at_the_end_loses_its_frames_not_the_log(log
     assert len(frames) == FRAMES and source.skipped[video.DAMAGED] == 0
 
 
+def test_a_colour_size_change_mid_stream_is_said_as_one_with_its_topic_and_time(logs, tmp_path):
+    """The video's second GOP (frames 15..29) encoded again by PyAV at 128x96: the error says
+    the colour changes size, where and from what to what (it said depth must be registered,
+    though the depth is aligned), exit 2."""
+    from akfs_log.synthetic.video import VideoEncoder
+
+    encoder = VideoEncoder("h264", 128, 96)
+    smaller = {}
+    for i in range(15):
+        rgb = np.full((96, 128, 3), 40 + 10 * i, np.uint8)
+        for data, key, n in encoder.encode(rgb) + (encoder.flush() if i == 14 else []):
+            smaller[n] = (data, key)
+    assert smaller[0][1] and len(smaller) == 15  # a GOP of its own: its keyframe first
+
+    def change(i: int, data: bytes) -> bytes:
+        return _with_video_data(data, smaller[i - 15][0]) if 15 <= i < 30 else data
+
+    src = rewrite(logs["foxglove-h264"], tmp_path / "resized.mcap", "/cam/color/video", change)
+    result = run("process", src, tmp_path / "out.mcap")
+    assert result.exit_code == 2, result.output
+    said = result.output.strip().splitlines()[-1]
+    assert "the colour images change size here, from 160x120 to 128x96" in said, said
+    assert str(src) in said and "/cam/color/video at log time" in said
+    assert "(--from, --to)" in said  # what to do, in the command's own flags
+    assert "must be registered" not in result.output
+    assert not (tmp_path / "out.mcap").exists()
+
+
 @pytest.mark.parametrize("layout", LAYOUTS)
 def test_keyframes_only_colour_decodes_alone_to_the_input_decode(logs, layout, tmp_path):
     src, out = logs[layout], tmp_path / "kept.mcap"
