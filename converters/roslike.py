@@ -158,7 +158,7 @@ class RosLikeSource(FrameSource):
                 self.camera_frame,
             )
         self.camera = self._camera_model()
-        self._color_size: tuple[int, int] | None = None  # the first colour image's (h, w)
+        self._color_size: tuple[int, ...] | None = None  # the first colour image's (h, w)
         if layout is not None:
             assert self.camera is not None, "a RealSense recording's roles need its camera info"
             where = f"{self.reader.path}: {self.depth.topic}"
@@ -389,9 +389,9 @@ class RosLikeSource(FrameSource):
                 units = steps.astype(np.uint16)
                 metres = units.astype(np.float32) / np.float32(factor)
         full = whole_size(color.shape[:2], reduce, self.camera)
+        if self._color_size is None:
+            self._color_size = full  # (decoding threads that race here agree)
         first = self._color_size
-        if first is None:
-            self._color_size = first = full  # (decoding threads that race here agree)
         if full != first:  # a video's next GOP at another resolution, a driver reconfigured
             raise InputError(
                 f"{where_rgb}: the colour images change size here, from {first[1]}x{first[0]} "
