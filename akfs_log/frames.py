@@ -23,6 +23,9 @@ from .errors import InputError
 
 MAX_IMAGE_SIDE = 16384
 MAX_IMAGE_PIXELS = 4096 * 4096  # larger than any RGB-D camera's (Azure Kinect: 4096x3072)
+# a focal length in pixels, in times the image's longer side: 0.001 is a 179.9 deg pinhole, 1e4 a
+# 0.006 deg telephoto; beyond either the projection divides by ~0 or loses the image
+FOCAL_RANGE = (1e-3, 1e4)
 
 
 @dataclass(frozen=True)
@@ -56,6 +59,24 @@ class CameraModel:
             object.__setattr__(self, name, value)
         if self.fx <= 0 or self.fy <= 0:
             raise InputError(f"focal lengths must be positive, got fx={self.fx}, fy={self.fy}")
+        side = max(self.width, self.height)
+        low, high = FOCAL_RANGE
+        for name in ("fx", "fy"):
+            value = getattr(self, name)
+            if not low * side <= value <= high * side:
+                raise InputError(
+                    f"camera {name} = {value:g} px is no focal length of a {self.width}x"
+                    f"{self.height} image: it must be within {low:g} to {high:g} times its longer "
+                    f"side ({low * side:g} to {high * side:g} px)"
+                )
+        for name, extent in (("cx", self.width), ("cy", self.height)):
+            value = getattr(self, name)
+            if not -extent <= value <= 2 * extent:
+                raise InputError(
+                    f"camera {name} = {value:g} px is no principal point of a {self.width}x"
+                    f"{self.height} image: it must lie within one image size of it "
+                    f"({-extent} to {2 * extent} px)"
+                )
         if self.distortion is not None:
             coeffs = tuple(float(c) for c in self.distortion)
             if not all(np.isfinite(coeffs)):

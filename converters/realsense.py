@@ -275,4 +275,4 @@ def realsense_registration(
     T_color_depth = extrinsics[layout.color.extrinsic] @ np.linalg.inv(
         extrinsics[layout.depth.extrinsic]
     )
-    return Registration(camera_of(depth_info), color_camera, T_color_depth)
+    return Registration(camera_of(depth_info, where), color_camera, T_color_depth)

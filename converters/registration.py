@@ -204,4 +204,4 @@ def registration_for(
             f"{where} is in frame {depth_frame!r}, not the colour camera's {color_frame!r}, and "
             "the TF has no transform between the two (usually on /tf_static) to register it with"
         )
-    return Registration(camera_of(info), color_camera, T)
+    return Registration(camera_of(info, where), color_camera, T)

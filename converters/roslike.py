@@ -227,7 +227,7 @@ class RosLikeSource(FrameSource):
         if c is None:
             raise InputError(f"{self.reader.path}: camera-info topic {topic} has no messages")
         self.intrinsics_source = topic
-        return m.camera_of(c)
+        return m.camera_of(c, f"{self.reader.path} {topic}")
 
     def _registration(self, c: m.CalibrationMsg | None) -> Registration | None:
         """How depth from its own camera is registered into the colour camera (None: the

@@ -158,11 +158,10 @@ def _unaligned_with(tmp_path, change):
     return bag
 
 
-@pytest.mark.parametrize("coefficients", [1, 3])
-def test_depth_camera_info_with_too_few_distortion_coefficients_is_bad_input(
-    tmp_path, coefficients
-):
-    """A depth camera info whose D has 1 or 3 entries: a multi-line OpenCV assertion, exit 1."""
+@pytest.mark.parametrize("coefficients", [1, 3, 100])
+def test_depth_camera_info_with_a_distortion_no_model_has_is_bad_input(tmp_path, coefficients):
+    """A depth camera info whose D has 1 or 3 entries: a multi-line OpenCV assertion, exit 1;
+    100 entries: accepted (the first 5 taken). Now each is one line, exit 2."""
 
     def change(topic, msg):
         if topic.endswith("depth/camera_info"):
@@ -170,6 +169,35 @@ def test_depth_camera_info_with_too_few_distortion_coefficients_is_bad_input(
 
     bag = _unaligned_with(tmp_path, change)
     refused(run("process", bag, tmp_path / "out.mcap"), f"has {coefficients} distortion")
+
+
+@pytest.mark.parametrize(
+    ("entry", "value", "said"),
+    [
+        (0, 1e-300, "camera fx = 1e-300 px is no focal length"),
+        (0, 1e300, "camera fx = 1e+300 px is no focal length"),
+        (4, 1e-300, "camera fy = 1e-300 px is no focal length"),
+        (2, 1e300, "camera cx = 1e+300 px is no principal point"),
+        (5, -1e6, "camera cy = -1e+06 px is no principal point"),
+    ],
+)
+def test_colour_intrinsics_no_camera_has_are_one_line_naming_the_file_and_topic(
+    tmp_path, entry, value, said
+):
+    """A colour camera info with fx = 1e-300 passed with numpy's divide-by-zero warnings (exit
+    0); fx or cx = 1e300 were accepted silently. Now each is refused by the bounds relative to
+    the image (akfs_log.frames.FOCAL_RANGE), one line naming the file and topic, exit 2."""
+
+    def change(topic, msg):
+        if topic.endswith("color/camera_info"):
+            k = np.array(msg.k, np.float64)
+            k[entry] = value
+            msg.k = k
+
+    bag = _unaligned_with(tmp_path, change)
+    result = run("process", bag, tmp_path / "out.mcap")
+    refused(result, said, "color/camera_info")
+    assert str(bag) in result.output
 
 
 @pytest.mark.parametrize(
