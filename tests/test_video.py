@@ -191,6 +191,25 @@ def test_a_stream_that_starts_mid_gop_skips_and_counts_the_frames_before_its_key
     assert_equal_to_pyav(tmp_path / "tum", pyav_decode(src, "/cam/color/video"))
 
 
+def _process_warning_once(src: Path, tmp_path: Path) -> tuple[str, dict, Path]:
+    """``process src`` in a child (its stderr as a user sees it) with a summary: exit 0 and one
+    warning line that the frames up to the next keyframe are skipped. Returns that line, the
+    summary's skip counts and the output."""
+    import subprocess
+    import sys
+
+    out, summary = tmp_path / "out.mcap", tmp_path / "s.json"
+    done = subprocess.run(
+        [sys.executable, "-m", "akfs_log", "process", str(src), str(out), "--summary",
+         str(summary)],
+        capture_output=True, text=True,
+    )  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert len(lines) == 1 and "next keyframe" in lines[0], done.stderr
+    return lines[0], json.loads(summary.read_text())["skipped"], out
+
+
 @pytest.mark.parametrize("damage", ["truncated", "garbage"])
 def test_a_damaged_packet_is_one_warning_and_the_frames_it_breaks_are_counted(
     logs, tmp_path, damage, capfd
@@ -206,19 +225,7 @@ def test_a_damaged_packet_is_one_warning_and_the_frames_it_breaks_are_counted(
         return _with_video_data(data, b"\x00\x00\x00\x01" + payload[4:])
 
     src = rewrite(logs["foxglove-h264"], tmp_path / "bad.mcap", "/cam/color/video", change)
-    out = tmp_path / "out.mcap"
-    import subprocess
-    import sys
-
-    done = subprocess.run(
-        [sys.executable, "-m", "akfs_log", "process", str(src), str(out), "--summary",
-         str(tmp_path / "s.json")],
-        capture_output=True, text=True,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    lines = [line for line in done.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and "next keyframe" in lines[0], done.stderr
-    skipped = json.loads((tmp_path / "s.json").read_text())["skipped"]
+    _, skipped, out = _process_warning_once(src, tmp_path)
     assert 1 <= skipped[video.DAMAGED] <= 10  # frames 20..29: the next keyframe is 30
     assert run("export", out, tmp_path / "tum").exit_code == 0
     assert_equal_to_pyav(tmp_path / "tum", pyav_decode(src, "/cam/color/video"))
@@ -237,21 +244,9 @@ def test_an_empty_packet_skips_to_the_next_keyframe_and_the_log_goes_on(logs, tm
         return _with_video_data(data, b"") if hit else data
 
     src = rewrite(logs["foxglove-h264"], tmp_path / "empty.mcap", "/cam/color/video", change)
-    out = tmp_path / "out.mcap"
-    import subprocess
-    import sys
-
-    done = subprocess.run(
-        [sys.executable, "-m", "akfs_log", "process", str(src), str(out), "--summary",
-         str(tmp_path / "s.json")],
-        capture_output=True, text=True,
-    )  # fmt: skip
-    assert done.returncode == 0, done.stderr
-    lines = [line for line in done.stderr.splitlines() if line.strip()]
-    assert len(lines) == 1 and "next keyframe" in lines[0], done.stderr
-    assert str(src) in lines[0] and "/cam/color/video" in lines[0] and "log time" in lines[0]
-    assert "empty packet" in lines[0]
-    skipped = json.loads((tmp_path / "s.json").read_text())["skipped"]
+    said, skipped, out = _process_warning_once(src, tmp_path)
+    assert str(src) in said and "/cam/color/video" in said and "log time" in said
+    assert "empty packet" in said
     if empty == "one":
         assert skipped[video.DAMAGED] == 10  # frames 20..29: the next keyframe is 30
     else:  # 21..29 and 31..44 (30 is a keyframe and whole): 9 + 14
