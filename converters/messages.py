@@ -97,18 +97,17 @@ def camera_of(info: CalibrationMsg, where: str = "") -> CameraModel:
     """The pinhole camera (with its distortion, if any) of a camera info (``where``: its file
     and topic, for the errors); distortion coefficients of a count no model has, or that are not
     finite, and intrinsics no camera has (:class:`CameraModel`), are bad input."""
-    said = f"{where}: the camera info of frame {info.frame_id!r}" if where else (
-        f"the camera info of frame {info.frame_id!r}"
-    )  # fmt: skip
+    said = f"{where + ': ' if where else ''}the camera info of frame {info.frame_id!r}"
     if not all(math.isfinite(v) for v in (*info.D, *info.K)):
         raise InputError(f"{said} has a NaN or infinite K or D")
-    if any(abs(v) > 0 for v in info.D) and len(info.D) not in DISTORTION_LENGTHS:
+    distorted = any(abs(v) > 0 for v in info.D)
+    if distorted and len(info.D) not in DISTORTION_LENGTHS:
         raise InputError(
             f"{said} has {len(info.D)} distortion coefficients "
             f"({info.distortion_model or 'no model'}); plumb_bob has 5 (k1 k2 p1 p2 k3), "
             "equidistant 4, rational_polynomial 8 (OpenCV also takes 12 and 14)"
         )
-    distortion = tuple(info.D[:5]) if any(abs(v) > 0 for v in info.D) else None
+    distortion = tuple(info.D[:5]) if distorted else None
     K = info.K
     try:
         return CameraModel(info.width, info.height, K[0], K[4], K[2], K[5], distortion)

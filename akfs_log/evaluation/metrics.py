@@ -150,19 +150,21 @@ def default_changed_regions(frames: Sequence[Frame]) -> ChangedRegions:
     return ChangedRegions(frames, int(params["width"] or 64), float(params["change"] or math.inf))
 
 
-def _whole(errors: dict[int, np.ndarray], fills: dict[int, np.ndarray], where: np.ndarray):
+def _whole(
+    errors: dict[int, np.ndarray], fills: dict[int, np.ndarray], where: np.ndarray
+) -> np.ndarray | None:
     """The per-pixel errors over ``where`` of the keyframe that explains that region best as a
-    whole (least summed square error; where its warp does not reach, itself as it is), and that
-    keyframe; ``None, None`` for an empty region."""
+    whole (least summed square error; where its warp does not reach, itself as it is); None
+    for an empty region."""
     if not where.any():
-        return None, None
-    best, chosen, least = None, None, math.inf
+        return None
+    best, least = None, math.inf
     for k, err in errors.items():
         pred = np.where(np.isfinite(err[where]), err[where], fills[k][where]).astype(np.float64)
         sse = float(np.sum(pred**2))
         if sse < least:
-            best, chosen, least = pred, k, sse
-    return best, chosen
+            best, least = pred, sse
+    return best
 
 
 def prediction_errors(
@@ -218,7 +220,7 @@ def prediction_errors(
         judged = np.where(covered, best, fill).astype(np.float64)
         if len(sources) == 2:
             changed = regions.region(min(sources), i, max(sources))
-            whole, _ = _whole(errors, fills, changed)
+            whole = _whole(errors, fills, changed)
             if whole is not None:
                 judged[changed] = whole
         for rule, full in (("best", judged), ("nearer", np.where(covered, nearer, fill))):
@@ -231,7 +233,7 @@ def prediction_errors(
             l1s.append(float(diff.mean()))
             psnrs.append(10 * math.log10(1.0 / max(float(np.mean(diff**2)), 1e-12)))
         if moving is not None:
-            whole, _ = _whole(errors, fills, moving[i])
+            whole = _whole(errors, fills, moving[i])
             if whole is not None:
                 moving_sq += float(np.sum(whole**2))
                 moving_pixels += whole.size
