@@ -7,17 +7,30 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 
 from __future__ import annotations
 
+import contextlib
 import io
 import os
 import struct
 import threading
 from collections.abc import Iterator
 from dataclasses import dataclass
-from typing import IO
+from typing import IO, Any
 
 from mcap.data_stream import ReadDataStream
+from mcap.exceptions import McapError
 from mcap.opcode import Opcode
-from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
+from mcap.records import (
+    Attachment,
+    Channel,
+    Chunk,
+    ChunkIndex,
+    DataEnd,
+    Header,
+    Message,
+    MessageIndex,
+    Metadata,
+    Schema,
+)
 
 # zlib's CRC-32 (the same values), 7x faster: zlib-ng's folding with carry-less multiplies runs
 # at ~25 GB/s here, the zlib 1.2.13 that CPython links at 3.5; it releases the GIL as zlib's does.
@@ -53,6 +66,59 @@ def data_records(stream: IO[bytes]) -> Iterator[tuple[int, int, int]]:
         if opcode == Opcode.DATA_END:
             return
         offset += length
+
+
+# the data section's records that ``mcap``'s stream reader parses field by field (it skips no
+# more than their length says and reads on where their fields end): their lengths must hold
+# their fields, or the reader and a walk by lengths part ways
+_BY_FIELDS: dict[int, Any] = {
+    Opcode.HEADER: Header,
+    Opcode.SCHEMA: Schema,
+    Opcode.CHANNEL: Channel,
+    Opcode.ATTACHMENT: Attachment,
+    Opcode.METADATA: Metadata,
+    Opcode.MESSAGE_INDEX: MessageIndex,
+    Opcode.DATA_END: DataEnd,
+}
+_MESSAGE_FIXED = 2 + 4 + 8 + 8  # a message's channel id, sequence, log and publish time
+
+
+class _Within:
+    """Reads of at most ``limit`` bytes from where ``stream`` is; notes a read cut short."""
+
+    def __init__(self, stream: IO[bytes], limit: int) -> None:
+        self.stream, self.left, self.cut = stream, limit, False
+
+    def read(self, size: int) -> bytes:
+        if size > self.left:
+            self.cut, size = True, self.left
+        data = self.stream.read(size)
+        self.left -= len(data)
+        return data
+
+
+def check_length(stream: IO[bytes], opcode: int, offset: int, length: int) -> None:
+    """A ValueError saying so where the record at ``offset`` (``length`` bytes in all, within
+    the file) is too short for its fields: ``mcap``'s reader would read on past its end, where
+    a walk by lengths goes; a longer record (padding, fields of a later version) is no lie."""
+    content = length - RECORD_HEAD
+    kind = _BY_FIELDS.get(opcode)
+    if opcode == Opcode.MESSAGE:
+        fits = content >= _MESSAGE_FIXED
+    elif kind is None:
+        return  # chunks are checked by their header; others are skipped by their length
+    else:
+        stream.seek(offset + RECORD_HEAD)
+        view = _Within(stream, content)
+        with contextlib.suppress(McapError, struct.error, UnicodeDecodeError):
+            kind.read(ReadDataStream(view))  # type: ignore[arg-type]
+        fits = not view.cut  # what else is wrong with it the readers say
+    if not fits:
+        name = Opcode(opcode).name.lower().replace("_", " ")
+        raise ValueError(
+            f"the {name} record at byte {offset} says it is {length} bytes long, "
+            "shorter than its own fields"
+        )
 
 
 def record_at(stream: IO[bytes], offset: int, kind, length: int | None = None):
@@ -273,7 +339,9 @@ def check_inflation(
 ) -> None:
     """Refuses an MCAP with a chunk that would inflate beyond :func:`max_chunk_bytes`, before
     anything is decompressed (a small file can declare gigabytes). Walks the data section by
-    record headers only; damage past which nothing can be walked is left to the readers. The
+    record headers, refusing as damage a record too short for its fields (where ``mcap``'s
+    reader would part ways with the walk); damage past which nothing can be walked, such as a
+    truncation, is left to the readers. The
     chunks the summary indexes (``chunk_indexes``, read from ``stream`` where not given) are
     checked too."""
     from akfs_log.errors import InputError
@@ -281,8 +349,14 @@ def check_inflation(
     limit = max_chunk_bytes()
     largest = (0, 0)  # (size, offset)
     walked = set()
+    lie = None  # a record shorter than its fields: the reader reads on where the walk cannot
     try:
         for opcode, offset, length in data_records(stream):
+            try:
+                check_length(stream, opcode, offset, length)
+            except ValueError as exc:
+                lie = str(exc)
+                break
             if opcode == Opcode.CHUNK:
                 size = inflated_size(stream, offset, ChunkHeader.read(stream, offset, length))
                 largest = max(largest, (size, offset))
@@ -311,6 +385,8 @@ def check_inflation(
             f"{_mib(limit)} MiB a chunk; AKFS_MAX_CHUNK_MIB raises the limit); "
             "refusing to decompress it"
         )
+    if lie is not None:
+        raise InputError(f"{where}: the file is damaged: {lie}")
 
 
 def _chunk_indexes(stream: IO[bytes]) -> list[ChunkIndex]:

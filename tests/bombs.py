@@ -164,11 +164,12 @@ def bz2_chunk_bag(path: Path, frames, inflated: int) -> Path:
     return path
 
 
-def indexed_zstd_bomb(path: Path, inflated: int) -> Path:
-    """An MCAP with a summary whose zstd chunk inflates to ``inflated`` bytes, and a channel
-    record before it whose topic was lengthened with its record length left stale: a walk of
-    the data section by record lengths stumbles before the chunk; the summary's chunk index,
-    which indexed readers go by, points at it."""
+def indexed_zstd_bomb(path: Path, inflated: int, summary: bool = True) -> Path:
+    """An MCAP with a summary (or none) whose zstd chunk inflates to ``inflated`` bytes, and a
+    channel record before it whose topic was lengthened with its record length left stale: a
+    walk of the data section by record lengths stumbles before the chunk; the summary's chunk
+    index, which indexed readers go by, points at it, and without one ``mcap``'s stream reader
+    reads the channel by its fields and goes on to the chunk."""
     import io
 
     import zstandard
@@ -201,6 +202,10 @@ def indexed_zstd_bomb(path: Path, inflated: int) -> Path:
         struct.pack("<QQQQ", 1, 1, chunk_at, len(chunk)) + struct.pack("<I", 0)
         + struct.pack("<Q", 0) + _string("zstd") + struct.pack("<QQ", len(records), inflated),
     )  # fmt: skip
+    if not summary:
+        footer = record(0x02, struct.pack("<QQI", 0, 0, 0))
+        path.write_bytes(MAGIC + header + schema + channel + chunk + data_end + footer + MAGIC)
+        return path
     footer = record(0x02, struct.pack("<QQI", summary_at, 0, 0))
     path.write_bytes(
         MAGIC + header + schema + channel + chunk + data_end + schema + index + footer + MAGIC

@@ -325,6 +325,42 @@ def test_a_stale_record_length_before_a_chunk_does_not_skip_the_inflation_check(
     assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "dir").exists()
 
 
+def test_a_stale_record_length_in_a_file_without_a_summary_is_damage_said_as_such(tmp_path):
+    """With no summary the index check never applied: ``mcap``'s stream reader reads the
+    channel by its fields, past its stale length, and on into the chunk (inspect exit 0 at
+    6,200 MiB). A record shorter than its fields is refused as damage, naming the record."""
+    import bombs
+
+    path = bombs.indexed_zstd_bomb(tmp_path / "stale.mcap", 4 << 30, summary=False)
+    for args in (("inspect", path), ("process", path, tmp_path / "o.mcap"),
+                 ("export", path, tmp_path / "dir")):  # fmt: skip
+        refused(run(*args), "damaged: the channel record at byte 65 says it is 34 bytes long")
+    assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "dir").exists()
+
+
+def test_a_record_longer_than_its_fields_is_padding_and_reads():
+    """The format lets a record grow fields a reader does not know: a channel record padded
+    past its fields is no lie, and the walk and ``mcap``'s reader agree on where the next one
+    starts."""
+    import io
+    import struct
+
+    import bombs
+
+    from akfs_log.converters.mcap_records import check_length
+
+    body = struct.pack("<HH", 1, 1) + bombs._string("/t") + bombs._string("json")
+    body += struct.pack("<I", 0)
+    for extra in (b"", bytes(7)):
+        data = bombs.record(0x04, body + extra)
+        check_length(io.BytesIO(data), 0x04, 0, len(data))
+    data = struct.pack("<BQ", 0x04, len(body) - 4) + body  # its map's length left outside
+    with pytest.raises(ValueError, match="channel record at byte 0 says it is 27 bytes"):
+        check_length(io.BytesIO(data), 0x04, 0, 9 + len(body) - 4)
+    with pytest.raises(ValueError, match="message record"):
+        check_length(io.BytesIO(bytes(30)), 0x05, 0, 9 + 21)
+
+
 def _file_compressed_bag(path, storage="mcap", mode="file"):
     """A rosbag2 as ``ros2 bag record --compression-mode file`` (or ``message``) writes it
     (rosbags' writer)."""
