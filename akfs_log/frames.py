@@ -14,6 +14,7 @@ May import akfs_log.errors only: every layer above may import it (docs/ARCHITECT
 from __future__ import annotations
 
 import math
+import os
 from dataclasses import dataclass
 from typing import Any
 
@@ -23,9 +24,42 @@ from .errors import InputError
 
 MAX_IMAGE_SIDE = 16384
 MAX_IMAGE_PIXELS = 4096 * 4096  # larger than any RGB-D camera's (Azure Kinect: 4096x3072)
+IMAGE_LIMIT_VARIABLE = "AKFS_MAX_IMAGE_PIXELS"  # the environment's other limit, if any
 # a focal length in pixels, in times the image's longer side: 0.001 is a 179.9 deg pinhole, 1e4 a
 # 0.006 deg telephoto; beyond either the projection divides by ~0 or loses the image
 FOCAL_RANGE = (1e-3, 1e4)
+
+
+def max_image_pixels() -> int:
+    """The most pixels an image may have: :data:`MAX_IMAGE_PIXELS`, or the environment's
+    ``AKFS_MAX_IMAGE_PIXELS`` (a positive integer). Every decoder asks before it allocates."""
+    from .errors import ConfigError
+
+    text = os.environ.get(IMAGE_LIMIT_VARIABLE)
+    if not text:
+        return MAX_IMAGE_PIXELS
+    try:
+        value = int(text)
+    except ValueError:
+        value = 0
+    if value <= 0:
+        raise ConfigError(f"{IMAGE_LIMIT_VARIABLE} must be a number of pixels > 0, got {text!r}")
+    return value
+
+
+def max_image_bytes() -> int:
+    """The most bytes one image's rows (or one image message) may take: 3 bytes a pixel of
+    :func:`max_image_pixels` (an rgb8 image at the limit; an Azure Kinect's 4096x3072 bgra8)."""
+    return 3 * max_image_pixels()
+
+
+def image_limit_text() -> str:
+    """The image limit as error messages name it."""
+    pixels = max_image_pixels()
+    return (
+        f"{pixels} pixels and {max_image_bytes() >> 20} MiB an image, {MAX_IMAGE_SIDE} pixels "
+        f"a side; {IMAGE_LIMIT_VARIABLE} raises it"
+    )
 
 
 @dataclass(frozen=True)

@@ -11,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
+from akfs_log.frames import image_limit_text, max_image_bytes
 
 from .images import fits
 
@@ -141,13 +141,17 @@ def raw_array(
     padding after a row dropped), checked against its declared size first."""
     if not fits(width, height):
         raise InputError(
-            f"{where}: absurd image size {width}x{height} (at most {MAX_IMAGE_SIDE} per side and "
-            f"{MAX_IMAGE_PIXELS} pixels)"
+            f"{where}: absurd image size {width}x{height} (the image limit: {image_limit_text()})"
         )
     row = width * channels * dtype.itemsize
     step = step or row
     if step < row:
         raise InputError(f"{where}: step {step} is smaller than a row of {row} bytes")
+    if height * step > max_image_bytes():
+        raise InputError(
+            f"{where}: the image's rows take {height}*{step} bytes (the image limit: "
+            f"{image_limit_text()}); refusing to read it"
+        )
     if len(data) != height * step:
         raise InputError(
             f"{where}: image data is {len(data)} bytes, expected height*step = "

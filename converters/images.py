@@ -11,7 +11,7 @@ from __future__ import annotations
 import struct
 
 from akfs_log.errors import InputError
-from akfs_log.frames import MAX_IMAGE_PIXELS, MAX_IMAGE_SIDE
+from akfs_log.frames import MAX_IMAGE_SIDE, image_limit_text, max_image_pixels
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 _OTHERS = (
@@ -55,10 +55,11 @@ def header_size(data: bytes) -> tuple[int, int] | None:
 
 def fits(width: int, height: int) -> bool:
     """Whether an image of ``width`` x ``height`` may be decoded: at most :data:`MAX_IMAGE_SIDE`
-    a side and :data:`MAX_IMAGE_PIXELS` in all (every decoder here asks this first)."""
+    a side and :func:`~akfs_log.frames.max_image_pixels` in all (every decoder here asks this
+    first)."""
     return (
         0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE
-    ) and width * height <= MAX_IMAGE_PIXELS
+    ) and width * height <= max_image_pixels()
 
 
 def check_size(data: bytes, where: str, expected: tuple[int, int] | None = None) -> None:
@@ -77,8 +78,8 @@ def check_size(data: bytes, where: str, expected: tuple[int, int] | None = None)
     width, height = size
     if not fits(width, height):
         raise InputError(
-            f"{where}: the image declares {width}x{height} pixels (at most "
-            f"{MAX_IMAGE_SIDE} a side and {MAX_IMAGE_PIXELS} in all); refusing to decode it"
+            f"{where}: the image declares {width}x{height} pixels (the image limit: "
+            f"{image_limit_text()}); refusing to decode it"
         )
     if expected is not None and (width, height) != expected:
         raise InputError(

@@ -32,7 +32,7 @@ from .mcap_records import (
     message_index_at,
     record_at,
 )
-from .messages import check_transform_count, normalize_schema
+from .messages import IMAGE_BEARING, check_image_message, check_transform_count, normalize_schema
 from .options import SourceOptions
 from .ros1 import Ros1DecoderFactory
 from .roslike import RosLikeSource
@@ -76,8 +76,16 @@ class _Ros2Decoders(Ros2DecoderFactory):
 
 def _counted(decoder, encoding: str, schema, where: str) -> Callable[[bytes], Any]:
     """``decoder``, for a ROS TF schema checking first how many transforms a message declares
-    (:func:`.messages.check_transform_count`)."""
+    (:func:`.messages.check_transform_count`), for an image schema its size
+    (:func:`.messages.check_image_message`)."""
     name = normalize_schema(schema.name) if schema is not None else ""
+    if name in IMAGE_BEARING:
+
+        def decode_image(data: bytes) -> Any:
+            check_image_message(len(data), where)
+            return decoder(data)
+
+        return decode_image
     if name != "tf2_msgs/msg/TFMessage" or encoding not in ("cdr", "ros1"):
         return decoder
 
@@ -96,11 +104,12 @@ class _Counting(McapDecoderFactory):
         super().__init__()
         self.factory, self.where = factory, where
 
-    def decoder_for(self, message_encoding: str, schema: Schema | None) -> Any:
+    def decoder_for(self, message_encoding: str, schema: Schema | None, topic: str = "") -> Any:
         decoder = self.factory.decoder_for(message_encoding, schema)
         if decoder is None:
             return None
-        return _counted(decoder, message_encoding, schema, str(self.where))
+        where = f"{self.where} {topic}" if topic else str(self.where)
+        return _counted(decoder, message_encoding, schema, where)
 
 
 def decoder_factories(where: object) -> list[McapDecoderFactory]:
@@ -113,7 +122,10 @@ def decoder_factories(where: object) -> list[McapDecoderFactory]:
 def decoder_of(factories: list[McapDecoderFactory], channel, schema) -> Callable[[bytes], Any]:
     """The decoder of ``channel``'s messages, from the first of ``factories`` that has one."""
     for factory in factories:
-        decoder = factory.decoder_for(channel.message_encoding, schema)
+        if isinstance(factory, _Counting):  # its errors name the topic
+            decoder = factory.decoder_for(channel.message_encoding, schema, channel.topic)
+        else:
+            decoder = factory.decoder_for(channel.message_encoding, schema)
         if decoder is not None:
             return decoder
     raise DecoderNotFoundError(

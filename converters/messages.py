@@ -18,7 +18,7 @@ from typing import TypeVar
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import CameraModel, EncodedImage
+from akfs_log.frames import CameraModel, EncodedImage, image_limit_text, max_image_bytes
 
 from .encodings import COLOR_LAYOUTS, DEPTH_LAYOUTS, raw_color, raw_depth
 from .images import standard_codec
@@ -253,6 +253,21 @@ def as_calibration(schema: str, msg) -> CalibrationMsg:
         tuple(float(v) for v in msg.D),
         msg.distortion_model,
     )
+
+
+IMAGE_BEARING = IMAGE_SCHEMAS | COMPRESSED_SCHEMAS | VIDEO_SCHEMAS
+_MESSAGE_HEADROOM = 1 << 16  # bytes of an image message beside its image: header, strings
+
+
+def check_image_message(size: int, where: object) -> None:
+    """Refuses an image message of ``size`` serialised bytes that could not hold an image
+    within the image limit, before it is deserialised (each copy of 128 MiB of legal rows
+    took as much again: 1.3 GB, then a MemoryError said as damage)."""
+    if size > max_image_bytes() + _MESSAGE_HEADROOM:
+        raise InputError(
+            f"{where}: an image message of {size / 2**20:.0f} MiB, more than an image may "
+            f"take (the image limit: {image_limit_text()}); refusing to read it"
+        )
 
 
 MAX_TRANSFORMS = 10_000  # in one TF message at most (robots publish tens; a whole tree, hundreds)

@@ -25,7 +25,7 @@ from akfs_log.errors import InputError
 from . import bag_files, bag_records
 from .base import LogReader, TopicInfo, open_regular
 from .mcap import topic_spans
-from .messages import check_transform_count, normalize_schema
+from .messages import IMAGE_BEARING, check_image_message, check_transform_count, normalize_schema
 from .options import SourceOptions
 from .ros1 import Trailing, deserialize_ros1
 from .roslike import RosLikeSource
@@ -133,13 +133,15 @@ class RosbagLog(LogReader):
             ros1 = self.format_name == "rosbag1"
             for conn, log_time, raw in _guarded(reader.messages(connections=conns), self.path):
                 schema = normalize_schema(conn.msgtype)
-                tf = schema == "tf2_msgs/msg/TFMessage"
-                if self._message_compressed or tf:  # (the message's place: built when needed)
+                tf, image = schema == "tf2_msgs/msg/TFMessage", schema in IMAGE_BEARING
+                if self._message_compressed or tf or image:  # (the place: built when needed)
                     where = f"{self.path} {conn.topic} at log time {log_time}"
                     if self._message_compressed:
                         raw = bag_files.inflate_message(bytes(raw), where)
                     if tf:
                         check_transform_count(bytes(raw[:8]), "ros1" if ros1 else "cdr", where)
+                    if image:
+                        check_image_message(len(raw), where)
                 try:
                     if ros1:
                         msg, extra = deserialize_ros1(reader.typestore, raw, conn.msgtype)

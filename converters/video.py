@@ -25,14 +25,16 @@ import logging
 import re
 from collections import deque
 from collections.abc import Callable, Iterable, Iterator
-from typing import Any
+from typing import Any, NoReturn
 
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import MAX_IMAGE_PIXELS
+from akfs_log.frames import image_limit_text, max_image_pixels
 
+from .images import fits
 from .messages import ImageMsg
+from .picture_size import UnreadableHeaderError, declared_sizes
 
 log = logging.getLogger(__name__)
 
@@ -158,7 +160,7 @@ class VideoDecoder:
                 continue
         else:
             raise InputError(f"{where}: no {codec} decoder in this FFmpeg build (PyAV)")
-        self._ctx.options = {"max_pixels": str(MAX_IMAGE_PIXELS)}
+        self._ctx.options = {"max_pixels": str(max_image_pixels())}
         self._ctx.thread_type = "NONE"  # frames come out at once, in order, deterministically
 
     def decode(self, data: bytes | None, pts: int = 0) -> list[tuple[int, np.ndarray, bool]]:
@@ -169,6 +171,8 @@ class VideoDecoder:
 
         if data is not None and not len(data):
             raise DamagedPacketError("an empty packet (0 bytes)")
+        if data is not None:
+            self._check_size(data)
         packet = None if data is None else av.Packet(data)
         if packet is not None:
             packet.pts = pts
@@ -180,23 +184,34 @@ class VideoDecoder:
             for line in said:
                 size = re.search(r"Picture size (\d+)x(\d+) (is invalid|exceeds)", line)
                 if size:
-                    raise InputError(
-                        f"{self.where}: the {self.codec} stream declares a {size[1]}x{size[2]} "
-                        f"picture, more than the image limit ({MAX_IMAGE_PIXELS} pixels); "
-                        "refusing to decode it"
-                    ) from None
+                    self._refuse(int(size[1]), int(size[2]))
             why = said[-1] if said else exc.strerror
             raise DamagedPacketError(f"the {self.codec} decoder refuses it ({why})") from None
         out = []
         for frame in frames:
-            if frame.width * frame.height > MAX_IMAGE_PIXELS:
-                raise InputError(
-                    f"{self.where}: a {frame.width}x{frame.height} video frame is beyond the "
-                    f"image limit ({MAX_IMAGE_PIXELS} pixels)"
-                )
+            if not fits(frame.width, frame.height):
+                self._refuse(frame.width, frame.height)
             rgb = frame.to_ndarray(format="rgb24")
             out.append((int(frame.pts), rgb, bool(frame.is_corrupt)))
         return out
+
+    def _check_size(self, data: bytes) -> None:
+        """Refuses a packet that declares a picture beyond the image limit, before the decoder
+        allocates for it (libvpx-vp9 would allocate 4 GB for a declared 30000x30000); one whose
+        declaring header cannot be read is damage (:class:`DamagedPacketError`)."""
+        try:
+            sizes = declared_sizes(self.codec, bytes(data))
+        except UnreadableHeaderError as exc:
+            raise DamagedPacketError(f"its {self.codec} header cannot be read ({exc})") from None
+        for width, height in sizes:
+            if not fits(width, height):
+                self._refuse(width, height)
+
+    def _refuse(self, width: int, height: int) -> NoReturn:
+        raise InputError(
+            f"{self.where}: the {self.codec} stream declares a {width}x{height} picture, more "
+            f"than the image limit ({image_limit_text()}); refusing to decode it"
+        ) from None
 
     def reset(self) -> None:
         """Forget the references (before decoding from another keyframe)."""

@@ -211,3 +211,103 @@ def indexed_zstd_bomb(path: Path, inflated: int, summary: bool = True) -> Path:
         MAGIC + header + schema + channel + chunk + data_end + schema + index + footer + MAGIC
     )
     return path
+
+
+def image_rows_mcap(path: Path, frames, step: int, height: int = 4096) -> Path:
+    """A robot's rosbag2 MCAP (roswriters), zstd-chunked by mcap's writer, whose first colour
+    image is a legal rgb8 image of 4096 x ``height`` pixels and ``step`` bytes a row, all zero:
+    ``height * step`` bytes of rows that compress to next to nothing."""
+    import tempfile
+
+    import numpy as np
+    import roswriters as rw
+    from mcap.reader import make_reader
+    from mcap.writer import CompressionType, Writer
+    from rosbags.typesys import Stores
+
+    msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+    with tempfile.TemporaryDirectory() as tmp:
+        bag = rw.write_rosbag2(Path(tmp) / "bag", frames)
+        (storage,) = bag.glob("*.mcap")
+        with open(storage, "rb") as f_in, open(path, "wb") as f_out:
+            reader = make_reader(f_in)
+            writer = Writer(f_out, compression=CompressionType.ZSTD)
+            writer.start("ros2", "bombs")
+            ids: dict[int, int] = {}
+            first = True
+            for schema, channel, message in reader.iter_messages(log_time_order=True):
+                if channel.id not in ids:
+                    sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                    ids[channel.id] = writer.register_channel(
+                        channel.topic, channel.message_encoding, sid, channel.metadata
+                    )
+                data = message.data
+                if first and channel.topic == "/camera/color/image_raw":
+                    first = False
+                    image = msgs.Image(
+                        header=msgs.header(message.log_time, rw.CAMERA), height=height,
+                        width=4096, encoding="rgb8", is_bigendian=0, step=step,
+                        data=np.zeros(height * step, np.uint8),
+                    )  # fmt: skip
+                    data = msgs.serialize(image)
+                writer.add_message(ids[channel.id], message.log_time, data, message.log_time)
+            writer.finish()
+    return path
+
+
+def vp9_log(path: Path, source: Path, declared: tuple[int, int] | None = None) -> Path:
+    """``source`` (a Foxglove SDK log of H.264 colour, ``/cam/color/video``) with its video
+    re-encoded as VP9 by libvpx (a keyframe every 15 frames), the first keyframe declaring
+    ``declared`` (width, height) in its frame header where given."""
+    from fractions import Fraction
+
+    import av
+    from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
+    from mcap.reader import make_reader
+    from mcap.writer import Writer
+
+    decoder = av.CodecContext.create("h264", "r")
+    encoder = None
+    with open(source, "rb") as f_in, open(path, "wb") as f_out:
+        reader = make_reader(f_in)
+        writer = Writer(f_out)
+        writer.start(reader.get_header().profile, "bombs")
+        ids: dict[int, int] = {}
+        index = 0
+        for schema, channel, message in reader.iter_messages(log_time_order=True):
+            if channel.id not in ids:
+                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, sid, channel.metadata
+                )
+            data = message.data
+            if channel.topic == "/cam/color/video":
+                msg = CompressedVideo()
+                msg.ParseFromString(data)
+                (frame,) = decoder.decode(av.Packet(msg.data))
+                if encoder is None:
+                    encoder = av.CodecContext.create("libvpx-vp9", "w")
+                    encoder.width, encoder.height = frame.width, frame.height
+                    encoder.pix_fmt, encoder.time_base = "yuv420p", Fraction(1, 30)
+                    encoder.options = {"g": "15", "lag-in-frames": "0", "deadline": "realtime"}
+                frame.pts = index
+                (packet,) = encoder.encode(frame.reformat(format="yuv420p"))
+                payload = bytes(packet)
+                if index == 0 and declared is not None:
+                    payload = vp9_frame_size(payload, *declared)
+                msg.data, msg.format = payload, "vp9"
+                data = msg.SerializeToString()
+                index += 1
+            writer.add_message(ids[channel.id], message.log_time, data, message.publish_time)
+        writer.finish()
+    return path
+
+
+def vp9_frame_size(packet: bytes, width: int, height: int) -> bytes:
+    """A profile 0 VP9 key frame with its frame size fields (VP9 bitstream spec 6.2: bits
+    36-67, after the marker, profile and flags, the sync code and a non-RGB colour config)
+    rewritten."""
+    bits = format(int.from_bytes(packet, "big"), f"0{8 * len(packet)}b")
+    assert bits[:2] == "10" and bits[8:32] == format(0x498342, "024b")
+    bits = bits[:36] + format(width - 1, "016b") + format(height - 1, "016b") + bits[68:]
+    return int(bits, 2).to_bytes(len(packet), "big")

@@ -458,7 +458,7 @@ def test_image_bombs_and_other_formats_are_refused_before_decoding():
     with pytest.raises(InputError, match="24000x24000"):
         check_size(bomb, "x")
     png = b"\x89PNG\r\n\x1a\n\x00\x00\x00\rIHDR" + (16384).to_bytes(4, "big") * 2 + b"\x08\x02"
-    with pytest.raises(InputError, match=r"16384x16384 pixels .* 16777216 in all"):
+    with pytest.raises(InputError, match=r"16384x16384 pixels \(the image limit: 16777216 pixels"):
         check_size(png, "x")  # inside the 16384 a side, not the pixel count
     for head, kind in ((b"II*\x00" + bytes(60), "TIFF"), (b"BM" + bytes(60), "BMP")):
         with pytest.raises(InputError, match=f"{kind} bytes, not a PNG or JPEG"):

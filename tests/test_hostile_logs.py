@@ -704,3 +704,30 @@ def test_ctrl_c_while_a_file_compressed_bag_is_read_removes_its_inflated_copy_at
         (tmp_path / "o.mcap").unlink(missing_ok=True)
     assert child.returncode == 130 and stderr.strip() == "error: interrupted", stderr
     assert list(temp.glob("akfs-inflated-*")) == []
+
+
+@pytest.mark.parametrize("step_kib", [16, 32])  # 64 and 128 MiB of rows
+def test_legal_image_rows_past_the_image_limit_are_refused_before_they_are_read(tmp_path, step_kib):
+    """113 KB of legal 128 MiB image rows ended in "the file is damaged (MemoryError)" at 1.3
+    GB; 64 MiB passed at 814 MB. An image message too large for the image limit (3 bytes a
+    pixel of 16,777,216) is refused before it is deserialised, the limit and how to raise it
+    named."""
+    import bombs
+
+    from akfs_log.synthetic import Renderer, build_scene, kinect_camera
+
+    frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
+    path = bombs.image_rows_mcap(tmp_path / "rows.mcap", frames, step_kib << 10)
+    assert path.stat().st_size < 2 << 20
+    refused(run("process", path, tmp_path / "o.mcap"),
+            f"/camera/color/image_raw: an image message of {4 * step_kib} MiB",
+            "48 MiB an image", "AKFS_MAX_IMAGE_PIXELS raises it")  # fmt: skip
+    assert not (tmp_path / "o.mcap").exists()
+
+
+def test_raw_rows_beyond_the_byte_limit_are_refused_by_their_declared_size():
+    from akfs_log.converters.encodings import raw_array
+    from akfs_log.errors import InputError
+
+    with pytest.raises(InputError, match=r"rows take 4096\*16384 bytes"):
+        raw_array(b"", 4096, 4096, 16384, np.dtype("u1"), 3, "t")
