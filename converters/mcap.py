@@ -25,6 +25,7 @@ from akfs_log.errors import InputError
 
 from .base import LogReader, TopicInfo, decoded_in_order
 from .mcap_records import (
+    RECORD_HEAD,
     ChunkHeader,
     VerifiedChunks,
     check_inflation,
@@ -350,13 +351,21 @@ class McapLog(LogReader):
             read = decoded_in_order(jobs)
         else:  # raw chunks without CRCs (a rosbag2 default): no chunk to read ahead
             read = (None for _ in runs)
+        images = {i for i, c in summary.channels.items() if self._image_bearing(c)}
         for run, data in zip(runs, read, strict=True):
             start = starts[run[0][3]]
             for log_time, _, offset, _ in run:
-                if data is None:
-                    message, _ = record_at(f, start + offset, Message)
-                else:
-                    message, _ = record_at(io.BytesIO(data), offset, Message)
+                records = f if data is None else io.BytesIO(data)
+                at = start + offset if data is None else offset
+                if images:  # an image's size, before the record is copied out of its chunk
+                    records.seek(at)
+                    head = records.read(RECORD_HEAD + 2)
+                    if len(head) == RECORD_HEAD + 2:
+                        _, length, channel_id = struct.unpack("<BQH", head)
+                        if channel_id in images:
+                            topic = summary.channels[channel_id].topic
+                            check_image_message(length - RECORD_HEAD, f"{path} {topic}")
+                message, _ = record_at(records, at, Message)
                 if message.log_time != log_time:
                     raise ValueError(f"a message of the chunk at byte {start} is not where indexed")
                 channel = summary.channels[message.channel_id]
@@ -365,6 +374,11 @@ class McapLog(LogReader):
                 if decoder is None:
                     decoder = decoders[channel.id] = self._decoder(channel, schema)
                 yield schema, channel, message, decoder(message.data)
+
+    def _image_bearing(self, channel) -> bool:
+        assert self._summary is not None
+        schema = self._summary.schemas.get(channel.schema_id)
+        return schema is not None and normalize_schema(schema.name) in IMAGE_BEARING
 
     def _decoder(self, channel, schema) -> Callable[[bytes], Any]:
         return decoder_of(self._decoders, channel, schema)

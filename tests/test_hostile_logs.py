@@ -719,10 +719,28 @@ def test_legal_image_rows_past_the_image_limit_are_refused_before_they_are_read(
     frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
     path = bombs.image_rows_mcap(tmp_path / "rows.mcap", frames, step_kib << 10)
     assert path.stat().st_size < 2 << 20
-    refused(run("process", path, tmp_path / "o.mcap"),
-            f"/camera/color/image_raw: an image message of {4 * step_kib} MiB",
-            "48 MiB an image", "AKFS_MAX_IMAGE_PIXELS raises it")  # fmt: skip
+    # as a user runs it, under the trial's 1 GiB address-space cap (a MemoryError there before)
+    code, said = _capped_child("process", path, tmp_path / "o.mcap")
+    assert code == 2 and len(said) == 1, said
+    for piece in (f"/camera/color/image_raw: an image message of {4 * step_kib} MiB",
+                  "48 MiB an image", "AKFS_MAX_IMAGE_PIXELS raises it"):  # fmt: skip
+        assert piece in said[0], said
     assert not (tmp_path / "o.mcap").exists()
+
+
+def _capped_child(*args, cap: int = 1 << 30) -> tuple[int, list[str]]:
+    """The exit code and stderr lines of ``akfs-log ARGS`` in a child limited to ``cap`` bytes
+    of address space."""
+    import resource
+    import subprocess
+    import sys
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (cap, cap))
+
+    done = subprocess.run([sys.executable, "-m", "akfs_log", *map(str, args)],
+                          capture_output=True, text=True, preexec_fn=limit)  # fmt: skip
+    return done.returncode, [line for line in done.stderr.splitlines() if line.strip()]
 
 
 def test_raw_rows_beyond_the_byte_limit_are_refused_by_their_declared_size():
