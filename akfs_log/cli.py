@@ -116,6 +116,8 @@ class Command(click.Command):
             plumbing.stdout_closed()
             ctx.exit(plumbing.CLOSED_PIPE_EXIT)
         except BaseException as exc:
+            plumbing.defer_signals()  # the command is ending: a second Ctrl-C (timeout forwards
+            # the group's SIGINT again) cannot cut its one line short with a traceback
             if os.environ.get("AKFS_DEBUG") and not isinstance(exc, AkfsError):
                 raise
             # after a signal, its own end whatever its exception turned into (numba interrupted

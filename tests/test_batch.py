@@ -2,6 +2,7 @@
 
 import json
 import shutil
+import signal
 from pathlib import Path
 
 import pytest
@@ -418,3 +419,32 @@ def test_an_output_committed_across_file_systems_leaves_ctrl_c_working(tmp_path,
         signal.signal(signal.SIGTERM, signal.SIG_DFL)
     assert out.read_bytes() == b"finished output" and not staged.exists()
     assert sorted(p.name for p in out.parent.iterdir()) == ["a.mcap"]  # no temporary left
+
+
+def test_a_signal_while_a_worker_starts_kills_it_and_nothing_is_printed(monkeypatch, capfd):
+    """A Ctrl-C while the driver handed a new worker its start-up left that worker out of the
+    pool's list: never killed, it said EOFError with a traceback once the driver's end of its
+    connection closed. It is killed with the others, and says nothing."""
+    import subprocess
+
+    from akfs_log.app import workers
+
+    started, real_popen, real_send = [], subprocess.Popen, workers.Connection.send
+
+    def popen(*args, **kwargs):
+        started.append(real_popen(*args, **kwargs))
+        return started[-1]
+
+    def send(self, obj):
+        if len(started) == 1 and not getattr(send, "raised", False):
+            send.raised = True
+            raise KeyboardInterrupt
+        return real_send(self, obj)
+
+    monkeypatch.setattr(workers.subprocess, "Popen", popen)
+    monkeypatch.setattr(workers.Connection, "send", send)
+    with pytest.raises(KeyboardInterrupt):
+        list(workers.Pool(1, int).run(abs, [1]))
+    (process,) = started
+    assert process.wait(timeout=30) == -signal.SIGKILL
+    assert "Traceback" not in capfd.readouterr().err

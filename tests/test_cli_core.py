@@ -146,3 +146,34 @@ def test_an_error_that_a_signal_turned_into_ends_as_the_signal(monkeypatch, sig,
     raised["signal"] = False
     result = CliRunner().invoke(compiling, [])
     assert result.exit_code == 1 and "unexpected RuntimeError: no compiled object" in result.output
+
+
+@pytest.mark.parametrize(("sig", "code", "said"), [("SIGINT", 130, "interrupted"),
+                                                   ("SIGTERM", 143, "terminated")])  # fmt: skip
+def test_a_second_signal_while_a_command_ends_changes_nothing(monkeypatch, sig, code, said):
+    """``timeout`` forwards the SIGINT its process group got, so a command can get the same
+    signal twice, the second while it is saying why it ended; that one escaped the handler as
+    a traceback. Once a command is ending, a signal is noted, not raised: one line, one code."""
+    import os
+    import signal
+
+    import click
+
+    from akfs_log import errors
+    from akfs_log.cli import Command
+
+    described = errors.described
+
+    def again(exc, hint=""):
+        os.kill(os.getpid(), getattr(signal, sig))  # the second one, as the line is made
+        return described(exc, hint)
+
+    monkeypatch.setattr(errors, "described", again)
+
+    @click.command(cls=Command)
+    def slow():
+        os.kill(os.getpid(), getattr(signal, sig))
+        signal.pause()  # (the first one raises here)
+
+    result = CliRunner().invoke(slow, [])
+    assert (result.exit_code, result.output) == (code, f"error: {said}\n"), result.exception

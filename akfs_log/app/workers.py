@@ -48,9 +48,15 @@ def serve(fd: int) -> None:
     """A worker's life (``python -c``, see :meth:`Pool._start`): the driver's ``sys.path``,
     then ``(target, init, initargs)``, ``init(*initargs)``, then one job after another until
     the driver sends None or goes away."""
+    # Ctrl-C is the driver's to decide (it kills its workers): here, in a group of its own, a
+    # SIGINT can only be sent to this process by hand, and ends it as SIGTERM does, quietly
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
     conn = Connection(fd)
-    sys.path[:] = conn.recv()  # before anything is unpickled: the driver's modules, found
-    target, init, initargs = conn.recv()
+    try:
+        sys.path[:] = conn.recv()  # before anything is unpickled: the driver's modules, found
+        target, init, initargs = conn.recv()
+    except (EOFError, OSError):  # the driver stopped while it was starting this worker
+        return
     init(*initargs)
     while True:
         try:
@@ -91,11 +97,10 @@ class Pool:
             process_group=0,  # its own: a signal to the driver's group does not reach it
         )
         there.close()
-        conn = Connection(here.detach())
-        conn.send(list(sys.path))
-        conn.send((target, self.init, self.initargs))
-        worker = _Worker(process, conn)
-        self.workers.append(worker)
+        worker = _Worker(process, Connection(here.detach()))
+        self.workers.append(worker)  # first: a signal while it is being started, and stop()
+        worker.conn.send(list(sys.path))  # still kills it (an orphan said EOFError at exit)
+        worker.conn.send((target, self.init, self.initargs))
         return worker
 
     def run(self, target: Callable, jobs: Sequence[Any]) -> Iterator[tuple[int, Any]]:
