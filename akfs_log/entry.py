@@ -61,7 +61,7 @@ def entry() -> None:
             if signal.getsignal(sig) is not signal.SIG_IGN:  # nohup, a background job: ignored
                 signal.signal(sig, _early)
     from .cli import main  # it sets the handlers that unwind and clean up
-    from .errors import STUCK, TEMPORARIES
+    from .errors import STUCK, remove_temporaries
 
     try:
         main()
@@ -70,18 +70,11 @@ def entry() -> None:
         # before native threads end
         if exc.code in (130, 143) or STUCK:
             sys.stdout.flush(), sys.stderr.flush()
-            _remove(TEMPORARIES)  # (no atexit function runs)
+            remove_temporaries()  # (no atexit function runs)
             os._exit(exc.code if isinstance(exc.code, int) else 1)
         if exc.code in (0, None):
             _finished()
         raise
-
-
-def _remove(folders: set[str]) -> None:
-    import shutil
-
-    for folder in sorted(folders):
-        shutil.rmtree(folder, ignore_errors=True)
 
 
 def _finished() -> None:

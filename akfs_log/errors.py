@@ -44,11 +44,26 @@ class ProcessingError(AkfsError, RuntimeError):
 # kept alive here, and the console script ends with os._exit once the command has said why.
 STUCK: list[object] = []
 
-# Temporary folders a converter made for a log (a file-compressed bag's inflated copy): atexit
-# removes them, and their reader when it is collected; a command that a signal ends goes by
-# os._exit while the interrupt's traceback still holds that reader, so the console script
-# removes these first.
+# Temporary folders a converter made for a log (a file-compressed bag's inflated copy), and the
+# temporaries of outputs: atexit or the code that made them removes them; a command that a
+# signal ends goes by os._exit while the interrupt's traceback still holds their owners, so the
+# console script (and a signal's deadline, signals._deadline) removes these first.
 TEMPORARIES: set[str] = set()
+
+
+def remove_temporaries() -> None:
+    """Removes what :data:`TEMPORARIES` names that is still there (a folder with what it holds;
+    never through a link)."""
+    import contextlib
+    import os
+    import shutil
+
+    for path in sorted(TEMPORARIES):
+        if os.path.isdir(path) and not os.path.islink(path):
+            shutil.rmtree(path, ignore_errors=True)
+        elif os.path.lexists(path):
+            with contextlib.suppress(OSError):
+                os.unlink(path)
 
 
 class Terminated(BaseException):

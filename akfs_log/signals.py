@@ -16,10 +16,10 @@ import sys
 import threading
 import warnings
 from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import contextmanager, suppress
 from typing import Any
 
-from .errors import Terminated, interrupt_handler
+from .errors import Terminated, interrupt_handler, remove_temporaries
 
 # SIGPIPE's exit code, as a shell reports a tool that a closed pipe ended (128 + 13)
 CLOSED_PIPE_EXIT = 141
@@ -28,14 +28,65 @@ CLOSED_PIPE_EXIT = 141
 def unwinding_signals() -> None:
     """From here on Ctrl-C and SIGTERM raise (KeyboardInterrupt, Terminated), so that the
     command unwinds and removes its temporaries; before (the console script's handlers, while
-    options are parsed) they exit at once with their code and one line."""
+    options are parsed) they exit at once with their code and one line. The first also sets a
+    deadline (:func:`_deadline`)."""
     Terminated.received = None  # (tests run many commands in one process)
     if threading.current_thread() is not threading.main_thread():
         return
     for sig, handler in ((signal.SIGTERM, Terminated.handler), (signal.SIGINT, interrupt_handler)):
         if signal.getsignal(sig) is not signal.SIG_IGN:  # an ignored signal stays ignored
-            signal.signal(sig, handler)
+            signal.signal(sig, _with_deadline(handler))
+    _ENDED.clear()
     _COMMAND.set()
+
+
+GRACE_S = 4.0  # from a signal to the end of the process at the latest
+
+
+def _with_deadline(handler: Callable[[int, object], None]) -> Callable[[int, object], None]:
+    def handle(signum: int, frame: object) -> None:
+        _start_deadline(signum)
+        handler(signum, frame)
+
+    return handle
+
+
+_DEADLINE: list[threading.Thread] = []
+_ENDED = threading.Event()  # the command that a deadline watches has ended
+
+
+def _start_deadline(signum: int) -> None:
+    if not _DEADLINE or not _DEADLINE[-1].is_alive():
+        _DEADLINE[:] = [threading.Thread(target=_deadline, args=(signum,), daemon=True,
+                                         name="akfs-deadline")]  # fmt: skip
+        _DEADLINE[0].start()
+
+
+def _deadline(signum: int, grace_s: float | None = None) -> None:
+    """The command a signal came to must end within :data:`GRACE_S`: where it has not (the
+    signal's exception swallowed by a library, the main thread in a native call or waiting on
+    a lock that the interrupted code held), the process ends here, as the command would have:
+    its temporaries removed (:data:`~akfs_log.errors.TEMPORARIES`), one line, 130 or 143."""
+    if _ENDED.wait(GRACE_S if grace_s is None else grace_s):
+        return  # it ended (a test runs the next command in this process)
+    remove_temporaries()
+    interrupted = signum == signal.SIGINT
+    with suppress(OSError):
+        os.write(_STDERR[-1], b"error: interrupted\n" if interrupted else b"error: terminated\n")
+    os._exit(130 if interrupted else 143)
+
+
+_STDERR = [2]  # where the deadline's line goes: the terminal's stderr, past any filter of fd 2
+
+
+@contextmanager
+def stderr_at(fd: int) -> Iterator[None]:
+    """While the block runs, the user's stderr is ``fd`` (fd 2 goes through a filter)."""
+    _STDERR.append(fd)
+    try:
+        yield
+    finally:
+        _STDERR.pop()
 
 
 _NOTED: list[int] = []  # signals that came while they were held or deferred
@@ -94,6 +145,7 @@ def command_ended() -> None:
     (entry._finished): put back now, a signal in between would end a finished command."""
     _COMMAND.clear()
     _NOTED.clear()
+    _ENDED.set()
 
 
 def until_stopped() -> None:

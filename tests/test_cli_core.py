@@ -177,3 +177,56 @@ def test_a_second_signal_while_a_command_ends_changes_nothing(monkeypatch, sig, 
 
     result = CliRunner().invoke(slow, [])
     assert (result.exit_code, result.output) == (code, f"error: {said}\n"), result.exception
+
+
+_STUBBORN = """
+import sys, time, click
+from akfs_log.cli import Command
+from akfs_log.errors import TEMPORARIES
+
+@click.command(cls=Command)
+def stubborn():
+    TEMPORARIES.add(sys.argv[1])
+    print("ready", flush=True)
+    try:
+        while True:
+            time.sleep(0.05)
+    except BaseException:  # a library that swallows it and goes on, or a native call
+        time.sleep(60)
+
+stubborn(sys.argv[2:])
+"""
+
+
+@pytest.mark.parametrize(("sig", "code", "said"), [("SIGINT", 130, "interrupted"),
+                                                   ("SIGTERM", 143, "terminated")])  # fmt: skip
+def test_a_signal_that_is_swallowed_still_ends_the_command_within_its_grace(
+    tmp_path, sig, code, said
+):
+    """`eval` once ran on after a Ctrl-C until it was killed: a signal's exception can be
+    swallowed, or come while the main thread waits where Python cannot raise it. The first
+    signal sets a deadline: the process ends within GRACE_S, its temporaries removed."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    from helpers import default_signals
+
+    from akfs_log.signals import GRACE_S
+
+    temporary = tmp_path / ".o.mcap.akfs-tmp-1-x.part"
+    temporary.write_bytes(b"partial")
+    child = subprocess.Popen([sys.executable, "-c", _STUBBORN, str(temporary)],
+                             stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=default_signals)  # fmt: skip
+    assert child.stdout is not None and child.stdout.readline() == "ready\n"
+    child.send_signal(getattr(signal, sig))
+    sent = time.monotonic()
+    try:
+        _, err = child.communicate(timeout=GRACE_S + 20)
+    finally:
+        child.kill()
+    assert child.returncode == code and err == f"error: {said}\n", err
+    assert GRACE_S - 0.5 < time.monotonic() - sent < GRACE_S + 10
+    assert not temporary.exists()

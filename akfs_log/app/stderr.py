@@ -24,6 +24,8 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
+from ..signals import stderr_at
+
 DROPPED = (b"libpng warning: ", b"libpng error: ")
 # libjpeg(-turbo)'s warnings (jerror.h, JWRN_*): the image was decoded, with damage
 JPEG_WARNINGS = (
@@ -123,7 +125,8 @@ def without_native_noise() -> Iterator[None]:
     thread = threading.Thread(target=pump, name="akfs-stderr", daemon=True)
     thread.start()
     try:
-        yield
+        with stderr_at(saved):  # a last line the pump would not live to pass on
+            yield
     finally:
         sys.stderr.flush()
         os.dup2(saved, fd)

@@ -38,7 +38,7 @@ from contextlib import contextmanager
 from pathlib import Path
 
 from ..converters.base import pid_alive
-from ..errors import ConfigError, ProcessingError, check_signals
+from ..errors import TEMPORARIES, ConfigError, ProcessingError, check_signals
 from ..signals import defer_signals
 
 _INPUTS: set[Path] = set()  # this process's inputs, resolved: never removed as stale temporaries
@@ -239,6 +239,14 @@ def temp_file(out: Path, suffix: str) -> Path:
         raise ProcessingError(f"cannot write {out}: {exc.strerror or exc}") from None
     os.fchmod(fd, 0o666 & ~_umask())
     os.close(fd)
+    TEMPORARIES.add(name)  # (removed by a signal's deadline too, signals._deadline)
+    return Path(name)
+
+
+def _temp_dir(out: Path, folder: Path) -> Path:
+    """A new temporary folder for ``out`` in ``folder``, removed by a signal's deadline too."""
+    name = tempfile.mkdtemp(prefix=_temp_name(out), dir=folder)
+    TEMPORARIES.add(name)
     return Path(name)
 
 
@@ -302,7 +310,7 @@ def atomic_dir(out: Path, force: bool = False, marker: str = "akfs-log") -> Iter
     with writing(out):
         out.parent.mkdir(parents=True, exist_ok=True)
         remove_stale(out)
-        tmp = Path(tempfile.mkdtemp(prefix=_temp_name(out), dir=out.parent))
+        tmp = _temp_dir(out, out.parent)
     os.chmod(tmp, 0o777 & ~_umask())
     try:
         with writing(out):
@@ -341,7 +349,7 @@ def staging_folder(folder: Path, name: str) -> Iterator[Path]:
     folder = Path(folder)
     with writing(folder):
         remove_stale(folder / name)
-        tmp = Path(tempfile.mkdtemp(prefix=_temp_name(folder / name), dir=folder))
+        tmp = _temp_dir(folder / name, folder)
         (tmp / MARKER).write_text("akfs-log staging\n")
     try:
         yield tmp
@@ -383,7 +391,7 @@ def staged_files(folder: Path) -> Iterator[Path]:
     with writing(folder):
         folder.parent.mkdir(parents=True, exist_ok=True)
         remove_stale(folder)
-        tmp = Path(tempfile.mkdtemp(prefix=_temp_name(folder), dir=folder.parent))
+        tmp = _temp_dir(folder, folder.parent)
         (tmp / MARKER).write_text("akfs-log staging\n")
     try:
         with writing(folder):
