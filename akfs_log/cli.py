@@ -31,6 +31,7 @@ from .app.stderr import without_native_noise
 from .app.text import printable
 from .errors import AkfsError, check_signals, received_signal
 from .progress import Progress
+from .scratch import remove_stale_runs
 
 console, stdout = Console(stderr=True), Console(width=None if sys.stdout.isatty() else 1 << 12)
 TYPES = {"str": str, "float": float, "int": int, "Path": click.Path(path_type=Path)}
@@ -105,6 +106,7 @@ class Command(click.Command):
     def invoke(self, ctx: click.Context) -> Any:
         try:
             plumbing.unwinding_signals()
+            remove_stale_runs()  # a killed run's scratch folder, whatever command it ran
             with without_native_noise():  # no libpng lines beside ours
                 result = super().invoke(ctx)
             check_signals()  # a signal whose exception something swallowed: not a success

@@ -6,9 +6,10 @@ rosbags inflates a file-compressed bag's storage files whole into the temp folde
 8 GB of disk for 40 s), and looks only at what metadata.yaml names: so the names are not
 trusted, every regular file is looked at by its first bytes (an MCAP's chunks are checked for
 inflation), and a zstd file is inflated at most to :func:`inflation_limit` bytes. The private
-folder is ``akfs-inflated-<pid>-*`` in the temp folder, removed when the log is closed, at exit
-(after a signal too: :data:`akfs_log.errors.TEMPORARIES`), or by the next run (a killed run's,
-once its pid is gone).
+folder is in the run's scratch folder (:func:`akfs_log.scratch.run_folder`, ``akfs-run-<pid>-*``
+in the temp folder), removed when the log is closed, at exit (after a signal too:
+:data:`akfs_log.errors.TEMPORARIES`), or with its scratch folder by the next run of any command
+(a killed run's, once its pid is gone).
 
 May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
 """
@@ -23,14 +24,14 @@ import tempfile
 from pathlib import Path
 
 from akfs_log.errors import TEMPORARIES, ConfigError, InputError, ProcessingError
+from akfs_log.scratch import run_folder
 
 from . import mcap_records
-from .base import open_regular, pid_alive
+from .base import open_regular
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 MCAP_MAGIC = b"\x89MCAP"
 RATIO = 100  # a storage file may inflate to 100 times its size (sensor data: 1.5-5)
-PREFIX = "akfs-inflated-"
 MAX_FILES = 10_000  # files of a bag folder looked at
 
 
@@ -96,14 +97,13 @@ def inflate_message(data: bytes, where: str) -> bytes:
 def _inflated_copy(folder: Path, compressed: list[Path], metadata: str) -> Path:
     import zstandard
 
-    remove_stale()
     temp = Path(tempfile.gettempdir()).resolve()
     if temp.is_relative_to(folder.resolve()):
         raise ConfigError(
             f"{folder}: its file-compressed storage would be inflated into TMPDIR ({temp}), "
             "which is inside the bag; set TMPDIR to a folder outside it"
         )
-    copy = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{os.getpid()}-"))
+    copy = Path(tempfile.mkdtemp(prefix="inflated-", dir=run_folder()))
     atexit.register(shutil.rmtree, copy, True)
     TEMPORARIES.add(str(copy))  # (and before the console script's os._exit after a signal)
     try:
@@ -146,12 +146,3 @@ def _inflated_copy(folder: Path, compressed: list[Path], metadata: str) -> Path:
         shutil.rmtree(copy, ignore_errors=True)
         raise
     return copy
-
-
-def remove_stale() -> None:
-    """Removes the inflated copies of runs that are gone (killed before they could)."""
-    for entry in Path(tempfile.gettempdir()).glob(f"{PREFIX}*"):
-        found = re.match(rf"{PREFIX}(\d+)-", entry.name)
-        if found is None or pid_alive(int(found[1])):
-            continue
-        shutil.rmtree(entry, ignore_errors=True)

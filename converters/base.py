@@ -45,20 +45,6 @@ def open_regular(path: Path, where: object = None) -> IO[bytes]:
     return os.fdopen(fd, "rb")
 
 
-def pid_alive(pid: int) -> bool:
-    """Whether a process with this pid exists (this one included): whose temporaries are not
-    yet another run's to remove."""
-    if pid == os.getpid():
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except PermissionError:
-        return True
-    return True
-
-
 DECODE_THREADS = 2  # PNG/JPEG decoding and zlib release the GIL: both cores decode
 
 

@@ -389,7 +389,7 @@ def _inflated_folders():
     from pathlib import Path
 
     gc.collect()
-    return sorted(Path(tempfile.gettempdir()).glob("akfs-inflated-*"))
+    return sorted(Path(tempfile.gettempdir()).glob("akfs-run-*/inflated-*"))
 
 
 @pytest.mark.parametrize("storage", ["mcap", "sqlite3"])
@@ -598,7 +598,8 @@ def test_a_signal_after_a_command_succeeded_neither_kills_it_nor_hides_its_outpu
 
 def test_a_file_compressed_storage_file_that_inflates_to_garbage_is_named_as_the_input(tmp_path):
     """Found by the fuzzer's new kinds: the error named the inflated copy in TMPDIR
-    (``Cannot open database /tmp/akfs-inflated-.../bag.db3.zstd``), a path gone by then."""
+    (``Cannot open database /tmp/akfs-inflated-.../bag.db3.zstd``, named so then), a path gone
+    by then."""
     import tempfile
 
     import zstandard
@@ -609,7 +610,7 @@ def test_a_file_compressed_storage_file_that_inflates_to_garbage_is_named_as_the
     result = run("inspect", bag)
     assert result.exit_code == 2, result.output
     assert f"{bag}: not a readable ROS bag" in result.output
-    assert tempfile.gettempdir() + "/akfs-inflated" not in result.output, result.output
+    assert tempfile.gettempdir() + "/akfs-run" not in result.output, result.output
 
 
 @pytest.mark.parametrize(
@@ -694,7 +695,7 @@ def test_ctrl_c_while_a_file_compressed_bag_is_read_removes_its_inflated_copy_at
             stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
             env=dict(os.environ, TMPDIR=str(temp)), preexec_fn=default_signals,
         )  # fmt: skip
-        while not list(temp.glob("akfs-inflated-*")) and child.poll() is None:
+        while not list(temp.glob("akfs-run-*/inflated-*")) and child.poll() is None:
             time.sleep(0.01)
         time.sleep(0.3)  # reading it
         child.send_signal(signal.SIGINT)
@@ -703,7 +704,7 @@ def test_ctrl_c_while_a_file_compressed_bag_is_read_removes_its_inflated_copy_at
             break
         (tmp_path / "o.mcap").unlink(missing_ok=True)
     assert child.returncode == 130 and stderr.strip() == "error: interrupted", stderr
-    assert list(temp.glob("akfs-inflated-*")) == []
+    assert list(temp.glob("akfs-run-*")) == []
 
 
 @pytest.mark.parametrize("step_kib", [16, 32])  # 64 and 128 MiB of rows
@@ -749,3 +750,51 @@ def test_raw_rows_beyond_the_byte_limit_are_refused_by_their_declared_size():
 
     with pytest.raises(InputError, match=r"rows take 4096\*16384 bytes"):
         raw_array(b"", 4096, 4096, 16384, np.dtype("u1"), 3, "t")
+
+
+def test_a_killed_run_s_scratch_folder_is_removed_by_the_next_run_of_any_command(tmp_path):
+    """A SIGKILL while a file-compressed bag was inflated left its 218 MiB copy in TMPDIR until
+    the next run that inflated a bag. Every run's scratch is in a folder named for it
+    (akfs-run-<pid>-*, with a marker), and any command removes those of runs that are gone,
+    and the copies of earlier versions; nothing else (a live run's, a folder without the
+    marker, a link)."""
+    import os
+    import subprocess
+    import sys
+
+    from helpers import default_signals
+
+    temp = tmp_path / "temp"
+    temp.mkdir()
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True).stdout.strip()  # fmt: skip
+    stale = temp / f"akfs-run-{gone}-abc"
+    (stale / "inflated-x").mkdir(parents=True)
+    (stale / ".akfs-run").write_text("akfs-log scratch folder\n")
+    (stale / "inflated-x" / "bag_0.mcap").write_bytes(bytes(1 << 20))
+    legacy = temp / f"akfs-inflated-{gone}-def"
+    legacy.mkdir()
+    live = temp / f"akfs-run-{os.getpid()}-ghi"
+    (live / ".akfs-run").parent.mkdir()
+    (live / ".akfs-run").write_text("x")
+    foreign = temp / f"akfs-run-{gone}-jkl"  # no marker: not provably ours
+    foreign.mkdir()
+    link = temp / f"akfs-run-{gone}-mno"
+    link.symlink_to(stale)
+    done = subprocess.run([sys.executable, "-m", "akfs_log", "inspect", sample_path()],
+                          capture_output=True, text=True, env=dict(os.environ, TMPDIR=str(temp)),
+                          preexec_fn=default_signals)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert not stale.exists() and not legacy.exists()
+    assert live.is_dir() and foreign.is_dir() and link.is_symlink()
+
+
+def test_a_file_compressed_bag_is_inflated_inside_the_run_s_scratch_folder(tmp_path):
+    from akfs_log.converters import open_source
+    from akfs_log.scratch import run_folder
+
+    bag = _file_compressed_bag(tmp_path / "bag")
+    source = open_source(bag)
+    next(iter(source))
+    (copy,) = _inflated_folders()
+    assert copy.parent == run_folder() and (copy.parent / ".akfs-run").is_file()

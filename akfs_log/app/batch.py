@@ -24,8 +24,8 @@ from pathlib import Path
 from typing import Any
 
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
-from ..converters.base import pid_alive
 from ..errors import ConfigError, InputError, ProcessingError, described
+from ..scratch import pid_alive
 from ..selection.registry import StrategySpec
 from ..signals import held_signals
 from ..sinks.atomic import check_paths, commit, remove_stale, staging_folder

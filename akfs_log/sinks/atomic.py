@@ -37,8 +37,8 @@ from collections.abc import Iterable, Iterator, Mapping
 from contextlib import contextmanager
 from pathlib import Path
 
-from ..converters.base import pid_alive
 from ..errors import TEMPORARIES, ConfigError, ProcessingError, check_signals
+from ..scratch import pid_alive
 from ..signals import defer_signals
 
 _INPUTS: set[Path] = set()  # this process's inputs, resolved: never removed as stale temporaries
