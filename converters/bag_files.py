@@ -27,6 +27,7 @@ from akfs_log.errors import TEMPORARIES, ConfigError, InputError, ProcessingErro
 from akfs_log.scratch import run_folder
 
 from . import mcap_records
+from .bag_metadata import check_metadata
 from .base import open_regular
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
@@ -56,6 +57,7 @@ def check_folder(folder: Path) -> tuple[Path, bool]:
     whether its messages are zstd-compressed one by one (``compression_mode: message``): then
     the folder is a copy that says they are not, and :func:`inflate_message` inflates each
     payload with the limit (rosbags would inflate a 6 GB frame in one allocation)."""
+    check_metadata(folder)
     compressed = []
     for part in storage_files(folder):
         with open_regular(part, folder) as f:

@@ -798,3 +798,41 @@ def test_a_file_compressed_bag_is_inflated_inside_the_run_s_scratch_folder(tmp_p
     next(iter(source))
     (copy,) = _inflated_folders()
     assert copy.parent == run_folder() and (copy.parent / ".akfs-run").is_file()
+
+
+@pytest.mark.parametrize(
+    ("line", "value", "said"),
+    [
+        ("  version: ", "'9'", "rosbag2_bagfile_information.version must be an integer, got '9'"),
+        ("  version: ", "10", "version is 10: rosbag2 metadata versions 1 to 9 are read"),
+        ("  storage_identifier: ", "null", "storage_identifier must be a string, got None"),
+        ("  storage_identifier: ", "rocksdb", "storage_identifier is 'rocksdb': rosbags reads"),
+        ("  duration:", " 5", "rosbag2_bagfile_information.duration must be a mapping, got 5"),
+        ("    nanoseconds: ", "'abc'", "duration.nanoseconds must be an integer, got 'abc'"),
+        ("  message_count: ", "-3", "rosbag2_bagfile_information.message_count must be at least 0"),
+        ("      name: ", "null", "topics_with_message_count[0].topic_metadata.name must be a "
+                                 "non-empty string, got None"),
+        ("  compression_mode: ", "null", "compression_mode must be a string, got None"),
+        ("      offered_qos_profiles: ", "'12'", "offered_qos_profiles must be a list of "
+                                                 "profiles, got 12"),
+    ],
+)  # fmt: skip
+def test_a_field_of_the_wrong_type_in_a_bag_s_metadata_is_named(tmp_path, line, value, said):
+    """rosbags takes metadata.yaml's fields as they come: a wrong type reached the user as
+    Python's words ("'>' not supported between instances of 'str' and 'int'", "'NoneType'
+    object has no attribute 'lower'", "please report issue"), or as "unexpected TypeError ...
+    (a bug)". Each field is checked first and named."""
+    import re
+
+    bag = _small_rosbag2(tmp_path / "bag")
+    meta = bag / "metadata.yaml"
+    lines = meta.read_text().splitlines()
+    k = next(i for i, text in enumerate(lines) if text.startswith(line))
+    lines[k] = line.rstrip() + (value if value.startswith(" ") else " " + value)
+    if line == "  duration:":
+        del lines[k + 1]  # its nanoseconds
+    meta.write_text("\n".join(lines) + "\n")
+    for args in (("inspect", bag), ("process", bag, tmp_path / "o.mcap")):
+        result = run(*args)
+        refused(result, f"{bag}: not a readable ROS bag (metadata.yaml: ", said)
+        assert not re.search(r"object|instances of|please report|unexpected", result.output)
