@@ -17,7 +17,7 @@ from typing import Any
 
 from akfs_log.errors import InputError
 
-from .base import FrameSource
+from .base import FrameSource, not_there
 from .options import SourceOptions
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
@@ -142,7 +142,7 @@ def detect_format(path: Path) -> str:
             )
         return found
     if not path.exists():
-        raise InputError(f"{path}: no such file or folder")
+        raise not_there(path)
     files = [f for f in FORMATS.values() if not f.folder]
     head = _head(path)  # (a FIFO or a device is refused here, whatever its name)
     by_suffix = next((f.name for f in files if path.suffix in f.markers), None)

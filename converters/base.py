@@ -6,6 +6,7 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 
 from __future__ import annotations
 
+import errno
 import os
 import stat
 from collections import Counter, deque
@@ -43,6 +44,24 @@ def open_regular(path: Path, where: object = None) -> IO[bytes]:
         raise InputError(f"{head} is a {kind}, not a regular file; refusing to read it")
     os.set_blocking(fd, True)
     return os.fdopen(fd, "rb")
+
+
+def not_there(path: Path) -> InputError:
+    """Why an input ``path`` that does not exist as a file or folder cannot be read: missing, a
+    link to nothing, a loop of links, or a folder on its way that cannot be entered."""
+    try:
+        os.stat(path)
+    except FileNotFoundError:
+        if os.path.islink(path):
+            return InputError(
+                f"{path}: a symbolic link to {os.readlink(path)}, which does not exist"
+            )
+        return InputError(f"{path}: no such file or folder")
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return InputError(f"{path}: a loop of symbolic links (each points on to the next)")
+        return InputError(f"{path}: cannot read it: {exc.strerror}")
+    return InputError(f"{path}: no such file or folder")  # (gone while it was looked at)
 
 
 DECODE_THREADS = 2  # PNG/JPEG decoding and zlib release the GIL: both cores decode

@@ -249,6 +249,11 @@ class TumSource(FrameSource):
         for name, rows in (("rgb.txt", rgb), ("depth.txt", depth)):
             stamps = [s for _, s, _ in rows]
             for k in range(1, len(stamps)):
+                if rows[k][1:] == rows[k - 1][1:]:
+                    raise InputError(
+                        f"{self.root / name}:{rows[k][0]}: the same image at the same stamp as "
+                        f"line {rows[k - 1][0]} ({rows[k][2][0]} listed twice)"
+                    )
                 if stamps[k] <= stamps[k - 1]:
                     raise InputError(
                         f"{self.root / name}:{rows[k][0]}: timestamp is not after "

@@ -180,9 +180,15 @@ def test_absurd_dimensions(tmp_path):
 
 
 def test_duplicate_timestamps_in_tum_lists(copy, tmp_path):
+    """A line given twice was said as a stamp problem; it is said as the line it repeats. A
+    stamp of another image given again stays a stamp problem."""
     root = copy()
     lines = (root / "rgb.txt").read_text().splitlines()
     edit_line(root / "rgb.txt", 5, lines[4])
+    image = lines[4].split()[1]
+    fails("inspect", str(root), expect=["rgb.txt:6: the same image at the same stamp as line 5",
+                                        f"({image} listed twice)"])  # fmt: skip
+    edit_line(root / "rgb.txt", 5, lines[4].split()[0] + " " + lines[5].split()[1])
     fails("inspect", str(root), expect=["rgb.txt:6", "duplicate or out of order"])
 
 

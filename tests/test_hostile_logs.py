@@ -127,6 +127,21 @@ def test_a_start_time_past_the_years_a_date_holds_is_shown_not_a_crash(tmp_path)
     result = run("inspect", bag)
     assert "unexpected" not in result.output and "Traceback" not in result.output, result.output
     assert result.exit_code in (0, 2), result.output
+    # the empty topic's span was the metadata's, 2^70 ns: "duration 327469894 h 38 min"
+    assert "327469894 h" not in result.output and " duration            0.1 s" in result.output
+
+
+def test_a_span_no_robot_records_is_said_to_be_wrong():
+    from akfs_log.app.convert import inspect_rows
+
+    year = 365.25 * 86400 * 10**9
+    rows = dict(inspect_rows({"size_bytes": 10, "start_ns": 0, "end_ns": int(20 * year)}))
+    assert rows["duration"].endswith(
+        "(more than ten years: the log's stamps or metadata are wrong)"
+    )
+    assert dict(inspect_rows({"size_bytes": 10, "start_ns": 0, "end_ns": 10**9}))["duration"] == (
+        "1.0 s"
+    )
 
 
 def _unaligned_with(tmp_path, change):
@@ -836,3 +851,15 @@ def test_a_field_of_the_wrong_type_in_a_bag_s_metadata_is_named(tmp_path, line, 
         result = run(*args)
         refused(result, f"{bag}: not a readable ROS bag (metadata.yaml: ", said)
         assert not re.search(r"object|instances of|please report|unexpected", result.output)
+
+
+def test_a_loop_of_links_and_a_link_to_nothing_are_said_as_such(tmp_path):
+    """A symlink loop was "no such file or folder"."""
+    loop, dangling = tmp_path / "loop", tmp_path / "dangling"
+    loop.symlink_to(loop)
+    dangling.symlink_to(tmp_path / "nowhere")
+    for args in (("inspect", loop), ("process", loop, tmp_path / "o.mcap"),
+                 ("batch", loop, "--out-dir", tmp_path / "b")):  # fmt: skip
+        refused(run(*args), f"{loop}: a loop of symbolic links")
+    refused(run("inspect", dangling), f"{dangling}: a symbolic link to {tmp_path / 'nowhere'}, "
+            "which does not exist")  # fmt: skip

@@ -24,6 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
+from ..converters.base import not_there
 from ..errors import ConfigError, InputError, ProcessingError, described
 from ..scratch import pid_alive
 from ..selection.registry import StrategySpec
@@ -56,7 +57,7 @@ def find_logs(inputs: Iterable[str]) -> list[Path]:
         for match in matches:
             path = Path(match)
             if not path.exists():
-                raise InputError(f"{path}: no such file or folder")
+                raise not_there(path)
             if path.is_file() or is_log_folder(path):
                 found.append(path)
                 continue

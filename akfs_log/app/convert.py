@@ -118,14 +118,18 @@ def inspect_log(input_path: Path, source: SourceOptions | None = None) -> dict[s
 def _topics_info(topics: list) -> dict[str, Any]:
     """The time span and the topics (``TopicInfo``) as ``inspect`` reports them."""
     info: dict[str, Any] = {}
-    starts = [t.start_ns for t in topics if t.start_ns is not None]
-    ends = [t.end_ns for t in topics if t.end_ns is not None]
+    held = [t for t in topics if t.count]  # an empty topic's span is the log's, or nothing
+    starts = [t.start_ns for t in held if t.start_ns is not None]
+    ends = [t.end_ns for t in held if t.end_ns is not None]
     if starts and ends:
         info["start_ns"], info["end_ns"] = min(starts), max(ends)
     info["topics"] = [
         {"topic": t.topic, "type": t.schema, "count": t.count, "rate_hz": t.rate} for t in topics
     ]
     return info
+
+
+PLAUSIBLE_SPAN_S = 10 * 365.25 * 86400  # no robot records one log for longer
 
 
 def inspect_rows(info: dict[str, Any]) -> list[tuple[str, str]]:
@@ -138,7 +142,10 @@ def inspect_rows(info: dict[str, Any]) -> list[tuple[str, str]]:
             rows.append(("size", size_text(value)))
             if "start_ns" in info:
                 span = (info["end_ns"] - info["start_ns"]) / 1e9
-                rows.append(("duration", duration_text(span)))
+                text = duration_text(span)
+                if span > PLAUSIBLE_SPAN_S:
+                    text += " (more than ten years: the log's stamps or metadata are wrong)"
+                rows.append(("duration", text))
                 rows.append(("start", stamp_text(info["start_ns"])))
                 rows.append(("end", stamp_text(info["end_ns"])))
             continue
