@@ -112,6 +112,7 @@ class RosLikeSource(FrameSource):
                 and topic == self.depth_calibration.topic
             ):
                 depth_calibration = m.as_calibration(schema, msg, where)
+        self.tf.check_loops(self.reader.path)
         in_tf = bool(self.camera_frame) and self.camera_frame in self.tf.frames
         moving_tf = in_tf and not self.tf.is_static_chain(
             self.tf.root_of(self.camera_frame), self.camera_frame

@@ -110,6 +110,9 @@ class TfBuffer:
         self._edges: dict[str, _Edge] = {}  # child -> edge to its parent
         self._paths: dict[tuple[str, str], tuple[list[str], list[str]]] = {}  # _up_to_common
         self._ignored: set[tuple[str, str]] = set()  # transforms tf2 would ignore, said once
+        # every parent -> child ever given, and where first: a loop among them is one whatever
+        # a later transform re-parents (checked as a whole, :meth:`check_loops`)
+        self._given: dict[tuple[str, str], str] = {}
         self.max_gap = round(max_gap * 1e9)
         self.max_extrapolation = round(max_extrapolation * 1e9)
 
@@ -140,6 +143,7 @@ class TfBuffer:
             raise InputError(
                 f"{where}: transform {parent} -> {child}: quaternion norm {norm:.4f} is far from 1"
             )
+        self._given.setdefault((parent, child), where)
         edge = self._edges.get(child)
         if edge is None or edge.parent != parent:
             edge = self._edges[child] = _Edge(parent, static)
@@ -154,6 +158,38 @@ class TfBuffer:
             edge._static_matrix = None
         else:
             edge.add(stamp_ns, np.asarray(translation, float), np.asarray(quaternion, float))
+
+    def check_loops(self, where: object) -> None:
+        """Refuses a TF in which a frame is its own ancestor through the transforms given, at
+        any time and wherever in the tree (a loop on the camera's path was refused, one
+        elsewhere or broken up by a later re-parenting processed); names the loop and where
+        the transform that closes it came from."""
+        children: dict[str, list[str]] = {}
+        for parent, kid in self._given:
+            children.setdefault(parent, []).append(kid)
+        state: dict[str, int] = {}  # 1: on the walk's current path, 2: done
+        for start in sorted(children):
+            if state.get(start):
+                continue
+            path, stack = [start], [iter(sorted(children.get(start, ())))]
+            state[start] = 1
+            while stack:
+                child = next(stack[-1], None)
+                if child is None:
+                    state[path.pop()] = 2
+                    stack.pop()
+                elif state.get(child) == 1:
+                    loop = [*path[path.index(child) :], child]
+                    closing = self._given[(path[-1], child)].removeprefix(f"{where} ")
+                    raise InputError(
+                        f"{where}: the TF has a loop, {' -> '.join(loop)} (each frame the "
+                        f"parent of the next; a TF is a tree), closed by {path[-1]} -> "
+                        f"{child} ({closing or 'its first transform'})"
+                    )
+                elif not state.get(child):
+                    state[child] = 1
+                    path.append(child)
+                    stack.append(iter(sorted(children.get(child, ()))))
 
     @property
     def frames(self) -> set[str]:

@@ -863,3 +863,51 @@ def test_a_loop_of_links_and_a_link_to_nothing_are_said_as_such(tmp_path):
         refused(run(*args), f"{loop}: a loop of symbolic links")
     refused(run("inspect", dangling), f"{dangling}: a symbolic link to {tmp_path / 'nowhere'}, "
             "which does not exist")  # fmt: skip
+
+
+_EYE = np.eye(4)
+_LOOPS = {  # (the transforms added to a robot's log, the loop said)
+    "static, undone by the moving TF": (
+        lambda m, t0: [("/tf_static", "tf2_msgs/msg/TFMessage", t0 - 500,
+                        m.tf([(t0, "camera_link", "base_link", _EYE)]))],
+        "base_link -> camera_link -> base_link", "/tf_static at log time"),
+    "away from the camera": (
+        lambda m, t0: [("/tf_static", "tf2_msgs/msg/TFMessage", t0 - 500,
+                        m.tf([(t0, "a", "b", _EYE), (t0, "b", "c", _EYE), (t0, "c", "a", _EYE)]))],
+        "a -> b -> c -> a", "/tf_static at log time"),
+    "on the camera's path": (
+        lambda m, t0: [("/tf", "tf2_msgs/msg/TFMessage", t0 + 10,
+                        m.tf([(t0, "base_link", "map", _EYE)]))],
+        "base_link -> map -> base_link", "/tf at log time"),
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("kind", list(_LOOPS))
+def test_every_tf_loop_is_refused_alike_naming_it_and_where_it_closes(tmp_path, kind):
+    """One TF loop was processed where another was refused ("TF tree has a loop through
+    'map'", naming no file): a loop off the camera's path, or one a later transform broke up
+    by re-parenting a frame, went through. Every loop among the transforms given is refused."""
+    from akfs_log.synthetic import Renderer, build_scene, kinect_camera
+
+    extra, loop, closing = _LOOPS[kind]
+    frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
+    bag = _tf_bag(tmp_path / "bag", frames, extra)
+    for args in (("inspect", bag), ("process", bag, tmp_path / "o.mcap")):
+        refused(run(*args), f"{bag}: the TF has a loop, {loop} (each frame", closing)
+
+
+def test_a_frame_re_parented_without_a_loop_and_a_deep_chain_pass_the_loop_check():
+    from akfs_log.converters.tf import TfBuffer
+    from akfs_log.errors import InputError
+
+    tf = TfBuffer()
+    q = (0.0, 0.0, 0.0, 1.0)
+    tf.add("table", "cup", 0, (0, 0, 0), q)
+    tf.add("gripper", "cup", 10, (0, 0, 0), q)  # grasped: a new parent, no loop
+    tf.add("base", "gripper", 0, (0, 0, 0), q)
+    for i in range(20_000):  # deep: walked without recursion
+        tf.add(f"d{i}", f"d{i + 1}", 0, (0, 0, 0), q, static=True)
+    tf.check_loops("log")
+    tf.add("cup", "base", 20, (0, 0, 0), q, where="log /tf at log time 20")
+    with pytest.raises(InputError, match=r"log: the TF has a loop, .*closed by .*at log time 20"):
+        tf.check_loops("log")
