@@ -448,3 +448,21 @@ def test_a_signal_while_a_worker_starts_kills_it_and_nothing_is_printed(monkeypa
     (process,) = started
     assert process.wait(timeout=30) == -signal.SIGKILL
     assert "Traceback" not in capfd.readouterr().err
+
+
+def test_on_resume_the_later_manifest_line_of_a_log_counts(tmp_path, logs):
+    """A log that failed and was then redone (or done, then failed) has two lines: the later
+    one says what it is now. Pinned, because an audit's injected "first line wins" passed
+    every test: a `--resume` would then skip a log whose last run failed."""
+    out = tmp_path / "out"
+    log = logs / "tum0"
+    assert run("batch", log, "--out-dir", out, "--quiet").exit_code == 0
+    (done,) = manifest(out)
+    failed = {**done, "status": "failed", "error": "its worker process was killed by SIGKILL"}
+    path = out / "manifest.jsonl"
+    path.write_text(json.dumps(done) + "\n" + json.dumps(failed) + "\n")  # done, then failed
+    result = run("batch", log, "--out-dir", out, "--quiet", "--resume")
+    assert result.exit_code == 0 and manifest(out)[-1]["status"] == "ok", result.output
+    path.write_text(json.dumps(failed) + "\n" + json.dumps(done) + "\n")  # failed, then redone
+    result = run("batch", log, "--out-dir", out, "--quiet", "--resume")
+    assert result.exit_code == 0 and manifest(out)[-1]["status"] == "skipped", result.output

@@ -207,3 +207,79 @@ def test_the_alignment_repeats_itself_wherever_malloc_puts_the_images():
     finally:
         odometry.o3d.utility.set_max_threads(0)
     assert len(results) == 1
+
+
+def _motion(metres_x: float, degrees_y: float) -> np.ndarray:
+    """A camera motion T_previous_current: a turn about its y axis, then a step along x."""
+    a = np.radians(degrees_y)
+    T = np.eye(4)
+    T[:3, :3] = [[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]]
+    T[0, 3] = metres_x
+    return T
+
+
+def _scripted(monkeypatch, trajectory, fitness=0.9):
+    """An Odometry whose alignment answers with ``trajectory``'s true motion (so its own rules
+    alone decide the guess and the references); returns it and the calls it got: (frame,
+    reference frame number, guess)."""
+    from akfs_log.converters import odometry
+
+    calls = []
+    frame = {"k": 0}
+
+    def align(self, color, metres, target, guess):
+        k = frame["k"]
+        calls.append((k, target.number, guess.copy()))
+        return np.linalg.inv(target.pose) @ trajectory[k], fitness
+
+    monkeypatch.setattr(odometry.Odometry, "_align", align)
+    (f0,) = render_frames("static", frames=1, size=(64, 48), seed=0)
+    tracker = odometry.Odometry(f0.frame.camera, width=64)
+
+    def add(k):
+        frame["k"] = k
+        return tracker.add(f0.frame.rgb, f0.frame.depth)
+
+    return add, calls
+
+
+def test_the_guess_continues_the_last_motion_forward(monkeypatch):
+    """Pinned: an audit's reversed constant-velocity prediction (P_prev V^-1) moved the poses by
+    up to 1.1 cm over 40 frames, within every tolerance. On a camera moving at one constant
+    velocity V (2 cm and 1 degree a frame) the guess for frame k is exactly V^k, against the
+    reference (frame 0 here, before any renewal), from frame 2 on (frame 1: no motion yet)."""
+    _odometry_or_skip()
+    V = _motion(0.02, 1.0)
+    trajectory = [np.linalg.matrix_power(V, k) for k in range(5)]
+    add, calls = _scripted(monkeypatch, trajectory)
+    for k in range(4):
+        add(k)
+    k1, k2, k3 = calls[:3]
+    assert (k1[0], k1[1]) == (1, 0) and np.allclose(k1[2], np.eye(4))
+    assert (k2[0], k2[1]) == (2, 0) and np.allclose(k2[2], trajectory[2], atol=1e-12)
+    assert k3[0] == 3 and np.allclose(k3[2], trajectory[3], atol=1e-12)
+
+
+@pytest.mark.parametrize(
+    ("metres", "degrees", "fitness", "references"),
+    [
+        (0.001, 0.1, 0.9, [0] * 10 + [10] * 10 + [20] * 4),  # every 10 frames
+        (0.03, 0.0, 0.9, [0] * 4 + [4] * 4 + [8] * 4),  # 12 cm > 10 cm from it at frame 4
+        (0.0, 2.0, 0.9, [0] * 3 + [3] * 3 + [6] * 3),  # 6 degrees > 5 at frame 3
+        (0.001, 0.0, 0.3, list(range(9))),  # fitness below 0.35: each frame the next reference
+    ],
+)  # fmt: skip
+def test_the_reference_is_renewed_at_these_frames(
+    monkeypatch, metres, degrees, fitness, references
+):
+    """Pinned: an audit's changed renewal rule (frame count) passed every test. The frame each
+    frame is tracked against, by the module's constants (10 frames, 10 cm, 5 degrees, fitness
+    0.35), on hand-made motions."""
+    _odometry_or_skip()
+    V = _motion(metres, degrees)
+    frames = len(references) + 1
+    trajectory = [np.linalg.matrix_power(V, k) for k in range(frames)]
+    add, calls = _scripted(monkeypatch, trajectory, fitness)
+    for k in range(frames):
+        add(k)
+    assert [ref for _, ref, _ in calls] == references
