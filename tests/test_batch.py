@@ -211,10 +211,7 @@ def test_ctrl_c_to_the_driver_keeps_the_manifest_lines_of_the_logs_that_finished
 
     manifest = tmp_path / "out" / "manifest.jsonl"
     driver = start_driver(tmp_path, 2, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-    deadline = time.monotonic() + 120
-    while not (manifest.exists() and manifest.read_text().count("\n") >= 1):
-        assert driver.poll() is None and time.monotonic() < deadline
-        time.sleep(0.05)
+    _wait_for(lambda: manifest.exists() and manifest.read_text().count("\n") >= 1, driver)
     workers = _children(driver.pid)
     driver.send_signal(signal.SIGINT)
     _, stderr = driver.communicate(timeout=60)
@@ -267,13 +264,45 @@ def _alive(pids):
     ]
 
 
-def _wait_for(condition, driver, seconds=120):
+def _cpu_ticks(pid):
+    """CPU time (clock ticks, user and system) of ``pid`` and its children so far."""
+    total = 0
+    for p in [pid, *_children(pid)]:
+        try:
+            fields = Path(f"/proc/{p}/stat").read_text().rsplit(")", 1)[1].split()
+        except OSError:  # ended meanwhile
+            continue
+        total += int(fields[11]) + int(fields[12])  # utime, stime (fields 14 and 15)
+    return total
+
+
+STALL_S = 90.0  # a batch that neither finishes a log nor uses the CPU for this long is stuck
+
+
+def _progressing(driver, out, condition=None):
+    """Waits until ``condition()`` holds (default: the driver ended) while the batch makes
+    progress: a deadline on progress, not on wall time (a loaded machine is slow, not stuck).
+    Progress: a new manifest line, or CPU time used by the driver or its workers. Fails after
+    :data:`STALL_S` without any, or if the driver ends before ``condition`` holds."""
     import time
 
-    deadline = time.monotonic() + seconds
-    while not condition():
-        assert driver.poll() is None and time.monotonic() < deadline, driver.communicate()
+    def lines():
+        path = out / "manifest.jsonl"
+        return path.read_text().count("\n") if path.exists() else 0
+
+    last, since = None, time.monotonic()
+    while not (condition() if condition else driver.poll() is not None):
+        if condition:
+            assert driver.poll() is None, driver.communicate()
+        now = (lines(), _cpu_ticks(driver.pid))
+        if now != last:
+            last, since = now, time.monotonic()
+        assert time.monotonic() - since < STALL_S, f"no progress for {STALL_S} s: {now}"
         time.sleep(0.02)
+
+
+def _wait_for(condition, driver, out=None):
+    _progressing(driver, out or Path("/nonexistent"), condition)
 
 
 def _announced(out):
@@ -348,7 +377,8 @@ def test_a_worker_killed_by_the_kernel_fails_its_log_only(tmp_path):
     _wait_for(lambda: len(_children(driver.pid)) == 2, driver)
     time.sleep(1)  # each has its first log (they are handed out at once)
     os.kill(_children(driver.pid)[0], signal.SIGKILL)
-    _, stderr = driver.communicate(timeout=180)
+    _progressing(driver, tmp_path / "out")  # (180 s of wall time once ran out under load)
+    _, stderr = driver.communicate(timeout=30)
     assert driver.returncode == 1, stderr
     lines = manifest(tmp_path / "out")
     status = sorted(line["status"] for line in lines)
