@@ -248,3 +248,75 @@ FOLDER_KINDS = {
     "rvl": rvl_padded,
     "deep tf": deep_tf,
 }
+
+
+VIDEO_TOPIC = "/cam/color/video"  # the Foxglove SDK layout's colour (synthetic/video.py)
+VIDEO_KEYINT = 15
+VIDEO_FORMATS = ["h264", "h265", "vp9", "av1", "mjpeg", ""]
+
+
+def video_corpus(root: Path) -> dict[str, Path]:
+    """Two small video logs (the third outside trial's kinds): the Foxglove SDK's H.264 layout
+    (libx264 through PyAV) and the same re-encoded as VP9 by libvpx."""
+    import bombs
+    from test_video import FRAMES, write
+
+    assert FRAMES % VIDEO_KEYINT == 0
+    h264 = write(root / "h264.mcap", "foxglove-h264")
+    return {"h264": h264, "vp9": bombs.vp9_log(root / "vp9.mcap", h264)}
+
+
+def video_packets(videos: dict[str, Path], path: Path, rng: random.Random) -> str:
+    """A video log whose packets lie: empty ones (one, every other, all), one cut short, a
+    keyframe declaring another (small) picture size, the stream labelled another codec, or
+    a keyframe declaring a huge picture in each codec's own header."""
+    import bombs
+    from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
+    from test_picture_size import av1_sequence_header, h265_sps
+    from test_video import _exp_golomb_sps, rewrite
+
+    codec = rng.choice(sorted(videos))
+    what = rng.choice(["empty", "truncated", "size change", "mislabelled", "huge"])
+    empty = rng.choice(["one", "every other", "all"])
+    at = rng.randrange(40)
+    key = VIDEO_KEYINT * rng.randrange(3)
+    side = rng.choice([64, 16000, 30000, 65536])
+    label = rng.choice([f for f in VIDEO_FORMATS if f != codec])
+    huge = rng.choice(["h264", "h265", "vp9", "av1"])
+
+    def sized(data: bytes, width: int, height: int) -> bytes:
+        if codec == "vp9":
+            return bombs.vp9_frame_size(data, width, height)
+        start = data.index(b"\x00\x00\x00\x01\x67")  # the keyframe's own SPS, replaced
+        end = data.index(b"\x00\x00\x00\x01", start + 4)
+        return data[:start] + _exp_golomb_sps(width // 16, height // 16) + data[end:]
+
+    def change(i: int, data: bytes) -> bytes:
+        msg = CompressedVideo()
+        msg.ParseFromString(data)
+        if what == "empty" and (empty == "all" or i == at or (empty == "every other" and i % 2)):
+            msg.data = b""
+        elif what == "truncated" and i == at:
+            msg.data = msg.data[: rng.randrange(len(msg.data))]
+        elif what == "size change" and i == key and i > 0:
+            msg.data = sized(msg.data, 64, 48)
+        elif what == "mislabelled":
+            msg.format = label
+        elif what == "huge" and i == key:
+            if huge == codec:
+                msg.data = sized(msg.data, side, side)
+            else:  # the stream relabelled, its keyframe a header of that codec
+                msg.format = huge
+                msg.data = {
+                    "h264": _exp_golomb_sps(side // 16, side // 16),
+                    "h265": h265_sps(side, side),
+                    "vp9": b"\x82\x49\x83\x42\x00" + (side - 1).to_bytes(2, "big") * 2 + bytes(8),
+                    "av1": av1_sequence_header(min(side, 65536), min(side, 65536)),
+                }[huge]
+        return msg.SerializeToString()  # fmt: skip
+
+    rewrite(videos[codec], path, VIDEO_TOPIC, change)
+    detail = {"empty": empty, "truncated": f"packet {at}", "size change": f"at {key}",
+              "mislabelled": repr(label),
+              "huge": f"{huge} {side}x{side} at {key}"}[what]  # fmt: skip
+    return f"video {codec}: {what} ({detail})"

@@ -1,7 +1,9 @@
-"""A seeded mutation fuzzer over small MCAPs, a ROS 1 bag, a rosbag2 sqlite3 log and a TUM
-folder: byte mutations (flips, cuts, inserts, a chunk again) and the semantic ones of
-``mutants.py`` (damage behind fixed CRCs and indexes, nasty lengths and summary fields, bag
-header fields, sqlite blobs, PNGs that lie).
+"""A seeded mutation fuzzer over small MCAPs, a ROS 1 bag, a rosbag2 sqlite3 log, a TUM
+folder and two video logs (H.264, VP9): byte mutations (flips, cuts, inserts, a chunk again)
+and the semantic ones of ``mutants.py`` (damage behind fixed CRCs and indexes, nasty lengths
+and summary fields, bag header fields, sqlite blobs, PNGs that lie) and ``hostile_mutants.py``
+(video packets empty, cut short, of another size, labelled another codec, declaring huge
+pictures in every codec's header, among others).
 
 Each mutant goes through ``inspect`` and ``process``. Each run must end with exit 0, 1 or 2
 within a timeout, print no traceback and no "unexpected" (an exception nobody mapped), leave no
@@ -67,7 +69,7 @@ def corpus(tmp_path_factory):
     frames = [r.frame for r in render_frames("walking", frames=12, size=(80, 60), seed=3)]
     bag = rw.write_rosbag1(root / "in.bag", frames)
     sqlite = rw.write_rosbag2(root / "ros2", frames, storage="sqlite3")
-    return tum, mcaps, bag, sqlite, frames[:4]
+    return tum, mcaps, bag, sqlite, frames[:4], hostile.video_corpus(root)
 
 
 def mutate_bytes(
@@ -152,12 +154,16 @@ def checked_run(args, out_dir):
 
 FAMILIES = ["mcap bytes", "mcap bytes", "tum", "mcap rewritten", "mcap fields", "bag", "sqlite"]
 FAMILIES += ["mcap stale", *hostile.FOLDER_KINDS]  # the second outside trial's kinds
+FAMILIES += ["video"]  # the third's: video packets that lie
 
 
 def make_mutant(corpus, case, k: int, rng: random.Random):
     """Mutant ``k`` in folder ``case``: (what was done, the input path)."""
-    tum, mcaps, bag, sqlite, frames = corpus
+    tum, mcaps, bag, sqlite, frames, videos = corpus
     family = FAMILIES[k % len(FAMILIES)]
+    if family == "video":
+        inp = case / "video.mcap"
+        return hostile.video_packets(videos, inp, rng), inp
     source, chunks = mcaps[(k // len(FAMILIES)) % 2]
     if family in hostile.FOLDER_KINDS:
         inp = case / "bag"
