@@ -42,5 +42,10 @@ def open3d(extra: str) -> tuple[Any | None, str]:
     try:
         import open3d as o3d
     except ImportError as exc:  # absent, or its native libraries are (libusb, libGL ...)
+        # a Ctrl-C or SIGTERM during its (seconds long) initialisation comes out as its cause,
+        # "initialization failed": that is the signal, not a missing extra
+        cause = exc.__cause__ or exc.__context__
+        if isinstance(cause, BaseException) and not isinstance(cause, Exception):
+            raise cause from None
         return None, missing(exc, extra)
     return o3d, ""

@@ -230,3 +230,27 @@ def test_a_signal_that_is_swallowed_still_ends_the_command_within_its_grace(
     assert child.returncode == code and err == f"error: {said}\n", err
     assert GRACE_S - 0.5 < time.monotonic() - sent < GRACE_S + 10
     assert not temporary.exists()
+
+
+def test_a_signal_while_open3d_initialises_is_the_signal_not_a_missing_extra(monkeypatch):
+    """Ctrl-C during `import open3d` (seconds of pybind11 initialisation) came out as
+    ImportError "initialization failed" caused by the KeyboardInterrupt, and eval warned
+    "TSDF metrics left out: open3d cannot be imported" before its "error: interrupted"."""
+    import builtins
+
+    from akfs_log import optional
+    from akfs_log.errors import Terminated
+
+    real = builtins.__import__
+
+    for signal_exc in (KeyboardInterrupt(), Terminated()):
+
+        def interrupted(name, *args, exc=signal_exc, **kwargs):
+            if name == "open3d":
+                raise ImportError("initialization failed") from exc
+            return real(name, *args, **kwargs)
+
+        monkeypatch.setattr(builtins, "__import__", interrupted)
+        with pytest.raises(type(signal_exc)):
+            optional.open3d("eval")
+    monkeypatch.setattr(builtins, "__import__", real)

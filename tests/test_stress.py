@@ -1,6 +1,8 @@
-"""The signal loop (issue 38): commands interrupted at random moments beside a CPU load, each
-ending within 5 s with its exit code and one line. ``pytest -m stress -s`` (minutes; not in the
-default run). AKFS_STRESS_RUNS sets the number of interrupted runs (200).
+"""The signal loop: commands (process, export, convert, batch, eval) interrupted at random
+moments beside a CPU load, each ending within 5 s with its exit code and one line, no traceback,
+no output kept and nothing left behind (temporaries beside the outputs, scratch folders in its
+own TMPDIR). ``pytest -m stress -s`` (minutes; not in the default run): AKFS_STRESS_RUNS sets
+the number of interrupted runs (200). A short version (12 runs) is in the default run.
 
 Once, in a fresh clone's full test run on a loaded machine, ``process`` did not exit within
 60 s of a SIGINT. A run that does not end in time is dumped with py-spy (where installed), so
@@ -23,8 +25,6 @@ import pytest
 from helpers import default_signals
 
 from akfs_log.samples import sample_path
-
-pytestmark = pytest.mark.stress
 
 SAID = {signal.SIGINT: (130, "error: interrupted"), signal.SIGTERM: (143, "error: terminated")}
 
@@ -70,35 +70,53 @@ def _commands(root: Path) -> list[list[str]]:
         ["export", str(annotated), out, "--format", "nerfstudio"],
         ["convert", str(sample_path()), out + ".mcap"],
         ["batch", str(logs), "--out-dir", out, "--workers", "2"],
+        ["eval", str(sample_path()), "--out", out, "--strategies", "uniform,optimal"],
     ]
 
 
+@pytest.mark.stress
 def test_200_interrupted_runs_under_load_each_end_within_5_s_with_one_line(tmp_path):
-    wanted = int(os.environ.get("AKFS_STRESS_RUNS", "200"))
+    _interrupted_runs(tmp_path, int(os.environ.get("AKFS_STRESS_RUNS", "200")), load=True)
+
+
+def test_interrupted_runs_each_end_with_one_line_and_leave_nothing(tmp_path):
+    """The stress test's short version: 12 runs, each command at least twice, no load."""
+    _interrupted_runs(tmp_path, 12, load=False, seed=46)
+
+
+def _interrupted_runs(tmp_path, wanted: int, load: bool, seed: int = 38) -> None:
     commands = _commands(tmp_path)
-    rng = random.Random(38)
-    load = _load(os.cpu_count() or 2)
+    rng = random.Random(seed)
+    busy_cores = _load(os.cpu_count() or 2) if load else []
+    temp = tmp_path / "tmp"  # the runs' TMPDIR: their scratch folders must not outlive them
+    temp.mkdir()
     interrupted, finished, wrong = 0, 0, []
+    by_command: dict[str, int] = {}
     try:
         while interrupted < wanted:
-            args = rng.choice(commands)
+            args = (commands[interrupted % len(commands)] if not load and interrupted < 2 *
+                    len(commands) else rng.choice(commands))  # fmt: skip
             sig = rng.choice([signal.SIGINT, signal.SIGTERM])
             delay = rng.uniform(0.15, 2.0)  # (before ~0.1 s: Python's own start-up, see below)
-            outcome = _interrupted_run(args, sig, delay)
+            outcome = _interrupted_run(args, sig, delay, temp)
             if outcome == "":
                 outcome = _unannounced(tmp_path, batch=args[0] == "batch")
-            left = _clean(tmp_path)
+            left = _clean(tmp_path) + sorted(p.name for p in temp.iterdir())
             if outcome is None:  # it finished first (or as the signal came): not counted
                 finished += 1
                 continue
             interrupted += 1
+            by_command[args[0]] = by_command.get(args[0], 0) + 1
             if outcome or left:
                 wrong.append(f"{args[0]} {sig.name} at {delay:.2f} s: {outcome} {left}")
+            for entry in temp.iterdir():
+                shutil.rmtree(entry) if entry.is_dir() else entry.unlink()
     finally:
-        for busy in load:
+        for busy in busy_cores:
             busy.kill()
             busy.wait()
-    print(f"\n{interrupted} interrupted runs, {finished} finished first, {len(wrong)} wrong")
+    print(f"\n{interrupted} interrupted runs ({by_command}), {finished} finished first, "
+          f"{len(wrong)} wrong")  # fmt: skip
     if EXIT_TIMES:
         times = sorted(EXIT_TIMES)
         print(f"signal to exit: median {times[len(times) // 2]:.2f} s, max {times[-1]:.2f} s")
@@ -108,7 +126,7 @@ def test_200_interrupted_runs_under_load_each_end_within_5_s_with_one_line(tmp_p
 EXIT_TIMES: list[float] = []  # seconds from the signal to the exit, of the interrupted runs
 
 
-def _interrupted_run(args: list[str], sig: signal.Signals, delay: float) -> str | None:
+def _interrupted_run(args: list[str], sig: signal.Signals, delay: float, temp: Path) -> str | None:
     """One run with ``sig`` to its process group after ``delay``: None if it succeeded first,
     "" if it ended as it should, else what was wrong."""
     child = subprocess.Popen(
@@ -118,6 +136,7 @@ def _interrupted_run(args: list[str], sig: signal.Signals, delay: float) -> str 
         text=True,
         preexec_fn=default_signals,
         start_new_session=True,  # a terminal's Ctrl-C goes to the whole process group
+        env=dict(os.environ, TMPDIR=str(temp)),
     )
     time.sleep(delay)
     if child.poll() is not None:
@@ -135,6 +154,8 @@ def _interrupted_run(args: list[str], sig: signal.Signals, delay: float) -> str 
     took = time.monotonic() - sent
     said = [x for x in stderr.splitlines() if x.strip()]
     said = [x for x in said if not x.startswith(("     ok ", "note: "))]  # batch's log lines
+    if "Traceback" in stderr:
+        return f"a traceback after {time.monotonic() - sent:.1f} s: {stderr[-2000:]}"
     if child.returncode == 0 and not said:
         return None  # the signal came as it ended: a success (its output tested elsewhere)
     EXIT_TIMES.append(took)
