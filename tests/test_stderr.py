@@ -131,3 +131,36 @@ def test_batch_says_each_warning_with_its_log_and_no_exception_names(seq, tmp_pa
     assert manifest[str(fleet / "junk.mcap")]["error"] == "not an MCAP file (bad magic)"
     assert manifest[str(fleet / "noinfo")]["warnings"][0].startswith("noinfo: unknown dataset")
     assert "no field 'header'" in manifest[str(fleet / "empty.mcap")]["error"]
+
+
+def test_a_signal_while_stderr_is_being_redirected_leaves_it_as_it_was(monkeypatch):
+    """Under load, 2 of 200 interrupted runs exited 130 and said nothing: the signal came after
+    fd 2 went to the filter's pipe but before anything could undo it, so the one line went into
+    a pipe nobody read. The setup and the undoing hold signals; a signal then is raised once fd
+    2 is back."""
+    import os
+    import signal
+
+    from akfs_log.app import stderr
+    from akfs_log.errors import interrupt_handler
+
+    before = os.fstat(2)
+    real_pipe, calls = os.pipe, []
+
+    def pipe():
+        calls.append(1)
+        if len(calls) == 2:  # fd 2 is on the first pipe by now
+            os.kill(os.getpid(), signal.SIGINT)
+        return real_pipe()
+
+    old = signal.signal(signal.SIGINT, interrupt_handler)
+    monkeypatch.setattr(stderr.sys, "stderr", sys.__stderr__)  # a real fd 2 (pytest's file)
+    monkeypatch.setattr(stderr.os, "pipe", pipe)
+    try:
+        with pytest.raises(KeyboardInterrupt), stderr.without_native_noise():
+            pass
+    finally:
+        signal.signal(signal.SIGINT, old)
+    assert len(calls) == 2
+    after = os.fstat(2)
+    assert (after.st_dev, after.st_ino) == (before.st_dev, before.st_ino)

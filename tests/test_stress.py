@@ -81,10 +81,12 @@ def test_200_interrupted_runs_under_load_each_end_within_5_s_with_one_line(tmp_p
 
 def test_interrupted_runs_each_end_with_one_line_and_leave_nothing(tmp_path):
     """The stress test's short version: 12 runs, each command at least twice, no load."""
-    _interrupted_runs(tmp_path, 12, load=False, seed=46)
+    _interrupted_runs(tmp_path, 12, load=False, seed=46, latest_s=1.2)
 
 
-def _interrupted_runs(tmp_path, wanted: int, load: bool, seed: int = 38) -> None:
+def _interrupted_runs(
+    tmp_path, wanted: int, load: bool, seed: int = 38, latest_s: float = 2.0
+) -> None:
     commands = _commands(tmp_path)
     rng = random.Random(seed)
     busy_cores = _load(os.cpu_count() or 2) if load else []
@@ -97,7 +99,7 @@ def _interrupted_runs(tmp_path, wanted: int, load: bool, seed: int = 38) -> None
             args = (commands[interrupted % len(commands)] if not load and interrupted < 2 *
                     len(commands) else rng.choice(commands))  # fmt: skip
             sig = rng.choice([signal.SIGINT, signal.SIGTERM])
-            delay = rng.uniform(0.15, 2.0)  # (before ~0.1 s: Python's own start-up, see below)
+            delay = rng.uniform(0.15, latest_s)  # (before ~0.1 s: Python's own start-up)
             outcome = _interrupted_run(args, sig, delay, temp)
             if outcome == "":
                 outcome = _unannounced(tmp_path, batch=args[0] == "batch")

@@ -24,7 +24,7 @@ import threading
 from collections.abc import Iterator
 from contextlib import contextmanager
 
-from ..signals import stderr_at
+from ..signals import held_signals, stderr_at
 
 DROPPED = (b"libpng warning: ", b"libpng error: ")
 # libjpeg(-turbo)'s warnings (jerror.h, JWRN_*): the image was decoded, with damage
@@ -97,13 +97,8 @@ def without_native_noise() -> Iterator[None]:
     except (AttributeError, OSError, ValueError):
         yield
         return
-    sys.stderr.flush()
-    saved = os.dup(fd)
-    read, write = os.pipe()
-    os.dup2(write, fd)
-    os.close(write)
-
-    stop_read, stop = os.pipe()
+    saved = read = stop = stop_read = -1
+    thread = None
 
     def pump() -> None:
         lines = _Filter(saved, rerun_log="RUST_LOG" in os.environ)
@@ -122,16 +117,36 @@ def without_native_noise() -> Iterator[None]:
         lines.close()
         os.close(read)
 
-    thread = threading.Thread(target=pump, name="akfs-stderr", daemon=True)
-    thread.start()
     try:
+        # a signal between these steps left fd 2 on a pipe nobody read, and the command's one
+        # line went into it (exit 130 and nothing said: 2 runs of 200 under load); held, it is
+        # raised once the finally below can undo them
+        with held_signals():
+            sys.stderr.flush()
+            saved = os.dup(fd)
+            read, write = os.pipe()
+            os.dup2(write, fd)
+            os.close(write)
+            stop_read, stop = os.pipe()
+            thread = threading.Thread(target=pump, name="akfs-stderr", daemon=True)
+            thread.start()
         with stderr_at(saved):  # a last line the pump would not live to pass on
             yield
     finally:
-        sys.stderr.flush()
+        with held_signals():  # fd 2 back, whatever comes meanwhile
+            _restore(fd, saved, read, stop, stop_read, thread)
+
+
+def _restore(fd: int, saved: int, read: int, stop: int, stop_read: int, thread) -> None:
+    """fd 2 as it was before :func:`without_native_noise`, as far as it got."""
+    sys.stderr.flush()
+    if saved >= 0:
         os.dup2(saved, fd)
+    if thread is not None:
         os.write(stop, b"x")  # (the pump may have seen the end already: nothing else wrote)
         thread.join(timeout=5)
-        os.close(stop)
-        os.close(stop_read)
-        os.close(saved)
+    elif read >= 0:
+        os.close(read)  # (the pump closes it)
+    for descriptor in (stop, stop_read, saved):
+        if descriptor >= 0:
+            os.close(descriptor)
