@@ -911,3 +911,12 @@ def test_a_frame_re_parented_without_a_loop_and_a_deep_chain_pass_the_loop_check
     tf.add("cup", "base", 20, (0, 0, 0), q, where="log /tf at log time 20")
     with pytest.raises(InputError, match=r"log: the TF has a loop, .*closed by .*at log time 20"):
         tf.check_loops("log")
+
+
+def test_one_log_given_twice_to_eval_is_said_as_such(tmp_path):
+    sample = sample_path()
+    link = tmp_path / "again"
+    link.symlink_to(sample, target_is_directory=True)
+    refused(run("eval", sample, link, "--out", tmp_path / "e"),
+            f"{link}: given twice (also as {sample}); give each INPUT once")  # fmt: skip
+    assert not (tmp_path / "e").exists()

@@ -71,6 +71,12 @@ def evaluate(
             raise ConfigError(
                 f"unknown scene {unknown[0]!r} in `scenes`; choose from {', '.join(SUITE)}"
             )
+    seen: dict[Path, Path] = {}
+    for path in map(Path, inputs):  # one log twice: two rows of one name, said as neither
+        real = path.resolve()
+        if real in seen:
+            raise ConfigError(f"{path}: given twice (also as {seen[real]}); give each INPUT once")
+        seen[real] = path
     outputs = {"`out`": options.out, "`report`": options.report}
     check_paths(outputs, inputs, replaceable=outputs)
     budget = budget or StrategySpec()
