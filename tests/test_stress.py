@@ -121,11 +121,14 @@ def _interrupted_runs(
           f"{len(wrong)} wrong")  # fmt: skip
     if EXIT_TIMES:
         times = sorted(EXIT_TIMES)
-        print(f"signal to exit: median {times[len(times) // 2]:.2f} s, max {times[-1]:.2f} s")
+        slowest = ", ".join(f"{t:.2f} s ({what})" for t, what in times[-3:][::-1])
+        print(f"signal to exit: median {times[len(times) // 2][0]:.2f} s; slowest {slowest}")
+        EXIT_TIMES.clear()
     assert not wrong, "\n".join(wrong)
 
 
-EXIT_TIMES: list[float] = []  # seconds from the signal to the exit, of the interrupted runs
+# seconds from the signal to the exit of the interrupted runs, with the command and signal
+EXIT_TIMES: list[tuple[float, str]] = []
 
 
 def _interrupted_run(args: list[str], sig: signal.Signals, delay: float, temp: Path) -> str | None:
@@ -160,7 +163,7 @@ def _interrupted_run(args: list[str], sig: signal.Signals, delay: float, temp: P
         return f"a traceback after {time.monotonic() - sent:.1f} s: {stderr[-2000:]}"
     if child.returncode == 0 and not said:
         return None  # the signal came as it ended: a success (its output tested elsewhere)
-    EXIT_TIMES.append(took)
+    EXIT_TIMES.append((took, f"{args[0]} {sig.name} at {delay:.2f} s"))
     code, line = SAID[sig]
     if child.returncode != code or said != [line]:
         return f"exit {child.returncode} after {took:.1f} s, said {said}"
