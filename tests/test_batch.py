@@ -158,7 +158,7 @@ def test_outputs_never_overwrite_inputs(tmp_path, logs):
     assert result.exit_code == 2 and "overwrite an input" in result.output
 
 
-def start_driver(tmp_path, workers, **popen):
+def start_driver(tmp_path, workers, engine="local", **popen):
     """``batch`` on four copies of the shipped sample, as a real process of its own."""
     import subprocess
     import sys
@@ -177,6 +177,8 @@ def start_driver(tmp_path, workers, **popen):
         str(tmp_path / "out"),
         "--workers",
         str(workers),
+        "--engine",
+        engine,
         "--quiet",
     ]
     from helpers import default_signals
@@ -496,3 +498,42 @@ def test_on_resume_the_later_manifest_line_of_a_log_counts(tmp_path, logs):
     path.write_text(json.dumps(failed) + "\n" + json.dumps(done) + "\n")  # failed, then redone
     result = run("batch", log, "--out-dir", out, "--quiet", "--resume")
     assert result.exit_code == 0 and manifest(out)[-1]["status"] == "skipped", result.output
+
+
+def test_ctrl_c_to_a_ray_batch_is_one_line_and_leaves_no_ray_behind(tmp_path):
+    """The Ray engine as the local one: SIGINT to the process group once a log is done: exit
+    130, "error: interrupted" alone (Ray's "Started a local Ray instance" line is no longer
+    said), every output listed, and the Ray it started gone with it."""
+    import os
+    import signal
+    import subprocess
+
+    pytest.importorskip("ray")
+    driver = start_driver(tmp_path, 2, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                          start_new_session=True, engine="ray")  # fmt: skip
+    out = tmp_path / "out"
+    _wait_for(lambda: (out / "manifest.jsonl").exists(), driver, out)
+    ours = _descendants(driver.pid)
+    os.killpg(driver.pid, signal.SIGINT)
+    _, stderr = driver.communicate(timeout=60)
+    said = [x for x in stderr.splitlines() if x.strip() and not x.startswith("     ok ")]
+    assert driver.returncode == 130 and said == ["error: interrupted"], stderr
+    present, listed = _announced(out)
+    assert present == listed
+    _wait_for_gone(ours)
+
+
+def _descendants(pid):
+    found = []
+    for child in _children(pid):
+        found += [child, *_descendants(child)]
+    return found
+
+
+def _wait_for_gone(pids, seconds=30.0):
+    import time
+
+    deadline = time.monotonic() + seconds
+    while _alive(pids) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(pids), _alive(pids)

@@ -256,12 +256,16 @@ def run_ray(jobs: list[Job], workers: int | None, address: str | None) -> Outcom
         raise ConfigError("`engine` ray needs the ray extra: pip install 'akfs-log[ray]'") from None
     started = False
     if not ray.is_initialized():
+        # no "Started a local Ray instance" line beside the command's own
+        quiet: dict[str, Any] = {
+            "include_dashboard": False,
+            "log_to_driver": False,
+            "logging_level": logging.WARNING,
+        }
         if address:
-            ray.init(address=address, include_dashboard=False, log_to_driver=False)
+            ray.init(address=address, **quiet)
         else:
-            ray.init(
-                num_cpus=workers or os.cpu_count(), include_dashboard=False, log_to_driver=False
-            )
+            ray.init(num_cpus=workers or os.cpu_count(), **quiet)
         started = True
     remote = ray.remote(num_cpus=1)(_ray_task)
     driver = os.getpid() if started and not address else None  # a Ray of our own, here
