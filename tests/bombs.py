@@ -213,10 +213,24 @@ def indexed_zstd_bomb(path: Path, inflated: int, summary: bool = True) -> Path:
     return path
 
 
-def image_rows_mcap(path: Path, frames, step: int, height: int = 4096) -> Path:
+def without_summary(path: Path) -> Path:
+    """``path`` (an MCAP) rewritten in place up to its DataEnd record, then a footer that says
+    there is no summary: what a recorder that was killed before its summary leaves, whole."""
+    from akfs_log.converters.mcap_records import data_records
+
+    with open(path, "rb") as f:
+        *_, (_, offset, length) = data_records(f)  # the last: DataEnd
+        f.seek(0)
+        data = f.read(offset + length)
+    path.write_bytes(data + record(0x02, struct.pack("<QQI", 0, 0, 0)) + MAGIC)
+    return path
+
+
+def image_rows_mcap(path: Path, frames, step: int, height: int = 4096, summary=True) -> Path:
     """A robot's rosbag2 MCAP (roswriters), zstd-chunked by mcap's writer, whose first colour
     image is a legal rgb8 image of 4096 x ``height`` pixels and ``step`` bytes a row, all zero:
-    ``height * step`` bytes of rows that compress to next to nothing."""
+    ``height * step`` bytes of rows that compress to next to nothing (``summary`` False: its
+    summary cut off, so that it is read as a stream)."""
     import tempfile
 
     import numpy as np
@@ -252,7 +266,7 @@ def image_rows_mcap(path: Path, frames, step: int, height: int = 4096) -> Path:
                     data = msgs.serialize(image)
                 writer.add_message(ids[channel.id], message.log_time, data, message.log_time)
             writer.finish()
-    return path
+    return path if summary else without_summary(path)
 
 
 def vp9_log(path: Path, source: Path, declared: tuple[int, int] | None = None) -> Path:

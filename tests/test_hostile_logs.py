@@ -722,8 +722,12 @@ def test_ctrl_c_while_a_file_compressed_bag_is_read_removes_its_inflated_copy_at
     assert list(temp.glob("akfs-run-*")) == []
 
 
-@pytest.mark.parametrize("step_kib", [16, 32])  # 64 and 128 MiB of rows
-def test_legal_image_rows_past_the_image_limit_are_refused_before_they_are_read(tmp_path, step_kib):
+@pytest.mark.parametrize(
+    ("step_kib", "summary"), [(16, True), (32, True), (32, False)]
+)  # 64 and 128 MiB of rows; without a summary the file is read as a stream
+def test_legal_image_rows_past_the_image_limit_are_refused_before_they_are_read(
+    tmp_path, step_kib, summary
+):
     """113 KB of legal 128 MiB image rows ended in "the file is damaged (MemoryError)" at 1.3
     GB; 64 MiB passed at 814 MB. An image message too large for the image limit (3 bytes a
     pixel of 16,777,216) is refused before it is deserialised, the limit and how to raise it
@@ -733,7 +737,7 @@ def test_legal_image_rows_past_the_image_limit_are_refused_before_they_are_read(
     from akfs_log.synthetic import Renderer, build_scene, kinect_camera
 
     frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
-    path = bombs.image_rows_mcap(tmp_path / "rows.mcap", frames, step_kib << 10)
+    path = bombs.image_rows_mcap(tmp_path / "rows.mcap", frames, step_kib << 10, summary=summary)
     assert path.stat().st_size < 2 << 20
     # as a user runs it, under the trial's 1 GiB address-space cap (a MemoryError there before)
     code, said = _capped_child("process", path, tmp_path / "o.mcap")

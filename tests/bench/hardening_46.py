@@ -84,10 +84,12 @@ def main() -> None:
     # 4: legal image rows of 64 and 128 MiB in a few kilobytes of zstd
     d = fresh("rows")
     frames = [r.frame for r in Renderer(build_scene("static", 4), kinect_camera(64, 48))]
-    for mib in (64, 128):
-        path = bombs.image_rows_mcap(d / f"rows{mib}.mcap", frames, mib << 8)
-        case(4, f"{mib} MiB of legal rows ({path.stat().st_size >> 10} KiB)", "test_legal_image_"
-             "rows_past_the_image_limit_are_refused_before_they_are_read",
+    for mib, summary in ((64, True), (128, True), (128, False)):
+        name = f"rows{mib}{'' if summary else '-stream'}.mcap"
+        path = bombs.image_rows_mcap(d / name, frames, mib << 8, summary=summary)
+        how = "" if summary else ", no summary: read as a stream"
+        case(4, f"{mib} MiB of legal rows ({path.stat().st_size >> 10} KiB{how})", "test_legal_"
+             "image_rows_past_the_image_limit_are_refused_before_they_are_read",
              ["process", path, d / "o.mcap"], path)  # fmt: skip
     print()
     print("| # | case | test | exit | s | peak MB: RSS / disk | input | left behind | first "
