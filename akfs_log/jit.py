@@ -11,6 +11,8 @@ from __future__ import annotations
 import logging
 import os
 import sys
+import threading
+import time
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any, TypeVar
@@ -21,6 +23,7 @@ os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp tbb workqueue")
 
 import numba
+import numba.core.event
 
 
 def _arraymath_without_scipy_linalg() -> None:
@@ -54,6 +57,36 @@ def njit(**options: Any) -> Callable[[F], F]:
     return decorate
 
 
+class _CompileClock(numba.core.event.Listener):
+    """The spans of time numba spent compiling (outermost compilations only: one kernel's
+    compilation compiles those it calls inside it); a kernel loaded from the cache is none."""
+
+    def __init__(self) -> None:
+        self.spans: list[tuple[float, float]] = []
+        self._depth = threading.local()
+
+    def on_start(self, event: Any) -> None:
+        depth = getattr(self._depth, "n", 0)
+        if depth == 0:
+            self._depth.started = time.perf_counter()
+        self._depth.n = depth + 1
+
+    def on_end(self, event: Any) -> None:
+        self._depth.n -= 1
+        if self._depth.n == 0:
+            self.spans.append((self._depth.started, time.perf_counter()))
+
+
+_CLOCK = _CompileClock()
+numba.core.event.register("numba:compile", _CLOCK)  # type: ignore[no-untyped-call]
+
+
+def compile_seconds(since: float) -> float:
+    """Seconds spent compiling kernels from ``since`` (a ``time.perf_counter()``) to now: the
+    first run's cost, which a run's frames per second should not count."""
+    return sum(max(0.0, end - max(start, since)) for start, end in list(_CLOCK.spans))
+
+
 def note_first_compile(*module_files: str) -> None:
     """Says on the ``akfs_log`` logger (INFO: the CLI's ``note:`` line) that the kernels of
     these modules are about to be compiled, when numba's cache (``cache=True``: ``*.nbi`` files
@@ -70,4 +103,4 @@ def note_first_compile(*module_files: str) -> None:
             return
 
 
-__all__ = ["njit", "note_first_compile", "numba", "prange"]
+__all__ = ["compile_seconds", "njit", "note_first_compile", "numba", "prange"]

@@ -254,3 +254,33 @@ def test_a_signal_while_open3d_initialises_is_the_signal_not_a_missing_extra(mon
         with pytest.raises(type(signal_exc)):
             optional.open3d("eval")
     monkeypatch.setattr(builtins, "__import__", real)
+
+
+def test_the_time_spent_compiling_kernels_is_said_apart_from_the_frame_rate():
+    """The first run after an install said "25.4 s wall (4.7 frames/s)" for 120 frames, most of
+    it numba compiling; the frames per second now leave the compile time out and say it."""
+    import dataclasses
+    import time
+
+    from akfs_log.app.summary import ProcessSummary
+    from akfs_log.jit import compile_seconds, njit
+
+    start = time.perf_counter()
+
+    @njit()  # not cached: compiled here, now
+    def twice(x):
+        return 2 * x
+
+    assert twice(21) == 42
+    compiled = compile_seconds(start)
+    assert 0 < compiled < time.perf_counter() - start
+    assert compile_seconds(time.perf_counter()) == 0.0  # none since
+    summary = ProcessSummary("in", "out", "optimal", 120, 12, 90.0, {}, 11.5, 102.2, 1, 1, False,
+                             compile_seconds=10.3)  # fmt: skip
+    rows = dict(summary.describe())
+    assert rows["wall time"] == (
+        "11.50 s, 10.3 s of it compiling kernels (first run only; 102.2 frames/s without it)"
+    )
+    warm = dataclasses.replace(summary, wall_seconds=1.1, frames_per_second=108.8,
+                               compile_seconds=0.0)  # fmt: skip
+    assert dict(warm.describe())["wall time"] == "1.10 s (108.8 frames/s)"

@@ -45,6 +45,9 @@ class ProcessSummary:
     frame_cost: dict[str, float | None] | None = None
     poses: str | None = None  # where the poses were estimated: how (RGB-D odometry)
     reencoded: str | None = None  # keyframes only, video colour: what became of its frames
+    # of wall_seconds, compiling kernels (a first run after an install): frames_per_second
+    # leaves it out
+    compile_seconds: float = 0.0
 
     def as_dict(self) -> dict:
         return asdict(self)
@@ -67,11 +70,20 @@ class ProcessSummary:
             ("keyframes", f"{self.keyframes}" + (f" ({value_text(reasons)})" if reasons else "")),
             ("KFCR", f"{self.kfcr:.1f} %"),
             ("skipped", skipped),
-            ("wall time", f"{self.wall_seconds:.2f} s ({self.frames_per_second:.1f} frames/s)"),
+            ("wall time", self._wall()),
             ("sizes", sizes),
         ] + ([("salvaged", self.salvaged)] if self.salvaged else []) + self._cost() + (
             [("poses", self.poses)] if self.poses else []
         ) + ([("re-encoded", self.reencoded)] if self.reencoded else [])  # fmt: skip
+
+    def _wall(self) -> str:
+        rate = f"{self.frames_per_second:.1f} frames/s"
+        if self.compile_seconds < 0.05:
+            return f"{self.wall_seconds:.2f} s ({rate})"
+        return (
+            f"{self.wall_seconds:.2f} s, {self.compile_seconds:.1f} s of it compiling kernels "
+            f"(first run only; {rate} without it)"
+        )
 
     def _cost(self) -> list[tuple[str, str]]:
         c = self.frame_cost
@@ -128,8 +140,12 @@ def run_summary(
     decisions: list[Decision],
     start: float,
 ) -> ProcessSummary:
+    from ..jit import compile_seconds  # (numba: every run that selects has imported it)
+
     keyframes = [d for d in decisions if d.is_keyframe]
     seconds = time.perf_counter() - start
+    compiling = min(compile_seconds(start), seconds)
+    working = seconds - compiling
     return ProcessSummary(
         str(input_path),
         str(out),
@@ -139,7 +155,7 @@ def run_summary(
         100.0 * (1 - len(keyframes) / len(decisions)) if decisions else 0.0,
         dict(source.skipped),
         seconds,
-        len(decisions) / seconds if seconds > 0 else 0.0,
+        len(decisions) / working if working > 0 else 0.0,
         path_size(input_path),
         path_size(written),
         output.keyframes_only,
@@ -149,6 +165,7 @@ def run_summary(
         [d.timestamp_ns for d in keyframes],
         frame_cost=plan_cost(selector),
         poses=estimated_poses(source),
+        compile_seconds=compiling,
     )
 
 
