@@ -62,12 +62,12 @@ def _start_deadline(signum: int) -> None:
         _DEADLINE[0].start()
 
 
-def _deadline(signum: int, grace_s: float | None = None) -> None:
+def _deadline(signum: int) -> None:
     """The command a signal came to must end within :data:`GRACE_S`: where it has not (the
     signal's exception swallowed by a library, the main thread in a native call or waiting on
     a lock that the interrupted code held), the process ends here, as the command would have:
     its temporaries removed (:data:`~akfs_log.errors.TEMPORARIES`), one line, 130 or 143."""
-    if _ENDED.wait(GRACE_S if grace_s is None else grace_s):
+    if _ENDED.wait(GRACE_S):
         return  # it ended (a test runs the next command in this process)
     remove_temporaries()
     interrupted = signum == signal.SIGINT

@@ -59,7 +59,7 @@ def _rbsp(nal: bytes) -> bytes:
     return nal.replace(b"\x00\x00\x03", b"\x00\x00")
 
 
-def _nal_units(data: bytes) -> Iterator[bytes]:
+def nal_units(data: bytes) -> Iterator[bytes]:
     """The NAL units of an Annex B access unit, each from its header byte on."""
     starts = []
     i = data.find(b"\x00\x00\x01")
@@ -122,7 +122,7 @@ def _h265_sps(bits: _Bits) -> Size:
 
 
 def _annex_b(data: bytes, h265: bool) -> Iterator[Size]:
-    for nal in _nal_units(data):
+    for nal in nal_units(data):
         if not nal:
             continue
         if h265:

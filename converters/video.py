@@ -34,7 +34,7 @@ from akfs_log.frames import image_limit_text, max_image_pixels
 
 from .images import fits
 from .messages import ImageMsg
-from .picture_size import UnreadableHeaderError, declared_sizes
+from .picture_size import UnreadableHeaderError, declared_sizes, nal_units
 
 log = logging.getLogger(__name__)
 
@@ -67,11 +67,9 @@ def video_format(text: str) -> str | None:
 
 def _nal_types(data: bytes, h265: bool) -> Iterator[int]:
     """The NAL unit types of an Annex B access unit (after each 00 00 01 start code)."""
-    i = data.find(b"\x00\x00\x01")
-    while i >= 0 and i + 3 < len(data):
-        head = data[i + 3]
-        yield (head >> 1) & 0x3F if h265 else head & 0x1F
-        i = data.find(b"\x00\x00\x01", i + 3)
+    for nal in nal_units(data):
+        if nal:
+            yield (nal[0] >> 1) & 0x3F if h265 else nal[0] & 0x1F
 
 
 def is_keyframe(codec: str, data: bytes) -> bool:

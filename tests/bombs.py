@@ -235,37 +235,30 @@ def image_rows_mcap(path: Path, frames, step: int, height: int = 4096, summary=T
 
     import numpy as np
     import roswriters as rw
-    from mcap.reader import make_reader
-    from mcap.writer import CompressionType, Writer
     from rosbags.typesys import Stores
+    from test_video import rewrite
 
     msgs = rw._Msgs(Stores.ROS2_HUMBLE)
+
+    def huge(i: int, data: bytes) -> bytes:
+        if i:
+            return data
+        header = msgs.ts.deserialize_cdr(data, "sensor_msgs/msg/Image").header
+        image = msgs.Image(
+            header=header,
+            height=height,
+            width=4096,
+            encoding="rgb8",
+            is_bigendian=0,
+            step=step,
+            data=np.zeros(height * step, np.uint8),
+        )
+        return msgs.serialize(image)  # fmt: skip
+
     with tempfile.TemporaryDirectory() as tmp:
         bag = rw.write_rosbag2(Path(tmp) / "bag", frames)
         (storage,) = bag.glob("*.mcap")
-        with open(storage, "rb") as f_in, open(path, "wb") as f_out:
-            reader = make_reader(f_in)
-            writer = Writer(f_out, compression=CompressionType.ZSTD)
-            writer.start("ros2", "bombs")
-            ids: dict[int, int] = {}
-            first = True
-            for schema, channel, message in reader.iter_messages(log_time_order=True):
-                if channel.id not in ids:
-                    sid = writer.register_schema(schema.name, schema.encoding, schema.data)
-                    ids[channel.id] = writer.register_channel(
-                        channel.topic, channel.message_encoding, sid, channel.metadata
-                    )
-                data = message.data
-                if first and channel.topic == "/camera/color/image_raw":
-                    first = False
-                    image = msgs.Image(
-                        header=msgs.header(message.log_time, rw.CAMERA), height=height,
-                        width=4096, encoding="rgb8", is_bigendian=0, step=step,
-                        data=np.zeros(height * step, np.uint8),
-                    )  # fmt: skip
-                    data = msgs.serialize(image)
-                writer.add_message(ids[channel.id], message.log_time, data, message.log_time)
-            writer.finish()
+        rewrite(storage, path, "/camera/color/image_raw", huge)
     return path if summary else without_summary(path)
 
 
@@ -277,44 +270,30 @@ def vp9_log(path: Path, source: Path, declared: tuple[int, int] | None = None) -
 
     import av
     from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
-    from mcap.reader import make_reader
-    from mcap.writer import Writer
+    from test_video import rewrite
 
     decoder = av.CodecContext.create("h264", "r")
-    encoder = None
-    with open(source, "rb") as f_in, open(path, "wb") as f_out:
-        reader = make_reader(f_in)
-        writer = Writer(f_out)
-        writer.start(reader.get_header().profile, "bombs")
-        ids: dict[int, int] = {}
-        index = 0
-        for schema, channel, message in reader.iter_messages(log_time_order=True):
-            if channel.id not in ids:
-                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
-                ids[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, sid, channel.metadata
-                )
-            data = message.data
-            if channel.topic == "/cam/color/video":
-                msg = CompressedVideo()
-                msg.ParseFromString(data)
-                (frame,) = decoder.decode(av.Packet(msg.data))
-                if encoder is None:
-                    encoder = av.CodecContext.create("libvpx-vp9", "w")
-                    encoder.width, encoder.height = frame.width, frame.height
-                    encoder.pix_fmt, encoder.time_base = "yuv420p", Fraction(1, 30)
-                    encoder.options = {"g": "15", "lag-in-frames": "0", "deadline": "realtime"}
-                frame.pts = index
-                (packet,) = encoder.encode(frame.reformat(format="yuv420p"))
-                payload = bytes(packet)
-                if index == 0 and declared is not None:
-                    payload = vp9_frame_size(payload, *declared)
-                msg.data, msg.format = payload, "vp9"
-                data = msg.SerializeToString()
-                index += 1
-            writer.add_message(ids[channel.id], message.log_time, data, message.publish_time)
-        writer.finish()
-    return path
+    encoder: list = []
+
+    def as_vp9(index: int, data: bytes) -> bytes:
+        msg = CompressedVideo()
+        msg.ParseFromString(data)
+        (frame,) = decoder.decode(av.Packet(msg.data))
+        if not encoder:
+            ctx = av.CodecContext.create("libvpx-vp9", "w")
+            ctx.width, ctx.height = frame.width, frame.height
+            ctx.pix_fmt, ctx.time_base = "yuv420p", Fraction(1, 30)
+            ctx.options = {"g": "15", "lag-in-frames": "0", "deadline": "realtime"}
+            encoder.append(ctx)
+        frame.pts = index
+        (packet,) = encoder[0].encode(frame.reformat(format="yuv420p"))
+        payload = bytes(packet)
+        if index == 0 and declared is not None:
+            payload = vp9_frame_size(payload, *declared)
+        msg.data, msg.format = payload, "vp9"
+        return msg.SerializeToString()
+
+    return rewrite(source, path, "/cam/color/video", as_vp9)
 
 
 def vp9_frame_size(packet: bytes, width: int, height: int) -> bytes:

@@ -134,8 +134,9 @@ def test_process_with_no_flags_keeps_every_message_and_exports_pyav_decode(logs,
 
 
 def rewrite(src: Path, dst: Path, topic: str, change) -> Path:
-    """``src`` written again with mcap's writer, ``change(index, data)`` of each message of
-    ``topic`` (None: left out)."""
+    """``src`` written again with mcap's writer (zstd chunks, its profile, schemas and channels
+    with their metadata), ``change(index, data)`` of each message of ``topic`` (None: left
+    out)."""
     with open(src, "rb") as f_in, open(dst, "wb") as f_out:
         reader = make_reader(f_in)
         writer = Writer(f_out)
@@ -150,7 +151,7 @@ def rewrite(src: Path, dst: Path, topic: str, change) -> Path:
                 )
             if channel.id not in channels:
                 channels[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, schemas[schema.id]
+                    channel.topic, channel.message_encoding, schemas[schema.id], channel.metadata
                 )
             data = message.data
             if channel.topic == topic:

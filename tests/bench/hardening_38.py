@@ -84,28 +84,50 @@ class DiskPeak:
         self.thread.join()
 
 
+def run_case(rows, item, name, test, args, watched, output=None, **kw) -> None:
+    """``akfs-log ARGS`` as a user runs it (under the 1 GiB limit), its row added to ``rows``
+    and printed: exit code, seconds, peak RSS and disk, whether ``watched`` (the input) is
+    unchanged, what was left beside it or in TMPDIR (``output``, of a run that succeeded, is
+    its own), its first stderr line."""
+    before, temps, beside = digest(watched), temp_entries(), set(watched.parent.iterdir())
+    with DiskPeak(watched.parent) as disk:
+        code, s, mb, first = run(args, limit=GIB, **kw)
+    made = {str(output)} if code == 0 and output else set()  # the run's own, it succeeded
+    left = sorted(temp_entries() - temps) + sorted(
+        p.name for p in set(watched.parent.iterdir()) - beside if str(p) not in made
+    )
+    kept = "unchanged" if digest(watched) == before else "CHANGED"
+    mb = f"{mb:.0f} / {disk.peak / 1e6:.1f}"
+    rows.append((item, name, test, code, s, mb, kept, left or "-", first))
+    print(f"{item:>3} {name}: exit {code}, {s:.1f} s, {mb} MB RSS / disk, input {kept}, "
+          f"left {left or 'nothing'}: {first}", flush=True)  # fmt: skip
+
+
+def fresh_folder(tmp: Path, name: str) -> Path:
+    folder = tmp / name
+    folder.mkdir()
+    return folder
+
+
+def print_table(rows) -> None:
+    print()
+    print("| # | case | test | exit | s | peak MB: RSS / disk | input | left behind | first "
+          "stderr line |")  # fmt: skip
+    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+    for item, name, test, code, s, mb, kept, left, first in rows:
+        print(f"| {item} | {name} | `{test}` | {code} | {s:.1f} | {mb} | {kept} | {left} | "
+              f"{first} |")  # fmt: skip
+
+
 def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="akfs-evidence-38-"))
     rows = []
 
-    def case(item, name, test, args, watched, output=None, **kw):
-        before, temps, beside = digest(watched), temp_entries(), set(watched.parent.iterdir())
-        with DiskPeak(watched.parent) as disk:
-            code, s, mb, first = run(args, limit=GIB, **kw)
-        made = {str(output)} if code == 0 and output else set()  # the run's own, it succeeded
-        left = sorted(temp_entries() - temps) + sorted(
-            p.name for p in set(watched.parent.iterdir()) - beside if str(p) not in made
-        )
-        kept = "unchanged" if digest(watched) == before else "CHANGED"
-        mb = f"{mb:.0f} / {disk.peak / 1e6:.1f}"
-        rows.append((item, name, test, code, s, mb, kept, left or "-", first))
-        print(f"{item:>3} {name}: exit {code}, {s:.1f} s, {mb} MB RSS / disk, input {kept}, "
-              f"left {left or 'nothing'}: {first}", flush=True)  # fmt: skip
+    def case(*args, **kw):
+        run_case(rows, *args, **kw)
 
     def fresh(name: str) -> Path:
-        folder = tmp / name
-        folder.mkdir()
-        return folder
+        return fresh_folder(tmp, name)
 
     # 1: rosbag2 inflation (a storage file of another name, file- and message-compressed)
     d = fresh("dat")
@@ -281,13 +303,7 @@ def main() -> None:
     for sig, when in [(s, w) for w in moments for s in (signal.SIGINT, signal.SIGTERM)]:
         rows.append(batch_signal(fresh(f"batch-{sig.name}-{when[0]}"), sig, when))
         print(f"  8 {rows[-1][1]}: {rows[-1][3:]}", flush=True)
-    print()
-    print("| # | case | test | exit | s | peak MB: RSS / disk | input | left behind | first "
-          "stderr line |")  # fmt: skip
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for item, name, test, code, s, mb, kept, left, first in rows:
-        print(f"| {item} | {name} | `{test}` | {code} | {s:.1f} | {mb} | {kept} | {left} | "
-              f"{first} |")  # fmt: skip
+    print_table(rows)
     shutil.rmtree(tmp, ignore_errors=True)
 
 

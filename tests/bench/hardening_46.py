@@ -21,8 +21,7 @@ sys.path.insert(0, str(HERE.parent))
 sys.path.insert(0, str(HERE))
 
 import bombs  # noqa: E402
-from hardening_38 import DiskPeak, digest, temp_entries  # noqa: E402
-from hardening_evidence import GIB, run  # noqa: E402
+from hardening_38 import fresh_folder, print_table, run_case  # noqa: E402
 
 from akfs_log.synthetic import Renderer, build_scene, kinect_camera  # noqa: E402
 
@@ -33,24 +32,11 @@ def main() -> None:
     tmp = Path(tempfile.mkdtemp(prefix="akfs-evidence-46-"))
     rows = []
 
-    def case(item, name, test, args, watched, output=None):
-        before, temps, beside = digest(watched), temp_entries(), set(watched.parent.iterdir())
-        with DiskPeak(watched.parent) as disk:
-            code, s, mb, first = run(args, limit=GIB)
-        made = {str(output)} if code == 0 and output else set()
-        left = sorted(temp_entries() - temps) + sorted(
-            p.name for p in set(watched.parent.iterdir()) - beside if str(p) not in made
-        )
-        kept = "unchanged" if digest(watched) == before else "CHANGED"
-        rows.append((item, name, test, code, s, f"{mb:.0f} / {disk.peak / 1e6:.1f}", kept,
-                     left or "-", first))  # fmt: skip
-        print(f"{item:>3} {name}: exit {code}, {s:.1f} s, {mb:.0f} MB, input {kept}, left "
-              f"{left or 'nothing'}: {first}", flush=True)  # fmt: skip
+    def case(*args, **kw):
+        run_case(rows, *args, **kw)
 
     def fresh(name: str) -> Path:
-        folder = tmp / name
-        folder.mkdir()
-        return folder
+        return fresh_folder(tmp, name)
 
     # 1: a stale record length in an MCAP without a summary
     d = fresh("stale")
@@ -91,13 +77,7 @@ def main() -> None:
         case(4, f"{mib} MiB of legal rows ({path.stat().st_size >> 10} KiB{how})", "test_legal_"
              "image_rows_past_the_image_limit_are_refused_before_they_are_read",
              ["process", path, d / "o.mcap"], path)  # fmt: skip
-    print()
-    print("| # | case | test | exit | s | peak MB: RSS / disk | input | left behind | first "
-          "stderr line |")  # fmt: skip
-    print("| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
-    for item, name, test, code, s, mb, kept, left, first in rows:
-        print(f"| {item} | {name} | `{test}` | {code} | {s:.1f} | {mb} | {kept} | {left} | "
-              f"{first} |")  # fmt: skip
+    print_table(rows)
     shutil.rmtree(tmp, ignore_errors=True)
 
 

@@ -36,16 +36,11 @@ from pathlib import Path
 
 import numpy as np
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from bench_process import spread
+
 FLOPS_PER_PIXEL_PAIR = 190
 BYTES_PER_PIXEL_PAIR = 130
-
-
-def _spread(values: list[float], unit: str, digits: int = 2, higher: bool = False) -> str:
-    """Best (the least time, or with ``higher`` the highest rate), median and every run."""
-    every = ", ".join(f"{v:.{digits}f}" for v in values)
-    best = max(values) if higher else min(values)
-    return (f"best {best:.{digits}f}{unit} (median {statistics.median(values):.{digits}f};"
-            f" runs {every})")  # fmt: skip
 
 
 def copy_rates() -> dict[str, float]:
@@ -103,7 +98,6 @@ def fma_rate() -> float:
 
 
 def child(frames: int) -> None:
-    sys.path.insert(0, str(Path(__file__).resolve().parent))
     from bench_offline import stream
 
     from akfs_log.selection.offline import scoring
@@ -152,12 +146,12 @@ def main() -> None:
     flops = [fma_rate() for _ in range(args.runs)]
     ns = [r["ns_per_pixel_pair"] for r in runs]
     print(f"pairs a frame: {statistics.median(r['pairs_per_frame'] for r in runs):.1f}; scoring "
-          f"{_spread([r['scoring_ms'] for r in runs], ' ms')} a frame, of the analysis's "
-          f"{_spread([r['analysis_ms'] for r in runs], ' ms')}")  # fmt: skip
-    print(f"pair scoring: {_spread(ns, ' ns')} a pixel-pair")
+          f"{spread([r['scoring_ms'] for r in runs], ' ms')} a frame, of the analysis's "
+          f"{spread([r['analysis_ms'] for r in runs], ' ms')}")  # fmt: skip
+    print(f"pair scoring: {spread(ns, ' ns')} a pixel-pair")
     for key in rates[0]:
-        print(f"{key}: {_spread([r[key] for r in rates], '', 1, higher=True)}")
-    print(f"float32 FMA GFLOP/s (one core, L1): {_spread(flops, '', 1, higher=True)}")
+        print(f"{key}: {spread([r[key] for r in rates], '', 1, best=max)}")
+    print(f"float32 FMA GFLOP/s (one core, L1): {spread(flops, '', 1, best=max)}")
     peak_flops, l2 = max(flops), max(r["numba copy L2 GB/s"] for r in rates)
     compute_ns = FLOPS_PER_PIXEL_PAIR / peak_flops
     memory_ns = BYTES_PER_PIXEL_PAIR / l2
