@@ -30,9 +30,14 @@ QUIET_NATIVE_LOGS = {"OPENCV_LOG_LEVEL": "OFF"}
 # and arrays (0.3-4 MiB each, made and freed a thousand times) then cost page faults, 4.4 s of
 # system time of 14 s on the 1000-frame video log. Kept instead (docs/PERFORMANCE.md, "Memory
 # allocation"); a MALLOC_* variable the user sets wins. (M_* numbers from glibc's malloc.h.)
+# Each thread that allocates also gets an arena of its own, 64 MiB of address space, up to 8 a
+# core: a video run reached 1.35 GB of it (VmPeak), and under a 1 GiB address-space limit 1 run
+# in 12 could not start a thread (an unexpected RuntimeError, or an abort saying nothing). One
+# arena a core: 844 MB, 12 of 12 runs, the same speed within the VM's noise.
 MALLOC_OPTIONS = {
     "MALLOC_MMAP_THRESHOLD_": (-3, 64 << 20),  # M_MMAP_THRESHOLD
     "MALLOC_TRIM_THRESHOLD_": (-1, 512 << 20),  # M_TRIM_THRESHOLD
+    "MALLOC_ARENA_MAX": (-8, os.cpu_count() or 1),  # M_ARENA_MAX
 }
 
 

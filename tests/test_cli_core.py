@@ -284,3 +284,42 @@ def test_the_time_spent_compiling_kernels_is_said_apart_from_the_frame_rate():
     warm = dataclasses.replace(summary, wall_seconds=1.1, frames_per_second=108.8,
                                compile_seconds=0.0)  # fmt: skip
     assert dict(warm.describe())["wall time"] == "1.10 s (108.8 frames/s)"
+
+
+_ARENAS = """
+import os, threading, ctypes
+from akfs_log.entry import tune_malloc
+tune_malloc()
+libc = ctypes.CDLL(None)
+libc.malloc.restype = ctypes.c_void_p
+def size():
+    return int([l for l in open("/proc/self/status") if l.startswith("VmSize")][0].split()[1])
+threading.stack_size(1 << 20)  # 1 MiB a thread's stack, whatever ulimit -s says
+before = size()
+go, done = threading.Barrier(17), []
+def work():
+    go.wait()  # all alive at once: each takes an arena of its own where it may
+    done.append(libc.malloc(64))
+    go.wait()
+threads = [threading.Thread(target=work) for _ in range(16)]
+for t in threads: t.start()
+go.wait(); go.wait()
+print(size() - before)
+for t in threads: t.join()
+"""
+
+
+def test_malloc_keeps_one_arena_a_core():
+    """glibc gave each allocating thread an arena of 64 MiB of address space, up to 8 a core:
+    a video run reached 1.35 GB and, under a 1 GiB address-space limit, 1 run in 12 could not
+    start a thread. 16 threads that allocate at once now add at most one arena a core."""
+    import os
+    import subprocess
+    import sys
+
+    env = {k: v for k, v in os.environ.items() if k != "MALLOC_ARENA_MAX"}
+    done = subprocess.run([sys.executable, "-c", _ARENAS], capture_output=True, text=True,
+                          env=env, check=True)  # fmt: skip
+    grown_kib = int(done.stdout.strip())
+    stacks_kib = 16 * 1024  # the threads' stacks, 1 MiB each
+    assert grown_kib <= stacks_kib + (os.cpu_count() or 1) * 64 * 1024 + 16 * 1024, grown_kib
