@@ -44,11 +44,28 @@ GRACE_S = 4.0  # from a signal to the end of the process at the latest
 
 
 def _with_deadline(handler: Callable[[int, object], None]) -> Callable[[int, object], None]:
-    def handle(signum: int, frame: object) -> None:
+    def handle(signum: int, frame: Any) -> None:
         _start_deadline(signum)
+        if _importing(frame):  # raised inside an import that C code runs (cv2's of numpy), the
+            # exception is printed by that code with its traceback (1 SIGTERM at 0.1-0.35 s in
+            # a CI run): the signal comes again once the import is done
+            threading.Timer(REDELIVER_S, os.kill, (os.getpid(), signum)).start()
+            return
         handler(signum, frame)
 
     return handle
+
+
+REDELIVER_S = 0.02
+
+
+def _importing(frame: Any) -> bool:
+    """Whether ``frame`` runs inside an import (importlib's frames below it)."""
+    while frame is not None:
+        if frame.f_code.co_filename.startswith("<frozen importlib"):
+            return True
+        frame = frame.f_back
+    return False
 
 
 _DEADLINE: list[threading.Thread] = []

@@ -323,3 +323,33 @@ def test_malloc_keeps_one_arena_a_core():
     grown_kib = int(done.stdout.strip())
     stacks_kib = 16 * 1024  # the threads' stacks, 1 MiB each
     assert grown_kib <= stacks_kib + (os.cpu_count() or 1) * 64 * 1024 + 16 * 1024, grown_kib
+
+
+def test_a_signal_during_an_import_is_delivered_once_the_import_is_done(tmp_path, monkeypatch):
+    """A SIGTERM that came while C code imported a module (cv2 importing numpy) raised inside
+    that import, and the C code printed it with a traceback before akfs-log's one line. A
+    signal that lands inside an import is sent again once it is done: the module is whole, and
+    the signal still ends the command."""
+    import signal
+    import sys
+    import time
+
+    from akfs_log import signals
+
+    (tmp_path / "akfs_slow_module.py").write_text(
+        "import signal\nsignal.raise_signal(signal.SIGINT)\ndone = True\n"
+    )
+    monkeypatch.syspath_prepend(str(tmp_path))
+    old, old_term = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        signals.unwinding_signals()
+        with pytest.raises(KeyboardInterrupt):
+            import akfs_slow_module  # noqa: F401
+
+            time.sleep(2)
+        assert sys.modules["akfs_slow_module"].done
+    finally:
+        signals.command_ended()
+        signal.signal(signal.SIGINT, old)
+        signal.signal(signal.SIGTERM, old_term)
+        sys.modules.pop("akfs_slow_module", None)
