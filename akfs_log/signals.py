@@ -180,8 +180,12 @@ def quiet_signals(unraisable: Any) -> None:
     """``sys.unraisablehook``: Python prints an exception it cannot raise (one in a weakref
     callback or a closing generator) as "Exception ignored ... Traceback": for Ctrl-C and
     SIGTERM that is no news, they are remembered and raised again
-    (:func:`~akfs_log.errors.check_signals`); a closed pipe is no news either."""
+    (:func:`~akfs_log.errors.check_signals`); a closed pipe is no news either. Nor is anything
+    unraisable once a signal has come: an object the signal interrupted half-built fails in its
+    ``__del__`` (llvmlite's PassBuilder without its handle, 1 SIGTERM in a CI run)."""
     if isinstance(unraisable.exc_value, KeyboardInterrupt | Terminated | BrokenPipeError):
+        return
+    if Terminated.received is not None:
         return
     sys.__unraisablehook__(unraisable)
 

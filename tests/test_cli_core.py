@@ -353,3 +353,48 @@ def test_a_signal_during_an_import_is_delivered_once_the_import_is_done(tmp_path
         signal.signal(signal.SIGINT, old)
         signal.signal(signal.SIGTERM, old_term)
         sys.modules.pop("akfs_slow_module", None)
+
+
+_HALF_BUILT = """
+import signal, sys
+from akfs_log import cli  # noqa: F401  (installs the hook as the console script does)
+from akfs_log.signals import quiet_signals
+sys.unraisablehook = quiet_signals
+class Handle:
+    def __init__(self):
+        if len(sys.argv) > 1:
+            signal.raise_signal(signal.SIGTERM)
+        self.handle = 1
+    def __del__(self):
+        self.handle
+from akfs_log import signals
+signals.unwinding_signals()
+try:
+    Handle()
+except BaseException as exc:
+    print(type(exc).__name__)
+    exc = None
+import gc; gc.collect()
+class Broken:
+    def __del__(self):
+        raise AttributeError("not about a signal")
+"""
+
+
+@pytest.mark.parametrize("signalled", [False, True])
+def test_an_object_a_signal_left_half_built_fails_in_its_del_quietly(signalled):
+    """A SIGTERM inside llvmlite's PassBuilder.__init__ (numba compiling) left it without its
+    handle; its __del__ then printed "Exception ignored ... Traceback" after the one line. Once
+    a signal has come, what Python cannot raise is its consequence, not news; before one, such
+    an exception is still shown (a real defect must not go quiet)."""
+    import subprocess
+    import sys
+
+    script = _HALF_BUILT + ("" if signalled else "Broken()\n")
+    args = [sys.executable, "-c", script] + (["signal"] if signalled else [])
+    done = subprocess.run(args, capture_output=True, text=True, timeout=60)
+    if signalled:
+        assert done.stdout.strip() == "Terminated", done
+        assert done.stderr == "", done.stderr
+    else:
+        assert "Exception ignored" in done.stderr and "not about a signal" in done.stderr, done
