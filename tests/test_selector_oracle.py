@@ -2,7 +2,6 @@
 
 import dataclasses
 import math
-import os
 
 import numpy as np
 import oracle
@@ -130,26 +129,6 @@ def test_oracle_warp_agrees_on_nan_and_out_of_range_depth():
     assert result.decisions[1].mask_ratio == pytest.approx((h - 3) / h)
 
 
-def test_the_blurs_get_one_helper_thread_where_there_are_two_cores_or_more(monkeypatch):
-    """SSIM's blurs are split with one worker thread on a machine of 2 cores or more, none on
-    one core or where the count is unknown."""
-    import os
-    import threading
-
-    from akfs_log.selection import metrics
-
-    for cores in (1, None):
-        monkeypatch.setattr(os, "cpu_count", lambda cores=cores: cores)
-        assert metrics._make_pool() is None
-    monkeypatch.setattr(os, "cpu_count", lambda: 2)
-    pool = metrics._make_pool()
-    try:
-        name = pool.submit(lambda: threading.current_thread().name).result()
-        assert name.startswith("akfs-blur") and pool._max_workers == 1
-    finally:
-        pool.shutdown()
-
-
 def test_the_debug_images_are_the_oracle_s_warp_and_ssim_map():
     frames = [r.frame for r in render_frames("walking", frames=6, size=(64, 48), seed=1)]
     result = AdaptiveSelector(keep_debug=True).run(frames)
@@ -206,53 +185,76 @@ def _error_inputs(h, w, seed):
     return cur, np.where(mask, warped, 0).astype(np.float32), mask
 
 
-def test_the_errors_are_the_oracle_s_with_or_without_the_helper_thread(monkeypatch):
-    from akfs_log.selection import metrics
+def _kernel_errors(kernel, cur, warped, mask):
+    """``(e_photo, e_ssim)`` of ``cur`` against ``warped`` over ``mask`` from the pair kernel:
+    a key that the identity warp carries onto ``warped`` exactly where ``mask`` (its gray is
+    ``warped``, its depth 1 m there and none elsewhere)."""
+    from akfs_log.frames import CameraModel
+    from akfs_log.selection.fused import frame_blurs
 
-    blurs = []
-    blur = metrics.ssim_blur
-    monkeypatch.setattr(metrics, "ssim_blur", lambda *a: blurs.append(1) or blur(*a))
-    computer = metrics.ErrorComputer()
-    for h, w, seed in [(48, 64, 0), (48, 64, 1), (30, 40, 2), (48, 64, 3)]:  # a size changes
-        cur, warped, mask = _error_inputs(h, w, seed)
+    h, w = cur.shape
+    camera = CameraModel(width=w, height=h, fx=50.0, fy=50.0, cx=w / 2, cy=h / 2)
+    depth = np.where(mask, 1.0, 0.0).astype(np.float32)
+    mu, sq = frame_blurs(cur)
+    out = np.empty((h, w), np.float32)
+    l1, ssim_sum, n = kernel.score(warped, depth, camera, np.eye(4), cur, mu, sq, camera,
+                                   np.eye(4), out)  # fmt: skip
+    np.testing.assert_array_equal(kernel.mask, mask)
+    np.testing.assert_array_equal(kernel.warped, warped)
+    return l1 / n, 1.0 - ssim_sum / n
+
+
+@pytest.mark.parametrize("seen", [1, 2, 0.7, 1.0])
+def test_the_pair_kernel_s_errors_are_the_oracle_s_over_a_mask_of_one_two_some_or_all_pixels(
+    seen,
+):
+    """The errors of the pair kernel the adaptive strategy runs, against the float64 oracle's,
+    for images of two sizes (the kernel's buffers made anew for the second)."""
+    from akfs_log.selection.fused import PairKernel
+
+    kernel = PairKernel(0.7, 0.3)
+    for h, w, seed in [(48, 64, 5), (30, 40, 6)]:
+        cur, warped, _ = _error_inputs(h, w, seed)
+        rng = np.random.default_rng(seed)
+        count = seen if isinstance(seen, int) else round(seen * cur.size)
+        mask = np.zeros(cur.size, bool)
+        mask[rng.permutation(cur.size)[:count]] = True
+        mask = mask.reshape(cur.shape)
+        warped = np.where(mask, warped, 0).astype(np.float32)
         want = oracle.errors(cur.astype(np.float64), warped.astype(np.float64), mask)
-        for pool in (metrics._pool, None):  # None: a one-core machine, no helper thread
-            monkeypatch.setattr(metrics, "_pool", pool)
-            blurs.clear()
-            assert computer.errors(cur, warped, mask) == pytest.approx(want, abs=TOL)
-            assert len(blurs) == 5  # each of the five SSIM blurs once
-    assert metrics._make_pool() is not None or (os.cpu_count() or 1) < 2
+        assert _kernel_errors(kernel, cur, warped, mask) == pytest.approx(want, abs=TOL)
+        filled = np.where(mask, warped, cur)
+        np.testing.assert_allclose(kernel.ssim_map, oracle.ssim_map(cur, filled), atol=TOL)
 
 
-def test_the_error_buffers_are_float32_and_kept_for_one_image_size():
-    from akfs_log.selection import metrics
+def test_the_pair_kernel_keeps_its_buffers_for_one_image_size():
+    from akfs_log.selection.fused import PairKernel
 
-    computer = metrics.ErrorComputer()
-    computer.errors(*_error_inputs(48, 64, 0))
-    scratch = computer._s
-    buffers = [v for v in vars(scratch).values() if isinstance(v, np.ndarray)]
-    assert len(buffers) == 11 and all(b.dtype == np.float32 for b in buffers)
-    computer.errors(*_error_inputs(48, 64, 1))
-    assert computer._s is scratch  # the same size: nothing allocated
-    computer.errors(*_error_inputs(30, 40, 1))
-    assert computer._s is not scratch and computer._s.shape == (30, 40)
+    kernel = PairKernel(0.7, 0.3)
+    _kernel_errors(kernel, *_error_inputs(48, 64, 0))
+    kept = [kernel.warped, kernel.mask, kernel.ssim_map]
+    assert [a.dtype for a in kept] == [np.float32, np.bool_, np.float32]
+    _kernel_errors(kernel, *_error_inputs(48, 64, 1))
+    assert all(
+        a is b for a, b in zip(kept, [kernel.warped, kernel.mask, kernel.ssim_map], strict=True)
+    )
+    _kernel_errors(kernel, *_error_inputs(30, 40, 1))
+    assert kernel.warped is not kept[0] and kernel.mask.shape == (30, 40)
 
 
-@pytest.mark.parametrize("seen", [0, 1, 2, 48 * 64])
-def test_the_errors_over_a_mask_of_none_one_or_all_pixels_are_the_oracle_s(seen):
-    from akfs_log.selection.metrics import ErrorComputer
-
-    cur, warped, _ = _error_inputs(48, 64, 5)
-    mask = np.zeros(cur.size, bool)
-    mask[np.random.default_rng(6).permutation(cur.size)[:seen]] = True
-    mask = mask.reshape(cur.shape)
-    warped = np.where(mask, warped, 0).astype(np.float32)
-    want = oracle.errors(cur.astype(np.float64), warped.astype(np.float64), mask)
-    ssim_map = np.full(cur.shape, np.nan, np.float32)
-    assert ErrorComputer().errors(cur, warped, mask) == pytest.approx(want, abs=TOL)
-    assert ErrorComputer().errors(cur, warped, mask, ssim_map) == pytest.approx(want, abs=TOL)
-    filled = np.where(mask, warped, cur)
-    np.testing.assert_allclose(ssim_map, oracle.ssim_map(cur, filled), atol=TOL)
+def test_a_frame_its_keyframe_does_not_reach_is_judged_over_the_whole_image():
+    """An empty mask: the paper's means are taken over the whole image (the warp is 0 there and
+    the filled image the current one, whose SSIM with itself is exactly 1)."""
+    rgb = textured_rgb(12, 16)
+    near = np.full((12, 16), 2.0)
+    frames = [
+        make_frame(0, rgb, np.zeros((12, 16)), np.eye(4)),
+        make_frame(1, rgb, near, np.eye(4)),
+    ]
+    decision = AdaptiveSelector().run(frames).decisions[1]
+    want = oracle.errors(oracle.gray(rgb), np.zeros((12, 16)), np.zeros((12, 16), bool))
+    assert decision.mask_ratio == 0.0 and decision.ssim_error == 0.0
+    assert (decision.photo_error, decision.ssim_error) == pytest.approx(want, abs=TOL)
 
 
 def test_a_prepared_frame_is_float32_and_contiguous_whatever_its_depth_came_as():

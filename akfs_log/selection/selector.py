@@ -16,9 +16,9 @@ import numpy as np
 
 from ..frames import CameraModel, Frame
 from .base import DebugImages, Decision, Reason, Selector, SelectorConfig
-from .metrics import ErrorComputer, to_gray
+from .fused import PairKernel, frame_blurs
+from .metrics import to_gray
 from .threshold import MomentumThreshold, ThresholdRule
-from .warp import Warper
 
 
 @dataclass(frozen=True, eq=False)
@@ -66,8 +66,7 @@ class AdaptiveSelector(Selector):
     def __init__(self, config: SelectorConfig | None = None, keep_debug: bool = False) -> None:
         self.config = config or SelectorConfig()
         self.keep_debug = keep_debug
-        self._warper = Warper()
-        self._errors = ErrorComputer()
+        self._kernel = PairKernel(self.config.alpha, self.config.beta)
         self._threshold = self._make_threshold()
         self._keyframe_time = 0
         self.reset()
@@ -77,6 +76,7 @@ class AdaptiveSelector(Selector):
         return MomentumThreshold(c.theta0, c.theta_init, c.window, c.k, c.decay, c.decay_mode)
 
     def reset(self) -> None:
+        self._costs: np.ndarray = np.empty(0, np.float32)
         self._keyframe: Prepared | None = None
         self._first_mask: np.ndarray | None = None
         self._threshold.reset()
@@ -87,7 +87,7 @@ class AdaptiveSelector(Selector):
         next update overwrites."""
         if self._first_mask is not None:
             return self._first_mask
-        return self._warper.mask
+        return self._kernel.mask
 
     def update(self, frame: Frame) -> Decision:
         cur = prepare(frame, self.config.scale)
@@ -121,11 +121,18 @@ class AdaptiveSelector(Selector):
             )
 
         view_pose = cur.pose if self.use_poses else key.pose  # no-warp ablation: identity
-        count = self._warper.warp(key.gray, key.depth, key.camera, key.pose, cur.camera, view_pose)
-        ssim_map = np.empty(cur.gray.shape, np.float32) if self.keep_debug else None
-        photo, ssim = self._errors.errors(
-            cur.gray, self._warper.warped, self._warper.mask, ssim_map
-        )
+        mu, sq = frame_blurs(cur.gray)
+        if self._costs.shape != cur.gray.shape:
+            self._costs = np.empty(cur.gray.shape, np.float32)  # (the kernel's cost map: unused)
+        k = self._kernel
+        l1, ssim_sum, count = k.score(key.gray, key.depth, key.camera, key.pose, cur.gray, mu, sq,
+                                      cur.camera, view_pose, self._costs)  # fmt: skip
+        if count:
+            photo, ssim = l1 / count, 1.0 - ssim_sum / count
+        else:  # an empty mask: the paper's means over the whole image instead (the warp is 0
+            # there, and the filled image is the current one: its SSIM with itself is 1)
+            photo, ssim = float(np.abs(cur.gray).mean(dtype=np.float64)), 0.0
+        ssim_map = k.ssim_map.copy() if self.keep_debug else None
         error = self.config.alpha * photo + self.config.beta * ssim
         mask_ratio = count / cur.gray.size
         forced = (Reason.NO_OVERLAP, "") if count == 0 else self._forced(frame, mask_ratio)
@@ -159,4 +166,5 @@ class AdaptiveSelector(Selector):
         return None
 
     def _debug(self, cur: Prepared, ssim_map: np.ndarray) -> DebugImages:
-        return DebugImages(cur.gray, self._warper.warped.copy(), ssim_map, self._warper.mask.copy())
+        k = self._kernel
+        return DebugImages(cur.gray, k.warped.copy(), ssim_map, k.mask.copy())

@@ -87,20 +87,20 @@ def _project(
 
 @njit(cache=True, nogil=True)
 def _scatter(src: Array, target: Array, ztarget: Array, out: Array, zbuf: Array) -> None:
-    """Pass 2 (serial, source order): z-buffered scatter; strict ``<`` keeps the earliest source
-    among exact ties."""
-    s = src.ravel()
-    o = out.ravel()
-    zb = zbuf.ravel()
-    o[:] = 0.0
-    zb[:] = np.inf
+    """Pass 2 (serial, source order): z-buffered scatter of the flat ``src`` into the flat
+    ``out`` and ``zbuf``; strict ``<`` keeps the earliest source among exact ties. (Flat arrays
+    and plain loops: ``ravel`` or a slice assignment here cost a fresh install seconds of
+    compiling.)"""
+    for i in range(out.size):
+        out[i] = 0.0
+        zbuf[i] = np.inf
     for i in range(target.size):
         j = target[i]
         if j >= 0:
             z = ztarget[i]
-            if z < zb[j]:
-                zb[j] = z
-                o[j] = s[i]
+            if z < zbuf[j]:
+                zbuf[j] = z
+                out[j] = src[i]
 
 
 @njit(cache=True, nogil=True, parallel=True)
@@ -179,5 +179,6 @@ class Warper:
             self._target,
             self._ztarget,
         )
-        _scatter(src, self._target, self._ztarget, self.warped, self.zbuf)
+        _scatter(src.reshape(-1), self._target, self._ztarget, self.warped.reshape(-1),
+                 self.zbuf.reshape(-1))  # fmt: skip
         return _mask_from_zbuf(self.zbuf, self.mask)

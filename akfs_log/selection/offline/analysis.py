@@ -1,7 +1,8 @@
 """Frames at the analysis scale (64 px wide by default): what the offline strategy scores, in
 pass 1 and pass 2 alike, and what pass 1 keeps of a frame for pass 2 (:func:`analysis_frame`).
 
-May import the frame model and the online selector's frame preparation; no kernels here.
+May import the frame model, the online selector's frame preparation and the pair kernel's
+frame blurs; no kernels here.
 """
 
 from __future__ import annotations
@@ -13,7 +14,7 @@ import cv2
 import numpy as np
 
 from ...frames import CameraModel, Frame
-from ..metrics import ssim_blur
+from ..fused import frame_blurs
 from ..selector import prepare, resized
 
 Array = np.ndarray
@@ -63,7 +64,5 @@ def analysis_frame(frame: Frame, width: int) -> Frame:
 
 def small(frame: Frame, width: int) -> Small:
     p = prepare(frame, analysis_scale(frame.camera, width))
-    centred = p.gray - np.float32(0.5)
-    return Small(
-        p.gray, p.depth, p.pose, p.camera, ssim_blur(centred), ssim_blur(centred * centred)
-    )
+    mu, sq = frame_blurs(p.gray)
+    return Small(p.gray, p.depth, p.pose, p.camera, mu, sq)

@@ -50,8 +50,22 @@ def _cheapest_end(cost: Array, tail: Array) -> int:
     return end
 
 
-@njit(cache=True, nogil=True)
 def _programme(seg: Array, head: Array, tail: Array, gap: int, price: float) -> Array:
+    """:func:`_programme_into`, its arrays made here (``np.full`` in a kernel costs a fresh
+    install a second of compiling)."""
+    n = seg.shape[0]
+    flags = np.zeros(n, np.bool_)
+    _programme_into(
+        seg, head, tail, gap, price, np.full(n, np.inf), np.full(n, -1, np.int64), flags
+    )
+    return flags
+
+
+@njit(cache=True, nogil=True)
+def _programme_into(
+    seg: Array, head: Array, tail: Array, gap: int, price: float, best: Array, back: Array,
+    flags: Array,
+) -> None:  # fmt: skip
     """The keyframe flags minimising total cost + price per keyframe (gaps <= ``gap``).
 
     Ties (plans of exactly equal cost, as a parked stretch of zero-cost frames gives): the last
@@ -61,8 +75,6 @@ def _programme(seg: Array, head: Array, tail: Array, gap: int, price: float) -> 
     words, of the optimal plans the least by (last keyframe, then each earlier keyframe from
     the end, the later first, none before all): tests/oracle.py's ``programme_order``."""
     n = seg.shape[0]
-    best = np.full(n, np.inf)
-    back = np.full(n, -1, np.int64)
     for b in range(n):
         value = head[b] if b <= gap else np.inf
         arg = -1
@@ -73,12 +85,10 @@ def _programme(seg: Array, head: Array, tail: Array, gap: int, price: float) -> 
                 arg = b - s
         best[b] = value + price
         back[b] = arg
-    flags = np.zeros(n, np.bool_)
     k = _cheapest_end(best, tail)
     while k >= 0:
         flags[k] = True
         k = back[k]
-    return flags
 
 
 @njit(cache=True, nogil=True)

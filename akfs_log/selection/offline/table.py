@@ -17,7 +17,7 @@ import numpy as np
 
 from ...errors import ProcessingError
 from ...frames import Frame
-from ...jit import njit, prange
+from ...jit import njit
 from .analysis import Small, laplacian_variance, small
 from .scoring import BatchScorer, FrameWindow
 
@@ -131,7 +131,7 @@ def explained(
     return total / before.size, region
 
 
-@njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
+@njit(cache=True, nogil=True, fastmath={"reassoc"})
 def _segments(
     n: int,
     ring: Array,
@@ -147,20 +147,23 @@ def _segments(
     hold: float,
     seg: Array,
     worst: Array,
+    first: int,
+    last: int,
 ) -> None:
-    """The segments that end at frame ``n``, now that its maps are in: ``seg[a, s]`` (``s = n -
-    a``, 2 to ``gap``) the sum over the frames ``j`` between of the mean better cost of
-    ``a -> j`` (frame ``j``'s maps from its keys: ``ring[j % slots, rows[j % slots, j - a]]``,
-    ``sizes[j % slots]`` pixels) and ``n -> j`` (``after[after_rows[n - j]]``), ``worst[a, s]``
+    """Steps ``first .. last - 1`` of the ``min(n, gap) - 1`` segments that end at frame ``n``,
+    now that its maps are in: ``seg[a, s]`` (``s = n - a``, 2 to ``gap``) the sum over the
+    frames ``j`` between of the mean better cost of ``a -> j`` (frame ``j``'s maps from its keys:
+    ``ring[j % slots, rows[j % slots, j - a]]``, ``sizes[j % slots]`` pixels) and ``n -> j``
+    (``after[after_rows[n - j]]``), ``worst[a, s]``
     the largest of those means.
     A segment longer than ``free`` whose ends are not both on the ``grid`` is ``inf`` (its far
-    maps were never scored: :meth:`_Band.scored`). Every ``s`` writes its own entry: the loop
-    over them is parallel, each sum taken in frame order whatever the threads."""
+    maps were never scored: :meth:`_Band.scored`). Every ``s`` writes its own entry, each sum
+    taken in frame order: the steps may run on several threads at once, with the same result.
+    (Serial here: a ``prange`` kernel cost over a second of compiling on a fresh install.)"""
     slots = ring.shape[0]
     mosaic = not change < np.inf
     longest = min(n, gap)
-    count = longest - 1
-    for t in prange(count):  # s = 2, longest, 3, longest - 1, ...: balanced halves
+    for t in range(first, last):  # s = 2, longest, 3, longest - 1, ...: balanced halves
         s = t // 2 + 2 if t % 2 == 0 else longest - t // 2
         a = n - s
         if s > free and not (a % grid == 0 and n % grid == 0):
@@ -185,7 +188,7 @@ def _segments(
         worst[a, s] = most
 
 
-@njit(cache=True, nogil=True, parallel=True, fastmath={"reassoc"})
+@njit(cache=True, nogil=True, fastmath={"reassoc"})
 def _alone_means(
     maps: Array,
     sizes: Array,
@@ -199,7 +202,7 @@ def _alone_means(
     (:func:`_alone`), into ``out``; with a ``change`` bound, plus ``hold`` times its frame's
     distance to the keyframe (``distances[r]``) for each pixel the keyframe sees but misses by
     more than ``change`` (:func:`alone_cost`)."""
-    for r in prange(maps.shape[0]):
+    for r in range(maps.shape[0]):
         p = sizes[r]
         total = _alone(maps[r, :p], uncovered)
         if change < np.inf:
@@ -294,22 +297,15 @@ class _Band:
                 after, after_sizes = self._stack(maps[len(wanted) :])
                 after_rows = np.full(gap + 1, -1, np.int64)
                 after_rows[later] = np.arange(len(later))
-                _segments(
-                    n,
-                    self.ring,
-                    self.rows,
-                    self.sizes,
-                    after,
-                    after_rows,
-                    gap,
-                    self.free,
-                    self.grid,
-                    self.uncovered,
-                    self.change,
-                    self.hold,
-                    self.seg,
-                    self.worst,
-                )
+                ring, rows, sizes = self.ring, self.rows, self.sizes
+                seg, worst = self.seg, self.worst
+
+                def part(k: int, first: int, last: int) -> None:
+                    _segments(n, ring, rows, sizes, after, after_rows, gap, self.free,
+                              self.grid, self.uncovered, self.change, self.hold, seg, worst,
+                              first, last)  # fmt: skip
+
+                self.scorer.split(min(n, gap) - 1, part)
                 if n <= gap:  # the frames before n, were it the first keyframe
                     self._head(n, after, after_sizes, after_rows)
         self.n += 1

@@ -1,0 +1,452 @@
+"""The one pair-scoring kernel of the default strategy (pass 1 and 2, eval's judge) and of the
+paper's adaptive one: for each pair of frames, the warp of the key into the current view
+(:mod:`.warp`'s projection rule, z-buffer and tie rule), the SSIM statistics of the filled warp,
+their Gaussian window done here (separable, float32, reflected borders) and the cost map
+``alpha L1 + beta (1 - SSIM) / 2`` (:data:`UNSEEN` off the mask), with no intermediate image
+leaving the kernel but the ones a caller shows.
+
+What depends on one frame alone (its centred gray's blurred mean and second moment) is blurred
+once per frame by :func:`frame_blurs`, with the same window, so that a frame explained by itself
+has an SSIM of exactly 1.
+
+Serial and free of the GIL: a caller splits a batch of pairs over its threads (a ``prange``
+kernel cost seconds of compiling on every fresh install for what two threads do as well).
+Images are flat (``h * w`` pixels, row after row) and stacks are ``(frames, pixels)``, with the
+sizes passed: array views, ``ravel`` and ``reshape`` inside a kernel cost a fresh install more
+compiling than the kernel's own arithmetic.
+
+May import the frame model, the warp's and the metrics' definitions only (docs/ARCHITECTURE.md).
+"""
+
+from __future__ import annotations
+
+import threading
+
+import numpy as np
+
+from ..frames import CameraModel
+from ..jit import njit
+from .metrics import SSIM_C1, SSIM_C2, SSIM_RADIUS, SSIM_SIGMA, ssim_of
+from .warp import MAX_DEPTH, MIN_DEPTH, _scatter, relative_transform
+
+Array = np.ndarray
+UNSEEN = -1.0  # the cost maps' mark of a pixel the keyframe does not explain
+
+
+def gaussian_taps() -> Array:
+    """The SSIM window's 11 taps (sigma 1.5), normalised in float64, as float32."""
+    x = np.arange(-SSIM_RADIUS, SSIM_RADIUS + 1, dtype=np.float64)
+    g = np.exp(-(x * x) / (2.0 * SSIM_SIGMA * SSIM_SIGMA))
+    taps: Array = (g / g.sum()).astype(np.float32)
+    return taps
+
+
+RADIUS = 5  # the kernels below are written out for SSIM_RADIUS's 11 taps
+assert SSIM_RADIUS == RADIUS, "fused.py's window is written for 11 taps"
+TAPS = gaussian_taps()
+HALF_TAPS = np.ascontiguousarray(TAPS[RADIUS:])  # the centre tap, then each pair's
+
+
+def reflected(n: int) -> Array:
+    """Index ``i`` of ``-RADIUS .. n + RADIUS - 1`` (at ``i + RADIUS``) folded into ``0 .. n -
+    1`` as BORDER_REFLECT folds it (``cba|abc|cba``, again and again where ``n`` is narrower
+    than the window): the window's borders, made here once for a size."""
+    i = np.arange(-RADIUS, n + RADIUS)
+    period = 2 * n
+    folded = np.mod(i, period)
+    return np.where(folded < n, folded, period - 1 - folded).astype(np.int64)
+
+
+SLOTS = 32  # rows in the rings of a pass down the image: a band and the window's reach
+BAND = SLOTS - 2 * RADIUS  # rows a band's costs come out at once
+
+
+@njit(cache=True, nogil=True)
+def _fill_along(
+    cur: Array,
+    warped: Array,
+    zbuf: Array,
+    mask: Array,
+    j0: int,
+    j1: int,
+    g: Array,
+    cols: Array,
+    pad: Array,
+    ring: Array,
+) -> None:
+    """Rows ``j0 .. j1 - 1`` of the mask (where the z-buffer was written) and of the SSIM inputs
+    of the filled warp, centred on 0.5 (``b``, ``b^2`` and ``a b``: ``a`` the current frame,
+    ``b`` the warp where it reaches, the current frame elsewhere), padded by reflection
+    (``cols``: :func:`reflected` of ``w``) in ``pad`` (``(3, SLOTS, w + 2 RADIUS)``, row ``j``
+    in slot ``j % SLOTS``), then blurred along into the same slots of ``ring`` (``(3, SLOTS,
+    w)``; ``g``: the window's centre tap, then each symmetric pair's). Straight-line, every
+    index provably not negative: one of unknown sign costs each access a test, and the loop
+    its SIMD lanes. (A frame's own statistics: ``warped`` the frame, ``zbuf`` all 0.)"""
+    w = cur.shape[1]
+    half = np.float32(0.5)
+    g0, g1, g2, g3, g4, g5 = g[0], g[1], g[2], g[3], g[4], g[5]
+    for j in range(j0, j1):
+        slot = j % SLOTS
+        for u in range(w):
+            seen = zbuf[j, u] < np.inf
+            mask[j, u] = seen
+            a = cur[j, u] - half
+            b = (warped[j, u] if seen else cur[j, u]) - half
+            pad[0, slot, u + RADIUS] = b
+            pad[1, slot, u + RADIUS] = b * b
+            pad[2, slot, u + RADIUS] = a * b
+        for k in range(3):
+            r = pad[k, slot]
+            for i in range(RADIUS):
+                r[i] = r[RADIUS + cols[i]]
+                r[w + RADIUS + i] = r[RADIUS + cols[w + RADIUS + i]]
+            dst = ring[k, slot]
+            for u in range(w):
+                dst[u] = (
+                    g0 * r[u + 5]
+                    + g1 * (r[u + 4] + r[u + 6])
+                    + g2 * (r[u + 3] + r[u + 7])
+                    + g3 * (r[u + 2] + r[u + 8])
+                    + g4 * (r[u + 1] + r[u + 9])
+                    + g5 * (r[u] + r[u + 10])
+                )
+
+
+@njit(cache=True, nogil=True)
+def _blur_down(ring: Array, g: Array, lines: Array, v0: int, v1: int, band: Array) -> None:
+    """Rows ``v0 .. v1 - 1`` of the window down the columns, from the ring of rows blurred
+    along (rows ``v0 - 5 .. v1 + 4`` there; ``lines``: :func:`reflected` of the height), into
+    ``band[k, v - v0]``. One array read by slot and column: eleven row views would be twelve
+    pointers that might alias, more than LLVM tests before it runs a loop on SIMD lanes."""
+    g0, g1, g2, g3, g4, g5 = g[0], g[1], g[2], g[3], g[4], g[5]
+    for v in range(v0, v1):
+        i = v + RADIUS
+        a1, b1 = lines[i - 1] % SLOTS, lines[i + 1] % SLOTS
+        a2, b2 = lines[i - 2] % SLOTS, lines[i + 2] % SLOTS
+        a3, b3 = lines[i - 3] % SLOTS, lines[i + 3] % SLOTS
+        a4, b4 = lines[i - 4] % SLOTS, lines[i + 4] % SLOTS
+        a5, b5 = lines[i - 5] % SLOTS, lines[i + 5] % SLOTS
+        c = v % SLOTS
+        for k in range(ring.shape[0]):
+            p = ring[k]
+            dst = band[k, v - v0]
+            for u in range(ring.shape[2]):
+                dst[u] = (
+                    g0 * p[c, u]
+                    + g1 * (p[a1, u] + p[b1, u])
+                    + g2 * (p[a2, u] + p[b2, u])
+                    + g3 * (p[a3, u] + p[b3, u])
+                    + g4 * (p[a4, u] + p[b4, u])
+                    + g5 * (p[a5, u] + p[b5, u])
+                )
+
+
+@njit(cache=True, nogil=True)
+def _frame_blurs(
+    gray: Array,
+    g: Array,
+    cols: Array,
+    lines: Array,
+    seen: Array,
+    mask: Array,
+    pad: Array,
+    ring: Array,
+    band: Array,
+    mu: Array,
+    sq: Array,
+) -> None:
+    """:func:`frame_blurs` of ``gray`` into ``mu`` and ``sq``: the pair kernel's pass down the
+    image for the frame explained by itself (``seen``: a z-buffer written everywhere), its
+    ``b`` and ``b^2`` the frame's own ``a`` and ``a^2``."""
+    h = gray.shape[0]
+    top = 0  # the rows blurred along so far
+    for v0 in range(0, h, BAND):
+        v1 = min(v0 + BAND, h)
+        need = min(v1 + RADIUS, h)
+        _fill_along(gray, gray, seen, mask, top, need, g, cols, pad, ring)
+        top = need
+        _blur_down(ring, g, lines, v0, v1, band)
+        for v in range(v0, v1):
+            for u in range(gray.shape[1]):
+                mu[v, u] = band[0, v - v0, u]
+                sq[v, u] = band[1, v - v0, u]
+
+
+def frame_blurs(gray: Array) -> tuple[Array, Array]:
+    """The blurred mean and second moment of ``gray - 0.5`` (the current frame's half of every
+    pair's SSIM), with the window the pair kernel uses."""
+    h, w = gray.shape
+    s = getattr(_FRAME_SCRATCH, "scratch", None)
+    if s is None or s.mask.shape != (h, w):
+        s = _FRAME_SCRATCH.scratch = Scratch(h, w, sources=0)
+        s.zbuf[:] = 0.0  # written everywhere: every pixel "seen"
+    mu, sq = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
+    frame = np.ascontiguousarray(gray, np.float32)
+    _frame_blurs(frame, HALF_TAPS, s.cols, s.lines, s.zbuf, s.mask, s.pad, s.ring, s.band, mu,
+                 sq)  # fmt: skip
+    return mu, sq
+
+
+_FRAME_SCRATCH = threading.local()  # frame_blurs' buffers, one set a thread, for one size
+
+
+class Scratch:
+    """What :func:`_score_pairs` works in, for one thread: made once for a frame size (the
+    scatter gets flat views of the warp and the z-buffer)."""
+
+    def __init__(self, h: int, w: int, sources: int | None = None) -> None:
+        self.warped = np.zeros((h, w), np.float32)
+        self.mask = np.zeros((h, w), np.bool_)
+        self.ssim_map = np.empty((h, w), np.float32)
+        self.zbuf = np.empty((h, w), np.float64)
+        pixels = h * w if sources is None else sources  # a key's (by default the same size)
+        self.target = np.empty(pixels, np.int64)
+        self.ztarget = np.empty(pixels, np.float64)
+        self.pad = np.empty((3, SLOTS, w + 2 * RADIUS), np.float32)
+        self.ring = np.empty((3, SLOTS, w), np.float32)
+        self.band = np.empty((3, BAND, w), np.float32)
+        self.cols, self.lines = reflected(w), reflected(h)
+
+    def sources(self, pixels: int) -> None:
+        """Room for a key of ``pixels`` pixels (a pair scorer's key may be of another size)."""
+        if self.target.size != pixels:
+            self.target = np.empty(pixels, np.int64)
+            self.ztarget = np.empty(pixels, np.float64)
+
+    def arrays(self) -> tuple[Array, ...]:
+        """In :func:`_score_pairs`'s order."""
+        return (self.warped, self.warped.reshape(-1), self.mask, self.ssim_map, self.zbuf,
+                self.zbuf.reshape(-1), self.target, self.ztarget, self.pad, self.ring,
+                self.band, self.cols, self.lines)  # fmt: skip
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _project_all(
+    depth: Array,
+    hs: int,
+    ws: int,
+    xr: Array,
+    yr: Array,
+    T: Array,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    ho: int,
+    wo: int,
+    target: Array,
+    ztarget: Array,
+) -> None:
+    """The target pixel (flat index into an ``ho x wo`` image, -1 = none) and transformed depth
+    of every pixel of the flat ``hs x ws`` source ``depth``. Without branches, so that it runs
+    on SIMD lanes: every pixel is projected and the tests only choose the index (IEEE division:
+    a pixel that fails them may divide by 0). (Flat: indexed by row and column, the loop ran
+    at a fifth of the speed.)"""
+    # the transform in locals: loaded once, not after every store (which might alias it)
+    t00, t01, t02, t03 = T[0, 0], T[0, 1], T[0, 2], T[0, 3]
+    t10, t11, t12, t13 = T[1, 0], T[1, 1], T[1, 2], T[1, 3]
+    t20, t21, t22, t23 = T[2, 0], T[2, 1], T[2, 2], T[2, 3]
+    for v in range(hs):
+        yv = yr[v]
+        for u in range(ws):
+            i = v * ws + u
+            z = np.float64(depth[i])
+            x = xr[u] * z
+            y = yv * z
+            zt = t20 * x + t21 * y + t22 * z + t23
+            uf = np.rint(fx * (t00 * x + t01 * y + t02 * z + t03) / zt + cx)
+            vf = np.rint(fy * (t10 * x + t11 * y + t12 * z + t13) / zt + cy)
+            inside = (
+                (z > MIN_DEPTH)  # also rejects NaN
+                & (z < MAX_DEPTH)
+                & (zt > MIN_DEPTH)
+                & (uf >= 0.0)
+                & (uf < wo)
+                & (vf >= 0.0)
+                & (vf < ho)
+            )
+            target[i] = np.int64(vf) * wo + np.int64(uf) if inside else -1
+            ztarget[i] = zt
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _score_pairs(
+    src_flat: Array,
+    src_depth: Array,
+    hs: int,
+    ws: int,
+    gray: Array,
+    mu: Array,
+    sq: Array,
+    si: Array,
+    di: Array,
+    Ts: Array,
+    xr: Array,
+    yr: Array,
+    fx: float,
+    fy: float,
+    cx: float,
+    cy: float,
+    g: Array,
+    alpha: float,
+    beta: float,
+    first: int,
+    last: int,
+    out: Array,
+    sums: Array,
+    warped: Array,
+    warped_flat: Array,
+    mask: Array,
+    ssim_map: Array,
+    zbuf: Array,
+    zbuf_flat: Array,
+    target: Array,
+    ztarget: Array,
+    pad: Array,
+    ring: Array,
+    band: Array,
+    cols: Array,
+    lines: Array,
+) -> None:
+    """Pairs ``p`` in ``first .. last - 1``: the cost map of explaining frame ``di[p]`` of the
+    current frames' stacks (``gray``, ``mu``, ``sq``: ``(frames, h, w)``) from frame ``si[p]``
+    of the keys' (``src_flat`` and ``src_depth``: gray and depth, ``(frames, hs * ws)``; they
+    may be the current frames' own), ``Ts[p]`` the key's camera into the current
+    one, ``xr``/``yr`` the key's rays and ``fx .. cy`` the current intrinsics, into ``out[p]``;
+    and ``sums[p]`` = (sum L1 over M, sum SSIM over M, |M|; ``sums`` of no rows: none).
+    ``warped`` .. ``lines``: a :class:`Scratch`'s arrays; ``warped``, ``mask`` and
+    ``ssim_map`` hold the last pair's images after."""
+    h, w = gray.shape[1:]
+    for p in range(first, last):
+        s, d = si[p], di[p]
+        cur = gray[d]
+        _project_all(src_depth[s], hs, ws, xr, yr, Ts[p], fx, fy, cx, cy, h, w, target, ztarget)
+        _scatter(src_flat[s], target, ztarget, warped_flat, zbuf_flat)
+        # one pass down the image, a band of rows at a time: the rows it needs filled and
+        # blurred along as they come, then the band's rows down the columns and their costs
+        top = 0
+        for v0 in range(0, h, BAND):
+            v1 = min(v0 + BAND, h)
+            need = min(v1 + RADIUS, h)
+            _fill_along(cur, warped, zbuf, mask, top, need, g, cols, pad, ring)
+            top = need
+            _blur_down(ring, g, lines, v0, v1, band)
+            _cost_rows(cur, warped, mask, mu[d], sq[d], band, v0, v1, alpha, beta, out[p],
+                       ssim_map)  # fmt: skip
+        if sums.shape[0]:
+            _sums(cur, warped, mask, ssim_map, sums[p])
+
+
+@njit(cache=True, nogil=True, error_model="numpy")
+def _cost_rows(
+    x: Array,
+    y: Array,
+    m: Array,
+    mu_x: Array,
+    e_xx: Array,
+    band: Array,
+    v0: int,
+    v1: int,
+    alpha: float,
+    beta: float,
+    out: Array,
+    ssim_out: Array,
+) -> None:
+    """Rows ``v0 .. v1 - 1`` of the SSIM map, then of the cost map (``band[:, v - v0]``: the
+    window of the pair's three statistics): each loop without branches and with one output,
+    so that it runs on SIMD lanes."""
+    for v in range(v0, v1):
+        b = v - v0
+        for u in range(x.shape[1]):
+            ssim_out[v, u] = ssim_of(mu_x[v, u], band[0, b, u], e_xx[v, u], band[1, b, u],
+                                     band[2, b, u], SSIM_C1, SSIM_C2)  # fmt: skip
+        for u in range(x.shape[1]):
+            d = abs(np.float64(x[v, u]) - np.float64(y[v, u]))
+            dissimilarity = (1.0 - float(ssim_out[v, u])) / 2.0
+            dissimilarity = 0.0 if dissimilarity < 0.0 else dissimilarity
+            dissimilarity = 1.0 if dissimilarity > 1.0 else dissimilarity
+            cost = alpha * d + beta * dissimilarity
+            out[v, u] = cost if m[v, u] else UNSEEN
+
+
+@njit(cache=True, nogil=True)
+def _sums(cur: Array, warped: Array, mask: Array, ssim_map: Array, out: Array) -> None:
+    """(sum |x - y| over M, sum SSIM over M, |M|), in pixel order."""
+    l1 = 0.0
+    s_sum = 0.0
+    n = 0
+    for v in range(cur.shape[0]):
+        for u in range(cur.shape[1]):
+            if mask[v, u]:
+                l1 += abs(np.float64(cur[v, u]) - np.float64(warped[v, u]))
+                s_sum += ssim_map[v, u]
+                n += 1
+    out[0], out[1], out[2] = l1, s_sum, n
+
+
+class PairKernel:
+    """One pair at a time (pass 2, eval's judge, the adaptive strategy): :func:`_score_pairs`
+    with its buffers kept for a size; ``warped``, ``mask`` and ``ssim_map`` are the last pair's
+    images (overwritten by the next call)."""
+
+    def __init__(self, alpha: float, beta: float) -> None:
+        self.alpha, self.beta = alpha, beta
+        self._shape: tuple[int, ...] = ()
+        self._rays: dict[tuple[float, ...], tuple[Array, Array]] = {}
+
+    def rays(self, c: CameraModel) -> tuple[Array, Array]:
+        """The ray tables of camera ``c`` (x / z of each column, y / z of each row)."""
+        key = (c.width, c.height, c.fx, c.fy, c.cx, c.cy)
+        if key not in self._rays:
+            self._rays = {
+                key: ((np.arange(c.width) - c.cx) / c.fx, (np.arange(c.height) - c.cy) / c.fy)
+            }
+        return self._rays[key]
+
+    def _buffers(self, shape: tuple[int, ...], source_pixels: int) -> None:
+        if shape != self._shape:
+            self._scratch = Scratch(*shape)
+            self.warped, self.mask = self._scratch.warped, self._scratch.mask
+            self.ssim_map = self._scratch.ssim_map
+            self._shape = shape
+        self._scratch.sources(source_pixels)
+
+    def score(
+        self,
+        key_gray: Array,
+        key_depth: Array,
+        key_camera: CameraModel,
+        key_pose: Array,
+        cur_gray: Array,
+        cur_mu: Array,
+        cur_sq: Array,
+        cur_camera: CameraModel,
+        cur_pose: Array,
+        out: Array,
+    ) -> tuple[float, float, int]:
+        """The cost map of explaining the current frame (its gray image and :func:`frame_blurs`)
+        from the key into ``out`` (C-contiguous, the current frame's size); returns (sum L1
+        over M, sum SSIM over M, |M|)."""
+        if not out.flags.c_contiguous or out.shape != cur_gray.shape:  # the kernel writes it
+            raise ValueError("the cost map must be a C-contiguous array of the frame's size")
+        self._buffers(cur_gray.shape, key_gray.size)
+        xr, yr = self.rays(key_camera)
+        c = cur_camera
+        sums = np.empty((1, 3))
+        hs, ws = key_gray.shape
+        _score_pairs(_one(key_gray, flat=True), _one(key_depth, flat=True), hs, ws,
+                     _one(cur_gray), _one(cur_mu),
+                     _one(cur_sq), _FIRST, _FIRST, relative_transform(key_pose, cur_pose)[None],
+                     xr, yr, c.fx, c.fy, c.cx, c.cy, HALF_TAPS, self.alpha, self.beta, 0, 1,
+                     out[None], sums, *self._scratch.arrays())  # fmt: skip
+        return float(sums[0, 0]), float(sums[0, 1]), int(sums[0, 2])
+
+
+_FIRST = np.zeros(1, np.int64)  # the one pair of a pair kernel: frame 0 of each stack
+
+
+def _one(image: Array, flat: bool = False) -> Array:
+    """``image`` as a stack of one float32 frame, ``(1, h, w)`` or ``flat``: ``(1, h * w)`` (a
+    view where it is one already)."""
+    one: Array = np.ascontiguousarray(image, np.float32)[None]
+    return one.reshape(1, -1) if flat else one
