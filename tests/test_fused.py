@@ -98,9 +98,9 @@ from numba.core.registry import CPUDispatcher
 from akfs_log.selection.registry import make_selector
 from akfs_log.synthetic import render_frames
 frames = [r.frame for r in render_frames("walking", frames=12, size=(128, 96), seed=0)]
-for name in ("optimal", "adaptive"):
-    selector = make_selector(name)
-    selector.run(frames) if hasattr(selector, "run") else None
+large = [r.frame for r in render_frames("walking", frames=4, size=(320, 240), seed=0)]
+for name, run in (("optimal", frames), ("adaptive", frames), ("adaptive", large)):
+    make_selector(name).run(run)  # (the large frames: the adaptive's pair in two halves)
 for module, m in sorted(sys.modules.items()):
     if module.startswith("akfs_log.selection"):
         for attr, value in vars(m).items():
@@ -110,9 +110,10 @@ for module, m in sorted(sys.modules.items()):
 
 
 def test_each_kernel_the_two_strategies_run_is_compiled_once():
-    """One specialisation a kernel: a literal argument (``f(x, 0)`` inside a kernel) or a second
-    dtype compiles a kernel again, seconds of a fresh install's first run (five callees were
-    compiled six times each for literal offsets before)."""
+    """One specialisation a kernel, whichever way in (a batch of pairs, one small pair, one
+    large pair in halves called from Python): a literal argument (``f(x, 0)`` inside a kernel)
+    or a second dtype compiles a kernel again, seconds of a fresh install's first run (five
+    callees were compiled six times each for literal offsets before)."""
     import subprocess
     import sys
 
@@ -120,3 +121,33 @@ def test_each_kernel_the_two_strategies_run_is_compiled_once():
                           text=True, timeout=600)  # fmt: skip
     assert done.returncode == 0, done.stderr
     assert done.stdout == "", done.stdout
+
+
+def test_a_large_pair_scored_in_halves_on_one_or_two_threads_is_the_oracle_s(monkeypatch):
+    """A pair of at least ``SPLIT_PIXELS`` (the adaptive strategy at 640x480) is scored as its
+    top and bottom halves, each with the rows of the other it needs: the same maps and errors
+    on one thread as on two, and the oracle's."""
+    from akfs_log.selection import fused
+
+    frames = [r.frame for r in render_frames("walking", frames=3, size=(320, 240), seed=4)]
+    key, cur = small(frames[0], 320), small(frames[2], 320)
+    assert cur.gray.size >= fused.SPLIT_PIXELS
+    got = []
+    for threads in (1, 2):
+        monkeypatch.setattr(fused.numba, "get_num_threads", lambda threads=threads: threads)
+        kernel = fused.PairKernel(0.7, 0.3)
+        out = np.empty(cur.gray.shape, np.float32)
+        sums = kernel.score(key.gray, key.depth, key.camera, key.pose, cur.gray, cur.mu, cur.sq,
+                            cur.camera, cur.pose, out)  # fmt: skip
+        got.append((out, kernel.mask.copy(), kernel.ssim_map.copy(), sums))
+    (out, mask, ssim, sums), again = got
+    np.testing.assert_array_equal(out, again[0])
+    np.testing.assert_array_equal(ssim, again[2])
+    assert sums == again[3]
+    cost, want_mask = oracle.pair_cost_map(frames[0], frames[2])
+    np.testing.assert_array_equal(mask, want_mask)
+    np.testing.assert_allclose(out[mask], cost[mask], atol=2e-5)
+    g = oracle.gray(frames[2].rgb)
+    warped, _ = oracle.warp_frame(frames[0], frames[2])
+    assert sums[0] / sums[2] == pytest.approx(np.abs(g - warped)[mask].mean(), abs=1e-6)
+    assert sums[2] == mask.sum()

@@ -21,7 +21,9 @@ May import the frame model, the warp's and the metrics' definitions only (docs/A
 from __future__ import annotations
 
 import threading
+from concurrent.futures import ThreadPoolExecutor
 
+import numba
 import numpy as np
 
 from ..frames import CameraModel
@@ -69,6 +71,8 @@ def _fill_along(
     mask: Array,
     j0: int,
     j1: int,
+    r0: int,
+    r1: int,
     g: Array,
     cols: Array,
     pad: Array,
@@ -81,15 +85,19 @@ def _fill_along(
     in slot ``j % SLOTS``), then blurred along into the same slots of ``ring`` (``(3, SLOTS,
     w)``; ``g``: the window's centre tap, then each symmetric pair's). Straight-line, every
     index provably not negative: one of unknown sign costs each access a test, and the loop
-    its SIMD lanes. (A frame's own statistics: ``warped`` the frame, ``zbuf`` all 0.)"""
+    its SIMD lanes. The mask is written for the rows of ``r0 .. r1 - 1`` only (those of a part
+    of the image another thread does not write). (A frame's own statistics: ``warped`` the
+    frame, ``zbuf`` all 0.)"""
     w = cur.shape[1]
     half = np.float32(0.5)
     g0, g1, g2, g3, g4, g5 = g[0], g[1], g[2], g[3], g[4], g[5]
     for j in range(j0, j1):
         slot = j % SLOTS
+        if r0 <= j < r1:
+            for u in range(w):
+                mask[j, u] = zbuf[j, u] < np.inf
         for u in range(w):
             seen = zbuf[j, u] < np.inf
-            mask[j, u] = seen
             a = cur[j, u] - half
             b = (warped[j, u] if seen else cur[j, u]) - half
             pad[0, slot, u + RADIUS] = b
@@ -161,9 +169,9 @@ def _frame_blurs(
     h = gray.shape[0]
     top = 0  # the rows blurred along so far
     for v0 in range(0, h, BAND):
-        v1 = min(v0 + BAND, h)
-        need = min(v1 + RADIUS, h)
-        _fill_along(gray, gray, seen, mask, top, need, g, cols, pad, ring)
+        v1 = v0 + BAND if v0 + BAND < h else h
+        need = v1 + RADIUS if v1 + RADIUS < h else h
+        _fill_along(gray, gray, seen, mask, top, need, 0, h, g, cols, pad, ring)
         top = need
         _blur_down(ring, g, lines, v0, v1, band)
         for v in range(v0, v1):
@@ -322,19 +330,46 @@ def _score_pairs(
         cur = gray[d]
         _project_all(src_depth[s], hs, ws, xr, yr, Ts[p], fx, fy, cx, cy, h, w, target, ztarget)
         _scatter(src_flat[s], target, ztarget, warped_flat, zbuf_flat)
-        # one pass down the image, a band of rows at a time: the rows it needs filled and
-        # blurred along as they come, then the band's rows down the columns and their costs
-        top = 0
-        for v0 in range(0, h, BAND):
-            v1 = min(v0 + BAND, h)
-            need = min(v1 + RADIUS, h)
-            _fill_along(cur, warped, zbuf, mask, top, need, g, cols, pad, ring)
-            top = need
-            _blur_down(ring, g, lines, v0, v1, band)
-            _cost_rows(cur, warped, mask, mu[d], sq[d], band, v0, v1, alpha, beta, out[p],
-                       ssim_map)  # fmt: skip
+        _bands(cur, warped, zbuf, mask, mu[d], sq[d], 0, h, g, cols, lines, pad, ring, band,
+               alpha, beta, out[p], ssim_map)  # fmt: skip
         if sums.shape[0]:
-            _sums(cur, warped, mask, ssim_map, sums[p])
+            _sums(cur, warped, mask, ssim_map, 0, h, sums[p])
+
+
+@njit(cache=True, nogil=True)
+def _bands(
+    cur: Array,
+    warped: Array,
+    zbuf: Array,
+    mask: Array,
+    mu: Array,
+    sq: Array,
+    r0: int,
+    r1: int,
+    g: Array,
+    cols: Array,
+    lines: Array,
+    pad: Array,
+    ring: Array,
+    band: Array,
+    alpha: float,
+    beta: float,
+    out: Array,
+    ssim_map: Array,
+) -> None:
+    """Rows ``r0 .. r1 - 1`` of the mask, the SSIM map and the cost map of a warped pair: one
+    pass down them, a band of rows at a time (the rows a band needs, from ``RADIUS`` above it
+    to ``RADIUS`` below, filled and blurred along as they come; then the band's rows down the
+    columns and their costs)."""
+    h = cur.shape[0]
+    top = r0 - RADIUS if r0 > RADIUS else 0  # the rows blurred along so far
+    for v0 in range(r0, r1, BAND):
+        v1 = v0 + BAND if v0 + BAND < r1 else r1  # (not min(): an overload compiled anew)
+        need = v1 + RADIUS if v1 + RADIUS < h else h
+        _fill_along(cur, warped, zbuf, mask, top, need, r0, r1, g, cols, pad, ring)
+        top = need
+        _blur_down(ring, g, lines, v0, v1, band)
+        _cost_rows(cur, warped, mask, mu, sq, band, v0, v1, alpha, beta, out, ssim_map)
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -370,12 +405,14 @@ def _cost_rows(
 
 
 @njit(cache=True, nogil=True)
-def _sums(cur: Array, warped: Array, mask: Array, ssim_map: Array, out: Array) -> None:
-    """(sum |x - y| over M, sum SSIM over M, |M|), in pixel order."""
+def _sums(
+    cur: Array, warped: Array, mask: Array, ssim_map: Array, r0: int, r1: int, out: Array
+) -> None:
+    """(sum |x - y| over M, sum SSIM over M, |M|) of rows ``r0 .. r1 - 1``, in pixel order."""
     l1 = 0.0
     s_sum = 0.0
     n = 0
-    for v in range(cur.shape[0]):
+    for v in range(r0, r1):
         for u in range(cur.shape[1]):
             if mask[v, u]:
                 l1 += abs(np.float64(cur[v, u]) - np.float64(warped[v, u]))
@@ -393,6 +430,7 @@ class PairKernel:
         self.alpha, self.beta = alpha, beta
         self._shape: tuple[int, ...] = ()
         self._rays: dict[tuple[float, ...], tuple[Array, Array]] = {}
+        self._lower: Scratch | None = None
 
     def rays(self, c: CameraModel) -> tuple[Array, Array]:
         """The ray tables of camera ``c`` (x / z of each column, y / z of each row)."""
@@ -432,14 +470,72 @@ class PairKernel:
         self._buffers(cur_gray.shape, key_gray.size)
         xr, yr = self.rays(key_camera)
         c = cur_camera
-        sums = np.empty((1, 3))
         hs, ws = key_gray.shape
-        _score_pairs(_one(key_gray, flat=True), _one(key_depth, flat=True), hs, ws,
-                     _one(cur_gray), _one(cur_mu),
-                     _one(cur_sq), _FIRST, _FIRST, relative_transform(key_pose, cur_pose)[None],
-                     xr, yr, c.fx, c.fy, c.cx, c.cy, HALF_TAPS, self.alpha, self.beta, 0, 1,
-                     out[None], sums, *self._scratch.arrays())  # fmt: skip
-        return float(sums[0, 0]), float(sums[0, 1]), int(sums[0, 2])
+        T = relative_transform(key_pose, cur_pose)
+        key, depth = _one(key_gray, flat=True), _one(key_depth, flat=True)
+        cur, mu, sq = _one(cur_gray), _one(cur_mu), _one(cur_sq)
+        if cur_gray.size < SPLIT_PIXELS:
+            sums = np.empty((1, 3))
+            _score_pairs(key, depth, hs, ws, cur, mu, sq, _FIRST, _FIRST, T[None], xr, yr, c.fx,
+                         c.fy, c.cx, c.cy, HALF_TAPS, self.alpha, self.beta, 0, 1, out[None],
+                         sums, *self._scratch.arrays())  # fmt: skip
+            return float(sums[0, 0]), float(sums[0, 1]), int(sums[0, 2])
+        return self._halves(key[0], depth[0], hs, ws, cur[0], mu[0], sq[0], T, xr, yr, c, out)
+
+    def _halves(
+        self,
+        key: Array,
+        depth: Array,
+        hs: int,
+        ws: int,
+        cur: Array,
+        mu: Array,
+        sq: Array,
+        T: Array,
+        xr: Array,
+        yr: Array,
+        c: CameraModel,
+        out: Array,
+    ) -> tuple[float, float, int]:
+        """:func:`_score_pairs`'s arithmetic for one large pair: the warp, then the top and the
+        bottom half of the image, on two threads where numba may use two here. Always the same
+        two halves, their sums added in the same order: the same figures on one thread."""
+        s = self._scratch
+        h, w = cur.shape
+        _project_all(depth, hs, ws, xr, yr, T, c.fx, c.fy, c.cx, c.cy, h, w, s.target, s.ztarget)
+        _scatter(key, s.target, s.ztarget, s.warped.reshape(-1), s.zbuf.reshape(-1))
+        if self._lower is None or self._lower.mask.shape != (h, w):
+            self._lower = Scratch(h, w, sources=0)  # the bottom half's rings
+        sums = np.zeros((2, 3))
+
+        def half(k: int) -> None:
+            r0, r1 = (0, h // 2) if k == 0 else (h // 2, h)
+            t = s if k == 0 else self._lower
+            assert t is not None
+            _bands(cur, s.warped, s.zbuf, s.mask, mu, sq, r0, r1, HALF_TAPS, s.cols, s.lines,
+                   t.pad, t.ring, t.band, self.alpha, self.beta, out, s.ssim_map)  # fmt: skip
+            _sums(cur, s.warped, s.mask, s.ssim_map, r0, r1, sums[k])
+
+        if numba.get_num_threads() > 1:
+            job = _helper().submit(half, 1)
+            half(0)
+            job.result()
+        else:
+            half(0)
+            half(1)
+        total = sums[0] + sums[1]
+        return float(total[0]), float(total[1]), int(total[2])
+
+
+SPLIT_PIXELS = 1 << 16  # a pair this large is scored in two halves (the adaptive strategy's)
+_HELPER: list[ThreadPoolExecutor] = []
+
+
+def _helper() -> ThreadPoolExecutor:
+    """The one thread that scores a large pair's bottom half."""
+    if not _HELPER:
+        _HELPER.append(ThreadPoolExecutor(1, thread_name_prefix="akfs-half"))
+    return _HELPER[0]
 
 
 _FIRST = np.zeros(1, np.int64)  # the one pair of a pair kernel: frame 0 of each stack

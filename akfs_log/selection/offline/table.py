@@ -39,7 +39,7 @@ def _better(x: float, y: float, uncovered: float) -> float:
     inf = np.float32(np.inf)  # float32, as the maps are: 1.6x faster than float64 lanes
     x = x if x >= 0.0 else inf  # type: ignore[assignment]
     y = y if y >= 0.0 else inf  # type: ignore[assignment]
-    m = min(x, y)
+    m = x if x < y else y  # (not min(): each builtin's overload is compiled anew on an install)
     return m if m < inf else uncovered
 
 
@@ -55,16 +55,6 @@ def _alone(cost_map: Array, uncovered: float) -> float:
 # reassociation lets LLVM sum the pixels on SIMD lanes: one fixed order for a build, whatever
 # the threads (the float64 sums then differ from a serial sum's by a few ulps)
 @njit(cache=True, nogil=True, fastmath={"reassoc"})
-def _pair_mean(before: Array, after: Array, uncovered: float) -> float:
-    """The mean cost of a frame explained by two keyframes' maps (:func:`_better`): the mosaic
-    rule, without a changed region."""
-    total = 0.0
-    for k in range(before.size):
-        total += _better(before[k], after[k], uncovered)
-    return total / before.size
-
-
-@njit(cache=True, nogil=True, fastmath={"reassoc"})
 def _changed_mean(
     before: Array, after: Array, uncovered: float, change: float, hold: float, distance: float
 ) -> float:
@@ -73,7 +63,8 @@ def _changed_mean(
     ``change``: the scene changed between them there), which one keyframe explains as a whole,
     the cheaper over it; plus ``hold`` times the frame's ``distance`` (in frames) to its nearer
     keyframe times the fraction of its pixels held: in the changed region, or seen by a keyframe
-    and still explained at a cost above ``change`` (:func:`explained`, without branches)."""
+    and still explained at a cost above ``change`` (:func:`explained`, without branches). With
+    ``change`` inf no pixel is changed or held: the mosaic rule."""
     total = 0.0
     first = 0.0
     second = 0.0
@@ -87,7 +78,8 @@ def _changed_mean(
         second += y if changed else 0.0
         missed = ((x >= 0.0) | (y >= 0.0)) & (cost > change)  # covered, still badly explained
         moved += 1.0 if changed | missed else 0.0
-    return (total + min(first, second) + hold * distance * moved) / before.size
+    whole = first if first < second else second
+    return (total + whole + hold * distance * moved) / before.size
 
 
 def changed_region(before: Array, after: Array, change: float) -> Array:
@@ -161,8 +153,7 @@ def _segments(
     taken in frame order: the steps may run on several threads at once, with the same result.
     (Serial here: a ``prange`` kernel cost over a second of compiling on a fresh install.)"""
     slots = ring.shape[0]
-    mosaic = not change < np.inf
-    longest = min(n, gap)
+    longest = n if n < gap else gap
     for t in range(first, last):  # s = 2, longest, 3, longest - 1, ...: balanced halves
         s = t // 2 + 2 if t % 2 == 0 else longest - t // 2
         a = n - s
@@ -177,13 +168,12 @@ def _segments(
             p = sizes[slot]  # frame j's pixels (a log's camera model can change)
             key_map = ring[slot, rows[slot, j - a], :p]
             other = after[after_rows[n - j], :p]
-            if mosaic:  # one test a segment's frame, not a pixel's: the rule off costs nothing
-                cost = _pair_mean(key_map, other, uncovered)
-            else:
-                distance = float(min(j - a, n - j))
-                cost = _changed_mean(key_map, other, uncovered, change, hold, distance)
+            # (the mosaic rule too: with change = inf no pixel is changed or held; one kernel
+            # fewer to compile, at some speed of the rule off)
+            distance = float(j - a if j - a < n - j else n - j)
+            cost = _changed_mean(key_map, other, uncovered, change, hold, distance)
             total += cost
-            most = max(most, cost)
+            most = most if most > cost else cost
         seg[a, s] = total
         worst[a, s] = most
 
