@@ -1,7 +1,8 @@
 """numba, with the threading settings akfs-log runs best with: every module imports it from here.
 
-numba's OpenMP workers busy-wait after each parallel loop by default, which starves the thread
-that runs the SSIM blurs next to them. Passive waiting is faster here (docs/PERFORMANCE.md); a
+numba's OpenMP workers busy-wait after each parallel loop by default, which starves the threads
+that run serial kernels next to them (the pair kernel's, the decoders'). Passive waiting was
+faster here (docs/PERFORMANCE.md); a
 value the user set is kept, here and for the threading layer's priority. Both must be set
 before numba's threading layer starts.
 """

@@ -2,7 +2,9 @@
 wide) costs a 640x480 frame, with nothing to decode: the floor of what ``process`` adds to a
 decode-only pass (issue 39), and how it scales with the analysis ``width`` and the band.
 
-Run: ``python tests/bench/bench_analysis_cpu.py [--frames 300] [--runs 3]``. Each setting runs in
+Run: ``python tests/bench/bench_analysis_cpu.py [--frames 300] [--runs 3] [--old PATH]``
+(``--old``: another checkout, e.g. a ``git worktree`` of the commit before: the default setting
+of both trees, each run right after the other, and the ratio). Each setting runs in
 a fresh process on one numba thread (what ``process`` gives the analysis beside its decoders)
 over the walking scene cycled (``bench_offline.stream``), held in memory; CPU is user + system of
 every thread of the process during the analysis (the SSIM blur's helper thread included). Prints
@@ -52,22 +54,35 @@ def main() -> None:
     parser.add_argument("--frames", type=int, default=300)
     parser.add_argument("--runs", type=int, default=3)
     parser.add_argument("--child", nargs=2, type=int, default=None)
+    parser.add_argument("--old", type=Path, default=None, help="another checkout, beside")
     args = parser.parse_args()
     if args.child:
         child(args.frames, *args.child)
         return
     env = {**os.environ, "NUMBA_NUM_THREADS": "1"}
-    runs: dict[tuple[int, int], list[dict]] = {s: [] for s in SETTINGS}
+    here = Path(__file__).resolve().parents[2]
+    trees = {"this tree": here} | ({"old": args.old.resolve()} if args.old else {})
+    settings = SETTINGS[:1] if args.old else SETTINGS
+    runs: dict[tuple[str, int, int], list[dict]] = {}
     for _ in range(args.runs):  # in rounds: a slow spell of the VM hits every setting
-        for width, gap in SETTINGS:
-            command = [sys.executable, __file__, "--frames", str(args.frames)]
-            command += ["--child", str(width), str(gap)]
-            done = subprocess.run(command, capture_output=True, text=True, check=True, env=env)
-            runs[(width, gap)].append(json.loads(done.stdout.strip().splitlines()[-1]))
-    for (width, gap), got in runs.items():
+        for width, gap in settings:
+            for name, tree in trees.items():
+                command = [sys.executable, str(tree / "tests" / "bench" / Path(__file__).name)]
+                command += ["--frames", str(args.frames), "--child", str(width), str(gap)]
+                tree_env = {**env, "PYTHONPATH": str(tree)}
+                done = subprocess.run(command, capture_output=True, text=True, check=True,
+                                      env=tree_env)  # fmt: skip
+                got = json.loads(done.stdout.strip().splitlines()[-1])
+                runs.setdefault((name, width, gap), []).append(got)
+    for (name, width, gap), got in runs.items():
         cpu = spread([r["cpu"] for r in got], " ms")
         wall = statistics.median(r["wall"] for r in got)
-        print(f"width {width}, max_gap_frames {gap}: CPU a frame {cpu}; wall median {wall:.2f} ms")
+        print(f"{name}: width {width}, max_gap_frames {gap}: CPU a frame {cpu}; "
+              f"wall median {wall:.2f} ms")  # fmt: skip
+    if args.old:
+        new, old = ([r["cpu"] for r in runs[(k, *SETTINGS[0])]] for k in ("this tree", "old"))
+        print(f"this tree / old, CPU a frame: best {min(new) / min(old):.2f}, "
+              f"median {statistics.median(new) / statistics.median(old):.2f}")  # fmt: skip
 
 
 if __name__ == "__main__":

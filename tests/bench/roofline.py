@@ -10,17 +10,16 @@ time on one core's worth of work); the walking scene at 640x480 cycled (``bench_
 held in memory, analysed at the default width (64 px: 64x48 = 3072 pixels a pair). Prints best /
 median / every run; asserts nothing.
 
-The work a pixel-pair does, counted from the kernels (``selection/offline/scoring.py``): the
-projection (~25 flops: three rows of a 4x4 transform, two divisions, rounding), the scatter and
-its z-buffer test (~2), the SSIM inputs (3 products), the 11+11-tap separable Gaussian over 3
+The work a pixel-pair does, counted from the kernel (``selection/fused.py``): the projection
+(~25 flops: three rows of a 4x4 transform, two divisions, rounding), the scatter and its
+z-buffer test (~2), the SSIM inputs (3 products), the 11+11-tap separable Gaussian over 3
 channels (132 flops: a multiply and an add a tap), the SSIM of one pixel (~20) and the cost
-(~6): about 190 flops. Its memory traffic, if every intermediate goes through memory as today
-(float32 unless said): depth read (4 B), target index and depth written and read (8 + 8 B, twice),
-warped and z-buffer (4 + 8 B, written and read), mask (1 B), the 3 statistics written, read by each
-blur pass and written again (12 B x 4), the frame's gray, mean and variance read (12 B), the cost
-written (4 B): about 130 B. At ~1.5 flops a byte the analysis is memory-bound on the roofline
-only if it streamed from DRAM; its ~100 KB working set a pair lives in L2, so the bound that
-matters is the copy and FMA rates of the caches, printed here for L2-sized data as well.
+(~6): about 190 flops. Its memory traffic outside the caches' hot rows: the depth read (4 B),
+the target index and depth written and read (8 + 8 B, twice), the warp and z-buffer written and
+read (4 + 8 B, twice), the mask (1 B), the frame's gray, mean and second moment read (12 B), the
+SSIM and cost maps written (8 B): about 70 B. The statistics and their blurs live in rings of 32
+rows (``SLOTS``), in L1 at the analysis width. At ~2.7 flops a byte, from L2 the bound is
+compute.
 """
 
 from __future__ import annotations
@@ -40,7 +39,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 from bench_process import spread
 
 FLOPS_PER_PIXEL_PAIR = 190
-BYTES_PER_PIXEL_PAIR = 130
+BYTES_PER_PIXEL_PAIR = 70
 
 
 def copy_rates() -> dict[str, float]:
