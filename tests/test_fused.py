@@ -10,9 +10,9 @@ import oracle
 import pytest
 from scipy.ndimage import gaussian_filter
 
-from akfs_log.selection.fused import TAPS, frame_blurs
 from akfs_log.selection.offline.analysis import small
 from akfs_log.selection.offline.scoring import BatchScorer, FrameWindow, PairScorer
+from akfs_log.selection.window import TAPS, frame_blurs
 from akfs_log.synthetic import render_frames
 
 

@@ -190,7 +190,7 @@ def _kernel_errors(kernel, cur, warped, mask):
     a key that the identity warp carries onto ``warped`` exactly where ``mask`` (its gray is
     ``warped``, its depth 1 m there and none elsewhere)."""
     from akfs_log.frames import CameraModel
-    from akfs_log.selection.fused import frame_blurs
+    from akfs_log.selection.window import frame_blurs
 
     h, w = cur.shape
     camera = CameraModel(width=w, height=h, fx=50.0, fy=50.0, cx=w / 2, cy=h / 2)

@@ -5,22 +5,23 @@ their Gaussian window done here (separable, float32, reflected borders) and the 
 ``alpha L1 + beta (1 - SSIM) / 2`` (:data:`UNSEEN` off the mask), with no intermediate image
 leaving the kernel but the ones a caller shows.
 
-What depends on one frame alone (its centred gray's blurred mean and second moment) is blurred
-once per frame by :func:`frame_blurs`, with the same window, so that a frame explained by itself
-has an SSIM of exactly 1.
+The window is :mod:`.window`'s. What depends on one frame alone (its centred gray's blurred mean
+and second moment) is blurred once per frame by :func:`~.window.frame_blurs`, with the same
+code, so that a frame explained by itself has an SSIM of exactly 1.
 
 Serial and free of the GIL: a caller splits a batch of pairs over its threads (a ``prange``
 kernel cost seconds of compiling on every fresh install for what two threads do as well).
-Images are flat (``h * w`` pixels, row after row) and stacks are ``(frames, pixels)``, with the
-sizes passed: array views, ``ravel`` and ``reshape`` inside a kernel cost a fresh install more
-compiling than the kernel's own arithmetic.
+Images are ``(h, w)`` and stacks ``(frames, h, w)``; the key's gray and depth are flat (``(frames,
+h * w)``) for the projection and the scatter, which index pixels by one number. Views, ``ravel``
+and ``reshape`` are made outside the kernels: inside, their overloads cost a fresh install more
+compiling than the kernels' own arithmetic.
 
-May import the frame model, the warp's and the metrics' definitions only (docs/ARCHITECTURE.md).
+May import the frame model, the warp's, the window's and the metrics' definitions only
+(docs/ARCHITECTURE.md).
 """
 
 from __future__ import annotations
 
-import threading
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
@@ -28,192 +29,26 @@ import numpy as np
 
 from ..frames import CameraModel
 from ..jit import njit
-from .metrics import SSIM_C1, SSIM_C2, SSIM_RADIUS, SSIM_SIGMA, ssim_of
+from .metrics import SSIM_C1, SSIM_C2, ssim_of
 from .warp import MAX_DEPTH, MIN_DEPTH, _scatter, relative_transform
+from .window import BAND, HALF_TAPS, RADIUS, Rings, _blur_down, _fill_along
 
 Array = np.ndarray
 UNSEEN = -1.0  # the cost maps' mark of a pixel the keyframe does not explain
 
 
-def gaussian_taps() -> Array:
-    """The SSIM window's 11 taps (sigma 1.5), normalised in float64, as float32."""
-    x = np.arange(-SSIM_RADIUS, SSIM_RADIUS + 1, dtype=np.float64)
-    g = np.exp(-(x * x) / (2.0 * SSIM_SIGMA * SSIM_SIGMA))
-    taps: Array = (g / g.sum()).astype(np.float32)
-    return taps
-
-
-RADIUS = 5  # the kernels below are written out for SSIM_RADIUS's 11 taps
-assert SSIM_RADIUS == RADIUS, "fused.py's window is written for 11 taps"
-TAPS = gaussian_taps()
-HALF_TAPS = np.ascontiguousarray(TAPS[RADIUS:])  # the centre tap, then each pair's
-
-
-def reflected(n: int) -> Array:
-    """Index ``i`` of ``-RADIUS .. n + RADIUS - 1`` (at ``i + RADIUS``) folded into ``0 .. n -
-    1`` as BORDER_REFLECT folds it (``cba|abc|cba``, again and again where ``n`` is narrower
-    than the window): the window's borders, made here once for a size."""
-    i = np.arange(-RADIUS, n + RADIUS)
-    period = 2 * n
-    folded = np.mod(i, period)
-    return np.where(folded < n, folded, period - 1 - folded).astype(np.int64)
-
-
-SLOTS = 32  # rows in the rings of a pass down the image: a band and the window's reach
-BAND = SLOTS - 2 * RADIUS  # rows a band's costs come out at once
-
-
-@njit(cache=True, nogil=True)
-def _fill_along(
-    cur: Array,
-    warped: Array,
-    zbuf: Array,
-    mask: Array,
-    j0: int,
-    j1: int,
-    r0: int,
-    r1: int,
-    g: Array,
-    cols: Array,
-    pad: Array,
-    ring: Array,
-) -> None:
-    """Rows ``j0 .. j1 - 1`` of the mask (where the z-buffer was written) and of the SSIM inputs
-    of the filled warp, centred on 0.5 (``b``, ``b^2`` and ``a b``: ``a`` the current frame,
-    ``b`` the warp where it reaches, the current frame elsewhere), padded by reflection
-    (``cols``: :func:`reflected` of ``w``) in ``pad`` (``(3, SLOTS, w + 2 RADIUS)``, row ``j``
-    in slot ``j % SLOTS``), then blurred along into the same slots of ``ring`` (``(3, SLOTS,
-    w)``; ``g``: the window's centre tap, then each symmetric pair's). Straight-line, every
-    index provably not negative: one of unknown sign costs each access a test, and the loop
-    its SIMD lanes. The mask is written for the rows of ``r0 .. r1 - 1`` only (those of a part
-    of the image another thread does not write). (A frame's own statistics: ``warped`` the
-    frame, ``zbuf`` all 0.)"""
-    w = cur.shape[1]
-    half = np.float32(0.5)
-    g0, g1, g2, g3, g4, g5 = g[0], g[1], g[2], g[3], g[4], g[5]
-    for j in range(j0, j1):
-        slot = j % SLOTS
-        if r0 <= j < r1:
-            for u in range(w):
-                mask[j, u] = zbuf[j, u] < np.inf
-        for u in range(w):
-            seen = zbuf[j, u] < np.inf
-            a = cur[j, u] - half
-            b = (warped[j, u] if seen else cur[j, u]) - half
-            pad[0, slot, u + RADIUS] = b
-            pad[1, slot, u + RADIUS] = b * b
-            pad[2, slot, u + RADIUS] = a * b
-        for k in range(3):
-            r = pad[k, slot]
-            for i in range(RADIUS):
-                r[i] = r[RADIUS + cols[i]]
-                r[w + RADIUS + i] = r[RADIUS + cols[w + RADIUS + i]]
-            dst = ring[k, slot]
-            for u in range(w):
-                dst[u] = (
-                    g0 * r[u + 5]
-                    + g1 * (r[u + 4] + r[u + 6])
-                    + g2 * (r[u + 3] + r[u + 7])
-                    + g3 * (r[u + 2] + r[u + 8])
-                    + g4 * (r[u + 1] + r[u + 9])
-                    + g5 * (r[u] + r[u + 10])
-                )
-
-
-@njit(cache=True, nogil=True)
-def _blur_down(ring: Array, g: Array, lines: Array, v0: int, v1: int, band: Array) -> None:
-    """Rows ``v0 .. v1 - 1`` of the window down the columns, from the ring of rows blurred
-    along (rows ``v0 - 5 .. v1 + 4`` there; ``lines``: :func:`reflected` of the height), into
-    ``band[k, v - v0]``. One array read by slot and column: eleven row views would be twelve
-    pointers that might alias, more than LLVM tests before it runs a loop on SIMD lanes."""
-    g0, g1, g2, g3, g4, g5 = g[0], g[1], g[2], g[3], g[4], g[5]
-    for v in range(v0, v1):
-        i = v + RADIUS
-        a1, b1 = lines[i - 1] % SLOTS, lines[i + 1] % SLOTS
-        a2, b2 = lines[i - 2] % SLOTS, lines[i + 2] % SLOTS
-        a3, b3 = lines[i - 3] % SLOTS, lines[i + 3] % SLOTS
-        a4, b4 = lines[i - 4] % SLOTS, lines[i + 4] % SLOTS
-        a5, b5 = lines[i - 5] % SLOTS, lines[i + 5] % SLOTS
-        c = v % SLOTS
-        for k in range(ring.shape[0]):
-            p = ring[k]
-            dst = band[k, v - v0]
-            for u in range(ring.shape[2]):
-                dst[u] = (
-                    g0 * p[c, u]
-                    + g1 * (p[a1, u] + p[b1, u])
-                    + g2 * (p[a2, u] + p[b2, u])
-                    + g3 * (p[a3, u] + p[b3, u])
-                    + g4 * (p[a4, u] + p[b4, u])
-                    + g5 * (p[a5, u] + p[b5, u])
-                )
-
-
-@njit(cache=True, nogil=True)
-def _frame_blurs(
-    gray: Array,
-    g: Array,
-    cols: Array,
-    lines: Array,
-    seen: Array,
-    mask: Array,
-    pad: Array,
-    ring: Array,
-    band: Array,
-    mu: Array,
-    sq: Array,
-) -> None:
-    """:func:`frame_blurs` of ``gray`` into ``mu`` and ``sq``: the pair kernel's pass down the
-    image for the frame explained by itself (``seen``: a z-buffer written everywhere), its
-    ``b`` and ``b^2`` the frame's own ``a`` and ``a^2``."""
-    h = gray.shape[0]
-    top = 0  # the rows blurred along so far
-    for v0 in range(0, h, BAND):
-        v1 = v0 + BAND if v0 + BAND < h else h
-        need = v1 + RADIUS if v1 + RADIUS < h else h
-        _fill_along(gray, gray, seen, mask, top, need, 0, h, g, cols, pad, ring)
-        top = need
-        _blur_down(ring, g, lines, v0, v1, band)
-        for v in range(v0, v1):
-            for u in range(gray.shape[1]):
-                mu[v, u] = band[0, v - v0, u]
-                sq[v, u] = band[1, v - v0, u]
-
-
-def frame_blurs(gray: Array) -> tuple[Array, Array]:
-    """The blurred mean and second moment of ``gray - 0.5`` (the current frame's half of every
-    pair's SSIM), with the window the pair kernel uses."""
-    h, w = gray.shape
-    s = getattr(_FRAME_SCRATCH, "scratch", None)
-    if s is None or s.mask.shape != (h, w):
-        s = _FRAME_SCRATCH.scratch = Scratch(h, w, sources=0)
-        s.zbuf[:] = 0.0  # written everywhere: every pixel "seen"
-    mu, sq = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
-    frame = np.ascontiguousarray(gray, np.float32)
-    _frame_blurs(frame, HALF_TAPS, s.cols, s.lines, s.zbuf, s.mask, s.pad, s.ring, s.band, mu,
-                 sq)  # fmt: skip
-    return mu, sq
-
-
-_FRAME_SCRATCH = threading.local()  # frame_blurs' buffers, one set a thread, for one size
-
-
 class Scratch:
     """What :func:`_score_pairs` works in, for one thread: made once for a frame size (the
-    scatter gets flat views of the warp and the z-buffer)."""
+    scatter gets flat views of the warp and the z-buffer; the window its :class:`Rings`)."""
 
-    def __init__(self, h: int, w: int, sources: int | None = None) -> None:
+    def __init__(self, h: int, w: int) -> None:
         self.warped = np.zeros((h, w), np.float32)
         self.mask = np.zeros((h, w), np.bool_)
         self.ssim_map = np.empty((h, w), np.float32)
         self.zbuf = np.empty((h, w), np.float64)
-        pixels = h * w if sources is None else sources  # a key's (by default the same size)
-        self.target = np.empty(pixels, np.int64)
-        self.ztarget = np.empty(pixels, np.float64)
-        self.pad = np.empty((3, SLOTS, w + 2 * RADIUS), np.float32)
-        self.ring = np.empty((3, SLOTS, w), np.float32)
-        self.band = np.empty((3, BAND, w), np.float32)
-        self.cols, self.lines = reflected(w), reflected(h)
+        self.target = np.empty(h * w, np.int64)  # a key of the same size, by default
+        self.ztarget = np.empty(h * w, np.float64)
+        self.rings = Rings(h, w)
 
     def sources(self, pixels: int) -> None:
         """Room for a key of ``pixels`` pixels (a pair scorer's key may be of another size)."""
@@ -223,9 +58,10 @@ class Scratch:
 
     def arrays(self) -> tuple[Array, ...]:
         """In :func:`_score_pairs`'s order."""
+        r = self.rings
         return (self.warped, self.warped.reshape(-1), self.mask, self.ssim_map, self.zbuf,
-                self.zbuf.reshape(-1), self.target, self.ztarget, self.pad, self.ring,
-                self.band, self.cols, self.lines)  # fmt: skip
+                self.zbuf.reshape(-1), self.target, self.ztarget, r.pad, r.ring, r.band, r.cols,
+                r.lines)  # fmt: skip
 
 
 @njit(cache=True, nogil=True, error_model="numpy")
@@ -430,7 +266,7 @@ class PairKernel:
         self.alpha, self.beta = alpha, beta
         self._shape: tuple[int, ...] = ()
         self._rays: dict[tuple[float, ...], tuple[Array, Array]] = {}
-        self._lower: Scratch | None = None
+        self._lower: Rings | None = None
 
     def rays(self, c: CameraModel) -> tuple[Array, Array]:
         """The ray tables of camera ``c`` (x / z of each column, y / z of each row)."""
@@ -504,15 +340,15 @@ class PairKernel:
         h, w = cur.shape
         _project_all(depth, hs, ws, xr, yr, T, c.fx, c.fy, c.cx, c.cy, h, w, s.target, s.ztarget)
         _scatter(key, s.target, s.ztarget, s.warped.reshape(-1), s.zbuf.reshape(-1))
-        if self._lower is None or self._lower.mask.shape != (h, w):
-            self._lower = Scratch(h, w, sources=0)  # the bottom half's rings
+        if self._lower is None or self._lower.shape != (h, w):
+            self._lower = Rings(h, w)  # the bottom half's
         sums = np.zeros((2, 3))
 
         def half(k: int) -> None:
             r0, r1 = (0, h // 2) if k == 0 else (h // 2, h)
-            t = s if k == 0 else self._lower
+            t = s.rings if k == 0 else self._lower
             assert t is not None
-            _bands(cur, s.warped, s.zbuf, s.mask, mu, sq, r0, r1, HALF_TAPS, s.cols, s.lines,
+            _bands(cur, s.warped, s.zbuf, s.mask, mu, sq, r0, r1, HALF_TAPS, t.cols, t.lines,
                    t.pad, t.ring, t.band, self.alpha, self.beta, out, s.ssim_map)  # fmt: skip
             _sums(cur, s.warped, s.mask, s.ssim_map, r0, r1, sums[k])
 

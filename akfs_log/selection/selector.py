@@ -16,9 +16,10 @@ import numpy as np
 
 from ..frames import CameraModel, Frame
 from .base import DebugImages, Decision, Reason, Selector, SelectorConfig
-from .fused import PairKernel, frame_blurs
+from .fused import PairKernel
 from .metrics import to_gray
 from .threshold import MomentumThreshold, ThresholdRule
+from .window import frame_blurs
 
 
 @dataclass(frozen=True, eq=False)

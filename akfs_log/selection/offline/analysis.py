@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 
 from ...frames import CameraModel, Frame
-from ..fused import frame_blurs
 from ..selector import prepare, resized
+from ..window import frame_blurs
 
 Array = np.ndarray
 

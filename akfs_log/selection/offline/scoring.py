@@ -17,8 +17,9 @@ import numba
 import numpy as np
 
 from ...frames import CameraModel
-from ..fused import HALF_TAPS, UNSEEN, PairKernel, Scratch, _score_pairs
+from ..fused import UNSEEN, PairKernel, Scratch, _score_pairs
 from ..warp import relative_transforms
+from ..window import HALF_TAPS
 from .analysis import Small
 
 Array = np.ndarray
