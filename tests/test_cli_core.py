@@ -398,3 +398,45 @@ def test_an_object_a_signal_left_half_built_fails_in_its_del_quietly(signalled):
         assert done.stderr == "", done.stderr
     else:
         assert "Exception ignored" in done.stderr and "not about a signal" in done.stderr, done
+
+
+@pytest.mark.parametrize("maker", ["mkstemp", "mkdtemp"])
+def test_a_signal_just_after_a_temporary_is_made_finds_it_noted_for_removal(tmp_path, monkeypatch,
+                                                                            maker):  # fmt: skip
+    """A Ctrl-C that landed between making an output's temporary and noting it (1 convert in
+    a CI run of the stress test) left `.out.mcap.akfs-tmp-<pid>-<random>.part` behind: the
+    exit after a signal removes only what is noted. The two now happen with the signal held,
+    so whatever is made is noted first."""
+    import signal
+    import tempfile
+
+    from akfs_log import signals
+    from akfs_log.errors import TEMPORARIES, remove_temporaries
+    from akfs_log.sinks import atomic
+
+    real = getattr(tempfile, maker)
+
+    def made_then_interrupted(*args, **kwargs):
+        made = real(*args, **kwargs)
+        signal.raise_signal(signal.SIGINT)  # the Ctrl-C lands here, the temporary made
+        return made
+
+    monkeypatch.setattr(tempfile, maker, made_then_interrupted)
+    old = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        signals.unwinding_signals()
+        with pytest.raises(KeyboardInterrupt):
+            if maker == "mkstemp":
+                with atomic.atomic_file(tmp_path / "out.mcap"):
+                    pass
+            else:
+                with atomic.atomic_dir(tmp_path / "out"):
+                    pass
+        left = list(tmp_path.iterdir())
+        assert all(str(p) in TEMPORARIES for p in left), left
+        remove_temporaries()  # what the console script does before it exits 130
+        assert list(tmp_path.iterdir()) == []
+    finally:
+        signals.command_ended()
+        signal.signal(signal.SIGINT, old[0])
+        signal.signal(signal.SIGTERM, old[1])

@@ -39,7 +39,7 @@ from pathlib import Path
 
 from ..errors import TEMPORARIES, ConfigError, ProcessingError, check_signals
 from ..scratch import pid_alive
-from ..signals import defer_signals
+from ..signals import defer_signals, held_signals
 
 _INPUTS: set[Path] = set()  # this process's inputs, resolved: never removed as stale temporaries
 WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
@@ -234,19 +234,23 @@ def temp_file(out: Path, suffix: str) -> Path:
     try:
         with writing(out):
             out.parent.mkdir(parents=True, exist_ok=True)
-            fd, name = tempfile.mkstemp(prefix=_temp_name(out), suffix=suffix, dir=out.parent)
+            with held_signals():  # made and noted together: a Ctrl-C between the two left it
+                fd, name = tempfile.mkstemp(prefix=_temp_name(out), suffix=suffix, dir=out.parent)
+                TEMPORARIES.add(name)  # (removed at a signal's exit and by its deadline too)
     except OSError as exc:  # any reason a file cannot be made there (/proc, a special folder)
         raise ProcessingError(f"cannot write {out}: {exc.strerror or exc}") from None
-    os.fchmod(fd, 0o666 & ~_umask())
-    os.close(fd)
-    TEMPORARIES.add(name)  # (removed by a signal's deadline too, signals._deadline)
+    try:
+        os.fchmod(fd, 0o666 & ~_umask())
+    finally:
+        os.close(fd)
     return Path(name)
 
 
 def _temp_dir(out: Path, folder: Path) -> Path:
     """A new temporary folder for ``out`` in ``folder``, removed by a signal's deadline too."""
-    name = tempfile.mkdtemp(prefix=_temp_name(out), dir=folder)
-    TEMPORARIES.add(name)
+    with held_signals():  # made and noted together (temp_file)
+        name = tempfile.mkdtemp(prefix=_temp_name(out), dir=folder)
+        TEMPORARIES.add(name)
     return Path(name)
 
 
