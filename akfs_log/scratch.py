@@ -17,6 +17,7 @@ import tempfile
 from pathlib import Path
 
 from .errors import TEMPORARIES
+from .signals import held_signals
 
 PREFIX = "akfs-run-"
 MARKER = ".akfs-run"  # in every scratch folder: what proves a folder of that name is ours
@@ -44,11 +45,13 @@ def run_folder() -> Path:
     """This process's scratch folder, made on first use."""
     if _FOLDER and _FOLDER[0].is_dir():
         return _FOLDER[0]
-    folder = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{os.getpid()}-"))
-    (folder / MARKER).write_text("akfs-log scratch folder\n")
-    TEMPORARIES.add(str(folder))  # (before the console script's os._exit after a signal)
-    atexit.register(shutil.rmtree, folder, True)
-    _FOLDER[:] = [folder]
+    with held_signals():  # made, marked and noted together: a Ctrl-C between them left a
+        # folder that nothing removes (no marker: never taken for a dead run's)
+        folder = Path(tempfile.mkdtemp(prefix=f"{PREFIX}{os.getpid()}-"))
+        TEMPORARIES.add(str(folder))  # (before the console script's os._exit after a signal)
+        (folder / MARKER).write_text("akfs-log scratch folder\n")
+        atexit.register(shutil.rmtree, folder, True)
+        _FOLDER[:] = [folder]
     return folder
 
 

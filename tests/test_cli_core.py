@@ -440,3 +440,38 @@ def test_a_signal_just_after_a_temporary_is_made_finds_it_noted_for_removal(tmp_
         signals.command_ended()
         signal.signal(signal.SIGINT, old[0])
         signal.signal(signal.SIGTERM, old[1])
+
+
+def test_a_signal_just_after_the_scratch_folder_is_made_finds_it_marked_and_noted(
+    tmp_path, monkeypatch
+):
+    """The run's scratch folder (TMPDIR/akfs-run-<pid>-*) is made, marked and noted with the
+    signals held: a Ctrl-C between them left a folder without its marker, which no later run
+    takes for a dead run's and removes."""
+    import signal
+    import tempfile
+
+    from akfs_log import scratch, signals
+    from akfs_log.errors import TEMPORARIES
+
+    real = tempfile.mkdtemp
+
+    def made_then_interrupted(*args, **kwargs):
+        made = real(*args, **kwargs)
+        signal.raise_signal(signal.SIGINT)
+        return made
+
+    monkeypatch.setattr(tempfile, "tempdir", str(tmp_path))
+    monkeypatch.setattr(tempfile, "mkdtemp", made_then_interrupted)
+    monkeypatch.setattr(scratch, "_FOLDER", [])
+    old = signal.getsignal(signal.SIGINT), signal.getsignal(signal.SIGTERM)
+    try:
+        signals.unwinding_signals()
+        with pytest.raises(KeyboardInterrupt):
+            scratch.run_folder()
+        (folder,) = tmp_path.iterdir()
+        assert str(folder) in TEMPORARIES and (folder / scratch.MARKER).is_file()
+    finally:
+        signals.command_ended()
+        signal.signal(signal.SIGINT, old[0])
+        signal.signal(signal.SIGTERM, old[1])
