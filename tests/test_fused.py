@@ -87,7 +87,6 @@ def test_a_batch_split_over_threads_is_the_batch_on_one_thread(frames):
         two = np.array(batch.maps(window, pairs))
     finally:
         numba.set_num_threads(before)
-        batch.close()
     np.testing.assert_array_equal(one, two)
     assert len({m.tobytes() for m in one}) == len(pairs)  # every pair its own map
 

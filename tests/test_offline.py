@@ -926,17 +926,14 @@ def test_a_batch_of_pairs_scores_each_pair_as_the_pair_scorer_does(frames):
             window.put(n, f)
         assert window.mixed == (stream is mixed)
         batch = BatchScorer(0.7, 0.3, 0.25)
-        try:
-            for pairs in ([(0, 1)], [(1, 0), (3, 2)], [(0, 3), (2, 1), (1, 2)]):
-                maps = batch.maps(window, pairs)
-                assert len(maps) == len(pairs)
-                for (i, j), got in zip(pairs, maps, strict=True):
-                    expected = np.empty(smalls[j].gray.shape, np.float32)
-                    PairScorer(0.7, 0.3, 0.25).score(smalls[i], smalls[j], expected)
-                    assert got.dtype == np.float32 and got.shape == (expected.size,)
-                    np.testing.assert_array_equal(got, expected.ravel())
-        finally:
-            batch.close()
+        for pairs in ([(0, 1)], [(1, 0), (3, 2)], [(0, 3), (2, 1), (1, 2)]):
+            maps = batch.maps(window, pairs)
+            assert len(maps) == len(pairs)
+            for (i, j), got in zip(pairs, maps, strict=True):
+                expected = np.empty(smalls[j].gray.shape, np.float32)
+                PairScorer(0.7, 0.3, 0.25).score(smalls[i], smalls[j], expected)
+                assert got.dtype == np.float32 and got.shape == (expected.size,)
+                np.testing.assert_array_equal(got, expected.ravel())
 
 
 def test_the_pair_scorer_keeps_its_buffers_for_one_size_and_its_mask_is_a_boolean_image(frames):

@@ -22,6 +22,8 @@ May import the frame model, the warp's, the window's and the metrics' definition
 
 from __future__ import annotations
 
+import os
+from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 
 import numba
@@ -334,8 +336,9 @@ class PairKernel:
         out: Array,
     ) -> tuple[float, float, int]:
         """:func:`_score_pairs`'s arithmetic for one large pair: the warp, then the top and the
-        bottom half of the image, on two threads where numba may use two here. Always the same
-        two halves, their sums added in the same order: the same figures on one thread."""
+        bottom half of the image, on two threads where numba may use two here (:func:`split`).
+        Always the same two halves, their sums added in the same order: the same figures on one
+        thread."""
         s = self._scratch
         h, w = cur.shape
         _project_all(depth, hs, ws, xr, yr, T, c.fx, c.fy, c.cx, c.cy, h, w, s.target, s.ztarget)
@@ -352,26 +355,39 @@ class PairKernel:
                    t.pad, t.ring, t.band, self.alpha, self.beta, out, s.ssim_map)  # fmt: skip
             _sums(cur, s.warped, s.mask, s.ssim_map, r0, r1, sums[k])
 
-        if numba.get_num_threads() > 1:
-            job = _helper().submit(half, 1)
-            half(0)
-            job.result()
-        else:
-            half(0)
-            half(1)
+        def halves(_: int, first: int, last: int) -> None:
+            for k in range(first, last):
+                half(k)
+
+        split(2, halves)
         total = sums[0] + sums[1]
         return float(total[0]), float(total[1]), int(total[2])
 
 
 SPLIT_PIXELS = 1 << 16  # a pair this large is scored in two halves (the adaptive strategy's)
-_HELPER: list[ThreadPoolExecutor] = []
 
 
-def _helper() -> ThreadPoolExecutor:
-    """The one thread that scores a large pair's bottom half."""
-    if not _HELPER:
-        _HELPER.append(ThreadPoolExecutor(1, thread_name_prefix="akfs-half"))
-    return _HELPER[0]
+def split(n: int, part: Callable[[int, int, int], None], threads: int = 0) -> None:
+    """``part(k, first, last)`` for ``threads`` contiguous parts ``k`` of ``range(n)`` (by
+    default as many as numba may use in this thread: ``process`` leaves a core to its
+    decoders), part 0 on this thread and the others at once on helper threads; returns when all
+    are done. (A batch's pairs, a large pair's halves, the band's segment sums.)"""
+    threads = threads or max(1, min(numba.get_num_threads(), n))
+    bounds = [n * k // threads for k in range(threads + 1)]
+    jobs = [_helpers().submit(part, k, bounds[k], bounds[k + 1]) for k in range(1, threads)]
+    part(0, bounds[0], bounds[1])
+    for job in jobs:
+        job.result()
+
+
+_HELPERS: list[ThreadPoolExecutor] = []
+
+
+def _helpers() -> ThreadPoolExecutor:
+    """The helper threads of :func:`split` (made as parts come: at most one a core)."""
+    if not _HELPERS:
+        _HELPERS.append(ThreadPoolExecutor(os.cpu_count() or 1, thread_name_prefix="akfs-score"))
+    return _HELPERS[0]
 
 
 _FIRST = np.zeros(1, np.int64)  # the one pair of a pair kernel: frame 0 of each stack

@@ -57,8 +57,16 @@ class Rings:
         self.ring = np.empty((3, SLOTS, w), np.float32)
         self.band = np.empty((3, BAND, w), np.float32)
         self.cols, self.lines = reflected(w), reflected(h)
-        self.seen: Array = np.empty((0, 0))  # frame_blurs' own (a z-buffer written everywhere)
-        self.mask: Array = np.empty((0, 0), np.bool_)
+
+
+class _FrameRings(Rings):
+    """:func:`frame_blurs`' buffers: the rings, a z-buffer written everywhere (every pixel
+    "seen": the frame explained by itself) and the mask the pass writes."""
+
+    def __init__(self, h: int, w: int) -> None:
+        super().__init__(h, w)
+        self.seen = np.zeros((h, w), np.float64)
+        self.mask = np.empty((h, w), np.bool_)
 
 
 @njit(cache=True, nogil=True)
@@ -94,8 +102,8 @@ def _fill_along(
         if r0 <= j < r1:
             for u in range(w):
                 mask[j, u] = zbuf[j, u] < np.inf
-        for u in range(w):
-            seen = zbuf[j, u] < np.inf
+        for u in range(w):  # (seen tested again, not read back: a row outside r0 .. r1 is
+            seen = zbuf[j, u] < np.inf  # another thread's to mark)
             a = cur[j, u] - half
             b = (warped[j, u] if seen else cur[j, u]) - half
             pad[0, slot, u + RADIUS] = b
@@ -184,9 +192,7 @@ def frame_blurs(gray: Array) -> tuple[Array, Array]:
     h, w = gray.shape
     r = getattr(_FRAME_RINGS, "rings", None)
     if r is None or r.shape != (h, w):
-        r = _FRAME_RINGS.rings = Rings(h, w)
-        r.seen = np.zeros((h, w), np.float64)  # a z-buffer written everywhere: all "seen"
-        r.mask = np.empty((h, w), np.bool_)
+        r = _FRAME_RINGS.rings = _FrameRings(h, w)
     mu, sq = np.empty((h, w), np.float32), np.empty((h, w), np.float32)
     frame = np.ascontiguousarray(gray, np.float32)
     _frame_blurs(frame, HALF_TAPS, r.cols, r.lines, r.seen, r.mask, r.pad, r.ring, r.band, mu,

@@ -9,15 +9,13 @@ May import the frame model only: no files, converters, sinks or viewers (docs/AR
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
-from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 
 import numba
 import numpy as np
 
 from ...frames import CameraModel
-from ..fused import UNSEEN, PairKernel, Scratch, _score_pairs
+from ..fused import UNSEEN, PairKernel, Scratch, _score_pairs, split
 from ..warp import relative_transforms
 from ..window import HALF_TAPS
 from .analysis import Small
@@ -91,27 +89,12 @@ class FrameWindow:
 class BatchScorer:
     """The cost maps of many pairs at once: :class:`PairScorer`'s arithmetic, one kernel call
     per thread per step for all of them (at the analysis scale the calls, not the pixels, were
-    the cost). The pairs are split over as many threads as numba may use in the calling thread
-    (``numba.get_num_threads``: ``process`` leaves one core to its decoders)."""
+    the cost), the pairs split over the threads numba may use here (:func:`~..fused.split`)."""
 
     def __init__(self, alpha: float, beta: float, uncovered: float) -> None:
         self.alpha, self.beta, self.uncovered = alpha, beta, uncovered
         self._single = PairScorer(alpha, beta, uncovered)  # for its ray tables
-        self._pool: ThreadPoolExecutor | None = None
-        self._pool_size = 0
         self._scratch: list[Scratch] = []  # one a thread
-
-    def close(self) -> None:
-        if self._pool is not None:
-            self._pool.shutdown()
-            self._pool = None
-
-    def _helpers(self, threads: int) -> ThreadPoolExecutor:
-        if self._pool is None or self._pool_size != threads:
-            self.close()
-            self._pool = ThreadPoolExecutor(threads, thread_name_prefix="akfs-score")
-            self._pool_size = threads
-        return self._pool
 
     def maps(self, window: FrameWindow, pairs: list[tuple[int, int]]) -> Array | list[Array]:
         """Cost maps (flat, one per pair) of explaining the frame in slot ``j`` of ``window`` from
@@ -136,9 +119,9 @@ class BatchScorer:
         xr, yr = self._single._ray_tables(c)
 
         threads = max(1, min(numba.get_num_threads(), n))
-        while len(self._scratch) < threads or self._scratch[0].mask.shape != (h, w):
-            if self._scratch and self._scratch[0].mask.shape != (h, w):
-                self._scratch = []
+        if self._scratch and self._scratch[0].mask.shape != (h, w):
+            self._scratch = []
+        while len(self._scratch) < threads:
             self._scratch.append(Scratch(h, w))
 
         out = np.empty((n, h, w), np.float32)
@@ -149,19 +132,5 @@ class BatchScorer:
                          c.fy, c.cx, c.cy, HALF_TAPS, self.alpha, self.beta, first, last, out,
                          _NO_SUMS, *self._scratch[k].arrays())  # fmt: skip
 
-        self.split(n, part, threads)
+        split(n, part, threads)
         return out.reshape(n, h * w)
-
-    def split(self, n: int, part: Callable[[int, int, int], None], threads: int = 0) -> None:
-        """``part(k, first, last)`` for ``threads`` contiguous parts ``k`` of ``range(n)`` (by
-        default as many as numba may use here), part 0 on this thread, the others on the
-        pool's; returns when all are done."""
-        threads = threads or max(1, min(numba.get_num_threads(), n))
-        bounds = [n * k // threads for k in range(threads + 1)]
-        jobs = []
-        if threads > 1:
-            pool = self._helpers(threads - 1)
-            jobs = [pool.submit(part, k, bounds[k], bounds[k + 1]) for k in range(1, threads)]
-        part(0, bounds[0], bounds[1])
-        for job in jobs:
-            job.result()

@@ -18,6 +18,7 @@ import numpy as np
 from ...errors import ProcessingError
 from ...frames import Frame
 from ...jit import njit
+from ..fused import split
 from .analysis import Small, laplacian_variance, small
 from .scoring import BatchScorer, FrameWindow
 
@@ -295,7 +296,7 @@ class _Band:
                               self.grid, self.uncovered, self.change, self.hold, seg, worst,
                               first, last)  # fmt: skip
 
-                self.scorer.split(min(n, gap) - 1, part)
+                split(min(n, gap) - 1, part)
                 if n <= gap:  # the frames before n, were it the first keyframe
                     self._head(n, after, after_sizes, after_rows)
         self.n += 1
@@ -387,17 +388,14 @@ class CostTable:
         self.indices: list[int] = []  # the frames' own indices, in stream order
         self.stamps: list[int] = []  # and their stamps (ns)
         sharp: list[float] = []  # variance of the Laplacian at <= 320 px wide, if asked for
-        try:
-            for frame in frames:
-                self.indices.append(frame.index)
-                self.stamps.append(frame.timestamp_ns)
-                if sharpness:
-                    sharp.append(laplacian_variance(frame))
-                band.push(small(frame, width))
-                if on_frame is not None:
-                    on_frame()
-        finally:
-            scorer.close()
+        for frame in frames:
+            self.indices.append(frame.index)
+            self.stamps.append(frame.timestamp_ns)
+            if sharpness:
+                sharp.append(laplacian_variance(frame))
+            band.push(small(frame, width))
+            if on_frame is not None:
+                on_frame()
         band.close()
         self.frames = band.n
         self.sharpness: Array | None = np.array(sharp) if sharpness else None  # for `blur`
