@@ -23,7 +23,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_process import spread
+from bench_process import spread, versus
 
 SETTINGS = [  # (width, max_gap_frames); the first is the default
     (64, 30),
@@ -81,8 +81,7 @@ def main() -> None:
               f"wall median {wall:.2f} ms")  # fmt: skip
     if args.old:
         new, old = ([r["cpu"] for r in runs[(k, *SETTINGS[0])]] for k in ("this tree", "old"))
-        print(f"this tree / old, CPU a frame: best {min(new) / min(old):.2f}, "
-              f"median {statistics.median(new) / statistics.median(old):.2f}")  # fmt: skip
+        print(f"this tree / old, CPU a frame: {versus(new, old)}")
 
 
 if __name__ == "__main__":

@@ -151,6 +151,12 @@ def spread(values: list[float], unit: str = "", digits: int = 2, best=min) -> st
     )
 
 
+def versus(new: list[float], old: list[float]) -> str:
+    """Two trees' runs of one figure as a ratio: best to best, median to median."""
+    median = statistics.median(new) / statistics.median(old)
+    return f"best {min(new) / min(old):.2f}, median {median:.2f}"
+
+
 def cpu_ms(r: dict) -> float:
     """CPU time (user + system, all threads, start-up included) per frame: on 2 cores, N
     frames/s leaves at most 2000 / N ms of it per frame."""

@@ -14,7 +14,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import statistics
 import subprocess
 import sys
 import tempfile
@@ -22,7 +21,7 @@ import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from bench_process import spread
+from bench_process import spread, versus
 
 HERE = Path(__file__).resolve().parents[2]
 
@@ -54,8 +53,7 @@ def main() -> None:
               f"wall {spread([r['wall'] for r in got], ' s')}")  # fmt: skip
     if "old" in runs:
         new, old = ([r["compile"] for r in runs[k]] for k in ("new", "old"))
-        print(f"new / old compile time: best {min(new) / min(old):.2f}, "
-              f"median {statistics.median(new) / statistics.median(old):.2f}")  # fmt: skip
+        print(f"new / old compile time: {versus(new, old)}")
 
 
 if __name__ == "__main__":
