@@ -53,6 +53,15 @@ def max_image_bytes() -> int:
     return 3 * max_image_pixels()
 
 
+def fits(width: int, height: int) -> bool:
+    """Whether an image of ``width`` x ``height`` may be decoded: at most :data:`MAX_IMAGE_SIDE`
+    a side and :func:`max_image_pixels` in all (every decoder here asks this
+    first)."""
+    return (
+        0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE
+    ) and width * height <= max_image_pixels()
+
+
 def image_limit_text() -> str:
     """The image limit as error messages name it."""
     pixels = max_image_pixels()

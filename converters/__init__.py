@@ -1,24 +1,33 @@
-"""Format converters: each module turns one input format into the common Frame stream.
+"""The readers of akfs-log's inputs: each input format into the common Frame stream.
 
 :data:`FORMATS` is the registry of input formats (how each is recognised, which options it
-takes, how it is opened); :func:`open_source` picks the format from what the path is.
+takes, which module of :mod:`.containers` reads it); :func:`open_source` picks the format from
+what the path is. A ROS-like log (MCAP, ROS 1 bag, rosbag2) is read by its container's
+:class:`~.interface.source.LogReader` and turned into frames by the stream all of them share
+(:class:`~.roslike.stream.RosLikeSource`); a folder of images (TUM) is a frame source itself.
 
-May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
+The families below this registry, each importing only those after it (docs/ARCHITECTURE.md;
+import-linter checks it): :mod:`.containers` (a module per format), :mod:`.roslike` (what
+ROS-like logs share: messages, TF, cameras, pairing, the stream), :mod:`.images` and
+:mod:`.geometry`, :mod:`.interface` (FrameSource, LogReader, SourceOptions).
+
+May import the frame model only: never selection, sinks, numba or rerun.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass
+from importlib import import_module
 from pathlib import Path
-from types import MappingProxyType
+from types import MappingProxyType, ModuleType
 from typing import Any
 
 from akfs_log.errors import InputError
 
-from .base import FrameSource, not_there
-from .options import SourceOptions
+from .interface.options import SourceOptions
+from .interface.source import FrameSource, LogReader, not_there, open_regular
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 ROSBAG1_MAGIC = b"#ROSBAG V2.0"
@@ -26,28 +35,14 @@ SQLITE_MAGIC = b"SQLite format"  # (of "SQLite format 3\0": the 13 bytes _head r
 
 
 def _head(path: Path) -> bytes:
-    from .base import open_regular
-
     with open_regular(path) as f:
         return f.read(13)
 
 
-def _open_tum(path: Path, options: SourceOptions) -> FrameSource:
-    from .tum import TumSource
-
-    return TumSource(path, options)
-
-
-def _open_mcap(path: Path, options: SourceOptions) -> FrameSource:
-    from .mcap import McapSource
-
-    return McapSource(path, options)
-
-
-def _open_rosbag(path: Path, options: SourceOptions) -> FrameSource:
-    from .rosbag import RosbagSource
-
-    return RosbagSource(path, options)
+def container(name: str) -> ModuleType:
+    """The module of :mod:`.containers` named ``name``, imported when first needed (a format's
+    dependencies load only when a file of it is read)."""
+    return import_module(f"{__name__}.containers.{name}")
 
 
 _WINDOW = frozenset({"start", "end"})  # every format takes a time range
@@ -71,7 +66,7 @@ _ROS = _WINDOW | frozenset(
 
 @dataclass(frozen=True)
 class InputFormat:
-    """One entry of the registry."""
+    """One entry of the registry: how a format is recognised, what reads it."""
 
     name: str
     description: str  # as messages name it
@@ -79,7 +74,8 @@ class InputFormat:
     markers: tuple[str, ...]  # folder: files that mark it; file: name suffixes
     magic: bytes  # file: the first bytes ("" for a folder)
     options: frozenset[str]  # the SourceOptions fields it takes
-    open: Callable[[Path, SourceOptions], FrameSource]
+    reader: str  # its module in containers/: open_log (a ROS-like log) or open_frames
+    layouts: tuple[str, ...] = ()  # modules whose device layout (LAYOUT) a log of it may be in
 
     def detect(self, path: Path, by_content: bool = True) -> bool:
         """Whether ``path`` is of this format (a file: by suffix, or by its first bytes)."""
@@ -89,40 +85,42 @@ class InputFormat:
             return False
         return path.suffix in self.markers or (by_content and _head(path).startswith(self.magic))
 
+    def log(self, path: Path, options: SourceOptions) -> LogReader | None:
+        """The log of a ROS-like format (its topics and messages); None for a folder of
+        images."""
+        module = container(self.reader)
+        return module.open_log(path, options) if hasattr(module, "open_log") else None
 
+    def open(self, path: Path, options: SourceOptions) -> FrameSource:
+        """The frames of ``path`` (options checked by :func:`open_source`)."""
+        from .roslike.stream import RosLikeSource
+
+        log = self.log(path, options)
+        if log is None:
+            return container(self.reader).open_frames(path, options)
+        layouts = tuple(container(name).LAYOUT for name in self.layouts)
+        return RosLikeSource(log, options, layouts)
+
+
+_TUM = _WINDOW | {"intrinsics", "depth_scale", "max_time_diff", "undistort", "bonn_correction"}
 FORMATS: Mapping[str, InputFormat] = MappingProxyType(
     {
         f.name: f
-        for f in (
-            InputFormat(
-                "tum",
-                "TUM folder",
-                True,
-                ("rgb.txt", "associations.txt"),
-                b"",
-                _WINDOW
-                | {"intrinsics", "depth_scale", "max_time_diff", "undistort", "bonn_correction"}
-                | {"poses"},
-                _open_tum,
-            ),
-            InputFormat("rosbag2", "rosbag2", True, ("metadata.yaml",), b"", _ROS, _open_rosbag),
-            InputFormat(
-                "mcap",
-                "mcap",
-                False,
-                (".mcap",),
-                MCAP_MAGIC,
-                _ROS | {"allow_truncated"},
-                _open_mcap,
-            ),
-            InputFormat("rosbag1", "rosbag1", False, (".bag",), ROSBAG1_MAGIC, _ROS, _open_rosbag),
+        for f in (  # a new format: its module in containers/, and a line here
+            InputFormat("tum", "TUM folder", True, ("rgb.txt", "associations.txt"), b"",
+                        _TUM | {"poses"}, "tum"),
+            InputFormat("rosbag2", "rosbag2", True, ("metadata.yaml",), b"", _ROS, "rosbag",
+                        ("realsense",)),
+            InputFormat("mcap", "mcap", False, (".mcap",), MCAP_MAGIC, _ROS | {"allow_truncated"},
+                        "mcap", ("realsense",)),
+            InputFormat("rosbag1", "rosbag1", False, (".bag",), ROSBAG1_MAGIC, _ROS, "rosbag",
+                        ("realsense",)),
             # a rosbag2 sqlite3 storage file without its folder: what librealsense 2.58+ records
-            InputFormat(
-                "rosbag2-db3", "rosbag2 .db3", False, (".db3",), SQLITE_MAGIC, _ROS, _open_rosbag
-            ),
+            InputFormat("rosbag2-db3", "rosbag2 .db3", False, (".db3",), SQLITE_MAGIC, _ROS,
+                        "rosbag", ("realsense",)),
         )
     }
-)
+)  # fmt: skip
 LOG_SUFFIXES = tuple(s for f in FORMATS.values() if not f.folder for s in f.markers)
 
 
@@ -173,20 +171,12 @@ def open_source(
 
 
 def log_topics(path: str | Path, options: SourceOptions | None = None) -> list | None:
-    """Every topic of a ROS or MCAP log (:class:`~akfs_log.converters.roslike.TopicInfo`), read
-    without choosing roles, so that it works on a log ``open_source`` refuses (no images, say);
-    None for a folder of images. A damaged file is an InputError as for ``open_source``."""
+    """Every topic of a ROS or MCAP log (:class:`~akfs_log.converters.interface.source.TopicInfo`),
+    read without choosing roles, so that it works on a log ``open_source`` refuses (no images,
+    say); None for a folder of images. A damaged file is an InputError as for ``open_source``."""
     path = Path(path)
-    fmt = detect_format(path)
-    if fmt == "mcap":
-        from .mcap import McapLog
-
-        return McapLog(path, (options or SourceOptions()).allow_truncated).topics()
-    if fmt in ("rosbag1", "rosbag2"):
-        from .rosbag import RosbagLog
-
-        return RosbagLog(path).topics()
-    return None
+    log = FORMATS[detect_format(path)].log(path, options or SourceOptions())
+    return None if log is None else log.topics()
 
 
 __all__ = [
@@ -194,6 +184,7 @@ __all__ = [
     "LOG_SUFFIXES",
     "FrameSource",
     "InputFormat",
+    "LogReader",
     "SourceOptions",
     "detect_format",
     "is_log_folder",

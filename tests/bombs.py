@@ -216,7 +216,7 @@ def indexed_zstd_bomb(path: Path, inflated: int, summary: bool = True) -> Path:
 def without_summary(path: Path) -> Path:
     """``path`` (an MCAP) rewritten in place up to its DataEnd record, then a footer that says
     there is no summary: what a recorder that was killed before its summary leaves, whole."""
-    from akfs_log.converters.mcap_records import data_records
+    from akfs_log.converters.containers.mcap_records import data_records
 
     with open(path, "rb") as f:
         *_, (_, offset, length) = data_records(f)  # the last: DataEnd

@@ -47,8 +47,8 @@ def warp_image(src, depth, cam_key, pose_key, cam_cur, pose_cur):
 
 def read_tf(reader, **buffer_options):
     """The whole TF of a log reader (every TF-schema topic), as the converters read it."""
-    from akfs_log.converters import messages as m
-    from akfs_log.converters.tf import TfBuffer, add_transforms
+    from akfs_log.converters.roslike import messages as m
+    from akfs_log.converters.roslike.tf import TfBuffer, add_transforms
 
     tf = TfBuffer(**buffer_options)
     topics = [t.topic for t in reader.topics() if t.schema in m.TF_SCHEMAS]

@@ -438,7 +438,7 @@ def align_depth(depth, depth_cam, color_cam, T_color_depth):
     transformed (rs2_transform_point_to_point: rotation column-major) and projected
     (rs2_project_point_to_pixel), each ``static_cast<int>(p + 0.5f)``; skipped if x0 < 0, y0 < 0,
     x1 >= width or y1 >= height; the rectangle gets the depth where it is 0 or larger. Two
-    changes, as converters/registration.py documents: a point behind the colour camera is
+    changes, as converters/geometry/registration.py documents: a point behind the colour camera is
     skipped (the C++ would divide by a negative z), and the depth written (and z-buffered) is
     the pixel centre's z in the colour camera (the C++ copies the depth camera's)."""
     f = np.float32

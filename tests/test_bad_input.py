@@ -415,8 +415,8 @@ def test_a_bag_is_checked_for_inflation_once_per_file_and_limit(tmp_path, monkey
 
     from rosbags.rosbag1 import Writer
 
-    from akfs_log.converters import bag_records
-    from akfs_log.converters.rosbag import RosbagLog
+    from akfs_log.converters.containers import bag_records
+    from akfs_log.converters.containers.rosbag import RosbagLog
 
     frames = [r.frame for r in render_frames("walking", frames=3, size=(32, 24), seed=1)]
     msgs = rw._Msgs(Stores.ROS1_NOETIC)
@@ -456,7 +456,7 @@ def test_the_chunk_limit_is_overridable(tmp_path, monkeypatch):
 def test_image_bombs_and_other_formats_are_refused_before_decoding():
     import bombs
 
-    from akfs_log.converters.images import check_size, header_size
+    from akfs_log.converters.images.sizes import check_size, header_size
     from akfs_log.errors import InputError
 
     bomb = bombs.fill_byte_jpeg()

@@ -23,8 +23,8 @@ from scipy.spatial.transform import Rotation, Slerp
 from akfs_log import Frame
 from akfs_log.cli import main
 from akfs_log.converters import open_source
-from akfs_log.converters.mcap import McapLog
-from akfs_log.converters.rosbag import RosbagLog
+from akfs_log.converters.containers.mcap import McapLog
+from akfs_log.converters.containers.rosbag import RosbagLog
 from akfs_log.synthetic import Renderer, kinect_camera, render_frames
 from akfs_log.synthetic.scenes import scene_static
 

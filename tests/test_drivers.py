@@ -133,7 +133,7 @@ def test_unaligned_depth_is_registered_into_the_colour_camera(logs, processed, t
 
 def test_registration_matches_a_pixel_loop_written_from_depth_image_proc():
     """``Registration.register`` against register.cpp's loop, pixel by pixel."""
-    from akfs_log.converters.registration import Registration
+    from akfs_log.converters.geometry.registration import Registration
     from akfs_log.frames import CameraModel
 
     rng = np.random.default_rng(1)
@@ -275,12 +275,13 @@ def test_frames_read_at_the_analysis_scale_equal_the_analysis_of_full_frames(log
 
 
 def test_a_jpeg_is_decoded_in_the_dct_at_the_analysis_scale(logs, monkeypatch):
-    from akfs_log.converters import messages, open_source
+    from akfs_log.converters import open_source
+    from akfs_log.converters.images import decode as decoders
     from akfs_log.selection.offline.analysis import analysis_frame
 
     calls = []
-    decode = messages.decode_color
-    monkeypatch.setattr(messages, "decode_color", lambda *a: calls.append(a[2]) or decode(*a))
+    decode = decoders.decode_color
+    monkeypatch.setattr(decoders, "decode_color", lambda *a: calls.append(a[2]) or decode(*a))
     originals = list(open_source(logs["realsense-16UC1"]))
     assert all(f.source.rgb_encoded is not None for f in originals)  # the JPEG's own bytes
     assert all(f.source.depth_units is not None for f in originals)

@@ -19,7 +19,7 @@ def test_tf_out_of_order_is_sorted_once_and_the_last_of_a_repeated_stamp_wins():
     each); now appended and sorted once before the next lookup: the same answers as in order."""
     import numpy as np
 
-    from akfs_log.converters.tf import TfBuffer
+    from akfs_log.converters.roslike.tf import TfBuffer
 
     forward, backward = TfBuffer(), TfBuffer()
     stamps = list(range(0, 200_000 * 1000, 1000))
@@ -310,7 +310,7 @@ def test_an_rvl_stream_padded_with_zeros_decodes_in_bounded_memory():
 
     from transport_oracle import rvl_compress
 
-    from akfs_log.converters.transports import RVL_SIZE, rvl_image
+    from akfs_log.converters.images.transports import RVL_SIZE, rvl_image
 
     rng = np.random.default_rng(3)
     depth = rng.integers(500, 5000, (120, 160)).astype(np.uint16)
@@ -362,7 +362,7 @@ def test_a_record_longer_than_its_fields_is_padding_and_reads():
 
     import bombs
 
-    from akfs_log.converters.mcap_records import check_length
+    from akfs_log.converters.containers.mcap_records import check_length
 
     body = struct.pack("<HH", 1, 1) + bombs._string("/t") + bombs._string("json")
     body += struct.pack("<I", 0)
@@ -482,7 +482,7 @@ def test_compressed_depth_32fc1_that_cannot_be_inverted_is_bad_input(quant_a):
     invalid and every frame a keyframe, without a word. Decided: bad input, naming A and B."""
     import cv2
 
-    from akfs_log.converters.transports import CONFIG_HEADER, compressed_depth
+    from akfs_log.converters.images.transports import CONFIG_HEADER, compressed_depth
     from akfs_log.errors import InputError
 
     _, png = cv2.imencode(".png", np.full((4, 4), 1000, np.uint16))
@@ -764,7 +764,7 @@ def _capped_child(*args, cap: int = 1 << 30) -> tuple[int, list[str]]:
 
 
 def test_raw_rows_beyond_the_byte_limit_are_refused_by_their_declared_size():
-    from akfs_log.converters.encodings import raw_array
+    from akfs_log.converters.images.encodings import raw_array
     from akfs_log.errors import InputError
 
     with pytest.raises(InputError, match=r"rows take 4096\*16384 bytes"):
@@ -901,7 +901,7 @@ def test_every_tf_loop_is_refused_alike_naming_it_and_where_it_closes(tmp_path, 
 
 
 def test_a_frame_re_parented_without_a_loop_and_a_deep_chain_pass_the_loop_check():
-    from akfs_log.converters.tf import TfBuffer
+    from akfs_log.converters.roslike.tf import TfBuffer
     from akfs_log.errors import InputError
 
     tf = TfBuffer()

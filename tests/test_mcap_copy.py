@@ -11,7 +11,7 @@ from mcap.records import MessageIndex
 from mcap.writer import CompressionType, Writer
 from mcapcheck import check_indexes, chunks
 
-from akfs_log.converters.mcap_records import ChunkHeader, data_records, record_at
+from akfs_log.converters.containers.mcap_records import ChunkHeader, data_records, record_at
 from akfs_log.sinks.mcap_copy import ChunkCopyWriter
 
 
@@ -311,8 +311,8 @@ def _copy(src, out, verified):
 
 def _read_all(path):
     """Every chunk decompressed and checked as pass 1's reader reads them (chunk_records with
-    the log's VerifiedChunks: converters/mcap.py)."""
-    from akfs_log.converters.mcap_records import VerifiedChunks, chunk_records
+    the log's VerifiedChunks: converters/containers/mcap.py)."""
+    from akfs_log.converters.containers.mcap_records import VerifiedChunks, chunk_records
 
     verified = VerifiedChunks()
     with open(path, "rb") as f:

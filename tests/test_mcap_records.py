@@ -1,6 +1,6 @@
-"""The MCAP reader's record parsing (``converters/mcap_records.py``) on records written by mcap's
-own Writer and RecordBuilder, and on chunks damaged byte by byte: what it finds and, where the
-bytes lie, the error that says so."""
+"""The MCAP reader's record parsing (``converters/containers/mcap_records.py``) on records written
+by mcap's own Writer and RecordBuilder, and on chunks damaged byte by byte: what it finds and, where
+the bytes lie, the error that says so."""
 
 import dataclasses
 import io
@@ -16,7 +16,7 @@ from mcap.records import Message, MessageIndex
 from mcap.writer import CompressionType, Writer
 from mcapcheck import chunks
 
-from akfs_log.converters.mcap_records import (
+from akfs_log.converters.containers.mcap_records import (
     MAGIC,
     ChunkHeader,
     chunk_messages,
@@ -269,7 +269,7 @@ DATA_END = record(Opcode.DATA_END, struct.pack("<I", 0))  # a DataEnd of no data
 def test_a_chunk_may_inflate_to_the_limit_and_not_a_byte_more(monkeypatch):
     """At most the limit a chunk (AKFS_MAX_CHUNK_MIB): one of exactly the limit passes, and the
     walk goes on past it to the next, which is refused by its offset."""
-    from akfs_log.converters.mcap_records import check_inflation
+    from akfs_log.converters.containers.mcap_records import check_inflation
     from akfs_log.errors import InputError
 
     monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", "0.25")
@@ -285,7 +285,7 @@ def test_a_chunk_may_inflate_to_the_limit_and_not_a_byte_more(monkeypatch):
 
 
 def test_sizes_in_messages_are_in_mib_to_the_mib_or_to_two_figures_below_10():
-    from akfs_log.converters.mcap_records import _mib
+    from akfs_log.converters.containers.mcap_records import _mib
 
     assert [_mib(n) for n in (4608 << 20, 10 << 20, 8 << 20, 1 << 18, 3 << 17)] == [
         "4608", "10", "8", "0.25", "0.38"]  # fmt: skip
@@ -296,7 +296,7 @@ def test_sizes_in_messages_are_in_mib_to_the_mib_or_to_two_figures_below_10():
     [(None, 256 << 20), ("", 256 << 20), ("0.25", 1 << 18), ("4", 4 << 20), ("1e-6", 1)],
 )
 def test_the_chunk_limit_is_a_positive_number_of_mib(monkeypatch, text, limit):
-    from akfs_log.converters.mcap_records import max_chunk_bytes
+    from akfs_log.converters.containers.mcap_records import max_chunk_bytes
 
     if text is None:
         monkeypatch.delenv("AKFS_MAX_CHUNK_MIB", raising=False)
@@ -307,7 +307,7 @@ def test_the_chunk_limit_is_a_positive_number_of_mib(monkeypatch, text, limit):
 
 @pytest.mark.parametrize("text", ["0", "-3", "lots", "nan"])
 def test_a_chunk_limit_that_is_no_positive_number_is_refused(monkeypatch, text):
-    from akfs_log.converters.mcap_records import max_chunk_bytes
+    from akfs_log.converters.containers.mcap_records import max_chunk_bytes
     from akfs_log.errors import ConfigError
 
     monkeypatch.setenv("AKFS_MAX_CHUNK_MIB", text)
@@ -318,7 +318,7 @@ def test_a_chunk_limit_that_is_no_positive_number_is_refused(monkeypatch, text):
 
 
 def test_the_data_section_walk_and_record_reads_say_where_the_file_ends():
-    from akfs_log.converters.mcap_records import record_at
+    from akfs_log.converters.containers.mcap_records import record_at
 
     message = _message(1, 5, b"abc")
     walk = MAGIC + message + DATA_END
@@ -383,7 +383,7 @@ def test_a_large_record_is_checked_against_the_file_before_it_is_read_and_a_smal
     file): one that fits is read whole, one a byte longer than the file refused with no read
     of its length. At exactly ``_LARGE_READ`` it is read at once, the stream never sought to
     its end (a buffered reader would drop its buffer for every record)."""
-    from akfs_log.converters.mcap_records import _LARGE_READ, record_at
+    from akfs_log.converters.containers.mcap_records import _LARGE_READ, record_at
 
     for data_length in (_LARGE_READ + 1 - 9 - 22, _LARGE_READ + 100):
         message = _message(1, 5, b"x" * (data_length))

@@ -1,5 +1,5 @@
-"""RGB-D odometry for logs without poses (converters/odometry.py, Open3D's multi-scale tensor
-odometry): the estimated trajectory of a rendered scene against the renderer's truth, by the
+"""RGB-D odometry for logs without poses (converters/geometry/odometry.py, Open3D's multi-scale
+tensor odometry): the estimated trajectory of a rendered scene against the renderer's truth, by the
 relative pose error over one second (Sturm et al.'s RPE, as the TUM benchmark scores it)."""
 
 from __future__ import annotations
@@ -40,7 +40,7 @@ def rpe(estimated, truth, step):
 
 def test_a_panning_camera_is_tracked_within_2_cm_and_1_degree_over_a_second():
     _odometry_or_skip()
-    from akfs_log.converters.odometry import with_estimated_poses
+    from akfs_log.converters.geometry.odometry import with_estimated_poses
 
     frames = [r.frame for r in render_frames("slow-pan", frames=90, size=SUITE_SIZE)]
     placeholders = [type(f)(f.index, f.timestamp_ns, f.rgb, f.depth, np.eye(4), f.camera)
@@ -117,7 +117,7 @@ def _slow_pyrdown_depth(depth, diff):
 
 
 def test_the_depth_pyramid_is_open3d_s_pyrdown_depth_to_the_bit():
-    from akfs_log.converters.rgbd_align import pyrdown_depth
+    from akfs_log.converters.geometry.rgbd_align import pyrdown_depth
 
     rng = np.random.default_rng(3)
     frame = next(iter(render_frames("walking", frames=1, size=(64, 48)))).frame
@@ -132,7 +132,7 @@ def test_the_depth_pyramid_is_open3d_s_pyrdown_depth_to_the_bit():
 def _pair(size):
     """The odometry of a slow pan and two of its frames at its tracking scale, as (source,
     target): each (colour, metres)."""
-    from akfs_log.converters.odometry import Odometry
+    from akfs_log.converters.geometry.odometry import Odometry
 
     frames = [r.frame for r in render_frames("slow-pan", frames=4, size=size)]
     odometry = Odometry(frames[0].camera)
@@ -141,8 +141,8 @@ def _pair(size):
 
 def _aligned(odometry, pair, criteria):
     """rgbd_align's ``(T_target_source, fitness)`` of ``pair`` from the identity."""
-    from akfs_log.converters import rgbd_align
-    from akfs_log.converters.odometry import DEPTH_MAX
+    from akfs_log.converters.geometry import rgbd_align
+    from akfs_log.converters.geometry.odometry import DEPTH_MAX
 
     o3d, n = odometry.o3d, len(criteria)
     levels = [rgbd_align.pyramid(o3d, c, m, odometry.K, n, DEPTH_MAX, odometry.params)
@@ -159,8 +159,8 @@ def test_the_alignment_is_open3d_s_multi_scale_hybrid_odometry(size):
     outlier bound changes the next one's inliers, so those last bits grow (both are runs of
     Open3D's solver, from pyramids an ulp apart). The intensity pyramid is within an ulp."""
     _odometry_or_skip()
-    from akfs_log.converters import rgbd_align
-    from akfs_log.converters.odometry import DEPTH_MAX
+    from akfs_log.converters.geometry import rgbd_align
+    from akfs_log.converters.geometry.odometry import DEPTH_MAX
 
     odometry, pair = _pair(size)
     o3d = odometry.o3d
@@ -222,7 +222,7 @@ def _scripted(monkeypatch, trajectory, fitness=0.9):
     """An Odometry whose alignment answers with ``trajectory``'s true motion (so its own rules
     alone decide the guess and the references); returns it and the calls it got: (frame,
     reference frame number, guess)."""
-    from akfs_log.converters import odometry
+    from akfs_log.converters.geometry import odometry
 
     calls = []
     frame = {"k": 0}

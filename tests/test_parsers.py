@@ -13,8 +13,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from akfs_log.cli import main
-from akfs_log.converters.tum import TumSource
-from akfs_log.converters.tum_lists import parse_stamp
+from akfs_log.converters.containers.tum import TumSource
+from akfs_log.converters.containers.tum_lists import parse_stamp
 from akfs_log.errors import ConfigError, InputError
 
 NUMBER = st.one_of(

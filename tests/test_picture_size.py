@@ -1,5 +1,5 @@
 """The picture size a video packet declares, read before a decoder sees it
-(converters/picture_size.py): judged against the streams PyAV's encoders write (libx264,
+(converters/images/picture_size.py): judged against the streams PyAV's encoders write (libx264,
 libx265, libvpx-vp9, SVT-AV1) at several sizes, profiles and chroma formats, and against
 headers written bit by bit from the specifications that declare pictures past the image limit
 (a ~1 MB VP9 stream declaring 30000x30000 reached 4.2 GB in libvpx before it was refused)."""
@@ -12,7 +12,7 @@ import av
 import numpy as np
 import pytest
 
-from akfs_log.converters import picture_size, video
+from akfs_log.converters.images import picture_size, video
 from akfs_log.errors import ConfigError, InputError
 
 ENCODERS = {"h264": "libx264", "h265": "libx265", "vp9": "libvpx-vp9", "av1": "libsvtav1"}

@@ -432,13 +432,13 @@ def test_the_default_strategy_decodes_an_mcap_once(request, tmp_path, monkeypatc
     every colour image is decoded once, and the output is byte for byte what two decoding passes
     give (the frames read again from the log, as with a Rerun recording or a folder input)."""
     from akfs_log.app import process as app
-    from akfs_log.converters import messages
+    from akfs_log.converters.images import decode as decoders
 
     inp = request.getfixturevalue(which)
     n = sum(1 for _ in open_source(inp))
     calls = []
-    decode = messages.decode_color
-    monkeypatch.setattr(messages, "decode_color", lambda *a: calls.append(1) or decode(*a))
+    decode = decoders.decode_color
+    monkeypatch.setattr(decoders, "decode_color", lambda *a: calls.append(1) or decode(*a))
     once, twice = tmp_path / "once.mcap", tmp_path / "twice.mcap"
     assert run("process", inp, once, "--quiet", "--keyframes", "6").exit_code == 0
     assert len(calls) == n

@@ -219,7 +219,7 @@ def test_lower_resolution_depth_covers_the_colour_image_with_its_footprint(scene
     noise-free: the footprint covers >= 95 % of the colour pixels that see a surface, the
     median error is <= 1 cm and the result equals align.cpp's loop; one colour pixel per depth
     pixel (``registration`` point) cannot cover more than (256 * 192) / (320 * 240) = 64 %."""
-    from akfs_log.converters.registration import Registration
+    from akfs_log.converters.geometry.registration import Registration
     from akfs_log.synthetic import kinect_camera
 
     color_cam = kinect_camera(320, 240)

@@ -571,7 +571,7 @@ def flip(path, after_chunk: int):
 
 
 def test_the_data_section_crc_is_read_off_the_data_end_record(tmp_path, work):
-    from akfs_log.converters.mcap_records import declared_data_crc
+    from akfs_log.converters.containers.mcap_records import declared_data_crc
 
     with_crc = rewrite(work, tmp_path / "crc.mcap", compression="none", data_crc=True)
     without = rewrite(work, tmp_path / "plain.mcap", compression="none")
@@ -593,7 +593,7 @@ def test_a_flipped_byte_is_caught_by_the_data_section_crc_where_chunks_have_none
     from mcap.reader import make_reader
     from mcap.records import MessageIndex
 
-    from akfs_log.converters.mcap_records import ChunkHeader, record_at
+    from akfs_log.converters.containers.mcap_records import ChunkHeader, record_at
 
     plain = rewrite(
         work, tmp_path / "plain.mcap", compression="none", chunk_crcs=False, data_crc=True

@@ -16,7 +16,7 @@ from scipy.spatial.transform import Rotation, Slerp
 
 from akfs_log import AdaptiveSelector
 from akfs_log.cli import main
-from akfs_log.converters.tum import TumSource
+from akfs_log.converters.containers.tum import TumSource
 from akfs_log.selection.metrics import to_gray
 from akfs_log.synthetic import Renderer, Scene, kinect_camera, kinect_sigma, render_frames
 from akfs_log.synthetic.scene import Geometry, look_pose

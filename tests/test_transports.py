@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 import transport_oracle as oracle
 
-from akfs_log.converters import messages as m
-from akfs_log.converters.encodings import raw_color, raw_depth
-from akfs_log.converters.transports import (
+from akfs_log.converters.images import decode as m
+from akfs_log.converters.images.encodings import raw_color, raw_depth
+from akfs_log.converters.images.transports import (
     Format,
     compressed_color,
     compressed_depth,
@@ -312,7 +312,7 @@ def test_a_compressed_colour_image_is_kept_as_it_came_where_a_viewer_shows_it_so
     viewer shows) passed on unchanged, labelled by their bytes; None where a writer must encode
     the decoded image again (a raw image, an RGB-ordered or 16-bit target, bytes of no standard
     codec, a format string it cannot read)."""
-    from akfs_log.converters.messages import standard_image
+    from akfs_log.converters.images.decode import standard_image
     from akfs_log.frames import EncodedImage
 
     bgr = np.random.default_rng(3).integers(0, 256, (8, 10, 3), dtype=np.uint8)
@@ -337,7 +337,7 @@ def test_a_compressed_colour_image_is_kept_as_it_came_where_a_viewer_shows_it_so
 def test_a_depth_message_is_decoded_with_its_rows_byte_order_and_depth_scale():
     """``decode_depth_units`` passes a message's layout (row step, byte order) and the depth
     scale to the raw and the compressed decoders alike, and names the message in an error."""
-    from akfs_log.converters.messages import decode_depth_units
+    from akfs_log.converters.images.decode import decode_depth_units
 
     units = np.array([[1000, 2000, 3000], [4000, 0, 9000]], np.uint16)
     padded = np.zeros((2, 8), np.uint8)  # 3 pixels of 2 bytes and 2 bytes of padding a row
@@ -359,7 +359,7 @@ def test_a_depth_message_is_decoded_with_its_rows_byte_order_and_depth_scale():
 def test_a_colour_message_is_decoded_with_its_rows_byte_order_and_reduction():
     """``decode_color`` passes a message's layout (size, row step, byte order) to the raw
     decoder and the reduction to the compressed one, and names the message in an error."""
-    from akfs_log.converters.messages import decode_color
+    from akfs_log.converters.images.decode import decode_color
 
     rgb = np.array([[[65280, 256, 0], [0, 65535, 32768]]], np.uint16)  # 1 row, 2 pixels
     padded = np.zeros((1, 16), np.uint8)  # 12 bytes of pixels, 4 of padding

@@ -23,7 +23,7 @@ from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from akfs_log.cli import main
-from akfs_log.converters import video
+from akfs_log.converters.images import video
 from akfs_log.synthetic import Renderer, build_scene, kinect_camera
 from akfs_log.synthetic.drivers import DriverLog, write_driver_log
 
@@ -55,7 +55,7 @@ def logs(tmp_path_factory):
 
 def _messages(path: Path, topic: str):
     """``(log time, decoded message)`` of ``topic``, with mcap's own decoders."""
-    from akfs_log.converters.ros1 import Ros1DecoderFactory  # (a ROS 1 bag's MCAP copy)
+    from akfs_log.converters.roslike.ros1 import Ros1DecoderFactory  # (a ROS 1 bag's MCAP copy)
 
     factories = [ProtobufDecoderFactory(), Ros2DecoderFactory(), Ros1DecoderFactory()]
     with open(path, "rb") as f:
@@ -451,7 +451,7 @@ def test_packets_waiting_for_a_wanted_frame_are_held_in_bounded_memory(logs, mon
     """export's reading holds the undecoded packets since a GOP's keyframe until a wanted frame
     of that GOP comes; one long GOP would hold a whole log. Past GOP_BYTES they are decoded as
     they come instead; the wanted frame is still PyAV's own decode."""
-    from akfs_log.converters import messages as m
+    from akfs_log.converters.roslike import messages as m
 
     monkeypatch.setattr(video, "GOP_BYTES", 4000)
     src = logs["foxglove-h264"]

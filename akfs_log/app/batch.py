@@ -24,7 +24,7 @@ from pathlib import Path
 from typing import Any
 
 from ..converters import LOG_SUFFIXES, SourceOptions, is_log_folder
-from ..converters.base import not_there
+from ..converters.interface.source import not_there
 from ..errors import ConfigError, InputError, ProcessingError, described
 from ..scratch import pid_alive
 from ..selection.registry import StrategySpec

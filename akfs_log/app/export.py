@@ -16,8 +16,8 @@ from mcap_protobuf.decoder import DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from ..converters import SourceOptions, open_source
-from ..converters.base import open_regular
-from ..converters.mcap_records import check_inflation
+from ..converters.containers.mcap_records import check_inflation
+from ..converters.interface.source import open_regular
 from ..errors import ConfigError, InputError
 from ..frames import CameraModel, Frame
 from ..progress import NO_PROGRESS, Progress

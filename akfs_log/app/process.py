@@ -31,7 +31,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING
 
 from ..converters import FrameSource, SourceOptions, open_source
-from ..converters.messages import VIDEO_SCHEMAS
+from ..converters.roslike.messages import VIDEO_SCHEMAS
 from ..frames import Frame
 from ..progress import NO_PROGRESS, Progress
 from ..selection.base import Selector
@@ -78,8 +78,8 @@ def annotate(
     earlier (an offline strategy's analysis pass): the summary's wall time counts from there.
     ``frames``: what to select from, if not ``source`` itself (frames an analysis pass kept;
     ``source`` was read to its end then, and still gives the topics, skips and format)."""
-    from ..converters.mcap import McapSource
-    from ..converters.roslike import RosLikeSource
+    from ..converters.containers.mcap import McapLog
+    from ..converters.roslike.stream import RosLikeSource
     from ..sinks.bag_mcap import write_bag_mcap
 
     input_path, out = Path(input_path), Path(output.path)
@@ -99,8 +99,10 @@ def annotate(
         converted_path: Path | None = None  # a temporary MCAP of the input, removed at the end
         try:
             roslike = isinstance(source, RosLikeSource)
+            log = source.reader if isinstance(source, RosLikeSource) else None
+            mcap = log if isinstance(log, McapLog) else None
             if isinstance(source, RosLikeSource):  # an MCAP, or a bag copied whole into one
-                if isinstance(source, McapSource):
+                if mcap is not None:
                     mcap_path = input_path
                 elif not only:
                     mcap_path = converted_path = temp_file(out, ".bag.mcap")
@@ -147,9 +149,9 @@ def annotate(
                     None if output.compression == KEEP else output.compression,
                     chunk_size,
                     output.keyframes_only,
-                    salvage=isinstance(source, McapSource) and source.log.truncated is not None,
+                    salvage=mcap is not None and mcap.truncated is not None,
                     video_topic=video_topic,
-                    verified=source.log.verified if isinstance(source, McapSource) else None,
+                    verified=mcap.verified if mcap is not None else None,
                 )
             result = run_summary(
                 input_path, out, tmp_out, output, source, selector, decisions, start
@@ -232,7 +234,7 @@ def _analysis_spool(spec: StrategySpec, source: FrameSource, recording: bool):
     """The spool that spares an offline strategy's second decode, where it can: an MCAP or bag
     input (a folder is converted from full frames in pass 2) and no recording (it shows full
     frames)."""
-    from ..converters.roslike import RosLikeSource
+    from ..converters.roslike.stream import RosLikeSource
     from .replay import AnalysisSpool
 
     if recording or not registered(spec.name).offline or not isinstance(source, RosLikeSource):

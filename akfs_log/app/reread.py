@@ -39,7 +39,7 @@ RECORDED = (
 def recorded_reading(source: FrameSource, converted: bool) -> dict[str, str]:
     """The metadata entries of how ``source`` was read: its topics in the output (``export``
     reads the same camera of a log with several) and the options it was given."""
-    from ..converters.roslike import RosLikeSource
+    from ..converters.roslike.stream import RosLikeSource
 
     options = getattr(source, "options", None) or SourceOptions()
     record = {

@@ -17,7 +17,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 from pathlib import Path
 
-from ..converters.options import SourceOptions
+from ..converters.interface.options import SourceOptions
 from ..errors import ConfigError
 from ..fields import option
 from ..selection.base import SelectorConfig

@@ -4,7 +4,7 @@
 an MCAP again, with the ``/akfs/*`` annotation messages of each frame at its colour log time;
 :func:`write_annotations_only` writes the annotations alone. The guarantees are documented on
 :func:`copy_annotated`. Reads the input with mcap's readers and
-:mod:`akfs_log.converters.mcap_records`; the copy by chunks is :mod:`.chunk_copy`.
+:mod:`akfs_log.converters.containers.mcap_records`; the copy by chunks is :mod:`.chunk_copy`.
 
 May import selection (its decisions), converters and the frame model; rerun only lazily
 (docs/ARCHITECTURE.md).
@@ -25,9 +25,9 @@ from mcap.writer import Writer
 
 from .. import __version__
 from ..converters import FrameSource
-from ..converters import messages as m
-from ..converters.mcap import damage, decoder_factories, decoder_of
-from ..converters.mcap_records import VerifiedChunks
+from ..converters.containers.mcap import damage, decoder_factories, decoder_of
+from ..converters.containers.mcap_records import VerifiedChunks
+from ..converters.roslike import messages as m
 from ..errors import AkfsError, InputError
 from .annotations import METADATA_NAME, TOPIC_PREFIX, Annotator, FrameRecord
 from .chunk_copy import copy_chunks
@@ -127,9 +127,9 @@ def write_annotations_only(
 def log_profile(source: FrameSource, path: Path) -> str:
     """The MCAP profile of ``source``'s log: its header's for an MCAP, ``ros1``/``ros2`` for a
     bag, none for a folder of images."""
-    from ..converters.mcap import McapSource
+    from ..converters.containers.mcap import McapLog
 
-    if isinstance(source, McapSource):
+    if isinstance(getattr(source, "reader", None), McapLog):
         with open(path, "rb") as stream, reading(path):
             return str(make_reader(stream).get_header().profile)
     return {"rosbag1": "ros1", "rosbag2": "ros2"}.get(source.format_name, "")

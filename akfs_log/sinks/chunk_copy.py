@@ -4,7 +4,7 @@ it holds, and every chunk checked on a helper thread (decompression and CRC wher
 its messages against its message indexes always). :func:`~.annotated_copy.copy_annotated`
 chooses it where no message is to be dropped and the chunks are already compressed as asked.
 
-Reads records through :mod:`akfs_log.converters.mcap_records`; writes with
+Reads records through :mod:`akfs_log.converters.containers.mcap_records`; writes with
 :class:`~.mcap_copy.ChunkCopyWriter`.
 
 May import selection (its decisions), converters and the frame model; rerun only lazily
@@ -24,7 +24,7 @@ from mcap.reader import make_reader
 from mcap.records import Attachment, Message, MessageIndex, Metadata
 
 from .. import __version__
-from ..converters.mcap_records import (
+from ..converters.containers.mcap_records import (
     ChunkHeader,
     VerifiedChunks,
     chunk_messages,

@@ -17,9 +17,10 @@ from typing import Any
 import cv2
 import numpy as np
 
-from ..converters import messages as m
-from ..converters.mcap import decoder_factories, decoder_of
-from ..converters.video import VideoFrames
+from ..converters.containers.mcap import decoder_factories, decoder_of
+from ..converters.images.encoded import ImageMsg
+from ..converters.images.video import VideoFrames
+from ..converters.roslike import messages as m
 from ..errors import ProcessingError
 from .mcap_frames import ProtobufChannels, timestamp
 
@@ -57,7 +58,7 @@ class KeptVideo:
         self._frames.finish()
         self._write(self._frames.ready(final=True))
 
-    def _write(self, done: Iterator[tuple[str, int, m.ImageMsg]]) -> None:
+    def _write(self, done: Iterator[tuple[str, int, ImageMsg]]) -> None:
         for _, log_time, image in done:
             if image.pixels is None or log_time not in self.keep:
                 continue
@@ -68,7 +69,7 @@ class KeptVideo:
             self._message(image, png.tobytes(), log_time)
             self.written += 1
 
-    def _message(self, image: m.ImageMsg, png: bytes, log_time: int) -> None:
+    def _message(self, image: ImageMsg, png: bytes, log_time: int) -> None:
         if self._encoding == "protobuf":
             from foxglove_schemas_protobuf.CompressedImage_pb2 import CompressedImage
 

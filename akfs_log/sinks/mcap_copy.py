@@ -10,9 +10,10 @@ summary section (schemas, channels, statistics, chunk / attachment / metadata in
 offsets, footer CRC) is laid out as ``mcap.writer.Writer`` lays it out.
 
 Copied chunks do not pass through this process where the kernel can copy them
-(``os.copy_file_range``): :func:`~akfs_log.converters.mcap_records.data_records` walks the
-input's data section by record headers, and :meth:`ChunkCopyWriter.copy_chunk_record` copies a
-chunk record by its byte range.
+(``os.copy_file_range``):
+:func:`~akfs_log.converters.containers.mcap_records.data_records` walks the input's data section
+by record headers, and :meth:`ChunkCopyWriter.copy_chunk_record`
+copies a chunk record by its byte range.
 
 It duck-types the part of ``mcap.writer.Writer`` that
 :class:`~akfs_log.sinks.mcap_frames.ProtobufChannels` and
@@ -51,7 +52,7 @@ from mcap.records import (
     SummaryOffset,
 )
 
-from ..converters.mcap_records import MAGIC, ChunkHeader, crc32
+from ..converters.containers.mcap_records import MAGIC, ChunkHeader, crc32
 
 
 def copy_range(source: IO[bytes], offset: int, length: int, target: IO[bytes]) -> None:

@@ -278,7 +278,7 @@ def scene_corridor(frames: int) -> Scene:
 
 def read_tum_trajectory(path: Path) -> np.ndarray:
     """Rows ``[t, tx, ty, tz, qx, qy, qz, qw]`` of a TUM trajectory file, sorted by time."""
-    from ..converters.tum_lists import iter_rows
+    from ..converters.containers.tum_lists import iter_rows
 
     values = []
     for number, fields in iter_rows(path, 8):

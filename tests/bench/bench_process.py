@@ -88,7 +88,7 @@ except ImportError:  # an older tree, before/after
     pass
 if mode == "decode":
     from akfs_log.converters import open_source
-    from akfs_log.converters import base
+    from akfs_log.converters.interface import source as base
     base.DECODE_THREADS = threads
     frames = sum(1 for _ in open_source(log))
 else:

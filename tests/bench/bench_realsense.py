@@ -33,7 +33,7 @@ from bench_process import CHILD, child, cpu_ms, rate, settle
 FULL_JPEG = CHILD.replace(
     "    from akfs_log.cli import main\n",
     "    from akfs_log.cli import main\n"
-    "    from akfs_log.converters.roslike import RosLikeSource\n"
+    "    from akfs_log.converters.roslike.stream import RosLikeSource\n"
     "    RosLikeSource._reduction = lambda self, rgb: 1  # (b): JPEG at full size\n",
 )
 

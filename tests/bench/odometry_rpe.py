@@ -1,5 +1,5 @@
-"""How well RGB-D odometry (converters/odometry.py) tracks the suite's scenes: the relative pose
-error over one second against the renderer's truth, and the time a frame takes (figures for
+"""How well RGB-D odometry (converters/geometry/odometry.py) tracks the suite's scenes: the relative
+pose error over one second against the renderer's truth, and the time a frame takes (figures for
 docs/EVALUATION.md, "Estimated poses"; prints, asserts nothing).
 
 Run: ``python tests/bench/odometry_rpe.py [SCENE ...]`` (needs ``akfs-log[odometry]``), about
@@ -23,7 +23,7 @@ def tracked_suite(names: list[str]):
     """``(scene, frames with the true poses from the first camera on, the same frames with
     estimated poses, seconds the estimate took)`` of each suite scene (all without names),
     rendered as eval renders them."""
-    from akfs_log.converters.odometry import with_estimated_poses
+    from akfs_log.converters.geometry.odometry import with_estimated_poses
     from akfs_log.evaluation.metrics import SUITE_FRAMES, SUITE_SIZE
     from akfs_log.synthetic import SCENES, SUITE, render_frames
 

@@ -5,9 +5,10 @@ Inputs (made in a temporary folder, deterministic): the shipped sample (a TUM fo
 60-frame 160x120 corridor MCAP, the same cut at 70 % (with ``--allow-truncated``), a rosbags-written
 raw ROS 2 MCAP and a ROS 1 bag of 50 walking frames; each processed with the default strategy,
 ``--keyframes-only`` and ``--annotations-only``, and the ROS 2 log with ``--strategy adaptive
---target-kfcr 90`` too; then the camera drivers' layouts ``synth --layout`` writes (realsense2_camera
-compressed, raw and unaligned, usb_cam's YUYV, H.264 video in ffmpeg_image_transport and Foxglove
-messages) and two RealSense SDK recordings (ROS 1 ``.bag`` and 2.58+ ``.db3``, by
+--target-kfcr 90`` too; then the camera drivers' layouts ``synth --layout`` writes
+(realsense2_camera compressed, raw and unaligned, usb_cam's YUYV, H.264 video in
+ffmpeg_image_transport and Foxglove messages) and two RealSense SDK recordings (ROS 1 ``.bag``
+and 2.58+ ``.db3``, by
 tests/roswriters.py's writer of librealsense's layout), each processed the same three ways; last,
 ``inspect`` of every ROS fixture in ../shared/data (its printed text), where that folder is.
 

@@ -13,14 +13,14 @@ from pathlib import Path
 
 from akfs_log.errors import InputError
 
-from . import messages as m
+from ..images.encoded import ImageMsg
 
-Pair = tuple[tuple[int, m.ImageMsg], tuple[int, m.ImageMsg]]  # (log time, image): colour, depth
+Pair = tuple[tuple[int, ImageMsg], tuple[int, ImageMsg]]  # (log time, image): colour, depth
 Skip = Callable[..., None]  # (reason, rgb topic, rgb log time, stamp): a frame not yielded
 
 
 def pair_images(
-    images: Iterable[tuple[str, int, m.ImageMsg]],
+    images: Iterable[tuple[str, int, ImageMsg]],
     rgb_topic: str,
     max_diff: int,
     skip: Skip,

@@ -26,10 +26,10 @@ from dataclasses import dataclass
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import MAX_IMAGE_SIDE
+from akfs_log.frames import MAX_IMAGE_SIDE, fits
 
 from .encodings import to_rgb8
-from .images import check_size, fits
+from .sizes import check_size
 
 CONFIG_HEADER = struct.Struct("<iff")  # ConfigHeader: format (INV_DEPTH = 0), depthParam[2]
 RVL_SIZE = struct.Struct("<II")  # cols, rows

@@ -26,9 +26,9 @@ from pathlib import Path
 from akfs_log.errors import TEMPORARIES, ConfigError, InputError, ProcessingError
 from akfs_log.scratch import run_folder
 
+from ..interface.source import open_regular
 from . import mcap_records
 from .bag_metadata import check_metadata
-from .base import open_regular
 
 ZSTD_MAGIC = b"\x28\xb5\x2f\xfd"
 MCAP_MAGIC = b"\x89MCAP"

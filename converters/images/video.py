@@ -30,10 +30,9 @@ from typing import Any, NoReturn
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import image_limit_text, max_image_pixels
+from akfs_log.frames import fits, image_limit_text, max_image_pixels
 
-from .images import fits
-from .messages import ImageMsg
+from .encoded import ImageMsg
 from .picture_size import UnreadableHeaderError, declared_sizes, nal_units
 
 log = logging.getLogger(__name__)

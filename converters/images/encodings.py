@@ -11,9 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import image_limit_text, max_image_bytes
-
-from .images import fits
+from akfs_log.frames import fits, image_limit_text, max_image_bytes
 
 # encoding -> (channels, bytes per channel). 8UC1 and 8UC3 carry no colour meaning in ROS; they
 # are read as mono8 and bgr8, what OpenCV-based drivers that publish them mean.

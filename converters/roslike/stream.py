@@ -18,9 +18,13 @@ import numpy as np
 from akfs_log.errors import InputError, RoleError
 from akfs_log.frames import CameraModel, Frame, SourceRef
 
-from . import messages as m
-from . import realsense as rs
-from .base import (
+from ..geometry.odometry import PLACEHOLDER, stream_key, with_estimated_poses
+from ..geometry.registration import Registration
+from ..images import decode
+from ..images.encoded import ImageMsg
+from ..images.video import decoded_stream
+from ..interface.options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
+from ..interface.source import (
     FrameSource,
     LogReader,
     dct_reduction,
@@ -28,14 +32,11 @@ from .base import (
     reduced_frame,
     whole_size,
 )
-from .cameras import choose_roles
+from . import messages as m
+from .cameras import FindLayout, Layout, choose_roles
 from .described import describe
-from .odometry import PLACEHOLDER, stream_key, with_estimated_poses
-from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from .pairing import Pair, pair_images, rates
-from .registration import Registration, registration_for
-from .tf import TfBuffer, add_transforms
-from .video import decoded_stream
+from .tf import TfBuffer, add_transforms, registration_for
 
 log = logging.getLogger(__name__)
 
@@ -43,9 +44,12 @@ log = logging.getLogger(__name__)
 class RosLikeSource(FrameSource):
     """Frames of a ROS-like log; see the module docstring."""
 
-    def __init__(self, reader: LogReader, options: SourceOptions) -> None:
+    def __init__(
+        self, reader: LogReader, options: SourceOptions, layouts: tuple[FindLayout, ...] = ()
+    ) -> None:
         self.reader = reader
         self.options = options
+        self.layouts = layouts  # the devices' own layouts the log may be in (cameras.Layout)
         self.format_name = reader.format_name
         # earlier annotations of akfs-log (a re-processed file) are not inputs
         self._topics = {t.topic: t for t in reader.topics() if not t.topic.startswith("/akfs/")}
@@ -56,11 +60,10 @@ class RosLikeSource(FrameSource):
     # --- topic roles -------------------------------------------------------------------------
     def _roles(self) -> None:
         o = self.options
-        self.realsense = rs.find_layout(self._topics)
-        if self.realsense is not None and not rs.layout_agrees(self.realsense, o):
-            self.realsense = None  # the options name other topics: read as any log
-        if self.realsense is not None:  # a RealSense SDK recording (librealsense's recorder)
-            roles = rs.realsense_roles(self.reader, self._topics, self.realsense)
+        found = (find(self._topics, o) for find in self.layouts)
+        self.layout: Layout | None = next((f for f in found if f is not None), None)
+        if self.layout is not None:  # (a RealSense SDK recording, say)
+            roles = self.layout.roles(self.reader, self._topics)
         else:
             roles = choose_roles(self.reader, self._topics, o)
         self.cameras, self.rgb, self.depth = roles.cameras, roles.rgb, roles.depth
@@ -79,22 +82,18 @@ class RosLikeSource(FrameSource):
             wanted.append(self.calibration.topic)
         if self.depth_calibration is not None:
             wanted.append(self.depth_calibration.topic)
-        layout = self.realsense
-        if layout is not None:
-            extras = (layout.color.extrinsic, layout.depth.extrinsic, layout.depth_units)
-            wanted += [t for t in extras if t is not None]
-        self._extrinsics: dict[str, np.ndarray] = {}
-        self._depth_units: float | None = None
+        layout = self.layout
+        own = set(layout.topics()) if layout is not None else set()
+        wanted += layout.topics() if layout is not None else []
         self.tf = TfBuffer()
         poses: list[m.PoseMsg] = []
         self._calibration_msg: m.CalibrationMsg | None = None
         depth_calibration: m.CalibrationMsg | None = None
         for topic, schema, log_time, msg in self.reader.messages(wanted, sparse=True):
             where = f"{self.reader.path} {topic} at log time {log_time}"
-            if layout is not None and topic in (layout.color.extrinsic, layout.depth.extrinsic):
-                self._extrinsics.setdefault(topic, rs.extrinsic_matrix(msg, where))
-            elif layout is not None and topic == layout.depth_units:
-                self._depth_units = self._depth_units or rs.depth_units(msg, where)
+            if topic in own:
+                assert layout is not None
+                layout.take(topic, msg, where)
             elif schema in m.TF_SCHEMAS and topic != o.pose_topic:
                 # with a pose topic, only the static TF is used (the pose replaces the dynamic TF)
                 add_transforms(self.tf, topic, schema, msg, where, static_only=bool(o.pose_topic))
@@ -148,11 +147,11 @@ class RosLikeSource(FrameSource):
             root = self.tf.root_of(self.camera_frame)
             chain = " -> ".join(self.tf.chain(root, self.camera_frame))
             self._estimate(f"the TF {chain} is static: no trajectory")
-        elif self.realsense is not None:
-            self._estimate("a RealSense SDK recording holds no trajectory")
+        elif self.layout is not None:
+            self._estimate(f"{self.layout.name} holds no trajectory")
         else:
             self._estimate(f"the camera frame {self.camera_frame!r} is in no TF or pose topic")
-        if not (self.estimated or self.realsense or self._optical()):
+        if not (self.estimated or self.layout or self._optical()):
             log.warning(
                 "camera frame %r is not an optical frame (REP 103: z forward, x right, "
                 "y down); poses are taken as given",
@@ -161,10 +160,10 @@ class RosLikeSource(FrameSource):
         self.camera = self._camera_model()
         self._color_size: tuple[int, ...] | None = None  # the first colour image's (h, w)
         if layout is not None:
-            assert self.camera is not None, "a RealSense recording's roles need its camera info"
+            assert self.camera is not None, "a layout's roles come with the camera info"
             where = f"{self.reader.path}: {self.depth.topic}"
-            self.registration: Registration | None = rs.realsense_registration(
-                depth_calibration, self.camera, self._extrinsics, layout, where
+            self.registration: Registration | None = layout.registration(
+                depth_calibration, self.camera, where
             )
         else:
             self.registration = self._registration(depth_calibration)
@@ -262,8 +261,9 @@ class RosLikeSource(FrameSource):
     def _depth_scale(self) -> float | None:
         if self.options.depth_scale:
             return self.options.depth_scale
-        if self._depth_units is not None:  # a RealSense recording's Depth_Units option
-            return rs.units_scale(self._depth_units)
+        own = self.layout.depth_scale() if self.layout is not None else None
+        if own is not None:  # (a RealSense recording's Depth_Units option)
+            return own
         meta = dict(self.depth.metadata)
         if "depth_scale" not in meta:
             return None
@@ -284,7 +284,7 @@ class RosLikeSource(FrameSource):
         (:func:`.pairing.pair_images`); each topic's stamps counted for its rate."""
         topics = [self.rgb.topic, self.depth.topic]
         self._stamps = {topic: [0, 0, 0] for topic in topics}  # first, last, count
-        images = rs.stamped_images(self.reader, topics, self.realsense)
+        images = self._images(topics)
         if self.rgb.schema in m.VIDEO_SCHEMAS:  # decoded here, in order (a chain of frames)
             wanted = self._wanted()
             images = decoded_stream(
@@ -295,6 +295,15 @@ class RosLikeSource(FrameSource):
         return pair_images(
             images, self.rgb.topic, max_diff, self._skip, self.reader.path, self._stamps
         )
+
+    def _images(self, topics: list[str]) -> Iterator[tuple[str, int, ImageMsg]]:
+        """``(topic, log time, image)`` of ``topics`` in log order."""
+        if self.layout is not None:
+            yield from self.layout.images(self.reader, topics)
+            return
+        for topic, schema, log_time, msg in self.reader.messages(topics):
+            where = f"{self.reader.path} {topic} at log time {log_time}"
+            yield topic, log_time, m.as_image(schema, msg, where)
 
     def preview(self) -> tuple[int, Counter]:
         """What ``process`` would yield and skip, in the range asked for (an empty one is a
@@ -363,16 +372,16 @@ class RosLikeSource(FrameSource):
         pose: np.ndarray,
         scale: float | None,
         rgb_log: int,
-        rgb: m.ImageMsg,
+        rgb: ImageMsg,
         depth_log: int,
-        depth: m.ImageMsg,
+        depth: ImageMsg,
     ) -> Frame:
         """One frame's images decoded and checked (on a decoding thread)."""
         where_rgb = f"{self.reader.path} {self.rgb.topic} at log time {rgb_log}"
         where_depth = f"{self.reader.path} {self.depth.topic} at log time {depth_log}"
         reduce = self._reduction(rgb)
-        color = m.decode_color(rgb, where_rgb, reduce)
-        metres, units = m.decode_depth_units(depth, where_depth, scale)
+        color = decode.decode_color(rgb, where_rgb, reduce)
+        metres, units = decode.decode_depth_units(depth, where_depth, scale)
         if self.registration is not None:  # depth of its own camera, into the colour camera's
             shape = (self.registration.depth_camera.height, self.registration.depth_camera.width)
             if metres.shape != shape:
@@ -422,7 +431,7 @@ class RosLikeSource(FrameSource):
             self.rgb.topic,
             self.depth.topic,
             depth_stamp_ns=depth.stamp_ns,
-            rgb_encoded=m.standard_image(rgb),
+            rgb_encoded=decode.standard_image(rgb),
             depth_units=units,
             depth_scale=scale or (1000.0 if depth.encoding != "32fc1" else None),
         )
@@ -430,7 +439,7 @@ class RosLikeSource(FrameSource):
             return self._reduced(index, rgb.stamp_ns, color, metres, pose, camera, source)
         return Frame(index, rgb.stamp_ns, color, metres, pose, camera, source)
 
-    def _reduction(self, rgb: m.ImageMsg) -> int:
+    def _reduction(self, rgb: ImageMsg) -> int:
         """The DCT reduction a JPEG colour image is decoded at (:func:`.base.dct_reduction`)."""
         camera = self.camera
         if self.reduced_width is None or camera is None or not rgb.compressed:
@@ -442,4 +451,4 @@ class RosLikeSource(FrameSource):
         return reduced_frame(index, stamp, color, metres, pose, camera, source, self.reduced_width)
 
     def describe(self) -> dict:
-        return describe(self)
+        return describe(self) | self.reader.described()

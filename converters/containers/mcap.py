@@ -14,7 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from mcap.decoder import DecoderFactory as McapDecoderFactory
-from mcap.exceptions import DecoderNotFoundError, McapError
+from mcap.exceptions import DecoderNotFoundError
 from mcap.reader import make_reader
 from mcap.records import Channel, Message, Schema
 from mcap.stream_reader import CRCValidationError, StreamReader
@@ -23,7 +23,16 @@ from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
 from akfs_log.errors import InputError
 
-from .base import LogReader, TopicInfo, decoded_in_order
+from ..interface.options import SourceOptions
+from ..interface.source import LogReader, TopicInfo, decoded_in_order
+from ..roslike.messages import (
+    IMAGE_BEARING,
+    check_image_message,
+    check_transform_count,
+    normalize_schema,
+)
+from ..roslike.ros1 import Ros1DecoderFactory
+from .mcap_index import Spans, channel_spans
 from .mcap_records import (
     RECORD_HEAD,
     ChunkHeader,
@@ -33,10 +42,6 @@ from .mcap_records import (
     message_index_at,
     record_at,
 )
-from .messages import IMAGE_BEARING, check_image_message, check_transform_count, normalize_schema
-from .options import SourceOptions
-from .ros1 import Ros1DecoderFactory
-from .roslike import RosLikeSource
 
 
 def damage(exc: BaseException) -> str:
@@ -199,6 +204,9 @@ class McapLog(LogReader):
             if not self.allow_truncated:
                 raise InputError(self.truncated + "; pass `allow_truncated` to use them") from None
 
+    def described(self) -> dict:
+        return {"truncated": self.truncated}
+
     def topics(self) -> list[TopicInfo]:
         out = []
         if self._summary is not None and self._summary.statistics is not None:
@@ -233,29 +241,10 @@ class McapLog(LogReader):
             )
         return out
 
-    def _spans(self) -> dict[int, tuple[int, int]] | None:
-        """Each channel's first and last log time, from the message indexes (no chunk is read);
-        None where they cannot tell (a chunk without them, or a damaged one): each topic's rate
-        is then over the whole log's span."""
-        summary = self._summary
-        assert summary is not None
-        spans: dict[int, tuple[int, int]] = {}
-        try:
-            with open(self.path, "rb") as f:
-                for chunk in summary.chunk_indexes:
-                    if not chunk.message_index_offsets:
-                        return None
-                    for channel, offset in chunk.message_index_offsets.items():
-                        index = message_index_at(f, offset, chunk.message_index_length)
-                        if not index.records:
-                            continue
-                        times = [t for t, _ in index.records]
-                        lo, hi = min(times), max(times)
-                        first, last = spans.get(channel, (lo, hi))
-                        spans[channel] = (min(first, lo), max(last, hi))
-        except (EOFError, ValueError, struct.error, McapError):  # a damaged index tells nothing
-            return None
-        return spans
+    def _spans(self) -> Spans | None:
+        assert self._summary is not None
+        with open(self.path, "rb") as f:
+            return channel_spans(f, self._summary)
 
     def messages(
         self, topics: list[str], sparse: bool = False
@@ -398,23 +387,6 @@ class McapLog(LogReader):
                 yield schema, channel, record, decoder(record.data)
 
 
-def topic_spans(path: Path) -> dict[str, tuple[int, int]] | None:
-    """Each topic's first and last log time in the MCAP at ``path`` (a rosbag2 folder's file);
-    None where the file cannot tell."""
-    try:
-        topics = McapLog(path).topics()
-    except InputError:
-        return None
-    return {t.topic: (t.start_ns, t.end_ns) for t in topics if t.start_ns is not None and t.end_ns}
-
-
-class McapSource(RosLikeSource):
-    def __init__(self, path: str | Path, options: SourceOptions | None = None) -> None:
-        options = options or SourceOptions()
-        self.log = McapLog(Path(path), options.allow_truncated)
-        super().__init__(self.log, options)
-
-    def describe(self) -> dict:
-        out = super().describe()
-        out["truncated"] = self.log.truncated
-        return out
+def open_log(path: Path, options: SourceOptions) -> McapLog:
+    """The registry's reader of an MCAP (:data:`~akfs_log.converters.FORMATS`)."""
+    return McapLog(Path(path), options.allow_truncated)

@@ -34,11 +34,12 @@ import numpy as np
 from akfs_log.errors import InputError, RoleError
 from akfs_log.frames import CameraModel, quaternion_matrix
 
-from .base import LogReader, TopicInfo
-from .cameras import Camera, Roles, image_topic
-from .messages import CalibrationMsg, ImageMsg, as_image, camera_of
-from .options import SourceOptions
-from .registration import Registration
+from ..geometry.registration import Registration
+from ..images.encoded import ImageMsg
+from ..interface.options import SourceOptions
+from ..interface.source import LogReader, TopicInfo
+from ..roslike.cameras import Camera, Roles, image_topic
+from ..roslike.messages import CalibrationMsg, as_image, camera_of
 
 STREAM = re.compile(r"^(/device_(\d+)/sensor_(\d+)/([A-Za-z]+)_(\d+))/(.+)$")
 _IMAGES = ("image/data", "image/data/compressed", "image/data/compresseddepth")
@@ -189,12 +190,12 @@ def metadata_stamp(msg: object, where: str) -> int | None:
 
 
 def stamped_images(
-    reader: LogReader, topics: list[str], layout: Layout | None
+    reader: LogReader, topics: list[str], layout: Layout
 ) -> Iterator[tuple[str, int, ImageMsg]]:
     """``(topic, log time, image)`` of ``topics`` in log order; a 2.58+ recording's images
     stamped with their frames' own (device) timestamps, from the metadata the recorder writes
-    beside each at the same log time (any other log: as they are)."""
-    meta = metadata_topics(layout, topics) if layout is not None else {}
+    beside each at the same log time (2.57's: as they are)."""
+    meta = metadata_topics(layout, topics)
     held: dict[str, tuple[int, ImageMsg]] = {}  # an image waiting for its metadata
     said: dict[str, tuple[int, int | None]] = {}  # metadata waiting for its image
     for topic, schema, log_time, msg in reader.messages([*topics, *meta]):
@@ -276,3 +277,52 @@ def realsense_registration(
         extrinsics[layout.depth.extrinsic]
     )
     return Registration(camera_of(depth_info, where), color_camera, T_color_depth)
+
+
+class Recording:
+    """A RealSense SDK recording as the ROS-like stream reads it (a
+    :class:`~akfs_log.converters.roslike.cameras.Layout`): its own roles, the extrinsics and
+    depth units pass 1 collects, the depth registered with those, frames stamped by their
+    metadata."""
+
+    name = "a RealSense SDK recording"
+
+    def __init__(self, layout: Layout) -> None:
+        self.layout = layout
+        self.extrinsics: dict[str, np.ndarray] = {}
+        self.units: float | None = None
+
+    @classmethod
+    def find(cls, topics: dict[str, TopicInfo], options: SourceOptions) -> Recording | None:
+        """The recording of a log with these topics; None when it is none, or when the options
+        name other topics (it is read as any log then)."""
+        layout = find_layout(topics)
+        return cls(layout) if layout is not None and layout_agrees(layout, options) else None
+
+    def roles(self, reader: LogReader, topics: dict[str, TopicInfo]) -> Roles:
+        return realsense_roles(reader, topics, self.layout)
+
+    def topics(self) -> list[str]:
+        layout = self.layout
+        extras = (layout.color.extrinsic, layout.depth.extrinsic, layout.depth_units)
+        return [t for t in extras if t is not None]
+
+    def take(self, topic: str, msg: object, where: str) -> None:
+        if topic in (self.layout.color.extrinsic, self.layout.depth.extrinsic):
+            self.extrinsics.setdefault(topic, extrinsic_matrix(msg, where))
+        elif topic == self.layout.depth_units:
+            self.units = self.units or depth_units(msg, where)
+
+    def registration(
+        self, depth_info: CalibrationMsg | None, camera: CameraModel, where: str
+    ) -> Registration:
+        return realsense_registration(depth_info, camera, self.extrinsics, self.layout, where)
+
+    def depth_scale(self) -> float | None:
+        return None if self.units is None else units_scale(self.units)
+
+    def images(self, reader: LogReader, topics: list[str]) -> Iterator[tuple[str, int, ImageMsg]]:
+        return stamped_images(reader, topics, self.layout)
+
+
+LAYOUT = Recording.find  # the registry's hook (converters/__init__.py: ``layouts``)

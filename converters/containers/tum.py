@@ -25,10 +25,10 @@ import numpy as np
 from akfs_log.errors import InputError
 from akfs_log.frames import CameraModel, EncodedImage, Frame, SourceRef, unit_quaternions
 
-from .base import FrameSource, decoded_in_order, open_regular
-from .images import check_size, header_size, standard_codec
-from .odometry import PLACEHOLDER, stream_key, with_estimated_poses
-from .options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
+from ..geometry.odometry import PLACEHOLDER, stream_key, with_estimated_poses
+from ..images.sizes import check_size, header_size, standard_codec
+from ..interface.options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
+from ..interface.source import FrameSource, decoded_in_order, open_regular
 from .tum_lists import MAX_GAP, PoseInterpolator, associate, parse_stamp, read_list
 
 log = logging.getLogger(__name__)
@@ -445,3 +445,8 @@ class TumSource(FrameSource):
         )
         rgb = cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
         return Frame(index, rgb_ns, rgb, depth, pose, self._camera, source)
+
+
+def open_frames(path: Path, options: SourceOptions) -> TumSource:
+    """The registry's reader of a TUM folder (:data:`~akfs_log.converters.FORMATS`)."""
+    return TumSource(path, options)

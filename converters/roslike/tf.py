@@ -6,6 +6,9 @@ rotation) and never extrapolated beyond ``max_extrapolation``. A lookup chains e
 tree from the target frame up to the source frame's common ancestor. Transforms are
 ``T_parent_child``: they map child-frame coordinates into the parent frame.
 
+A depth camera of its own is registered into the colour camera with the TF's transform between
+their frames (:func:`registration_for`).
+
 May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
 """
 
@@ -19,9 +22,16 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from akfs_log.errors import InputError
-from akfs_log.frames import QUATERNION_TOLERANCE, quaternion_matrix, slerp, unit_quaternions
+from akfs_log.frames import (
+    QUATERNION_TOLERANCE,
+    CameraModel,
+    quaternion_matrix,
+    slerp,
+    unit_quaternions,
+)
 
-from .messages import as_transforms
+from ..geometry.registration import Registration
+from .messages import CalibrationMsg, as_transforms, camera_of
 
 log = logging.getLogger(__name__)
 
@@ -304,3 +314,33 @@ def add_transforms(
         return
     for t in as_transforms(schema, msg, where):
         tf.add(t.parent, t.child, t.stamp_ns, t.translation, t.rotation, static=static, where=where)
+
+
+def registration_for(
+    info: CalibrationMsg | None,
+    topic: str,
+    depth_frame: str,
+    color_camera: CameraModel,
+    color_frame: str,
+    tf: TfBuffer,
+    where: str,
+) -> Registration:
+    """The registration of a depth camera whose first camera info (of ``topic``) is ``info``,
+    into ``color_camera`` (optical frame ``color_frame``), with the transform between the two
+    frames from ``tf``; an InputError naming both frames where the TF has none."""
+    if info is None:
+        raise InputError(f"{where}: its camera-info topic {topic} has no messages")
+    depth_frame = (info.frame_id or depth_frame).lstrip("/")
+    color_frame = color_frame.lstrip("/")
+    T = None
+    if depth_frame in tf.frames and color_frame in tf.frames:
+        try:
+            T = tf.lookup(color_frame, depth_frame, info.stamp_ns)
+        except InputError:
+            T = None
+    if T is None:
+        raise InputError(
+            f"{where} is in frame {depth_frame!r}, not the colour camera's {color_frame!r}, and "
+            "the TF has no transform between the two (usually on /tf_static) to register it with"
+        )
+    return Registration(camera_of(info, where), color_camera, T)

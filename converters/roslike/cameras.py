@@ -15,15 +15,23 @@ May import the frame model only: never selection, sinks, numba or rerun (docs/AR
 from __future__ import annotations
 
 import logging
+from collections.abc import Iterator
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, Protocol
 
 from akfs_log.errors import ConfigError, RoleError
 
+from ..images.transports import COLOR_CODECS, is_depth_format, parse_format
+from ..images.video import video_format
+from ..interface.options import SourceOptions
+from ..interface.source import LogReader, TopicInfo
 from . import messages as m
-from .base import LogReader, TopicInfo
-from .options import SourceOptions
-from .transports import COLOR_CODECS, is_depth_format, parse_format
-from .video import video_format
+
+if TYPE_CHECKING:
+    from akfs_log.frames import CameraModel
+
+    from ..geometry.registration import Registration
+    from ..images.encoded import ImageMsg
 
 log = logging.getLogger(__name__)
 
@@ -166,6 +174,43 @@ class Roles:
     depth_calibration: TopicInfo | None  # the depth camera's own, to register the depth with
     camera_frame: str
     depth_frame: str
+
+
+class Layout(Protocol):
+    """A device's own layout of its topics, read its own way instead of by the drivers' rules
+    above (the RealSense SDK's recordings: ``containers/realsense.py``). A container names the
+    layouts it may hold (:data:`~akfs_log.converters.FORMATS`); the stream asks each in turn
+    (:class:`FindLayout`) and reads the first that recognises the log's topics."""
+
+    name: str  # what the log is, as notes say it ("a RealSense SDK recording")
+
+    def roles(self, reader: LogReader, topics: dict[str, TopicInfo]) -> Roles:
+        """The topics to read (its cameras as the layout lays them out)."""
+
+    def topics(self) -> list[str]:
+        """What pass 1 reads besides TF, the pose topic and the camera infos."""
+
+    def take(self, topic: str, msg: object, where: str) -> None:
+        """One message of :meth:`topics`, kept for :meth:`registration` and
+        :meth:`depth_scale`."""
+
+    def registration(
+        self, depth_info: m.CalibrationMsg | None, camera: CameraModel, where: str
+    ) -> Registration:
+        """How its depth registers into the colour camera."""
+
+    def depth_scale(self) -> float | None:
+        """Depth steps a metre, if the layout says."""
+
+    def images(self, reader: LogReader, topics: list[str]) -> Iterator[tuple[str, int, ImageMsg]]:
+        """``(topic, log time, image)`` of ``topics`` in log order, stamped as the layout
+        stamps them."""
+
+
+class FindLayout(Protocol):
+    def __call__(self, topics: dict[str, TopicInfo], options: SourceOptions) -> Layout | None:
+        """The layout of a log with these topics, or None: not this layout, or the options
+        name other topics than its own."""
 
 
 def image_topic(reader: LogReader, info: TopicInfo) -> ImageTopic:

@@ -217,6 +217,10 @@ class LogReader:
             return msg
         return None
 
+    def described(self) -> dict:
+        """What ``inspect`` says of the file beyond its frame stream (MCAP: ``truncated``)."""
+        return {}
+
 
 def dct_reduction(encoding: str, width: int, wanted: int) -> int:
     """The reduction (1, 2, 4, 8) a JPEG ``width`` pixels wide is decoded at in the DCT so that

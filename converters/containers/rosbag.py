@@ -22,13 +22,17 @@ from rosbags.typesys import Stores, get_typestore
 
 from akfs_log.errors import InputError
 
+from ..interface.options import SourceOptions
+from ..interface.source import LogReader, TopicInfo, open_regular
+from ..roslike.messages import (
+    IMAGE_BEARING,
+    check_image_message,
+    check_transform_count,
+    normalize_schema,
+)
+from ..roslike.ros1 import Trailing, deserialize_ros1
 from . import bag_files, bag_records
-from .base import LogReader, TopicInfo, open_regular
-from .mcap import topic_spans
-from .messages import IMAGE_BEARING, check_image_message, check_transform_count, normalize_schema
-from .options import SourceOptions
-from .ros1 import Trailing, deserialize_ros1
-from .roslike import RosLikeSource
+from .mcap_index import topic_spans
 
 log = logging.getLogger(__name__)
 
@@ -184,11 +188,6 @@ def _sqlite_spans(path: Path) -> list[tuple[str, int, int]]:
     return [(str(t), int(a), int(b)) for t, a, b in rows if a is not None and b is not None]
 
 
-class RosbagSource(RosLikeSource):
-    def __init__(self, path: str | Path, options: SourceOptions | None = None) -> None:
-        super().__init__(RosbagLog(Path(path)), options or SourceOptions())
-
-
 # What rosbags raises for a damaged bag: its own errors, and (for lengths that disagree with
 # what follows them) AssertionError, struct.error, KeyError or IndexError from its parsers.
 def _zstd_errors() -> tuple[type[BaseException], ...]:
@@ -223,3 +222,9 @@ def _guarded(items: Iterator[T], path: Path) -> Iterator[T]:
         yield from items
     except _DAMAGE as exc:
         raise InputError(f"{path}: the bag is damaged ({_said(exc)})") from None
+
+
+def open_log(path: Path, options: SourceOptions) -> RosbagLog:
+    """The registry's reader of a ROS 1 bag, a rosbag2 folder or its .db3 (``options``: none
+    of the log's own)."""
+    return RosbagLog(Path(path))

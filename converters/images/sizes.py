@@ -11,7 +11,7 @@ from __future__ import annotations
 import struct
 
 from akfs_log.errors import InputError
-from akfs_log.frames import MAX_IMAGE_SIDE, image_limit_text, max_image_pixels
+from akfs_log.frames import fits, image_limit_text
 
 PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
 _OTHERS = (
@@ -51,15 +51,6 @@ def header_size(data: bytes) -> tuple[int, int] | None:
                 return int(width), int(height)
             i += 2 + length
     return None
-
-
-def fits(width: int, height: int) -> bool:
-    """Whether an image of ``width`` x ``height`` may be decoded: at most :data:`MAX_IMAGE_SIDE`
-    a side and :func:`~akfs_log.frames.max_image_pixels` in all (every decoder here asks this
-    first)."""
-    return (
-        0 < width <= MAX_IMAGE_SIDE and 0 < height <= MAX_IMAGE_SIDE
-    ) and width * height <= max_image_pixels()
 
 
 def check_size(data: bytes, where: str, expected: tuple[int, int] | None = None) -> None:

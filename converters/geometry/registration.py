@@ -34,9 +34,6 @@ import numpy as np
 from akfs_log.errors import InputError
 from akfs_log.frames import CameraModel
 
-from .messages import CalibrationMsg, camera_of
-from .tf import TfBuffer
-
 MAX_BASELINE = 10.0  # m between the depth and the colour camera, at most
 
 
@@ -175,33 +172,3 @@ def _rays32(
     else:
         xn, yn = (u - f32(c.cx)) / f32(c.fx), (v - f32(c.cy)) / f32(c.fy)
     return xn.astype(f32), yn.astype(f32)
-
-
-def registration_for(
-    info: CalibrationMsg | None,
-    topic: str,
-    depth_frame: str,
-    color_camera: CameraModel,
-    color_frame: str,
-    tf: TfBuffer,
-    where: str,
-) -> Registration:
-    """The registration of a depth camera whose first camera info (of ``topic``) is ``info``,
-    into ``color_camera`` (optical frame ``color_frame``), with the transform between the two
-    frames from ``tf``; an InputError naming both frames where the TF has none."""
-    if info is None:
-        raise InputError(f"{where}: its camera-info topic {topic} has no messages")
-    depth_frame = (info.frame_id or depth_frame).lstrip("/")
-    color_frame = color_frame.lstrip("/")
-    T = None
-    if depth_frame in tf.frames and color_frame in tf.frames:
-        try:
-            T = tf.lookup(color_frame, depth_frame, info.stamp_ns)
-        except InputError:
-            T = None
-    if T is None:
-        raise InputError(
-            f"{where} is in frame {depth_frame!r}, not the colour camera's {color_frame!r}, and "
-            "the TF has no transform between the two (usually on /tf_static) to register it with"
-        )
-    return Registration(camera_of(info, where), color_camera, T)

@@ -17,7 +17,7 @@ from scipy.spatial.transform import Rotation, Slerp
 from akfs_log.errors import InputError
 from akfs_log.frames import unit_quaternions
 
-from .base import open_regular
+from ..interface.source import open_regular
 
 MAX_GAP = 0.1  # s: a longer hole in the ground truth is not interpolated across
 MAX_STAMP_S = 2**63 // 10**9 - 1  # what int64 nanoseconds hold (year 2262)
