@@ -11,29 +11,21 @@ from __future__ import annotations
 import dataclasses
 import json
 import os
-import re
 import sys
 from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
 import click
-from rich import box
-from rich import progress as rp
-from rich.console import Console
-from rich.table import Table
-from rich.text import Text
 
 from . import __version__, errors
 from . import signals as plumbing
 from .app import specs as sp
 from .app.stderr import without_native_noise
-from .app.text import printable
 from .errors import AkfsError, check_signals, received_signal
-from .progress import Progress
+from .render import Bar, line, log_line, say, table, user_text
 from .scratch import remove_stale_runs
 
-console, stdout = Console(stderr=True), Console(width=None if sys.stdout.isatty() else 1 << 12)
 TYPES = {"str": str, "float": float, "int": int, "Path": click.Path(path_type=Path)}
 Fn = Callable[..., Any]
 
@@ -85,13 +77,6 @@ def strategy(kwargs: dict) -> sp.StrategySpec:
     return spec(sp.StrategyOptions, kwargs).spec(spec(sp.SelectorConfig, kwargs))
 
 
-def user_text(message: str) -> str:
-    """A library message with each `field` shown as the running command's flag for it."""
-    ctx = click.get_current_context(silent=True)
-    table = {p.name: p.opts[0] for p in (ctx.command.params if ctx else []) if p.opts}
-    return re.sub(r"`(\w+)`", lambda m: table.get(m.group(1), m.group(0)), message)
-
-
 def failure(exc: BaseException) -> tuple[str, int]:
     """The one line and the exit code of what ended a command (:func:`.errors.described`), each
     `field` in it shown as this command's flag."""
@@ -131,57 +116,6 @@ class Command(click.Command):
             plumbing.command_ended()
 
 
-def line(head: str, style: str, text: str = "") -> None:
-    text = printable(text)  # a topic name's escape codes or newlines: shown, not obeyed
-    console.print(Text.assemble((head, style), text), soft_wrap=True, highlight=False)
-
-
-class Bar(rp.Progress, Progress):
-    """The library's progress as a rich bar on stderr (none when quiet or not a terminal)."""
-
-    def __init__(self, quiet: bool) -> None:
-        columns = [rp.TextColumn("[bold]{task.description}"), rp.BarColumn()]
-        columns += [rp.MofNCompleteColumn(), rp.TextColumn("kf {task.fields[kf]}")]
-        columns += [rp.TimeElapsedColumn(), rp.TimeRemainingColumn()]
-        super().__init__(*columns, console=console, disable=quiet or not console.is_terminal)
-        self.task, self.kf = self.add_task("", total=None, kf=0), 0
-
-    def begin(self, label: str, total: int | None = None) -> None:
-        self.kf = 0
-        self.reset(self.task, total=total, description=label, kf=0)
-
-    def step(self, steps: int = 1, *, keyframe: bool = False, label: str | None = None) -> None:
-        self.kf += keyframe
-        self.update(self.task, advance=steps, kf=self.kf, description=label)
-
-
-def _log_line(kind: str, text: str) -> None:
-    line(f"{kind}: ", "yellow" if kind == "warning" else "cyan", text)
-
-
-def say(text: str) -> None:
-    stdout.print(printable(text), highlight=False, soft_wrap=True)
-
-
-def table(title: str, rows: list[tuple], header: tuple[str, ...] | None = None) -> None:
-    plain = not stdout.is_terminal  # a pipe or a file: plain text, nothing cut or wrapped
-    t = Table(*(header or ("", "")), title=None if plain else title, box=None if plain else
-              box.SQUARE, show_header=header is not None)  # fmt: skip
-    for row in rows:
-        t.add_row(
-            *[
-                Text(f"{v:.4g}" if isinstance(v, float) else user_text(printable(str(v))))
-                for v in row
-            ]
-        )
-    if not plain:
-        stdout.print(t)
-        return
-    with stdout.capture() as captured:  # columns aligned, but no line padded past its text
-        stdout.print(title, t, sep="\n")
-    sys.stdout.write("".join(ln.rstrip() + "\n" for ln in captured.get().splitlines()))
-
-
 quiet = click.option("--quiet", is_flag=True, help="No progress bar.")
 force = click.option("--force", is_flag=True, help="Replace the output if it exists.")
 SELECTING = (sp.SelectorConfig, sp.SourceOptions, sp.StrategyOptions)  # every command that selects
@@ -193,7 +127,7 @@ out_arg = click.argument("out", type=click.Path(dir_okay=False, path_type=Path))
 @click.version_option(__version__, prog_name="akfs-log")
 def main() -> None:
     """Compress and explain RGB-D robot logs by adaptive keyframe selection."""
-    plumbing.install_log_lines(plumbing.OnceEach(_log_line, user_text))
+    plumbing.install_log_lines(plumbing.OnceEach(log_line, user_text))
     sys.unraisablehook = plumbing.quiet_signals
 
 
@@ -336,7 +270,7 @@ def eval_command(inputs: tuple[Path, ...], quiet: bool, **kwargs: Any) -> None:
     table(f"akfs-log eval ({done.budget})", [tuple(r[c] for c in SHOWN) for r in done.rows], SHOWN)
     say(f"wrote {what.out}/results.csv, results.json, {len(done.plots)} plots, {done.report}")
     for note in done.notes:
-        _log_line("note", note)
+        log_line("note", note)
 
 
 @main.command()
