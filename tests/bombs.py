@@ -235,8 +235,8 @@ def image_rows_mcap(path: Path, frames, step: int, height: int = 4096, summary=T
 
     import numpy as np
     import roswriters as rw
+    from helpers import rewrite_topic
     from rosbags.typesys import Stores
-    from test_video import rewrite
 
     msgs = rw._Msgs(Stores.ROS2_HUMBLE)
 
@@ -258,7 +258,7 @@ def image_rows_mcap(path: Path, frames, step: int, height: int = 4096, summary=T
     with tempfile.TemporaryDirectory() as tmp:
         bag = rw.write_rosbag2(Path(tmp) / "bag", frames)
         (storage,) = bag.glob("*.mcap")
-        rewrite(storage, path, "/camera/color/image_raw", huge)
+        rewrite_topic(storage, path, "/camera/color/image_raw", huge)
     return path if summary else without_summary(path)
 
 
@@ -270,7 +270,7 @@ def vp9_log(path: Path, source: Path, declared: tuple[int, int] | None = None) -
 
     import av
     from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
-    from test_video import rewrite
+    from helpers import rewrite_topic
 
     decoder = av.CodecContext.create("h264", "r")
     encoder: list = []
@@ -293,7 +293,7 @@ def vp9_log(path: Path, source: Path, declared: tuple[int, int] | None = None) -
         msg.data, msg.format = payload, "vp9"
         return msg.SerializeToString()
 
-    return rewrite(source, path, "/cam/color/video", as_vp9)
+    return rewrite_topic(source, path, "/cam/color/video", as_vp9)
 
 
 def vp9_frame_size(packet: bytes, width: int, height: int) -> bytes:

@@ -259,10 +259,10 @@ def video_corpus(root: Path) -> dict[str, Path]:
     """Two small video logs (the third outside trial's kinds): the Foxglove SDK's H.264 layout
     (libx264 through PyAV) and the same re-encoded as VP9 by libvpx."""
     import bombs
-    from test_video import FRAMES, write
+    from helpers import VIDEO_FRAMES, write_video_log
 
-    assert FRAMES % VIDEO_KEYINT == 0
-    h264 = write(root / "h264.mcap", "foxglove-h264")
+    assert VIDEO_FRAMES % VIDEO_KEYINT == 0
+    h264 = write_video_log(root / "h264.mcap", "foxglove-h264")
     return {"h264": h264, "vp9": bombs.vp9_log(root / "vp9.mcap", h264)}
 
 
@@ -272,8 +272,7 @@ def video_packets(videos: dict[str, Path], path: Path, rng: random.Random) -> st
     a keyframe declaring a huge picture in each codec's own header."""
     import bombs
     from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
-    from test_picture_size import av1_sequence_header, h265_sps
-    from test_video import _exp_golomb_sps, rewrite
+    from helpers import av1_sequence_header, h264_sps, h265_sps, rewrite_topic
 
     codec = rng.choice(sorted(videos))
     what = rng.choice(["empty", "truncated", "size change", "mislabelled", "huge"])
@@ -289,7 +288,7 @@ def video_packets(videos: dict[str, Path], path: Path, rng: random.Random) -> st
             return bombs.vp9_frame_size(data, width, height)
         start = data.index(b"\x00\x00\x00\x01\x67")  # the keyframe's own SPS, replaced
         end = data.index(b"\x00\x00\x00\x01", start + 4)
-        return data[:start] + _exp_golomb_sps(width // 16, height // 16) + data[end:]
+        return data[:start] + h264_sps(width // 16, height // 16) + data[end:]
 
     def change(i: int, data: bytes) -> bytes:
         msg = CompressedVideo()
@@ -308,14 +307,14 @@ def video_packets(videos: dict[str, Path], path: Path, rng: random.Random) -> st
             else:  # the stream relabelled, its keyframe a header of that codec
                 msg.format = huge
                 msg.data = {
-                    "h264": _exp_golomb_sps(side // 16, side // 16),
+                    "h264": h264_sps(side // 16, side // 16),
                     "h265": h265_sps(side, side),
                     "vp9": b"\x82\x49\x83\x42\x00" + (side - 1).to_bytes(2, "big") * 2 + bytes(8),
                     "av1": av1_sequence_header(min(side, 65536), min(side, 65536)),
                 }[huge]
         return msg.SerializeToString()  # fmt: skip
 
-    rewrite(videos[codec], path, VIDEO_TOPIC, change)
+    rewrite_topic(videos[codec], path, VIDEO_TOPIC, change)
     detail = {"empty": empty, "truncated": f"packet {at}", "size change": f"at {key}",
               "mislabelled": repr(label),
               "huge": f"{huge} {side}x{side} at {key}"}[what]  # fmt: skip

@@ -1,7 +1,8 @@
 """Records frames with librealsense's own recorder (pyrealsense2's ``software_device`` and
 ``recorder``): what the RealSense Viewer's Record button writes, a ROS 1 ``.bag`` from
 pyrealsense2 2.57, an ``.db3`` from 2.58+. Run in a subprocess with the wanted pyrealsense2 on
-PYTHONPATH (tests/test_realsense.py): ``python realsense_recorder.py frames.npz OUT``.
+PYTHONPATH (tests/converters/containers/test_realsense.py):
+``python realsense_recorder.py frames.npz OUT``.
 
 The npz holds ``color`` (N x H x W x 3 uint8, rgb8), ``depth`` (N x h x w uint16 Z16 steps),
 ``units`` (metres per step), ``color_k`` and ``depth_k`` (fx, fy, cx, cy), ``rotation`` (3x3,

@@ -71,6 +71,8 @@ class _Msgs:
         return self.Compressed(header=self.header(ns, frame), format=fmt, data=buf.reshape(-1))
 
     def info(self, ns, frame, cam):
+        # (alike akfs_log/synthetic/drivers.py's on purpose: the tests' writer stays apart from
+        # the product's, so that the readers are judged against a writer they do not share)
         k = np.array([cam.fx, 0, cam.cx, 0, cam.fy, cam.cy, 0, 0, 1], float)
         p = np.array([cam.fx, 0, cam.cx, 0, 0, cam.fy, cam.cy, 0, 0, 0, 1, 0], float)
         roi = self.ROI(x_offset=0, y_offset=0, height=0, width=0, do_rectify=False)

@@ -7,17 +7,12 @@ from pathlib import Path
 
 import pytest
 import roswriters as rw
-from click.testing import CliRunner
+from helpers import run
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
-from akfs_log.cli import main
 from akfs_log.synthetic import render_frames
-
-
-def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 @pytest.fixture(scope="module")

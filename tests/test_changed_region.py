@@ -292,8 +292,7 @@ def test_the_renderer_marks_only_objects_that_move_at_that_instant():
 def test_the_changed_fraction_and_region_are_in_the_mcap_and_the_recording(tmp_path):
     import cv2
     from click.testing import CliRunner
-    from test_process import annotations
-    from test_rerun import read_rrd, series
+    from helpers import annotations, read_rrd, series
 
     from akfs_log.cli import main
 

@@ -8,16 +8,11 @@ import cv2
 import numpy as np
 import pycolmap
 import pytest
-from click.testing import CliRunner
+from helpers import run
 
-from akfs_log.cli import main
 from akfs_log.converters import open_source
 
 OPENGL_FROM_OPENCV = np.diag([1.0, -1.0, -1.0, 1.0])
-
-
-def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 @pytest.fixture(scope="module")

@@ -25,19 +25,14 @@ import mcapcheck
 import mutants
 import pytest
 import roswriters as rw
-from click.testing import CliRunner
+from helpers import run
 from mcap.reader import make_reader
 
-from akfs_log.cli import main
 from akfs_log.synthetic import render_frames
 
 FUZZ_DEFAULT, FUZZ_FULL = 150, 1000
 TIMEOUT_S = 60
 SEED = 20261214
-
-
-def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 @pytest.fixture(scope="module")
@@ -179,18 +174,16 @@ def make_mutant(corpus, case, k: int, rng: random.Random):
         inp = case / "ros2"
         shutil.copytree(sqlite, inp)
         return mutants.sqlite_blob(next(inp.glob("*.db3")), rng), inp
-    if family == "bag":
-        what, data = mutants.bag_fields(bag.read_bytes(), rng)
-        inp = case / "in.bag"
-    elif family == "mcap rewritten":
-        what, data = mutants.rewrite_mcap(source.read_bytes(), rng)
-        inp = case / "in.mcap"
-    elif family == "mcap fields":
-        what, data = mutants.mcap_fields(source.read_bytes(), rng)
-        inp = case / "in.mcap"
-    elif family == "mcap stale":
-        what, data = hostile.stale_length(source.read_bytes(), rng)
-        inp = case / "in.mcap"
+    by_bytes = {  # family: (mutation of a file's bytes, the file, the mutant's name)
+        "bag": (mutants.bag_fields, bag, "in.bag"),
+        "mcap rewritten": (mutants.rewrite_mcap, source, "in.mcap"),
+        "mcap fields": (mutants.mcap_fields, source, "in.mcap"),
+        "mcap stale": (hostile.stale_length, source, "in.mcap"),
+    }
+    if family in by_bytes:
+        mutate, original, name = by_bytes[family]
+        what, data = mutate(original.read_bytes(), rng)
+        inp = case / name
     else:
         kind, data = mutate_bytes(source.read_bytes(), rng, chunks)
         what, inp = f"mcap: {kind}", case / "in.mcap"

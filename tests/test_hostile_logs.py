@@ -9,7 +9,7 @@ import shutil
 
 import numpy as np
 import pytest
-from test_reliability import digest, refused, run
+from helpers import digest, refused, run
 
 from akfs_log.samples import sample_path
 

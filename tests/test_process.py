@@ -12,9 +12,8 @@ import numpy as np
 import pytest
 import roswriters as rw
 from click.testing import CliRunner
+from helpers import annotations
 from mcap.reader import make_reader
-from mcap_protobuf.decoder import DecoderFactory
-from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 from mcapcheck import check_indexes, chunks
 
 from akfs_log import AdaptiveSelector, ConfigError, SelectorConfig
@@ -84,25 +83,6 @@ def messages(path):
     with open(path, "rb") as f:
         for _, channel, message in make_reader(f).iter_messages(log_time_order=True):
             out[channel.topic].append((message.log_time, hashlib.sha256(message.data).hexdigest()))
-    return out
-
-
-def annotations(path):
-    """topic -> decoded /akfs/* messages, with mcap-protobuf-support's decoder."""
-    out = defaultdict(list)
-    with open(path, "rb") as f:
-        reader = make_reader(f, decoder_factories=[DecoderFactory(), Ros2DecoderFactory()])
-        topics = [
-            "/akfs/keyframe",
-            "/akfs/error",
-            "/akfs/threshold",
-            "/akfs/mask",
-            "/akfs/keyframe_pose",
-            "/akfs/plan",
-            "/akfs/change_mask",
-        ]
-        for _, channel, message, decoded in reader.iter_decoded_messages(topics=topics):
-            out[channel.topic].append((message.log_time, decoded))
     return out
 
 

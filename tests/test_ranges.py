@@ -20,7 +20,7 @@ AKFS_PLAN = AKFS | {"/akfs/plan", "/akfs/change_mask"}
 
 
 @pytest.fixture(scope="module")
-def frames():
+def frames():  # (each module's logs of its own length and size, as tests/test_ros_outputs.py's)
     return [r.frame for r in render_frames("walking", frames=40, size=(96, 72), seed=3)]
 
 

@@ -1,26 +1,16 @@
 """Never destroy an input: every output path is checked against the inputs and the other
 outputs before anything is written (docs/OUTPUT.md, "Path safety")."""
 
-import hashlib
 import os
 import shutil
 import zlib
 
 import pytest
 from click.testing import CliRunner
+from helpers import digest, refused, run
 
 from akfs_log.cli import main
 from akfs_log.samples import sample_path
-
-
-def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
-
-
-def digest(path):
-    if path.is_dir():
-        return {p.relative_to(path): digest(p) for p in sorted(path.rglob("*")) if p.is_file()}
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 @pytest.fixture(scope="module")
@@ -37,14 +27,6 @@ def work(tmp_path, log):
     copy = tmp_path / "in.mcap"
     shutil.copy(log, copy)
     return copy
-
-
-def refused(result, *pieces, code=2):
-    text = result.output.strip()
-    assert result.exit_code == code, text
-    assert len(text.splitlines()) == 1 and text.startswith("error: "), text
-    for piece in pieces:
-        assert piece in text, text
 
 
 def rewrite(

@@ -8,6 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 from click.testing import CliRunner
+from helpers import read_rrd, series
 from mcap.reader import make_reader
 from mcap_protobuf.decoder import DecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
@@ -33,27 +34,6 @@ ENTITIES = [
     "/metrics/window_mean",
     "/metrics/mask_ratio",
 ]
-
-
-def read_rrd(path):
-    """entity -> column name -> list of (frame or None, value), from every chunk."""
-    import rerun.chunk as rc
-
-    out = defaultdict(lambda: defaultdict(list))
-    for chunk in rc.RrdReader(str(path)).store().stream().to_chunks():
-        batch = chunk.to_record_batch()
-        names = batch.schema.names
-        frames = batch.column("frame").to_pylist() if "frame" in names else [None] * batch.num_rows
-        for name in names:
-            if name in ("frame", "log_time") or name.startswith("rerun."):
-                continue
-            for f, value in zip(frames, batch.column(name).to_pylist(), strict=True):
-                out[str(chunk.entity_path)][name].append((f, value))
-    return out
-
-
-def series(entity_columns, column="Scalars:scalars"):
-    return sorted((f, v[0]) for f, v in entity_columns[column] if v is not None)
 
 
 @pytest.fixture(scope="module")

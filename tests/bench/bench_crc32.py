@@ -3,7 +3,7 @@ copy use, ``converters/mcap_records.crc32``), on a 4 MiB buffer (a chunk as ``co
 it) and a 64 MiB one (past the caches), one thread and two (both release the GIL).
 
 Run: ``python tests/bench/bench_crc32.py [--repeat 5]``. Prints GB/s, best / median / every run;
-asserts nothing (the values' equality is tests/test_mcap_records.py's).
+asserts nothing (the values' equality is tests/converters/containers/test_mcap_records.py's).
 """
 
 from __future__ import annotations

@@ -27,7 +27,7 @@ from akfs_log.synthetic import Renderer, build_scene, kinect_camera  # noqa: E40
 
 
 def main() -> None:
-    from test_video import _with_video_data, rewrite, write
+    from helpers import rewrite_topic, with_video_data, write_video_log
 
     tmp = Path(tempfile.mkdtemp(prefix="akfs-evidence-46-"))
     rows = []
@@ -46,7 +46,7 @@ def main() -> None:
              "file_without_a_summary_is_damage_said_as_such", command, stale)  # fmt: skip
     # 2: VP9 streams declaring huge pictures
     d = fresh("vp9")
-    source = write(d / "h264.mcap", "foxglove-h264")
+    source = write_video_log(d / "h264.mcap", "foxglove-h264")
     for side in (30000, 16000):
         bomb = bombs.vp9_log(d / f"vp9-{side}.mcap", source, (side, side))
         case(2, f"VP9 declaring {side}x{side}", "test_a_vp9_log_declaring_a_huge_picture_is_"
@@ -56,13 +56,15 @@ def main() -> None:
 
     def emptied(which):
         def change(i: int, data: bytes) -> bytes:
-            return _with_video_data(data, b"") if which(i) else data
+            return with_video_data(data, b"") if which(i) else data
 
         return change
 
     for name, which in (("one empty packet", lambda i: i == 20),
                         ("every other packet empty", lambda i: i % 2 == 1)):  # fmt: skip
-        src = rewrite(source, d / f"{name.split()[0]}.mcap", "/cam/color/video", emptied(which))
+        src = rewrite_topic(
+            source, d / f"{name.split()[0]}.mcap", "/cam/color/video", emptied(which)
+        )
         out = d / f"{name.split()[0]}-out.mcap"
         case(3, name, "test_an_empty_packet_skips_to_the_next_keyframe_and_the_log_goes_on",
              ["process", src, out, "--quiet"], src, out)  # fmt: skip

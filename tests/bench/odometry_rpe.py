@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # tests/: the RPE of the tests
-from test_odometry import rpe
+from helpers import rpe
 
 
 def tracked_suite(names: list[str]):

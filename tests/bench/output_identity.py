@@ -10,7 +10,8 @@ raw ROS 2 MCAP and a ROS 1 bag of 50 walking frames; each processed with the def
 ffmpeg_image_transport and Foxglove messages) and two RealSense SDK recordings (ROS 1 ``.bag``
 and 2.58+ ``.db3``, by
 tests/roswriters.py's writer of librealsense's layout), each processed the same three ways; last,
-``inspect`` of every ROS fixture in ../shared/data (its printed text), where that folder is.
+``inspect`` of every ROS fixture in ../shared/data (its printed text; a rosbag2 folder's .db3
+alone too), where that folder is.
 
 Run: ``python tests/bench/output_identity.py [--tree DIR] [--inputs DIR]`` (``--tree``: the source
 tree to run, e.g. a ``git worktree`` of the commit before; default: the installed akfs-log;
@@ -134,7 +135,9 @@ def main(argv: list[str] | None = None) -> None:
                 )  # fmt: skip
                 print(hashlib.sha256(out.read_bytes()).hexdigest(), f"{name}-{mode}", flush=True)
     shared = TESTS.parent.parent / "shared" / "data" / "ros"
-    for fixture in sorted(shared.iterdir()) if shared.is_dir() else []:
+    there = shared.is_dir()
+    fixtures = [*sorted(shared.iterdir()), *sorted(shared.rglob("*.db3"))] if there else []
+    for fixture in fixtures:  # (a folder, a bag, an MCAP, and a folder's storage file alone)
         shown = subprocess.run(
             [sys.executable, "-m", "akfs_log", "inspect", str(fixture)],
             env=env, capture_output=True, check=True,

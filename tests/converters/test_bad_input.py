@@ -27,6 +27,11 @@ def fails(*args, expect: list[str]):
     return text
 
 
+def convert_fails(tmp_path, path, *expect: str) -> str:
+    """``convert PATH`` refused in one line that holds each of ``expect``."""
+    return fails("convert", str(path), str(tmp_path / "o.mcap"), "--quiet", expect=list(expect))
+
+
 @pytest.fixture(scope="module")
 def tum(tmp_path_factory):
     root = tmp_path_factory.mktemp("bad") / "seq"
@@ -57,13 +62,7 @@ def test_missing_file_named_in_rgb_txt(copy, tmp_path):
     root = copy()
     stamp = (root / "rgb.txt").read_text().splitlines()[4].split()[0]
     (root / "rgb" / f"{stamp}.png").unlink()
-    fails(
-        "convert",
-        str(root),
-        str(tmp_path / "o.mcap"),
-        "--quiet",
-        expect=["rgb.txt", f"rgb/{stamp}.png not found"],
-    )
+    convert_fails(tmp_path, root, "rgb.txt", f"rgb/{stamp}.png not found")
     assert not (tmp_path / "o.mcap").exists()
 
 
@@ -71,13 +70,7 @@ def test_truncated_png(copy, tmp_path):
     root = copy()
     png = sorted((root / "depth").glob("*.png"))[2]
     png.write_bytes(png.read_bytes()[:60])
-    fails(
-        "convert",
-        str(root),
-        str(tmp_path / "o.mcap"),
-        "--quiet",
-        expect=["depth.txt", png.name, "truncated or corrupt"],
-    )
+    convert_fails(tmp_path, root, "depth.txt", png.name, "truncated or corrupt")
 
 
 def test_truncated_mcap_is_refused_then_read_up_to_the_damage(tum, tmp_path):
@@ -150,12 +143,11 @@ def test_data_length_differs_from_height_times_step(tmp_path):
             msg.data = msg.data[:-7]
         return msg
 
-    fails(
-        "convert",
-        str(ros_log(tmp_path, short)),
-        str(tmp_path / "o.mcap"),
-        "--quiet",
-        expect=["/camera/color/image_raw at log time", "expected height*step"],
+    convert_fails(
+        tmp_path,
+        ros_log(tmp_path, short),
+        "/camera/color/image_raw at log time",
+        "expected height*step",
     )
 
 
@@ -170,12 +162,11 @@ def test_absurd_dimensions(tmp_path):
             )
         return msg
 
-    fails(
-        "convert",
-        str(ros_log(tmp_path, huge)),
-        str(tmp_path / "o.mcap"),
-        "--quiet",
-        expect=["aligned_depth_to_color/image_raw at log time", "absurd image size 20000x1"],
+    convert_fails(
+        tmp_path,
+        ros_log(tmp_path, huge),
+        "aligned_depth_to_color/image_raw at log time",
+        "absurd image size 20000x1",
     )
 
 
@@ -198,12 +189,8 @@ def test_duplicate_header_stamps_in_a_ros_log(tmp_path):
             msg.header.stamp.sec, msg.header.stamp.nanosec = 1_700_000_000, 0
         return msg
 
-    fails(
-        "convert",
-        str(ros_log(tmp_path, repeat)),
-        str(tmp_path / "o.mcap"),
-        "--quiet",
-        expect=["/camera/color/image_raw at log time", "duplicate"],
+    convert_fails(
+        tmp_path, ros_log(tmp_path, repeat), "/camera/color/image_raw at log time", "duplicate"
     )
 
 

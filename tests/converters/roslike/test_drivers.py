@@ -11,14 +11,12 @@ from pathlib import Path
 import cv2
 import numpy as np
 import pytest
-from click.testing import CliRunner
-from helpers import message_hashes
+from helpers import message_hashes, run
 from mcap.reader import make_reader
 from rosbags.highlevel import AnyReader
 from rosbags.typesys import Stores, get_typestore
 
 from akfs_log.app.specs import DRIVER_LAYOUTS
-from akfs_log.cli import main
 from akfs_log.synthetic import Renderer, build_scene, kinect_camera
 from akfs_log.synthetic.drivers import LAYOUTS, DriverLog, write_driver_log
 
@@ -30,10 +28,6 @@ CASES = {
     "realsense-ros1": ("realsense", "16UC1", True),
     "realsense-raw": ("realsense-raw", "16UC1", False),
 }
-
-
-def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 def write(path: Path, layout: str, depth: str = "16UC1", ros1: bool = False, **kw) -> Path:

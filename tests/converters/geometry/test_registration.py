@@ -10,24 +10,19 @@ import cv2
 import numpy as np
 import pytest
 import roswriters as rw
-from click.testing import CliRunner
+from helpers import run
 from oracle import align_depth, register_depth
 from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Ros2Writer
 from rosbags.typesys import Stores
 from scipy.spatial.transform import Rotation
 
-from akfs_log.cli import main
 from akfs_log.frames import CameraModel
 from akfs_log.synthetic import Renderer, build_scene
 
 COLOR = CameraModel(64, 48, 60.0, 60.0, 31.5, 23.5)
 DEPTH = CameraModel(80, 48, 52.0, 52.0, 40.2, 23.1)
 FRAMES = 8
-
-
-def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 def _transform(rotvec, translation) -> np.ndarray:

@@ -15,14 +15,19 @@ import av
 import cv2
 import numpy as np
 import pytest
-from click.testing import CliRunner
-from helpers import message_hashes
+from helpers import (
+    VIDEO_FRAMES,
+    h264_sps,
+    message_hashes,
+    rewrite_topic,
+    run,
+    with_video_data,
+    write_video_log,
+)
 from mcap.reader import make_reader
-from mcap.writer import Writer
 from mcap_protobuf.decoder import DecoderFactory as ProtobufDecoderFactory
 from mcap_ros2.decoder import DecoderFactory as Ros2DecoderFactory
 
-from akfs_log.cli import main
 from akfs_log.converters.images import video
 from akfs_log.synthetic import Renderer, build_scene, kinect_camera
 from akfs_log.synthetic.drivers import DriverLog, write_driver_log
@@ -34,23 +39,13 @@ VIDEO_TOPIC = {
     "ros2-h264": "/camera/camera/color/image_raw/foxglove",
     "ros2-ffmpeg": "/camera/camera/color/image_raw/ffmpeg",
 }
-FRAMES = 45  # three GOPs of video.KEYINT 15
 DECODER = {"h264": "h264", "h265": "hevc", "libx264": "h264"}
-
-
-def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
-
-
-def write(path: Path, layout: str) -> Path:
-    renderer = Renderer(build_scene("walking", FRAMES), kinect_camera(160, 120), seed=3)
-    return write_driver_log(renderer, path, DriverLog(layout), 0)
 
 
 @pytest.fixture(scope="module")
 def logs(tmp_path_factory):
     root = tmp_path_factory.mktemp("video")
-    return {layout: write(root / f"{layout}.mcap", layout) for layout in LAYOUTS}
+    return {layout: write_video_log(root / f"{layout}.mcap", layout) for layout in LAYOUTS}
 
 
 def _messages(path: Path, topic: str):
@@ -121,62 +116,22 @@ def test_process_with_no_flags_keeps_every_message_and_exports_pyav_decode(logs,
     result = run("process", src, out, "--summary", tmp_path / "s.json")
     assert result.exit_code == 0, result.output
     summary = json.loads((tmp_path / "s.json").read_text())
-    assert summary["frames"] == FRAMES and summary["skipped"] == {}
+    assert summary["frames"] == VIDEO_FRAMES and summary["skipped"] == {}
     before, after = message_hashes(src), message_hashes(out)
     for topic, hashes in before.items():
         assert after[topic] == hashes, topic
     result = run("export", out, tmp_path / "tum")
     assert result.exit_code == 0, result.output
     reference = pyav_decode(src, VIDEO_TOPIC[layout])
-    assert len(reference) == FRAMES
+    assert len(reference) == VIDEO_FRAMES
     assert_equal_to_pyav(tmp_path / "tum", reference)
     assert len(exported_rgb(tmp_path / "tum")) == summary["keyframes"]
-
-
-def rewrite(src: Path, dst: Path, topic: str, change) -> Path:
-    """``src`` written again with mcap's writer (zstd chunks, its profile, schemas and channels
-    with their metadata), ``change(index, data)`` of each message of ``topic`` (None: left
-    out)."""
-    with open(src, "rb") as f_in, open(dst, "wb") as f_out:
-        reader = make_reader(f_in)
-        writer = Writer(f_out)
-        writer.start(reader.get_header().profile, "test")
-        schemas: dict[int, int] = {}
-        channels: dict[int, int] = {}
-        index = 0
-        for schema, channel, message in reader.iter_messages(log_time_order=True):
-            if schema.id not in schemas:
-                schemas[schema.id] = writer.register_schema(
-                    schema.name, schema.encoding, schema.data
-                )
-            if channel.id not in channels:
-                channels[channel.id] = writer.register_channel(
-                    channel.topic, channel.message_encoding, schemas[schema.id], channel.metadata
-                )
-            data = message.data
-            if channel.topic == topic:
-                data = change(index, data)
-                index += 1
-                if data is None:
-                    continue
-            writer.add_message(channels[channel.id], message.log_time, data, message.publish_time)
-        writer.finish()
-    return dst
-
-
-def _with_video_data(data: bytes, payload: bytes) -> bytes:
-    from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
-
-    msg = CompressedVideo()
-    msg.ParseFromString(data)
-    msg.data = payload
-    return msg.SerializeToString()
 
 
 def test_a_stream_that_starts_mid_gop_skips_and_counts_the_frames_before_its_keyframe(
     logs, tmp_path
 ):
-    src = rewrite(
+    src = rewrite_topic(
         logs["foxglove-h264"], tmp_path / "mid.mcap", "/cam/color/video",
         lambda i, data: None if i < 5 else data,
     )  # fmt: skip
@@ -223,9 +178,9 @@ def test_a_damaged_packet_is_one_warning_and_the_frames_it_breaks_are_counted(
         msg = CompressedVideo()
         msg.ParseFromString(data)
         payload = msg.data[: len(msg.data) // 3] if damage == "truncated" else bytes(range(256))
-        return _with_video_data(data, b"\x00\x00\x00\x01" + payload[4:])
+        return with_video_data(data, b"\x00\x00\x00\x01" + payload[4:])
 
-    src = rewrite(logs["foxglove-h264"], tmp_path / "bad.mcap", "/cam/color/video", change)
+    src = rewrite_topic(logs["foxglove-h264"], tmp_path / "bad.mcap", "/cam/color/video", change)
     _, skipped, out = _process_warning_once(src, tmp_path)
     assert 1 <= skipped[video.DAMAGED] <= 10  # frames 20..29: the next keyframe is 30
     assert run("export", out, tmp_path / "tum").exit_code == 0
@@ -242,9 +197,9 @@ def test_an_empty_packet_skips_to_the_next_keyframe_and_the_log_goes_on(logs, tm
 
     def change(i: int, data: bytes) -> bytes:
         hit = i == 20 if empty == "one" else i >= 21 and i % 2 == 1
-        return _with_video_data(data, b"") if hit else data
+        return with_video_data(data, b"") if hit else data
 
-    src = rewrite(logs["foxglove-h264"], tmp_path / "empty.mcap", "/cam/color/video", change)
+    src = rewrite_topic(logs["foxglove-h264"], tmp_path / "empty.mcap", "/cam/color/video", change)
     said, skipped, out = _process_warning_once(src, tmp_path)
     assert str(src) in said and "/cam/color/video" in said and "log time" in said
     assert "empty packet" in said
@@ -274,7 +229,7 @@ def test_a_flush_the_decoder_refuses_at_the_end_loses_its_frames_not_the_log(log
     monkeypatch.setattr(video.VideoDecoder, "decode", refusing)
     source = open_source(logs["foxglove-h264"])
     frames = list(source)
-    assert len(frames) == FRAMES and source.skipped[video.DAMAGED] == 0
+    assert len(frames) == VIDEO_FRAMES and source.skipped[video.DAMAGED] == 0
 
 
 def test_a_colour_size_change_mid_stream_is_said_as_one_with_its_topic_and_time(logs, tmp_path):
@@ -292,9 +247,11 @@ def test_a_colour_size_change_mid_stream_is_said_as_one_with_its_topic_and_time(
     assert smaller[0][1] and len(smaller) == 15  # a GOP of its own: its keyframe first
 
     def change(i: int, data: bytes) -> bytes:
-        return _with_video_data(data, smaller[i - 15][0]) if 15 <= i < 30 else data
+        return with_video_data(data, smaller[i - 15][0]) if 15 <= i < 30 else data
 
-    src = rewrite(logs["foxglove-h264"], tmp_path / "resized.mcap", "/cam/color/video", change)
+    src = rewrite_topic(
+        logs["foxglove-h264"], tmp_path / "resized.mcap", "/cam/color/video", change
+    )
     result = run("process", src, tmp_path / "out.mcap")
     assert result.exit_code == 2, result.output
     said = result.output.strip().splitlines()[-1]
@@ -328,28 +285,8 @@ def test_keyframes_only_colour_decodes_alone_to_the_input_decode(logs, layout, t
     assert run("process", out, tmp_path / "again.mcap").exit_code == 0  # readable again
 
 
-def _exp_golomb_sps(width_mbs: int, height_mbs: int) -> bytes:
-    """A baseline-profile H.264 SPS NAL unit declaring ``width_mbs`` x ``height_mbs``
-    macroblocks (ITU-T H.264 7.3.2.1.1, written bit by bit)."""
-    bits: list[str] = []
-
-    def u(n: int, v: int) -> None:
-        bits.append(format(v, f"0{n}b"))
-
-    def ue(v: int) -> None:
-        v += 1
-        u(v.bit_length() - 1, 0)
-        u(v.bit_length(), v)
-
-    u(8, 66), u(8, 0), u(8, 30), ue(0), ue(0), ue(2), ue(1), u(1, 0)
-    ue(width_mbs - 1), ue(height_mbs - 1), u(1, 1), u(1, 1), u(1, 0), u(1, 0), u(1, 1)
-    text = "".join(bits)
-    text += "0" * (-len(text) % 8)
-    return b"\x00\x00\x00\x01\x67" + bytes(int(text[i : i + 8], 2) for i in range(0, len(text), 8))
-
-
 def test_a_stream_that_declares_a_huge_picture_is_refused(logs, tmp_path):
-    bomb = _exp_golomb_sps(1875, 1875)  # 30000 x 30000
+    bomb = h264_sps(1875, 1875)  # 30000 x 30000
 
     def change(i: int, data: bytes) -> bytes:
         from foxglove_schemas_protobuf.CompressedVideo_pb2 import CompressedVideo
@@ -360,9 +297,9 @@ def test_a_stream_that_declares_a_huge_picture_is_refused(logs, tmp_path):
             return data
         start = msg.data.index(b"\x00\x00\x00\x01\x67")  # the keyframe's own SPS, replaced
         end = msg.data.index(b"\x00\x00\x00\x01", start + 4)
-        return _with_video_data(data, msg.data[:start] + bomb + msg.data[end:])
+        return with_video_data(data, msg.data[:start] + bomb + msg.data[end:])
 
-    src = rewrite(logs["foxglove-h264"], tmp_path / "bomb.mcap", "/cam/color/video", change)
+    src = rewrite_topic(logs["foxglove-h264"], tmp_path / "bomb.mcap", "/cam/color/video", change)
     result = run("process", src, tmp_path / "out.mcap")
     assert result.exit_code == 2, result.output
     assert "30000x30000" in result.output and "image limit" in result.output

@@ -11,6 +11,14 @@ from fractions import Fraction
 import av
 import numpy as np
 import pytest
+from helpers import (
+    av1_sequence_header,
+    h264_sps,
+    h265_sps,
+    refused,
+    run,
+    write_video_log,
+)
 
 from akfs_log.converters.images import picture_size, video
 from akfs_log.errors import ConfigError, InputError
@@ -78,63 +86,6 @@ def test_the_declared_size_is_the_size_the_encoder_codes(codec, width, height, p
         assert all(s in ([], sizes[0]) for s in sizes[1:])
 
 
-class BitWriter:
-    """Writes the fields of a header as its specification lists them."""
-
-    def __init__(self) -> None:
-        self.bits: list[str] = []
-
-    def u(self, n: int, v: int) -> BitWriter:
-        if n:
-            self.bits.append(format(v, f"0{n}b"))
-        return self
-
-    def ue(self, v: int) -> BitWriter:
-        v += 1
-        return self.u(v.bit_length() - 1, 0).u(v.bit_length(), v)
-
-    def bytes(self) -> bytes:
-        text = "".join(self.bits) + "1"  # rbsp_stop_one_bit (H.26x), trailing_one_bit (AV1)
-        text += "0" * (-len(text) % 8)
-        return bytes(int(text[i : i + 8], 2) for i in range(0, len(text), 8))
-
-
-def h265_sps(width: int, height: int, sub_layers: int = 0) -> bytes:
-    """An H.265 SPS NAL unit (7.3.2.2.1) up to its picture size; ``sub_layers`` - 1 with their
-    profile and level present."""
-    w = BitWriter().u(4, 0).u(3, sub_layers).u(1, 1)
-    w.u(2, 0).u(1, 0).u(5, 1).u(32, 0x60000000).u(4, 0b1001).u(43, 0).u(1, 0).u(8, 93)
-    for _ in range(sub_layers):
-        w.u(1, 1).u(1, 1)
-    if sub_layers:
-        w.u(2 * (8 - sub_layers), 0)
-    for _ in range(sub_layers):
-        w.u(88, 0).u(8, 90)
-    w.ue(0).ue(1).ue(width).ue(height)
-    return b"\x00\x00\x00\x01" + bytes([33 << 1, 1]) + w.bytes()
-
-
-def av1_sequence_header(width: int, height: int, timing: bool = False) -> bytes:
-    """A temporal delimiter and a sequence header OBU (5.5.1), with sizes fields; ``timing``:
-    timing and decoder model info, two operating points with their parameters."""
-    w = BitWriter().u(3, 0).u(1, 0).u(1, 0)
-    w.u(1, int(timing))
-    if timing:
-        w.u(32, 1).u(32, 30).u(1, 1).u(1, 1)  # equal_picture_interval: uvlc 0 is one bit
-        w.u(1, 1).u(5, 9).u(32, 1).u(5, 4).u(5, 4)  # decoder model info
-    w.u(1, 1)  # initial_display_delay_present_flag
-    points = 2 if timing else 1
-    w.u(5, points - 1)
-    for _ in range(points):
-        w.u(12, 0).u(5, 8).u(1, 0)  # seq_level_idx 8 > 7: seq_tier
-        if timing:
-            w.u(1, 1).u(10, 5).u(10, 5).u(1, 0)
-        w.u(1, 1).u(4, 9)
-    w.u(4, 15).u(4, 15).u(16, width - 1).u(16, height - 1)
-    body = w.bytes()
-    return bytes([0x12, 0x00]) + bytes([0x0A, len(body)]) + body
-
-
 def test_headers_written_from_the_specifications_read_back():
     for sub_layers in (0, 1, 3):
         got = picture_size.declared_sizes("h265", h265_sps(1920, 1080, sub_layers))
@@ -147,11 +98,10 @@ def test_headers_written_from_the_specifications_read_back():
 
 def bombs() -> dict[str, bytes]:
     import bombs
-    from test_video import _exp_golomb_sps
 
     vp9 = encode("libvpx-vp9", 160, 120, frames=1)[0]
     return {
-        "h264": _exp_golomb_sps(1875, 1875),
+        "h264": h264_sps(1875, 1875),
         "h265": h265_sps(30000, 30000),
         "vp9": bombs.vp9_frame_size(vp9, 30000, 30000),
         "av1": av1_sequence_header(30000, 30000, timing=True),
@@ -194,10 +144,8 @@ def test_a_vp9_log_declaring_a_huge_picture_is_refused_in_one_line(tmp_path):
     """The red team's case: libvpx reached 4.2 GB on a ~1 MB stream declaring 30000x30000,
     then said "no usable frame". The same log with honest sizes decodes."""
     import bombs
-    from test_reliability import refused, run
-    from test_video import write
 
-    source = write(tmp_path / "h264.mcap", "foxglove-h264")
+    source = write_video_log(tmp_path / "h264.mcap", "foxglove-h264")
     honest = bombs.vp9_log(tmp_path / "vp9.mcap", source)
     result = run("process", honest, tmp_path / "honest.mcap", "--quiet")
     assert result.exit_code == 0, result.output

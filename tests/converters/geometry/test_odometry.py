@@ -8,6 +8,7 @@ import os
 
 import numpy as np
 import pytest
+from helpers import rpe
 
 from akfs_log.evaluation.metrics import SUITE_SIZE
 from akfs_log.synthetic import render_frames
@@ -21,21 +22,6 @@ def _odometry_or_skip():
         if os.environ.get("AKFS_REQUIRE_OPEN3D"):
             pytest.fail(f"open3d is required here (AKFS_REQUIRE_OPEN3D): {why}")
         pytest.skip(f"RGB-D odometry: {why}")
-
-
-def rpe(estimated, truth, step):
-    """RMS translation (m) and rotation (degrees) of the relative pose error over ``step``
-    frames (the TUM benchmark's evaluate_rpe.py: inv(inv(Q_i) Q_j) inv(P_i) P_j)."""
-    moves, turns = [], []
-    for i in range(len(estimated) - step):
-        j = i + step
-        error = np.linalg.inv(np.linalg.inv(truth[i]) @ truth[j]) @ (
-            np.linalg.inv(estimated[i]) @ estimated[j]
-        )
-        moves.append(np.linalg.norm(error[:3, 3]))
-        cos = np.clip((np.trace(error[:3, :3]) - 1) / 2, -1, 1)
-        turns.append(np.degrees(np.arccos(cos)))
-    return float(np.sqrt(np.mean(np.square(moves)))), float(np.sqrt(np.mean(np.square(turns))))
 
 
 def test_a_panning_camera_is_tracked_within_2_cm_and_1_degree_over_a_second():

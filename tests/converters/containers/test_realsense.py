@@ -22,11 +22,9 @@ import cv2
 import numpy as np
 import pytest
 import roswriters as rw
-from click.testing import CliRunner
-from helpers import message_hashes
+from helpers import message_hashes, run
 from oracle import align_depth_fast as align_depth
 
-from akfs_log.cli import main
 from akfs_log.frames import CameraModel
 from akfs_log.synthetic import Renderer, build_scene
 
@@ -38,10 +36,6 @@ ROTATION = np.array(
     [[np.cos(ANGLE), 0, np.sin(ANGLE)], [0, 1, 0], [-np.sin(ANGLE), 0, np.cos(ANGLE)]]
 )
 TRANSLATION = np.array([0.035, 0.002, -0.001])
-
-
-def run(*args):
-    return CliRunner().invoke(main, [str(a) for a in args])
 
 
 def _k(camera: CameraModel) -> list[float]:
@@ -116,7 +110,7 @@ def record(tmp: Path, fed: dict, kind: str, units: float) -> Path:
         return out
     np.savez(tmp / "frames.npz", **frames)
     env = {**os.environ, "PYTHONPATH": where} if where != "." else dict(os.environ)
-    recorder = Path(__file__).with_name("realsense_recorder.py")
+    recorder = Path(__file__).resolve().parents[2] / "realsense_recorder.py"
     done = subprocess.run(
         [sys.executable, str(recorder), str(tmp / "frames.npz"), str(out)],
         capture_output=True, text=True, env=env, timeout=300,

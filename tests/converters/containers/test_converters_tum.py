@@ -11,14 +11,13 @@ from click.testing import CliRunner
 from akfs_log import InputError
 from akfs_log.cli import main
 from akfs_log.converters import open_source
-from akfs_log.converters.containers.tum import (
+from akfs_log.converters.containers.tum import PRESETS, TumSource
+from akfs_log.converters.containers.tum_lists import (
     BONN_T_M_PUBLISHED,
     BONN_T_ROS,
-    PRESETS,
-    TumSource,
+    associate,
     bonn_marker_to_sensor,
 )
-from akfs_log.converters.containers.tum_lists import associate
 
 
 @pytest.fixture(scope="module")
