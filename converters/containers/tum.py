@@ -29,7 +29,15 @@ from ..geometry.odometry import PLACEHOLDER, stream_key, with_estimated_poses
 from ..images.sizes import check_size, header_size, standard_codec
 from ..interface.options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
 from ..interface.source import FrameSource, decoded_in_order, open_regular
-from .tum_lists import MAX_GAP, PoseInterpolator, associate, parse_stamp, read_list
+from .tum_lists import (
+    MAX_GAP,
+    PoseInterpolator,
+    associate,
+    bonn_camera_pose,
+    bonn_marker_to_sensor,
+    parse_stamp,
+    read_list,
+)
 
 log = logging.getLogger(__name__)
 
@@ -49,36 +57,6 @@ PRESETS = {
 ROS_DEFAULT = (525.0, 525.0, 319.5, 239.5, None)
 PRESET_SIZE = (640, 480)  # the image size of every preset and of the ROS default
 DEPTH_SCALE = 5000.0
-
-# Bonn RGB-D Dynamic: the ground truth is the pose of the mocap marker body; the camera pose is
-# T_ros^-1 @ T_gt @ T_ros @ T_m (from the dataset's documentation)
-BONN_T_ROS = np.array([[-1.0, 0, 0, 0], [0, 0, 1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
-BONN_T_M_PUBLISHED = np.array(
-    [
-        [1.0157, 0.1828, -0.2389, 0.0113],
-        [0.0009, -0.8431, -0.6413, -0.0098],
-        [-0.3009, 0.6147, -0.8085, 0.0111],
-        [0, 0, 0, 1],
-    ]
-)
-
-
-def bonn_marker_to_sensor() -> np.ndarray:
-    """The published marker-to-sensor calibration with its 3x3 block projected onto SO(3) (SVD):
-    as published it is not exactly orthonormal (its rows have norms 1.06, 1.06, 1.06)."""
-    u, _, vt = np.linalg.svd(BONN_T_M_PUBLISHED[:3, :3])
-    rot = u @ vt
-    if np.linalg.det(rot) < 0:
-        u[:, -1] *= -1
-        rot = u @ vt
-    out = BONN_T_M_PUBLISHED.copy()
-    out[:3, :3] = rot
-    return out
-
-
-def bonn_camera_pose(marker_pose: np.ndarray, t_m: np.ndarray | None = None) -> np.ndarray:
-    t_m = bonn_marker_to_sensor() if t_m is None else t_m
-    return np.linalg.inv(BONN_T_ROS) @ marker_pose @ BONN_T_ROS @ t_m
 
 
 def _safe_path(root: Path, relative: str, where: str) -> Path:

@@ -1,7 +1,8 @@
 """The text files of a TUM RGB-D folder: stamps (:func:`parse_stamp`), the lists ``rgb.txt``,
 ``depth.txt``, ``groundtruth.txt`` and ``associations.txt`` (:func:`read_list`), the association
-of colour and depth by nearest stamp (:func:`associate`) and the ground truth's interpolation
-(:class:`PoseInterpolator`). :mod:`.tum` reads the folder with them.
+of colour and depth by nearest stamp (:func:`associate`), the ground truth's interpolation
+(:class:`PoseInterpolator`) and Bonn RGB-D Dynamic's ground truth turned into camera poses
+(:func:`bonn_camera_pose`). :mod:`.tum` reads the folder with them.
 
 May import the frame model only: never selection, sinks, numba or rerun (docs/ARCHITECTURE.md).
 """
@@ -145,3 +146,34 @@ class PoseInterpolator:
         pose[:3, :3] = self.slerp([t]).as_matrix()[0]
         pose[:3, 3] = (1 - a) * self.xyz[k - 1] + a * self.xyz[k]
         return pose, None
+
+
+# Bonn RGB-D Dynamic: the ground truth is the pose of the mocap marker body; the camera pose is
+# T_ros^-1 @ T_gt @ T_ros @ T_m (from the dataset's documentation)
+BONN_T_ROS = np.array([[-1.0, 0, 0, 0], [0, 0, 1, 0], [0, 1, 0, 0], [0, 0, 0, 1]])
+BONN_T_M_PUBLISHED = np.array(
+    [
+        [1.0157, 0.1828, -0.2389, 0.0113],
+        [0.0009, -0.8431, -0.6413, -0.0098],
+        [-0.3009, 0.6147, -0.8085, 0.0111],
+        [0, 0, 0, 1],
+    ]
+)
+
+
+def bonn_marker_to_sensor() -> np.ndarray:
+    """The published marker-to-sensor calibration with its 3x3 block projected onto SO(3) (SVD):
+    as published it is not exactly orthonormal (its rows have norms 1.06, 1.06, 1.06)."""
+    u, _, vt = np.linalg.svd(BONN_T_M_PUBLISHED[:3, :3])
+    rot = u @ vt
+    if np.linalg.det(rot) < 0:
+        u[:, -1] *= -1
+        rot = u @ vt
+    out = BONN_T_M_PUBLISHED.copy()
+    out[:3, :3] = rot
+    return out
+
+
+def bonn_camera_pose(marker_pose: np.ndarray, t_m: np.ndarray | None = None) -> np.ndarray:
+    t_m = bonn_marker_to_sensor() if t_m is None else t_m
+    return np.linalg.inv(BONN_T_ROS) @ marker_pose @ BONN_T_ROS @ t_m

@@ -10,7 +10,7 @@ from collections.abc import Callable, Iterable, Iterator
 from dataclasses import dataclass, fields
 from typing import Any, TypeVar
 
-from akfs_log.errors import ConfigError
+from akfs_log.errors import ConfigError, InputError
 from akfs_log.fields import option
 
 T = TypeVar("T")
@@ -20,6 +20,23 @@ DEPTH_SCALES = "a number of units per metre within 1e-3..1e9"  # float32 stays e
 
 def depth_scale_ok(scale: object) -> bool:
     return isinstance(scale, int | float) and 1e-3 <= scale <= 1e9
+
+
+def said_depth_scale(metadata: dict[str, str], where: str) -> float | None:
+    """The ``depth_scale`` a depth topic's channel metadata says (None: it says none); one
+    outside :data:`DEPTH_SCALES` is bad input naming ``where``."""
+    if "depth_scale" not in metadata:
+        return None
+    try:
+        scale = float(metadata["depth_scale"])
+    except ValueError:
+        scale = float("nan")
+    if not depth_scale_ok(scale):
+        raise InputError(
+            f"{where} says depth_scale={metadata['depth_scale']!r} in its channel metadata; it "
+            f"must be {DEPTH_SCALES} (pass `depth_scale` to override it)"
+        )
+    return scale
 
 
 ABSOLUTE_S = 1e8  # a --from/--to of at least this many seconds (1973) is a stamp, not an offset

@@ -152,48 +152,29 @@ def _xyzw(q) -> tuple[float, float, float, float]:
     return float(q.x), float(q.y), float(q.z), float(q.w)
 
 
+def _raw(stamp: int, frame: str, msg, endian: str | None) -> ImageMsg:
+    """A raw image's fields, named alike by ``sensor_msgs/Image`` and ``foxglove.RawImage``
+    (``endian``: the field that says big-endian, if the schema has one), read in this order."""
+    return ImageMsg(
+        stamp, frame, msg.encoding.lower(), False, int(msg.width), int(msg.height),
+        int(msg.step), bool(getattr(msg, endian)) if endian else False, bytes(msg.data),
+    )  # fmt: skip
+
+
 @_converter
 def as_image(schema: str, msg) -> ImageMsg:
     if schema == "sensor_msgs/msg/Image":
-        stamp, frame = _header(msg)
-        return ImageMsg(
-            stamp,
-            frame,
-            msg.encoding.lower(),
-            False,
-            int(msg.width),
-            int(msg.height),
-            int(msg.step),
-            bool(msg.is_bigendian),
-            bytes(msg.data),
-        )
+        return _raw(*_header(msg), msg, "is_bigendian")
     if schema == "foxglove.RawImage":
-        return ImageMsg(
-            stamp_ns(msg.timestamp),
-            msg.frame_id,
-            msg.encoding.lower(),
-            False,
-            int(msg.width),
-            int(msg.height),
-            int(msg.step),
-            False,
-            bytes(msg.data),
-        )
+        return _raw(stamp_ns(msg.timestamp), msg.frame_id, msg, None)
     if schema == "sensor_msgs/msg/CompressedImage":
         stamp, frame = _header(msg)
         return ImageMsg(stamp, frame, msg.format.lower(), True, 0, 0, 0, False, bytes(msg.data))
     if schema == "foxglove.CompressedImage":
         return ImageMsg(
-            stamp_ns(msg.timestamp),
-            msg.frame_id,
-            msg.format.lower(),
-            True,
-            0,
-            0,
-            0,
-            False,
+            stamp_ns(msg.timestamp), msg.frame_id, msg.format.lower(), True, 0, 0, 0, False,
             bytes(msg.data),
-        )
+        )  # fmt: skip
     if schema in ("foxglove.CompressedVideo", "foxglove_msgs/msg/CompressedVideo"):
         return ImageMsg(
             stamp_ns(msg.timestamp), msg.frame_id, msg.format.lower(), True, 0, 0, 0, False,

@@ -23,7 +23,7 @@ from ..geometry.registration import Registration
 from ..images import decode
 from ..images.encoded import ImageMsg
 from ..images.video import decoded_stream
-from ..interface.options import DEPTH_SCALES, SourceOptions, Window, depth_scale_ok
+from ..interface.options import SourceOptions, Window, said_depth_scale
 from ..interface.source import (
     FrameSource,
     LogReader,
@@ -264,20 +264,9 @@ class RosLikeSource(FrameSource):
         own = self.layout.depth_scale() if self.layout is not None else None
         if own is not None:  # (a RealSense recording's Depth_Units option)
             return own
-        meta = dict(self.depth.metadata)
-        if "depth_scale" not in meta:
-            return None
-        try:
-            scale = float(meta["depth_scale"])
-        except ValueError:
-            scale = float("nan")
-        if not depth_scale_ok(scale):
-            raise InputError(
-                f"{self.reader.path}: {self.depth.topic} says depth_scale="
-                f"{meta['depth_scale']!r} in its channel metadata; it must be "
-                f"{DEPTH_SCALES} (pass `depth_scale` to override it)"
-            )
-        return scale
+        return said_depth_scale(
+            dict(self.depth.metadata), f"{self.reader.path}: {self.depth.topic}"
+        )
 
     def pairs(self) -> Iterator[Pair]:
         """``((rgb log time, rgb), (depth log time, depth))`` pairs by header stamp
