@@ -69,7 +69,10 @@ def test_every_package_of_the_tree_is_installed():
         for p in (root / "akfs_log").rglob("__init__.py")
         if "converters" not in p.parts and "samples" not in p.parts
     }
-    found |= {"akfs_log.converters", "akfs_log.samples"}
+    found |= {"akfs_log.samples"} | {  # (converters/ is installed as akfs_log.converters)
+        ".".join(("akfs_log", *p.parent.relative_to(root).parts))
+        for p in (root / "converters").rglob("__init__.py")
+    }
     assert found <= listed, sorted(found - listed)
 
 
