@@ -1,5 +1,7 @@
 import os
+import subprocess
 import sys
+import tempfile
 from pathlib import Path
 
 import pytest
@@ -21,3 +23,37 @@ def shared_data() -> Path:
             pytest.fail(f"{message}; {REQUIRE_SHARED} is set")
         pytest.skip(message)
     return SHARED_DATA
+
+
+def pytest_sessionstart(session: pytest.Session) -> None:
+    """Compiles numba's kernels into their cache once, before any test, as the first run after an
+    install does: otherwise whichever test first runs a kernel in a fresh install (CI's) prints
+    "note: compiling kernels" beside the one line it asserts, and which test that is depends on
+    the order the tests run in. (Under xdist: once, in the controller, before the workers start.)"""
+    if hasattr(session.config, "workerinput") or session.config.option.collectonly:
+        return
+    if _kernels_cached():
+        return
+    from akfs_log.samples import sample_path
+
+    with tempfile.TemporaryDirectory(prefix="akfs-warm-") as folder:
+        out = Path(folder)
+        for args in (
+            ["process", str(sample_path()), str(out / "a.mcap")],
+            ["process", str(sample_path()), str(out / "b.mcap"), "--strategy", "adaptive"],
+            ["synth", str(out / "s"), "--frames", "2", "--size", "32x24"],
+        ):
+            subprocess.run([sys.executable, "-m", "akfs_log", *args, "--quiet"],
+                           capture_output=True, check=True, timeout=600)  # fmt: skip
+
+
+def _kernels_cached() -> bool:
+    """Whether numba's cache holds kernels of every module that has some (the test of
+    ``akfs_log.jit.note_first_compile``, which says the note)."""
+    import akfs_log
+
+    root = Path(akfs_log.__file__).parent
+    modules = [root / "selection" / f"{m}.py" for m in ("fused", "metrics", "warp", "window")]
+    modules += [root / "selection" / "offline" / f"{m}.py" for m in ("programme", "table")]
+    modules.append(root / "synthetic" / "raycast.py")
+    return all(any((m.parent / "__pycache__").glob(f"{m.stem}.*.nbi")) for m in modules)
