@@ -26,6 +26,8 @@ _LAZY = {
     "SelectorConfig": "selection.base",
     "StrategySpec": "selection.registry",
     "make_selector": "selection.registry",
+    "select": "app.keyframes",
+    "Selection": "app.keyframes",
 }
 
 
