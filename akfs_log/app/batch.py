@@ -236,7 +236,9 @@ def _ray_task(job: Job, driver: int | None) -> dict:
 
         watch = threading.Thread(target=_exit_with, args=(driver, 0.5, False), daemon=True)
         watch.start()
-    return process_one(job)
+    import ray
+
+    return process_one(job) | {"node": ray.get_runtime_context().get_node_id()}
 
 
 def run_local(jobs: list[Job], workers: int) -> Outcomes:
