@@ -11,7 +11,8 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-from .report import HEADLINE, finite
+from ..selection.registry import DEFAULT_STRATEGY
+from .report import BASELINE, HEADLINE, finite
 
 
 def plot(rows: list[dict], traces: dict, out: Path) -> list[Path]:
@@ -20,7 +21,7 @@ def plot(rows: list[dict], traces: dict, out: Path) -> list[Path]:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    files = []
+    files = [p for p in [_suite(plt, rows, out)] if p is not None]
     strategies = list(dict.fromkeys(r["strategy"] for r in rows))
     for metric, (label, _) in HEADLINE.items():
         # a panel for each sequence the metric applies to (dynamic ones only for what moves)
@@ -70,3 +71,44 @@ def plot(rows: list[dict], traces: dict, out: Path) -> list[Path]:
         plt.close(fig)
         files.append(path)
     return files
+
+
+def _suite(plt, rows: list[dict], out: Path) -> Path | None:
+    """The default against every n-th frame over the whole run: each sequence's pooled
+    dropped-frame PSNR at each budget (thin), and their mean over the sequences (thick); None
+    where the run has not both."""
+    shown = (DEFAULT_STRATEGY, BASELINE)
+    sequences = list(dict.fromkeys(r["sequence"] for r in rows))
+    by = {(r["strategy"], r["sequence"], r["budget"]): r for r in rows
+          if r["reachable"] and finite(r.get("pooled_psnr"))}  # fmt: skip
+    budgets = [b for b in dict.fromkeys(r["budget"] for r in rows)
+               if all((s, q, b) in by for s in shown for q in sequences)]  # fmt: skip
+    if not sequences or len(budgets) < 2:
+        return None
+    fig, ax = plt.subplots(figsize=(5.2, 3.4))
+    for strategy, colour in zip(shown, ("tab:blue", "tab:red"), strict=True):
+        label = (
+            f"{strategy} (the default)"
+            if strategy == DEFAULT_STRATEGY
+            else f"{strategy} (every n-th frame)"
+        )
+        for seq in sequences:
+            points = [(by[strategy, seq, b]["kfcr"], by[strategy, seq, b]["pooled_psnr"])
+                      for b in budgets]  # fmt: skip
+            ax.plot(*zip(*points, strict=True), color=colour, lw=0.6, alpha=0.3)
+        mean = [
+            (sum(by[strategy, q, b]["kfcr"] for q in sequences) / len(sequences),
+             sum(by[strategy, q, b]["pooled_psnr"] for q in sequences) / len(sequences))
+            for b in budgets
+        ]  # fmt: skip
+        ax.plot(*zip(*mean, strict=True), color=colour, lw=2.2, marker="o", ms=4, label=label)
+    ax.set_xlabel("KFCR (% of frames dropped)", fontsize=8)
+    ax.set_ylabel("pooled dropped-frame PSNR (dB)", fontsize=8)
+    ax.set_title(f"{len(sequences)} sequences (thin), their mean (thick)", fontsize=9)
+    ax.tick_params(labelsize=7)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    path = out / "suite_pooled_psnr.png"
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
