@@ -353,6 +353,44 @@ def test_a_stale_record_length_in_a_file_without_a_summary_is_damage_said_as_suc
     assert not (tmp_path / "o.mcap").exists() and not (tmp_path / "dir").exists()
 
 
+def test_the_metadata_of_a_log_without_a_summary_is_found_without_inflating_its_chunks(tmp_path):
+    """Every command that reads an MCAP first looks for the metadata record ``process`` writes;
+    in a file without a summary ``mcap``'s reader found it by decompressing every chunk on the
+    way: 8.5 GB and 28 s for a 4 GiB zstd bomb before the chunk check refused it, and, under a
+    cap, its MemoryError hid the record. The record is found by the record headers alone,
+    past the bomb, in a child limited to 1 GiB of address space."""
+    import resource
+    import struct
+    import subprocess
+    import sys
+
+    import bombs
+
+    path = bombs.zstd_chunk_mcap(tmp_path / "b.mcap", 4 << 30)
+    data = path.read_bytes()
+    entries = bombs._string("annotations_only") + bombs._string("true")
+    meta = bombs.record(0x0C, bombs._string("akfs") + struct.pack("<I", len(entries)) + entries)
+    at = len(data) - len(bombs.MAGIC) - (9 + 20) - (9 + 4)  # before DataEnd and the footer
+    path.write_bytes(data[:at] + meta + data[at:])
+
+    def limit() -> None:
+        resource.setrlimit(resource.RLIMIT_AS, (1 << 30, 1 << 30))
+
+    code = (
+        "import sys; from akfs_log.app.reread import processed_metadata as m; print(m(sys.argv[1]))"
+    )
+    done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True,
+                          text=True, preexec_fn=limit, timeout=60)  # fmt: skip
+    assert done.stdout.strip() == "{'annotations_only': 'true'}", done.stdout + done.stderr
+    # a real output whose summary was cut off reads as the whole file does
+    from akfs_log.app.reread import processed_metadata
+
+    out = tmp_path / "o.mcap"
+    assert run("process", sample_path(), out, "--quiet").exit_code == 0
+    whole = processed_metadata(out)
+    assert whole and whole["rgb_topic"] and processed_metadata(bombs.without_summary(out)) == whole
+
+
 def test_a_record_longer_than_its_fields_is_padding_and_reads():
     """The format lets a record grow fields a reader does not know: a channel record padded
     past its fields is no lie, and the walk and ``mcap``'s reader agree on where the next one

@@ -10,12 +10,16 @@ from __future__ import annotations
 
 import dataclasses
 import json
+from collections.abc import Iterator
 from pathlib import Path
-from typing import Any
+from typing import IO, Any
 
+from mcap.opcode import Opcode
 from mcap.reader import make_reader
+from mcap.records import Metadata
 
 from ..converters import FrameSource, SourceOptions
+from ..converters.containers.mcap_records import data_records, record_at
 from ..errors import InputError
 from ..sinks.mcap_frames import DEPTH_TOPIC, RGB_TOPIC
 
@@ -62,12 +66,25 @@ def processed_metadata(path: Path) -> dict[str, str] | None:
     ``open_source`` then says what is wrong)."""
     try:
         with open(path, "rb") as stream:
-            for record in make_reader(stream).iter_metadata():
+            for record in _metadata(stream):
                 if record.name == "akfs":
                     return dict(record.metadata)
     except Exception:  # a folder, a bag, a damaged MCAP: read as it is
         return None
     return None
+
+
+def _metadata(stream: IO[bytes]) -> Iterator[Metadata]:
+    """The metadata records of the MCAP in ``stream``: by its summary's index, or, in a file
+    without one, by a walk of the data section's record headers. Never ``mcap``'s stream
+    reader, which decompresses every chunk on the way (a 4 GiB zstd bomb: 8.5 GB)."""
+    reader = make_reader(stream)
+    if reader.get_summary() is not None:
+        yield from reader.iter_metadata()
+        return
+    for opcode, offset, length in data_records(stream):
+        if opcode == Opcode.METADATA:
+            yield record_at(stream, offset, Metadata, length)[0]
 
 
 def read_as_processed(path: Path, source: SourceOptions, command: str) -> SourceOptions:
