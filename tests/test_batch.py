@@ -355,7 +355,8 @@ def test_a_signal_to_the_process_group_stops_batch_with_one_line_and_nothing_una
     present, listed = _announced(out)
     assert present == listed
     if when == "workers starting":
-        assert not out.exists()  # made by this run, and nothing came of it
+        # made by this run: gone unless a log was done before the signal (under load it can be)
+        assert listed or not out.exists(), sorted(out.rglob("*"))
     time.sleep(2)  # no worker goes on to write a late output
     assert _announced(out) == (present, listed)
     assert not _alive(workers)

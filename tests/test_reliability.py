@@ -800,19 +800,21 @@ def test_a_second_run_does_not_replace_an_output_another_run_claimed(tmp_path):
 
 
 def test_demo_and_eval_write_into_a_foreign_folder_only_with_force(tmp_path):
-    from akfs_log.samples import sample_path
-
+    tiny = tmp_path / "tiny"  # what is in the folders is not the point: a small sequence
+    assert CliRunner().invoke(main, ["synth", str(tiny), "--frames", "8", "--size", "32x24",
+                                     "--quiet"]).exit_code == 0  # fmt: skip
+    demo = ["demo", "--sample", str(tiny), "--quiet", "--out-dir"]
     foreign = tmp_path / "mine"
     foreign.mkdir()
     (foreign / "summary.json").write_text("my notes")
-    result = CliRunner().invoke(main, ["demo", "--out-dir", str(foreign), "--quiet"])
+    result = CliRunner().invoke(main, [*demo, str(foreign)])
     assert result.exit_code == 2 and "did not make" in result.output, result.output
     assert (foreign / "summary.json").read_text() == "my notes"
     fresh = tmp_path / "demo-out"
-    assert CliRunner().invoke(main, ["demo", "--out-dir", str(fresh), "--quiet"]).exit_code == 0
-    again = CliRunner().invoke(main, ["demo", "--out-dir", str(fresh), "--quiet"])
+    assert CliRunner().invoke(main, [*demo, str(fresh)]).exit_code == 0
+    again = CliRunner().invoke(main, [*demo, str(fresh)])
     assert again.exit_code == 0, again.output  # its own folder: a second demo needs no --force
-    args = ["eval", str(sample_path()), "--strategies", "uniform", "--kfcr", "90", "--quiet"]
+    args = ["eval", str(tiny), "--strategies", "uniform", "--kfcr", "75", "--quiet"]
     result = CliRunner().invoke(main, [*args, "--out", str(foreign)])
     assert result.exit_code == 2 and "did not make" in result.output, result.output
     ev = tmp_path / "ev"
@@ -835,8 +837,10 @@ def test_a_signal_at_any_moment_is_one_line_and_its_code_never_an_output(tmp_pat
     from helpers import default_signals
 
     number = getattr(signal, sig)
-    # (before the interpreter reaches akfs-log's first line, ~20-40 ms, its own default applies)
-    for delay in (0.1, 0.2, 0.35, 0.5, 0.8, 1.1):
+    # counted from akfs-log's first line, which sets both handlers: before it the interpreter's
+    # own default applies (~20-40 ms, but over 100 ms on a loaded machine, where a SIGINT then
+    # ended the interpreter's start-up with "Fatal Python error", exit 1)
+    for delay in (0.0, 0.1, 0.2, 0.35, 0.5, 0.8, 1.1):
         out = tmp_path / f"o{delay}.mcap"
         proc = subprocess.Popen(
             [sys.executable, "-m", "akfs_log", "process", str(sample_path()), str(out), "--quiet"],
@@ -845,6 +849,7 @@ def test_a_signal_at_any_moment_is_one_line_and_its_code_never_an_output(tmp_pat
             text=True,
             preexec_fn=default_signals,
         )
+        _wait_for_handler(proc.pid, signal.SIGTERM)
         time.sleep(delay)
         proc.send_signal(number)
         stdout, stderr = proc.communicate(timeout=60)
@@ -857,6 +862,20 @@ def test_a_signal_at_any_moment_is_one_line_and_its_code_never_an_output(tmp_pat
         assert said in ("", f"error: {'interrupted' if code == 130 else 'terminated'}"), said
         assert not out.exists(), delay
     assert not [p for p in tmp_path.iterdir() if ".akfs-tmp" in p.name]
+
+
+def _wait_for_handler(pid: int, sig: int) -> None:
+    """Until process ``pid`` catches ``sig`` (its SigCgt mask in /proc says so)."""
+    import time
+
+    deadline = time.monotonic() + 30
+    while time.monotonic() < deadline:
+        with open(f"/proc/{pid}/status") as status:
+            caught = next(int(ln.split()[1], 16) for ln in status if ln.startswith("SigCgt:"))
+        if caught >> (sig - 1) & 1:
+            return
+        time.sleep(0.002)
+    raise AssertionError(f"process {pid} never caught signal {sig}")
 
 
 @pytest.mark.parametrize("crcs", [False, True])

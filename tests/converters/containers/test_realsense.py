@@ -147,6 +147,22 @@ def recorded_extrinsic(log: Path) -> np.ndarray:
     return found["color"] @ np.linalg.inv(found["depth"])
 
 
+def _every_other_command(tmp_path: Path, log: Path, out: Path, described: dict) -> None:
+    """view on the recording; inspect, view and process on the output, read back as the
+    recording was, its messages byte for byte the recording's."""
+    viewed = run("view", log, "--rrd", tmp_path / "v.rrd", "--quiet", "--keyframes", "4")
+    assert viewed.exit_code == 0 and (tmp_path / "v.rrd").stat().st_size > 0, viewed.output
+    again = json.loads(run("inspect", out, "--json").stdout)
+    assert again["process"] == "ready" and again["frames"] == FRAMES
+    assert again["roles"] == described["roles"] and again["pose_source"] == described["pose_source"]
+    viewed = run("view", out, "--rrd", tmp_path / "o.rrd", "--quiet", "--keyframes", "4")
+    assert viewed.exit_code == 0 and (tmp_path / "o.rrd").stat().st_size > 0, viewed.output
+    twice = tmp_path / "twice.mcap"
+    assert run("process", out, twice, "--keyframes", "4", "--quiet").exit_code == 0
+    before, after = message_hashes(log), message_hashes(twice)
+    assert all(after[topic] == items for topic, items in before.items())  # byte for byte
+
+
 @pytest.mark.parametrize("units", [0.001, 0.0001])
 @pytest.mark.parametrize("kind", ["bag", "db3"])
 def test_every_command_reads_a_realsense_recording_with_no_flags(tmp_path, fed, kind, units):
@@ -160,21 +176,14 @@ def test_every_command_reads_a_realsense_recording_with_no_flags(tmp_path, fed, 
     out = tmp_path / "out.mcap"
     processed = run("process", log, out, "--keyframes", "4", "--quiet")
     assert processed.exit_code == 0, processed.output
-    for fmt in ("tum", "nerfstudio", "colmap", "csv"):
+    # the depth units reach the exports' depth (checked below); the other commands read the
+    # recording as they read it at either units, so they run at one (a third of the time)
+    every = units == 0.001
+    for fmt in ("tum", "nerfstudio", "colmap", "csv") if every else ("tum", "nerfstudio"):
         result = run("export", out, tmp_path / fmt, "--format", fmt, "--quiet")
         assert result.exit_code == 0, (fmt, result.output)
-    viewed = run("view", log, "--rrd", tmp_path / "v.rrd", "--quiet", "--keyframes", "4")
-    assert viewed.exit_code == 0 and (tmp_path / "v.rrd").stat().st_size > 0, viewed.output
-    # the output, read back by every command as the recording was
-    again = json.loads(run("inspect", out, "--json").stdout)
-    assert again["process"] == "ready" and again["frames"] == FRAMES
-    assert again["roles"] == described["roles"] and again["pose_source"] == described["pose_source"]
-    viewed = run("view", out, "--rrd", tmp_path / "o.rrd", "--quiet", "--keyframes", "4")
-    assert viewed.exit_code == 0 and (tmp_path / "o.rrd").stat().st_size > 0, viewed.output
-    twice = tmp_path / "twice.mcap"
-    assert run("process", out, twice, "--keyframes", "4", "--quiet").exit_code == 0
-    before, after = message_hashes(log), message_hashes(twice)
-    assert all(after[topic] == items for topic, items in before.items())  # byte for byte
+    if every:
+        _every_other_command(tmp_path, log, out, described)
 
     # what came out against what was fed: the TUM export (5000 per metre) and nerfstudio (mm)
     T = recorded_extrinsic(log)  # the fed one, at the precision the recorder kept
