@@ -25,6 +25,47 @@ def shared_data() -> Path:
     return SHARED_DATA
 
 
+PRINTING_MARKS = ("bench", "fuzz", "stress")  # the runs that print figures, in one process
+_WORKER_TMP = pytest.StashKey[str]()
+
+
+@pytest.hookimpl(tryfirst=True, optionalhook=True)
+def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
+    """``-n auto`` (addopts) is every core for the default run, but one process (no workers)
+    where the run is there to print: ``-m bench``/``fuzz``/``stress`` and ``-s``, whose output
+    xdist's workers would swallow."""
+    marks = config.option.markexpr or ""
+    if config.option.capture == "no" or any(
+        mark in marks.replace("not " + mark, "") for mark in PRINTING_MARKS
+    ):
+        return 0
+    return None  # xdist's own count: the cores
+
+
+def pytest_configure(config: pytest.Config) -> None:
+    """Under xdist: pytest-benchmark off, as it turns itself off there anyway (only its warning
+    at the end of every run goes: the benchmarks run in one process, ``-m bench``); and a
+    worker's own TMPDIR: tests that look for what akfs-log leaves in TMPDIR (inflated copies,
+    scratch folders) must not see another worker's run. Short, for Ray's sockets."""
+    worker = getattr(config, "workerinput", {}).get("workerid")
+    if config.getoption("dist", "no") != "no" or worker is not None:
+        config.option.benchmark_disable = True
+    if worker is None:
+        return
+    folder = tempfile.mkdtemp(prefix=f"akfs-t-{worker}-")
+    config.stash[_WORKER_TMP] = folder
+    os.environ["TMPDIR"] = folder
+    tempfile.tempdir = None  # gettempdir() reads TMPDIR again
+
+
+def pytest_unconfigure(config: pytest.Config) -> None:
+    folder = config.stash.get(_WORKER_TMP, None)
+    if folder is not None:
+        import shutil
+
+        shutil.rmtree(folder, ignore_errors=True)
+
+
 def pytest_sessionstart(session: pytest.Session) -> None:
     """Compiles numba's kernels into their cache once, before any test, as the first run after an
     install does: otherwise whichever test first runs a kernel in a fresh install (CI's) prints

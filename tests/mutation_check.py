@@ -83,7 +83,7 @@ def child(tests: list[str], expr: str, names: list[str]) -> None:
         raise _Expired
 
     signal.signal(signal.SIGALRM, expired)
-    args = ["-q", "-x", "-p", "no:cacheprovider", "--no-header", *tests, "-k", expr]
+    args = ["-q", "-x", "-n", "0", "-p", "no:cacheprovider", "--no-header", *tests, "-k", expr]
     limit = 3600  # the control's own: its imports and numba's cache load included
     for name in ["", *names]:
         set_mutant_under_test(name)

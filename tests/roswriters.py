@@ -91,8 +91,11 @@ class _Msgs:
 
     def tf(self, items):
         transforms = []
+        quats: dict[int, np.ndarray] = {}  # by the matrix: a burst of 30k shares one (1.5 s)
         for ns, parent, child, T in items:
-            q = quat(T)
+            if id(T) not in quats:
+                quats[id(T)] = quat(T)
+            q = quats[id(T)]
             tr = self.Tr(
                 translation=self.V3(x=T[0, 3], y=T[1, 3], z=T[2, 3]),
                 rotation=self.Q(x=q[0], y=q[1], z=q[2], w=q[3]),

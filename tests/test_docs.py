@@ -40,15 +40,16 @@ def test_the_readme_s_first_command_keeps_what_it_says(tmp_path, monkeypatch):
     assert (summary["frames"], summary["keyframes"]) == (frames, keyframes)
 
 
-def test_the_readme_s_library_example_runs_on_the_sample(monkeypatch):
+def test_the_readme_s_library_example_runs_on_the_sample():
     example = re.search(r"```python\n(import akfs_log\n.*?)```", _readme(), re.S)
     assert example and len(example[1].strip().splitlines()) <= 5
     from akfs_log.samples import sample_path
 
     code = example[1].replace('"in.mcap"', repr(str(sample_path())))
     printed: list[tuple] = []
-    monkeypatch.setattr("builtins.print", lambda *a, **k: printed.append(a))
-    exec(compile(code, "README.md", "exec"), {})
+    # the example's own print, not builtins.print: numba, imported first here in a worker that
+    # ran nothing else, registers the builtins it finds and refused a lambda in print's place
+    exec(compile(code, "README.md", "exec"), {"print": lambda *a, **k: printed.append(a)})
     assert len(printed[0][0]) == 12 and printed[1][0]["kfcr"] == 90.0  # 120 frames, KFCR 90
 
 

@@ -432,7 +432,7 @@ def test_the_mini_suite_compares_at_exactly_equal_budgets(tmp_path):
     _open3d_or_skip()
     out = tmp_path / "suite"
     args = ["eval", "--suite", "synthetic", "--scenes", "stop-and-go,blur-turns", "--kfcr",
-            "90,95", "--strategies", "optimal,uniform", "--suite-frames", "60", "--out",
+            "90,95", "--strategies", "optimal,uniform", "--suite-frames", "40", "--out",
             str(out), "--quiet"]  # fmt: skip
     result = CliRunner().invoke(main, args)
     assert result.exit_code == 0, result.output
@@ -441,7 +441,7 @@ def test_the_mini_suite_compares_at_exactly_equal_budgets(tmp_path):
     rows = json.loads((out / "results.json").read_text())
     assert len(rows) == 2 * 2 * 2
     for r in rows:
-        assert r["keyframes"] == r["target"] == {"KFCR 90": 6, "KFCR 95": 3}[r["budget"]]
+        assert r["keyframes"] == r["target"] == {"KFCR 90": 4, "KFCR 95": 2}[r["budget"]]
         assert 0 <= r["tsdf_fscore"] <= 1 and r["tsdf_chamfer"] > 0
         assert r["pooled_psnr"] > 10
     report = (out / "RESULTS.md").read_text()

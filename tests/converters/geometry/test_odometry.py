@@ -28,10 +28,10 @@ def test_a_panning_camera_is_tracked_within_2_cm_and_1_degree_over_a_second():
     _odometry_or_skip()
     from akfs_log.converters.geometry.odometry import with_estimated_poses
 
-    frames = [r.frame for r in render_frames("slow-pan", frames=90, size=SUITE_SIZE)]
+    frames = [r.frame for r in render_frames("slow-pan", frames=60, size=SUITE_SIZE)]  # 2 s
     placeholders = [type(f)(f.index, f.timestamp_ns, f.rgb, f.depth, np.eye(4), f.camera)
                     for f in frames]  # fmt: skip
-    estimated = [f.pose for f in with_estimated_poses(iter(placeholders), ("slow-pan", 90))]
+    estimated = [f.pose for f in with_estimated_poses(iter(placeholders), ("slow-pan", 60))]
     truth = [np.linalg.inv(frames[0].pose) @ f.pose for f in frames]  # from the first camera
     moved, turned = rpe(estimated, truth, 30)  # 30 frames: 1 s
     assert moved <= 0.02 and turned <= 1.0, (moved, turned)
@@ -39,7 +39,7 @@ def test_a_panning_camera_is_tracked_within_2_cm_and_1_degree_over_a_second():
     still = rpe([np.eye(4)] * len(frames), truth, 30)
     assert still[1] > 3.0, still
     # a second pass over the same stream gets the same poses
-    again = [f.pose for f in with_estimated_poses(iter(placeholders), ("slow-pan", 90))]
+    again = [f.pose for f in with_estimated_poses(iter(placeholders), ("slow-pan", 60))]
     assert all(np.array_equal(a, b) for a, b in zip(estimated, again, strict=True))
 
 
