@@ -31,9 +31,10 @@ _WORKER_TMP = pytest.StashKey[str]()
 
 @pytest.hookimpl(tryfirst=True, optionalhook=True)
 def pytest_xdist_auto_num_workers(config: pytest.Config) -> int | None:
-    """``-n auto`` (addopts) is every core for the default run, but one process (no workers)
-    where the run is there to print: ``-m bench``/``fuzz``/``stress`` and ``-s``, whose output
-    xdist's workers would swallow."""
+    """``-n auto`` (addopts) is a worker a core for the default run (a third worker on 2 cores:
+    259 and 303 s, against 236-285 s for two), but one process (no workers) where the run is
+    there to print: ``-m bench``/``fuzz``/``stress`` and ``-s``, whose output xdist's workers
+    would swallow."""
     marks = config.option.markexpr or ""
     if config.option.capture == "no" or any(
         mark in marks.replace("not " + mark, "") for mark in PRINTING_MARKS
@@ -70,30 +71,51 @@ def pytest_sessionstart(session: pytest.Session) -> None:
     """Compiles numba's kernels into their cache once, before any test, as the first run after an
     install does: otherwise whichever test first runs a kernel in a fresh install (CI's) prints
     "note: compiling kernels" beside the one line it asserts, and which test that is depends on
-    the order the tests run in. (Under xdist: once, in the controller, before the workers start.)"""
+    the order the tests run in; and each xdist worker compiled them again for itself. (Under
+    xdist: once, in the controller, before the workers start.)"""
     if hasattr(session.config, "workerinput") or session.config.option.collectonly:
-        return
-    if _kernels_cached():
         return
     from akfs_log.samples import sample_path
 
+    sample = str(sample_path())
+    runs = []
     with tempfile.TemporaryDirectory(prefix="akfs-warm-") as folder:
-        out = Path(folder)
-        for args in (
-            ["process", str(sample_path()), str(out / "a.mcap")],
-            ["process", str(sample_path()), str(out / "b.mcap"), "--strategy", "adaptive"],
-            ["synth", str(out / "s"), "--frames", "2", "--size", "32x24"],
-        ):
-            subprocess.run([sys.executable, "-m", "akfs_log", *args, "--quiet"],
-                           capture_output=True, check=True, timeout=600)  # fmt: skip
+        for n, (tree, start_in) in enumerate(_trees().items()):
+            if _kernels_cached(tree):
+                continue
+            out = Path(folder) / str(n)
+            out.mkdir()
+            # side by side: 12 s in a fresh clone on 2 cores (17 s one after another)
+            for args in (
+                ["process", sample, str(out / "a.mcap")],
+                ["process", sample, str(out / "b.mcap"), "--strategy", "adaptive"],
+                ["synth", str(out / "s"), "--frames", "2", "--size", "32x24"],
+            ):
+                command = [sys.executable, "-m", "akfs_log", *args, "--quiet"]
+                quiet = {"stdout": subprocess.DEVNULL, "stderr": subprocess.PIPE}
+                runs.append(subprocess.Popen(command, cwd=start_in or out, **quiet))
+        for run in runs:
+            _, said = run.communicate(timeout=600)
+            assert run.returncode == 0, said.decode(errors="replace")
 
 
-def _kernels_cached() -> bool:
-    """Whether numba's cache holds kernels of every module that has some (the test of
-    ``akfs_log.jit.note_first_compile``, which says the note)."""
+def _trees() -> dict[Path, Path | None]:
+    """The akfs_log trees the tests run, each with the folder a command is started in to import
+    it: the one this process imported (from any folder: None), and the one in the working folder,
+    which the tests' own ``python -m akfs_log`` import first (a clone's, beside an installed copy
+    of it)."""
     import akfs_log
 
-    root = Path(akfs_log.__file__).parent
+    trees: dict[Path, Path | None] = {Path(akfs_log.__file__).parent.resolve(): None}
+    here = Path.cwd() / "akfs_log"
+    if (here / "__init__.py").is_file():
+        trees.setdefault(here.resolve(), Path.cwd())
+    return trees
+
+
+def _kernels_cached(root: Path) -> bool:
+    """Whether numba's cache holds kernels of every module of the tree ``root`` that has some
+    (the test of ``akfs_log.jit.note_first_compile``, which says the note)."""
     modules = [root / "selection" / f"{m}.py" for m in ("fused", "metrics", "warp", "window")]
     modules += [root / "selection" / "offline" / f"{m}.py" for m in ("programme", "table")]
     modules.append(root / "synthetic" / "raycast.py")

@@ -21,6 +21,15 @@ def log(tmp_path_factory):
     return path
 
 
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory):
+    """An 8-frame 32x24 TUM folder: for the tests where what a log holds is not the point."""
+    path = tmp_path_factory.mktemp("tiny") / "seq"
+    args = ["synth", str(path), "--frames", "8", "--size", "32x24", "--quiet"]
+    assert CliRunner().invoke(main, args).exit_code == 0
+    return path
+
+
 @pytest.fixture
 def work(tmp_path, log):
     """A private copy of the log, so a test that destroyed it could not hide it."""
@@ -732,26 +741,21 @@ def test_a_channel_depth_scale_that_is_not_a_positive_number_is_an_input_error(t
         refused(run("process", inp, tmp_path / "o.mcap", "--quiet"), "depth_scale", repr(bad))
 
 
-def test_an_input_named_like_a_stale_temporary_is_never_removed(tmp_path):
+def test_an_input_named_like_a_stale_temporary_is_never_removed(tmp_path, tiny):
     """A dead pid in the name is not proof: the path is this run's input (and a folder must
     hold akfs-log's marker)."""
     import shutil
 
-    from akfs_log.samples import sample_path
-
     dead = 3999999
     log = tmp_path / "src.mcap"
-    assert (
-        CliRunner().invoke(main, ["convert", str(sample_path()), str(log), "--quiet"]).exit_code
-        == 0
-    )
+    assert CliRunner().invoke(main, ["convert", str(tiny), str(log), "--quiet"]).exit_code == 0
     named = tmp_path / f".o.mcap.akfs-tmp-{dead}-abc.mcap"
     shutil.copy(log, named)
     result = CliRunner().invoke(main, ["process", str(named), str(tmp_path / "o.mcap"), "--quiet"])
     assert result.exit_code == 0, result.output
     assert named.is_file()  # still there, and it was read
     folder = tmp_path / f".p.mcap.akfs-tmp-{dead}-xyz"
-    shutil.copytree(sample_path(), folder)
+    shutil.copytree(tiny, folder)
     result = CliRunner().invoke(main, ["process", str(folder), str(tmp_path / "p.mcap"), "--quiet"])
     assert result.exit_code == 0, result.output
     assert (folder / "rgb.txt").is_file()
@@ -799,10 +803,7 @@ def test_a_second_run_does_not_replace_an_output_another_run_claimed(tmp_path):
     assert out.read_bytes() == b"mine"
 
 
-def test_demo_and_eval_write_into_a_foreign_folder_only_with_force(tmp_path):
-    tiny = tmp_path / "tiny"  # what is in the folders is not the point: a small sequence
-    assert CliRunner().invoke(main, ["synth", str(tiny), "--frames", "8", "--size", "32x24",
-                                     "--quiet"]).exit_code == 0  # fmt: skip
+def test_demo_and_eval_write_into_a_foreign_folder_only_with_force(tmp_path, tiny):
     demo = ["demo", "--sample", str(tiny), "--quiet", "--out-dir"]
     foreign = tmp_path / "mine"
     foreign.mkdir()
