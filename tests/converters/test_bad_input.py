@@ -308,6 +308,22 @@ def _limited(command: list[str], limit: int = 1 << 30):
     )
 
 
+def _not_notes(result) -> str:
+    """What a run said, stdout and stderr, but its notes (a first run on a fresh machine notes
+    that it compiles the kernels: a note, not an error)."""
+    said = (result.stdout + result.stderr).splitlines()
+    return "\n".join(ln for ln in said if not ln.startswith("note:")).strip()
+
+
+def _inspect_and_process(path, tmp_path):
+    """``inspect`` and ``process`` (into tmp_path/o.mcap) of ``path``, each capped at 1 GiB:
+    (exit code, what it said beside its notes) of each."""
+    for command in (["inspect", str(path)],
+                    ["process", str(path), str(tmp_path / "o.mcap"), "--quiet"]):  # fmt: skip
+        result = _limited(command)
+        yield result.returncode, _not_notes(result)
+
+
 @pytest.mark.parametrize("declared", ["honest", "lying"])
 def test_a_zstd_chunk_bomb_is_refused_in_1_gib(tmp_path, declared):
     """A ~150 KB MCAP whose chunk inflates to 4.5 GiB (its header saying so, or saying 1 MiB
@@ -318,11 +334,8 @@ def test_a_zstd_chunk_bomb_is_refused_in_1_gib(tmp_path, declared):
         tmp_path / "bomb.mcap", int(4.5 * 2**30), None if declared == "honest" else 1 << 20
     )
     assert path.stat().st_size < 200_000
-    for command in (["inspect", str(path)], ["process", str(path), str(tmp_path / "o.mcap")]):
-        result = _limited([*command, *(["--quiet"] if command[0] == "process" else [])])
-        said = (result.stdout + result.stderr).splitlines()
-        out = "\n".join(ln for ln in said if not ln.startswith("note:")).strip()
-        assert result.returncode == 2, out
+    for code, out in _inspect_and_process(path, tmp_path):
+        assert code == 2, out
         assert len(out.splitlines()) == 1 and "would inflate to 4608 MiB" in out
     assert not (tmp_path / "o.mcap").exists()
 
@@ -335,11 +348,8 @@ def test_a_bz2_chunk_bomb_in_a_ros1_bag_is_refused_in_1_gib(tmp_path):
     frames = [r.frame for r in render_frames("walking", frames=4, size=(32, 24), seed=1)]
     path = bombs.bz2_chunk_bag(tmp_path / "bomb.bag", frames, int(4.5 * 2**30))
     assert path.stat().st_size < 2_000_000
-    for command in (["inspect", str(path)], ["process", str(path), str(tmp_path / "o.mcap")]):
-        result = _limited([*command, *(["--quiet"] if command[0] == "process" else [])])
-        said = (result.stdout + result.stderr).splitlines()
-        out = "\n".join(ln for ln in said if not ln.startswith("note:")).strip()
-        assert result.returncode == 2, out
+    for code, out in _inspect_and_process(path, tmp_path):
+        assert code == 2, out
         assert len(out.splitlines()) == 1, out
         assert "inflates to more than 256 MiB (bz2" in out, out
     assert not (tmp_path / "o.mcap").exists()
@@ -376,8 +386,7 @@ def test_an_lz4_chunk_bomb_is_refused_in_1_gib(tmp_path, store_size):
     path = bombs.lz4_chunk_mcap(tmp_path / "bomb.mcap", 600 << 20, store_size)
     assert path.stat().st_size < 3_000_000
     result = _limited(["process", str(path), str(tmp_path / "o.mcap"), "--quiet"])
-    said = (result.stdout + result.stderr).splitlines()
-    out = "\n".join(ln for ln in said if not ln.startswith("note:")).strip()
+    out = _not_notes(result)
     assert result.returncode == 2 and len(out.splitlines()) == 1, out
     assert re.search(r"would inflate to (\d+) MiB", out), out
     assert int(re.search(r"would inflate to (\d+) MiB", out)[1]) >= 600
